@@ -1,0 +1,45 @@
+# retrocam: `make run` runs the daemon on its embedded default (fake cameras
+# replaying fakes/); `make test` runs lint, type checks and the test suite.
+# Both create or reuse a virtual environment in .venv.
+
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: run test lint typecheck pytest fakes bench clean
+
+$(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "retrocam needs Python >= 3.11")'
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@touch $@
+
+run: $(STAMP)
+	$(BIN)/retrocam run
+
+test: lint typecheck pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check retrocam tests bench
+
+typecheck: $(STAMP)
+	$(BIN)/mypy
+
+pytest: $(STAMP)
+	$(BIN)/pytest
+
+# Regenerate the recordings the fake cameras replay (see fakes/README.md).
+fakes: $(STAMP)
+	rm -f fakes/d435.mcap fakes/kinect2.mcap
+	$(BIN)/retrocam record --camera 'synthetic:d435?frames=16&fps=15&speed=0&seed=1' --name d435 \
+		--compression jpeg --ir-compression jpeg --jpeg-quality 85 -o fakes/d435.mcap
+	$(BIN)/retrocam record --camera 'synthetic:kinect2?frames=10&fps=10&speed=0&seed=2' --name kinect2 \
+		--compression jpeg --jpeg-quality 85 -o fakes/kinect2.mcap
+
+bench: $(STAMP)
+	$(BIN)/python bench/pipeline_throughput.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

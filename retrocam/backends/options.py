@@ -1,0 +1,29 @@
+"""Option types several backends share."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import Transform
+
+
+@dataclass(frozen=True)
+class TransformOptions:
+    """A rigid transform in a configuration file.
+
+    ``translation`` in metres; ``rotation`` as a quaternion ``[x, y, z, w]``.
+    """
+
+    translation: tuple[float, float, float]
+    rotation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        if float(np.linalg.norm(self.rotation)) < 1e-9:
+            msg = "rotation: not a quaternion (all zero)"
+            raise ValueError(msg)
+
+    def transform(self) -> Transform:
+        """As a ``Transform``."""
+        return Transform.from_quat(self.rotation, self.translation)

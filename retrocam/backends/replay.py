@@ -1,0 +1,311 @@
+"""The ``replay`` backend: a fake camera that replays a recording.
+
+It reads retrocam's own recordings and bags other tools made (realsense-ros,
+kinect2_bridge; rosbag2 .mcap/.db3/directories and ROS 1 .bag), raw or
+compressed, and delivers pairs through the same interface as a live camera:
+paced by the recorded timestamps (``speed: 1``), faster, or as fast as
+possible (``speed: 0``), optionally looping.
+
+Pairs of a retrocam recording come back exactly as they were recorded (they
+share a log time). Streams of foreign bags are paired by header timestamp
+within ``pair_tolerance_ms`` (default half the median frame period).
+
+Intrinsics come from the camera_info topics, or from calibration files
+(``color_calibration`` / ``ir_calibration``) for bags without them. The
+IR->colour transform is chained from ``/tf_static`` and ``/tf`` between the two
+streams' frame ids, or given as ``T_color_ir``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from ..camera_model import CameraModel
+from ..errors import ConfigError, EndOfStreamError, RecordingError
+from ..frames import Frame, FramePair, MarkerTruth, Stream
+from ..geometry import Transform
+from ..recording.images import ImageDecodeError, as_color, as_ir, decode_image
+from ..recording.messages import time_to_ns, transform_of
+from ..recording.reader import RecordingReader
+from ..recording.topics import TopicSet, resolve_topics
+from ..schema import check, non_negative, positive
+from .base import Camera, DeviceInfo
+from .options import TransformOptions
+from .pacing import Pacer
+from .pairing import FramePairer
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """Options of the ``replay`` backend."""
+
+    source: Path = field(metadata={"doc": "the recording"})
+    speed: float = field(default=1.0, metadata={**check(non_negative), "doc": "1 real time, 0 fastest"})
+    loop: bool = field(default=False, metadata={"doc": "start again at the end"})
+    topics: Literal["auto", "retrocam", "realsense", "kinect2"] = "auto"
+    camera: str | None = field(default=None, metadata={"doc": "camera of a multi-camera recording"})
+    color_topic: str | None = None
+    ir_topic: str | None = None
+    color_info_topic: str | None = None
+    ir_info_topic: str | None = None
+    color_calibration: Path | None = field(default=None, metadata={"doc": "camera YAML for colour"})
+    ir_calibration: Path | None = field(default=None, metadata={"doc": "camera YAML for IR"})
+    T_color_ir: TransformOptions | None = field(default=None, metadata={"doc": "IR->colour override"})
+    pair_tolerance_ms: float | None = field(default=None, metadata=check(positive))
+
+
+class ReplayCamera(Camera):
+    """Replays a recording; see the module docstring."""
+
+    Options = ReplayOptions
+    url_target = "source"
+    options: ReplayOptions
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._reader: RecordingReader | None = None
+        self._topics: TopicSet | None = None
+        self._models: dict[Stream, CameraModel] = {}
+        self._T_color_ir = Transform()
+        self._description: dict[str, Any] | None = None
+        self._messages: Iterator[tuple[str, int, Any]] | None = None
+        self._pacer = Pacer(self.options.speed)
+        self._pairer: FramePairer | None = None
+        self._ready: FramePair | None = None
+        self._loop_offset_ns = 0
+        self._span_ns = 0
+        self._period_ns = 33_333_333
+        self._exact = False
+        self._group: dict[str, Any] = {}
+        self._group_log_ns: int | None = None
+        self._delivered = 0
+        self._frame_ids = ("", "")
+
+    @property
+    def live(self) -> bool:
+        """A recording can wait for the pipeline, so nothing needs to be dropped."""
+        return False
+
+    @property
+    def info(self) -> DeviceInfo:
+        """The recorded device, as the recording describes it."""
+        device = (self._description or {}).get("device", {})
+        model = device.get("model") or (f"{self._topics.preset} recording" if self._topics else "recording")
+        return DeviceInfo("replay", f"{model} (replay)", device.get("serial", ""), device.get("firmware", ""),
+                          f"file {self.options.source}")
+
+    def scene_description(self) -> dict[str, Any] | None:
+        """The recorded scene (dictionary and marker sizes) of a retrocam recording."""
+        return (self._description or {}).get("scene") or None
+
+    @property
+    def topics(self) -> TopicSet | None:
+        """The topics being replayed (after ``open``)."""
+        return self._topics
+
+    # -- opening ------------------------------------------------------------------------------
+
+    def _open(self) -> None:
+        self._reader = RecordingReader(self.options.source).open()
+        try:
+            self._setup(self._reader)
+        except BaseException:
+            self._close()
+            raise
+
+    def _setup(self, reader: RecordingReader) -> None:
+        opts = self.options
+        available = reader.topics
+        self._topics = topics = resolve_topics(
+            available, opts.topics, opts.camera, opts.color_topic, opts.ir_topic,
+            opts.color_info_topic, opts.ir_info_topic,
+        )
+        self._exact = topics.preset == "retrocam"
+        if self._exact:
+            self._description = reader.description(topics.color.image.strip("/").split("/")[0])
+        color_first = reader.first(topics.color.image)
+        ir_first = reader.first(topics.ir.image)
+        if color_first is None or ir_first is None:
+            msg = f"{opts.source}: {topics.color.image} or {topics.ir.image} holds no messages"
+            raise RecordingError(msg)
+        self._models["color"] = self._model("color", topics.color.info, opts.color_calibration, color_first)
+        self._models["ir"] = self._model("ir", topics.ir.info, opts.ir_calibration, ir_first)
+        self._frame_ids = (str(color_first.header.frame_id).lstrip("/"), str(ir_first.header.frame_id).lstrip("/"))
+        self._T_color_ir = self._extrinsics(reader)
+        times = reader.log_times(topics.color.image, 64)
+        if len(times) >= 2:
+            self._period_ns = int(np.median(np.diff(times))) or self._period_ns
+            self._span_ns = times[-1] - times[0]
+        tolerance = (
+            int(opts.pair_tolerance_ms * 1e6) if opts.pair_tolerance_ms else max(1, self._period_ns // 2)
+        )
+        self._pairer = FramePairer(0 if self._exact else tolerance)
+        self._restart()
+
+    def _model(self, stream: str, info_topic: str | None, calibration: Path | None, first_image: Any) -> CameraModel:
+        size = None
+        if hasattr(first_image, "width") and int(first_image.width) > 0:
+            size = (int(first_image.width), int(first_image.height))
+        if calibration is not None:
+            return CameraModel.load(calibration, size)
+        if info_topic is not None:
+            assert self._reader is not None
+            info = self._reader.first(info_topic)
+            if info is not None and int(info.width) > 0:
+                try:
+                    return CameraModel.from_camera_info(info)
+                except ValueError as exc:
+                    msg = f"{self.options.source}: {info_topic} is not a usable camera_info ({exc})"
+                    raise RecordingError(msg) from None
+        msg = (
+            f"{self.options.source}: no camera_info for the {stream} stream; "
+            f"give {stream}_calibration: FILE (OpenCV or ROS camera YAML)"
+        )
+        raise ConfigError(msg)
+
+    def _extrinsics(self, reader: RecordingReader) -> Transform:
+        if self.options.T_color_ir is not None:
+            return self.options.T_color_ir.transform()
+        color_id, ir_id = self._frame_ids
+        if color_id == ir_id:
+            return Transform()
+        T = reader.tf_graph((color_id, ir_id)).lookup(color_id, ir_id)
+        if T is None:
+            msg = (
+                f"{self.options.source}: no transform between {ir_id!r} and {color_id!r} on "
+                "/tf_static or /tf; give T_color_ir: {translation: [x, y, z], rotation: [x, y, z, w]}"
+            )
+            raise ConfigError(msg)
+        return T
+
+    def _restart(self) -> None:
+        assert self._topics is not None and self._reader is not None
+        t = self._topics
+        wanted = [t.color.image, t.ir.image]
+        if self._exact:
+            cam = t.color.image.strip("/").split("/")[0]
+            wanted += [f"/{cam}/color/metadata", f"/{cam}/ir/metadata", f"/{cam}/ground_truth"]
+        self._messages = self._reader.messages(wanted)
+        self._group = {}
+        self._group_log_ns = None
+        if self._pairer is not None:
+            self._pairer.reset()
+
+    def _close(self) -> None:
+        self._messages = None
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
+
+    # -- reading ------------------------------------------------------------------------------
+
+    def _read_pair(self, timeout: float | None) -> FramePair | None:
+        pair = self._ready or self._next_pair()
+        self._ready = None
+        stamp = pair.color.stamp_ns
+        if not self._pacer.wait(stamp, timeout):
+            self._ready = pair
+            return None
+        self._delivered += 1
+        return pair
+
+    def _next_pair(self) -> FramePair:
+        while True:
+            assert self._messages is not None
+            item = next(self._messages, None)
+            if item is None:
+                pair = self._flush_group() if self._exact else None
+                if pair is not None:
+                    return pair
+                if self.options.loop and self._delivered:
+                    self._loop_offset_ns += self._span_ns + self._period_ns
+                    self._restart()
+                    continue
+                msg = f"{self.options.source}: end of recording"
+                raise EndOfStreamError(msg)
+            pair = self._take(*item)
+            if pair is not None:
+                return pair
+
+    def _take(self, topic: str, log_ns: int, msg: Any) -> FramePair | None:
+        if self._exact:
+            pair = None
+            if self._group_log_ns is not None and log_ns != self._group_log_ns:
+                pair = self._flush_group()
+            self._group_log_ns = log_ns
+            self._group[topic] = msg
+            return pair
+        assert self._topics is not None and self._pairer is not None
+        stream: Stream = "color" if topic == self._topics.color.image else "ir"
+        frame = self._frame(stream, msg, None)
+        got = self._pairer.push(stream, frame)
+        self.stats.unpaired_color = self._pairer.stats.unpaired_color
+        self.stats.unpaired_ir = self._pairer.stats.unpaired_ir
+        if got is None:
+            return None
+        return FramePair(got[0], got[1], self._T_color_ir)
+
+    def _flush_group(self) -> FramePair | None:
+        assert self._topics is not None
+        group, self._group = self._group, {}
+        color_msg = group.get(self._topics.color.image)
+        ir_msg = group.get(self._topics.ir.image)
+        if color_msg is None or ir_msg is None:
+            if color_msg is not None:
+                self.stats.unpaired_color += 1
+            if ir_msg is not None:
+                self.stats.unpaired_ir += 1
+            return None
+        cam = self._topics.color.image.strip("/").split("/")[0]
+        color = self._frame("color", color_msg, group.get(f"/{cam}/color/metadata"))
+        ir = self._frame("ir", ir_msg, group.get(f"/{cam}/ir/metadata"))
+        truth = self._truth(group.get(f"/{cam}/ground_truth"))
+        return FramePair(color, ir, self._T_color_ir, truth=truth)
+
+    def _frame(self, stream: Stream, msg: Any, meta_msg: Any) -> Frame:
+        try:
+            pixels = decode_image(msg)
+        except ImageDecodeError as exc:
+            msg_ = f"{self.options.source}: {stream} image at {time_to_ns(msg.header.stamp)} ns: {exc}"
+            raise RecordingError(msg_) from None
+        image = as_color(pixels) if stream == "color" else as_ir(pixels)
+        model = self._models[stream]
+        if (image.shape[1], image.shape[0]) != model.size:
+            msg_ = (
+                f"{self.options.source}: {stream} image is {image.shape[1]}x{image.shape[0]} "
+                f"but its camera_info says {model.width}x{model.height}"
+            )
+            raise RecordingError(msg_)
+        meta: dict[str, Any] = {}
+        seq = self.stats.pairs
+        if meta_msg is not None:
+            try:
+                recorded = json.loads(meta_msg.data)
+                meta = dict(recorded.get("metadata", {}))
+                seq = int(recorded.get("seq", seq))
+            except (ValueError, AttributeError, TypeError):
+                meta = {}
+        stamp = time_to_ns(msg.header.stamp) + self._loop_offset_ns
+        fid = self._frame_ids[0 if stream == "color" else 1]
+        return Frame(image, stamp, self.now_ns(), seq, model, fid, meta)
+
+    def _truth(self, msg: Any) -> tuple[MarkerTruth, ...]:
+        if msg is None:
+            return ()
+        sizes = {str(k): float(v) for k, v in ((self.scene_description() or {}).get("sizes_m") or {}).items()}
+        out = []
+        for ts in msg.transforms:
+            _, child, T = transform_of(ts)
+            name = child.rsplit("/", 1)[-1]
+            if not name.startswith("marker_"):
+                continue
+            marker_id = int(name.removeprefix("marker_"))
+            out.append(MarkerTruth(marker_id, T, sizes.get(str(marker_id), math.nan)))
+        return tuple(out)

@@ -1,0 +1,1 @@
+"""The ``retrocam`` command."""

@@ -1,0 +1,75 @@
+"""``retrocam``: one entry point, one subcommand per task.
+
+A ``RetrocamError`` (bad configuration, missing file, unplugged camera) is
+printed as one line, ``retrocam: error: ...``, with its exit status (2 for
+configuration errors, 1 otherwise). Any other exception is a bug and keeps its
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+
+from .. import __version__
+from ..errors import RetrocamError
+from . import backends_cmd, detect_cmd, record_cmd, replay_cmd, run_cmd
+
+COMMANDS = (run_cmd, replay_cmd, detect_cmd, record_cmd, backends_cmd)
+
+
+class _JournalFormatter(logging.Formatter):
+    """``LEVEL logger: message``; reads well on a terminal and in journald."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        name = record.name.removeprefix("retrocam.")
+        text = f"{record.levelname} {name}: {record.getMessage()}"
+        if record.exc_info:
+            text += "\n" + self.formatException(record.exc_info)
+        return text
+
+
+def setup_logging(level: str) -> None:
+    """Log to standard error at ``level``."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_JournalFormatter())
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level.upper())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="retrocam",
+        description="Detect retroreflective ArUco markers in the RGB and IR images of depth cameras.",
+    )
+    parser.add_argument("--version", action="version", version=f"retrocam {__version__}")
+    parser.add_argument(
+        "--log-level", default="info", choices=["debug", "info", "warning", "error"],
+        help="messages on standard error at this level and above (default: info)",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for module in COMMANDS:
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level)
+    try:
+        return int(args.func(args))
+    except RetrocamError as exc:
+        print(f"retrocam: error: {exc}", file=sys.stderr)
+        return exc.exit_status
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,67 @@
+"""``retrocam replay``: run the pipeline over a recording and print the results."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from ..backends.replay import ReplayCamera
+from ..config import CameraConfig, Config
+from ..daemon import Daemon
+from ..detect import MarkersConfig
+from ..errors import ConfigError
+from ..outputs.jsonl import StdoutOutput
+from ..outputs.text import TextOutput
+from ..schema import parse
+from .run_cmd import run_daemon
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "replay",
+        help="detect and fuse markers in a recording",
+        description="Replay a recording (retrocam, realsense-ros or kinect2_bridge; .mcap, .db3, "
+        "rosbag2 directory or ROS 1 .bag) through detection and fusion.",
+    )
+    p.add_argument("path", help="the recording")
+    p.add_argument("--dictionary", help="ArUco dictionary name or YAML file (default: recorded, else DICT_4X4_50)")
+    p.add_argument("--size", type=float, help="marker side in metres (default: recorded sizes, else 0.15)")
+    p.add_argument("--topics", default="auto", choices=["auto", "retrocam", "realsense", "kinect2"],
+                   help="topic preset (default: auto-detect)")
+    p.add_argument("--camera", help="camera of a multi-camera retrocam recording")
+    p.add_argument("--speed", type=float, default=0.0, help="1 = real time, 0 = as fast as possible (default)")
+    p.add_argument("--json", action="store_true", help="print the output contract (one JSON line per pair)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    path = Path(args.path)
+    options = parse(ReplayCamera.Options, {
+        "source": str(path), "speed": args.speed, "topics": args.topics, "camera": args.camera,
+    }, "replay")
+    markers = MarkersConfig()
+    # A retrocam recording knows its markers; use that unless the user said otherwise.
+    probe = ReplayCamera("replay", options)
+    with probe:
+        scene = probe.scene_description() or {}
+        name = probe.topics.color.image.strip("/").split("/")[0] if probe.topics and probe.topics.preset == "retrocam" else "replay"
+    if scene.get("dictionary"):
+        markers = replace(markers, dictionary=str(scene["dictionary"]))
+    sizes = {int(k): float(v) for k, v in (scene.get("sizes_m") or {}).items()}
+    if sizes:
+        markers = replace(markers, sizes_m=sizes)
+    if args.dictionary:
+        markers = replace(markers, dictionary=args.dictionary)
+    if args.size is not None:
+        if not args.size > 0:
+            raise ConfigError("--size: must be greater than 0")
+        markers = replace(markers, size_m=args.size, sizes_m={})
+    config = Config(
+        cameras={name: CameraConfig(name, "replay", options)},
+        markers=markers,
+        origin=f"replay {path}",
+        base_dir=Path.cwd(),
+    )
+    output = StdoutOutput() if args.json else TextOutput()
+    return run_daemon(Daemon(config, outputs=[output]))

@@ -1,0 +1,195 @@
+"""The configuration file: its schema, loading, and the embedded default.
+
+::
+
+    cameras:
+      front:                      # name: letters, digits, underscores
+        backend: replay           # replay | synthetic | an entry-point backend
+        source: fakes/d435.mcap   # the backend's own options follow
+        queue: auto               # auto | drop_oldest | block (auto: drop for live sources)
+    markers: {dictionary: DICT_4X4_50, size_m: 0.15, sizes_m: {23: 0.10}}
+    detection:
+      rgb: {refinement: subpix}
+      ir: {tone_map: {method: percentile}, suppress_dots: false}
+    fusion: {weights: uncertainty}   # or: equal (the paper's plain average)
+    pipeline: {workers: 2, queue_size: 4}
+    outputs: [stdout]
+
+Relative paths are resolved against the directory of the file that names
+them. Every value is checked; the first problem is reported with its key path
+(``cameras.front.speed: expected a number, got 'fast'``) and ``retrocam`` exits
+with status 2.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from .backends.registry import load_backend
+from .detect import MarkersConfig, StreamDetectorConfig
+from .errors import ConfigError
+from .fuse import FusionConfig
+from .outputs.base import OutputConfig, parse_outputs
+from .pipeline import PipelineConfig
+from .schema import parse
+
+CAMERA_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,62}$")
+QueuePolicy = Literal["auto", "drop_oldest", "block"]
+TOP_LEVEL = ("cameras", "markers", "detection", "fusion", "pipeline", "outputs")
+
+DEFAULT_CONFIG = """\
+# The embedded default: two fake cameras replaying the recordings in fakes/
+# (a D435-like and a Kinect-V2-like clip) once each, as fast as the recorded
+# timestamps allow, printing one JSON line per frame pair.
+cameras:
+  d435:
+    backend: replay
+    source: fakes/d435.mcap
+  kinect2:
+    backend: replay
+    source: fakes/kinect2.mcap
+markers:
+  dictionary: DICT_4X4_50
+  size_m: 0.15
+  sizes_m: {23: 0.10}
+fusion:
+  weights: uncertainty
+outputs: [stdout]
+"""
+
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    """Per-stream detection parameters."""
+
+    rgb: StreamDetectorConfig = field(default_factory=StreamDetectorConfig)
+    ir: StreamDetectorConfig = field(default_factory=StreamDetectorConfig)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """One camera: its backend and that backend's validated options."""
+
+    name: str
+    backend: str
+    options: Any
+    queue: QueuePolicy = "auto"
+    enabled: bool = True
+
+
+@dataclass(frozen=True)
+class _CameraCommon:
+    backend: str
+    queue: QueuePolicy = "auto"
+    enabled: bool = True
+
+
+@dataclass(frozen=True)
+class Config:
+    """A validated configuration."""
+
+    cameras: dict[str, CameraConfig]
+    markers: MarkersConfig = field(default_factory=MarkersConfig)
+    detection: DetectionConfig = field(default_factory=DetectionConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+    outputs: tuple[OutputConfig, ...] = ()
+    origin: str = "<embedded default>"
+    base_dir: Path = field(default_factory=Path.cwd)
+
+
+def parse_camera(name: str, data: Any, base_dir: Path | None) -> CameraConfig:
+    """Validate one ``cameras.<name>`` section against its backend's options."""
+    where = f"cameras.{name}"
+    if not CAMERA_NAME.match(str(name)):
+        msg = f"{where}: a camera name has letters, digits and underscores and starts with a letter"
+        raise ConfigError(msg)
+    if not isinstance(data, dict):
+        msg = f"{where}: expected a mapping with at least 'backend', got {data!r}"
+        raise ConfigError(msg)
+    common_keys = {"backend", "queue", "enabled"}
+    common = parse(_CameraCommon, {k: v for k, v in data.items() if k in common_keys}, where)
+    try:
+        cls = load_backend(common.backend)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}.backend: {exc}") from None
+    rest = {k: v for k, v in data.items() if k not in common_keys}
+    options = parse(cls.Options, rest, where, base_dir=base_dir)
+    return CameraConfig(str(name), common.backend, options, common.queue, common.enabled)
+
+
+def parse_config(data: Any, origin: str, base_dir: Path) -> Config:
+    """Validate a whole configuration document."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        msg = f"{origin}: the configuration must be a mapping with a 'cameras' key"
+        raise ConfigError(msg)
+    for key in data:
+        if key not in TOP_LEVEL:
+            msg = f"{key}: unknown key (known: {', '.join(TOP_LEVEL)})"
+            raise ConfigError(msg)
+    cams = data.get("cameras")
+    if not isinstance(cams, dict) or not cams:
+        msg = "cameras: at least one camera is required"
+        raise ConfigError(msg)
+    return Config(
+        cameras={str(n): parse_camera(str(n), c, base_dir) for n, c in cams.items()},
+        markers=parse(MarkersConfig, data.get("markers"), "markers"),
+        detection=parse(DetectionConfig, data.get("detection"), "detection"),
+        fusion=parse(FusionConfig, data.get("fusion"), "fusion"),
+        pipeline=parse(PipelineConfig, data.get("pipeline"), "pipeline"),
+        outputs=parse_outputs(data.get("outputs", ["stdout"]), "outputs", base_dir),
+        origin=origin,
+        base_dir=base_dir,
+    )
+
+
+def _yaml(text: str, origin: str) -> Any:
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        msg = f"{origin}: not valid YAML{where}: {problem}"
+        raise ConfigError(msg) from None
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a configuration file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        msg = f"{p}: no such configuration file"
+        raise ConfigError(msg) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        msg = f"{p}: cannot read: {exc}"
+        raise ConfigError(msg) from None
+    return parse_config(_yaml(text, str(p)), str(p), p.resolve().parent)
+
+
+def checkout_root() -> Path:
+    """The source checkout this package runs from (where ``fakes/`` lives)."""
+    return Path(__file__).resolve().parent.parent
+
+
+def default_base_dir() -> Path:
+    """Where the embedded default's ``fakes/`` paths are resolved: the current
+    directory when it has ``fakes/``, else the source checkout."""
+    here = Path.cwd()
+    if (here / "fakes").is_dir():
+        return here
+    root = checkout_root()
+    return root if (root / "fakes").is_dir() else here
+
+
+def default_config() -> Config:
+    """The embedded default configuration."""
+    return parse_config(_yaml(DEFAULT_CONFIG, "<embedded default>"), "<embedded default>", default_base_dir())

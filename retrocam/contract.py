@@ -1,0 +1,98 @@
+"""The output contract: one JSON object per frame pair.
+
+::
+
+    {"camera": "front", "stamp_ns": 1700000000000000000, "seq": 12, "emitter": null,
+     "skew_ns": 0,
+     "markers": [{"id": 7, "sources": ["rgb", "ir"],
+                  "t": [x, y, z], "q": [qx, qy, qz, qw], "distance": 1.234,
+                  "agreement_deg": 0.4,
+                  "rgb": {"t": [...], "q": [...], "reproj_px": 0.08, "side_px": 95.1,
+                          "weight": 1234.5, "ambiguous": false} | null,
+                  "ir": {...} | null}]}
+
+- Poses are of the marker in the colour optical frame (x right, y down,
+  z forward), metres; ``q`` is ``(x, y, z, w)`` with ``w >= 0``.
+- ``stamp_ns`` is the colour frame's device timestamp; ``seq`` the pair's
+  sequence number; ``emitter`` whether the IR projector lit the IR frame
+  (null when unknown); ``skew_ns`` colour minus IR timestamp.
+- Markers are sorted by id. ``agreement_deg`` is the rotation between the two
+  streams' poses (null unless both saw the marker).
+
+The contract is stable: it is only ever extended by adding fields. Numbers are
+rounded (positions to 1 um, quaternions to 1e-6, pixels to 1e-3) so
+lines stay short without losing anything a detector can measure.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from .fuse import MarkerPose, StreamPose
+from .geometry import Transform
+from .result import PairResult
+
+#: Keys every output object has, in order.
+PAIR_KEYS = ("camera", "stamp_ns", "seq", "emitter", "skew_ns", "markers")
+MARKER_KEYS = ("id", "sources", "t", "q", "distance", "agreement_deg", "rgb", "ir")
+
+
+def _pose(T: Transform) -> tuple[list[float], list[float]]:
+    return [round(float(v), 6) for v in T.t], [round(float(v), 6) for v in T.quat]
+
+
+def _stream(sp: StreamPose | None) -> dict[str, Any] | None:
+    if sp is None:
+        return None
+    t, q = _pose(sp.T_color_marker)
+    return {
+        "t": t,
+        "q": q,
+        "reproj_px": round(sp.reproj_px, 3),
+        "side_px": round(sp.side_px, 2),
+        "weight": round(sp.weight, 3),
+        "ambiguous": sp.ambiguous,
+    }
+
+
+def marker_to_dict(m: MarkerPose) -> dict[str, Any]:
+    """One entry of ``markers[]``."""
+    t, q = _pose(m.T_color_marker)
+    return {
+        "id": m.id,
+        "sources": list(m.sources),
+        "t": t,
+        "q": q,
+        "distance": round(m.distance_m, 6),
+        "agreement_deg": None if m.agreement_deg is None else round(m.agreement_deg, 3),
+        "rgb": _stream(m.rgb),
+        "ir": _stream(m.ir),
+    }
+
+
+def pair_to_dict(
+    camera: str, stamp_ns: int, seq: int, emitter: bool | None, skew_ns: int, markers: list[MarkerPose]
+) -> dict[str, Any]:
+    """The output object of one frame pair."""
+    return {
+        "camera": camera,
+        "stamp_ns": int(stamp_ns),
+        "seq": int(seq),
+        "emitter": emitter,
+        "skew_ns": int(skew_ns),
+        "markers": [marker_to_dict(m) for m in markers],
+    }
+
+
+def result_to_dict(result: PairResult) -> dict[str, Any]:
+    """The output object of a pipeline result."""
+    pair = result.pair
+    return pair_to_dict(
+        pair.camera_name, pair.stamp_ns, pair.seq, pair.emitter_on, pair.skew_ns, list(result.markers)
+    )
+
+
+def dumps(obj: dict[str, Any]) -> str:
+    """One compact JSON line (no trailing newline)."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False)

@@ -1,0 +1,257 @@
+"""ArUco detection and marker poses for one image stream.
+
+One ``MarkerDetector`` serves one stream (colour or IR) with its own
+parameters; the pipeline runs the two of a pair concurrently (OpenCV releases
+the GIL while it works).
+
+Poses come from ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` on the
+undistorted corners. Both IPPE solutions are kept, sorted by reprojection error
+in pixels, because a planar marker seen nearly head-on has two poses that fit
+almost equally well; fusion picks between them using the other stream.
+
+The marker frame is OpenCV's: origin at the marker centre, x to the right,
+y up, z out of the printed face towards the viewer. Corners are ordered
+top-left, top-right, bottom-right, bottom-left.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .camera_model import CameraModel
+from .errors import ConfigError
+from .frames import Frame, Stream
+from .geometry import FloatArray, Transform
+from .ir_preprocess import ToneMapConfig, suppress_dots, tone_map
+from .schema import check, positive
+
+Refinement = Literal["none", "subpix", "contour", "apriltag"]
+
+_REFINEMENT = {
+    "none": cv2.aruco.CORNER_REFINE_NONE,
+    "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
+    "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
+    "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
+}
+
+
+@dataclass(frozen=True)
+class MarkersConfig:
+    """Which markers exist: the dictionary, their sizes, optionally the ids to accept."""
+
+    dictionary: str = field(default="DICT_4X4_50", metadata={"doc": "predefined name or YAML file"})
+    size_m: float = field(default=0.15, metadata={**check(positive), "doc": "black-square side"})
+    sizes_m: dict[int, float] = field(default_factory=dict, metadata={"doc": "per-id side lengths"})
+    ids: list[int] | None = field(default=None, metadata={"doc": "accept only these ids"})
+
+    def __post_init__(self) -> None:
+        for marker_id, size in self.sizes_m.items():
+            if not size > 0:
+                msg = f"sizes_m.{marker_id}: must be greater than 0, got {size}"
+                raise ValueError(msg)
+
+    def size_for(self, marker_id: int) -> float:
+        """Side length in metres of marker ``marker_id``."""
+        return self.sizes_m.get(marker_id, self.size_m)
+
+
+@dataclass(frozen=True)
+class StreamDetectorConfig:
+    """Detection parameters of one stream."""
+
+    refinement: Refinement = "subpix"
+    inverted: bool = field(default=False, metadata={"doc": "also find white-on-black markers"})
+    tone_map: ToneMapConfig = field(default_factory=ToneMapConfig)
+    suppress_dots: bool = field(default=False, metadata={"doc": "remove projector dots first"})
+    dot_kernel_px: int = field(default=3, metadata=check(positive))
+    aruco: dict[str, Any] = field(
+        default_factory=dict, metadata={"doc": "cv2.aruco.DetectorParameters attributes to set"}
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class PoseCandidate:
+    """One pose solution for a detected marker.
+
+    Attributes:
+        T_cam_marker: marker pose in the stream's optical frame.
+        reproj_px: RMS distance in pixels between the detected corners and the
+            corners this pose projects to.
+    """
+
+    T_cam_marker: Transform
+    reproj_px: float
+
+
+@dataclass(frozen=True, eq=False)
+class Detection:
+    """One marker found in one image.
+
+    Attributes:
+        id: marker id.
+        stream: ``color`` or ``ir``.
+        corners_px: (4, 2) corner pixels, top-left first, clockwise.
+        size_m: side length used for the pose, None when no pose was computed.
+        candidates: pose solutions, best (lowest reprojection error) first;
+            empty without intrinsics or size.
+    """
+
+    id: int
+    stream: Stream
+    corners_px: FloatArray
+    size_m: float | None = None
+    candidates: tuple[PoseCandidate, ...] = ()
+
+    @property
+    def side_px(self) -> float:
+        """Mean side length of the marker in the image, in pixels."""
+        c = self.corners_px
+        return float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
+
+    @property
+    def best(self) -> PoseCandidate | None:
+        """The lowest-error pose, or None."""
+        return self.candidates[0] if self.candidates else None
+
+    @property
+    def ambiguity(self) -> float:
+        """Best over second-best reprojection error (1.0 = indistinguishable, 0.0 = unique)."""
+        if len(self.candidates) < 2:
+            return 0.0
+        a, b = self.candidates[0].reproj_px, self.candidates[1].reproj_px
+        return float(a / b) if b > 0 else 1.0
+
+
+def build_detector_parameters(cfg: StreamDetectorConfig, path: str = "") -> cv2.aruco.DetectorParameters:
+    """``DetectorParameters`` from a stream config; unknown or ill-typed ``aruco`` keys raise ``ConfigError``."""
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = _REFINEMENT[cfg.refinement]
+    params.detectInvertedMarker = cfg.inverted
+    known = [n for n in dir(params) if not n.startswith("_") and not callable(getattr(params, n))]
+    for key, value in cfg.aruco.items():
+        where = f"{path}.aruco.{key}" if path else f"aruco.{key}"
+        if key not in known:
+            near = difflib.get_close_matches(key, known, n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            msg = f"{where}: not a cv2.aruco.DetectorParameters attribute{hint}"
+            raise ConfigError(msg)
+        current = getattr(params, key)
+        if isinstance(current, bool) and not isinstance(value, bool):
+            msg = f"{where}: expected true or false, got {value!r}"
+            raise ConfigError(msg)
+        if isinstance(current, int) and not isinstance(current, bool) and (
+            not isinstance(value, int) or isinstance(value, bool)
+        ):
+            msg = f"{where}: expected an integer, got {value!r}"
+            raise ConfigError(msg)
+        if isinstance(current, float) and (not isinstance(value, int | float) or isinstance(value, bool)):
+            msg = f"{where}: expected a number, got {value!r}"
+            raise ConfigError(msg)
+        setattr(params, key, type(current)(value))
+    return params
+
+
+def marker_object_points(size_m: float) -> FloatArray:
+    """The four corners of a marker in its own frame, in detection order."""
+    h = size_m / 2.0
+    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
+def estimate_poses(corners_px: FloatArray, size_m: float, camera: CameraModel) -> tuple[PoseCandidate, ...]:
+    """Both IPPE solutions for a square marker, best first.
+
+    The corners are undistorted to normalised coordinates first, so every
+    distortion model (including fisheye) is handled the same way.
+    """
+    obj = marker_object_points(size_m)
+    norm = camera.normalize(corners_px).reshape(-1, 1, 2)
+    try:
+        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            obj.reshape(-1, 1, 3), norm, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+        )
+    except cv2.error:
+        return ()
+    out = []
+    for rvec, tvec in zip(rvecs[:count], tvecs[:count], strict=True):
+        T = Transform.from_rvec(rvec, tvec)
+        if T.t[2] <= 0:
+            continue
+        proj = camera.project(T @ obj)
+        err = float(np.sqrt(np.mean(np.sum((proj - corners_px) ** 2, axis=1))))
+        if math.isfinite(err):
+            out.append(PoseCandidate(T, err))
+    return tuple(sorted(out, key=lambda c: c.reproj_px))
+
+
+class MarkerDetector:
+    """Detects markers in the images of one stream and computes their poses.
+
+    Thread-safe: ``detect`` may be called from several threads at once.
+    """
+
+    def __init__(
+        self,
+        dictionary: cv2.aruco.Dictionary,
+        markers: MarkersConfig,
+        cfg: StreamDetectorConfig | None = None,
+        stream: Stream = "color",
+        path: str = "",
+    ) -> None:
+        self.cfg = cfg or StreamDetectorConfig()
+        self.markers = markers
+        self.stream: Stream = stream
+        self._params = build_detector_parameters(self.cfg, path)
+        self._dictionary = dictionary
+        self._ids = None if markers.ids is None else frozenset(markers.ids)
+        self._local = threading.local()
+
+    def _detector(self) -> cv2.aruco.ArucoDetector:
+        # One ArucoDetector per thread: detect() is then safe to call concurrently without
+        # relying on OpenCV's internals being reentrant.
+        det = getattr(self._local, "detector", None)
+        if det is None:
+            det = cv2.aruco.ArucoDetector(self._dictionary, self._params)
+            self._local.detector = det
+        return det
+
+    def prepare(self, image: NDArray[Any], emitter_on: bool | None = None) -> NDArray[np.uint8]:
+        """The 8-bit grey image detection runs on: grey conversion, tone map, dot suppression."""
+        if image.ndim == 3:
+            return np.asarray(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), dtype=np.uint8)
+        gray = tone_map(image, self.cfg.tone_map)
+        if self.cfg.suppress_dots and emitter_on is not False:
+            gray = suppress_dots(gray, self.cfg.dot_kernel_px)
+        return gray
+
+    def detect_image(
+        self, image: NDArray[Any], camera: CameraModel | None = None, emitter_on: bool | None = None
+    ) -> list[Detection]:
+        """Markers in ``image``; with ``camera`` each gets its pose candidates."""
+        gray = self.prepare(image, emitter_on)
+        corners, ids, _ = self._detector().detectMarkers(gray)
+        if ids is None or len(ids) == 0:
+            return []
+        out = []
+        for quad, marker_id in zip(corners, np.asarray(ids).reshape(-1), strict=True):
+            mid = int(marker_id)
+            if self._ids is not None and mid not in self._ids:
+                continue
+            pts = np.asarray(quad, dtype=np.float64).reshape(4, 2)
+            size = self.markers.size_for(mid)
+            cands = estimate_poses(pts, size, camera) if camera is not None else ()
+            out.append(Detection(mid, self.stream, pts, size if camera is not None else None, cands))
+        return out
+
+    def detect(self, frame: Frame) -> list[Detection]:
+        """Markers in a frame, with poses in the frame's optical frame."""
+        emitter = frame.metadata.get("emitter_on")
+        return self.detect_image(frame.image, frame.camera, None if emitter is None else bool(emitter))
+

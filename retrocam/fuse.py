@@ -1,0 +1,219 @@
+"""Fusion of the colour and IR detections of one frame pair into one pose per marker.
+
+The paper's four cases, per marker id:
+
+- neither stream saw it: nothing;
+- colour only / IR only: that stream's pose, tagged with its source;
+- both: one fused pose.
+
+Done correctly:
+
+- IR poses are moved into the colour optical frame with ``T_color_ir`` first.
+- Where a stream's pose is ambiguous (IPPE's two solutions fit about equally),
+  the pair of solutions on which the streams agree best is used.
+- Rotations are averaged as quaternions by Markley's eigenvector method, never
+  as Euler angles; translations by the weighted mean.
+- Weights (``weights: uncertainty``) are the inverse variance of a simple corner
+  noise model: a pose's error grows with the corner noise ``sigma`` and shrinks
+  with the marker's apparent side ``s`` in pixels, so ``w = (s / sigma)^2`` with
+  ``sigma^2 = reproj_px^2 + corner_noise_px^2``. ``weights: equal`` reproduces the
+  paper's plain average.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from .detect import Detection, PoseCandidate
+from .geometry import Transform, average_quaternions, matrix_from_quat, rotation_angle
+from .schema import check, in_range, positive
+
+Weights = Literal["uncertainty", "equal"]
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """How the two streams' poses are combined."""
+
+    weights: Weights = "uncertainty"
+    corner_noise_px: float = field(
+        default=0.3, metadata={**check(positive), "doc": "corner noise floor of the weight model"}
+    )
+    ambiguity_ratio: float = field(
+        default=0.6,
+        metadata={
+            **check(in_range(0, 1)),
+            "doc": "an IPPE solution counts as a rival when best/second error exceeds this",
+        },
+    )
+    max_disagreement_deg: float = field(
+        default=20.0,
+        metadata={**check(positive), "doc": "streams further apart are reported, not averaged"},
+    )
+    max_disagreement_m: float = field(default=0.10, metadata=check(positive))
+
+
+@dataclass(frozen=True, eq=False)
+class StreamPose:
+    """One stream's pose of a marker, in the colour optical frame.
+
+    Attributes:
+        T_color_marker: the pose.
+        reproj_px: RMS corner reprojection error of this solution in that stream's image.
+        side_px: apparent marker side in that stream's image.
+        weight: the weight this pose got in fusion (1.0 when it stands alone).
+        ambiguous: True when IPPE's other solution fitted nearly as well.
+        detection: the detection this came from.
+    """
+
+    T_color_marker: Transform
+    reproj_px: float
+    side_px: float
+    weight: float
+    ambiguous: bool
+    detection: Detection
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerPose:
+    """The fused result for one marker.
+
+    Attributes:
+        id: marker id.
+        sources: the streams that saw it: ``("rgb", "ir")``, ``("rgb",)`` or ``("ir",)``.
+        T_color_marker: the published pose in the colour optical frame.
+        rgb: the colour stream's pose, or None.
+        ir: the IR stream's pose (already in the colour frame), or None.
+        agreement_deg: rotation between the two streams' poses, when both saw it.
+    """
+
+    id: int
+    sources: tuple[str, ...]
+    T_color_marker: Transform
+    rgb: StreamPose | None = None
+    ir: StreamPose | None = None
+    agreement_deg: float | None = None
+
+    @property
+    def distance_m(self) -> float:
+        """Distance from the colour camera to the marker centre."""
+        return float(np.linalg.norm(self.T_color_marker.t))
+
+
+def weight_of(side_px: float, reproj_px: float, cfg: FusionConfig) -> float:
+    """Inverse-variance weight of one pose under the corner noise model."""
+    if cfg.weights == "equal":
+        return 1.0
+    sigma2 = reproj_px**2 + cfg.corner_noise_px**2
+    return float(side_px**2 / sigma2)
+
+
+def fuse_transforms(poses: Sequence[Transform], weights: Sequence[float]) -> Transform:
+    """Weighted mean pose: mean translation, Markley mean rotation."""
+    w = np.asarray(weights, dtype=np.float64)
+    t = np.sum([p.t * wi for p, wi in zip(poses, w, strict=True)], axis=0) / float(np.sum(w))
+    q = average_quaternions(np.stack([p.quat for p in poses]), w)
+    return Transform(matrix_from_quat(q), t)
+
+
+def _plausible(det: Detection, cfg: FusionConfig) -> tuple[PoseCandidate, ...]:
+    """The solutions worth considering: the best, plus the second when it is a rival."""
+    if len(det.candidates) >= 2 and det.ambiguity >= cfg.ambiguity_ratio:
+        return det.candidates[:2]
+    return det.candidates[:1]
+
+
+def _stream_pose(
+    det: Detection, cand: PoseCandidate, T_color_cam: Transform, cfg: FusionConfig, weight: float | None
+) -> StreamPose:
+    return StreamPose(
+        T_color_marker=T_color_cam @ cand.T_cam_marker,
+        reproj_px=cand.reproj_px,
+        side_px=det.side_px,
+        weight=1.0 if weight is None else weight,
+        ambiguous=len(_plausible(det, cfg)) > 1,
+        detection=det,
+    )
+
+
+def _pair_up(rgb: list[Detection], ir: list[Detection], T_color_ir: Transform) -> list[tuple[Detection | None, Detection | None]]:
+    """Match same-id detections across streams, nearest first (ids may repeat in a scene)."""
+    pairs: list[tuple[Detection | None, Detection | None]] = []
+    left = list(rgb)
+    right = list(ir)
+    candidates = []
+    for i, a in enumerate(left):
+        for j, b in enumerate(right):
+            if a.id == b.id and a.best is not None and b.best is not None:
+                d = float(np.linalg.norm(a.best.T_cam_marker.t - (T_color_ir @ b.best.T_cam_marker).t))
+                candidates.append((d, i, j))
+    used_l: set[int] = set()
+    used_r: set[int] = set()
+    for _, i, j in sorted(candidates):
+        if i not in used_l and j not in used_r:
+            used_l.add(i)
+            used_r.add(j)
+            pairs.append((left[i], right[j]))
+    pairs.extend((a, None) for i, a in enumerate(left) if i not in used_l)
+    pairs.extend((None, b) for j, b in enumerate(right) if j not in used_r)
+    return pairs
+
+
+def fuse(
+    rgb: Sequence[Detection],
+    ir: Sequence[Detection],
+    T_color_ir: Transform,
+    cfg: FusionConfig | None = None,
+) -> list[MarkerPose]:
+    """One ``MarkerPose`` per marker seen in either stream, sorted by id.
+
+    Detections without a pose (no intrinsics or size) are ignored. When both
+    streams saw a marker but their best-agreeing solutions are further apart
+    than ``max_disagreement_deg`` / ``max_disagreement_m``, no average is
+    formed: the pose with the larger weight is published and both stream poses
+    are reported, so a wrong match never yields a pose between two truths.
+    """
+    cfg = cfg or FusionConfig()
+    identity = Transform()
+    out: list[MarkerPose] = []
+    posed_rgb = [d for d in rgb if d.candidates]
+    posed_ir = [d for d in ir if d.candidates]
+    for a, b in _pair_up(posed_rgb, posed_ir, T_color_ir):
+        if a is not None and b is None:
+            sp = _stream_pose(a, a.candidates[0], identity, cfg, None)
+            out.append(MarkerPose(a.id, ("rgb",), sp.T_color_marker, rgb=sp))
+        elif b is not None and a is None:
+            sp = _stream_pose(b, b.candidates[0], T_color_ir, cfg, None)
+            out.append(MarkerPose(b.id, ("ir",), sp.T_color_marker, ir=sp))
+        elif a is not None and b is not None:
+            out.append(_fuse_both(a, b, T_color_ir, cfg))
+    return sorted(out, key=lambda m: (m.id, m.distance_m))
+
+
+def _fuse_both(a: Detection, b: Detection, T_color_ir: Transform, cfg: FusionConfig) -> MarkerPose:
+    best = None
+    for ca in _plausible(a, cfg):
+        for cb in _plausible(b, cfg):
+            Tb = T_color_ir @ cb.T_cam_marker
+            angle = rotation_angle(ca.T_cam_marker.R, Tb.R)
+            # Prefer agreement; break ties by the summed reprojection error.
+            score = (angle, ca.reproj_px + cb.reproj_px)
+            if best is None or score < best[0]:
+                best = (score, ca, cb)
+    assert best is not None
+    (angle, _), ca, cb = best
+    wa = weight_of(a.side_px, ca.reproj_px, cfg)
+    wb = weight_of(b.side_px, cb.reproj_px, cfg)
+    pa = _stream_pose(a, ca, Transform(), cfg, wa)
+    pb = _stream_pose(b, cb, T_color_ir, cfg, wb)
+    gap_m = float(np.linalg.norm(pa.T_color_marker.t - pb.T_color_marker.t))
+    agreement = float(np.degrees(angle))
+    if agreement > cfg.max_disagreement_deg or gap_m > cfg.max_disagreement_m:
+        chosen = pa if wa >= wb else pb
+        return MarkerPose(a.id, ("rgb", "ir"), chosen.T_color_marker, pa, pb, agreement)
+    fused = fuse_transforms([pa.T_color_marker, pb.T_color_marker], [wa, wb])
+    return MarkerPose(a.id, ("rgb", "ir"), fused, pa, pb, agreement)

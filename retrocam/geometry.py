@@ -1,0 +1,224 @@
+"""Rigid transforms, quaternions and rotation averaging.
+
+Conventions: quaternions are ``(x, y, z, w)`` as in ROS; ``T_a_b`` maps points
+expressed in frame ``b`` into frame ``a`` (``p_a = T_a_b @ p_b``); metres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, overload
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def _readonly(array: ArrayLike, shape: tuple[int, ...]) -> FloatArray:
+    out = np.array(array, dtype=np.float64)
+    if out.shape != shape:
+        msg = f"expected an array of shape {shape}, got {out.shape}"
+        raise ValueError(msg)
+    if not np.all(np.isfinite(out)):
+        msg = "array holds NaN or infinite values"
+        raise ValueError(msg)
+    out.setflags(write=False)
+    return out
+
+
+def quat_from_matrix(R: ArrayLike) -> FloatArray:
+    """Unit quaternion ``(x, y, z, w)`` of a rotation matrix, with ``w >= 0``.
+
+    Uses the eigenvector of Bar-Itzhack's symmetric 4x4 matrix, which stays
+    exact for every rotation, including half turns, and tolerates slightly
+    non-orthogonal input.
+    """
+    m = np.asarray(R, dtype=np.float64)
+    xx, xy, xz = m[0]
+    yx, yy, yz = m[1]
+    zx, zy, zz = m[2]
+    k = np.array(
+        [
+            [xx - yy - zz, yx + xy, zx + xz, zy - yz],
+            [yx + xy, yy - xx - zz, zy + yz, xz - zx],
+            [zx + xz, zy + yz, zz - xx - yy, yx - xy],
+            [zy - yz, xz - zx, yx - xy, xx + yy + zz],
+        ]
+    ) / 3.0
+    _, vectors = np.linalg.eigh(k)
+    q = vectors[:, -1]
+    return canonical_quat(q)
+
+
+def matrix_from_quat(q: ArrayLike) -> FloatArray:
+    """Rotation matrix of a quaternion ``(x, y, z, w)``; the quaternion is normalised first."""
+    x, y, z, w = normalize_quat(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def normalize_quat(q: ArrayLike) -> FloatArray:
+    """``q`` scaled to unit length; raises ``ValueError`` for a zero quaternion."""
+    v = np.asarray(q, dtype=np.float64).reshape(4)
+    n = float(np.linalg.norm(v))
+    if not np.isfinite(n) or n < 1e-12:
+        msg = f"not a rotation quaternion: {v.tolist()}"
+        raise ValueError(msg)
+    return v / n
+
+
+def canonical_quat(q: ArrayLike) -> FloatArray:
+    """Unit quaternion with ``w >= 0`` (``q`` and ``-q`` are the same rotation)."""
+    v = normalize_quat(q)
+    return -v if v[3] < 0 else v
+
+
+def quat_angle(q1: ArrayLike, q2: ArrayLike) -> float:
+    """Angle in radians of the rotation between two quaternions, in ``[0, pi]``."""
+    d = abs(float(np.dot(normalize_quat(q1), normalize_quat(q2))))
+    return 2.0 * float(np.arccos(min(1.0, d)))
+
+
+def rotation_angle(R1: ArrayLike, R2: ArrayLike) -> float:
+    """Angle in radians of the rotation ``R1^T R2``, in ``[0, pi]``."""
+    r = np.asarray(R1, dtype=np.float64).T @ np.asarray(R2, dtype=np.float64)
+    c = (float(np.trace(r)) - 1.0) / 2.0
+    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def average_quaternions(quats: ArrayLike, weights: ArrayLike | None = None) -> FloatArray:
+    """Weighted mean rotation by Markley et al., "Averaging Quaternions" (2007).
+
+    The mean is the eigenvector of the largest eigenvalue of
+    ``M = sum_i w_i q_i q_i^T``. It does not depend on the sign of any ``q_i``
+    and, unlike an average of Euler angles, has no trouble at +-180 degrees.
+
+    Args:
+        quats: ``(N, 4)`` quaternions ``(x, y, z, w)``; need not be unit length.
+        weights: ``N`` non-negative weights, not all zero; equal when omitted.
+
+    Returns:
+        The mean as a unit quaternion with ``w >= 0``.
+    """
+    q = np.asarray(quats, dtype=np.float64).reshape(-1, 4)
+    if len(q) == 0:
+        msg = "cannot average zero quaternions"
+        raise ValueError(msg)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w = np.ones(len(q)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+    if w.shape != (len(q),) or np.any(w < 0) or not np.any(w > 0):
+        msg = f"weights must be {len(q)} non-negative numbers, not all zero"
+        raise ValueError(msg)
+    m = (q * w[:, None]).T @ q
+    _, vectors = np.linalg.eigh(m)
+    return canonical_quat(vectors[:, -1])
+
+
+@dataclass(frozen=True, eq=False)
+class Transform:
+    """A rigid transform ``T_a_b``: ``p_a = R @ p_b + t``.
+
+    Attributes:
+        R: 3x3 rotation matrix (read-only).
+        t: translation in metres, shape (3,) (read-only).
+    """
+
+    R: FloatArray = field(default_factory=lambda: np.eye(3))
+    t: FloatArray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        R = _readonly(self.R, (3, 3))
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            msg = "R is not a rotation matrix"
+            raise ValueError(msg)
+        object.__setattr__(self, "R", R)
+        object.__setattr__(self, "t", _readonly(self.t, (3,)))
+
+    @classmethod
+    def identity(cls) -> Transform:
+        """The identity transform."""
+        return cls()
+
+    @classmethod
+    def from_quat(cls, q: ArrayLike, t: ArrayLike = (0.0, 0.0, 0.0)) -> Transform:
+        """From a quaternion ``(x, y, z, w)`` and a translation."""
+        return cls(matrix_from_quat(q), np.asarray(t, dtype=np.float64))
+
+    @classmethod
+    def from_matrix(cls, matrix: ArrayLike) -> Transform:
+        """From a 4x4 homogeneous matrix."""
+        m = np.asarray(matrix, dtype=np.float64)
+        if m.shape != (4, 4) or not np.allclose(m[3], [0, 0, 0, 1]):
+            msg = f"expected a 4x4 homogeneous matrix, got shape {m.shape}"
+            raise ValueError(msg)
+        return cls(m[:3, :3], m[:3, 3])
+
+    @classmethod
+    def from_rvec(cls, rvec: ArrayLike, tvec: ArrayLike) -> Transform:
+        """From an OpenCV Rodrigues vector and translation (as ``solvePnP`` returns them)."""
+        R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
+        return cls(R, np.asarray(tvec, dtype=np.float64).reshape(3))
+
+    @classmethod
+    def from_euler_xyz(cls, angles_rad: Sequence[float], t: ArrayLike = (0.0, 0.0, 0.0)) -> Transform:
+        """From rotations about fixed x, then y, then z axes (``R = Rz @ Ry @ Rx``)."""
+        ax, ay, az = angles_rad
+        cx, sx, cy, sy, cz, sz = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), np.cos(az), np.sin(az)
+        rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+        ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+        rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+        return cls(rz @ ry @ rx, np.asarray(t, dtype=np.float64))
+
+    @property
+    def quat(self) -> FloatArray:
+        """Rotation as a unit quaternion ``(x, y, z, w)`` with ``w >= 0``."""
+        return quat_from_matrix(self.R)
+
+    @property
+    def rvec(self) -> FloatArray:
+        """Rotation as an OpenCV Rodrigues vector."""
+        rvec, _ = cv2.Rodrigues(np.ascontiguousarray(self.R))
+        return np.asarray(rvec, dtype=np.float64).reshape(3)
+
+    @property
+    def matrix(self) -> FloatArray:
+        """4x4 homogeneous matrix."""
+        m = np.eye(4)
+        m[:3, :3] = self.R
+        m[:3, 3] = self.t
+        return m
+
+    def inverse(self) -> Transform:
+        """``T_b_a`` for ``T_a_b``."""
+        return Transform(self.R.T, -self.R.T @ self.t)
+
+    @overload
+    def __matmul__(self, other: Transform) -> Transform: ...
+    @overload
+    def __matmul__(self, other: NDArray[Any]) -> FloatArray: ...
+
+    def __matmul__(self, other: Transform | NDArray[Any]) -> Transform | FloatArray:
+        """Compose (``T_a_c = T_a_b @ T_b_c``) or map points of shape (3,) or (N, 3)."""
+        if isinstance(other, Transform):
+            return Transform(self.R @ other.R, self.R @ other.t + self.t)
+        pts = np.asarray(other, dtype=np.float64)
+        return pts @ self.R.T + self.t
+
+    def almost_equal(self, other: Transform, *, atol_m: float = 1e-9, atol_rad: float = 1e-9) -> bool:
+        """True when translations differ by at most ``atol_m`` and rotations by ``atol_rad``."""
+        return bool(
+            np.linalg.norm(self.t - other.t) <= atol_m and rotation_angle(self.R, other.R) <= atol_rad
+        )
+
+    def __repr__(self) -> str:
+        t = ", ".join(f"{v:.4f}" for v in self.t)
+        q = ", ".join(f"{v:.4f}" for v in self.quat)
+        return f"Transform(t=[{t}], q=[{q}])"

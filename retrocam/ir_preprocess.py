@@ -1,0 +1,115 @@
+"""Turn raw IR images into the 8-bit images the ArUco detector works on.
+
+Two problems are handled here:
+
+- **16-bit amplitude** (Kinect V2 GRAY16). The useful range is a small part of
+  0..65535 and moves with distance, so a fixed scale is wrong for most scenes.
+  Saturated pixels (libfreenect2 writes 65535; retroreflective foil saturates at
+  short range) are excluded when the range is estimated and are then mapped to
+  white, which is what they are: the marker's white bits.
+- **Projector dots** (D435 with its emitter on). A grey-scale morphological
+  opening removes bright features smaller than its kernel and keeps the much
+  larger marker modules.
+
+Tone-map methods (``ToneMapConfig.method``):
+
+- ``auto``: ``percentile`` for 16-bit images, ``none`` for 8-bit images.
+- ``none``: 8-bit images pass through; 16-bit images are shifted right by 8 bits.
+- ``percentile``: the ``low_percentile``..``high_percentile`` range of the
+  unsaturated pixels is stretched to 0..255, then ``gamma`` is applied.
+- ``kinect_sdk``: the Kinect SDK's display mapping ``v / (65535 * 0.24)``,
+  clamped to [0.01, 1], times 255.
+- ``linear``: ``v / max_value``, clamped to [0, 1], times 255, then ``gamma``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .schema import check, in_range, positive
+
+ToneMapMethod = Literal["auto", "none", "percentile", "kinect_sdk", "linear"]
+
+#: The Kinect SDK's IR display scale: values above 24% of full range show as white.
+KINECT_SDK_SCALE = 0.24
+
+
+@dataclass(frozen=True)
+class ToneMapConfig:
+    """How an IR image becomes 8-bit."""
+
+    method: ToneMapMethod = "auto"
+    low_percentile: float = field(default=1.0, metadata=check(in_range(0, 100)))
+    high_percentile: float = field(default=99.5, metadata=check(in_range(0, 100)))
+    gamma: float = field(default=1.0, metadata=check(positive))
+    max_value: int = field(default=65535, metadata=check(positive))
+    saturation_value: int = field(
+        default=65535,
+        metadata={**check(positive), "doc": "16-bit values at or above this are saturated (white)"},
+    )
+
+    def __post_init__(self) -> None:
+        if self.low_percentile >= self.high_percentile:
+            msg = "low_percentile must be below high_percentile"
+            raise ValueError(msg)
+
+
+def tone_map(image: NDArray[Any], cfg: ToneMapConfig | None = None) -> NDArray[np.uint8]:
+    """An 8-bit version of a uint8 or uint16 IR image, following ``cfg``."""
+    cfg = cfg or ToneMapConfig()
+    method = cfg.method
+    if method == "auto":
+        method = "percentile" if image.dtype == np.uint16 else "none"
+    if method == "none":
+        if image.dtype == np.uint8:
+            return image
+        return (image >> 8).astype(np.uint8)
+    data = image.astype(np.float32)
+    if method == "kinect_sdk":
+        full = 65535.0 if image.dtype == np.uint16 else 255.0
+        out = np.clip(data / (full * KINECT_SDK_SCALE), 0.01, 1.0)
+        return _to_u8(out, 1.0)
+    if method == "linear":
+        out = np.clip(data / float(cfg.max_value), 0.0, 1.0)
+        return _to_u8(out, cfg.gamma)
+    # percentile
+    saturated = image >= cfg.saturation_value if image.dtype == np.uint16 else image >= 255
+    sample = image[::4, ::4]
+    sample = sample[sample < (cfg.saturation_value if image.dtype == np.uint16 else 255)]
+    if sample.size == 0:
+        return np.full(image.shape, 255, np.uint8)
+    lo, hi = np.percentile(sample, [cfg.low_percentile, cfg.high_percentile])
+    hi = max(float(hi), float(lo) + 1.0)
+    out = np.clip((data - float(lo)) / (hi - float(lo)), 0.0, 1.0)
+    out[saturated] = 1.0
+    return _to_u8(out, cfg.gamma)
+
+
+def _to_u8(unit: NDArray[np.float32], gamma: float) -> NDArray[np.uint8]:
+    if gamma != 1.0:
+        unit = np.power(unit, 1.0 / gamma, dtype=np.float32)
+    return (unit * 255.0 + 0.5).astype(np.uint8)
+
+
+def suppress_dots(image: NDArray[np.uint8], kernel_px: int = 3) -> NDArray[np.uint8]:
+    """Remove bright dots smaller than ``kernel_px`` (a projector pattern) by grey opening."""
+    if kernel_px <= 1:
+        return image
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kernel_px, kernel_px))
+    return np.asarray(cv2.morphologyEx(image, cv2.MORPH_OPEN, kernel), dtype=np.uint8)
+
+
+def dot_energy(image: NDArray[Any], kernel_px: int = 3) -> float:
+    """Mean brightness that a dot-removing opening takes away, on a 0..1 scale.
+
+    A projector dot pattern makes this large; a clean IR image leaves it near the
+    noise level. Backends use it to cross-check the per-frame emitter state.
+    """
+    img8 = tone_map(image) if image.dtype != np.uint8 else image
+    opened = suppress_dots(img8, kernel_px)
+    return float(np.mean(cv2.subtract(img8, opened))) / 255.0

@@ -1,0 +1,91 @@
+"""JSON-lines outputs: the output contract, one line per frame pair, to stdout or a file."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+from ..contract import dumps, result_to_dict
+from ..errors import RecordingError
+from ..result import PairResult
+from ..schema import check, positive
+
+
+@dataclass(frozen=True)
+class StdoutOptions:
+    """Options of the ``stdout`` output."""
+
+    flush_every: int = field(default=1, metadata={**check(positive), "doc": "lines per flush"})
+
+
+@dataclass(frozen=True)
+class JsonlFileOptions:
+    """Options of the ``jsonl`` output."""
+
+    path: Path
+    append: bool = False
+    flush_every: int = field(default=1, metadata=check(positive))
+
+
+class _JsonLines:
+    def __init__(self, stream: TextIO, flush_every: int, name: str) -> None:
+        self.name = name
+        self._stream: TextIO | None = stream
+        self._flush_every = flush_every
+        self._pending = 0
+        self.lines = 0
+
+    def write(self, result: PairResult) -> None:
+        if self._stream is None:
+            return
+        try:
+            self._stream.write(dumps(result_to_dict(result)) + "\n")
+            self.lines += 1
+            self._pending += 1
+            if self._pending >= self._flush_every:
+                self.flush()
+        except BrokenPipeError:
+            # The reader went away (`retrocam run | head`): stop writing, do not crash.
+            self._stream = None
+        except OSError as exc:
+            msg = f"{self.name}: cannot write: {exc.strerror or exc}"
+            raise RecordingError(msg) from None
+
+    def flush(self) -> None:
+        if self._stream is None:
+            return
+        try:
+            self._stream.flush()
+            self._pending = 0
+        except BrokenPipeError:
+            self._stream = None
+
+    def close(self) -> None:
+        self.flush()
+
+
+class StdoutOutput(_JsonLines):
+    """The output contract on standard output (logs go to standard error)."""
+
+    def __init__(self, options: StdoutOptions | None = None) -> None:
+        super().__init__(sys.stdout, (options or StdoutOptions()).flush_every, "stdout")
+
+
+class JsonlFileOutput(_JsonLines):
+    """The output contract in a file."""
+
+    def __init__(self, options: JsonlFileOptions) -> None:
+        try:
+            stream = options.path.open("a" if options.append else "w", encoding="utf-8")
+        except OSError as exc:
+            msg = f"{options.path}: cannot open for writing: {exc.strerror or exc}"
+            raise RecordingError(msg) from None
+        super().__init__(stream, options.flush_every, f"jsonl:{options.path}")
+        self._file = stream
+
+    def close(self) -> None:
+        super().close()
+        if not self._file.closed:
+            self._file.close()

@@ -1,0 +1,49 @@
+"""What the pipeline produces for one frame pair."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .detect import Detection
+from .frames import FramePair
+from .fuse import MarkerPose
+
+
+@dataclass(frozen=True)
+class StageTimes:
+    """Where the time of one pair went, in milliseconds.
+
+    Attributes:
+        queued_ms: waiting in the camera's queue for a worker.
+        detect_rgb_ms: colour detection and poses.
+        detect_ir_ms: IR preprocessing, detection and poses.
+        fuse_ms: fusion.
+        process_ms: from a worker taking the pair to the fused result (RGB and IR overlap).
+    """
+
+    queued_ms: float = 0.0
+    detect_rgb_ms: float = 0.0
+    detect_ir_ms: float = 0.0
+    fuse_ms: float = 0.0
+    process_ms: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class PairResult:
+    """Detections and fused poses of one frame pair.
+
+    Attributes:
+        pair: the input pair (its images stay referenced until outputs are done with it).
+        rgb: colour detections (poses in the colour frame).
+        ir: IR detections (poses in the IR frame).
+        markers: fused poses, one per marker, in the colour frame.
+        times: stage timings.
+        ir_skipped: True when IR detection was skipped for this pair.
+    """
+
+    pair: FramePair
+    rgb: tuple[Detection, ...]
+    ir: tuple[Detection, ...]
+    markers: tuple[MarkerPose, ...]
+    times: StageTimes = StageTimes()
+    ir_skipped: bool = False

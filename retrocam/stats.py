@@ -1,0 +1,39 @@
+"""Small, thread-safe running statistics for counters and status."""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+
+import numpy as np
+
+
+class Percentiles:
+    """Percentiles over the most recent ``window`` samples."""
+
+    def __init__(self, window: int = 1024) -> None:
+        self._samples: deque[float] = deque(maxlen=window)
+        self._lock = threading.Lock()
+        self.count = 0
+
+    def add(self, value: float) -> None:
+        """Record one sample."""
+        with self._lock:
+            self._samples.append(float(value))
+            self.count += 1
+
+    def percentile(self, q: float) -> float | None:
+        """The ``q``-th percentile (0-100) of the window, or None without samples."""
+        with self._lock:
+            if not self._samples:
+                return None
+            return float(np.percentile(np.fromiter(self._samples, float), q))
+
+    def summary(self) -> dict[str, float | None]:
+        """``p50``, ``p90``, ``p99`` and ``max`` of the window."""
+        with self._lock:
+            if not self._samples:
+                return {"p50": None, "p90": None, "p99": None, "max": None}
+            arr = np.fromiter(self._samples, float)
+        p50, p90, p99 = np.percentile(arr, [50, 90, 99])
+        return {"p50": float(p50), "p90": float(p90), "p99": float(p99), "max": float(arr.max())}
