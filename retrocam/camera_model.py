@@ -105,8 +105,13 @@ class CameraModel:
 
     @classmethod
     def pinhole(
-        cls, width: int, height: int, fx: float, fy: float | None = None,
-        cx: float | None = None, cy: float | None = None,
+        cls,
+        width: int,
+        height: int,
+        fx: float,
+        fy: float | None = None,
+        cx: float | None = None,
+        cy: float | None = None,
     ) -> CameraModel:
         """A distortion-free model; the principal point defaults to the image centre."""
         fy = fx if fy is None else fy
@@ -120,7 +125,9 @@ class CameraModel:
     ) -> CameraModel:
         """From a camera matrix and coefficients, choosing the model by coefficient count."""
         d = np.asarray(D, dtype=np.float64).reshape(-1)
-        return cls(width, height, np.asarray(K, dtype=np.float64), model or _model_for_count(len(d)), d)
+        return cls(
+            width, height, np.asarray(K, dtype=np.float64), model or _model_for_count(len(d)), d
+        )
 
     @classmethod
     def from_camera_info(cls, msg: Any) -> CameraModel:
@@ -135,7 +142,9 @@ class CameraModel:
         model = str(msg.distortion_model) or _model_for_count(len(d))
         if model == "plumb_bob" and len(d) == 0:
             d = np.zeros(5)
-        return cls(int(msg.width), int(msg.height), np.asarray(k, dtype=np.float64).reshape(3, 3), model, d)
+        return cls(
+            int(msg.width), int(msg.height), np.asarray(k, dtype=np.float64).reshape(3, 3), model, d
+        )
 
     # -- properties ---------------------------------------------------------------------------
 
@@ -259,7 +268,9 @@ class CameraModel:
         K = np.asarray(data["camera_matrix"]["data"], dtype=np.float64).reshape(3, 3)
         dist = data.get("distortion_coefficients") or {"data": []}
         d = np.asarray(dist["data"], dtype=np.float64).reshape(-1)
-        width, height = _size_or_error(path, data.get("image_width"), data.get("image_height"), size)
+        width, height = _size_or_error(
+            path, data.get("image_width"), data.get("image_height"), size
+        )
         model = data.get("distortion_model") or None
         if model == "plumb_bob" and len(d) == 0:
             d = np.zeros(5)
@@ -267,6 +278,7 @@ class CameraModel:
 
     def to_ros_yaml(self, camera_name: str = "camera") -> str:
         """This model as ROS camera_info YAML (camera_calibration_parsers layout)."""
+
         def mat(rows: int, cols: int, values: ArrayLike) -> dict[str, Any]:
             return {"rows": rows, "cols": cols, "data": [float(v) for v in np.ravel(values)]}
 

@@ -119,7 +119,7 @@ def parse_camera(name: str, data: Any, base_dir: Path | None) -> CameraConfig:
     except ConfigError as exc:
         raise ConfigError(f"{where}.backend: {exc}") from None
     rest = {k: v for k, v in data.items() if k not in common_keys}
-    options = parse(cls.Options, rest, where, base_dir=base_dir)
+    options: Any = parse(cls.Options, rest, where, base_dir=base_dir)
     return CameraConfig(str(name), common.backend, options, common.queue, common.enabled)
 
 
@@ -192,4 +192,6 @@ def default_base_dir() -> Path:
 
 def default_config() -> Config:
     """The embedded default configuration."""
-    return parse_config(_yaml(DEFAULT_CONFIG, "<embedded default>"), "<embedded default>", default_base_dir())
+    return parse_config(
+        _yaml(DEFAULT_CONFIG, "<embedded default>"), "<embedded default>", default_base_dir()
+    )

@@ -72,7 +72,12 @@ def marker_to_dict(m: MarkerPose) -> dict[str, Any]:
 
 
 def pair_to_dict(
-    camera: str, stamp_ns: int, seq: int, emitter: bool | None, skew_ns: int, markers: list[MarkerPose]
+    camera: str,
+    stamp_ns: int,
+    seq: int,
+    emitter: bool | None,
+    skew_ns: int,
+    markers: list[MarkerPose],
 ) -> dict[str, Any]:
     """The output object of one frame pair."""
     return {
@@ -89,7 +94,12 @@ def result_to_dict(result: PairResult) -> dict[str, Any]:
     """The output object of a pipeline result."""
     pair = result.pair
     return pair_to_dict(
-        pair.camera_name, pair.stamp_ns, pair.seq, pair.emitter_on, pair.skew_ns, list(result.markers)
+        pair.camera_name,
+        pair.stamp_ns,
+        pair.seq,
+        pair.emitter_on,
+        pair.skew_ns,
+        list(result.markers),
     )
 
 

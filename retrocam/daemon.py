@@ -116,7 +116,9 @@ class Daemon:
         dictionary = load_dictionary(cfg.markers.dictionary, cfg.base_dir)
         rgb = MarkerDetector(dictionary, cfg.markers, cfg.detection.rgb, "color", "detection.rgb")
         ir = MarkerDetector(dictionary, cfg.markers, cfg.detection.ir, "ir", "detection.ir")
-        outputs = self._given_outputs if self._given_outputs is not None else build_outputs(cfg.outputs)
+        outputs = (
+            self._given_outputs if self._given_outputs is not None else build_outputs(cfg.outputs)
+        )
         self.pipeline = pipeline = Pipeline(rgb, ir, outputs, cfg.fusion, cfg.pipeline)
         try:
             self._open_cameras()
@@ -129,7 +131,9 @@ class Daemon:
             pipeline.start()
             for name, run in self.cameras.items():
                 if run.camera is not None:
-                    run.thread = threading.Thread(target=self._acquire, args=(run,), name=f"retrocam-{name}", daemon=True)
+                    run.thread = threading.Thread(
+                        target=self._acquire, args=(run,), name=f"retrocam-{name}", daemon=True
+                    )
                     run.thread.start()
             while not self._stop.is_set() and not pipeline.finished():
                 self._stop.wait(0.05)
@@ -153,7 +157,12 @@ class Daemon:
                 continue
             run.camera = cam
             info = cam.info
-            log.info("camera %s: opened %s%s", name, info.model, f" ({info.connection})" if info.connection else "")
+            log.info(
+                "camera %s: opened %s%s",
+                name,
+                info.model,
+                f" ({info.connection})" if info.connection else "",
+            )
 
     def _shutdown(self, outputs: Sequence[Output]) -> None:
         self._stop.set()  # acquisition threads still reading stop now; ended ones are gone already
@@ -190,10 +199,19 @@ class Daemon:
             c = self.pipeline.counters(name)
             rgb = c.detect_rgb_ms.percentile(50)
             irp = c.detect_ir_ms.percentile(50)
-            timing = f"; detect p50 rgb {rgb:.1f} ms, ir {irp:.1f} ms" if rgb is not None and irp is not None else ""
+            timing = (
+                f"; detect p50 rgb {rgb:.1f} ms, ir {irp:.1f} ms"
+                if rgb is not None and irp is not None
+                else ""
+            )
             log.info(
                 "camera %s: %s, %d pairs read, %d processed, %d dropped, %d unpaired, %d markers%s",
-                name, run.state, cam.stats.pairs, c.processed, q.dropped,
-                cam.stats.unpaired_color + cam.stats.unpaired_ir, c.markers, timing,
+                name,
+                run.state,
+                cam.stats.pairs,
+                c.processed,
+                q.dropped,
+                cam.stats.unpaired_color + cam.stats.unpaired_ir,
+                c.markers,
+                timing,
             )
-

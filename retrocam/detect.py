@@ -130,7 +130,9 @@ class Detection:
         return float(a / b) if b > 0 else 1.0
 
 
-def build_detector_parameters(cfg: StreamDetectorConfig, path: str = "") -> cv2.aruco.DetectorParameters:
+def build_detector_parameters(
+    cfg: StreamDetectorConfig, path: str = ""
+) -> cv2.aruco.DetectorParameters:
     """``DetectorParameters`` from a stream config; unknown or ill-typed ``aruco`` keys raise ``ConfigError``."""
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = _REFINEMENT[cfg.refinement]
@@ -147,12 +149,16 @@ def build_detector_parameters(cfg: StreamDetectorConfig, path: str = "") -> cv2.
         if isinstance(current, bool) and not isinstance(value, bool):
             msg = f"{where}: expected true or false, got {value!r}"
             raise ConfigError(msg)
-        if isinstance(current, int) and not isinstance(current, bool) and (
-            not isinstance(value, int) or isinstance(value, bool)
+        if (
+            isinstance(current, int)
+            and not isinstance(current, bool)
+            and (not isinstance(value, int) or isinstance(value, bool))
         ):
             msg = f"{where}: expected an integer, got {value!r}"
             raise ConfigError(msg)
-        if isinstance(current, float) and (not isinstance(value, int | float) or isinstance(value, bool)):
+        if isinstance(current, float) and (
+            not isinstance(value, int | float) or isinstance(value, bool)
+        ):
             msg = f"{where}: expected a number, got {value!r}"
             raise ConfigError(msg)
         setattr(params, key, type(current)(value))
@@ -165,7 +171,9 @@ def marker_object_points(size_m: float) -> FloatArray:
     return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
 
 
-def estimate_poses(corners_px: FloatArray, size_m: float, camera: CameraModel) -> tuple[PoseCandidate, ...]:
+def estimate_poses(
+    corners_px: FloatArray, size_m: float, camera: CameraModel
+) -> tuple[PoseCandidate, ...]:
     """Both IPPE solutions for a square marker, best first.
 
     The corners are undistorted to normalised coordinates first, so every
@@ -247,11 +255,14 @@ class MarkerDetector:
             pts = np.asarray(quad, dtype=np.float64).reshape(4, 2)
             size = self.markers.size_for(mid)
             cands = estimate_poses(pts, size, camera) if camera is not None else ()
-            out.append(Detection(mid, self.stream, pts, size if camera is not None else None, cands))
+            out.append(
+                Detection(mid, self.stream, pts, size if camera is not None else None, cands)
+            )
         return out
 
     def detect(self, frame: Frame) -> list[Detection]:
         """Markers in a frame, with poses in the frame's optical frame."""
         emitter = frame.metadata.get("emitter_on")
-        return self.detect_image(frame.image, frame.camera, None if emitter is None else bool(emitter))
-
+        return self.detect_image(
+            frame.image, frame.camera, None if emitter is None else bool(emitter)
+        )

@@ -21,7 +21,9 @@ def predefined_names() -> list[str]:
 
 
 def load_dictionary(spec: str, base_dir: Path | None = None) -> cv2.aruco.Dictionary:
-    """The dictionary named ``spec`` (``DICT_4X4_50``, case-insensitive, prefix optional) or stored in the YAML file ``spec``.
+    """The dictionary named ``spec``, or stored in the OpenCV YAML file ``spec``.
+
+    Names are OpenCV's (``DICT_4X4_50``), case-insensitive, the ``DICT_`` prefix optional.
 
     Raises:
         ConfigError: neither a known name nor a readable dictionary file.
@@ -37,7 +39,9 @@ def load_dictionary(spec: str, base_dir: Path | None = None) -> cv2.aruco.Dictio
     if path.suffix.lower() in {".yml", ".yaml", ".json", ".xml"} or path.exists():
         return _load_file(path)
     near = difflib.get_close_matches(key.upper(), list(lookup), n=3)
-    hint = f"; did you mean {', '.join(near)}?" if near else "; see `retrocam detect --help` for names"
+    hint = (
+        f"; did you mean {', '.join(near)}?" if near else "; see `retrocam detect --help` for names"
+    )
     msg = f"unknown ArUco dictionary {spec!r}{hint}"
     raise ConfigError(msg)
 

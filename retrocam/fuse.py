@@ -128,7 +128,11 @@ def _plausible(det: Detection, cfg: FusionConfig) -> tuple[PoseCandidate, ...]:
 
 
 def _stream_pose(
-    det: Detection, cand: PoseCandidate, T_color_cam: Transform, cfg: FusionConfig, weight: float | None
+    det: Detection,
+    cand: PoseCandidate,
+    T_color_cam: Transform,
+    cfg: FusionConfig,
+    weight: float | None,
 ) -> StreamPose:
     return StreamPose(
         T_color_marker=T_color_cam @ cand.T_cam_marker,
@@ -140,7 +144,9 @@ def _stream_pose(
     )
 
 
-def _pair_up(rgb: list[Detection], ir: list[Detection], T_color_ir: Transform) -> list[tuple[Detection | None, Detection | None]]:
+def _pair_up(
+    rgb: list[Detection], ir: list[Detection], T_color_ir: Transform
+) -> list[tuple[Detection | None, Detection | None]]:
     """Match same-id detections across streams, nearest first (ids may repeat in a scene)."""
     pairs: list[tuple[Detection | None, Detection | None]] = []
     left = list(rgb)
@@ -149,7 +155,9 @@ def _pair_up(rgb: list[Detection], ir: list[Detection], T_color_ir: Transform) -
     for i, a in enumerate(left):
         for j, b in enumerate(right):
             if a.id == b.id and a.best is not None and b.best is not None:
-                d = float(np.linalg.norm(a.best.T_cam_marker.t - (T_color_ir @ b.best.T_cam_marker).t))
+                d = float(
+                    np.linalg.norm(a.best.T_cam_marker.t - (T_color_ir @ b.best.T_cam_marker).t)
+                )
                 candidates.append((d, i, j))
     used_l: set[int] = set()
     used_r: set[int] = set()

@@ -40,14 +40,17 @@ def quat_from_matrix(R: ArrayLike) -> FloatArray:
     xx, xy, xz = m[0]
     yx, yy, yz = m[1]
     zx, zy, zz = m[2]
-    k = np.array(
-        [
-            [xx - yy - zz, yx + xy, zx + xz, zy - yz],
-            [yx + xy, yy - xx - zz, zy + yz, xz - zx],
-            [zx + xz, zy + yz, zz - xx - yy, yx - xy],
-            [zy - yz, xz - zx, yx - xy, xx + yy + zz],
-        ]
-    ) / 3.0
+    k = (
+        np.array(
+            [
+                [xx - yy - zz, yx + xy, zx + xz, zy - yz],
+                [yx + xy, yy - xx - zz, zy + yz, xz - zx],
+                [zx + xz, zy + yz, zz - xx - yy, yx - xy],
+                [zy - yz, xz - zx, yx - xy, xx + yy + zz],
+            ]
+        )
+        / 3.0
+    )
     _, vectors = np.linalg.eigh(k)
     q = vectors[:, -1]
     return canonical_quat(q)
@@ -165,13 +168,22 @@ class Transform:
     def from_rvec(cls, rvec: ArrayLike, tvec: ArrayLike) -> Transform:
         """From an OpenCV Rodrigues vector and translation (as ``solvePnP`` returns them)."""
         R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
-        return cls(R, np.asarray(tvec, dtype=np.float64).reshape(3))
+        return cls(np.asarray(R, dtype=np.float64), np.asarray(tvec, dtype=np.float64).reshape(3))
 
     @classmethod
-    def from_euler_xyz(cls, angles_rad: Sequence[float], t: ArrayLike = (0.0, 0.0, 0.0)) -> Transform:
+    def from_euler_xyz(
+        cls, angles_rad: Sequence[float], t: ArrayLike = (0.0, 0.0, 0.0)
+    ) -> Transform:
         """From rotations about fixed x, then y, then z axes (``R = Rz @ Ry @ Rx``)."""
         ax, ay, az = angles_rad
-        cx, sx, cy, sy, cz, sz = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), np.cos(az), np.sin(az)
+        cx, sx, cy, sy, cz, sz = (
+            np.cos(ax),
+            np.sin(ax),
+            np.cos(ay),
+            np.sin(ay),
+            np.cos(az),
+            np.sin(az),
+        )
         rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
         ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
         rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
@@ -212,10 +224,13 @@ class Transform:
         pts = np.asarray(other, dtype=np.float64)
         return pts @ self.R.T + self.t
 
-    def almost_equal(self, other: Transform, *, atol_m: float = 1e-9, atol_rad: float = 1e-9) -> bool:
+    def almost_equal(
+        self, other: Transform, *, atol_m: float = 1e-9, atol_rad: float = 1e-9
+    ) -> bool:
         """True when translations differ by at most ``atol_m`` and rotations by ``atol_rad``."""
         return bool(
-            np.linalg.norm(self.t - other.t) <= atol_m and rotation_angle(self.R, other.R) <= atol_rad
+            np.linalg.norm(self.t - other.t) <= atol_m
+            and rotation_angle(self.R, other.R) <= atol_rad
         )
 
     def __repr__(self) -> str:

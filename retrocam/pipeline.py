@@ -47,7 +47,9 @@ class PipelineConfig:
     """Worker and queue sizes."""
 
     workers: int = field(default=2, metadata={**check(positive), "doc": "pairs processed at once"})
-    queue_size: int = field(default=4, metadata={**check(positive), "doc": "pairs queued per camera"})
+    queue_size: int = field(
+        default=4, metadata={**check(positive), "doc": "pairs queued per camera"}
+    )
 
 
 class PairProcessor:
@@ -71,7 +73,9 @@ class PairProcessor:
         dets = detector.detect(frame)
         return dets, (time.perf_counter() - t0) * 1000.0
 
-    def process(self, pair: FramePair, queued_ms: float = 0.0, detect_ir: bool = True) -> PairResult:
+    def process(
+        self, pair: FramePair, queued_ms: float = 0.0, detect_ir: bool = True
+    ) -> PairResult:
         """Detect, estimate poses and fuse one pair."""
         t0 = time.perf_counter()
         future = self._pool.submit(self._timed, self.rgb, pair.color) if self._pool else None
@@ -81,7 +85,9 @@ class PairProcessor:
         markers = fuse(rgb_dets, ir_dets, pair.T_color_ir, self.fusion)
         t2 = time.perf_counter()
         times = StageTimes(queued_ms, rgb_ms, ir_ms, (t2 - t1) * 1000.0, (t2 - t0) * 1000.0)
-        return PairResult(pair, tuple(rgb_dets), tuple(ir_dets), tuple(markers), times, not detect_ir)
+        return PairResult(
+            pair, tuple(rgb_dets), tuple(ir_dets), tuple(markers), times, not detect_ir
+        )
 
 
 @dataclass

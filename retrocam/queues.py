@@ -105,7 +105,8 @@ class LaneQueues(Generic[T]):
         """True when every lane is closed, empty, and every taken item is ``done``."""
         with self._cond:
             return all(
-                lane.closed and not lane.items and lane.in_flight == 0 for lane in self._lanes.values()
+                lane.closed and not lane.items and lane.in_flight == 0
+                for lane in self._lanes.values()
             )
 
     def done(self, name: str) -> None:
@@ -122,7 +123,9 @@ class LaneQueues(Generic[T]):
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
-                ready = [(lane.items[0][0], name) for name, lane in self._lanes.items() if lane.items]
+                ready = [
+                    (lane.items[0][0], name) for name, lane in self._lanes.items() if lane.items
+                ]
                 if ready:
                     _, name = min(ready)
                     lane = self._lanes[name]

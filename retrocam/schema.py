@@ -107,7 +107,7 @@ class _Context:
         self.from_strings = from_strings
         self.base_dir = base_dir
 
-    def value(self, tp: Any, value: Any, path: str) -> Any:  # noqa: C901 - one branch per type kind
+    def value(self, tp: Any, value: Any, path: str) -> Any:
         origin = get_origin(tp)
         if tp is Any:
             return value
@@ -194,7 +194,10 @@ class _Context:
         if get_origin(tp) is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
                 _fail(path, f"expected a list of {len(args)} values, got {len(value)}")
-            return tuple(self.value(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+            return tuple(
+                self.value(a, v, f"{path}[{i}]")
+                for i, (a, v) in enumerate(zip(args, value, strict=True))
+            )
         item = args[0] if args else Any
         items = [self.value(item, v, f"{path}[{i}]") for i, v in enumerate(value)]
         return tuple(items) if get_origin(tp) is tuple or tp is tuple else items
@@ -207,7 +210,9 @@ class _Context:
         out = {}
         for k, v in value.items():
             sub = _join(path, k)
-            key = self.value(key_tp, k, sub) if key_tp is not int else self.integer(k, sub, key=True)
+            key = (
+                self.value(key_tp, k, sub) if key_tp is not int else self.integer(k, sub, key=True)
+            )
             out[key] = self.value(val_tp, v, sub)
         return out
 

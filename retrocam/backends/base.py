@@ -100,7 +100,9 @@ class Camera(ABC):
             msg = "pass options either as an Options object or as keywords, not both"
             raise TypeError(msg)
         self.name = name
-        self.options = options if options is not None else parse(self.Options, kwargs, name, base_dir=base_dir)
+        self.options = (
+            options if options is not None else parse(self.Options, kwargs, name, base_dir=base_dir)
+        )
         self.stats = CameraStats()
         self._clock = clock
         self._is_open = False
@@ -134,7 +136,10 @@ class Camera(ABC):
         return self.open()
 
     def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
     ) -> None:
         self.close()
 

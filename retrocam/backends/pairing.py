@@ -47,7 +47,7 @@ class FramePairer:
     @staticmethod
     def half_period_ns(fps: float) -> int:
         """Half the frame period at ``fps``: the default tolerance."""
-        return int(round(0.5e9 / fps))
+        return round(0.5e9 / fps)
 
     def pending(self, stream: Stream) -> int:
         """Frames of ``stream`` waiting for a partner."""
@@ -61,7 +61,9 @@ class FramePairer:
         else:
             self.stats.unpaired_ir += count
 
-    def push(self, stream: Stream, frame: Frame, key_ns: int | None = None) -> tuple[Frame, Frame] | None:
+    def push(
+        self, stream: Stream, frame: Frame, key_ns: int | None = None
+    ) -> tuple[Frame, Frame] | None:
         """Offer one frame; returns ``(color, ir)`` when it completes a pair.
 
         Args:
@@ -91,7 +93,9 @@ class FramePairer:
             _, partner = waiting.popleft()
             color, ir = (frame, partner) if stream == "color" else (partner, frame)
             self.stats.pairs += 1
-            self.stats.max_abs_skew_ns = max(self.stats.max_abs_skew_ns, abs(color.stamp_ns - ir.stamp_ns))
+            self.stats.max_abs_skew_ns = max(
+                self.stats.max_abs_skew_ns, abs(color.stamp_ns - ir.stamp_ns)
+            )
             result = (color, ir)
         else:
             self._pending[stream].append((key, frame))

@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 from urllib.parse import parse_qsl
 
 from ..errors import BackendUnavailableError, ConfigError
@@ -71,7 +71,9 @@ def backend_targets() -> dict[str, str]:
     targets = dict(BUILTIN)
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.name in BUILTIN:
-            log.warning("entry point %s=%s ignored: %r is a built-in backend", ep.name, ep.value, ep.name)
+            log.warning(
+                "entry point %s=%s ignored: %r is a built-in backend", ep.name, ep.value, ep.name
+            )
             continue
         targets.setdefault(ep.name, ep.value)
     return targets
@@ -94,7 +96,9 @@ def load_backend(name: str) -> type[Camera]:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         missing = (exc.name or "").split(".")[0]
-        hint = INSTALL_HINTS.get(missing, f"install the package that provides {missing or module_name!r}")
+        hint = INSTALL_HINTS.get(
+            missing, f"install the package that provides {missing or module_name!r}"
+        )
         msg = f"backend {name!r} needs {missing or module_name}, which is not installed: {hint}"
         raise BackendUnavailableError(msg) from None
     try:
@@ -106,7 +110,7 @@ def load_backend(name: str) -> type[Camera]:
         msg = f"backend {name!r}: {target} is not a retrocam Camera"
         raise BackendUnavailableError(msg)
     cls.backend_name = name
-    return cast("type[Camera]", cls)
+    return cls
 
 
 def backend_statuses() -> list[BackendStatus]:
@@ -143,7 +147,9 @@ def create_camera(
         path: key path for error messages (default: the camera name).
     """
     cls = load_backend(backend)
-    opts = parse(cls.Options, dict(options), path or name, from_strings=from_strings, base_dir=base_dir)
+    opts: Any = parse(
+        cls.Options, dict(options), path or name, from_strings=from_strings, base_dir=base_dir
+    )
     return cls(name, opts)
 
 
@@ -155,7 +161,9 @@ def parse_camera_url(url: str) -> tuple[str, dict[str, str]]:
     """
     backend, sep, rest = url.partition(":")
     if not sep or not backend:
-        msg = f"camera URL {url!r}: expected BACKEND:TARGET[?option=value&...], e.g. replay:rec.mcap"
+        msg = (
+            f"camera URL {url!r}: expected BACKEND:TARGET[?option=value&...], e.g. replay:rec.mcap"
+        )
         raise ConfigError(msg)
     target, _, query = rest.partition("?")
     options: dict[str, str] = dict(parse_qsl(query, keep_blank_values=True, strict_parsing=False))
@@ -171,4 +179,6 @@ def parse_camera_url(url: str) -> tuple[str, dict[str, str]]:
 def open_url(url: str, name: str | None = None, base_dir: Path | None = None) -> Camera:
     """A (closed) camera from a URL; ``name`` defaults to the backend name."""
     backend, options = parse_camera_url(url)
-    return create_camera(backend, name or backend, options, base_dir=base_dir, from_strings=True, path=url)
+    return create_camera(
+        backend, name or backend, options, base_dir=base_dir, from_strings=True, path=url
+    )

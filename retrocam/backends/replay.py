@@ -47,7 +47,9 @@ class ReplayOptions:
     """Options of the ``replay`` backend."""
 
     source: Path = field(metadata={"doc": "the recording"})
-    speed: float = field(default=1.0, metadata={**check(non_negative), "doc": "1 real time, 0 fastest"})
+    speed: float = field(
+        default=1.0, metadata={**check(non_negative), "doc": "1 real time, 0 fastest"}
+    )
     loop: bool = field(default=False, metadata={"doc": "start again at the end"})
     topics: Literal["auto", "retrocam", "realsense", "kinect2"] = "auto"
     camera: str | None = field(default=None, metadata={"doc": "camera of a multi-camera recording"})
@@ -57,7 +59,9 @@ class ReplayOptions:
     ir_info_topic: str | None = None
     color_calibration: Path | None = field(default=None, metadata={"doc": "camera YAML for colour"})
     ir_calibration: Path | None = field(default=None, metadata={"doc": "camera YAML for IR"})
-    T_color_ir: TransformOptions | None = field(default=None, metadata={"doc": "IR->colour override"})
+    T_color_ir: TransformOptions | None = field(
+        default=None, metadata={"doc": "IR->colour override"}
+    )
     pair_tolerance_ms: float | None = field(default=None, metadata=check(positive))
 
 
@@ -97,9 +101,16 @@ class ReplayCamera(Camera):
     def info(self) -> DeviceInfo:
         """The recorded device, as the recording describes it."""
         device = (self._description or {}).get("device", {})
-        model = device.get("model") or (f"{self._topics.preset} recording" if self._topics else "recording")
-        return DeviceInfo("replay", f"{model} (replay)", device.get("serial", ""), device.get("firmware", ""),
-                          f"file {self.options.source}")
+        model = device.get("model") or (
+            f"{self._topics.preset} recording" if self._topics else "recording"
+        )
+        return DeviceInfo(
+            "replay",
+            f"{model} (replay)",
+            device.get("serial", ""),
+            device.get("firmware", ""),
+            f"file {self.options.source}",
+        )
 
     def scene_description(self) -> dict[str, Any] | None:
         """The recorded scene (dictionary and marker sizes) of a retrocam recording."""
@@ -124,8 +135,13 @@ class ReplayCamera(Camera):
         opts = self.options
         available = reader.topics
         self._topics = topics = resolve_topics(
-            available, opts.topics, opts.camera, opts.color_topic, opts.ir_topic,
-            opts.color_info_topic, opts.ir_info_topic,
+            available,
+            opts.topics,
+            opts.camera,
+            opts.color_topic,
+            opts.ir_topic,
+            opts.color_info_topic,
+            opts.ir_info_topic,
         )
         self._exact = topics.preset == "retrocam"
         if self._exact:
@@ -135,21 +151,30 @@ class ReplayCamera(Camera):
         if color_first is None or ir_first is None:
             msg = f"{opts.source}: {topics.color.image} or {topics.ir.image} holds no messages"
             raise RecordingError(msg)
-        self._models["color"] = self._model("color", topics.color.info, opts.color_calibration, color_first)
+        self._models["color"] = self._model(
+            "color", topics.color.info, opts.color_calibration, color_first
+        )
         self._models["ir"] = self._model("ir", topics.ir.info, opts.ir_calibration, ir_first)
-        self._frame_ids = (str(color_first.header.frame_id).lstrip("/"), str(ir_first.header.frame_id).lstrip("/"))
+        self._frame_ids = (
+            str(color_first.header.frame_id).lstrip("/"),
+            str(ir_first.header.frame_id).lstrip("/"),
+        )
         self._T_color_ir = self._extrinsics(reader)
         times = reader.log_times(topics.color.image, 64)
         if len(times) >= 2:
             self._period_ns = int(np.median(np.diff(times))) or self._period_ns
             self._span_ns = times[-1] - times[0]
         tolerance = (
-            int(opts.pair_tolerance_ms * 1e6) if opts.pair_tolerance_ms else max(1, self._period_ns // 2)
+            int(opts.pair_tolerance_ms * 1e6)
+            if opts.pair_tolerance_ms
+            else max(1, self._period_ns // 2)
         )
         self._pairer = FramePairer(0 if self._exact else tolerance)
         self._restart()
 
-    def _model(self, stream: str, info_topic: str | None, calibration: Path | None, first_image: Any) -> CameraModel:
+    def _model(
+        self, stream: str, info_topic: str | None, calibration: Path | None, first_image: Any
+    ) -> CameraModel:
         size = None
         if hasattr(first_image, "width") and int(first_image.width) > 0:
             size = (int(first_image.width), int(first_image.height))
@@ -273,7 +298,9 @@ class ReplayCamera(Camera):
         try:
             pixels = decode_image(msg)
         except ImageDecodeError as exc:
-            msg_ = f"{self.options.source}: {stream} image at {time_to_ns(msg.header.stamp)} ns: {exc}"
+            msg_ = (
+                f"{self.options.source}: {stream} image at {time_to_ns(msg.header.stamp)} ns: {exc}"
+            )
             raise RecordingError(msg_) from None
         image = as_color(pixels) if stream == "color" else as_ir(pixels)
         model = self._models[stream]
@@ -299,7 +326,10 @@ class ReplayCamera(Camera):
     def _truth(self, msg: Any) -> tuple[MarkerTruth, ...]:
         if msg is None:
             return ()
-        sizes = {str(k): float(v) for k, v in ((self.scene_description() or {}).get("sizes_m") or {}).items()}
+        sizes = {
+            str(k): float(v)
+            for k, v in ((self.scene_description() or {}).get("sizes_m") or {}).items()
+        }
         out = []
         for ts in msg.transforms:
             _, child, T = transform_of(ts)

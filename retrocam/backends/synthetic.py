@@ -36,14 +36,22 @@ class SyntheticOptions:
     """Options of the ``synthetic`` backend."""
 
     preset: Literal["d435", "kinect2"] = "d435"
-    frames: int | None = field(default=None, metadata={**check(positive), "doc": "pairs, then the end"})
-    fps: float | None = field(default=None, metadata={**check(positive), "doc": "default: the preset's"})
-    speed: float = field(default=1.0, metadata={**check(non_negative), "doc": "1 real time, 0 fastest"})
+    frames: int | None = field(
+        default=None, metadata={**check(positive), "doc": "pairs, then the end"}
+    )
+    fps: float | None = field(
+        default=None, metadata={**check(positive), "doc": "default: the preset's"}
+    )
+    speed: float = field(
+        default=1.0, metadata={**check(non_negative), "doc": "1 real time, 0 fastest"}
+    )
     seed: int = 0
     dictionary: str = "DICT_4X4_50"
     emitter: EmitterMode = field(default="off", metadata={"doc": "projector mode at open (d435)"})
     laser_power_mw: float = field(default=150.0, metadata=check(in_range(0, 360)))
-    start_ns: int = field(default=1_700_000_000_000_000_000, metadata={"doc": "device clock at frame 0"})
+    start_ns: int = field(
+        default=1_700_000_000_000_000_000, metadata={"doc": "device clock at frame 0"}
+    )
 
 
 class _SyntheticEmitter(EmitterControl):
@@ -103,7 +111,9 @@ class SyntheticCamera(Camera):
     @property
     def info(self) -> DeviceInfo:
         """A made-up device of the preset's model."""
-        return DeviceInfo("synthetic", self.preset.model, f"SYN-{self.options.seed:04d}", "", "synthetic")
+        return DeviceInfo(
+            "synthetic", self.preset.model, f"SYN-{self.options.seed:04d}", "", "synthetic"
+        )
 
     def scene_description(self) -> dict[str, Any]:
         """Dictionary and marker sizes of the rendered scene."""
@@ -129,7 +139,7 @@ class SyntheticCamera(Camera):
         """Pair number ``frame_number``, rendered without pacing."""
         p = self.preset
         period_ns = 1e9 / self.fps
-        stamp = self.options.start_ns + int(round(frame_number * period_ns))
+        stamp = self.options.start_ns + round(frame_number * period_ns)
         t_s = frame_number / self.fps
         truth = self.scene.truth_at(t_s)
         rng = np.random.default_rng([self.options.seed, frame_number])
@@ -141,12 +151,29 @@ class SyntheticCamera(Camera):
         if self._emitter is not None:
             state = self._emitter.state
             ir_meta.update(
-                emitter_on=bool(lit), emitter_source="model", emitter_mode=state.mode,
+                emitter_on=bool(lit),
+                emitter_source="model",
+                emitter_mode=state.mode,
                 laser_power_mw=state.laser_power_mw if lit else 0.0,
             )
-        color = Frame(color_img, stamp, host, frame_number, p.color, f"{self.name}_color_optical_frame",
-                      {"frame_number": frame_number})
-        ir = Frame(ir_img, stamp + p.skew_ns, host, frame_number, p.ir, f"{self.name}_ir_optical_frame", ir_meta)
+        color = Frame(
+            color_img,
+            stamp,
+            host,
+            frame_number,
+            p.color,
+            f"{self.name}_color_optical_frame",
+            {"frame_number": frame_number},
+        )
+        ir = Frame(
+            ir_img,
+            stamp + p.skew_ns,
+            host,
+            frame_number,
+            p.ir,
+            f"{self.name}_ir_optical_frame",
+            ir_meta,
+        )
         return FramePair(color, ir, p.T_color_ir, self.name, frame_number, truth)
 
     def _read_pair(self, timeout: float | None) -> FramePair | None:
@@ -154,7 +181,7 @@ class SyntheticCamera(Camera):
         if self.options.frames is not None and n >= self.options.frames:
             msg = f"{self.name}: synthetic clip of {self.options.frames} pairs ended"
             raise EndOfStreamError(msg)
-        stamp = self.options.start_ns + int(round(n * 1e9 / self.fps))
+        stamp = self.options.start_ns + round(n * 1e9 / self.fps)
         if not self._pacer.wait(stamp, timeout):
             return None
         self._frame_number += 1

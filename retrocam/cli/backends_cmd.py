@@ -8,7 +8,7 @@ import json
 from ..backends.registry import backend_statuses
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("backends", help="list camera backends and why any is unavailable")
     p.add_argument("--json", action="store_true", help="one JSON object per backend")
     p.set_defaults(func=run)
@@ -17,7 +17,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
 def run(args: argparse.Namespace) -> int:
     for st in backend_statuses():
         if args.json:
-            print(json.dumps({"name": st.name, "target": st.target, "available": st.available, "reason": st.reason}))
+            print(
+                json.dumps(
+                    {
+                        "name": st.name,
+                        "target": st.target,
+                        "available": st.available,
+                        "reason": st.reason,
+                    }
+                )
+            )
         else:
             state = "available" if st.available else f"unavailable: {st.reason}"
             print(f"{st.name:<12} {state}  ({st.target})")

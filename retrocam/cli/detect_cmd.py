@@ -18,7 +18,7 @@ from ..dictionary import load_dictionary
 from ..errors import ConfigError
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "detect",
         help="detect markers in images",
@@ -27,7 +27,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         "detector; single-channel images (8- or 16-bit IR) the IR detector with its tone map.",
     )
     p.add_argument("images", nargs="+", metavar="IMAGE")
-    p.add_argument("--dictionary", default="DICT_4X4_50", help="name (DICT_4X4_50, ...) or dictionary YAML file")
+    p.add_argument(
+        "--dictionary",
+        default="DICT_4X4_50",
+        help="name (DICT_4X4_50, ...) or dictionary YAML file",
+    )
     p.add_argument("--camera-info", help="intrinsics: OpenCV FileStorage or ROS camera_info YAML")
     p.add_argument("--size", type=float, help="marker side in metres (needed for poses)")
     p.add_argument("--json", action="store_true", help="one JSON object per image")
@@ -35,7 +39,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
 
 
 def _marker_json(det: Detection) -> dict[str, Any]:
-    out: dict[str, Any] = {"id": det.id, "corners": [[round(float(x), 3), round(float(y), 3)] for x, y in det.corners_px]}
+    out: dict[str, Any] = {
+        "id": det.id,
+        "corners": [[round(float(x), 3), round(float(y), 3)] for x, y in det.corners_px],
+    }
     if det.best is not None:
         out["t"] = [round(float(v), 6) for v in det.best.T_cam_marker.t]
         out["q"] = [round(float(v), 6) for v in det.best.T_cam_marker.quat]
@@ -84,10 +91,15 @@ def run(args: argparse.Namespace) -> int:
         if args.camera_info:
             camera = CameraModel.load(args.camera_info, size=(image.shape[1], image.shape[0]))
             if camera.size != (image.shape[1], image.shape[0]):
-                msg = f"{name} is {image.shape[1]}x{image.shape[0]} but {args.camera_info} is for {camera.width}x{camera.height}"
+                size = f"{image.shape[1]}x{image.shape[0]}"
+                msg = (
+                    f"{name} is {size} but {args.camera_info} is for {camera.width}x{camera.height}"
+                )
                 raise ConfigError(msg)
         if image.dtype not in (np.uint8, np.uint16):
-            print(f"retrocam: error: {name}: {image.dtype} images are not supported", file=sys.stderr)
+            print(
+                f"retrocam: error: {name}: {image.dtype} images are not supported", file=sys.stderr
+            )
             failures += 1
             continue
         detector = detectors["color" if image.ndim == 3 else "ir"]

@@ -19,7 +19,7 @@ from ..recording import RecordingWriter, WriterOptions
 log = logging.getLogger(__name__)
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "record",
         help="record a camera to a rosbag2/MCAP file",
@@ -27,17 +27,29 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         "known) as a rosbag2 recording with MCAP storage. OUT.mcap gives one file; another path "
         "gives a rosbag2 directory.",
     )
-    p.add_argument("--camera", required=True,
-                   help="camera URL (synthetic:d435?frames=30, replay:rec.mcap) or, with -c, a camera name")
+    p.add_argument(
+        "--camera",
+        required=True,
+        help="camera URL (synthetic:d435?frames=30, replay:rec.mcap) or, with -c, a camera name",
+    )
     p.add_argument("-c", "--config", help="take the camera from this configuration file")
     p.add_argument("-o", "--output", required=True, help="OUT.mcap or a new directory")
-    p.add_argument("--name", help="camera name in the recording (default: the config name or backend)")
+    p.add_argument(
+        "--name", help="camera name in the recording (default: the config name or backend)"
+    )
     p.add_argument("--frames", type=int, help="stop after this many pairs")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
-    p.add_argument("--compression", default="none", choices=["none", "png", "jpeg"],
-                   help="none: raw images; png: lossless; jpeg: colour JPEG + IR PNG (default: none)")
-    p.add_argument("--ir-compression", choices=["raw", "png", "jpeg"],
-                   help="override the IR storage (jpeg only for 8-bit IR)")
+    p.add_argument(
+        "--compression",
+        default="none",
+        choices=["none", "png", "jpeg"],
+        help="none: raw images; png: lossless; jpeg: colour JPEG + IR PNG (default: none)",
+    )
+    p.add_argument(
+        "--ir-compression",
+        choices=["raw", "png", "jpeg"],
+        help="override the IR storage (jpeg only for 8-bit IR)",
+    )
     p.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality 1-100 (default 90)")
     p.set_defaults(func=run)
 
@@ -88,7 +100,12 @@ def run(args: argparse.Namespace) -> int:
                     except EndOfStreamError:
                         break
                     except RetrocamError as exc:
-                        log.error("%s: %s; keeping the %d pairs recorded so far", camera.name, exc, writer.pairs_written)
+                        log.error(
+                            "%s: %s; keeping the %d pairs recorded so far",
+                            camera.name,
+                            exc,
+                            writer.pairs_written,
+                        )
                         status = 1
                         break
                     writer.write_pair(pair)

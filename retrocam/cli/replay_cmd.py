@@ -17,7 +17,7 @@ from ..schema import parse
 from .run_cmd import run_daemon
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "replay",
         help="detect and fuse markers in a recording",
@@ -25,27 +25,51 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         "rosbag2 directory or ROS 1 .bag) through detection and fusion.",
     )
     p.add_argument("path", help="the recording")
-    p.add_argument("--dictionary", help="ArUco dictionary name or YAML file (default: recorded, else DICT_4X4_50)")
-    p.add_argument("--size", type=float, help="marker side in metres (default: recorded sizes, else 0.15)")
-    p.add_argument("--topics", default="auto", choices=["auto", "retrocam", "realsense", "kinect2"],
-                   help="topic preset (default: auto-detect)")
+    p.add_argument(
+        "--dictionary",
+        help="ArUco dictionary name or YAML file (default: recorded, else DICT_4X4_50)",
+    )
+    p.add_argument(
+        "--size", type=float, help="marker side in metres (default: recorded sizes, else 0.15)"
+    )
+    p.add_argument(
+        "--topics",
+        default="auto",
+        choices=["auto", "retrocam", "realsense", "kinect2"],
+        help="topic preset (default: auto-detect)",
+    )
     p.add_argument("--camera", help="camera of a multi-camera retrocam recording")
-    p.add_argument("--speed", type=float, default=0.0, help="1 = real time, 0 = as fast as possible (default)")
-    p.add_argument("--json", action="store_true", help="print the output contract (one JSON line per pair)")
+    p.add_argument(
+        "--speed", type=float, default=0.0, help="1 = real time, 0 = as fast as possible (default)"
+    )
+    p.add_argument(
+        "--json", action="store_true", help="print the output contract (one JSON line per pair)"
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     path = Path(args.path)
-    options = parse(ReplayCamera.Options, {
-        "source": str(path), "speed": args.speed, "topics": args.topics, "camera": args.camera,
-    }, "replay")
+    options = parse(
+        ReplayCamera.Options,
+        {
+            "source": str(path),
+            "speed": args.speed,
+            "topics": args.topics,
+            "camera": args.camera,
+        },
+        "replay",
+    )
     markers = MarkersConfig()
     # A retrocam recording knows its markers; use that unless the user said otherwise.
     probe = ReplayCamera("replay", options)
     with probe:
         scene = probe.scene_description() or {}
-        name = probe.topics.color.image.strip("/").split("/")[0] if probe.topics and probe.topics.preset == "retrocam" else "replay"
+        name = (
+            probe.topics.color.image.strip("/").split("/")[0]
+            if probe.topics and probe.topics.preset == "retrocam"
+            else "replay"
+        )
     if scene.get("dictionary"):
         markers = replace(markers, dictionary=str(scene["dictionary"]))
     sizes = {int(k): float(v) for k, v in (scene.get("sizes_m") or {}).items()}

@@ -10,7 +10,7 @@ from ..config import default_config, load_config
 from ..daemon import Daemon
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "run",
         help="run the daemon (default: fake cameras replaying fakes/)",

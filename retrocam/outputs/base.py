@@ -63,7 +63,9 @@ def _kinds() -> dict[str, _Kind]:
     }
 
 
-def parse_outputs(data: Any, path: str = "outputs", base_dir: Path | None = None) -> tuple[OutputConfig, ...]:
+def parse_outputs(
+    data: Any, path: str = "outputs", base_dir: Path | None = None
+) -> tuple[OutputConfig, ...]:
     """Validate the ``outputs`` list."""
     kinds = _kinds()
     if data is None:
@@ -90,7 +92,9 @@ def parse_outputs(data: Any, path: str = "outputs", base_dir: Path | None = None
                 msg = f"{where}.{kind}: expected a mapping of options, got {opts!r}"
                 raise ConfigError(msg)
             opts = {spec.short_field: opts}
-        out.append(OutputConfig(kind, parse(spec.options, opts, f"{where}.{kind}", base_dir=base_dir)))
+        out.append(
+            OutputConfig(kind, parse(spec.options, opts, f"{where}.{kind}", base_dir=base_dir))
+        )
     return tuple(out)
 
 

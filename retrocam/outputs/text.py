@@ -30,10 +30,13 @@ class TextOutput:
             src = "+".join(m.sources)
             agree = f" agree {m.agreement_deg:.1f}deg" if m.agreement_deg is not None else ""
             parts.append(f"#{m.id} {src} {m.distance_m:.3f} m{agree}")
-        emitter = "" if pair.emitter_on is None else (" emitter on" if pair.emitter_on else " emitter off")
-        line = (
-            f"{pair.camera_name} seq {pair.seq:>5} t {pair.stamp_ns / 1e9:.3f}{emitter}: "
-            + (", ".join(parts) if parts else "no markers")
+        emitter = (
+            ""
+            if pair.emitter_on is None
+            else (" emitter on" if pair.emitter_on else " emitter off")
+        )
+        line = f"{pair.camera_name} seq {pair.seq:>5} t {pair.stamp_ns / 1e9:.3f}{emitter}: " + (
+            ", ".join(parts) if parts else "no markers"
         )
         try:
             sys.stdout.write(line + "\n")

@@ -23,8 +23,18 @@ from .messages import header, msg_class
 
 Compression = str  # "raw" | "jpeg" | "png"
 
-_CHANNELS = {"bgr8": 3, "rgb8": 3, "8UC3": 3, "bgra8": 4, "rgba8": 4, "mono8": 1, "8UC1": 1,
-             "mono16": 1, "16UC1": 1, "32FC1": 1}
+_CHANNELS = {
+    "bgr8": 3,
+    "rgb8": 3,
+    "8UC3": 3,
+    "bgra8": 4,
+    "rgba8": 4,
+    "mono8": 1,
+    "8UC1": 1,
+    "mono16": 1,
+    "16UC1": 1,
+    "32FC1": 1,
+}
 _DTYPE = {"mono16": np.uint16, "16UC1": np.uint16, "32FC1": np.float32}
 
 
@@ -53,7 +63,9 @@ def image_to_msg(image: NDArray[Any], stamp_ns: int, frame_id: str) -> Any:
     )
 
 
-def compress_image(image: NDArray[Any], stamp_ns: int, frame_id: str, fmt: str, jpeg_quality: int = 90) -> Any:
+def compress_image(
+    image: NDArray[Any], stamp_ns: int, frame_id: str, fmt: str, jpeg_quality: int = 90
+) -> Any:
     """A ``sensor_msgs/msg/CompressedImage`` in image_transport's ``jpeg`` or ``png`` format."""
     img = np.ascontiguousarray(image)
     if img.ndim == 3:
@@ -94,10 +106,14 @@ def msg_to_array(msg: Any) -> NDArray[Any]:
     row_bytes = w * channels * dtype.itemsize
     raw = np.frombuffer(memoryview(msg.data), dtype=np.uint8)
     if step < row_bytes or raw.size < step * h:
-        raise ImageDecodeError(f"image data is {raw.size} bytes, too short for {w}x{h} {encoding} (step {step})")
+        raise ImageDecodeError(
+            f"image data is {raw.size} bytes, too short for {w}x{h} {encoding} (step {step})"
+        )
     rows = raw[: step * h].reshape(h, step)[:, :row_bytes]
-    pixels = np.ascontiguousarray(rows).view(dtype).reshape(h, w, channels) if channels > 1 else (
-        np.ascontiguousarray(rows).view(dtype).reshape(h, w)
+    pixels = (
+        np.ascontiguousarray(rows).view(dtype).reshape(h, w, channels)
+        if channels > 1
+        else (np.ascontiguousarray(rows).view(dtype).reshape(h, w))
     )
     return _normalise(pixels, encoding)
 
@@ -124,8 +140,10 @@ def compressed_to_array(msg: Any) -> NDArray[Any]:
         data = data[12:]  # compressed_depth_image_transport's ConfigHeader precedes the PNG
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise ImageDecodeError(f"cannot decode compressed image (format {fmt!r}, {data.size} bytes)")
-    original = fmt.split(";")[0].strip()
+        raise ImageDecodeError(
+            f"cannot decode compressed image (format {fmt!r}, {data.size} bytes)"
+        )
+    original = fmt.split(";", maxsplit=1)[0].strip()
     if img.ndim == 3 and img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
     if img.ndim == 3 and original == "rgb8" and "bgr8" not in fmt:

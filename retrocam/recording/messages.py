@@ -49,7 +49,9 @@ def header(stamp_ns: int, frame_id: str) -> Any:
 
 def camera_info(model: CameraModel, stamp_ns: int, frame_id: str) -> Any:
     """A ``sensor_msgs/msg/CameraInfo`` of a monocular, unrectified camera."""
-    roi = msg_class("sensor_msgs/msg/RegionOfInterest")(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    roi = msg_class("sensor_msgs/msg/RegionOfInterest")(
+        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+    )
     return msg_class("sensor_msgs/msg/CameraInfo")(
         header=header(stamp_ns, frame_id),
         height=model.height,
@@ -73,8 +75,12 @@ def transform_stamped(T_parent_child: Transform, parent: str, child: str, stamp_
         header=header(stamp_ns, parent),
         child_frame_id=child,
         transform=msg_class("geometry_msgs/msg/Transform")(
-            translation=msg_class("geometry_msgs/msg/Vector3")(x=float(tx), y=float(ty), z=float(tz)),
-            rotation=msg_class("geometry_msgs/msg/Quaternion")(x=float(x), y=float(y), z=float(z), w=float(w)),
+            translation=msg_class("geometry_msgs/msg/Vector3")(
+                x=float(tx), y=float(ty), z=float(tz)
+            ),
+            rotation=msg_class("geometry_msgs/msg/Quaternion")(
+                x=float(x), y=float(y), z=float(z), w=float(w)
+            ),
         ),
     )
 

@@ -8,6 +8,7 @@ deserialise) becomes a ``RecordingError`` naming the file.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -52,10 +53,9 @@ class RecordingReader:
         """Close; idempotent."""
         if self._reader is not None:
             reader, self._reader = self._reader, None
-            try:
+            # Closing a half-broken file must not mask the original problem.
+            with contextlib.suppress(Exception):
                 reader.close()
-            except Exception:  # closing a half-broken file must not mask the original problem
-                pass
 
     def __enter__(self) -> RecordingReader:
         return self.open()
@@ -81,7 +81,9 @@ class RecordingReader:
         info = self.reader.topics.get(topic)
         return int(info.msgcount) if info is not None else 0
 
-    def messages(self, topics: Sequence[str], start_ns: int | None = None) -> Iterator[tuple[str, int, Any]]:
+    def messages(
+        self, topics: Sequence[str], start_ns: int | None = None
+    ) -> Iterator[tuple[str, int, Any]]:
         """``(topic, log_time_ns, message)`` in log-time order for ``topics``.
 
         Raises:

@@ -71,7 +71,9 @@ def _pick(topic: str, available: Mapping[str, str | None]) -> str | None:
     return None
 
 
-def _stream(image: str, available: Mapping[str, str | None], info: str | None = None) -> StreamTopics:
+def _stream(
+    image: str, available: Mapping[str, str | None], info: str | None = None
+) -> StreamTopics:
     info = info or info_topic_for(image)
     return StreamTopics(image, info if info in available else None)
 

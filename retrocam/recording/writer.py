@@ -29,7 +29,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from .. import __version__
@@ -75,8 +82,15 @@ def _latched_qos() -> Qos:
     # /tf_static is latched (transient local), as tf2's static broadcaster offers it.
     inf = QosTime(0, 0)
     return Qos(
-        QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
-        inf, inf, QosLiveliness.AUTOMATIC, inf, False,
+        QosHistory.KEEP_LAST,
+        1,
+        QosReliability.RELIABLE,
+        QosDurability.TRANSIENT_LOCAL,
+        inf,
+        inf,
+        QosLiveliness.AUTOMATIC,
+        inf,
+        False,
     )
 
 
@@ -117,7 +131,9 @@ class RecordingWriter:
         self.scene = scene or {}
         self.devices = devices or {}
         self.single_file = self.path.suffix == ".mcap"
-        self._bag_dir = self.path.with_name(self.path.name + ".partial") if self.single_file else self.path
+        self._bag_dir = (
+            self.path.with_name(self.path.name + ".partial") if self.single_file else self.path
+        )
         self._writer: Writer | None = None
         self._cameras: dict[str, _CameraTopics] = {}
         self._conn_tf: Any = None
@@ -136,9 +152,14 @@ class RecordingWriter:
             self._writer = Writer(self._bag_dir, version=9, storage_plugin=StoragePlugin.MCAP)
             self._writer.open()
             ts = typestore()
-            self._conn_desc = self._writer.add_connection(DESCRIPTION_TOPIC, "std_msgs/msg/String", typestore=ts)
+            self._conn_desc = self._writer.add_connection(
+                DESCRIPTION_TOPIC, "std_msgs/msg/String", typestore=ts
+            )
             self._conn_tf = self._writer.add_connection(
-                "/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts, offered_qos_profiles=[_latched_qos()]
+                "/tf_static",
+                "tf2_msgs/msg/TFMessage",
+                typestore=ts,
+                offered_qos_profiles=[_latched_qos()],
             )
         except OSError as exc:
             self._abort()
@@ -176,11 +197,17 @@ class RecordingWriter:
         def image_topic(stream: str, storage: str) -> Any:
             if storage == "raw":
                 return add(f"/{name}/{stream}/image_raw", "sensor_msgs/msg/Image", typestore=ts)
-            return add(f"/{name}/{stream}/image_raw/compressed", "sensor_msgs/msg/CompressedImage", typestore=ts)
+            return add(
+                f"/{name}/{stream}/image_raw/compressed",
+                "sensor_msgs/msg/CompressedImage",
+                typestore=ts,
+            )
 
         topics = _CameraTopics(
             color_image=image_topic("color", self.options.color),
-            color_info=add(f"/{name}/color/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts),
+            color_info=add(
+                f"/{name}/color/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts
+            ),
             color_meta=add(f"/{name}/color/metadata", "std_msgs/msg/String", typestore=ts),
             ir_image=image_topic("ir", self.options.ir),
             ir_info=add(f"/{name}/ir/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts),
@@ -198,9 +225,12 @@ class RecordingWriter:
             "device": self.devices.get(name, {}),
             "scene": self.scene,
         }
-        self._write(self._conn_desc, log_ns, string_message(json.dumps(description, sort_keys=True)))
         self._write(
-            self._conn_tf, log_ns,
+            self._conn_desc, log_ns, string_message(json.dumps(description, sort_keys=True))
+        )
+        self._write(
+            self._conn_tf,
+            log_ns,
             tf_message([transform_stamped(pair.T_color_ir, color_id, ir_id, pair.color.stamp_ns)]),
         )
         return topics
@@ -220,7 +250,14 @@ class RecordingWriter:
         topics = self._cameras.get(pair.camera_name) or self._add_camera(pair, log_ns)
         color_id, ir_id = self._frame_ids(pair.camera_name)
         for frame, fid, stream, conn_img, conn_info, conn_meta in (
-            (pair.color, color_id, "color", topics.color_image, topics.color_info, topics.color_meta),
+            (
+                pair.color,
+                color_id,
+                "color",
+                topics.color_image,
+                topics.color_info,
+                topics.color_meta,
+            ),
             (pair.ir, ir_id, "ir", topics.ir_image, topics.ir_info, topics.ir_meta),
         ):
             self._write(conn_img, log_ns, self._image(frame.image, frame.stamp_ns, fid, stream))
@@ -232,15 +269,21 @@ class RecordingWriter:
                 "pair_seq": pair.seq,
                 "metadata": dict(frame.metadata),
             }
-            self._write(conn_meta, log_ns, string_message(json.dumps(meta, sort_keys=True, default=str)))
+            self._write(
+                conn_meta, log_ns, string_message(json.dumps(meta, sort_keys=True, default=str))
+            )
         if pair.truth:
             if topics.truth is None:
                 assert self._writer is not None
                 topics.truth = self._writer.add_connection(
-                    f"/{pair.camera_name}/ground_truth", "tf2_msgs/msg/TFMessage", typestore=typestore()
+                    f"/{pair.camera_name}/ground_truth",
+                    "tf2_msgs/msg/TFMessage",
+                    typestore=typestore(),
                 )
             transforms = [
-                transform_stamped(m.T_color_marker, color_id, f"{pair.camera_name}/marker_{m.id}", pair.stamp_ns)
+                transform_stamped(
+                    m.T_color_marker, color_id, f"{pair.camera_name}/marker_{m.id}", pair.stamp_ns
+                )
                 for m in pair.truth
             ]
             self._write(topics.truth, log_ns, tf_message(transforms))

@@ -36,6 +36,10 @@ def _caster(camera: CameraModel) -> RayCaster:
     return _raycaster(key, camera)
 
 
+def _blur(image: NDArray[np.float32], sigma: float) -> NDArray[np.float32]:
+    return np.asarray(cv2.GaussianBlur(image, (0, 0), sigma), dtype=np.float32)
+
+
 @lru_cache(maxsize=8)
 def _background(width: int, height: int, channels: int, seed: int) -> NDArray[np.float32]:
     rng = np.random.default_rng(seed)
@@ -43,11 +47,14 @@ def _background(width: int, height: int, channels: int, seed: int) -> NDArray[np
     base = np.repeat(rows, width, axis=1)
     img = np.repeat(base[..., None], channels, axis=2) if channels > 1 else base[..., None].copy()
     for _ in range(14):
-        w, h = int(rng.integers(width // 20, width // 5)), int(rng.integers(height // 20, height // 4))
+        w, h = (
+            int(rng.integers(width // 20, width // 5)),
+            int(rng.integers(height // 20, height // 4)),
+        )
         x, y = int(rng.integers(0, width - w)), int(rng.integers(0, height - h))
         colour = rng.uniform(0.15, 0.75, size=channels).astype(np.float32)
         img[y : y + h, x : x + w] = colour
-    img = cv2.GaussianBlur(img, (0, 0), 1.5)
+    img = _blur(img, 1.5)
     return img.reshape(height, width, channels) if channels > 1 else img.reshape(height, width)
 
 
@@ -58,7 +65,7 @@ def _dot_pattern(width: int, height: int, seed: int) -> NDArray[np.float32]:
     n = width * height // 40
     xs, ys = rng.integers(0, width, n), rng.integers(0, height, n)
     dots[ys, xs] = 1.0
-    dots = cv2.GaussianBlur(dots, (0, 0), 0.7)
+    dots = _blur(dots, 0.7)
     return dots / float(dots.max())
 
 
@@ -89,13 +96,17 @@ def _markers_in(
 
 
 def render_color(
-    preset: SensorPreset, truth: tuple[MarkerTruth, ...], dictionary: str, rng: np.random.Generator, seed: int = 0
+    preset: SensorPreset,
+    truth: tuple[MarkerTruth, ...],
+    dictionary: str,
+    rng: np.random.Generator,
+    seed: int = 0,
 ) -> NDArray[np.uint8]:
     """The colour image (BGR uint8) of the markers in ``truth``."""
     cam = preset.color
     canvas = _background(cam.width, cam.height, 3, seed).copy()
     _markers_in(canvas, cam, Transform(), truth, dictionary, "color")
-    canvas = cv2.GaussianBlur(canvas, (0, 0), 0.6)
+    canvas = _blur(canvas, 0.6)
     noise = rng.normal(0.0, 2.0 / 255.0, size=canvas.shape).astype(np.float32)
     return np.clip((canvas + noise) * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
@@ -115,13 +126,13 @@ def render_ir(
         canvas = np.full((cam.height, cam.width), 600.0, np.float32)
         canvas *= _background(cam.width, cam.height, 1, seed) * 1.6 + 0.2
         _markers_in(canvas, cam, T_ir_color, truth, dictionary, "ir16")
-        canvas = cv2.GaussianBlur(canvas, (0, 0), 0.5)
+        canvas = _blur(canvas, 0.5)
         noise = rng.normal(0.0, 1.0, size=canvas.shape).astype(np.float32) * (3.0 + 0.01 * canvas)
         return np.clip(canvas + noise, 0, 65535).astype(np.uint16)
     canvas = _background(cam.width, cam.height, 1, seed) * 0.2 + 0.25
     _markers_in(canvas, cam, T_ir_color, truth, dictionary, "ir8")
     if emitter_on:
         canvas = canvas + 0.35 * _dot_pattern(cam.width, cam.height, seed)
-    canvas = cv2.GaussianBlur(canvas, (0, 0), 0.5)
+    canvas = _blur(canvas, 0.5)
     noise = rng.normal(0.0, 3.0 / 255.0, size=canvas.shape).astype(np.float32)
     return np.clip((canvas + noise) * 255.0 + 0.5, 0, 255).astype(np.uint8)

@@ -46,10 +46,12 @@ def marker_texture(
 
     dictionary = load_dictionary(dictionary_name)
     modules = dictionary.markerSize + 2
-    img = cv2.aruco.generateImageMarker(dictionary, marker_id, modules * texels_per_module, borderBits=1)
+    img = cv2.aruco.generateImageMarker(
+        dictionary, marker_id, modules * texels_per_module, borderBits=1
+    )
     pad = QUIET_MODULES * texels_per_module
     img = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
-    bits = (img.astype(np.float32) / 255.0)
+    bits = img.astype(np.float32) / 255.0
     total = size_m * (modules + 2 * QUIET_MODULES) / modules
     return MarkerTexture(bits, size_m, total)
 
@@ -59,13 +61,19 @@ class RayCaster:
 
     def __init__(self, camera: CameraModel) -> None:
         self.camera = camera
-        u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+        u, v = np.meshgrid(
+            np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64)
+        )
         xy = camera.normalize(np.stack([u.ravel(), v.ravel()], axis=1))
-        self.rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1).reshape(camera.height, camera.width, 3)
+        self.rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1).reshape(
+            camera.height, camera.width, 3
+        )
 
     def bbox(self, T_cam_marker: Transform, half_m: float) -> tuple[int, int, int, int] | None:
         """Pixel box ``(x0, y0, x1, y1)`` that holds the marker, or None when it is not visible."""
-        corners = np.array([[-half_m, half_m, 0], [half_m, half_m, 0], [half_m, -half_m, 0], [-half_m, -half_m, 0]])
+        corners = np.array(
+            [[-half_m, half_m, 0], [half_m, half_m, 0], [half_m, -half_m, 0], [-half_m, -half_m, 0]]
+        )
         # Sample the outline densely: under distortion straight edges bend outwards.
         edge = np.concatenate([np.linspace(corners[i], corners[(i + 1) % 4], 9) for i in range(4)])
         pts = T_cam_marker @ edge
@@ -82,7 +90,12 @@ class RayCaster:
 
     def marker_coverage(
         self, T_cam_marker: Transform, texture: MarkerTexture
-    ) -> tuple[tuple[int, int, int, int], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]] | None:
+    ) -> (
+        tuple[
+            tuple[int, int, int, int], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]
+        ]
+        | None
+    ):
         """Where the marker lands: its box, texel values, coverage mask and depth inside the box.
 
         Returns None when the marker is outside the image or seen from behind.
@@ -108,14 +121,22 @@ class RayCaster:
         map_v = ((half - local[..., 1]) * scale - 0.5).astype(np.float32)
         valid = (lam > 0) & np.isfinite(lam)
         map_u[~valid] = -10
-        border = {"borderMode": cv2.BORDER_CONSTANT, "borderValue": 0.0}
-        summed = cv2.remap(texture.bits, map_u, map_v, cv2.INTER_LINEAR, **border)
-        mask = cv2.remap(np.ones_like(texture.bits), map_u, map_v, cv2.INTER_LINEAR, **border)
+        summed = _remap(texture.bits, map_u, map_v)
+        mask = _remap(np.ones_like(texture.bits), map_u, map_v)
         # Both remaps use the same interpolation weights, so dividing by the coverage gives
         # the texel value without the texture's outer edge fading towards the border value.
         sampled = np.where(mask > 1e-6, summed / np.maximum(mask, 1e-6), 0.0).astype(np.float32)
         depth = (lam * rays[..., 2]).astype(np.float32)
         return box, sampled, mask.astype(np.float32), depth
+
+
+def _remap(
+    src: NDArray[np.float32], map_u: NDArray[np.float32], map_v: NDArray[np.float32]
+) -> NDArray[np.float32]:
+    out = cv2.remap(
+        src, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0
+    )
+    return np.asarray(out, dtype=np.float32)
 
 
 def composite(

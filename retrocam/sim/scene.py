@@ -14,7 +14,9 @@ from ..geometry import Transform, average_quaternions, matrix_from_quat
 FACING_CAMERA = Transform(np.diag([1.0, -1.0, -1.0]))
 
 
-def facing(position: tuple[float, float, float], yaw_deg: float = 0.0, pitch_deg: float = 0.0) -> Transform:
+def facing(
+    position: tuple[float, float, float], yaw_deg: float = 0.0, pitch_deg: float = 0.0
+) -> Transform:
     """A marker at ``position`` facing the camera, turned about its vertical axis by
     ``yaw_deg`` and tilted about its horizontal axis by ``pitch_deg``."""
     turn = Transform.from_euler_xyz((math.radians(pitch_deg), math.radians(yaw_deg), 0.0))
@@ -65,8 +67,11 @@ def default_scene(dictionary: str = "DICT_4X4_50") -> Scene:
     """The scene of ``fakes/``: marker 7 (15 cm) travelling 0.6 m to 1.8 m and back every
     two seconds, turned 25 degrees; marker 23 (10 cm) standing at 1.05 m, tilted 35 degrees."""
     moving = MarkerPath(
-        7, 0.15, facing((0.06, 0.03, 0.6), yaw_deg=25.0, pitch_deg=5.0),
-        facing((0.12, 0.06, 1.8), yaw_deg=30.0, pitch_deg=-5.0), period_s=2.0,
+        7,
+        0.15,
+        facing((0.06, 0.03, 0.6), yaw_deg=25.0, pitch_deg=5.0),
+        facing((0.12, 0.06, 1.8), yaw_deg=30.0, pitch_deg=-5.0),
+        period_s=2.0,
     )
     standing = MarkerPath(23, 0.10, facing((-0.22, -0.07, 1.05), yaw_deg=-10.0, pitch_deg=35.0))
     return Scene(dictionary, (moving, standing))

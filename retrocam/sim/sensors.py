@@ -48,24 +48,51 @@ class SensorPreset:
     has_emitter: bool
 
 
+def _deg(angles: list[float]) -> tuple[float, float, float]:
+    ax, ay, az = (float(np.radians(a)) for a in angles)
+    return ax, ay, az
+
+
+def _camera_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
 def _d435() -> SensorPreset:
     color = CameraModel.from_coefficients(
-        1280, 720, [[912.4, 0, 645.1], [0, 911.8, 362.4], [0, 0, 1]], [0.02, -0.05, 0.0005, -0.0003, 0.01]
+        1280,
+        720,
+        _camera_matrix(912.4, 911.8, 645.1, 362.4),
+        [0.02, -0.05, 0.0005, -0.0003, 0.01],
     )
     ir = CameraModel.pinhole(848, 480, 423.6, 423.6, 424.2, 239.8)
-    T = Transform.from_euler_xyz(np.radians([0.08, -0.12, 0.05]), [0.0148, 0.0001, 0.0004])
-    return SensorPreset("d435", "Intel RealSense D435 (synthetic)", color, ir, T, np.uint8, 30.0, 0, True)
+    T = Transform.from_euler_xyz(_deg([0.08, -0.12, 0.05]), [0.0148, 0.0001, 0.0004])
+    return SensorPreset(
+        "d435", "Intel RealSense D435 (synthetic)", color, ir, T, np.uint8, 30.0, 0, True
+    )
 
 
 def _kinect2() -> SensorPreset:
     color = CameraModel.from_coefficients(
-        1920, 1080, [[1060.7, 0, 962.3], [0, 1060.2, 541.8], [0, 0, 1]], [0.04, -0.05, 0.0, 0.0, 0.0]
+        1920,
+        1080,
+        _camera_matrix(1060.7, 1060.2, 962.3, 541.8),
+        [0.04, -0.05, 0.0, 0.0, 0.0],
     )
     ir = CameraModel.from_coefficients(
-        512, 424, [[365.5, 0, 257.2], [0, 365.5, 208.9], [0, 0, 1]], [0.09, -0.27, 0.0, 0.0, 0.09]
+        512, 424, _camera_matrix(365.5, 365.5, 257.2, 208.9), [0.09, -0.27, 0.0, 0.0, 0.09]
     )
-    T = Transform.from_euler_xyz(np.radians([0.2, 0.1, -0.15]), [-0.0520, 0.0005, 0.0012])
-    return SensorPreset("kinect2", "Microsoft Kinect V2 (synthetic)", color, ir, T, np.uint16, 30.0, 3_000_000, False)
+    T = Transform.from_euler_xyz(_deg([0.2, 0.1, -0.15]), [-0.0520, 0.0005, 0.0012])
+    return SensorPreset(
+        "kinect2",
+        "Microsoft Kinect V2 (synthetic)",
+        color,
+        ir,
+        T,
+        np.uint16,
+        30.0,
+        3_000_000,
+        False,
+    )
 
 
 PRESETS = {"d435": _d435, "kinect2": _kinect2}
