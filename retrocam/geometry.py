@@ -79,9 +79,16 @@ def normalize_quat(q: ArrayLike) -> FloatArray:
 
 
 def canonical_quat(q: ArrayLike) -> FloatArray:
-    """Unit quaternion with ``w >= 0`` (``q`` and ``-q`` are the same rotation)."""
+    """The one of ``q`` and ``-q`` (the same rotation) with ``w > 0``.
+
+    For half turns (``w == 0``) the first non-zero component is made positive,
+    so equal rotations always give equal quaternions.
+    """
     v = normalize_quat(q)
-    return -v if v[3] < 0 else v
+    for component in (v[3], v[0], v[1], v[2]):
+        if abs(component) > 1e-12:
+            return -v if component < 0 else v
+    return v
 
 
 def quat_angle(q1: ArrayLike, q2: ArrayLike) -> float:

@@ -5,8 +5,11 @@ Two problems are handled here:
 - **16-bit amplitude** (Kinect V2 GRAY16). The useful range is a small part of
   0..65535 and moves with distance, so a fixed scale is wrong for most scenes.
   Saturated pixels (libfreenect2 writes 65535; retroreflective foil saturates at
-  short range) are excluded when the range is estimated and are then mapped to
-  white, which is what they are: the marker's white bits.
+  short range) always map to white, which is what they are: the marker's white
+  bits. They are kept in the range estimate on purpose: leaving them out lets
+  the marker's diffuse black bits (brighter than the background at 0.5 m)
+  become the top percentile and turn white too, which halves the contrast the
+  detector needs.
 - **Projector dots** (D435 with its emitter on). A grey-scale morphological
   opening removes bright features smaller than its kernel and keeps the much
   larger marker modules.
@@ -15,8 +18,15 @@ Tone-map methods (``ToneMapConfig.method``):
 
 - ``auto``: ``percentile`` for 16-bit images, ``none`` for 8-bit images.
 - ``none``: 8-bit images pass through; 16-bit images are shifted right by 8 bits.
-- ``percentile``: the ``low_percentile``..``high_percentile`` range of the
-  unsaturated pixels is stretched to 0..255, then ``gamma`` is applied.
+- ``percentile``: the ``low_percentile``..``high_percentile`` range of all
+  pixels is stretched to 0..255, then ``gamma`` is applied. The high point
+  defaults to the 99.99th percentile so that it lies on the marker's white
+  bits even when the marker covers 0.2% of the image (15 cm at 2.5 m on a
+  Kinect): a white point in the background would clip the white bits, and
+  clipping a blurred edge moves it outwards, shrinking the black square and
+  biasing distances. Measured on simulated Kinect IR (15 cm marker, 5 poses
+  each): at 1.5 m the distance error fell from up to 3.5% to 1.7%, and at 2 m
+  from 5 of 5 markers missed to none, moving from the 99.5th to the 99.99th.
 - ``kinect_sdk``: the Kinect SDK's display mapping ``v / (65535 * 0.24)``,
   clamped to [0.01, 1], times 255.
 - ``linear``: ``v / max_value``, clamped to [0, 1], times 255, then ``gamma``.
@@ -45,7 +55,7 @@ class ToneMapConfig:
 
     method: ToneMapMethod = "auto"
     low_percentile: float = field(default=1.0, metadata=check(in_range(0, 100)))
-    high_percentile: float = field(default=99.5, metadata=check(in_range(0, 100)))
+    high_percentile: float = field(default=99.99, metadata=check(in_range(0, 100)))
     gamma: float = field(default=1.0, metadata=check(positive))
     max_value: int = field(default=65535, metadata=check(positive))
     saturation_value: int = field(
@@ -77,17 +87,22 @@ def tone_map(image: NDArray[Any], cfg: ToneMapConfig | None = None) -> NDArray[n
     if method == "linear":
         out = np.clip(data / float(cfg.max_value), 0.0, 1.0)
         return _to_u8(out, cfg.gamma)
-    # percentile
-    saturated = image >= cfg.saturation_value if image.dtype == np.uint16 else image >= 255
-    sample = image[::4, ::4]
-    sample = sample[sample < (cfg.saturation_value if image.dtype == np.uint16 else 255)]
-    if sample.size == 0:
-        return np.full(image.shape, 255, np.uint8)
-    lo, hi = np.percentile(sample, [cfg.low_percentile, cfg.high_percentile])
+    saturated = image >= (cfg.saturation_value if image.dtype == np.uint16 else 255)
+    lo, hi = histogram_percentiles(image, (cfg.low_percentile, cfg.high_percentile))
     hi = max(float(hi), float(lo) + 1.0)
     out = np.clip((data - float(lo)) / (hi - float(lo)), 0.0, 1.0)
     out[saturated] = 1.0
     return _to_u8(out, cfg.gamma)
+
+
+def histogram_percentiles(image: NDArray[Any], percents: tuple[float, ...]) -> tuple[float, ...]:
+    """Exact percentiles (lower value) of an integer image, from its histogram."""
+    counts = np.bincount(image.reshape(-1), minlength=256)
+    cumulative = np.cumsum(counts)
+    total = int(cumulative[-1])
+    return tuple(
+        float(np.searchsorted(cumulative, max(1, int(np.ceil(p / 100.0 * total))))) for p in percents
+    )
 
 
 def _to_u8(unit: NDArray[np.float32], gamma: float) -> NDArray[np.uint8]:
@@ -104,12 +119,17 @@ def suppress_dots(image: NDArray[np.uint8], kernel_px: int = 3) -> NDArray[np.ui
     return np.asarray(cv2.morphologyEx(image, cv2.MORPH_OPEN, kernel), dtype=np.uint8)
 
 
-def dot_energy(image: NDArray[Any], kernel_px: int = 3) -> float:
-    """Mean brightness that a dot-removing opening takes away, on a 0..1 scale.
+def dot_fraction(image: NDArray[Any], kernel_px: int = 3, threshold: int = 16) -> float:
+    """Fraction of pixels that stand out as small bright dots (a projector pattern), 0..1.
 
-    A projector dot pattern makes this large; a clean IR image leaves it near the
-    noise level. Backends use it to cross-check the per-frame emitter state.
+    A grey top-hat (the image minus its opening) keeps only bright features
+    smaller than ``kernel_px``; a pixel counts when the top-hat lifts it more
+    than ``threshold`` grey levels. Sensor noise of a few levels almost never
+    does, so a clean IR frame scores near 0 and a frame lit by the D435's
+    projector scores several percent. Backends use it to cross-check the
+    per-frame emitter state that metadata reports.
     """
     img8 = tone_map(image) if image.dtype != np.uint8 else image
-    opened = suppress_dots(img8, kernel_px)
-    return float(np.mean(cv2.subtract(img8, opened))) / 255.0
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kernel_px, kernel_px))
+    tophat = cv2.morphologyEx(img8, cv2.MORPH_TOPHAT, kernel)
+    return float(np.count_nonzero(tophat > threshold)) / tophat.size

@@ -5,7 +5,8 @@ Shading is deliberately simple (fixed reflectances, no material physics):
 - colour: white bits 0.82, black bits 0.06 of full scale, over a static
   cluttered background; Gaussian blur sigma 0.6 px; noise sigma 2 DN.
 - IR 8-bit (D435): ambient-lit background 0.35, white bits 0.85, black 0.08;
-  with the projector on, a fixed pattern of 1-2 px dots adds 0.35; noise 3 DN.
+  with the projector on, a fixed pattern of 1-2 px dots (one per 40 px^2, each
+  peaking at +0.35) lies on top; noise 3 DN.
 - IR 16-bit (Kinect V2): amplitude falls with distance squared: white bits
   20000 * (1 m / z)^2 (so they saturate at 65535 closer than 0.55 m), black bits
   100 + 300 * (1 m / z)^2, background about 600; noise sigma 3 counts + 1% of the value.
@@ -65,8 +66,22 @@ def _dot_pattern(width: int, height: int, seed: int) -> NDArray[np.float32]:
     n = width * height // 40
     xs, ys = rng.integers(0, width, n), rng.integers(0, height, n)
     dots[ys, xs] = 1.0
-    dots = _blur(dots, 0.7)
-    return dots / float(dots.max())
+    # A blurred delta peaks at 1 / (2 pi sigma^2); scale so a lone dot peaks at 1.
+    sigma = 0.7
+    dots = _blur(dots, sigma) * np.float32(2 * np.pi * sigma**2)
+    return np.minimum(dots, 1.0)
+
+
+def _texels_per_module(camera: CameraModel, T_cam_marker: Transform, m: MarkerTruth) -> int:
+    """Texture resolution for a marker: never more texels than image pixels per module.
+
+    Bilinear sampling is exact for edges when the texture is magnified; when it is
+    minified it point-samples and aliases (0.1 px centroid errors were measured),
+    so the texture is chosen as coarse as the marker is small in the image.
+    """
+    z = max(float(T_cam_marker.t[2]), 0.05)
+    module_px = camera.fx * m.size_m / z / 6.0  # 4x4 bits + border: the smallest common layout
+    return int(np.clip(np.floor(module_px), 1, 16))
 
 
 def _markers_in(
@@ -80,7 +95,7 @@ def _markers_in(
     caster = _caster(camera)
     placed = [(T_cam_color @ m.T_color_marker, m) for m in truth]
     for T_cam_marker, m in sorted(placed, key=lambda p: -float(p[0].t[2])):
-        texture = marker_texture(dictionary, m.id, m.size_m)
+        texture = marker_texture(dictionary, m.id, m.size_m, _texels_per_module(camera, T_cam_marker, m))
         hit = caster.marker_coverage(T_cam_marker, texture)
         if hit is None:
             continue
