@@ -93,15 +93,24 @@ def canonical_quat(q: ArrayLike) -> FloatArray:
 
 def quat_angle(q1: ArrayLike, q2: ArrayLike) -> float:
     """Angle in radians of the rotation between two quaternions, in ``[0, pi]``."""
-    d = abs(float(np.dot(normalize_quat(q1), normalize_quat(q2))))
-    return 2.0 * float(np.arccos(min(1.0, d)))
+    a, b = normalize_quat(q1), normalize_quat(q2)
+    d = abs(float(np.dot(a, b)))
+    # |a - b| or |a + b| (whichever is shorter) is 2 sin(angle / 4): precise near zero.
+    chord = min(float(np.linalg.norm(a - b)), float(np.linalg.norm(a + b)))
+    return 4.0 * float(np.arcsin(min(1.0, chord / 2.0))) if d > 0.9 else 2.0 * float(np.arccos(d))
 
 
 def rotation_angle(R1: ArrayLike, R2: ArrayLike) -> float:
-    """Angle in radians of the rotation ``R1^T R2``, in ``[0, pi]``."""
+    """Angle in radians of the rotation ``R1^T R2``, in ``[0, pi]``.
+
+    ``atan2(sin, cos)`` of the relative rotation rather than ``arccos(cos)``:
+    arccos cannot resolve angles below about 1e-8 rad, atan2 is exact near 0
+    and near pi alike.
+    """
     r = np.asarray(R1, dtype=np.float64).T @ np.asarray(R2, dtype=np.float64)
-    c = (float(np.trace(r)) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+    cos = (float(np.trace(r)) - 1.0) / 2.0
+    sin = float(np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])) / 2.0
+    return float(np.arctan2(sin, cos))
 
 
 def average_quaternions(quats: ArrayLike, weights: ArrayLike | None = None) -> FloatArray:

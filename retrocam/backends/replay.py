@@ -291,7 +291,8 @@ class ReplayCamera(Camera):
         cam = self._topics.color.image.strip("/").split("/")[0]
         color = self._frame("color", color_msg, group.get(f"/{cam}/color/metadata"))
         ir = self._frame("ir", ir_msg, group.get(f"/{cam}/ir/metadata"))
-        truth = self._truth(group.get(f"/{cam}/ground_truth"))
+        color_meta = group.get(f"/{cam}/color/metadata")
+        truth = self._truth(group.get(f"/{cam}/ground_truth"), _json_field(color_meta, "truth_sizes_m"))
         return FramePair(color, ir, self._T_color_ir, truth=truth)
 
     def _frame(self, stream: Stream, msg: Any, meta_msg: Any) -> Frame:
@@ -323,13 +324,13 @@ class ReplayCamera(Camera):
         fid = self._frame_ids[0 if stream == "color" else 1]
         return Frame(image, stamp, self.now_ns(), seq, model, fid, meta)
 
-    def _truth(self, msg: Any) -> tuple[MarkerTruth, ...]:
+    def _truth(self, msg: Any, recorded_sizes: Any) -> tuple[MarkerTruth, ...]:
         if msg is None:
             return ()
-        sizes = {
-            str(k): float(v)
-            for k, v in ((self.scene_description() or {}).get("sizes_m") or {}).items()
-        }
+        scene_sizes = (self.scene_description() or {}).get("sizes_m") or {}
+        sizes = {str(k): float(v) for k, v in scene_sizes.items()}
+        if isinstance(recorded_sizes, dict):
+            sizes.update({str(k): float(v) for k, v in recorded_sizes.items()})
         out = []
         for ts in msg.transforms:
             _, child, T = transform_of(ts)
@@ -339,3 +340,14 @@ class ReplayCamera(Camera):
             marker_id = int(name.removeprefix("marker_"))
             out.append(MarkerTruth(marker_id, T, sizes.get(str(marker_id), math.nan)))
         return tuple(out)
+
+
+def _json_field(msg: Any, key: str) -> Any:
+    """``key`` of the JSON in a ``std_msgs/String``, or None."""
+    if msg is None:
+        return None
+    try:
+        data = json.loads(msg.data)
+    except (ValueError, AttributeError, TypeError):
+        return None
+    return data.get(key) if isinstance(data, dict) else None

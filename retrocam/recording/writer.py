@@ -6,7 +6,7 @@ Layout for a camera called ``front``::
     /tf_static                     tf2_msgs/TFMessage  front_color_optical_frame -> front_ir_optical_frame
     /front/color/image_raw         sensor_msgs/Image (or .../image_raw/compressed, CompressedImage)
     /front/color/camera_info       sensor_msgs/CameraInfo
-    /front/color/metadata          std_msgs/String   JSON: seq, host_stamp_ns, metadata
+    /front/color/metadata          std_msgs/String   JSON: seq, host_stamp_ns, metadata, truth sizes
     /front/ir/image_raw            sensor_msgs/Image mono8 / mono16 (or /compressed, png)
     /front/ir/camera_info, /front/ir/metadata
     /front/ground_truth            tf2_msgs/TFMessage  colour optical frame -> front/marker_<id>
@@ -262,13 +262,16 @@ class RecordingWriter:
         ):
             self._write(conn_img, log_ns, self._image(frame.image, frame.stamp_ns, fid, stream))
             self._write(conn_info, log_ns, camera_info(frame.camera, frame.stamp_ns, fid))
-            meta = {
+            meta: dict[str, Any] = {
                 "stamp_ns": frame.stamp_ns,
                 "seq": frame.seq,
                 "host_stamp_ns": frame.host_stamp_ns,
                 "pair_seq": pair.seq,
                 "metadata": dict(frame.metadata),
             }
+            if stream == "color" and pair.truth:
+                # /ground_truth carries poses (for tf viewers); the sizes travel here.
+                meta["truth_sizes_m"] = {str(m.id): m.size_m for m in pair.truth}
             self._write(
                 conn_meta, log_ns, string_message(json.dumps(meta, sort_keys=True, default=str))
             )

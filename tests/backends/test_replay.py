@@ -1,0 +1,164 @@
+"""Replaying retrocam recordings: exact round trip, pacing, loop, and every way a file can be bad."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from retrocam.backends.replay import ReplayCamera
+from retrocam.errors import ConfigError, EndOfStreamError, FrameTimeoutError, RecordingError
+from retrocam.frames import FramePair
+from retrocam.recording import RecordingWriter, WriterOptions
+from tests.conftest import synthetic_pairs, write_recording
+
+
+def replay_all(path: Path, **options: object) -> list[FramePair]:
+    with ReplayCamera("cam", source=path, speed=0, **options) as cam:
+        return list(cam.pairs())
+
+
+@pytest.mark.parametrize(("storage", "suffix"), [("none", ".mcap"), ("png", ".mcap"), ("none", "")])
+def test_round_trip_is_exact(tmp_path: Path, d435_pairs: list[FramePair], storage: str, suffix: str) -> None:
+    path = write_recording(tmp_path / f"rec{suffix}", d435_pairs, WriterOptions.preset(storage))
+    got = replay_all(path)
+    assert len(got) == len(d435_pairs)
+    for a, b in zip(got, d435_pairs, strict=True):
+        for fa, fb in ((a.color, b.color), (a.ir, b.ir)):
+            assert np.array_equal(fa.image, fb.image)
+            assert fa.image.dtype == fb.image.dtype
+            assert fa.stamp_ns == fb.stamp_ns
+            assert fa.seq == fb.seq
+            assert dict(fa.metadata) == dict(fb.metadata)
+            assert fa.camera.almost_equal(fb.camera, atol=0)
+        assert a.T_color_ir.almost_equal(b.T_color_ir, atol_m=1e-12, atol_rad=1e-9)
+        assert [t.id for t in a.truth] == [t.id for t in b.truth]
+        for ta, tb in zip(a.truth, b.truth, strict=True):
+            assert ta.T_color_marker.almost_equal(tb.T_color_marker, atol_m=1e-12, atol_rad=1e-9)
+            assert ta.size_m == tb.size_m
+
+
+def test_sixteen_bit_ir_round_trip(tmp_path: Path, kinect2_pairs: list[FramePair]) -> None:
+    path = write_recording(tmp_path / "k.mcap", kinect2_pairs, WriterOptions.preset("jpeg"))
+    got = replay_all(path)
+    assert all(np.array_equal(a.ir.image, b.ir.image) for a, b in zip(got, kinect2_pairs, strict=True))
+    # The preset stamps IR 3 ms after colour; skew is colour minus IR.
+    assert all(a.skew_ns == b.skew_ns == -3_000_000 for a, b in zip(got, kinect2_pairs, strict=True))
+    # JPEG colour is lossy but close.
+    err = np.abs(got[0].color.image.astype(int) - kinect2_pairs[0].color.image.astype(int)).mean()
+    assert err < 3.0
+
+
+def test_sixteen_bit_ir_cannot_be_jpeg(tmp_path: Path, kinect2_pairs: list[FramePair]) -> None:
+    with RecordingWriter(tmp_path / "k.mcap", WriterOptions("jpeg", "jpeg")) as w, \
+            pytest.raises(RecordingError, match="16-bit IR cannot be stored as JPEG"):
+        w.write_pair(kinect2_pairs[0])
+
+
+def test_scene_description_survives(tmp_path: Path, d435_pairs: list[FramePair]) -> None:
+    scene = {"dictionary": "DICT_4X4_50", "sizes_m": {"7": 0.15, "23": 0.1}}
+    path = write_recording(tmp_path / "r.mcap", d435_pairs[:2], scene=scene)
+    with ReplayCamera("cam", source=path) as cam:
+        assert cam.scene_description() == scene
+        assert "replay" in cam.info.model
+        assert not cam.live
+
+
+@pytest.mark.parametrize("speed", [1.0, 2.0])
+def test_pacing_follows_the_recorded_stamps(tmp_path: Path, speed: float) -> None:
+    pairs = synthetic_pairs("d435", 7, fps=20.0)
+    path = write_recording(tmp_path / "r.mcap", pairs)
+    with ReplayCamera("cam", source=path, speed=speed) as cam:
+        cam.read()
+        t0 = time.monotonic()
+        for _ in range(6):
+            cam.read()
+        elapsed = time.monotonic() - t0
+    # Six frame periods of 50 ms, scaled; decoding is ~ms, scheduling jitter ~10 ms.
+    expected = 6 * 0.05 / speed
+    assert expected - 0.01 < elapsed < expected + 0.15
+
+
+def test_a_long_gap_times_out_then_delivers(tmp_path: Path) -> None:
+    pairs = synthetic_pairs("d435", 2, fps=2.0)  # 0.5 s apart
+    path = write_recording(tmp_path / "r.mcap", pairs)
+    with ReplayCamera("cam", source=path, speed=1.0) as cam:
+        cam.read(0.1)
+        with pytest.raises(FrameTimeoutError):
+            cam.read(0.1)
+        assert cam.read(1.0).color.seq == 1
+        with pytest.raises(EndOfStreamError):
+            cam.read()
+
+
+def test_loop_continues_with_increasing_stamps(tmp_path: Path, d435_pairs: list[FramePair]) -> None:
+    path = write_recording(tmp_path / "r.mcap", d435_pairs[:3])
+    with ReplayCamera("cam", source=path, speed=0, loop=True) as cam:
+        got = [cam.read() for _ in range(8)]
+    stamps = [p.color.stamp_ns for p in got]
+    assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
+    assert np.array_equal(got[3].color.image, got[0].color.image)
+    assert [p.seq for p in got] == list(range(8))
+
+
+def test_missing_and_corrupt_files(tmp_path: Path, d435_pairs: list[FramePair]) -> None:
+    with pytest.raises(RecordingError, match="no such recording"):
+        ReplayCamera(source=tmp_path / "nope.mcap").open()
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"this is not an mcap file" * 100)
+    with pytest.raises(RecordingError, match="not a readable recording"):
+        ReplayCamera(source=junk).open()
+    good = write_recording(tmp_path / "good.mcap", d435_pairs)
+    data = good.read_bytes()
+    truncated = tmp_path / "truncated.mcap"
+    truncated.write_bytes(data[: len(data) // 2])
+    # A file cut in half (a crash while writing) is reported, never a traceback.
+    with pytest.raises(RecordingError, match="truncated.mcap"):
+        replay_all(truncated)
+
+
+def test_bags_without_camera_info_need_calibration_files(tmp_path: Path, d435_pairs: list[FramePair]) -> None:
+    from tests.bags import BagBuilder
+
+    path = tmp_path / "noinfo"
+    bag = BagBuilder(path, 2)
+    for p in d435_pairs[:2]:
+        bag.image("/camera/camera/color/image_raw", p.color.stamp_ns, p.color.stamp_ns, "c", p.color.image, "bgr8")
+        bag.image("/camera/camera/infra1/image_rect_raw", p.ir.stamp_ns, p.ir.stamp_ns, "i", p.ir.image, "mono8")
+    bag.close()
+    with pytest.raises(ConfigError, match="no camera_info for the color stream; give color_calibration"):
+        ReplayCamera(source=path).open()
+    color_yaml, ir_yaml = tmp_path / "color.yaml", tmp_path / "ir.yaml"
+    d435_pairs[0].color.camera.save_opencv_yaml(color_yaml)
+    ir_yaml.write_text(d435_pairs[0].ir.camera.to_ros_yaml())
+    with pytest.raises(ConfigError, match="no transform between 'i' and 'c'"):
+        ReplayCamera(source=path, color_calibration=color_yaml, ir_calibration=ir_yaml).open()
+    got = replay_all(path, color_calibration=color_yaml, ir_calibration=ir_yaml,
+                     T_color_ir={"translation": [0.015, 0, 0]})
+    assert len(got) == 2
+    assert got[0].color.camera.almost_equal(d435_pairs[0].color.camera)
+
+
+def test_multi_camera_recordings_need_a_camera_choice(tmp_path: Path, d435_pairs: list[FramePair],
+                                                      kinect2_pairs: list[FramePair]) -> None:
+    from dataclasses import replace
+
+    path = tmp_path / "two.mcap"
+    with RecordingWriter(path) as w:
+        for a, b in zip(d435_pairs[:2], kinect2_pairs[:2], strict=True):
+            w.write_pair(replace(a, camera_name="front"))
+            w.write_pair(replace(b, camera_name="rear"))
+    with pytest.raises(RecordingError, match="holds cameras front, rear; choose one"):
+        ReplayCamera(source=path).open()
+    rear = replay_all(path, camera="rear")
+    assert [p.ir.image.dtype.name for p in rear] == ["uint16", "uint16"]
+    with pytest.raises(RecordingError, match="camera 'side' is not in this recording"):
+        ReplayCamera(source=path, camera="side").open()
+
+
+def test_writer_refuses_to_overwrite(tmp_path: Path, d435_pairs: list[FramePair]) -> None:
+    path = write_recording(tmp_path / "r.mcap", d435_pairs[:1])
+    with pytest.raises(RecordingError, match="exists already"):
+        RecordingWriter(path).open()

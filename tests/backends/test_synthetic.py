@@ -1,0 +1,90 @@
+"""The synthetic camera: device-like streams, ground truth, emitter capability, determinism."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from retrocam.backends.capabilities import EmitterControl
+from retrocam.backends.synthetic import SyntheticCamera
+from retrocam.errors import EndOfStreamError, UnsupportedError
+from retrocam.ir_preprocess import dot_fraction
+
+
+def test_d435_and_kinect2_look_like_their_devices() -> None:
+    with SyntheticCamera(preset="d435", frames=1, speed=0) as cam:
+        p = cam.read()
+    assert p.color.image.shape == (720, 1280, 3)
+    assert p.ir.image.shape == (480, 848)
+    assert p.ir.image.dtype == np.uint8
+    assert p.ir.camera.is_rectified
+    with SyntheticCamera(preset="kinect2", frames=1, speed=0) as cam:
+        k = cam.read()
+    assert k.color.image.shape == (1080, 1920, 3)
+    assert k.ir.image.shape == (424, 512)
+    assert k.ir.image.dtype == np.uint16
+    assert k.skew_ns == -3_000_000
+    assert k.emitter_on is None  # a time-of-flight camera has no switchable projector
+
+
+def test_finite_clip_ends_and_is_deterministic() -> None:
+    def grab() -> list[np.ndarray]:
+        with SyntheticCamera(preset="d435", frames=2, speed=0, seed=4) as cam:
+            out = [p.ir.image for p in cam.pairs()]
+            with pytest.raises(EndOfStreamError):
+                cam.read()
+            return out
+
+    a, b = grab(), grab()
+    assert len(a) == 2
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_real_time_pacing() -> None:
+    with SyntheticCamera(preset="d435", frames=4, speed=1.0, fps=20.0) as cam:
+        assert cam.live
+        cam.read()
+        t0 = time.monotonic()
+        for _ in range(3):
+            cam.read()
+    # Three 50 ms periods; rendering a 1280x720 pair takes about 40 ms here.
+    assert 0.14 < time.monotonic() - t0 < 0.5
+
+
+def test_emitter_capability_drives_the_dot_pattern() -> None:
+    with SyntheticCamera(preset="d435", frames=6, speed=0) as cam:
+        emitter = cam.capability(EmitterControl)
+        assert emitter is not None
+        assert emitter.get_emitter().mode == "off"
+        off = cam.read()
+        assert emitter.set_emitter("interleaved", 90).mode == "interleaved"
+        frames = [cam.read() for _ in range(4)]
+        with pytest.raises(UnsupportedError, match="steps of 30"):
+            emitter.set_emitter("on", 100)
+        with pytest.raises(UnsupportedError, match="not one of"):
+            emitter.set_emitter("strobe")  # type: ignore[arg-type]
+    assert off.emitter_on is False
+    assert dot_fraction(off.ir.image) < 0.002
+    lit = [p.emitter_on for p in frames]
+    assert lit in ([True, False, True, False], [False, True, False, True])
+    for p in frames:
+        assert (dot_fraction(p.ir.image) > 0.02) == p.emitter_on
+        assert p.ir.metadata["laser_power_mw"] == (90.0 if p.emitter_on else 0.0)
+
+
+def test_kinect_has_no_emitter_to_switch() -> None:
+    with SyntheticCamera(preset="kinect2", frames=1, speed=0) as cam:
+        assert cam.capability(EmitterControl) is None
+    with pytest.raises(UnsupportedError, match="no IR projector"):
+        SyntheticCamera(preset="kinect2", emitter="on")
+
+
+def test_truth_is_in_the_colour_frame_and_scene_is_described() -> None:
+    with SyntheticCamera(preset="d435", frames=1, speed=0) as cam:
+        p = cam.read()
+        scene = cam.scene_description()
+    assert {t.id for t in p.truth} == {7, 23}
+    assert scene["sizes_m"] == {"7": 0.15, "23": 0.10}
+    assert all(t.T_color_marker.t[2] > 0.5 for t in p.truth)

@@ -1,0 +1,181 @@
+"""Fusion: the paper's four cases, frames, ambiguity, weights, and averaging properties."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from retrocam.detect import Detection, PoseCandidate
+from retrocam.fuse import FusionConfig, fuse, weight_of
+from retrocam.geometry import Transform, quat_angle, rotation_angle
+
+T_COLOR_IR = Transform.from_euler_xyz((0.004, -0.01, 0.002), (0.015, 0.0003, -0.0002))
+
+angles = st.floats(-math.pi, math.pi, allow_nan=False)
+coords = st.floats(-0.5, 0.5, allow_nan=False)
+dists = st.floats(0.3, 3.0, allow_nan=False)
+
+
+@st.composite
+def poses(draw: st.DrawFn) -> Transform:
+    a, b, c = draw(angles), draw(angles), draw(angles)
+    return Transform.from_euler_xyz((a, b, c), (draw(coords), draw(coords), draw(dists)))
+
+
+def detection(marker_id: int, stream: str, *poses_and_errors: tuple[Transform, float], side_px: float = 80.0) -> Detection:
+    h = side_px / 2
+    corners = np.array([[-h, -h], [h, -h], [h, h], [-h, h]]) + 400.0
+    cands = tuple(PoseCandidate(T, e) for T, e in poses_and_errors)
+    return Detection(marker_id, stream, corners, 0.15, cands)  # type: ignore[arg-type]
+
+
+def in_ir(T_color_marker: Transform) -> Transform:
+    return T_COLOR_IR.inverse() @ T_color_marker
+
+
+def test_neither_stream_means_nothing() -> None:
+    assert fuse([], [], T_COLOR_IR) == []
+
+
+@given(poses())
+def test_rgb_only_publishes_the_rgb_pose(T: Transform) -> None:
+    (m,) = fuse([detection(3, "color", (T, 0.2))], [], T_COLOR_IR)
+    assert m.sources == ("rgb",)
+    assert m.T_color_marker.almost_equal(T)
+    assert m.ir is None
+    assert m.distance_m == pytest.approx(float(np.linalg.norm(T.t)))
+
+
+@given(poses())
+def test_ir_only_publishes_the_ir_pose_in_the_colour_frame(T: Transform) -> None:
+    (m,) = fuse([], [detection(3, "ir", (in_ir(T), 0.2))], T_COLOR_IR)
+    assert m.sources == ("ir",)
+    assert m.T_color_marker.almost_equal(T, atol_m=1e-9, atol_rad=1e-7)
+    assert m.rgb is None
+
+
+@given(poses(), st.sampled_from(["uncertainty", "equal"]), st.floats(10, 300), st.floats(10, 300))
+def test_identical_poses_fuse_to_themselves(T: Transform, weights: str, side_a: float, side_b: float) -> None:
+    cfg = FusionConfig(weights=weights)  # type: ignore[arg-type]
+    (m,) = fuse([detection(1, "color", (T, 0.1), side_px=side_a)], [detection(1, "ir", (in_ir(T), 0.3), side_px=side_b)],
+                T_COLOR_IR, cfg)
+    assert m.sources == ("rgb", "ir")
+    assert m.T_color_marker.almost_equal(T, atol_m=1e-9, atol_rad=1e-6)
+
+
+@settings(max_examples=60)
+@given(poses(), poses())
+def test_fusion_is_symmetric_in_the_streams(A: Transform, B: Transform) -> None:
+    # With co-located cameras and equal evidence, swapping which stream saw which pose
+    # changes nothing. Poses far apart are not averaged (see the disagreement test).
+    cfg = FusionConfig(max_disagreement_deg=180.0, max_disagreement_m=10.0)
+    one = fuse([detection(1, "color", (A, 0.2))], [detection(1, "ir", (B, 0.2))], Transform(), cfg)[0]
+    two = fuse([detection(1, "color", (B, 0.2))], [detection(1, "ir", (A, 0.2))], Transform(), cfg)[0]
+    assert np.allclose(one.T_color_marker.t, two.T_color_marker.t, atol=1e-9)
+    assert quat_angle(one.T_color_marker.quat, two.T_color_marker.quat) < 1e-6
+
+
+def test_plus_minus_180_degrees_averages_to_180() -> None:
+    t = (0.1, 0.0, 1.0)
+    a = Transform.from_euler_xyz((0.0, 0.0, math.radians(179.0)), t)
+    b = Transform.from_euler_xyz((0.0, 0.0, math.radians(-179.0)), t)
+    cfg = FusionConfig(weights="equal")
+    (m,) = fuse([detection(1, "color", (a, 0.1))], [detection(1, "ir", (in_ir(b), 0.1))], T_COLOR_IR, cfg)
+    half_turn = Transform.from_euler_xyz((0.0, 0.0, math.pi)).R
+    # An Euler-angle average would give 0 degrees: 180 degrees off.
+    assert math.degrees(rotation_angle(m.T_color_marker.R, half_turn)) < 1e-4
+    assert m.agreement_deg == pytest.approx(2.0, abs=1e-6)
+
+
+def test_equal_weights_give_the_midpoint() -> None:
+    a = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.0, 0.0, 1.0))
+    b = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.02, 0.0, 1.04))
+    (m,) = fuse([detection(1, "color", (a, 0.1), side_px=200)], [detection(1, "ir", (in_ir(b), 0.9), side_px=20)],
+                T_COLOR_IR, FusionConfig(weights="equal"))
+    assert np.allclose(m.T_color_marker.t, (a.t + b.t) / 2, atol=1e-9)
+
+
+def test_uncertainty_weights_favour_the_larger_sharper_view() -> None:
+    a = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.0, 0.0, 1.0))
+    b = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.02, 0.0, 1.0))
+    (m,) = fuse([detection(1, "color", (a, 0.1), side_px=120)], [detection(1, "ir", (in_ir(b), 0.1), side_px=40)],
+                T_COLOR_IR)
+    w_rgb, w_ir = weight_of(120, 0.1, FusionConfig()), weight_of(40, 0.1, FusionConfig())
+    assert w_rgb == pytest.approx(9 * w_ir)
+    assert m.T_color_marker.t[0] == pytest.approx(0.02 * w_ir / (w_rgb + w_ir), abs=1e-9)
+    assert m.rgb is not None
+    assert m.rgb.weight == pytest.approx(w_rgb)
+
+
+def test_ambiguity_is_resolved_by_agreement_between_the_streams() -> None:
+    truth = Transform.from_euler_xyz((math.pi + 0.05, 0.08, 0.0), (0.0, 0.0, 1.5))
+    flip = Transform.from_euler_xyz((math.pi - 0.4, -0.45, 0.0), (0.001, 0.0, 1.5))
+    # Colour ranks the wrong solution first by a hair; IR ranks the right one first.
+    rgb = detection(5, "color", (flip, 0.20), (truth, 0.21))
+    ir = detection(5, "ir", (in_ir(truth), 0.30), (in_ir(flip), 0.33))
+    (m,) = fuse([rgb], [ir], T_COLOR_IR)
+    assert rotation_angle(m.T_color_marker.R, truth.R) < 1e-6
+    assert m.rgb is not None
+    assert m.rgb.ambiguous
+    # Alone, colour would have published the flipped pose.
+    (alone,) = fuse([rgb], [], T_COLOR_IR)
+    assert rotation_angle(alone.T_color_marker.R, flip.R) < 1e-9
+
+
+def test_a_clear_second_solution_is_not_considered() -> None:
+    truth = Transform.from_euler_xyz((math.pi, 0.5, 0.0), (0.0, 0.0, 1.0))
+    other = Transform.from_euler_xyz((math.pi, -0.5, 0.0), (0.0, 0.0, 1.0))
+    rgb = detection(5, "color", (truth, 0.1), (other, 2.0))  # ratio 0.05: unambiguous
+    ir = detection(5, "ir", (in_ir(other), 0.1), (in_ir(truth), 2.0))
+    (m,) = fuse([rgb], [ir], T_COLOR_IR)
+    assert m.rgb is not None
+    assert not m.rgb.ambiguous
+    # The two disagree by 57 degrees: not averaged, the heavier (equal here: rgb) wins.
+    assert m.agreement_deg == pytest.approx(57.3, abs=0.1)
+    assert m.T_color_marker.almost_equal(truth, atol_m=1e-9, atol_rad=1e-9)
+
+
+def test_repeated_ids_pair_up_by_position() -> None:
+    left = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (-0.3, 0.0, 1.0))
+    right = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.3, 0.0, 1.0))
+    out = fuse(
+        [detection(9, "color", (left, 0.1)), detection(9, "color", (right, 0.1))],
+        [detection(9, "ir", (in_ir(right), 0.1)), detection(9, "ir", (in_ir(left), 0.1))],
+        T_COLOR_IR,
+    )
+    assert [m.sources for m in out] == [("rgb", "ir"), ("rgb", "ir")]
+    assert sorted(round(float(m.T_color_marker.t[0]), 6) for m in out) == [-0.3, 0.3]
+    assert all(m.agreement_deg is not None and m.agreement_deg < 1e-6 for m in out)
+
+
+def test_detections_without_poses_are_ignored() -> None:
+    bare = Detection(4, "color", np.zeros((4, 2)) + [[0, 0], [10, 0], [10, 10], [0, 10]])
+    assert fuse([bare], [], T_COLOR_IR) == []
+
+
+def test_fused_pose_beats_the_better_stream_under_its_noise_model() -> None:
+    # Corner noise of sigma px on a marker of s px gives pose noise proportional to
+    # sigma / s. Simulate exactly that for both streams; inverse-variance weights must
+    # then make the fused error smaller than the better stream's (over 2000 draws the
+    # mean is known to about 2%, the expected gain here is about 20%).
+    rng = np.random.default_rng(5)
+    truth = Transform.from_euler_xyz((math.pi, 0.4, 0.1), (0.05, -0.02, 1.2))
+    errs = {"rgb": [], "ir": [], "fused": []}
+    side_rgb, side_ir, sigma = 90.0, 60.0, 0.3
+    for _ in range(2000):
+        noisy = {}
+        for name, side in (("rgb", side_rgb), ("ir", side_ir)):
+            scale = sigma / side
+            noisy[name] = Transform.from_quat(
+                truth.quat + rng.normal(0, scale, 4) * [1, 1, 1, 0], truth.t + rng.normal(0, scale, 3)
+            )
+        (m,) = fuse([detection(1, "color", (noisy["rgb"], sigma), side_px=side_rgb)],
+                    [detection(1, "ir", (in_ir(noisy["ir"]), sigma), side_px=side_ir)], T_COLOR_IR)
+        for name, T in (("rgb", noisy["rgb"]), ("ir", noisy["ir"]), ("fused", m.T_color_marker)):
+            errs[name].append(np.linalg.norm(T.t - truth.t))
+    mean = {k: float(np.mean(v)) for k, v in errs.items()}
+    assert mean["fused"] < 0.95 * min(mean["rgb"], mean["ir"])

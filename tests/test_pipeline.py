@@ -1,0 +1,152 @@
+"""The pipeline: parallel detection equals sequential, order is kept, faults are contained."""
+
+from __future__ import annotations
+
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.dictionary import load_dictionary
+from retrocam.frames import FramePair
+from retrocam.geometry import rotation_angle
+from retrocam.pipeline import PairProcessor, Pipeline, PipelineConfig
+from retrocam.result import PairResult
+
+MARKERS = MarkersConfig(sizes_m={23: 0.10})
+
+
+def detectors() -> tuple[MarkerDetector, MarkerDetector]:
+    d = load_dictionary("DICT_4X4_50")
+    return MarkerDetector(d, MARKERS, stream="color"), MarkerDetector(d, MARKERS, stream="ir")
+
+
+class Collect:
+    name = "collect"
+
+    def __init__(self, delay_s: float = 0.0) -> None:
+        self.results: list[PairResult] = []
+        self.delay_s = delay_s
+        self.flushed = 0
+
+    def write(self, result: PairResult) -> None:
+        if self.delay_s:
+            time.sleep(self.delay_s)
+        self.results.append(result)
+
+    def flush(self) -> None:
+        self.flushed += 1
+
+    def close(self) -> None:
+        pass
+
+
+def signature(result: PairResult) -> list[tuple[int, tuple[str, ...], list[float]]]:
+    return [(m.id, m.sources, np.round(m.T_color_marker.t, 9).tolist()) for m in result.markers]
+
+
+def test_parallel_processing_gives_the_sequential_result(d435_pairs: list[FramePair]) -> None:
+    rgb, ir = detectors()
+    sequential = PairProcessor(rgb, ir)
+    with ThreadPoolExecutor(2) as pool:
+        parallel = PairProcessor(rgb, ir, pool=pool)
+        for pair in d435_pairs:
+            a, b = sequential.process(pair), parallel.process(pair)
+            assert signature(a) == signature(b)
+            assert a.times.detect_rgb_ms > 0
+            assert a.times.detect_ir_ms > 0
+
+
+def test_every_pair_fuses_both_markers_close_to_the_truth(d435_pairs: list[FramePair]) -> None:
+    # Colour tolerance 1% of distance (see test_detect.py for why); fused poses stay
+    # within it because colour carries most of the weight.
+    rgb, ir = detectors()
+    proc = PairProcessor(rgb, ir)
+    for pair in d435_pairs:
+        result = proc.process(pair)
+        truth = {m.id: m for m in pair.truth}
+        assert [m.id for m in result.markers] == sorted(truth)
+        for m in result.markers:
+            assert m.sources == ("rgb", "ir")
+            t = truth[m.id].T_color_marker
+            assert np.linalg.norm(m.T_color_marker.t - t.t) < 0.01 * np.linalg.norm(t.t)
+            assert np.degrees(rotation_angle(m.T_color_marker.R, t.R)) < 1.5
+
+
+def run_pipeline(pairs: list[FramePair], outputs: list[Collect], workers: int, cameras: tuple[str, ...] = ("a",)) -> Pipeline:
+    rgb, ir = detectors()
+    pipe = Pipeline(rgb, ir, outputs, config=PipelineConfig(workers=workers, queue_size=2))
+    for cam in cameras:
+        pipe.add_camera(cam, "block")
+    pipe.start()
+
+    def feed(cam: str) -> None:
+        for i, pair in enumerate(pairs):
+            assert pipe.submit(cam, replace(pair, camera_name=cam, seq=i))
+        pipe.close_camera(cam)
+
+    feeders = [threading.Thread(target=feed, args=(c,)) for c in cameras]
+    for f in feeders:
+        f.start()
+    for f in feeders:
+        f.join(30)
+    assert pipe.join(30)
+    pipe.shutdown()
+    return pipe
+
+
+@pytest.mark.parametrize("workers", [1, 3])
+def test_results_come_out_in_order_per_camera(d435_pairs: list[FramePair], workers: int) -> None:
+    out = Collect()
+    pipe = run_pipeline(d435_pairs * 2, [out], workers, cameras=("a", "b"))
+    for cam in ("a", "b"):
+        seqs = [r.pair.seq for r in out.results if r.pair.camera_name == cam]
+        assert seqs == list(range(len(d435_pairs) * 2))
+        assert pipe.counters(cam).processed == len(seqs)
+        assert pipe.queue_stats(cam).dropped == 0
+    assert pipe.finished()
+    assert out.flushed >= 1
+
+
+def test_a_pair_that_breaks_detection_is_counted_and_skipped(d435_pairs: list[FramePair], monkeypatch: pytest.MonkeyPatch) -> None:
+    out = Collect()
+    rgb, ir = detectors()
+    original = rgb.detect
+    bad_seq = 2
+
+    def flaky(frame):  # type: ignore[no-untyped-def]
+        if frame.seq == bad_seq:
+            raise RuntimeError("simulated detector bug")
+        return original(frame)
+
+    monkeypatch.setattr(rgb, "detect", flaky)
+    pipe = Pipeline(rgb, ir, [out], config=PipelineConfig(workers=2))
+    pipe.add_camera("a", "block")
+    pipe.start()
+    for i, pair in enumerate(d435_pairs):
+        pipe.submit("a", replace(pair, seq=i, color=replace(pair.color, seq=i)))
+    pipe.close_camera("a")
+    assert pipe.join(30)
+    pipe.shutdown()
+    assert [r.pair.seq for r in out.results] == [i for i in range(len(d435_pairs)) if i != bad_seq]
+    assert pipe.counters("a").failed == 1
+
+
+def test_ir_gate_skips_ir_detection(d435_pairs: list[FramePair]) -> None:
+    out = Collect()
+    rgb, ir = detectors()
+    pipe = Pipeline(rgb, ir, [out], ir_gate=lambda pair: pair.seq % 2 == 0)
+    pipe.add_camera("a", "block")
+    pipe.start()
+    for i, pair in enumerate(d435_pairs):
+        pipe.submit("a", replace(pair, seq=i))
+    pipe.close_camera("a")
+    assert pipe.join(30)
+    pipe.shutdown()
+    for r in out.results:
+        assert r.ir_skipped == (r.pair.seq % 2 == 1)
+        assert all(("ir" in m.sources) != r.ir_skipped for m in r.markers)
