@@ -50,8 +50,12 @@ def synthetic_pairs(preset: str = "d435", frames: int = 6, **options: object) ->
         return list(cam.pairs())
 
 
-def write_recording(path: Path, pairs: list[FramePair], options: WriterOptions | None = None,
-                    scene: dict[str, object] | None = None) -> Path:
+def write_recording(
+    path: Path,
+    pairs: list[FramePair],
+    options: WriterOptions | None = None,
+    scene: dict[str, object] | None = None,
+) -> Path:
     """A retrocam recording of ``pairs``."""
     with RecordingWriter(path, options, scene) as writer:
         for pair in pairs:

@@ -17,8 +17,13 @@ K = np.array([[600.0, 0.0, 319.5], [0.0, 605.0, 241.0], [0.0, 0.0, 1.0]])
 MODELS = {
     "pinhole": CameraModel(640, 480, K),
     "plumb_bob": CameraModel(640, 480, K, "plumb_bob", np.array([0.1, -0.25, 0.001, -0.002, 0.08])),
-    "rational": CameraModel(640, 480, K, "rational_polynomial",
-                            np.array([0.1, -0.2, 0.001, 0.0005, 0.05, 0.01, -0.01, 0.002])),
+    "rational": CameraModel(
+        640,
+        480,
+        K,
+        "rational_polynomial",
+        np.array([0.1, -0.2, 0.001, 0.0005, 0.05, 0.01, -0.01, 0.002]),
+    ),
     "fisheye": CameraModel(640, 480, K, "equidistant", np.array([0.05, -0.01, 0.002, -0.0005])),
 }
 
@@ -27,7 +32,9 @@ MODELS = {
 def test_normalize_inverts_project(name: str) -> None:
     cam = MODELS[name]
     rng = np.random.default_rng(0)
-    pts = np.column_stack([rng.uniform(-0.4, 0.4, 50), rng.uniform(-0.3, 0.3, 50), rng.uniform(0.5, 3, 50)])
+    pts = np.column_stack(
+        [rng.uniform(-0.4, 0.4, 50), rng.uniform(-0.3, 0.3, 50), rng.uniform(0.5, 3, 50)]
+    )
     px = cam.project(pts)
     xy = cam.normalize(px)
     # Iterative undistortion converges to well below a micro-radian on this field of view.
@@ -139,7 +146,9 @@ projection_matrix:
         ("%YAML:1.0\n---\nimage_width: 10\n", "no camera_matrix"),
     ],
 )
-def test_bad_calibration_files_give_one_clear_error(tmp_path: Path, text: str, message: str) -> None:
+def test_bad_calibration_files_give_one_clear_error(
+    tmp_path: Path, text: str, message: str
+) -> None:
     path = tmp_path / "bad.yaml"
     path.write_text(text)
     with pytest.raises(ConfigError, match=message):

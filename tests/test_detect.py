@@ -106,8 +106,10 @@ def test_both_ippe_solutions_are_kept_and_sorted() -> None:
 
 def test_per_id_sizes_and_id_filter() -> None:
     p = preset("d435")
-    truth = (MarkerTruth(7, facing((0.1, 0, 1.0), yaw_deg=25), 0.15),
-             MarkerTruth(23, facing((-0.2, 0, 1.0), yaw_deg=25), 0.10))
+    truth = (
+        MarkerTruth(7, facing((0.1, 0, 1.0), yaw_deg=25), 0.15),
+        MarkerTruth(23, facing((-0.2, 0, 1.0), yaw_deg=25), 0.10),
+    )
     img = render_color(p, truth, DICT, np.random.default_rng(2))
     rgb, _ = detectors(MarkersConfig(size_m=0.15, sizes_m={23: 0.10}))
     dets = {d.id: d for d in rgb.detect_image(img, p.color)}
@@ -126,7 +128,9 @@ def test_per_id_sizes_and_id_filter() -> None:
 def test_no_intrinsics_means_corners_only() -> None:
     p = preset("d435")
     rgb, _ = detectors()
-    img = render_color(p, (MarkerTruth(7, facing((0, 0, 1.0), yaw_deg=20), 0.15),), DICT, np.random.default_rng(3))
+    img = render_color(
+        p, (MarkerTruth(7, facing((0, 0, 1.0), yaw_deg=20), 0.15),), DICT, np.random.default_rng(3)
+    )
     (det,) = rgb.detect_image(img, None)
     assert det.candidates == ()
     assert det.size_m is None
@@ -148,8 +152,9 @@ def test_inverted_markers_need_inverted_detection() -> None:
 def test_distortion_is_used_for_poses() -> None:
     # The same corners give a different pose through a distorted model than through a
     # pinhole one, and estimate_poses undoes the distortion the projection applied.
-    distorted = CameraModel.from_coefficients(640, 480, [[500, 0, 320], [0, 500, 240], [0, 0, 1]],
-                                              [-0.3, 0.1, 0.0, 0.0, 0.0])
+    distorted = CameraModel.from_coefficients(
+        640, 480, [[500, 0, 320], [0, 500, 240], [0, 0, 1]], [-0.3, 0.1, 0.0, 0.0, 0.0]
+    )
     truth = Transform.from_euler_xyz((np.radians(160), np.radians(20), 0.1), (0.25, 0.15, 0.9))
     corners = distorted.project(truth @ marker_object_points(0.15))
     best = estimate_poses(corners, 0.15, distorted)[0]
@@ -163,8 +168,12 @@ def test_aruco_parameter_overrides_are_validated() -> None:
     params = build_detector_parameters(StreamDetectorConfig(aruco={"adaptiveThreshWinSizeMax": 13}))
     assert params.adaptiveThreshWinSizeMax == 13
     assert params.cornerRefinementMethod == cv2.aruco.CORNER_REFINE_SUBPIX
-    with pytest.raises(ConfigError, match=r"detection.ir.aruco.adaptiveThreshWinSizeMx: .*did you mean"):
-        build_detector_parameters(StreamDetectorConfig(aruco={"adaptiveThreshWinSizeMx": 13}), "detection.ir")
+    with pytest.raises(
+        ConfigError, match=r"detection.ir.aruco.adaptiveThreshWinSizeMx: .*did you mean"
+    ):
+        build_detector_parameters(
+            StreamDetectorConfig(aruco={"adaptiveThreshWinSizeMx": 13}), "detection.ir"
+        )
     with pytest.raises(ConfigError, match="expected an integer"):
         build_detector_parameters(StreamDetectorConfig(aruco={"adaptiveThreshWinSizeMax": 1.5}))
     with pytest.raises(ConfigError, match="expected true or false"):
@@ -178,5 +187,7 @@ def test_detect_is_thread_safe(d435_pairs: list) -> None:
     frames = [p.color for p in d435_pairs] * 3
     sequential = [[(d.id, d.corners_px.tolist()) for d in rgb.detect(f)] for f in frames]
     with ThreadPoolExecutor(4) as pool:
-        parallel = list(pool.map(lambda f: [(d.id, d.corners_px.tolist()) for d in rgb.detect(f)], frames))
+        parallel = list(
+            pool.map(lambda f: [(d.id, d.corners_px.tolist()) for d in rgb.detect(f)], frames)
+        )
     assert parallel == sequential

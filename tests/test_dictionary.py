@@ -27,7 +27,9 @@ def test_name_list_has_the_documented_spellings() -> None:
 
 
 def test_yaml_file_round_trip(tmp_path: Path) -> None:
-    custom = cv2.aruco.extendDictionary(12, 5, cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_50), 7)
+    custom = cv2.aruco.extendDictionary(
+        12, 5, cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_50), 7
+    )
     path = tmp_path / "custom.yml"
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
     custom.writeDictionary(fs)

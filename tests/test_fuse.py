@@ -26,7 +26,9 @@ def poses(draw: st.DrawFn) -> Transform:
     return Transform.from_euler_xyz((a, b, c), (draw(coords), draw(coords), draw(dists)))
 
 
-def detection(marker_id: int, stream: str, *poses_and_errors: tuple[Transform, float], side_px: float = 80.0) -> Detection:
+def detection(
+    marker_id: int, stream: str, *poses_and_errors: tuple[Transform, float], side_px: float = 80.0
+) -> Detection:
     h = side_px / 2
     corners = np.array([[-h, -h], [h, -h], [h, h], [-h, h]]) + 400.0
     cands = tuple(PoseCandidate(T, e) for T, e in poses_and_errors)
@@ -59,10 +61,16 @@ def test_ir_only_publishes_the_ir_pose_in_the_colour_frame(T: Transform) -> None
 
 
 @given(poses(), st.sampled_from(["uncertainty", "equal"]), st.floats(10, 300), st.floats(10, 300))
-def test_identical_poses_fuse_to_themselves(T: Transform, weights: str, side_a: float, side_b: float) -> None:
+def test_identical_poses_fuse_to_themselves(
+    T: Transform, weights: str, side_a: float, side_b: float
+) -> None:
     cfg = FusionConfig(weights=weights)  # type: ignore[arg-type]
-    (m,) = fuse([detection(1, "color", (T, 0.1), side_px=side_a)], [detection(1, "ir", (in_ir(T), 0.3), side_px=side_b)],
-                T_COLOR_IR, cfg)
+    (m,) = fuse(
+        [detection(1, "color", (T, 0.1), side_px=side_a)],
+        [detection(1, "ir", (in_ir(T), 0.3), side_px=side_b)],
+        T_COLOR_IR,
+        cfg,
+    )
     assert m.sources == ("rgb", "ir")
     assert m.T_color_marker.almost_equal(T, atol_m=1e-9, atol_rad=1e-6)
 
@@ -73,8 +81,12 @@ def test_fusion_is_symmetric_in_the_streams(A: Transform, B: Transform) -> None:
     # With co-located cameras and equal evidence, swapping which stream saw which pose
     # changes nothing. Poses far apart are not averaged (see the disagreement test).
     cfg = FusionConfig(max_disagreement_deg=180.0, max_disagreement_m=10.0)
-    one = fuse([detection(1, "color", (A, 0.2))], [detection(1, "ir", (B, 0.2))], Transform(), cfg)[0]
-    two = fuse([detection(1, "color", (B, 0.2))], [detection(1, "ir", (A, 0.2))], Transform(), cfg)[0]
+    one = fuse([detection(1, "color", (A, 0.2))], [detection(1, "ir", (B, 0.2))], Transform(), cfg)[
+        0
+    ]
+    two = fuse([detection(1, "color", (B, 0.2))], [detection(1, "ir", (A, 0.2))], Transform(), cfg)[
+        0
+    ]
     assert np.allclose(one.T_color_marker.t, two.T_color_marker.t, atol=1e-9)
     assert quat_angle(one.T_color_marker.quat, two.T_color_marker.quat) < 1e-6
 
@@ -84,7 +96,9 @@ def test_plus_minus_180_degrees_averages_to_180() -> None:
     a = Transform.from_euler_xyz((0.0, 0.0, math.radians(179.0)), t)
     b = Transform.from_euler_xyz((0.0, 0.0, math.radians(-179.0)), t)
     cfg = FusionConfig(weights="equal")
-    (m,) = fuse([detection(1, "color", (a, 0.1))], [detection(1, "ir", (in_ir(b), 0.1))], T_COLOR_IR, cfg)
+    (m,) = fuse(
+        [detection(1, "color", (a, 0.1))], [detection(1, "ir", (in_ir(b), 0.1))], T_COLOR_IR, cfg
+    )
     half_turn = Transform.from_euler_xyz((0.0, 0.0, math.pi)).R
     # An Euler-angle average would give 0 degrees: 180 degrees off.
     assert math.degrees(rotation_angle(m.T_color_marker.R, half_turn)) < 1e-4
@@ -94,16 +108,23 @@ def test_plus_minus_180_degrees_averages_to_180() -> None:
 def test_equal_weights_give_the_midpoint() -> None:
     a = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.0, 0.0, 1.0))
     b = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.02, 0.0, 1.04))
-    (m,) = fuse([detection(1, "color", (a, 0.1), side_px=200)], [detection(1, "ir", (in_ir(b), 0.9), side_px=20)],
-                T_COLOR_IR, FusionConfig(weights="equal"))
+    (m,) = fuse(
+        [detection(1, "color", (a, 0.1), side_px=200)],
+        [detection(1, "ir", (in_ir(b), 0.9), side_px=20)],
+        T_COLOR_IR,
+        FusionConfig(weights="equal"),
+    )
     assert np.allclose(m.T_color_marker.t, (a.t + b.t) / 2, atol=1e-9)
 
 
 def test_uncertainty_weights_favour_the_larger_sharper_view() -> None:
     a = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.0, 0.0, 1.0))
     b = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.02, 0.0, 1.0))
-    (m,) = fuse([detection(1, "color", (a, 0.1), side_px=120)], [detection(1, "ir", (in_ir(b), 0.1), side_px=40)],
-                T_COLOR_IR)
+    (m,) = fuse(
+        [detection(1, "color", (a, 0.1), side_px=120)],
+        [detection(1, "ir", (in_ir(b), 0.1), side_px=40)],
+        T_COLOR_IR,
+    )
     w_rgb, w_ir = weight_of(120, 0.1, FusionConfig()), weight_of(40, 0.1, FusionConfig())
     assert w_rgb == pytest.approx(9 * w_ir)
     assert m.T_color_marker.t[0] == pytest.approx(0.02 * w_ir / (w_rgb + w_ir), abs=1e-9)
@@ -153,7 +174,7 @@ def test_repeated_ids_pair_up_by_position() -> None:
 
 
 def test_detections_without_poses_are_ignored() -> None:
-    bare = Detection(4, "color", np.zeros((4, 2)) + [[0, 0], [10, 0], [10, 10], [0, 10]])
+    bare = Detection(4, "color", np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]))
     assert fuse([bare], [], T_COLOR_IR) == []
 
 
@@ -171,10 +192,14 @@ def test_fused_pose_beats_the_better_stream_under_its_noise_model() -> None:
         for name, side in (("rgb", side_rgb), ("ir", side_ir)):
             scale = sigma / side
             noisy[name] = Transform.from_quat(
-                truth.quat + rng.normal(0, scale, 4) * [1, 1, 1, 0], truth.t + rng.normal(0, scale, 3)
+                truth.quat + rng.normal(0, scale, 4) * [1, 1, 1, 0],
+                truth.t + rng.normal(0, scale, 3),
             )
-        (m,) = fuse([detection(1, "color", (noisy["rgb"], sigma), side_px=side_rgb)],
-                    [detection(1, "ir", (in_ir(noisy["ir"]), sigma), side_px=side_ir)], T_COLOR_IR)
+        (m,) = fuse(
+            [detection(1, "color", (noisy["rgb"], sigma), side_px=side_rgb)],
+            [detection(1, "ir", (in_ir(noisy["ir"]), sigma), side_px=side_ir)],
+            T_COLOR_IR,
+        )
         for name, T in (("rgb", noisy["rgb"]), ("ir", noisy["ir"]), ("fused", m.T_color_marker)):
             errs[name].append(np.linalg.norm(T.t - truth.t))
     mean = {k: float(np.mean(v)) for k, v in errs.items()}

@@ -46,7 +46,9 @@ def test_half_turns_round_trip() -> None:
 
 
 @given(quats, vectors, quats, vectors)
-def test_compose_and_inverse(q1: np.ndarray, t1: np.ndarray, q2: np.ndarray, t2: np.ndarray) -> None:
+def test_compose_and_inverse(
+    q1: np.ndarray, t1: np.ndarray, q2: np.ndarray, t2: np.ndarray
+) -> None:
     a = Transform.from_quat(q1, t1)
     b = Transform.from_quat(q2, t2)
     p = np.array([0.3, -0.2, 1.5])
@@ -96,7 +98,9 @@ def test_average_at_plus_minus_180_degrees() -> None:
 
 
 @given(st.floats(1.0, 170.0), st.floats(0.05, 20.0))
-def test_weighted_average_of_two_rotations_has_markleys_closed_form(angle_deg: float, ratio: float) -> None:
+def test_weighted_average_of_two_rotations_has_markleys_closed_form(
+    angle_deg: float, ratio: float
+) -> None:
     # Two rotations theta apart about one axis, weights ratio:1. Maximising
     # ratio*cos^2(a) + cos^2(theta/2 - a) over the half angle a puts the mean at
     # atan(sin(theta) / (ratio + cos(theta))) from the first rotation, on the same axis.

@@ -74,7 +74,9 @@ def test_kinect_ir_markers_are_found_from_saturation_to_far(z: float) -> None:
     truth = (MarkerTruth(7, facing((0.05, 0.02, z), yaw_deg=20), 0.15),)
     img = render_ir(p, truth, "DICT_4X4_50", np.random.default_rng(7))
     assert (img == 65535).any() == (z < 0.55)
-    det = MarkerDetector(load_dictionary("DICT_4X4_50"), MarkersConfig(), StreamDetectorConfig(), "ir")
+    det = MarkerDetector(
+        load_dictionary("DICT_4X4_50"), MarkersConfig(), StreamDetectorConfig(), "ir"
+    )
     assert [d.id for d in det.detect_image(img, p.ir)] == [7]
 
 
@@ -87,5 +89,10 @@ def test_dots_are_removed_and_the_marker_kept() -> None:
     assert dot_fraction(clean) < 0.002
     assert dot_fraction(dotted) > 0.02
     assert dot_fraction(suppress_dots(dotted, 3)) < 0.002
-    det = MarkerDetector(load_dictionary("DICT_4X4_50"), MarkersConfig(), StreamDetectorConfig(suppress_dots=True), "ir")
+    det = MarkerDetector(
+        load_dictionary("DICT_4X4_50"),
+        MarkersConfig(),
+        StreamDetectorConfig(suppress_dots=True),
+        "ir",
+    )
     assert [d.id for d in det.detect_image(dotted, p.ir, emitter_on=True)] == [7]

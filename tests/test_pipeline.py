@@ -77,7 +77,9 @@ def test_every_pair_fuses_both_markers_close_to_the_truth(d435_pairs: list[Frame
             assert np.degrees(rotation_angle(m.T_color_marker.R, t.R)) < 1.5
 
 
-def run_pipeline(pairs: list[FramePair], outputs: list[Collect], workers: int, cameras: tuple[str, ...] = ("a",)) -> Pipeline:
+def run_pipeline(
+    pairs: list[FramePair], outputs: list[Collect], workers: int, cameras: tuple[str, ...] = ("a",)
+) -> Pipeline:
     rgb, ir = detectors()
     pipe = Pipeline(rgb, ir, outputs, config=PipelineConfig(workers=workers, queue_size=2))
     for cam in cameras:
@@ -112,7 +114,9 @@ def test_results_come_out_in_order_per_camera(d435_pairs: list[FramePair], worke
     assert out.flushed >= 1
 
 
-def test_a_pair_that_breaks_detection_is_counted_and_skipped(d435_pairs: list[FramePair], monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_pair_that_breaks_detection_is_counted_and_skipped(
+    d435_pairs: list[FramePair], monkeypatch: pytest.MonkeyPatch
+) -> None:
     out = Collect()
     rgb, ir = detectors()
     original = rgb.detect

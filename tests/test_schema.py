@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -32,8 +31,17 @@ class Outer:
 
 
 def test_builds_nested_dataclasses_and_resolves_paths(tmp_path: Path) -> None:
-    out = parse(Outer, {"source": "rec.mcap", "inner": {"fps": 15, "mode": "on"}, "sizes": {7: 0.1},
-                        "ids": [1, 2], "pair": [1, 2.5]}, base_dir=tmp_path)
+    out = parse(
+        Outer,
+        {
+            "source": "rec.mcap",
+            "inner": {"fps": 15, "mode": "on"},
+            "sizes": {7: 0.1},
+            "ids": [1, 2],
+            "pair": [1, 2.5],
+        },
+        base_dir=tmp_path,
+    )
     assert out.source == tmp_path / "rec.mcap"
     assert out.inner == Inner(15, "on")
     assert out.sizes == {7: 0.1}
@@ -48,7 +56,10 @@ def test_builds_nested_dataclasses_and_resolves_paths(tmp_path: Path) -> None:
         ({"source": "x", "speed": "fast"}, "cam.speed: expected a number, got 'fast'"),
         ({"source": "x", "inner": {"fps": 1.5}}, "cam.inner.fps: expected an integer, got 1.5"),
         ({"source": "x", "inner": {"fps": True}}, "cam.inner.fps: expected an integer, got True"),
-        ({"source": "x", "inner": {"mode": "blink"}}, "cam.inner.mode: expected one of 'off', 'on'"),
+        (
+            {"source": "x", "inner": {"mode": "blink"}},
+            "cam.inner.mode: expected one of 'off', 'on'",
+        ),
         ({"source": "x", "sped": 1}, "cam.sped: unknown key; did you mean 'speed'?"),
         ({"source": "x", "zzz": 1}, "cam.zzz: unknown key (known: source, speed"),
         ({}, "cam.source: missing (this key is required)"),
@@ -67,8 +78,11 @@ def test_errors_name_the_key_path(data: object, message: str) -> None:
 
 
 def test_strings_convert_when_asked() -> None:
-    out = parse(Outer, {"source": "x", "speed": "0.5", "loop": "true", "inner": {"fps": "60"}},
-                from_strings=True)
+    out = parse(
+        Outer,
+        {"source": "x", "speed": "0.5", "loop": "true", "inner": {"fps": "60"}},
+        from_strings=True,
+    )
     assert (out.speed, out.loop, out.inner.fps) == (0.5, True, 60)
     with pytest.raises(ConfigError, match="expected a number"):
         parse(Outer, {"source": "x", "speed": "0.5"})

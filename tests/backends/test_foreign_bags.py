@@ -20,7 +20,9 @@ def replay(path: Path, **options: object) -> list[FramePair]:
         return list(cam.pairs())
 
 
-def assert_fused_poses_match_truth(replayed: list[FramePair], originals: list[FramePair], tol: float) -> None:
+def assert_fused_poses_match_truth(
+    replayed: list[FramePair], originals: list[FramePair], tol: float
+) -> None:
     d = load_dictionary("DICT_4X4_50")
     m = MarkersConfig(sizes_m={23: 0.10})
     proc = PairProcessor(MarkerDetector(d, m, stream="color"), MarkerDetector(d, m, stream="ir"))
@@ -30,12 +32,18 @@ def assert_fused_poses_match_truth(replayed: list[FramePair], originals: list[Fr
         assert {mk.id for mk in result.markers} == set(truth)
         for mk in result.markers:
             assert mk.sources == ("rgb", "ir")
-            err = np.linalg.norm(mk.T_color_marker.t - truth[mk.id].t) / np.linalg.norm(truth[mk.id].t)
+            err = np.linalg.norm(mk.T_color_marker.t - truth[mk.id].t) / np.linalg.norm(
+                truth[mk.id].t
+            )
             assert err < tol
 
 
-@pytest.mark.parametrize(("ros", "storage", "name"), [(2, "mcap", "rs"), (2, "sqlite3", "rs_db"), (1, "", "rs.bag")])
-def test_realsense_ros_bags(tmp_path: Path, d435_pairs: list[FramePair], ros: int, storage: str, name: str) -> None:
+@pytest.mark.parametrize(
+    ("ros", "storage", "name"), [(2, "mcap", "rs"), (2, "sqlite3", "rs_db"), (1, "", "rs.bag")]
+)
+def test_realsense_ros_bags(
+    tmp_path: Path, d435_pairs: list[FramePair], ros: int, storage: str, name: str
+) -> None:
     path = realsense_bag(tmp_path / name, d435_pairs, ros=ros, storage=storage or "mcap")
     with ReplayCamera("cam", source=path, speed=0) as cam:
         assert cam.topics is not None
@@ -63,7 +71,9 @@ def test_realsense_compressed_colour(tmp_path: Path, d435_pairs: list[FramePair]
 
 
 @pytest.mark.parametrize("compressed", [False, True])
-def test_kinect2_bridge_bags(tmp_path: Path, kinect2_pairs: list[FramePair], compressed: bool) -> None:
+def test_kinect2_bridge_bags(
+    tmp_path: Path, kinect2_pairs: list[FramePair], compressed: bool
+) -> None:
     path = kinect2_bag(tmp_path / "k2.bag", kinect2_pairs, compressed=compressed)
     with ReplayCamera("cam", source=path, speed=0) as cam:
         assert cam.topics is not None
@@ -72,7 +82,9 @@ def test_kinect2_bridge_bags(tmp_path: Path, kinect2_pairs: list[FramePair], com
     assert len(pairs) == len(kinect2_pairs)
     for got, orig in zip(pairs, kinect2_pairs, strict=True):
         assert got.ir.image.dtype == np.uint16
-        assert np.array_equal(got.ir.image, orig.ir.image)  # 16UC1 and "16UC1; png compressed" are lossless
+        assert np.array_equal(
+            got.ir.image, orig.ir.image
+        )  # 16UC1 and "16UC1; png compressed" are lossless
         # The streams were paired by header stamp within half a frame period: skew comes back.
         assert got.skew_ns == orig.skew_ns
         # /tf carries the calibration between the two optical frames.
@@ -82,7 +94,11 @@ def test_kinect2_bridge_bags(tmp_path: Path, kinect2_pairs: list[FramePair], com
 
 def test_explicit_topics_and_transform(tmp_path: Path, kinect2_pairs: list[FramePair]) -> None:
     path = kinect2_bag(tmp_path / "k2.bag", kinect2_pairs)
-    pairs = replay(path, color_topic="/kinect2/hd/image_color", ir_topic="/kinect2/sd/image_ir",
-                   T_color_ir={"translation": [-0.05, 0.0, 0.0], "rotation": [0, 0, 0, 1]})
+    pairs = replay(
+        path,
+        color_topic="/kinect2/hd/image_color",
+        ir_topic="/kinect2/sd/image_ir",
+        T_color_ir={"translation": [-0.05, 0.0, 0.0], "rotation": [0, 0, 0, 1]},
+    )
     assert len(pairs) == len(kinect2_pairs)
     assert np.allclose(pairs[0].T_color_ir.t, [-0.05, 0, 0])

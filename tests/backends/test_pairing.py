@@ -62,7 +62,9 @@ def test_pairs_are_exactly_the_frames_both_streams_delivered(
     st_ = pairer.stats
     assert st_.pairs == len(both)
     # Every frame is accounted for: paired, unpaired, or still waiting for a partner.
-    assert len(both) + st_.unpaired_color + pairer.pending("color") == n - len(drop_color & set(range(n)))
+    assert len(both) + st_.unpaired_color + pairer.pending("color") == n - len(
+        drop_color & set(range(n))
+    )
     assert len(both) + st_.unpaired_ir + pairer.pending("ir") == n - len(drop_ir & set(range(n)))
     assert st_.max_abs_skew_ns <= pairer.tolerance_ns
 

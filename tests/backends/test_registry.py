@@ -27,20 +27,28 @@ def plugin_dist(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     site = tmp_path / "site"
     info = site / "retrocam_plugin_test-1.0.dist-info"
     info.mkdir(parents=True)
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: retrocam-plugin-test\nVersion: 1.0\n")
-    (info / "entry_points.txt").write_text(textwrap.dedent("""\
+    (info / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: retrocam-plugin-test\nVersion: 1.0\n"
+    )
+    (info / "entry_points.txt").write_text(
+        textwrap.dedent("""\
         [retrocam.backends]
         plugcam = retrocam_plugin_cam:PlugCamera
         needs_sdk = retrocam_plugin_sdk:SdkCamera
         replay = retrocam_plugin_cam:PlugCamera
-        """))
-    (site / "retrocam_plugin_cam.py").write_text(textwrap.dedent("""\
+        """)
+    )
+    (site / "retrocam_plugin_cam.py").write_text(
+        textwrap.dedent("""\
         from retrocam.backends.synthetic import SyntheticCamera
 
         class PlugCamera(SyntheticCamera):
             pass
-        """))
-    (site / "retrocam_plugin_sdk.py").write_text("import retrocam_vendor_sdk_that_is_not_installed\n")
+        """)
+    )
+    (site / "retrocam_plugin_sdk.py").write_text(
+        "import retrocam_vendor_sdk_that_is_not_installed\n"
+    )
     monkeypatch.syspath_prepend(str(site))
     importlib.invalidate_caches()
     return site
@@ -53,7 +61,9 @@ def test_builtins_load_lazily() -> None:
 
 
 def test_unknown_backend_lists_the_known_ones() -> None:
-    with pytest.raises(ConfigError, match="unknown camera backend 'realsens'; known: .*replay.*synthetic"):
+    with pytest.raises(
+        ConfigError, match="unknown camera backend 'realsens'; known: .*replay.*synthetic"
+    ):
         load_backend("realsens")
 
 
@@ -67,10 +77,16 @@ def test_entry_points_extend_the_registry(plugin_dist: Path) -> None:
         assert cam.read().ir.image.dtype.name == "uint16"
 
 
-def test_missing_sdk_is_a_typed_error_with_a_hint(plugin_dist: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    with pytest.raises(BackendUnavailableError, match="needs retrocam_vendor_sdk_that_is_not_installed"):
+def test_missing_sdk_is_a_typed_error_with_a_hint(
+    plugin_dist: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    with pytest.raises(
+        BackendUnavailableError, match="needs retrocam_vendor_sdk_that_is_not_installed"
+    ):
         load_backend("needs_sdk")
-    monkeypatch.setitem(registry.INSTALL_HINTS, "retrocam_vendor_sdk_that_is_not_installed", "pip install 'x[y]'")
+    monkeypatch.setitem(
+        registry.INSTALL_HINTS, "retrocam_vendor_sdk_that_is_not_installed", "pip install 'x[y]'"
+    )
     with pytest.raises(BackendUnavailableError, match=r"pip install 'x\[y\]'"):
         load_backend("needs_sdk")
     statuses = {s.name: s for s in backend_statuses()}
@@ -81,7 +97,9 @@ def test_missing_sdk_is_a_typed_error_with_a_hint(plugin_dist: Path, monkeypatch
 
 def test_camera_urls() -> None:
     assert parse_camera_url("replay:fakes/d435.mcap?speed=0&loop=true") == (
-        "replay", {"speed": "0", "loop": "true", "source": "fakes/d435.mcap"})
+        "replay",
+        {"speed": "0", "loop": "true", "source": "fakes/d435.mcap"},
+    )
     assert parse_camera_url("synthetic:?frames=3") == ("synthetic", {"frames": "3"})
     cam = open_url("replay:rec.mcap?speed=0.5&loop=1", base_dir=Path("/data"))
     assert isinstance(cam, ReplayCamera)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import time
 from pathlib import Path
 
@@ -21,7 +22,9 @@ def replay_all(path: Path, **options: object) -> list[FramePair]:
 
 
 @pytest.mark.parametrize(("storage", "suffix"), [("none", ".mcap"), ("png", ".mcap"), ("none", "")])
-def test_round_trip_is_exact(tmp_path: Path, d435_pairs: list[FramePair], storage: str, suffix: str) -> None:
+def test_round_trip_is_exact(
+    tmp_path: Path, d435_pairs: list[FramePair], storage: str, suffix: str
+) -> None:
     path = write_recording(tmp_path / f"rec{suffix}", d435_pairs, WriterOptions.preset(storage))
     got = replay_all(path)
     assert len(got) == len(d435_pairs)
@@ -43,17 +46,23 @@ def test_round_trip_is_exact(tmp_path: Path, d435_pairs: list[FramePair], storag
 def test_sixteen_bit_ir_round_trip(tmp_path: Path, kinect2_pairs: list[FramePair]) -> None:
     path = write_recording(tmp_path / "k.mcap", kinect2_pairs, WriterOptions.preset("jpeg"))
     got = replay_all(path)
-    assert all(np.array_equal(a.ir.image, b.ir.image) for a, b in zip(got, kinect2_pairs, strict=True))
+    assert all(
+        np.array_equal(a.ir.image, b.ir.image) for a, b in zip(got, kinect2_pairs, strict=True)
+    )
     # The preset stamps IR 3 ms after colour; skew is colour minus IR.
-    assert all(a.skew_ns == b.skew_ns == -3_000_000 for a, b in zip(got, kinect2_pairs, strict=True))
+    assert all(
+        a.skew_ns == b.skew_ns == -3_000_000 for a, b in zip(got, kinect2_pairs, strict=True)
+    )
     # JPEG colour is lossy but close.
     err = np.abs(got[0].color.image.astype(int) - kinect2_pairs[0].color.image.astype(int)).mean()
     assert err < 3.0
 
 
 def test_sixteen_bit_ir_cannot_be_jpeg(tmp_path: Path, kinect2_pairs: list[FramePair]) -> None:
-    with RecordingWriter(tmp_path / "k.mcap", WriterOptions("jpeg", "jpeg")) as w, \
-            pytest.raises(RecordingError, match="16-bit IR cannot be stored as JPEG"):
+    with (
+        RecordingWriter(tmp_path / "k.mcap", WriterOptions("jpeg", "jpeg")) as w,
+        pytest.raises(RecordingError, match="16-bit IR cannot be stored as JPEG"),
+    ):
         w.write_pair(kinect2_pairs[0])
 
 
@@ -98,7 +107,7 @@ def test_loop_continues_with_increasing_stamps(tmp_path: Path, d435_pairs: list[
     with ReplayCamera("cam", source=path, speed=0, loop=True) as cam:
         got = [cam.read() for _ in range(8)]
     stamps = [p.color.stamp_ns for p in got]
-    assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(stamps))
     assert np.array_equal(got[3].color.image, got[0].color.image)
     assert [p.seq for p in got] == list(range(8))
 
@@ -119,30 +128,53 @@ def test_missing_and_corrupt_files(tmp_path: Path, d435_pairs: list[FramePair]) 
         replay_all(truncated)
 
 
-def test_bags_without_camera_info_need_calibration_files(tmp_path: Path, d435_pairs: list[FramePair]) -> None:
+def test_bags_without_camera_info_need_calibration_files(
+    tmp_path: Path, d435_pairs: list[FramePair]
+) -> None:
     from tests.bags import BagBuilder
 
     path = tmp_path / "noinfo"
     bag = BagBuilder(path, 2)
     for p in d435_pairs[:2]:
-        bag.image("/camera/camera/color/image_raw", p.color.stamp_ns, p.color.stamp_ns, "c", p.color.image, "bgr8")
-        bag.image("/camera/camera/infra1/image_rect_raw", p.ir.stamp_ns, p.ir.stamp_ns, "i", p.ir.image, "mono8")
+        bag.image(
+            "/camera/camera/color/image_raw",
+            p.color.stamp_ns,
+            p.color.stamp_ns,
+            "c",
+            p.color.image,
+            "bgr8",
+        )
+        bag.image(
+            "/camera/camera/infra1/image_rect_raw",
+            p.ir.stamp_ns,
+            p.ir.stamp_ns,
+            "i",
+            p.ir.image,
+            "mono8",
+        )
     bag.close()
-    with pytest.raises(ConfigError, match="no camera_info for the color stream; give color_calibration"):
+    with pytest.raises(
+        ConfigError, match="no camera_info for the color stream; give color_calibration"
+    ):
         ReplayCamera(source=path).open()
     color_yaml, ir_yaml = tmp_path / "color.yaml", tmp_path / "ir.yaml"
     d435_pairs[0].color.camera.save_opencv_yaml(color_yaml)
     ir_yaml.write_text(d435_pairs[0].ir.camera.to_ros_yaml())
     with pytest.raises(ConfigError, match="no transform between 'i' and 'c'"):
         ReplayCamera(source=path, color_calibration=color_yaml, ir_calibration=ir_yaml).open()
-    got = replay_all(path, color_calibration=color_yaml, ir_calibration=ir_yaml,
-                     T_color_ir={"translation": [0.015, 0, 0]})
+    got = replay_all(
+        path,
+        color_calibration=color_yaml,
+        ir_calibration=ir_yaml,
+        T_color_ir={"translation": [0.015, 0, 0]},
+    )
     assert len(got) == 2
     assert got[0].color.camera.almost_equal(d435_pairs[0].color.camera)
 
 
-def test_multi_camera_recordings_need_a_camera_choice(tmp_path: Path, d435_pairs: list[FramePair],
-                                                      kinect2_pairs: list[FramePair]) -> None:
+def test_multi_camera_recordings_need_a_camera_choice(
+    tmp_path: Path, d435_pairs: list[FramePair], kinect2_pairs: list[FramePair]
+) -> None:
     from dataclasses import replace
 
     path = tmp_path / "two.mcap"

@@ -24,8 +24,10 @@ def results(pairs: list[FramePair]) -> list:
 
 
 def test_parse_outputs_forms(tmp_path: Path) -> None:
-    outs = parse_outputs(["stdout", "text", {"jsonl": "a.jsonl"}, {"jsonl": {"path": "b.jsonl", "append": True}}],
-                         base_dir=tmp_path)
+    outs = parse_outputs(
+        ["stdout", "text", {"jsonl": "a.jsonl"}, {"jsonl": {"path": "b.jsonl", "append": True}}],
+        base_dir=tmp_path,
+    )
     assert [o.kind for o in outs] == ["stdout", "text", "jsonl", "jsonl"]
     assert outs[2].options.path == tmp_path / "a.jsonl"
     assert outs[3].options.append

@@ -26,17 +26,28 @@ MONO16 = RNG.integers(0, 65535, (20, 30), dtype=np.uint16)
 # Photographs, not noise, are what JPEG is for: a gradient with a dark square.
 SMOOTH8 = np.tile(np.linspace(40, 220, 30, dtype=np.uint8), (20, 1))
 SMOOTH8[5:15, 8:18] = 10
-SMOOTH_BGR = np.dstack([SMOOTH8, SMOOTH8 // 2, 255 - SMOOTH8])
+# Low chroma: JPEG subsamples colour 2x2, which a saturated 30 px image would show.
+SMOOTH_BGR = np.dstack(
+    [SMOOTH8, (SMOOTH8 * 0.9).astype(np.uint8), (SMOOTH8 * 0.8).astype(np.uint8)]
+)
 
 
-def raw(pixels: np.ndarray, encoding: str, *, bigendian: bool = False, pad: int = 0) -> SimpleNamespace:
+def raw(
+    pixels: np.ndarray, encoding: str, *, bigendian: bool = False, pad: int = 0
+) -> SimpleNamespace:
     data = pixels.astype(pixels.dtype.newbyteorder(">")) if bigendian else pixels
     rows = data.view(np.uint8).reshape(pixels.shape[0], -1)
     step = rows.shape[1] + pad
     buf = np.zeros((pixels.shape[0], step), np.uint8)
     buf[:, : rows.shape[1]] = rows
-    return SimpleNamespace(encoding=encoding, height=pixels.shape[0], width=pixels.shape[1], step=step,
-                           is_bigendian=int(bigendian), data=buf.reshape(-1))
+    return SimpleNamespace(
+        encoding=encoding,
+        height=pixels.shape[0],
+        width=pixels.shape[1],
+        step=step,
+        is_bigendian=int(bigendian),
+        data=buf.reshape(-1),
+    )
 
 
 @pytest.mark.parametrize("image", [BGR, MONO8, MONO16], ids=["bgr8", "mono8", "mono16"])
@@ -77,14 +88,21 @@ def test_unsupported_and_short_raw_images() -> None:
         msg_to_array(msg)
 
 
-@pytest.mark.parametrize(("image", "fmt", "lossless"), [
-    (BGR, "png", True), (MONO8, "png", True), (MONO16, "png", True),
-    (SMOOTH_BGR, "jpeg", False), (SMOOTH8, "jpeg", False),
-])
+@pytest.mark.parametrize(
+    ("image", "fmt", "lossless"),
+    [
+        (BGR, "png", True),
+        (MONO8, "png", True),
+        (MONO16, "png", True),
+        (SMOOTH_BGR, "jpeg", False),
+        (SMOOTH8, "jpeg", False),
+    ],
+)
 def test_compressed_round_trip(image: np.ndarray, fmt: str, lossless: bool) -> None:
     msg = compress_image(image, 1, "f", fmt, 95)
     expected_format = {
-        (3, "png"): "bgr8; png compressed bgr8", (3, "jpeg"): "bgr8; jpeg compressed bgr8",
+        (3, "png"): "bgr8; png compressed bgr8",
+        (3, "jpeg"): "bgr8; jpeg compressed bgr8",
         (2, "png"): ("16UC1" if image.dtype == np.uint16 else "mono8") + "; png compressed ",
         (2, "jpeg"): "mono8; jpeg compressed ",
     }[(image.ndim, fmt)]
@@ -106,7 +124,10 @@ def test_jpeg_needs_8_bits() -> None:
 def test_compressed_depth_header_is_skipped() -> None:
     ok, png = cv2.imencode(".png", MONO16)
     assert ok
-    msg = SimpleNamespace(format="16UC1; compressedDepth png", data=np.concatenate([np.zeros(12, np.uint8), png.ravel()]))
+    msg = SimpleNamespace(
+        format="16UC1; compressedDepth png",
+        data=np.concatenate([np.zeros(12, np.uint8), png.ravel()]),
+    )
     assert np.array_equal(compressed_to_array(msg), MONO16)
 
 

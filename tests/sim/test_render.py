@@ -50,12 +50,12 @@ def test_distorted_cameras_place_corners_where_the_model_projects_them() -> None
     T = facing((0.25, 0.15, 0.9), yaw_deg=20)
     caster = RayCaster(cam)
     corners = cam.project(T @ marker_object_points(0.15))
-    box, bits, mask, depth = caster.marker_coverage(T, square_texture(0.15))
+    box, _, _, depth = caster.marker_coverage(T, square_texture(0.15))
     x0, y0, x1, y1 = box
     assert np.all((corners >= [x0, y0]) & (corners <= [x1, y1]))
     # Depth at the pixel nearest the centre equals the centre's distance along z.
     c = cam.project(T.t[None])[0]
-    assert depth[int(round(c[1])) - y0, int(round(c[0])) - x0] == pytest.approx(T.t[2], rel=2e-3)
+    assert depth[round(c[1]) - y0, round(c[0]) - x0] == pytest.approx(T.t[2], rel=2e-3)
 
 
 def test_back_facing_and_outside_markers_are_not_drawn() -> None:

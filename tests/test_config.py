@@ -1,0 +1,115 @@
+"""Configuration files: the schema, its errors, the embedded default, the examples."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from retrocam.backends.replay import ReplayOptions
+from retrocam.config import DEFAULT_CONFIG, default_config, load_config, parse_config
+from retrocam.errors import ConfigError
+from tests.conftest import FAKES, REPO
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "robot.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_embedded_default_replays_the_fakes() -> None:
+    cfg = default_config()
+    assert set(cfg.cameras) == {"d435", "kinect2"}
+    for cam in cfg.cameras.values():
+        assert isinstance(cam.options, ReplayOptions)
+        assert cam.options.source.parent.resolve() == FAKES.resolve()
+        assert cam.options.source.is_file()
+    assert cfg.markers.size_for(23) == 0.10
+    assert [o.kind for o in cfg.outputs] == ["stdout"]
+
+
+@pytest.mark.parametrize(
+    "example", sorted((REPO / "examples").glob("*.yaml")), ids=lambda p: p.name
+)
+def test_examples_are_valid(example: Path) -> None:
+    cfg = load_config(example)
+    assert cfg.cameras
+
+
+def test_relative_paths_resolve_against_the_file(tmp_path: Path) -> None:
+    (tmp_path / "sub").mkdir()
+    path = tmp_path / "sub" / "c.yaml"
+    path.write_text("cameras: {a: {backend: replay, source: ../rec.mcap}}\n")
+    assert load_config(path).cameras["a"].options.source == tmp_path / "sub" / ".." / "rec.mcap"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "cameras: {front: {backend: replay, source: x.mcap, speed: fast}}",
+            "cameras.front.speed: expected a number, got 'fast'",
+        ),
+        (
+            "cameras: {front: {backend: synthetic, fps: 30, colour: 1}}",
+            "cameras.front.colour: unknown key",
+        ),
+        (
+            "cameras: {front: {backend: realsens}}",
+            "cameras.front.backend: unknown camera backend 'realsens'",
+        ),
+        ("cameras: {front: {source: x}}", "cameras.front.backend: missing"),
+        (
+            "cameras: {front-left: {backend: synthetic}}",
+            "cameras.front-left: a camera name has letters",
+        ),
+        ("cameras: {}", "cameras: at least one camera is required"),
+        ("cameras: {a: {backend: synthetic}}\nmarker: {}", "marker: unknown key"),
+        (
+            "cameras: {a: {backend: synthetic}}\nmarkers: {size_m: -1}",
+            "markers.size_m: must be greater than 0",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\nmarkers: {sizes_m: {7: 0}}",
+            "sizes_m.7: must be greater than 0",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\nfusion: {weights: median}",
+            "fusion.weights: expected one of",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\ndetection: {ir: {tone_map: {method: log}}}",
+            "detection.ir.tone_map.method: expected one of",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\npipeline: {workers: 0}",
+            "pipeline.workers: must be greater than 0",
+        ),
+        ("cameras: {a: {backend: synthetic, queue: lossy}}", "cameras.a.queue: expected one of"),
+        (
+            "cameras: {a: {backend: synthetic}}\noutputs: [zenoh]",
+            r"outputs\[0\]: unknown output 'zenoh'",
+        ),
+        ("cameras: [a, b]", "cameras: at least one camera"),
+        ("- just\n- a list", "must be a mapping"),
+        ("cameras: {a: {backend: synthetic}\n", "not valid YAML at line 2"),
+    ],
+)
+def test_errors_name_the_key_path(tmp_path: Path, text: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        load_config(write(tmp_path, text))
+
+
+def test_missing_file() -> None:
+    with pytest.raises(ConfigError, match="no such configuration file"):
+        load_config("/nonexistent/robot.yaml")
+
+
+def test_default_text_is_the_documented_shape() -> None:
+    import yaml
+
+    data = yaml.safe_load(DEFAULT_CONFIG)
+    assert set(data) == {"cameras", "markers", "fusion", "outputs"}
+    cfg = parse_config(data, "x", FAKES.parent)
+    assert cfg.fusion.weights == "uncertainty"

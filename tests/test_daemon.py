@@ -1,0 +1,174 @@
+"""The daemon: several cameras, independence, drop policy, clean ends and stops."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from retrocam.backends import registry
+from retrocam.config import parse_config
+from retrocam.daemon import Daemon
+from retrocam.result import PairResult
+from tests.conftest import FAKES, REPO
+
+
+class Collect:
+    name = "collect"
+
+    def __init__(self, delay_s: float = 0.0) -> None:
+        self.results: list[PairResult] = []
+        self.delay_s = delay_s
+        self.closed = False
+        self.lock = threading.Lock()
+
+    def write(self, result: PairResult) -> None:
+        time.sleep(self.delay_s)
+        with self.lock:
+            self.results.append(result)
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self.closed = True
+
+    def seqs(self, camera: str) -> list[int]:
+        return [r.pair.seq for r in self.results if r.pair.camera_name == camera]
+
+
+def config(cameras: dict[str, dict[str, object]], **extra: object) -> object:
+    data = {"cameras": cameras, "markers": {"sizes_m": {23: 0.10}}, **extra}
+    return parse_config(data, "test", REPO)
+
+
+@pytest.fixture
+def flaky_backend(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(registry.BUILTIN, "flaky", "tests.backends.flaky:FlakyCamera")
+
+
+def test_two_replays_are_processed_completely_and_in_order() -> None:
+    out = Collect()
+    cfg = config(
+        {
+            "a": {"backend": "replay", "source": str(FAKES / "d435.mcap"), "speed": 0},
+            "b": {"backend": "replay", "source": str(FAKES / "kinect2.mcap"), "speed": 0},
+        }
+    )
+    d = Daemon(cfg, outputs=[out])  # type: ignore[arg-type]
+    assert d.run() == 0
+    assert out.seqs("a") == list(range(16))
+    assert out.seqs("b") == list(range(10))
+    assert out.closed
+    assert {r.state for r in d.cameras.values()} == {"ended"}
+
+
+def test_a_camera_that_cannot_open_does_not_stop_the_others() -> None:
+    out = Collect()
+    cfg = config(
+        {
+            "gone": {"backend": "replay", "source": "/nonexistent.mcap"},
+            "ok": {"backend": "replay", "source": str(FAKES / "d435.mcap"), "speed": 0},
+        }
+    )
+    d = Daemon(cfg, outputs=[out])  # type: ignore[arg-type]
+    assert d.run() == 1
+    assert d.cameras["gone"].state == "failed"
+    assert "no such recording" in d.cameras["gone"].error
+    assert out.seqs("ok") == list(range(16))
+
+
+def test_a_lost_device_leaves_the_other_camera_running(flaky_backend: None) -> None:
+    out = Collect()
+    cfg = config(
+        {
+            "flaky": {"backend": "flaky", "preset": "d435", "speed": 0, "lose_after": 3},
+            "steady": {"backend": "synthetic", "preset": "d435", "speed": 0, "frames": 8},
+        }
+    )
+    d = Daemon(cfg, outputs=[out])  # type: ignore[arg-type]
+    assert d.run() == 1
+    assert d.cameras["flaky"].state == "failed"
+    assert "USB device disconnected" in d.cameras["flaky"].error
+    assert out.seqs("flaky") == [0, 1, 2]
+    assert out.seqs("steady") == list(range(8))
+
+
+def test_a_slow_output_makes_live_cameras_drop_not_stall() -> None:
+    # 40 live pairs into an output that takes 60 ms per result, with a 2-pair lane:
+    # the lane must drop old pairs while the camera keeps reading at its own pace.
+    out = Collect(delay_s=0.06)
+    cfg = config(
+        {"live": {"backend": "synthetic", "preset": "d435", "fps": 40, "frames": 40, "speed": 1.0}},
+        pipeline={"workers": 1, "queue_size": 2},
+    )
+    d = Daemon(cfg, outputs=[out])  # type: ignore[arg-type]
+    assert d.run() == 0
+    assert d.pipeline is not None
+    dropped = d.pipeline.queue_stats("live").dropped
+    processed = len(out.results)
+    cam = d.cameras["live"].camera
+    assert cam is not None
+    assert cam.stats.pairs == 40  # acquisition never waited for the output
+    assert dropped > 0
+    assert processed + dropped == 40  # every pair is accounted for
+
+
+def test_request_stop_ends_an_endless_source() -> None:
+    out = Collect()
+    cfg = config({"live": {"backend": "synthetic", "preset": "d435", "speed": 1.0}})
+    d = Daemon(cfg, outputs=[out])  # type: ignore[arg-type]
+    threading.Timer(0.6, d.request_stop).start()
+    t0 = time.monotonic()
+    assert d.run() == 0
+    assert time.monotonic() - t0 < 0.6 + 2.0
+    assert out.results
+    assert out.closed
+    assert d.cameras["live"].camera is not None
+    assert not d.cameras["live"].camera.is_open
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_the_daemon_within_two_seconds(tmp_path: Path, sig: signal.Signals) -> None:
+    out = tmp_path / "poses.jsonl"
+    cfg = tmp_path / "live.yaml"
+    cfg.write_text(
+        "cameras:\n  front: {backend: synthetic, preset: d435, emitter: interleaved}\n"
+        f"outputs:\n  - jsonl: {out}\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and (
+            not out.exists() or len(out.read_text().splitlines()) < 3
+        ):
+            time.sleep(0.05)
+        assert out.exists(), "the daemon produced no output"
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=10)
+        elapsed = time.monotonic() - t0
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stderr
+    assert elapsed < 2.0
+    lines = out.read_text().splitlines()
+    assert len(lines) >= 3
+    objs = [json.loads(line) for line in lines]  # every line complete: the output was flushed
+    assert [o["seq"] for o in objs] == list(range(len(objs)))
+    assert {o["emitter"] for o in objs} == {True, False}
+    assert "Traceback" not in stderr
