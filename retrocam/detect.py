@@ -20,6 +20,7 @@ import difflib
 import math
 import threading
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Literal
 
 import cv2
@@ -110,7 +111,7 @@ class Detection:
     size_m: float | None = None
     candidates: tuple[PoseCandidate, ...] = ()
 
-    @property
+    @cached_property
     def side_px(self) -> float:
         """Mean side length of the marker in the image, in pixels."""
         c = self.corners_px

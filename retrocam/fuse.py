@@ -117,7 +117,7 @@ def fuse_transforms(poses: Sequence[Transform], weights: Sequence[float]) -> Tra
     w = np.asarray(weights, dtype=np.float64)
     t = np.sum([p.t * wi for p, wi in zip(poses, w, strict=True)], axis=0) / float(np.sum(w))
     q = average_quaternions(np.stack([p.quat for p in poses]), w)
-    return Transform(matrix_from_quat(q), t)
+    return Transform._trusted(matrix_from_quat(q), t)
 
 
 def _plausible(det: Detection, cfg: FusionConfig) -> tuple[PoseCandidate, ...]:
@@ -130,12 +130,15 @@ def _plausible(det: Detection, cfg: FusionConfig) -> tuple[PoseCandidate, ...]:
 def _stream_pose(
     det: Detection,
     cand: PoseCandidate,
-    T_color_cam: Transform,
+    T_color_cam: Transform | None,
     cfg: FusionConfig,
     weight: float | None,
 ) -> StreamPose:
+    """``cand`` moved into the colour frame (``T_color_cam`` None: it is there already)."""
     return StreamPose(
-        T_color_marker=T_color_cam @ cand.T_cam_marker,
+        T_color_marker=cand.T_cam_marker
+        if T_color_cam is None
+        else T_color_cam @ cand.T_cam_marker,
         reproj_px=cand.reproj_px,
         side_px=det.side_px,
         weight=1.0 if weight is None else weight,
@@ -186,13 +189,12 @@ def fuse(
     are reported, so a wrong match never yields a pose between two truths.
     """
     cfg = cfg or FusionConfig()
-    identity = Transform()
     out: list[MarkerPose] = []
     posed_rgb = [d for d in rgb if d.candidates]
     posed_ir = [d for d in ir if d.candidates]
     for a, b in _pair_up(posed_rgb, posed_ir, T_color_ir):
         if a is not None and b is None:
-            sp = _stream_pose(a, a.candidates[0], identity, cfg, None)
+            sp = _stream_pose(a, a.candidates[0], None, cfg, None)
             out.append(MarkerPose(a.id, ("rgb",), sp.T_color_marker, rgb=sp))
         elif b is not None and a is None:
             sp = _stream_pose(b, b.candidates[0], T_color_ir, cfg, None)
@@ -216,7 +218,7 @@ def _fuse_both(a: Detection, b: Detection, T_color_ir: Transform, cfg: FusionCon
     (angle, _), ca, cb = best
     wa = weight_of(a.side_px, ca.reproj_px, cfg)
     wb = weight_of(b.side_px, cb.reproj_px, cfg)
-    pa = _stream_pose(a, ca, Transform(), cfg, wa)
+    pa = _stream_pose(a, ca, None, cfg, wa)
     pb = _stream_pose(b, cb, T_color_ir, cfg, wb)
     gap_m = float(np.linalg.norm(pa.T_color_marker.t - pb.T_color_marker.t))
     agreement = float(np.degrees(angle))

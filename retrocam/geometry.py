@@ -162,14 +162,31 @@ class Transform:
         object.__setattr__(self, "t", _readonly(self.t, (3,)))
 
     @classmethod
+    def _trusted(cls, R: FloatArray, t: FloatArray) -> Transform:
+        """Build without validation, for results that are rigid by construction.
+
+        Validation (orthogonality, determinant, finiteness) costs about 90 us and
+        runs where values enter from outside; composing, inverting and converting
+        valid transforms cannot leave the group, so those paths skip it.
+        """
+        out = object.__new__(cls)
+        R = np.ascontiguousarray(R, dtype=np.float64)
+        t = np.ascontiguousarray(t, dtype=np.float64).reshape(3)
+        R.setflags(write=False)
+        t.setflags(write=False)
+        object.__setattr__(out, "R", R)
+        object.__setattr__(out, "t", t)
+        return out
+
+    @classmethod
     def identity(cls) -> Transform:
         """The identity transform."""
-        return cls()
+        return cls._trusted(np.eye(3), np.zeros(3))
 
     @classmethod
     def from_quat(cls, q: ArrayLike, t: ArrayLike = (0.0, 0.0, 0.0)) -> Transform:
         """From a quaternion ``(x, y, z, w)`` and a translation."""
-        return cls(matrix_from_quat(q), np.asarray(t, dtype=np.float64))
+        return cls._trusted(matrix_from_quat(q), _readonly(t, (3,)))
 
     @classmethod
     def from_matrix(cls, matrix: ArrayLike) -> Transform:
@@ -184,7 +201,7 @@ class Transform:
     def from_rvec(cls, rvec: ArrayLike, tvec: ArrayLike) -> Transform:
         """From an OpenCV Rodrigues vector and translation (as ``solvePnP`` returns them)."""
         R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
-        return cls(np.asarray(R, dtype=np.float64), np.asarray(tvec, dtype=np.float64).reshape(3))
+        return cls._trusted(np.asarray(R, dtype=np.float64), _readonly(np.reshape(tvec, 3), (3,)))
 
     @classmethod
     def from_euler_xyz(
@@ -203,7 +220,7 @@ class Transform:
         rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
         ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
         rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-        return cls(rz @ ry @ rx, np.asarray(t, dtype=np.float64))
+        return cls._trusted(rz @ ry @ rx, _readonly(t, (3,)))
 
     @property
     def quat(self) -> FloatArray:
@@ -226,7 +243,7 @@ class Transform:
 
     def inverse(self) -> Transform:
         """``T_b_a`` for ``T_a_b``."""
-        return Transform(self.R.T, -self.R.T @ self.t)
+        return Transform._trusted(self.R.T, -self.R.T @ self.t)
 
     @overload
     def __matmul__(self, other: Transform) -> Transform: ...
@@ -236,7 +253,7 @@ class Transform:
     def __matmul__(self, other: Transform | NDArray[Any]) -> Transform | FloatArray:
         """Compose (``T_a_c = T_a_b @ T_b_c``) or map points of shape (3,) or (N, 3)."""
         if isinstance(other, Transform):
-            return Transform(self.R @ other.R, self.R @ other.t + self.t)
+            return Transform._trusted(self.R @ other.R, self.R @ other.t + self.t)
         pts = np.asarray(other, dtype=np.float64)
         return pts @ self.R.T + self.t
 

@@ -101,7 +101,8 @@ def histogram_percentiles(image: NDArray[Any], percents: tuple[float, ...]) -> t
     cumulative = np.cumsum(counts)
     total = int(cumulative[-1])
     return tuple(
-        float(np.searchsorted(cumulative, max(1, int(np.ceil(p / 100.0 * total))))) for p in percents
+        float(np.searchsorted(cumulative, max(1, int(np.ceil(p / 100.0 * total)))))
+        for p in percents
     )
 
 

@@ -26,6 +26,8 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
+import cv2
+
 from .detect import Detection, MarkerDetector
 from .frames import Frame, FramePair
 from .fuse import FusionConfig, fuse
@@ -44,11 +46,18 @@ IrGate = Callable[[FramePair], bool]
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """Worker and queue sizes."""
+    """Worker and queue sizes, and OpenCV's own thread pool."""
 
     workers: int = field(default=2, metadata={**check(positive), "doc": "pairs processed at once"})
     queue_size: int = field(
         default=4, metadata={**check(positive), "doc": "pairs queued per camera"}
+    )
+    opencv_threads: int | None = field(
+        default=1,
+        metadata={
+            **check(positive),
+            "doc": "OpenCV's thread pool in this process; null keeps OpenCV's default",
+        },
     )
 
 
@@ -164,7 +173,15 @@ class Pipeline:
         self._counters[name] = CameraCounters()
 
     def start(self) -> None:
-        """Start the worker threads."""
+        """Start the worker threads.
+
+        Sets OpenCV's process-wide thread count to ``opencv_threads`` first: the
+        pipeline already detects colour and IR and decodes the next pair in
+        parallel, and OpenCV's pool on top of that only adds switching (see the
+        README's performance section for the measured difference).
+        """
+        if self.config.opencv_threads is not None:
+            cv2.setNumThreads(self.config.opencv_threads)
         for i in range(self.config.workers):
             t = threading.Thread(target=self._work, name=f"retrocam-worker-{i}", daemon=True)
             t.start()

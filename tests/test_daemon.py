@@ -102,9 +102,10 @@ def test_a_lost_device_leaves_the_other_camera_running(flaky_backend: None) -> N
 
 
 def test_a_slow_output_makes_live_cameras_drop_not_stall() -> None:
-    # 40 live pairs into an output that takes 60 ms per result, with a 2-pair lane:
-    # the lane must drop old pairs while the camera keeps reading at its own pace.
-    out = Collect(delay_s=0.06)
+    # 40 live pairs (rendered at 10-40 fps, depending on the machine) into an output
+    # that takes 200 ms per result, with a 2-pair lane: the lane must drop old pairs
+    # while the camera keeps reading at its own pace.
+    out = Collect(delay_s=0.2)
     cfg = config(
         {"live": {"backend": "synthetic", "preset": "d435", "fps": 40, "frames": 40, "speed": 1.0}},
         pipeline={"workers": 1, "queue_size": 2},

@@ -292,7 +292,9 @@ class ReplayCamera(Camera):
         color = self._frame("color", color_msg, group.get(f"/{cam}/color/metadata"))
         ir = self._frame("ir", ir_msg, group.get(f"/{cam}/ir/metadata"))
         color_meta = group.get(f"/{cam}/color/metadata")
-        truth = self._truth(group.get(f"/{cam}/ground_truth"), _json_field(color_meta, "truth_sizes_m"))
+        truth = self._truth(
+            group.get(f"/{cam}/ground_truth"), _json_field(color_meta, "truth_sizes_m")
+        )
         return FramePair(color, ir, self._T_color_ir, truth=truth)
 
     def _frame(self, stream: Stream, msg: Any, meta_msg: Any) -> Frame:

@@ -95,7 +95,9 @@ def _markers_in(
     caster = _caster(camera)
     placed = [(T_cam_color @ m.T_color_marker, m) for m in truth]
     for T_cam_marker, m in sorted(placed, key=lambda p: -float(p[0].t[2])):
-        texture = marker_texture(dictionary, m.id, m.size_m, _texels_per_module(camera, T_cam_marker, m))
+        texture = marker_texture(
+            dictionary, m.id, m.size_m, _texels_per_module(camera, T_cam_marker, m)
+        )
         hit = caster.marker_coverage(T_cam_marker, texture)
         if hit is None:
             continue
