@@ -39,7 +39,7 @@ fakes: $(STAMP)
 		--compression jpeg --jpeg-quality 85 -o fakes/kinect2.mcap
 
 bench: $(STAMP)
-	$(BIN)/python bench/pipeline_throughput.py
+	$(BIN)/python bench/pipeline_throughput.py --pairs 300 --repeat 5
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -44,8 +44,8 @@ TOP_LEVEL = ("cameras", "markers", "detection", "fusion", "pipeline", "outputs")
 
 DEFAULT_CONFIG = """\
 # The embedded default: two fake cameras replaying the recordings in fakes/
-# (a D435-like and a Kinect-V2-like clip) once each, as fast as the recorded
-# timestamps allow, printing one JSON line per frame pair.
+# (a D435-like and a Kinect-V2-like clip) once each, in real time as their
+# timestamps pace them, printing one JSON line per frame pair.
 cameras:
   d435:
     backend: replay

@@ -17,7 +17,8 @@
   sequence number; ``emitter`` whether the IR projector lit the IR frame
   (null when unknown); ``skew_ns`` colour minus IR timestamp.
 - Markers are sorted by id. ``agreement_deg`` is the rotation between the two
-  streams' poses (null unless both saw the marker).
+  streams' poses (null unless both saw the marker). Each stream's ``weight``
+  is its share of the published pose, 0..1 (1.0 for a stream seen alone).
 
 The contract is stable: it is only ever extended by adding fields. Numbers are
 rounded (positions to 1 um, quaternions to 1e-6, pixels to 1e-3) so
@@ -51,7 +52,7 @@ def _stream(sp: StreamPose | None) -> dict[str, Any] | None:
         "q": q,
         "reproj_px": round(sp.reproj_px, 3),
         "side_px": round(sp.side_px, 2),
-        "weight": round(sp.weight, 3),
+        "weight": round(sp.weight, 4),
         "ambiguous": sp.ambiguous,
     }
 

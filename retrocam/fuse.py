@@ -65,7 +65,9 @@ class StreamPose:
         T_color_marker: the pose.
         reproj_px: RMS corner reprojection error of this solution in that stream's image.
         side_px: apparent marker side in that stream's image.
-        weight: the weight this pose got in fusion (1.0 when it stands alone).
+        weight: this pose's share of the published pose, 0..1: 1.0 when it
+            stands alone, its normalised weight when averaged, 1.0 or 0.0 when the
+            streams disagreed and one was chosen.
         ambiguous: True when IPPE's other solution fitted nearly as well.
         detection: the detection this came from.
     """
@@ -218,12 +220,17 @@ def _fuse_both(a: Detection, b: Detection, T_color_ir: Transform, cfg: FusionCon
     (angle, _), ca, cb = best
     wa = weight_of(a.side_px, ca.reproj_px, cfg)
     wb = weight_of(b.side_px, cb.reproj_px, cfg)
-    pa = _stream_pose(a, ca, None, cfg, wa)
-    pb = _stream_pose(b, cb, T_color_ir, cfg, wb)
-    gap_m = float(np.linalg.norm(pa.T_color_marker.t - pb.T_color_marker.t))
+    Ta = ca.T_cam_marker
+    Tb = T_color_ir @ cb.T_cam_marker
+    gap_m = float(np.linalg.norm(Ta.t - Tb.t))
     agreement = float(np.degrees(angle))
     if agreement > cfg.max_disagreement_deg or gap_m > cfg.max_disagreement_m:
-        chosen = pa if wa >= wb else pb
+        share_a = 1.0 if wa >= wb else 0.0
+        pa = _stream_pose(a, ca, None, cfg, share_a)
+        pb = _stream_pose(b, cb, T_color_ir, cfg, 1.0 - share_a)
+        chosen = pa if share_a else pb
         return MarkerPose(a.id, ("rgb", "ir"), chosen.T_color_marker, pa, pb, agreement)
-    fused = fuse_transforms([pa.T_color_marker, pb.T_color_marker], [wa, wb])
+    pa = _stream_pose(a, ca, None, cfg, wa / (wa + wb))
+    pb = _stream_pose(b, cb, T_color_ir, cfg, wb / (wa + wb))
+    fused = fuse_transforms([Ta, Tb], [wa, wb])
     return MarkerPose(a.id, ("rgb", "ir"), fused, pa, pb, agreement)

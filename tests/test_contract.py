@@ -36,3 +36,5 @@ def test_contract_fields_and_types(d435_pairs: list[FramePair]) -> None:
             s = mk[stream]
             assert set(s) >= {"t", "q", "reproj_px"}
             assert s["reproj_px"] >= 0
+            assert 0.0 < s["weight"] < 1.0
+        assert abs(mk["rgb"]["weight"] + mk["ir"]["weight"] - 1.0) < 1e-3

@@ -129,7 +129,9 @@ def test_uncertainty_weights_favour_the_larger_sharper_view() -> None:
     assert w_rgb == pytest.approx(9 * w_ir)
     assert m.T_color_marker.t[0] == pytest.approx(0.02 * w_ir / (w_rgb + w_ir), abs=1e-9)
     assert m.rgb is not None
-    assert m.rgb.weight == pytest.approx(w_rgb)
+    assert m.ir is not None
+    assert m.rgb.weight == pytest.approx(0.9)  # its share of the fused pose
+    assert m.ir.weight == pytest.approx(0.1)
 
 
 def test_ambiguity_is_resolved_by_agreement_between_the_streams() -> None:
@@ -158,6 +160,8 @@ def test_a_clear_second_solution_is_not_considered() -> None:
     # The two disagree by 57 degrees: not averaged, the heavier (equal here: rgb) wins.
     assert m.agreement_deg == pytest.approx(57.3, abs=0.1)
     assert m.T_color_marker.almost_equal(truth, atol_m=1e-9, atol_rad=1e-9)
+    assert m.ir is not None
+    assert (m.rgb.weight, m.ir.weight) == (1.0, 0.0)
 
 
 def test_repeated_ids_pair_up_by_position() -> None:
