@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 run: $(STAMP)
-	$(BIN)/retrocam run
+	@$(BIN)/retrocam run
 
 test: lint typecheck pytest
 

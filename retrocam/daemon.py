@@ -12,7 +12,7 @@ command line calls it on SIGINT and SIGTERM). On the way out it drains what is
 queued, flushes every output and closes every camera.
 
 Exit status of ``run``: 0 when every camera ran to its end or until the stop
-request; 1 when a camera failed.
+request; 1 when a camera or an output failed (a full disk, for example).
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ class Daemon:
                     log.info("camera %s: source ended after %d pairs", name, cam.stats.pairs)
                     return
                 if not self.pipeline.submit(name, pair, self._stop):
-                    return
+                    break  # a stop request ended a wait for room in the queue
             run.state = "stopped"
         except RetrocamError as exc:
             run.state = "failed"
@@ -140,7 +140,10 @@ class Daemon:
         finally:
             self._shutdown(outputs)
         failed = [n for n, r in self.cameras.items() if r.state == "failed"]
-        return 1 if failed else 0
+        output_errors = self.pipeline.output_errors if self.pipeline is not None else {}
+        for name, count in output_errors.items():
+            log.error("output %s: %d writes failed", name, count)
+        return 1 if failed or output_errors else 0
 
     def _open_cameras(self) -> None:
         for name, run in self.cameras.items():
@@ -184,6 +187,8 @@ class Daemon:
         for out in outputs:
             try:
                 out.close()
+            except RetrocamError as exc:
+                log.error("output %s: %s", getattr(out, "name", out), exc)
             except Exception:
                 log.exception("output %s: close failed", getattr(out, "name", out))
         self._log_summary()

@@ -113,31 +113,50 @@ class CameraCounters:
 
 
 class _Emitter:
-    """Releases results per camera in ordinal order, whichever worker finished first."""
+    """Releases results per camera in ordinal order, whichever worker finished first.
+
+    An output that raises is logged (once per output) and counted in
+    ``output_errors``; it never stops the other outputs or the order.
+    """
 
     def __init__(self, outputs: Sequence[Output]) -> None:
         self._outputs = list(outputs)
         self._lock = threading.Lock()
         self._waiting: dict[str, dict[int, PairResult | None]] = {}
         self._next: dict[str, int] = {}
+        self.output_errors: dict[str, int] = {}
 
     def emit(self, camera: str, ordinal: int, result: PairResult | None) -> None:
         with self._lock:
             waiting = self._waiting.setdefault(camera, {})
             waiting[ordinal] = result
-            nxt = self._next.get(camera, 0)
-            while nxt in waiting:
+            while (nxt := self._next.get(camera, 0)) in waiting:
                 ready = waiting.pop(nxt)
-                nxt += 1
+                self._next[camera] = nxt + 1
                 if ready is not None:
-                    for out in self._outputs:
-                        out.write(ready)
-            self._next[camera] = nxt
+                    self._write(ready)
+
+    def _write(self, result: PairResult) -> None:
+        for out in self._outputs:
+            try:
+                out.write(result)
+            except Exception as exc:
+                self._failed(out, exc)
+
+    def _failed(self, out: Output, exc: Exception) -> None:
+        name = getattr(out, "name", type(out).__name__)
+        count = self.output_errors.get(name, 0)
+        self.output_errors[name] = count + 1
+        if count == 0:
+            log.error("output %s failed: %s (further failures are only counted)", name, exc)
 
     def flush(self) -> None:
         with self._lock:
             for out in self._outputs:
-                out.flush()
+                try:
+                    out.flush()
+                except Exception as exc:
+                    self._failed(out, exc)
 
 
 class Pipeline:
@@ -203,6 +222,11 @@ class Pipeline:
         """Queue counters of ``camera``."""
         return self._queues.stats(camera)
 
+    @property
+    def output_errors(self) -> dict[str, int]:
+        """Failed writes per output name."""
+        return dict(self._emitter.output_errors)
+
     def counters(self, camera: str) -> CameraCounters:
         """Processing counters of ``camera`` (live object; read-only use)."""
         return self._counters[camera]
@@ -230,11 +254,7 @@ class Pipeline:
             # A pair that breaks the detector must not stop the daemon; it is counted and logged.
             counters.failed += 1
             log.exception("camera %s: processing pair %d failed", camera, pair.seq)
-        try:
-            self._emitter.emit(camera, ordinal, result)
-        except Exception:
-            log.exception("camera %s: an output failed", camera)
-            raise
+        self._emitter.emit(camera, ordinal, result)
         if result is not None:
             counters.processed += 1
             counters.markers += len(result.markers)

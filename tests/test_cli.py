@@ -193,3 +193,18 @@ def test_a_closed_pipe_is_not_a_crash() -> None:
     )
     assert len(proc.stdout.splitlines()) == 1
     assert "Traceback" not in proc.stderr
+
+
+def test_a_full_disk_is_one_clear_error_and_a_non_zero_exit(tmp_path: Path) -> None:
+    # /dev/full fails every write with ENOSPC, as a full disk does.
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(
+        f"cameras: {{a: {{backend: replay, source: {FAKES / 'd435.mcap'}, speed: 0}}}}\n"
+        "outputs: [{jsonl: /dev/full}]\n"
+    )
+    proc = retrocam("run", "-c", str(cfg))
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("ERROR")]
+    assert any("No space left on device" in line for line in errors), proc.stderr
+    assert any("writes failed" in line for line in errors)

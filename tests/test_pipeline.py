@@ -154,3 +154,21 @@ def test_ir_gate_skips_ir_detection(d435_pairs: list[FramePair]) -> None:
     for r in out.results:
         assert r.ir_skipped == (r.pair.seq % 2 == 1)
         assert all(("ir" in m.sources) != r.ir_skipped for m in r.markers)
+
+
+def test_a_failing_output_neither_stalls_nor_starves_the_others(
+    d435_pairs: list[FramePair],
+) -> None:
+    class Broken(Collect):
+        name = "broken"
+
+        def write(self, result: PairResult) -> None:
+            if result.pair.seq % 2:
+                raise OSError("No space left on device")
+            super().write(result)
+
+    good, broken = Collect(), Broken()
+    pipe = run_pipeline(d435_pairs, [broken, good], workers=2)
+    assert [r.pair.seq for r in good.results] == list(range(len(d435_pairs)))
+    assert [r.pair.seq for r in broken.results] == list(range(0, len(d435_pairs), 2))
+    assert pipe.output_errors == {"broken": len(d435_pairs) // 2}

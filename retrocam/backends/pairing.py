@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 from ..frames import Frame, Stream
 
+_STREAM_PAIRS: tuple[tuple[Stream, Stream], ...] = (("color", "ir"), ("ir", "color"))
+
 
 @dataclass
 class PairingStats:
@@ -111,19 +113,17 @@ class FramePairer:
             self.stats.unpaired_ir += 1
 
     def _expire(self) -> None:
-        for stream, other in (("color", "ir"), ("ir", "color")):
-            newest_other = self._newest[other]  # type: ignore[index]
+        for stream, other in _STREAM_PAIRS:
+            newest_other = self._newest[other]
             if newest_other is None:
                 continue
-            q = self._pending[stream]  # type: ignore[index]
             n = 0
-            for k, _ in q:
-                if k + self.tolerance_ns < newest_other:
-                    n += 1
-                else:
+            for k, _ in self._pending[stream]:
+                if k + self.tolerance_ns >= newest_other:
                     break
+                n += 1
             if n:
-                self._drop(stream, n)  # type: ignore[arg-type]
+                self._drop(stream, n)
 
     def reset(self) -> None:
         """Forget waiting frames (after a reconnect); counters are kept."""

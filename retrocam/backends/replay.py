@@ -91,6 +91,7 @@ class ReplayCamera(Camera):
         self._group_log_ns: int | None = None
         self._delivered = 0
         self._frame_ids = ("", "")
+        self._frame_counts: dict[Stream, int] = {"color": 0, "ir": 0}
 
     @property
     def live(self) -> bool:
@@ -133,6 +134,12 @@ class ReplayCamera(Camera):
 
     def _setup(self, reader: RecordingReader) -> None:
         opts = self.options
+        # A reopened camera starts from the beginning of the recording.
+        self._ready = None
+        self._loop_offset_ns = 0
+        self._delivered = 0
+        self._frame_counts = {"color": 0, "ir": 0}
+        self._pacer.reset()
         available = reader.topics
         self._topics = topics = resolve_topics(
             available,
@@ -313,15 +320,12 @@ class ReplayCamera(Camera):
                 f"but its camera_info says {model.width}x{model.height}"
             )
             raise RecordingError(msg_)
-        meta: dict[str, Any] = {}
-        seq = self.stats.pairs
-        if meta_msg is not None:
-            try:
-                recorded = json.loads(meta_msg.data)
-                meta = dict(recorded.get("metadata", {}))
-                seq = int(recorded.get("seq", seq))
-            except (ValueError, AttributeError, TypeError):
-                meta = {}
+        count = self._frame_counts[stream]
+        self._frame_counts[stream] = count + 1
+        recorded_meta = _json_field(meta_msg, "metadata")
+        recorded_seq = _json_field(meta_msg, "seq")
+        meta = dict(recorded_meta) if isinstance(recorded_meta, dict) else {}
+        seq = recorded_seq if isinstance(recorded_seq, int) else count
         stamp = time_to_ns(msg.header.stamp) + self._loop_offset_ns
         fid = self._frame_ids[0 if stream == "color" else 1]
         return Frame(image, stamp, self.now_ns(), seq, model, fid, meta)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,6 +62,9 @@ class _JsonLines:
             self._pending = 0
         except BrokenPipeError:
             self._stream = None
+        except OSError as exc:
+            msg = f"{self.name}: cannot write: {exc.strerror or exc}"
+            raise RecordingError(msg) from None
 
     def close(self) -> None:
         self.flush()
@@ -86,6 +90,10 @@ class JsonlFileOutput(_JsonLines):
         self._file = stream
 
     def close(self) -> None:
-        super().close()
-        if not self._file.closed:
-            self._file.close()
+        try:
+            super().close()
+        finally:
+            # Data that could not be written was reported by flush already; a second
+            # report of the same failure from close() adds nothing.
+            with contextlib.suppress(OSError):
+                self._file.close()

@@ -70,12 +70,16 @@ class WriterOptions:
     @classmethod
     def preset(cls, name: str, jpeg_quality: int = 90) -> WriterOptions:
         """``none`` (raw), ``png`` (both lossless) or ``jpeg`` (colour JPEG, IR lossless PNG)."""
-        table = {"none": ("raw", "raw"), "png": ("png", "png"), "jpeg": ("jpeg", "png")}
+        table: dict[str, tuple[ImageStorage, ImageStorage]] = {
+            "none": ("raw", "raw"),
+            "png": ("png", "png"),
+            "jpeg": ("jpeg", "png"),
+        }
         if name not in table:
             msg = f"unknown compression {name!r}; choose none, png or jpeg"
             raise ValueError(msg)
         color, ir = table[name]
-        return cls(color, ir, jpeg_quality)  # type: ignore[arg-type]
+        return cls(color, ir, jpeg_quality)
 
 
 def _latched_qos() -> Qos:

@@ -15,6 +15,16 @@ from retrocam.pipeline import PairProcessor
 from tests.bags import kinect2_bag, realsense_bag
 
 
+def replay_preset(path: Path, preset: str, expected: int) -> list[FramePair]:
+    """Replay ``path``, checking that its topics were recognised as ``preset``."""
+    with ReplayCamera("cam", source=path, speed=0) as cam:
+        assert cam.topics is not None
+        assert cam.topics.preset == preset
+        pairs = list(cam.pairs())
+    assert len(pairs) == expected
+    return pairs
+
+
 def replay(path: Path, **options: object) -> list[FramePair]:
     with ReplayCamera("cam", source=path, speed=0, **options) as cam:
         return list(cam.pairs())
@@ -45,11 +55,7 @@ def test_realsense_ros_bags(
     tmp_path: Path, d435_pairs: list[FramePair], ros: int, storage: str, name: str
 ) -> None:
     path = realsense_bag(tmp_path / name, d435_pairs, ros=ros, storage=storage or "mcap")
-    with ReplayCamera("cam", source=path, speed=0) as cam:
-        assert cam.topics is not None
-        assert cam.topics.preset == "realsense"
-        pairs = list(cam.pairs())
-    assert len(pairs) == len(d435_pairs)
+    pairs = replay_preset(path, "realsense", len(d435_pairs))
     for got, orig in zip(pairs, d435_pairs, strict=True):
         assert np.array_equal(got.color.image, orig.color.image)  # rgb8 came back as BGR
         assert np.array_equal(got.ir.image, orig.ir.image)
@@ -75,11 +81,7 @@ def test_kinect2_bridge_bags(
     tmp_path: Path, kinect2_pairs: list[FramePair], compressed: bool
 ) -> None:
     path = kinect2_bag(tmp_path / "k2.bag", kinect2_pairs, compressed=compressed)
-    with ReplayCamera("cam", source=path, speed=0) as cam:
-        assert cam.topics is not None
-        assert cam.topics.preset == "kinect2"
-        pairs = list(cam.pairs())
-    assert len(pairs) == len(kinect2_pairs)
+    pairs = replay_preset(path, "kinect2", len(kinect2_pairs))
     for got, orig in zip(pairs, kinect2_pairs, strict=True):
         assert got.ir.image.dtype == np.uint16
         assert np.array_equal(

@@ -194,3 +194,15 @@ def test_writer_refuses_to_overwrite(tmp_path: Path, d435_pairs: list[FramePair]
     path = write_recording(tmp_path / "r.mcap", d435_pairs[:1])
     with pytest.raises(RecordingError, match="exists already"):
         RecordingWriter(path).open()
+
+
+def test_reopening_starts_again_from_the_beginning(
+    tmp_path: Path, d435_pairs: list[FramePair]
+) -> None:
+    path = write_recording(tmp_path / "r.mcap", d435_pairs[:3])
+    cam = ReplayCamera("cam", source=path, speed=0, loop=True)
+    with cam:
+        first = [cam.read().color.stamp_ns for _ in range(5)]
+    with cam:
+        again = [cam.read().color.stamp_ns for _ in range(5)]
+    assert again == first
