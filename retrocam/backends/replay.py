@@ -84,7 +84,6 @@ class ReplayCamera(Camera):
         self._pairer: FramePairer | None = None
         self._ready: FramePair | None = None
         self._loop_offset_ns = 0
-        self._span_ns = 0
         self._period_ns = 33_333_333
         self._exact = False
         self._group: dict[str, Any] = {}
@@ -139,6 +138,8 @@ class ReplayCamera(Camera):
         self._loop_offset_ns = 0
         self._delivered = 0
         self._frame_counts = {"color": 0, "ir": 0}
+        self._stamp_sample: list[int] = []
+        self._stamp_last = 0
         self._pacer.reset()
         available = reader.topics
         self._topics = topics = resolve_topics(
@@ -169,8 +170,9 @@ class ReplayCamera(Camera):
         self._T_color_ir = self._extrinsics(reader)
         times = reader.log_times(topics.color.image, 64)
         if len(times) >= 2:
+            # Log times are receive times: close to the frame period for drivers that log
+            # live, which is all the pairing tolerance of a foreign bag needs.
             self._period_ns = int(np.median(np.diff(times))) or self._period_ns
-            self._span_ns = times[-1] - times[0]
         tolerance = (
             int(opts.pair_tolerance_ms * 1e6)
             if opts.pair_tolerance_ms
@@ -257,7 +259,12 @@ class ReplayCamera(Camera):
                 if pair is not None:
                     return pair
                 if self.options.loop and self._delivered:
-                    self._loop_offset_ns += self._span_ns + self._period_ns
+                    # Continue one frame period after the last recorded stamp.
+                    sample = self._stamp_sample
+                    period = (
+                        int(np.median(np.diff(sample))) if len(sample) >= 2 else self._period_ns
+                    )
+                    self._loop_offset_ns += self._stamp_last - sample[0] + period
                     self._restart()
                     continue
                 msg = f"{self.options.source}: end of recording"
@@ -326,7 +333,13 @@ class ReplayCamera(Camera):
         recorded_seq = _json_field(meta_msg, "seq")
         meta = dict(recorded_meta) if isinstance(recorded_meta, dict) else {}
         seq = recorded_seq if isinstance(recorded_seq, int) else count
-        stamp = time_to_ns(msg.header.stamp) + self._loop_offset_ns
+        raw_stamp = time_to_ns(msg.header.stamp)
+        if stream == "color" and not self._loop_offset_ns:
+            # The first pass: what a loop continues from (its first stamps and its last).
+            if len(self._stamp_sample) < 64:
+                self._stamp_sample.append(raw_stamp)
+            self._stamp_last = raw_stamp
+        stamp = raw_stamp + self._loop_offset_ns
         fid = self._frame_ids[0 if stream == "color" else 1]
         return Frame(image, stamp, self.now_ns(), seq, model, fid, meta)
 

@@ -102,14 +102,18 @@ def test_a_long_gap_times_out_then_delivers(tmp_path: Path) -> None:
             cam.read()
 
 
-def test_loop_continues_with_increasing_stamps(tmp_path: Path, d435_pairs: list[FramePair]) -> None:
-    path = write_recording(tmp_path / "r.mcap", d435_pairs[:3])
+def test_loop_continues_with_evenly_increasing_stamps(tmp_path: Path) -> None:
+    # 70 pairs: more than the replay samples to estimate the frame period.
+    pairs = synthetic_pairs("d435", 70, fps=60.0)
+    path = write_recording(tmp_path / "r.mcap", pairs)
     with ReplayCamera("cam", source=path, speed=0, loop=True) as cam:
-        got = [cam.read() for _ in range(8)]
+        got = [cam.read() for _ in range(150)]
     stamps = [p.color.stamp_ns for p in got]
-    assert all(b > a for a, b in itertools.pairwise(stamps))
-    assert np.array_equal(got[3].color.image, got[0].color.image)
-    assert [p.seq for p in got] == list(range(8))
+    steps = {b - a for a, b in itertools.pairwise(stamps)}
+    # Every step, including the two wrap-arounds, is one frame period (to the ns rounding).
+    assert max(steps) - min(steps) <= 1
+    assert np.array_equal(got[70].color.image, got[0].color.image)
+    assert [p.seq for p in got] == list(range(150))
 
 
 def test_missing_and_corrupt_files(tmp_path: Path, d435_pairs: list[FramePair]) -> None:
