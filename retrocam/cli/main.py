@@ -47,15 +47,15 @@ def build_parser() -> argparse.ArgumentParser:
         description="Detect retroreflective ArUco markers in the RGB and IR images of depth cameras.",
     )
     parser.add_argument("--version", action="version", version=f"retrocam {__version__}")
-    parser.add_argument(
-        "--log-level",
-        default="info",
-        choices=["debug", "info", "warning", "error"],
-        help="messages on standard error at this level and above (default: info)",
-    )
+    levels = ["debug", "info", "warning", "error"]
+    level_help = "messages on standard error at this level and above (default: info)"
+    parser.add_argument("--log-level", default="info", choices=levels, help=level_help)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for module in COMMANDS:
         module.add_parser(sub)
+    # Also accepted after the command (`retrocam run --log-level debug`).
+    for command in sub.choices.values():
+        command.add_argument("--log-level", default=argparse.SUPPRESS, choices=levels, help=level_help)
     return parser
 
 
