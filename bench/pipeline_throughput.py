@@ -63,7 +63,7 @@ class Count:
 
 
 def sequential(clip: str, pairs: int, opencv_threads: int) -> dict[str, float]:
-    cv2.setNumThreads(opencv_threads)  # the pipeline changes it process-wide; set it every run
+    cv2.setNumThreads(opencv_threads)  # --pipeline-threads changes it process-wide; reset every run
     d = load_dictionary("DICT_4X4_50")
     rgb = MarkerDetector(d, MARKERS, stream="color")
     ir = MarkerDetector(d, MARKERS, stream="ir")
@@ -167,14 +167,14 @@ def main() -> None:
     parser.add_argument(
         "--pipeline-threads",
         type=int,
-        default=1,
-        help="OpenCV threads inside the pipeline (default 1, the daemon's default)",
+        default=None,
+        help="OpenCV threads inside the pipeline (default: OpenCV's own, as the daemon)",
     )
     args = parser.parse_args()
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"OpenCV {cv2.__version__}, numpy {np.__version__}; OpenCV threads: sequential "
-        f"{args.sequential_threads}, pipeline {args.pipeline_threads}; {args.workers} workers"
+        f"{args.sequential_threads}, pipeline {args.pipeline_threads or 'default'}; {args.workers} workers"
     )
     for clip in ("d435.mcap", "kinect2.mcap"):
         seq, seq_cores = measured(

@@ -53,7 +53,7 @@ class PipelineConfig:
         default=4, metadata={**check(positive), "doc": "pairs queued per camera"}
     )
     opencv_threads: int | None = field(
-        default=1,
+        default=None,
         metadata={
             **check(positive),
             "doc": "OpenCV's thread pool in this process; null keeps OpenCV's default",
@@ -194,10 +194,11 @@ class Pipeline:
     def start(self) -> None:
         """Start the worker threads.
 
-        Sets OpenCV's process-wide thread count to ``opencv_threads`` first: the
-        pipeline already detects colour and IR and decodes the next pair in
-        parallel, and OpenCV's pool on top of that only adds switching (see the
-        README's performance section for the measured difference).
+        With ``opencv_threads`` set, OpenCV's process-wide thread count is set
+        first. By default it is left alone: on 2 cores, 1 thread and OpenCV's
+        default measured the same (throughput within 2%, p50 latency at 30 fps
+        within 1 ms), and a library should not change process-wide settings
+        without a reason.
         """
         if self.config.opencv_threads is not None:
             cv2.setNumThreads(self.config.opencv_threads)

@@ -55,7 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
         module.add_parser(sub)
     # Also accepted after the command (`retrocam run --log-level debug`).
     for command in sub.choices.values():
-        command.add_argument("--log-level", default=argparse.SUPPRESS, choices=levels, help=level_help)
+        command.add_argument(
+            "--log-level", default=argparse.SUPPRESS, choices=levels, help=level_help
+        )
     return parser
 
 
