@@ -1,4 +1,4 @@
-"""Where results go: stdout, JSON-lines files (and, later, transports and recorders)."""
+"""Where results go: the output contract on stdout or in JSON-lines files, or text lines."""
 
 from .base import Output, OutputConfig, build_outputs, parse_outputs
 
