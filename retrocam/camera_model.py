@@ -22,7 +22,6 @@ messages of ROS 1 or ROS 2.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -167,10 +166,6 @@ class CameraModel:
     def is_rectified(self) -> bool:
         """True when every distortion coefficient is zero."""
         return bool(np.all(self.D == 0))
-
-    def horizontal_fov_deg(self) -> float:
-        """Horizontal field of view of the pinhole part, in degrees."""
-        return math.degrees(2 * math.atan2(self.width / 2.0, self.fx))
 
     def projection_matrix(self) -> FloatArray:
         """The 3x4 ``P = [K | 0]`` used for an unrectified monocular camera_info."""

@@ -66,11 +66,6 @@ class Daemon:
         """Ask the daemon to finish (safe to call from a signal handler)."""
         self._stop.set()
 
-    @property
-    def stopping(self) -> bool:
-        """True once a stop was requested."""
-        return self._stop.is_set()
-
     def _policy(self, run: CameraRun, camera: Camera) -> Policy:
         if run.config.queue != "auto":
             return run.config.queue

@@ -68,11 +68,6 @@ class LaneQueues(Generic[T]):
             s = self._lanes[name].stats
             return LaneStats(s.put, s.dropped, s.taken, s.high_water)
 
-    def depth(self, name: str) -> int:
-        """Items waiting in lane ``name``."""
-        with self._cond:
-            return len(self._lanes[name].items)
-
     def put(self, name: str, item: T, stop: threading.Event | None = None) -> bool:
         """Queue ``item``; returns False only when a blocking put was stopped or the lane is closed."""
         with self._cond:

@@ -97,11 +97,6 @@ def parse(
     return typing.cast("T", ctx.value(cls, {} if data is None else data, path))
 
 
-def field_docs(cls: type) -> dict[str, str]:
-    """The ``doc`` metadata of each field of a dataclass (empty string where none)."""
-    return {f.name: str(f.metadata.get("doc", "")) for f in dataclasses.fields(cls)}
-
-
 class _Context:
     def __init__(self, *, from_strings: bool, base_dir: Path | None) -> None:
         self.from_strings = from_strings

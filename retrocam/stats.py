@@ -28,12 +28,3 @@ class Percentiles:
             if not self._samples:
                 return None
             return float(np.percentile(np.fromiter(self._samples, float), q))
-
-    def summary(self) -> dict[str, float | None]:
-        """``p50``, ``p90``, ``p99`` and ``max`` of the window."""
-        with self._lock:
-            if not self._samples:
-                return {"p50": None, "p90": None, "p99": None, "max": None}
-            arr = np.fromiter(self._samples, float)
-        p50, p90, p99 = np.percentile(arr, [50, 90, 99])
-        return {"p50": float(p50), "p90": float(p90), "p99": float(p99), "max": float(arr.max())}

@@ -76,11 +76,6 @@ class RecordingReader:
         """Topic name to message type."""
         return {name: info.msgtype for name, info in self.reader.topics.items()}
 
-    def message_count(self, topic: str) -> int:
-        """Number of messages on ``topic`` (0 when absent)."""
-        info = self.reader.topics.get(topic)
-        return int(info.msgcount) if info is not None else 0
-
     def messages(
         self, topics: Sequence[str], start_ns: int | None = None
     ) -> Iterator[tuple[str, int, Any]]:
