@@ -283,7 +283,7 @@ class ReplayCamera(Camera):
             return pair
         assert self._topics is not None and self._pairer is not None
         stream: Stream = "color" if topic == self._topics.color.image else "ir"
-        frame = self._frame(stream, msg, None)
+        frame = self._frame(stream, msg, {})
         got = self._pairer.push(stream, frame)
         self.stats.unpaired_color = self._pairer.stats.unpaired_color
         self.stats.unpaired_ir = self._pairer.stats.unpaired_ir
@@ -303,15 +303,14 @@ class ReplayCamera(Camera):
                 self.stats.unpaired_ir += 1
             return None
         cam = self._topics.color.image.strip("/").split("/")[0]
-        color = self._frame("color", color_msg, group.get(f"/{cam}/color/metadata"))
-        ir = self._frame("ir", ir_msg, group.get(f"/{cam}/ir/metadata"))
-        color_meta = group.get(f"/{cam}/color/metadata")
-        truth = self._truth(
-            group.get(f"/{cam}/ground_truth"), _json_field(color_meta, "truth_sizes_m")
-        )
+        color_meta = _json_of(group.get(f"/{cam}/color/metadata"))
+        color = self._frame("color", color_msg, color_meta)
+        ir = self._frame("ir", ir_msg, _json_of(group.get(f"/{cam}/ir/metadata")))
+        truth = self._truth(group.get(f"/{cam}/ground_truth"), color_meta.get("truth_sizes_m"))
         return FramePair(color, ir, self._T_color_ir, truth=truth)
 
-    def _frame(self, stream: Stream, msg: Any, meta_msg: Any) -> Frame:
+    def _frame(self, stream: Stream, msg: Any, recorded: dict[str, Any]) -> Frame:
+        """A frame from an image message and its recorded metadata (empty for foreign bags)."""
         try:
             pixels = decode_image(msg)
         except ImageDecodeError as exc:
@@ -329,8 +328,8 @@ class ReplayCamera(Camera):
             raise RecordingError(msg_)
         count = self._frame_counts[stream]
         self._frame_counts[stream] = count + 1
-        recorded_meta = _json_field(meta_msg, "metadata")
-        recorded_seq = _json_field(meta_msg, "seq")
+        recorded_meta = recorded.get("metadata")
+        recorded_seq = recorded.get("seq")
         meta = dict(recorded_meta) if isinstance(recorded_meta, dict) else {}
         seq = recorded_seq if isinstance(recorded_seq, int) else count
         raw_stamp = time_to_ns(msg.header.stamp)
@@ -361,12 +360,12 @@ class ReplayCamera(Camera):
         return tuple(out)
 
 
-def _json_field(msg: Any, key: str) -> Any:
-    """``key`` of the JSON in a ``std_msgs/String``, or None."""
+def _json_of(msg: Any) -> dict[str, Any]:
+    """The JSON object in a ``std_msgs/String``; empty when absent or not an object."""
     if msg is None:
-        return None
+        return {}
     try:
         data = json.loads(msg.data)
     except (ValueError, AttributeError, TypeError):
-        return None
-    return data.get(key) if isinstance(data, dict) else None
+        return {}
+    return data if isinstance(data, dict) else {}
