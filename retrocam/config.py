@@ -35,7 +35,7 @@ from .detect import MarkersConfig, StreamDetectorConfig
 from .errors import ConfigError
 from .fuse import FusionConfig
 from .outputs.base import OutputConfig, parse_outputs
-from .pipeline import PipelineConfig
+from .pipeline import LitIrPolicy, PipelineConfig
 from .schema import parse
 
 CAMERA_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,62}$")
@@ -69,6 +69,10 @@ class DetectionConfig:
 
     rgb: StreamDetectorConfig = field(default_factory=StreamDetectorConfig)
     ir: StreamDetectorConfig = field(default_factory=StreamDetectorConfig)
+    lit_ir_frames: LitIrPolicy = field(
+        default="skip",
+        metadata={"doc": "interleaved projector: skip the lit IR frames, or detect on them too"},
+    )
 
 
 @dataclass(frozen=True)

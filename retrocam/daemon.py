@@ -29,7 +29,7 @@ from .detect import MarkerDetector
 from .dictionary import load_dictionary
 from .errors import EndOfStreamError, FrameTimeoutError, RetrocamError
 from .outputs import Output, build_outputs
-from .pipeline import Pipeline
+from .pipeline import Pipeline, lit_ir_gate
 from .queues import Policy
 
 log = logging.getLogger(__name__)
@@ -114,7 +114,9 @@ class Daemon:
         outputs = (
             self._given_outputs if self._given_outputs is not None else build_outputs(cfg.outputs)
         )
-        self.pipeline = pipeline = Pipeline(rgb, ir, outputs, cfg.fusion, cfg.pipeline)
+        self.pipeline = pipeline = Pipeline(
+            rgb, ir, outputs, cfg.fusion, cfg.pipeline, lit_ir_gate(cfg.detection.lit_ir_frames)
+        )
         try:
             self._open_cameras()
             for name, run in self.cameras.items():

@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Literal
 
 import cv2
 
@@ -42,6 +43,25 @@ log = logging.getLogger(__name__)
 #: Decides per pair whether the IR frame is detected (for example, not when the
 #: projector's dots are on it); None detects every IR frame.
 IrGate = Callable[[FramePair], bool]
+LitIrPolicy = Literal["skip", "detect"]
+
+
+def lit_ir_gate(policy: LitIrPolicy) -> IrGate | None:
+    """The gate for IR frames lit by a projector in interleaved mode.
+
+    With the projector toggling every frame (``emitter_mode`` ``interleaved``),
+    ``skip`` detects only on the unlit IR frames, whose image is clean;
+    ``detect`` also detects on the lit ones (with dot suppression when the IR
+    detector's ``suppress_dots`` is set). Colour is detected on every pair
+    either way, and outside interleaved mode every IR frame is detected.
+    """
+    if policy == "detect":
+        return None
+
+    def gate(pair: FramePair) -> bool:
+        return not (pair.ir.metadata.get("emitter_mode") == "interleaved" and pair.emitter_on)
+
+    return gate
 
 
 @dataclass(frozen=True)

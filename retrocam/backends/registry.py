@@ -39,6 +39,7 @@ ENTRY_POINT_GROUP = "retrocam.backends"
 BUILTIN: dict[str, str] = {
     "replay": "retrocam.backends.replay:ReplayCamera",
     "synthetic": "retrocam.backends.synthetic:SyntheticCamera",
+    "realsense": "retrocam.backends.realsense:RealSenseCamera",
 }
 
 #: What to install when an import of these modules fails.
@@ -47,6 +48,19 @@ INSTALL_HINTS: dict[str, str] = {
     "openni": "pip install 'retrocam[kinect2]' (and the OpenNI2 runtime: apt install libopenni2-0)",
     "zenoh": "pip install 'retrocam[zenoh]'",
 }
+
+#: What to install when an SDK's compiled module cannot load a system library.
+SYSTEM_LIBRARY_HINTS: dict[str, str] = {
+    "libusb-1.0.so.0": "apt install libusb-1.0-0",
+}
+
+
+def _missing_shared_library(exc: ImportError) -> str | None:
+    """The library an extension module failed to load (``libusb-1.0.so.0: cannot open ...``)."""
+    text = str(exc)
+    if "cannot open shared object file" not in text:
+        return None
+    return text.split(":", 1)[0].strip() or None
 
 
 @dataclass(frozen=True)
@@ -95,6 +109,13 @@ def load_backend(name: str) -> type[Camera]:
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
+        library = _missing_shared_library(exc)
+        if library:
+            msg = (
+                f"backend {name!r}: its SDK is installed but the system library {library} is "
+                f"missing: {SYSTEM_LIBRARY_HINTS.get(library, 'install it with your package manager')}"
+            )
+            raise BackendUnavailableError(msg) from None
         missing = (exc.name or "").split(".")[0]
         hint = INSTALL_HINTS.get(
             missing, f"install the package that provides {missing or module_name!r}"

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
+from ..backends.registry import load_backend
 from ..backends.replay import ReplayCamera
 from ..config import CameraConfig, Config
 from ..daemon import Daemon
@@ -13,6 +15,7 @@ from ..detect import MarkersConfig
 from ..errors import ConfigError
 from ..outputs.jsonl import StdoutOutput
 from ..outputs.text import TextOutput
+from ..recording.sdk_files import is_realsense_sdk_recording
 from ..schema import parse
 from .run_cmd import run_daemon
 
@@ -22,7 +25,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "replay",
         help="detect and fuse markers in a recording",
         description="Replay a recording (retrocam, realsense-ros or kinect2_bridge; .mcap, .db3, "
-        "rosbag2 directory or ROS 1 .bag) through detection and fusion.",
+        "rosbag2 directory or ROS 1 .bag) through detection and fusion. A RealSense SDK "
+        "recording (realsense-viewer .bag, rs.recorder .db3) is recognised by its topics and "
+        "played through pyrealsense2.",
     )
     p.add_argument("path", help="the recording")
     p.add_argument(
@@ -48,28 +53,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    path = Path(args.path)
-    options = parse(
-        ReplayCamera.Options,
-        {
-            "source": str(path),
-            "speed": args.speed,
-            "topics": args.topics,
-            "camera": args.camera,
-        },
-        "replay",
-    )
+def _sdk_camera(path: Path, speed: float) -> CameraConfig:
+    """The camera for a RealSense SDK recording: the ``realsense`` backend plays it."""
+    cls = load_backend("realsense")
+    options: Any = parse(cls.Options, {"file": str(path), "speed": speed}, "replay")
+    return CameraConfig("realsense", "realsense", options)
+
+
+def _markers(args: argparse.Namespace, scene: dict[str, Any]) -> MarkersConfig:
     markers = MarkersConfig()
-    # A retrocam recording knows its markers; use that unless the user said otherwise.
-    probe = ReplayCamera("replay", options)
-    with probe:
-        scene = probe.scene_description() or {}
-        name = (
-            probe.topics.color.image.strip("/").split("/")[0]
-            if probe.topics and probe.topics.preset == "retrocam"
-            else "replay"
-        )
     if scene.get("dictionary"):
         markers = replace(markers, dictionary=str(scene["dictionary"]))
     sizes = {int(k): float(v) for k, v in (scene.get("sizes_m") or {}).items()}
@@ -81,9 +73,43 @@ def run(args: argparse.Namespace) -> int:
         if not args.size > 0:
             raise ConfigError("--size: must be greater than 0")
         markers = replace(markers, size_m=args.size, sizes_m={})
+    return markers
+
+
+def run(args: argparse.Namespace) -> int:
+    path = Path(args.path)
+    if is_realsense_sdk_recording(path):
+        camera = _sdk_camera(path, args.speed)
+        config = Config(
+            cameras={camera.name: camera},
+            markers=_markers(args, {}),
+            origin=f"replay {path}",
+            base_dir=Path.cwd(),
+        )
+        output = StdoutOutput() if args.json else TextOutput()
+        return run_daemon(Daemon(config, outputs=[output]))
+    options = parse(
+        ReplayCamera.Options,
+        {
+            "source": str(path),
+            "speed": args.speed,
+            "topics": args.topics,
+            "camera": args.camera,
+        },
+        "replay",
+    )
+    # A retrocam recording knows its markers; use that unless the user said otherwise.
+    probe = ReplayCamera("replay", options)
+    with probe:
+        scene = probe.scene_description() or {}
+        name = (
+            probe.topics.color.image.strip("/").split("/")[0]
+            if probe.topics and probe.topics.preset == "retrocam"
+            else "replay"
+        )
     config = Config(
         cameras={name: CameraConfig(name, "replay", options)},
-        markers=markers,
+        markers=_markers(args, scene),
         origin=f"replay {path}",
         base_dir=Path.cwd(),
     )

@@ -1,0 +1,357 @@
+"""``RealSenseCamera``: colour + infrared pairs from a D4xx device or an SDK recording.
+
+The sensors are opened one by one and started into one ``rs.syncer``, as
+realsense-ros does, so the same code serves a live camera, a playback device
+made from a ``.bag``/``.db3`` file and an ``rs.software_device`` in the tests.
+The syncer matches colour and infrared by timestamp; a frameset that holds
+only one of them is counted as unpaired.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pyrealsense2 as rs
+
+from ...errors import (
+    CameraError,
+    DeviceLostError,
+    EndOfStreamError,
+    RecordingError,
+    UnsupportedError,
+)
+from ...frames import Frame, FramePair
+from ...geometry import Transform
+from ..base import Camera, DeviceInfo
+from . import calibration
+from .device import DeviceWatch, describe, find_device, hardware_reset, info, load_recording
+from .emitter import EmitterJudge, RealSenseEmitter, metadata_emitter_on
+from .options import RealSenseOptions
+from .profiles import choose
+
+log = logging.getLogger(__name__)
+
+#: Framesets the syncer may hold before it drops the oldest (realsense-ros uses a few).
+SYNCER_QUEUE = 4
+#: A live device gets this long for its first frames (the D435 takes about a second).
+FIRST_FRAME_GRACE_S = 5.0
+_POLL_S = 0.1
+
+_META = rs.frame_metadata_value
+_COMMON_METADATA = (("exposure_us", _META.actual_exposure), ("gain", _META.gain_level))
+_IR_METADATA = (("laser_power_mw", _META.frame_laser_power), ("sequence_id", _META.sequence_id))
+
+
+def _metadata(frame: Any, keys: tuple[tuple[str, Any], ...]) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "frame_number": int(frame.get_frame_number()),
+        "timestamp_domain": str(frame.get_frame_timestamp_domain()).rsplit(".", 1)[-1],
+    }
+    for name, key in keys:
+        if frame.supports_frame_metadata(key):
+            out[name] = int(frame.get_frame_metadata(key))
+    return out
+
+
+class RealSenseCamera(Camera):
+    """An Intel RealSense D4xx camera (or a recording of one) through pyrealsense2.
+
+    Besides the options, ``device`` may hand over an ``rs.device`` to use instead
+    of searching the USB bus: an ``rs.software_device`` in tests, or a device an
+    application already holds.
+    """
+
+    Options = RealSenseOptions
+    url_target = "serial"
+    options: RealSenseOptions
+
+    def __init__(self, *args: Any, device: Any = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._given_device = device
+        self._ctx: Any = None
+        self._device: Any = None
+        self._recorder: Any = None
+        self._playback: Any = None
+        self._watch: DeviceWatch | None = None
+        self._sensors: list[Any] = []
+        self._syncer: Any = None
+        self._emitter: RealSenseEmitter | None = None
+        self._judge = EmitterJudge(self.options.emitter_image_check)
+        self._models: dict[str, Any] = {}
+        self._T_color_ir = Transform()
+        self._info = DeviceInfo("realsense", "Intel RealSense")
+        self._last_frame_number: dict[str, int] = {}
+        self._last_frames_s = 0.0
+        self._grace_s = 0.0
+
+    # -- description --------------------------------------------------------------------------
+
+    @property
+    def live(self) -> bool:
+        """A device, or a recording played in real time."""
+        return self.options.file is None or self.options.speed > 0
+
+    @property
+    def info(self) -> DeviceInfo:
+        """Model, serial, firmware and link of the open device."""
+        return self._info
+
+    @property
+    def is_playback(self) -> bool:
+        """True when frames come from a recording."""
+        return self._playback is not None
+
+    @property
+    def emitter_disagreements(self) -> int:
+        """IR frames whose emitter metadata the image contradicted."""
+        return self._judge.disagreements
+
+    @property
+    def device_watch(self) -> DeviceWatch | None:
+        """Connection tracking of the open device (None for a recording)."""
+        return self._watch
+
+    def _capabilities(self) -> tuple[object, ...]:
+        return (self._emitter,) if self._emitter is not None else ()
+
+    # -- opening ------------------------------------------------------------------------------
+
+    def _find(self) -> Any:
+        opts = self.options
+        self._ctx = ctx = rs.context()
+        if opts.file is not None:
+            device = load_recording(ctx, Path(opts.file), real_time=opts.speed > 0)
+            self._playback = device.as_playback()
+            return device
+        self._watch = DeviceWatch(ctx)
+        if self._given_device is not None:
+            device = self._given_device
+        elif opts.initial_reset:
+            device = hardware_reset(ctx, opts.serial)
+        else:
+            device = find_device(ctx, opts.serial)
+        self._watch.watch(device)
+        return device
+
+    def _open(self) -> None:
+        self._judge = EmitterJudge(self.options.emitter_image_check)
+        self._last_frame_number = {}
+        try:
+            self._open_device()
+        except BaseException:
+            self._close()
+            raise
+
+    def _open_device(self) -> None:
+        opts = self.options
+        device = self._find()
+        if opts.record_to is not None:
+            if self._playback is not None:
+                msg = f"{self.name}: record_to: a recording cannot be re-recorded through the SDK"
+                raise UnsupportedError(msg)
+            try:
+                device = self._recorder = rs.recorder(str(opts.record_to), device)
+            except RuntimeError as exc:
+                msg = f"{opts.record_to}: librealsense cannot record there: {exc}"
+                raise RecordingError(msg) from None
+        self._device = device
+        profiles = choose(device, opts)
+        self._models = {}
+        for stream, profile in (("color", profiles.color), ("ir", profiles.ir)):
+            try:
+                intr = profile.as_video_stream_profile().get_intrinsics()
+            except RuntimeError as exc:
+                msg = f"{self.name}: the {stream} stream reports no intrinsics: {exc}"
+                raise CameraError(msg) from None
+            self._models[stream] = calibration.camera_model(intr).model
+        try:
+            self._T_color_ir = calibration.transform(profiles.ir.get_extrinsics_to(profiles.color))
+        except RuntimeError as exc:
+            msg = f"{self.name}: no extrinsics between infrared and colour: {exc}"
+            raise CameraError(msg) from None
+        name = info(device, rs.camera_info.name, "Intel RealSense")
+        firmware = info(device, rs.camera_info.firmware_version)
+        usb = info(device, rs.camera_info.usb_type_descriptor)
+        self._info = DeviceInfo(
+            "realsense",
+            name,
+            info(device, rs.camera_info.serial_number),
+            firmware,
+            "file" if self._playback is not None else (f"USB {usb}" if usb else ""),
+        )
+        if profiles.ir_sensor.supports(rs.option.emitter_enabled):
+            self._emitter = RealSenseEmitter(
+                profiles.ir_sensor, name, firmware, read_only=self._playback is not None
+            )
+        if self._playback is None:
+            self._configure(profiles)
+        self._start(profiles)
+        log.info(
+            "%s: %s streaming colour %dx%d and infrared %dx%d",
+            self.name,
+            describe(device) if self._playback is None else f"recording {opts.file}",
+            *self._models["color"].size,
+            *self._models["ir"].size,
+        )
+
+    def _configure(self, profiles: Any) -> None:
+        opts = self.options
+        cs = profiles.color_sensor
+        if cs.supports(rs.option.auto_exposure_priority):
+            cs.set_option(rs.option.auto_exposure_priority, 1 if opts.auto_exposure_priority else 0)
+        if self._emitter is not None:
+            self._emitter.set_emitter(opts.emitter, opts.laser_power_mw)
+        elif opts.emitter != "off":
+            msg = f"{self.name}: emitter {opts.emitter!r}: this device has no IR projector"
+            raise UnsupportedError(msg)
+
+    def _start(self, profiles: Any) -> None:
+        self._syncer = rs.syncer(SYNCER_QUEUE)
+        by_sensor: dict[int, tuple[Any, list[Any]]] = {}
+        for sensor, profile in (
+            (profiles.color_sensor, profiles.color),
+            (profiles.ir_sensor, profiles.ir),
+        ):
+            by_sensor.setdefault(id(sensor), (sensor, []))[1].append(profile)
+        try:
+            for sensor, plist in by_sensor.values():
+                sensor.open(plist if len(plist) > 1 else plist[0])
+                self._sensors.append(sensor)
+            for sensor in self._sensors:
+                sensor.start(self._syncer)
+        except RuntimeError as exc:
+            msg = f"{self.name}: could not start streaming: {exc}"
+            raise CameraError(msg) from None
+        self._last_frames_s = time.monotonic()
+        self._grace_s = max(FIRST_FRAME_GRACE_S, self.options.lost_after_s)
+
+    def _close(self) -> None:
+        for sensor in self._sensors:
+            for step in (sensor.stop, sensor.close):
+                with contextlib.suppress(RuntimeError):
+                    step()
+        self._sensors = []
+        # Dropping the last reference to a recorder is what finishes its file.
+        self._syncer = self._emitter = self._recorder = self._device = self._playback = None
+        if self._ctx is not None:
+            self._ctx = None
+        self._watch = None
+
+    # -- reading ------------------------------------------------------------------------------
+
+    def _read_pair(self, timeout: float | None) -> FramePair | None:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            if self._watch is not None and self._watch.removed:
+                msg = f"{self.name}: the RealSense device was disconnected"
+                raise DeviceLostError(msg)
+            wait_s = (
+                _POLL_S if deadline is None else max(0.0, min(_POLL_S, deadline - time.monotonic()))
+            )
+            try:
+                ok, frames = self._syncer.try_wait_for_frames(max(1, int(wait_s * 1000)))
+            except RuntimeError as exc:
+                msg = f"{self.name}: lost the RealSense stream: {exc}"
+                raise DeviceLostError(msg) from None
+            now = time.monotonic()
+            if ok:
+                self._last_frames_s = now
+                self._grace_s = self.options.lost_after_s
+                pair = self._pair(frames)
+                if pair is not None:
+                    return pair
+                continue
+            if self._playback is not None:
+                if self._playback.current_status() == rs.playback_status.stopped:
+                    self._end_of_file()
+            elif now - self._last_frames_s > self._grace_s:
+                msg = f"{self.name}: no frames from the RealSense device for {now - self._last_frames_s:.1f} s"
+                raise DeviceLostError(msg)
+            if deadline is not None and now >= deadline:
+                return None
+
+    def _end_of_file(self) -> None:
+        if not self.options.loop:
+            msg = f"{self.name}: end of {self.options.file}"
+            raise EndOfStreamError(msg)
+        # Only closing and reopening the sensors plays a file again (seek and restart do not).
+        profiles = [(sensor, sensor.get_active_streams()) for sensor in self._sensors]
+        for sensor, _ in profiles:
+            sensor.stop()
+            sensor.close()
+        for sensor, active in profiles:
+            sensor.open(active if len(active) > 1 else active[0])
+        for sensor, _ in profiles:
+            sensor.start(self._syncer)
+        self._last_frame_number = {}
+
+    def _count_drops(self, stream: str, frame_number: int) -> None:
+        last = self._last_frame_number.get(stream)
+        if last is not None and frame_number > last + 1:
+            self.stats.dropped_frames += frame_number - last - 1
+        self._last_frame_number[stream] = frame_number
+
+    def _pair(self, frames: Any) -> FramePair | None:
+        color = ir = None
+        for f in frames:
+            kind = f.get_profile().stream_type()
+            if kind == rs.stream.color:
+                color = f
+            elif kind == rs.stream.infrared:
+                ir = f
+        for stream, f in (("color", color), ("ir", ir)):
+            if f is not None:
+                self._count_drops(stream, int(f.get_frame_number()))
+        if color is None or ir is None:
+            if color is not None:
+                self.stats.unpaired_color += 1
+            if ir is not None:
+                self.stats.unpaired_ir += 1
+            return None
+        host = self.now_ns()
+        return FramePair(
+            self._color_frame(color, host), self._ir_frame(ir, host), self._T_color_ir, self.name
+        )
+
+    def _color_frame(self, f: Any, host_ns: int) -> Frame:
+        image = np.asanyarray(f.get_data())
+        image = (
+            cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+            if f.get_profile().format() == rs.format.rgb8
+            else image.copy()
+        )
+        return Frame(
+            image,
+            round(f.get_timestamp() * 1e6),
+            host_ns,
+            int(f.get_frame_number()),
+            self._models["color"],
+            f"{self.name}_color_optical_frame",
+            _metadata(f, _COMMON_METADATA),
+        )
+
+    def _ir_frame(self, f: Any, host_ns: int) -> Frame:
+        image = np.asanyarray(f.get_data()).copy()
+        meta = _metadata(f, _COMMON_METADATA + _IR_METADATA)
+        mode = self._emitter.state.mode if self._emitter is not None else None
+        verdict = self._judge.judge(metadata_emitter_on(f), image, mode)
+        if verdict.on is not None:
+            meta["emitter_on"] = verdict.on
+            meta["emitter_source"] = verdict.source
+        if mode is not None:
+            meta["emitter_mode"] = mode
+        return Frame(
+            image,
+            round(f.get_timestamp() * 1e6),
+            host_ns,
+            int(f.get_frame_number()),
+            self._models["ir"],
+            f"{self.name}_ir_optical_frame",
+            meta,
+        )

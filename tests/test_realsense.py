@@ -1,0 +1,506 @@
+"""The ``realsense`` backend through the real pyrealsense2 SDK, on a software D435.
+
+The device is an ``rs.software_device`` (see ``realsense_device.py``, the only
+stand-in: it plays the firmware). The SDK's sensors, profiles, options,
+metadata, syncer, recorder and playback are all real, and the backend runs the
+same code it runs against a D435 on USB.
+"""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pyrealsense2 as rs
+import pytest
+
+from retrocam.backends.capabilities import EmitterControl
+from retrocam.backends.realsense import RealSenseCamera
+from retrocam.backends.realsense import camera as camera_module
+from retrocam.backends.realsense.calibration import camera_model
+from retrocam.backends.registry import _missing_shared_library
+from retrocam.cli.main import main
+from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.dictionary import load_dictionary
+from retrocam.errors import (
+    ConfigError,
+    DeviceLostError,
+    DeviceNotFoundError,
+    EndOfStreamError,
+    FrameTimeoutError,
+    RecordingError,
+    UnsupportedError,
+)
+from retrocam.geometry import rotation_angle
+from retrocam.pipeline import PairProcessor, lit_ir_gate
+from retrocam.recording.sdk_files import is_realsense_sdk_recording
+from tests.realsense_device import SoftwareD435, read_pairs
+
+MARKERS = MarkersConfig(sizes_m={23: 0.10})
+
+
+def open_camera(sw: SoftwareD435, **options: object) -> RealSenseCamera:
+    return RealSenseCamera("front", device=sw.device, **options).open()
+
+
+# -- finding devices and opening streams ------------------------------------------------------
+
+
+def test_without_a_camera_the_error_says_what_is_connected() -> None:
+    # The real SDK enumerates the USB bus here; CI has no RealSense device.
+    cam = RealSenseCamera("front", serial="000000000000")
+    with pytest.raises(DeviceNotFoundError, match=r"serial 000000000000 found; connected .*: none"):
+        cam.open()
+    assert not cam.is_open
+
+
+def test_pairs_carry_stamps_intrinsics_extrinsics_and_metadata() -> None:
+    sw = SoftwareD435()
+    p = sw.renders.preset
+    with open_camera(sw) as cam:
+        pairs = read_pairs(cam, 4, sw)
+        info = cam.info
+    assert (info.model, info.serial, info.firmware, info.connection) == (
+        "Intel RealSense D435",
+        "841612070001",
+        "5.13.0.50",
+        "USB 3.2",
+    )
+    for pair in pairs:
+        assert pair.color.image.shape == (720, 1280, 3)
+        assert pair.ir.image.shape == (480, 848)
+        # Intrinsics and extrinsics survive the SDK's float32 storage to 1e-4.
+        assert pair.color.camera.almost_equal(p.color, atol=1e-4)
+        assert pair.ir.camera.almost_equal(p.ir, atol=1e-4)
+        assert pair.T_color_ir.almost_equal(p.T_color_ir, atol_m=1e-6, atol_rad=1e-6)
+        # The helper stamps colour 0.2 ms after infrared, on the host clock in ms.
+        assert abs(pair.skew_ns - 200_000) < 1_000
+        assert abs(pair.stamp_ns - time.time_ns()) < 60e9
+        assert pair.color.seq == pair.ir.seq == pair.ir.metadata["frame_number"]
+        assert pair.ir.metadata["timestamp_domain"] == "global_time"
+        assert pair.ir.metadata["exposure_us"] == 8500
+        assert pair.color.metadata["exposure_us"] == 16000
+        assert np.array_equal(pair.ir.image, sw.renders.get(pair.ir.seq, False).ir.image)
+    assert [p.seq for p in pairs] == [0, 1, 2, 3]
+
+
+def test_colour_auto_exposure_priority_is_turned_off() -> None:
+    sw = SoftwareD435()
+    assert sw.color.get_option(rs.option.auto_exposure_priority) == 1
+    with open_camera(sw):
+        assert sw.color.get_option(rs.option.auto_exposure_priority) == 0
+
+
+def test_a_requested_mode_is_used_and_an_impossible_one_lists_the_real_ones() -> None:
+    sw = SoftwareD435()
+    with open_camera(sw, ir="1280x720@30", color="640x480") as cam:
+        pair = read_pairs(cam, 1, sw)[0]
+        assert pair.ir.image.shape == (720, 1280)
+        assert pair.color.image.shape == (480, 640, 3)
+    cam = RealSenseCamera("front", device=sw.device, ir="1024x768@30")
+    with pytest.raises(
+        UnsupportedError,
+        match=r"1024x768@30 is not available; the device offers: 1280x720@30, 848x480@30, 640x480@30",
+    ):
+        cam.open()
+    with pytest.raises(ConfigError, match="front.ir: expected WIDTHxHEIGHT@FPS"):
+        RealSenseCamera("front", ir="big")
+
+
+def test_on_usb2_the_defaults_fall_back_with_a_warning(caplog: pytest.LogCaptureFixture) -> None:
+    sw = SoftwareD435(usb2=True)
+    with caplog.at_level(logging.WARNING), open_camera(sw) as cam:
+        pair = read_pairs(cam, 1, sw)[0]
+        assert cam.info.connection == "USB 2.1"
+    assert pair.ir.image.shape == (480, 640)
+    assert pair.color.image.shape == (480, 640, 3)
+    assert "USB 2 link" in caplog.text and "infrared 640x480@30" in caplog.text
+
+
+def test_inverse_brown_conrady_is_fitted_to_the_sdks_own_deprojection() -> None:
+    intr = rs.intrinsics()
+    intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy = (
+        1280,
+        720,
+        910.0,
+        908.0,
+        641.0,
+        359.0,
+    )
+    intr.model = rs.distortion.inverse_brown_conrady
+    intr.coeffs = [0.03, -0.02, 0.0008, -0.0004, 0.004]
+    conv = camera_model(intr)
+    assert not conv.exact and conv.source_model == "inverse_brown_conrady"
+    # Checked independently of the fit's own residual: pixels -> SDK rays -> our projection.
+    pixels = np.array(
+        [[u, v] for u in (0, 300, 640, 1000, 1279) for v in (0, 200, 360, 719)], float
+    )
+    rays = np.array([rs.rs2_deproject_pixel_to_point(intr, list(px), 1.0) for px in pixels])
+    err = np.linalg.norm(conv.model.project(rays) - pixels, axis=1)
+    assert err.max() < 0.1, err.max()  # a tenth of a pixel: below corner-detection noise
+    zero = rs.intrinsics()
+    zero.width, zero.height, zero.fx, zero.fy, zero.ppx, zero.ppy = (
+        640,
+        480,
+        600.0,
+        600.0,
+        320.0,
+        240.0,
+    )
+    zero.model, zero.coeffs = rs.distortion.inverse_brown_conrady, [0.0] * 5
+    assert camera_model(zero).exact and not np.any(camera_model(zero).model.D)
+
+
+# -- the projector -------------------------------------------------------------------------
+
+
+def test_emitter_is_set_at_open_and_read_back_from_the_device() -> None:
+    sw = SoftwareD435()
+    sw.stereo.set_option(rs.option.emitter_enabled, 1)
+    with open_camera(sw, emitter="off") as cam:
+        control = cam.capability(EmitterControl)
+        assert control is not None
+        assert sw.stereo.get_option(rs.option.emitter_enabled) == 0
+        assert control.get_emitter().mode == "off"
+        state = control.set_emitter("on", 210)
+        assert (state.mode, state.laser_power_mw) == ("on", 210.0)
+        assert sw.stereo.get_option(rs.option.laser_power) == 210
+        pairs = read_pairs(cam, 3, sw)
+        assert all(
+            p.emitter_on is True and p.ir.metadata["emitter_source"] == "metadata" for p in pairs
+        )
+        assert all(p.ir.metadata["laser_power_mw"] == 210 for p in pairs)
+        control.set_emitter("off")
+        # Frames already in the syncer were lit; the ones after the switch are not.
+        later = read_pairs(cam, 6, sw)[-2:]
+        assert all(p.emitter_on is False for p in later)
+
+
+def test_interleaved_mode_alternates_and_the_ir_gate_skips_lit_frames() -> None:
+    sw = SoftwareD435()
+    with open_camera(sw, emitter="interleaved") as cam:
+        assert sw.stereo.get_option(rs.option.emitter_on_off) == 1
+        pairs = read_pairs(cam, 6, sw)
+    lit = [p.emitter_on for p in pairs]
+    assert lit == [sw.lit(p.ir.seq) for p in pairs] and set(lit) == {True, False}
+    assert all(p.ir.metadata["emitter_mode"] == "interleaved" for p in pairs)
+    assert all(p.ir.metadata["sequence_id"] == p.ir.seq % 2 for p in pairs)
+    d = load_dictionary("DICT_4X4_50")
+    proc = PairProcessor(
+        MarkerDetector(d, MARKERS, stream="color"), MarkerDetector(d, MARKERS, stream="ir")
+    )
+    skip, detect_all = lit_ir_gate("skip"), lit_ir_gate("detect")
+    assert skip is not None and detect_all is None
+    for pair in pairs:
+        result = proc.process(pair, detect_ir=skip(pair))
+        assert result.ir_skipped is bool(pair.emitter_on)
+        assert result.rgb, "colour is detected on every frame"
+        if not pair.emitter_on:
+            assert {d.id for d in result.ir} == {7, 23}
+
+
+def test_lying_metadata_is_caught_by_the_image(caplog: pytest.LogCaptureFixture) -> None:
+    sw = SoftwareD435(metadata="inverted")
+    with caplog.at_level(logging.WARNING), open_camera(sw, emitter="interleaved") as cam:
+        pairs = read_pairs(cam, 6, sw)
+        disagreements = cam.emitter_disagreements
+    for pair in pairs:
+        assert pair.emitter_on is sw.lit(pair.ir.seq)
+        assert pair.ir.metadata["emitter_source"] == "image"
+    assert disagreements >= 6
+    assert "trusting the image" in caplog.text
+
+
+def test_missing_metadata_is_decided_by_the_image() -> None:
+    sw = SoftwareD435(metadata="none")
+    with open_camera(sw, emitter="interleaved") as cam:
+        pairs = read_pairs(cam, 4, sw)
+    assert [p.emitter_on for p in pairs] == [sw.lit(p.ir.seq) for p in pairs]
+    assert {p.ir.metadata["emitter_source"] for p in pairs} == {"image"}
+
+
+def test_unsupported_emitter_requests_name_the_reason() -> None:
+    sw = SoftwareD435()
+    with open_camera(sw) as cam:
+        control = cam.capability(EmitterControl)
+        assert control is not None
+        with pytest.raises(UnsupportedError, match="in steps of 30"):
+            control.set_emitter("on", 100)
+        with pytest.raises(UnsupportedError, match=r"0\.\.360 mW"):
+            control.set_emitter("on", 390)
+        assert control.get_emitter().mode == "off"
+    old = SoftwareD435(firmware="5.10.6.0")
+    with pytest.raises(
+        UnsupportedError, match="needs firmware 5.11.3 or newer; this device runs 5.10.6.0"
+    ):
+        open_camera(old, emitter="interleaved")
+    no_toggle = SoftwareD435(interleave=False)
+    with open_camera(no_toggle) as cam:
+        control = cam.capability(EmitterControl)
+        assert control is not None and control.modes == ("off", "on")
+        with pytest.raises(UnsupportedError, match="emitter_on_off option"):
+            control.set_emitter("interleaved")
+    no_projector = SoftwareD435(projector=False)
+    with open_camera(no_projector) as cam:
+        assert cam.capability(EmitterControl) is None
+    with pytest.raises(UnsupportedError, match="no IR projector"):
+        open_camera(SoftwareD435(projector=False), emitter="on")
+
+
+# -- files ---------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def sdk_recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[int, np.ndarray]]:
+    """A .db3 written by rs.recorder from the software D435 in interleaved mode."""
+    path = tmp_path_factory.mktemp("sdk") / "rec.db3"
+    sw = SoftwareD435()
+    with open_camera(sw, emitter="interleaved", record_to=path) as cam:
+        pairs = read_pairs(cam, 8, sw)
+    return path, {p.ir.seq: p.ir.image for p in pairs}
+
+
+def test_an_sdk_recording_plays_back_with_its_calibration_and_emitter_state(
+    sdk_recording: tuple[Path, dict[int, np.ndarray]],
+) -> None:
+    path, ir_images = sdk_recording
+    assert is_realsense_sdk_recording(path)
+    p = SoftwareD435().renders.preset
+    with RealSenseCamera("rec", file=path, speed=0) as cam:
+        assert not cam.live and cam.info.connection == "file"
+        pairs = list(cam.pairs(timeout=2.0))
+        control = cam.capability(EmitterControl)
+        assert control is not None and control.get_emitter().mode == "interleaved"
+        with pytest.raises(UnsupportedError, match="recording"):
+            control.set_emitter("off")
+    # Every pair read live is in the file (the syncer may pair the file's first frames too).
+    played = {pair.ir.seq: pair for pair in pairs}
+    assert set(ir_images) <= set(played)
+    for seq, image in ir_images.items():
+        pair = played[seq]
+        assert np.array_equal(pair.ir.image, image)
+        assert pair.emitter_on is (seq % 2 == 0)
+        assert pair.color.camera.almost_equal(p.color, atol=1e-4)
+        assert pair.T_color_ir.almost_equal(p.T_color_ir, atol_m=1e-6, atol_rad=1e-6)
+
+
+def test_playback_loops_when_asked(sdk_recording: tuple[Path, dict[int, np.ndarray]]) -> None:
+    path, ir_images = sdk_recording
+    with RealSenseCamera("rec", file=path, speed=0, loop=True) as cam:
+        pairs = list(cam.pairs(timeout=2.0, limit=3 * len(ir_images)))
+    assert len(pairs) == 3 * len(ir_images)
+    seqs = [p.ir.seq for p in pairs]
+    assert seqs.count(min(ir_images)) >= 2
+
+
+def test_replay_command_picks_the_sdk_by_content(
+    sdk_recording: tuple[Path, dict[int, np.ndarray]],
+) -> None:
+    path, ir_images = sdk_recording
+    out = subprocess.run(
+        [sys.executable, "-m", "retrocam", "replay", str(path), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    import json
+
+    lines = [json.loads(line) for line in out.stdout.splitlines()]
+    assert len(lines) >= len(ir_images)
+    assert {line["camera"] for line in lines} == {"realsense"}
+    fused = [m for line in lines for m in line["markers"] if m["sources"] == ["rgb", "ir"]]
+    assert fused, "unlit IR frames fuse with colour"
+    assert {line["emitter"] for line in lines} == {True, False}
+
+
+def test_a_corrupt_sdk_file_is_one_clear_error(tmp_path: Path) -> None:
+    bad = tmp_path / "broken.db3"
+    bad.write_bytes(b"SQLite format 3\x00" + b"\x00" * 200)
+    with pytest.raises(RecordingError, match="broken.db3: librealsense cannot play this file"):
+        RealSenseCamera("rec", file=bad).open()
+    out = subprocess.run(
+        [sys.executable, "-m", "retrocam", "run", "-c", "/dev/stdin"],
+        input=f"cameras:\n  rec: {{backend: realsense, file: {bad}}}\noutputs: [stdout]\n",
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert out.returncode != 0
+    assert "Traceback" not in out.stderr and "librealsense cannot play this file" in out.stderr
+
+
+def test_record_command_records_a_realsense_camera_through_the_sdk(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # USB enumeration is the one thing replaced: the CLI finds the software D435.
+    sw = SoftwareD435()
+    monkeypatch.setattr(camera_module, "find_device", lambda ctx, serial: sw.device)
+    out = tmp_path / "robot.db3"
+    sw.start(fps=30)
+    try:
+        status = main(
+            ["record", "--camera", "realsense:841612070001", "-o", str(out), "--frames", "5"]
+        )
+    finally:
+        sw.stop()
+    assert status == 0
+    assert is_realsense_sdk_recording(out)
+    with RealSenseCamera("rec", file=out, speed=0) as cam:
+        assert len(list(cam.pairs(timeout=2.0))) >= 5
+    bag = tmp_path / "x.bag"
+    assert (
+        main(["record", "--camera", "realsense:841612070001", "-o", str(bag), "--frames", "1"]) == 2
+    )
+    assert "records only .db3" in capsys.readouterr().err and not bag.exists()
+
+
+# -- faults --------------------------------------------------------------------------------
+
+
+def test_a_silent_device_is_lost_within_bounded_time_and_reopens() -> None:
+    sw = SoftwareD435().start(fps=30)
+    cam = RealSenseCamera("front", device=sw.device, lost_after_s=0.5)
+    try:
+        with cam:
+            assert cam.read(timeout=3.0).color.image.shape == (720, 1280, 3)
+            sw.stop()
+            t0 = time.monotonic()
+            with pytest.raises(DeviceLostError, match="no frames .* for"):
+                read_until_an_error(cam)
+            # lost_after_s plus one poll interval, with slack for a loaded CI machine.
+            assert time.monotonic() - t0 < 1.5
+        sw.start(fps=30)
+        with cam:
+            assert cam.read(timeout=3.0).ir.image.shape == (480, 848)
+    finally:
+        sw.stop()
+
+
+def read_until_an_error(cam: RealSenseCamera) -> None:
+    """Read (the pairs still queued, then timeouts) until something other than a timeout."""
+    while True:
+        try:
+            cam.read(timeout=0.2)
+        except FrameTimeoutError:
+            continue
+
+
+class _Unplugged:
+    """An ``rs.event_information`` reporting that ``device`` went away (the SDK has no way
+    to raise a devices-changed event without a USB device)."""
+
+    def __init__(self, device: object) -> None:
+        self.device = device
+
+    def was_removed(self, device: object) -> bool:
+        return device is self.device
+
+    def get_new_devices(self) -> list[object]:
+        return []
+
+
+def test_an_unplug_event_ends_reading_at_once() -> None:
+    sw = SoftwareD435()
+    with open_camera(sw) as cam:
+        read_pairs(cam, 1, sw)
+        watch = cam.device_watch
+        assert watch is not None
+        watch.on_devices_changed(_Unplugged(sw.device))
+        t0 = time.monotonic()
+        with pytest.raises(DeviceLostError, match="disconnected"):
+            cam.read(timeout=5.0)
+        assert time.monotonic() - t0 < 0.2
+
+
+def test_dropped_frames_and_unpaired_frames_are_counted() -> None:
+    sw = SoftwareD435()
+    with open_camera(sw) as cam:
+        read_pairs(cam, 2, sw)
+        before = cam.stats.dropped_frames
+        sw.frame_number += 3  # the device skipped three frames
+        sw.feed(color=False)  # and this one came without its colour partner
+        read_pairs(cam, 2, sw)
+        assert cam.stats.dropped_frames - before >= 3
+        assert cam.stats.unpaired_ir >= 1
+
+
+def test_reading_runs_concurrently_with_emitter_switching() -> None:
+    # The daemon switches the projector from a control thread while the camera streams.
+    sw = SoftwareD435().start(fps=60)
+    errors: list[BaseException] = []
+    try:
+        with RealSenseCamera("front", device=sw.device) as cam:
+            control = cam.capability(EmitterControl)
+            assert control is not None
+
+            def toggle() -> None:
+                try:
+                    for i in range(20):
+                        control.set_emitter(("off", "on", "interleaved")[i % 3])
+                except BaseException as exc:
+                    errors.append(exc)
+
+            t = threading.Thread(target=toggle)
+            t.start()
+            pairs = list(cam.pairs(timeout=3.0, limit=20))
+            t.join()
+    finally:
+        sw.stop()
+    assert not errors and len(pairs) == 20
+
+
+# -- packaging -----------------------------------------------------------------------------
+
+
+def test_without_the_sdk_the_backend_is_unavailable_with_a_hint() -> None:
+    code = (
+        "import sys; sys.modules['pyrealsense2'] = None\n"
+        "import retrocam\n"
+        "from retrocam.backends.registry import load_backend\n"
+        "from retrocam.errors import BackendUnavailableError\n"
+        "try:\n    load_backend('realsense')\nexcept BackendUnavailableError as e:\n    print(e)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "pip install 'retrocam[realsense]'" in out.stdout
+
+
+def test_a_missing_system_library_is_named() -> None:
+    exc = ImportError("libusb-1.0.so.0: cannot open shared object file: No such file or directory")
+    assert _missing_shared_library(exc) == "libusb-1.0.so.0"
+    assert _missing_shared_library(ImportError("No module named 'x'")) is None
+
+
+def test_detection_on_realsense_pairs_matches_the_ground_truth() -> None:
+    # Tolerances as in test_pipeline.py: 1% of distance and 1.5 degrees for fused poses.
+    sw = SoftwareD435()
+    d = load_dictionary("DICT_4X4_50")
+    proc = PairProcessor(
+        MarkerDetector(d, MARKERS, stream="color"), MarkerDetector(d, MARKERS, stream="ir")
+    )
+    with open_camera(sw) as cam:
+        pairs = read_pairs(cam, 4, sw)
+    for pair in pairs:
+        truth = {m.id: m.T_color_marker for m in sw.truth(pair.color.seq)}
+        result = proc.process(pair)
+        assert sorted(m.id for m in result.markers) == sorted(truth)
+        for m in result.markers:
+            assert m.sources == ("rgb", "ir")
+            t = truth[m.id]
+            assert np.linalg.norm(m.T_color_marker.t - t.t) < 0.01 * np.linalg.norm(t.t)
+            assert np.degrees(rotation_angle(m.T_color_marker.R, t.R)) < 1.5
+
+
+def test_end_of_a_file_is_end_of_stream(sdk_recording: tuple[Path, dict[int, np.ndarray]]) -> None:
+    path, _ = sdk_recording
+    with RealSenseCamera("rec", file=path, speed=0) as cam:
+        list(cam.pairs(timeout=2.0))
+        with pytest.raises(EndOfStreamError):
+            cam.read(timeout=2.0)
