@@ -122,27 +122,31 @@ def test_on_usb2_the_defaults_fall_back_with_a_warning(caplog: pytest.LogCapture
     assert "USB 2 link" in caplog.text and "infrared 640x480@30" in caplog.text
 
 
-def test_inverse_brown_conrady_is_fitted_to_the_sdks_own_deprojection() -> None:
+@pytest.mark.parametrize("model", ["inverse_brown_conrady", "modified_brown_conrady"])
+def test_brown_conrady_variants_are_fitted_to_the_sdks_own_projection(model: str) -> None:
     intr = rs.intrinsics()
-    intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy = (
-        1280,
-        720,
-        910.0,
-        908.0,
-        641.0,
-        359.0,
-    )
-    intr.model = rs.distortion.inverse_brown_conrady
+    intr.width, intr.height = 1280, 720
+    intr.fx, intr.fy, intr.ppx, intr.ppy = 910.0, 908.0, 641.0, 359.0
+    intr.model = getattr(rs.distortion, model)
     intr.coeffs = [0.03, -0.02, 0.0008, -0.0004, 0.004]
     conv = camera_model(intr)
-    assert not conv.exact and conv.source_model == "inverse_brown_conrady"
-    # Checked independently of the fit's own residual: pixels -> SDK rays -> our projection.
-    pixels = np.array(
-        [[u, v] for u in (0, 300, 640, 1000, 1279) for v in (0, 200, 360, 719)], float
+    assert not conv.exact and conv.source_model == model
+    # Checked independently of the fitted grid: off-grid rays projected by the SDK and by us.
+    rays = np.array(
+        [[x, y, 1.0] for x in (-0.68, -0.31, 0.05, 0.4, 0.69) for y in (-0.38, 0.1, 0.39)]
     )
-    rays = np.array([rs.rs2_deproject_pixel_to_point(intr, list(px), 1.0) for px in pixels])
-    err = np.linalg.norm(conv.model.project(rays) - pixels, axis=1)
+    sdk = np.array([rs.rs2_project_point_to_pixel(intr, list(r)) for r in rays])
+    if model == "inverse_brown_conrady":
+        # The SDK projects with this model only approximately; compare through deprojection.
+        px = conv.model.project(rays)
+        back = np.array([rs.rs2_deproject_pixel_to_point(intr, list(p), 1.0) for p in px])
+        err = np.linalg.norm(back[:, :2] - rays[:, :2], axis=1) * intr.fx
+    else:
+        err = np.linalg.norm(conv.model.project(rays) - sdk, axis=1)
     assert err.max() < 0.1, err.max()  # a tenth of a pixel: below corner-detection noise
+
+
+def test_zero_coefficients_mean_no_distortion() -> None:
     zero = rs.intrinsics()
     zero.width, zero.height, zero.fx, zero.fy, zero.ppx, zero.ppy = (
         640,
