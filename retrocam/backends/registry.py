@@ -40,6 +40,7 @@ BUILTIN: dict[str, str] = {
     "replay": "retrocam.backends.replay:ReplayCamera",
     "synthetic": "retrocam.backends.synthetic:SyntheticCamera",
     "realsense": "retrocam.backends.realsense:RealSenseCamera",
+    "kinect2": "retrocam.backends.kinect2:Kinect2Camera",
 }
 
 #: What to install when an import of these modules fails.

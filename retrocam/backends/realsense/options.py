@@ -6,52 +6,13 @@ be checked on a machine without the SDK.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from ...errors import ConfigError
 from ...schema import check, in_range, non_negative, positive
 from ..capabilities import EmitterMode
-
-_MODE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*(?:@\s*(\d+)\s*)?$")
-
-
-@dataclass(frozen=True, order=True)
-class StreamMode:
-    """A stream's image size and frame rate."""
-
-    width: int
-    height: int
-    fps: int
-
-    @classmethod
-    def parse(cls, text: str, default_fps: int = 30, what: str = "mode") -> StreamMode:
-        """``"848x480@30"`` (or ``"848x480"`` at ``default_fps``) as a mode.
-
-        Raises:
-            ConfigError: the text is not WIDTHxHEIGHT[@FPS].
-        """
-        m = _MODE.match(text)
-        if not m:
-            msg = f"{what}: expected WIDTHxHEIGHT@FPS such as 848x480@30, got {text!r}"
-            raise ConfigError(msg)
-        w, h, fps = int(m[1]), int(m[2]), int(m[3]) if m[3] else default_fps
-        return cls(w, h, fps)
-
-    def __str__(self) -> str:
-        return f"{self.width}x{self.height}@{self.fps}"
-
-
-def _mode_or_auto(value: str) -> str | None:
-    if value == "auto":
-        return None
-    try:
-        StreamMode.parse(value)
-    except ConfigError as exc:
-        return str(exc).partition(": ")[2]
-    return None
+from ..modes import StreamMode, mode_or_auto
 
 
 def _laser_power(value: float) -> str | None:
@@ -82,11 +43,11 @@ class RealSenseOptions:
     )
     color: str = field(
         default="auto",
-        metadata={**check(_mode_or_auto), "doc": "WxH@FPS, or auto (1280x720@30 on USB 3)"},
+        metadata={**check(mode_or_auto), "doc": "WxH@FPS, or auto (1280x720@30 on USB 3)"},
     )
     ir: str = field(
         default="auto",
-        metadata={**check(_mode_or_auto), "doc": "WxH@FPS, or auto (848x480@30 on USB 3)"},
+        metadata={**check(mode_or_auto), "doc": "WxH@FPS, or auto (848x480@30 on USB 3)"},
     )
     emitter: EmitterMode = field(
         default="off", metadata={"doc": "IR projector at open: off, on or interleaved"}

@@ -1,0 +1,376 @@
+"""The ``kinect2`` backend against the real OpenNI2 runtime (Debian's libopenni2-0).
+
+OpenNI2 itself is real throughout: library discovery and start-up, driver
+enumeration, the Dummy device's colour stream, ``openni2.Recorder`` and
+``.oni`` files. The Kinect's IR stream, which no OpenNI2 device here has, comes
+from ``FakeOniStream`` (``kinect2_device.py``), shaped like an OpenNI2 stream;
+everything above that boundary is the real backend.
+"""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from openni import openni2
+
+from retrocam.backends.kinect2 import Kinect2Camera, runtime
+from retrocam.backends.kinect2.calibration import TYPICAL_IR, load_pose
+from retrocam.camera_model import CameraModel
+from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.dictionary import load_dictionary
+from retrocam.errors import (
+    BackendUnavailableError,
+    ConfigError,
+    DeviceLostError,
+    UnsupportedError,
+)
+from retrocam.geometry import rotation_angle
+from retrocam.pipeline import PairProcessor
+from retrocam.usb_probe import find_cameras, kinect_problems
+from tests.kinect2_device import FakeOniStream, kinect_pair, write_iai_calibration
+from tests.usb_backend import DescriptorBackend, FakeUsbDevice
+
+MARKERS = MarkersConfig(sizes_m={23: 0.10})
+
+
+@pytest.fixture(scope="module")
+def calib_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_iai_calibration(tmp_path_factory.mktemp("kinect2") / "calib", kinect_pair(0))
+
+
+def fake_kinect(calib: Path, **options: object) -> Kinect2Camera:
+    """A camera on OpenNI2's Dummy device whose two streams are Kinect stand-ins."""
+    streams = {
+        "color": options.pop("color_stream", None) or FakeOniStream("color"),
+        "ir": options.pop("ir_stream", None) or FakeOniStream("ir"),
+    }
+    return Kinect2Camera("kinect", uri="Dummy", calibration=calib, streams=streams, **options)
+
+
+def read(cam: Kinect2Camera, n: int) -> list:
+    return [cam.read(timeout=3.0) for _ in range(n)]
+
+
+# -- the runtime ---------------------------------------------------------------------------
+
+
+def test_openni2_starts_from_debians_multiarch_directory() -> None:
+    rt = runtime.start()
+    assert rt.library.name in runtime.LIBRARY_NAMES
+    assert "libDummyDevice.so.0" in rt.drivers
+    assert rt.version.startswith("2.")
+    assert runtime.enumerate_uris() == []  # no Kinect here
+
+
+def test_search_order_is_option_then_environment_then_system(tmp_path: Path) -> None:
+    dirs = runtime.search_dirs(tmp_path / "mine", {"OPENNI2_REDIST": "/opt/x/Redist"})
+    assert dirs[:2] == [tmp_path / "mine", Path("/opt/x/Redist")]
+    assert any(str(d).endswith("-linux-gnu") for d in dirs)
+    assert runtime.find_library([tmp_path]) is None
+
+
+def test_a_missing_openni2_says_what_to_install(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(runtime, "_state", {})
+    monkeypatch.setattr(runtime, "search_dirs", lambda explicit=None: [tmp_path])
+    with pytest.raises(BackendUnavailableError, match="apt install libopenni2-0"):
+        runtime.start()
+
+
+def test_without_the_freenect2_driver_opening_says_how_to_get_it() -> None:
+    with pytest.raises(BackendUnavailableError, match="BUILD_OPENNI2_DRIVER=ON"):
+        Kinect2Camera("kinect").open()
+
+
+def test_with_the_driver_but_no_kinect_the_error_lists_what_openni2_sees(tmp_path: Path) -> None:
+    # A private OpenNI2 directory: Debian's library and drivers, plus a file with the
+    # freenect2 driver's name (OpenNI2 skips a driver it cannot load). OpenNI2 is
+    # process-wide, so this runs in its own interpreter.
+    rt = runtime.start()
+    (tmp_path / "OpenNI2" / "Drivers").mkdir(parents=True)
+    (tmp_path / "libOpenNI2.so").symlink_to(rt.library)
+    for name in rt.drivers:
+        (tmp_path / "OpenNI2" / "Drivers" / name).symlink_to(rt.drivers_dir / name)
+    (tmp_path / "OpenNI2" / "Drivers" / "libfreenect2-openni2.so.0").write_bytes(b"")
+    code = (
+        "from retrocam.backends.kinect2 import Kinect2Camera\n"
+        "from retrocam.errors import DeviceNotFoundError\n"
+        f"cam = Kinect2Camera('k', openni2_path={str(tmp_path)!r}, serial='012345678912')\n"
+        "try:\n    cam.open()\nexcept DeviceNotFoundError as e:\n    print(e)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert "no Kinect V2 with serial 012345678912 found; OpenNI2 enumerates: nothing" in out.stdout
+
+
+# -- the Dummy device: OpenNI2's real stream path ------------------------------------------
+
+
+def test_dummy_colour_frames_pair_with_a_kinect_ir_stream(tmp_path: Path) -> None:
+    colour = CameraModel.pinhole(320, 240, 300.0)
+    colour.save_opencv_yaml(tmp_path / "dummy_color.yaml")
+    cam = Kinect2Camera(
+        "kinect",
+        uri="Dummy",
+        color="320x240@30",
+        color_calibration=tmp_path / "dummy_color.yaml",
+        streams={"ir": FakeOniStream("ir", pace=True)},
+        pair_clock="host",  # the Dummy's clock and the stand-in's are unrelated
+    )
+    with cam:
+        pairs = read(cam, 5)
+        assert cam.info.connection == "Dummy"
+    for p in pairs:
+        assert p.color.image.shape == (240, 320, 3) and p.color.image.dtype == np.uint8
+        assert p.ir.image.shape == (424, 512) and p.ir.image.dtype == np.uint16
+    stamps = [p.color.stamp_ns for p in pairs]
+    assert stamps == sorted(stamps) and len(set(stamps)) == 5
+
+
+def test_a_mode_the_device_lacks_lists_the_modes_it_has() -> None:
+    with pytest.raises(
+        UnsupportedError,
+        match=r"colour mode 1920x1080@30 RGB888 is not available; the device offers: 320x240@30 RGB888",
+    ):
+        Kinect2Camera("kinect", uri="Dummy").open()
+    with pytest.raises(UnsupportedError, match="has no IR stream"):
+        Kinect2Camera("kinect", uri="Dummy", color="320x240@30").open()
+
+
+def test_an_oni_recording_is_written_and_opened(tmp_path: Path) -> None:
+    runtime.start()
+    path = tmp_path / "dummy.oni"
+    dev = openni2.Device(b"Dummy")
+    colour = dev.create_color_stream()
+    rec = openni2.Recorder(str(path).encode())
+    rec.attach(colour)
+    colour.start()
+    rec.start()
+    for _ in range(8):
+        colour.read_frame()
+    rec.stop()
+    colour.stop()
+    rec.close()
+    assert path.stat().st_size > 8 * 320 * 240 * 3
+    played = runtime.open_file(path)
+    try:
+        assert played.is_file()
+        stream = played.create_color_stream()
+        assert stream.get_number_of_frames() == 8
+    finally:
+        played.close()
+    # A Dummy recording has no IR, which the camera names instead of streaming half a pair.
+    with pytest.raises(UnsupportedError, match="has no IR stream"):
+        Kinect2Camera("rec", file=path).open()
+
+
+def test_a_recording_that_delivers_nothing_ends_in_bounded_time(tmp_path: Path) -> None:
+    # Debian's OpenNI2 2.2.0.33 opens .oni files but its player delivered no frames here at
+    # any speed; the backend must then fail clearly and in bounded time, not hang.
+    runtime.start()
+    path = tmp_path / "d.oni"
+    dev = openni2.Device(b"Dummy")
+    colour = dev.create_color_stream()
+    rec = openni2.Recorder(str(path).encode())
+    rec.attach(colour)
+    colour.start()
+    rec.start()
+    for _ in range(4):
+        colour.read_frame()
+    rec.stop()
+    colour.stop()
+    rec.close()
+    CameraModel.pinhole(320, 240, 300.0).save_opencv_yaml(tmp_path / "c.yaml")
+    cam = Kinect2Camera(
+        "rec",
+        file=path,
+        color_calibration=tmp_path / "c.yaml",
+        lost_after_s=0.5,
+        streams={"ir": FakeOniStream("ir", frames=4, pace=False)},
+    )
+    t0 = time.monotonic()
+    with cam, pytest.raises(DeviceLostError, match="no colour frames from the recording"):
+        read_until_lost(cam)
+    # The first frame gets FIRST_FRAME_GRACE_S (5 s); then the error, never a hang.
+    assert time.monotonic() - t0 < 8.0
+
+
+# -- Kinect stand-ins: everything above the stream ------------------------------------------
+
+
+def test_calibration_comes_from_iai_kinect2_files(calib_dir: Path) -> None:
+    truth = kinect_pair(0)
+    with fake_kinect(calib_dir) as cam:
+        pair = cam.read(timeout=5.0)
+        cal = cam.calibration
+    assert cal is not None and not cal.approximate
+    assert pair.color.camera.almost_equal(truth.color.camera, atol=1e-9)
+    assert pair.ir.camera.almost_equal(truth.ir.camera, atol=1e-9)
+    assert pair.T_color_ir.almost_equal(truth.T_color_ir, atol_m=1e-12, atol_rad=1e-9)
+    assert load_pose(calib_dir / "calib_pose.yaml").almost_equal(
+        truth.T_color_ir, atol_m=1e-12, atol_rad=1e-9
+    )
+
+
+def test_a_per_serial_calibration_directory_is_searched(tmp_path: Path) -> None:
+    write_iai_calibration(tmp_path / "data" / "012345678912", kinect_pair(0))
+    write_iai_calibration(tmp_path / "data" / "999999999999", kinect_pair(0))
+    with fake_kinect(tmp_path / "data", serial="012345678912") as cam:
+        cam.read(timeout=5.0)
+        assert cam.calibration is not None
+        assert "012345678912" in cam.calibration.sources["ir"]
+    with pytest.raises(
+        ConfigError, match="no calibration for serial 111 .*012345678912, 999999999999"
+    ):
+        fake_kinect(tmp_path / "data", serial="111").open()
+
+
+def test_without_calibration_typical_values_are_used_with_a_warning(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    cam = Kinect2Camera(
+        "kinect", uri="Dummy", streams={"color": FakeOniStream("color"), "ir": FakeOniStream("ir")}
+    )
+    with caplog.at_level(logging.WARNING), cam:
+        pair = cam.read(timeout=5.0)
+    assert pair.ir.camera.almost_equal(TYPICAL_IR)
+    assert "poses are approximate" in caplog.text
+
+
+def test_a_calibration_of_another_aspect_ratio_is_refused(tmp_path: Path) -> None:
+    CameraModel.pinhole(640, 480, 500.0).save_opencv_yaml(tmp_path / "c.yaml")
+    with pytest.raises(
+        ConfigError, match="colour calibration is 640x480 but the stream is 1920x1080"
+    ):
+        Kinect2Camera(
+            "k",
+            uri="Dummy",
+            color_calibration=tmp_path / "c.yaml",
+            streams={"color": FakeOniStream("color"), "ir": FakeOniStream("ir")},
+        ).open()
+
+
+def test_pairs_are_matched_by_timestamp_with_skew_and_drops(calib_dir: Path) -> None:
+    # IR 4 ms after colour, and the driver loses colour frames 3 and 4 and IR frame 7.
+    cam = fake_kinect(
+        calib_dir,
+        color_stream=FakeOniStream("color", drop={3, 4}),
+        ir_stream=FakeOniStream("ir", offset_us=4000, drop={7}),
+    )
+    with cam:
+        pairs = read(cam, 8)
+        stats = cam.stats
+    assert all(p.skew_ns == -4_000_000 for p in pairs)
+    assert all(p.color.seq == p.ir.seq for p in pairs)
+    seqs = [p.color.seq for p in pairs]
+    assert not {3, 4, 7} & set(seqs)
+    assert stats.unpaired_ir >= 2 and stats.unpaired_color >= 1
+    gaps = np.diff([p.stamp_ns for p in pairs])
+    assert gaps.min() >= 33_369_000 - 1
+
+
+def test_a_mirroring_driver_is_undone(calib_dir: Path) -> None:
+    straight = kinect_pair(0).ir.image
+    for fixed in (False, True):
+        cam = fake_kinect(
+            calib_dir,
+            ir_stream=FakeOniStream("ir", mirrored=True, mirror_fixed=fixed),
+            color_stream=FakeOniStream("color", mirrored=True, mirror_fixed=fixed),
+        )
+        with cam:
+            pair = cam.read(timeout=5.0)
+            assert cam.mirrored == {"color": fixed, "ir": fixed}
+        assert np.array_equal(pair.ir.image, kinect_pair(pair.ir.seq).ir.image)
+    assert not np.array_equal(straight, straight[:, ::-1])
+
+
+def test_detection_and_fusion_on_kinect_pairs_match_the_truth(calib_dir: Path) -> None:
+    # Colour carries the fused pose; 1.5% of distance and 2 degrees cover the Kinect's
+    # IR error (0.7-2.9% out to 2.5 m, README "Accuracy") entering with its small weight.
+    d = load_dictionary("DICT_4X4_50")
+    proc = PairProcessor(
+        MarkerDetector(d, MARKERS, stream="color"), MarkerDetector(d, MARKERS, stream="ir")
+    )
+    with fake_kinect(calib_dir) as cam:
+        pairs = read(cam, 3)
+    for pair in pairs:
+        truth = {m.id: m.T_color_marker for m in kinect_pair(pair.color.seq).truth}
+        result = proc.process(pair)
+        assert sorted(m.id for m in result.markers) == sorted(truth)
+        for m in result.markers:
+            assert m.sources == ("rgb", "ir")
+            t = truth[m.id]
+            assert np.linalg.norm(m.T_color_marker.t - t.t) < 0.015 * np.linalg.norm(t.t)
+            assert np.degrees(rotation_angle(m.T_color_marker.R, t.R)) < 2.0
+    # Saturated retroreflective bits (65535 at short range) are covered by
+    # test_ir_preprocess.py::test_kinect_ir_markers_are_found_from_saturation_to_far.
+
+
+def test_a_stalled_driver_is_lost_within_bounded_time_and_reopens(calib_dir: Path) -> None:
+    ir = FakeOniStream("ir", stall_after=3)
+    cam = fake_kinect(calib_dir, ir_stream=ir, lost_after_s=0.5)
+    with cam:
+        read(cam, 2)
+        t0 = time.monotonic()
+        with pytest.raises(DeviceLostError, match="no IR frames from the Kinect for"):
+            read_until_lost(cam)
+        # Colour keeps coming; the silent IR stream alone is noticed after lost_after_s
+        # (0.5 s), plus the frames still queued and slack for a loaded machine.
+        assert time.monotonic() - t0 < 2.5
+    ir.stall_after = None
+    with cam:
+        assert cam.read(timeout=5.0).ir.image.shape == (424, 512)
+
+
+def test_a_failing_driver_is_lost_at_once(calib_dir: Path) -> None:
+    cam = fake_kinect(calib_dir, ir_stream=FakeOniStream("ir", fail_after=4))
+    with cam:
+        read(cam, 2)
+        with pytest.raises(DeviceLostError, match="USB transfer failed"):
+            read_until_lost(cam)
+
+
+def read_until_lost(cam: Kinect2Camera) -> None:
+    """Read until something other than a timeout happens."""
+    from retrocam.errors import FrameTimeoutError
+
+    for _ in range(100):
+        try:
+            cam.read(timeout=0.3)
+        except FrameTimeoutError:
+            continue
+
+
+# -- USB -----------------------------------------------------------------------------------
+
+
+def _sysfs(tmp_path: Path, bus: int, pci_vendor: int) -> Path:
+    pci = tmp_path / "devices" / "pci0000:00" / "0000:00:14.0"
+    (pci / f"usb{bus}").mkdir(parents=True)
+    (pci / "vendor").write_text(f"0x{pci_vendor:04x}\n")
+    links = tmp_path / "bus" / "usb" / "devices"
+    links.mkdir(parents=True)
+    (links / f"usb{bus}").symlink_to(pci / f"usb{bus}")
+    return tmp_path
+
+
+def test_a_kinect_on_usb2_or_asmedia_is_reported(tmp_path: Path) -> None:
+    usb2 = DescriptorBackend([FakeUsbDevice(0x045E, 0x02D8, bus=1, port_numbers=(3,), speed=3)])
+    assert find_cameras(usb2)[0].model == "Kinect V2"
+    problems = kinect_problems(usb2, _sysfs(tmp_path / "a", 1, 0x8086))
+    assert problems == ["the Kinect V2 at USB 1-3 runs at high speed: it needs a USB 3 port"]
+    asmedia = DescriptorBackend(
+        [FakeUsbDevice(0x045E, 0x02D8, bus=4, port_numbers=(2, 1), speed=4)]
+    )
+    problems = kinect_problems(asmedia, _sysfs(tmp_path / "b", 4, 0x1B21))
+    assert len(problems) == 1 and "ASMedia" in problems[0] and "USB 4-2.1" in problems[0]
+    good = DescriptorBackend([FakeUsbDevice(0x045E, 0x02D8, bus=2, speed=4)])
+    assert kinect_problems(good, _sysfs(tmp_path / "c", 2, 0x8086)) == []
