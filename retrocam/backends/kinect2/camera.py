@@ -11,8 +11,8 @@ monotonic and spaced by the device while reading as wall-clock time.
 from __future__ import annotations
 
 import logging
-import queue
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 from urllib.parse import parse_qs, urlparse
@@ -31,7 +31,7 @@ from ..modes import StreamMode
 from ..pairing import FramePairer
 from . import calibration, runtime
 from .options import Kinect2Options
-from .streams import RawFrame, StreamReader
+from .streams import FrameMerger, RawFrame, StreamReader
 
 log = logging.getLogger(__name__)
 
@@ -72,9 +72,10 @@ class Kinect2Camera(Camera):
     def __init__(self, *args: Any, streams: dict[str, Any] | None = None, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._given_streams = dict(streams or {})
+        self._owned_streams: list[Any] = []
         self._device: Any = None
         self._readers: dict[str, StreamReader] = {}
-        self._queue: queue.Queue[RawFrame | BaseException] = queue.Queue(maxsize=16)
+        self._merger = FrameMerger(("color", "ir"))
         self._pairer = FramePairer(round(self.options.pair_tolerance_ms * 1e6))
         self._cal: calibration.Kinect2Calibration | None = None
         self._info = DeviceInfo("kinect2", "Kinect V2")
@@ -174,17 +175,25 @@ class Kinect2Camera(Camera):
         self._info = DeviceInfo(
             "kinect2", f"{vendor} {name}".strip(), serial, "", "file" if is_file else uri
         )
-        streams = {s: self._stream(s, is_file) for s in ("color", "ir")}
+        names: tuple[Literal["color", "ir"], ...] = ("color", "ir")
+        streams: dict[str, Any] = {s: self._stream(s, is_file) for s in names}
         modes = {s: _mode_of(streams[s].get_video_mode()) for s in streams}
         self._cal = calibration.load(opts, serial, modes["color"], modes["ir"], self.name)
         self._flip = {s: self._mirroring(s, streams[s]) for s in streams}
         limits = self._frame_limits(streams) if is_file else {}
-        self._queue = queue.Queue(maxsize=16)
+        self._merger = FrameMerger(("color", "ir"), lossless=not self.live)
         self._pairer = FramePairer(round(opts.pair_tolerance_ms * 1e6))
         self._offset_ns = None
         self._readers = {
-            s: StreamReader(s, streams[s], self._queue, self._flip[s], limits.get(s))  # type: ignore[arg-type]
-            for s in streams
+            s: StreamReader(
+                s,
+                streams[s],
+                self._merger,
+                self._flip[s],
+                limits.get(s),
+                runtime.wait_ready if streams[s] in self._owned_streams else None,
+            )
+            for s in names
         }
         try:
             for reader in self._readers.values():
@@ -224,6 +233,7 @@ class Kinect2Camera(Camera):
                 msg = f"{self.name}: {self._info.model} has no {label} stream"
                 raise UnsupportedError(msg)
             s = self._device.create_stream(_sensor(stream))
+            self._owned_streams.append(s)
         if is_file:
             return s  # a recording's mode is what was recorded
         wanted = self.options.mode(stream)
@@ -275,7 +285,7 @@ class Kinect2Camera(Camera):
         log.info("%s: the driver mirrors the %s stream; flipping it back", self.name, stream)
         return True
 
-    def _frame_limits(self, streams: dict[str, Any]) -> dict[str, int]:
+    def _frame_limits(self, streams: Mapping[str, Any]) -> dict[str, int]:
         if self.options.loop:
             return {}
         out = {}
@@ -289,7 +299,20 @@ class Kinect2Camera(Camera):
     def _close(self) -> None:
         for reader in self._readers.values():
             reader.stop()
+        stuck = any(r.stuck for r in self._readers.values())
         self._readers = {}
+        if stuck:
+            # A thread still inside the driver would crash on a closed stream: leave them open.
+            self._owned_streams = []
+            self._device = None
+            return
+        # Streams before their device: OpenNI2 crashes at exit on a stream whose device is gone.
+        for stream in self._owned_streams:
+            try:
+                stream.close()
+            except Exception:
+                log.debug("%s: closing a stream failed", self.name, exc_info=True)
+        self._owned_streams = []
         if self._device is not None:
             try:
                 self._device.close()
@@ -304,13 +327,11 @@ class Kinect2Camera(Camera):
         while True:
             wait = 0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic()))
             try:
-                item = self._queue.get(timeout=wait)
-            except queue.Empty:
-                item = None
+                item = self._merger.take(wait)
+            except Exception as exc:  # a reader's driver error
+                msg = f"{self.name}: the Kinect stopped delivering frames: {exc}{self._usb_hint()}"
+                raise DeviceLostError(msg) from None
             now = time.monotonic()
-            if isinstance(item, BaseException):
-                msg = f"{self.name}: the Kinect stopped delivering frames: {item}{self._usb_hint()}"
-                raise DeviceLostError(msg)
             if item is not None:
                 self._last_frame_s[item.stream] = now
                 if all(r.frames for r in self._readers.values()):

@@ -157,3 +157,8 @@ def open_device(uri: str) -> Any:
 def open_file(path: Path) -> Any:
     """``openni2.Device`` playing an ``.oni`` file."""
     return openni2.Device.open_file(str(path).encode())
+
+
+def wait_ready(stream: Any, timeout_s: float) -> bool:
+    """True when ``stream`` has a frame to read within ``timeout_s`` seconds."""
+    return openni2.wait_for_any_stream([stream], timeout_s) is not None

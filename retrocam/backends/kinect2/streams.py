@@ -14,9 +14,10 @@ A stream is anything shaped like ``openni2.VideoStream``: ``start()``,
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -54,6 +55,82 @@ def convert(stream: Stream, frame: Any, flip: bool) -> NDArray[Any]:
     return np.ascontiguousarray(image[:, ::-1]) if flip else image
 
 
+class FrameMerger:
+    """Per-stream queues, taken from in device-timestamp order.
+
+    Taking the older head of the two queues keeps the streams aligned even when
+    one is read faster than the other (a recording played as fast as possible),
+    where a single shared queue would let the faster stream run ahead of every
+    partner. A live stream's queue drops its oldest frame when full; a
+    recording's blocks its reader instead, so nothing is lost.
+    """
+
+    def __init__(self, streams: tuple[Stream, ...], size: int = 4, lossless: bool = False) -> None:
+        self._queues: dict[Stream, deque[RawFrame]] = {s: deque() for s in streams}
+        self._size = size
+        self._lossless = lossless
+        self._done: set[Stream] = set()
+        self._errors: list[BaseException] = []
+        self._cond = threading.Condition()
+        self.dropped = 0
+
+    def put(self, raw: RawFrame, running: threading.Event) -> None:
+        """Queue a frame (a reader thread calls this)."""
+        with self._cond:
+            q = self._queues[raw.stream]
+            while self._lossless and len(q) >= self._size and running.is_set():
+                self._cond.wait(0.1)
+            if len(q) >= self._size:
+                q.popleft()
+                self.dropped += 1
+            q.append(raw)
+            self._cond.notify_all()
+
+    def fail(self, exc: BaseException) -> None:
+        """A reader failed; ``take`` raises it."""
+        with self._cond:
+            self._errors.append(exc)
+            self._cond.notify_all()
+
+    def finish(self, stream: Stream) -> None:
+        """``stream`` will deliver nothing more (end of a recording)."""
+        with self._cond:
+            self._done.add(stream)
+            self._cond.notify_all()
+
+    def _ready(self) -> RawFrame | None:
+        heads = {s: q[0] for s, q in self._queues.items() if q}
+        waiting = [s for s, q in self._queues.items() if not q and s not in self._done]
+        if not heads:
+            return None
+        full = any(len(q) >= self._size for q in self._queues.values())
+        if waiting and not full:
+            return None
+        stream = min(heads, key=lambda s: heads[s].device_us)
+        raw = self._queues[stream].popleft()
+        self._cond.notify_all()
+        return raw
+
+    def take(self, timeout: float) -> RawFrame | None:
+        """The next frame in timestamp order, None after ``timeout`` seconds.
+
+        Raises:
+            BaseException: what a reader failed with.
+        """
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                if self._errors:
+                    raise self._errors.pop(0)
+                raw = self._ready()
+                if raw is not None:
+                    return raw
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._cond.wait(remaining)
+
+
 class StreamReader:
     """Reads one stream into ``out`` on a thread until ``stop``."""
 
@@ -61,11 +138,13 @@ class StreamReader:
         self,
         stream_name: Stream,
         stream: Any,
-        out: queue.Queue[RawFrame | BaseException],
+        out: FrameMerger,
         flip: bool = False,
         limit: int | None = None,
+        wait_ready: Callable[[Any, float], bool] | None = None,
     ) -> None:
         self.name = stream_name
+        self.wait_ready = wait_ready
         self.stream = stream
         self.flip = flip
         self.limit = limit
@@ -97,11 +176,26 @@ class StreamReader:
             self._thread.join(1.0)
             if self._thread.is_alive():
                 log.warning("%s stream: the driver did not return from read_frame", self.name)
+                return
             self._thread = None
 
+    @property
+    def stuck(self) -> bool:
+        """True when the thread is still inside the driver after ``stop``."""
+        return self._thread is not None and self._thread.is_alive()
+
     def _run(self) -> None:
+        self._loop()
+        if self.exhausted:
+            self._out.finish(self.name)
+
+    def _loop(self) -> None:
         while self._running.is_set() and not self.exhausted:
             try:
+                # Wait in short slices so that stop() is seen: closing a stream while a
+                # thread sits in OpenNI2's read_frame crashes the process.
+                if self.wait_ready is not None and not self.wait_ready(self.stream, 0.1):
+                    continue
                 frame = self.stream.read_frame()
                 raw = RawFrame(
                     self.name,
@@ -112,7 +206,7 @@ class StreamReader:
                 )
             except Exception as exc:  # driver errors end this reader and are reported by read
                 if self._running.is_set():
-                    self._out.put(exc)
+                    self._out.fail(exc)
                 return
             self.frames += 1
-            self._out.put(raw)
+            self._out.put(raw, self._running)
