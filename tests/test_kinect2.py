@@ -41,6 +41,10 @@ MARKERS = MarkersConfig(sizes_m={23: 0.10})
 
 @pytest.fixture(scope="module")
 def calib_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    # Render the stand-ins' frames up front (about 1 s each), so that rendering inside a
+    # stream never looks like a silent driver to the tests with short lost_after_s.
+    for n in range(4):
+        kinect_pair(n)
     return write_iai_calibration(tmp_path_factory.mktemp("kinect2") / "calib", kinect_pair(0))
 
 
