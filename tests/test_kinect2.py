@@ -378,3 +378,27 @@ def test_a_kinect_on_usb2_or_asmedia_is_reported(tmp_path: Path) -> None:
     assert len(problems) == 1 and "ASMedia" in problems[0] and "USB 4-2.1" in problems[0]
     good = DescriptorBackend([FakeUsbDevice(0x045E, 0x02D8, bus=2, speed=4)])
     assert kinect_problems(good, _sysfs(tmp_path / "c", 2, 0x8086)) == []
+
+
+def test_backends_command_says_why_a_kinect_cannot_be_opened() -> None:
+    rt = runtime.start()
+    reason = Kinect2Camera.unavailable_reason()
+    if rt.has_freenect2:
+        assert reason is None
+    else:
+        assert (
+            reason is not None
+            and str(rt.drivers_dir) in reason
+            and "BUILD_OPENNI2_DRIVER" in reason
+        )
+    out = subprocess.run(
+        [sys.executable, "-m", "retrocam", "backends", "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    import json
+
+    statuses = {s["name"]: s for s in map(json.loads, out.stdout.splitlines())}
+    assert statuses["kinect2"]["available"] is (reason is None)
+    assert statuses["realsense"]["available"] is True

@@ -84,6 +84,21 @@ class Kinect2Camera(Camera):
         self._grace_s = FIRST_FRAME_GRACE_S
         self._flip: dict[str, bool] = {}
 
+    @classmethod
+    def unavailable_reason(cls) -> str | None:
+        """Why a Kinect cannot be used here (what ``retrocam backends`` shows), None when it can.
+
+        Only looks at files: OpenNI2 is not started for this.
+        """
+        library = runtime.find_library(runtime.search_dirs())
+        if library is None:
+            return f"OpenNI2 not found: {runtime.INSTALL_OPENNI2}"
+        drivers = library.parent / "OpenNI2" / "Drivers"
+        if not any(p.name.startswith(runtime.FREENECT2_DRIVER) for p in drivers.glob("*")):
+            hint = runtime.INSTALL_FREENECT2.format(drivers=drivers)
+            return f"OpenNI2 at {library} has no libfreenect2 driver, so no Kinect can be opened: {hint}"
+        return None
+
     # -- description --------------------------------------------------------------------------
 
     @property
