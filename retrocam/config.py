@@ -36,11 +36,12 @@ from .errors import ConfigError
 from .fuse import FusionConfig
 from .outputs.base import OutputConfig, parse_outputs
 from .pipeline import LitIrPolicy, PipelineConfig
-from .schema import parse
+from .schema import check, parse, positive
+from .transport.zenoh_config import ZenohConfig
 
 CAMERA_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,62}$")
 QueuePolicy = Literal["auto", "drop_oldest", "block"]
-TOP_LEVEL = ("cameras", "markers", "detection", "fusion", "pipeline", "outputs")
+TOP_LEVEL = ("cameras", "markers", "detection", "fusion", "pipeline", "outputs", "daemon", "zenoh")
 
 DEFAULT_CONFIG = """\
 # The embedded default: two fake cameras replaying the recordings in fakes/
@@ -76,6 +77,22 @@ class DetectionConfig:
 
 
 @dataclass(frozen=True)
+class DaemonConfig:
+    """How the daemon supervises its cameras."""
+
+    reconnect_initial_s: float = field(
+        default=0.5,
+        metadata={**check(positive), "doc": "first wait before reopening a lost camera"},
+    )
+    reconnect_max_s: float = field(
+        default=30.0, metadata={**check(positive), "doc": "the backoff doubles up to this"}
+    )
+    status_period_s: float = field(
+        default=1.0, metadata={**check(positive), "doc": "status snapshots and watchdog pings"}
+    )
+
+
+@dataclass(frozen=True)
 class CameraConfig:
     """One camera: its backend and that backend's validated options."""
 
@@ -103,6 +120,8 @@ class Config:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
     outputs: tuple[OutputConfig, ...] = ()
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     origin: str = "<embedded default>"
     base_dir: Path = field(default_factory=Path.cwd)
 
@@ -149,6 +168,8 @@ def parse_config(data: Any, origin: str, base_dir: Path) -> Config:
         fusion=parse(FusionConfig, data.get("fusion"), "fusion"),
         pipeline=parse(PipelineConfig, data.get("pipeline"), "pipeline"),
         outputs=parse_outputs(data.get("outputs", ["stdout"]), "outputs", base_dir),
+        daemon=parse(DaemonConfig, data.get("daemon"), "daemon"),
+        zenoh=parse(ZenohConfig, data.get("zenoh"), "zenoh"),
         origin=origin,
         base_dir=base_dir,
     )

@@ -235,6 +235,10 @@ class Pipeline:
         """``camera`` will submit nothing more."""
         self._queues.close(camera)
 
+    def workers_alive(self) -> bool:
+        """True while every worker thread runs (they end only once every lane is finished)."""
+        return bool(self._workers) and all(t.is_alive() for t in self._workers)
+
     def finished(self) -> bool:
         """True when every camera is closed and every pair is emitted."""
         return self._queues.finished()

@@ -85,20 +85,63 @@ def test_a_camera_that_cannot_open_does_not_stop_the_others() -> None:
     assert out.seqs("ok") == list(range(16))
 
 
-def test_a_lost_device_leaves_the_other_camera_running(flaky_backend: None) -> None:
+def run_in_thread(d: Daemon) -> tuple[threading.Thread, list[int]]:
+    status: list[int] = []
+    t = threading.Thread(target=lambda: status.append(d.run()), daemon=True)
+    t.start()
+    return t, status
+
+
+def wait_for(predicate: object, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():  # type: ignore[operator]
+            return
+        time.sleep(0.02)
+    raise AssertionError("condition not reached in time")
+
+
+def test_a_lost_device_is_reconnected_and_the_other_camera_never_stops(
+    flaky_backend: None,
+) -> None:
+    from tests.backends.flaky import FlakyCamera
+
+    FlakyCamera.opens.clear()
+    FlakyCamera.failed_opens.clear()
     out = Collect()
     cfg = config(
         {
-            "flaky": {"backend": "flaky", "preset": "d435", "speed": 0, "lose_after": 3},
+            "flaky": {"backend": "flaky", "preset": "d435", "speed": 0, "lose_after": 3, "fail_opens": 2},
             "steady": {"backend": "synthetic", "preset": "d435", "speed": 0, "frames": 8},
-        }
+        },
+        daemon={"reconnect_initial_s": 0.05, "reconnect_max_s": 0.2},
     )
     d = Daemon(cfg, outputs=[out])  # type: ignore[arg-type]
-    assert d.run() == 1
-    assert d.cameras["flaky"].state == "failed"
-    assert "USB device disconnected" in d.cameras["flaky"].error
-    assert out.seqs("flaky") == [0, 1, 2]
+    t, status = run_in_thread(d)
+    states: set[str] = set()
+
+    def reconnected_twice() -> bool:
+        states.add(d.runners["flaky"].state) if "flaky" in d.runners else None
+        return "flaky" in d.runners and d.runners["flaky"].reconnects >= 2
+
+    wait_for(reconnected_twice)
+    wait_for(lambda: d.runners["steady"].state == "ended")
+    d.request_stop()
+    t.join(5.0)
+    assert status == [0]  # a reconnecting camera is not a failure
+    assert "reconnecting" in states
     assert out.seqs("steady") == list(range(8))
+    flaky = out.seqs("flaky")
+    assert flaky[:6] == [0, 1, 2, 0, 1, 2]  # every open streams again from sequence 0
+    # Two failed opens after each loss, then success: at least 3 successful opens so far.
+    assert FlakyCamera.opens["flaky"] >= 3
+
+
+def test_backoff_doubles_up_to_its_cap() -> None:
+    from retrocam.camera_runner import Backoff
+
+    b = Backoff(0.5, 4.0)
+    assert [b.delay(n) for n in range(1, 7)] == [0.5, 1.0, 2.0, 4.0, 4.0, 4.0]
 
 
 def test_a_slow_output_makes_live_cameras_drop_not_stall() -> None:

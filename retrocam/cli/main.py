@@ -10,22 +10,57 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
 from .. import __version__
 from ..errors import RetrocamError
-from . import backends_cmd, detect_cmd, record_cmd, replay_cmd, run_cmd
+from . import (
+    backends_cmd,
+    detect_cmd,
+    emitter_cmd,
+    listen_cmd,
+    record_cmd,
+    replay_cmd,
+    run_cmd,
+    status_cmd,
+)
 
-COMMANDS = (run_cmd, replay_cmd, detect_cmd, record_cmd, backends_cmd)
+COMMANDS = (
+    run_cmd,
+    replay_cmd,
+    detect_cmd,
+    record_cmd,
+    backends_cmd,
+    listen_cmd,
+    emitter_cmd,
+    status_cmd,
+)
+
+
+#: syslog priorities by logging level, for journald's ``<N>`` line prefixes.
+_PRIORITY = {"CRITICAL": 2, "ERROR": 3, "WARNING": 4, "INFO": 6, "DEBUG": 7}
 
 
 class _JournalFormatter(logging.Formatter):
-    """``LEVEL logger: message``; reads well on a terminal and in journald."""
+    """``LEVEL logger: message`` on a terminal.
+
+    Under systemd (``JOURNAL_STREAM`` set) the level becomes a ``<N>`` syslog
+    priority prefix instead, which journald stores as the entry's priority, so
+    ``journalctl -p warning -u retrocam`` filters by it.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.journal = bool(os.environ.get("JOURNAL_STREAM"))
 
     def format(self, record: logging.LogRecord) -> str:
         name = record.name.removeprefix("retrocam.")
-        text = f"{record.levelname} {name}: {record.getMessage()}"
+        if self.journal:
+            text = f"<{_PRIORITY.get(record.levelname, 6)}>{name}: {record.getMessage()}"
+        else:
+            text = f"{record.levelname} {name}: {record.getMessage()}"
         if record.exc_info:
             text += "\n" + self.formatException(record.exc_info)
         return text

@@ -1,33 +1,39 @@
-"""``retrocam run``: the daemon in the foreground."""
+"""``retrocam run``: the daemon in the foreground (also what the systemd unit starts)."""
 
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 from types import FrameType
 
-from ..config import default_config, load_config
+from ..config import Config, default_config, load_config
 from ..daemon import Daemon
+from ..errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "run",
         help="run the daemon (default: fake cameras replaying fakes/)",
-        description="Run the acquisition daemon in the foreground until its sources end or SIGINT/SIGTERM. "
-        "Without -c it runs the embedded default: two fake cameras replaying fakes/.",
+        description="Run the acquisition daemon in the foreground until its sources end or "
+        "SIGINT/SIGTERM. SIGHUP reloads the configuration file. Without -c it runs the "
+        "embedded default: two fake cameras replaying fakes/.",
     )
     p.add_argument("-c", "--config", help="configuration file (YAML)")
     p.set_defaults(func=run)
 
 
-def run_daemon(daemon: Daemon) -> int:
-    """Run ``daemon`` with SIGINT and SIGTERM asking it to stop."""
+def run_daemon(daemon: Daemon, reload_on_hup: bool = False) -> int:
+    """Run ``daemon`` with SIGINT and SIGTERM asking it to stop (and SIGHUP to reload)."""
 
     def stop(signum: int, frame: FrameType | None) -> None:
-        daemon.request_stop()
+        daemon.request_stop(reload=signum == signal.SIGHUP)
 
-    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    signals = [signal.SIGINT, signal.SIGTERM] + ([signal.SIGHUP] if reload_on_hup else [])
+    previous = {s: signal.signal(s, stop) for s in signals}
     try:
         return daemon.run()
     finally:
@@ -35,6 +41,26 @@ def run_daemon(daemon: Daemon) -> int:
             signal.signal(s, handler)
 
 
+def _load(path: str | None) -> Config:
+    return load_config(path) if path else default_config()
+
+
 def run(args: argparse.Namespace) -> int:
-    config = load_config(args.config) if args.config else default_config()
-    return run_daemon(Daemon(config))
+    """Run; on SIGHUP re-read the file and start again with it.
+
+    A reload stops the cameras and reopens them with the new configuration (a
+    camera's backend or device may have changed, so nothing is carried over).
+    A file that no longer validates is reported and the running configuration
+    is started again instead.
+    """
+    config = _load(args.config)
+    while True:
+        daemon = Daemon(config)
+        status = run_daemon(daemon, reload_on_hup=True)
+        if not daemon.reload_requested:
+            return status
+        try:
+            config = _load(args.config)
+            log.info("reloaded %s", config.origin)
+        except ConfigError as exc:
+            log.error("reload: %s; restarting with the previous configuration", exc)

@@ -8,6 +8,7 @@ one-key mapping from the kind to its options::
       - text                        # one human-readable line per pair
       - jsonl: {path: poses.jsonl, append: true}
       - jsonl: poses.jsonl          # the short form gives the path
+      - record: {path: /data/retrocam, max_size_mb: 1024, max_duration_s: 600}
 """
 
 from __future__ import annotations
@@ -54,12 +55,14 @@ class _Kind:
 
 def _kinds() -> dict[str, _Kind]:
     from .jsonl import JsonlFileOptions, JsonlFileOutput, StdoutOptions, StdoutOutput
+    from .record import RecordOptions, RecordOutput
     from .text import TextOptions, TextOutput
 
     return {
         "stdout": _Kind(StdoutOptions, None, StdoutOutput),
         "jsonl": _Kind(JsonlFileOptions, "path", JsonlFileOutput),
         "text": _Kind(TextOptions, None, TextOutput),
+        "record": _Kind(RecordOptions, "path", RecordOutput),
     }
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
+import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -18,8 +20,11 @@ from rosbags.highlevel import AnyReader
 
 from ..errors import RecordingError
 from .messages import transform_of
+from .recover import is_unfinished, recover
 from .tf import TfGraph
 from .writer import DESCRIPTION_TOPIC, FORMAT_NAME
+
+log = logging.getLogger(__name__)
 
 TF_TOPICS = ("/tf_static", "/tf")
 
@@ -30,6 +35,7 @@ class RecordingReader:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._reader: Any = None
+        self._recovered_dir: tempfile.TemporaryDirectory[str] | None = None
 
     def open(self) -> RecordingReader:
         """Open the recording.
@@ -40,14 +46,30 @@ class RecordingReader:
         if not self.path.exists():
             msg = f"{self.path}: no such recording"
             raise RecordingError(msg)
+        source = self.path
+        if is_unfinished(self.path):
+            source = self._recover()
         try:
-            reader = AnyReader([self.path])
+            reader = AnyReader([source])
             reader.open()
         except Exception as exc:  # rosbags and its storages raise many types for bad files
             msg = f"{self.path}: not a readable recording ({_reason(exc)})"
             raise RecordingError(msg) from None
         self._reader = reader
         return self
+
+    def _recover(self) -> Path:
+        """Read an unfinished recording through a recovered copy in a temporary directory."""
+        self._recovered_dir = tempfile.TemporaryDirectory(prefix="retrocam-recovered-")
+        target = Path(self._recovered_dir.name) / "recovered.mcap"
+        rec = recover(self.path, target)
+        log.warning(
+            "%s was not finished (its writer stopped abruptly); reading the %d complete "
+            "messages (retrocam's record output finishes such files when it next starts)",
+            self.path,
+            rec.messages,
+        )
+        return target
 
     def close(self) -> None:
         """Close; idempotent."""
@@ -56,6 +78,9 @@ class RecordingReader:
             # Closing a half-broken file must not mask the original problem.
             with contextlib.suppress(Exception):
                 reader.close()
+        if self._recovered_dir is not None:
+            self._recovered_dir.cleanup()
+            self._recovered_dir = None
 
     def __enter__(self) -> RecordingReader:
         return self.open()

@@ -10,6 +10,8 @@ Layout for a camera called ``front``::
     /front/ir/image_raw            sensor_msgs/Image mono8 / mono16 (or /compressed, png)
     /front/ir/camera_info, /front/ir/metadata
     /front/ground_truth            tf2_msgs/TFMessage  colour optical frame -> front/marker_<id>
+    /front/markers                 std_msgs/String   the fused result (output contract JSON),
+                                                     written by the daemon's record output
 
 Header stamps are device timestamps; every message of one pair is logged at
 the same log time (the pair's host receive time), which is how replay pairs
@@ -142,6 +144,7 @@ class RecordingWriter:
         self._cameras: dict[str, _CameraTopics] = {}
         self._conn_tf: Any = None
         self._conn_desc: Any = None
+        self._markers: dict[str, Any] = {}
         self.pairs_written = 0
 
     def open(self) -> RecordingWriter:
@@ -295,6 +298,24 @@ class RecordingWriter:
             ]
             self._write(topics.truth, log_ns, tf_message(transforms))
         self.pairs_written += 1
+
+    def write_markers(self, camera: str, log_ns: int, contract_json: str) -> None:
+        """Append one pair's fused result (the output contract as JSON) on ``/<camera>/markers``."""
+        if self._writer is None:
+            msg = "recording is not open"
+            raise RecordingError(msg)
+        conn = self._markers.get(camera)
+        if conn is None:
+            conn = self._markers[camera] = self._writer.add_connection(
+                f"/{camera}/markers", "std_msgs/msg/String", typestore=typestore()
+            )
+        self._write(conn, log_ns, string_message(contract_json))
+
+    @property
+    def bytes_written(self) -> int:
+        """Size of the file so far (what has reached the disk)."""
+        files = list(self._bag_dir.glob("*.mcap")) if self._bag_dir.is_dir() else []
+        return sum(f.stat().st_size for f in files)
 
     def _abort(self) -> None:
         if self._writer is not None:

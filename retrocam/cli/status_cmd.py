@@ -1,0 +1,61 @@
+"""``retrocam status``: one screen of a running daemon's health."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from ..errors import RetrocamError
+from .zenoh_client import add_session_arguments, client_config, need_zenoh, query
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("status", help="show a running daemon's health (over Zenoh)")
+    add_session_arguments(p)
+    p.add_argument("--json", action="store_true", help="the raw status JSON")
+    p.add_argument("--timeout", type=float, default=2.0)
+    p.set_defaults(func=run)
+
+
+def _ms(p: dict[str, Any] | None, key: str) -> str:
+    v = (p or {}).get(key)
+    return "-" if v is None else f"{v:.1f}"
+
+
+def render(status: dict[str, Any]) -> str:
+    """The status as a few lines of text."""
+    lines = [f"retrocam daemon, up {status['uptime_s']:.0f} s, config {status['config']}"]
+    header = (
+        f"{'camera':<12} {'state':<13} {'in/s':>6} {'out/s':>6} {'dropped':>8} "
+        f"{'unpaired':>9} {'lat p50':>8} {'p99':>6}  emitter"
+    )
+    lines.append(header)
+    for name, c in status["cameras"].items():
+        em = c.get("emitter") or {}
+        emitter = em.get("mode", "-") if "error" not in em else f"error: {em['error']}"
+        lines.append(
+            f"{name:<12} {c['state']:<13} {c['fps_in']:>6.1f} {c['fps_out']:>6.1f} {c.get('dropped', 0):>8} "
+            f"{c['unpaired']:>9} {_ms(c.get('latency_ms'), 'p50'):>8} {_ms(c.get('latency_ms'), 'p99'):>6}  {emitter}"
+        )
+        if c.get("error"):
+            lines.append(f"{'':<12} {c['error']}")
+    for out, n in (status.get("output_errors") or {}).items():
+        lines.append(f"output {out}: {n} failed writes")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    zl = need_zenoh()
+    cfg = client_config(args)
+    session = zl.open_session(cfg)
+    try:
+        status = query(session, f"{cfg.prefix}/status", args.timeout)
+    finally:
+        session.close()
+    if status is None:
+        raise RetrocamError(
+            f"no daemon answered on {cfg.prefix}/status via {', '.join(cfg.connect)}"
+        )
+    print(json.dumps(status, indent=2) if args.json else render(status))
+    return 0

@@ -1,0 +1,118 @@
+"""The ``record`` output: the raw pairs and the fused poses as retrocam recordings, rotated.
+
+::
+
+    outputs:
+      - record: {path: /data/retrocam, max_size_mb: 2048, max_duration_s: 600, compression: jpeg}
+
+Each segment is one MCAP file, ``<path>/<prefix>_<UTC start>_<n>.mcap``, in
+retrocam's recording layout (``retrocam replay`` plays it), plus the fused
+result of every pair on ``/<camera>/markers``. A new segment starts when the
+current one reaches ``max_size_mb`` or ``max_duration_s``.
+
+While a segment is written it lives in ``NAME.mcap.partial/``. On SIGTERM or
+SIGINT the daemon closes it properly. After a SIGKILL or a power cut the
+partial segment lacks its MCAP summary; everything up to the last chunk that
+reached the disk is still there. ``retrocam replay`` reads it as it is, and
+this output finishes it into ``NAME.mcap`` when it next starts. A full disk is
+an output error: logged, counted, and the daemon exits 1 at the end, while
+acquisition carries on.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from ..contract import dumps, result_to_dict
+from ..errors import RecordingError
+from ..recording import RecordingWriter, WriterOptions
+from ..recording.recover import recover_leftovers
+from ..result import PairResult
+from ..schema import check, in_range, positive
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    """Options of the ``record`` output."""
+
+    path: Path = field(metadata={"doc": "directory for the segments"})
+    prefix: str = "retrocam"
+    max_size_mb: float = field(default=1024.0, metadata=check(positive))
+    max_duration_s: float = field(default=600.0, metadata=check(positive))
+    compression: Literal["none", "png", "jpeg"] = "jpeg"
+    jpeg_quality: int = field(default=90, metadata=check(in_range(1, 100)))
+    poses: bool = field(default=True, metadata={"doc": "also record the fused results"})
+
+
+class RecordOutput:
+    """Writes every result's pair (and its fused poses) into rotating segments."""
+
+    name = "record"
+
+    def __init__(self, options: RecordOptions) -> None:
+        self.options = options
+        self.directory = Path(options.path)
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            msg = f"record: cannot create {self.directory}: {exc.strerror or exc}"
+            raise RecordingError(msg) from None
+        self.recovered = recover_leftovers(self.directory)
+        self._writer: RecordingWriter | None = None
+        self._started = 0.0
+        self._segment = 0
+        self.segments: list[Path] = []
+        self._stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+
+    def _open_segment(self) -> RecordingWriter:
+        self._segment += 1
+        path = self.directory / f"{self.options.prefix}_{self._stamp}_{self._segment:04d}.mcap"
+        writer = RecordingWriter(
+            path, WriterOptions.preset(self.options.compression, self.options.jpeg_quality)
+        )
+        writer.open()
+        self._writer = writer
+        self._started = time.monotonic()
+        log.info("record: writing %s", path)
+        return writer
+
+    def _rotate_if_due(self) -> None:
+        w = self._writer
+        if w is None:
+            return
+        too_big = w.bytes_written >= self.options.max_size_mb * 1e6
+        too_long = time.monotonic() - self._started >= self.options.max_duration_s
+        if too_big or too_long:
+            self._close_segment()
+
+    def _close_segment(self) -> None:
+        w, self._writer = self._writer, None
+        if w is not None:
+            w.close()
+            self.segments.append(w.path)
+            log.info("record: finished %s (%d pairs)", w.path, w.pairs_written)
+
+    def write(self, result: PairResult) -> None:
+        """Record one pair and its result."""
+        self._rotate_if_due()
+        writer = self._writer or self._open_segment()
+        writer.write_pair(result.pair)
+        if self.options.poses:
+            writer.write_markers(
+                result.pair.camera_name,
+                result.pair.color.host_stamp_ns,
+                dumps(result_to_dict(result)),
+            )
+
+    def flush(self) -> None:
+        """Chunks reach the disk as they fill; nothing more to push."""
+
+    def close(self) -> None:
+        """Finish the current segment; idempotent."""
+        self._close_segment()

@@ -1,0 +1,1 @@
+"""Publishing results and serving control over Zenoh, and ROS 2 message encoding."""
