@@ -108,13 +108,13 @@ class CameraRunner:
                 self.camera.open()
             except PERMANENT as exc:
                 self._set("failed", str(exc))
-                log.error("camera %s: %s", self.name, exc)
+                log.error("camera %s: cannot open: %s", self.name, exc)
                 return False
             except CameraError as exc:
                 attempt += 1
                 delay = self.backoff.delay(attempt)
                 self._set("reconnecting", str(exc))
-                log.warning("camera %s: %s; retrying in %.1f s", self.name, exc, delay)
+                log.warning("camera %s: cannot open: %s; retrying in %.1f s", self.name, exc, delay)
                 if self._stop.wait(delay):
                     return False
                 continue

@@ -126,6 +126,12 @@ class _Context:
             allowed = get_args(tp)
             if value in allowed and type(value) in {type(a) for a in allowed}:
                 return value
+            # YAML 1.1 reads a bare off/on (and no/yes) as booleans: `emitter: off` arrives
+            # as False. Where the choices are the words, take the word that was written.
+            if isinstance(value, bool) and ("off" in allowed or "on" in allowed):
+                word = "on" if value else "off"
+                if word in allowed:
+                    return word
             names = ", ".join(repr(a) for a in allowed)
             _fail(path, f"expected one of {names}, got {_describe(value)}")
         if dataclasses.is_dataclass(tp) and isinstance(tp, type):

@@ -113,3 +113,15 @@ def test_default_text_is_the_documented_shape() -> None:
     assert set(data) == {"cameras", "markers", "fusion", "outputs"}
     cfg = parse_config(data, "x", FAKES.parent)
     assert cfg.fusion.weights == "uncertainty"
+
+
+def test_a_bare_off_or_on_in_yaml_means_the_word() -> None:
+    # YAML 1.1 turns `emitter: off` into False; the schema takes the word back.
+    from retrocam.config import _yaml
+
+    data = _yaml("cameras:\n  c: {backend: synthetic, preset: d435, emitter: off}\n", "t")
+    assert data["cameras"]["c"]["emitter"] is False
+    cfg = parse_config(data, "t", REPO)
+    assert cfg.cameras["c"].options.emitter == "off"
+    data = _yaml("cameras:\n  c: {backend: synthetic, preset: d435, emitter: on}\n", "t")
+    assert parse_config(data, "t", REPO).cameras["c"].options.emitter == "on"

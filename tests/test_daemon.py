@@ -111,7 +111,13 @@ def test_a_lost_device_is_reconnected_and_the_other_camera_never_stops(
     out = Collect()
     cfg = config(
         {
-            "flaky": {"backend": "flaky", "preset": "d435", "speed": 0, "lose_after": 3, "fail_opens": 2},
+            "flaky": {
+                "backend": "flaky",
+                "preset": "d435",
+                "speed": 0,
+                "lose_after": 3,
+                "fail_opens": 2,
+            },
             "steady": {"backend": "synthetic", "preset": "d435", "speed": 0, "frames": 8},
         },
         daemon={"reconnect_initial_s": 0.05, "reconnect_max_s": 0.2},

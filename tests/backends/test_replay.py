@@ -127,9 +127,16 @@ def test_missing_and_corrupt_files(tmp_path: Path, d435_pairs: list[FramePair]) 
     data = good.read_bytes()
     truncated = tmp_path / "truncated.mcap"
     truncated.write_bytes(data[: len(data) // 2])
-    # A file cut in half (a crash while writing) is reported, never a traceback.
-    with pytest.raises(RecordingError, match="truncated.mcap"):
-        replay_all(truncated)
+    # A file cut in half (a crash while writing) replays the pairs whose chunks are whole.
+    recovered = replay_all(truncated)
+    assert 0 < len(recovered) < len(d435_pairs)
+    for got, want in zip(recovered, d435_pairs, strict=False):
+        assert np.array_equal(got.ir.image, want.ir.image)
+    # MCAP's magic followed by garbage has nothing to recover: one clear error.
+    fake = tmp_path / "fake.mcap"
+    fake.write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 100)
+    with pytest.raises(RecordingError, match="fake.mcap"):
+        ReplayCamera(source=fake).open()
 
 
 def test_bags_without_camera_info_need_calibration_files(

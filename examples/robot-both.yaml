@@ -1,0 +1,25 @@
+# Both cameras at once, as in the paper's experiments: a D435 and a Kinect V2 on
+# one robot, each with its own acquisition thread, sharing the detection workers.
+cameras:
+  d435:
+    backend: realsense
+    serial: ""
+    emitter: off
+  kinect:
+    backend: kinect2
+    calibration: /etc/retrocam/kinect2_calibration
+markers:
+  dictionary: DICT_4X4_50
+  size_m: 0.15
+pipeline:
+  workers: 2
+  queue_size: 4
+daemon:
+  reconnect_initial_s: 0.5    # a lost camera is reopened after 0.5 s, 1 s, 2 s, ... up to 30 s
+  reconnect_max_s: 30
+zenoh:
+  enabled: true
+  listen: ["tcp/127.0.0.1:7447"]
+  ros2: true
+outputs:
+  - record: {path: /var/lib/retrocam/recordings, max_size_mb: 4096, max_duration_s: 600}

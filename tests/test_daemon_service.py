@@ -1,0 +1,195 @@
+"""The daemon as a service: recording that survives SIGTERM and SIGKILL, rotation,
+systemd notifications, SIGHUP reload, and the example configurations."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from retrocam.backends.replay import ReplayCamera
+from retrocam.config import load_config
+from retrocam.outputs.record import RecordOptions, RecordOutput
+from retrocam.recording import RecordingReader
+from retrocam.recording.recover import is_unfinished
+from tests.conftest import REPO
+
+CONFIG = """\
+cameras:
+  front: {{backend: synthetic, preset: d435, fps: 15}}
+markers: {{sizes_m: {{23: 0.10}}}}
+outputs:
+  - record: {{path: {rec}, compression: jpeg, max_duration_s: {rotate}}}
+daemon: {{status_period_s: 0.2}}
+"""
+
+
+def start(
+    tmp_path: Path, rotate: float = 600.0, env: dict[str, str] | None = None
+) -> tuple[subprocess.Popen[str], Path]:
+    rec = tmp_path / "rec"
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text(CONFIG.format(rec=rec, rotate=rotate))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, **(env or {})},
+    )
+    return proc, rec
+
+
+def wait_for_pairs(rec: Path, timeout: float = 30.0) -> None:
+    """Until the partial segment holds some data."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        sizes = [f.stat().st_size for f in rec.glob("*.partial/*.mcap")]
+        if sizes and max(sizes) > 2_000_000:
+            return
+        time.sleep(0.1)
+    raise AssertionError("nothing was recorded")
+
+
+def pairs_in(path: Path) -> int:
+    with ReplayCamera("r", source=path, speed=0) as cam:
+        return len(list(cam.pairs()))
+
+
+def test_sigterm_during_recording_leaves_a_complete_file(tmp_path: Path) -> None:
+    proc, rec = start(tmp_path)
+    wait_for_pairs(rec)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    files = sorted(rec.glob("*.mcap"))
+    assert len(files) == 1 and not list(rec.glob("*.partial"))
+    assert not is_unfinished(files[0])
+    n = pairs_in(files[0])
+    assert n > 5
+    with RecordingReader(files[0]) as r:
+        assert "/front/markers" in r.topics
+
+
+def test_sigkill_during_recording_loses_at_most_the_last_chunk(tmp_path: Path) -> None:
+    proc, rec = start(tmp_path)
+    wait_for_pairs(rec)
+    proc.kill()
+    proc.communicate(timeout=10)
+    partial = next(rec.glob("*.mcap.partial"))
+    assert is_unfinished(partial)
+    # The unfinished file opens and replays as it is.
+    n_partial = pairs_in(partial)
+    assert n_partial > 2
+    # The next start of the record output finishes it.
+    out = RecordOutput(RecordOptions(path=rec))
+    out.close()
+    assert [r.path.name for r in out.recovered] == [partial.name.removesuffix(".partial")]
+    finished = rec / partial.name.removesuffix(".partial")
+    assert not is_unfinished(finished) and not partial.exists()
+    assert pairs_in(finished) == n_partial
+
+
+def test_segments_rotate_by_duration(tmp_path: Path) -> None:
+    proc, rec = start(tmp_path, rotate=1.0)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and len(list(rec.glob("*.mcap"))) < 2:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=10)
+    files = sorted(rec.glob("*.mcap"))
+    assert len(files) >= 2
+    assert [f.name.rsplit("_", 1)[1] for f in files[:2]] == ["0001.mcap", "0002.mcap"]
+    assert all(pairs_in(f) > 0 for f in files)
+
+
+def test_systemd_gets_ready_and_watchdog_pings(tmp_path: Path) -> None:
+    sock_path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(sock_path))
+    sock.settimeout(20)
+    proc, _ = start(tmp_path, env={"NOTIFY_SOCKET": str(sock_path), "WATCHDOG_USEC": "400000"})
+    messages: list[str] = []
+    try:
+        while not (
+            any("READY=1" in m for m in messages) and sum("WATCHDOG=1" in m for m in messages) >= 3
+        ):
+            messages.append(sock.recv(4096).decode())
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=10)
+        sock.close()
+    ready = next(m for m in messages if "READY=1" in m)
+    assert "STATUS=1 streaming" in ready
+    assert messages.index(ready) < next(i for i, m in enumerate(messages) if "WATCHDOG=1" in m)
+
+
+def test_sighup_reloads_the_configuration(tmp_path: Path) -> None:
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text("cameras:\n  first: {backend: synthetic, preset: d435, fps: 10}\noutputs: []\n")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)], stderr=subprocess.PIPE, text=True
+    )
+    time.sleep(3.0)
+    cfg.write_text(
+        "cameras:\n  second: {backend: synthetic, preset: kinect2, fps: 10}\noutputs: []\n"
+    )
+    proc.send_signal(signal.SIGHUP)
+    time.sleep(3.0)
+    cfg.write_text("cameras: {broken\n")
+    proc.send_signal(signal.SIGHUP)
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=15)
+    assert proc.returncode == 0, err
+    assert "camera first: opened" in err
+    assert "reloaded" in err and "camera second: opened" in err
+    assert (
+        "reload:" in err and "not valid YAML" in err
+    )  # the broken file is reported, the last good one runs
+    assert err.count("camera second: opened") == 2
+
+
+@pytest.mark.parametrize("name", ["robot-d435.yaml", "robot-kinect2.yaml", "robot-both.yaml"])
+def test_example_robot_configurations_are_valid(name: str) -> None:
+    cfg = load_config(REPO / "examples" / name)
+    assert cfg.cameras
+    assert cfg.zenoh.enabled
+    assert any(o.kind == "record" for o in cfg.outputs)
+
+
+def test_a_disk_that_fills_up_fails_the_output_not_the_daemon(tmp_path: Path) -> None:
+    # RLIMIT_FSIZE makes every write past 3 MB fail (EFBIG) the way a full disk fails
+    # writes (ENOSPC): a real OSError from the kernel inside the recording writer.
+    import resource
+
+    def limit() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (3_000_000, 3_000_000))
+
+    rec = tmp_path / "rec"
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text(
+        "cameras:\n  front: {backend: synthetic, preset: d435, frames: 40, speed: 0}\n"
+        f"outputs:\n  - record: {{path: {rec}, compression: none}}\n  - jsonl: {tmp_path / 'poses.jsonl'}\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        preexec_fn=limit,
+        check=False,
+    )
+    assert out.returncode == 1, out.stderr
+    assert "Traceback" not in out.stderr
+    assert "output record:" in out.stderr and "writes failed" in out.stderr
+    # Acquisition and the other output carried on: every pair was read and its poses written.
+    assert "40 pairs read, 40 processed" in out.stderr
+    assert len((tmp_path / "poses.jsonl").read_text().splitlines()) == 40

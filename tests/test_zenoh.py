@@ -1,0 +1,228 @@
+"""The daemon on Zenoh, end to end on loopback: poses, status, control, ROS 2 messages.
+
+Real Zenoh sessions throughout: the daemon's, and a second one playing the
+user's machine that subscribes and queries.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+import zenoh
+
+from retrocam.config import parse_config
+from retrocam.daemon import Daemon
+from retrocam.transport import ros2
+from retrocam.transport.zenoh_config import ZenohConfig
+from retrocam.transport.zenoh_link import open_session
+from tests.conftest import FAKES, REPO
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def client(port: int) -> zenoh.Session:
+    return open_session(ZenohConfig(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
+
+
+@pytest.fixture
+def running() -> Iterator[tuple[Daemon, int, dict[str, list[Any]]]]:
+    """A daemon with a live synthetic D435 (emitter) and a looping Kinect replay, on Zenoh."""
+    port = free_port()
+    cfg = parse_config(
+        {
+            "cameras": {
+                "front": {"backend": "synthetic", "preset": "d435", "fps": 10, "emitter": "off"},
+                "side": {"backend": "replay", "source": str(FAKES / "kinect2.mcap"), "loop": True},
+            },
+            "markers": {"sizes_m": {23: 0.10}},
+            "outputs": [],
+            "zenoh": {"enabled": True, "listen": [f"tcp/127.0.0.1:{port}"], "ros2": True},
+            "daemon": {"status_period_s": 0.3},
+        },
+        "test",
+        REPO,
+    )
+    got: dict[str, list[Any]] = {}
+    lock = threading.Lock()
+    user = client(port)
+
+    def on_sample(sample: Any) -> None:
+        with lock:
+            got.setdefault(str(sample.key_expr), []).append(sample.payload.to_bytes())
+
+    sub = user.declare_subscriber("retrocam/**", on_sample)
+    d = Daemon(cfg)
+    t = threading.Thread(target=d.run, daemon=True)
+    t.start()
+    assert d.ready.wait(15.0)
+    try:
+        yield d, port, got
+    finally:
+        d.request_stop()
+        t.join(5.0)
+        sub.undeclare()
+        user.close()
+    assert not t.is_alive()
+
+
+def wait_keys(
+    got: dict[str, list[Any]], keys: list[str], n: int = 3, timeout: float = 20.0
+) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if all(len(got.get(k, [])) >= n for k in keys):
+            return
+        time.sleep(0.05)
+    raise AssertionError(
+        f"not received: {[k for k in keys if len(got.get(k, [])) < n]}; got {sorted(got)}"
+    )
+
+
+def test_poses_status_and_ros2_messages_reach_a_subscriber(
+    running: tuple[Daemon, int, dict[str, list[Any]]],
+) -> None:
+    _d, _, got = running
+    keys = [
+        "retrocam/front/markers",
+        "retrocam/side/markers",
+        "retrocam/front/status",
+        "retrocam/status",
+        "retrocam/front/marker_poses",
+        "retrocam/front/marker_ids",
+    ]
+    wait_keys(got, keys)
+    line = json.loads(got["retrocam/side/markers"][0])
+    assert set(line) == {"camera", "stamp_ns", "seq", "emitter", "skew_ns", "markers"}
+    assert line["camera"] == "side" and {m["id"] for m in line["markers"]} == {7, 23}
+    front = [json.loads(b) for b in got["retrocam/front/markers"]]
+    status = json.loads(got["retrocam/status"][-1])
+    assert set(status["cameras"]) == {"front", "side"}
+    cam = status["cameras"]["front"]
+    assert cam["state"] == "streaming" and cam["emitter"]["mode"] == "off"
+    assert {"p50", "p90", "p99"} <= set(cam["latency_ms"])
+    # The ROS 2 messages decode as what a ROS 2 node would receive, and match the JSON.
+    poses = ros2.decode(got["retrocam/front/marker_poses"][0], ros2.POSES_TYPE)
+    ids = ros2.decode(got["retrocam/front/marker_ids"][0], ros2.IDS_TYPE)
+    first = front[0]
+    assert list(ids.data) == [m["id"] for m in first["markers"]]
+    assert poses.header.frame_id == "front_color_optical_frame"
+    for pose, m in zip(poses.poses, first["markers"], strict=True):
+        # The JSON contract rounds to micrometres; the CDR message carries full doubles.
+        assert [pose.position.x, pose.position.y, pose.position.z] == pytest.approx(
+            m["t"], abs=1e-6
+        )
+
+
+def test_emitter_control_and_status_queries(
+    running: tuple[Daemon, int, dict[str, list[Any]]],
+) -> None:
+    _d, port, _ = running
+    user = client(port)
+    try:
+
+        def ask(selector: str, payload: bytes | None = None) -> tuple[bool, Any]:
+            replies = list(
+                user.get(selector, payload=payload, timeout=3.0)
+                if payload
+                else user.get(selector, timeout=3.0)
+            )
+            assert len(replies) == 1
+            r = replies[0]
+            if r.ok is not None:
+                return True, json.loads(r.ok.payload.to_bytes())
+            return False, json.loads(r.err.payload.to_bytes())
+
+        assert ask("retrocam/front/emitter") == (
+            True,
+            {"camera": "front", "mode": "off", "laser_power_mw": 150.0},
+        )
+        ok, state = ask("retrocam/front/emitter?mode=interleaved;laser_power_mw=210")
+        assert ok and state["mode"] == "interleaved" and state["laser_power_mw"] == 210.0
+        ok, state = ask("retrocam/front/emitter", json.dumps({"mode": "on"}).encode())
+        assert ok and state["mode"] == "on"
+        ok, err = ask("retrocam/front/emitter?mode=on;laser_power_mw=100")
+        assert not ok and "steps of 30" in err["error"]
+        ok, err = ask("retrocam/side/emitter")
+        assert not ok and "has no switchable IR projector" in err["error"]
+        ok, err = ask("retrocam/nope/emitter")
+        assert not ok and "no camera 'nope'" in err["error"]
+        ok, status = ask("retrocam/side/status")
+        assert ok and status["camera"] == "side" and status["backend"] == "replay"
+        ok, status = ask("retrocam/status")
+        assert ok and set(status["cameras"]) == {"front", "side"}
+    finally:
+        user.close()
+
+
+def test_the_command_line_tools_talk_to_the_daemon(
+    running: tuple[Daemon, int, dict[str, list[Any]]],
+) -> None:
+    _, port, _ = running
+    connect = ["--connect", f"tcp/127.0.0.1:{port}"]
+
+    def cli(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "retrocam", *args, *connect],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+
+    out = cli("listen", "retrocam/side/markers", "--count", "2")
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert len(lines) == 2 and all(line.startswith("retrocam/side/markers {") for line in lines)
+    out = cli("emitter", "front", "interleaved", "--laser-power", "90")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "front: interleaved, 90 mW"
+    out = cli("emitter", "side", "on")
+    assert (
+        out.returncode == 1
+        and "has no switchable IR projector" in out.stderr
+        and "Traceback" not in out.stderr
+    )
+    out = cli("status")
+    assert out.returncode == 0, out.stderr
+    assert "front" in out.stdout and "streaming" in out.stdout and "interleaved" in out.stdout
+
+
+def test_status_without_a_daemon_is_one_clear_line() -> None:
+    port = free_port()
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "retrocam",
+            "status",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--timeout",
+            "0.5",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert out.returncode != 0
+    assert "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1].startswith("retrocam: error:")
+
+
+def test_the_default_zenoh_configuration_stays_on_the_machine() -> None:
+    cfg = ZenohConfig()
+    assert cfg.mode == "peer" and cfg.multicast_scouting is False
+    assert all("127.0.0.1" in e for e in cfg.listen) and cfg.connect == ()
