@@ -43,6 +43,7 @@ fakes: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/pipeline_throughput.py --pairs 300 --repeat 5
+	$(BIN)/python bench/daemon_realtime.py --seconds 30
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,143 @@
+"""Two cameras in real time through the daemon: drops and end-to-end latency.
+
+A D435-like camera (1280x720 colour + 848x480 IR) and a Kinect-like camera
+(1920x1080 colour + 512x424 16-bit IR) replay at 30 fps each, looping, for
+``--seconds``, through the whole daemon: replay (decoding), the shared
+detection workers, fusion, and publishing on Zenoh (loopback). Latency is
+measured per pair from the moment its camera thread submits it to the moment
+the Zenoh put for it returned ("pair in -> published").
+
+The clips are rendered once with the synthetic cameras at 30 fps (--frames
+pairs each, compressed like fakes/: JPEG colour, lossless IR) into --cache.
+
+    python bench/daemon_realtime.py [--seconds 20] [--frames 30] [--cache /tmp/retrocam-bench]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from retrocam.backends.synthetic import SyntheticCamera
+from retrocam.config import parse_config
+from retrocam.daemon import Daemon
+from retrocam.recording import RecordingWriter, WriterOptions
+from retrocam.result import PairResult
+
+
+def clip(cache: Path, preset: str, frames: int) -> Path:
+    path = cache / f"{preset}-{frames}.mcap"
+    if path.exists():
+        return path
+    cache.mkdir(parents=True, exist_ok=True)
+    print(f"rendering {frames} {preset} pairs into {path} ...", flush=True)
+    ir = "jpeg" if preset == "d435" else "png"
+    with SyntheticCamera(preset, preset=preset, frames=frames, fps=30, speed=0, seed=7) as cam:
+        scene = cam.scene_description()
+        with RecordingWriter(path, WriterOptions("jpeg", ir, 85), scene) as w:
+            for pair in cam.pairs():
+                w.write_pair(pair)
+    return path
+
+
+class Latency:
+    """The last output: it runs after the Zenoh put of the same result returned."""
+
+    name = "latency"
+
+    def __init__(self, submitted: dict[tuple[str, int], float]) -> None:
+        self.submitted = submitted
+        self.ms: dict[str, list[float]] = {}
+
+    def write(self, result: PairResult) -> None:
+        key = (result.pair.camera_name, result.pair.seq)
+        t0 = self.submitted.pop(key, None)
+        if t0 is not None:
+            self.ms.setdefault(key[0], []).append((time.perf_counter() - t0) * 1000.0)
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--warmup", type=float, default=2.0, help="seconds left out of the figures")
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/retrocam-bench"))
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    d435, kinect = clip(args.cache, "d435", args.frames), clip(args.cache, "kinect2", args.frames)
+    cfg = parse_config(
+        {
+            "cameras": {
+                "d435": {"backend": "replay", "source": str(d435), "loop": True, "queue": "drop_oldest"},
+                "kinect2": {"backend": "replay", "source": str(kinect), "loop": True, "queue": "drop_oldest"},
+            },
+            "markers": {"sizes_m": {23: 0.10}},
+            "pipeline": {"workers": args.workers},
+            "zenoh": {"enabled": True, "listen": ["tcp/127.0.0.1:0"]},
+            "outputs": [],
+        },
+        "bench",
+        Path.cwd(),
+    )
+    submitted: dict[tuple[str, int], float] = {}
+    daemon = Daemon(cfg)
+    from retrocam.transport.zenoh_link import ZenohLink
+
+    latency = Latency(submitted)
+    daemon._given_outputs = [ZenohLink(cfg.zenoh, daemon), latency]  # Zenoh first, then the clock
+    original = daemon._submitter
+
+    def stamping(name: str):  # type: ignore[no-untyped-def]
+        submit = original(name)
+
+        def wrapped(pair, stop):  # type: ignore[no-untyped-def]
+            submitted[(name, pair.seq)] = time.perf_counter()
+            return submit(pair, stop)
+
+        return wrapped
+
+    daemon._submitter = stamping  # type: ignore[method-assign]
+    t = threading.Thread(target=daemon.run, daemon=True)
+    cpu0 = os.times()
+    t.start()
+    time.sleep(args.warmup)
+    base = {k: len(v) for k, v in latency.ms.items()}
+    stats0 = {n: (r.pairs_total, daemon.pipeline.queue_stats(n).dropped) for n, r in daemon.runners.items()}  # type: ignore[union-attr]
+    wall0 = time.perf_counter()
+    time.sleep(args.seconds)
+    wall = time.perf_counter() - wall0
+    stats1 = {n: (r.pairs_total, daemon.pipeline.queue_stats(n).dropped) for n, r in daemon.runners.items()}  # type: ignore[union-attr]
+    daemon.request_stop()
+    t.join(10)
+    cpu1 = os.times()
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
+    print(f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, {args.workers} workers")
+    for name in daemon.runners:
+        pairs = stats1[name][0] - stats0[name][0]
+        dropped = stats1[name][1] - stats0[name][1]
+        ms = np.array(latency.ms.get(name, [])[base.get(name, 0) :])
+        p50, p90, p99 = np.percentile(ms, [50, 90, 99]) if len(ms) else (float("nan"),) * 3
+        print(
+            f"{name:8s} in {pairs / wall:5.1f} pairs/s, dropped {dropped}, "
+            f"latency pair in -> published p50 {p50:.1f} ms, p90 {p90:.1f} ms, p99 {p99:.1f} ms, max {ms.max():.1f} ms"
+        )
+    cpu = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
+    print(f"CPU {cpu / (args.seconds + args.warmup):.2f} cores busy on average")
+    print(f"peak memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+
+
+if __name__ == "__main__":
+    main()
