@@ -169,6 +169,8 @@ def test_a_slow_output_makes_live_cameras_drop_not_stall() -> None:
     assert cam.stats.pairs == 40  # acquisition never waited for the output
     assert dropped > 0
     assert processed + dropped == 40  # every pair is accounted for
+    # Memory stays bounded: the lane never held more than its size.
+    assert d.pipeline.queue_stats("live").high_water <= 2
 
 
 def test_request_stop_ends_an_endless_source() -> None:

@@ -193,3 +193,44 @@ def test_a_disk_that_fills_up_fails_the_output_not_the_daemon(tmp_path: Path) ->
     # Acquisition and the other output carried on: every pair was read and its poses written.
     assert "40 pairs read, 40 processed" in out.stderr
     assert len((tmp_path / "poses.jsonl").read_text().splitlines()) == 40
+
+
+def test_segments_rotate_by_size(tmp_path: Path) -> None:
+    from retrocam.backends.synthetic import SyntheticCamera
+    from retrocam.result import PairResult
+
+    out = RecordOutput(RecordOptions(path=tmp_path / "rec", max_size_mb=3.0, compression="none"))
+    with SyntheticCamera("c", preset="d435", frames=6, speed=0) as cam:
+        for pair in cam.pairs():  # about 3.2 MB per raw D435 pair
+            out.write(PairResult(pair, (), (), ()))
+    out.close()
+    assert len(out.segments) >= 3
+    assert sum(pairs_in(p) for p in out.segments) == 6
+
+
+def test_emitter_command_opens_the_camera_directly_when_no_daemon_runs(tmp_path: Path) -> None:
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text(
+        "cameras:\n  front: {backend: synthetic, preset: d435}\n  side: {backend: synthetic, preset: kinect2}\n"
+        "zenoh: {enabled: true, listen: [tcp/127.0.0.1:17999]}\n"
+    )
+    base = [sys.executable, "-m", "retrocam", "emitter"]
+    out = subprocess.run(
+        [*base, "front", "on", "--laser-power", "60", "-c", str(cfg), "--timeout", "0.5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "front: on, 60 mW"
+    assert "no daemon answered; opening the camera directly" in out.stderr
+    out = subprocess.run(
+        [*base, "side", "on", "-c", str(cfg), "--timeout", "0.5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert out.returncode != 0 and "has no switchable IR projector" in out.stderr
+    assert "Traceback" not in out.stderr
