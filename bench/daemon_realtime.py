@@ -81,8 +81,18 @@ def main() -> None:
     cfg = parse_config(
         {
             "cameras": {
-                "d435": {"backend": "replay", "source": str(d435), "loop": True, "queue": "drop_oldest"},
-                "kinect2": {"backend": "replay", "source": str(kinect), "loop": True, "queue": "drop_oldest"},
+                "d435": {
+                    "backend": "replay",
+                    "source": str(d435),
+                    "loop": True,
+                    "queue": "drop_oldest",
+                },
+                "kinect2": {
+                    "backend": "replay",
+                    "source": str(kinect),
+                    "loop": True,
+                    "queue": "drop_oldest",
+                },
             },
             "markers": {"sizes_m": {23: 0.10}},
             "pipeline": {"workers": args.workers},
@@ -115,16 +125,26 @@ def main() -> None:
     t.start()
     time.sleep(args.warmup)
     base = {k: len(v) for k, v in latency.ms.items()}
-    stats0 = {n: (r.pairs_total, daemon.pipeline.queue_stats(n).dropped) for n, r in daemon.runners.items()}  # type: ignore[union-attr]
+    stats0 = {
+        n: (r.pairs_total, daemon.pipeline.queue_stats(n).dropped)
+        for n, r in daemon.runners.items()
+    }  # type: ignore[union-attr]
     wall0 = time.perf_counter()
     time.sleep(args.seconds)
     wall = time.perf_counter() - wall0
-    stats1 = {n: (r.pairs_total, daemon.pipeline.queue_stats(n).dropped) for n, r in daemon.runners.items()}  # type: ignore[union-attr]
+    stats1 = {
+        n: (r.pairs_total, daemon.pipeline.queue_stats(n).dropped)
+        for n, r in daemon.runners.items()
+    }  # type: ignore[union-attr]
     daemon.request_stop()
     t.join(10)
     cpu1 = os.times()
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
-    print(f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, {args.workers} workers")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
+    print(
+        f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, {args.workers} workers"
+    )
     for name in daemon.runners:
         pairs = stats1[name][0] - stats0[name][0]
         dropped = stats1[name][1] - stats0[name][1]

@@ -11,22 +11,68 @@ a directory tree.
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 log = logging.getLogger(__name__)
 
-#: (vendor, product) -> model, for the cameras retrocam drives (and the Kinect's hub).
-KNOWN_DEVICES: dict[tuple[int, int], str] = {
-    (0x045E, 0x02D8): "Kinect V2",
-    (0x045E, 0x02C4): "Kinect V2 (preview)",
-    (0x045E, 0x02D9): "Kinect V2 hub",
-    (0x8086, 0x0AD3): "RealSense D415",
-    (0x8086, 0x0B07): "RealSense D435",
-    (0x8086, 0x0B3A): "RealSense D435i",
-    (0x8086, 0x0B5C): "RealSense D455",
+
+@dataclass(frozen=True)
+class KnownDevice:
+    """A USB product retrocam knows: what it is and which backend drives it."""
+
+    model: str
+    backend: str  # realsense | kinect2 | "" (a hub or a recovery-mode device, not a camera)
+    note: str = ""
+
+
+#: Intel RealSense D4xx product ids (vendor 8086), from librealsense's device tables.
+#: D435f and D435if report the ids of the D435 and D435i (the same boards with IR-pass filters).
+REALSENSE_IDS: dict[int, KnownDevice] = {
+    0x0AD1: KnownDevice("RealSense D400", "realsense"),
+    0x0AD2: KnownDevice("RealSense D410", "realsense"),
+    0x0AD3: KnownDevice("RealSense D415", "realsense"),
+    0x0AD4: KnownDevice("RealSense D430", "realsense"),
+    0x0AD5: KnownDevice("RealSense D430 with tracking module", "realsense"),
+    0x0AD6: KnownDevice("RealSense D4xx on USB 2 (generic)", "realsense"),
+    0x0ADB: KnownDevice(
+        "RealSense D4xx in recovery mode", "", "firmware recovery: update with rs-fw-update"
+    ),
+    0x0ADC: KnownDevice(
+        "RealSense D4xx in recovery mode (USB 2)", "", "firmware recovery: update with rs-fw-update"
+    ),
+    0x0AF2: KnownDevice("RealSense D4xx IMU", "realsense"),
+    0x0AF6: KnownDevice("RealSense D420", "realsense"),
+    0x0AFE: KnownDevice("RealSense D420 with tracking module", "realsense"),
+    0x0AFF: KnownDevice("RealSense D410 with tracking module", "realsense"),
+    0x0B00: KnownDevice("RealSense D400 with tracking module", "realsense"),
+    0x0B01: KnownDevice("RealSense D430 with tracking and RGB modules", "realsense"),
+    0x0B03: KnownDevice("RealSense D460", "realsense"),
+    0x0B07: KnownDevice("RealSense D435 / D435f", "realsense"),
+    0x0B0C: KnownDevice("RealSense DS5U", "realsense"),
+    0x0B3A: KnownDevice("RealSense D435i / D435if", "realsense"),
+    0x0B49: KnownDevice("RealSense F416", "realsense"),
+    0x0B4B: KnownDevice("RealSense D430i", "realsense"),
+    0x0B4D: KnownDevice("RealSense D465", "realsense"),
+    0x0B52: KnownDevice("RealSense F416 with RGB module", "realsense"),
+    0x0B5B: KnownDevice("RealSense D405", "realsense"),
+    0x0B5C: KnownDevice("RealSense D455", "realsense"),
 }
+#: Microsoft Kinect V2 (vendor 045e).
+KINECT_IDS_TABLE: dict[int, KnownDevice] = {
+    0x02D8: KnownDevice("Kinect V2", "kinect2"),
+    0x02C4: KnownDevice("Kinect V2 (preview)", "kinect2"),
+    0x02D9: KnownDevice("Kinect V2 hub", "", "the Kinect's internal USB hub"),
+}
+INTEL, MICROSOFT = 0x8086, 0x045E
+#: (vendor, product) -> what it is.
+KNOWN: dict[tuple[int, int], KnownDevice] = {
+    **{(INTEL, pid): d for pid, d in REALSENSE_IDS.items()},
+    **{(MICROSOFT, pid): d for pid, d in KINECT_IDS_TABLE.items()},
+}
+KNOWN_DEVICES: dict[tuple[int, int], str] = {k: d.model for k, d in KNOWN.items()}
 KINECT_IDS = {(0x045E, 0x02D8), (0x045E, 0x02C4)}
 #: PCI vendor ids of USB host controllers.
 PCI_VENDORS = {
@@ -60,6 +106,32 @@ class UsbCamera:
     def usb3(self) -> bool:
         """True on a SuperSpeed link."""
         return self.speed.startswith("super")
+
+    @property
+    def backend(self) -> str:
+        """The retrocam backend that drives it; empty for hubs and recovery-mode devices."""
+        return KNOWN[(self.vendor_id, self.product_id)].backend
+
+    @property
+    def note(self) -> str:
+        """What to know about it (a recovery-mode device needs a firmware update)."""
+        return KNOWN[(self.vendor_id, self.product_id)].note
+
+    @property
+    def id(self) -> str:
+        """``vvvv:pppp``."""
+        return f"{self.vendor_id:04x}:{self.product_id:04x}"
+
+    def devnode(self, dev_root: Path = Path("/dev/bus/usb")) -> Path:
+        """The usbfs node a user-space driver opens."""
+        return dev_root / f"{self.bus:03d}" / f"{self.address:03d}"
+
+    def accessible(self, dev_root: Path = Path("/dev/bus/usb")) -> bool | None:
+        """Whether this user may open the device read-write; None when the node is not there."""
+        node = self.devnode(dev_root)
+        if not node.exists():
+            return None
+        return os.access(node, os.R_OK | os.W_OK)
 
 
 def find_cameras(backend: Any = None) -> list[UsbCamera]:

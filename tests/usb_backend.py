@@ -8,6 +8,7 @@ else of the machine. Reading string descriptors (serial numbers) goes through
 
 from __future__ import annotations
 
+import array
 from dataclasses import dataclass, field
 
 import usb.backend
@@ -81,5 +82,5 @@ class DescriptorBackend(usb.backend.IBackend):  # type: ignore[misc]
             text = dev_handle.serial.encode("utf-16-le")
             payload = bytes([2 + len(text), 3]) + text
         n = min(len(data), len(payload))
-        data[:n] = payload[:n]
+        data[:n] = array.array("B", payload[:n])
         return n

@@ -19,12 +19,16 @@ from ..errors import RetrocamError
 from . import (
     backends_cmd,
     detect_cmd,
+    devices_cmd,
+    doctor_cmd,
     emitter_cmd,
     listen_cmd,
+    marker_cmd,
     record_cmd,
     replay_cmd,
     run_cmd,
     status_cmd,
+    udev_cmd,
 )
 
 COMMANDS = (
@@ -36,6 +40,10 @@ COMMANDS = (
     listen_cmd,
     emitter_cmd,
     status_cmd,
+    devices_cmd,
+    doctor_cmd,
+    udev_cmd,
+    marker_cmd,
 )
 
 
