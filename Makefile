@@ -33,12 +33,13 @@ typecheck: $(STAMP)
 pytest: $(STAMP)
 	$(BIN)/pytest
 
-# Regenerate the recordings the fake cameras replay (see fakes/README.md).
+# Regenerate the recordings the fake cameras replay (see fakes/README.md): the
+# simulator's rendering of the synthetic cameras' two-marker scene.
 fakes: $(STAMP)
 	rm -f fakes/d435.mcap fakes/kinect2.mcap
-	$(BIN)/retrocam record --camera 'synthetic:d435?frames=16&fps=15&speed=0&seed=1' --name d435 \
+	$(BIN)/retrocam simulate --scene default --camera d435 --frames 16 --fps 15 --seed 1 --name d435 \
 		--compression jpeg --ir-compression jpeg --jpeg-quality 85 -o fakes/d435.mcap
-	$(BIN)/retrocam record --camera 'synthetic:kinect2?frames=10&fps=10&speed=0&seed=2' --name kinect2 \
+	$(BIN)/retrocam simulate --scene default --camera kinect2 --frames 10 --fps 10 --seed 2 --name kinect2 \
 		--compression jpeg --jpeg-quality 85 -o fakes/kinect2.mcap
 
 bench: $(STAMP)

@@ -30,7 +30,7 @@ def test_fake_clip(name: str) -> None:
         pairs = list(cam.pairs())
     assert scene is not None
     # The recording names the command that made it, and the Makefile runs that command.
-    assert scene["generator"].split("?")[0] in (REPO / "Makefile").read_text()
+    assert scene["generator"].split(" --seed")[0] in (REPO / "Makefile").read_text()
     assert len(pairs) == pairs_expected
     d = load_dictionary(scene["dictionary"])
     markers = MarkersConfig(sizes_m={int(k): v for k, v in scene["sizes_m"].items()})

@@ -22,11 +22,13 @@ from . import (
     devices_cmd,
     doctor_cmd,
     emitter_cmd,
+    eval_cmd,
     listen_cmd,
     marker_cmd,
     record_cmd,
     replay_cmd,
     run_cmd,
+    simulate_cmd,
     status_cmd,
     udev_cmd,
 )
@@ -44,6 +46,8 @@ COMMANDS = (
     doctor_cmd,
     udev_cmd,
     marker_cmd,
+    simulate_cmd,
+    eval_cmd,
 )
 
 

@@ -32,17 +32,17 @@ def _raycaster(key: str, camera: CameraModel) -> RayCaster:
     return RayCaster(camera)
 
 
-def _caster(camera: CameraModel) -> RayCaster:
+def caster(camera: CameraModel) -> RayCaster:
     key = f"{camera!r}{camera.D.tobytes().hex()}"
     return _raycaster(key, camera)
 
 
-def _blur(image: NDArray[np.float32], sigma: float) -> NDArray[np.float32]:
+def blur(image: NDArray[np.float32], sigma: float) -> NDArray[np.float32]:
     return np.asarray(cv2.GaussianBlur(image, (0, 0), sigma), dtype=np.float32)
 
 
 @lru_cache(maxsize=8)
-def _background(width: int, height: int, channels: int, seed: int) -> NDArray[np.float32]:
+def background(width: int, height: int, channels: int, seed: int) -> NDArray[np.float32]:
     rng = np.random.default_rng(seed)
     rows = np.linspace(0.55, 0.3, height, dtype=np.float32)[:, None]
     base = np.repeat(rows, width, axis=1)
@@ -55,12 +55,12 @@ def _background(width: int, height: int, channels: int, seed: int) -> NDArray[np
         x, y = int(rng.integers(0, width - w)), int(rng.integers(0, height - h))
         colour = rng.uniform(0.15, 0.75, size=channels).astype(np.float32)
         img[y : y + h, x : x + w] = colour
-    img = _blur(img, 1.5)
+    img = blur(img, 1.5)
     return img.reshape(height, width, channels) if channels > 1 else img.reshape(height, width)
 
 
 @lru_cache(maxsize=4)
-def _dot_pattern(width: int, height: int, seed: int) -> NDArray[np.float32]:
+def dot_pattern(width: int, height: int, seed: int) -> NDArray[np.float32]:
     rng = np.random.default_rng(seed + 1000)
     dots = np.zeros((height, width), np.float32)
     n = width * height // 40
@@ -68,11 +68,11 @@ def _dot_pattern(width: int, height: int, seed: int) -> NDArray[np.float32]:
     dots[ys, xs] = 1.0
     # A blurred delta peaks at 1 / (2 pi sigma^2); scale so a lone dot peaks at 1.
     sigma = 0.7
-    dots = _blur(dots, sigma) * np.float32(2 * np.pi * sigma**2)
+    dots = blur(dots, sigma) * np.float32(2 * np.pi * sigma**2)
     return np.minimum(dots, 1.0)
 
 
-def _texels_per_module(camera: CameraModel, T_cam_marker: Transform, m: MarkerTruth) -> int:
+def texels_per_module(camera: CameraModel, T_cam_marker: Transform, m: MarkerTruth) -> int:
     """Texture resolution for a marker: never more texels than image pixels per module.
 
     Bilinear sampling is exact for edges when the texture is magnified; when it is
@@ -92,13 +92,13 @@ def _markers_in(
     dictionary: str,
     shade: str,
 ) -> None:
-    caster = _caster(camera)
+    ray_caster = caster(camera)
     placed = [(T_cam_color @ m.T_color_marker, m) for m in truth]
     for T_cam_marker, m in sorted(placed, key=lambda p: -float(p[0].t[2])):
         texture = marker_texture(
-            dictionary, m.id, m.size_m, _texels_per_module(camera, T_cam_marker, m)
+            dictionary, m.id, m.size_m, texels_per_module(camera, T_cam_marker, m)
         )
-        hit = caster.marker_coverage(T_cam_marker, texture)
+        hit = ray_caster.marker_coverage(T_cam_marker, texture)
         if hit is None:
             continue
         box, bits, mask, depth = hit
@@ -121,9 +121,9 @@ def render_color(
 ) -> NDArray[np.uint8]:
     """The colour image (BGR uint8) of the markers in ``truth``."""
     cam = preset.color
-    canvas = _background(cam.width, cam.height, 3, seed).copy()
+    canvas = background(cam.width, cam.height, 3, seed).copy()
     _markers_in(canvas, cam, Transform(), truth, dictionary, "color")
-    canvas = _blur(canvas, 0.6)
+    canvas = blur(canvas, 0.6)
     noise = rng.normal(0.0, 2.0 / 255.0, size=canvas.shape).astype(np.float32)
     return np.clip((canvas + noise) * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
@@ -141,15 +141,15 @@ def render_ir(
     T_ir_color = preset.T_color_ir.inverse()
     if preset.ir_dtype == np.uint16:
         canvas = np.full((cam.height, cam.width), 600.0, np.float32)
-        canvas *= _background(cam.width, cam.height, 1, seed) * 1.6 + 0.2
+        canvas *= background(cam.width, cam.height, 1, seed) * 1.6 + 0.2
         _markers_in(canvas, cam, T_ir_color, truth, dictionary, "ir16")
-        canvas = _blur(canvas, 0.5)
+        canvas = blur(canvas, 0.5)
         noise = rng.normal(0.0, 1.0, size=canvas.shape).astype(np.float32) * (3.0 + 0.01 * canvas)
         return np.clip(canvas + noise, 0, 65535).astype(np.uint16)
-    canvas = _background(cam.width, cam.height, 1, seed) * 0.2 + 0.25
+    canvas = background(cam.width, cam.height, 1, seed) * 0.2 + 0.25
     _markers_in(canvas, cam, T_ir_color, truth, dictionary, "ir8")
     if emitter_on:
-        canvas = canvas + 0.35 * _dot_pattern(cam.width, cam.height, seed)
-    canvas = _blur(canvas, 0.5)
+        canvas = canvas + 0.35 * dot_pattern(cam.width, cam.height, seed)
+    canvas = blur(canvas, 0.5)
     noise = rng.normal(0.0, 3.0 / 255.0, size=canvas.shape).astype(np.float32)
     return np.clip((canvas + noise) * 255.0 + 0.5, 0, 255).astype(np.uint8)

@@ -25,7 +25,7 @@ def square_texture(size_m: float, texels: int = 16) -> MarkerTexture:
 @pytest.mark.parametrize(("z", "texels"), [(0.6, 16), (1.5, 8), (3.0, 4)])
 def test_area_and_centroid_are_exact(z: float, texels: int) -> None:
     # Texel sizes are at most the pixel size here (texture magnified), as the imaging
-    # code chooses them; minified textures alias (see imaging._texels_per_module).
+    # code chooses them; minified textures alias (see imaging.texels_per_module).
     cam = CameraModel.pinhole(640, 480, 500.0)
     canvas = np.ones((480, 640), np.float32)
     T = facing((0.0123, 0.0077, z))

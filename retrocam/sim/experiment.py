@@ -1,0 +1,282 @@
+"""The paper's experiment, rendered: a marker on a rail in front of a Kinect V2 or a D435.
+
+Geometry (``Setup``): the marker's centre lies on the colour camera's optical
+axis at ``distance`` (the rail runs along the view), facing the camera. The
+camera is pitched ``pitch_deg`` (30, as in the paper) and the marker tilted
+back by ``tilt_deg``, so light meets the marker at an entrance angle of
+``pitch_deg - tilt_deg``: a 30 degree tilt faces the camera squarely, a 0
+degree tilt is seen 30 degrees off its normal. A cluttered background sits
+3 m away.
+
+Per stream (see ``materials`` and ``lighting`` for the inputs):
+
+- **Colour** (both cameras): ambient visible light (with the room's lamp),
+  vignetting 30% at the corners, the material's visible reflectance, auto
+  exposure to a median of 0.45 with at most 16x gain, blur sigma 0.6 px, and
+  noise sigma = (1.5 + 2 sqrt(gain)) DN + shot noise.
+- **Kinect V2 IR** (time of flight, 16 bit): lit only by its own emitter, 1.2
+  cm from the lens, so blind to ambient light. Amplitude = 10000 x
+  (diffuse reflectance x cos(entrance) + retroreflection) / z^2 (z in metres),
+  so paper white reads 3200 at 1 m. Amplitude above 65535 saturates at 65535,
+  and 30% of the excess blooms into neighbouring pixels (sigma 2 px), which is
+  how saturated retroreflective bits swallow black bits at short range. Noise
+  sigma = 10 + 2% of the amplitude (time-of-flight amplitude is noisy).
+- **D435 IR** (8 bit): ambient IR times diffuse reflectance (vignetted), plus,
+  with the projector on, its dot pattern (2.5 cm from the left imager) at 0.6
+  x (diffuse x cos + retroreflection) / z^2 per dot. Auto exposure to a median
+  of 0.3, gain between 0.1 and 8; over-exposure clips at 255 and 30% of the
+  excess blooms. Blur sigma 0.5 px; noise 2 DN + shot noise x gain.
+
+Rendering is deterministic in the seed and the frame number.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..frames import Frame, FramePair, MarkerTruth
+from ..geometry import Transform
+from .imaging import background, blur, caster, dot_pattern, texels_per_module
+from .lighting import Lighting, auto_gain, lighting, vignetting, visible_field
+from .materials import BLACK_IR, BLACK_VISIBLE, Material, material, spot_texture
+from .render import composite, marker_texture
+from .scene import facing
+from .sensors import SensorPreset, preset
+
+CameraName = Literal["d435", "kinect2"]
+
+KINECT_EMITTER_OFFSET_M = 0.012
+D435_PROJECTOR_OFFSET_M = 0.025
+KINECT_SCALE = 4000.0
+D435_PROJECTOR = 0.6
+BACKGROUND_DEPTH_M = 3.0
+BLOOM_FRACTION = 0.3
+BLOOM_SIGMA_PX = 2.0
+
+
+@dataclass(frozen=True)
+class Setup:
+    """One configuration of the experiment."""
+
+    camera: CameraName = "kinect2"
+    material: str = "retro1"
+    light: str = "daylight"
+    tilt_deg: float = 30.0
+    pitch_deg: float = 30.0
+    emitter: bool = True  # the D435's projector, on as in the paper; ignored for the Kinect
+    marker_id: int = 7
+    size_m: float = 0.15
+    dictionary: str = "DICT_4X4_50"
+    seed: int = 0
+
+    @property
+    def entrance_deg(self) -> float:
+        """Angle between the marker's normal and the line of sight."""
+        return self.pitch_deg - self.tilt_deg
+
+    def label(self) -> str:
+        """``kinect2 retro1 daylight tilt 30``."""
+        return f"{self.camera} {self.material} {self.light} tilt {self.tilt_deg:g}"
+
+
+def marker_truth(setup: Setup, distance_m: float) -> MarkerTruth:
+    """Where the marker is at ``distance_m`` along the rail (colour optical frame)."""
+    pose = facing((0.0, 0.0, distance_m), pitch_deg=setup.entrance_deg)
+    return MarkerTruth(setup.marker_id, pose, setup.size_m)
+
+
+def _noise(
+    rng: np.random.Generator, shape: tuple[int, ...], sigma: NDArray[np.float32] | float
+) -> NDArray[np.float32]:
+    return rng.standard_normal(shape, dtype=np.float32) * np.float32(1.0) * sigma
+
+
+def _marker_maps(
+    cam_model: object, T_cam_color: Transform, truth: MarkerTruth, setup: Setup, mat: Material
+) -> (
+    tuple[
+        tuple[int, int, int, int],
+        NDArray[np.float32],
+        NDArray[np.float32],
+        NDArray[np.float32],
+        NDArray[np.float32],
+    ]
+    | None
+):
+    """Box, white-bit coverage, coverage mask, depth and retro-working map of the marker."""
+    from ..camera_model import CameraModel
+
+    assert isinstance(cam_model, CameraModel)
+    T = T_cam_color @ truth.T_color_marker
+    texture = marker_texture(
+        setup.dictionary, truth.id, truth.size_m, texels_per_module(cam_model, T, truth)
+    )
+    ray = caster(cam_model)
+    hit = ray.marker_coverage(T, texture)
+    if hit is None:
+        return None
+    box, bits, mask, depth = hit
+    if mat.spot_fraction > 0:
+        spots = spot_texture(
+            marker_texture(setup.dictionary, truth.id, truth.size_m, 12),
+            mat.spot_fraction,
+            setup.seed,
+        )
+        spot_hit = ray.marker_coverage(T, spots)
+        works = spot_hit[1] if spot_hit is not None else np.ones_like(bits)
+    else:
+        works = np.ones_like(bits)
+    return box, bits, mask, depth, works
+
+
+def _bloom(signal: NDArray[np.float32], full: float) -> NDArray[np.float32]:
+    excess = np.maximum(signal - full, 0.0)
+    if not np.any(excess):
+        return signal
+    return np.minimum(signal + BLOOM_FRACTION * blur(excess, BLOOM_SIGMA_PX), full * 4).astype(
+        np.float32
+    )
+
+
+def render_color(
+    setup: Setup,
+    sensor: SensorPreset,
+    light: Lighting,
+    truth: MarkerTruth,
+    mat: Material,
+    rng: np.random.Generator,
+) -> NDArray[np.uint8]:
+    """The colour image (BGR) of the marker under ``light``."""
+    cam = sensor.color
+    refl = background(cam.width, cam.height, 3, setup.seed).copy()
+    maps = _marker_maps(cam, Transform(), truth, setup, mat)
+    if maps is not None:
+        box, bits, mask, _, _ = maps
+        value = BLACK_VISIBLE + (mat.visible - BLACK_VISIBLE) * bits
+        composite(refl, box, value.astype(np.float32), mask)
+    illum = visible_field(light, cam.width, cam.height) * vignetting(cam.width, cam.height, 0.3)
+    scene = refl * illum[..., None]
+    gain = auto_gain(scene, 0.45, 16.0)
+    img = blur(scene * np.float32(gain), 0.6)
+    shot = np.sqrt(np.maximum(img, 0) * np.float32(gain / 255.0)) * np.float32(0.05)
+    sigma = np.float32((1.5 + 2.0 * math.sqrt(gain)) / 255.0) + shot
+    img = (img + _noise(rng, img.shape, sigma)).astype(np.float32)
+    return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+def render_kinect_ir(
+    setup: Setup, sensor: SensorPreset, truth: MarkerTruth, mat: Material, rng: np.random.Generator
+) -> NDArray[np.uint16]:
+    """The Kinect V2's 16-bit IR amplitude image (ambient light plays no part)."""
+    cam = sensor.ir
+    bg = background(cam.width, cam.height, 1, setup.seed)
+    amp = (KINECT_SCALE * (0.25 + 0.5 * bg) / BACKGROUND_DEPTH_M**2).astype(np.float32)
+    maps = _marker_maps(cam, sensor.T_color_ir.inverse(), truth, setup, mat)
+    if maps is not None:
+        box, bits, mask, depth, works = maps
+        z = np.maximum(depth, 0.05)
+        cos_e = math.cos(math.radians(setup.entrance_deg))
+        obs = np.degrees(np.arctan(KINECT_EMITTER_OFFSET_M / z))
+        retro = np.array([mat.retro(setup.entrance_deg, float(o)) for o in (obs.mean(),)])[0]
+        white = mat.ir_diffuse * cos_e + retro * works
+        black = BLACK_IR * cos_e
+        value = KINECT_SCALE * (black + (white - black) * bits) / z**2
+        composite(amp, box, value.astype(np.float32), mask)
+    amp = _bloom(amp, 65535.0)
+    amp = blur(amp, 0.5)
+    amp = amp + _noise(rng, amp.shape, 10.0 + 0.02 * amp)
+    return np.clip(amp, 0, 65535).astype(np.uint16)
+
+
+def render_d435_ir(
+    setup: Setup,
+    sensor: SensorPreset,
+    light: Lighting,
+    truth: MarkerTruth,
+    mat: Material,
+    rng: np.random.Generator,
+) -> NDArray[np.uint8]:
+    """The D435's 8-bit IR image: ambient IR, plus the projector's dots when it is on."""
+    cam = sensor.ir
+    refl = (0.25 + 0.5 * background(cam.width, cam.height, 1, setup.seed)).astype(np.float32)
+    ambient = refl * np.float32(light.ir)
+    dots = dot_pattern(cam.width, cam.height, setup.seed) if setup.emitter else None
+    projected = (
+        (dots * np.float32(D435_PROJECTOR * 0.45 / BACKGROUND_DEPTH_M**2))
+        if dots is not None
+        else 0.0
+    )
+    signal = (ambient + projected) * vignetting(cam.width, cam.height, 0.25)
+    maps = _marker_maps(cam, sensor.T_color_ir.inverse(), truth, setup, mat)
+    if maps is not None:
+        box, bits, mask, depth, works = maps
+        z = np.maximum(depth, 0.05)
+        cos_e = math.cos(math.radians(setup.entrance_deg))
+        white_amb = mat.ir_diffuse * light.ir * cos_e
+        black_amb = BLACK_IR * light.ir * cos_e
+        value = black_amb + (white_amb - black_amb) * bits
+        if dots is not None:
+            x0, y0, x1, y1 = box
+            obs = float(np.degrees(np.arctan(D435_PROJECTOR_OFFSET_M / float(z.mean()))))
+            retro = mat.retro(setup.entrance_deg, obs)
+            white_p = mat.ir_diffuse * cos_e + retro * works
+            black_p = BLACK_IR * cos_e
+            refl_p = black_p + (white_p - black_p) * bits
+            value = value + dots[y0:y1, x0:x1] * D435_PROJECTOR * refl_p / z**2
+        composite(signal, box, value.astype(np.float32), mask)
+    gain = float(np.clip(auto_gain(signal, 0.3, 8.0), 0.1, 8.0))
+    img = _bloom(signal * np.float32(gain), 1.0)
+    img = blur(img, 0.5)
+    sigma = 2.0 / 255.0 + np.sqrt(np.clip(img, 0, 1) / 255.0) * 0.05 * math.sqrt(gain)
+    img = img + _noise(rng, img.shape, sigma)
+    return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+def render_pair(
+    setup: Setup, distance_m: float, frame_number: int = 0, fps: float = 30.0
+) -> FramePair:
+    """The pair the camera of ``setup`` captures with the marker at ``distance_m``."""
+    sensor = preset(setup.camera)
+    light = lighting(setup.light)
+    mat = material(setup.material)
+    truth = marker_truth(setup, distance_m)
+    rng = np.random.default_rng([setup.seed, frame_number, int(distance_m * 1000)])
+    color_img = render_color(setup, sensor, light, truth, mat, rng)
+    if setup.camera == "kinect2":
+        ir_img: NDArray[np.uint8] | NDArray[np.uint16] = render_kinect_ir(
+            setup, sensor, truth, mat, rng
+        )
+        ir_meta: dict[str, object] = {"frame_number": frame_number}
+    else:
+        ir_img = render_d435_ir(setup, sensor, light, truth, mat, rng)
+        ir_meta = {
+            "frame_number": frame_number,
+            "emitter_on": setup.emitter,
+            "emitter_source": "model",
+            "emitter_mode": "on" if setup.emitter else "off",
+        }
+    stamp = 1_700_000_000_000_000_000 + round(frame_number * 1e9 / fps)
+    color = Frame(
+        color_img,
+        stamp,
+        stamp,
+        frame_number,
+        sensor.color,
+        "sim_color_optical_frame",
+        {"frame_number": frame_number},
+    )
+    ir = Frame(
+        ir_img,
+        stamp + sensor.skew_ns,
+        stamp,
+        frame_number,
+        sensor.ir,
+        "sim_ir_optical_frame",
+        ir_meta,
+    )
+    return FramePair(color, ir, sensor.T_color_ir, "sim", frame_number, (truth,))
