@@ -155,7 +155,7 @@ def test_the_grid_runs_at_reduced_size_and_reports(tmp_path: Path) -> None:
     assert len(result.docs) == 5
     files = write_report(result, tmp_path / "grid")
     names = sorted(f.name for f in files)
-    assert names == ["grid_d435.png", "report.md", "tilt_d435.png"]
+    assert names == ["grid_d435.png", "report.md", "results.json", "tilt_d435.png"]
     report = (tmp_path / "grid" / "report.md").read_text()
     assert "## Findings of the paper, checked" in report and "## Pose accuracy" in report
     texts = {t: ok for t, ok, _ in findings(result)}

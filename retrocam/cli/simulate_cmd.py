@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from ..backends.synthetic import SyntheticCamera
@@ -49,8 +49,6 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--near and --far: need 0 < near < far")
     options = WriterOptions.preset(args.compression, args.jpeg_quality)
     if args.ir_compression:
-        from dataclasses import replace
-
         options = replace(options, ir=args.ir_compression)
     name = args.name or args.camera
     progress = Progress(args.frames, "rendering")
@@ -90,9 +88,7 @@ def run(args: argparse.Namespace) -> int:
     ) as w:
         for i in range(args.frames):
             pair = render_pair(setup, args.near + i * step, i, args.fps)
-            from dataclasses import replace as _replace
-
-            w.write_pair(_replace(pair, camera_name=name))
+            w.write_pair(replace(pair, camera_name=name))
             progress(i + 1)
     print(args.output)
     return 0

@@ -9,9 +9,10 @@ findings against the measured numbers, saying where they hold and where not.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -147,12 +148,20 @@ def findings(result: GridResult) -> list[tuple[str, bool | None, str]]:
         far = {m: farthest(d, "ir") for m, d in docs.items() if d}
         ovs = {m: overall(d)["ir"] for m, d in docs.items() if d}
         ok = far["retro1"] >= max(far.values()) and ovs["retro2"] <= min(ovs.values())
+        ties = [m for m in MATERIALS if m != "retro1" and far[m] == far["retro1"]]
+        tie = (
+            f" (tied with {', '.join(ties)} at {far['retro1']:.1f} m"
+            + (", the end of the rail)" if far["retro1"] >= result.spec.max_m - 1e-9 else ")")
+            if ties
+            else ""
+        )
         out.append(
             (
                 "Kinect IR detects Retro 1 farthest and Retro 2 worst",
                 ok,
                 "farthest bin with p >= 0.5: "
                 + ", ".join(f"{m} {far[m]:.1f} m" for m in MATERIALS)
+                + tie
                 + "; overall p "
                 + ", ".join(f"{m} {_fmt(ovs[m])}" for m in MATERIALS),
             )
@@ -267,6 +276,11 @@ def pose_accuracy(result: GridResult) -> tuple[list[str], int, int]:
     return rows, not_worse, compared
 
 
+def to_json(result: GridResult) -> list[dict[str, Any]]:
+    """The binned results, one entry per configuration (written next to the report)."""
+    return [{"setup": asdict(s), "bins": d} for s, d in result.docs.items()]
+
+
 def write_report(result: GridResult, out_dir: Path) -> list[Path]:
     """Figures (one per camera grid, one tilt figure) and ``report.md``; returns the files."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -350,6 +364,20 @@ def write_report(result: GridResult, out_dir: Path) -> list[Path]:
         f"in {not_worse} of {compared} bins where all three had poses.",
         "",
     ]
+    lines += [
+        "## What the simulation leaves out",
+        "",
+        "- Its images are deterministic up to sensor noise: no focus error, motion blur, foil",
+        "  wrinkles, sensor non-uniformity or stray light. Each configuration therefore sits",
+        "  clearly above or clearly below the detector's contrast threshold over most of the",
+        "  rail, and probabilities come out near 0 or 1 where the paper measured gradual fall-off.",
+        "- For the same reason a tilt only matters where it moves a configuration across that",
+        "  threshold; within 2.5 m none of the tilt sweep does.",
+        "- Fusion averages the streams by their expected variance, which does not remove a",
+        "  stream's bias: IR corners of a small, low-resolution marker sit slightly inwards,",
+        "  so IR distances run long and the fused pose can be a little worse than colour alone.",
+        "",
+    ]
     lines += ["## Per-bin numbers", ""]
     for setup, doc in result.docs.items():
         lines += [
@@ -364,7 +392,9 @@ def write_report(result: GridResult, out_dir: Path) -> list[Path]:
         lines.append("")
     report = out_dir / "report.md"
     report.write_text("\n".join(lines))
-    files.append(report)
+    data = out_dir / "results.json"
+    data.write_text(json.dumps(to_json(result), indent=1))
+    files += [report, data]
     return files
 
 
