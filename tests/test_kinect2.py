@@ -402,3 +402,26 @@ def test_backends_command_says_why_a_kinect_cannot_be_opened() -> None:
     statuses = {s["name"]: s for s in map(json.loads, out.stdout.splitlines())}
     assert statuses["kinect2"]["available"] is (reason is None)
     assert statuses["realsense"]["available"] is True
+
+
+def test_a_kinect_records_to_retrocams_format_and_replays_exactly(
+    calib_dir: Path, tmp_path: Path
+) -> None:
+    from retrocam.backends.replay import ReplayCamera
+    from retrocam.recording import RecordingWriter, WriterOptions
+
+    path = tmp_path / "kinect.mcap"
+    with fake_kinect(calib_dir) as cam:
+        pairs = read(cam, 3)
+    with RecordingWriter(path, WriterOptions.preset("png")) as w:
+        for p in pairs:
+            w.write_pair(p)
+    with ReplayCamera("r", source=path, speed=0) as replay:
+        back = list(replay.pairs())
+    assert len(back) == 3
+    for a, b in zip(pairs, back, strict=True):
+        assert b.ir.image.dtype == np.uint16 and np.array_equal(a.ir.image, b.ir.image)
+        assert np.array_equal(a.color.image, b.color.image)
+        assert b.ir.camera.almost_equal(a.ir.camera, atol=1e-9)
+        assert b.T_color_ir.almost_equal(a.T_color_ir, atol_m=1e-9, atol_rad=1e-9)
+        assert b.skew_ns == a.skew_ns

@@ -508,3 +508,27 @@ def test_end_of_a_file_is_end_of_stream(sdk_recording: tuple[Path, dict[int, np.
         list(cam.pairs(timeout=2.0))
         with pytest.raises(EndOfStreamError):
             cam.read(timeout=2.0)
+
+
+def test_a_ros1_bag_in_the_sdks_layout_is_recognised_and_a_broken_one_is_one_clear_line(
+    tmp_path: Path,
+) -> None:
+    # realsense-viewer (SDK < 2.58) wrote ROS 1 .bag files with /device_0/... topics. This
+    # one has the layout but no real SDK content, so playback must fail clearly.
+    from tests.bags import BagBuilder
+
+    path = tmp_path / "viewer.bag"
+    bag = BagBuilder(path, 1)
+    bag.write("/device_0/info", "std_msgs/msg/String", 1, bag.msg("std_msgs/msg/String", data="x"))
+    bag.close()
+    assert is_realsense_sdk_recording(path)
+    assert not is_realsense_sdk_recording(tmp_path / "missing.bag")
+    out = subprocess.run(
+        [sys.executable, "-m", "retrocam", "replay", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert "viewer.bag" in out.stderr

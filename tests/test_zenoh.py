@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -226,3 +227,26 @@ def test_the_default_zenoh_configuration_stays_on_the_machine() -> None:
     cfg = ZenohConfig()
     assert cfg.mode == "peer" and cfg.multicast_scouting is False
     assert all("127.0.0.1" in e for e in cfg.listen) and cfg.connect == ()
+
+
+def test_a_port_in_use_is_one_clear_line(tmp_path: Path) -> None:
+    port = free_port()
+    holder = open_session(ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        cfg = tmp_path / "z.yaml"
+        cfg.write_text(
+            "cameras:\n  c: {backend: synthetic, preset: d435, frames: 2, speed: 0}\noutputs: []\n"
+            f"zenoh: {{enabled: true, listen: [tcp/127.0.0.1:{port}]}}\n"
+        )
+        out = subprocess.run(
+            [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+    finally:
+        holder.close()
+    assert out.returncode == 1
+    assert "Traceback" not in out.stderr
+    assert "retrocam: error: zenoh: cannot open a session" in out.stderr
