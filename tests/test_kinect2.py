@@ -425,3 +425,15 @@ def test_a_kinect_records_to_retrocams_format_and_replays_exactly(
         assert b.ir.camera.almost_equal(a.ir.camera, atol=1e-9)
         assert b.T_color_ir.almost_equal(a.T_color_ir, atol_m=1e-9, atol_rad=1e-9)
         assert b.skew_ns == a.skew_ns
+
+
+def test_the_kinect2_backend_meets_the_camera_contract(calib_dir: Path) -> None:
+    from tests.backends.test_conformance import check_contract
+
+    cam = Kinect2Camera(
+        "conf",
+        uri="Dummy",
+        calibration=calib_dir,
+        streams={"color": FakeOniStream("color"), "ir": FakeOniStream("ir")},
+    )
+    check_contract(cam)

@@ -532,3 +532,75 @@ def test_a_ros1_bag_in_the_sdks_layout_is_recognised_and_a_broken_one_is_one_cle
     )
     assert out.returncode != 0 and "Traceback" not in out.stderr
     assert "viewer.bag" in out.stderr
+
+
+def test_the_realsense_backend_meets_the_camera_contract() -> None:
+    from tests.backends.test_conformance import check_contract
+
+    sw = SoftwareD435().start(fps=30)
+    try:
+        check_contract(RealSenseCamera("conf", device=sw.device))
+    finally:
+        sw.stop()
+
+
+class SoftwareD435Camera(RealSenseCamera):
+    """The realsense backend bound to one software D435 (what USB enumeration would find)."""
+
+    device_for_tests: SoftwareD435 | None = None
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        assert SoftwareD435Camera.device_for_tests is not None
+        super().__init__(*args, device=SoftwareD435Camera.device_for_tests.device, **kwargs)  # type: ignore[arg-type]
+
+
+def test_the_daemon_streams_a_realsense_and_switches_its_projector_over_zenoh(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+
+    from retrocam.backends import registry
+    from retrocam.config import parse_config
+    from retrocam.daemon import Daemon
+    from tests.conftest import REPO
+    from tests.test_zenoh import client, free_port
+
+    sw = SoftwareD435().start(fps=30)
+    SoftwareD435Camera.device_for_tests = sw
+    monkeypatch.setitem(registry.BUILTIN, "swd435", "tests.test_realsense:SoftwareD435Camera")
+    port = free_port()
+    cfg = parse_config(
+        {
+            "cameras": {"front": {"backend": "swd435", "emitter": "off"}},
+            "outputs": [],
+            "zenoh": {"enabled": True, "listen": [f"tcp/127.0.0.1:{port}"]},
+        },
+        "test",
+        REPO,
+    )
+    d = Daemon(cfg)
+    t = threading.Thread(target=d.run, daemon=True)
+    t.start()
+    user = client(port)
+    try:
+        assert d.ready.wait(15)
+        from retrocam.cli.zenoh_client import query
+
+        state = query(user, "retrocam/front/emitter?mode=interleaved;laser_power_mw=120", 5.0)
+        assert state == {
+            "camera": "front",
+            "mode": "interleaved",
+            "laser_power_mw": 120.0,
+        }
+        # The device itself was switched, and the frames now alternate.
+        assert sw.stereo.get_option(rs.option.emitter_on_off) == 1
+        time.sleep(1.0)
+        cam = query(user, "retrocam/front/status", 5.0)
+        assert cam["state"] == "streaming" and cam["emitter"]["mode"] == "interleaved"
+        assert cam["device"]["serial"] == "841612070001"
+    finally:
+        user.close()
+        d.request_stop()
+        t.join(5)
+        sw.stop()
+        SoftwareD435Camera.device_for_tests = None
+    assert not t.is_alive()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from dataclasses import replace
 from typing import Any
 
@@ -36,26 +37,33 @@ def client_config(args: argparse.Namespace) -> ZenohConfig:
 def query(
     session: Any, selector: str, timeout_s: float, payload: bytes | None = None
 ) -> Any | None:
-    """The first reply's JSON, or None when nobody answered.
+    """The first reply's JSON, or None when nobody answered within ``timeout_s``.
+
+    A fresh session takes a moment to connect to its peer, and a query sent
+    before that reaches nobody; so the query is repeated in short slices until
+    one is answered or the time is up.
 
     Raises:
         RetrocamError: the daemon answered with an error.
     """
-    replies = (
-        session.get(selector, payload=payload, timeout=timeout_s)
-        if payload
-        else session.get(selector, timeout=timeout_s)
-    )
-    for reply in replies:
-        if reply.ok is not None:
-            return json.loads(reply.ok.payload.to_bytes())
-        err = reply.err.payload.to_bytes() if reply.err is not None else b""
-        try:
-            message = json.loads(err).get("error", err.decode())
-        except (ValueError, AttributeError):
-            message = err.decode(errors="replace")
-        raise RetrocamError(message)
-    return None
+    deadline = time.monotonic() + timeout_s
+    while True:
+        slice_s = max(0.05, min(0.5, deadline - time.monotonic()))
+        kwargs: dict[str, Any] = {"timeout": slice_s}
+        if payload:
+            kwargs["payload"] = payload
+        for reply in session.get(selector, **kwargs):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+            err = reply.err.payload.to_bytes() if reply.err is not None else b""
+            try:
+                message = json.loads(err).get("error", err.decode())
+            except (ValueError, AttributeError):
+                message = err.decode(errors="replace")
+            raise RetrocamError(message)
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(0.05)
 
 
 def need_zenoh() -> Any:

@@ -12,6 +12,7 @@ import os
 import numpy as np
 import pytest
 
+from retrocam.backends.base import Camera
 from retrocam.backends.registry import open_url
 from tests.conftest import FAKES
 
@@ -29,7 +30,11 @@ CASES = [pytest.param(u, id=u.split("?")[0].rsplit("/", 1)[-1]) for u in FAKE_UR
 
 @pytest.mark.parametrize("url", CASES)
 def test_camera_contract(url: str) -> None:
-    cam = open_url(url, name="conf")
+    check_contract(open_url(url, name="conf"))
+
+
+def check_contract(cam: Camera, name: str = "conf") -> None:
+    """The contract every camera meets; also run on the SDK backends' test devices."""
     assert not cam.is_open
     with cam:
         cam.open()  # idempotent
@@ -40,7 +45,7 @@ def test_camera_contract(url: str) -> None:
     assert not cam.is_open
     assert [p.seq for p in pairs] == [0, 1, 2]
     for p in pairs:
-        assert p.camera_name == "conf"
+        assert p.camera_name == name
         assert p.color.image.ndim == 3
         assert p.color.image.dtype == np.uint8
         assert p.ir.image.ndim == 2
