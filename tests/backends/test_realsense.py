@@ -39,7 +39,7 @@ from retrocam.errors import (
 from retrocam.geometry import rotation_angle
 from retrocam.pipeline import PairProcessor, lit_ir_gate
 from retrocam.recording.sdk_files import is_realsense_sdk_recording
-from tests.realsense_device import SoftwareD435, read_pairs
+from tests.backends.realsense_device import SoftwareD435, read_pairs
 
 MARKERS = MarkersConfig(sizes_m={23: 0.10})
 
@@ -566,7 +566,9 @@ def test_the_daemon_streams_a_realsense_and_switches_its_projector_over_zenoh(
 
     sw = SoftwareD435().start(fps=30)
     SoftwareD435Camera.device_for_tests = sw
-    monkeypatch.setitem(registry.BUILTIN, "swd435", "tests.test_realsense:SoftwareD435Camera")
+    monkeypatch.setitem(
+        registry.BUILTIN, "swd435", "tests.backends.test_realsense:SoftwareD435Camera"
+    )
     port = free_port()
     cfg = parse_config(
         {

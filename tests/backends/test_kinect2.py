@@ -33,7 +33,7 @@ from retrocam.errors import (
 from retrocam.geometry import rotation_angle
 from retrocam.pipeline import PairProcessor
 from retrocam.usb_probe import find_cameras, kinect_problems
-from tests.kinect2_device import FakeOniStream, kinect_pair, write_iai_calibration
+from tests.backends.kinect2_device import FakeOniStream, kinect_pair, write_iai_calibration
 from tests.usb_backend import DescriptorBackend, FakeUsbDevice
 
 MARKERS = MarkersConfig(sizes_m={23: 0.10})
