@@ -9,6 +9,7 @@ everything above that boundary is the real backend.
 
 from __future__ import annotations
 
+import json
 import logging
 import subprocess
 import sys
@@ -17,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from openni import openni2
 
 from retrocam.backends.kinect2 import Kinect2Camera, runtime
 from retrocam.backends.kinect2.calibration import TYPICAL_IR, load_pose
@@ -37,6 +37,7 @@ from tests.backends.kinect2_device import FakeOniStream, kinect_pair, write_iai_
 from tests.usb_backend import DescriptorBackend, FakeUsbDevice
 
 MARKERS = MarkersConfig(sizes_m={23: 0.10})
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -149,62 +150,107 @@ def test_a_mode_the_device_lacks_lists_the_modes_it_has() -> None:
         Kinect2Camera("kinect", uri="Dummy", color="320x240@30").open()
 
 
+# OpenNI2's file player runs its own threads; a crash inside it must not take the test
+# session down, so the .oni scenarios run in interpreters of their own and report JSON.
+RECORD_ONI = """
+import json, sys
+from openni import openni2
+from retrocam.backends.kinect2 import runtime
+runtime.start()
+path, frames = sys.argv[1], int(sys.argv[2])
+dev = openni2.Device(b"Dummy")
+colour = dev.create_color_stream()
+rec = openni2.Recorder(path.encode())
+rec.attach(colour)
+colour.start()
+rec.start()
+for _ in range(frames):
+    colour.read_frame()
+rec.stop()
+colour.stop()
+rec.close()
+colour.close()
+dev.close()
+played = runtime.open_file(__import__("pathlib").Path(path))
+stream = played.create_color_stream()
+out = {"is_file": bool(played.is_file()), "frames": stream.get_number_of_frames()}
+stream.close()
+played.close()
+print(json.dumps(out), flush=True)
+# Debian's OpenNI2 2.2.0.33 crashes in its shutdown after a Recorder was used (seen with
+# every order of closing tried); the recording is complete by now, so skip the shutdown.
+import os
+os._exit(0)
+"""
+
+PLAY_ONI = """
+import json, sys, time
+from pathlib import Path
+from retrocam.backends.kinect2 import Kinect2Camera
+from retrocam.camera_model import CameraModel
+from retrocam.errors import RetrocamError, FrameTimeoutError
+from tests.backends.kinect2_device import FakeOniStream
+path, calib = Path(sys.argv[1]), Path(sys.argv[2])
+out = {}
+try:
+    Kinect2Camera("rec", file=path).open()
+except RetrocamError as exc:
+    out["without_ir"] = f"{type(exc).__name__}: {exc}"
+CameraModel.pinhole(320, 240, 300.0).save_opencv_yaml(calib)
+cam = Kinect2Camera("rec", file=path, color_calibration=calib, lost_after_s=0.5,
+                    streams={"ir": FakeOniStream("ir", frames=4, pace=False)})
+t0 = time.monotonic()
+with cam:
+    for _ in range(100):
+        try:
+            cam.read(timeout=0.3)
+        except FrameTimeoutError:
+            continue
+        except RetrocamError as exc:
+            out["read"] = f"{type(exc).__name__}: {exc}"
+            break
+out["seconds"] = time.monotonic() - t0
+print(json.dumps(out))
+"""
+
+
+def run_script(code: str, *args: str) -> dict[str, object]:
+    out = subprocess.run(
+        [sys.executable, "-c", code, *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+        cwd=REPO_ROOT,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
 def test_an_oni_recording_is_written_and_opened(tmp_path: Path) -> None:
-    runtime.start()
     path = tmp_path / "dummy.oni"
-    dev = openni2.Device(b"Dummy")
-    colour = dev.create_color_stream()
-    rec = openni2.Recorder(str(path).encode())
-    rec.attach(colour)
-    colour.start()
-    rec.start()
-    for _ in range(8):
-        colour.read_frame()
-    rec.stop()
-    colour.stop()
-    rec.close()
+    got = run_script(RECORD_ONI, str(path), "8")
+    assert got == {"is_file": True, "frames": 8}
     assert path.stat().st_size > 8 * 320 * 240 * 3
-    played = runtime.open_file(path)
-    try:
-        assert played.is_file()
-        stream = played.create_color_stream()
-        assert stream.get_number_of_frames() == 8
-    finally:
-        played.close()
+
+
+def test_a_recording_without_ir_is_refused_and_one_that_delivers_nothing_ends_in_bounded_time(
+    tmp_path: Path,
+) -> None:
     # A Dummy recording has no IR, which the camera names instead of streaming half a pair.
-    with pytest.raises(UnsupportedError, match="has no IR stream"):
-        Kinect2Camera("rec", file=path).open()
-
-
-def test_a_recording_that_delivers_nothing_ends_in_bounded_time(tmp_path: Path) -> None:
     # Debian's OpenNI2 2.2.0.33 opens .oni files but its player delivered no frames here at
     # any speed; the backend must then fail clearly and in bounded time, not hang.
-    runtime.start()
     path = tmp_path / "d.oni"
-    dev = openni2.Device(b"Dummy")
-    colour = dev.create_color_stream()
-    rec = openni2.Recorder(str(path).encode())
-    rec.attach(colour)
-    colour.start()
-    rec.start()
-    for _ in range(4):
-        colour.read_frame()
-    rec.stop()
-    colour.stop()
-    rec.close()
-    CameraModel.pinhole(320, 240, 300.0).save_opencv_yaml(tmp_path / "c.yaml")
-    cam = Kinect2Camera(
-        "rec",
-        file=path,
-        color_calibration=tmp_path / "c.yaml",
-        lost_after_s=0.5,
-        streams={"ir": FakeOniStream("ir", frames=4, pace=False)},
+    run_script(RECORD_ONI, str(path), "4")
+    got = run_script(PLAY_ONI, str(path), str(tmp_path / "c.yaml"))
+    assert "UnsupportedError" in str(got["without_ir"]) and "has no IR stream" in str(
+        got["without_ir"]
     )
-    t0 = time.monotonic()
-    with cam, pytest.raises(DeviceLostError, match="no colour frames from the recording"):
-        read_until_lost(cam)
+    assert "DeviceLostError" in str(got["read"]) and "no colour frames from the recording" in str(
+        got["read"]
+    )
     # The first frame gets FIRST_FRAME_GRACE_S (5 s); then the error, never a hang.
-    assert time.monotonic() - t0 < 8.0
+    assert float(str(got["seconds"])) < 8.0
 
 
 # -- Kinect stand-ins: everything above the stream ------------------------------------------
