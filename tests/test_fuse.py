@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from retrocam.detect import Detection, PoseCandidate
@@ -80,6 +80,9 @@ def test_identical_poses_fuse_to_themselves(
 def test_fusion_is_symmetric_in_the_streams(A: Transform, B: Transform) -> None:
     # With co-located cameras and equal evidence, swapping which stream saw which pose
     # changes nothing. Poses far apart are not averaged (see the disagreement test).
+    # Two rotations (nearly) 180 degrees apart have no unique mean: every rotation on the
+    # great circle between them is one, so the property holds only away from that case.
+    assume(math.degrees(quat_angle(A.quat, B.quat)) < 170.0)
     cfg = FusionConfig(max_disagreement_deg=180.0, max_disagreement_m=10.0)
     one = fuse([detection(1, "color", (A, 0.2))], [detection(1, "ir", (B, 0.2))], Transform(), cfg)[
         0
