@@ -15,16 +15,16 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
+from retrocam.backends.base import Camera
+from retrocam.backends.synthetic import SyntheticCamera
+from retrocam.frames import FramePair
+from retrocam.recording import RecordingWriter, WriterOptions
+
 # In CI every run explores the same examples, so a submission passes or fails on its own
 # merits; locally each run draws new ones and keeps finding new cases.
 settings.register_profile("ci", derandomize=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
-
-from retrocam.backends.base import Camera
-from retrocam.backends.synthetic import SyntheticCamera
-from retrocam.frames import FramePair
-from retrocam.recording import RecordingWriter, WriterOptions
 
 REPO = Path(__file__).resolve().parent.parent
 FAKES = REPO / "fakes"
