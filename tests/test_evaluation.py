@@ -227,3 +227,17 @@ def test_plot_probability_api(tmp_path: Path) -> None:
         ],
     }
     assert plot_probability(doc, tmp_path / "x.svg").read_text().startswith("<?xml")
+
+
+def test_every_marker_of_a_multi_marker_recording_counts_at_its_own_distance() -> None:
+    # fakes/ hold marker 7 (moving 0.6-1.8 m) and marker 23 (standing at 1.05 m).
+    from tests.conftest import FAKES
+
+    out = run_eval(str(FAKES / "d435.mcap"), "--bin", "0.1", "--max", "2.0", "--json")
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    assert sum(b["captured"] for b in doc["bins"]) == 2 * 16  # two markers in 16 pairs
+    standing = next(b for b in doc["bins"] if b["lo"] == 1.0)
+    assert standing["captured"] >= 16  # marker 23 is in this bin in every pair
+    only7 = json.loads(run_eval(str(FAKES / "d435.mcap"), "--id", "7", "--json").stdout)
+    assert sum(b["captured"] for b in only7["bins"]) == 16

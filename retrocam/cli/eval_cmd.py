@@ -30,7 +30,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--distance", default="truth", help="truth | csv:FILE | estimated (default truth)"
     )
-    p.add_argument("--id", type=int, help="the marker to evaluate (default: any)")
+    p.add_argument(
+        "--id",
+        type=int,
+        help="the marker to evaluate (default: every marker the ground truth knows, "
+        "each at its own distance; any marker when there is no ground truth)",
+    )
     p.add_argument("--plot", type=Path, help="write the plot (.png or .svg)")
     p.add_argument("--csv", type=Path, help="write the bins as CSV")
     p.add_argument("--json", action="store_true", help="print the bins as JSON")

@@ -54,17 +54,29 @@ def outcome(result: PairResult, marker_id: int | None) -> FrameOutcome:
     )
 
 
+def outcomes_of(result: PairResult, marker_id: int | None) -> list[FrameOutcome]:
+    """The outcomes one result contributes.
+
+    With ``marker_id`` given, that marker's. Without it, one per marker the
+    ground truth knows (each binned at its own distance, counted detected only
+    when that id was found), or, with no ground truth, one for "any marker".
+    """
+    if marker_id is not None or not result.pair.truth:
+        return [outcome(result, marker_id)]
+    return [outcome(result, m.id) for m in result.pair.truth]
+
+
 def evaluate_pairs(
     pairs: Iterable[FramePair],
     markers: MarkersConfig,
     marker_id: int | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> list[FrameOutcome]:
-    """Detect and fuse every pair; one outcome per pair (distance from truth)."""
+    """Detect and fuse every pair; the outcomes of each (see ``outcomes_of``)."""
     proc = processor(markers)
     out = []
     for i, pair in enumerate(pairs, start=1):
-        out.append(outcome(proc.process(pair), marker_id))
+        out += outcomes_of(proc.process(pair), marker_id)
         if progress is not None:
             progress(i)
     return out
