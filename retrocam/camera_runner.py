@@ -91,6 +91,16 @@ class CameraRunner:
         self.thread.start()
 
     @property
+    def attempted(self) -> bool:
+        """True once the first open has succeeded, failed, or is being retried.
+
+        The daemon reports READY to systemd when every camera has got this far, so
+        a robot whose camera is unplugged at boot still comes up (and reconnects
+        when the camera appears) instead of timing out its start.
+        """
+        return self.opened_once.is_set() or self.done or self.state == "reconnecting"
+
+    @property
     def done(self) -> bool:
         """True in a final state: ended, stopped or failed."""
         return self.state in ("ended", "stopped", "failed")

@@ -277,9 +277,7 @@ class Daemon:
                 if run.done and name not in closed:
                     self.pipeline.close_camera(name)
                     closed.add(name)
-            if not self.ready.is_set() and all(
-                r.opened_once.is_set() or r.done for r in self.runners.values()
-            ):
+            if not self.ready.is_set() and all(r.attempted for r in self.runners.values()):
                 self.ready.set()
                 notifier.notify("READY=1", f"STATUS={self._summary()}")
             if len(closed) == len(self.runners) and self.pipeline.finished():

@@ -224,3 +224,31 @@ def test_a_signal_stops_the_daemon_within_two_seconds(tmp_path: Path, sig: signa
     assert [o["seq"] for o in objs] == list(range(len(objs)))
     assert {o["emitter"] for o in objs} == {True, False}
     assert "Traceback" not in stderr
+
+
+def test_the_daemon_is_ready_while_an_unplugged_camera_is_retried(flaky_backend: None) -> None:
+    # A robot that boots with its camera unplugged must still come up (systemd READY)
+    # and keep retrying; the camera that is there streams meanwhile.
+    from tests.backends.flaky import FlakyCamera
+
+    FlakyCamera.opens.clear()
+    FlakyCamera.failed_opens.clear()
+    FlakyCamera.opens["absent"] = 1  # as if it had been seen before: every open now fails
+    cfg = config(
+        {
+            "absent": {"backend": "flaky", "preset": "d435", "speed": 0, "fail_opens": 1000},
+            "there": {"backend": "synthetic", "preset": "d435", "speed": 1.0},
+        },
+        daemon={"reconnect_initial_s": 0.05, "reconnect_max_s": 0.1},
+    )
+    out = Collect()
+    d = Daemon(cfg, outputs=[out])  # type: ignore[arg-type]
+    t, status = run_in_thread(d)
+    try:
+        assert d.ready.wait(10.0)
+        assert d.runners["absent"].state == "reconnecting"
+        wait_for(lambda: len(out.seqs("there")) >= 3)
+    finally:
+        d.request_stop()
+        t.join(5.0)
+    assert status == [0]
