@@ -89,11 +89,6 @@ class Daemon:
         self.reload_requested = self.reload_requested or reload
         self._stop.set()
 
-    @property
-    def cameras(self) -> dict[str, CameraRunner]:
-        """The camera runners by name."""
-        return self.runners
-
     def _emitter(self, camera: str) -> EmitterControl:
         run = self.runners.get(camera)
         if run is None:

@@ -153,23 +153,21 @@ def device_reports(env: Environment | None = None) -> list[DeviceReport]:
 
 def _sdk_checks() -> list[Check]:
     out = []
-    for module, what, fix, required in (
+    for module, what, fix in (
         (
             "pyrealsense2",
             "RealSense SDK (pyrealsense2)",
             "pip install 'retrocam[realsense]' (and apt install libusb-1.0-0)",
-            False,
         ),
-        ("openni", "OpenNI2 binding (openni)", "pip install 'retrocam[kinect2]'", False),
-        ("zenoh", "Zenoh (eclipse-zenoh)", "pip install 'retrocam[zenoh]'", False),
+        ("openni", "OpenNI2 binding (openni)", "pip install 'retrocam[kinect2]'"),
+        ("zenoh", "Zenoh (eclipse-zenoh)", "pip install 'retrocam[zenoh]'"),
     ):
         err = _import(module)
         if err is None:
             out.append(Check(f"sdk {module}", "ok", f"{what} imports"))
         else:
-            out.append(
-                Check(f"sdk {module}", "warn" if not required else "fail", f"{what}: {err}", fix)
-            )
+            # Each SDK serves one camera; a robot needs only its own, so a missing one warns.
+            out.append(Check(f"sdk {module}", "warn", f"{what}: {err}", fix))
     return out
 
 

@@ -72,7 +72,6 @@ KNOWN: dict[tuple[int, int], KnownDevice] = {
     **{(INTEL, pid): d for pid, d in REALSENSE_IDS.items()},
     **{(MICROSOFT, pid): d for pid, d in KINECT_IDS_TABLE.items()},
 }
-KNOWN_DEVICES: dict[tuple[int, int], str] = {k: d.model for k, d in KNOWN.items()}
 KINECT_IDS = {(0x045E, 0x02D8), (0x045E, 0x02C4)}
 #: PCI vendor ids of USB host controllers.
 PCI_VENDORS = {
@@ -147,7 +146,7 @@ def find_cameras(backend: Any = None) -> list[UsbCamera]:
     out = []
     for dev in devices:
         key = (int(dev.idVendor), int(dev.idProduct))
-        if key not in KNOWN_DEVICES:
+        if key not in KNOWN:
             continue
         ports = getattr(dev, "port_numbers", None) or ()
         serial = ""
@@ -158,7 +157,7 @@ def find_cameras(backend: Any = None) -> list[UsbCamera]:
             serial = ""  # not readable without access rights
         out.append(
             UsbCamera(
-                KNOWN_DEVICES[key],
+                KNOWN[key].model,
                 key[0],
                 key[1],
                 int(dev.bus or 0),

@@ -67,7 +67,7 @@ def test_two_replays_are_processed_completely_and_in_order() -> None:
     assert out.seqs("a") == list(range(16))
     assert out.seqs("b") == list(range(10))
     assert out.closed
-    assert {r.state for r in d.cameras.values()} == {"ended"}
+    assert {r.state for r in d.runners.values()} == {"ended"}
 
 
 def test_a_camera_that_cannot_open_does_not_stop_the_others() -> None:
@@ -80,8 +80,8 @@ def test_a_camera_that_cannot_open_does_not_stop_the_others() -> None:
     )
     d = Daemon(cfg, outputs=[out])  # type: ignore[arg-type]
     assert d.run() == 1
-    assert d.cameras["gone"].state == "failed"
-    assert "no such recording" in d.cameras["gone"].error
+    assert d.runners["gone"].state == "failed"
+    assert "no such recording" in d.runners["gone"].error
     assert out.seqs("ok") == list(range(16))
 
 
@@ -164,7 +164,7 @@ def test_a_slow_output_makes_live_cameras_drop_not_stall() -> None:
     assert d.pipeline is not None
     dropped = d.pipeline.queue_stats("live").dropped
     processed = len(out.results)
-    cam = d.cameras["live"].camera
+    cam = d.runners["live"].camera
     assert cam is not None
     assert cam.stats.pairs == 40  # acquisition never waited for the output
     assert dropped > 0
@@ -183,8 +183,8 @@ def test_request_stop_ends_an_endless_source() -> None:
     assert time.monotonic() - t0 < 0.6 + 2.0
     assert out.results
     assert out.closed
-    assert d.cameras["live"].camera is not None
-    assert not d.cameras["live"].camera.is_open
+    assert d.runners["live"].camera is not None
+    assert not d.runners["live"].camera.is_open
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

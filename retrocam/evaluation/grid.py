@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -396,8 +396,3 @@ def write_report(result: GridResult, out_dir: Path) -> list[Path]:
     data.write_text(json.dumps(to_json(result), indent=1))
     files += [report, data]
     return files
-
-
-def figures_for(names: Sequence[Path]) -> list[Path]:
-    """The image files among ``names``."""
-    return [p for p in names if p.suffix in (".png", ".svg")]

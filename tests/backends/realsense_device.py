@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterable
 from typing import Literal
 
 import cv2
@@ -298,7 +297,3 @@ def read_pairs(camera: Camera, count: int, device: SoftwareD435) -> list[FramePa
         if len(pairs) >= count:
             return pairs
     raise AssertionError(f"only {len(pairs)} of {count} pairs came out")
-
-
-def all_modes(profiles: Iterable[tuple[int, int, int]]) -> set[str]:
-    return {f"{w}x{h}@{fps}" for w, h, fps in profiles}

@@ -18,6 +18,7 @@ from typing import Any, Literal
 from urllib.parse import parse_qs, urlparse
 
 from ...errors import (
+    BackendUnavailableError,
     CameraError,
     DeviceLostError,
     DeviceNotFoundError,
@@ -141,8 +142,6 @@ class Kinect2Camera(Camera):
         if kinects:
             return kinects[0]
         if not rt.has_freenect2:
-            from ...errors import BackendUnavailableError
-
             msg = (
                 f"no Kinect V2: OpenNI2 {rt.version} at {rt.library.parent} has no libfreenect2 "
                 f"driver ({rt.freenect2_hint()})"

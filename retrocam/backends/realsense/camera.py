@@ -103,11 +103,6 @@ class RealSenseCamera(Camera):
         return self._info
 
     @property
-    def is_playback(self) -> bool:
-        """True when frames come from a recording."""
-        return self._playback is not None
-
-    @property
     def emitter_disagreements(self) -> int:
         """IR frames whose emitter metadata the image contradicted."""
         return self._judge.disagreements

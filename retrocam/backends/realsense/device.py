@@ -4,7 +4,7 @@ One ``rs.context`` lives as long as the camera does: librealsense delivers
 devices-changed events only to a live context. ``DeviceWatch`` records
 whether the camera's serial was removed (the read loop then raises
 ``DeviceLostError`` at once instead of waiting for frames that will not come)
-and whether it is back (so a reopen can wait for it).
+and logs when it is back; the daemon reopens the camera on its own schedule.
 """
 
 from __future__ import annotations
@@ -124,10 +124,6 @@ class DeviceWatch:
                     self._present.set()
         except RuntimeError:
             log.debug("devices-changed event could not be read", exc_info=True)
-
-    def wait_present(self, timeout: float) -> bool:
-        """Block until the device is connected, at most ``timeout`` seconds."""
-        return self._present.wait(timeout)
 
 
 def hardware_reset(ctx: Any, serial: str) -> Any:
