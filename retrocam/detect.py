@@ -19,7 +19,8 @@ from __future__ import annotations
 import difflib
 import math
 import threading
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any, Literal
 
@@ -62,6 +63,17 @@ class MarkersConfig:
     def size_for(self, marker_id: int) -> float:
         """Side length in metres of marker ``marker_id``."""
         return self.sizes_m.get(marker_id, self.size_m)
+
+    def with_scene(self, scene: Mapping[str, Any] | None) -> MarkersConfig:
+        """These markers updated with what a recording says of its own (dictionary, sizes)."""
+        out = self
+        scene = scene or {}
+        if scene.get("dictionary"):
+            out = replace(out, dictionary=str(scene["dictionary"]))
+        sizes = {int(k): float(v) for k, v in (scene.get("sizes_m") or {}).items()}
+        if sizes:
+            out = replace(out, sizes_m=sizes)
+        return out
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,14 @@ from pathlib import Path
 from typing import Any
 
 from .udev import USBFS_MEMORY_MB, installed_rules
-from .usb_probe import ASMEDIA, PCI_VENDORS, UsbCamera, controller_vendor, find_cameras
+from .usb_probe import (
+    ASMEDIA,
+    PCI_VENDORS,
+    UsbCamera,
+    controller_vendor,
+    find_cameras,
+    port_problems,
+)
 
 log = logging.getLogger(__name__)
 
@@ -122,14 +129,7 @@ def device_reports(env: Environment | None = None) -> list[DeviceReport]:
     )
     out = []
     for cam in cams:
-        warnings = []
-        if cam.backend and not cam.usb3:
-            reduced = (
-                "reduced modes (640x480)" if cam.backend == "realsense" else "no streams at all"
-            )
-            warnings.append(
-                f"on a USB 2 link ({cam.speed} speed): {reduced}; use a USB 3 port and cable"
-            )
+        warnings = port_problems(cam, env.sysfs)
         if cam.note:
             warnings.append(cam.note)
         access = cam.accessible(env.dev_root)
@@ -137,8 +137,6 @@ def device_reports(env: Environment | None = None) -> list[DeviceReport]:
             warnings.append(
                 "this user may not open it: install the udev rules (retrocam udev install)"
             )
-        if cam.backend == "kinect2" and controller_vendor(cam.bus, env.sysfs) == ASMEDIA:
-            warnings.append("on an ASMedia USB controller, which the Kinect V2 does not work with")
         sees: bool | None = None
         if cam.backend == "realsense" and serials is not None:
             sees = cam.serial in serials if cam.serial else bool(serials)
@@ -182,10 +180,9 @@ def _openni_checks() -> list[Check]:
             Check("openni2 library", "fail", "libOpenNI2.so not found", runtime.INSTALL_OPENNI2),
             Check("freenect2 driver", "skip", "no OpenNI2"),
         ]
-    drivers = lib.parent / "OpenNI2" / "Drivers"
-    have = sorted(p.name for p in drivers.glob("*")) if drivers.is_dir() else []
+    drivers, have = runtime.drivers_of(lib)
     out = [Check("openni2 library", "ok", f"{lib}")]
-    if any(n.startswith(runtime.FREENECT2_DRIVER) for n in have):
+    if runtime.has_freenect2(have):
         out.append(Check("freenect2 driver", "ok", f"in {drivers}"))
     else:
         out.append(

@@ -180,20 +180,36 @@ def controller_vendor(bus: int, sysfs: Path = Path("/sys")) -> int | None:
         return None
 
 
+def port_problems(cam: UsbCamera, sysfs: Path = Path("/sys")) -> list[str]:
+    """What is wrong with the port a camera is plugged into, as phrases (empty when nothing is).
+
+    A D4xx on USB 2 streams only reduced modes; a Kinect V2 on USB 2 streams
+    nothing, and on an ASMedia controller it fails.
+    """
+    if not cam.backend:
+        return []
+    problems = []
+    if not cam.usb3:
+        if cam.backend == "kinect2":
+            problems.append(f"runs at {cam.speed} speed: it needs a USB 3 port")
+        else:
+            problems.append(
+                f"runs at {cam.speed} speed (USB 2): only reduced modes (640x480); "
+                "use a USB 3 port and cable"
+            )
+    if cam.backend == "kinect2" and controller_vendor(cam.bus, sysfs) == ASMEDIA:
+        problems.append(
+            "is on an ASMedia controller, which the Kinect V2 does not work with; "
+            "use an Intel or NEC/Renesas USB 3 port"
+        )
+    return problems
+
+
 def kinect_problems(backend: Any = None, sysfs: Path = Path("/sys")) -> list[str]:
     """Why a Kinect V2 may fail to stream, from the bus alone (empty when nothing is wrong)."""
-    problems = []
-    for cam in find_cameras(backend):
-        if (cam.vendor_id, cam.product_id) not in KINECT_IDS:
-            continue
-        if not cam.usb3:
-            problems.append(
-                f"the {cam.model} at USB {cam.port_path} runs at {cam.speed} speed: it needs a USB 3 port"
-            )
-        vendor = controller_vendor(cam.bus, sysfs)
-        if vendor == ASMEDIA:
-            problems.append(
-                f"the {cam.model} at USB {cam.port_path} is on an ASMedia controller, which the "
-                "Kinect V2 does not work with; use an Intel or NEC/Renesas USB 3 port"
-            )
-    return problems
+    return [
+        f"the {cam.model} at USB {cam.port_path} {problem}"
+        for cam in find_cameras(backend)
+        if (cam.vendor_id, cam.product_id) in KINECT_IDS
+        for problem in port_problems(cam, sysfs)
+    ]

@@ -8,7 +8,7 @@ runs on the fake backends and real recordings built in ``tmp_path``.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +17,13 @@ from hypothesis import settings
 
 from retrocam.backends.base import Camera
 from retrocam.backends.synthetic import SyntheticCamera
-from retrocam.frames import FramePair
+from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.dictionary import load_dictionary
+from retrocam.frames import FramePair, MarkerTruth
+from retrocam.geometry import rotation_angle
+from retrocam.pipeline import PairProcessor
 from retrocam.recording import RecordingWriter, WriterOptions
+from retrocam.result import PairResult
 
 # In CI every run explores the same examples, so a submission passes or fails on its own
 # merits; locally each run draws new ones and keeps finding new cases.
@@ -43,12 +48,57 @@ def _no_camera_left_open() -> Iterator[None]:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    if os.environ.get("RETROCAM_TEST_CAMERAS"):
+    if hardware_urls():
         return
     skip = pytest.mark.skip(reason="needs a camera: set RETROCAM_TEST_CAMERAS (see README)")
     for item in items:
         if "hardware" in item.keywords:
             item.add_marker(skip)
+
+
+def hardware_urls(backend: str | None = None) -> list[str]:
+    """Camera URLs named by ``RETROCAM_TEST_CAMERAS`` (``;``-separated), of ``backend`` if given."""
+    urls = [u.strip() for u in os.environ.get("RETROCAM_TEST_CAMERAS", "").split(";") if u.strip()]
+    return [u for u in urls if backend is None or u.startswith(f"{backend}:")]
+
+
+def hardware_marks(backend: str) -> list[pytest.MarkDecorator]:
+    """``pytestmark`` of a module that needs a physical camera of ``backend``."""
+    return [
+        pytest.mark.hardware,
+        pytest.mark.skipif(
+            not hardware_urls(backend), reason=f"no {backend}: URL in RETROCAM_TEST_CAMERAS"
+        ),
+    ]
+
+
+def open_hardware(backend: str) -> Iterator[Camera]:
+    """The first physical camera of ``backend``, open for the test (a fixture body)."""
+    from retrocam.backends.registry import open_url
+
+    with open_url(hardware_urls(backend)[0], name="hw") as cam:
+        yield cam
+
+
+def fusing_processor(markers: MarkersConfig | None = None) -> PairProcessor:
+    """Colour and IR detectors of DICT_4X4_50 (marker 23 is 10 cm) and fusion, sequential."""
+    m = markers or MarkersConfig(sizes_m={23: 0.10})
+    d = load_dictionary(m.dictionary)
+    return PairProcessor(MarkerDetector(d, m, stream="color"), MarkerDetector(d, m, stream="ir"))
+
+
+def assert_fused_close_to_truth(
+    result: PairResult, truth: Iterable[MarkerTruth], distance_frac: float, max_deg: float
+) -> None:
+    """Every true marker fused from both streams, within ``distance_frac`` of its distance
+    and ``max_deg`` of its rotation, and nothing else."""
+    by_id = {m.id: m.T_color_marker for m in truth}
+    assert sorted(m.id for m in result.markers) == sorted(by_id)
+    for m in result.markers:
+        assert m.sources == ("rgb", "ir")
+        t = by_id[m.id]
+        assert np.linalg.norm(m.T_color_marker.t - t.t) < distance_frac * np.linalg.norm(t.t)
+        assert np.degrees(rotation_angle(m.T_color_marker.R, t.R)) < max_deg
 
 
 def synthetic_pairs(preset: str = "d435", frames: int = 6, **options: object) -> list[FramePair]:

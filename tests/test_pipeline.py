@@ -13,9 +13,9 @@ import pytest
 from retrocam.detect import MarkerDetector, MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import FramePair
-from retrocam.geometry import rotation_angle
 from retrocam.pipeline import PairProcessor, Pipeline, PipelineConfig
 from retrocam.result import PairResult
+from tests.conftest import assert_fused_close_to_truth
 
 MARKERS = MarkersConfig(sizes_m={23: 0.10})
 
@@ -67,14 +67,7 @@ def test_every_pair_fuses_both_markers_close_to_the_truth(d435_pairs: list[Frame
     rgb, ir = detectors()
     proc = PairProcessor(rgb, ir)
     for pair in d435_pairs:
-        result = proc.process(pair)
-        truth = {m.id: m for m in pair.truth}
-        assert [m.id for m in result.markers] == sorted(truth)
-        for m in result.markers:
-            assert m.sources == ("rgb", "ir")
-            t = truth[m.id].T_color_marker
-            assert np.linalg.norm(m.T_color_marker.t - t.t) < 0.01 * np.linalg.norm(t.t)
-            assert np.degrees(rotation_angle(m.T_color_marker.R, t.R)) < 1.5
+        assert_fused_close_to_truth(proc.process(pair), pair.truth, 0.01, 1.5)
 
 
 def run_pipeline(

@@ -61,12 +61,7 @@ def _sdk_camera(path: Path, speed: float) -> CameraConfig:
 
 
 def _markers(args: argparse.Namespace, scene: dict[str, Any]) -> MarkersConfig:
-    markers = MarkersConfig()
-    if scene.get("dictionary"):
-        markers = replace(markers, dictionary=str(scene["dictionary"]))
-    sizes = {int(k): float(v) for k, v in (scene.get("sizes_m") or {}).items()}
-    if sizes:
-        markers = replace(markers, sizes_m=sizes)
+    markers = MarkersConfig().with_scene(scene)
     if args.dictionary:
         markers = replace(markers, dictionary=args.dictionary)
     if args.size is not None:

@@ -86,13 +86,7 @@ def recording_pairs(path: Path) -> tuple[Iterator[FramePair], MarkersConfig]:
     """The pairs of a recording as fast as they decode, and its markers."""
     cam = ReplayCamera("eval", source=path, speed=0)
     cam.open()
-    scene = cam.scene_description() or {}
-    markers = MarkersConfig()
-    if scene.get("dictionary"):
-        markers = replace(markers, dictionary=str(scene["dictionary"]))
-    sizes = {int(k): float(v) for k, v in (scene.get("sizes_m") or {}).items()}
-    if sizes:
-        markers = replace(markers, sizes_m=sizes)
+    markers = MarkersConfig().with_scene(cam.scene_description())
 
     def gen() -> Iterator[FramePair]:
         try:

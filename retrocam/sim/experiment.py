@@ -39,6 +39,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from ..camera_model import CameraModel
 from ..frames import Frame, FramePair, MarkerTruth
 from ..geometry import Transform
 from .imaging import background, blur, caster, dot_pattern, texels_per_module
@@ -97,7 +98,7 @@ def _noise(
 
 
 def _marker_maps(
-    cam_model: object, T_cam_color: Transform, truth: MarkerTruth, setup: Setup, mat: Material
+    cam_model: CameraModel, T_cam_color: Transform, truth: MarkerTruth, setup: Setup, mat: Material
 ) -> (
     tuple[
         tuple[int, int, int, int],
@@ -109,9 +110,6 @@ def _marker_maps(
     | None
 ):
     """Box, white-bit coverage, coverage mask, depth and retro-working map of the marker."""
-    from ..camera_model import CameraModel
-
-    assert isinstance(cam_model, CameraModel)
     T = T_cam_color @ truth.T_color_marker
     texture = marker_texture(
         setup.dictionary, truth.id, truth.size_m, texels_per_module(cam_model, T, truth)
@@ -141,6 +139,28 @@ def _bloom(signal: NDArray[np.float32], full: float) -> NDArray[np.float32]:
     return np.minimum(signal + BLOOM_FRACTION * blur(excess, BLOOM_SIGMA_PX), full * 4).astype(
         np.float32
     )
+
+
+def _coaxial_reflectance(
+    setup: Setup,
+    mat: Material,
+    bits: NDArray[np.float32],
+    works: NDArray[np.float32],
+    depth: NDArray[np.float32],
+    source_offset_m: float,
+) -> NDArray[np.float32]:
+    """Reflectance towards a source ``source_offset_m`` from the lens (the camera's own emitter).
+
+    White bits: diffuse IR x cos(entrance) plus retroreflection where it works; black
+    bits: diffuse black x cos(entrance). The observation angle is taken at the
+    marker's mean depth: it varies by far less than the retroreflective cone across a
+    15 cm marker.
+    """
+    cos_e = math.cos(math.radians(setup.entrance_deg))
+    obs_deg = math.degrees(math.atan(source_offset_m / float(np.mean(depth))))
+    white = mat.ir_diffuse * cos_e + mat.retro(setup.entrance_deg, obs_deg) * works
+    black = BLACK_IR * cos_e
+    return np.asarray(black + (white - black) * bits, dtype=np.float32)
 
 
 def render_color(
@@ -180,12 +200,8 @@ def render_kinect_ir(
     if maps is not None:
         box, bits, mask, depth, works = maps
         z = np.maximum(depth, 0.05)
-        cos_e = math.cos(math.radians(setup.entrance_deg))
-        obs = np.degrees(np.arctan(KINECT_EMITTER_OFFSET_M / z))
-        retro = np.array([mat.retro(setup.entrance_deg, float(o)) for o in (obs.mean(),)])[0]
-        white = mat.ir_diffuse * cos_e + retro * works
-        black = BLACK_IR * cos_e
-        value = KINECT_SCALE * (black + (white - black) * bits) / z**2
+        refl = _coaxial_reflectance(setup, mat, bits, works, z, KINECT_EMITTER_OFFSET_M)
+        value = KINECT_SCALE * refl / z**2
         composite(amp, box, value.astype(np.float32), mask)
     amp = _bloom(amp, 65535.0)
     amp = blur(amp, 0.5)
@@ -222,11 +238,7 @@ def render_d435_ir(
         value = black_amb + (white_amb - black_amb) * bits
         if dots is not None:
             x0, y0, x1, y1 = box
-            obs = float(np.degrees(np.arctan(D435_PROJECTOR_OFFSET_M / float(z.mean()))))
-            retro = mat.retro(setup.entrance_deg, obs)
-            white_p = mat.ir_diffuse * cos_e + retro * works
-            black_p = BLACK_IR * cos_e
-            refl_p = black_p + (white_p - black_p) * bits
+            refl_p = _coaxial_reflectance(setup, mat, bits, works, z, D435_PROJECTOR_OFFSET_M)
             value = value + dots[y0:y1, x0:x1] * D435_PROJECTOR * refl_p / z**2
         composite(signal, box, value.astype(np.float32), mask)
     gain = float(np.clip(auto_gain(signal, 0.3, 8.0), 0.1, 8.0))

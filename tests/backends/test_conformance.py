@@ -7,14 +7,12 @@ the hardware cases are skipped and only the fakes run.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 
 from retrocam.backends.base import Camera
 from retrocam.backends.registry import open_url
-from tests.conftest import FAKES
+from tests.conftest import FAKES, hardware_urls
 
 FAKE_URLS = [
     "synthetic:d435?frames=3&speed=0",
@@ -22,7 +20,7 @@ FAKE_URLS = [
     f"replay:{FAKES / 'd435.mcap'}?speed=0",
     f"replay:{FAKES / 'kinect2.mcap'}?speed=0",
 ]
-HARDWARE_URLS = [u for u in os.environ.get("RETROCAM_TEST_CAMERAS", "").split(";") if u.strip()]
+HARDWARE_URLS = hardware_urls()
 CASES = [pytest.param(u, id=u.split("?")[0].rsplit("/", 1)[-1]) for u in FAKE_URLS] + [
     pytest.param(u, id=f"hw-{u}", marks=pytest.mark.hardware) for u in HARDWARE_URLS
 ]

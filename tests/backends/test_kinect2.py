@@ -22,18 +22,16 @@ import pytest
 from retrocam.backends.kinect2 import Kinect2Camera, runtime
 from retrocam.backends.kinect2.calibration import TYPICAL_IR, load_pose
 from retrocam.camera_model import CameraModel
-from retrocam.detect import MarkerDetector, MarkersConfig
-from retrocam.dictionary import load_dictionary
+from retrocam.detect import MarkersConfig
 from retrocam.errors import (
     BackendUnavailableError,
     ConfigError,
     DeviceLostError,
     UnsupportedError,
 )
-from retrocam.geometry import rotation_angle
-from retrocam.pipeline import PairProcessor
 from retrocam.usb_probe import find_cameras, kinect_problems
 from tests.backends.kinect2_device import FakeOniStream, kinect_pair, write_iai_calibration
+from tests.conftest import assert_fused_close_to_truth, fusing_processor
 from tests.usb_backend import DescriptorBackend, FakeUsbDevice
 
 MARKERS = MarkersConfig(sizes_m={23: 0.10})
@@ -345,21 +343,13 @@ def test_a_mirroring_driver_is_undone(calib_dir: Path) -> None:
 def test_detection_and_fusion_on_kinect_pairs_match_the_truth(calib_dir: Path) -> None:
     # Colour carries the fused pose; 1.5% of distance and 2 degrees cover the Kinect's
     # IR error (0.7-2.9% out to 2.5 m, README "Accuracy") entering with its small weight.
-    d = load_dictionary("DICT_4X4_50")
-    proc = PairProcessor(
-        MarkerDetector(d, MARKERS, stream="color"), MarkerDetector(d, MARKERS, stream="ir")
-    )
+    proc = fusing_processor(MARKERS)
     with fake_kinect(calib_dir) as cam:
         pairs = read(cam, 3)
     for pair in pairs:
-        truth = {m.id: m.T_color_marker for m in kinect_pair(pair.color.seq).truth}
-        result = proc.process(pair)
-        assert sorted(m.id for m in result.markers) == sorted(truth)
-        for m in result.markers:
-            assert m.sources == ("rgb", "ir")
-            t = truth[m.id]
-            assert np.linalg.norm(m.T_color_marker.t - t.t) < 0.015 * np.linalg.norm(t.t)
-            assert np.degrees(rotation_angle(m.T_color_marker.R, t.R)) < 2.0
+        assert_fused_close_to_truth(
+            proc.process(pair), kinect_pair(pair.color.seq).truth, 0.015, 2.0
+        )
     # Saturated retroreflective bits (65535 at short range) are covered by
     # test_ir_preprocess.py::test_kinect_ir_markers_are_found_from_saturation_to_far.
 

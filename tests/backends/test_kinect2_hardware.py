@@ -5,31 +5,20 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
 from retrocam.backends.base import Camera
-from retrocam.backends.registry import open_url
+from tests.conftest import hardware_marks, open_hardware
 
-URLS = [
-    u
-    for u in os.environ.get("RETROCAM_TEST_CAMERAS", "").split(";")
-    if u.strip().startswith("kinect2:")
-]
-
-pytestmark = [
-    pytest.mark.hardware,
-    pytest.mark.skipif(not URLS, reason="no kinect2: URL in RETROCAM_TEST_CAMERAS"),
-]
+pytestmark = hardware_marks("kinect2")
 
 
 @pytest.fixture
 def camera() -> Iterator[Camera]:
-    with open_url(URLS[0] if URLS else "kinect2:", name="hw") as cam:
-        yield cam
+    yield from open_hardware("kinect2")
 
 
 def test_streams_pair_at_the_native_modes(camera: Camera) -> None:

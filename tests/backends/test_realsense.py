@@ -25,8 +25,7 @@ from retrocam.backends.realsense import camera as camera_module
 from retrocam.backends.realsense.calibration import camera_model
 from retrocam.backends.registry import _missing_shared_library
 from retrocam.cli.main import main
-from retrocam.detect import MarkerDetector, MarkersConfig
-from retrocam.dictionary import load_dictionary
+from retrocam.detect import MarkersConfig
 from retrocam.errors import (
     ConfigError,
     DeviceLostError,
@@ -36,10 +35,10 @@ from retrocam.errors import (
     RecordingError,
     UnsupportedError,
 )
-from retrocam.geometry import rotation_angle
-from retrocam.pipeline import PairProcessor, lit_ir_gate
+from retrocam.pipeline import lit_ir_gate
 from retrocam.recording.sdk_files import is_realsense_sdk_recording
 from tests.backends.realsense_device import SoftwareD435, read_pairs
+from tests.conftest import assert_fused_close_to_truth, fusing_processor
 
 MARKERS = MarkersConfig(sizes_m={23: 0.10})
 
@@ -194,10 +193,7 @@ def test_interleaved_mode_alternates_and_the_ir_gate_skips_lit_frames() -> None:
     assert lit == [sw.lit(p.ir.seq) for p in pairs] and set(lit) == {True, False}
     assert all(p.ir.metadata["emitter_mode"] == "interleaved" for p in pairs)
     assert all(p.ir.metadata["sequence_id"] == p.ir.seq % 2 for p in pairs)
-    d = load_dictionary("DICT_4X4_50")
-    proc = PairProcessor(
-        MarkerDetector(d, MARKERS, stream="color"), MarkerDetector(d, MARKERS, stream="ir")
-    )
+    proc = fusing_processor(MARKERS)
     skip, detect_all = lit_ir_gate("skip"), lit_ir_gate("detect")
     assert skip is not None and detect_all is None
     for pair in pairs:
@@ -485,21 +481,11 @@ def test_a_missing_system_library_is_named() -> None:
 def test_detection_on_realsense_pairs_matches_the_ground_truth() -> None:
     # Tolerances as in test_pipeline.py: 1% of distance and 1.5 degrees for fused poses.
     sw = SoftwareD435()
-    d = load_dictionary("DICT_4X4_50")
-    proc = PairProcessor(
-        MarkerDetector(d, MARKERS, stream="color"), MarkerDetector(d, MARKERS, stream="ir")
-    )
+    proc = fusing_processor(MARKERS)
     with open_camera(sw) as cam:
         pairs = read_pairs(cam, 4, sw)
     for pair in pairs:
-        truth = {m.id: m.T_color_marker for m in sw.truth(pair.color.seq)}
-        result = proc.process(pair)
-        assert sorted(m.id for m in result.markers) == sorted(truth)
-        for m in result.markers:
-            assert m.sources == ("rgb", "ir")
-            t = truth[m.id]
-            assert np.linalg.norm(m.T_color_marker.t - t.t) < 0.01 * np.linalg.norm(t.t)
-            assert np.degrees(rotation_angle(m.T_color_marker.R, t.R)) < 1.5
+        assert_fused_close_to_truth(proc.process(pair), sw.truth(pair.color.seq), 0.01, 1.5)
 
 
 def test_end_of_a_file_is_end_of_stream(sdk_recording: tuple[Path, dict[int, np.ndarray]]) -> None:

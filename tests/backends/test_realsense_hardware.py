@@ -11,32 +11,21 @@ image contrast disagree on some frames.
 from __future__ import annotations
 
 import itertools
-import os
 from collections.abc import Iterator
 
 import pytest
 
 from retrocam.backends.base import Camera
 from retrocam.backends.capabilities import EmitterControl
-from retrocam.backends.registry import open_url
 from retrocam.ir_preprocess import dot_fraction
+from tests.conftest import hardware_marks, open_hardware
 
-URLS = [
-    u
-    for u in os.environ.get("RETROCAM_TEST_CAMERAS", "").split(";")
-    if u.strip().startswith("realsense:")
-]
-
-pytestmark = [
-    pytest.mark.hardware,
-    pytest.mark.skipif(not URLS, reason="no realsense: URL in RETROCAM_TEST_CAMERAS"),
-]
+pytestmark = hardware_marks("realsense")
 
 
 @pytest.fixture
 def camera() -> Iterator[Camera]:
-    with open_url(URLS[0] if URLS else "realsense:", name="hw") as cam:
-        yield cam
+    yield from open_hardware("realsense")
 
 
 def test_the_projector_shows_in_the_image_when_on_and_not_when_off(camera: Camera) -> None:

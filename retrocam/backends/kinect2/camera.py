@@ -94,9 +94,9 @@ class Kinect2Camera(Camera):
         library = runtime.find_library(runtime.search_dirs())
         if library is None:
             return f"OpenNI2 not found: {runtime.INSTALL_OPENNI2}"
-        drivers = library.parent / "OpenNI2" / "Drivers"
-        if not any(p.name.startswith(runtime.FREENECT2_DRIVER) for p in drivers.glob("*")):
-            hint = runtime.INSTALL_FREENECT2.format(drivers=drivers)
+        drivers_dir, drivers = runtime.drivers_of(library)
+        if not runtime.has_freenect2(drivers):
+            hint = runtime.INSTALL_FREENECT2.format(drivers=drivers_dir)
             return f"OpenNI2 at {library} has no libfreenect2 driver, so no Kinect can be opened: {hint}"
         return None
 

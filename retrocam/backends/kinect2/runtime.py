@@ -57,7 +57,7 @@ class OpenNI2Runtime:
     @property
     def has_freenect2(self) -> bool:
         """True when libfreenect2's OpenNI2 driver is installed."""
-        return any(d.startswith(FREENECT2_DRIVER) for d in self.drivers)
+        return has_freenect2(self.drivers)
 
     def freenect2_hint(self) -> str:
         """What to do when the Kinect driver is missing."""
@@ -88,10 +88,16 @@ def find_library(dirs: list[Path]) -> Path | None:
     return None
 
 
-def _drivers(library: Path) -> tuple[Path, tuple[str, ...]]:
+def drivers_of(library: Path) -> tuple[Path, tuple[str, ...]]:
+    """The driver directory next to ``library`` and the files in it."""
     drivers_dir = library.parent / "OpenNI2" / "Drivers"
     names = tuple(sorted(p.name for p in drivers_dir.iterdir())) if drivers_dir.is_dir() else ()
     return drivers_dir, names
+
+
+def has_freenect2(drivers: tuple[str, ...]) -> bool:
+    """True when libfreenect2's OpenNI2 driver is among ``drivers``."""
+    return any(d.startswith(FREENECT2_DRIVER) for d in drivers)
 
 
 def _initialize(library: Path) -> None:
@@ -136,7 +142,7 @@ def start(explicit: Path | None = None) -> OpenNI2Runtime:
         except Exception as exc:  # openni raises its own InitializationError or OSError
             msg = f"OpenNI2 at {library} failed to start: {exc}"
             raise BackendUnavailableError(msg) from None
-        drivers_dir, drivers = _drivers(library)
+        drivers_dir, drivers = drivers_of(library)
         v = openni2.get_version()
         version = f"{v.major}.{v.minor}.{v.maintenance}.{v.build}"
         runtime = _state["runtime"] = OpenNI2Runtime(library, drivers_dir, drivers, version)
