@@ -8,7 +8,8 @@
 Each segment is one MCAP file, ``<path>/<prefix>_<UTC start>_<n>.mcap``, in
 retrocam's recording layout (``retrocam replay`` plays it), plus the fused
 result of every pair on ``/<camera>/markers``. A new segment starts when the
-current one reaches ``max_size_mb`` or ``max_duration_s``.
+current one reaches ``max_size_mb`` (counted as the message bytes written, so
+no file-system call per pair) or ``max_duration_s``.
 
 While a segment is written it lives in ``NAME.mcap.partial/``. On SIGTERM or
 SIGINT the daemon closes it properly. After a SIGKILL or a power cut the

@@ -146,6 +146,8 @@ class RecordingWriter:
         self._conn_desc: Any = None
         self._markers: dict[str, Any] = {}
         self.pairs_written = 0
+        #: Message bytes handed to the storage so far (before MCAP's chunk compression).
+        self.bytes_written = 0
 
     def open(self) -> RecordingWriter:
         """Create the bag; raises ``RecordingError`` when the path exists or is not writable."""
@@ -182,8 +184,10 @@ class RecordingWriter:
 
     def _write(self, conn: Any, log_ns: int, msg: Any) -> None:
         assert self._writer is not None
+        data = typestore().serialize_cdr(msg, conn.msgtype)
+        self.bytes_written += len(data)
         try:
-            self._writer.write(conn, log_ns, typestore().serialize_cdr(msg, conn.msgtype))
+            self._writer.write(conn, log_ns, data)
         except OSError as exc:
             self._abort()
             msg_ = f"{self.path}: writing failed: {exc.strerror or exc}"
@@ -312,10 +316,9 @@ class RecordingWriter:
         self._write(conn, log_ns, string_message(contract_json))
 
     @property
-    def bytes_written(self) -> int:
-        """Size of the file so far (what has reached the disk)."""
-        files = list(self._bag_dir.glob("*.mcap")) if self._bag_dir.is_dir() else []
-        return sum(f.stat().st_size for f in files)
+    def _inner_file(self) -> Path:
+        # rosbags names the storage file after its bag directory.
+        return self._bag_dir / f"{self._bag_dir.name}.mcap"
 
     def _abort(self) -> None:
         if self._writer is not None:
@@ -330,8 +333,7 @@ class RecordingWriter:
         try:
             writer.close()
             if self.single_file:
-                inner = self._bag_dir / f"{self._bag_dir.name}.mcap"
-                inner.replace(self.path)
+                self._inner_file.replace(self.path)
                 shutil.rmtree(self._bag_dir, ignore_errors=True)
         except OSError as exc:
             msg = f"{self.path}: finishing the recording failed: {exc.strerror or exc}"
