@@ -41,10 +41,20 @@ def test_retroreflection_falls_with_entrance_and_observation_angle() -> None:
     assert MATERIALS["retro2"].retro(50, 0) > 0 == r1.retro(50, 0)
 
 
-def test_glass_beads_have_dark_spots_on_the_stated_share_of_the_surface() -> None:
+def test_glass_beads_fail_in_blotches_that_darken_the_white_bits() -> None:
     tex = marker_texture("DICT_4X4_50", 7, 0.15, 12)
-    spots = spot_texture(tex, MATERIALS["retro2"].spot_fraction)
-    assert 1 - spots.bits.mean() == pytest.approx(0.30, abs=0.02)
+    spot = spot_texture(tex, MATERIALS["retro2"].spot_fraction).bits == 0
+    # Blotches, not salt and pepper: a spot texel's right neighbour is a spot far more
+    # often than the 30% that independent texels would give.
+    assert (spot[:, :-1] & spot[:, 1:]).sum() / spot[:, :-1].sum() > 0.6
+    # In the Kinect's IR image they take a share of the white bits out of the bright class
+    # (white bits cover about a quarter of the black square of marker 7).
+    for z in (1.5, 2.0):
+        bright = {}
+        for name in ("retro1", "retro2"):
+            px = marker_pixels(Setup("kinect2", name, "daylight"), z)
+            bright[name] = float((px > 0.5 * np.percentile(px, 99)).mean())
+        assert bright["retro2"] < 0.8 * bright["retro1"], (z, bright)
 
 
 def test_kinect_ir_falls_with_distance_squared_and_saturates_on_foil_up_close() -> None:
