@@ -30,7 +30,7 @@ from typing import Any, Literal
 
 import yaml
 
-from .backends.registry import load_backend
+from .backends.registry import load_backend_options
 from .detect import MarkersConfig, StreamDetectorConfig
 from .errors import ConfigError
 from .fuse import FusionConfig
@@ -127,7 +127,11 @@ class Config:
 
 
 def parse_camera(name: str, data: Any, base_dir: Path | None) -> CameraConfig:
-    """Validate one ``cameras.<name>`` section against its backend's options."""
+    """Validate one ``cameras.<name>`` section against its backend's options.
+
+    Imports only the backend's options (``load_backend_options``), not its
+    camera class: a RealSense camera's section is checked without pyrealsense2.
+    """
     where = f"cameras.{name}"
     if not CAMERA_NAME.match(str(name)):
         msg = f"{where}: a camera name has letters, digits and underscores and starts with a letter"
@@ -138,11 +142,11 @@ def parse_camera(name: str, data: Any, base_dir: Path | None) -> CameraConfig:
     common_keys = {"backend", "queue", "enabled"}
     common = parse(_CameraCommon, {k: v for k, v in data.items() if k in common_keys}, where)
     try:
-        cls = load_backend(common.backend)
+        options_cls = load_backend_options(common.backend)
     except ConfigError as exc:
         raise ConfigError(f"{where}.backend: {exc}") from None
     rest = {k: v for k, v in data.items() if k not in common_keys}
-    options: Any = parse(cls.Options, rest, where, base_dir=base_dir)
+    options: Any = parse(options_cls, rest, where, base_dir=base_dir)
     return CameraConfig(str(name), common.backend, options, common.queue, common.enabled)
 
 
