@@ -9,6 +9,8 @@ from types import FrameType
 
 from ..config import Config, default_config, load_config
 from ..daemon import Daemon
+from ..detect import MarkerDetector
+from ..dictionary import load_dictionary
 from ..errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -23,6 +25,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "embedded default: two fake cameras replaying fakes/.",
     )
     p.add_argument("-c", "--config", help="configuration file (YAML)")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="check the configuration (without -c: the embedded default) and exit: one line, "
+        "status 0 when valid, 2 with the first problem; opens no camera, needs no vendor SDK",
+    )
     p.set_defaults(func=run)
 
 
@@ -45,6 +53,36 @@ def _load(path: str | None) -> Config:
     return load_config(path) if path else default_config()
 
 
+def check(config: Config) -> str:
+    """What the daemon checks before it opens a camera; returns the one-line summary.
+
+    ``load_config`` has validated every section (camera options through the
+    backends' SDK-free options classes); this also builds the marker dictionary
+    and the detector parameters as ``Daemon.run`` does. No camera is opened and
+    no output is created.
+
+    Raises:
+        ConfigError: the dictionary or the detection parameters are invalid.
+    """
+    try:
+        dictionary = load_dictionary(config.markers.dictionary, config.base_dir)
+    except ConfigError as exc:
+        raise ConfigError(f"markers.dictionary: {exc}") from None
+    MarkerDetector(dictionary, config.markers, config.detection.rgb, "color", "detection.rgb")
+    MarkerDetector(dictionary, config.markers, config.detection.ir, "ir", "detection.ir")
+    cameras = [
+        name if cam.enabled else f"{name} (disabled)" for name, cam in config.cameras.items()
+    ]
+    outputs = [out.kind for out in config.outputs]
+    if config.zenoh.enabled and "zenoh" not in outputs:
+        outputs.append("zenoh")
+    noun = "camera" if len(cameras) == 1 else "cameras"
+    return (
+        f"{config.origin}: ok ({len(cameras)} {noun}: {', '.join(cameras)}; "
+        f"outputs: {', '.join(outputs) or 'none'})"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Run; on SIGHUP re-read the file and start again with it.
 
@@ -54,6 +92,9 @@ def run(args: argparse.Namespace) -> int:
     is started again instead.
     """
     config = _load(args.config)
+    if args.check:
+        print(check(config))
+        return 0
     while True:
         daemon = Daemon(config)
         status = run_daemon(daemon, reload_on_hup=True)
