@@ -19,6 +19,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ..errors import EndOfStreamError, UnsupportedError
+from ..frame_ids import optical_frame
 from ..frames import Frame, FramePair
 from ..schema import check, in_range, non_negative, positive
 from ..sim.imaging import render_color, render_ir
@@ -35,7 +36,9 @@ LASER_POWER_RANGE_MW = (0.0, 360.0, 30.0)
 class SyntheticOptions:
     """Options of the ``synthetic`` backend."""
 
-    preset: Literal["d435", "kinect2"] = "d435"
+    preset: Literal["d435", "kinect2"] = field(
+        default="d435", metadata={"doc": "the device it renders like: resolutions, IR sensor"}
+    )
     frames: int | None = field(
         default=None, metadata={**check(positive), "doc": "pairs, then the end"}
     )
@@ -45,10 +48,12 @@ class SyntheticOptions:
     speed: float = field(
         default=1.0, metadata={**check(non_negative), "doc": "1 real time, 0 fastest"}
     )
-    seed: int = 0
-    dictionary: str = "DICT_4X4_50"
+    seed: int = field(default=0, metadata={"doc": "frames follow from seed and frame number"})
+    dictionary: str = field(default="DICT_4X4_50", metadata={"doc": "of the markers drawn"})
     emitter: EmitterMode = field(default="off", metadata={"doc": "projector mode at open (d435)"})
-    laser_power_mw: float = field(default=150.0, metadata=check(in_range(0, 360)))
+    laser_power_mw: float = field(
+        default=150.0, metadata={**check(in_range(0, 360)), "doc": "projector power (d435)"}
+    )
     start_ns: int = field(
         default=1_700_000_000_000_000_000, metadata={"doc": "device clock at frame 0"}
     )
@@ -162,7 +167,7 @@ class SyntheticCamera(Camera):
             host,
             frame_number,
             p.color,
-            f"{self.name}_color_optical_frame",
+            optical_frame(self.name, "color"),
             {"frame_number": frame_number},
         )
         ir = Frame(
@@ -171,7 +176,7 @@ class SyntheticCamera(Camera):
             host,
             frame_number,
             p.ir,
-            f"{self.name}_ir_optical_frame",
+            optical_frame(self.name, "ir"),
             ir_meta,
         )
         return FramePair(color, ir, p.T_color_ir, self.name, frame_number, truth)

@@ -43,6 +43,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from .. import __version__
 from ..errors import RecordingError
+from ..frame_ids import optical_frame
 from ..frames import FramePair
 from ..schema import check, in_range
 from .images import compress_image, image_to_msg
@@ -194,7 +195,7 @@ class RecordingWriter:
             raise RecordingError(msg_) from None
 
     def _frame_ids(self, name: str) -> tuple[str, str]:
-        return f"{name}_color_optical_frame", f"{name}_ir_optical_frame"
+        return optical_frame(name, "color"), optical_frame(name, "ir")
 
     def _add_camera(self, pair: FramePair, log_ns: int) -> _CameraTopics:
         assert self._writer is not None

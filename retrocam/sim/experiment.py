@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..camera_model import CameraModel
+from ..frame_ids import optical_frame
 from ..frames import Frame, FramePair, MarkerTruth
 from ..geometry import Transform
 from .imaging import background, blur, caster, dot_pattern, texels_per_module
@@ -279,7 +280,7 @@ def render_pair(
         stamp,
         frame_number,
         sensor.color,
-        "sim_color_optical_frame",
+        optical_frame("sim", "color"),
         {"frame_number": frame_number},
     )
     ir = Frame(
@@ -288,7 +289,7 @@ def render_pair(
         stamp,
         frame_number,
         sensor.ir,
-        "sim_ir_optical_frame",
+        optical_frame("sim", "ir"),
         ir_meta,
     )
     return FramePair(color, ir, sensor.T_color_ir, "sim", frame_number, (truth,))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..frame_ids import optical_frame
 from ..recording.messages import header, msg_class, typestore
 from ..result import PairResult
 
@@ -33,7 +34,7 @@ def pose_array(result: PairResult) -> Any:
                 orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
             )
         )
-    frame_id = result.pair.color.frame_id or f"{result.pair.camera_name}_color_optical_frame"
+    frame_id = result.pair.color.frame_id or optical_frame(result.pair.camera_name, "color")
     return msg_class(POSES_TYPE)(header=header(result.pair.stamp_ns, frame_id), poses=poses)
 
 
