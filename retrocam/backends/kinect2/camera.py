@@ -26,8 +26,10 @@ from ...errors import (
     RecordingError,
     UnsupportedError,
 )
+from ...frame_ids import optical_frame
 from ...frames import Frame, FramePair
 from ..base import Camera, DeviceInfo
+from ..liveness import StreamLiveness
 from ..modes import StreamMode
 from ..pairing import FramePairer
 from . import calibration, runtime
@@ -36,7 +38,6 @@ from .streams import FrameMerger, RawFrame, StreamReader
 
 log = logging.getLogger(__name__)
 
-FIRST_FRAME_GRACE_S = 5.0
 _PIXEL_FORMATS = {"color": "ONI_PIXEL_FORMAT_RGB888", "ir": "ONI_PIXEL_FORMAT_GRAY16"}
 
 
@@ -81,8 +82,9 @@ class Kinect2Camera(Camera):
         self._cal: calibration.Kinect2Calibration | None = None
         self._info = DeviceInfo("kinect2", "Kinect V2")
         self._offset_ns: int | None = None
-        self._last_frame_s: dict[str, float] = {}
-        self._grace_s = FIRST_FRAME_GRACE_S
+        self._liveness = StreamLiveness(
+            self.name, {"color": "colour", "ir": "IR"}, self.options.lost_after_s
+        )
         self._flip: dict[str, bool] = {}
 
     @classmethod
@@ -215,9 +217,7 @@ class Kinect2Camera(Camera):
         except Exception as exc:
             msg = f"{self.name}: could not start the {reader.name} stream: {exc}{self._usb_hint()}"
             raise CameraError(msg) from None
-        started = time.monotonic()
-        self._last_frame_s = dict.fromkeys(self._readers, started)
-        self._grace_s = max(FIRST_FRAME_GRACE_S, opts.lost_after_s)
+        self._liveness.start()
         log.info(
             "%s: %s streaming colour %s and IR %s",
             self.name,
@@ -345,11 +345,8 @@ class Kinect2Camera(Camera):
             except Exception as exc:  # a reader's driver error
                 msg = f"{self.name}: the Kinect stopped delivering frames: {exc}{self._usb_hint()}"
                 raise DeviceLostError(msg) from None
-            now = time.monotonic()
             if item is not None:
-                self._last_frame_s[item.stream] = now
-                if all(r.frames for r in self._readers.values()):
-                    self._grace_s = self.options.lost_after_s
+                self._liveness.frame(item.stream)
                 pair = self._push(item)
                 if pair is not None:
                     return pair
@@ -357,14 +354,13 @@ class Kinect2Camera(Camera):
             if self._readers and all(r.exhausted for r in self._readers.values()):
                 msg = f"{self.name}: end of {self.options.file}"
                 raise EndOfStreamError(msg)
-            silent = {s: now - t for s, t in self._last_frame_s.items() if now - t > self._grace_s}
-            if silent and not all(r.exhausted for r in self._readers.values()):
-                stream, quiet_s = max(silent.items(), key=lambda kv: kv[1])
-                where = "the recording" if self.options.file else "the Kinect"
-                label = "colour" if stream == "color" else "IR"
-                msg = f"{self.name}: no {label} frames from {where} for {quiet_s:.1f} s"
-                raise DeviceLostError(msg + ("" if self.options.file else self._usb_hint()))
-            if deadline is not None and now >= deadline:
+            # A stream that read a recording's last frame is finished, not silent.
+            ended = {s for s, r in self._readers.items() if r.exhausted}
+            if self.options.file:
+                self._liveness.check("the recording", ignore=ended)
+            else:
+                self._liveness.check("the Kinect", self._usb_hint, ended)
+            if deadline is not None and time.monotonic() >= deadline:
                 return None
 
     def _push(self, raw: RawFrame) -> FramePair | None:
@@ -385,7 +381,7 @@ class Kinect2Camera(Camera):
             raw.host_ns,
             raw.index,
             model,
-            f"{self.name}_{raw.stream}_optical_frame",
+            optical_frame(self.name, raw.stream),
             {
                 "frame_number": raw.index,
                 "timestamp_domain": "openni2 (driver, placed on the host clock)",

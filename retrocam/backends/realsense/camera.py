@@ -26,9 +26,11 @@ from ...errors import (
     RecordingError,
     UnsupportedError,
 )
+from ...frame_ids import optical_frame
 from ...frames import Frame, FramePair
 from ...geometry import Transform
 from ..base import Camera, DeviceInfo
+from ..liveness import StreamLiveness
 from . import calibration
 from .device import DeviceWatch, describe, find_device, hardware_reset, info, load_recording
 from .emitter import EmitterJudge, RealSenseEmitter, metadata_emitter_on
@@ -39,8 +41,6 @@ log = logging.getLogger(__name__)
 
 #: Framesets the syncer may hold before it drops the oldest (realsense-ros uses a few).
 SYNCER_QUEUE = 4
-#: A live device gets this long for its first frames (the D435 takes about a second).
-FIRST_FRAME_GRACE_S = 5.0
 _POLL_S = 0.1
 
 _META = rs.frame_metadata_value
@@ -87,8 +87,8 @@ class RealSenseCamera(Camera):
         self._T_color_ir = Transform()
         self._info = DeviceInfo("realsense", "Intel RealSense")
         self._last_frame_number: dict[str, int] = {}
-        self._last_frames_s = 0.0
-        self._grace_s = 0.0
+        # One stream: any frameset from the syncer shows the device is alive.
+        self._liveness = StreamLiveness(self.name, {"frames": ""}, self.options.lost_after_s)
 
     # -- description --------------------------------------------------------------------------
 
@@ -223,8 +223,7 @@ class RealSenseCamera(Camera):
         except RuntimeError as exc:
             msg = f"{self.name}: could not start streaming: {exc}"
             raise CameraError(msg) from None
-        self._last_frames_s = time.monotonic()
-        self._grace_s = max(FIRST_FRAME_GRACE_S, self.options.lost_after_s)
+        self._liveness.start()
 
     def _close(self) -> None:
         for sensor in self._sensors:
@@ -256,8 +255,7 @@ class RealSenseCamera(Camera):
                 raise DeviceLostError(msg) from None
             now = time.monotonic()
             if ok:
-                self._last_frames_s = now
-                self._grace_s = self.options.lost_after_s
+                self._liveness.frame("frames")
                 pair = self._pair(frames)
                 if pair is not None:
                     return pair
@@ -265,9 +263,8 @@ class RealSenseCamera(Camera):
             if self._playback is not None:
                 if self._playback.current_status() == rs.playback_status.stopped:
                     self._end_of_file()
-            elif now - self._last_frames_s > self._grace_s:
-                msg = f"{self.name}: no frames from the RealSense device for {now - self._last_frames_s:.1f} s"
-                raise DeviceLostError(msg)
+            else:
+                self._liveness.check("the RealSense device")
             if deadline is not None and now >= deadline:
                 return None
 
@@ -327,7 +324,7 @@ class RealSenseCamera(Camera):
             host_ns,
             int(f.get_frame_number()),
             self._models["color"],
-            f"{self.name}_color_optical_frame",
+            optical_frame(self.name, "color"),
             _metadata(f, _COMMON_METADATA),
         )
 
@@ -347,6 +344,6 @@ class RealSenseCamera(Camera):
             host_ns,
             int(f.get_frame_number()),
             self._models["ir"],
-            f"{self.name}_ir_optical_frame",
+            optical_frame(self.name, "ir"),
             meta,
         )
