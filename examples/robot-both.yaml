@@ -17,9 +17,6 @@ pipeline:
 daemon:
   reconnect_initial_s: 0.5    # a lost camera is reopened after 0.5 s, 1 s, 2 s, ... up to 30 s
   reconnect_max_s: 30
-zenoh:
-  enabled: true
-  listen: ["tcp/127.0.0.1:7447"]
-  ros2: true
 outputs:
   - record: {path: /var/lib/retrocam/recordings, max_size_mb: 4096, max_duration_s: 600}
+  - zenoh: {listen: ["tcp/127.0.0.1:7447"], ros2: true}

@@ -14,9 +14,8 @@ markers:
   size_m: 0.15
 detection:
   lit_ir_frames: skip       # interleaved projector: IR detection on the unlit frames only
-zenoh:
-  enabled: true
-  listen: ["tcp/127.0.0.1:7447"]   # loopback only; see the README to reach it from another machine
-  ros2: true                        # also geometry_msgs/PoseArray for zenoh-bridge-ros2dds
 outputs:
   - record: {path: /var/lib/retrocam/recordings, max_size_mb: 2048, max_duration_s: 600}
+  - zenoh:
+      listen: ["tcp/127.0.0.1:7447"]   # loopback only; see docs/user-guide.md to reach it from another machine
+      ros2: true                        # also geometry_msgs/PoseArray for zenoh-bridge-ros2dds

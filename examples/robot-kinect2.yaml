@@ -11,8 +11,6 @@ markers:
 detection:
   ir:
     tone_map: {method: percentile}              # or kinect_sdk: v / (65535 * 0.24)
-zenoh:
-  enabled: true
-  listen: ["tcp/127.0.0.1:7447"]
 outputs:
   - record: {path: /var/lib/retrocam/recordings, max_size_mb: 2048, max_duration_s: 600}
+  - zenoh: {listen: ["tcp/127.0.0.1:7447"]}

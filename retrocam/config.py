@@ -13,7 +13,8 @@
       ir: {tone_map: {method: percentile}, suppress_dots: false}
     fusion: {weights: uncertainty}   # or: equal (the paper's plain average)
     pipeline: {workers: 2, queue_size: 4}
-    outputs: [stdout]
+    stages: [{filter: {ids: [7, 23]}}]   # per camera, in this order, after fusion
+    outputs: [stdout, {zenoh: {ros2: true}}]   # each on its own thread and queue
 
 Relative paths are resolved against the directory of the file that names
 them. Every value is checked; the first problem is reported with its key path
@@ -23,6 +24,7 @@ with status 2.
 
 from __future__ import annotations
 
+import logging
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,14 +36,29 @@ from .backends.registry import load_backend_options
 from .detect import MarkersConfig, StreamDetectorConfig
 from .errors import ConfigError
 from .fuse import FusionConfig
-from .outputs.base import OutputConfig, parse_outputs
-from .pipeline import LitIrPolicy, PipelineConfig
+from .outputs.base import OutputConfig, OutputQueueConfig
+from .outputs.registry import OUTPUT_KINDS, parse_outputs
+from .pipeline.pipeline import PipelineConfig
+from .pipeline.processor import LitIrPolicy
 from .schema import check, parse, positive
-from .transport.zenoh_config import ZenohConfig
+from .stages.registry import StageConfig, parse_stages
+from .transport.zenoh_config import ZenohOptions, ZenohSection
+
+log = logging.getLogger(__name__)
 
 CAMERA_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,62}$")
 QueuePolicy = Literal["auto", "drop_oldest", "block"]
-TOP_LEVEL = ("cameras", "markers", "detection", "fusion", "pipeline", "outputs", "daemon", "zenoh")
+TOP_LEVEL = (
+    "cameras",
+    "markers",
+    "detection",
+    "fusion",
+    "pipeline",
+    "stages",
+    "outputs",
+    "daemon",
+    "zenoh",
+)
 
 DEFAULT_CONFIG = """\
 # The embedded default: two fake cameras replaying the recordings in fakes/
@@ -119,11 +136,34 @@ class Config:
     detection: DetectionConfig = field(default_factory=DetectionConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+    stages: tuple[StageConfig, ...] = ()
     outputs: tuple[OutputConfig, ...] = ()
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
-    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     origin: str = "<embedded default>"
     base_dir: Path = field(default_factory=Path.cwd)
+
+    def zenoh(self) -> ZenohOptions | None:
+        """The options of the first ``zenoh`` output, None without one (what clients connect to)."""
+        return next((o.options for o in self.outputs if o.kind == "zenoh"), None)
+
+
+def _legacy_zenoh(data: Any, outputs: tuple[OutputConfig, ...]) -> tuple[OutputConfig, ...]:
+    """The deprecated top-level ``zenoh:`` section, read as one more output."""
+    if data is None:
+        return outputs
+    section = parse(ZenohSection, data, "zenoh")
+    log.warning(
+        "zenoh: the top-level section is deprecated; write it as an output instead: "
+        "outputs: [..., {zenoh: {...}}] (same options, without 'enabled')"
+    )
+    if not section.enabled:
+        return outputs
+    if any(o.kind == "zenoh" for o in outputs):
+        msg = "zenoh: a zenoh output is configured in outputs already; remove this section"
+        raise ConfigError(msg)
+    options = ZenohOptions(**{f: getattr(section, f) for f in ZenohOptions.__dataclass_fields__})
+    queue = OutputQueueConfig(policy=OUTPUT_KINDS["zenoh"].policy)
+    return (*outputs, OutputConfig("zenoh", options, queue))
 
 
 def parse_camera(name: str, data: Any, base_dir: Path | None) -> CameraConfig:
@@ -171,9 +211,11 @@ def parse_config(data: Any, origin: str, base_dir: Path) -> Config:
         detection=parse(DetectionConfig, data.get("detection"), "detection"),
         fusion=parse(FusionConfig, data.get("fusion"), "fusion"),
         pipeline=parse(PipelineConfig, data.get("pipeline"), "pipeline"),
-        outputs=parse_outputs(data.get("outputs", ["stdout"]), "outputs", base_dir),
+        stages=parse_stages(data.get("stages"), "stages", base_dir),
+        outputs=_legacy_zenoh(
+            data.get("zenoh"), parse_outputs(data.get("outputs", ["stdout"]), "outputs", base_dir)
+        ),
         daemon=parse(DaemonConfig, data.get("daemon"), "daemon"),
-        zenoh=parse(ZenohConfig, data.get("zenoh"), "zenoh"),
         origin=origin,
         base_dir=base_dir,
     )

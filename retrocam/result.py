@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
 from .detect import Detection
 from .frames import FramePair
@@ -39,6 +41,7 @@ class PairResult:
         markers: fused poses, one per marker, in the colour frame.
         times: stage timings.
         ir_skipped: True when IR detection was skipped for this pair.
+        annotations: what stages added, by stage name (empty without stages).
     """
 
     pair: FramePair
@@ -47,3 +50,4 @@ class PairResult:
     markers: tuple[MarkerPose, ...]
     times: StageTimes = StageTimes()
     ir_skipped: bool = False
+    annotations: Mapping[str, Any] = field(default_factory=dict)

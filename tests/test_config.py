@@ -88,8 +88,16 @@ def test_relative_paths_resolve_against_the_file(tmp_path: Path) -> None:
         ),
         ("cameras: {a: {backend: synthetic, queue: lossy}}", "cameras.a.queue: expected one of"),
         (
-            "cameras: {a: {backend: synthetic}}\noutputs: [zenoh]",
-            r"outputs\[0\]: unknown output 'zenoh'",
+            "cameras: {a: {backend: synthetic}}\noutputs: [zenohh]",
+            r"outputs\[0\]: unknown output 'zenohh'",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\noutputs: [{jsonl: {path: x, queue: {policy: lossy}}}]",
+            r"outputs\[0\].jsonl.queue.policy: expected one of",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\nstages: [tracker9]",
+            r"stages\[0\]: unknown stage 'tracker9'",
         ),
         ("cameras: [a, b]", "cameras: at least one camera"),
         ("- just\n- a list", "must be a mapping"),

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -16,11 +17,13 @@ import pytest
 from retrocam.backends import registry
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
+from retrocam.outputs import Output
+from retrocam.pipeline import OutputSpec
 from retrocam.result import PairResult
 from tests.conftest import FAKES, REPO
 
 
-class Collect:
+class Collect(Output):
     name = "collect"
 
     def __init__(self, delay_s: float = 0.0) -> None:
@@ -144,33 +147,41 @@ def test_a_lost_device_is_reconnected_and_the_other_camera_never_stops(
 
 
 def test_backoff_doubles_up_to_its_cap() -> None:
-    from retrocam.camera_runner import Backoff
+    from retrocam.daemon import Backoff
 
     b = Backoff(0.5, 4.0)
     assert [b.delay(n) for n in range(1, 7)] == [0.5, 1.0, 2.0, 4.0, 4.0, 4.0]
 
 
-def test_a_slow_output_makes_live_cameras_drop_not_stall() -> None:
+def test_a_slow_output_drops_its_own_results_and_stalls_nothing() -> None:
     # 40 live pairs (rendered at 10-40 fps, depending on the machine) into an output
-    # that takes 200 ms per result, with a 2-pair lane: the lane must drop old pairs
-    # while the camera keeps reading at its own pace.
+    # that takes 200 ms per result, behind a 2-result queue: the output drops old
+    # results on its own thread, while detection keeps up and the camera reads on.
     out = Collect(delay_s=0.2)
     cfg = config(
         {"live": {"backend": "synthetic", "preset": "d435", "fps": 40, "frames": 40, "speed": 1.0}},
         pipeline={"workers": 1, "queue_size": 2},
     )
     d = Daemon(cfg, outputs=[out])  # type: ignore[arg-type]
+    d._given_outputs = None
+    d.config = replace(d.config, outputs=())
+    slow = OutputSpec(out, "block", 2)  # block, but a live camera is never waited for
+    d._output_specs = lambda: [slow]  # type: ignore[method-assign]
     assert d.run() == 0
     assert d.pipeline is not None
-    dropped = d.pipeline.queue_stats("live").dropped
-    processed = len(out.results)
-    cam = d.runners["live"].camera
-    assert cam is not None
-    assert cam.stats.pairs == 40  # acquisition never waited for the output
-    assert dropped > 0
-    assert processed + dropped == 40  # every pair is accounted for
-    # Memory stays bounded: the lane never held more than its size.
+    st = d.statistics("live")
+    assert st.pairs_in == 40  # acquisition never waited for the output
+    written = d.pipeline.output_stats()["collect"]
+    assert written.dropped > 0
+    # Every pair is accounted for: detected or dropped at the lane, then written or dropped.
+    assert st.processed + st.dropped == 40
+    assert written.written + written.dropped == st.processed
+    assert written.written == len(out.results)
+    # Detection was not held up by the output: few if any pairs were dropped at the lane.
+    assert st.dropped < written.dropped
+    # Memory stays bounded: neither queue ever held more than its size.
     assert d.pipeline.queue_stats("live").high_water <= 2
+    assert written.high_water <= 2
 
 
 def test_request_stop_ends_an_endless_source() -> None:

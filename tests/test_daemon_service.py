@@ -160,7 +160,7 @@ def test_sighup_reloads_the_configuration(tmp_path: Path) -> None:
 def test_example_robot_configurations_are_valid(name: str) -> None:
     cfg = load_config(REPO / "examples" / name)
     assert cfg.cameras
-    assert cfg.zenoh.enabled
+    assert cfg.zenoh() is not None
     assert any(o.kind == "record" for o in cfg.outputs)
 
 

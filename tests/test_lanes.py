@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from retrocam.queues import LaneQueues
+from retrocam.pipeline.lanes import LaneQueues
 
 
 def test_drop_oldest_never_waits_and_counts() -> None:

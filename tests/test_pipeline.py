@@ -13,6 +13,7 @@ import pytest
 from retrocam.detect import MarkerDetector, MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import FramePair
+from retrocam.outputs import Output
 from retrocam.pipeline import PairProcessor, Pipeline, PipelineConfig
 from retrocam.result import PairResult
 from tests.conftest import assert_fused_close_to_truth
@@ -25,7 +26,7 @@ def detectors() -> tuple[MarkerDetector, MarkerDetector]:
     return MarkerDetector(d, MARKERS, stream="color"), MarkerDetector(d, MARKERS, stream="ir")
 
 
-class Collect:
+class Collect(Output):
     name = "collect"
 
     def __init__(self, delay_s: float = 0.0) -> None:

@@ -22,8 +22,8 @@ import zenoh
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
 from retrocam.transport import ros2
-from retrocam.transport.zenoh_config import ZenohConfig
-from retrocam.transport.zenoh_link import open_session
+from retrocam.transport.zenoh_config import ZenohOptions
+from retrocam.transport.zenoh_session import open_session
 from tests.conftest import FAKES, REPO
 
 
@@ -34,7 +34,7 @@ def free_port() -> int:
 
 
 def client(port: int) -> zenoh.Session:
-    return open_session(ZenohConfig(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
+    return open_session(ZenohOptions(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
 
 
 @pytest.fixture
@@ -48,8 +48,7 @@ def running() -> Iterator[tuple[Daemon, int, dict[str, list[Any]]]]:
                 "side": {"backend": "replay", "source": str(FAKES / "kinect2.mcap"), "loop": True},
             },
             "markers": {"sizes_m": {23: 0.10}},
-            "outputs": [],
-            "zenoh": {"enabled": True, "listen": [f"tcp/127.0.0.1:{port}"], "ros2": True},
+            "outputs": [{"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "ros2": True}}],
             "daemon": {"status_period_s": 0.3},
         },
         "test",
@@ -224,14 +223,14 @@ def test_status_without_a_daemon_is_one_clear_line() -> None:
 
 
 def test_the_default_zenoh_configuration_stays_on_the_machine() -> None:
-    cfg = ZenohConfig()
+    cfg = ZenohOptions()
     assert cfg.mode == "peer" and cfg.multicast_scouting is False
     assert all("127.0.0.1" in e for e in cfg.listen) and cfg.connect == ()
 
 
 def test_a_port_in_use_is_one_clear_line(tmp_path: Path) -> None:
     port = free_port()
-    holder = open_session(ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",)))
+    holder = open_session(ZenohOptions(listen=(f"tcp/127.0.0.1:{port}",)))
     try:
         cfg = tmp_path / "z.yaml"
         cfg.write_text(
@@ -250,3 +249,5 @@ def test_a_port_in_use_is_one_clear_line(tmp_path: Path) -> None:
     assert out.returncode == 1
     assert "Traceback" not in out.stderr
     assert "retrocam: error: zenoh: cannot open a session" in out.stderr
+    # The top-level zenoh: section of earlier versions still works, and says it is deprecated.
+    assert "the top-level section is deprecated" in out.stderr

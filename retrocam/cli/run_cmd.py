@@ -74,8 +74,6 @@ def check(config: Config) -> str:
         name if cam.enabled else f"{name} (disabled)" for name, cam in config.cameras.items()
     ]
     outputs = [out.kind for out in config.outputs]
-    if config.zenoh.enabled and "zenoh" not in outputs:
-        outputs.append("zenoh")
     noun = "camera" if len(cameras) == 1 else "cameras"
     return (
         f"{config.origin}: ok ({len(cameras)} {noun}: {', '.join(cameras)}; "

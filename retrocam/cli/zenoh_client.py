@@ -10,7 +10,7 @@ from typing import Any
 
 from ..config import load_config
 from ..errors import ConfigError, RetrocamError
-from ..transport.zenoh_config import ZenohConfig
+from ..transport.zenoh_config import ZenohOptions
 
 
 def add_session_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,9 +25,9 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prefix", help="key prefix (default: the config's, else retrocam)")
 
 
-def client_config(args: argparse.Namespace) -> ZenohConfig:
+def client_config(args: argparse.Namespace) -> ZenohOptions:
     """A peer that listens on nothing and connects to the daemon's endpoints."""
-    base = load_config(args.config).zenoh if args.config else ZenohConfig()
+    base = (load_config(args.config).zenoh() if args.config else None) or ZenohOptions()
     connect = tuple(
         args.connect or [e.replace("0.0.0.0", "127.0.0.1") for e in base.listen] or base.connect
     )
@@ -68,7 +68,7 @@ def query(
 
 def need_zenoh() -> Any:
     try:
-        from ..transport import zenoh_link
+        from ..transport import zenoh_session
     except ImportError:
         raise ConfigError("this command needs Zenoh: pip install 'retrocam[zenoh]'") from None
-    return zenoh_link
+    return zenoh_session

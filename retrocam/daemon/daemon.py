@@ -1,20 +1,25 @@
-"""The acquisition daemon: cameras -> pipeline -> outputs, until the sources end or a signal.
+"""The acquisition daemon: cameras -> pipeline -> stages -> outputs, until the sources end or a signal.
 
 Each camera has a ``CameraRunner``: its own acquisition thread, which reads
-pairs, submits them to the shared pipeline and reopens the device with
-exponential backoff when it is lost (see ``camera_runner``). A live camera's
-lane drops its oldest pair when detection falls behind (and counts it); a
-recording's lane makes the reader wait, so a replay is lossless. Cameras are
-independent: one that fails or reconnects never stalls the others.
+pairs, submits them to the shared pipeline, reopens the device with
+exponential backoff when it is lost, and carries out control commands
+between reads. A live camera's lane drops its oldest pair when detection
+falls behind (and counts it); a recording's lane makes the reader wait, so a
+replay is lossless. Cameras are independent: one that fails or reconnects
+never stalls the others, and each output runs on its own thread, so a slow
+output never stalls detection (see ``outputs/worker.py`` for its policy).
 
 The daemon ends when every camera is in a final state (every finite source
 has ended, or the remaining ones failed for good) or when ``request_stop`` is
-called (the command line calls it on SIGINT and SIGTERM). On the way out it
-drains what is queued, flushes every output and closes every camera.
+called (the command line calls it on SIGINT and SIGTERM). At the end of its
+sources it drains every output completely; after a stop request it drains
+what it can within ``STOP_BUDGET_S`` and abandons (and reports) the rest.
 
-Once a second (``daemon.status_period_s``) it builds a status snapshot
-(``status()``), hands it to outputs that take status (Zenoh) and pings the
-systemd watchdog while every camera is healthy.
+Once per ``daemon.status_period_s`` it builds a status snapshot
+(``status()``), hands it to outputs that take status (Zenoh) and, once it has
+told systemd READY, pings the systemd watchdog while it is healthy.
+
+The daemon is the ``Control`` (``control.py``) that transports serve.
 
 Exit status of ``run``: 0 when every camera ran to its end or until the stop
 request; 1 when a camera failed for good or an output failed (a full disk).
@@ -25,31 +30,34 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from . import systemd
-from .backends.base import Camera
-from .backends.capabilities import EmitterControl, EmitterMode
-from .backends.registry import load_backend
+from .. import systemd
+from ..backends.capabilities import EmitterMode
+from ..backends.registry import load_backend
+from ..config import Config
+from ..control import ControlError
+from ..detect import MarkerDetector
+from ..dictionary import load_dictionary
+from ..frames import FramePair
+from ..outputs import Output, build_outputs
+from ..pipeline import OutputSpec, Pipeline, Policy, lit_ir_gate
+from ..stages import build_stages
+from ..stats import Percentiles
 from .camera_runner import Backoff, CameraRunner, wait_all
-from .config import Config
-from .detect import MarkerDetector
-from .dictionary import load_dictionary
-from .errors import RetrocamError
-from .frames import FramePair
-from .outputs import Output, build_outputs
-from .pipeline import Pipeline, lit_ir_gate
-from .queues import Policy
+from .statistics import CameraStatistics, camera_statistics
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Daemon", "DaemonError"]
+__all__ = ["STOP_BUDGET_S", "Daemon"]
 
-
-class DaemonError(RetrocamError):
-    """A control request the daemon cannot carry out (unknown camera, no emitter)."""
+#: From a stop request to the end of ``run``: cameras stop, queued pairs and
+#: results drain, outputs flush and close. Kept under the 2 s a service manager
+#: (and a user at a terminal) may reasonably wait.
+STOP_BUDGET_S = 1.8
+#: How long a control request waits for the camera's thread to answer.
+COMMAND_TIMEOUT_S = 2.0
 
 
 @dataclass
@@ -61,7 +69,7 @@ class _Rates:
     fps_out: float = 0.0
 
 
-def _pct(p: Any) -> dict[str, float | None]:
+def _pct(p: Percentiles) -> dict[str, float | None]:
     return {
         f"p{q}": (None if (v := p.percentile(q)) is None else round(v, 2)) for q in (50, 90, 99)
     }
@@ -70,158 +78,140 @@ def _pct(p: Any) -> dict[str, float | None]:
 class Daemon:
     """Runs a configuration; see the module docstring."""
 
-    def __init__(self, config: Config, outputs: Sequence[Output] | None = None) -> None:
+    def __init__(self, config: Config, outputs: list[Output] | None = None) -> None:
         self.config = config
         self._given_outputs = list(outputs) if outputs is not None else None
-        self._stop = threading.Event()
+        self._stop = threading.Event()  # tells the cameras to stop (also at the end of sources)
+        self._stop_requested = threading.Event()  # someone asked the daemon to stop
         self.reload_requested = False
         self.runners: dict[str, CameraRunner] = {}
         self.pipeline: Pipeline | None = None
-        self._outputs: list[Output] = []
         self._rates: dict[str, _Rates] = {}
         self._started = time.time()
         self.ready = threading.Event()
+        self._sources_ended = False
 
-    # -- control ------------------------------------------------------------------------------
+    # -- control (the Control protocol) -------------------------------------------------------
 
     def request_stop(self, reload: bool = False) -> None:
         """Ask the daemon to finish (safe to call from a signal handler)."""
         self.reload_requested = self.reload_requested or reload
+        self._stop_requested.set()
         self._stop.set()
 
-    def _emitter(self, camera: str) -> EmitterControl:
+    def cameras(self) -> list[str]:
+        """The cameras this daemon runs."""
+        return list(self.runners)
+
+    def _runner(self, camera: str) -> CameraRunner:
         run = self.runners.get(camera)
         if run is None:
             msg = f"no camera {camera!r} (cameras: {', '.join(self.runners) or 'none'})"
-            raise DaemonError(msg)
-        control = run.camera.capability(EmitterControl) if run.camera.is_open else None
-        if control is None:
-            why = "is not streaming" if not run.camera.is_open else "has no switchable IR projector"
-            msg = f"camera {camera!r} {why}"
-            raise DaemonError(msg)
-        return control
+            raise ControlError(msg)
+        return run
 
     def get_emitter(self, camera: str) -> dict[str, Any]:
-        """The projector state of ``camera`` as the device reports it."""
-        state = self._emitter(camera).get_emitter()
-        return {"camera": camera, "mode": state.mode, "laser_power_mw": state.laser_power_mw}
+        """The projector state of ``camera`` as the device reports it (asked on its thread)."""
+        return {"camera": camera, **self._runner(camera).get_emitter(COMMAND_TIMEOUT_S)}
 
     def set_emitter(
         self, camera: str, mode: EmitterMode, laser_power_mw: float | None = None
     ) -> dict[str, Any]:
-        """Switch the projector of ``camera``; returns the state the device then reports.
+        """Switch the projector of ``camera`` on its thread; returns the state the device reports.
 
         Raises:
-            DaemonError: no such camera, or it has no projector.
+            ControlError: no such camera, it is not streaming, has no projector, or did not answer.
             UnsupportedError: the device refuses the request (with the reason).
         """
-        state = self._emitter(camera).set_emitter(mode, laser_power_mw)
-        return {"camera": camera, "mode": state.mode, "laser_power_mw": state.laser_power_mw}
+        state = self._runner(camera).set_emitter(mode, laser_power_mw, COMMAND_TIMEOUT_S)
+        return {"camera": camera, **state}
 
     # -- status -------------------------------------------------------------------------------
 
-    def camera_status(self, name: str) -> dict[str, Any]:
-        """Health of one camera: state, rates, drops, latencies, device, emitter."""
-        run = self.runners[name]
-        cam = run.camera
+    def statistics(self, name: str) -> CameraStatistics:
+        """The statistics record of camera ``name`` (see ``daemon/statistics.py``)."""
+        snap = self.runners[name].snapshot()
         pipe = self.pipeline
-        rates = self._rates.setdefault(name, _Rates())
+        if pipe is None:
+            return camera_statistics(snap.counts, 0, 0, 0, 0)
+        c = pipe.counters(name)
+        return camera_statistics(
+            snap.counts, pipe.queue_stats(name).dropped, c.processed, c.failed, c.markers
+        )
+
+    def camera_status(self, camera: str) -> dict[str, Any]:
+        """Health of one camera, from what its thread has published: state, rates, counters."""
+        run = self._runner(camera)
+        snap = run.snapshot()
+        rates = self._rates.setdefault(camera, _Rates())
         out: dict[str, Any] = {
-            "camera": name,
+            "camera": camera,
             "backend": run.config.backend,
-            "state": run.state,
-            "error": run.error,
-            "reconnects": run.reconnects,
+            "state": snap.state,
+            "error": snap.error,
             "device": {
-                "model": cam.info.model,
-                "serial": cam.info.serial,
-                "connection": cam.info.connection,
+                "model": snap.info.model,
+                "serial": snap.info.serial,
+                "connection": snap.info.connection,
             },
-            "pairs_in": run.pairs_total,
             "fps_in": round(rates.fps_in, 2),
             "fps_out": round(rates.fps_out, 2),
-            "timeouts": run.timeouts,
-            "unpaired": cam.stats.unpaired_color + cam.stats.unpaired_ir,
-            "dropped_frames": cam.stats.dropped_frames,
+            **self.statistics(camera).as_dict(),
         }
+        pipe = self.pipeline
         if pipe is not None:
-            c = pipe.counters(name)
-            q = pipe.queue_stats(name)
+            c = pipe.counters(camera)
             out.update(
-                processed=c.processed,
-                dropped=q.dropped,
-                failed=c.failed,
-                markers=c.markers,
                 latency_ms=_pct(c.latency_ms),
                 detect_rgb_ms=_pct(c.detect_rgb_ms),
                 detect_ir_ms=_pct(c.detect_ir_ms),
+                stages=pipe.stage_counters(camera),
             )
-        emitter: dict[str, Any] | None = None
-        try:
-            control = cam.capability(EmitterControl) if cam.is_open else None
-            if control is not None:
-                st = control.get_emitter()
-                emitter = {"mode": st.mode, "laser_power_mw": st.laser_power_mw}
-        except RetrocamError as exc:
-            emitter = {"error": str(exc)}
-        out["emitter"] = emitter
+        out["emitter"] = snap.emitter
         return out
 
     def status(self) -> dict[str, Any]:
         """The whole daemon's health (what ``retrocam status`` shows)."""
+        pipe = self.pipeline
+        outputs = {n: vars(s) for n, s in pipe.output_stats().items()} if pipe is not None else {}
         return {
             "time": time.time(),
             "uptime_s": round(time.time() - self._started, 1),
             "config": self.config.origin,
             "cameras": {name: self.camera_status(name) for name in self.runners},
-            "output_errors": self.pipeline.output_errors if self.pipeline is not None else {},
+            "outputs": outputs,
+            "output_errors": pipe.output_errors if pipe is not None else {},
         }
 
     def _update_rates(self) -> None:
         now = time.monotonic()
-        for name, run in self.runners.items():
+        for name in self.runners:
             r = self._rates.setdefault(name, _Rates())
             dt = now - r.t
             if dt <= 0:
                 continue
-            processed = self.pipeline.counters(name).processed if self.pipeline else 0
-            r.fps_in = (run.pairs_total - r.pairs_in) / dt
-            r.fps_out = (processed - r.pairs_out) / dt
-            r.t, r.pairs_in, r.pairs_out = now, run.pairs_total, processed
-
-    def _publish_status(self) -> None:
-        snapshot = self.status()
-        for out in self._outputs:
-            publish = getattr(out, "publish_status", None)
-            if publish is None:
-                continue
-            try:
-                publish(snapshot)
-            except Exception:
-                log.exception("output %s: publishing status failed", getattr(out, "name", out))
+            st = self.statistics(name)
+            r.fps_in = (st.pairs_in - r.pairs_in) / dt
+            r.fps_out = (st.processed - r.pairs_out) / dt
+            r.t, r.pairs_in, r.pairs_out = now, st.pairs_in, st.processed
 
     # -- running ------------------------------------------------------------------------------
 
-    def _policy(self, queue: str, camera: Camera) -> Policy:
-        if queue != "auto":
-            return queue  # type: ignore[return-value]
-        return "drop_oldest" if camera.live else "block"
-
-    def _build_outputs(self) -> list[Output]:
+    def _output_specs(self) -> list[OutputSpec]:
         if self._given_outputs is not None:
-            return list(self._given_outputs)
-        outputs = list(build_outputs(self.config.outputs))
-        if self.config.zenoh.enabled:
-            from .transport.zenoh_link import ZenohLink
-
-            outputs.append(ZenohLink(self.config.zenoh, self))
-        return outputs
+            return [OutputSpec(o) for o in self._given_outputs]
+        configs = self.config.outputs
+        made = build_outputs(configs)
+        return [
+            OutputSpec(o, c.queue.policy or "block", c.queue.size)
+            for o, c in zip(made, configs, strict=True)
+        ]
 
     def run(self) -> int:
         """Run until every source ends or a stop is requested; returns the exit status.
 
         Raises:
-            ConfigError: the markers, detection or output configuration is invalid.
+            ConfigError: the markers, detection, stage or output configuration is invalid.
         """
         cfg = self.config
         dictionary = load_dictionary(cfg.markers.dictionary, cfg.base_dir)
@@ -235,25 +225,35 @@ class Daemon:
             self.runners[name] = CameraRunner(
                 cam_cfg, camera, self._submitter(name), backoff, self._stop
             )
-        self._outputs = outputs = self._build_outputs()
+        specs = self._output_specs()
         self.pipeline = pipeline = Pipeline(
-            rgb, ir, outputs, cfg.fusion, cfg.pipeline, lit_ir_gate(cfg.detection.lit_ir_frames)
+            rgb, ir, specs, cfg.fusion, cfg.pipeline, lit_ir_gate(cfg.detection.lit_ir_frames)
         )
         notifier = systemd.Notifier.from_environment()
         try:
             for name, run in self.runners.items():
-                pipeline.add_camera(name, self._policy(run.config.queue, run.camera))
+                policy = self._policy(run)
+                pipeline.add_camera(name, policy, stages=build_stages(cfg.stages, name))
+            for spec in specs:
+                spec.output.serve(self)
             pipeline.start()
             for run in self.runners.values():
                 run.start()
             self._supervise(notifier)
         finally:
             notifier.notify("STOPPING=1")
-            self._shutdown(outputs)
+            self._shutdown()
         failed = [n for n, r in self.runners.items() if r.state == "failed"]
         for name, count in pipeline.output_errors.items():
             log.error("output %s: %d writes failed", name, count)
         return 1 if failed or pipeline.output_errors else 0
+
+    @staticmethod
+    def _policy(run: CameraRunner) -> Policy:
+        queue = run.config.queue
+        if queue != "auto":
+            return queue
+        return "drop_oldest" if run.camera.live else "block"
 
     def _submitter(self, name: str) -> Any:
         def submit(pair: FramePair, stop: threading.Event) -> bool:
@@ -276,15 +276,17 @@ class Daemon:
                 self.ready.set()
                 notifier.notify("READY=1", f"STATUS={self._summary()}")
             if len(closed) == len(self.runners) and self.pipeline.finished():
+                self._sources_ended = True
                 return
             now = time.monotonic()
             if now >= next_status:
                 next_status = now + period
                 self._update_rates()
-                self._publish_status()
-                if self._healthy():
+                self.pipeline.publish_status(self.status())
+                if self.ready.is_set() and self._healthy():
                     notifier.notify("WATCHDOG=1", f"STATUS={self._summary()}")
-            notifier.keepalive_if_due(self._healthy())
+            # Never a watchdog ping before READY: systemd would count the start as done.
+            notifier.keepalive_if_due(self.ready.is_set() and self._healthy())
             self._stop.wait(0.05)
 
     def _healthy(self) -> bool:
@@ -297,29 +299,35 @@ class Daemon:
             states[r.state] = states.get(r.state, 0) + 1
         return ", ".join(f"{n} {s}" for s, n in sorted(states.items()))
 
-    def _shutdown(self, outputs: Sequence[Output]) -> None:
+    def _shutdown(self) -> None:
+        """Stop cameras, drain, close outputs.
+
+        When the sources ended by themselves, everything they gave reaches the
+        outputs however long that takes, until a stop request comes; from a stop
+        request on, the rest must fit into ``STOP_BUDGET_S``.
+        """
         self._stop.set()  # acquisition threads still reading stop now; ended ones are gone already
-        wait_all(list(self.runners.values()), 2.0)
-        if self.pipeline is not None:
+        pipe = self.pipeline
+        if pipe is not None and self._sources_ended:
+            while not pipe.drain_outputs(0.1) and not self._stop_requested.is_set():
+                pass
+        deadline = time.monotonic() + STOP_BUDGET_S
+
+        def left(share: float = 1.0) -> float:
+            return max(0.0, (deadline - time.monotonic()) * share)
+
+        wait_all(list(self.runners.values()), left(0.3))
+        if pipe is not None:
             for name in self.runners:
-                self.pipeline.close_camera(name)
-            self.pipeline.join(2.0)
-            self.pipeline.shutdown()
-        for out in outputs:
-            try:
-                out.close()
-            except RetrocamError as exc:
-                log.error("output %s: %s", getattr(out, "name", out), exc)
-            except Exception:
-                log.exception("output %s: close failed", getattr(out, "name", out))
+                pipe.close_camera(name)
+            pipe.join(left(0.4))
+            pipe.shutdown(left())
         self._log_summary()
 
     def _log_summary(self) -> None:
         if self.pipeline is None:
             return
         for name, run in self.runners.items():
-            cam = run.camera
-            q = self.pipeline.queue_stats(name)
             c = self.pipeline.counters(name)
             rgb = c.detect_rgb_ms.percentile(50)
             irp = c.detect_ir_ms.percentile(50)
@@ -328,16 +336,15 @@ class Daemon:
                 if rgb is not None and irp is not None
                 else ""
             )
-            reconnects = f", {run.reconnects} reconnects" if run.reconnects else ""
             log.info(
-                "camera %s: %s, %d pairs read, %d processed, %d dropped, %d unpaired, %d markers%s%s",
-                name,
-                run.state,
-                run.pairs_total,
-                c.processed,
-                q.dropped,
-                cam.stats.unpaired_color + cam.stats.unpaired_ir,
-                c.markers,
-                reconnects,
-                timing,
+                "camera %s: %s, %s%s", name, run.state, self.statistics(name).summary(), timing
             )
+        for name, s in self.pipeline.output_stats().items():
+            if s.dropped or s.abandoned:
+                log.warning(
+                    "output %s: %d written, %d dropped (queue full), %d abandoned at stop",
+                    name,
+                    s.written,
+                    s.dropped,
+                    s.abandoned,
+                )

@@ -12,6 +12,7 @@ from ..contract import dumps, result_to_dict
 from ..errors import RecordingError
 from ..result import PairResult
 from ..schema import check, positive
+from .base import Output
 
 
 @dataclass(frozen=True)
@@ -25,12 +26,12 @@ class StdoutOptions:
 class JsonlFileOptions:
     """Options of the ``jsonl`` output."""
 
-    path: Path
-    append: bool = False
-    flush_every: int = field(default=1, metadata=check(positive))
+    path: Path = field(metadata={"doc": "the file"})
+    append: bool = field(default=False, metadata={"doc": "append instead of replacing the file"})
+    flush_every: int = field(default=1, metadata={**check(positive), "doc": "lines per flush"})
 
 
-class _JsonLines:
+class _JsonLines(Output):
     def __init__(self, stream: TextIO, flush_every: int, name: str) -> None:
         self.name = name
         self._stream: TextIO | None = stream

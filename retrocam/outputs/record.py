@@ -34,6 +34,7 @@ from ..recording import RecordingWriter, WriterOptions
 from ..recording.recover import recover_leftovers
 from ..result import PairResult
 from ..schema import check, in_range, positive
+from .base import Output
 
 log = logging.getLogger(__name__)
 
@@ -43,15 +44,25 @@ class RecordOptions:
     """Options of the ``record`` output."""
 
     path: Path = field(metadata={"doc": "directory for the segments"})
-    prefix: str = "retrocam"
-    max_size_mb: float = field(default=1024.0, metadata=check(positive))
-    max_duration_s: float = field(default=600.0, metadata=check(positive))
-    compression: Literal["none", "png", "jpeg"] = "jpeg"
-    jpeg_quality: int = field(default=90, metadata=check(in_range(1, 100)))
+    prefix: str = field(default="retrocam", metadata={"doc": "segments: PREFIX_<start>_<n>.mcap"})
+    max_size_mb: float = field(
+        default=1024.0,
+        metadata={**check(positive), "doc": "a new segment at this many message bytes written"},
+    )
+    max_duration_s: float = field(
+        default=600.0, metadata={**check(positive), "doc": "a new segment after this long"}
+    )
+    compression: Literal["none", "png", "jpeg"] = field(
+        default="jpeg",
+        metadata={"doc": "none: raw; png: lossless; jpeg: colour JPEG, IR lossless PNG"},
+    )
+    jpeg_quality: int = field(
+        default=90, metadata={**check(in_range(1, 100)), "doc": "JPEG quality of colour images"}
+    )
     poses: bool = field(default=True, metadata={"doc": "also record the fused results"})
 
 
-class RecordOutput:
+class RecordOutput(Output):
     """Writes every result's pair (and its fused poses) into rotating segments."""
 
     name = "record"

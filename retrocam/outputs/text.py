@@ -6,6 +6,7 @@ import sys
 from dataclasses import dataclass
 
 from ..result import PairResult
+from .base import Output
 
 
 @dataclass(frozen=True)
@@ -13,7 +14,7 @@ class TextOptions:
     """Options of the ``text`` output (none yet)."""
 
 
-class TextOutput:
+class TextOutput(Output):
     """Prints ``camera seq stamp: id sources distance ...`` lines to stdout."""
 
     name = "text"

@@ -12,6 +12,13 @@ Workers ``get`` from all lanes at once and are handed the lane whose head is
 oldest, so one busy camera cannot starve another. Each taken item gets a
 per-lane ordinal, which lets results be emitted in order however many workers
 ran them.
+
+An item stays *in flight* from ``get`` until ``done``: the pipeline calls
+``done`` only once the result has been delivered to the outputs, not when
+detection finishes. A lane hands out at most ``max_in_flight`` items at once,
+so a camera whose delivery is held up (a blocking output that is full) stops
+taking workers away from the other cameras; its own lane fills instead, and
+then drops (live) or makes its reader wait (recording) by its policy.
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ class LaneStats:
 class _Lane(Generic[T]):
     maxsize: int
     policy: Policy
+    max_in_flight: int
     items: deque[tuple[float, T]] = field(default_factory=deque)
     closed: bool = False
     in_flight: int = 0
@@ -54,13 +62,15 @@ class LaneQueues(Generic[T]):
         self._cond = threading.Condition()
         self._lanes: dict[str, _Lane[T]] = {}
 
-    def add_lane(self, name: str, maxsize: int, policy: Policy) -> None:
-        """Create lane ``name``."""
-        if maxsize < 1:
-            msg = "a lane holds at least one item"
+    def add_lane(
+        self, name: str, maxsize: int, policy: Policy, max_in_flight: int | None = None
+    ) -> None:
+        """Create lane ``name``; ``max_in_flight`` (default: no limit) caps items taken, not done."""
+        if maxsize < 1 or (max_in_flight is not None and max_in_flight < 1):
+            msg = "a lane holds at least one item and lets at least one be in flight"
             raise ValueError(msg)
         with self._cond:
-            self._lanes[name] = _Lane(maxsize, policy)
+            self._lanes[name] = _Lane(maxsize, policy, max_in_flight or 1 << 30)
 
     def stats(self, name: str) -> LaneStats:
         """A copy of the counters of lane ``name``."""
@@ -119,7 +129,9 @@ class LaneQueues(Generic[T]):
         with self._cond:
             while True:
                 ready = [
-                    (lane.items[0][0], name) for name, lane in self._lanes.items() if lane.items
+                    (lane.items[0][0], name)
+                    for name, lane in self._lanes.items()
+                    if lane.items and lane.in_flight < lane.max_in_flight
                 ]
                 if ready:
                     _, name = min(ready)

@@ -1,14 +1,18 @@
-"""The ``zenoh:`` configuration section (no zenoh import: it is checked anywhere).
+"""Options of the Zenoh output and session (no zenoh import: they are checked anywhere).
+
+The Zenoh output is configured in ``outputs:`` like any other::
+
+    outputs:
+      - zenoh: {listen: ["tcp/0.0.0.0:7447"], ros2: true}
 
 The default is safe on a robot: peer mode, listening on loopback only, with
 multicast scouting off, so nothing leaves the machine until the configuration
 says so. To let another machine subscribe, listen on a routable address or
-connect both to a router::
+connect both to a router (``connect: ["tcp/192.168.1.10:7447"]``).
 
-    zenoh:
-      enabled: true
-      listen: ["tcp/0.0.0.0:7447"]          # or the robot's LAN address
-      # connect: ["tcp/192.168.1.10:7447"]  # a zenohd router
+The top-level ``zenoh:`` section of earlier versions (``zenoh: {enabled: true,
+...}``) still works: it is read as one more entry of ``outputs:``, with a
+deprecation warning (``ZenohSection``).
 """
 
 from __future__ import annotations
@@ -20,16 +24,33 @@ from ..schema import check, positive
 
 
 @dataclass(frozen=True)
-class ZenohConfig:
-    """Zenoh session and key expressions."""
+class ZenohOptions:
+    """A Zenoh session and the keys the daemon publishes and answers under."""
 
-    enabled: bool = False
-    mode: Literal["peer", "client", "router"] = "peer"
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    connect: tuple[str, ...] = ()
-    multicast_scouting: bool = False
+    mode: Literal["peer", "client", "router"] = field(
+        default="peer", metadata={"doc": "Zenoh session mode"}
+    )
+    listen: tuple[str, ...] = field(
+        default=("tcp/127.0.0.1:7447",), metadata={"doc": "endpoints this session listens on"}
+    )
+    connect: tuple[str, ...] = field(
+        default=(), metadata={"doc": "endpoints to connect to (a router, another peer)"}
+    )
+    multicast_scouting: bool = field(
+        default=False, metadata={"doc": "find peers by UDP multicast on the LAN"}
+    )
     prefix: str = field(default="retrocam", metadata={"doc": "first chunk of every key"})
     ros2: bool = field(
         default=False, metadata={"doc": "also publish CDR geometry_msgs/PoseArray for ROS 2"}
     )
-    query_timeout_s: float = field(default=2.0, metadata=check(positive))
+    query_timeout_s: float = field(
+        default=2.0,
+        metadata={**check(positive), "doc": "how long the status/emitter commands wait"},
+    )
+
+
+@dataclass(frozen=True)
+class ZenohSection(ZenohOptions):
+    """The deprecated top-level ``zenoh:`` section: the Zenoh output's options plus ``enabled``."""
+
+    enabled: bool = field(default=False, metadata={"doc": "add a zenoh output with these options"})

@@ -1,0 +1,105 @@
+"""Output kinds by name, the ``outputs:`` list, and building outputs from it.
+
+::
+
+    outputs:
+      - stdout                      # the output contract, one JSON line per pair
+      - text                        # one human-readable line per pair
+      - jsonl: {path: poses.jsonl, append: true, queue: {size: 128, policy: drop_oldest}}
+      - jsonl: poses.jsonl          # the short form gives the path
+      - record: {path: /data/retrocam, max_size_mb: 1024, max_duration_s: 600}
+      - zenoh: {listen: ["tcp/127.0.0.1:7447"], ros2: true}
+
+Every output takes a ``queue`` key besides its own options (``OutputQueueConfig``).
+Its default policy is the kind's: ``block`` for files and recordings, which
+must not lose what a recording replays; ``drop_oldest`` for publishers, where
+a late result is worth less than a fresh one. Adding an output is one module
+with an ``Output`` subclass and its options dataclass, plus one line in
+``OUTPUT_KINDS``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..errors import ConfigError
+from ..plugins import Kind, parse_entries
+from ..schema import parse
+from ..transport.zenoh_config import ZenohOptions
+from .base import Output, OutputConfig, OutputQueueConfig, QueuePolicy
+from .jsonl import JsonlFileOptions, StdoutOptions
+from .record import RecordOptions
+from .text import TextOptions
+
+
+@dataclass(frozen=True)
+class OutputKind(Kind):
+    """An output kind and the queue policy it gets unless configured otherwise."""
+
+    policy: QueuePolicy = "block"
+
+
+OUTPUT_KINDS: dict[str, OutputKind] = {
+    "stdout": OutputKind(
+        StdoutOptions, "retrocam.outputs.jsonl:StdoutOutput", doc="the output contract on stdout"
+    ),
+    "jsonl": OutputKind(
+        JsonlFileOptions, "retrocam.outputs.jsonl:JsonlFileOutput", "path", "the contract in a file"
+    ),
+    "text": OutputKind(
+        TextOptions, "retrocam.outputs.text:TextOutput", doc="one readable line per pair"
+    ),
+    "record": OutputKind(
+        RecordOptions, "retrocam.outputs.record:RecordOutput", "path", "rotating MCAP recordings"
+    ),
+    "zenoh": OutputKind(
+        ZenohOptions,
+        "retrocam.outputs.zenoh:ZenohOutput",
+        doc="results and status on Zenoh, plus remote control",
+        policy="drop_oldest",
+    ),
+}
+
+
+def output_kinds() -> dict[str, OutputKind]:
+    """Every output kind by name."""
+    return dict(OUTPUT_KINDS)
+
+
+def parse_outputs(
+    data: Any, path: str = "outputs", base_dir: Path | None = None
+) -> tuple[OutputConfig, ...]:
+    """Validate the ``outputs`` list."""
+    entries = parse_entries(
+        data, path, OUTPUT_KINDS, base_dir, common_keys=("queue",), noun="output"
+    )
+    out = []
+    for i, e in enumerate(entries):
+        queue = parse(OutputQueueConfig, e.common.get("queue"), f"{path}[{i}].{e.kind}.queue")
+        if queue.policy is None:
+            queue = OutputQueueConfig(queue.size, OUTPUT_KINDS[e.kind].policy)
+        out.append(OutputConfig(e.kind, e.options, queue))
+    return tuple(out)
+
+
+def build_outputs(configs: Sequence[OutputConfig]) -> list[Output]:
+    """Create the outputs; a failure closes those already created and raises."""
+    made: list[Output] = []
+    try:
+        for cfg in configs:
+            try:
+                factory = OUTPUT_KINDS[cfg.kind].load()
+            except ImportError as exc:
+                msg = f"output {cfg.kind!r} needs {exc.name}, which is not installed"
+                if exc.name == "zenoh":
+                    msg += ": pip install 'retrocam[zenoh]'"
+                raise ConfigError(msg) from None
+            made.append(factory(cfg.options))
+    except BaseException:
+        for o in made:
+            o.close()
+        raise
+    return made

@@ -1,0 +1,267 @@
+"""Frame pairs in, results at the outputs: lanes, detection workers, delivery per camera.
+
+::
+
+    camera threads ──put──► LaneQueues (one bounded lane per camera)
+                                  │ get (oldest head first)
+                                  ▼
+                 N worker threads: PairProcessor.process(pair)
+                     colour detection ║ IR detection  (concurrently)
+                                  │ fuse
+                                  ▼
+        one CameraDelivery thread per camera: sequence order → stages → fan-out
+                                  │
+                                  ▼
+             one OutputWorker thread per output, each behind its own bounded queue
+
+Cameras call ``submit``; ``close_camera`` says one has no more pairs. The
+pipeline is ``finished`` when every camera is closed and every pair taken has
+been handed to every output's queue. ``shutdown`` then drains the outputs.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+
+from ..detect import MarkerDetector
+from ..frames import FramePair
+from ..fuse import FusionConfig
+from ..outputs.base import Output, QueuePolicy
+from ..outputs.worker import OutputStats, OutputWorker, close_all
+from ..result import PairResult
+from ..schema import check, positive
+from ..stages.base import Stage
+from ..stats import Percentiles
+from .delivery import CameraDelivery
+from .lanes import LaneQueues, LaneStats, Policy
+from .processor import IrGate, PairProcessor
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Worker and queue sizes, and OpenCV's own thread pool."""
+
+    workers: int = field(default=2, metadata={**check(positive), "doc": "pairs processed at once"})
+    queue_size: int = field(
+        default=4, metadata={**check(positive), "doc": "pairs queued per camera"}
+    )
+    opencv_threads: int | None = field(
+        default=None,
+        metadata={
+            **check(positive),
+            "doc": "OpenCV's thread pool in this process; null keeps OpenCV's default",
+        },
+    )
+
+
+@dataclass
+class ProcessingCounters:
+    """What the detection workers did with one camera's pairs, since the pipeline started."""
+
+    processed: int = 0
+    markers: int = 0
+    failed: int = 0
+    detect_rgb_ms: Percentiles = field(default_factory=Percentiles)
+    detect_ir_ms: Percentiles = field(default_factory=Percentiles)
+    process_ms: Percentiles = field(default_factory=Percentiles)
+    latency_ms: Percentiles = field(default_factory=Percentiles)
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """An output and its queue, as the pipeline runs it."""
+
+    output: Output
+    policy: QueuePolicy = "block"
+    size: int = 64
+
+
+class Pipeline:
+    """Runs a ``PairProcessor`` over pairs from any number of cameras; see the module docstring."""
+
+    def __init__(
+        self,
+        rgb: MarkerDetector,
+        ir: MarkerDetector,
+        outputs: Sequence[Output | OutputSpec],
+        fusion: FusionConfig | None = None,
+        config: PipelineConfig | None = None,
+        ir_gate: IrGate | None = None,
+    ) -> None:
+        self.config = config or PipelineConfig()
+        self._pool = ThreadPoolExecutor(self.config.workers, thread_name_prefix="retrocam-rgb")
+        self.processor = PairProcessor(rgb, ir, fusion, self._pool)
+        self._lanes: LaneQueues[FramePair] = LaneQueues()
+        specs = [o if isinstance(o, OutputSpec) else OutputSpec(o) for o in outputs]
+        self.outputs = [OutputWorker(s.output, s.policy, s.size) for s in specs]
+        self._ir_gate = ir_gate
+        self._counters: dict[str, ProcessingCounters] = {}
+        self._deliveries: dict[str, CameraDelivery] = {}
+        self._workers: list[threading.Thread] = []
+        self._halt = threading.Event()
+        self._started = False
+
+    def add_camera(
+        self,
+        name: str,
+        policy: Policy,
+        queue_size: int | None = None,
+        stages: Sequence[Stage] = (),
+    ) -> None:
+        """Give camera ``name`` a lane with ``policy`` (``drop_oldest`` for live sources)."""
+        size = queue_size or self.config.queue_size
+        # Pairs in flight: being detected by any worker, or done and waiting for delivery.
+        self._lanes.add_lane(name, size, policy, max_in_flight=self.config.workers + size)
+        self._counters[name] = ProcessingCounters()
+        self._deliveries[name] = CameraDelivery(
+            name, stages, self.outputs, policy == "block", lambda: self._lanes.done(name)
+        )
+
+    def start(self) -> None:
+        """Start the output, delivery and worker threads.
+
+        With ``opencv_threads`` set, OpenCV's process-wide thread count is set
+        first. By default it is left alone: on 2 cores, 1 thread and OpenCV's
+        default measured the same (throughput within 2%, p50 latency at 30 fps
+        within 1 ms), and a library should not change process-wide settings
+        without a reason.
+        """
+        if self.config.opencv_threads is not None:
+            cv2.setNumThreads(self.config.opencv_threads)
+        for out in self.outputs:
+            out.start()
+        for d in self._deliveries.values():
+            d.start()
+        for i in range(self.config.workers):
+            t = threading.Thread(target=self._work, name=f"retrocam-worker-{i}", daemon=True)
+            t.start()
+            self._workers.append(t)
+        self._started = True
+
+    def submit(self, camera: str, pair: FramePair, stop: threading.Event | None = None) -> bool:
+        """Queue a pair from ``camera`` (see ``LaneQueues.put`` for what a full lane does)."""
+        return self._lanes.put(camera, pair, stop)
+
+    def close_camera(self, camera: str) -> None:
+        """``camera`` will submit nothing more."""
+        self._lanes.close(camera)
+
+    def publish_status(self, snapshot: dict[str, Any]) -> None:
+        """Hand a status snapshot to every output that takes status (never waits)."""
+        for out in self.outputs:
+            out.put_status(snapshot)
+
+    def workers_alive(self) -> bool:
+        """True while every worker thread runs (they end only once every lane is finished)."""
+        return bool(self._workers) and all(t.is_alive() for t in self._workers)
+
+    def finished(self) -> bool:
+        """True when every camera is closed and every pair taken has reached the outputs' queues."""
+        return self._lanes.finished()
+
+    def queue_stats(self, camera: str) -> LaneStats:
+        """Lane counters of ``camera``."""
+        return self._lanes.stats(camera)
+
+    def counters(self, camera: str) -> ProcessingCounters:
+        """Processing counters of ``camera`` (live object; read-only use)."""
+        return self._counters[camera]
+
+    def stage_counters(self, camera: str) -> dict[str, dict[str, int]]:
+        """Each stage's counters for ``camera``, plus ``errors`` when a stage raised."""
+        d = self._deliveries[camera]
+        out = {s.name: dict(s.counters()) for s in d.stages}
+        for name, n in d.stage_errors.items():
+            out.setdefault(name, {})["errors"] = n
+        return out
+
+    def output_stats(self) -> dict[str, OutputStats]:
+        """Each output's counters, by name."""
+        return {o.name: o.stats() for o in self.outputs}
+
+    @property
+    def output_errors(self) -> dict[str, int]:
+        """Failed writes per output name (outputs without failures are left out)."""
+        return {o.name: s.failed for o in self.outputs if (s := o.stats()).failed}
+
+    def _work(self) -> None:
+        while not self._halt.is_set():
+            got = self._lanes.get(0.05)
+            if got is None:
+                if self._lanes.finished():
+                    return
+                continue
+            camera, ordinal, pair, queued_s = got
+            result: PairResult | None = None
+            try:
+                result = self._process(camera, pair, queued_s)
+            finally:
+                # The lane's ``done`` comes from the delivery thread, once it has handed this on.
+                self._deliveries[camera].complete(ordinal, result)
+
+    def _process(self, camera: str, pair: FramePair, queued_s: float) -> PairResult | None:
+        counters = self._counters[camera]
+        try:
+            detect_ir = self._ir_gate(pair) if self._ir_gate else True
+            result = self.processor.process(pair, queued_s * 1000.0, detect_ir)
+        except Exception:
+            # A pair that breaks the detector must not stop the daemon; it is counted and logged.
+            counters.failed += 1
+            log.exception("camera %s: processing pair %d failed", camera, pair.seq)
+            return None
+        counters.processed += 1
+        counters.markers += len(result.markers)
+        counters.detect_rgb_ms.add(result.times.detect_rgb_ms)
+        counters.detect_ir_ms.add(result.times.detect_ir_ms)
+        counters.process_ms.add(result.times.process_ms)
+        counters.latency_ms.add(result.times.queued_ms + result.times.process_ms)
+        return result
+
+    def join(self, timeout: float | None = None) -> bool:
+        """Wait until every lane is finished (all pairs delivered); True when they are."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._lanes.finished():
+            if deadline is not None and time.monotonic() >= deadline:
+                return False
+            if not self.workers_alive() and self._started:
+                break
+            time.sleep(0.01)
+        return self._lanes.finished()
+
+    def shutdown(self, timeout: float | None = None) -> None:
+        """Stop the workers and deliveries (pairs still queued are abandoned), then drain
+        and close the outputs, all within ``timeout`` seconds (None: no limit)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+
+        def remaining() -> float | None:
+            return None if deadline is None else max(0.0, deadline - time.monotonic())
+
+        self._halt.set()
+        for d in self._deliveries.values():
+            d.halt()
+        for t in self._workers:
+            t.join(remaining())
+        for d in self._deliveries.values():
+            d.join(remaining())
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        close_all(self.outputs, remaining())
+
+    def drain_outputs(self, timeout: float) -> bool:
+        """Let the outputs write what they hold and close; True once all have closed.
+
+        Call when every camera is finished; call again to keep waiting.
+        """
+        deadline = time.monotonic() + timeout
+        for out in self.outputs:
+            out.begin_close()
+        return all(out.wait_closed(max(0.0, deadline - time.monotonic())) for out in self.outputs)
