@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 # does not exist for the platform, `make test EXTRAS=dev` runs without them.
 EXTRAS ?= dev,realsense,kinect2,zenoh
 
-.PHONY: run test lint typecheck pytest fakes bench clean
+.PHONY: run test lint typecheck pytest fakes bench docs clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "retrocam needs Python >= 3.11")'
@@ -41,6 +41,10 @@ fakes: $(STAMP)
 		--compression jpeg --ir-compression jpeg --jpeg-quality 85 -o fakes/d435.mcap
 	$(BIN)/retrocam simulate --scene default --camera kinect2 --frames 10 --fps 10 --seed 2 --name kinect2 \
 		--compression jpeg --jpeg-quality 85 -o fakes/kinect2.mcap
+
+# Regenerate docs/configuration.md from the configuration schema (the tests check it is current).
+docs: $(STAMP)
+	$(BIN)/python -m retrocam.config_reference
 
 bench: $(STAMP)
 	$(BIN)/python bench/pipeline_throughput.py --pairs 300 --repeat 5

@@ -80,11 +80,16 @@ class MarkersConfig:
 class StreamDetectorConfig:
     """Detection parameters of one stream."""
 
-    refinement: Refinement = "subpix"
+    refinement: Refinement = field(
+        default="subpix", metadata={"doc": "ArUco corner refinement (cv2.aruco CORNER_REFINE_*)"}
+    )
     inverted: bool = field(default=False, metadata={"doc": "also find white-on-black markers"})
     tone_map: ToneMapConfig = field(default_factory=ToneMapConfig)
     suppress_dots: bool = field(default=False, metadata={"doc": "remove projector dots first"})
-    dot_kernel_px: int = field(default=3, metadata=check(positive))
+    dot_kernel_px: int = field(
+        default=3,
+        metadata={**check(positive), "doc": "dots smaller than this are removed (grey opening)"},
+    )
     aruco: dict[str, Any] = field(
         default_factory=dict, metadata={"doc": "cv2.aruco.DetectorParameters attributes to set"}
     )

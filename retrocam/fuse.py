@@ -39,7 +39,10 @@ Weights = Literal["uncertainty", "equal"]
 class FusionConfig:
     """How the two streams' poses are combined."""
 
-    weights: Weights = "uncertainty"
+    weights: Weights = field(
+        default="uncertainty",
+        metadata={"doc": "uncertainty: inverse-variance weights; equal: the paper's plain average"},
+    )
     corner_noise_px: float = field(
         default=0.3, metadata={**check(positive), "doc": "corner noise floor of the weight model"}
     )
@@ -54,7 +57,10 @@ class FusionConfig:
         default=20.0,
         metadata={**check(positive), "doc": "streams further apart are reported, not averaged"},
     )
-    max_disagreement_m: float = field(default=0.10, metadata=check(positive))
+    max_disagreement_m: float = field(
+        default=0.10,
+        metadata={**check(positive), "doc": "streams further apart are reported, not averaged"},
+    )
 
 
 @dataclass(frozen=True, eq=False)

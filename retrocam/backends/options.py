@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -16,8 +16,10 @@ class TransformOptions:
     ``translation`` in metres; ``rotation`` as a quaternion ``[x, y, z, w]``.
     """
 
-    translation: tuple[float, float, float]
-    rotation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    translation: tuple[float, float, float] = field(metadata={"doc": "[x, y, z] in metres"})
+    rotation: tuple[float, float, float, float] = field(
+        default=(0.0, 0.0, 0.0, 1.0), metadata={"doc": "quaternion [x, y, z, w]"}
+    )
 
     def __post_init__(self) -> None:
         if float(np.linalg.norm(self.rotation)) < 1e-9:

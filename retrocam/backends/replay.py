@@ -51,18 +51,27 @@ class ReplayOptions:
         default=1.0, metadata={**check(non_negative), "doc": "1 real time, 0 fastest"}
     )
     loop: bool = field(default=False, metadata={"doc": "start again at the end"})
-    topics: Literal["auto", "retrocam", "realsense", "kinect2"] = "auto"
+    topics: Literal["auto", "retrocam", "realsense", "kinect2"] = field(
+        default="auto",
+        metadata={"doc": "topic preset: realsense is realsense-ros, kinect2 is kinect2_bridge"},
+    )
     camera: str | None = field(default=None, metadata={"doc": "camera of a multi-camera recording"})
-    color_topic: str | None = None
-    ir_topic: str | None = None
-    color_info_topic: str | None = None
-    ir_info_topic: str | None = None
+    color_topic: str | None = field(default=None, metadata={"doc": "colour image topic"})
+    ir_topic: str | None = field(default=None, metadata={"doc": "IR image topic"})
+    color_info_topic: str | None = field(default=None, metadata={"doc": "colour camera_info topic"})
+    ir_info_topic: str | None = field(default=None, metadata={"doc": "IR camera_info topic"})
     color_calibration: Path | None = field(default=None, metadata={"doc": "camera YAML for colour"})
     ir_calibration: Path | None = field(default=None, metadata={"doc": "camera YAML for IR"})
     T_color_ir: TransformOptions | None = field(
         default=None, metadata={"doc": "IR->colour override"}
     )
-    pair_tolerance_ms: float | None = field(default=None, metadata=check(positive))
+    pair_tolerance_ms: float | None = field(
+        default=None,
+        metadata={
+            **check(positive),
+            "doc": "how far apart a colour and an IR stamp may be; null: half the frame period",
+        },
+    )
 
 
 class ReplayCamera(Camera):

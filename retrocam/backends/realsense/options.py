@@ -53,7 +53,11 @@ class RealSenseOptions:
         default="off", metadata={"doc": "IR projector at open: off, on or interleaved"}
     )
     laser_power_mw: float = field(
-        default=150.0, metadata={**check(lambda v: in_range(0, 360)(v) or _laser_power(v))}
+        default=150.0,
+        metadata={
+            **check(lambda v: in_range(0, 360)(v) or _laser_power(v)),
+            "doc": "projector power, 0-360 in steps of 30",
+        },
     )
     emitter_image_check: bool = field(
         default=True,
