@@ -47,8 +47,9 @@ docs: $(STAMP)
 	$(BIN)/python -m retrocam.config_reference
 
 bench: $(STAMP)
-	$(BIN)/python bench/pipeline_throughput.py --pairs 300 --repeat 5
-	$(BIN)/python bench/daemon_realtime.py --seconds 30
+	$(BIN)/python -m bench.pipeline_throughput --pairs 300 --repeat 5
+	$(BIN)/python -m bench.daemon_realtime --seconds 30
+	$(BIN)/python -m bench.output_isolation --seconds 20
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -5,7 +5,7 @@ A D435-like camera (1280x720 colour + 848x480 IR) and a Kinect-like camera
 ``--seconds``, through the whole daemon: replay (decoding), the shared
 detection workers, fusion, and publishing on Zenoh (loopback). Latency is
 measured per pair from the moment its camera thread submits it to the moment
-the Zenoh put for it returned ("pair in -> published").
+the Zenoh put for it returned on the output's own thread ("pair in -> published").
 
 The clips are rendered once with the synthetic cameras at 30 fps (--frames
 pairs each, compressed like fakes/: JPEG colour, lossless IR) into --cache.
@@ -28,8 +28,10 @@ import numpy as np
 from retrocam.backends.synthetic import SyntheticCamera
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
+from retrocam.outputs.zenoh import ZenohOutput
 from retrocam.recording import RecordingWriter, WriterOptions
 from retrocam.result import PairResult
+from retrocam.transport.zenoh_config import ZenohOptions
 
 
 def clip(cache: Path, preset: str, frames: int) -> Path:
@@ -47,26 +49,20 @@ def clip(cache: Path, preset: str, frames: int) -> Path:
     return path
 
 
-class Latency:
-    """The last output: it runs after the Zenoh put of the same result returned."""
+class TimedZenoh(ZenohOutput):
+    """The Zenoh output, noting when each result's put has returned."""
 
-    name = "latency"
-
-    def __init__(self, submitted: dict[tuple[str, int], float]) -> None:
+    def __init__(self, options: ZenohOptions, submitted: dict[tuple[str, int], float]) -> None:
+        super().__init__(options)
         self.submitted = submitted
         self.ms: dict[str, list[float]] = {}
 
     def write(self, result: PairResult) -> None:
+        super().write(result)
         key = (result.pair.camera_name, result.pair.seq)
         t0 = self.submitted.pop(key, None)
         if t0 is not None:
             self.ms.setdefault(key[0], []).append((time.perf_counter() - t0) * 1000.0)
-
-    def flush(self) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
 
 
 def main() -> None:
@@ -96,18 +92,14 @@ def main() -> None:
             },
             "markers": {"sizes_m": {23: 0.10}},
             "pipeline": {"workers": args.workers},
-            "zenoh": {"enabled": True, "listen": ["tcp/127.0.0.1:0"]},
             "outputs": [],
         },
         "bench",
         Path.cwd(),
     )
     submitted: dict[tuple[str, int], float] = {}
-    daemon = Daemon(cfg)
-    from retrocam.transport.zenoh_link import ZenohLink
-
-    latency = Latency(submitted)
-    daemon._given_outputs = [ZenohLink(cfg.zenoh, daemon), latency]  # Zenoh first, then the clock
+    latency = TimedZenoh(ZenohOptions(listen=("tcp/127.0.0.1:0",)), submitted)
+    daemon = Daemon(cfg, outputs=[latency])
     original = daemon._submitter
 
     def stamping(name: str):  # type: ignore[no-untyped-def]
@@ -125,17 +117,12 @@ def main() -> None:
     t.start()
     time.sleep(args.warmup)
     base = {k: len(v) for k, v in latency.ms.items()}
-    stats0 = {
-        n: (r.pairs_total, daemon.pipeline.queue_stats(n).dropped)
-        for n, r in daemon.runners.items()
-    }  # type: ignore[union-attr]
+    stats0 = {n: daemon.statistics(n) for n in daemon.runners}
     wall0 = time.perf_counter()
     time.sleep(args.seconds)
     wall = time.perf_counter() - wall0
-    stats1 = {
-        n: (r.pairs_total, daemon.pipeline.queue_stats(n).dropped)
-        for n, r in daemon.runners.items()
-    }  # type: ignore[union-attr]
+    stats1 = {n: daemon.statistics(n) for n in daemon.runners}
+    out_dropped = daemon.pipeline.output_stats()[latency.name].dropped  # type: ignore[union-attr]
     daemon.request_stop()
     t.join(10)
     cpu1 = os.times()
@@ -146,14 +133,15 @@ def main() -> None:
         f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, {args.workers} workers"
     )
     for name in daemon.runners:
-        pairs = stats1[name][0] - stats0[name][0]
-        dropped = stats1[name][1] - stats0[name][1]
+        pairs = stats1[name].pairs_in - stats0[name].pairs_in
+        dropped = stats1[name].dropped - stats0[name].dropped
         ms = np.array(latency.ms.get(name, [])[base.get(name, 0) :])
         p50, p90, p99 = np.percentile(ms, [50, 90, 99]) if len(ms) else (float("nan"),) * 3
         print(
             f"{name:8s} in {pairs / wall:5.1f} pairs/s, dropped {dropped}, "
             f"latency pair in -> published p50 {p50:.1f} ms, p90 {p90:.1f} ms, p99 {p99:.1f} ms, max {ms.max():.1f} ms"
         )
+    print(f"zenoh output queue: {out_dropped} results dropped")
     cpu = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
     print(f"CPU {cpu / (args.seconds + args.warmup):.2f} cores busy on average")
     print(f"peak memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")

@@ -39,6 +39,7 @@ from retrocam.daemon import Daemon
 from retrocam.detect import MarkerDetector, MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.fuse import fuse
+from retrocam.outputs import Output
 from retrocam.result import PairResult
 
 T = TypeVar("T")
@@ -46,7 +47,7 @@ FAKES = Path(__file__).resolve().parent.parent / "fakes"
 MARKERS = MarkersConfig(sizes_m={23: 0.10})
 
 
-class Count:
+class Count(Output):
     name = "count"
 
     def __init__(self) -> None:

@@ -3,11 +3,13 @@ systemd notifications, SIGHUP reload, and the example configurations."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -234,3 +236,57 @@ def test_emitter_command_opens_the_camera_directly_when_no_daemon_runs(tmp_path:
     )
     assert out.returncode != 0 and "has no switchable IR projector" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_the_watchdog_is_never_pinged_before_ready(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A camera that takes a second to open keeps the daemon from READY for that long,
+    # while the watchdog interval (0.2 s) would ask for several pings: none may go out.
+    from retrocam.backends import registry
+    from retrocam.config import parse_config
+    from retrocam.daemon import Daemon
+
+    monkeypatch.setitem(registry.BUILTIN, "guarded", "tests.backends.flaky:GuardedCamera")
+    sock_path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(sock_path))
+    sock.settimeout(0.1)
+    monkeypatch.setenv("NOTIFY_SOCKET", str(sock_path))
+    monkeypatch.setenv("WATCHDOG_USEC", "200000")
+    monkeypatch.delenv("WATCHDOG_PID", raising=False)
+    cfg = parse_config(
+        {
+            "cameras": {
+                "slow": {
+                    "backend": "guarded",
+                    "preset": "d435",
+                    "speed": 1.0,
+                    "open_delay_s": 1.0,
+                    "lose_after": 1000,
+                }
+            },
+            "outputs": [],
+            "daemon": {"status_period_s": 0.1},
+        },
+        "test",
+        REPO,
+    )
+    d = Daemon(cfg)
+    t = threading.Thread(target=d.run, daemon=True)
+    t.start()
+    messages: list[tuple[float, str]] = []
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() - t0 < 2.5:
+            with contextlib.suppress(TimeoutError):
+                messages.append((time.monotonic() - t0, sock.recv(4096).decode()))
+    finally:
+        d.request_stop()
+        t.join(5)
+        sock.close()
+    kinds = [m for _, m in messages]
+    ready = next(i for i, m in enumerate(kinds) if "READY=1" in m)
+    assert messages[ready][0] >= 0.9  # READY waited for the slow open
+    assert not any("WATCHDOG=1" in m for m in kinds[:ready])
+    assert sum("WATCHDOG=1" in m for m in kinds[ready:]) >= 3  # and pings follow READY

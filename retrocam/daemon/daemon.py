@@ -53,9 +53,9 @@ log = logging.getLogger(__name__)
 __all__ = ["STOP_BUDGET_S", "Daemon"]
 
 #: From a stop request to the end of ``run``: cameras stop, queued pairs and
-#: results drain, outputs flush and close. Kept under the 2 s a service manager
-#: (and a user at a terminal) may reasonably wait.
-STOP_BUDGET_S = 1.8
+#: results drain, outputs flush and close. The process must be gone within 2 s
+#: of SIGTERM; this leaves the rest for the interpreter's own exit.
+STOP_BUDGET_S = 1.5
 #: How long a control request waits for the camera's thread to answer.
 COMMAND_TIMEOUT_S = 2.0
 
