@@ -66,16 +66,16 @@ class Count(Output):
 def sequential(clip: str, pairs: int, opencv_threads: int) -> dict[str, float]:
     cv2.setNumThreads(opencv_threads)  # --pipeline-threads changes it process-wide; reset every run
     d = load_dictionary("DICT_4X4_50")
-    rgb = MarkerDetector(d, MARKERS, stream="color")
+    color = MarkerDetector(d, MARKERS, stream="color")
     ir = MarkerDetector(d, MARKERS, stream="ir")
-    stages = {"read": 0.0, "detect_rgb": 0.0, "detect_ir": 0.0, "fuse": 0.0}
+    stages = {"read": 0.0, "detect_color": 0.0, "detect_ir": 0.0, "fuse": 0.0}
     with ReplayCamera("seq", source=FAKES / clip, speed=0, loop=True) as cam:
         t_start = time.perf_counter()
         for _ in range(pairs):
             t0 = time.perf_counter()
             pair = cam.read()
             t1 = time.perf_counter()
-            a = rgb.detect(pair.color)
+            a = color.detect(pair.color)
             t2 = time.perf_counter()
             b = ir.detect(pair.ir)
             t3 = time.perf_counter()
@@ -123,7 +123,7 @@ def pipelined(
     for name in cameras:
         c = daemon.pipeline.counters(name)
         stats[name] = {
-            "detect_rgb_p50_ms": c.detect_rgb_ms.percentile(50),
+            "detect_color_p50_ms": c.detect_color_ms.percentile(50),
             "detect_ir_p50_ms": c.detect_ir_ms.percentile(50),
             "latency_p50_ms": c.latency_ms.percentile(50),
             "latency_p99_ms": c.latency_ms.percentile(99),
@@ -190,12 +190,12 @@ def main() -> None:
         print(f"\n{clip} ({args.pairs} pairs, median of {args.repeat})")
         print(
             f"  sequential: {seq['pairs_per_s']:6.1f} pairs/s, {seq_cores:.2f} cores busy; per pair: read+decode "
-            f"{seq['read_ms']:.1f} ms, detect rgb {seq['detect_rgb_ms']:.1f} ms, detect ir "
+            f"{seq['read_ms']:.1f} ms, detect color {seq['detect_color_ms']:.1f} ms, detect ir "
             f"{seq['detect_ir_ms']:.1f} ms, fuse {seq['fuse_ms']:.2f} ms ({cpu_ms:.1f} ms CPU)"
         )
         print(
             f"  pipeline:   {par:6.1f} pairs/s, {par_cores:.2f} cores busy ({par / seq['pairs_per_s']:.2f}x "
-            f"sequential; two cores allow {2000 / cpu_ms:.0f}); detect p50 rgb {s['detect_rgb_p50_ms']:.1f} ms, "
+            f"sequential; two cores allow {2000 / cpu_ms:.0f}); detect p50 color {s['detect_color_p50_ms']:.1f} ms, "
             f"ir {s['detect_ir_p50_ms']:.1f} ms; pair-in to fused p50 {s['latency_p50_ms']:.1f} ms, "
             f"p99 {s['latency_p99_ms']:.1f} ms"
         )

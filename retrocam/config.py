@@ -9,7 +9,7 @@
         queue: auto               # auto | drop_oldest | block (auto: drop for live sources)
     markers: {dictionary: DICT_4X4_50, size_m: 0.15, sizes_m: {23: 0.10}}
     detection:
-      rgb: {refinement: subpix}
+      color: {refinement: subpix}
       ir: {tone_map: {method: percentile}, suppress_dots: false}
     fusion: {weights: uncertainty}   # or: equal (the paper's plain average)
     pipeline: {workers: 2, queue_size: 4}
@@ -85,7 +85,7 @@ outputs: [stdout]
 class DetectionConfig:
     """Per-stream detection parameters."""
 
-    rgb: StreamDetectorConfig = field(default_factory=StreamDetectorConfig)
+    color: StreamDetectorConfig = field(default_factory=StreamDetectorConfig)
     ir: StreamDetectorConfig = field(default_factory=StreamDetectorConfig)
     lit_ir_frames: LitIrPolicy = field(
         default="skip",
@@ -122,9 +122,19 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class _CameraCommon:
-    backend: str
-    queue: QueuePolicy = "auto"
-    enabled: bool = True
+    backend: str = field(
+        metadata={"doc": "replay, synthetic, realsense, kinect2, or an entry-point backend"}
+    )
+    queue: QueuePolicy = field(
+        default="auto",
+        metadata={
+            "doc": "the camera's lane when detection falls behind: drop_oldest, block, or auto "
+            "(block for a source that can wait, such as a recording at speed 0)"
+        },
+    )
+    enabled: bool = field(
+        default=True, metadata={"doc": "false keeps the section but runs no camera"}
+    )
 
 
 @dataclass(frozen=True)
@@ -145,6 +155,17 @@ class Config:
     def zenoh(self) -> ZenohOptions | None:
         """The options of the first ``zenoh`` output, None without one (what clients connect to)."""
         return next((o.options for o in self.outputs if o.kind == "zenoh"), None)
+
+
+def _legacy_detection(data: Any) -> Any:
+    """``detection.rgb`` of earlier versions is ``detection.color`` now: read it, with a warning."""
+    if not isinstance(data, dict) or "rgb" not in data:
+        return data
+    if "color" in data:
+        msg = "detection: both 'rgb' and 'color' are given; 'rgb' is the old name of 'color'"
+        raise ConfigError(msg)
+    log.warning("detection.rgb: deprecated name; write detection.color (the same options)")
+    return {("color" if k == "rgb" else k): v for k, v in data.items()}
 
 
 def _legacy_zenoh(data: Any, outputs: tuple[OutputConfig, ...]) -> tuple[OutputConfig, ...]:
@@ -208,7 +229,7 @@ def parse_config(data: Any, origin: str, base_dir: Path) -> Config:
     return Config(
         cameras={str(n): parse_camera(str(n), c, base_dir) for n, c in cams.items()},
         markers=parse(MarkersConfig, data.get("markers"), "markers"),
-        detection=parse(DetectionConfig, data.get("detection"), "detection"),
+        detection=parse(DetectionConfig, _legacy_detection(data.get("detection")), "detection"),
         fusion=parse(FusionConfig, data.get("fusion"), "fusion"),
         pipeline=parse(PipelineConfig, data.get("pipeline"), "pipeline"),
         stages=parse_stages(data.get("stages"), "stages", base_dir),

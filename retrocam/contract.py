@@ -8,7 +8,7 @@
                   "t": [x, y, z], "q": [qx, qy, qz, qw], "distance": 1.234,
                   "agreement_deg": 0.4,
                   "rgb": {"t": [...], "q": [...], "reproj_px": 0.08, "side_px": 95.1,
-                          "weight": 1234.5, "ambiguous": false} | null,
+                          "weight": 0.82, "ambiguous": false} | null,
                   "ir": {...} | null}]}
 
 - Poses are of the marker in the colour optical frame (x right, y down,
@@ -33,6 +33,9 @@ from typing import Any
 from .fuse import MarkerPose, StreamPose
 from .geometry import Transform
 from .result import PairResult
+
+#: The contract's names of the streams: the code says ``color`` where the contract says ``rgb``.
+SOURCE_NAMES = {"color": "rgb", "ir": "ir"}
 
 #: Keys every output object has, in order.
 PAIR_KEYS = ("camera", "stamp_ns", "seq", "emitter", "skew_ns", "markers")
@@ -62,12 +65,12 @@ def marker_to_dict(m: MarkerPose) -> dict[str, Any]:
     t, q = _pose(m.T_color_marker)
     return {
         "id": m.id,
-        "sources": list(m.sources),
+        "sources": [SOURCE_NAMES[s] for s in m.sources],
         "t": t,
         "q": q,
         "distance": round(m.distance_m, 6),
         "agreement_deg": None if m.agreement_deg is None else round(m.agreement_deg, 3),
-        "rgb": _stream(m.rgb),
+        "rgb": _stream(m.color),
         "ir": _stream(m.ir),
     }
 

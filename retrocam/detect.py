@@ -282,5 +282,5 @@ class MarkerDetector:
         """Markers in a frame, with poses in the frame's optical frame."""
         emitter = frame.metadata.get("emitter_on")
         return self.detect_image(
-            frame.image, frame.camera, None if emitter is None else bool(emitter)
+            frame.image, frame.model, None if emitter is None else bool(emitter)
         )

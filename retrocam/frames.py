@@ -45,7 +45,7 @@ class Frame:
         stamp_ns: device timestamp in nanoseconds (the capture time the camera reports).
         host_stamp_ns: host wall-clock time in nanoseconds when the frame was received.
         seq: the stream's frame sequence number.
-        camera: intrinsics of this stream; its size equals the image's.
+        model: this stream's camera model (intrinsics, distortion); its size equals the image's.
         frame_id: name of this stream's optical frame (as in ROS ``header.frame_id``).
         metadata: per-frame facts; see ``METADATA_KEYS``.
     """
@@ -54,7 +54,7 @@ class Frame:
     stamp_ns: int
     host_stamp_ns: int
     seq: int
-    camera: CameraModel
+    model: CameraModel
     frame_id: str = ""
     metadata: Mapping[str, Any] = field(default_factory=dict)
 
@@ -74,10 +74,10 @@ class Frame:
         else:
             msg = f"image must have 2 or 3 dimensions, got shape {img.shape}"
             raise ValueError(msg)
-        if (img.shape[1], img.shape[0]) != self.camera.size:
+        if (img.shape[1], img.shape[0]) != self.model.size:
             msg = (
                 f"image is {img.shape[1]}x{img.shape[0]} but its camera model is "
-                f"{self.camera.width}x{self.camera.height}"
+                f"{self.model.width}x{self.model.height}"
             )
             raise ValueError(msg)
         object.__setattr__(self, "stamp_ns", int(self.stamp_ns))

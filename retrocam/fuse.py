@@ -92,9 +92,10 @@ class MarkerPose:
 
     Attributes:
         id: marker id.
-        sources: the streams that saw it: ``("rgb", "ir")``, ``("rgb",)`` or ``("ir",)``.
+        sources: the streams that saw it: ``("color", "ir")``, ``("color",)`` or ``("ir",)``
+            (the output contract calls the colour stream ``rgb``).
         T_color_marker: the published pose in the colour optical frame.
-        rgb: the colour stream's pose, or None.
+        color: the colour stream's pose, or None.
         ir: the IR stream's pose (already in the colour frame), or None.
         agreement_deg: rotation between the two streams' poses, when both saw it.
     """
@@ -102,7 +103,7 @@ class MarkerPose:
     id: int
     sources: tuple[str, ...]
     T_color_marker: Transform
-    rgb: StreamPose | None = None
+    color: StreamPose | None = None
     ir: StreamPose | None = None
     agreement_deg: float | None = None
 
@@ -156,11 +157,11 @@ def _stream_pose(
 
 
 def _pair_up(
-    rgb: list[Detection], ir: list[Detection], T_color_ir: Transform
+    color: list[Detection], ir: list[Detection], T_color_ir: Transform
 ) -> list[tuple[Detection | None, Detection | None]]:
     """Match same-id detections across streams, nearest first (ids may repeat in a scene)."""
     pairs: list[tuple[Detection | None, Detection | None]] = []
-    left = list(rgb)
+    left = list(color)
     right = list(ir)
     candidates = []
     for i, a in enumerate(left):
@@ -183,7 +184,7 @@ def _pair_up(
 
 
 def fuse(
-    rgb: Sequence[Detection],
+    color: Sequence[Detection],
     ir: Sequence[Detection],
     T_color_ir: Transform,
     cfg: FusionConfig | None = None,
@@ -198,12 +199,12 @@ def fuse(
     """
     cfg = cfg or FusionConfig()
     out: list[MarkerPose] = []
-    posed_rgb = [d for d in rgb if d.candidates]
+    posed_color = [d for d in color if d.candidates]
     posed_ir = [d for d in ir if d.candidates]
-    for a, b in _pair_up(posed_rgb, posed_ir, T_color_ir):
+    for a, b in _pair_up(posed_color, posed_ir, T_color_ir):
         if a is not None and b is None:
             sp = _stream_pose(a, a.candidates[0], None, cfg, None)
-            out.append(MarkerPose(a.id, ("rgb",), sp.T_color_marker, rgb=sp))
+            out.append(MarkerPose(a.id, ("color",), sp.T_color_marker, color=sp))
         elif b is not None and a is None:
             sp = _stream_pose(b, b.candidates[0], T_color_ir, cfg, None)
             out.append(MarkerPose(b.id, ("ir",), sp.T_color_marker, ir=sp))
@@ -235,8 +236,8 @@ def _fuse_both(a: Detection, b: Detection, T_color_ir: Transform, cfg: FusionCon
         pa = _stream_pose(a, ca, None, cfg, share_a)
         pb = _stream_pose(b, cb, T_color_ir, cfg, 1.0 - share_a)
         chosen = pa if share_a else pb
-        return MarkerPose(a.id, ("rgb", "ir"), chosen.T_color_marker, pa, pb, agreement)
+        return MarkerPose(a.id, ("color", "ir"), chosen.T_color_marker, pa, pb, agreement)
     pa = _stream_pose(a, ca, None, cfg, wa / (wa + wb))
     pb = _stream_pose(b, cb, T_color_ir, cfg, wb / (wa + wb))
     fused = fuse_transforms([Ta, Tb], [wa, wb])
-    return MarkerPose(a.id, ("rgb", "ir"), fused, pa, pb, agreement)
+    return MarkerPose(a.id, ("color", "ir"), fused, pa, pb, agreement)

@@ -53,11 +53,28 @@ KINECT_SDK_SCALE = 0.24
 class ToneMapConfig:
     """How an IR image becomes 8-bit."""
 
-    method: ToneMapMethod = "auto"
-    low_percentile: float = field(default=1.0, metadata=check(in_range(0, 100)))
-    high_percentile: float = field(default=99.99, metadata=check(in_range(0, 100)))
-    gamma: float = field(default=1.0, metadata=check(positive))
-    max_value: int = field(default=65535, metadata=check(positive))
+    method: ToneMapMethod = field(
+        default="auto",
+        metadata={
+            "doc": "auto (percentile for 16-bit, none for 8-bit), none, percentile, linear, "
+            "kinect_sdk"
+        },
+    )
+    low_percentile: float = field(
+        default=1.0,
+        metadata={**check(in_range(0, 100)), "doc": "percentile: this share of pixels turns black"},
+    )
+    high_percentile: float = field(
+        default=99.99,
+        metadata={**check(in_range(0, 100)), "doc": "percentile: the value here turns white"},
+    )
+    gamma: float = field(
+        default=1.0,
+        metadata={**check(positive), "doc": "percentile and linear: gamma after scaling"},
+    )
+    max_value: int = field(
+        default=65535, metadata={**check(positive), "doc": "linear: the value that turns white"}
+    )
     saturation_value: int = field(
         default=65535,
         metadata={**check(positive), "doc": "16-bit values at or above this are saturated (white)"},

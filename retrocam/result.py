@@ -17,14 +17,14 @@ class StageTimes:
 
     Attributes:
         queued_ms: waiting in the camera's queue for a worker.
-        detect_rgb_ms: colour detection and poses.
+        detect_color_ms: colour detection and poses.
         detect_ir_ms: IR preprocessing, detection and poses.
         fuse_ms: fusion.
         process_ms: from a worker taking the pair to the fused result (RGB and IR overlap).
     """
 
     queued_ms: float = 0.0
-    detect_rgb_ms: float = 0.0
+    detect_color_ms: float = 0.0
     detect_ir_ms: float = 0.0
     fuse_ms: float = 0.0
     process_ms: float = 0.0
@@ -36,7 +36,7 @@ class PairResult:
 
     Attributes:
         pair: the input pair (its images stay referenced until outputs are done with it).
-        rgb: colour detections (poses in the colour frame).
+        color: colour detections (poses in the colour frame).
         ir: IR detections (poses in the IR frame).
         markers: fused poses, one per marker, in the colour frame.
         times: stage timings.
@@ -45,7 +45,7 @@ class PairResult:
     """
 
     pair: FramePair
-    rgb: tuple[Detection, ...]
+    color: tuple[Detection, ...]
     ir: tuple[Detection, ...]
     markers: tuple[MarkerPose, ...]
     times: StageTimes = StageTimes()

@@ -216,7 +216,7 @@ def realsense_bag(
             c.stamp_ns + 4_000_001,
             c.stamp_ns,
             "camera_color_optical_frame",
-            c.camera,
+            c.model,
         )
         bag.image(
             f"{ns}/infra1/image_rect_raw",
@@ -231,7 +231,7 @@ def realsense_bag(
             i.stamp_ns + 3_000_001,
             i.stamp_ns,
             "camera_infra1_optical_frame",
-            i.camera,
+            i.model,
         )
     bag.close()
     return path
@@ -287,14 +287,14 @@ def kinect2_bag(path: Path, pairs: list[FramePair], compressed: bool = False) ->
             c.stamp_ns + 9_000_001,
             c.stamp_ns,
             "kinect2_rgb_optical_frame",
-            c.camera,
+            c.model,
         )
         bag.camera_info(
             "/kinect2/sd/camera_info",
             i.stamp_ns + 2_000_001,
             i.stamp_ns,
             "kinect2_ir_optical_frame",
-            i.camera,
+            i.model,
         )
     bag.close()
     return path

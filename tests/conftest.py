@@ -95,7 +95,7 @@ def assert_fused_close_to_truth(
     by_id = {m.id: m.T_color_marker for m in truth}
     assert sorted(m.id for m in result.markers) == sorted(by_id)
     for m in result.markers:
-        assert m.sources == ("rgb", "ir")
+        assert m.sources == ("color", "ir")
         t = by_id[m.id]
         assert np.linalg.norm(m.T_color_marker.t - t.t) < distance_frac * np.linalg.norm(t.t)
         assert np.degrees(rotation_angle(m.T_color_marker.R, t.R)) < max_deg

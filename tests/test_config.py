@@ -133,3 +133,14 @@ def test_a_bare_off_or_on_in_yaml_means_the_word() -> None:
     assert cfg.cameras["c"].options.emitter == "off"
     data = _yaml("cameras:\n  c: {backend: synthetic, preset: d435, emitter: on}\n", "t")
     assert parse_config(data, "t", REPO).cameras["c"].options.emitter == "on"
+
+
+def test_the_old_name_detection_rgb_still_works_and_both_names_at_once_are_an_error(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    base = {"cameras": {"a": {"backend": "synthetic"}}}
+    cfg = parse_config({**base, "detection": {"rgb": {"refinement": "contour"}}}, "t", REPO)
+    assert cfg.detection.color.refinement == "contour"
+    assert "detection.rgb: deprecated name" in caplog.text
+    with pytest.raises(ConfigError, match="both 'rgb' and 'color'"):
+        parse_config({**base, "detection": {"rgb": {}, "color": {}}}, "t", REPO)

@@ -95,8 +95,8 @@ def test_the_summary_names_cameras_and_outputs(
             "markers.dictionary: unknown ArUco dictionary",
         ),
         (
-            "cameras:\n  front: {backend: synthetic}\ndetection: {rgb: {aruco: {noSuchParam: 1}}}\n",
-            "detection.rgb.aruco",
+            "cameras:\n  front: {backend: synthetic}\ndetection: {color: {aruco: {noSuchParam: 1}}}\n",
+            "detection.color.aruco",
         ),
     ],
 )

@@ -11,20 +11,6 @@ import pytest
 from retrocam import config_reference
 from retrocam.schema import check, in_range, non_negative, positive
 
-#: Keys whose fields have no doc yet, in modules outside the reference's own
-#: edits. Give such a field ``metadata={"doc": "..."}`` and drop it from here;
-#: a key that is new and undocumented fails the test below.
-KNOWN_UNDOCUMENTED = {
-    "cameras.<name>.backend",
-    "cameras.<name>.queue",
-    "cameras.<name>.enabled",
-    "detection.{rgb,ir}.tone_map.method",
-    "detection.{rgb,ir}.tone_map.low_percentile",
-    "detection.{rgb,ir}.tone_map.high_percentile",
-    "detection.{rgb,ir}.tone_map.gamma",
-    "detection.{rgb,ir}.tone_map.max_value",
-}
-
 
 def test_the_committed_reference_matches_the_schema() -> None:
     committed = config_reference.REFERENCE_PATH.read_text(encoding="utf-8")
@@ -34,7 +20,7 @@ def test_the_committed_reference_matches_the_schema() -> None:
 
 
 def test_every_key_has_a_doc() -> None:
-    missing = sorted(set(config_reference.undocumented()) - KNOWN_UNDOCUMENTED)
+    missing = sorted(config_reference.undocumented())
     assert not missing, (
         "these configuration keys have no doc; give each field "
         f'metadata={{"doc": "..."}} and run `make docs`: {", ".join(missing)}'
@@ -49,7 +35,7 @@ def test_every_section_of_the_file_is_in_the_reference() -> None:
         assert f"### `backend: {backend}`" in text
     for output in ("stdout", "jsonl", "record"):
         assert f"### output: `{output}`" in text
-    assert "`detection.{rgb,ir}.tone_map`" in text
+    assert "`detection.{color,ir}.tone_map`" in text
 
 
 def test_check_reports_a_stale_file_in_one_line(

@@ -38,15 +38,15 @@ def test_fake_clip(name: str) -> None:
         MarkerDetector(d, markers, stream="color"), MarkerDetector(d, markers, stream="ir")
     )
     for pair in pairs:
-        assert pair.color.camera.size == color_size
-        assert pair.ir.camera.size == ir_size
+        assert pair.color.model.size == color_size
+        assert pair.ir.model.size == ir_size
         assert pair.ir.image.dtype.name == ir_dtype
         truth = {t.id: t for t in pair.truth}
         assert set(truth) == {7, 23}
         result = proc.process(pair)
         assert {m.id for m in result.markers} == {7, 23}
         for m in result.markers:
-            assert m.sources == ("rgb", "ir")
+            assert m.sources == ("color", "ir")
             t = truth[m.id].T_color_marker.t
             # Colour is JPEG at quality 85 here; fused poses stay within 1% of distance.
             assert np.linalg.norm(m.T_color_marker.t - t) < 0.01 * np.linalg.norm(t)

@@ -44,9 +44,9 @@ def test_neither_stream_means_nothing() -> None:
 
 
 @given(poses())
-def test_rgb_only_publishes_the_rgb_pose(T: Transform) -> None:
+def test_color_only_publishes_the_color_pose(T: Transform) -> None:
     (m,) = fuse([detection(3, "color", (T, 0.2))], [], T_COLOR_IR)
-    assert m.sources == ("rgb",)
+    assert m.sources == ("color",)
     assert m.T_color_marker.almost_equal(T)
     assert m.ir is None
     assert m.distance_m == pytest.approx(float(np.linalg.norm(T.t)))
@@ -57,7 +57,7 @@ def test_ir_only_publishes_the_ir_pose_in_the_colour_frame(T: Transform) -> None
     (m,) = fuse([], [detection(3, "ir", (in_ir(T), 0.2))], T_COLOR_IR)
     assert m.sources == ("ir",)
     assert m.T_color_marker.almost_equal(T, atol_m=1e-9, atol_rad=1e-7)
-    assert m.rgb is None
+    assert m.color is None
 
 
 @given(poses(), st.sampled_from(["uncertainty", "equal"]), st.floats(10, 300), st.floats(10, 300))
@@ -71,7 +71,7 @@ def test_identical_poses_fuse_to_themselves(
         T_COLOR_IR,
         cfg,
     )
-    assert m.sources == ("rgb", "ir")
+    assert m.sources == ("color", "ir")
     assert m.T_color_marker.almost_equal(T, atol_m=1e-9, atol_rad=1e-6)
 
 
@@ -131,9 +131,9 @@ def test_uncertainty_weights_favour_the_larger_sharper_view() -> None:
     w_rgb, w_ir = weight_of(120, 0.1, FusionConfig()), weight_of(40, 0.1, FusionConfig())
     assert w_rgb == pytest.approx(9 * w_ir)
     assert m.T_color_marker.t[0] == pytest.approx(0.02 * w_ir / (w_rgb + w_ir), abs=1e-9)
-    assert m.rgb is not None
+    assert m.color is not None
     assert m.ir is not None
-    assert m.rgb.weight == pytest.approx(0.9)  # its share of the fused pose
+    assert m.color.weight == pytest.approx(0.9)  # its share of the fused pose
     assert m.ir.weight == pytest.approx(0.1)
 
 
@@ -145,8 +145,8 @@ def test_ambiguity_is_resolved_by_agreement_between_the_streams() -> None:
     ir = detection(5, "ir", (in_ir(truth), 0.30), (in_ir(flip), 0.33))
     (m,) = fuse([rgb], [ir], T_COLOR_IR)
     assert rotation_angle(m.T_color_marker.R, truth.R) < 1e-6
-    assert m.rgb is not None
-    assert m.rgb.ambiguous
+    assert m.color is not None
+    assert m.color.ambiguous
     # Alone, colour would have published the flipped pose.
     (alone,) = fuse([rgb], [], T_COLOR_IR)
     assert rotation_angle(alone.T_color_marker.R, flip.R) < 1e-9
@@ -158,13 +158,13 @@ def test_a_clear_second_solution_is_not_considered() -> None:
     rgb = detection(5, "color", (truth, 0.1), (other, 2.0))  # ratio 0.05: unambiguous
     ir = detection(5, "ir", (in_ir(other), 0.1), (in_ir(truth), 2.0))
     (m,) = fuse([rgb], [ir], T_COLOR_IR)
-    assert m.rgb is not None
-    assert not m.rgb.ambiguous
+    assert m.color is not None
+    assert not m.color.ambiguous
     # The two disagree by 57 degrees: not averaged, the heavier (equal here: rgb) wins.
     assert m.agreement_deg == pytest.approx(57.3, abs=0.1)
     assert m.T_color_marker.almost_equal(truth, atol_m=1e-9, atol_rad=1e-9)
     assert m.ir is not None
-    assert (m.rgb.weight, m.ir.weight) == (1.0, 0.0)
+    assert (m.color.weight, m.ir.weight) == (1.0, 0.0)
 
 
 def test_repeated_ids_pair_up_by_position() -> None:
@@ -175,7 +175,7 @@ def test_repeated_ids_pair_up_by_position() -> None:
         [detection(9, "ir", (in_ir(right), 0.1)), detection(9, "ir", (in_ir(left), 0.1))],
         T_COLOR_IR,
     )
-    assert [m.sources for m in out] == [("rgb", "ir"), ("rgb", "ir")]
+    assert [m.sources for m in out] == [("color", "ir"), ("color", "ir")]
     assert sorted(round(float(m.T_color_marker.t[0]), 6) for m in out) == [-0.3, 0.3]
     assert all(m.agreement_deg is not None and m.agreement_deg < 1e-6 for m in out)
 

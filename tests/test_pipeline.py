@@ -58,7 +58,7 @@ def test_parallel_processing_gives_the_sequential_result(d435_pairs: list[FrameP
         for pair in d435_pairs:
             a, b = sequential.process(pair), parallel.process(pair)
             assert signature(a) == signature(b)
-            assert a.times.detect_rgb_ms > 0
+            assert a.times.detect_color_ms > 0
             assert a.times.detect_ir_ms > 0
 
 

@@ -202,9 +202,15 @@ class Camera(ABC):
     # -- description --------------------------------------------------------------------------
 
     @property
-    def live(self) -> bool:
-        """True when frames arrive at the device's pace and must be dropped, not waited for."""
-        return True
+    def can_wait(self) -> bool:
+        """True when the source can wait for its reader: nothing is lost by reading late.
+
+        False (the default) for a device, whose frames come at its own pace: when
+        the reader falls behind, pairs must be dropped. True for a recording read as
+        fast as it is consumed. The daemon chooses a camera's lane policy by it
+        (``queue: auto``): ``block`` when it can wait, ``drop_oldest`` otherwise.
+        """
+        return False
 
     @property
     def info(self) -> DeviceInfo:

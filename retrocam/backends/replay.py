@@ -102,9 +102,9 @@ class ReplayCamera(Camera):
         self._frame_counts: dict[Stream, int] = {"color": 0, "ir": 0}
 
     @property
-    def live(self) -> bool:
+    def can_wait(self) -> bool:
         """A recording can wait for the pipeline, so nothing needs to be dropped."""
-        return False
+        return True
 
     @property
     def info(self) -> DeviceInfo:

@@ -109,9 +109,9 @@ class SyntheticCamera(Camera):
         return self.options.fps or self.preset.fps
 
     @property
-    def live(self) -> bool:
-        """Paced like a device unless it renders as fast as it can."""
-        return self.options.speed > 0
+    def can_wait(self) -> bool:
+        """Only when it renders as fast as it is read (``speed: 0``); paced, it is like a device."""
+        return self.options.speed == 0
 
     @property
     def info(self) -> DeviceInfo:

@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     markers = MarkersConfig(size_m=args.size or 0.15)
     cfg = DetectionConfig()
     detectors = {
-        "color": MarkerDetector(dictionary, markers, cfg.rgb, "color"),
+        "color": MarkerDetector(dictionary, markers, cfg.color, "color"),
         "ir": MarkerDetector(dictionary, markers, cfg.ir, "ir"),
     }
     failures = 0

@@ -68,7 +68,7 @@ def check(config: Config) -> str:
         dictionary = load_dictionary(config.markers.dictionary, config.base_dir)
     except ConfigError as exc:
         raise ConfigError(f"markers.dictionary: {exc}") from None
-    MarkerDetector(dictionary, config.markers, config.detection.rgb, "color", "detection.rgb")
+    MarkerDetector(dictionary, config.markers, config.detection.color, "color", "detection.color")
     MarkerDetector(dictionary, config.markers, config.detection.ir, "ir", "detection.ir")
     cameras = [
         name if cam.enabled else f"{name} (disabled)" for name, cam in config.cameras.items()

@@ -163,7 +163,8 @@ class Daemon:
             c = pipe.counters(camera)
             out.update(
                 latency_ms=_pct(c.latency_ms),
-                detect_rgb_ms=_pct(c.detect_rgb_ms),
+                # The status key keeps the contract's name of the colour stream.
+                detect_rgb_ms=_pct(c.detect_color_ms),
                 detect_ir_ms=_pct(c.detect_ir_ms),
                 stages=pipe.stage_counters(camera),
             )
@@ -215,7 +216,9 @@ class Daemon:
         """
         cfg = self.config
         dictionary = load_dictionary(cfg.markers.dictionary, cfg.base_dir)
-        rgb = MarkerDetector(dictionary, cfg.markers, cfg.detection.rgb, "color", "detection.rgb")
+        color = MarkerDetector(
+            dictionary, cfg.markers, cfg.detection.color, "color", "detection.color"
+        )
         ir = MarkerDetector(dictionary, cfg.markers, cfg.detection.ir, "ir", "detection.ir")
         backoff = Backoff(cfg.daemon.reconnect_initial_s, cfg.daemon.reconnect_max_s)
         for name, cam_cfg in cfg.cameras.items():
@@ -227,7 +230,7 @@ class Daemon:
             )
         specs = self._output_specs()
         self.pipeline = pipeline = Pipeline(
-            rgb, ir, specs, cfg.fusion, cfg.pipeline, lit_ir_gate(cfg.detection.lit_ir_frames)
+            color, ir, specs, cfg.fusion, cfg.pipeline, lit_ir_gate(cfg.detection.lit_ir_frames)
         )
         notifier = systemd.Notifier.from_environment()
         try:
@@ -253,7 +256,7 @@ class Daemon:
         queue = run.config.queue
         if queue != "auto":
             return queue
-        return "drop_oldest" if run.camera.live else "block"
+        return "block" if run.camera.can_wait else "drop_oldest"
 
     def _submitter(self, name: str) -> Any:
         def submit(pair: FramePair, stop: threading.Event) -> bool:
@@ -329,11 +332,11 @@ class Daemon:
             return
         for name, run in self.runners.items():
             c = self.pipeline.counters(name)
-            rgb = c.detect_rgb_ms.percentile(50)
+            colp = c.detect_color_ms.percentile(50)
             irp = c.detect_ir_ms.percentile(50)
             timing = (
-                f"; detect p50 rgb {rgb:.1f} ms, ir {irp:.1f} ms"
-                if rgb is not None and irp is not None
+                f"; detect p50 color {colp:.1f} ms, ir {irp:.1f} ms"
+                if colp is not None and irp is not None
                 else ""
             )
             log.info(

@@ -35,12 +35,14 @@ def outcome(result: PairResult, marker_id: int | None) -> FrameOutcome:
 
     fused = next((m for m in result.markers if wanted(m.id)), None)
     detected = {
-        "rgb": any(wanted(d.id) for d in result.rgb),
+        "rgb": any(wanted(d.id) for d in result.color),
         "ir": any(wanted(d.id) for d in result.ir),
     }
     detected["fused"] = detected["rgb"] or detected["ir"]
     poses = {
-        "rgb": fused.rgb.T_color_marker if fused is not None and fused.rgb is not None else None,
+        "rgb": fused.color.T_color_marker
+        if fused is not None and fused.color is not None
+        else None,
         "ir": fused.ir.T_color_marker if fused is not None and fused.ir is not None else None,
         "fused": fused.T_color_marker if fused is not None else None,
     }

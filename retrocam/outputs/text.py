@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 
+from ..contract import SOURCE_NAMES
 from ..result import PairResult
 from .base import Output
 
@@ -28,7 +29,7 @@ class TextOutput(Output):
         pair = result.pair
         parts = []
         for m in result.markers:
-            src = "+".join(m.sources)
+            src = "+".join(SOURCE_NAMES[s] for s in m.sources)
             agree = f" agree {m.agreement_deg:.1f}deg" if m.agreement_deg is not None else ""
             parts.append(f"#{m.id} {src} {m.distance_m:.3f} m{agree}")
         emitter = (

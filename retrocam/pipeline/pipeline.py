@@ -71,7 +71,7 @@ class ProcessingCounters:
     processed: int = 0
     markers: int = 0
     failed: int = 0
-    detect_rgb_ms: Percentiles = field(default_factory=Percentiles)
+    detect_color_ms: Percentiles = field(default_factory=Percentiles)
     detect_ir_ms: Percentiles = field(default_factory=Percentiles)
     process_ms: Percentiles = field(default_factory=Percentiles)
     latency_ms: Percentiles = field(default_factory=Percentiles)
@@ -91,7 +91,7 @@ class Pipeline:
 
     def __init__(
         self,
-        rgb: MarkerDetector,
+        color: MarkerDetector,
         ir: MarkerDetector,
         outputs: Sequence[Output | OutputSpec],
         fusion: FusionConfig | None = None,
@@ -99,8 +99,8 @@ class Pipeline:
         ir_gate: IrGate | None = None,
     ) -> None:
         self.config = config or PipelineConfig()
-        self._pool = ThreadPoolExecutor(self.config.workers, thread_name_prefix="retrocam-rgb")
-        self.processor = PairProcessor(rgb, ir, fusion, self._pool)
+        self._pool = ThreadPoolExecutor(self.config.workers, thread_name_prefix="retrocam-color")
+        self.processor = PairProcessor(color, ir, fusion, self._pool)
         self._lanes: LaneQueues[FramePair] = LaneQueues()
         specs = [o if isinstance(o, OutputSpec) else OutputSpec(o) for o in outputs]
         self.outputs = [OutputWorker(s.output, s.policy, s.size) for s in specs]
@@ -221,7 +221,7 @@ class Pipeline:
             return None
         counters.processed += 1
         counters.markers += len(result.markers)
-        counters.detect_rgb_ms.add(result.times.detect_rgb_ms)
+        counters.detect_color_ms.add(result.times.detect_color_ms)
         counters.detect_ir_ms.add(result.times.detect_ir_ms)
         counters.process_ms.add(result.times.process_ms)
         counters.latency_ms.add(result.times.queued_ms + result.times.process_ms)

@@ -47,12 +47,12 @@ class PairProcessor:
 
     def __init__(
         self,
-        rgb: MarkerDetector,
+        color: MarkerDetector,
         ir: MarkerDetector,
         fusion: FusionConfig | None = None,
         pool: ThreadPoolExecutor | None = None,
     ) -> None:
-        self.rgb = rgb
+        self.color = color
         self.ir = ir
         self.fusion = fusion or FusionConfig()
         self._pool = pool
@@ -68,13 +68,13 @@ class PairProcessor:
     ) -> PairResult:
         """Detect, estimate poses and fuse one pair."""
         t0 = time.perf_counter()
-        future = self._pool.submit(self._timed, self.rgb, pair.color) if self._pool else None
+        future = self._pool.submit(self._timed, self.color, pair.color) if self._pool else None
         ir_dets, ir_ms = self._timed(self.ir, pair.ir) if detect_ir else ([], 0.0)
-        rgb_dets, rgb_ms = future.result() if future else self._timed(self.rgb, pair.color)
+        color_dets, color_ms = future.result() if future else self._timed(self.color, pair.color)
         t1 = time.perf_counter()
-        markers = fuse(rgb_dets, ir_dets, pair.T_color_ir, self.fusion)
+        markers = fuse(color_dets, ir_dets, pair.T_color_ir, self.fusion)
         t2 = time.perf_counter()
-        times = StageTimes(queued_ms, rgb_ms, ir_ms, (t2 - t1) * 1000.0, (t2 - t0) * 1000.0)
+        times = StageTimes(queued_ms, color_ms, ir_ms, (t2 - t1) * 1000.0, (t2 - t0) * 1000.0)
         return PairResult(
-            pair, tuple(rgb_dets), tuple(ir_dets), tuple(markers), times, not detect_ir
+            pair, tuple(color_dets), tuple(ir_dets), tuple(markers), times, not detect_ir
         )

@@ -273,7 +273,7 @@ class RecordingWriter:
             (pair.ir, ir_id, "ir", topics.ir_image, topics.ir_info, topics.ir_meta),
         ):
             self._write(conn_img, log_ns, self._image(frame.image, frame.stamp_ns, fid, stream))
-            self._write(conn_info, log_ns, camera_info(frame.camera, frame.stamp_ns, fid))
+            self._write(conn_info, log_ns, camera_info(frame.model, frame.stamp_ns, fid))
             meta: dict[str, Any] = {
                 "stamp_ns": frame.stamp_ns,
                 "seq": frame.seq,

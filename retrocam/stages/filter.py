@@ -57,7 +57,7 @@ class FilterStage:
         if o.max_distance_m is not None and m.distance_m > o.max_distance_m:
             return False
         if o.max_reproj_px is not None:
-            reproj = min((s.reproj_px for s in (m.rgb, m.ir) if s is not None), default=math.inf)
+            reproj = min((s.reproj_px for s in (m.color, m.ir) if s is not None), default=math.inf)
             if reproj > o.max_reproj_px:
                 return False
         return True

@@ -176,7 +176,7 @@ class FakeOniStream:
 def write_iai_calibration(directory: Path, pair: FramePair) -> Path:
     """iai_kinect2's calib_color.yaml, calib_ir.yaml and calib_pose.yaml for ``pair``'s cameras."""
     directory.mkdir(parents=True, exist_ok=True)
-    for name, model in (("calib_color.yaml", pair.color.camera), ("calib_ir.yaml", pair.ir.camera)):
+    for name, model in (("calib_color.yaml", pair.color.model), ("calib_ir.yaml", pair.ir.model)):
         fs = cv2.FileStorage(str(directory / name), cv2.FILE_STORAGE_WRITE)
         fs.write("cameraMatrix", model.K)
         fs.write("distortionCoefficients", np.asarray(model.D).reshape(1, -1))

@@ -48,8 +48,8 @@ def check_contract(cam: Camera, name: str = "conf") -> None:
         assert p.color.image.dtype == np.uint8
         assert p.ir.image.ndim == 2
         assert p.ir.image.dtype in (np.uint8, np.uint16)
-        assert (p.color.image.shape[1], p.color.image.shape[0]) == p.color.camera.size
-        assert (p.ir.image.shape[1], p.ir.image.shape[0]) == p.ir.camera.size
+        assert (p.color.image.shape[1], p.color.image.shape[0]) == p.color.model.size
+        assert (p.ir.image.shape[1], p.ir.image.shape[0]) == p.ir.model.size
         # Colour and IR of one device: a few centimetres apart, nearly parallel.
         assert np.linalg.norm(p.T_color_ir.t) < 0.15
         assert np.trace(p.T_color_ir.R) > 2.99

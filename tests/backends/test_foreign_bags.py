@@ -41,7 +41,7 @@ def assert_fused_poses_match_truth(
         result = proc.process(got)
         assert {mk.id for mk in result.markers} == set(truth)
         for mk in result.markers:
-            assert mk.sources == ("rgb", "ir")
+            assert mk.sources == ("color", "ir")
             err = np.linalg.norm(mk.T_color_marker.t - truth[mk.id].t) / np.linalg.norm(
                 truth[mk.id].t
             )
@@ -60,7 +60,7 @@ def test_realsense_ros_bags(
         assert np.array_equal(got.color.image, orig.color.image)  # rgb8 came back as BGR
         assert np.array_equal(got.ir.image, orig.ir.image)
         assert got.color.stamp_ns == orig.color.stamp_ns
-        assert got.color.camera.almost_equal(orig.color.camera)
+        assert got.color.model.almost_equal(orig.color.model)
         # T_color_ir was chained through camera_link across four /tf_static edges.
         assert got.T_color_ir.almost_equal(orig.T_color_ir, atol_m=1e-9, atol_rad=1e-9)
     assert_fused_poses_match_truth(pairs, d435_pairs, 0.01)

@@ -260,8 +260,8 @@ def test_calibration_comes_from_iai_kinect2_files(calib_dir: Path) -> None:
         pair = cam.read(timeout=5.0)
         cal = cam.calibration
     assert cal is not None and not cal.approximate
-    assert pair.color.camera.almost_equal(truth.color.camera, atol=1e-9)
-    assert pair.ir.camera.almost_equal(truth.ir.camera, atol=1e-9)
+    assert pair.color.model.almost_equal(truth.color.model, atol=1e-9)
+    assert pair.ir.model.almost_equal(truth.ir.model, atol=1e-9)
     assert pair.T_color_ir.almost_equal(truth.T_color_ir, atol_m=1e-12, atol_rad=1e-9)
     assert load_pose(calib_dir / "calib_pose.yaml").almost_equal(
         truth.T_color_ir, atol_m=1e-12, atol_rad=1e-9
@@ -289,7 +289,7 @@ def test_without_calibration_typical_values_are_used_with_a_warning(
     )
     with caplog.at_level(logging.WARNING), cam:
         pair = cam.read(timeout=5.0)
-    assert pair.ir.camera.almost_equal(TYPICAL_IR)
+    assert pair.ir.model.almost_equal(TYPICAL_IR)
     assert "poses are approximate" in caplog.text
 
 
@@ -458,7 +458,7 @@ def test_a_kinect_records_to_retrocams_format_and_replays_exactly(
     for a, b in zip(pairs, back, strict=True):
         assert b.ir.image.dtype == np.uint16 and np.array_equal(a.ir.image, b.ir.image)
         assert np.array_equal(a.color.image, b.color.image)
-        assert b.ir.camera.almost_equal(a.ir.camera, atol=1e-9)
+        assert b.ir.model.almost_equal(a.ir.model, atol=1e-9)
         assert b.T_color_ir.almost_equal(a.T_color_ir, atol_m=1e-9, atol_rad=1e-9)
         assert b.skew_ns == a.skew_ns
 

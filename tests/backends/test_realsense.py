@@ -74,8 +74,8 @@ def test_pairs_carry_stamps_intrinsics_extrinsics_and_metadata() -> None:
         assert pair.color.image.shape == (720, 1280, 3)
         assert pair.ir.image.shape == (480, 848)
         # Intrinsics and extrinsics survive the SDK's float32 storage to 1e-4.
-        assert pair.color.camera.almost_equal(p.color, atol=1e-4)
-        assert pair.ir.camera.almost_equal(p.ir, atol=1e-4)
+        assert pair.color.model.almost_equal(p.color, atol=1e-4)
+        assert pair.ir.model.almost_equal(p.ir, atol=1e-4)
         assert pair.T_color_ir.almost_equal(p.T_color_ir, atol_m=1e-6, atol_rad=1e-6)
         # The helper stamps colour 0.2 ms after infrared, on the host clock in ms.
         assert abs(pair.skew_ns - 200_000) < 1_000
@@ -199,7 +199,7 @@ def test_interleaved_mode_alternates_and_the_ir_gate_skips_lit_frames() -> None:
     for pair in pairs:
         result = proc.process(pair, detect_ir=skip(pair))
         assert result.ir_skipped is bool(pair.emitter_on)
-        assert result.rgb, "colour is detected on every frame"
+        assert result.color, "colour is detected on every frame"
         if not pair.emitter_on:
             assert {d.id for d in result.ir} == {7, 23}
 
@@ -272,7 +272,7 @@ def test_an_sdk_recording_plays_back_with_its_calibration_and_emitter_state(
     assert is_realsense_sdk_recording(path)
     p = SoftwareD435().renders.preset
     with RealSenseCamera("rec", file=path, speed=0) as cam:
-        assert not cam.live and cam.info.connection == "file"
+        assert cam.can_wait and cam.info.connection == "file"
         pairs = list(cam.pairs(timeout=2.0))
         control = cam.capability(EmitterControl)
         assert control is not None and control.get_emitter().mode == "interleaved"
@@ -285,7 +285,7 @@ def test_an_sdk_recording_plays_back_with_its_calibration_and_emitter_state(
         pair = played[seq]
         assert np.array_equal(pair.ir.image, image)
         assert pair.emitter_on is (seq % 2 == 0)
-        assert pair.color.camera.almost_equal(p.color, atol=1e-4)
+        assert pair.color.model.almost_equal(p.color, atol=1e-4)
         assert pair.T_color_ir.almost_equal(p.T_color_ir, atol_m=1e-6, atol_rad=1e-6)
 
 

@@ -35,7 +35,7 @@ def test_round_trip_is_exact(
             assert fa.stamp_ns == fb.stamp_ns
             assert fa.seq == fb.seq
             assert dict(fa.metadata) == dict(fb.metadata)
-            assert fa.camera.almost_equal(fb.camera, atol=0)
+            assert fa.model.almost_equal(fb.model, atol=0)
         assert a.T_color_ir.almost_equal(b.T_color_ir, atol_m=1e-12, atol_rad=1e-9)
         assert [t.id for t in a.truth] == [t.id for t in b.truth]
         for ta, tb in zip(a.truth, b.truth, strict=True):
@@ -72,7 +72,7 @@ def test_scene_description_survives(tmp_path: Path, d435_pairs: list[FramePair])
     with ReplayCamera("cam", source=path) as cam:
         assert cam.scene_description() == scene
         assert "replay" in cam.info.model
-        assert not cam.live
+        assert cam.can_wait
 
 
 @pytest.mark.parametrize("speed", [1.0, 2.0])
@@ -169,8 +169,8 @@ def test_bags_without_camera_info_need_calibration_files(
     ):
         ReplayCamera(source=path).open()
     color_yaml, ir_yaml = tmp_path / "color.yaml", tmp_path / "ir.yaml"
-    d435_pairs[0].color.camera.save_opencv_yaml(color_yaml)
-    ir_yaml.write_text(d435_pairs[0].ir.camera.to_ros_yaml())
+    d435_pairs[0].color.model.save_opencv_yaml(color_yaml)
+    ir_yaml.write_text(d435_pairs[0].ir.model.to_ros_yaml())
     with pytest.raises(ConfigError, match="no transform between 'i' and 'c'"):
         ReplayCamera(source=path, color_calibration=color_yaml, ir_calibration=ir_yaml).open()
     got = replay_all(
@@ -180,7 +180,7 @@ def test_bags_without_camera_info_need_calibration_files(
         T_color_ir={"translation": [0.015, 0, 0]},
     )
     assert len(got) == 2
-    assert got[0].color.camera.almost_equal(d435_pairs[0].color.camera)
+    assert got[0].color.model.almost_equal(d435_pairs[0].color.model)
 
 
 def test_multi_camera_recordings_need_a_camera_choice(

@@ -19,7 +19,7 @@ def test_d435_and_kinect2_look_like_their_devices() -> None:
     assert p.color.image.shape == (720, 1280, 3)
     assert p.ir.image.shape == (480, 848)
     assert p.ir.image.dtype == np.uint8
-    assert p.ir.camera.is_rectified
+    assert p.ir.model.is_rectified
     with SyntheticCamera(preset="kinect2", frames=1, speed=0) as cam:
         k = cam.read()
     assert k.color.image.shape == (1080, 1920, 3)
@@ -44,7 +44,7 @@ def test_finite_clip_ends_and_is_deterministic() -> None:
 
 def test_real_time_pacing() -> None:
     with SyntheticCamera(preset="d435", frames=4, speed=1.0, fps=20.0) as cam:
-        assert cam.live
+        assert not cam.can_wait
         cam.read()
         t0 = time.monotonic()
         for _ in range(3):

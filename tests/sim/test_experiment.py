@@ -22,7 +22,7 @@ def marker_pixels(setup: Setup, distance: float, stream: str = "ir") -> np.ndarr
     T = pair.T_color_ir.inverse() @ truth.T_color_marker if stream == "ir" else truth.T_color_marker
     h = truth.size_m / 2 * 0.9
     corners = T @ np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]], float)
-    px = frame.camera.project(corners)
+    px = frame.model.project(corners)
     x0, y0 = np.floor(px.min(axis=0)).astype(int)
     x1, y1 = np.ceil(px.max(axis=0)).astype(int)
     img = frame.image if frame.image.ndim == 2 else frame.image.mean(axis=2)
@@ -110,4 +110,4 @@ def test_pairs_carry_ground_truth_on_the_rail() -> None:
     normal = truth.T_color_marker.R[:, 2]
     # The marker faces the camera, 15 degrees off the line of sight (pitch 30 - tilt 15).
     assert np.degrees(np.arccos(-normal[2])) == pytest.approx(15.0, abs=1e-6)
-    assert pair.color.camera.almost_equal(preset("d435").color)
+    assert pair.color.model.almost_equal(preset("d435").color)

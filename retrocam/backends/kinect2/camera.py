@@ -105,9 +105,9 @@ class Kinect2Camera(Camera):
     # -- description --------------------------------------------------------------------------
 
     @property
-    def live(self) -> bool:
-        """A device, or a recording played in real time."""
-        return self.options.file is None or self.options.speed > 0
+    def can_wait(self) -> bool:
+        """Only a recording read as fast as it is consumed (``speed: 0``) can wait."""
+        return self.options.file is not None and self.options.speed == 0
 
     @property
     def info(self) -> DeviceInfo:
@@ -197,7 +197,7 @@ class Kinect2Camera(Camera):
         self._cal = calibration.load(opts, serial, modes["color"], modes["ir"], self.name)
         self._flip = {s: self._mirroring(s, streams[s]) for s in streams}
         limits = self._frame_limits(streams) if is_file else {}
-        self._merger = FrameMerger(("color", "ir"), lossless=not self.live)
+        self._merger = FrameMerger(("color", "ir"), lossless=self.can_wait)
         self._pairer = FramePairer(round(opts.pair_tolerance_ms * 1e6))
         self._offset_ns = None
         self._readers = {

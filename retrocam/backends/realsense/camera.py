@@ -93,9 +93,9 @@ class RealSenseCamera(Camera):
     # -- description --------------------------------------------------------------------------
 
     @property
-    def live(self) -> bool:
-        """A device, or a recording played in real time."""
-        return self.options.file is None or self.options.speed > 0
+    def can_wait(self) -> bool:
+        """Only a recording read as fast as it is consumed (``speed: 0``) can wait."""
+        return self.options.file is not None and self.options.speed == 0
 
     @property
     def info(self) -> DeviceInfo:
