@@ -9,6 +9,7 @@ from types import FrameType
 
 from ..config import Config, default_config, load_config
 from ..daemon import Daemon
+from ..stages import build_stages
 from ..detect import MarkerDetector
 from ..dictionary import load_dictionary
 from ..errors import ConfigError
@@ -58,8 +59,8 @@ def check(config: Config) -> str:
 
     ``load_config`` has validated every section (camera options through the
     backends' SDK-free options classes); this also builds the marker dictionary
-    and the detector parameters as ``Daemon.run`` does. No camera is opened and
-    no output is created.
+    and the detector parameters and the stages as ``Daemon.run`` does. No camera
+    is opened and no output is created.
 
     Raises:
         ConfigError: the dictionary or the detection parameters are invalid.
@@ -70,6 +71,7 @@ def check(config: Config) -> str:
         raise ConfigError(f"markers.dictionary: {exc}") from None
     MarkerDetector(dictionary, config.markers, config.detection.color, "color", "detection.color")
     MarkerDetector(dictionary, config.markers, config.detection.ir, "ir", "detection.ir")
+    build_stages(config.stages, "check")  # stages are cheap to build and hold no resources
     cameras = [
         name if cam.enabled else f"{name} (disabled)" for name, cam in config.cameras.items()
     ]
