@@ -97,25 +97,16 @@ def guarded(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     GuardedCamera.violations.clear()
 
 
-def test_emitter_requests_during_reconnects_all_get_replies_and_never_hit_a_closed_device(
-    guarded: None,
-) -> None:
-    from tests.backends.flaky import GuardedCamera
+class RunningDaemon(Daemon):
+    thread: threading.Thread
 
-    # The camera is lost every 4 pairs and its next open fails once, so it spends much
-    # of the time closed; requests come from four threads meanwhile, as Zenoh's would.
+
+def start_flaky_daemon(lose_after: int, fail_opens: int) -> RunningDaemon:
+    """A daemon running a guarded camera at 30 fps that is lost every ``lose_after`` pairs."""
+    front = {"backend": "guarded", "preset": "d435", "fps": 30, "speed": 1.0}
     cfg = parse_config(
         {
-            "cameras": {
-                "front": {
-                    "backend": "guarded",
-                    "preset": "d435",
-                    "fps": 30,
-                    "speed": 1.0,
-                    "lose_after": 4,
-                    "fail_opens": 1,
-                }
-            },
+            "cameras": {"front": {**front, "lose_after": lose_after, "fail_opens": fail_opens}},
             "markers": {"sizes_m": {23: 0.10}},
             "outputs": [],
             "daemon": {"reconnect_initial_s": 0.02, "reconnect_max_s": 0.05},
@@ -123,10 +114,22 @@ def test_emitter_requests_during_reconnects_all_get_replies_and_never_hit_a_clos
         "test",
         REPO,
     )
-    d = Daemon(cfg)
-    runner = threading.Thread(target=d.run, daemon=True)
-    runner.start()
+    d = RunningDaemon(cfg)
+    d.thread = threading.Thread(target=d.run, daemon=True)
+    d.thread.start()
     assert d.ready.wait(10)
+    return d
+
+
+def test_emitter_requests_during_reconnects_all_get_replies_and_never_hit_a_closed_device(
+    guarded: None,
+) -> None:
+    from tests.backends.flaky import GuardedCamera
+
+    # The camera is lost every 4 pairs and its next open fails once, so it spends much
+    # of the time closed; requests come from four threads meanwhile, as Zenoh's would.
+    d = start_flaky_daemon(lose_after=4, fail_opens=1)
+    runner = d.thread
     replies: list[str] = []
     unexpected: list[BaseException] = []
     lock = threading.Lock()
@@ -178,28 +181,8 @@ def test_emitter_requests_during_reconnects_all_get_replies_and_never_hit_a_clos
 
 
 def test_status_numbers_never_go_backwards_across_reconnects(guarded: None) -> None:
-    cfg = parse_config(
-        {
-            "cameras": {
-                "front": {
-                    "backend": "guarded",
-                    "preset": "d435",
-                    "fps": 30,
-                    "speed": 1.0,
-                    "lose_after": 3,
-                }
-            },
-            "markers": {"sizes_m": {23: 0.10}},
-            "outputs": [],
-            "daemon": {"reconnect_initial_s": 0.02, "reconnect_max_s": 0.05},
-        },
-        "test",
-        REPO,
-    )
-    d = Daemon(cfg)
-    runner = threading.Thread(target=d.run, daemon=True)
-    runner.start()
-    assert d.ready.wait(10)
+    d = start_flaky_daemon(lose_after=3, fail_opens=0)
+    runner = d.thread
     seen: list[dict[str, object]] = []
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline and d.runners["front"].reconnects < 4:
