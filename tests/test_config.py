@@ -84,7 +84,7 @@ def test_relative_paths_resolve_against_the_file(tmp_path: Path) -> None:
         ),
         (
             "cameras: {a: {backend: synthetic}}\npipeline: {workers: 0}",
-            "pipeline.workers: must be greater than 0",
+            "pipeline.workers: must be between 1 and 64",
         ),
         ("cameras: {a: {backend: synthetic, queue: lossy}}", "cameras.a.queue: expected one of"),
         (
@@ -100,6 +100,35 @@ def test_relative_paths_resolve_against_the_file(tmp_path: Path) -> None:
             r"stages\[0\]: unknown stage 'tracker9'",
         ),
         ("cameras: [a, b]", "cameras: at least one camera"),
+        (
+            "cameras:\n  a: {backend: synthetic}\n  a: {backend: replay}\n",
+            "key 'a' at line 3 repeats the one at line 2",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\noutputs: [{jsonl: x.jsonl}, {jsonl: ./x.jsonl}]",
+            r"outputs\[1\].jsonl: the file .*x.jsonl is also written by outputs\[0\]",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\noutputs: [stdout, stdout]",
+            r"outputs\[1\].stdout: standard output \(stdout\) is also written",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\n"
+            "outputs: [{zenoh: {listen: [tcp/127.0.0.1:7447]}}, {zenoh: {listen: [tcp/127.0.0.1:7447]}}]",
+            r"outputs\[1\].zenoh: the endpoint tcp/127.0.0.1:7447 is also written",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\noutputs: [{zenoh: {prefix: ''}}]",
+            "must not be empty",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\noutputs: [{zenoh: {prefix: 'a b'}}]",
+            "without spaces",
+        ),
+        (
+            "cameras: {a: {backend: synthetic, preset: kinect2, emitter: interleaved}}",
+            "no IR projector",
+        ),
         ("- just\n- a list", "must be a mapping"),
         ("cameras: {a: {backend: synthetic}\n", "not valid YAML at line 2"),
     ],
@@ -144,3 +173,11 @@ def test_the_old_name_detection_rgb_still_works_and_both_names_at_once_are_an_er
     assert "detection.rgb: deprecated name" in caplog.text
     with pytest.raises(ConfigError, match="both 'rgb' and 'color'"):
         parse_config({**base, "detection": {"rgb": {}, "color": {}}}, "t", REPO)
+
+
+def test_numbers_in_exponent_form_are_numbers(tmp_path: Path) -> None:
+    # YAML 1.1 reads 1e1 as a string; a user means ten.
+    path = tmp_path / "c.yaml"
+    path.write_text("cameras: {a: {backend: synthetic, fps: 1e1, laser_power_mw: 1.5e2}}\n")
+    options = load_config(path).cameras["a"].options
+    assert (options.fps, options.laser_power_mw) == (10.0, 150.0)

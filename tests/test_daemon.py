@@ -263,3 +263,30 @@ def test_the_daemon_is_ready_while_an_unplugged_camera_is_retried(flaky_backend:
         d.request_stop()
         t.join(5.0)
     assert status == [0]
+
+
+def test_what_a_stop_cuts_off_is_counted(caplog: pytest.LogCaptureFixture) -> None:
+    # A replay into an output that never finishes a write: at the stop, the pairs still
+    # queued or in delivery are counted, and the stuck output is abandoned in time.
+    class Stuck(Output):
+        name = "stuck"
+
+        def __init__(self) -> None:
+            self.release = threading.Event()
+
+        def write(self, result: PairResult) -> None:
+            self.release.wait(10)
+
+    out = Stuck()
+    cfg = config({"rec": {"backend": "replay", "source": str(FAKES / "d435.mcap"), "speed": 0}})
+    d = Daemon(cfg, outputs=[out])
+    d._output_specs = lambda: [OutputSpec(out, "block", 2)]  # type: ignore[method-assign]
+    threading.Timer(1.0, d.request_stop).start()
+    t0 = time.monotonic()
+    assert d.run() == 0
+    assert time.monotonic() - t0 < 1.0 + 2.0
+    out.release.set()
+    assert d.pipeline is not None
+    assert d.pipeline.abandoned["rec"] > 0
+    assert d.pipeline.output_stats()["stuck"].abandoned == 3  # one in the write, two queued
+    assert "pairs not delivered at the stop" in caplog.text

@@ -58,6 +58,12 @@ class SyntheticOptions:
         default=1_700_000_000_000_000_000, metadata={"doc": "device clock at frame 0"}
     )
 
+    def __post_init__(self) -> None:
+        # Only the d435 preset has a projector; checked here so `run --check` sees it.
+        if self.emitter != "off" and self.preset != "d435":
+            msg = f"emitter: the {self.preset} preset has no IR projector to switch {self.emitter}"
+            raise ValueError(msg)
+
 
 class _SyntheticEmitter(EmitterControl):
     laser_power_range_mw = LASER_POWER_RANGE_MW
@@ -99,9 +105,6 @@ class SyntheticCamera(Camera):
         self._pacer = Pacer(self.options.speed)
         self._frame_number = 0
         self._emitter: _SyntheticEmitter | None = None
-        if self.options.emitter != "off" and not self.preset.has_emitter:
-            msg = f"{self.name}: the {self.preset.name} preset has no IR projector to switch {self.options.emitter}"
-            raise UnsupportedError(msg)
 
     @property
     def fps(self) -> float:

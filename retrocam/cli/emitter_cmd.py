@@ -11,13 +11,14 @@ import argparse
 import json
 import logging
 import sys
+import time
 from typing import Any
 
 from ..backends.capabilities import EMITTER_MODES, EmitterControl
 from ..backends.registry import load_backend
 from ..config import load_config
 from ..errors import ConfigError, UnsupportedError
-from .zenoh_client import add_session_arguments, client_config, need_zenoh, query
+from .zenoh_client import add_session_arguments, client_config, need_zenoh, query, seconds
 
 log = logging.getLogger(__name__)
 
@@ -33,7 +34,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_session_arguments(p)
     p.add_argument(
-        "--timeout", type=float, default=2.0, help="seconds to wait for a daemon (default 2)"
+        "--timeout",
+        type=seconds,
+        help="seconds to wait for a daemon (default: the config's query_timeout_s, else 2)",
     )
     p.set_defaults(func=run)
 
@@ -73,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         zl = None
     if zl is not None:
         cfg = client_config(args)
+        timeout = cfg.query_timeout_s if args.timeout is None else args.timeout
         session = zl.open_session(cfg)
         try:
             params = {}
@@ -80,8 +84,12 @@ def run(args: argparse.Namespace) -> int:
                 params["mode"] = args.mode
             if args.laser_power is not None:
                 params["laser_power_mw"] = args.laser_power
-            payload = json.dumps(params).encode() if params else None
-            state = query(session, f"{cfg.prefix}/{args.camera}/emitter", args.timeout, payload)
+            key = f"{cfg.prefix}/{args.camera}/emitter"
+            t0 = time.monotonic()
+            state = query(session, key, timeout)  # is a daemon there? (a get: safe to repeat)
+            if state is not None and params:
+                left = max(0.5, timeout - (time.monotonic() - t0))
+                state = query(session, key, left, json.dumps(params).encode(), idempotent=False)
         finally:
             session.close()
     if state is None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import threading
 import time
@@ -26,6 +27,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _text(key: str, payload: bytes) -> str:
+    """A sample as one line; a sample that does not decode says so instead."""
+    try:
+        return _decoded(key, payload)
+    except Exception as exc:  # a foreign or damaged sample: show it, do not stop
+        return f"<{len(payload)} bytes that do not decode: {type(exc).__name__}>"
+
+
+def _decoded(key: str, payload: bytes) -> str:
     from ..transport import ros2
 
     if key.endswith("/marker_poses"):
@@ -55,7 +64,14 @@ def run(args: argparse.Namespace) -> int:
             if done.is_set():
                 return
             k = str(sample.key_expr)
-            print(k, _text(k, sample.payload.to_bytes()), flush=True)
+            try:
+                print(k, _text(k, sample.payload.to_bytes()), flush=True)
+            except BrokenPipeError:  # `retrocam listen | head`: the reader has gone
+                # Nothing more can be written; send what Python would still flush at exit
+                # to /dev/null, so the exit is quiet.
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+                done.set()
+                return
             seen += 1
             if args.count is not None and seen >= args.count:
                 done.set()

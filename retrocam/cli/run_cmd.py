@@ -6,13 +6,14 @@ import argparse
 import logging
 import signal
 from types import FrameType
+from typing import Any
 
 from ..config import Config, default_config, load_config
 from ..daemon import Daemon
-from ..stages import build_stages
 from ..detect import MarkerDetector
 from ..dictionary import load_dictionary
 from ..errors import ConfigError
+from ..stages import build_stages
 
 log = logging.getLogger(__name__)
 
@@ -35,19 +36,53 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def run_daemon(daemon: Daemon, reload_on_hup: bool = False) -> int:
-    """Run ``daemon`` with SIGINT and SIGTERM asking it to stop (and SIGHUP to reload)."""
+class Signals:
+    """SIGINT and SIGTERM ask the running daemon to stop; SIGHUP (when asked for) to reload.
 
-    def stop(signum: int, frame: FrameType | None) -> None:
-        daemon.request_stop(reload=signum == signal.SIGHUP)
+    Installed once for the whole ``run``, across reloads, so no signal falls
+    between two daemons. Every signal is recorded in order of arrival, and a
+    stop always wins: a SIGTERM that comes right after a SIGHUP ends the
+    process instead of being swallowed by the reload.
+    """
 
-    signals = [signal.SIGINT, signal.SIGTERM] + ([signal.SIGHUP] if reload_on_hup else [])
-    previous = {s: signal.signal(s, stop) for s in signals}
-    try:
-        return daemon.run()
-    finally:
-        for s, handler in previous.items():
+    def __init__(self, reload_on_hup: bool = False) -> None:
+        self.stop = False
+        self.reload = False
+        self.daemon: Daemon | None = None
+        self._signals = [signal.SIGINT, signal.SIGTERM] + ([signal.SIGHUP] if reload_on_hup else [])
+        self._previous: dict[int, Any] = {}
+
+    def _on(self, signum: int, frame: FrameType | None) -> None:
+        if signum == signal.SIGHUP:
+            self.reload = True
+        else:
+            self.stop = True
+        if self.daemon is not None:
+            self.daemon.request_stop()
+
+    def __enter__(self) -> Signals:
+        self._previous = {s: signal.signal(s, self._on) for s in self._signals}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for s, handler in self._previous.items():
             signal.signal(s, handler)
+
+    def run(self, daemon: Daemon) -> int:
+        """Run ``daemon`` until it ends or a signal asks it to."""
+        self.daemon = daemon
+        if self.stop or self.reload:
+            daemon.request_stop()  # the signal came before this daemon existed
+        try:
+            return daemon.run()
+        finally:
+            self.daemon = None
+
+
+def run_daemon(daemon: Daemon) -> int:
+    """Run ``daemon`` with SIGINT and SIGTERM asking it to stop."""
+    with Signals() as signals:
+        return signals.run(daemon)
 
 
 def _load(path: str | None) -> Config:
@@ -89,19 +124,21 @@ def run(args: argparse.Namespace) -> int:
     A reload stops the cameras and reopens them with the new configuration (a
     camera's backend or device may have changed, so nothing is carried over).
     A file that no longer validates is reported and the running configuration
-    is started again instead.
+    is started again instead. A SIGINT or SIGTERM at any moment, also during a
+    reload, ends the process.
     """
-    config = _load(args.config)
-    if args.check:
-        print(check(config))
-        return 0
-    while True:
-        daemon = Daemon(config)
-        status = run_daemon(daemon, reload_on_hup=True)
-        if not daemon.reload_requested:
-            return status
-        try:
-            config = _load(args.config)
-            log.info("reloaded %s", config.origin)
-        except ConfigError as exc:
-            log.error("reload: %s; restarting with the previous configuration", exc)
+    with Signals(reload_on_hup=not args.check) as signals:
+        config = _load(args.config)
+        if args.check:
+            print(check(config))
+            return 0
+        while True:
+            status = signals.run(Daemon(config))
+            if signals.stop or not signals.reload:
+                return status
+            signals.reload = False
+            try:
+                config = _load(args.config)
+                log.info("reloaded %s", config.origin)
+            except ConfigError as exc:
+                log.error("reload: %s; restarting with the previous configuration", exc)

@@ -7,14 +7,18 @@ import json
 from typing import Any
 
 from ..errors import RetrocamError
-from .zenoh_client import add_session_arguments, client_config, need_zenoh, query
+from .zenoh_client import add_session_arguments, client_config, need_zenoh, query, seconds
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("status", help="show a running daemon's health (over Zenoh)")
     add_session_arguments(p)
     p.add_argument("--json", action="store_true", help="the raw status JSON")
-    p.add_argument("--timeout", type=float, default=2.0)
+    p.add_argument(
+        "--timeout",
+        type=seconds,
+        help="seconds to wait for the daemon (default: the config's query_timeout_s, else 2)",
+    )
     p.set_defaults(func=run)
 
 
@@ -50,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = client_config(args)
     session = zl.open_session(cfg)
     try:
-        status = query(session, f"{cfg.prefix}/status", args.timeout)
+        timeout = cfg.query_timeout_s if args.timeout is None else args.timeout
+        status = query(session, f"{cfg.prefix}/status", timeout)
     finally:
         session.close()
     if status is None:

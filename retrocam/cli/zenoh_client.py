@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from dataclasses import replace
 from typing import Any
@@ -11,6 +12,17 @@ from typing import Any
 from ..config import load_config
 from ..errors import ConfigError, RetrocamError
 from ..transport.zenoh_config import ZenohOptions
+
+
+def seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds greater than 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, got {text!r}")
+    return value
 
 
 def add_session_arguments(p: argparse.ArgumentParser) -> None:
@@ -34,33 +46,59 @@ def client_config(args: argparse.Namespace) -> ZenohOptions:
     return replace(base, mode="peer", listen=(), connect=connect, prefix=args.prefix or base.prefix)
 
 
-def query(
-    session: Any, selector: str, timeout_s: float, payload: bytes | None = None
-) -> Any | None:
-    """The first reply's JSON, or None when nobody answered within ``timeout_s``.
+class _NoAnswerError(Exception):
+    """Zenoh's own error reply (no daemon's JSON): nobody answered in time."""
 
-    A fresh session takes a moment to connect to its peer, and a query sent
-    before that reaches nobody; so the query is repeated in short slices until
-    one is answered or the time is up.
+
+def _ask(session: Any, selector: str, timeout_s: float, payload: bytes | None) -> Any | None:
+    kwargs: dict[str, Any] = {"timeout": timeout_s}
+    if payload:
+        kwargs["payload"] = payload
+    for reply in session.get(selector, **kwargs):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+        err = reply.err.payload.to_bytes() if reply.err is not None else b""
+        try:
+            message = json.loads(err)["error"]
+        except (ValueError, KeyError, TypeError):
+            raise _NoAnswerError(err.decode(errors="replace")) from None
+        raise RetrocamError(str(message))
+    return None
+
+
+def query(
+    session: Any,
+    selector: str,
+    timeout_s: float,
+    payload: bytes | None = None,
+    idempotent: bool = True,
+) -> Any | None:
+    """The first reply's JSON, or None when no daemon answered within ``timeout_s``.
+
+    A fresh session takes a moment to connect to its peer and to learn its
+    queryables, and a query sent before that reaches nobody. An idempotent
+    request (a get) is therefore repeated in short slices until one is
+    answered or the time is up. A request that changes something is sent
+    once, with all the time there is: find the daemon with a get first.
 
     Raises:
-        RetrocamError: the daemon answered with an error.
+        RetrocamError: the daemon answered with an error, or (a request sent
+            once) did not answer in time.
     """
     deadline = time.monotonic() + timeout_s
     while True:
-        slice_s = max(0.05, min(0.5, deadline - time.monotonic()))
-        kwargs: dict[str, Any] = {"timeout": slice_s}
-        if payload:
-            kwargs["payload"] = payload
-        for reply in session.get(selector, **kwargs):
-            if reply.ok is not None:
-                return json.loads(reply.ok.payload.to_bytes())
-            err = reply.err.payload.to_bytes() if reply.err is not None else b""
-            try:
-                message = json.loads(err).get("error", err.decode())
-            except (ValueError, AttributeError):
-                message = err.decode(errors="replace")
-            raise RetrocamError(message)
+        left = deadline - time.monotonic()
+        try:
+            if not idempotent:
+                return _ask(session, selector, max(0.05, left), payload)
+            answer = _ask(session, selector, max(0.05, min(0.5, left)), payload)
+        except _NoAnswerError as exc:
+            if not idempotent:
+                msg = f"{selector}: no answer within {timeout_s:g} s ({exc})"
+                raise RetrocamError(msg) from None
+            answer = None
+        if answer is not None:
+            return answer
         if time.monotonic() >= deadline:
             return None
         time.sleep(0.05)

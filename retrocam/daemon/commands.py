@@ -25,9 +25,15 @@ T = TypeVar("T")
 
 
 class CommandQueue:
-    """Work posted to one camera's thread; see the module docstring."""
+    """Work posted to one camera's thread; see the module docstring.
 
-    def __init__(self, camera: str) -> None:
+    At most ``max_waiting`` commands wait at once; more are refused at once as
+    busy, so a flood of requests for one camera holds no transport thread for
+    long.
+    """
+
+    def __init__(self, camera: str, max_waiting: int = 4) -> None:
+        self.max_waiting = max_waiting
         self.camera = camera
         self._lock = threading.Lock()
         self._items: deque[tuple[Callable[[], Any], Future[Any]]] = deque()
@@ -59,6 +65,9 @@ class CommandQueue:
         with self._lock:
             if self._refusal is not None:
                 msg = f"camera {self.camera!r} {self._refusal}"
+                raise ControlError(msg)
+            if len(self._items) >= self.max_waiting:
+                msg = f"camera {self.camera!r} is busy ({len(self._items)} requests waiting)"
                 raise ControlError(msg)
             self._items.append((fn, fut))
         try:

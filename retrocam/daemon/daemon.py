@@ -83,7 +83,6 @@ class Daemon:
         self._given_outputs = list(outputs) if outputs is not None else None
         self._stop = threading.Event()  # tells the cameras to stop (also at the end of sources)
         self._stop_requested = threading.Event()  # someone asked the daemon to stop
-        self.reload_requested = False
         self.runners: dict[str, CameraRunner] = {}
         self.pipeline: Pipeline | None = None
         self._rates: dict[str, _Rates] = {}
@@ -93,9 +92,8 @@ class Daemon:
 
     # -- control (the Control protocol) -------------------------------------------------------
 
-    def request_stop(self, reload: bool = False) -> None:
+    def request_stop(self) -> None:
         """Ask the daemon to finish (safe to call from a signal handler)."""
-        self.reload_requested = self.reload_requested or reload
         self._stop_requested.set()
         self._stop.set()
 

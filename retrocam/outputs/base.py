@@ -14,7 +14,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
-from ..schema import check, positive
+from ..schema import check, in_range
 
 if TYPE_CHECKING:
     from ..control import Control
@@ -53,7 +53,8 @@ class OutputQueueConfig:
     """The bounded queue in front of one output."""
 
     size: int = field(
-        default=64, metadata={**check(positive), "doc": "results queued for this output"}
+        default=64,
+        metadata={**check(in_range(1, 100_000)), "doc": "results queued for this output"},
     )
     policy: QueuePolicy | None = field(
         default=None,

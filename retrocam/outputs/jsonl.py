@@ -32,7 +32,7 @@ class JsonlFileOptions:
 
 
 class _JsonLines(Output):
-    def __init__(self, stream: TextIO, flush_every: int, name: str) -> None:
+    def __init__(self, stream: TextIO | None, flush_every: int, name: str) -> None:
         self.name = name
         self._stream: TextIO | None = stream
         self._flush_every = flush_every
@@ -79,16 +79,34 @@ class StdoutOutput(_JsonLines):
 
 
 class JsonlFileOutput(_JsonLines):
-    """The output contract in a file."""
+    """The output contract in a file.
+
+    A regular file is opened at once, so a path that cannot be written is an
+    error at start. A named pipe (FIFO) is opened by the first write, on the
+    output's own thread: opening one for writing waits until a reader opens
+    it, and that wait must hold up neither the daemon's start nor its stop.
+    """
 
     def __init__(self, options: JsonlFileOptions) -> None:
+        self.options = options
+        self._file: TextIO | None = None
+        super().__init__(None, options.flush_every, f"jsonl:{options.path}")
+        if not options.path.is_fifo():
+            self._open()
+
+    def _open(self) -> TextIO:
         try:
-            stream = options.path.open("a" if options.append else "w", encoding="utf-8")
+            stream = self.options.path.open("a" if self.options.append else "w", encoding="utf-8")
         except OSError as exc:
-            msg = f"{options.path}: cannot open for writing: {exc.strerror or exc}"
+            msg = f"{self.options.path}: cannot open for writing: {exc.strerror or exc}"
             raise RecordingError(msg) from None
-        super().__init__(stream, options.flush_every, f"jsonl:{options.path}")
-        self._file = stream
+        self._file = self._stream = stream
+        return stream
+
+    def write(self, result: PairResult) -> None:
+        if self._file is None:
+            self._open()
+        super().write(result)
 
     def close(self) -> None:
         try:
@@ -96,5 +114,6 @@ class JsonlFileOutput(_JsonLines):
         finally:
             # Data that could not be written was reported by flush already; a second
             # report of the same failure from close() adds nothing.
-            with contextlib.suppress(OSError):
-                self._file.close()
+            if self._file is not None:
+                with contextlib.suppress(OSError):
+                    self._file.close()

@@ -65,11 +65,10 @@ class RecordOptions:
 class RecordOutput(Output):
     """Writes every result's pair (and its fused poses) into rotating segments."""
 
-    name = "record"
-
     def __init__(self, options: RecordOptions) -> None:
         self.options = options
         self.directory = Path(options.path)
+        self.name = f"record:{self.directory}"
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
         except OSError as exc:

@@ -77,12 +77,36 @@ def parse_outputs(
         data, path, OUTPUT_KINDS, base_dir, common_keys=("queue",), noun="output"
     )
     out = []
+    claimed: dict[str, int] = {}
     for i, e in enumerate(entries):
         queue = parse(OutputQueueConfig, e.common.get("queue"), f"{path}[{i}].{e.kind}.queue")
         if queue.policy is None:
             queue = OutputQueueConfig(queue.size, OUTPUT_KINDS[e.kind].policy)
+        for what in _destinations(e.kind, e.options):
+            if what in claimed:
+                msg = (
+                    f"{path}[{i}].{e.kind}: {what} is also written by {path}[{claimed[what]}]; "
+                    "two outputs on one destination lose data"
+                )
+                raise ConfigError(msg)
+            claimed[what] = i
         out.append(OutputConfig(e.kind, e.options, queue))
     return tuple(out)
+
+
+def _destinations(kind: str, options: Any) -> list[str]:
+    """What an output writes to, for finding two outputs on one destination."""
+    if kind in ("stdout", "text"):
+        # Both on standard output is a choice (whole lines, one kind after the other);
+        # one kind twice would print every line twice.
+        return [f"standard output ({kind})"]
+    if kind == "jsonl":
+        return [f"the file {Path(options.path).resolve()}"]
+    if kind == "record":
+        return [f"the recordings {Path(options.path).resolve() / options.prefix}_*"]
+    if kind == "zenoh":
+        return [f"the endpoint {e}" for e in options.listen]
+    return []
 
 
 def build_outputs(configs: Sequence[OutputConfig]) -> list[Output]:

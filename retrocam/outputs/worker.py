@@ -11,14 +11,18 @@ worker's thread calls ``Output.write``. What a full queue does:
   ``pipeline/lanes.py``): a replay then slows to the pace of its slowest
   output, as a lossless copy must. A live camera cannot wait for anyone, so
   its results are never waited for: when a ``block`` queue is full they are
-  dropped oldest-first and counted, exactly as with ``drop_oldest``. Waiting
+  dropped oldest-first and counted, and a recording's result is never
+  dropped to make room for them (then the live result itself is). Waiting
   would only move the loss into the camera's lane and take every other
   output's results with it.
 
+Drops are counted per camera.
+
 An output whose ``write`` raises is logged once and counted in ``failed``;
-the next result is tried again (a full disk may get room). Status snapshots
-(for outputs that ``takes_status``) share the queue but never pile up: a new
-snapshot replaces one still queued.
+the next result is tried again (a full disk may get room); a final flush or
+close that raises counts as a failure too, since buffered data was lost.
+Status snapshots (for outputs that ``takes_status``) wait in a slot of their
+own and never pile up: a new snapshot replaces one not yet written.
 
 ``close`` drains the queue, flushes and closes the output on its own thread,
 within a deadline. An output still busy at the deadline (a write stuck on a
@@ -32,16 +36,13 @@ import logging
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from ..result import PairResult
 from .base import Output, QueuePolicy
 
 log = logging.getLogger(__name__)
-
-_STATUS = "status"
-_RESULT = "result"
 
 
 @dataclass(frozen=True)
@@ -51,14 +52,17 @@ class OutputStats:
     Attributes:
         written: results the output took.
         dropped: results discarded because its queue was full.
-        failed: results whose ``write`` raised.
+        dropped_by_camera: ``dropped`` per camera.
+        failed: writes that raised, plus a final flush or close that raised.
         queued: results waiting now.
         high_water: the most results that ever waited at once.
-        abandoned: results still queued when the output was abandoned at shutdown.
+        abandoned: results still queued (or being written) when the output was
+            abandoned at shutdown.
     """
 
     written: int = 0
     dropped: int = 0
+    dropped_by_camera: dict[str, int] = field(default_factory=dict)
     failed: int = 0
     queued: int = 0
     high_water: int = 0
@@ -76,14 +80,18 @@ class OutputWorker:
         self.name = output.name
         self.policy = policy
         self.size = size
-        self._items: deque[tuple[str, Any]] = deque()
+        # Each queued result with whether it came from a recording (and may not be dropped
+        # by a ``block`` queue); a status snapshot waits in a slot of its own.
+        self._results: deque[tuple[PairResult, bool]] = deque()
+        self._status: dict[str, Any] | None = None
         self._cond = threading.Condition()
         self._closing = False
         self._busy = False
         self._thread = threading.Thread(
             target=self._run, name=f"retrocam-out-{self.name}", daemon=True
         )
-        self._written = self._dropped = self._failed = self._high = self._abandoned = 0
+        self._written = self._failed = self._high = self._abandoned = 0
+        self._dropped: dict[str, int] = {}
         self._last_error = ""
 
     # -- producer side --------------------------------------------------------------------------
@@ -95,23 +103,27 @@ class OutputWorker:
     def put(
         self, result: PairResult, lossless: bool = False, stop: threading.Event | None = None
     ) -> bool:
-        """Queue ``result``; False when it was not queued (closing, or a wait ended by ``stop``).
+        """Queue ``result``; False when it was not queued (closing, dropped, or a wait ended by ``stop``).
 
         ``lossless`` says the result comes from a recording: only then does a
-        ``block`` queue wait for room.
+        ``block`` queue wait for room, and a ``block`` queue never discards such
+        a result to make room for another: a live camera's result that finds it
+        full of a recording's results is itself the one dropped.
         """
         with self._cond:
             if self._closing:
                 return False
-            if self.policy == "block" and lossless:
-                while self._results_queued() >= self.size:
-                    if self._closing or (stop is not None and stop.is_set()):
-                        return False
-                    self._cond.wait(0.05)
-            elif self._results_queued() >= self.size:
-                self._drop_oldest_result()
-            self._items.append((_RESULT, result))
-            self._high = max(self._high, self._results_queued())
+            if len(self._results) >= self.size:
+                if self.policy == "block" and lossless:
+                    while len(self._results) >= self.size:
+                        if self._closing or (stop is not None and stop.is_set()):
+                            return False
+                        self._cond.wait(0.05)
+                elif not self._evict(keep_lossless=self.policy == "block"):
+                    self._count_drop(result)
+                    return False
+            self._results.append((result, lossless))
+            self._high = max(self._high, len(self._results))
             self._cond.notify_all()
             return True
 
@@ -120,45 +132,51 @@ class OutputWorker:
         if not self.output.takes_status:
             return
         with self._cond:
-            if self._closing:
-                return
-            for i, (kind, _) in enumerate(self._items):
-                if kind == _STATUS:
-                    self._items[i] = (_STATUS, snapshot)
-                    return
-            self._items.append((_STATUS, snapshot))
-            self._cond.notify_all()
+            if not self._closing:
+                self._status = snapshot
+                self._cond.notify_all()
 
-    def _results_queued(self) -> int:
-        return sum(1 for kind, _ in self._items if kind == _RESULT)
+    def _evict(self, keep_lossless: bool) -> bool:
+        """Drop the oldest result that may be dropped; False when there is none."""
+        for i, (queued, lossless) in enumerate(self._results):
+            if not (keep_lossless and lossless):
+                del self._results[i]
+                self._count_drop(queued)
+                return True
+        return False
 
-    def _drop_oldest_result(self) -> None:
-        for i, (kind, _) in enumerate(self._items):
-            if kind == _RESULT:
-                del self._items[i]
-                self._dropped += 1
-                return
+    def _count_drop(self, result: PairResult) -> None:
+        camera = result.pair.camera_name
+        self._dropped[camera] = self._dropped.get(camera, 0) + 1
 
     # -- the output's thread --------------------------------------------------------------------
 
-    def _run(self) -> None:
-        while True:
-            with self._cond:
-                while not self._items and not self._closing:
-                    self._cond.wait()
-                if not self._items:
-                    break
-                kind, item = self._items.popleft()
+    def _next(self) -> tuple[PairResult | None, dict[str, Any] | None] | None:
+        with self._cond:
+            while not self._results and self._status is None and not self._closing:
+                self._cond.wait()
+            if self._status is not None:
+                status, self._status = self._status, None
                 self._busy = True
-                self._cond.notify_all()
+                return None, status
+            if not self._results:
+                return None  # closing, and everything is written
+            result, _ = self._results.popleft()
+            self._busy = True
+            self._cond.notify_all()
+            return result, None
+
+    def _run(self) -> None:
+        while (item := self._next()) is not None:
+            result, status = item
             try:
-                if kind == _RESULT:
-                    self.output.write(item)
+                if result is not None:
+                    self.output.write(result)
                     self._written += 1
-                else:
-                    self.output.write_status(item)
+                elif status is not None:
+                    self.output.write_status(status)
             except Exception as exc:
-                self._fail(exc, counted=kind == _RESULT)
+                self._fail(exc, counted=result is not None)
             finally:
                 with self._cond:
                     self._busy = False
@@ -167,7 +185,8 @@ class OutputWorker:
             try:
                 step()
             except Exception as exc:
-                self._fail(exc, counted=False)
+                # Data buffered for the destination is lost: that fails the output.
+                self._fail(exc, counted=True)
 
     def _fail(self, exc: Exception, counted: bool) -> None:
         if counted:
@@ -182,7 +201,7 @@ class OutputWorker:
     def idle(self) -> bool:
         """True when nothing is queued and no write is under way."""
         with self._cond:
-            return not self._items and not self._busy
+            return not self._results and self._status is None and not self._busy
 
     def begin_close(self) -> None:
         """Take no more results; the thread drains what is queued, then flushes and closes."""
@@ -201,8 +220,9 @@ class OutputWorker:
     def abandon(self) -> None:
         """Give up on an output that did not close in time; count and log what it lost."""
         with self._cond:
-            self._abandoned = self._results_queued() + (1 if self._busy else 0)
-            self._items.clear()
+            self._abandoned = len(self._results) + (1 if self._busy else 0)
+            self._results.clear()
+            self._status = None
         log.error(
             "output %s did not finish in time; abandoned with %d results not written",
             self.name,
@@ -220,10 +240,15 @@ class OutputWorker:
     def stats(self) -> OutputStats:
         """The counters now."""
         with self._cond:
-            queued = self._results_queued()
-        return OutputStats(
-            self._written, self._dropped, self._failed, queued, self._high, self._abandoned
-        )
+            return OutputStats(
+                written=self._written,
+                dropped=sum(self._dropped.values()),
+                dropped_by_camera=dict(self._dropped),
+                failed=self._failed,
+                queued=len(self._results),
+                high_water=self._high,
+                abandoned=self._abandoned,
+            )
 
     @property
     def last_error(self) -> str:

@@ -40,7 +40,7 @@ class ZenohOutput(Output):
     def __init__(self, options: ZenohOptions | None = None) -> None:
         cfg = options or ZenohOptions()
         self.cfg = cfg
-        self.name = "zenoh"
+        self.name = f"zenoh:{cfg.listen[0]}" if cfg.listen else f"zenoh:{cfg.prefix}"
         self.prefix = cfg.prefix.strip("/")
         self.session = open_session(cfg)
         self._publishers: dict[str, Any] = {}

@@ -37,7 +37,7 @@ from ..fuse import FusionConfig
 from ..outputs.base import Output, QueuePolicy
 from ..outputs.worker import OutputStats, OutputWorker, close_all
 from ..result import PairResult
-from ..schema import check, positive
+from ..schema import check, in_range
 from ..stages.base import Stage
 from ..stats import Percentiles
 from .delivery import CameraDelivery
@@ -46,19 +46,28 @@ from .processor import IrGate, PairProcessor
 
 log = logging.getLogger(__name__)
 
+#: Upper bounds that keep a typo from starting thousands of threads or holding
+#: minutes of frames (each worker is a thread; a queued D435 pair is about 3 MB).
+MAX_WORKERS = 64
+MAX_QUEUE = 1024
+
 
 @dataclass(frozen=True)
 class PipelineConfig:
     """Worker and queue sizes, and OpenCV's own thread pool."""
 
-    workers: int = field(default=2, metadata={**check(positive), "doc": "pairs processed at once"})
+    workers: int = field(
+        default=2,
+        metadata={**check(in_range(1, MAX_WORKERS)), "doc": "pairs processed at once"},
+    )
     queue_size: int = field(
-        default=4, metadata={**check(positive), "doc": "pairs queued per camera"}
+        default=4,
+        metadata={**check(in_range(1, MAX_QUEUE)), "doc": "pairs queued per camera"},
     )
     opencv_threads: int | None = field(
         default=None,
         metadata={
-            **check(positive),
+            **check(in_range(1, MAX_WORKERS)),
             "doc": "OpenCV's thread pool in this process; null keeps OpenCV's default",
         },
     )
@@ -104,12 +113,20 @@ class Pipeline:
         self._lanes: LaneQueues[FramePair] = LaneQueues()
         specs = [o if isinstance(o, OutputSpec) else OutputSpec(o) for o in outputs]
         self.outputs = [OutputWorker(s.output, s.policy, s.size) for s in specs]
+        seen: dict[str, int] = {}
+        for w in self.outputs:  # names key the status: two outputs of one kind get #2, #3
+            n = seen[w.name] = seen.get(w.name, 0) + 1
+            if n > 1:
+                w.name = f"{w.name}#{n}"
         self._ir_gate = ir_gate
         self._counters: dict[str, ProcessingCounters] = {}
         self._deliveries: dict[str, CameraDelivery] = {}
         self._workers: list[threading.Thread] = []
         self._halt = threading.Event()
         self._started = False
+        #: Pairs per camera that were taken in or queued but never reached the outputs, set
+        #: by ``shutdown`` (a stop request cuts the drain short).
+        self.abandoned: dict[str, int] = {}
 
     def add_camera(
         self,
@@ -254,7 +271,24 @@ class Pipeline:
         for d in self._deliveries.values():
             d.join(remaining())
         self._pool.shutdown(wait=False, cancel_futures=True)
+        self._count_abandoned()
         close_all(self.outputs, remaining())
+
+    def _count_abandoned(self) -> None:
+        for camera, d in self._deliveries.items():
+            lane = self._lanes.stats(camera)
+            queued = lane.put - lane.dropped - lane.taken
+            in_flight = lane.taken - d.delivered - self._counters[camera].failed
+            self.abandoned[camera] = queued + in_flight
+            if queued + in_flight:
+                log.warning(
+                    "camera %s: %d pairs not delivered at the stop (%d queued, %d in detection "
+                    "or waiting for delivery)",
+                    camera,
+                    queued + in_flight,
+                    queued,
+                    in_flight,
+                )
 
     def drain_outputs(self, timeout: float) -> bool:
         """Let the outputs write what they hold and close; True once all have closed.

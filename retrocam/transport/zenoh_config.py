@@ -23,6 +23,17 @@ from typing import Literal
 from ..schema import check, positive
 
 
+def key_prefix(value: str) -> str | None:
+    """Check: chunks of a Zenoh key expression, with none of Zenoh's special characters."""
+    chunks = value.strip("/").split("/")
+    if not value.strip("/"):
+        return "must not be empty"
+    bad = set("*$?#") & set(value)
+    if bad or any(not c or c.strip() != c or any(ch.isspace() for ch in c) for c in chunks):
+        return "must be '/'-separated chunks without spaces or any of * $ ? #"
+    return None
+
+
 @dataclass(frozen=True)
 class ZenohOptions:
     """A Zenoh session and the keys the daemon publishes and answers under."""
@@ -39,7 +50,10 @@ class ZenohOptions:
     multicast_scouting: bool = field(
         default=False, metadata={"doc": "find peers by UDP multicast on the LAN"}
     )
-    prefix: str = field(default="retrocam", metadata={"doc": "first chunk of every key"})
+    prefix: str = field(
+        default="retrocam",
+        metadata={**check(key_prefix), "doc": "first chunks of every key, such as robot1/retrocam"},
+    )
     ros2: bool = field(
         default=False, metadata={"doc": "also publish CDR geometry_msgs/PoseArray for ROS 2"}
     )

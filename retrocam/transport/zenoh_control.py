@@ -14,13 +14,21 @@ camera that is reconnecting or has no projector, a mode the device refuses)
 gets an error reply ``{"error": "..."}`` with the reason. Zenoh calls the
 handlers on its own threads; anything that touches a device is carried out on
 the camera's thread by the ``Control`` implementation.
+
+Each query is answered on a small pool of threads of its own, never on
+Zenoh's callback thread: a request that waits for a slow camera (up to the
+command timeout) must not hold up the requests for the other cameras. A
+malformed request gets one error reply and one debug line, never a traceback,
+so a client cannot flood the log.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import zenoh
@@ -31,8 +39,18 @@ from ..errors import RetrocamError
 log = logging.getLogger(__name__)
 
 
+#: Largest request payload read; a control request is a few dozen bytes.
+MAX_PAYLOAD_BYTES = 4096
+#: Threads answering queries at once.
+POOL_SIZE = 8
+
+
 def request_parameters(query: Any) -> dict[str, Any]:
-    """A query's ``k=v;k=v`` parameters, merged with its JSON-object payload."""
+    """A query's ``k=v;k=v`` parameters, merged with its JSON-object payload.
+
+    Raises:
+        ControlError: the payload is too large or not a flat JSON object.
+    """
     params: dict[str, Any] = {}
     text = str(query.parameters or "")
     for part in text.replace("&", ";").split(";"):
@@ -41,10 +59,13 @@ def request_parameters(query: Any) -> dict[str, Any]:
             params[k] = v
     if query.payload is not None:
         raw = query.payload.to_bytes()
+        if len(raw) > MAX_PAYLOAD_BYTES:
+            msg = f"the payload is {len(raw)} bytes; a request has at most {MAX_PAYLOAD_BYTES}"
+            raise ControlError(msg)
         if raw.strip():
             try:
                 body = json.loads(raw)
-            except ValueError:
+            except (ValueError, RecursionError):
                 body = None
             if not isinstance(body, dict):
                 msg = 'the payload must be a JSON object such as {"mode": "on"}'
@@ -53,27 +74,60 @@ def request_parameters(query: Any) -> dict[str, Any]:
     return params
 
 
+def laser_power(value: Any) -> float | None:
+    """A requested projector power in mW: None, or a finite number >= 0.
+
+    Raises:
+        ControlError: anything else (a list, a string that is no number, NaN, -5).
+    """
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        msg = f"laser_power_mw: expected a number, got {type(value).__name__}"
+        raise ControlError(msg)
+    try:
+        power = float(value)
+    except (ValueError, OverflowError):
+        msg = f"laser_power_mw: expected a number, got {str(value)[:40]!r}"
+        raise ControlError(msg) from None
+    if not math.isfinite(power) or power < 0:
+        msg = f"laser_power_mw: expected a finite number >= 0, got {power}"
+        raise ControlError(msg)
+    return power + 0.0  # -0.0 is 0
+
+
 class ZenohControlServer:
     """Declares the control queryables on ``session`` and answers them from ``control``."""
 
     def __init__(self, session: zenoh.Session, prefix: str, control: Control) -> None:
         self.prefix = prefix.strip("/")
         self.control = control
+        self._pool = ThreadPoolExecutor(POOL_SIZE, thread_name_prefix="retrocam-control")
         p = self.prefix
         self._queryables = [
-            session.declare_queryable(f"{p}/*/emitter", self._on_emitter),
-            session.declare_queryable(f"{p}/*/status", self._on_camera_status),
-            session.declare_queryable(f"{p}/status", self._on_status),
+            session.declare_queryable(f"{p}/*/emitter", self._later(self._on_emitter)),
+            session.declare_queryable(f"{p}/*/status", self._later(self._on_camera_status)),
+            session.declare_queryable(f"{p}/status", self._later(self._on_status)),
         ]
 
+    def _later(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
+        def submit(query: Any) -> None:
+            try:
+                self._pool.submit(handler, query)
+            except RuntimeError:  # shutting down: the query ends unanswered
+                query.drop()
+
+        return submit
+
     def close(self) -> None:
-        """Undeclare the queryables."""
+        """Undeclare the queryables; requests still waiting end unanswered."""
         for q in self._queryables:
             try:
                 q.undeclare()
             except Exception:
                 log.debug("zenoh: undeclare failed", exc_info=True)
         self._queryables = []
+        self._pool.shutdown(wait=False, cancel_futures=True)
 
     def _camera_of(self, query: Any) -> str:
         camera = str(query.key_expr).removeprefix(self.prefix + "/").split("/", 1)[0]
@@ -88,6 +142,7 @@ class ZenohControlServer:
             try:
                 body = answer()
             except RetrocamError as exc:
+                log.debug("zenoh: %s: %s", query.selector, exc)
                 query.reply_err(json.dumps({"error": str(exc)}))
                 return
             except Exception as exc:
@@ -108,12 +163,7 @@ class ZenohControlServer:
             mode = params.get("mode")
             if mode is None:
                 return self.control.get_emitter(camera)
-            power = params.get("laser_power_mw")
-            try:
-                power_mw = None if power is None else float(power)
-            except ValueError:
-                msg = f"laser_power_mw: expected a number, got {power!r}"
-                raise ControlError(msg) from None
+            power_mw = laser_power(params.get("laser_power_mw"))
             return self.control.set_emitter(camera, str(mode), power_mw)  # type: ignore[arg-type]
 
         self._reply(query, answer)

@@ -52,6 +52,7 @@ class FlakyCamera(SyntheticCamera):
 @dataclass(frozen=True)
 class GuardedOptions(FlakyOptions):
     open_delay_s: float = 0.0
+    read_stall_s: float = 0.0
 
 
 class _GuardedEmitter(EmitterControl):
@@ -81,7 +82,7 @@ class GuardedCamera(FlakyCamera):
     """A flaky camera whose projector complains (in ``violations``) about any call a real
     device would fail: one on a closed device, or one from another thread than the
     camera's own. With ``open_delay_s`` every open takes that long, like a slow USB
-    enumeration."""
+    enumeration; with ``read_stall_s`` every read does."""
 
     Options = GuardedOptions
     options: GuardedOptions
@@ -90,6 +91,12 @@ class GuardedCamera(FlakyCamera):
     def _open(self) -> None:
         time.sleep(self.options.open_delay_s)
         super()._open()
+
+    def _read_pair(self, timeout: float | None) -> FramePair | None:
+        # ``read_stall_s``: every read takes that long whatever the timeout, as a
+        # driver stuck in a USB transfer does; the camera's thread answers nothing meanwhile.
+        time.sleep(self.options.read_stall_s)
+        return super()._read_pair(timeout)
 
     def _capabilities(self) -> tuple[object, ...]:
         return tuple(

@@ -9,7 +9,7 @@ import pytest
 
 from retrocam.backends.capabilities import EmitterControl
 from retrocam.backends.synthetic import SyntheticCamera
-from retrocam.errors import EndOfStreamError, UnsupportedError
+from retrocam.errors import ConfigError, EndOfStreamError, UnsupportedError
 from retrocam.ir_preprocess import dot_fraction
 
 
@@ -77,7 +77,8 @@ def test_emitter_capability_drives_the_dot_pattern() -> None:
 def test_kinect_has_no_emitter_to_switch() -> None:
     with SyntheticCamera(preset="kinect2", frames=1, speed=0) as cam:
         assert cam.capability(EmitterControl) is None
-    with pytest.raises(UnsupportedError, match="no IR projector"):
+    # A configuration error, caught when the file is checked, not when the camera opens.
+    with pytest.raises(ConfigError, match="no IR projector"):
         SyntheticCamera(preset="kinect2", emitter="on")
 
 

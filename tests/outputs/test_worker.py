@@ -186,3 +186,52 @@ def test_a_slow_output_does_not_slow_another(pair: FramePair) -> None:
     assert fast.seqs == list(range(60))
     assert ws[1].stats().dropped == 0
     assert ws[0].stats().dropped > 30
+
+
+def test_a_live_camera_never_pushes_a_recordings_results_out_of_a_block_queue(
+    pair: FramePair,
+) -> None:
+    out = Slow()
+    out.gate.clear()
+    w = OutputWorker(out, "block", 4)
+    w.start()
+    rec = [PairResult(replace(pair, camera_name="rec", seq=i), (), (), ()) for i in range(5)]
+    live = [PairResult(replace(pair, camera_name="live", seq=i), (), (), ()) for i in range(3)]
+    w.put(rec[0], lossless=True)
+    wait_until_taken(w)  # rec0 is in the stuck write
+    for r in rec[1:]:
+        assert w.put(r, lossless=True)  # fills the queue: rec1..rec4
+    assert w.put(live[0], lossless=False) is False  # no room, and no live result to drop
+    out.gate.set()
+    w.close(5.0)
+    assert out.seqs == [0, 1, 2, 3, 4]
+    assert w.stats().dropped_by_camera == {"live": 1}
+
+
+def test_a_live_result_makes_room_by_dropping_an_older_live_result(pair: FramePair) -> None:
+    out = Slow()
+    out.gate.clear()
+    w = OutputWorker(out, "block", 3)
+    w.start()
+    first = PairResult(replace(pair, camera_name="rec", seq=99), (), (), ())
+    w.put(first, lossless=True)
+    wait_until_taken(w)
+    w.put(PairResult(replace(pair, camera_name="rec", seq=100), (), (), ()), lossless=True)
+    for i in range(4):
+        w.put(PairResult(replace(pair, camera_name="live", seq=i), (), (), ()), lossless=False)
+    out.gate.set()
+    w.close(5.0)
+    assert out.seqs == [99, 100, 2, 3]  # the recording's results all written; newest live kept
+    assert w.stats().dropped_by_camera == {"live": 2}
+
+
+def test_a_failed_final_flush_counts_as_a_failure(pair: FramePair) -> None:
+    class FullAtFlush(Slow):
+        def flush(self) -> None:
+            raise OSError("No space left on device")
+
+    w = OutputWorker(FullAtFlush(), "block", 4)
+    w.start()
+    w.put(results(pair, 1)[0], True)
+    w.close(5.0)
+    assert w.stats().failed == 1

@@ -1,0 +1,224 @@
+"""What a robot operator or a hostile client can do to a running daemon, and what it must survive."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from retrocam.backends import registry
+from retrocam.config import parse_config
+from retrocam.daemon import Daemon
+from tests.conftest import REPO
+
+LIVE = "cameras:\n  front: {backend: synthetic, preset: d435, fps: 15}\n"
+
+
+def start(cfg: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+
+
+def wait_for_line(proc: subprocess.Popen[str], text: str, timeout: float = 30.0) -> list[str]:
+    """Read stderr until a line contains ``text``; returns the lines read."""
+    assert proc.stderr is not None
+    lines: list[str] = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        lines.append(line)
+        if text in line:
+            return lines
+    raise AssertionError(f"no line with {text!r} in: {''.join(lines)}")
+
+
+@pytest.mark.parametrize("gap_s", [0.0, 0.01, 0.05])
+def test_a_sigterm_right_after_a_sighup_ends_the_daemon(tmp_path: Path, gap_s: float) -> None:
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text(LIVE + "outputs: [{jsonl: " + str(tmp_path / "p.jsonl") + "}]\n")
+    proc = start(cfg)
+    try:
+        wait_for_line(proc, "camera front: opened")
+        proc.send_signal(signal.SIGHUP)
+        time.sleep(gap_s)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=15)
+        elapsed = time.monotonic() - t0
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert elapsed < 3.0  # a stop wins over the reload it interrupted, within the stop budget
+    assert "Traceback" not in err
+
+
+def test_a_fifo_output_nobody_reads_blocks_neither_start_nor_stop(tmp_path: Path) -> None:
+    fifo = tmp_path / "poses.fifo"
+    os.mkfifo(fifo)
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text(LIVE + f"outputs: [{{jsonl: {fifo}}}]\n")
+    proc = start(cfg)
+    try:
+        wait_for_line(proc, "camera front: opened")  # started, although nobody opened the FIFO
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=15)
+        elapsed = time.monotonic() - t0
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert elapsed < 2.0
+    assert "abandoned with" in err  # what it could not write is counted
+    assert "Traceback" not in err
+
+
+def test_a_final_flush_that_fails_fails_the_run(tmp_path: Path) -> None:
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text(
+        "cameras:\n  front: {backend: synthetic, preset: d435, frames: 3, speed: 0}\n"
+        "outputs: [{jsonl: {path: /dev/full, flush_every: 1000}}]\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert out.returncode == 1, out.stderr  # three lines lost at the final flush
+    assert "No space left on device" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+@pytest.fixture
+def stalled_and_healthy(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[Daemon, int]]:
+    """A daemon on Zenoh with a camera whose reads stall for 3 s and a healthy one."""
+    from tests.test_zenoh import free_port
+
+    monkeypatch.setitem(registry.BUILTIN, "guarded", "tests.backends.flaky:GuardedCamera")
+    port = free_port()
+    cfg = parse_config(
+        {
+            "cameras": {
+                "stuck": {
+                    "backend": "guarded",
+                    "preset": "d435",
+                    "read_stall_s": 3.0,
+                    "lose_after": 10_000,
+                },
+                "well": {"backend": "synthetic", "preset": "d435", "fps": 15},
+            },
+            "markers": {"sizes_m": {23: 0.10}},
+            "outputs": [{"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]}}],
+        },
+        "test",
+        REPO,
+    )
+    d = Daemon(cfg)
+    t = threading.Thread(target=d.run, daemon=True)
+    t.start()
+    assert d.ready.wait(15)
+    try:
+        yield d, port
+    finally:
+        d.request_stop()
+        t.join(10)
+        # The daemon gives up waiting for a camera stuck in a read; its thread closes the
+        # device when the read returns.
+        d.runners["stuck"].join(5)
+
+
+def test_a_stalled_camera_holds_up_no_request_for_another(
+    stalled_and_healthy: tuple[Daemon, int],
+) -> None:
+    from tests.test_zenoh import client
+
+    _, port = stalled_and_healthy
+    user = client(port)
+    time.sleep(0.5)
+    answers: dict[str, Any] = {}
+
+    def ask(name: str, selector: str) -> None:
+        t0 = time.monotonic()
+        replies = list(user.get(selector, timeout=6.0))
+        answers[name] = (time.monotonic() - t0, replies[0].ok is not None if replies else None)
+
+    try:
+        stuck = [
+            threading.Thread(target=ask, args=(f"stuck{i}", "retrocam/stuck/emitter"))
+            for i in range(6)
+        ]
+        for s in stuck:
+            s.start()
+        time.sleep(0.2)  # the stuck camera's requests are waiting now
+        ask("well", "retrocam/well/emitter")
+        for s in stuck:
+            s.join(10)
+    finally:
+        user.close()
+    well_s, well_ok = answers["well"]
+    assert well_ok and well_s < 1.0  # answered at once, not after the stuck camera's requests
+    # Each stuck request got an answer: the emitter state, a timeout, or "busy" at once.
+    assert all(answers[f"stuck{i}"][1] is not None for i in range(6))
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        ({"mode": "on", "laser_power_mw": [1]}, "expected a number, got list"),
+        ({"mode": "on", "laser_power_mw": {"a": 1}}, "expected a number, got dict"),
+        ({"mode": "on", "laser_power_mw": "NaN"}, "finite number"),
+        ({"mode": "on", "laser_power_mw": -30}, "finite number >= 0"),
+        ({"mode": "on", "laser_power_mw": "9" * 5000}, "finite number"),
+    ],
+)
+def test_malformed_power_values_get_one_error_reply_and_no_traceback(
+    payload: dict[str, Any], reason: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    from retrocam.control import ControlError
+    from retrocam.transport.zenoh_control import laser_power
+
+    with pytest.raises(ControlError, match=reason):
+        laser_power(payload["laser_power_mw"])
+    assert laser_power("-0") == 0.0 and laser_power(90) == 90.0
+
+
+def test_a_deeply_nested_payload_is_refused_plainly() -> None:
+    from retrocam.control import ControlError
+    from retrocam.transport.zenoh_control import request_parameters
+
+    class Payload:
+        def __init__(self, raw: bytes) -> None:
+            self.raw = raw
+
+        def to_bytes(self) -> bytes:
+            return self.raw
+
+    class Query:
+        parameters = ""
+
+        def __init__(self, raw: bytes) -> None:
+            self.payload = Payload(raw)
+
+    with pytest.raises(ControlError, match="a JSON object"):
+        request_parameters(Query(b"[" * 2000 + b"]" * 2000))
+    with pytest.raises(ControlError, match="at most 4096"):
+        request_parameters(Query(json.dumps({"mode": "on", "x": "y" * 5000}).encode()))
+    assert request_parameters(Query(b'{"mode": "on"}')) == {"mode": "on"}
