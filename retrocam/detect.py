@@ -103,10 +103,14 @@ class PoseCandidate:
         T_cam_marker: marker pose in the stream's optical frame.
         reproj_px: RMS distance in pixels between the detected corners and the
             corners this pose projects to.
+        cov: 6x6 covariance of the pose in the stream's optical frame, order
+            x y z rx ry rz (see ``POSE_COVARIANCE`` in ``fuse.py``); None when
+            not estimated.
     """
 
     T_cam_marker: Transform
     reproj_px: float
+    cov: FloatArray | None = None
 
 
 @dataclass(frozen=True, eq=False)

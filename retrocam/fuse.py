@@ -29,10 +29,24 @@ from typing import Literal
 import numpy as np
 
 from .detect import Detection, PoseCandidate
-from .geometry import Transform, average_quaternions, matrix_from_quat, rotation_angle
+from .geometry import (
+    FloatArray,
+    Transform,
+    average_quaternions,
+    matrix_from_quat,
+    rotation_angle,
+)
 from .schema import check, in_range, positive
 
 Weights = Literal["uncertainty", "equal"]
+
+#: The convention of every pose covariance in retrocam (and of the output contract's
+#: ``cov``): 6x6, order x y z rx ry rz, in the frame the pose is given in. A pose
+#: (R, t) with error d = (dt, dtheta) is t = t_hat + dt and R = Exp(dtheta) @ R_hat:
+#: position error and a small rotation, both about the axes of that frame, as in
+#: ROS's geometry_msgs/PoseWithCovariance. Moving a pose into another frame by a
+#: rotation R_ab moves its covariance by blockdiag(R_ab, R_ab).
+POSE_COVARIANCE = "x y z rx ry rz, fixed axes of the pose's frame"
 
 
 @dataclass(frozen=True)
@@ -76,6 +90,8 @@ class StreamPose:
             streams disagreed and one was chosen.
         ambiguous: True when IPPE's other solution fitted nearly as well.
         detection: the detection this came from.
+        cov: the pose's 6x6 covariance in the colour optical frame
+            (``POSE_COVARIANCE``), None when not estimated.
     """
 
     T_color_marker: Transform
@@ -84,6 +100,33 @@ class StreamPose:
     weight: float
     ambiguous: bool
     detection: Detection
+    cov: FloatArray | None = None
+
+
+TrackState = Literal["tentative", "confirmed"]
+
+
+@dataclass(frozen=True, eq=False)
+class TrackInfo:
+    """What a tracker stage knows of the marker's track (None without a tracker).
+
+    Attributes:
+        id: the track's number, unique per camera while the daemon runs; a marker
+            seen again after its track was lost gets a new one.
+        state: ``tentative`` until the track is confirmed, then ``confirmed``.
+        age_s: time since the track began, by the pairs' stamps.
+        updates: measurements the track has taken.
+        T_measured: this pair's own (fused) measurement, kept beside the filtered
+            pose that ``MarkerPose.T_color_marker`` then holds.
+        cov_measured: that measurement's covariance (``POSE_COVARIANCE``).
+    """
+
+    id: int
+    state: TrackState
+    age_s: float
+    updates: int
+    T_measured: Transform | None = None
+    cov_measured: FloatArray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,6 +141,9 @@ class MarkerPose:
         color: the colour stream's pose, or None.
         ir: the IR stream's pose (already in the colour frame), or None.
         agreement_deg: rotation between the two streams' poses, when both saw it.
+        cov: the published pose's 6x6 covariance (``POSE_COVARIANCE``), None when
+            not estimated.
+        track: the tracker's view of this marker, None without a tracker stage.
     """
 
     id: int
@@ -106,6 +152,8 @@ class MarkerPose:
     color: StreamPose | None = None
     ir: StreamPose | None = None
     agreement_deg: float | None = None
+    cov: FloatArray | None = None
+    track: TrackInfo | None = None
 
     @property
     def distance_m(self) -> float:
