@@ -37,6 +37,37 @@ from .result import PairResult
 #: The contract's names of the streams: the code says ``color`` where the contract says ``rgb``.
 SOURCE_NAMES = {"color": "rgb", "ir": "ir"}
 
+#: Keys of one camera in a status snapshot (``<prefix>/<camera>/status`` and
+#: ``cameras.<name>`` of ``<prefix>/status``). Their meanings and lifetimes are in
+#: ``daemon/statistics.py``; like the pair contract, only ever extended.
+STATUS_CAMERA_KEYS = (
+    "camera",
+    "backend",
+    "state",
+    "error",
+    "device",
+    "fps_in",
+    "fps_out",
+    "pairs_in",
+    "timeouts",
+    "unpaired",
+    "dropped_frames",
+    "device_errors",
+    "reconnects",
+    "dropped",
+    "processed",
+    "failed",
+    "markers",
+    "since_open",
+    "latency_ms",
+    "detect_rgb_ms",
+    "detect_ir_ms",
+    "stages",
+    "emitter",
+)
+#: Keys of the whole daemon's status snapshot.
+STATUS_KEYS = ("time", "uptime_s", "config", "cameras", "outputs", "output_errors")
+
 #: Keys every output object has, in order.
 PAIR_KEYS = ("camera", "stamp_ns", "seq", "emitter", "skew_ns", "markers")
 MARKER_KEYS = ("id", "sources", "t", "q", "distance", "agreement_deg", "rgb", "ir")

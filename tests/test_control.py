@@ -198,3 +198,22 @@ def test_status_numbers_never_go_backwards_across_reconnects(guarded: None) -> N
     assert seen[-1]["pairs_in"] > 3  # more than one open's worth
     opens = [s["since_open"]["pairs"] for s in seen]  # type: ignore[index]
     assert max(opens) <= 3 and min(opens) == 0  # the per-open count restarts with each open
+
+
+def test_status_has_exactly_the_contracts_keys_and_the_statistics_record(guarded: None) -> None:
+    from dataclasses import fields
+
+    from retrocam.contract import STATUS_CAMERA_KEYS, STATUS_KEYS
+    from retrocam.daemon import CameraStatistics
+
+    d = start_flaky_daemon(lose_after=1000, fail_opens=0)
+    try:
+        status = d.status()
+    finally:
+        d.request_stop()
+        d.thread.join(5)
+    assert tuple(status) == STATUS_KEYS
+    cam = status["cameras"]["front"]
+    assert set(cam) == set(STATUS_CAMERA_KEYS)
+    # The statistics record appears unchanged: every field under its own name.
+    assert {f.name for f in fields(CameraStatistics)} <= set(cam)
