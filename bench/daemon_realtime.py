@@ -92,7 +92,7 @@ def main() -> None:
             },
             "markers": {"sizes_m": {23: 0.10}},
             "pipeline": {"workers": args.workers},
-            "outputs": [],
+            "outputs": [{"jsonl": "/dev/null"}],  # replaced by the timed Zenoh output below
         },
         "bench",
         Path.cwd(),

@@ -47,7 +47,7 @@ from .transport.zenoh_config import ZenohOptions, ZenohSection
 
 log = logging.getLogger(__name__)
 
-CAMERA_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,62}$")
+CAMERA_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}")  # whole name: fullmatch
 QueuePolicy = Literal["auto", "drop_oldest", "block"]
 TOP_LEVEL = (
     "cameras",
@@ -195,7 +195,7 @@ def parse_camera(name: str, data: Any, base_dir: Path | None) -> CameraConfig:
     camera class: a RealSense camera's section is checked without pyrealsense2.
     """
     where = f"cameras.{name}"
-    if not CAMERA_NAME.match(str(name)):
+    if not CAMERA_NAME.fullmatch(str(name)):
         msg = f"{where}: a camera name has letters, digits and underscores and starts with a letter"
         raise ConfigError(msg)
     if not isinstance(data, dict):
@@ -227,6 +227,15 @@ def parse_config(data: Any, origin: str, base_dir: Path) -> Config:
     if not isinstance(cams, dict) or not cams:
         msg = "cameras: at least one camera is required"
         raise ConfigError(msg)
+    outputs = _legacy_zenoh(
+        data.get("zenoh"), parse_outputs(data.get("outputs", ["stdout"]), "outputs", base_dir)
+    )
+    if not outputs:
+        msg = (
+            "outputs: at least one output is required; without one the daemon computes "
+            "poses nobody receives (for nothing but control, add a zenoh output)"
+        )
+        raise ConfigError(msg)
     return Config(
         cameras={str(n): parse_camera(str(n), c, base_dir) for n, c in cams.items()},
         markers=parse(MarkersConfig, data.get("markers"), "markers"),
@@ -234,9 +243,7 @@ def parse_config(data: Any, origin: str, base_dir: Path) -> Config:
         fusion=parse(FusionConfig, data.get("fusion"), "fusion"),
         pipeline=parse(PipelineConfig, data.get("pipeline"), "pipeline"),
         stages=parse_stages(data.get("stages"), "stages", base_dir),
-        outputs=_legacy_zenoh(
-            data.get("zenoh"), parse_outputs(data.get("outputs", ["stdout"]), "outputs", base_dir)
-        ),
+        outputs=outputs,
         daemon=parse(DaemonConfig, data.get("daemon"), "daemon"),
         origin=origin,
         base_dir=base_dir,

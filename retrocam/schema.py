@@ -7,7 +7,8 @@ of the offending value, for example::
     cameras.front.speed: expected a number, got 'fast'
     cameras.front.sped: unknown key; did you mean 'speed'?
 
-Unknown keys are errors, never silently ignored. A field may carry a check in
+Unknown keys are errors, never silently ignored. Numbers must be finite (no
+``.inf`` or ``.nan``) and integers within 64 bits. A field may carry a check in
 its metadata (``field(metadata=check(positive))``) for value ranges.
 
 With ``from_strings=True`` scalar values may arrive as strings (a camera URL's
@@ -16,8 +17,10 @@ query, ``?speed=0&loop=true``) and are converted by the field's type.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
+import math
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -28,6 +31,8 @@ from .errors import ConfigError
 
 T = TypeVar("T")
 Check = Callable[[Any], "str | None"]
+
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
@@ -225,21 +230,32 @@ class _Context:
         _fail(path, f"expected true or false, got {_describe(value)}")
 
     def integer(self, value: Any, path: str, *, key: bool = False) -> int:
+        out: int | None = None
         if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        if (self.from_strings or key) and isinstance(value, str):
-            try:
-                return int(value)
-            except ValueError:
-                pass
-        _fail(path, f"expected an integer, got {_describe(value)}")
+            out = value
+        elif (self.from_strings or key) and isinstance(value, str):
+            with contextlib.suppress(ValueError):
+                out = int(value)
+        if out is None:
+            _fail(path, f"expected an integer, got {_describe(value)}")
+        if not INT64_MIN <= out <= INT64_MAX:
+            _fail(path, f"{out} is out of the 64-bit integer range")
+        return out
 
     def number(self, value: Any, path: str) -> float:
+        out: float | None = None
         if isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
-        if self.from_strings and isinstance(value, str):
             try:
-                return float(value)
-            except ValueError:
-                pass
-        _fail(path, f"expected a number, got {_describe(value)}")
+                out = float(value)
+            except OverflowError:  # an integer too large for a float
+                _fail(path, "expected a finite number, got an integer beyond any float")
+        elif self.from_strings and isinstance(value, str):
+            with contextlib.suppress(ValueError):
+                out = float(value)
+        if out is None:
+            _fail(path, f"expected a number, got {_describe(value)}")
+        if not math.isfinite(out):
+            # .inf and .nan validate as YAML floats, but no option means "forever" by them,
+            # and they break the arithmetic they reach (a backoff, a frame period).
+            _fail(path, f"expected a finite number, got {out}")
+        return out

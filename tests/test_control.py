@@ -108,7 +108,7 @@ def start_flaky_daemon(lose_after: int, fail_opens: int) -> RunningDaemon:
         {
             "cameras": {"front": {**front, "lose_after": lose_after, "fail_opens": fail_opens}},
             "markers": {"sizes_m": {23: 0.10}},
-            "outputs": [],
+            "outputs": [{"jsonl": "/dev/null"}],
             "daemon": {"reconnect_initial_s": 0.02, "reconnect_max_s": 0.05},
         },
         "test",

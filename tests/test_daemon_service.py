@@ -134,13 +134,15 @@ def test_systemd_gets_ready_and_watchdog_pings(tmp_path: Path) -> None:
 
 def test_sighup_reloads_the_configuration(tmp_path: Path) -> None:
     cfg = tmp_path / "robot.yaml"
-    cfg.write_text("cameras:\n  first: {backend: synthetic, preset: d435, fps: 10}\noutputs: []\n")
+    cfg.write_text(
+        "cameras:\n  first: {backend: synthetic, preset: d435, fps: 10}\noutputs: [{jsonl: /dev/null}]\n"
+    )
     proc = subprocess.Popen(
         [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)], stderr=subprocess.PIPE, text=True
     )
     time.sleep(3.0)
     cfg.write_text(
-        "cameras:\n  second: {backend: synthetic, preset: kinect2, fps: 10}\noutputs: []\n"
+        "cameras:\n  second: {backend: synthetic, preset: kinect2, fps: 10}\noutputs: [{jsonl: /dev/null}]\n"
     )
     proc.send_signal(signal.SIGHUP)
     time.sleep(3.0)
@@ -266,7 +268,7 @@ def test_the_watchdog_is_never_pinged_before_ready(
                     "lose_after": 1000,
                 }
             },
-            "outputs": [],
+            "outputs": [{"jsonl": "/dev/null"}],
             "daemon": {"status_period_s": 0.1},
         },
         "test",

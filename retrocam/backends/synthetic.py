@@ -32,6 +32,14 @@ from .pacing import Pacer
 LASER_POWER_RANGE_MW = (0.0, 360.0, 30.0)
 
 
+def laser_power(value: float) -> str | None:
+    """Check: the D435's grid, 0..360 mW in steps of 30, as the device would refuse otherwise."""
+    lo, hi, step = LASER_POWER_RANGE_MW
+    if not lo <= value <= hi or abs(value / step - round(value / step)) > 1e-9:
+        return f"must be {lo:g}..{hi:g} mW in steps of {step:g}"
+    return None
+
+
 @dataclass(frozen=True)
 class SyntheticOptions:
     """Options of the ``synthetic`` backend."""
@@ -43,16 +51,23 @@ class SyntheticOptions:
         default=None, metadata={**check(positive), "doc": "pairs, then the end"}
     )
     fps: float | None = field(
-        default=None, metadata={**check(positive), "doc": "default: the preset's"}
+        default=None,
+        metadata={**check(in_range(0.1, 1000)), "doc": "0.1..1000; default: the preset's"},
     )
     speed: float = field(
         default=1.0, metadata={**check(non_negative), "doc": "1 real time, 0 fastest"}
     )
-    seed: int = field(default=0, metadata={"doc": "frames follow from seed and frame number"})
+    seed: int = field(
+        default=0,
+        metadata={
+            **check(in_range(0, 2**32 - 1)),
+            "doc": "frames follow from seed and frame number",
+        },
+    )
     dictionary: str = field(default="DICT_4X4_50", metadata={"doc": "of the markers drawn"})
     emitter: EmitterMode = field(default="off", metadata={"doc": "projector mode at open (d435)"})
     laser_power_mw: float = field(
-        default=150.0, metadata={**check(in_range(0, 360)), "doc": "projector power (d435)"}
+        default=150.0, metadata={**check(laser_power), "doc": "projector power (d435)"}
     )
     start_ns: int = field(
         default=1_700_000_000_000_000_000, metadata={"doc": "device clock at frame 0"}

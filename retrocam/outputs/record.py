@@ -39,12 +39,24 @@ from .base import Output
 log = logging.getLogger(__name__)
 
 
+def file_prefix(value: str) -> str | None:
+    """Check: a plain file-name prefix: the segments stay in ``path``, where recovery looks."""
+    if not value or value.strip() != value:
+        return "must be a non-empty name without leading or trailing spaces"
+    if "/" in value or "\\" in value or value in (".", "..") or "\0" in value:
+        return "must be a plain name: no '/' and not '.' or '..'"
+    return None
+
+
 @dataclass(frozen=True)
 class RecordOptions:
     """Options of the ``record`` output."""
 
     path: Path = field(metadata={"doc": "directory for the segments"})
-    prefix: str = field(default="retrocam", metadata={"doc": "segments: PREFIX_<start>_<n>.mcap"})
+    prefix: str = field(
+        default="retrocam",
+        metadata={**check(file_prefix), "doc": "segments: PREFIX_<start>_<n>.mcap"},
+    )
     max_size_mb: float = field(
         default=1024.0,
         metadata={**check(positive), "doc": "a new segment at this many message bytes written"},

@@ -559,8 +559,7 @@ def test_the_daemon_streams_a_realsense_and_switches_its_projector_over_zenoh(
     cfg = parse_config(
         {
             "cameras": {"front": {"backend": "swd435", "emitter": "off"}},
-            "outputs": [],
-            "zenoh": {"enabled": True, "listen": [f"tcp/127.0.0.1:{port}"]},
+            "outputs": [{"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]}}],
         },
         "test",
         REPO,
