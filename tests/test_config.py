@@ -181,3 +181,47 @@ def test_numbers_in_exponent_form_are_numbers(tmp_path: Path) -> None:
     path.write_text("cameras: {a: {backend: synthetic, fps: 1e1, laser_power_mw: 1.5e2}}\n")
     options = load_config(path).cameras["a"].options
     assert (options.fps, options.laser_power_mw) == (10.0, 150.0)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        # Values YAML reads as numbers, which no option can mean.
+        (
+            "cameras: {a: {backend: synthetic}}\ndaemon: {reconnect_initial_s: .inf}",
+            r"daemon.reconnect_initial_s: expected a finite number, got inf",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\ndaemon: {status_period_s: .nan}",
+            "expected a finite number, got nan",
+        ),
+        ("cameras: {a: {backend: synthetic, fps: 1.0e-300}}", r"cameras.a.fps: must be between"),
+        ("cameras: {a: {backend: synthetic, seed: -1}}", r"cameras.a.seed: must be between"),
+        (
+            "cameras: {a: {backend: synthetic, seed: 99999999999999999999999}}",
+            "out of the 64-bit integer range",
+        ),
+        ("cameras: {a: {backend: synthetic, laser_power_mw: 17}}", "in steps of 30"),
+        (
+            "cameras: {a: {backend: replay, source: x.mcap, T_color_ir: "
+            "{translation: [.nan, 0, 0]}}}",
+            "expected a finite number, got nan",
+        ),
+        # Unsafe values.
+        ('cameras: {"a\\n": {backend: synthetic}}', "a camera name has letters"),
+        (
+            "cameras: {a: {backend: synthetic}}\noutputs: [{record: {path: r, prefix: ../escaped}}]",
+            r"outputs\[0\].record.prefix: must be a plain name",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\noutputs: [{record: {path: r, prefix: a/b}}]",
+            "must be a plain name",
+        ),
+        ("cameras: {a: {backend: synthetic}}\noutputs: []", "at least one output is required"),
+    ],
+)
+def test_values_that_validate_must_also_run(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "c.yaml"
+    path.write_text(text + "\n")
+    with pytest.raises(ConfigError, match=message):
+        load_config(path)
