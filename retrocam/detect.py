@@ -33,6 +33,7 @@ from .errors import ConfigError
 from .frames import Frame, Stream
 from .geometry import FloatArray, Transform
 from .ir_preprocess import ToneMapConfig, suppress_dots, tone_map
+from .pose_covariance import model_for, with_covariances
 from .schema import check, positive
 
 Refinement = Literal["none", "subpix", "contour", "apriltag"]
@@ -242,6 +243,7 @@ class MarkerDetector:
         self._dictionary = dictionary
         self._ids = None if markers.ids is None else frozenset(markers.ids)
         self._local = threading.local()
+        self._noise_model = model_for(self.cfg.refinement)
 
     def _detector(self) -> cv2.aruco.ArucoDetector:
         # One ArucoDetector per thread: detect() is then safe to call concurrently without
@@ -277,6 +279,9 @@ class MarkerDetector:
             pts = np.asarray(quad, dtype=np.float64).reshape(4, 2)
             size = self.markers.size_for(mid)
             cands = estimate_poses(pts, size, camera) if camera is not None else ()
+            if cands and camera is not None:
+                obj = marker_object_points(size)
+                cands = with_covariances(cands, gray, pts, obj, camera, self._noise_model)
             out.append(
                 Detection(mid, self.stream, pts, size if camera is not None else None, cands)
             )

@@ -270,3 +270,30 @@ class Transform:
         t = ", ".join(f"{v:.4f}" for v in self.t)
         q = ", ".join(f"{v:.4f}" for v in self.quat)
         return f"Transform(t=[{t}], q=[{q}])"
+
+
+def rotation_log(R: ArrayLike) -> FloatArray:
+    """The rotation vector ``w`` (axis times angle, radians) with ``Exp(w) = R``."""
+    w, _ = cv2.Rodrigues(np.ascontiguousarray(R, dtype=np.float64))
+    return np.asarray(w, dtype=np.float64).reshape(3)
+
+
+def rotation_exp(w: ArrayLike) -> FloatArray:
+    """The rotation matrix ``Exp(w)`` of a rotation vector ``w`` (axis times angle)."""
+    R, _ = cv2.Rodrigues(np.asarray(w, dtype=np.float64).reshape(3, 1))
+    return np.asarray(R, dtype=np.float64)
+
+
+def pose_difference(T_ref: Transform, T: Transform) -> FloatArray:
+    """``(dt, dtheta)`` with ``T.t = T_ref.t + dt`` and ``T.R = Exp(dtheta) @ T_ref.R``.
+
+    The error vector of the pose covariance convention (``fuse.POSE_COVARIANCE``):
+    position and a small rotation, both about the axes of the frame the poses are in.
+    """
+    return np.concatenate([T.t - T_ref.t, rotation_log(T.R @ T_ref.R.T)])
+
+
+def pose_retract(T_ref: Transform, d: ArrayLike) -> Transform:
+    """``T_ref`` moved by ``d = (dt, dtheta)``: the inverse of ``pose_difference``."""
+    v = np.asarray(d, dtype=np.float64).reshape(6)
+    return Transform._trusted(rotation_exp(v[3:]) @ T_ref.R, T_ref.t + v[:3])

@@ -1,0 +1,269 @@
+"""Covariance of a marker pose from its four corners: a corner-noise model and the PnP Jacobian.
+
+The pose ``(R, t)`` of a square marker is fitted to its four detected corners
+(8 numbers, 6 unknowns). Its covariance follows from two things:
+
+- **How the corners err** (``CornerNoise``, measured in the image around each corner):
+
+  - *Random* error, independent per corner and coordinate. An edge of contrast
+    ``C`` (grey levels between the black and white sides) blurred to a Gaussian
+    profile of width ``s`` px, read in pixel noise ``sigma_n``, is located with
+    Fisher information ``C^2 / (2 sqrt(pi) s sigma_n^2)`` per pixel row across
+    it. A corner is the end of two such edges, each seen over ``L`` pixels in the
+    refinement window; the end of a line fitted to ``L`` samples has four times
+    the variance of its middle. So per coordinate::
+
+        sigma_img = 2 sigma_n sqrt(2 sqrt(pi) s) / (C sqrt(L))
+
+    ``sigma_n`` is the MAD of a second-difference high-pass over the corner
+    patches (robust to the edges in them), ``C`` the 95th minus the 5th
+    percentile of each patch, ``s = C / (sqrt(2 pi) g)`` with ``g`` the patch's
+    95th-percentile gradient. A floor (``random_floor_px``) stands for what
+    this ignores (sampling, aliasing, the corner model itself).
+    With only 8 - 6 = 2 residual degrees of freedom the fit's own residuals
+    say little alone, so they update this prior as an inverse-chi-square
+    posterior: ``sigma^2 = (nu0 sigma_img^2 + SSR) / (nu0 + 2)``.
+  - *Common* error: blur, thresholding and sub-pixel refinement move all four
+    corners in or out together (OpenCV's corners sit a few tenths of a pixel
+    inside a blurred square). This is not noise that averages out, and it is
+    what makes a pose read long or short along the viewing ray; its size
+    scales with the edge width: ``sigma_common = common_per_blur * s + common_floor_px``.
+
+- **How the pose responds** (the Jacobian ``J``, 8x6, of the corner pixels with
+  respect to ``(dt, dtheta)`` in the ``POSE_COVARIANCE`` convention,
+  ``t = t_hat + dt``, ``R = Exp(dtheta) R_hat``). For a corner ``p = R X + t``
+  in the camera frame, ``dp/d(dt) = I`` and ``dp/d(dtheta) = -[p - t]x``; the
+  pinhole and the lens's local distortion Jacobian carry it into pixels. For a
+  small square the columns for depth and tilt are nearly dependent, so those
+  directions come out weak, as they are.
+
+The fit is least squares on the corners, so its error is ``J+ e`` with
+``J+ = (J^T J)^-1 J^T`` and the covariance is the sandwich::
+
+    cov = J+ diag(sigma_i^2) J+^T + sigma_common^2 (J+ d)(J+ d)^T
+
+where ``d`` (8) moves every corner one pixel away from the marker's centre.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Protocol, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .camera_model import CameraModel
+from .geometry import FloatArray, Transform
+
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class CornerNoiseModel:
+    """Constants of the corner-noise model (see the module docstring); calibrated in simulation.
+
+    Attributes:
+        edge_samples: pixels (or profiles) each edge is located from; None: the
+            corner patch's width (OpenCV's window refinements).
+        random_floor_px: added in quadrature to the random error.
+        prior_dof: weight of the image prior against the 2 residual dofs.
+        common_per_blur: common in/out error per pixel of edge width.
+        common_floor_px: added to the common error.
+        min_noise_dn: floor of the measured image noise (8-bit quantisation).
+        min_blur_px: floor of the measured edge width.
+    """
+
+    edge_samples: int | None = None
+    random_floor_px: float = 0.05
+    prior_dof: float = 4.0
+    common_per_blur: float = 0.25
+    common_floor_px: float = 0.03
+    min_noise_dn: float = 0.3
+    min_blur_px: float = 0.4
+
+
+#: The model for each corner refinement: OpenCV's move all corners in under blur, so
+#: their common error grows with the edge width; ``edges`` (corners.py) is unbiased
+#: under blur and locates each edge from 16 profiles along it.
+MODELS: dict[str, CornerNoiseModel] = {
+    "edges": CornerNoiseModel(
+        edge_samples=16,
+        random_floor_px=0.025,
+        prior_dof=2.0,
+        common_per_blur=0.0,
+        common_floor_px=0.02,
+    ),
+}
+DEFAULT_MODEL = CornerNoiseModel()
+
+
+def model_for(refinement: str) -> CornerNoiseModel:
+    """The corner-noise model of a corner refinement (``StreamDetectorConfig.refinement``)."""
+    return MODELS.get(refinement, DEFAULT_MODEL)
+
+
+@dataclass(frozen=True)
+class CornerNoise:
+    """Measured noise of one detection's four corners.
+
+    Attributes:
+        sigma_px: (4,) random error per corner and coordinate (the image prior).
+        common_px: the common in/out error of all four corners.
+        noise_dn: the image noise around the corners, grey levels.
+        contrast_dn: (4,) white minus black level around each corner.
+        blur_px: (4,) Gaussian width of the edges at each corner.
+    """
+
+    sigma_px: FloatArray
+    common_px: float
+    noise_dn: float
+    contrast_dn: FloatArray
+    blur_px: FloatArray
+
+
+def _patch(gray: NDArray[np.uint8], x: float, y: float, r: int) -> NDArray[np.float32]:
+    h, w = gray.shape[:2]
+    cx, cy = round(x), round(y)
+    x0, x1 = max(cx - r, 0), min(cx + r + 1, w)
+    y0, y1 = max(cy - r, 0), min(cy + r + 1, h)
+    return gray[y0:y1, x0:x1].astype(np.float32)
+
+
+def corner_noise(
+    gray: NDArray[np.uint8],
+    corners_px: FloatArray,
+    model: CornerNoiseModel = DEFAULT_MODEL,
+) -> CornerNoise:
+    """The corner-noise prior of one detection, from the 8-bit image detection ran on."""
+    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
+    side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
+    r = int(np.clip(round(side / 10.0), 3, 8))
+    highpass: list[NDArray[np.float32]] = []
+    contrast = np.empty(4)
+    blur = np.empty(4)
+    for i, (x, y) in enumerate(c):
+        p = _patch(gray, float(x), float(y), r)
+        if p.shape[0] < 3 or p.shape[1] < 3:
+            contrast[i], blur[i] = 1.0, model.min_blur_px
+            continue
+        lo, hi = np.percentile(p, (5.0, 95.0))
+        contrast[i] = max(float(hi - lo), 1.0)
+        gx = 0.5 * (p[1:-1, 2:] - p[1:-1, :-2])
+        gy = 0.5 * (p[2:, 1:-1] - p[:-2, 1:-1])
+        g = float(np.percentile(np.hypot(gx, gy), 95.0))
+        blur[i] = max(contrast[i] / (_SQRT_2PI * max(g, 1e-6)), model.min_blur_px)
+        # Separable [1 -2 1] x [1 -2 1]: zero on flat and linearly shaded patches.
+        dx = p[:, 2:] - 2.0 * p[:, 1:-1] + p[:, :-2]
+        highpass.append((dx[2:] - 2.0 * dx[1:-1] + dx[:-2]).ravel())
+    hp = np.concatenate(highpass) if highpass else np.zeros(1, np.float32)
+    noise = max(1.4826 * float(np.median(np.abs(hp))) / 6.0, model.min_noise_dn)
+    samples = model.edge_samples or 2 * r + 1
+    sigma_img = 2.0 * noise * _SQRT_2PI * blur / (contrast * math.sqrt(samples))
+    sigma = np.sqrt(sigma_img**2 + model.random_floor_px**2)
+    common = model.common_per_blur * float(np.mean(blur)) + model.common_floor_px
+    return CornerNoise(sigma, common, noise, contrast, blur)
+
+
+def pixel_jacobian(
+    T_cam_marker: Transform, object_points: FloatArray, camera: CameraModel
+) -> FloatArray:
+    """(8, 6) Jacobian of the corner pixels w.r.t. ``(dt, dtheta)`` (``POSE_COVARIANCE``)."""
+    p = T_cam_marker @ object_points
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    n = p[:, :2] / z[:, None]
+    # The lens's local 2x2 Jacobian at each corner, by forward differences of the projection.
+    eps = 1e-6
+    rays = np.concatenate([n, np.ones((4, 1))], axis=1)
+    step = np.array([[eps, 0.0, 0.0], [0.0, eps, 0.0]])
+    shifted = np.concatenate([rays, rays + step[0], rays + step[1]], axis=0)
+    px = camera.project(shifted)
+    lens = np.stack([(px[4:8] - px[:4]) / eps, (px[8:] - px[:4]) / eps], axis=2)  # (4, 2, 2)
+    dn_dp = np.zeros((4, 2, 3))
+    dn_dp[:, 0, 0] = 1.0 / z
+    dn_dp[:, 1, 1] = 1.0 / z
+    dn_dp[:, 0, 2] = -x / z**2
+    dn_dp[:, 1, 2] = -y / z**2
+    a = p - T_cam_marker.t  # R X
+    dp = np.zeros((4, 3, 6))
+    dp[:, :, :3] = np.eye(3)
+    # d(Exp(w) a)/dw at w = 0 is -[a]x.
+    dp[:, 0, 4], dp[:, 0, 5] = a[:, 2], -a[:, 1]
+    dp[:, 1, 3], dp[:, 1, 5] = -a[:, 2], a[:, 0]
+    dp[:, 2, 3], dp[:, 2, 4] = a[:, 1], -a[:, 0]
+    return np.einsum("kij,kjl,klm->kim", lens, dn_dp, dp).reshape(8, 6)
+
+
+def pose_covariance(
+    T_cam_marker: Transform,
+    object_points: FloatArray,
+    corners_px: FloatArray,
+    camera: CameraModel,
+    noise: CornerNoise,
+    reproj_px: float,
+    model: CornerNoiseModel = DEFAULT_MODEL,
+) -> FloatArray | None:
+    """6x6 covariance (``POSE_COVARIANCE``) of one pose solution; None when degenerate."""
+    J = pixel_jacobian(T_cam_marker, object_points, camera)
+    info = J.T @ J
+    try:
+        pinv = np.linalg.solve(info, J.T)
+    except np.linalg.LinAlgError:
+        return None
+    prior = float(np.mean(noise.sigma_px**2))
+    ssr = 4.0 * reproj_px**2  # summed squared residuals of 8 coordinates
+    posterior = (model.prior_dof * prior + ssr) / (model.prior_dof + 2.0)
+    var = np.repeat(noise.sigma_px**2 * (posterior / prior), 2)
+    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
+    out = c - c.mean(axis=0)
+    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    v = pinv @ out.reshape(8)
+    cov = (pinv * var) @ pinv.T + noise.common_px**2 * np.outer(v, v)
+    cov = 0.5 * (cov + cov.T)
+    if not np.all(np.isfinite(cov)):
+        return None
+    return cov
+
+
+def rotate_covariance(cov: FloatArray, R_ab: FloatArray) -> FloatArray:
+    """``cov`` of a pose moved into another frame by the rotation ``R_ab``: blockdiag(R, R)."""
+    B = np.zeros((6, 6))
+    B[:3, :3] = R_ab
+    B[3:, 3:] = R_ab
+    return B @ cov @ B.T
+
+
+class _Solution(Protocol):
+    """What ``with_covariances`` needs of a pose solution (``detect.PoseCandidate``)."""
+
+    @property
+    def T_cam_marker(self) -> Transform: ...  # noqa: N802
+    @property
+    def reproj_px(self) -> float: ...
+    @property
+    def cov(self) -> FloatArray | None: ...
+
+
+S = TypeVar("S", bound=_Solution)
+
+
+def with_covariances(
+    solutions: tuple[S, ...],
+    gray: NDArray[np.uint8],
+    corners_px: FloatArray,
+    object_points: FloatArray,
+    camera: CameraModel,
+    model: CornerNoiseModel = DEFAULT_MODEL,
+) -> tuple[S, ...]:
+    """``solutions`` (pose candidates of one detection), each with its covariance attached."""
+    noise = corner_noise(gray, corners_px, model)
+    return tuple(
+        replace(  # type: ignore[type-var]
+            s,
+            cov=pose_covariance(
+                s.T_cam_marker, object_points, corners_px, camera, noise, s.reproj_px, model
+            ),
+        )
+        for s in solutions
+    )
