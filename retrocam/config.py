@@ -108,6 +108,14 @@ class DaemonConfig:
     status_period_s: float = field(
         default=1.0, metadata={**check(positive), "doc": "status snapshots and watchdog pings"}
     )
+    stall_after_s: float = field(
+        default=5.0,
+        metadata={
+            **check(positive),
+            "doc": "results waiting and no output writing for this long: stalled, and the "
+            "systemd watchdog is no longer pinged",
+        },
+    )
 
 
 @dataclass(frozen=True)

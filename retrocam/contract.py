@@ -58,6 +58,7 @@ STATUS_CAMERA_KEYS = (
     "processed",
     "failed",
     "markers",
+    "processing_error",
     "since_open",
     "latency_ms",
     "detect_rgb_ms",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -222,3 +223,131 @@ def test_a_deeply_nested_payload_is_refused_plainly() -> None:
     with pytest.raises(ControlError, match="at most 4096"):
         request_parameters(Query(json.dumps({"mode": "on", "x": "y" * 5000}).encode()))
     assert request_parameters(Query(b'{"mode": "on"}')) == {"mode": "on"}
+
+
+@pytest.mark.parametrize(
+    ("bad", "reason"),
+    [
+        ("markers: {dictionary: NOPE}\n", "NOPE"),
+        ("outputs: [{jsonl: /proc/retrocam-cannot-write-here.jsonl}]\n", "not writable"),
+        ("cameras: {front: {backend: synthetic, preset: d435, fps: 15, sped: 1}}\n", "sped"),
+    ],
+)
+def test_a_reload_that_could_not_start_leaves_the_running_configuration_untouched(
+    tmp_path: Path, bad: str, reason: str
+) -> None:
+    poses = tmp_path / "p.jsonl"
+    good = LIVE + f"outputs: [{{jsonl: {poses}}}]\n"
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text(good)
+    proc = start(cfg)
+    try:
+        wait_for_line(proc, "camera front: opened")
+        # A file that parses but cannot start: the cameras section is the good one unless
+        # the bad text replaces it.
+        cfg.write_text(
+            bad
+            if bad.startswith("cameras")
+            else good.split("outputs:")[0] + bad
+            if bad.startswith("outputs")
+            else good + bad
+        )
+        before = len(poses.read_text().splitlines())
+        proc.send_signal(signal.SIGHUP)
+        lines = wait_for_line(proc, "reload:")
+        time.sleep(1.0)
+        after = len(poses.read_text().splitlines())
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=15)
+    finally:
+        proc.kill()
+    log = "".join(lines) + err
+    assert proc.returncode == 0, log
+    assert reason in log and "the running configuration goes on" in log
+    assert (
+        log.count("camera front: opened") == 0
+    )  # never closed and reopened (first open read earlier)
+    assert after > before  # the old configuration kept writing its poses
+    assert "Traceback" not in log
+
+
+def test_processing_that_fails_on_every_pair_fails_the_run_and_logs_once(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    from retrocam.detect import MarkerDetector
+
+    def broken(self: MarkerDetector, frame: object) -> list[object]:
+        raise RuntimeError("a detector that cannot run")
+
+    monkeypatch.setattr(MarkerDetector, "detect", broken)
+    cfg = parse_config(
+        {
+            "cameras": {
+                "front": {"backend": "synthetic", "preset": "d435", "frames": 5, "speed": 0}
+            },
+            "outputs": [{"jsonl": "/dev/null"}],
+        },
+        "test",
+        REPO,
+    )
+    d = Daemon(cfg)
+    assert d.run() == 1
+    assert d.statistics("front").failed == 5
+    assert caplog.text.count("Traceback") <= 1  # one full report, then counting
+    assert "processing failed on 5 of 5 pairs" in caplog.text
+    assert d.camera_status("front")["processing_error"].startswith("RuntimeError")
+
+
+def test_the_watchdog_stops_when_no_output_delivers(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Every output stuck (a pipe nobody reads): results wait, nothing is written. After
+    # stall_after_s the daemon stops pinging and says why in its STATUS line.
+    import socket
+
+    from retrocam.outputs import Output
+    from retrocam.result import PairResult
+
+    class Stuck(Output):
+        name = "stuck"
+
+        def __init__(self) -> None:
+            self.release = threading.Event()
+
+        def write(self, result: PairResult) -> None:
+            self.release.wait(30)
+
+    sock_path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(sock_path))
+    sock.settimeout(0.1)
+    monkeypatch.setenv("NOTIFY_SOCKET", str(sock_path))
+    monkeypatch.setenv("WATCHDOG_USEC", "400000")
+    monkeypatch.delenv("WATCHDOG_PID", raising=False)
+    cfg = parse_config(
+        {
+            "cameras": {"front": {"backend": "synthetic", "preset": "d435", "fps": 15}},
+            "daemon": {"status_period_s": 0.1, "stall_after_s": 0.5},
+        },
+        "test",
+        REPO,
+    )
+    out = Stuck()
+    d = Daemon(cfg, outputs=[out])
+    t = threading.Thread(target=d.run, daemon=True)
+    t.start()
+    messages: list[tuple[float, str]] = []
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() - t0 < 4.0:
+            with contextlib.suppress(TimeoutError):
+                messages.append((time.monotonic() - t0, sock.recv(4096).decode()))
+    finally:
+        d.request_stop()
+        out.release.set()
+        t.join(5)
+        sock.close()
+    pings = [at for at, m in messages if "WATCHDOG=1" in m]
+    stalled = [at for at, m in messages if "stalled: no output has written" in m]
+    assert stalled, [m for _, m in messages][-5:]
+    assert not [at for at in pings if at > stalled[0] + 0.05]  # no ping once stalled

@@ -154,10 +154,10 @@ def test_sighup_reloads_the_configuration(tmp_path: Path) -> None:
     assert proc.returncode == 0, err
     assert "camera first: opened" in err
     assert "reloaded" in err and "camera second: opened" in err
-    assert (
-        "reload:" in err and "not valid YAML" in err
-    )  # the broken file is reported, the last good one runs
-    assert err.count("camera second: opened") == 2
+    # The broken file is reported, and the running configuration goes on untouched:
+    # its camera is never closed and opened again.
+    assert "reload:" in err and "not valid YAML" in err and "running configuration goes on" in err
+    assert err.count("camera second: opened") == 1
 
 
 @pytest.mark.parametrize("name", ["robot-d435.yaml", "robot-kinect2.yaml", "robot-both.yaml"])

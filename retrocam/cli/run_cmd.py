@@ -12,7 +12,7 @@ from ..config import Config, default_config, load_config
 from ..daemon import Daemon
 from ..detect import MarkerDetector
 from ..dictionary import load_dictionary
-from ..errors import ConfigError
+from ..errors import ConfigError, RetrocamError
 from ..stages import build_stages
 
 log = logging.getLogger(__name__)
@@ -55,10 +55,12 @@ class Signals:
     def _on(self, signum: int, frame: FrameType | None) -> None:
         if signum == signal.SIGHUP:
             self.reload = True
+            if self.daemon is not None:
+                self.daemon.request_reload()
         else:
             self.stop = True
-        if self.daemon is not None:
-            self.daemon.request_stop()
+            if self.daemon is not None:
+                self.daemon.request_stop()
 
     def __enter__(self) -> Signals:
         self._previous = {s: signal.signal(s, self._on) for s in self._signals}
@@ -71,8 +73,10 @@ class Signals:
     def run(self, daemon: Daemon) -> int:
         """Run ``daemon`` until it ends or a signal asks it to."""
         self.daemon = daemon
-        if self.stop or self.reload:
+        if self.stop:
             daemon.request_stop()  # the signal came before this daemon existed
+        elif self.reload:
+            daemon.request_reload()
         try:
             return daemon.run()
         finally:
@@ -119,26 +123,49 @@ def check(config: Config) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run; on SIGHUP re-read the file and start again with it.
+    """Run; on SIGHUP check the file again and, when it can start, switch to it.
 
-    A reload stops the cameras and reopens them with the new configuration (a
-    camera's backend or device may have changed, so nothing is carried over).
-    A file that no longer validates is reported and the running configuration
-    is started again instead. A SIGINT or SIGTERM at any moment, also during a
-    reload, ends the process.
+    A reload first prepares the new configuration completely while the running
+    one goes on (``Daemon.prepare``: detectors, cameras' backends and options,
+    stages, the outputs' files and libraries). Only then does it stop the
+    running cameras and start the new configuration, with nothing carried over
+    (a camera's backend or device may have changed). A file that does not
+    validate or could not start is logged, and the running configuration goes
+    on untouched; if the new one still fails as it starts, the previous one is
+    started again. A SIGINT or SIGTERM at any moment, also during a reload,
+    ends the process.
     """
     with Signals(reload_on_hup=not args.check) as signals:
         config = _load(args.config)
         if args.check:
             print(check(config))
             return 0
+        daemon = Daemon(config)
+        previous: Config | None = None  # what runs again if a reloaded configuration fails
         while True:
-            status = signals.run(Daemon(config))
-            if signals.stop or not signals.reload:
-                return status
-            signals.reload = False
+            ready: list[Daemon] = []
+
+            def check_reload(ready: list[Daemon] = ready) -> bool:
+                signals.reload = False
+                try:
+                    new = Daemon(_load(args.config))
+                    new.prepare()
+                except RetrocamError as exc:
+                    log.error("reload: %s; the running configuration goes on", exc)
+                    return False
+                ready.append(new)
+                return True
+
+            daemon.reload_check = check_reload
             try:
-                config = _load(args.config)
-                log.info("reloaded %s", config.origin)
-            except ConfigError as exc:
-                log.error("reload: %s; restarting with the previous configuration", exc)
+                status = signals.run(daemon)
+            except RetrocamError as exc:
+                if previous is None:
+                    raise
+                log.error("reload: %s; starting the previous configuration again", exc)
+                daemon, previous = Daemon(previous), None
+                continue
+            if signals.stop or not ready:
+                return status
+            previous, daemon = daemon.config, ready[-1]
+            log.info("reloaded %s", daemon.config.origin)

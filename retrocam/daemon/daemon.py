@@ -30,6 +30,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,8 +43,9 @@ from ..detect import MarkerDetector
 from ..dictionary import load_dictionary
 from ..frames import FramePair
 from ..outputs import Output, build_outputs
+from ..outputs.registry import preflight
 from ..pipeline import OutputSpec, Pipeline, Policy, lit_ir_gate
-from ..stages import build_stages
+from ..stages import Stage, build_stages
 from ..stats import Percentiles
 from .camera_runner import Backoff, CameraRunner, wait_all
 from .statistics import CameraStatistics, camera_statistics
@@ -83,12 +85,19 @@ class Daemon:
         self._given_outputs = list(outputs) if outputs is not None else None
         self._stop = threading.Event()  # tells the cameras to stop (also at the end of sources)
         self._stop_requested = threading.Event()  # someone asked the daemon to stop
+        self._reload_requested = threading.Event()
+        #: Asked on the main loop after ``request_reload``: True stops this daemon so the
+        #: caller can start the new configuration; False keeps it running, untouched.
+        self.reload_check: Callable[[], bool] | None = None
         self.runners: dict[str, CameraRunner] = {}
         self.pipeline: Pipeline | None = None
         self._rates: dict[str, _Rates] = {}
         self._started = time.time()
         self.ready = threading.Event()
+        self._prepared: tuple[MarkerDetector, MarkerDetector, dict[str, list[Stage]]] | None = None
         self._sources_ended = False
+        self._written_seen = 0
+        self._written_at = time.monotonic()
 
     # -- control (the Control protocol) -------------------------------------------------------
 
@@ -96,6 +105,14 @@ class Daemon:
         """Ask the daemon to finish (safe to call from a signal handler)."""
         self._stop_requested.set()
         self._stop.set()
+
+    def request_reload(self) -> None:
+        """Ask the daemon to check ``reload_check`` and, when it agrees, to finish.
+
+        Safe to call from a signal handler: the check runs on the daemon's main
+        loop. Without a ``reload_check`` the daemon simply finishes.
+        """
+        self._reload_requested.set()
 
     def cameras(self) -> list[str]:
         """The cameras this daemon runs."""
@@ -155,11 +172,13 @@ class Daemon:
             "fps_in": round(rates.fps_in, 2),
             "fps_out": round(rates.fps_out, 2),
             **self.statistics(camera).as_dict(),
+            "processing_error": "",
         }
         pipe = self.pipeline
         if pipe is not None:
             c = pipe.counters(camera)
             out.update(
+                processing_error=c.last_error if c.failed else "",
                 latency_ms=_pct(c.latency_ms),
                 # The status key keeps the contract's name of the colour stream.
                 detect_rgb_ms=_pct(c.detect_color_ms),
@@ -206,12 +225,22 @@ class Daemon:
             for o, c in zip(made, configs, strict=True)
         ]
 
-    def run(self) -> int:
-        """Run until every source ends or a stop is requested; returns the exit status.
+    def prepare(self) -> None:
+        """Build everything that can fail on a bad configuration, and touch nothing else.
+
+        The marker dictionary and both detectors, every camera object (its
+        backend imported, its options checked; no device opened), every
+        camera's stages, and the outputs' preflight (libraries, writable files).
+        A reload prepares the new configuration this way while the old one
+        still runs, and stops the old one only when this succeeds. ``run``
+        calls it when it has not been called.
 
         Raises:
-            ConfigError: the markers, detection, stage or output configuration is invalid.
+            ConfigError, BackendUnavailableError, UnsupportedError: why the
+                configuration could not start.
         """
+        if self._prepared is not None:
+            return
         cfg = self.config
         dictionary = load_dictionary(cfg.markers.dictionary, cfg.base_dir)
         color = MarkerDetector(
@@ -219,13 +248,31 @@ class Daemon:
         )
         ir = MarkerDetector(dictionary, cfg.markers, cfg.detection.ir, "ir", "detection.ir")
         backoff = Backoff(cfg.daemon.reconnect_initial_s, cfg.daemon.reconnect_max_s)
+        runners: dict[str, CameraRunner] = {}
+        stages: dict[str, list[Stage]] = {}
         for name, cam_cfg in cfg.cameras.items():
             if not cam_cfg.enabled:
                 continue
             camera = load_backend(cam_cfg.backend)(name, cam_cfg.options)
-            self.runners[name] = CameraRunner(
+            runners[name] = CameraRunner(
                 cam_cfg, camera, self._submitter(name), backoff, self._stop
             )
+            stages[name] = build_stages(cfg.stages, name)
+        if self._given_outputs is None:
+            preflight(cfg.outputs)
+        self.runners = runners
+        self._prepared = (color, ir, stages)
+
+    def run(self) -> int:
+        """Run until every source ends or a stop is requested; returns the exit status.
+
+        Raises:
+            ConfigError: the markers, detection, stage or output configuration is invalid.
+        """
+        cfg = self.config
+        self.prepare()
+        assert self._prepared is not None
+        color, ir, stages = self._prepared
         specs = self._output_specs()
         self.pipeline = pipeline = Pipeline(
             color, ir, specs, cfg.fusion, cfg.pipeline, lit_ir_gate(cfg.detection.lit_ir_frames)
@@ -234,7 +281,7 @@ class Daemon:
         try:
             for name, run in self.runners.items():
                 policy = self._policy(run)
-                pipeline.add_camera(name, policy, stages=build_stages(cfg.stages, name))
+                pipeline.add_camera(name, policy, stages=stages[name])
             for spec in specs:
                 spec.output.serve(self)
             pipeline.start()
@@ -247,7 +294,19 @@ class Daemon:
         failed = [n for n, r in self.runners.items() if r.state == "failed"]
         for name, count in pipeline.output_errors.items():
             log.error("output %s: %d writes failed", name, count)
-        return 1 if failed or pipeline.output_errors else 0
+        broken = []  # cameras whose pairs could not be processed: a bug, or a detector setting
+        for name in self.runners:
+            c = pipeline.counters(name)
+            if c.failed:
+                broken.append(name)
+                log.error(
+                    "camera %s: processing failed on %d of %d pairs (last: %s)",
+                    name,
+                    c.failed,
+                    c.failed + c.processed,
+                    c.last_error,
+                )
+        return 1 if failed or broken or pipeline.output_errors else 0
 
     @staticmethod
     def _policy(run: CameraRunner) -> Policy:
@@ -269,6 +328,11 @@ class Daemon:
         next_status = time.monotonic() + period
         closed: set[str] = set()
         while not self._stop.is_set():
+            if self._reload_requested.is_set():
+                self._reload_requested.clear()
+                if self.reload_check is None or self.reload_check():
+                    self.request_stop()
+                    return
             for name, run in self.runners.items():
                 if run.done and name not in closed:
                     self.pipeline.close_camera(name)
@@ -286,19 +350,42 @@ class Daemon:
                 self.pipeline.publish_status(self.status())
                 if self.ready.is_set() and self._healthy():
                     notifier.notify("WATCHDOG=1", f"STATUS={self._summary()}")
+                elif self.ready.is_set():
+                    notifier.notify(f"STATUS={self._summary()}")  # no ping: say why
             # Never a watchdog ping before READY: systemd would count the start as done.
             notifier.keepalive_if_due(self.ready.is_set() and self._healthy())
             self._stop.wait(0.05)
 
     def _healthy(self) -> bool:
-        """True while the pipeline's workers run (a reconnecting camera is not a daemon fault)."""
-        return self.pipeline is not None and self.pipeline.workers_alive()
+        """True while the daemon makes progress, as the systemd watchdog should be told.
+
+        That is: the detection workers run, and results reach outputs. Cameras
+        that wait for frames (reconnecting, or a device that sends nothing) are
+        honest waiting, not a fault. But when results wait in the outputs'
+        queues and no output has written anything for ``daemon.stall_after_s``, every output
+        is stuck (a pipe nobody reads): the daemon delivers nothing, and the
+        watchdog is no longer pinged, so systemd restarts it.
+        """
+        return self.pipeline is not None and self.pipeline.workers_alive() and not self._stalled()
+
+    def _stalled(self) -> bool:
+        assert self.pipeline is not None
+        stats = self.pipeline.output_stats().values()
+        written = sum(s.written for s in stats)
+        now = time.monotonic()
+        if written != self._written_seen or not any(s.queued for s in stats):
+            self._written_seen, self._written_at = written, now
+            return False
+        return now - self._written_at >= self.config.daemon.stall_after_s
 
     def _summary(self) -> str:
         states: dict[str, int] = {}
         for r in self.runners.values():
             states[r.state] = states.get(r.state, 0) + 1
-        return ", ".join(f"{n} {s}" for s, n in sorted(states.items()))
+        text = ", ".join(f"{n} {s}" for s, n in sorted(states.items()))
+        if self.pipeline is not None and self._stalled():
+            text += f"; stalled: no output has written for {self.config.daemon.stall_after_s:g} s"
+        return text
 
     def _shutdown(self) -> None:
         """Stop cameras, drain, close outputs.

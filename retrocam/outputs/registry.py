@@ -20,6 +20,7 @@ with an ``Output`` subclass and its options dataclass, plus one line in
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -107,6 +108,52 @@ def _destinations(kind: str, options: Any) -> list[str]:
     if kind == "zenoh":
         return [f"the endpoint {e}" for e in options.listen]
     return []
+
+
+def preflight(configs: Sequence[OutputConfig], path: str = "outputs") -> None:
+    """What can be checked of the outputs without creating them (and so without
+    touching what running outputs hold): the libraries they need, and whether
+    their files and directories can be written. A reload runs this before it
+    stops the running configuration.
+
+    Raises:
+        ConfigError: the first output that could not start, with why.
+    """
+    for i, cfg in enumerate(configs):
+        where = f"{path}[{i}].{cfg.kind}"
+        module = OUTPUT_KINDS[cfg.kind].target.partition(":")[0]
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            msg = f"{where}: needs {exc.name}, which is not installed"
+            raise ConfigError(msg) from None
+        target: Path | None = None
+        if cfg.kind == "jsonl":
+            target = Path(cfg.options.path)
+        elif cfg.kind == "record":
+            target = Path(cfg.options.path) / ".write-check"
+        if target is not None and (problem := _unwritable(target)):
+            msg = f"{where}: {problem}"
+            raise ConfigError(msg)
+
+
+def _unwritable(path: Path) -> str | None:
+    """Why ``path`` could not be written, or None; found by trying, as permission bits
+    tell root nothing. An existing file is opened for appending (nothing changes); a
+    missing one is created and removed again; missing directories stay created, as
+    the output would create them anyway."""
+    if path.is_fifo() or path.is_char_device():
+        return None  # opened by the output itself (a FIFO waits for its reader there)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        existed = path.exists()
+        with path.open("a"):
+            pass
+        if not existed:
+            path.unlink()
+    except OSError as exc:
+        return f"{path} is not writable: {exc.strerror or exc}"
+    return None
 
 
 def build_outputs(configs: Sequence[OutputConfig]) -> list[Output]:

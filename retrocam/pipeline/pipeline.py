@@ -84,6 +84,7 @@ class ProcessingCounters:
     detect_ir_ms: Percentiles = field(default_factory=Percentiles)
     process_ms: Percentiles = field(default_factory=Percentiles)
     latency_ms: Percentiles = field(default_factory=Percentiles)
+    last_error: str = ""
 
 
 @dataclass(frozen=True)
@@ -231,10 +232,14 @@ class Pipeline:
         try:
             detect_ir = self._ir_gate(pair) if self._ir_gate else True
             result = self.processor.process(pair, queued_s * 1000.0, detect_ir)
-        except Exception:
-            # A pair that breaks the detector must not stop the daemon; it is counted and logged.
+        except Exception as exc:
+            # A pair that breaks the detector must not stop the daemon: it is counted, and
+            # logged in full once per camera (a setting that fails every pair would flood
+            # the log); the run then ends with exit status 1.
             counters.failed += 1
-            log.exception("camera %s: processing pair %d failed", camera, pair.seq)
+            counters.last_error = f"{type(exc).__name__}: {exc}"
+            if counters.failed == 1:
+                log.exception("camera %s: processing pair %d failed", camera, pair.seq)
             return None
         counters.processed += 1
         counters.markers += len(result.markers)
