@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .camera_model import CameraModel
+from .corners import COLOR_GAMMA, refine_edges
 from .errors import ConfigError
 from .frames import Frame, Stream
 from .geometry import FloatArray, Transform
@@ -36,9 +37,11 @@ from .ir_preprocess import ToneMapConfig, suppress_dots, tone_map
 from .pose_covariance import model_for, with_covariances
 from .schema import check, positive
 
-Refinement = Literal["none", "subpix", "contour", "apriltag"]
+Refinement = Literal["edges", "none", "subpix", "contour", "apriltag"]
 
+#: OpenCV's refinement under each choice; ``edges`` starts from SUBPIX corners (see corners.py).
 _REFINEMENT = {
+    "edges": cv2.aruco.CORNER_REFINE_SUBPIX,
     "none": cv2.aruco.CORNER_REFINE_NONE,
     "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
     "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
@@ -82,7 +85,18 @@ class StreamDetectorConfig:
     """Detection parameters of one stream."""
 
     refinement: Refinement = field(
-        default="subpix", metadata={"doc": "ArUco corner refinement (cv2.aruco CORNER_REFINE_*)"}
+        default="edges",
+        metadata={
+            "doc": "corner refinement: edges (line fits to the black square's edges, unbiased "
+            "under blur), or OpenCV's alone (cv2.aruco CORNER_REFINE_*)"
+        },
+    )
+    edge_offset_px: float = field(
+        default=0.0,
+        metadata={
+            "doc": "edges: move every fitted edge outwards by this many pixels, for optics or "
+            "prints that shift edges (measure it: python -m bench.corner_accuracy)"
+        },
     )
     inverted: bool = field(default=False, metadata={"doc": "also find white-on-black markers"})
     tone_map: ToneMapConfig = field(default_factory=ToneMapConfig)
@@ -271,8 +285,23 @@ class MarkerDetector:
         corners, ids, _ = self._detector().detectMarkers(gray)
         if ids is None or len(ids) == 0:
             return []
+        if self.cfg.refinement == "edges":
+            # Edge levels must be linear in light: raw 16-bit IR, not its tone-mapped version.
+            linear = image if image.dtype == np.uint16 else gray
+            modules = self._dictionary.markerSize + 2
+            gamma = COLOR_GAMMA if image.ndim == 3 else 1.0
+            quads = refine_edges(
+                linear,
+                np.asarray(corners),
+                modules,
+                camera,
+                gamma=gamma,
+                edge_offset_px=self.cfg.edge_offset_px,
+            )
+        else:
+            quads = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
         out = []
-        for quad, marker_id in zip(corners, np.asarray(ids).reshape(-1), strict=True):
+        for quad, marker_id in zip(quads, np.asarray(ids).reshape(-1), strict=True):
             mid = int(marker_id)
             if self._ids is not None and mid not in self._ids:
                 continue

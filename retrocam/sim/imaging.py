@@ -1,19 +1,37 @@
-"""Turn a scene into sensor images: background, marker shading, blur, noise, projector dots.
+"""Turn a scene into sensor images: background, marker shading, lens, noise, encoding, projector dots.
 
 Shading is deliberately simple (fixed reflectances, no material physics):
 
-- colour: white bits 0.82, black bits 0.06 of full scale, over a static
-  cluttered background; Gaussian blur sigma 0.6 px; noise sigma 2 DN.
+- colour: white bits 0.82, black bits 0.06 of full scale (linear light),
+  over a static cluttered background.
 - IR 8-bit (D435): ambient-lit background 0.35, white bits 0.85, black 0.08;
   with the projector on, a fixed pattern of 1-2 px dots (one per 40 px^2, each
-  peaking at +0.35) lies on top; noise 3 DN.
+  peaking at +0.35) lies on top.
 - IR 16-bit (Kinect V2): amplitude falls with distance squared: white bits
   20000 * (1 m / z)^2 (so they saturate at 65535 closer than 0.55 m), black bits
   100 + 300 * (1 m / z)^2, background about 600; noise sigma 3 counts + 1% of the value.
+
+The optics (``Optics``, one per stream kind) are what moves corners: a lens
+blurs every edge, and corner refinements that assume a sharp image place
+corners inside the square. Each image is rendered at pixel centres, then:
+
+1. the lens: a Gaussian point-spread function of ``psf_sigma_px``, widened by
+   the pixel's own area (a 1 px box, variance 1/12 px^2);
+2. sensor noise, in linear light (``noise_dn`` grey levels, plus shot noise of
+   ``shot_dn`` grey levels at full scale);
+3. the encoding: colour cameras deliver gamma-encoded (sRGB-like, ``gamma``
+   2.2) JPEG images (``jpeg_quality``); IR arrives linear and uncompressed.
+
+The colour PSF is set so that OpenCV's SUBPIX refinement shows the same
+inward bias on renders of the size of the real ChArUco photos in
+tests/data/charuco_real (a 32 px marker) as it shows on the photos
+(bench/corner_accuracy.py prints both). IR PSFs are of the same order: a
+fixed-focus lens on a 3 um (D435) or 10 um (Kinect) pixel.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 
 import cv2
@@ -37,8 +55,58 @@ def caster(camera: CameraModel) -> RayCaster:
     return _raycaster(key, camera)
 
 
+@dataclass(frozen=True)
+class Optics:
+    """Lens, sensor and encoding of one stream kind (see the module docstring).
+
+    Attributes:
+        psf_sigma_px: standard deviation of the lens's point-spread function, px.
+        noise_dn: read noise, grey levels of the 8-bit output (counts for 16-bit).
+        shot_dn: shot noise at full scale, in the same units; it grows as the
+            square root of the signal.
+        gamma: the output encoding ``v ** (1 / gamma)``; 1 is linear.
+        jpeg_quality: JPEG quality of the delivered image, 0 for none.
+    """
+
+    psf_sigma_px: float
+    noise_dn: float
+    shot_dn: float = 0.0
+    gamma: float = 1.0
+    jpeg_quality: int = 0
+
+
+#: Colour: a phone-grade lens, sRGB-like encoding, JPEG.
+COLOR_OPTICS = Optics(psf_sigma_px=0.4, noise_dn=1.5, shot_dn=2.0, gamma=2.2, jpeg_quality=90)
+#: D435 IR: global-shutter imager behind a fixed-focus lens; linear 8-bit.
+D435_IR_OPTICS = Optics(psf_sigma_px=0.5, noise_dn=2.0, shot_dn=2.0)
+#: Kinect V2 IR: time-of-flight amplitude, 10 um pixels; linear 16-bit (noise set in render_ir).
+KINECT_IR_OPTICS = Optics(psf_sigma_px=0.6, noise_dn=0.0)
+
+
 def blur(image: NDArray[np.float32], sigma: float) -> NDArray[np.float32]:
     return np.asarray(cv2.GaussianBlur(image, (0, 0), sigma), dtype=np.float32)
+
+
+def lens(image: NDArray[np.float32], optics: Optics) -> NDArray[np.float32]:
+    """``image`` seen through the lens and integrated over each pixel's area."""
+    return blur(image, float(np.sqrt(optics.psf_sigma_px**2 + 1.0 / 12.0)))
+
+
+def deliver_u8(
+    unit: NDArray[np.float32], optics: Optics, rng: np.random.Generator
+) -> NDArray[np.uint8]:
+    """Noise, encoding and compression of a linear image in 0..1: what the camera delivers."""
+    shot = optics.shot_dn / 255.0 * np.sqrt(np.clip(unit, 0.0, 1.0))
+    noise = rng.normal(0.0, 1.0, size=unit.shape).astype(np.float32)
+    noisy = np.clip(unit + noise * (optics.noise_dn / 255.0 + shot), 0.0, 1.0)
+    if optics.gamma != 1.0:
+        noisy = np.power(noisy, np.float32(1.0 / optics.gamma))
+    out = (noisy * 255.0 + 0.5).astype(np.uint8)
+    if optics.jpeg_quality:
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, optics.jpeg_quality])
+        if ok:
+            out = np.asarray(cv2.imdecode(buf, cv2.IMREAD_UNCHANGED), dtype=np.uint8)
+    return out
 
 
 @lru_cache(maxsize=8)
@@ -118,14 +186,13 @@ def render_color(
     dictionary: str,
     rng: np.random.Generator,
     seed: int = 0,
+    optics: Optics = COLOR_OPTICS,
 ) -> NDArray[np.uint8]:
     """The colour image (BGR uint8) of the markers in ``truth``."""
     cam = preset.color
     canvas = background(cam.width, cam.height, 3, seed).copy()
     _markers_in(canvas, cam, Transform(), truth, dictionary, "color")
-    canvas = blur(canvas, 0.6)
-    noise = rng.normal(0.0, 2.0 / 255.0, size=canvas.shape).astype(np.float32)
-    return np.clip((canvas + noise) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return deliver_u8(lens(canvas, optics), optics, rng)
 
 
 def render_ir(
@@ -135,6 +202,7 @@ def render_ir(
     rng: np.random.Generator,
     emitter_on: bool = False,
     seed: int = 0,
+    optics: Optics | None = None,
 ) -> NDArray[np.uint8] | NDArray[np.uint16]:
     """The IR image (uint8 for an ambient-lit sensor, uint16 for time of flight)."""
     cam = preset.ir
@@ -143,13 +211,12 @@ def render_ir(
         canvas = np.full((cam.height, cam.width), 600.0, np.float32)
         canvas *= background(cam.width, cam.height, 1, seed) * 1.6 + 0.2
         _markers_in(canvas, cam, T_ir_color, truth, dictionary, "ir16")
-        canvas = blur(canvas, 0.5)
+        canvas = lens(canvas, optics or KINECT_IR_OPTICS)
         noise = rng.normal(0.0, 1.0, size=canvas.shape).astype(np.float32) * (3.0 + 0.01 * canvas)
         return np.clip(canvas + noise, 0, 65535).astype(np.uint16)
     canvas = background(cam.width, cam.height, 1, seed) * 0.2 + 0.25
     _markers_in(canvas, cam, T_ir_color, truth, dictionary, "ir8")
     if emitter_on:
         canvas = canvas + 0.35 * dot_pattern(cam.width, cam.height, seed)
-    canvas = blur(canvas, 0.5)
-    noise = rng.normal(0.0, 3.0 / 255.0, size=canvas.shape).astype(np.float32)
-    return np.clip((canvas + noise) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    optics = optics or D435_IR_OPTICS
+    return deliver_u8(lens(canvas, optics), optics, rng)

@@ -1,0 +1,293 @@
+"""Marker corners from the four edges of the black square, without the inward bias of a blurred image.
+
+Why: a lens blurs the step from the black border to the white margin, and
+OpenCV's refinements place corners where that blur pulls them, which is
+inwards: on real photos SUBPIX markers measure 2.5-2.8% small, so distances
+read that much long. An edge position taken where the intensity crosses
+halfway between the black level just inside the edge and the white level just
+outside it does not move under a symmetric blur, whatever its width.
+
+How (``refine_edges``), for every marker at once, starting from OpenCV's corners:
+
+1. Work in undistorted pixels (the camera matrix applied to normalised
+   coordinates), where the edges are straight; every sample point is mapped
+   back through the camera model to read the image (bilinear, by hand).
+2. Along each edge, skipping the ends near the corners, lay profiles across
+   it. Each profile measures its black level in the middle of the border
+   module and its white level in the middle of the margin module outside (not
+   inside the marker, whose white bits may bloom), then finds the crossing of
+   the halfway level nearest the current edge, to a fraction of a sample.
+3. Fit a line to the crossings of each edge (total least squares), drop
+   crossings further than 3 robust sigmas from it, and fit again.
+4. Intersect adjacent lines, map the corners back to distorted pixels, and
+   repeat once from the new corners.
+
+A marker whose refinement fails anywhere (an edge with too few crossings, a
+corner that moves more than a module) keeps the corners it came with.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .camera_model import CameraModel
+from .geometry import FloatArray
+
+#: Profiles laid across each edge.
+PROFILES_PER_EDGE = 16
+#: Crossing-search samples per profile.
+SEARCH_SAMPLES = 25
+#: Level samples on each side of an edge, across the middle of a module.
+LEVEL_SAMPLES = 4
+#: Fewest crossings an edge needs for a line fit.
+MIN_CROSSINGS = 6
+_SEARCH_U = np.linspace(-1.0, 1.0, SEARCH_SAMPLES)
+_LEVEL_U = np.concatenate(
+    [-np.linspace(0.35, 0.65, LEVEL_SAMPLES), np.linspace(0.35, 0.65, LEVEL_SAMPLES)]
+)
+#: The encoding of colour cameras' 8-bit output (sRGB is about 2.2); IR is linear.
+COLOR_GAMMA = 2.2
+
+
+def refine_edges(
+    image: NDArray[np.generic],
+    corners_px: FloatArray,
+    modules: int,
+    camera: CameraModel | None = None,
+    iterations: int = 2,
+    gamma: float = 1.0,
+    edge_offset_px: float = 0.0,
+) -> FloatArray:
+    """Corners ``(M, 4, 2)`` refined from the edges of ``M`` markers in a grey image.
+
+    Args:
+        image: single-channel image (uint8, uint16 or float); black bits
+            dark, white bits bright. uint8 values are decoded with ``gamma``,
+            others must be linear in light.
+        corners_px: ``(M, 4, 2)`` starting corners in OpenCV's order
+            (clockwise in the image, black square inside).
+        modules: the marker's side in modules, border included
+            (``dictionary.markerSize + 2``).
+        camera: the stream's model; with distortion, lines are fitted in
+            undistorted pixels. None treats the image as distortion-free.
+        iterations: fit rounds, each starting from the previous corners.
+        gamma: the encoding of uint8 values; levels are compared in linear
+            light ``(v / 255) ** gamma``. Colour cameras encode about 2.2 (sRGB),
+            under which halfway between encoded levels lies inside the edge.
+        edge_offset_px: moves every fitted edge outwards by this much, for an
+            imaging chain (or print) that shifts edges by itself; 0 trusts the
+            halfway crossing. ``bench/corner_accuracy.py`` measures it on the
+            squares of a chessboard, whose corners are unbiased.
+    """
+    quads = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
+    if len(quads) == 0:
+        return quads.copy()
+    img = np.asarray(image)
+    lut = _linear_lut(gamma) if img.dtype == np.uint8 else None
+    mapping = _Mapping(camera)
+    ideal = mapping.to_ideal(quads.reshape(-1, 2)).reshape(-1, 4, 2)
+    current = ideal.copy()
+    ok = np.ones(len(quads), dtype=bool)
+    for i in range(iterations):
+        # The first round searches 4 px either side (OpenCV's corners err by about 1 px),
+        # later rounds 2 px around the fitted edge, with the same number of samples.
+        reach_px = 4.0 if i == 0 else 2.0
+        lines, good = _fit_edges(img, lut, current, modules, mapping, reach_px)
+        lines[..., 2] += edge_offset_px
+        new = _intersect(lines)
+        ok &= good & np.all(np.isfinite(new), axis=(1, 2))
+        current = np.where(ok[:, None, None], new, current)
+    module_px = _side_px(ideal) / modules
+    moved = np.max(np.linalg.norm(current - ideal, axis=2), axis=1)
+    ok &= moved < module_px
+    out = mapping.to_image(current.reshape(-1, 2)).reshape(-1, 4, 2)
+    return np.where(ok[:, None, None], out, quads)
+
+
+@lru_cache(maxsize=4)
+def _linear_lut(gamma: float) -> FloatArray:
+    """uint8 value to linear light, 0..255."""
+    return 255.0 * (np.arange(256) / 255.0) ** gamma
+
+
+class _Mapping:
+    """Image pixels to undistorted ("ideal") pixels and back, for one camera model."""
+
+    def __init__(self, camera: CameraModel | None) -> None:
+        self.camera = None if camera is None or camera.is_rectified else camera
+
+    def to_ideal(self, px: FloatArray) -> FloatArray:
+        if self.camera is None:
+            return px
+        xy = self.camera.normalize(px)
+        return xy @ self.camera.K[:2, :2].T + self.camera.K[:2, 2]
+
+    def to_image(self, ideal: FloatArray) -> FloatArray:
+        if self.camera is None:
+            return ideal
+        K = self.camera.K
+        y = (ideal[:, 1] - K[1, 2]) / K[1, 1]
+        x = (ideal[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+        D = self.camera.D
+        if self.camera.distortion_model not in ("plumb_bob", "rational_polynomial"):
+            return self.camera.project(np.stack([x, y, np.ones_like(x)], axis=1))
+        # OpenCV's Brown-Conrady model, written out: cv2.projectPoints costs ten times more.
+        k1, k2, p1, p2, k3 = D[:5]
+        k4, k5, k6 = D[5:8] if len(D) >= 8 else (0.0, 0.0, 0.0)
+        r2 = x * x + y * y
+        radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        return np.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=1)
+
+
+def _side_px(quads: FloatArray) -> FloatArray:
+    return np.mean(np.linalg.norm(quads - np.roll(quads, -1, axis=1), axis=2), axis=1)
+
+
+def _local_maps(mapping: _Mapping, base: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Image positions ``(..., 2)`` of ideal-pixel points and the Jacobians ``(..., 2, 2)`` there.
+
+    Profiles span a few pixels, over which distortion is affine to far below
+    0.01 px, so three projections per profile replace one per sample.
+    """
+    flat = base.reshape(-1, 2)
+    if mapping.camera is None:
+        eye = np.broadcast_to(np.eye(2), (*base.shape[:-1], 2, 2))
+        return base, eye
+    step = 1.0
+    pts = np.concatenate([flat, flat + np.array([step, 0.0]), flat + np.array([0.0, step])])
+    img = mapping.to_image(pts).reshape(3, -1, 2)
+    jac = np.stack([(img[1] - img[0]) / step, (img[2] - img[0]) / step], axis=-1)
+    return img[0].reshape(base.shape), jac.reshape(*base.shape, 2)
+
+
+def _sample(img: NDArray[Any], lut: FloatArray | None, px: FloatArray) -> FloatArray:
+    """Bilinear samples of ``img`` at image points of any shape ``(..., 2)``.
+
+    Done by hand rather than with ``cv2.remap``: remap rounds its result to the
+    image's type (whole grey levels for uint8) and quantises positions to 1/32
+    px. ``lut`` (for uint8 images) makes pixel values linear before they are
+    interpolated.
+    """
+    shape = px.shape[:-1]
+    px = px.reshape(-1, 2)
+    h, w = img.shape[:2]
+    x = np.clip(px[:, 0], 0.0, w - 1.001)
+    y = np.clip(px[:, 1], 0.0, h - 1.001)
+    x0 = x.astype(np.intp)
+    y0 = y.astype(np.intp)
+    fx = x - x0
+    fy = y - y0
+    a, b = img[y0, x0], img[y0, x0 + 1]
+    c, d = img[y0 + 1, x0], img[y0 + 1, x0 + 1]
+    if lut is not None:
+        a, b, c, d = lut[a], lut[b], lut[c], lut[d]
+    top = a * (1 - fx) + b * fx
+    bottom = c * (1 - fx) + d * fx
+    return np.asarray(top * (1 - fy) + bottom * fy, dtype=np.float64).reshape(shape)
+
+
+def _fit_edges(
+    img: NDArray[np.generic],
+    lut: FloatArray | None,
+    quads: FloatArray,
+    modules: int,
+    mapping: _Mapping,
+    reach_px: float,
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Lines ``(M, 4, 3)`` (``a x + b y = c``, unit normal pointing out) and which markers fitted."""
+    m = len(quads)
+    start = quads
+    end = np.roll(quads, -1, axis=1)
+    edge = end - start  # (M, 4, 2)
+    length = np.linalg.norm(edge, axis=2, keepdims=True)
+    along = edge / np.maximum(length, 1e-9)
+    # OpenCV orders corners clockwise in the image (y down), so the outward normal of
+    # each edge is its direction turned by -90 degrees: (dy, -dx).
+    normal = np.stack([along[..., 1], -along[..., 0]], axis=-1)
+    module = length[..., 0] / modules  # (M, 4) module size in px, per edge
+
+    skip = np.clip(0.75 / modules, 0.05, 0.3)
+    t = np.linspace(skip, 1.0 - skip, PROFILES_PER_EDGE)
+    base = start[:, :, None, :] + t[None, None, :, None] * edge[:, :, None, :]  # (M,4,P,2)
+
+    # Crossing search window: half a module, at most ``reach_px``, either side of the edge.
+    reach = np.minimum(0.45 * module, reach_px)  # (M, 4)
+    u = _SEARCH_U
+    # Levels across the middle of the border module (inside) and the margin (outside).
+    # One sampling call reads both: offsets (M, 4, S + 2L) along the normal.
+    offsets = np.concatenate([reach[..., None] * u, module[..., None] * _LEVEL_U], axis=-1)
+    img_base, jac = _local_maps(mapping, base)  # (M,4,P,2), (M,4,P,2,2)
+    img_normal = np.einsum("mepij,mej->mepi", jac, normal)  # the normal's image direction
+    pts_img = img_base[:, :, :, None, :] + offsets[:, :, None, :, None] * img_normal[:, :, :, None]
+    samples = _sample(img, lut, pts_img)  # (M, 4, P, S + 2L)
+    profile = samples[..., :SEARCH_SAMPLES]
+    black = samples[..., SEARCH_SAMPLES : SEARCH_SAMPLES + LEVEL_SAMPLES].mean(axis=-1)
+    white = samples[..., SEARCH_SAMPLES + LEVEL_SAMPLES :].mean(axis=-1)
+    half = 0.5 * (black + white)  # (M, 4, P)
+    # An edge with less contrast than this is not the marker's (or is lost in noise).
+    contrast_ok = (white - black) > 0.15 * np.maximum(np.abs(white), np.abs(black))
+
+    # Crossings of the halfway level between consecutive samples; keep the one nearest 0.
+    d = profile - half[..., None]
+    lo, hi = d[..., :-1], d[..., 1:]
+    crosses = (lo <= 0) & (hi > 0)
+    frac = np.where(crosses, -lo / np.where(crosses, hi - lo, 1.0), 0.0)
+    pos_u = u[:-1] + frac * (u[1] - u[0])  # in units of reach
+    dist = np.where(crosses, np.abs(pos_u), np.inf)
+    k = np.argmin(dist, axis=-1)
+    found = np.isfinite(np.take_along_axis(dist, k[..., None], axis=-1)[..., 0]) & contrast_ok
+    cross_u = np.take_along_axis(pos_u, k[..., None], axis=-1)[..., 0]
+    pts = base + (cross_u * reach[..., None])[..., None] * normal[:, :, None, :]  # (M,4,P,2)
+
+    lines = np.full((m, 4, 3), np.nan)
+    good = np.ones(m, dtype=bool)
+    weights = found.astype(np.float64)
+    for _ in range(2):
+        line = _weighted_line(pts, weights, normal)
+        resid = np.einsum("mepk,mek->mep", pts, line[..., :2]) - line[..., 2:3]
+        sigma = 1.4826 * _masked_median(np.abs(resid), weights > 0)
+        limit = np.maximum(3.0 * sigma, 0.1)[..., None]
+        weights = (found & (np.abs(resid) <= limit)).astype(np.float64)
+        lines = line
+    good &= np.all(weights.sum(axis=-1) >= MIN_CROSSINGS, axis=1)
+    return lines, good
+
+
+def _masked_median(values: FloatArray, mask: NDArray[np.bool_]) -> FloatArray:
+    """Median over the last axis of the entries where ``mask`` holds (0 where none does)."""
+    ordered = np.sort(np.where(mask, values, np.inf), axis=-1)
+    n = mask.sum(axis=-1)
+    mid = np.take_along_axis(ordered, np.maximum((n - 1) // 2, 0)[..., None], axis=-1)[..., 0]
+    return np.where(n > 0, mid, 0.0)
+
+
+def _weighted_line(pts: FloatArray, w: FloatArray, normal: FloatArray) -> FloatArray:
+    """Total-least-squares lines ``(M, 4, 3)`` through weighted points, normals kept outward."""
+    sw = np.maximum(w.sum(axis=-1), 1e-12)
+    mean = np.einsum("mep,mepi->mei", w, pts) / sw[..., None]  # (M, 4, 2)
+    c = pts - mean[:, :, None, :]
+    sxx = np.einsum("mep,mep,mep->me", w, c[..., 0], c[..., 0])
+    syy = np.einsum("mep,mep,mep->me", w, c[..., 1], c[..., 1])
+    sxy = np.einsum("mep,mep,mep->me", w, c[..., 0], c[..., 1])
+    # The direction of largest spread, in closed form; the normal is perpendicular to it.
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    n = np.stack([-np.sin(theta), np.cos(theta)], axis=-1)
+    n = np.where((np.sum(n * normal, axis=-1) < 0)[..., None], -n, n)
+    return np.concatenate([n, np.sum(n * mean, axis=-1, keepdims=True)], axis=-1)
+
+
+def _intersect(lines: FloatArray) -> FloatArray:
+    """Corner ``i`` is where edge ``i - 1`` (into it) meets edge ``i`` (out of it)."""
+    a = np.roll(lines, 1, axis=1)
+    b = lines
+    det = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = (a[..., 2] * b[..., 1] - a[..., 1] * b[..., 2]) / det
+        y = (a[..., 0] * b[..., 2] - a[..., 2] * b[..., 0]) / det
+    return np.stack([x, y], axis=-1)
