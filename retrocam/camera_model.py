@@ -55,6 +55,14 @@ def _model_for_count(n: int) -> str:
     raise ValueError(msg)
 
 
+#: Bounds of a plausible camera: the largest image side, and focal lengths in pixels
+#: (a fisheye of a few hundred pixels is about 100 px; a long lens on a big sensor
+#: reaches the tens of thousands).
+MAX_SIDE_PX = 32768
+MIN_FOCAL_PX = 1.0
+MAX_FOCAL_PX = 1e6
+
+
 @dataclass(frozen=True, eq=False)
 class CameraModel:
     """Intrinsics of one camera stream.
@@ -74,12 +82,27 @@ class CameraModel:
     D: FloatArray = field(default_factory=lambda: np.zeros(5))
 
     def __post_init__(self) -> None:
-        if self.width <= 0 or self.height <= 0:
-            msg = f"image size must be positive, got {self.width}x{self.height}"
+        if not (0 < self.width <= MAX_SIDE_PX and 0 < self.height <= MAX_SIDE_PX):
+            msg = (
+                f"image size must be 1..{MAX_SIDE_PX} pixels a side, got {self.width}x{self.height}"
+            )
             raise ValueError(msg)
         K = np.array(self.K, dtype=np.float64).reshape(3, 3)
+        if not np.all(np.isfinite(K)):
+            msg = "the camera matrix holds NaN or infinite values"
+            raise ValueError(msg)
         if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0:
             msg = f"not a camera matrix: {K.tolist()}"
+            raise ValueError(msg)
+        if not (
+            MIN_FOCAL_PX <= K[0, 0] <= MAX_FOCAL_PX and MIN_FOCAL_PX <= K[1, 1] <= MAX_FOCAL_PX
+        ):
+            # A focal length far outside any lens (1e-300 px) validates as a number but
+            # turns every projection into infinity.
+            msg = (
+                f"focal lengths must be {MIN_FOCAL_PX:g}..{MAX_FOCAL_PX:g} px, "
+                f"got fx={K[0, 0]:g}, fy={K[1, 1]:g}"
+            )
             raise ValueError(msg)
         model = self.distortion_model
         if model not in DISTORTION_MODELS:
@@ -226,8 +249,16 @@ class CameraModel:
             return cls._load_ros(p, text, size)
         except ConfigError:
             raise
-        except (ValueError, KeyError, TypeError, yaml.YAMLError, cv2.error) as exc:
-            msg = f"{p}: not a camera calibration file: {exc}"
+        except (
+            ValueError,
+            KeyError,
+            TypeError,
+            OverflowError,  # an image_width of .inf
+            SystemError,  # OpenCV's FileStorage on a syntax error
+            yaml.YAMLError,
+            cv2.error,
+        ) as exc:
+            msg = f"{p}: not a camera calibration file: {str(exc).splitlines()[0]}"
             raise ConfigError(msg) from None
 
     @classmethod

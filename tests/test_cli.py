@@ -208,3 +208,62 @@ def test_a_full_disk_is_one_clear_error_and_a_non_zero_exit(tmp_path: Path) -> N
     errors = [line for line in proc.stderr.splitlines() if line.startswith("ERROR")]
     assert any("No space left on device" in line for line in errors), proc.stderr
     assert any("writes failed" in line for line in errors)
+
+
+@pytest.mark.parametrize(
+    ("args", "text"),
+    [
+        (["detect", "x.png", "--size", "inf"], "argument --size: expected a finite number"),
+        (["detect", "x.png", "--size", "1e300"], "argument --size: expected metres in (0, 10]"),
+        (["record", "--camera", "synthetic:d435", "-o", "x.mcap", "--duration", "nan"], "finite"),
+        (["record", "--camera", "synthetic:d435", "-o", "x.mcap", "--duration", "-1"], "> 0"),
+        (["record", "--camera", "synthetic:d435", "-o", "x.mcap", "--frames", "0"], "at least 1"),
+        (["emitter", "front", "on", "--timeout", "nan"], "argument --timeout: expected a finite"),
+        (["status", "--timeout", "-2"], "argument --timeout: expected seconds > 0"),
+    ],
+)
+def test_numbers_that_parse_but_mean_nothing_are_refused_before_the_command_starts(
+    tmp_path: Path, args: list[str], text: str
+) -> None:
+    proc = retrocam(*args, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr and text in proc.stderr
+    assert not list(tmp_path.iterdir())  # nothing was written
+
+
+@pytest.mark.parametrize(
+    ("calibration", "text"),
+    [
+        ("image_width: .inf\n", "not a camera calibration file"),
+        ("%YAML:1.0\ncamera_matrix: !!opencv-matrix\n  rows: 3\n  cols: [3\n", "not a camera"),
+        (None, "focal lengths must be 1..1e+06 px"),
+    ],
+)
+def test_a_calibration_that_cannot_be_used_is_one_line(
+    tmp_path: Path, calibration: str | None, text: str
+) -> None:
+    import cv2
+    import numpy as np
+
+    from retrocam.camera_model import CameraModel
+
+    image = tmp_path / "x.png"
+    cv2.imwrite(str(image), np.full((48, 64), 255, np.uint8))
+    info = tmp_path / "cam.yaml"
+    if calibration is None:  # valid in form, absurd in value: fx = 1e-300
+        good = CameraModel.pinhole(64, 48, 50.0).to_ros_yaml()
+        info.write_text(good.replace("- 50.0", "- 1.0e-300", 1))
+    else:
+        base = CameraModel.pinhole(64, 48, 50.0).to_ros_yaml()
+        info.write_text(calibration if calibration.startswith("%") else base + calibration)
+    proc = retrocam("detect", str(image), "--camera-info", str(info), "--size", "0.1")
+    assert_one_line_error(proc, 2, text)
+
+
+def test_an_image_over_the_pixel_limit_is_refused_plainly(tmp_path: Path) -> None:
+    import cv2
+    import numpy as np
+
+    big = tmp_path / "big.png"
+    cv2.imwrite(str(big), np.zeros((9000, 9000), np.uint8))  # 81 MP, over the 80 MP limit
+    assert_one_line_error(retrocam("detect", str(big)), 1, "larger than 80 megapixels")

@@ -11,11 +11,13 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .. import MAX_IMAGE_PIXELS
 from ..camera_model import CameraModel
 from ..config import DetectionConfig
 from ..detect import Detection, MarkerDetector, MarkersConfig
 from ..dictionary import load_dictionary
 from ..errors import ConfigError
+from .arguments import metres
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -33,7 +35,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="name (DICT_4X4_50, ...) or dictionary YAML file",
     )
     p.add_argument("--camera-info", help="intrinsics: OpenCV FileStorage or ROS camera_info YAML")
-    p.add_argument("--size", type=float, help="marker side in metres (needed for poses)")
+    p.add_argument(
+        "--size", type=metres(10.0), help="marker side in metres, at most 10 (needed for poses)"
+    )
     p.add_argument("--json", action="store_true", help="one JSON object per image")
     p.set_defaults(func=run)
 
@@ -80,9 +84,20 @@ def run(args: argparse.Namespace) -> int:
     }
     failures = 0
     for name in args.images:
-        image = cv2.imread(name, cv2.IMREAD_UNCHANGED) if Path(name).is_file() else None
+        try:
+            image = cv2.imread(name, cv2.IMREAD_UNCHANGED) if Path(name).is_file() else None
+        except cv2.error:  # OpenCV refuses an image over its pixel limit
+            image = None
         if image is None:
-            print(f"retrocam: error: {name}: cannot read this image", file=sys.stderr)
+            why = (
+                "no such file"
+                if not Path(name).exists()
+                else (
+                    f"not an image OpenCV can read, or larger than {MAX_IMAGE_PIXELS // 10**6} "
+                    "megapixels"
+                )
+            )
+            print(f"retrocam: error: {name}: cannot read this image: {why}", file=sys.stderr)
             failures += 1
             continue
         if image.ndim == 3 and image.shape[2] == 4:

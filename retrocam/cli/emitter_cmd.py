@@ -18,7 +18,8 @@ from ..backends.capabilities import EMITTER_MODES, EmitterControl
 from ..backends.registry import load_backend
 from ..config import load_config
 from ..errors import ConfigError, UnsupportedError
-from .zenoh_client import add_session_arguments, client_config, need_zenoh, query, seconds
+from .arguments import seconds
+from .zenoh_client import add_session_arguments, client_config, need_zenoh, query
 
 log = logging.getLogger(__name__)
 

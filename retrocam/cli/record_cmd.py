@@ -17,6 +17,7 @@ from ..config import load_config
 from ..errors import ConfigError, EndOfStreamError, FrameTimeoutError, RetrocamError
 from ..frames import FramePair
 from ..recording import RecordingWriter, WriterOptions
+from .arguments import count, seconds
 
 log = logging.getLogger(__name__)
 
@@ -40,8 +41,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--name", help="camera name in the recording (default: the config name or backend)"
     )
-    p.add_argument("--frames", type=int, help="stop after this many pairs")
-    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--frames", type=count, help="stop after this many pairs")
+    p.add_argument("--duration", type=seconds, help="stop after this many seconds")
     p.add_argument(
         "--compression",
         default="none",

@@ -7,7 +7,8 @@ import json
 from typing import Any
 
 from ..errors import RetrocamError
-from .zenoh_client import add_session_arguments, client_config, need_zenoh, query, seconds
+from .arguments import seconds
+from .zenoh_client import add_session_arguments, client_config, need_zenoh, query
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from dataclasses import replace
 from typing import Any
@@ -12,17 +11,6 @@ from typing import Any
 from ..config import load_config
 from ..errors import ConfigError, RetrocamError
 from ..transport.zenoh_config import ZenohOptions
-
-
-def seconds(text: str) -> float:
-    """An argparse type: a finite number of seconds greater than 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, got {text!r}")
-    return value
 
 
 def add_session_arguments(p: argparse.ArgumentParser) -> None:
