@@ -210,7 +210,10 @@ def _fit_edges(
     # OpenCV orders corners clockwise in the image (y down), so the outward normal of
     # each edge is its direction turned by -90 degrees: (dy, -dx).
     normal = np.stack([along[..., 1], -along[..., 0]], axis=-1)
-    module = length[..., 0] / modules  # (M, 4) module size in px, per edge
+    # The module size across an edge is that along its neighbours: under a steep tilt the
+    # edge's own length says nothing about how far its border and margin reach.
+    across = 0.5 * (np.roll(length[..., 0], 1, axis=1) + np.roll(length[..., 0], -1, axis=1))
+    module = across / modules  # (M, 4) px
 
     skip = np.clip(0.75 / modules, 0.05, 0.3)
     t = np.linspace(skip, 1.0 - skip, PROFILES_PER_EDGE)
@@ -243,6 +246,21 @@ def _fit_edges(
     k = np.argmin(dist, axis=-1)
     found = np.isfinite(np.take_along_axis(dist, k[..., None], axis=-1)[..., 0]) & contrast_ok
     cross_u = np.take_along_axis(pos_u, k[..., None], axis=-1)[..., 0]
+    # Where the white margin saturates, its true level is unknown and the halfway level
+    # too low; the steepest point of the profile is still the edge while the clip lies
+    # above the halfway level (true white below twice the clip), so use that there.
+    saturated = white >= 0.99 * _full_scale(img, lut)
+    if np.any(saturated):
+        slope = np.diff(profile, axis=-1)
+        j = np.clip(np.argmax(slope, axis=-1), 1, SEARCH_SAMPLES - 3)
+        g0, g1, g2 = (
+            np.take_along_axis(slope, (j + o)[..., None], axis=-1)[..., 0] for o in (-1, 0, 1)
+        )
+        curv = g0 - 2 * g1 + g2
+        peak = np.where(curv < 0, 0.5 * (g0 - g2) / np.where(curv < 0, curv, -1.0), 0.0)
+        steep_u = u[0] + (j + 0.5 + np.clip(peak, -0.5, 0.5)) * (u[1] - u[0])
+        cross_u = np.where(saturated, steep_u, cross_u)
+        found |= saturated & contrast_ok
     pts = base + (cross_u * reach[..., None])[..., None] * normal[:, :, None, :]  # (M,4,P,2)
 
     lines = np.full((m, 4, 3), np.nan)
@@ -257,6 +275,15 @@ def _fit_edges(
         lines = line
     good &= np.all(weights.sum(axis=-1) >= MIN_CROSSINGS, axis=1)
     return lines, good
+
+
+def _full_scale(img: NDArray[Any], lut: FloatArray | None) -> float:
+    """The value a saturated pixel reads, in the units levels are measured in."""
+    if lut is not None:
+        return float(lut[255])
+    if img.dtype == np.uint16:
+        return 65535.0
+    return float("inf")
 
 
 def _masked_median(values: FloatArray, mask: NDArray[np.bool_]) -> FloatArray:
