@@ -9,7 +9,6 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -154,27 +153,25 @@ def test_backoff_doubles_up_to_its_cap() -> None:
 
 
 def test_a_slow_output_drops_its_own_results_and_stalls_nothing() -> None:
-    # 40 live pairs (rendered at 10-40 fps, depending on the machine) into an output
-    # that takes 200 ms per result, behind a 2-result queue: the output drops old
+    # A clip replayed in real time with a live camera's lane (16 pairs at 15 fps) into an
+    # output that takes 200 ms per result, behind a 2-result queue: the output drops old
     # results on its own thread, while detection keeps up and the camera reads on.
     out = Collect(delay_s=0.2)
-    cfg = config(
-        {"live": {"backend": "synthetic", "preset": "d435", "fps": 40, "frames": 40, "speed": 1.0}},
-        pipeline={"workers": 1, "queue_size": 2},
-    )
+    source = {"backend": "replay", "source": str(FAKES / "d435.mcap"), "queue": "drop_oldest"}
+    cfg = config({"live": source}, pipeline={"workers": 1, "queue_size": 2})
     d = Daemon(cfg, outputs=[out])  # type: ignore[arg-type]
-    d._given_outputs = None
-    d.config = replace(d.config, outputs=())
     slow = OutputSpec(out, "block", 2)  # block, but a live camera is never waited for
     d._output_specs = lambda: [slow]  # type: ignore[method-assign]
+    t0 = time.monotonic()
     assert d.run() == 0
+    assert time.monotonic() - t0 < 3.0  # about the clip's own second, not 16 x 200 ms
     assert d.pipeline is not None
     st = d.statistics("live")
-    assert st.pairs_in == 40  # acquisition never waited for the output
+    assert st.pairs_in == 16  # acquisition never waited for the output
     written = d.pipeline.output_stats()["collect"]
     assert written.dropped > 0
     # Every pair is accounted for: detected or dropped at the lane, then written or dropped.
-    assert st.processed + st.dropped == 40
+    assert st.processed + st.dropped == 16
     assert written.written + written.dropped == st.processed
     assert written.written == len(out.results)
     # Detection was not held up by the output: few if any pairs were dropped at the lane.

@@ -13,6 +13,7 @@ recording of this camera is reproducible bit for bit.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -119,6 +120,7 @@ class SyntheticCamera(Camera):
         self.scene: Scene = default_scene(self.options.dictionary)
         self._pacer = Pacer(self.options.speed)
         self._frame_number = 0
+        self._started_at: float | None = None
         self._emitter: _SyntheticEmitter | None = None
 
     @property
@@ -151,6 +153,7 @@ class SyntheticCamera(Camera):
 
     def _open(self) -> None:
         self._frame_number = 0
+        self._started_at = None
         self._pacer.reset()
         if self.preset.has_emitter:
             self._emitter = _SyntheticEmitter(self.options.emitter, self.options.laser_power_mw)
@@ -201,11 +204,24 @@ class SyntheticCamera(Camera):
 
     def _read_pair(self, timeout: float | None) -> FramePair | None:
         n = self._frame_number
+        if self.options.speed > 0:
+            # Like a device, whose sensor runs on its own clock: when rendering falls
+            # behind, the frames whose time has passed are never made, and counted.
+            now = time.monotonic()
+            if self._started_at is None:
+                self._started_at = now
+            due = int((now - self._started_at) * self.options.speed * self.fps)
+            if self.options.frames is not None:
+                due = min(due, self.options.frames)
+            if due > n:
+                self.stats.dropped_frames += due - n
+                n = due
         if self.options.frames is not None and n >= self.options.frames:
             msg = f"{self.name}: synthetic clip of {self.options.frames} pairs ended"
             raise EndOfStreamError(msg)
         stamp = self.options.start_ns + round(n * 1e9 / self.fps)
         if not self._pacer.wait(stamp, timeout):
+            self._frame_number = n
             return None
-        self._frame_number += 1
+        self._frame_number = n + 1
         return self.render(n)

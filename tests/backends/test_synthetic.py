@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -42,14 +43,29 @@ def test_finite_clip_ends_and_is_deterministic() -> None:
     assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
+def render_taking(cam: SyntheticCamera, seconds: float) -> None:
+    """Make ``cam.render`` cost ``seconds`` and return one pre-rendered pair: the pacing
+    under test must not depend on how fast this machine renders."""
+    pair = cam.render(0)
+
+    def render(frame_number: int) -> object:
+        time.sleep(seconds)
+        stamp = cam.options.start_ns + round(frame_number * 1e9 / cam.fps)
+        return replace(pair, color=replace(pair.color, stamp_ns=stamp), seq=frame_number)
+
+    cam.render = render  # type: ignore[method-assign,assignment]
+
+
 def test_real_time_pacing() -> None:
     with SyntheticCamera(preset="d435", frames=4, speed=1.0, fps=20.0) as cam:
+        render_taking(cam, 0.005)
         assert not cam.can_wait
         cam.read()
         t0 = time.monotonic()
         for _ in range(3):
             cam.read()
-    # Three 50 ms periods; rendering a 1280x720 pair takes about 40 ms here.
+        assert cam.stats.dropped_frames == 0  # a 5 ms render keeps up with 20 fps
+    # Three 50 ms periods; a read never comes early.
     assert 0.14 < time.monotonic() - t0 < 0.5
 
 
@@ -89,3 +105,19 @@ def test_truth_is_in_the_colour_frame_and_scene_is_described() -> None:
     assert {t.id for t in p.truth} == {7, 23}
     assert scene["sizes_m"] == {"7": 0.15, "23": 0.10}
     assert all(t.T_color_marker.t[2] > 0.5 for t in p.truth)
+
+
+def test_a_paced_camera_that_cannot_keep_up_stamps_real_time_and_counts_what_it_missed() -> None:
+    # A 50 ms render cannot keep up with 100 fps; a device would not wait either: its
+    # frames carry the time they were due, and the frames it never made are counted.
+    with SyntheticCamera(preset="d435", fps=100, speed=1.0, frames=100) as cam:
+        render_taking(cam, 0.05)
+        t0 = time.monotonic()
+        pairs = list(cam.pairs(timeout=1.0))
+        wall_s = time.monotonic() - t0
+        dropped = cam.stats.dropped_frames
+    assert 15 <= len(pairs) <= 21  # one second of device time, one render every 50 ms
+    assert len(pairs) + dropped == 100
+    # Stamps follow the clock, not the render rate: about 1 s from first to last.
+    span_s = (pairs[-1].stamp_ns - pairs[0].stamp_ns) / 1e9
+    assert 0.0 <= wall_s - span_s < 0.2
