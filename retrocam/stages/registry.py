@@ -19,9 +19,11 @@ from typing import Any
 from ..plugins import Kind, parse_entries
 from .base import Stage
 from .filter import FilterOptions
+from .tracker import TrackerOptions
 
 STAGE_KINDS: dict[str, Kind] = {
     "filter": Kind(FilterOptions, "retrocam.stages.filter:FilterStage", doc="drop markers"),
+    "tracker": Kind(TrackerOptions, "retrocam.stages.tracker:TrackerStage", doc="track poses"),
 }
 
 

@@ -1,0 +1,395 @@
+"""The ``tracker`` stage: SE(3) filtering, gating, branch continuity, track lifecycle.
+
+Two kinds of sequences, named in each test:
+
+- *synthesized*: ``MarkerPose`` measurements drawn around a known true pose with a
+  known covariance, which the measurement also carries (``cov``), at 30 Hz;
+- *rendered*: frame pairs rendered by the simulator (``retrocam.sim``, the D435
+  preset) and detected and fused by ``PairProcessor``, as the daemon does.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from retrocam.camera_model import CameraModel
+from retrocam.config import parse_config
+from retrocam.detect import Detection, MarkersConfig, PoseCandidate
+from retrocam.frames import Frame, FramePair, MarkerTruth
+from retrocam.fuse import MarkerPose, StreamPose
+from retrocam.geometry import Transform, rotation_angle
+from retrocam.result import PairResult
+from retrocam.sim.imaging import render_color, render_ir
+from retrocam.sim.scene import facing
+from retrocam.sim.sensors import preset
+from retrocam.stages.registry import StageConfig, build_stages
+from retrocam.stages.se3_filter import chi2_quantile, so3_exp, so3_log
+from retrocam.stages.tracker import TrackerOptions, TrackerStage, fallback_cov
+from tests.conftest import REPO, fusing_processor
+
+START_NS = 1_700_000_000_000_000_000
+PERIOD_NS = 33_333_333  # 30 Hz
+_TINY = CameraModel.pinhole(8, 6, 5.0)
+#: Measurement noise of the synthesized sequences (1 sigma), about the camera's axes:
+#: 0.5 mm across, 4 mm in depth; 1.5 degrees of tilt, 0.3 degrees about the normal.
+NOISE_SIGMA = np.array([0.0005, 0.0005, 0.004, math.radians(1.5), math.radians(1.5), 0.005])
+
+
+def _noise_cov() -> np.ndarray:
+    """``NOISE_SIGMA`` turned by a fixed rotation, so the covariance has cross terms."""
+    R = so3_exp(np.array([0.3, -0.2, 0.1]))
+    base = np.diag(NOISE_SIGMA**2)
+    out = np.zeros((6, 6))
+    out[:3, :3] = R @ base[:3, :3] @ R.T
+    out[3:, 3:] = R @ base[3:, 3:] @ R.T
+    return out
+
+
+def _pair(stamp_ns: int, seq: int) -> FramePair:
+    """A pair of blank images: what the stage reads of it is the stamp."""
+    color = Frame(np.zeros((6, 8, 3), np.uint8), stamp_ns, stamp_ns, seq, _TINY)
+    ir = Frame(np.zeros((6, 8), np.uint8), stamp_ns, stamp_ns, seq, _TINY)
+    return FramePair(color, ir, Transform.identity(), "cam", seq)
+
+
+def _measured(
+    T: Transform, cov: np.ndarray, rng: np.random.Generator, marker_id: int = 7
+) -> MarkerPose:
+    """``T`` with noise drawn from ``cov`` (``POSE_COVARIANCE``), carrying ``cov``."""
+    d = rng.multivariate_normal(np.zeros(6), cov)
+    noisy = Transform._trusted(so3_exp(d[3:]) @ T.R, T.t + d[:3])
+    return MarkerPose(marker_id, ("color",), noisy, cov=cov)
+
+
+def _result(stamp_ns: int, seq: int, markers: Iterable[MarkerPose]) -> PairResult:
+    return PairResult(_pair(stamp_ns, seq), (), (), tuple(markers))
+
+
+def _error(T: Transform, truth: Transform) -> np.ndarray:
+    """The 6-vector error of ``T`` in the ``POSE_COVARIANCE`` convention."""
+    return np.concatenate([T.t - truth.t, so3_log(T.R @ truth.R.T)])
+
+
+def _track(stage: TrackerStage, results: Iterable[PairResult]) -> Iterator[PairResult]:
+    for r in results:
+        yield stage.process(r)
+
+
+# -- synthesized sequences ----------------------------------------------------------
+
+
+def test_static_marker_spread_shrinks_threefold_without_bias() -> None:
+    # Synthesized: 300 measurements of a still marker at 1.5 m, noise = their covariance.
+    rng = np.random.default_rng(11)
+    truth = facing((0.1, -0.05, 1.5), yaw_deg=20.0, pitch_deg=10.0)
+    cov = _noise_cov()
+    stage = TrackerStage(TrackerOptions(), "cam")
+    raw, filtered = [], []
+    for k in range(300):
+        out = stage.process(_result(START_NS + k * PERIOD_NS, k, [_measured(truth, cov, rng)]))
+        m = out.markers[0]
+        assert m.track is not None and m.track.T_measured is not None
+        if k >= 30:  # past the start, where the track has had only a few measurements
+            raw.append(_error(m.track.T_measured, truth))
+            filtered.append(_error(m.T_color_marker, truth))
+    raw_a, filt_a = np.array(raw), np.array(filtered)
+    shrink = raw_a.std(axis=0) / filt_a.std(axis=0)
+    print(f"static: std shrinks by {np.round(shrink, 1)} (x y z rx ry rz)")
+    assert np.all(shrink >= 3.0), shrink
+    # No added bias: the filtered mean stays within a quarter sigma of the truth.
+    bias = np.abs(filt_a.mean(axis=0)) / NOISE_SIGMA.max()
+    print(
+        f"static: filtered mean / largest sigma {np.round(filt_a.mean(axis=0) / raw_a.std(axis=0), 3)}"
+    )
+    assert np.all(np.abs(filt_a.mean(axis=0)) <= 0.25 * raw_a.std(axis=0)), bias
+    assert stage.counters()["gated_out"] == 0
+
+
+def test_marker_at_one_metre_per_second_is_followed_without_lag() -> None:
+    # Synthesized: a marker crossing the view at 1 m/s, 1.5 m away, for 3 s.
+    rng = np.random.default_rng(12)
+    cov = _noise_cov()
+    stage = TrackerStage(TrackerOptions(), "cam")
+    v = np.array([1.0, 0.0, 0.0])
+    step_m = float(np.linalg.norm(v)) * PERIOD_NS / 1e9  # one frame of travel
+    base = facing((-1.5, 0.0, 1.5), yaw_deg=10.0)
+    lags = []
+    for k in range(90):
+        s = k * PERIOD_NS / 1e9
+        truth = Transform._trusted(base.R, base.t + v * s)
+        out = stage.process(_result(START_NS + k * PERIOD_NS, k, [_measured(truth, cov, rng)]))
+        if k >= 10:
+            along = float(np.dot(out.markers[0].T_color_marker.t - truth.t, v))
+            lags.append(-along / step_m)  # frames behind the truth (negative: ahead)
+    lag = np.array(lags)
+    print(f"1 m/s: lag mean {lag.mean():+.3f} frames, worst {np.abs(lag).max():.3f} frames")
+    assert np.abs(lag).max() <= 1.0
+    assert abs(lag.mean()) <= 0.1  # the prediction carries it: no systematic lag at all
+    assert stage.counters()["gated_out"] == 0
+
+
+def test_track_lifecycle_tentative_confirmed_lost_and_new_id() -> None:
+    # Synthesized: a still marker seen for 5 pairs, then unseen for 0.6 s, then again.
+    rng = np.random.default_rng(13)
+    truth = facing((0.0, 0.0, 1.0))
+    cov = _noise_cov()
+    stage = TrackerStage(TrackerOptions(tentative_updates=3, lost_after_s=0.5), "cam")
+    states, ids = [], []
+    for k in range(5):
+        out = stage.process(_result(START_NS + k * PERIOD_NS, k, [_measured(truth, cov, rng)]))
+        assert out.markers[0].track is not None
+        states.append(out.markers[0].track.state)
+        ids.append(out.markers[0].track.id)
+    assert states == ["tentative", "tentative", "confirmed", "confirmed", "confirmed"]
+    last = out.markers[0].track
+    assert last is not None and last.updates == 5
+    assert last.age_s == pytest.approx(4 * PERIOD_NS / 1e9)
+    # Pairs without the marker: no marker goes out for its track.
+    gap = START_NS + 4 * PERIOD_NS
+    for k in range(5, 20):
+        assert stage.process(_result(gap + (k - 4) * 40_000_000, k, [])).markers == ()
+    later = gap + 600_000_000
+    out = stage.process(_result(later, 20, [_measured(truth, cov, rng)]))
+    track = out.markers[0].track
+    assert track is not None
+    assert track.id != ids[0] and track.state == "tentative" and track.updates == 1
+    assert stage.counters() == {
+        "tracks_started": 2,
+        "tracks_confirmed": 1,
+        "tracks_lost": 1,
+        "tracks_reinitialised": 0,
+        "gated_out": 0,
+        "branch_flips_corrected": 0,
+        "untracked_duplicates": 0,
+    }
+
+
+def test_equal_and_backward_stamps_do_not_move_the_track() -> None:
+    # Synthesized: the same stamp twice, then one from the past.
+    rng = np.random.default_rng(14)
+    truth = facing((0.0, 0.0, 1.0))
+    cov = _noise_cov()
+    stage = TrackerStage(TrackerOptions(), "cam")
+    for k in range(5):
+        stage.process(_result(START_NS + k * PERIOD_NS, k, [_measured(truth, cov, rng)]))
+    now = START_NS + 4 * PERIOD_NS
+    for stamp in (now, now - 3 * PERIOD_NS):
+        out = stage.process(_result(stamp, 9, [_measured(truth, cov, rng)]))
+        m = out.markers[0]
+        assert m.track is not None and m.track.age_s >= 0.0 and m.track.id == 1
+        assert np.linalg.norm(m.T_color_marker.t - truth.t) < 2 * NOISE_SIGMA[2]
+        assert stage._tracks[7].filter.stamp_ns == now  # the state never goes back in time
+    assert stage.counters()["gated_out"] == 0
+
+
+def test_one_outlier_is_gated_out_and_the_prediction_published() -> None:
+    # Synthesized: a confirmed still track, then one measurement 30 cm off, then normal again.
+    rng = np.random.default_rng(15)
+    truth = facing((0.0, 0.0, 1.0))
+    cov = _noise_cov()
+    stage = TrackerStage(TrackerOptions(), "cam")
+    for k in range(10):
+        out = stage.process(_result(START_NS + k * PERIOD_NS, k, [_measured(truth, cov, rng)]))
+    first = out.markers[0].track
+    assert first is not None
+    off = Transform._trusted(truth.R, truth.t + np.array([0.3, 0.0, 0.0]))
+    out = stage.process(
+        _result(START_NS + 10 * PERIOD_NS, 10, [MarkerPose(7, ("color",), off, cov=cov)])
+    )
+    m = out.markers[0]
+    assert m.track is not None and m.track.id == first.id
+    assert m.track.T_measured is off  # the measurement is kept beside the prediction
+    assert np.linalg.norm(m.T_color_marker.t - truth.t) < 0.002
+    out = stage.process(_result(START_NS + 11 * PERIOD_NS, 11, [_measured(truth, cov, rng)]))
+    assert out.markers[0].track is not None and out.markers[0].track.id == first.id
+    assert stage.counters()["gated_out"] == 1
+    assert stage.counters()["tracks_reinitialised"] == 0
+
+
+def test_a_pose_without_covariance_is_measured_with_the_fallback() -> None:
+    # Synthesized: one colour detection with no covariance (cov None) anywhere.
+    T = facing((0.2, 0.0, 2.0), yaw_deg=30.0)
+    det = Detection(
+        7,
+        "color",
+        np.array([[0, 0], [60, 0], [60, 60], [0, 60]], float),
+        0.15,
+        (PoseCandidate(T, 0.2),),
+    )
+    sp = StreamPose(T, 0.2, det.side_px, 1.0, False, det)
+    stage = TrackerStage(TrackerOptions(fallback_corner_px=0.3), "cam")
+    out = stage.process(_result(START_NS, 0, [MarkerPose(7, ("color",), T, color=sp)]))
+    m = out.markers[0]
+    expected = fallback_cov(T, 60.0, 0.2, 0.15, 0.3)
+    assert m.track is not None and m.track.cov_measured is not None
+    np.testing.assert_allclose(m.track.cov_measured, expected)
+    assert m.cov is not None and np.all(np.linalg.eigvalsh(m.cov) > 0)
+    # The fallback: depth worse than across, and tilt worse than spin about the normal.
+    sigma = math.hypot(0.2, 0.3)
+    d = float(np.linalg.norm(T.t))
+    u = T.t / d
+    assert float(u @ expected[:3, :3] @ u) == pytest.approx((sigma * d / 60.0) ** 2)
+    across = np.cross(u, [0.0, 1.0, 0.0])
+    across /= np.linalg.norm(across)
+    assert float(across @ expected[:3, :3] @ across) == pytest.approx((sigma * 0.15 / 60.0) ** 2)
+    n = T.R[:, 2]
+    assert float(n @ expected[3:, 3:] @ n) == pytest.approx((2 * sigma / 60.0) ** 2)
+    assert np.all(np.linalg.eigvalsh(expected) > 0)
+
+
+def test_chi2_quantile_matches_known_values() -> None:
+    assert chi2_quantile(0.95, 6) == pytest.approx(12.5916, abs=1e-4)
+    assert chi2_quantile(0.999, 6) == pytest.approx(22.4577, abs=1e-4)
+    assert chi2_quantile(0.5, 2) == pytest.approx(2 * math.log(2), abs=1e-9)
+
+
+def test_cost_per_pair_with_two_markers() -> None:
+    # Synthesized: two still markers, 400 pairs; prints the stage's own time per pair.
+    rng = np.random.default_rng(16)
+    cov = _noise_cov()
+    truths = [facing((0.1, 0.0, 1.0)), facing((-0.2, 0.1, 1.4), yaw_deg=20.0)]
+    results = [
+        _result(
+            START_NS + k * PERIOD_NS,
+            k,
+            [_measured(T, cov, rng, marker_id=i) for i, T in enumerate(truths)],
+        )
+        for k in range(400)
+    ]
+    stage = TrackerStage(TrackerOptions(), "cam")
+    times = []
+    for r in results:
+        t0 = time.perf_counter()
+        stage.process(r)
+        times.append(time.perf_counter() - t0)
+    per_pair_us = np.array(times[20:]) * 1e6
+    print(
+        f"tracker cost per pair, two markers: median {np.median(per_pair_us):.0f} us, "
+        f"p95 {np.percentile(per_pair_us, 95):.0f} us"
+    )
+    assert np.median(per_pair_us) < 5000  # a regression guard only: the machine may be busy
+
+
+# -- rendered sequences -------------------------------------------------------------
+
+
+def _render(truth: tuple[MarkerTruth, ...], k: int, color_sees: bool = True) -> FramePair:
+    """Pair ``k`` of the D435 preset showing ``truth`` (the colour image empty unless
+    ``color_sees``)."""
+    p = preset("d435")
+    rng = np.random.default_rng([7, k])
+    color = render_color(p, truth if color_sees else (), "DICT_4X4_50", rng, 7)
+    ir = render_ir(p, truth, "DICT_4X4_50", rng, False, 7)
+    stamp = START_NS + k * PERIOD_NS
+    return FramePair(
+        Frame(color, stamp, stamp, k, p.color),
+        Frame(ir, stamp, stamp, k, p.ir),
+        p.T_color_ir,
+        "cam",
+        k,
+        truth,
+    )
+
+
+def test_ir_only_frames_after_both_streams_keep_the_right_branch() -> None:
+    # Rendered: a 10 cm marker 2.5 m away, 3 degrees from head-on, still. Both streams
+    # see it for 10 pairs; then only the IR stream, whose two IPPE solutions then fit
+    # about equally well (the colour image is rendered without the marker).
+    T = facing((0.05, 0.02, 2.5), pitch_deg=3.0)
+    truth = (MarkerTruth(7, T, 0.10),)
+    proc = fusing_processor(MarkersConfig(sizes_m={7: 0.10}))
+    stage = TrackerStage(TrackerOptions(), "cam")
+    raw, filtered, ambiguous = [], [], 0
+    for k in range(60):
+        out = stage.process(proc.process(_render(truth, k, color_sees=k < 10)))
+        assert len(out.markers) == 1
+        m = out.markers[0]
+        if k < 10:
+            assert m.sources == ("color", "ir")
+            continue
+        assert m.sources == ("ir",) and m.ir is not None and m.track is not None
+        assert m.track.T_measured is not None
+        ambiguous += m.ir.ambiguous
+        raw.append(math.degrees(rotation_angle(m.track.T_measured.R, T.R)))
+        filtered.append(m.T_color_marker)
+    errors = np.array([math.degrees(rotation_angle(f.R, T.R)) for f in filtered])
+    jumps = np.array(
+        [math.degrees(rotation_angle(a.R, b.R)) for a, b in itertools.pairwise(filtered)]
+    )
+    raw_a = np.array(raw)
+    print(
+        f"IR only, 50 pairs ({ambiguous} ambiguous): per-frame error p95 {np.percentile(raw_a, 95):.1f} deg, "
+        f"{np.mean(raw_a > 5):.0%} over 5 deg; tracked p95 {np.percentile(errors, 95):.1f} deg, "
+        f"worst {errors.max():.1f} deg, largest jump {jumps.max():.2f} deg; {stage.counters()}"
+    )
+    # The scene must pose the problem: ambiguous solutions on most IR-only frames.
+    assert ambiguous >= 25, "the IR-only frames are no longer ambiguous: make the scene harder"
+    assert np.mean(errors <= 5.0) >= 0.95
+    assert jumps.max() <= 5.0
+
+
+def test_teleported_marker_is_reacquired_within_three_frames() -> None:
+    # Rendered: a 15 cm marker standing still, then at pair 15 somewhere else (1.7 m,
+    # turned the other way): a teleport between two frames.
+    before = (MarkerTruth(7, facing((0.0, 0.0, 1.2), yaw_deg=20.0), 0.15),)
+    after = (MarkerTruth(7, facing((0.35, -0.1, 1.7), yaw_deg=-25.0), 0.15),)
+    proc = fusing_processor(MarkersConfig())
+    stage = TrackerStage(TrackerOptions(), "cam")
+    ids, reacquired_at = [], None
+    for k in range(22):
+        truth = before if k < 15 else after
+        out = stage.process(proc.process(_render(truth, k)))
+        m = out.markers[0]
+        assert m.track is not None
+        ids.append(m.track.id)
+        T = truth[0].T_color_marker
+        close = (
+            np.linalg.norm(m.T_color_marker.t - T.t) < 0.01
+            and math.degrees(rotation_angle(m.T_color_marker.R, T.R)) < 2.0
+        )
+        if k < 15:
+            assert k < 2 or close  # tracking the still marker
+        elif close and reacquired_at is None:
+            reacquired_at = k - 15 + 1  # frames since the jump, this one included
+    print(f"teleport: re-acquired on frame {reacquired_at} after the jump; {stage.counters()}")
+    assert reacquired_at is not None and reacquired_at <= 3
+    assert ids[-1] != ids[14]  # a new track
+    assert stage.counters()["tracks_reinitialised"] == 1
+
+
+# -- configuration --------------------------------------------------------------------
+
+
+def test_tracker_is_built_from_the_stage_list() -> None:
+    (stage,) = build_stages((StageConfig("tracker", TrackerOptions(lost_after_s=1.0)),), "cam")
+    assert isinstance(stage, TrackerStage) and stage.options.lost_after_s == 1.0
+
+
+def test_options_are_checked() -> None:
+    from retrocam.errors import ConfigError
+
+    cams = {"a": {"backend": "synthetic", "frames": 1}}
+    with pytest.raises(ConfigError, match=r"stages\[0\].tracker.gate_probability"):
+        parse_config(
+            {"cameras": cams, "stages": [{"tracker": {"gate_probability": 1.5}}]}, "t", REPO
+        )
+
+
+def test_markers_pass_unchanged_apart_from_the_filtered_pose() -> None:
+    # Synthesized: what the stage keeps of a marker besides its pose.
+    rng = np.random.default_rng(17)
+    m = _measured(facing((0.0, 0.0, 1.0)), _noise_cov(), rng)
+    m = replace(m, agreement_deg=1.5)
+    out = TrackerStage(TrackerOptions(), "cam").process(_result(START_NS, 0, [m])).markers[0]
+    assert (out.id, out.sources, out.agreement_deg) == (7, ("color",), 1.5)
+    assert out.track is not None and out.track.T_measured is m.T_color_marker
+    assert out.T_color_marker.almost_equal(
+        m.T_color_marker
+    )  # a new track starts at its first measurement
