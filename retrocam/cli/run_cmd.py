@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
+import sys
+import threading
 from types import FrameType
 from typing import Any
 
@@ -122,6 +125,30 @@ def check(config: Config) -> str:
     )
 
 
+def end_now_if_threads_linger(status: int) -> None:
+    """End the process at once when threads abandoned at the stop are still busy.
+
+    A camera stuck in a driver call or an output stuck in a write is abandoned at
+    the stop budget. Its thread is a daemon thread, which Python's exit does not
+    wait for, but the interpreter's teardown runs under it, and a thread still
+    inside OpenCV or a vendor SDK then aborts the process ("terminate called
+    ...", exit -6) instead of the status decided. So the process ends here, with
+    that status; standard error is flushed, standard output is not (its reader
+    may be what is stuck, and what the stdout output wrote was flushed already).
+    """
+    busy = [
+        t.name
+        for t in threading.enumerate()
+        if t is not threading.main_thread() and t.is_alive() and t.name.startswith("retrocam-")
+    ]
+    if not busy:
+        return
+    log.warning("ending with %d threads still busy: %s", len(busy), ", ".join(sorted(busy)))
+    logging.shutdown()
+    sys.stderr.flush()
+    os._exit(status)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run; on SIGHUP check the file again and, when it can start, switch to it.
 
@@ -166,6 +193,7 @@ def run(args: argparse.Namespace) -> int:
                 daemon, previous = Daemon(previous), None
                 continue
             if signals.stop or not ready:
+                end_now_if_threads_linger(status)
                 return status
             previous, daemon = daemon.config, ready[-1]
             log.info("reloaded %s", daemon.config.origin)
