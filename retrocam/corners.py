@@ -23,7 +23,7 @@ How (``refine_edges``), for every marker at once, starting from OpenCV's corners
    repeat once from the new corners.
 
 A marker whose refinement fails anywhere (an edge with too few crossings, a
-corner that moves more than a module) keeps the corners it came with.
+corner that moves more than 1.5 modules) keeps the corners it came with.
 """
 
 from __future__ import annotations
@@ -38,13 +38,16 @@ from .camera_model import CameraModel
 from .geometry import FloatArray
 
 #: Profiles laid across each edge.
-PROFILES_PER_EDGE = 16
+PROFILES_PER_EDGE = 12
 #: Crossing-search samples per profile.
-SEARCH_SAMPLES = 25
+SEARCH_SAMPLES = 21
 #: Level samples on each side of an edge, across the middle of a module.
 LEVEL_SAMPLES = 4
 #: Fewest crossings an edge needs for a line fit.
 MIN_CROSSINGS = 6
+# Edge i runs from corner i to corner i + 1; these index the next and previous edge.
+_NEXT = np.array([1, 2, 3, 0])
+_PREV = np.array([3, 0, 1, 2])
 _SEARCH_U = np.linspace(-1.0, 1.0, SEARCH_SAMPLES)
 _LEVEL_U = np.concatenate(
     [-np.linspace(0.35, 0.65, LEVEL_SAMPLES), np.linspace(0.35, 0.65, LEVEL_SAMPLES)]
@@ -103,9 +106,15 @@ def refine_edges(
         current = np.where(ok[:, None, None], new, current)
     module_px = _side_px(ideal) / modules
     moved = np.max(np.linalg.norm(current - ideal, axis=2), axis=1)
-    ok &= moved < module_px
+    ok &= moved < 1.5 * module_px
     out = mapping.to_image(current.reshape(-1, 2)).reshape(-1, 4, 2)
     return np.where(ok[:, None, None], out, quads)
+
+
+@lru_cache(maxsize=8)
+def _along(skip: float) -> FloatArray:
+    """Where the profiles lie along an edge, 0..1, ``skip`` kept clear at either end."""
+    return np.linspace(skip, 1.0 - skip, PROFILES_PER_EDGE)
 
 
 @lru_cache(maxsize=4)
@@ -146,7 +155,7 @@ class _Mapping:
 
 
 def _side_px(quads: FloatArray) -> FloatArray:
-    return np.mean(np.linalg.norm(quads - np.roll(quads, -1, axis=1), axis=2), axis=1)
+    return np.mean(np.linalg.norm(quads - quads[:, _NEXT], axis=2), axis=1)
 
 
 def _local_maps(mapping: _Mapping, base: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -201,9 +210,8 @@ def _fit_edges(
     reach_px: float,
 ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Lines ``(M, 4, 3)`` (``a x + b y = c``, unit normal pointing out) and which markers fitted."""
-    m = len(quads)
     start = quads
-    end = np.roll(quads, -1, axis=1)
+    end = quads[:, _NEXT]
     edge = end - start  # (M, 4, 2)
     length = np.linalg.norm(edge, axis=2, keepdims=True)
     along = edge / np.maximum(length, 1e-9)
@@ -212,11 +220,10 @@ def _fit_edges(
     normal = np.stack([along[..., 1], -along[..., 0]], axis=-1)
     # The module size across an edge is that along its neighbours: under a steep tilt the
     # edge's own length says nothing about how far its border and margin reach.
-    across = 0.5 * (np.roll(length[..., 0], 1, axis=1) + np.roll(length[..., 0], -1, axis=1))
+    across = 0.5 * (length[:, _PREV, 0] + length[:, _NEXT, 0])
     module = across / modules  # (M, 4) px
 
-    skip = np.clip(0.75 / modules, 0.05, 0.3)
-    t = np.linspace(skip, 1.0 - skip, PROFILES_PER_EDGE)
+    t = _along(min(max(0.75 / modules, 0.05), 0.3))
     base = start[:, :, None, :] + t[None, None, :, None] * edge[:, :, None, :]  # (M,4,P,2)
 
     # Crossing search window: half a module, at most ``reach_px``, either side of the edge.
@@ -263,17 +270,13 @@ def _fit_edges(
         found |= saturated & contrast_ok
     pts = base + (cross_u * reach[..., None])[..., None] * normal[:, :, None, :]  # (M,4,P,2)
 
-    lines = np.full((m, 4, 3), np.nan)
-    good = np.ones(m, dtype=bool)
-    weights = found.astype(np.float64)
-    for _ in range(2):
-        line = _weighted_line(pts, weights, normal)
-        resid = np.einsum("mepk,mek->mep", pts, line[..., :2]) - line[..., 2:3]
-        sigma = 1.4826 * _masked_median(np.abs(resid), weights > 0)
-        limit = np.maximum(3.0 * sigma, 0.1)[..., None]
-        weights = (found & (np.abs(resid) <= limit)).astype(np.float64)
-        lines = line
-    good &= np.all(weights.sum(axis=-1) >= MIN_CROSSINGS, axis=1)
+    # Fit, drop crossings beyond 3 robust sigmas (at least 0.1 px), fit again.
+    line = _weighted_line(pts, found.astype(np.float64), normal)
+    resid = np.abs(np.einsum("mepk,mek->mep", pts, line[..., :2]) - line[..., 2:3])
+    sigma = 1.4826 * _masked_median(resid, found)
+    inliers = found & (resid <= np.maximum(3.0 * sigma, 0.1)[..., None])
+    lines = _weighted_line(pts, inliers.astype(np.float64), normal)
+    good = np.all(inliers.sum(axis=-1) >= MIN_CROSSINGS, axis=1)
     return lines, good
 
 
@@ -311,7 +314,7 @@ def _weighted_line(pts: FloatArray, w: FloatArray, normal: FloatArray) -> FloatA
 
 def _intersect(lines: FloatArray) -> FloatArray:
     """Corner ``i`` is where edge ``i - 1`` (into it) meets edge ``i`` (out of it)."""
-    a = np.roll(lines, 1, axis=1)
+    a = lines[:, _PREV]
     b = lines
     det = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
     with np.errstate(divide="ignore", invalid="ignore"):
