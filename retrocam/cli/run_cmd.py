@@ -48,7 +48,8 @@ class Signals:
     process instead of being swallowed by the reload.
     """
 
-    def __init__(self, reload_on_hup: bool = False) -> None:
+    def __init__(self, reload_on_hup: bool = False, final: bool = False) -> None:
+        self.final = final
         self.stop = False
         self.reload = False
         self.daemon: Daemon | None = None
@@ -71,7 +72,10 @@ class Signals:
 
     def __exit__(self, *exc: object) -> None:
         for s, handler in self._previous.items():
-            signal.signal(s, handler)
+            # ``final``: the process is about to end, and a signal that comes now changes
+            # nothing; it is ignored rather than handed back to the default action
+            # (SIGHUP's would kill the process and turn exit 0 into -1).
+            signal.signal(s, signal.SIG_IGN if self.final else handler)
 
     def run(self, daemon: Daemon) -> int:
         """Run ``daemon`` until it ends or a signal asks it to."""
@@ -162,11 +166,11 @@ def run(args: argparse.Namespace) -> int:
     started again. A SIGINT or SIGTERM at any moment, also during a reload,
     ends the process.
     """
-    with Signals(reload_on_hup=not args.check) as signals:
+    if args.check:
+        print(check(_load(args.config)))
+        return 0
+    with Signals(reload_on_hup=True, final=True) as signals:
         config = _load(args.config)
-        if args.check:
-            print(check(config))
-            return 0
         daemon = Daemon(config)
         previous: Config | None = None  # what runs again if a reloaded configuration fails
         while True:
