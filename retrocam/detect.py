@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -198,8 +199,38 @@ def build_detector_parameters(
         ):
             msg = f"{where}: expected a number, got {value!r}"
             raise ConfigError(msg)
+        if isinstance(current, int) and not isinstance(current, bool):
+            if not -(2**31) <= value < 2**31:
+                msg = f"{where}: {value} does not fit OpenCV's 32-bit integer"
+                raise ConfigError(msg)
+        elif isinstance(current, float) and not math.isfinite(value):
+            msg = f"{where}: expected a finite number, got {value!r}"
+            raise ConfigError(msg)
         setattr(params, key, type(current)(value))
+    _check_with_opencv(params, cfg, path)
     return params
+
+
+def _check_with_opencv(
+    params: cv2.aruco.DetectorParameters, cfg: StreamDetectorConfig, path: str
+) -> None:
+    """Run the parameters once on a small image, so that OpenCV's own checks (window
+    sizes, steps, rates) fail here, at load, with the key path, and not on every pair."""
+    if not cfg.aruco:
+        return
+    probe = np.full((64, 64), 255, np.uint8)
+    probe[16:48, 16:48] = 0
+    try:
+        cv2.aruco.ArucoDetector(
+            cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), params
+        ).detectMarkers(probe)
+    except cv2.error as exc:
+        where = f"{path}.aruco" if path else "aruco"
+        text = str(exc).strip().splitlines()[-1]
+        found = re.search(r"failed\) (.*?) in function", text)
+        reason = (found[1] if found else text).replace("params.", "")
+        msg = f"{where}: OpenCV refuses these parameters: {reason}"
+        raise ConfigError(msg) from None
 
 
 def marker_object_points(size_m: float) -> FloatArray:

@@ -218,6 +218,27 @@ def test_numbers_in_exponent_form_are_numbers(tmp_path: Path) -> None:
             "must be a plain name",
         ),
         ("cameras: {a: {backend: synthetic}}\noutputs: []", "at least one output is required"),
+        # Detector parameters OpenCV would refuse on every pair: refused at load instead.
+        (
+            "cameras: {a: {backend: synthetic}}\n"
+            "detection: {color: {aruco: {adaptiveThreshWinSizeMin: -5}}}",
+            r"detection.color.aruco: OpenCV refuses these parameters: adaptiveThreshWinSizeMin >= 3",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\n"
+            "detection: {ir: {aruco: {adaptiveThreshWinSizeStep: 0}}}",
+            "adaptiveThreshWinSizeStep > 0",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\n"
+            "detection: {color: {aruco: {adaptiveThreshWinSizeMax: 4294967296}}}",
+            "does not fit OpenCV's 32-bit integer",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\n"
+            "detection: {color: {aruco: {minMarkerPerimeterRate: .nan}}}",
+            "expected a finite number",
+        ),
     ],
 )
 def test_values_that_validate_must_also_run(tmp_path: Path, text: str, message: str) -> None:
