@@ -218,7 +218,18 @@ def test_numbers_in_exponent_form_are_numbers(tmp_path: Path) -> None:
             "must be a plain name",
         ),
         ("cameras: {a: {backend: synthetic}}\noutputs: []", "at least one output is required"),
-        # Detector parameters OpenCV would refuse on every pair: refused at load instead.
+    ],
+)
+def test_values_that_validate_must_also_run(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "c.yaml"
+    path.write_text(text + "\n")
+    with pytest.raises(ConfigError, match=message):
+        load_config(path)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
         (
             "cameras: {a: {backend: synthetic}}\n"
             "detection: {color: {aruco: {adaptiveThreshWinSizeMin: -5}}}",
@@ -241,8 +252,14 @@ def test_numbers_in_exponent_form_are_numbers(tmp_path: Path) -> None:
         ),
     ],
 )
-def test_values_that_validate_must_also_run(tmp_path: Path, text: str, message: str) -> None:
+def test_detector_parameters_opencv_would_refuse_on_every_pair_are_refused_before_start(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    # The daemon builds its detectors before it opens a camera (Daemon.prepare), and so does
+    # `retrocam run --check`: the refusal comes at start, with exit 2, not once per pair.
+    from retrocam.cli.run_cmd import check
+
     path = tmp_path / "c.yaml"
     path.write_text(text + "\n")
     with pytest.raises(ConfigError, match=message):
-        load_config(path)
+        check(load_config(path))
