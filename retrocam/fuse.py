@@ -11,19 +11,32 @@ Done correctly:
 - IR poses are moved into the colour optical frame with ``T_color_ir`` first.
 - Where a stream's pose is ambiguous (IPPE's two solutions fit about equally),
   the pair of solutions on which the streams agree best is used.
-- Rotations are averaged as quaternions by Markley's eigenvector method, never
-  as Euler angles; translations by the weighted mean.
-- Weights (``weights: uncertainty``) are the inverse variance of a simple corner
-  noise model: a pose's error grows with the corner noise ``sigma`` and shrinks
-  with the marker's apparent side ``s`` in pixels, so ``w = (s / sigma)^2`` with
-  ``sigma^2 = reproj_px^2 + corner_noise_px^2``. ``weights: equal`` reproduces the
-  paper's plain average.
+- With ``weights: covariance`` (the default) every pose carries its 6x6
+  covariance (``pose_covariance.py``), and the two are combined in information
+  form in the tangent space of the colour optical frame: linearised about the
+  better-determined pose, ``d = (I_a + I_b)^-1 (I_a d_a + I_b d_b)`` with
+  ``I = cov^-1``, applied, and repeated once more about the result. The fused
+  covariance is ``(I_a + I_b)^-1``. A stream weighs little along the viewing
+  ray, where a square's depth is weak, and fully across it.
+- IPPE branches are chosen by the Mahalanobis distance between the streams,
+  ``d2 = e^T (cov_a + cov_b)^-1 e``. A pair beyond the chi-square quantile
+  ``gate_probability`` (6 dof) is flagged inconsistent and its fused
+  covariance inflated by ``d2 / quantile``; pairs beyond the outer limits
+  ``max_disagreement_deg`` / ``max_disagreement_m`` are reported, not averaged.
+- ``weights: uncertainty`` (scalar inverse variances of a corner noise model,
+  ``w = (s / sigma)^2``, ``sigma^2 = reproj_px^2 + corner_noise_px^2``) and
+  ``weights: equal`` (the paper's plain average) average rotations as
+  quaternions by Markley's eigenvector method and translations by the weighted
+  mean. Covariance fusion falls back to ``uncertainty`` for poses without a
+  covariance.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -34,11 +47,14 @@ from .geometry import (
     Transform,
     average_quaternions,
     matrix_from_quat,
+    pose_difference,
+    pose_retract,
     rotation_angle,
 )
+from .pose_covariance import rotate_covariance
 from .schema import check, in_range, positive
 
-Weights = Literal["uncertainty", "equal"]
+Weights = Literal["covariance", "uncertainty", "equal"]
 
 #: The convention of every pose covariance in retrocam (and of the output contract's
 #: ``cov``): 6x6, order x y z rx ry rz, in the frame the pose is given in. A pose
@@ -54,11 +70,23 @@ class FusionConfig:
     """How the two streams' poses are combined."""
 
     weights: Weights = field(
-        default="uncertainty",
-        metadata={"doc": "uncertainty: inverse-variance weights; equal: the paper's plain average"},
+        default="covariance",
+        metadata={
+            "doc": "covariance: information fusion of the poses' 6x6 covariances; "
+            "uncertainty: scalar inverse-variance weights; equal: the paper's plain average"
+        },
+    )
+    gate_probability: float = field(
+        default=0.999,
+        metadata={
+            **check(in_range(0, 1)),
+            "doc": "covariance: streams beyond this chi-square quantile (6 dof) are "
+            "flagged inconsistent and the fused covariance inflated to cover them",
+        },
     )
     corner_noise_px: float = field(
-        default=0.3, metadata={**check(positive), "doc": "corner noise floor of the weight model"}
+        default=0.3,
+        metadata={**check(positive), "doc": "uncertainty: corner noise floor of the weight model"},
     )
     ambiguity_ratio: float = field(
         default=0.6,
@@ -69,11 +97,17 @@ class FusionConfig:
     )
     max_disagreement_deg: float = field(
         default=20.0,
-        metadata={**check(positive), "doc": "streams further apart are reported, not averaged"},
+        metadata={
+            **check(positive),
+            "doc": "outer limit: streams further apart are reported, never averaged",
+        },
     )
     max_disagreement_m: float = field(
         default=0.10,
-        metadata={**check(positive), "doc": "streams further apart are reported, not averaged"},
+        metadata={
+            **check(positive),
+            "doc": "outer limit: streams further apart are reported, never averaged",
+        },
     )
 
 
@@ -86,8 +120,11 @@ class StreamPose:
         reproj_px: RMS corner reprojection error of this solution in that stream's image.
         side_px: apparent marker side in that stream's image.
         weight: this pose's share of the published pose, 0..1: 1.0 when it
-            stands alone, its normalised weight when averaged, 1.0 or 0.0 when the
-            streams disagreed and one was chosen.
+            stands alone, 1.0 or 0.0 when the streams disagreed and one was chosen;
+            when averaged, its normalised weight, or under ``weights: covariance``
+            its share of the fused information, ``trace(cov_fused @ cov^-1) / 6``
+            (the mean over the six directions of the fraction it contributed; the
+            two shares add up to 1).
         ambiguous: True when IPPE's other solution fitted nearly as well.
         detection: the detection this came from.
         cov: the pose's 6x6 covariance in the colour optical frame
@@ -144,6 +181,10 @@ class MarkerPose:
         cov: the published pose's 6x6 covariance (``POSE_COVARIANCE``), None when
             not estimated.
         track: the tracker's view of this marker, None without a tracker stage.
+        streams_d2: squared Mahalanobis distance between the two streams' poses
+            (6 dof), when both saw it and both have a covariance.
+        consistent: whether ``streams_d2`` lies within the chi-square gate
+            (``gate_probability``); None unless ``streams_d2`` is known.
     """
 
     id: int
@@ -154,6 +195,8 @@ class MarkerPose:
     agreement_deg: float | None = None
     cov: FloatArray | None = None
     track: TrackInfo | None = None
+    streams_d2: float | None = None
+    consistent: bool | None = None
 
     @property
     def distance_m(self) -> float:
@@ -162,11 +205,28 @@ class MarkerPose:
 
 
 def weight_of(side_px: float, reproj_px: float, cfg: FusionConfig) -> float:
-    """Inverse-variance weight of one pose under the corner noise model."""
+    """Inverse-variance weight of one pose under the scalar corner noise model."""
     if cfg.weights == "equal":
         return 1.0
     sigma2 = reproj_px**2 + cfg.corner_noise_px**2
     return float(side_px**2 / sigma2)
+
+
+@lru_cache(maxsize=16)
+def chi2_quantile_6dof(probability: float) -> float:
+    """The ``probability`` quantile of the chi-square distribution with 6 degrees of freedom.
+
+    Its CDF has a closed form, ``1 - exp(-x/2) (1 + x/2 + x^2/8)``; bisection inverts it.
+    """
+    lo, hi = 0.0, 1000.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        h = mid / 2.0
+        if 1.0 - math.exp(-h) * (1.0 + h + h * h / 2.0) < probability:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 def fuse_transforms(poses: Sequence[Transform], weights: Sequence[float]) -> Transform:
@@ -175,6 +235,32 @@ def fuse_transforms(poses: Sequence[Transform], weights: Sequence[float]) -> Tra
     t = np.sum([p.t * wi for p, wi in zip(poses, w, strict=True)], axis=0) / float(np.sum(w))
     q = average_quaternions(np.stack([p.quat for p in poses]), w)
     return Transform._trusted(matrix_from_quat(q), t)
+
+
+def fuse_information(
+    poses: Sequence[Transform], covs: Sequence[FloatArray], iterations: int = 2
+) -> tuple[Transform, FloatArray]:
+    """Information-form fusion of poses with covariances (``POSE_COVARIANCE``), one frame.
+
+    Linearised about the pose with the most information, the tangent-space
+    estimate ``(sum I_i)^-1 sum I_i d_i`` (``I_i = cov_i^-1``, ``d_i`` the i-th
+    pose's difference from the linearisation point) is applied and the step
+    repeated about the result. Returns the fused pose and ``(sum I_i)^-1``.
+    """
+    infos = [np.linalg.inv(c) for c in covs]
+    total = np.sum(infos, axis=0)
+    fused_cov = np.linalg.inv(total)
+    x = poses[int(np.argmax([np.trace(i) for i in infos]))]
+    for _ in range(iterations):
+        rhs = np.sum([i @ pose_difference(x, p) for i, p in zip(infos, poses, strict=True)], axis=0)
+        x = pose_retract(x, fused_cov @ rhs)
+    return x, 0.5 * (fused_cov + fused_cov.T)
+
+
+def mahalanobis2(Ta: Transform, cov_a: FloatArray, Tb: Transform, cov_b: FloatArray) -> float:
+    """Squared Mahalanobis distance between two independent pose estimates."""
+    e = pose_difference(Ta, Tb)
+    return float(e @ np.linalg.solve(cov_a + cov_b, e))
 
 
 def _plausible(det: Detection, cfg: FusionConfig) -> tuple[PoseCandidate, ...]:
@@ -192,15 +278,19 @@ def _stream_pose(
     weight: float | None,
 ) -> StreamPose:
     """``cand`` moved into the colour frame (``T_color_cam`` None: it is there already)."""
+    if T_color_cam is None:
+        T, cov = cand.T_cam_marker, cand.cov
+    else:
+        T = T_color_cam @ cand.T_cam_marker
+        cov = None if cand.cov is None else rotate_covariance(cand.cov, T_color_cam.R)
     return StreamPose(
-        T_color_marker=cand.T_cam_marker
-        if T_color_cam is None
-        else T_color_cam @ cand.T_cam_marker,
+        T_color_marker=T,
         reproj_px=cand.reproj_px,
         side_px=det.side_px,
         weight=1.0 if weight is None else weight,
         ambiguous=len(_plausible(det, cfg)) > 1,
         detection=det,
+        cov=cov,
     )
 
 
@@ -242,8 +332,10 @@ def fuse(
     Detections without a pose (no intrinsics or size) are ignored. When both
     streams saw a marker but their best-agreeing solutions are further apart
     than ``max_disagreement_deg`` / ``max_disagreement_m``, no average is
-    formed: the pose with the larger weight is published and both stream poses
-    are reported, so a wrong match never yields a pose between two truths.
+    formed: the heavier pose is published and both stream poses are reported,
+    so a wrong match never yields a pose between two truths. Under
+    ``weights: covariance`` a pair beyond the chi-square gate is still fused,
+    flagged ``consistent=False``, with its covariance inflated to cover the gap.
     """
     cfg = cfg or FusionConfig()
     out: list[MarkerPose] = []
@@ -252,19 +344,26 @@ def fuse(
     for a, b in _pair_up(posed_color, posed_ir, T_color_ir):
         if a is not None and b is None:
             sp = _stream_pose(a, a.candidates[0], None, cfg, None)
-            out.append(MarkerPose(a.id, ("color",), sp.T_color_marker, color=sp))
+            out.append(MarkerPose(a.id, ("color",), sp.T_color_marker, color=sp, cov=sp.cov))
         elif b is not None and a is None:
             sp = _stream_pose(b, b.candidates[0], T_color_ir, cfg, None)
-            out.append(MarkerPose(b.id, ("ir",), sp.T_color_marker, ir=sp))
+            out.append(MarkerPose(b.id, ("ir",), sp.T_color_marker, ir=sp, cov=sp.cov))
         elif a is not None and b is not None:
             out.append(_fuse_both(a, b, T_color_ir, cfg))
     return sorted(out, key=lambda m: (m.id, m.distance_m))
 
 
+def _with_cov(cands: tuple[PoseCandidate, ...]) -> bool:
+    return all(c.cov is not None for c in cands)
+
+
 def _fuse_both(a: Detection, b: Detection, T_color_ir: Transform, cfg: FusionConfig) -> MarkerPose:
+    plausible_a, plausible_b = _plausible(a, cfg), _plausible(b, cfg)
+    if cfg.weights == "covariance" and _with_cov(plausible_a) and _with_cov(plausible_b):
+        return _fuse_covariance(a, b, plausible_a, plausible_b, T_color_ir, cfg)
     best = None
-    for ca in _plausible(a, cfg):
-        for cb in _plausible(b, cfg):
+    for ca in plausible_a:
+        for cb in plausible_b:
             Tb = T_color_ir @ cb.T_cam_marker
             angle = rotation_angle(ca.T_cam_marker.R, Tb.R)
             # Prefer agreement; break ties by the summed reprojection error.
@@ -273,19 +372,77 @@ def _fuse_both(a: Detection, b: Detection, T_color_ir: Transform, cfg: FusionCon
                 best = (score, ca, cb)
     assert best is not None
     (angle, _), ca, cb = best
-    wa = weight_of(a.side_px, ca.reproj_px, cfg)
-    wb = weight_of(b.side_px, cb.reproj_px, cfg)
-    Ta = ca.T_cam_marker
-    Tb = T_color_ir @ cb.T_cam_marker
-    gap_m = float(np.linalg.norm(Ta.t - Tb.t))
-    agreement = float(np.degrees(angle))
-    if agreement > cfg.max_disagreement_deg or gap_m > cfg.max_disagreement_m:
-        share_a = 1.0 if wa >= wb else 0.0
-        pa = _stream_pose(a, ca, None, cfg, share_a)
-        pb = _stream_pose(b, cb, T_color_ir, cfg, 1.0 - share_a)
-        chosen = pa if share_a else pb
-        return MarkerPose(a.id, ("color", "ir"), chosen.T_color_marker, pa, pb, agreement)
+    scalar = replace(cfg, weights="uncertainty") if cfg.weights == "covariance" else cfg
+    wa = weight_of(a.side_px, ca.reproj_px, scalar)
+    wb = weight_of(b.side_px, cb.reproj_px, scalar)
     pa = _stream_pose(a, ca, None, cfg, wa / (wa + wb))
     pb = _stream_pose(b, cb, T_color_ir, cfg, wb / (wa + wb))
-    fused = fuse_transforms([Ta, Tb], [wa, wb])
-    return MarkerPose(a.id, ("color", "ir"), fused, pa, pb, agreement)
+    agreement = float(np.degrees(angle))
+    if _beyond_limits(pa, pb, agreement, cfg):
+        return _chosen(a.id, pa, pb, agreement, wa >= wb)
+    fused = fuse_transforms([pa.T_color_marker, pb.T_color_marker], [wa, wb])
+    cov = None
+    if pa.cov is not None and pb.cov is not None:
+        # The covariance of a weighted mean of two independent estimates.
+        cov = pa.weight**2 * pa.cov + pb.weight**2 * pb.cov
+    return MarkerPose(a.id, ("color", "ir"), fused, pa, pb, agreement, cov)
+
+
+def _beyond_limits(pa: StreamPose, pb: StreamPose, agreement_deg: float, cfg: FusionConfig) -> bool:
+    gap_m = float(np.linalg.norm(pa.T_color_marker.t - pb.T_color_marker.t))
+    return agreement_deg > cfg.max_disagreement_deg or gap_m > cfg.max_disagreement_m
+
+
+def _chosen(
+    marker_id: int, pa: StreamPose, pb: StreamPose, agreement_deg: float, first: bool
+) -> MarkerPose:
+    """The streams disagree: publish one, report both."""
+    pa = replace(pa, weight=1.0 if first else 0.0)
+    pb = replace(pb, weight=0.0 if first else 1.0)
+    chosen = pa if first else pb
+    return MarkerPose(
+        marker_id, ("color", "ir"), chosen.T_color_marker, pa, pb, agreement_deg, chosen.cov
+    )
+
+
+def _fuse_covariance(
+    a: Detection,
+    b: Detection,
+    plausible_a: tuple[PoseCandidate, ...],
+    plausible_b: tuple[PoseCandidate, ...],
+    T_color_ir: Transform,
+    cfg: FusionConfig,
+) -> MarkerPose:
+    best: tuple[tuple[float, float], StreamPose, StreamPose] | None = None
+    for ca in plausible_a:
+        pa = _stream_pose(a, ca, None, cfg, None)
+        for cb in plausible_b:
+            pb = _stream_pose(b, cb, T_color_ir, cfg, None)
+            assert pa.cov is not None
+            assert pb.cov is not None
+            d2 = mahalanobis2(pa.T_color_marker, pa.cov, pb.T_color_marker, pb.cov)
+            score = (d2, ca.reproj_px + cb.reproj_px)
+            if best is None or score < best[0]:
+                best = (score, pa, pb)
+    assert best is not None
+    (d2, _), pa, pb = best
+    assert pa.cov is not None
+    assert pb.cov is not None
+    agreement = float(np.degrees(rotation_angle(pa.T_color_marker.R, pb.T_color_marker.R)))
+    fused, cov = fuse_information([pa.T_color_marker, pb.T_color_marker], [pa.cov, pb.cov])
+    share_a = float(np.clip(np.trace(cov @ np.linalg.inv(pa.cov)) / 6.0, 0.0, 1.0))
+    gate = chi2_quantile_6dof(cfg.gate_probability)
+    consistent = d2 <= gate
+    if _beyond_limits(pa, pb, agreement, cfg):
+        chosen = _chosen(a.id, pa, pb, agreement, share_a >= 0.5)
+        return replace(chosen, streams_d2=d2, consistent=consistent)
+    if not consistent:
+        # The streams differ by more than their covariances allow: at least one is
+        # biased. Averaging still beats guessing which (both cannot be checked
+        # here), but the published covariance must cover the disagreement.
+        cov = cov * (d2 / gate)
+    pa = replace(pa, weight=share_a)
+    pb = replace(pb, weight=1.0 - share_a)
+    return MarkerPose(
+        a.id, ("color", "ir"), fused, pa, pb, agreement, cov, streams_d2=d2, consistent=consistent
+    )

@@ -67,6 +67,9 @@ class CornerNoiseModel:
     Attributes:
         edge_samples: pixels (or profiles) each edge is located from; None: the
             corner patch's width (OpenCV's window refinements).
+        edge_px_error_px: an edge position error per pixel of edge length
+            (sampling, aliasing, compression), independent along the edge, so
+            that a corner inherits ``2 edge_px_error_px / sqrt(side_px)``.
         random_floor_px: added in quadrature to the random error.
         prior_dof: weight of the image prior against the 2 residual dofs.
         common_per_blur: common in/out error per pixel of edge width.
@@ -76,6 +79,7 @@ class CornerNoiseModel:
     """
 
     edge_samples: int | None = None
+    edge_px_error_px: float = 0.0
     random_floor_px: float = 0.05
     prior_dof: float = 4.0
     common_per_blur: float = 0.25
@@ -90,8 +94,9 @@ class CornerNoiseModel:
 MODELS: dict[str, CornerNoiseModel] = {
     "edges": CornerNoiseModel(
         edge_samples=16,
-        random_floor_px=0.025,
-        prior_dof=2.0,
+        edge_px_error_px=0.1,
+        random_floor_px=0.015,
+        prior_dof=10.0,
         common_per_blur=0.0,
         common_floor_px=0.02,
     ),
@@ -161,7 +166,8 @@ def corner_noise(
     noise = max(1.4826 * float(np.median(np.abs(hp))) / 6.0, model.min_noise_dn)
     samples = model.edge_samples or 2 * r + 1
     sigma_img = 2.0 * noise * _SQRT_2PI * blur / (contrast * math.sqrt(samples))
-    sigma = np.sqrt(sigma_img**2 + model.random_floor_px**2)
+    sampling = 2.0 * model.edge_px_error_px / math.sqrt(max(side, 1.0))
+    sigma = np.sqrt(sigma_img**2 + sampling**2 + model.random_floor_px**2)
     common = model.common_per_blur * float(np.mean(blur)) + model.common_floor_px
     return CornerNoise(sigma, common, noise, contrast, blur)
 

@@ -10,8 +10,9 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from retrocam.detect import Detection, PoseCandidate
-from retrocam.fuse import FusionConfig, fuse, weight_of
-from retrocam.geometry import Transform, quat_angle, rotation_angle
+from retrocam.fuse import FusionConfig, chi2_quantile_6dof, fuse, fuse_information, weight_of
+from retrocam.geometry import Transform, pose_difference, quat_angle, rotation_angle
+from retrocam.pose_covariance import rotate_covariance
 
 T_COLOR_IR = Transform.from_euler_xyz((0.004, -0.01, 0.002), (0.015, 0.0003, -0.0002))
 
@@ -211,3 +212,161 @@ def test_fused_pose_beats_the_better_stream_under_its_noise_model() -> None:
             errs[name].append(np.linalg.norm(T.t - truth.t))
     mean = {k: float(np.mean(v)) for k, v in errs.items()}
     assert mean["fused"] < 0.95 * min(mean["rgb"], mean["ir"])
+
+
+# -- covariance fusion ------------------------------------------------------------------------
+
+
+def diag_cov(pos_m: tuple[float, float, float], rot_rad: float = 1e-3) -> np.ndarray:
+    return np.diag([pos_m[0] ** 2, pos_m[1] ** 2, pos_m[2] ** 2] + [rot_rad**2] * 3)
+
+
+def with_cov(
+    marker_id: int,
+    stream: str,
+    *poses: tuple[Transform, float, np.ndarray],
+    side_px: float = 80.0,
+) -> Detection:
+    h = side_px / 2
+    corners = np.array([[-h, -h], [h, -h], [h, h], [-h, h]]) + 400.0
+    cands = tuple(PoseCandidate(T, e, c) for T, e, c in poses)
+    return Detection(marker_id, stream, corners, 0.15, cands)  # type: ignore[arg-type]
+
+
+def ir_cov(cov_color: np.ndarray) -> np.ndarray:
+    """A covariance given in the colour frame, expressed in the IR frame."""
+    return rotate_covariance(cov_color, T_COLOR_IR.R.T)
+
+
+def test_chi_square_quantiles_of_6_dof() -> None:
+    assert chi2_quantile_6dof(0.95) == pytest.approx(12.592, abs=1e-3)
+    assert chi2_quantile_6dof(0.999) == pytest.approx(22.458, abs=1e-3)
+
+
+def test_single_streams_publish_their_covariance_in_the_colour_frame() -> None:
+    T = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.1, 0.0, 1.2))
+    cov_ir = diag_cov((0.001, 0.002, 0.01))
+    (m,) = fuse([], [with_cov(3, "ir", (in_ir(T), 0.1, cov_ir))], T_COLOR_IR)
+    assert m.cov is not None
+    assert m.ir is not None
+    assert m.ir.cov is not None
+    assert np.allclose(m.cov, rotate_covariance(cov_ir, T_COLOR_IR.R))
+    assert np.allclose(m.ir.cov, m.cov)
+    (c,) = fuse([with_cov(3, "color", (T, 0.1, cov_ir))], [], T_COLOR_IR)
+    assert c.cov is not None
+    assert np.allclose(c.cov, cov_ir)
+
+
+def test_information_fusion_takes_each_direction_from_the_stream_that_knows_it() -> None:
+    truth = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.0, 0.0, 1.0))
+    # Colour knows x well and z badly; IR the other way round.
+    a = Transform(truth.R, truth.t + np.array([0.001, 0.0, 0.02]))
+    b = Transform(truth.R, truth.t + np.array([0.02, 0.0, 0.001]))
+    cov_a = diag_cov((0.001, 0.001, 0.02))
+    cov_b = diag_cov((0.02, 0.001, 0.001))
+    (m,) = fuse(
+        [with_cov(1, "color", (a, 0.1, cov_a))],
+        [with_cov(1, "ir", (in_ir(b), 0.1, ir_cov(cov_b)))],
+        T_COLOR_IR,
+    )
+    assert m.cov is not None
+    err = m.T_color_marker.t - truth.t
+    assert abs(err[0]) < 0.0015  # from colour
+    assert abs(err[2]) < 0.0015  # from IR
+    # A scalar weight can only slide along the line between the two.
+    (s,) = fuse(
+        [with_cov(1, "color", (a, 0.1, cov_a))],
+        [with_cov(1, "ir", (in_ir(b), 0.1, ir_cov(cov_b)))],
+        T_COLOR_IR,
+        FusionConfig(weights="uncertainty"),
+    )
+    assert np.linalg.norm(err) < 0.5 * np.linalg.norm(s.T_color_marker.t - truth.t)
+    # The fused covariance is the inverse of the summed information.
+    expected = np.linalg.inv(np.linalg.inv(cov_a) + np.linalg.inv(cov_b))
+    assert np.allclose(m.cov, expected, rtol=1e-3, atol=1e-12)
+    assert m.color is not None
+    assert m.ir is not None
+    assert m.color.weight + m.ir.weight == pytest.approx(1.0)
+    assert m.color.weight == pytest.approx(0.5, abs=0.01)  # symmetric information
+
+
+@given(poses(), st.floats(0.0005, 0.01), st.floats(0.0005, 0.01))
+def test_information_fusion_of_identical_poses_is_that_pose(
+    T: Transform, sa: float, sb: float
+) -> None:
+    fused, cov = fuse_information([T, T], [diag_cov((sa, sa, 3 * sa)), diag_cov((sb, sb, sb))])
+    assert fused.almost_equal(T, atol_m=1e-12, atol_rad=1e-9)
+    assert np.all(np.diag(cov) <= np.diag(diag_cov((sb, sb, sb))) + 1e-18)
+
+
+def test_fused_rotation_is_the_information_weighted_tangent_mean() -> None:
+    base = Transform.from_euler_xyz((math.pi, 0.2, 0.1), (0.0, 0.0, 1.0))
+    tilt = Transform.from_euler_xyz((0.02, 0.0, 0.0)).R
+    other = Transform(tilt @ base.R, base.t)
+    cov_a = diag_cov((0.001,) * 3, 0.01)
+    cov_b = diag_cov((0.001,) * 3, 0.01 * math.sqrt(3))  # a third of the information
+    fused, _ = fuse_information([base, other], [cov_a, cov_b])
+    d = pose_difference(base, fused)
+    assert d[3] == pytest.approx(0.02 * 0.25, rel=1e-3)
+    assert abs(d[4]) < 1e-9
+    assert abs(d[5]) < 1e-9
+
+
+def test_branches_are_chosen_by_mahalanobis_distance() -> None:
+    truth = Transform.from_euler_xyz((math.pi + 0.05, 0.08, 0.0), (0.0, 0.0, 1.5))
+    flip = Transform.from_euler_xyz((math.pi - 0.4, -0.45, 0.0), (0.001, 0.0, 1.5))
+    cov = diag_cov((0.002, 0.002, 0.01), 0.05)
+    rgb = with_cov(5, "color", (flip, 0.20, cov), (truth, 0.21, cov))
+    ir = with_cov(5, "ir", (in_ir(truth), 0.30, ir_cov(cov)), (in_ir(flip), 0.33, ir_cov(cov)))
+    (m,) = fuse([rgb], [ir], T_COLOR_IR)
+    assert rotation_angle(m.T_color_marker.R, truth.R) < 1e-6
+    assert m.cov is not None
+
+
+def test_the_chi_square_gate_flags_inconsistent_streams_and_inflates_the_covariance() -> None:
+    # 2 cm apart (inside the 10 cm outer limit) with millimetre covariances: inconsistent.
+    a = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.0, 0.0, 1.0))
+    b = Transform(a.R, a.t + np.array([0.02, 0.0, 0.0]))
+    cov_a = diag_cov((0.001, 0.001, 0.002))
+    cov_b = diag_cov((0.002, 0.002, 0.004))
+    rgb = with_cov(1, "color", (a, 0.1, cov_a))
+    ir = with_cov(1, "ir", (in_ir(b), 0.1, ir_cov(cov_b)))
+    (m,) = fuse([rgb], [ir], T_COLOR_IR)
+    assert m.consistent is False
+    assert m.streams_d2 == pytest.approx(0.02**2 / (0.001**2 + 0.002**2), rel=1e-3)
+    # Still the information-weighted mean (4:1 in x), with a covariance that covers the gap.
+    assert m.T_color_marker.t[0] == pytest.approx(0.02 * 0.2, rel=1e-3)
+    plain = np.linalg.inv(np.linalg.inv(cov_a) + np.linalg.inv(cov_b))
+    assert m.cov is not None
+    assert np.allclose(m.cov, plain * m.streams_d2 / chi2_quantile_6dof(0.999), rtol=1e-3)
+    # Within a looser gate, the same pair is consistent and its covariance is not inflated.
+    (loose,) = fuse([rgb], [ir], T_COLOR_IR, FusionConfig(gate_probability=1 - 1e-15))
+    assert loose.consistent is True
+    assert loose.cov is not None
+    assert np.allclose(loose.cov, plain, rtol=1e-3)
+
+
+def test_the_outer_limits_hold_whatever_the_covariances_say() -> None:
+    a = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.0, 0.0, 1.0))
+    b = Transform(a.R, a.t + np.array([0.15, 0.0, 0.0]))
+    huge = diag_cov((1.0, 1.0, 1.0), 1.0)
+    (m,) = fuse(
+        [with_cov(1, "color", (a, 0.1, huge))],
+        [with_cov(1, "ir", (in_ir(b), 0.1, ir_cov(huge)))],
+        T_COLOR_IR,
+    )
+    assert m.color is not None
+    assert {m.color.weight, m.ir.weight if m.ir else None} == {1.0, 0.0}
+
+
+def test_scalar_weights_still_give_a_covariance() -> None:
+    a = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.0, 0.0, 1.0))
+    cov = diag_cov((0.001, 0.001, 0.004))
+    (m,) = fuse(
+        [with_cov(1, "color", (a, 0.1, cov))],
+        [with_cov(1, "ir", (in_ir(a), 0.1, ir_cov(cov)))],
+        T_COLOR_IR,
+        FusionConfig(weights="equal"),
+    )
+    assert m.cov is not None
+    assert np.allclose(m.cov, cov / 2)
