@@ -14,11 +14,18 @@ Intrinsics come from the camera_info topics, or from calibration files
 (``color_calibration`` / ``ir_calibration``) for bags without them. The
 IR->colour transform is chained from ``/tf_static`` and ``/tf`` between the two
 streams' frame ids, or given as ``T_color_ir``.
+
+A damaged recording replays every pair that can still be read; the pairs lost
+(chunks that fail their checks, images that do not decode, ground truth that
+is not a pose) are counted, and at the end of the recording the replay fails
+with one line saying how many, unless ``accept_damage: true``, which logs the
+same line as a warning and ends normally.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -40,6 +47,8 @@ from .base import Camera, DeviceInfo
 from .options import TransformOptions
 from .pacing import Pacer
 from .pairing import FramePairer
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -64,6 +73,12 @@ class ReplayOptions:
     ir_calibration: Path | None = field(default=None, metadata={"doc": "camera YAML for IR"})
     T_color_ir: TransformOptions | None = field(
         default=None, metadata={"doc": "IR->colour override"}
+    )
+    accept_damage: bool = field(
+        default=False,
+        metadata={
+            "doc": "a damaged recording ends normally (pairs lost are logged) instead of failing"
+        },
     )
     pair_tolerance_ms: float | None = field(
         default=None,
@@ -100,6 +115,17 @@ class ReplayCamera(Camera):
         self._delivered = 0
         self._frame_ids = ("", "")
         self._frame_counts: dict[Stream, int] = {"color": 0, "ir": 0}
+        self._reset_damage()
+
+    def _reset_damage(self) -> None:
+        #: Pairs read intact on the first pass, and pairs lost to decoding (or bad truth).
+        self.pairs_read = 0
+        self.pairs_undecodable = 0
+        self._first_loss: str | None = None
+        self._pairs_before_loss: int | None = None
+        self._damage_checked = False
+        self._pairs_before_damage_count = 0
+        self._pair_log_ns = -1
 
     @property
     def can_wait(self) -> bool:
@@ -147,6 +173,7 @@ class ReplayCamera(Camera):
         self._loop_offset_ns = 0
         self._delivered = 0
         self._frame_counts = {"color": 0, "ir": 0}
+        self._reset_damage()
         self._stamp_sample: list[int] = []
         self._stamp_last = 0
         self._pacer.reset()
@@ -266,7 +293,9 @@ class ReplayCamera(Camera):
             if item is None:
                 pair = self._flush_group() if self._exact else None
                 if pair is not None:
-                    return pair
+                    return self._counted(pair)
+                if not self._loop_offset_ns:
+                    self._check_damage()
                 if self.options.loop and self._delivered:
                     # Continue one frame period after the last recorded stamp.
                     sample = self._stamp_sample
@@ -280,7 +309,81 @@ class ReplayCamera(Camera):
                 raise EndOfStreamError(msg)
             pair = self._take(*item)
             if pair is not None:
-                return pair
+                return self._counted(pair)
+
+    def _counted(self, pair: FramePair) -> FramePair:
+        """``pair``, counted as read intact (on the first pass)."""
+        if not self._loop_offset_ns:
+            self.pairs_read += 1
+            scan = self._reader.scan if self._reader else None
+            if scan is not None and scan.damage and self._pair_log_ns <= scan.damage[0].after_ns:
+                self._pairs_before_damage_count += 1
+        return pair
+
+    # -- damage -------------------------------------------------------------------------------
+
+    def _lost(self, reason: str) -> None:
+        """One pair that cannot be replayed."""
+        if self._loop_offset_ns:
+            return
+        self.pairs_undecodable += 1
+        if self._first_loss is None:
+            self._first_loss = reason
+            self._pairs_before_loss = self.pairs_read
+        log.debug("%s: pair lost: %s", self.options.source, reason)
+
+    def damage_report(self) -> str | None:
+        """One line on the pairs lost in the first pass, None when nothing was lost."""
+        reader, topics = self._reader, self._topics
+        if reader is None or topics is None:
+            return None
+        scan = reader.scan
+        damaged = reader.damaged
+        if not damaged and not self.pairs_undecodable:
+            return None
+        recorded = reader.recorded_messages(topics.color.image)
+        read = self.pairs_read
+        if recorded is not None and damaged:
+            total = max(recorded, read + self.pairs_undecodable)
+        else:
+            total = read + self.pairs_undecodable + reader.lost_messages(topics.color.image)
+        lost = total - read
+        where = self._pairs_before_loss
+        if damaged and scan is not None:
+            reason = scan.summary()
+            before = self._pairs_before_damage(scan)
+            where = before if where is None else min(where, before)
+        else:
+            reason = self._first_loss or "unreadable pairs"
+        if lost <= 0:
+            if not damaged or recorded is not None:
+                return None  # the damage took none of the pairs the summary counts
+            what = "an unknown number of pairs lost"
+        else:
+            what = f"{lost} of {total} pairs lost"
+        after = f" after pair {where}" if where is not None else ""
+        return f"{self.options.source}: recording damaged{after}: {what} ({reason})"
+
+    def _pairs_before_damage(self, scan: Any) -> int:
+        return self._pairs_before_damage_count
+
+    def _check_damage(self) -> None:
+        if self._damage_checked:
+            return
+        self._damage_checked = True
+        report = self.damage_report()
+        if report is None:
+            return
+        scan = self._reader.scan if self._reader is not None else None
+        if scan is not None and scan.only_cut_off and _is_partial(self.options.source):
+            # A segment whose writer was killed: its last chunk never reached the disk whole.
+            log.warning("%s (the writer of this .partial segment stopped abruptly)", report)
+            return
+        if self.options.accept_damage:
+            log.warning("%s (accepted: accept_damage is set)", report)
+            return
+        msg = f"{report}; replay with accept_damage: true (retrocam replay --accept-damage) to accept the loss"
+        raise RecordingError(msg)
 
     def _take(self, topic: str, log_ns: int, msg: Any) -> FramePair | None:
         if self._exact:
@@ -292,7 +395,12 @@ class ReplayCamera(Camera):
             return pair
         assert self._topics is not None and self._pairer is not None
         stream: Stream = "color" if topic == self._topics.color.image else "ir"
-        frame = self._frame(stream, msg, {})
+        self._pair_log_ns = log_ns
+        try:
+            frame = self._frame(stream, msg, {})
+        except _UndecodableError as exc:
+            self._lost(str(exc))
+            return None
         got = self._pairer.push(stream, frame)
         self.stats.unpaired_color = self._pairer.stats.unpaired_color
         self.stats.unpaired_ir = self._pairer.stats.unpaired_ir
@@ -311,11 +419,16 @@ class ReplayCamera(Camera):
             if ir_msg is not None:
                 self.stats.unpaired_ir += 1
             return None
+        self._pair_log_ns = self._group_log_ns if self._group_log_ns is not None else -1
         cam = self._topics.color.image.strip("/").split("/")[0]
         color_meta = _json_of(group.get(f"/{cam}/color/metadata"))
-        color = self._frame("color", color_msg, color_meta)
-        ir = self._frame("ir", ir_msg, _json_of(group.get(f"/{cam}/ir/metadata")))
-        truth = self._truth(group.get(f"/{cam}/ground_truth"), color_meta.get("truth_sizes_m"))
+        try:
+            color = self._frame("color", color_msg, color_meta)
+            ir = self._frame("ir", ir_msg, _json_of(group.get(f"/{cam}/ir/metadata")))
+            truth = self._truth(group.get(f"/{cam}/ground_truth"), color_meta.get("truth_sizes_m"))
+        except _UndecodableError as exc:
+            self._lost(str(exc))
+            return None
         return FramePair(color, ir, self._T_color_ir, truth=truth)
 
     def _frame(self, stream: Stream, msg: Any, recorded: dict[str, Any]) -> Frame:
@@ -326,7 +439,7 @@ class ReplayCamera(Camera):
             msg_ = (
                 f"{self.options.source}: {stream} image at {time_to_ns(msg.header.stamp)} ns: {exc}"
             )
-            raise RecordingError(msg_) from None
+            raise _UndecodableError(msg_) from None
         image = as_color(pixels) if stream == "color" else as_ir(pixels)
         model = self._models[stream]
         if (image.shape[1], image.shape[0]) != model.size:
@@ -360,13 +473,25 @@ class ReplayCamera(Camera):
             sizes.update({str(k): float(v) for k, v in recorded_sizes.items()})
         out = []
         for ts in msg.transforms:
-            _, child, T = transform_of(ts)
-            name = child.rsplit("/", 1)[-1]
-            if not name.startswith("marker_"):
-                continue
-            marker_id = int(name.removeprefix("marker_"))
+            try:
+                _, child, T = transform_of(ts)
+                name = child.rsplit("/", 1)[-1]
+                if not name.startswith("marker_"):
+                    continue
+                marker_id = int(name.removeprefix("marker_"))
+            except ValueError as exc:
+                raise _UndecodableError(f"{self.options.source}: ground truth: {exc}") from None
             out.append(MarkerTruth(marker_id, T, sizes.get(str(marker_id), math.nan)))
         return tuple(out)
+
+
+def _is_partial(path: Path) -> bool:
+    """A segment the record output was still writing (``NAME.mcap.partial`` or a file in one)."""
+    return any(part.endswith(".partial") for part in Path(path).parts[-2:])
+
+
+class _UndecodableError(RecordingError):
+    """One pair's image or ground truth that cannot be read: the pair is lost, and counted."""
 
 
 def _json_of(msg: Any) -> dict[str, Any]:

@@ -50,6 +50,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--json", action="store_true", help="print the output contract (one JSON line per pair)"
     )
+    p.add_argument(
+        "--accept-damage",
+        action="store_true",
+        help="a damaged recording exits 0: replay what is intact and log the pairs lost "
+        "(without it, any pair lost makes the exit status 1)",
+    )
     p.set_defaults(func=run)
 
 
@@ -90,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
             "speed": args.speed,
             "topics": args.topics,
             "camera": args.camera,
+            "accept_damage": args.accept_damage,
         },
         "replay",
     )

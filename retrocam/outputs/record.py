@@ -74,6 +74,18 @@ class RecordOptions:
     poses: bool = field(default=True, metadata={"doc": "also record the fused results"})
 
 
+def _log_failed(w: RecordingWriter) -> None:
+    # Count what reached the file, not what was handed to the writer.
+    log.error(
+        "record: %s stopped after a write failed; %d of %d pairs reached the file, "
+        "which stays unfinished as %s.partial (finished when this output next starts)",
+        w.path,
+        w.pairs_on_disk,
+        w.pairs_written,
+        w.path.name,
+    )
+
+
 class RecordOutput(Output):
     """Writes every result's pair (and its fused poses) into rotating segments."""
 
@@ -116,10 +128,18 @@ class RecordOutput(Output):
 
     def _close_segment(self) -> None:
         w, self._writer = self._writer, None
-        if w is not None:
+        if w is None:
+            return
+        if w.failed:
+            _log_failed(w)
+            return
+        try:
             w.close()
-            self.segments.append(w.path)
-            log.info("record: finished %s (%d pairs)", w.path, w.pairs_written)
+        except RecordingError:
+            _log_failed(w)
+            raise
+        self.segments.append(w.path)
+        log.info("record: finished %s (%d pairs)", w.path, w.pairs_on_disk)
 
     def write(self, result: PairResult) -> None:
         """Record one pair and its result."""

@@ -2,14 +2,15 @@
 
 An MCAP file is complete only once its writer adds the summary and the footer
 at close; rosbags will not open it before. Everything before the last chunk
-that reached the disk is intact, though, and the ``mcap`` library reads a file
-as a stream of records without the summary. ``recover`` copies every schema,
-channel and message up to the first damaged or missing record into a new,
-complete MCAP file. What is lost is the chunk that was being written.
+that reached the disk is intact, though. ``recover`` copies every schema,
+channel and message of the chunks that pass their checks (``salvage``) into a
+new, complete MCAP file. What is lost is the chunk that was being written, and
+any chunk that is damaged.
 
 The daemon's ``record`` output recovers what it finds left over when it
-starts, and ``RecordingReader`` recovers on the fly (into a temporary file)
-when asked to open an unfinished recording.
+starts; a leftover with nothing readable is moved aside to
+``NAME.mcap.damaged``. ``RecordingReader`` reads unfinished recordings
+directly (no copy).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from ..errors import RecordingError
 log = logging.getLogger(__name__)
 
 PARTIAL_SUFFIX = ".partial"
+DAMAGED_SUFFIX = ".damaged"
 
 
 @dataclass(frozen=True)
@@ -32,7 +34,10 @@ class Recovered:
     path: Path
     messages: int
     channels: int
+    #: The source was finished and intact (nothing was lost).
     complete: bool
+    #: What the check of the source found, in words ("damaged at byte ...", "not finished").
+    damage: str = ""
 
 
 def mcap_in(path: Path) -> Path | None:
@@ -63,85 +68,108 @@ def is_unfinished(path: Path) -> bool:
 
 
 def recover(source: Path, target: Path) -> Recovered:
-    """Copy the readable part of the unfinished MCAP at ``source`` into a new file ``target``.
+    """Copy the readable part of the unfinished or damaged MCAP at ``source`` into ``target``.
+
+    ``salvage.scan`` finds the chunks that pass their checks; their messages
+    are written into a new, finished MCAP file (with chunk CRCs), streamed
+    chunk by chunk. ``target`` appears only once it is complete (it is written
+    as ``target.recovering`` and renamed).
 
     Raises:
-        RecordingError: nothing readable (not an MCAP file), or ``target`` cannot be written.
+        RecordingError: nothing readable (not an MCAP file, or no channel survived), or
+            ``target`` cannot be written.
     """
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
     from mcap.writer import CompressionType, Writer
+
+    from . import salvage
 
     f = mcap_in(source)
     if f is None:
         msg = f"{source}: no MCAP file to recover"
         raise RecordingError(msg)
+    scan = salvage.scan(f)
+    if not scan.channels or not (scan.chunks or scan.loose):
+        msg = f"{source}: nothing readable to recover ({scan.summary()})"
+        raise RecordingError(msg)
+    temp = target.with_name(target.name + ".recovering")
     schemas: dict[int, int] = {}
     channels: dict[int, int] = {}
     messages = 0
-    complete = True
     try:
-        with f.open("rb") as fh, target.open("wb") as out:
+        with temp.open("wb") as out:
             writer = Writer(out, compression=CompressionType.ZSTD)
             writer.start(profile="ros2", library="retrocam recover")
-            try:
-                for record in StreamReader(fh, skip_magic=False).records:
-                    if isinstance(record, Schema):
-                        schemas[record.id] = writer.register_schema(
-                            record.name, record.encoding, record.data
-                        )
-                    elif isinstance(record, Channel):
-                        channels[record.id] = writer.register_channel(
-                            record.topic,
-                            record.message_encoding,
-                            schemas.get(record.schema_id, 0),
-                            record.metadata,
-                        )
-                    elif isinstance(record, Message) and record.channel_id in channels:
-                        writer.add_message(
-                            channels[record.channel_id],
-                            record.log_time,
-                            record.data,
-                            record.publish_time,
-                            record.sequence,
-                        )
-                        messages += 1
-            except (McapError, EOFError, ValueError) as exc:
-                complete = False
-                log.debug("%s: stopped reading at a damaged record: %s", f, exc)
+            for sid, schema in sorted(scan.schemas.items()):
+                schemas[sid] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            for cid, ch in sorted(scan.channels.items()):
+                channels[cid] = writer.register_channel(
+                    ch.topic, ch.message_encoding, schemas.get(ch.schema_id, 0), ch.metadata
+                )
+            for m in salvage.messages(scan):
+                if m.channel_id in channels:
+                    writer.add_message(
+                        channels[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence
+                    )
+                    messages += 1
             writer.finish()
+        temp.replace(target)
     except OSError as exc:
+        temp.unlink(missing_ok=True)
         msg = f"{target}: cannot write the recovered recording: {exc.strerror or exc}"
         raise RecordingError(msg) from None
-    if not channels:
-        target.unlink(missing_ok=True)
-        msg = f"{source}: nothing readable to recover (not an MCAP recording?)"
-        raise RecordingError(msg)
-    return Recovered(target, messages, len(channels), complete)
+    return Recovered(target, messages, len(channels), scan.clean, scan.summary())
 
 
 def recover_leftovers(directory: Path) -> list[Recovered]:
-    """Finish every ``NAME.mcap.partial`` recording left in ``directory`` as ``NAME.mcap``."""
-    out = []
-    for partial in sorted(directory.glob(f"*.mcap{PARTIAL_SUFFIX}")):
+    """Finish every ``NAME.mcap.partial`` recording left in ``directory`` as ``NAME.mcap``.
+
+    Never raises: a leftover that cannot be read is moved aside to
+    ``NAME.mcap.damaged`` with the reason logged, so it is not tried again and
+    nothing is deleted.
+    """
+    out: list[Recovered] = []
+    try:
+        partials = sorted(directory.glob(f"*.mcap{PARTIAL_SUFFIX}"))
+    except OSError as exc:
+        log.error("record: cannot look for unfinished segments in %s: %s", directory, exc)
+        return out
+    for partial in partials:
         final = partial.with_name(partial.name.removesuffix(PARTIAL_SUFFIX))
-        if final.exists():
-            continue
         try:
             rec = recover(partial, final)
         except RecordingError as exc:
-            log.error("%s", exc)
+            _set_aside(partial, final, str(exc))
+            continue
+        except Exception as exc:  # a leftover must never stop the daemon from starting
+            _set_aside(
+                partial, final, f"{partial}: cannot be recovered ({type(exc).__name__}: {exc})"
+            )
             continue
         log.warning(
-            "%s was not finished (the writer stopped abruptly); recovered %d messages into %s",
+            "%s was not finished (the writer stopped abruptly; %s); recovered %d messages into %s",
             partial,
+            rec.damage,
             rec.messages,
             final,
         )
         _remove(partial)
         out.append(rec)
     return out
+
+
+def _set_aside(partial: Path, final: Path, reason: str) -> None:
+    """Move an unrecoverable leftover to ``NAME.mcap.damaged`` (``.damaged.2``, ... if taken)."""
+    aside = final.with_name(final.name + DAMAGED_SUFFIX)
+    n = 1
+    while aside.exists():
+        n += 1
+        aside = final.with_name(f"{final.name}{DAMAGED_SUFFIX}.{n}")
+    try:
+        partial.rename(aside)
+    except OSError as exc:
+        log.error("%s; it could not be moved aside either (%s)", reason, exc.strerror or exc)
+        return
+    log.error("%s; moved it aside to %s", reason, aside)
 
 
 def _remove(path: Path) -> None:

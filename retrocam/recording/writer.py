@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -40,6 +41,7 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
 
 from .. import __version__
 from ..errors import RecordingError
@@ -101,6 +103,60 @@ def _latched_qos() -> Qos:
     )
 
 
+#: A pair's messages close their chunk once it holds this much (rosbags closes at 1 MiB), so
+#: a damaged chunk takes few pairs with it.
+CHUNK_BYTES = 1 << 19
+
+
+class _CrcMcapWriter(McapWriter):
+    """rosbags' MCAP writer, storing each chunk's CRC (rosbags writes 0: "not checked")."""
+
+    #: Called once a chunk has been handed to the operating system.
+    on_chunk: Any = None
+
+    def close_chunk(self) -> None:
+        data = self.chunk.bio.getbuffer()
+        crc = zlib.crc32(data)  # (a CRC of 0 reads as "not checked": one chunk in 2**32)
+        del data
+        start = self.bio.tell()
+        super().close_chunk()
+        end = self.bio.tell()
+        # The chunk record: opcode, length, start time, end time, uncompressed size, then CRC.
+        self.bio.seek(start + 1 + 8 + 24)
+        self.bio.write(crc.to_bytes(4, "little"))
+        self.bio.seek(end)
+        self.bio.flush()
+        if self.on_chunk is not None:
+            self.on_chunk()
+
+    def close(self, version: int, metadata: str) -> None:
+        super().close(version, metadata)
+        _store_summary_crc(self.path)
+
+
+def _store_summary_crc(path: Path) -> None:
+    """Fill in the footer's summary CRC (rosbags writes 0), so a reader can trust the summary."""
+    with path.open("r+b") as fh:
+        fh.seek(-8 - 29, 2)
+        footer = fh.tell()
+        record = fh.read(29)
+        summary_start = int.from_bytes(record[9:17], "little")
+        if record[0] != 0x02 or not 0 < summary_start < footer:
+            return
+        fh.seek(summary_start)
+        # The summary through the footer's fields before the CRC (opcode and length included).
+        crc = zlib.crc32(fh.read(footer - summary_start) + record[:25])
+        fh.seek(footer + 25)
+        fh.write(crc.to_bytes(4, "little"))
+
+
+class _Writer(Writer):
+    STORAGE_PLUGINS = {  # noqa: RUF012 (rosbags' own attribute)
+        **Writer.STORAGE_PLUGINS,
+        StoragePlugin.MCAP: _CrcMcapWriter,
+    }
+
+
 @dataclass
 class _CameraTopics:
     color_image: Any
@@ -141,12 +197,19 @@ class RecordingWriter:
         self._bag_dir = (
             self.path.with_name(self.path.name + ".partial") if self.single_file else self.path
         )
-        self._writer: Writer | None = None
+        self._writer: _Writer | None = None
         self._cameras: dict[str, _CameraTopics] = {}
         self._conn_tf: Any = None
         self._conn_desc: Any = None
         self._markers: dict[str, Any] = {}
+        #: Pairs handed to the writer.
         self.pairs_written = 0
+        #: Pairs whose every message is in a chunk the operating system accepted: what a
+        #: reader finds in the file, also after a write failed (a full disk).
+        self.pairs_on_disk = 0
+        self._pairs_pending = 0
+        #: A write failed: the writer stopped, and the file stays unfinished.
+        self.failed = False
         #: Message bytes handed to the storage so far (before MCAP's chunk compression).
         self.bytes_written = 0
 
@@ -159,8 +222,11 @@ class RecordingWriter:
             shutil.rmtree(self._bag_dir)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = Writer(self._bag_dir, version=9, storage_plugin=StoragePlugin.MCAP)
+            self._writer = _Writer(self._bag_dir, version=9, storage_plugin=StoragePlugin.MCAP)
             self._writer.open()
+            storage = self._writer.storage
+            if isinstance(storage, _CrcMcapWriter):
+                storage.on_chunk = self._chunk_written
             ts = typestore()
             self._conn_desc = self._writer.add_connection(
                 DESCRIPTION_TOPIC, "std_msgs/msg/String", typestore=ts
@@ -245,6 +311,16 @@ class RecordingWriter:
             log_ns,
             tf_message([transform_stamped(pair.T_color_ir, color_id, ir_id, pair.color.stamp_ns)]),
         )
+        # The description and /tf_static get a chunk of their own: every pair needs them, and
+        # a small chunk is less likely to be where a file is damaged.
+        storage = self._writer.storage
+        if isinstance(storage, _CrcMcapWriter):
+            try:
+                storage.close_chunk()
+            except OSError as exc:
+                self._abort()
+                msg = f"{self.path}: writing failed: {exc.strerror or exc}"
+                raise RecordingError(msg) from None
         return topics
 
     def _image(self, image: Any, stamp_ns: int, frame_id: str, stream: str) -> Any:
@@ -303,6 +379,18 @@ class RecordingWriter:
             ]
             self._write(topics.truth, log_ns, tf_message(transforms))
         self.pairs_written += 1
+        self._pairs_pending += 1
+        self._close_chunk_if_full()
+
+    def _close_chunk_if_full(self) -> None:
+        storage = self._writer.storage if self._writer is not None else None
+        if isinstance(storage, _CrcMcapWriter) and storage.chunk.bio.tell() >= CHUNK_BYTES:
+            try:
+                storage.close_chunk()
+            except OSError as exc:
+                self._abort()
+                msg = f"{self.path}: writing failed: {exc.strerror or exc}"
+                raise RecordingError(msg) from None
 
     def write_markers(self, camera: str, log_ns: int, contract_json: str) -> None:
         """Append one pair's fused result (the output contract as JSON) on ``/<camera>/markers``."""
@@ -321,7 +409,12 @@ class RecordingWriter:
         # rosbags names the storage file after its bag directory.
         return self._bag_dir / f"{self._bag_dir.name}.mcap"
 
+    def _chunk_written(self) -> None:
+        self.pairs_on_disk += self._pairs_pending
+        self._pairs_pending = 0
+
     def _abort(self) -> None:
+        self.failed = True
         if self._writer is not None:
             writer, self._writer = self._writer, None
             writer.abort()
@@ -333,9 +426,11 @@ class RecordingWriter:
         writer, self._writer = self._writer, None
         try:
             writer.close()
+            self._chunk_written()
             if self.single_file:
                 self._inner_file.replace(self.path)
                 shutil.rmtree(self._bag_dir, ignore_errors=True)
         except OSError as exc:
+            self.failed = True
             msg = f"{self.path}: finishing the recording failed: {exc.strerror or exc}"
             raise RecordingError(msg) from None

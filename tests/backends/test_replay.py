@@ -127,8 +127,10 @@ def test_missing_and_corrupt_files(tmp_path: Path, d435_pairs: list[FramePair]) 
     data = good.read_bytes()
     truncated = tmp_path / "truncated.mcap"
     truncated.write_bytes(data[: len(data) // 2])
-    # A file cut in half (a crash while writing) replays the pairs whose chunks are whole.
-    recovered = replay_all(truncated)
+    # A file cut in half replays the pairs whose chunks are whole, once the loss is accepted.
+    with pytest.raises(RecordingError, match="recording damaged after pair"):
+        replay_all(truncated)
+    recovered = replay_all(truncated, accept_damage=True)
     assert 0 < len(recovered) < len(d435_pairs)
     for got, want in zip(recovered, d435_pairs, strict=False):
         assert np.array_equal(got.ir.image, want.ir.image)
