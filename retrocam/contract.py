@@ -6,9 +6,9 @@
      "skew_ns": 0,
      "markers": [{"id": 7, "sources": ["rgb", "ir"],
                   "t": [x, y, z], "q": [qx, qy, qz, qw], "distance": 1.234,
-                  "agreement_deg": 0.4,
+                  "agreement_deg": 0.4, "cov": [36 numbers] | null, "consistent": true,
                   "rgb": {"t": [...], "q": [...], "reproj_px": 0.08, "side_px": 95.1,
-                          "weight": 0.82, "ambiguous": false} | null,
+                          "weight": 0.82, "ambiguous": false, "cov": [...] | null} | null,
                   "ir": {...} | null}]}
 
 - Poses are of the marker in the colour optical frame (x right, y down,
@@ -19,9 +19,15 @@
 - Markers are sorted by id. ``agreement_deg`` is the rotation between the two
   streams' poses (null unless both saw the marker). Each stream's ``weight``
   is its share of the published pose, 0..1 (1.0 for a stream seen alone).
+- ``cov`` (the marker's and each stream's) is the pose's 6x6 covariance,
+  row-major, order x y z rx ry rz, in the colour optical frame
+  (``fuse.POSE_COVARIANCE``): m^2, m rad, rad^2; null when not estimated.
+  ``consistent`` says whether the two streams agreed within their covariances
+  (the fusion's chi-square gate); null unless both saw the marker with a covariance.
 
 The contract is stable: it is only ever extended by adding fields. Numbers are
-rounded (positions to 1 um, quaternions to 1e-6, pixels to 1e-3) so
+rounded (positions to 1 um, quaternions to 1e-6, pixels to 1e-3,
+covariances to 4 significant digits) so
 lines stay short without losing anything a detector can measure.
 """
 
@@ -30,8 +36,10 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import numpy as np
+
 from .fuse import MarkerPose, StreamPose
-from .geometry import Transform
+from .geometry import FloatArray, Transform
 from .result import PairResult
 
 #: The contract's names of the streams: the code says ``color`` where the contract says ``rgb``.
@@ -71,11 +79,29 @@ STATUS_KEYS = ("time", "uptime_s", "config", "cameras", "outputs", "output_error
 
 #: Keys every output object has, in order.
 PAIR_KEYS = ("camera", "stamp_ns", "seq", "emitter", "skew_ns", "markers")
-MARKER_KEYS = ("id", "sources", "t", "q", "distance", "agreement_deg", "rgb", "ir")
+MARKER_KEYS = (
+    "id",
+    "sources",
+    "t",
+    "q",
+    "distance",
+    "agreement_deg",
+    "cov",
+    "consistent",
+    "rgb",
+    "ir",
+)
 
 
 def _pose(T: Transform) -> tuple[list[float], list[float]]:
     return [round(float(v), 6) for v in T.t], [round(float(v), 6) for v in T.quat]
+
+
+def _cov(cov: FloatArray | None) -> list[float] | None:
+    """36 numbers, row-major, to 4 significant digits (a covariance spans many decades)."""
+    if cov is None:
+        return None
+    return [float(f"{v:.4g}") for v in np.asarray(cov, dtype=np.float64).reshape(36)]
 
 
 def _stream(sp: StreamPose | None) -> dict[str, Any] | None:
@@ -89,6 +115,7 @@ def _stream(sp: StreamPose | None) -> dict[str, Any] | None:
         "side_px": round(sp.side_px, 2),
         "weight": round(sp.weight, 4),
         "ambiguous": sp.ambiguous,
+        "cov": _cov(sp.cov),
     }
 
 
@@ -102,6 +129,8 @@ def marker_to_dict(m: MarkerPose) -> dict[str, Any]:
         "q": q,
         "distance": round(m.distance_m, 6),
         "agreement_deg": None if m.agreement_deg is None else round(m.agreement_deg, 3),
+        "cov": _cov(m.cov),
+        "consistent": m.consistent,
         "rgb": _stream(m.color),
         "ir": _stream(m.ir),
     }

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import json
 
-from retrocam.contract import MARKER_KEYS, PAIR_KEYS, dumps, result_to_dict
-from retrocam.detect import MarkerDetector, MarkersConfig
+import numpy as np
+
+from retrocam.contract import MARKER_KEYS, PAIR_KEYS, dumps, marker_to_dict, result_to_dict
+from retrocam.detect import Detection, MarkerDetector, MarkersConfig, PoseCandidate
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import FramePair
+from retrocam.fuse import fuse
+from retrocam.geometry import Transform
 from retrocam.pipeline import PairProcessor
 
 
@@ -38,3 +42,41 @@ def test_contract_fields_and_types(d435_pairs: list[FramePair]) -> None:
             assert s["reproj_px"] >= 0
             assert 0.0 < s["weight"] < 1.0
         assert abs(mk["rgb"]["weight"] + mk["ir"]["weight"] - 1.0) < 1e-3
+
+
+def _symmetric_36(values: list[float]) -> bool:
+    m = np.asarray(values, dtype=float).reshape(6, 6)
+    return bool(np.allclose(m, m.T, rtol=1e-3, atol=0.0) and np.all(np.diag(m) > 0))
+
+
+def test_covariances_in_the_contract(d435_pairs: list[FramePair]) -> None:
+    d = load_dictionary("DICT_4X4_50")
+    m = MarkersConfig(sizes_m={23: 0.10})
+    proc = PairProcessor(MarkerDetector(d, m, stream="color"), MarkerDetector(d, m, stream="ir"))
+    result = proc.process(d435_pairs[1])
+    obj = json.loads(dumps(result_to_dict(result)))
+    for mk, pose in zip(obj["markers"], result.markers, strict=True):
+        # 36 numbers, row-major, x y z rx ry rz, in the colour optical frame.
+        assert len(mk["cov"]) == 36
+        assert _symmetric_36(mk["cov"])
+        assert pose.cov is not None
+        assert mk["cov"][2 * 6 + 2] == float(f"{pose.cov[2, 2]:.4g}")  # z variance, m^2
+        assert mk["consistent"] in (True, False)
+        for stream in ("rgb", "ir"):
+            assert len(mk[stream]["cov"]) == 36
+            assert _symmetric_36(mk[stream]["cov"])
+        # The fused pose is at least as certain as either stream, direction by direction.
+        for k in range(6):
+            assert mk["cov"][7 * k] <= min(mk["rgb"]["cov"][7 * k], mk["ir"]["cov"][7 * k]) * 1.001
+
+
+def test_covariances_are_null_when_not_estimated() -> None:
+    corners = np.array([[0.0, 0.0], [80.0, 0.0], [80.0, 80.0], [0.0, 80.0]])
+    T = Transform.from_euler_xyz((3.0, 0.3, 0.0), (0.0, 0.0, 1.0))
+    det = Detection(7, "color", corners, 0.15, (PoseCandidate(T, 0.1),))
+    (mk,) = fuse([det], [], Transform())
+    out = marker_to_dict(mk)
+    assert tuple(out) == MARKER_KEYS
+    assert out["cov"] is None
+    assert out["consistent"] is None
+    assert out["rgb"]["cov"] is None
