@@ -417,3 +417,33 @@ def test_a_full_disk_counts_the_pairs_that_reached_the_file(
     on_disk = len(replay(partial))
     assert w.pairs_on_disk == on_disk < w.pairs_written
     assert f"{on_disk} of {w.pairs_written} pairs reached the file" in caplog.text
+
+
+def test_retrocam_replay_exits_1_on_damage_unless_accepted(tmp_path: Path, stored: Path) -> None:
+    import subprocess
+    import sys
+
+    data = bytearray(stored.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 64] = bytes(64)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+
+    def run(*extra: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "retrocam", "replay", str(bad), "--json", *extra],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+        )
+
+    failed = run()
+    assert failed.returncode == 1, failed.stderr
+    assert "Traceback" not in failed.stderr
+    assert "recording damaged after pair" in failed.stderr and "--accept-damage" in failed.stderr
+    accepted = run("--accept-damage")
+    assert accepted.returncode == 0, accepted.stderr
+    lost = PAIRS - len(accepted.stdout.splitlines())
+    assert 0 < lost < PAIRS
+    assert f"{lost} of 16 pairs lost" in accepted.stderr
