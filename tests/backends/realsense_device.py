@@ -105,6 +105,8 @@ class SoftwareD435:
         metadata: per-frame emitter metadata ``truthful``, ``inverted`` or ``none``.
         usb2: offer only the modes a D435 offers on a USB 2 link.
         cycle: distinct rendered scenes before frames repeat.
+        clock: ``global`` (host time, the SDK's default) or ``hardware`` (the unit's own
+            clock from power-up, with ``global_time_enabled`` off).
     """
 
     def __init__(
@@ -118,12 +120,17 @@ class SoftwareD435:
         metadata: Metadata = "truthful",
         usb2: bool = False,
         cycle: int = 4,
+        clock: Literal["global", "hardware"] = "global",
     ) -> None:
         self.renders = renders(cycle)
         p = self.renders.preset
         self.metadata = metadata
         self.frame_number = 0
-        self.t0_ms = time.time() * 1000.0
+        self.clock = clock
+        # global_time: host milliseconds; hardware_clock: counted from the unit's power-up,
+        # as a D435 with global_time_enabled off stamps them (librealsense's syncer then
+        # finds no partners and hands out single frames).
+        self.t0_ms = time.time() * 1000.0 if clock == "global" else 1000.0
         dev = self.device = rs.software_device()
         dev.register_info(rs.camera_info.name, "Intel RealSense D435")
         dev.register_info(rs.camera_info.serial_number, serial)
@@ -236,8 +243,8 @@ class SoftwareD435:
         if self.option(rs.option.emitter_on_off):
             s.set_metadata(rs.frame_metadata_value.sequence_id, n % 2)
 
-    @staticmethod
     def _send(
+        self,
         sensor: rs.sensor,
         profile: rs.video_stream_profile,
         image: np.ndarray,
@@ -253,7 +260,11 @@ class SoftwareD435:
         frame.stride = w * bpp
         frame.bpp = bpp
         frame.timestamp = ts
-        frame.domain = rs.timestamp_domain.global_time
+        frame.domain = (
+            rs.timestamp_domain.global_time
+            if self.clock == "global"
+            else rs.timestamp_domain.hardware_clock
+        )
         frame.frame_number = n
         frame.profile = profile
         sensor.on_video_frame(frame)

@@ -591,3 +591,30 @@ def test_the_daemon_streams_a_realsense_and_switches_its_projector_over_zenoh(
         sw.stop()
         SoftwareD435Camera.device_for_tests = None
     assert not t.is_alive()
+
+
+@pytest.mark.parametrize("source", ["live", "recording"])
+def test_frames_on_the_hardware_clock_are_paired_by_timestamp_when_the_syncer_cannot(
+    tmp_path: Path, source: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    # A D435 with global_time_enabled off stamps its frames from power-up; librealsense's
+    # syncer then hands out every frame alone (1 pair of 8 without the fallback).
+    sw = SoftwareD435(clock="hardware")
+    if source == "live":
+        with open_camera(sw) as cam:
+            pairs = read_pairs(cam, 8, sw)
+            pairing = cam.pairing
+            unpaired = cam.stats.unpaired_color + cam.stats.unpaired_ir
+    else:
+        path = tmp_path / "hw.db3"
+        with open_camera(sw, record_to=path) as cam:
+            read_pairs(cam, 8, sw)
+        with RealSenseCamera("rec", file=path, speed=0) as cam:
+            pairs = list(cam.pairs(timeout=2.0))
+            pairing = cam.pairing
+            unpaired = cam.stats.unpaired_color + cam.stats.unpaired_ir
+    assert len(pairs) >= 7 and unpaired <= 2
+    assert pairing == "timestamps"
+    assert "pairing colour and IR by their timestamps instead" in caplog.text
+    for p in pairs:
+        assert p.color.seq == p.ir.seq  # each colour frame met the IR frame of its moment

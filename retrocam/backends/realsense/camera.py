@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -27,10 +28,11 @@ from ...errors import (
     UnsupportedError,
 )
 from ...frame_ids import optical_frame
-from ...frames import Frame, FramePair
+from ...frames import Frame, FramePair, Stream
 from ...geometry import Transform
 from ..base import Camera, DeviceInfo
 from ..liveness import StreamLiveness
+from ..pairing import FramePairer
 from . import calibration
 from .device import DeviceWatch, describe, find_device, hardware_reset, info, load_recording
 from .emitter import EmitterJudge, RealSenseEmitter, metadata_emitter_on
@@ -38,6 +40,10 @@ from .options import RealSenseOptions
 from .profiles import choose
 
 log = logging.getLogger(__name__)
+
+#: Single frames in a row, with no frameset of both streams, before the camera pairs
+#: colour and IR itself (three of each stream: more than start-up ever gives).
+_SINGLES_BEFORE_PAIRING = 6
 
 #: Framesets the syncer may hold before it drops the oldest (realsense-ros uses a few).
 SYNCER_QUEUE = 4
@@ -87,6 +93,11 @@ class RealSenseCamera(Camera):
         self._T_color_ir = Transform()
         self._info = DeviceInfo("realsense", "Intel RealSense")
         self._last_frame_number: dict[str, int] = {}
+        self._pairer = FramePairer(FramePairer.half_period_ns(30.0))
+        self._pairing = "syncer"
+        self._held: list[tuple[Stream, Frame]] = []
+        self._ready: deque[FramePair] = deque()
+        self._unpaired_before = (0, 0)
         # One stream: any frameset from the syncer shows the device is alive.
         self._liveness = StreamLiveness(self.name, {"frames": ""}, self.options.lost_after_s)
 
@@ -186,6 +197,13 @@ class RealSenseCamera(Camera):
             )
         if self._playback is None:
             self._configure(profiles)
+        # The SDK's syncer pairs colour and IR when their stamps share a clock it can
+        # match; when it hands out single frames instead, they are paired here.
+        self._pairer = FramePairer(FramePairer.half_period_ns(profiles.color.fps()))
+        self._pairing = "syncer"
+        self._held = []
+        self._ready.clear()
+        self._unpaired_before = (0, 0)
         self._start(profiles)
         log.info(
             "%s: %s streaming colour %dx%d and infrared %dx%d",
@@ -240,6 +258,8 @@ class RealSenseCamera(Camera):
     # -- reading ------------------------------------------------------------------------------
 
     def _read_pair(self, timeout: float | None) -> FramePair | None:
+        if self._ready:
+            return self._ready.popleft()
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             if self._watch is not None and self._watch.removed:
@@ -301,15 +321,68 @@ class RealSenseCamera(Camera):
             if f is not None:
                 self._count_drops(stream, int(f.get_frame_number()))
         if color is None or ir is None:
-            if color is not None:
-                self.stats.unpaired_color += 1
-            if ir is not None:
-                self.stats.unpaired_ir += 1
-            return None
+            return self._pair_single(color, ir)
+        self._syncer_paired()
         host = self.now_ns()
         return FramePair(
             self._color_frame(color, host), self._ir_frame(ir, host), self._T_color_ir, self.name
         )
+
+    def _pair_single(self, color: Any, ir: Any) -> FramePair | None:
+        """A frameset with one stream only.
+
+        librealsense's syncer matches colour and IR only when their stamps lie on a
+        clock it can compare, such as ``global_time``. A D435 with ``global_time_enabled``
+        off stamps ``hardware_clock`` from its power-up, and a recording of it plays
+        back the same way: the syncer then hands out every frame alone. After
+        ``_SINGLES_BEFORE_PAIRING`` single frames in a row (and no frameset with both)
+        the camera pairs colour and IR itself, nearest stamp within half a colour frame
+        period, live and from files alike, starting with the singles it held; the log
+        says so once. Until then a single frame is a frame the syncer could not pair
+        (a start-up frame, a frame whose partner was dropped) and is counted unpaired
+        once it is clear that it stays alone.
+        """
+        if color is None and ir is None:
+            return None
+        host = self.now_ns()
+        stream = "color" if color is not None else "ir"
+        frame = self._color_frame(color, host) if color is not None else self._ir_frame(ir, host)
+        if self._pairing == "syncer":
+            self._held.append((stream, frame))
+            if len(self._held) < _SINGLES_BEFORE_PAIRING:
+                return None
+            self._pairing = "timestamps"
+            log.info(
+                "%s: the SDK's syncer hands out single frames (timestamp domain %s); "
+                "pairing colour and IR by their timestamps instead",
+                self.name,
+                frame.metadata.get("timestamp_domain", "unknown"),
+            )
+            held, self._held = self._held, []
+        else:
+            held = [(stream, frame)]
+        for s, f in held:
+            got = self._pairer.push(s, f)
+            if got is not None:
+                self._ready.append(FramePair(got[0], got[1], self._T_color_ir, self.name))
+        self.stats.unpaired_color = self._unpaired_before[0] + self._pairer.stats.unpaired_color
+        self.stats.unpaired_ir = self._unpaired_before[1] + self._pairer.stats.unpaired_ir
+        return self._ready.popleft() if self._ready else None
+
+    def _syncer_paired(self) -> None:
+        """A frameset with both streams: the singles held stay alone, and are counted."""
+        for stream, _ in self._held:
+            if stream == "color":
+                self.stats.unpaired_color += 1
+            else:
+                self.stats.unpaired_ir += 1
+        self._held = []
+        self._unpaired_before = (self.stats.unpaired_color, self.stats.unpaired_ir)
+
+    @property
+    def pairing(self) -> str:
+        """How pairs are formed: ``syncer`` (librealsense's) or ``timestamps`` (here)."""
+        return self._pairing
 
     def _color_frame(self, f: Any, host_ns: int) -> Frame:
         image = np.asanyarray(f.get_data())
