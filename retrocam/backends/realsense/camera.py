@@ -345,7 +345,7 @@ class RealSenseCamera(Camera):
         if color is None and ir is None:
             return None
         host = self.now_ns()
-        stream = "color" if color is not None else "ir"
+        stream: Stream = "color" if color is not None else "ir"
         frame = self._color_frame(color, host) if color is not None else self._ir_frame(ir, host)
         if self._pairing == "syncer":
             self._held.append((stream, frame))
