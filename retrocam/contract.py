@@ -24,6 +24,10 @@
   (``fuse.POSE_COVARIANCE``): m^2, m rad, rad^2; null when not estimated.
   ``consistent`` says whether the two streams agreed within their covariances
   (the fusion's chi-square gate); null unless both saw the marker with a covariance.
+- ``track`` is the tracker stage's view of the marker, null without it:
+  ``{"id", "state": "tentative" | "confirmed", "age_s", "updates", "measured":
+  {"t", "q", "cov"}}``; ``t``, ``q`` and ``cov`` above are then the filtered
+  pose, ``measured`` the pair's own.
 
 The contract is stable: it is only ever extended by adding fields. Numbers are
 rounded (positions to 1 um, quaternions to 1e-6, pixels to 1e-3,
@@ -38,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from .fuse import MarkerPose, StreamPose
+from .fuse import MarkerPose, StreamPose, TrackInfo
 from .geometry import FloatArray, Transform
 from .result import PairResult
 
@@ -90,6 +94,7 @@ MARKER_KEYS = (
     "consistent",
     "rgb",
     "ir",
+    "track",
 )
 
 
@@ -133,6 +138,24 @@ def marker_to_dict(m: MarkerPose) -> dict[str, Any]:
         "consistent": m.consistent,
         "rgb": _stream(m.color),
         "ir": _stream(m.ir),
+        "track": _track(m.track),
+    }
+
+
+def _track(tr: TrackInfo | None) -> dict[str, Any] | None:
+    """The tracker's block: the track, and the pair's own measurement beside the filtered pose."""
+    if tr is None:
+        return None
+    measured = None
+    if tr.T_measured is not None:
+        t, q = _pose(tr.T_measured)
+        measured = {"t": t, "q": q, "cov": _cov(tr.cov_measured)}
+    return {
+        "id": tr.id,
+        "state": tr.state,
+        "age_s": round(tr.age_s, 6),
+        "updates": tr.updates,
+        "measured": measured,
     }
 
 

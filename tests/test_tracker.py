@@ -11,6 +11,7 @@ Two kinds of sequences, named in each test:
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import time
 from collections.abc import Iterable, Iterator
@@ -393,3 +394,21 @@ def test_markers_pass_unchanged_apart_from_the_filtered_pose() -> None:
     assert out.T_color_marker.almost_equal(
         m.T_color_marker
     )  # a new track starts at its first measurement
+
+
+def test_contract_has_a_track_block_and_null_without_the_tracker() -> None:
+    # Synthesized: one measurement, through the contract with and without the stage.
+    from retrocam.contract import dumps, result_to_dict
+
+    rng = np.random.default_rng(18)
+    result = _result(START_NS, 0, [_measured(facing((0.0, 0.0, 1.0)), _noise_cov(), rng)])
+    assert result_to_dict(result)["markers"][0]["track"] is None
+    out = TrackerStage(TrackerOptions(), "cam").process(result)
+    mk = json.loads(dumps(result_to_dict(out)))["markers"][0]
+    assert mk["track"]["id"] == 1 and mk["track"]["state"] == "tentative"
+    assert mk["track"]["age_s"] == 0.0 and mk["track"]["updates"] == 1
+    measured = mk["track"]["measured"]
+    assert set(measured) == {"t", "q", "cov"} and len(measured["cov"]) == 36
+    m = result.markers[0]
+    assert measured["t"] == pytest.approx(list(m.T_color_marker.t), abs=1e-6)
+    assert len(mk["cov"]) == 36  # the filtered pose's covariance
