@@ -343,7 +343,7 @@ class ReplayCamera(Camera):
             return None
         recorded = reader.recorded_messages(topics.color.image)
         read = self.pairs_read
-        if recorded is not None and damaged:
+        if recorded is not None:
             total = max(recorded, read + self.pairs_undecodable)
         else:
             total = read + self.pairs_undecodable + reader.lost_messages(topics.color.image)

@@ -80,8 +80,11 @@ class ChunkInfo:
     uncompressed_size: int
     #: The last log time of the messages it gives.
     end_ns: int = -1
-    #: Cut off by the end of the file: only the complete records before the cut count.
+    #: Cut off by the end of the file, or (without a CRC) records that stop parsing: only
+    #: the complete records before the break count.
     truncated: bool = False
+    #: Why it is ``truncated``.
+    reason: str = ""
 
 
 @dataclass(frozen=True)
@@ -299,7 +302,9 @@ def _chunk_at(b: Any, o: int, size: int) -> tuple[ChunkInfo, int, bytes]:
         if comp != "":
             raise _BadRecordError("compressed chunk cut off")
         data = bytes(b[rstart:size])
-        return ChunkInfo(o, rstart, size - rstart, comp, usize, truncated=True), size, data
+        data = data[: _records_end(data)]
+        info = ChunkInfo(o, rstart, size - rstart, comp, usize, -1, True, "cut off inside a chunk")
+        return info, size, data
     try:
         data = _decompress(comp, bytes(b[rstart : rstart + rlen]), usize)
     except _BadRecordError:
@@ -310,7 +315,26 @@ def _chunk_at(b: Any, o: int, size: int) -> tuple[ChunkInfo, int, bytes]:
         raise _BadRecordError("chunk size differs from its header")
     if crc and zlib.crc32(data) != crc:
         raise _BadRecordError("chunk CRC mismatch")
+    good = _records_end(data)
+    if good != len(data):
+        # Only possible without a CRC (other writers, older retrocam): overwritten records.
+        info = ChunkInfo(
+            o, rstart, rlen, comp, usize, -1, True, "records inside a chunk do not parse"
+        )
+        return info, end, data[:good]
     return ChunkInfo(o, rstart, rlen, comp, usize), end, data
+
+
+def _records_end(data: bytes) -> int:
+    """How far the records of a chunk's content parse (``len(data)`` when all do)."""
+    p, n = 0, len(data)
+    while p + 9 <= n:
+        op = data[p]
+        length = _u64(data, p + 1)
+        if op not in KNOWN_OPS or p + 9 + length > n or (op == OP_MESSAGE and length < 22):
+            return p
+        p += 9 + length
+    return p
 
 
 def _resync(b: Any, start: int, size: int) -> int | None:
@@ -397,24 +421,34 @@ def scan(path: Path) -> Scan:
                         if cend <= size:
                             _message_index_counts(b, cend, size, result.lost_messages)
                         raise
-                    times = []
+                    kept: list[tuple[int, int]] = []  # (channel id, log time)
                     for rop, s, e in iter_records(data):
                         if rop in (OP_SCHEMA, OP_CHANNEL):
                             _add_definitions(result, data, s, e, rop)
                         elif rop == OP_MESSAGE and e - s >= 22:
-                            times.append(_u64(data, s + 6))
-                            cid = _u16(data, s)
-                            result.seen_messages[cid] = result.seen_messages.get(cid, 0) + 1
-                    if info.truncated and times:
+                            kept.append((_u16(data, s), _u64(data, s + 6)))
+                    if info.truncated and kept:
                         # Its last log time may be a pair cut short: ``messages`` leaves it out.
-                        last = max(times)
-                        times = [t for t in times if t != last]
-                    info = replace(info, end_ns=max(times, default=-1))
+                        last = max(t for _, t in kept)
+                        kept = [(c, t) for c, t in kept if t != last]
+                    counts: dict[int, int] = {}
+                    for cid, _ in kept:
+                        counts[cid] = counts.get(cid, 0) + 1
+                    for cid, n in counts.items():
+                        result.seen_messages[cid] = result.seen_messages.get(cid, 0) + n
+                    info = replace(info, end_ns=max((t for _, t in kept), default=-1))
                     result.chunks.append(info)
                     if info.truncated:
                         result.damage.append(
-                            Damage(info.offset, size, "cut off inside a chunk", _last_ns(result))
+                            Damage(info.offset, end, info.reason, _last_ns(result))
                         )
+                        # The message indexes after it count what it held: less what was kept.
+                        indexed: dict[int, int] = {}
+                        if end < size:
+                            _message_index_counts(b, end, size, indexed)
+                        for cid, n in indexed.items():
+                            lost = max(0, n - counts.get(cid, 0))
+                            result.lost_messages[cid] = result.lost_messages.get(cid, 0) + lost
                     o = end
                     continue
                 if o + 9 + length > size:
@@ -571,7 +605,7 @@ def messages(result: Scan, channel_ids: set[int] | None = None) -> Iterator[RawM
                     except _BadRecordError:
                         break
             if item.truncated and found:
-                last = found[-1].log_time
+                last = max(m.log_time for m in found)
                 found = [m for m in found if m.log_time != last]
             found.sort(key=lambda m: m.log_time)
             for m in found:

@@ -447,3 +447,21 @@ def test_retrocam_replay_exits_1_on_damage_unless_accepted(tmp_path: Path, store
     lost = PAIRS - len(accepted.stdout.splitlines())
     assert 0 < lost < PAIRS
     assert f"{lost} of 16 pairs lost" in accepted.stderr
+
+
+@pytest.mark.parametrize("fraction", [0.3, 0.5, 0.7])
+def test_zeroed_bytes_in_a_recording_without_crcs_are_counted(
+    tmp_path: Path, fraction: float, caplog: pytest.LogCaptureFixture
+) -> None:
+    from tests.conftest import FAKES
+
+    # fakes/d435.mcap predates the chunk CRCs: the record structure is what gives it away.
+    data = bytearray((FAKES / "d435.mcap").read_bytes())
+    at = int(len(data) * fraction)
+    data[at : at + 65536] = bytes(65536)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(RecordingError, match=r"after pair \d+: \d+ of 16 pairs lost"):
+        replay(bad)
+    got = replay(bad, accept_damage=True)
+    assert f"{16 - len(got)} of 16 pairs lost" in caplog.text
