@@ -128,12 +128,23 @@ class CornerNoise:
     blur_px: FloatArray
 
 
-def _patch(gray: NDArray[np.uint8], x: float, y: float, r: int) -> NDArray[np.float32]:
+def _patches(gray: NDArray[np.uint8], corners: FloatArray, r: int) -> NDArray[np.float32] | None:
+    """(4, 2r+1, 2r+1) patches centred on the corners, shifted inside the image at its border."""
     h, w = gray.shape[:2]
-    cx, cy = round(x), round(y)
-    x0, x1 = max(cx - r, 0), min(cx + r + 1, w)
-    y0, y1 = max(cy - r, 0), min(cy + r + 1, h)
-    return gray[y0:y1, x0:x1].astype(np.float32)
+    n = 2 * r + 1
+    if h < n or w < n:
+        return None
+    xs = np.clip(np.rint(corners[:, 0]).astype(int) - r, 0, w - n)
+    ys = np.clip(np.rint(corners[:, 1]).astype(int) - r, 0, h - n)
+    return np.stack([gray[y : y + n, x : x + n] for x, y in zip(xs, ys, strict=True)]).astype(
+        np.float32
+    )
+
+
+def _rank(values: NDArray[np.float32], fraction: float) -> NDArray[np.float32]:
+    """Per row of ``values`` (4, N), the element at ``fraction`` of the sorted row."""
+    k = round(fraction * (values.shape[1] - 1))
+    return np.partition(values, k, axis=1)[:, k]
 
 
 def corner_noise(
@@ -143,27 +154,24 @@ def corner_noise(
 ) -> CornerNoise:
     """The corner-noise prior of one detection, from the 8-bit image detection ran on."""
     c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
-    side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
-    r = int(np.clip(round(side / 10.0), 3, 8))
-    highpass: list[NDArray[np.float32]] = []
-    contrast = np.empty(4)
-    blur = np.empty(4)
-    for i, (x, y) in enumerate(c):
-        p = _patch(gray, float(x), float(y), r)
-        if p.shape[0] < 3 or p.shape[1] < 3:
-            contrast[i], blur[i] = 1.0, model.min_blur_px
-            continue
-        lo, hi = np.percentile(p, (5.0, 95.0))
-        contrast[i] = max(float(hi - lo), 1.0)
-        gx = 0.5 * (p[1:-1, 2:] - p[1:-1, :-2])
-        gy = 0.5 * (p[2:, 1:-1] - p[:-2, 1:-1])
-        g = float(np.percentile(np.hypot(gx, gy), 95.0))
-        blur[i] = max(contrast[i] / (_SQRT_2PI * max(g, 1e-6)), model.min_blur_px)
+    d = c[[1, 2, 3, 0]] - c
+    side = float(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2).mean())
+    r = min(max(round(side / 10.0), 3), 8)
+    p = _patches(gray, c, r)
+    if p is None:
+        contrast, blur, noise = np.ones(4), np.full(4, model.min_blur_px), model.min_noise_dn
+    else:
+        flat = p.reshape(4, -1)
+        contrast = np.maximum(_rank(flat, 0.95) - _rank(flat, 0.05), 1.0).astype(np.float64)
+        gx = 0.5 * (p[:, 1:-1, 2:] - p[:, 1:-1, :-2])
+        gy = 0.5 * (p[:, 2:, 1:-1] - p[:, :-2, 1:-1])
+        g = _rank(np.hypot(gx, gy).reshape(4, -1), 0.95).astype(np.float64)
+        blur = np.maximum(contrast / (_SQRT_2PI * np.maximum(g, 1e-6)), model.min_blur_px)
         # Separable [1 -2 1] x [1 -2 1]: zero on flat and linearly shaded patches.
-        dx = p[:, 2:] - 2.0 * p[:, 1:-1] + p[:, :-2]
-        highpass.append((dx[2:] - 2.0 * dx[1:-1] + dx[:-2]).ravel())
-    hp = np.concatenate(highpass) if highpass else np.zeros(1, np.float32)
-    noise = max(1.4826 * float(np.median(np.abs(hp))) / 6.0, model.min_noise_dn)
+        dx = p[:, :, 2:] - 2.0 * p[:, :, 1:-1] + p[:, :, :-2]
+        hp = dx[:, 2:] - 2.0 * dx[:, 1:-1] + dx[:, :-2]
+        mad = float(_rank(np.abs(hp).reshape(1, -1), 0.5)[0])
+        noise = max(1.4826 * mad / 6.0, model.min_noise_dn)
     samples = model.edge_samples or 2 * r + 1
     sigma_img = 2.0 * noise * _SQRT_2PI * blur / (contrast * math.sqrt(samples))
     sampling = 2.0 * model.edge_px_error_px / math.sqrt(max(side, 1.0))
@@ -178,27 +186,29 @@ def pixel_jacobian(
     """(8, 6) Jacobian of the corner pixels w.r.t. ``(dt, dtheta)`` (``POSE_COVARIANCE``)."""
     p = T_cam_marker @ object_points
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    n = p[:, :2] / z[:, None]
-    # The lens's local 2x2 Jacobian at each corner, by forward differences of the projection.
-    eps = 1e-6
-    rays = np.concatenate([n, np.ones((4, 1))], axis=1)
-    step = np.array([[eps, 0.0, 0.0], [0.0, eps, 0.0]])
-    shifted = np.concatenate([rays, rays + step[0], rays + step[1]], axis=0)
-    px = camera.project(shifted)
-    lens = np.stack([(px[4:8] - px[:4]) / eps, (px[8:] - px[:4]) / eps], axis=2)  # (4, 2, 2)
+    if camera.is_rectified:
+        lens = np.broadcast_to(camera.K[:2, :2], (4, 2, 2))
+    else:
+        # The lens's local 2x2 Jacobian at each corner, by forward differences.
+        eps = 1e-6
+        rays = np.ones((12, 3))
+        rays[:4, :2] = rays[4:8, :2] = rays[8:, :2] = p[:, :2] / z[:, None]
+        rays[4:8, 0] += eps
+        rays[8:, 1] += eps
+        px = camera.project(rays)
+        lens = np.stack([px[4:8] - px[:4], px[8:] - px[:4]], axis=2) / eps  # (4, 2, 2)
     dn_dp = np.zeros((4, 2, 3))
-    dn_dp[:, 0, 0] = 1.0 / z
-    dn_dp[:, 1, 1] = 1.0 / z
+    dn_dp[:, 0, 0] = dn_dp[:, 1, 1] = 1.0 / z
     dn_dp[:, 0, 2] = -x / z**2
     dn_dp[:, 1, 2] = -y / z**2
-    a = p - T_cam_marker.t  # R X
-    dp = np.zeros((4, 3, 6))
-    dp[:, :, :3] = np.eye(3)
-    # d(Exp(w) a)/dw at w = 0 is -[a]x.
-    dp[:, 0, 4], dp[:, 0, 5] = a[:, 2], -a[:, 1]
-    dp[:, 1, 3], dp[:, 1, 5] = -a[:, 2], a[:, 0]
-    dp[:, 2, 3], dp[:, 2, 4] = a[:, 1], -a[:, 0]
-    return np.einsum("kij,kjl,klm->kim", lens, dn_dp, dp).reshape(8, 6)
+    B = np.matmul(lens, dn_dp)  # d pixel / d point, (4, 2, 3)
+    # d(Exp(w) a)/dw at w = 0 is -[a]x, with a = R X the corner relative to the centre.
+    a = p - T_cam_marker.t
+    S = np.zeros((4, 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = a[:, 2], -a[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = -a[:, 2], a[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = a[:, 1], -a[:, 0]
+    return np.concatenate([B, np.matmul(B, S)], axis=2).reshape(8, 6)
 
 
 def pose_covariance(
