@@ -55,6 +55,8 @@ class RecordingReader:
         try:
             exists = self.path.exists()
             mcap = mcap_in(self.path) if exists else None
+            if mcap is not None and self.path.is_dir() and len(list(self.path.glob("*.mcap"))) > 1:
+                mcap = None  # a split bag: rosbags reads its files together
         except OSError as exc:
             msg = f"{self.path}: cannot read the recording: {exc.strerror or exc}"
             raise RecordingError(msg) from None

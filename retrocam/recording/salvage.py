@@ -85,6 +85,8 @@ class ChunkInfo:
     truncated: bool = False
     #: Why it is ``truncated``.
     reason: str = ""
+    #: The channel ids of the messages it gives (so a reader skips chunks it does not need).
+    channels: frozenset[int] = frozenset()
 
 
 @dataclass(frozen=True)
@@ -436,7 +438,11 @@ def scan(path: Path) -> Scan:
                         counts[cid] = counts.get(cid, 0) + 1
                     for cid, n in counts.items():
                         result.seen_messages[cid] = result.seen_messages.get(cid, 0) + n
-                    info = replace(info, end_ns=max((t for _, t in kept), default=-1))
+                    info = replace(
+                        info,
+                        end_ns=max((t for _, t in kept), default=-1),
+                        channels=frozenset(counts),
+                    )
                     result.chunks.append(info)
                     if info.truncated:
                         result.damage.append(
@@ -592,6 +598,8 @@ def messages(result: Scan, channel_ids: set[int] | None = None) -> Iterator[RawM
                 m = _message(b, s, s + n)
                 if channel_ids is None or m.channel_id in channel_ids:
                     yield m
+                continue
+            if channel_ids is not None and not (item.channels & channel_ids):
                 continue
             try:
                 _, _, data = _chunk_at(b, item.offset, size)
