@@ -285,20 +285,26 @@ def _object(size_m: float) -> FloatArray:
     return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
 
 
-def edge_cost_us(refs: list[PhotoReference], repeat: int = 200) -> tuple[float, int]:
-    """Microseconds ``refine_edges`` takes per marker, on the photos' markers, and their count."""
+def edge_cost_us(refs: list[PhotoReference], repeat: int = 50) -> dict[int, float]:
+    """Microseconds ``refine_edges`` takes per marker, by markers per call (1, 4, all of a photo).
+
+    The best of 5 runs of ``repeat`` calls each: other work on a shared
+    machine only ever adds time.
+    """
     det = detector("subpix", BOARD_DICT, MARKER_M)
-    total_s, markers = 0.0, 0
-    for ref in refs:
-        gray = cv2.cvtColor(ref.image, cv2.COLOR_BGR2GRAY)
-        quads = np.stack([d.corners_px for d in det.detect_image(gray)])
-        refine_edges(gray, quads, 8, ref.camera)
-        t0 = time.perf_counter()
-        for _ in range(repeat):
-            refine_edges(gray, quads, 8, ref.camera)
-        total_s += time.perf_counter() - t0
-        markers += len(quads) * repeat
-    return total_s / markers * 1e6, markers // repeat
+    ref = refs[0]
+    gray = cv2.cvtColor(ref.image, cv2.COLOR_BGR2GRAY)
+    quads = np.stack([d.corners_px for d in det.detect_image(gray)])
+    out = {}
+    for n in (1, 4, len(quads)):
+        best = float("inf")
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(repeat):
+                refine_edges(gray, quads[:n], 8, ref.camera, gamma=COLOR_GAMMA)
+            best = min(best, (time.perf_counter() - t0) / repeat)
+        out[n] = best / n * 1e6
+    return out
 
 
 def _row(name: str, e: Errors) -> str:
@@ -329,8 +335,13 @@ def main() -> None:
         f"\nedge_offset_px {offset:.3f}: what the photos do to an edge by themselves, measured on"
         " the chessboard's squares (see chessboard_edge_offset_px)"
     )
-    cost, n = edge_cost_us(refs)
-    print(f"\nrefine_edges: {cost:.0f} us per marker ({n} markers a photo, one call per photo)")
+    costs = edge_cost_us(refs)
+    load = os.getloadavg()[0]
+    print(
+        "\nrefine_edges, us per marker: "
+        + ", ".join(f"{c:.0f} with {n} a call" for n, c in costs.items())
+        + f" (load average {load:.1f} on {os.cpu_count()} cores)"
+    )
     print("\nD435 colour renders of 32 px DICT_6X6_250 markers, the photos' size (8 poses):\n")
     print("| refinement | size bias | corner RMS | distance error | markers |")
     print("|---|---|---|---|---|")

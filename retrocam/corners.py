@@ -17,6 +17,10 @@ How (``refine_edges``), for every marker at once, starting from OpenCV's corners
    module and its white level in the middle of the margin module outside (not
    inside the marker, whose white bits may bloom), then finds the crossing of
    the halfway level nearest the current edge, to a fraction of a sample.
+   Module sizes across an edge come from its neighbouring edges (a steep tilt
+   foreshortens one direction only). Levels are compared in linear light
+   (``gamma``); where the margin saturates, its true level is unknown, and the
+   steepest point of the profile stands in for the crossing.
 3. Fit a line to the crossings of each edge (total least squares), drop
    crossings further than 3 robust sigmas from it, and fit again.
 4. Intersect adjacent lines, map the corners back to distorted pixels, and
