@@ -16,8 +16,9 @@ Done correctly:
   form in the tangent space of the colour optical frame: linearised about the
   better-determined pose, ``d = (I_a + I_b)^-1 (I_a d_a + I_b d_b)`` with
   ``I = cov^-1``, applied, and repeated once more about the result. The fused
-  covariance is ``(I_a + I_b)^-1``. A stream weighs little along the viewing
-  ray, where a square's depth is weak, and fully across it.
+  covariance is ``(I_a + I_b)^-1``. Each stream counts in each direction by
+  how well it knows it: the coarser IR stream weighs little along the viewing
+  ray, where a square's depth is weak, and more across it.
 - IPPE branches are chosen by the Mahalanobis distance between the streams,
   ``d2 = e^T (cov_a + cov_b)^-1 e``. A pair beyond the chi-square quantile
   ``gate_probability`` (6 dof) is flagged inconsistent and its fused
@@ -414,10 +415,10 @@ def _fuse_covariance(
     cfg: FusionConfig,
 ) -> MarkerPose:
     best: tuple[tuple[float, float], StreamPose, StreamPose] | None = None
+    poses_b = [_stream_pose(b, cb, T_color_ir, cfg, None) for cb in plausible_b]
     for ca in plausible_a:
         pa = _stream_pose(a, ca, None, cfg, None)
-        for cb in plausible_b:
-            pb = _stream_pose(b, cb, T_color_ir, cfg, None)
+        for cb, pb in zip(plausible_b, poses_b, strict=True):
             assert pa.cov is not None
             assert pb.cov is not None
             d2 = mahalanobis2(pa.T_color_marker, pa.cov, pb.T_color_marker, pb.cov)

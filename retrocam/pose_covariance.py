@@ -7,27 +7,33 @@ The pose ``(R, t)`` of a square marker is fitted to its four detected corners
 
   - *Random* error, independent per corner and coordinate. An edge of contrast
     ``C`` (grey levels between the black and white sides) blurred to a Gaussian
-    profile of width ``s`` px, read in pixel noise ``sigma_n``, is located with
-    Fisher information ``C^2 / (2 sqrt(pi) s sigma_n^2)`` per pixel row across
-    it. A corner is the end of two such edges, each seen over ``L`` pixels in the
-    refinement window; the end of a line fitted to ``L`` samples has four times
-    the variance of its middle. So per coordinate::
+    profile of width ``s`` px has its steepest slope ``C / (sqrt(2 pi) s)``, so
+    a crossing read off that slope in pixel noise ``sigma_n`` errs by
+    ``sqrt(2 pi) s sigma_n / C``. A corner ends two edges, each located from
+    ``N`` samples (``edge_samples``: the 16 profiles of the ``edges``
+    refinement, else the corner patch's width), and the end of a fitted line
+    errs twice as much as its middle. So per coordinate::
 
-        sigma_img = 2 sigma_n sqrt(2 sqrt(pi) s) / (C sqrt(L))
+        sigma_img = 2 sqrt(2 pi) s sigma_n / (C sqrt(N))
 
     ``sigma_n`` is the MAD of a second-difference high-pass over the corner
     patches (robust to the edges in them), ``C`` the 95th minus the 5th
     percentile of each patch, ``s = C / (sqrt(2 pi) g)`` with ``g`` the patch's
-    95th-percentile gradient. A floor (``random_floor_px``) stands for what
-    this ignores (sampling, aliasing, the corner model itself).
-    With only 8 - 6 = 2 residual degrees of freedom the fit's own residuals
-    say little alone, so they update this prior as an inverse-chi-square
-    posterior: ``sigma^2 = (nu0 sigma_img^2 + SSR) / (nu0 + 2)``.
+    95th-percentile gradient. In quadrature come what the image noise does not
+    show: an edge position error per pixel of edge (``edge_px_error_px``:
+    sampling, aliasing, compression), independent along the edge, which a
+    corner inherits as ``2 edge_px_error_px / sqrt(side_px)``, and a floor
+    (``random_floor_px``). With only 8 - 6 = 2 residual degrees of freedom the
+    fit's own residuals say little alone, so they update this prior as an
+    inverse-chi-square posterior, ``sigma^2 = (nu0 sigma_prior^2 + SSR) / (nu0 + 2)``
+    (``prior_dof`` = nu0).
   - *Common* error: blur, thresholding and sub-pixel refinement move all four
     corners in or out together (OpenCV's corners sit a few tenths of a pixel
     inside a blurred square). This is not noise that averages out, and it is
-    what makes a pose read long or short along the viewing ray; its size
-    scales with the edge width: ``sigma_common = common_per_blur * s + common_floor_px``.
+    what makes a pose read long or short along the viewing ray. For OpenCV's
+    refinements it scales with the edge width,
+    ``sigma_common = common_per_blur * s + common_floor_px``; the ``edges``
+    refinement is unbiased under blur and keeps only the floor (``MODELS``).
 
 - **How the pose responds** (the Jacobian ``J``, 8x6, of the corner pixels with
   respect to ``(dt, dtheta)`` in the ``POSE_COVARIANCE`` convention,
@@ -79,8 +85,8 @@ class CornerNoiseModel:
     """
 
     edge_samples: int | None = None
-    edge_px_error_px: float = 0.0
-    random_floor_px: float = 0.05
+    edge_px_error_px: float = 0.3
+    random_floor_px: float = 0.06
     prior_dof: float = 4.0
     common_per_blur: float = 0.25
     common_floor_px: float = 0.03
