@@ -250,7 +250,7 @@ def parse_config(data: Any, origin: str, base_dir: Path) -> Config:
         detection=parse(DetectionConfig, _legacy_detection(data.get("detection")), "detection"),
         fusion=parse(FusionConfig, data.get("fusion"), "fusion"),
         pipeline=parse(PipelineConfig, data.get("pipeline"), "pipeline"),
-        stages=parse_stages(data.get("stages"), "stages", base_dir),
+        stages=parse_stages(data.get("stages", ["tracker"]), "stages", base_dir),
         outputs=outputs,
         daemon=parse(DaemonConfig, data.get("daemon"), "daemon"),
         origin=origin,

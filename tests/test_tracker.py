@@ -106,9 +106,7 @@ def test_static_marker_spread_shrinks_threefold_without_bias() -> None:
     assert np.all(shrink >= 3.0), shrink
     # No added bias: the filtered mean stays within a quarter sigma of the truth.
     bias = np.abs(filt_a.mean(axis=0)) / NOISE_SIGMA.max()
-    print(
-        f"static: filtered mean / largest sigma {np.round(filt_a.mean(axis=0) / raw_a.std(axis=0), 3)}"
-    )
+    print(f"static: filtered mean / raw std {np.round(filt_a.mean(axis=0) / raw_a.std(axis=0), 3)}")
     assert np.all(np.abs(filt_a.mean(axis=0)) <= 0.25 * raw_a.std(axis=0)), bias
     assert stage.counters()["gated_out"] == 0
 
@@ -412,3 +410,12 @@ def test_contract_has_a_track_block_and_null_without_the_tracker() -> None:
     m = result.markers[0]
     assert measured["t"] == pytest.approx(list(m.T_color_marker.t), abs=1e-6)
     assert len(mk["cov"]) == 36  # the filtered pose's covariance
+
+
+def test_the_default_chain_is_the_tracker_and_an_empty_list_turns_it_off() -> None:
+    cams = {"a": {"backend": "synthetic", "frames": 1}}
+    default = parse_config({"cameras": cams}, "t", REPO)
+    assert [(s.kind, s.options) for s in default.stages] == [("tracker", TrackerOptions())]
+    assert parse_config({"cameras": cams, "stages": []}, "t", REPO).stages == ()
+    only_filter = parse_config({"cameras": cams, "stages": ["filter"]}, "t", REPO)
+    assert [s.kind for s in only_filter.stages] == ["filter"]  # a list replaces the default
