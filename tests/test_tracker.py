@@ -13,6 +13,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import replace
@@ -263,15 +264,19 @@ def test_cost_per_pair_with_two_markers() -> None:
         for k in range(400)
     ]
     stage = TrackerStage(TrackerOptions(), "cam")
-    times = []
+    wall, cpu = [], []
     for r in results:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
         stage.process(r)
-        times.append(time.perf_counter() - t0)
-    per_pair_us = np.array(times[20:]) * 1e6
+        wall.append(time.perf_counter_ns() - t0)
+        cpu.append(time.thread_time_ns() - c0)
+    per_pair_us = np.array(wall[20:]) / 1e3
+    cpu_us = np.array(cpu[20:]) / 1e3
+    # Wall time includes waiting for a core on a shared machine; the thread's CPU time not.
     print(
-        f"tracker cost per pair, two markers: median {np.median(per_pair_us):.0f} us, "
-        f"p95 {np.percentile(per_pair_us, 95):.0f} us"
+        f"tracker cost per pair, two markers: wall median {np.median(per_pair_us):.0f} us "
+        f"(p95 {np.percentile(per_pair_us, 95):.0f} us), CPU median {np.median(cpu_us):.0f} us, "
+        f"load average {os.getloadavg()[0]:.1f}"
     )
     assert np.median(per_pair_us) < 5000  # a regression guard only: the machine may be busy
 
