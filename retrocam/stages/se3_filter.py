@@ -150,9 +150,6 @@ class Innovation:
     log_det_S: FloatArray
 
 
-_EYE12 = np.eye(12)
-
-
 class ImmPoseFilter:
     """A *still* and a *moving* model of the marker, run as one IMM filter.
 
@@ -204,7 +201,7 @@ class ImmPoseFilter:
         self.mu = np.array([0.5, 0.5])
         self.switch_rate_hz = switch_rate_hz
         self.stamp_ns = int(stamp_ns)
-        self._q_cache: tuple[float, FloatArray, FloatArray] | None = None
+        self._q_cache: tuple[float, FloatArray] | None = None
         self._updates = 0
         self._combine()
 
@@ -231,10 +228,10 @@ class ImmPoseFilter:
         self.R = so3_exp(step[3:6]) @ self.Rs[ref]
         self.P = mu0 * self.Ps[0] + mu1 * self.Ps[1] + (mu0 * mu1) * np.outer(d, d)
 
-    def _process_noise(self, dt: float) -> tuple[FloatArray, FloatArray]:
-        """Process noise, and the transition matrices' fixed part, of both models."""
+    def _process_noise(self, dt: float) -> FloatArray:
+        """The process noise of both models over ``dt`` seconds."""
         if self._q_cache is not None and self._q_cache[0] == dt:
-            return self._q_cache[1], self._q_cache[2]
+            return self._q_cache[1]
         Q = np.zeros((2, 12, 12))
         idx = np.arange(6)
         Q[0, idx, idx] = self.q[0] * dt  # still: a random walk of the pose
@@ -242,10 +239,8 @@ class ImmPoseFilter:
         Q[1, idx, idx + 6] = self.q[1] * (dt**2 / 2.0)
         Q[1, idx + 6, idx] = self.q[1] * (dt**2 / 2.0)
         Q[1, idx + 6, idx + 6] = self.q[1] * dt
-        F = np.repeat(_EYE12[None], 2, axis=0)
-        F[0, 6:, 6:] = 0.0  # the still model forgets any velocity mixed into it
-        self._q_cache = (dt, Q, F)
-        return Q, F
+        self._q_cache = (dt, Q)
+        return Q
 
     def predict(self, stamp_ns: int, max_dt_s: float) -> float:
         """Mix, then move both models to ``stamp_ns``; returns the step in seconds.
@@ -285,16 +280,21 @@ class ImmPoseFilter:
         # mixed with); the moving one moves on at its velocity.
         self.vs[0] = 0.0
         self.ws[0] = 0.0
-        Q, F0 = self._process_noise(dt)
-        F = F0.copy()
+        Q = self._process_noise(dt)
         phi = self.ws[1] * dt
         rot = so3_exp(phi)
-        F[1, 0:3, 6:9] = _I3 * dt
-        F[1, 3:6, 3:6] = rot
-        F[1, 3:6, 9:12] = left_jacobian(phi) * dt
+        F = np.eye(12)
+        F[0:3, 6:9] = _I3 * dt
+        F[3:6, 3:6] = rot
+        F[3:6, 9:12] = left_jacobian(phi) * dt
         self.ts[1] = self.ts[1] + self.vs[1] * dt
         self.Rs[1] = rot @ self.Rs[1]
-        self.Ps = F @ self.Ps @ F.transpose(0, 2, 1) + Q
+        P = np.empty((2, 12, 12))
+        P[0] = self.Ps[0]
+        P[0, 6:, :] = 0.0  # the still model: F = diag(I6, 0), its pose as it was
+        P[0, :, 6:] = 0.0
+        P[1] = F @ self.Ps[1] @ F.T
+        self.Ps = P + Q
         return dt
 
     def innovation(self, R_m: FloatArray, t_m: FloatArray, C: FloatArray) -> Innovation:
@@ -326,11 +326,16 @@ class ImmPoseFilter:
         if self._updates % 256 == 0:  # products of rotations drift from the group by rounding
             u, _, vt = np.linalg.svd(self.Rs)
             self.Rs = u @ vt
-        log_like = -0.5 * (inn.d2 + inn.log_det_S)
-        w = np.log(np.maximum(self.mu, 1e-300)) + log_like
-        w = np.exp(w - w.max())
-        mu = np.maximum(w / w.sum(), 1e-6)
-        self.mu = mu / mu.sum()
+        # Model weights by the measurement's likelihood under each (in logs, then floored so
+        # that neither model is ever ruled out for good).
+        (d2_0, d2_1), (ld_0, ld_1) = inn.d2.tolist(), inn.log_det_S.tolist()
+        mu0, mu1 = self.mu.tolist()
+        w0 = math.log(max(mu0, 1e-300)) - 0.5 * (d2_0 + ld_0)
+        w1 = math.log(max(mu1, 1e-300)) - 0.5 * (d2_1 + ld_1)
+        top = max(w0, w1)
+        e0, e1 = math.exp(w0 - top), math.exp(w1 - top)
+        m0, m1 = max(e0 / (e0 + e1), 1e-6), max(e1 / (e0 + e1), 1e-6)
+        self.mu = np.array([m0, m1]) / (m0 + m1)
         self._combine()
 
     def coast(self) -> None:
