@@ -358,7 +358,7 @@ class TrackerStage:
             index = indices[0]
             if len(indices) > 1:
                 # Two markers of one id in a pair: the track follows the one nearest its
-                # prediction; the others go out unfiltered.
+                # last position; the others go out unfiltered.
                 self._counts["untracked_duplicates"] += len(indices) - 1
                 if existing is not None:
                     ref = existing.filter.t
