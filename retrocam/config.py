@@ -11,7 +11,7 @@
     detection:
       color: {refinement: subpix}
       ir: {tone_map: {method: percentile}, suppress_dots: false}
-    fusion: {weights: uncertainty}   # or: equal (the paper's plain average)
+    fusion: {weights: covariance}    # or: uncertainty, equal (the paper's plain average)
     pipeline: {workers: 2, queue_size: 4}
     stages: [{filter: {ids: [7, 23]}}]   # per camera, in this order, after fusion
     outputs: [stdout, {zenoh: {ros2: true}}]   # each on its own thread and queue
@@ -77,7 +77,7 @@ markers:
   size_m: 0.15
   sizes_m: {23: 0.10}
 fusion:
-  weights: uncertainty
+  weights: covariance
 outputs: [stdout]
 """
 

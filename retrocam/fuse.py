@@ -34,10 +34,8 @@ Done correctly:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -54,6 +52,7 @@ from .geometry import (
 )
 from .pose_covariance import rotate_covariance
 from .schema import check, in_range, positive
+from .stats import chi2_quantile
 
 Weights = Literal["covariance", "uncertainty", "equal"]
 
@@ -213,21 +212,9 @@ def weight_of(side_px: float, reproj_px: float, cfg: FusionConfig) -> float:
     return float(side_px**2 / sigma2)
 
 
-@lru_cache(maxsize=16)
 def chi2_quantile_6dof(probability: float) -> float:
-    """The ``probability`` quantile of the chi-square distribution with 6 degrees of freedom.
-
-    Its CDF has a closed form, ``1 - exp(-x/2) (1 + x/2 + x^2/8)``; bisection inverts it.
-    """
-    lo, hi = 0.0, 1000.0
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        h = mid / 2.0
-        if 1.0 - math.exp(-h) * (1.0 + h + h * h / 2.0) < probability:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
+    """The ``probability`` quantile of the chi-square distribution with 6 degrees of freedom."""
+    return chi2_quantile(probability, 6)
 
 
 def fuse_transforms(poses: Sequence[Transform], weights: Sequence[float]) -> Transform:

@@ -149,7 +149,7 @@ def test_default_text_is_the_documented_shape() -> None:
     data = yaml.safe_load(DEFAULT_CONFIG)
     assert set(data) == {"cameras", "markers", "fusion", "outputs"}
     cfg = parse_config(data, "x", FAKES.parent)
-    assert cfg.fusion.weights == "uncertainty"
+    assert cfg.fusion.weights == "covariance"
 
 
 def test_a_bare_off_or_on_in_yaml_means_the_word() -> None:

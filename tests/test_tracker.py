@@ -32,8 +32,9 @@ from retrocam.sim.imaging import render_color, render_ir
 from retrocam.sim.scene import facing
 from retrocam.sim.sensors import preset
 from retrocam.stages.registry import StageConfig, build_stages
-from retrocam.stages.se3_filter import chi2_quantile, so3_exp, so3_log
+from retrocam.stages.se3_filter import so3_exp, so3_log
 from retrocam.stages.tracker import TrackerOptions, TrackerStage, fallback_cov
+from retrocam.stats import chi2_quantile
 from tests.conftest import REPO, fusing_processor
 
 START_NS = 1_700_000_000_000_000_000

@@ -87,37 +87,6 @@ def left_jacobian(phi: FloatArray) -> FloatArray:
     return _I3 + a * k + b * (k @ k)
 
 
-def chi2_quantile(probability: float, dof: int = 6) -> float:
-    """The ``probability`` quantile of the chi-square distribution of even ``dof``.
-
-    For even degrees of freedom the distribution function has a closed form,
-    ``1 - exp(-x/2) * sum_{k < dof/2} (x/2)^k / k!``; the quantile is found by
-    bisection to 1e-9.
-    """
-    if dof <= 0 or dof % 2:
-        msg = f"dof must be a positive even number, got {dof}"
-        raise ValueError(msg)
-    if not 0.0 < probability < 1.0:
-        msg = f"probability must lie strictly between 0 and 1, got {probability}"
-        raise ValueError(msg)
-
-    def cdf(x: float) -> float:
-        h = x / 2.0
-        term, total = 1.0, 1.0
-        for k in range(1, dof // 2):
-            term *= h / k
-            total += term
-        return 1.0 - math.exp(-h) * total
-
-    lo, hi = 0.0, float(dof)
-    while cdf(hi) < probability:
-        hi *= 2.0
-    while hi - lo > 1e-9 * max(1.0, hi):
-        mid = (lo + hi) / 2.0
-        lo, hi = (mid, hi) if cdf(mid) < probability else (lo, mid)
-    return (lo + hi) / 2.0
-
-
 def so3_log_many(R: FloatArray) -> FloatArray:
     """``so3_log`` of each rotation of ``R`` (N, 3, 3): rotation vectors (N, 3)."""
     flat = R.reshape(-1, 9)

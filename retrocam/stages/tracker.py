@@ -67,7 +67,8 @@ from ..fuse import MarkerPose, StreamPose, TrackInfo, TrackState
 from ..geometry import FloatArray, Transform
 from ..result import PairResult
 from ..schema import check, in_range, positive
-from .se3_filter import ImmPoseFilter, Innovation, chi2_quantile
+from ..stats import chi2_quantile
+from .se3_filter import ImmPoseFilter, Innovation
 
 
 @dataclass(frozen=True)
