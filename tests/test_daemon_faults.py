@@ -111,39 +111,16 @@ def test_a_final_flush_that_fails_fails_the_run(tmp_path: Path) -> None:
 @pytest.fixture
 def stalled_and_healthy(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[Daemon, int]]:
     """A daemon on Zenoh with a camera whose reads stall for 3 s and a healthy one."""
-    from tests.test_zenoh import free_port
+    from tests.test_zenoh import daemon_on_zenoh
 
     monkeypatch.setitem(registry.BUILTIN, "guarded", "tests.backends.flaky:GuardedCamera")
-    port = free_port()
-    cfg = parse_config(
-        {
-            "cameras": {
-                "stuck": {
-                    "backend": "guarded",
-                    "preset": "d435",
-                    "read_stall_s": 3.0,
-                    "lose_after": 10_000,
-                },
-                "well": {"backend": "synthetic", "preset": "d435", "fps": 15},
-            },
-            "markers": {"sizes_m": {23: 0.10}},
-            "outputs": [{"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]}}],
-        },
-        "test",
-        REPO,
-    )
-    d = Daemon(cfg)
-    t = threading.Thread(target=d.run, daemon=True)
-    t.start()
-    assert d.ready.wait(15)
-    try:
+    stuck = {"backend": "guarded", "preset": "d435", "read_stall_s": 3.0, "lose_after": 10_000}
+    well = {"backend": "synthetic", "preset": "d435", "fps": 15}
+    with daemon_on_zenoh({"stuck": stuck, "well": well}) as (d, port):
         yield d, port
-    finally:
-        d.request_stop()
-        t.join(10)
-        # The daemon gives up waiting for a camera stuck in a read; its thread closes the
-        # device when the read returns.
-        d.runners["stuck"].join(5)
+    # The daemon gives up waiting for a camera stuck in a read; its thread closes the
+    # device when the read returns.
+    d.runners["stuck"].join(5)
 
 
 def test_a_stalled_camera_holds_up_no_request_for_another(

@@ -144,30 +144,12 @@ def test_outputs_that_stall_and_fail_cost_nothing_but_their_own_results() -> Non
 
 @pytest.fixture
 def zenoh_daemon() -> Iterator[tuple[Daemon, int]]:
-    from tests.test_zenoh import free_port
+    from tests.test_zenoh import daemon_on_zenoh
 
-    port = free_port()
-    cfg = parse_config(
-        {
-            "cameras": {
-                "front": {"backend": "synthetic", "preset": "d435", "fps": 10},
-                "side": {"backend": "replay", "source": str(FAKES / "kinect2.mcap"), "loop": True},
-            },
-            "markers": {"sizes_m": {23: 0.10}},
-            "outputs": [{"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]}}],
-        },
-        "test",
-        REPO,
-    )
-    d = Daemon(cfg)
-    t = threading.Thread(target=d.run, daemon=True)
-    t.start()
-    assert d.ready.wait(15)
-    try:
-        yield d, port
-    finally:
-        d.request_stop()
-        t.join(10)
+    front = {"backend": "synthetic", "preset": "d435", "fps": 10}
+    side = {"backend": "replay", "source": str(FAKES / "kinect2.mcap"), "loop": True}
+    with daemon_on_zenoh({"front": front, "side": side}) as running:
+        yield running
 
 
 MALFORMED: list[tuple[str, bytes | None]] = [

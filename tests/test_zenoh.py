@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,30 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+@contextmanager
+def daemon_on_zenoh(cameras: dict[str, Any]) -> Iterator[tuple[Daemon, int]]:
+    """A running daemon with these cameras and a zenoh output on a free loopback port."""
+    port = free_port()
+    cfg = parse_config(
+        {
+            "cameras": cameras,
+            "markers": {"sizes_m": {23: 0.10}},
+            "outputs": [{"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]}}],
+        },
+        "test",
+        REPO,
+    )
+    d = Daemon(cfg)
+    t = threading.Thread(target=d.run, daemon=True)
+    t.start()
+    assert d.ready.wait(15)
+    try:
+        yield d, port
+    finally:
+        d.request_stop()
+        t.join(10)
 
 
 def client(port: int) -> zenoh.Session:
