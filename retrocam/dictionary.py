@@ -50,7 +50,11 @@ def _load_file(path: Path) -> cv2.aruco.Dictionary:
     if not path.is_file():
         msg = f"{path}: dictionary file not found"
         raise ConfigError(msg)
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (SystemError, cv2.error):  # OpenCV's parser on a file that is not its YAML
+        msg = f"{path}: not an OpenCV FileStorage file (OpenCV cannot parse it)"
+        raise ConfigError(msg) from None
     try:
         if not fs.isOpened():
             msg = f"{path}: not an OpenCV FileStorage file"

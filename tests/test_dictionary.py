@@ -53,3 +53,18 @@ def test_unreadable_dictionary_files(tmp_path: Path) -> None:
     bad.write_text("%YAML:1.0\n---\nfoo: 1\n")
     with pytest.raises(ConfigError, match="not an ArUco dictionary"):
         load_dictionary(str(bad))
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        b"%YAML:1.0\nmarkersize: 4\nbytesList: [garbage\n",
+        b"just: [1, 2\n",
+        b"\x00\x01\x02garbage",
+    ],
+)
+def test_a_garbage_dictionary_file_is_one_line(tmp_path: Path, text: bytes) -> None:
+    path = tmp_path / "dict.yml"
+    path.write_bytes(text)
+    with pytest.raises(ConfigError, match="not an OpenCV FileStorage file"):
+        load_dictionary(str(path))
