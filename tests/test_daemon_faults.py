@@ -19,7 +19,7 @@ import pytest
 from retrocam.backends import registry
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
-from tests.conftest import REPO
+from tests.conftest import FAKES, REPO
 
 LIVE = "cameras:\n  front: {backend: synthetic, preset: d435, fps: 15}\n"
 
@@ -328,3 +328,33 @@ def test_the_watchdog_stops_when_no_output_delivers(
     stalled = [at for at, m in messages if "stalled: no output has written" in m]
     assert stalled, [m for _, m in messages][-5:]
     assert not [at for at in pings if at > stalled[0] + 0.05]  # no ping once stalled
+
+
+def test_stdout_into_a_pipe_nobody_reads_holds_up_no_stop(tmp_path: Path) -> None:
+    # `retrocam run | sleep 60`: the pipe fills (64 KiB, a few dozen results), the stdout
+    # output blocks in its write, and SIGTERM must still end the daemon within 2 s.
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text(
+        f"cameras:\n  rec: {{backend: replay, source: {FAKES / 'd435.mcap'}, loop: true}}\n"
+        "outputs: [stdout]\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+        stdout=subprocess.PIPE,  # never read
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        wait_for_line(proc, "camera rec: opened")
+        time.sleep(6.0)  # 15 pairs/s of ~1.5 KB lines: the pipe is full after about 3 s
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.stderr is not None
+        proc.wait(timeout=15)
+        elapsed = time.monotonic() - t0
+        err = proc.stderr.read()
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert elapsed < 2.0
+    assert "abandoned with" in err and "Traceback" not in err
