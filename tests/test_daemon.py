@@ -199,8 +199,10 @@ def test_request_stop_ends_an_endless_source() -> None:
 def test_a_signal_stops_the_daemon_within_two_seconds(tmp_path: Path, sig: signal.Signals) -> None:
     out = tmp_path / "poses.jsonl"
     cfg = tmp_path / "live.yaml"
+    # 5 fps: rendering keeps up, so the interleaved projector alternates from pair to pair
+    # (a camera that missed every other frame would show one state only).
     cfg.write_text(
-        "cameras:\n  front: {backend: synthetic, preset: d435, emitter: interleaved}\n"
+        "cameras:\n  front: {backend: synthetic, preset: d435, fps: 5, emitter: interleaved}\n"
         f"outputs:\n  - jsonl: {out}\n"
     )
     proc = subprocess.Popen(

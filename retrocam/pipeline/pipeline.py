@@ -275,7 +275,10 @@ class Pipeline:
             t.join(remaining())
         for d in self._deliveries.values():
             d.join(remaining())
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        # The colour pool's threads are idle once every worker has ended: wait for them
+        # then (they end at once); a worker still stuck in a detection is abandoned.
+        idle = not any(t.is_alive() for t in self._workers)
+        self._pool.shutdown(wait=idle, cancel_futures=True)
         self._count_abandoned()
         close_all(self.outputs, remaining())
 
