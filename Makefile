@@ -38,9 +38,9 @@ pytest: $(STAMP)
 fakes: $(STAMP)
 	rm -f fakes/d435.mcap fakes/kinect2.mcap
 	$(BIN)/retrocam simulate --scene default --camera d435 --frames 16 --fps 15 --seed 1 --name d435 \
-		--compression jpeg --ir-compression jpeg --jpeg-quality 85 -o fakes/d435.mcap
+		--compression jpeg --ir-compression jpeg --jpeg-quality 80 -o fakes/d435.mcap
 	$(BIN)/retrocam simulate --scene default --camera kinect2 --frames 10 --fps 10 --seed 2 --name kinect2 \
-		--compression jpeg --jpeg-quality 85 -o fakes/kinect2.mcap
+		--compression jpeg --jpeg-quality 80 -o fakes/kinect2.mcap
 
 # Regenerate docs/configuration.md from the configuration schema (the tests check it is current).
 docs: $(STAMP)
