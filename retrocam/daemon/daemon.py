@@ -84,8 +84,13 @@ class Daemon:
         self.config = config
         self._given_outputs = list(outputs) if outputs is not None else None
         self._stop = threading.Event()  # tells the cameras to stop (also at the end of sources)
+        # Set by request_stop / request_reload, which a signal handler calls: plain flags,
+        # because a handler that took a lock (an Event's) could deadlock against the main
+        # thread it interrupted while that thread held the same lock. The main loop turns
+        # them into events within one tick (50 ms).
+        self._stop_flag = False
+        self._reload_flag = False
         self._stop_requested = threading.Event()  # someone asked the daemon to stop
-        self._reload_requested = threading.Event()
         #: Asked on the main loop after ``request_reload``: True stops this daemon so the
         #: caller can start the new configuration; False keeps it running, untouched.
         self.reload_check: Callable[[], bool] | None = None
@@ -102,17 +107,23 @@ class Daemon:
     # -- control (the Control protocol) -------------------------------------------------------
 
     def request_stop(self) -> None:
-        """Ask the daemon to finish (safe to call from a signal handler)."""
-        self._stop_requested.set()
-        self._stop.set()
+        """Ask the daemon to finish; safe from a signal handler (it only sets a flag)."""
+        self._stop_flag = True
 
     def request_reload(self) -> None:
         """Ask the daemon to check ``reload_check`` and, when it agrees, to finish.
 
-        Safe to call from a signal handler: the check runs on the daemon's main
-        loop. Without a ``reload_check`` the daemon simply finishes.
+        Safe from a signal handler (it only sets a flag): the check runs on the
+        daemon's main loop. Without a ``reload_check`` the daemon simply finishes.
         """
-        self._reload_requested.set()
+        self._reload_flag = True
+
+    def _stopping(self) -> bool:
+        """True once a stop was requested; turns the flag into the events the threads see."""
+        if self._stop_flag and not self._stop_requested.is_set():
+            self._stop_requested.set()
+            self._stop.set()
+        return self._stop_requested.is_set()
 
     def cameras(self) -> list[str]:
         """The cameras this daemon runs."""
@@ -327,11 +338,12 @@ class Daemon:
         period = self.config.daemon.status_period_s
         next_status = time.monotonic() + period
         closed: set[str] = set()
-        while not self._stop.is_set():
-            if self._reload_requested.is_set():
-                self._reload_requested.clear()
+        while not self._stopping() and not self._stop.is_set():
+            if self._reload_flag:
+                self._reload_flag = False
                 if self.reload_check is None or self.reload_check():
                     self.request_stop()
+                    self._stopping()
                     return
             for name, run in self.runners.items():
                 if run.done and name not in closed:
@@ -397,7 +409,7 @@ class Daemon:
         self._stop.set()  # acquisition threads still reading stop now; ended ones are gone already
         pipe = self.pipeline
         if pipe is not None and self._sources_ended:
-            while not pipe.drain_outputs(0.1) and not self._stop_requested.is_set():
+            while not pipe.drain_outputs(0.1) and not self._stopping():
                 pass
         deadline = time.monotonic() + STOP_BUDGET_S
 
