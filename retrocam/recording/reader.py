@@ -184,7 +184,7 @@ class RecordingReader:
                     continue
                 yield ch.topic, m.log_time, msgtype, m.data
         except (
-            salvage._BadRecordError,
+            salvage.BadRecordError,
             ValueError,
             IndexError,
         ) as exc:  # struct.error is a ValueError

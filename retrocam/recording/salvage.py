@@ -25,68 +25,35 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import RecordingError
-
-MAGIC = b"\x89MCAP0\r\n"
-
-OP_HEADER = 0x01
-OP_FOOTER = 0x02
-OP_SCHEMA = 0x03
-OP_CHANNEL = 0x04
-OP_MESSAGE = 0x05
-OP_CHUNK = 0x06
-OP_MESSAGE_INDEX = 0x07
-OP_CHUNK_INDEX = 0x08
-OP_STATISTICS = 0x0B
-OP_DATA_END = 0x0F
-KNOWN_OPS = frozenset({*range(0x01, 0x10)})
-
-#: The largest chunk this reader accepts (a guard against lengths read from garbage).
-MAX_CHUNK = 1 << 31
-
-
-class _BadRecordError(Exception):
-    """A record that does not parse."""
-
-
-@dataclass(frozen=True)
-class SchemaInfo:
-    """A schema record."""
-
-    id: int
-    name: str
-    encoding: str
-    data: bytes
-
-
-@dataclass(frozen=True)
-class ChannelInfo:
-    """A channel record."""
-
-    id: int
-    schema_id: int
-    topic: str
-    message_encoding: str
-    metadata: dict[str, str]
-
-
-@dataclass(frozen=True)
-class ChunkInfo:
-    """A chunk that passed its checks: where its records are and how they are stored."""
-
-    offset: int
-    records_start: int
-    records_length: int
-    compression: str
-    uncompressed_size: int
-    #: The last log time of the messages it gives.
-    end_ns: int = -1
-    #: Cut off by the end of the file, or (without a CRC) records that stop parsing: only
-    #: the complete records before the break count.
-    truncated: bool = False
-    #: Why it is ``truncated``.
-    reason: str = ""
-    #: The channel ids of the messages it gives (so a reader skips chunks it does not need).
-    channels: frozenset[int] = frozenset()
+from .mcap_records import (
+    KNOWN_OPS,
+    MAGIC,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_CHUNK_INDEX,
+    OP_DATA_END,
+    OP_FOOTER,
+    OP_MESSAGE,
+    OP_SCHEMA,
+    OP_STATISTICS,
+    BadRecordError,
+    ChannelInfo,
+    ChunkInfo,
+    RawMessage,
+    SchemaInfo,
+    channel_record,
+    chunk_at,
+    chunk_header,
+    iter_records,
+    message_index_counts,
+    message_record,
+    open_bytes,
+    resync,
+    schema_record,
+    u16,
+    u32,
+    u64,
+)
 
 
 @dataclass(frozen=True)
@@ -169,217 +136,12 @@ class Scan:
 # -- parsing helpers ----------------------------------------------------------------------------
 
 
-def _u16(b: Any, o: int) -> int:
-    return int(struct.unpack_from("<H", b, o)[0])
-
-
-def _u32(b: Any, o: int) -> int:
-    return int(struct.unpack_from("<I", b, o)[0])
-
-
-def _u64(b: Any, o: int) -> int:
-    return int(struct.unpack_from("<Q", b, o)[0])
-
-
-def _str(b: Any, o: int, end: int) -> tuple[str, int]:
-    if o + 4 > end:
-        raise _BadRecordError("string length past the record")
-    n = _u32(b, o)
-    if o + 4 + n > end:
-        raise _BadRecordError("string past the record")
-    try:
-        return bytes(b[o + 4 : o + 4 + n]).decode(), o + 4 + n
-    except UnicodeDecodeError:
-        raise _BadRecordError("string is not UTF-8") from None
-
-
-def _schema(b: Any, o: int, end: int) -> SchemaInfo:
-    if o + 2 > end:
-        raise _BadRecordError("short schema")
-    sid = _u16(b, o)
-    name, p = _str(b, o + 2, end)
-    enc, p = _str(b, p, end)
-    if p + 4 > end or p + 4 + _u32(b, p) > end:
-        raise _BadRecordError("schema data past the record")
-    return SchemaInfo(sid, name, enc, bytes(b[p + 4 : p + 4 + _u32(b, p)]))
-
-
-def _channel(b: Any, o: int, end: int) -> ChannelInfo:
-    if o + 4 > end:
-        raise _BadRecordError("short channel")
-    cid, sid = _u16(b, o), _u16(b, o + 2)
-    topic, p = _str(b, o + 4, end)
-    enc, p = _str(b, p, end)
-    if p + 4 > end:
-        raise _BadRecordError("channel metadata past the record")
-    mend = p + 4 + _u32(b, p)
-    if mend > end:
-        raise _BadRecordError("channel metadata past the record")
-    meta: dict[str, str] = {}
-    p += 4
-    while p < mend:
-        k, p = _str(b, p, mend)
-        v, p = _str(b, p, mend)
-        meta[k] = v
-    return ChannelInfo(cid, sid, topic, enc, meta)
-
-
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-
-        return bytes(zstandard.ZstdDecompressor().decompress(data, max_output_size=size))
-    if compression == "lz4":
-        import lz4.frame  # type: ignore[import-untyped]
-
-        return bytes(lz4.frame.decompress(data))
-    raise _BadRecordError(f"unsupported chunk compression {compression!r}")
-
-
-def _chunk_header(b: Any, o: int, size: int) -> tuple[int, int, int, str, int, int]:
-    """(record end, uncompressed size, crc, compression, records start, records length)."""
-    if o + 9 > size:
-        raise _BadRecordError("cut off")
-    length = _u64(b, o + 1)
-    p = o + 9
-    if length < 40 or length > MAX_CHUNK:
-        raise _BadRecordError("implausible chunk length")
-    if p + 32 > size:
-        raise _BadRecordError("cut off")
-    usize, crc = _u64(b, p + 16), _u32(b, p + 24)
-    clen = _u32(b, p + 28)
-    if clen > 16 or usize > MAX_CHUNK:
-        raise _BadRecordError("implausible chunk header")
-    comp, q = _str(b, p + 28, min(size, p + length))
-    if q + 8 > size:
-        raise _BadRecordError("cut off")
-    rlen = _u64(b, q)
-    if q + 8 + rlen != p + length:
-        raise _BadRecordError("chunk lengths disagree")
-    if comp not in ("", "zstd", "lz4"):
-        raise _BadRecordError(f"unsupported chunk compression {comp!r}")
-    return p + length, usize, crc, comp, q + 8, rlen
-
-
-def iter_records(data: bytes, complete_only: bool = True) -> Iterator[tuple[int, int, int]]:
-    """(opcode, content start, content end) of the records in ``data`` (a chunk's content).
-
-    Stops at the first record that does not fit (a cut-off chunk).
-    """
-    p, n = 0, len(data)
-    while p + 9 <= n:
-        op = data[p]
-        length = _u64(data, p + 1)
-        if p + 9 + length > n:
-            if complete_only:
-                return
-            raise _BadRecordError("record past the chunk")
-        yield op, p + 9, p + 9 + length
-        p += 9 + length
-
-
-# -- scanning -----------------------------------------------------------------------------------
-
-
-def open_bytes(path: Path) -> tuple[Any, int]:
-    """The file's bytes (memory-mapped) and size; ``RecordingError`` when it cannot be read."""
-    try:
-        with path.open("rb") as fh:
-            size = path.stat().st_size
-            if size == 0:
-                return b"", 0
-            return mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ), size
-    except OSError as exc:
-        msg = f"{path}: cannot read the recording: {exc.strerror or exc}"
-        raise RecordingError(msg) from None
-
-
-def _chunk_at(b: Any, o: int, size: int) -> tuple[ChunkInfo, int, bytes]:
-    """The chunk at ``o`` if it passes its checks: (info, record end, records)."""
-    end, usize, crc, comp, rstart, rlen = _chunk_header(b, o, size)
-    if end > size:
-        # Cut off: an uncompressed chunk still holds the records before the cut.
-        if comp != "":
-            raise _BadRecordError("compressed chunk cut off")
-        data = bytes(b[rstart:size])
-        data = data[: _records_end(data)]
-        info = ChunkInfo(o, rstart, size - rstart, comp, usize, -1, True, "cut off inside a chunk")
-        return info, size, data
-    try:
-        data = _decompress(comp, bytes(b[rstart : rstart + rlen]), usize)
-    except _BadRecordError:
-        raise
-    except Exception as exc:
-        raise _BadRecordError(f"chunk does not decompress ({type(exc).__name__})") from None
-    if len(data) != usize:
-        raise _BadRecordError("chunk size differs from its header")
-    if crc and zlib.crc32(data) != crc:
-        raise _BadRecordError("chunk CRC mismatch")
-    good = _records_end(data)
-    if good != len(data):
-        # Only possible without a CRC (other writers, older retrocam): overwritten records.
-        info = ChunkInfo(
-            o, rstart, rlen, comp, usize, -1, True, "records inside a chunk do not parse"
-        )
-        return info, end, data[:good]
-    return ChunkInfo(o, rstart, rlen, comp, usize), end, data
-
-
-def _records_end(data: bytes) -> int:
-    """How far the records of a chunk's content parse (``len(data)`` when all do)."""
-    p, n = 0, len(data)
-    while p + 9 <= n:
-        op = data[p]
-        length = _u64(data, p + 1)
-        if op not in KNOWN_OPS or p + 9 + length > n or (op == OP_MESSAGE and length < 22):
-            return p
-        p += 9 + length
-    return p
-
-
-def _resync(b: Any, start: int, size: int) -> int | None:
-    """The offset of the next chunk after ``start`` that passes its checks, or None."""
-    p = start
-    while True:
-        p = b.find(b"\x06", p, size)
-        if p < 0:
-            return None
-        try:
-            _chunk_header(b, p, size)
-        except (_BadRecordError, struct.error):
-            p += 1
-            continue
-        try:
-            _chunk_at(b, p, size)
-        except (_BadRecordError, struct.error):
-            p += 1
-            continue
-        return p
-
-
-def _message_index_counts(b: Any, o: int, size: int, into: dict[int, int]) -> int:
-    """Add the counts of the message-index records at ``o`` to ``into``; the offset after them."""
-    while o + 9 <= size and b[o] == OP_MESSAGE_INDEX:
-        length = _u64(b, o + 1)
-        if o + 9 + length > size or length < 6:
-            break
-        cid = _u16(b, o + 9)
-        nbytes = _u32(b, o + 11)
-        if nbytes % 16 or 6 + nbytes > length:
-            break
-        into[cid] = into.get(cid, 0) + nbytes // 16
-        o += 9 + length
-    return o
-
-
 def _add_definitions(scan: Scan, data: Any, start: int, end: int, op: int) -> None:
     if op == OP_SCHEMA:
-        s = _schema(data, start, end)
+        s = schema_record(data, start, end)
         scan.schemas.setdefault(s.id, s)
     elif op == OP_CHANNEL:
-        c = _channel(data, start, end)
+        c = channel_record(data, start, end)
         scan.channels.setdefault(c.id, c)
 
 
@@ -395,7 +157,7 @@ def scan(path: Path) -> Scan:
         o = 8
         if size < 8 or bytes(b[:8]) != MAGIC:
             ends_right = size >= 16 and bytes(b[size - 8 :]) == MAGIC
-            nxt = _resync(b, 0, size) if ends_right else None
+            nxt = resync(b, 0, size) if ends_right else None
             if nxt is None:
                 msg = f"{path}: not an MCAP file"
                 raise RecordingError(msg)
@@ -406,29 +168,29 @@ def scan(path: Path) -> Scan:
         while o < size:
             try:
                 if o + 9 > size:
-                    raise _BadRecordError("record cut off")
+                    raise BadRecordError("record cut off")
                 op = b[o]
-                length = _u64(b, o + 1)
+                length = u64(b, o + 1)
                 if op not in KNOWN_OPS:
-                    raise _BadRecordError(f"unknown record type 0x{op:02x}")
+                    raise BadRecordError(f"unknown record type 0x{op:02x}")
                 if op == OP_CHUNK:
                     try:
-                        info, end, data = _chunk_at(b, o, size)
-                    except _BadRecordError as exc:
+                        info, end, data = chunk_at(b, o, size)
+                    except BadRecordError as exc:
                         # The message indexes after a damaged chunk say what it held.
                         try:
-                            cend = _chunk_header(b, o, size)[0]
-                        except (_BadRecordError, struct.error):
+                            cend = chunk_header(b, o, size)[0]
+                        except (BadRecordError, struct.error):
                             raise exc from None
                         if cend <= size:
-                            _message_index_counts(b, cend, size, result.lost_messages)
+                            message_index_counts(b, cend, size, result.lost_messages)
                         raise
                     kept: list[tuple[int, int]] = []  # (channel id, log time)
                     for rop, s, e in iter_records(data):
                         if rop in (OP_SCHEMA, OP_CHANNEL):
                             _add_definitions(result, data, s, e, rop)
                         elif rop == OP_MESSAGE and e - s >= 22:
-                            kept.append((_u16(data, s), _u64(data, s + 6)))
+                            kept.append((u16(data, s), u64(data, s + 6)))
                     if info.truncated and kept:
                         # Its last log time may be a pair cut short: ``messages`` leaves it out.
                         last = max(t for _, t in kept)
@@ -451,30 +213,30 @@ def scan(path: Path) -> Scan:
                         # The message indexes after it count what it held: less what was kept.
                         indexed: dict[int, int] = {}
                         if end < size:
-                            _message_index_counts(b, end, size, indexed)
+                            message_index_counts(b, end, size, indexed)
                         for cid, n in indexed.items():
                             lost = max(0, n - counts.get(cid, 0))
                             result.lost_messages[cid] = result.lost_messages.get(cid, 0) + lost
                     o = end
                     continue
                 if o + 9 + length > size:
-                    raise _BadRecordError("record cut off")
+                    raise BadRecordError("record cut off")
                 s, e = o + 9, o + 9 + length
                 if op in (OP_SCHEMA, OP_CHANNEL):
                     _add_definitions(result, b, s, e, op)
                 elif op == OP_MESSAGE:
                     result.loose.append((s, length))
                     if length >= 2:
-                        cid = _u16(b, s)
+                        cid = u16(b, s)
                         result.seen_messages[cid] = result.seen_messages.get(cid, 0) + 1
                 elif op == OP_DATA_END:
                     # The data section is whole up to here: with a summary, the file is finished.
                     result.finished = result.recorded_messages is not None
                     break
                 o = e
-            except (_BadRecordError, struct.error) as exc:
-                reason = str(exc) if isinstance(exc, _BadRecordError) else "record does not parse"
-                nxt = _resync(b, o + 1, size)
+            except (BadRecordError, struct.error) as exc:
+                reason = str(exc) if isinstance(exc, BadRecordError) else "record does not parse"
+                nxt = resync(b, o + 1, size)
                 result.damage.append(
                     Damage(o, size if nxt is None else nxt, reason, _last_ns(result))
                 )
@@ -506,11 +268,11 @@ def _read_summary(result: Scan, b: Any, size: int) -> None:
     if size < 8 + 29 + 8 or bytes(b[size - 8 :]) != MAGIC:
         return
     footer = size - 8 - 29
-    if b[footer] != OP_FOOTER or _u64(b, footer + 1) != 20:
+    if b[footer] != OP_FOOTER or u64(b, footer + 1) != 20:
         result.summary_damaged = True
         return
-    start = _u64(b, footer + 9)
-    crc = _u32(b, footer + 25)
+    start = u64(b, footer + 9)
+    crc = u32(b, footer + 25)
     if start == 0:
         return  # a file without a summary
     if not 8 <= start < footer:
@@ -527,24 +289,24 @@ def _read_summary(result: Scan, b: Any, size: int) -> None:
     o = start
     try:
         while o < footer:
-            op, length = b[o], _u64(b, o + 1)
+            op, length = b[o], u64(b, o + 1)
             s, e = o + 9, o + 9 + length
             if e > footer:
-                raise _BadRecordError("summary record past the footer")
+                raise BadRecordError("summary record past the footer")
             if op in (OP_SCHEMA, OP_CHANNEL):
                 _add_definitions(defs, b, s, e, op)
             elif op == OP_CHUNK_INDEX:
-                chunks.append(_u64(b, s + 16))
+                chunks.append(u64(b, s + 16))
             elif op == OP_STATISTICS:
                 p = s + 8 + 2 + 4 * 4 + 16
-                n = _u32(b, p)
+                n = u32(b, p)
                 if p + 4 + n > e:
-                    raise _BadRecordError("statistics past the record")
+                    raise BadRecordError("statistics past the record")
                 stats = {}
                 for q in range(p + 4, p + 4 + n, 10):
-                    stats[_u16(b, q)] = _u64(b, q + 2)
+                    stats[u16(b, q)] = u64(b, q + 2)
             o = e
-    except (_BadRecordError, struct.error):
+    except (BadRecordError, struct.error):
         result.summary_checked = False
         result.summary_damaged = True
         return
@@ -555,29 +317,6 @@ def _read_summary(result: Scan, b: Any, size: int) -> None:
 
 
 # -- reading ------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RawMessage:
-    """One message as stored."""
-
-    channel_id: int
-    sequence: int
-    log_time: int
-    publish_time: int
-    data: bytes
-
-
-def _message(data: Any, s: int, e: int) -> RawMessage:
-    if e - s < 22:
-        raise _BadRecordError("short message")
-    return RawMessage(
-        _u16(data, s),
-        _u32(data, s + 2),
-        _u64(data, s + 6),
-        _u64(data, s + 14),
-        bytes(data[s + 22 : e]),
-    )
 
 
 def messages(result: Scan, channel_ids: set[int] | None = None) -> Iterator[RawMessage]:
@@ -595,22 +334,22 @@ def messages(result: Scan, channel_ids: set[int] | None = None) -> Iterator[RawM
         for _, item in sorted(items, key=lambda x: x[0]):
             if isinstance(item, tuple):
                 s, n = item
-                m = _message(b, s, s + n)
+                m = message_record(b, s, s + n)
                 if channel_ids is None or m.channel_id in channel_ids:
                     yield m
                 continue
             if channel_ids is not None and not (item.channels & channel_ids):
                 continue
             try:
-                _, _, data = _chunk_at(b, item.offset, size)
-            except (_BadRecordError, struct.error):
+                _, _, data = chunk_at(b, item.offset, size)
+            except (BadRecordError, struct.error):
                 continue  # changed under us; the scan counted it good, so nothing to add
             found = []
             for op, s, e in iter_records(data):
                 if op == OP_MESSAGE:
                     try:
-                        found.append(_message(data, s, e))
-                    except _BadRecordError:
+                        found.append(message_record(data, s, e))
+                    except BadRecordError:
                         break
             if item.truncated and found:
                 last = max(m.log_time for m in found)

@@ -19,7 +19,7 @@ from retrocam.camera_model import CameraModel
 from retrocam.errors import RecordingError, RetrocamError
 from retrocam.frames import FramePair
 from retrocam.outputs.record import RecordOptions, RecordOutput
-from retrocam.recording import RecordingReader, WriterOptions, salvage, writer
+from retrocam.recording import RecordingReader, WriterOptions, mcap_records, salvage, writer
 from retrocam.result import PairResult
 from tests.conftest import synthetic_pairs, write_recording
 
@@ -86,13 +86,13 @@ def pair_chunks(path: Path) -> dict[int, list[tuple[int, int]]]:
     common: list[tuple[int, int]] = []
     for c in scan.chunks:
         end = c.records_start + c.records_length
-        data = salvage._chunk_at(blob, c.offset, scan.size)[2]
+        data = mcap_records.chunk_at(blob, c.offset, scan.size)[2]
         for op, s, _ in salvage.iter_records(data):
             if op == salvage.OP_MESSAGE:
-                if salvage._u16(data, s) in setup:
+                if mcap_records.u16(data, s) in setup:
                     common.append((c.offset, end))
                     continue
-                out.setdefault(salvage._u64(data, s + 6), []).append((c.offset, end))
+                out.setdefault(mcap_records.u64(data, s + 6), []).append((c.offset, end))
     return {t: chunks + common for t, chunks in out.items()}
 
 
@@ -191,7 +191,7 @@ def test_the_writer_stores_chunk_crcs(stored: Path) -> None:
     scan = salvage.scan(stored)
     assert len(scan.chunks) > 4
     for c in scan.chunks:
-        crc = salvage._u32(data, c.offset + 9 + 24)
+        crc = mcap_records.u32(data, c.offset + 9 + 24)
         assert crc != 0
         assert crc == zlib.crc32(data[c.records_start : c.records_start + c.records_length])
     with stored.open("rb") as fh:
