@@ -9,14 +9,10 @@ synthetic or replayed cameras; hypothesis draws the signal sequences (derandomis
 from __future__ import annotations
 
 import json
-import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -28,18 +24,9 @@ from retrocam.daemon import Daemon
 from retrocam.outputs import Output
 from retrocam.result import PairResult
 from tests.conftest import FAKES, REPO
+from tests.test_daemon_faults import start
 
 SIGNALS = {"HUP": signal.SIGHUP, "TERM": signal.SIGTERM, "INT": signal.SIGINT}
-
-
-def _daemon(cfg: Path) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
 
 
 @settings(
@@ -64,7 +51,7 @@ def test_signals_in_any_order_end_cleanly(
         f"  rec: {{backend: replay, source: {FAKES / 'd435.mcap'}, loop: true}}\n"
         f"outputs: [{{jsonl: {tmp / 'p.jsonl'}}}]\n"
     )
-    proc = _daemon(cfg)
+    proc = start(cfg)
     assert proc.stderr is not None
     try:
         deadline = time.monotonic() + 30
