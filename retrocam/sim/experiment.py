@@ -8,24 +8,38 @@ back by ``tilt_deg``, so light meets the marker at an entrance angle of
 degree tilt is seen 30 degrees off its normal. A cluttered background sits
 3 m away.
 
+Every stream goes through the optics of ``imaging`` (``lens``, ``deliver_u8``,
+``deliver_u16``), the same chain the synthetic camera renders with: the lens's
+point-spread function widened by the pixel's area, then sensor noise in linear
+light, then the stream's encoding. What this module adds is the scene's light
+and the exposure: the signal each sensor collects, its auto exposure, and
+noise that grows with the gain.
+
 Per stream (see ``materials`` and ``lighting`` for the inputs):
 
 - **Colour** (both cameras): ambient visible light (with the room's lamp),
-  vignetting 30% at the corners, the material's visible reflectance, auto
-  exposure to a median of 0.45 with at most 16x gain, blur sigma 0.6 px, and
-  noise sigma = (1.5 + 2 sqrt(gain)) DN + shot noise.
+  vignetting 30% at the corners, the material's visible reflectance. Auto
+  exposure brings the delivered (gamma-encoded) image's median to 0.45, that
+  is the linear median to 0.45 ** 2.2 = 0.17, with at most 16x gain. Then
+  ``imaging.COLOR_OPTICS``: its lens (PSF sigma 0.4 px), noise in linear light
+  of (1.5 + 2 sqrt(gain)) DN read noise plus 2 sqrt(gain) DN shot noise at
+  full scale, gamma 2.2 and JPEG at quality 90.
 - **Kinect V2 IR** (time of flight, 16 bit): lit only by its own emitter, 1.2
-  cm from the lens, so blind to ambient light. Amplitude = 10000 x
+  cm from the lens, so blind to ambient light. Amplitude = 4000 x
   (diffuse reflectance x cos(entrance) + retroreflection) / z^2 (z in metres),
   so paper white reads 3200 at 1 m. Amplitude above 65535 saturates at 65535,
   and 30% of the excess blooms into neighbouring pixels (sigma 2 px), which is
-  how saturated retroreflective bits swallow black bits at short range. Noise
-  sigma = 10 + 2% of the amplitude (time-of-flight amplitude is noisy).
+  how saturated retroreflective bits swallow black bits at short range. Then
+  the lens of ``imaging.KINECT_IR_OPTICS`` (PSF sigma 0.6 px) and noise
+  sigma = 10 counts + 2% of the amplitude (time-of-flight amplitude is noisy),
+  linear, uncompressed.
 - **D435 IR** (8 bit): ambient IR times diffuse reflectance (vignetted), plus,
   with the projector on, its dot pattern (2.5 cm from the left imager) at 0.6
   x (diffuse x cos + retroreflection) / z^2 per dot. Auto exposure to a median
-  of 0.3, gain between 0.1 and 8; over-exposure clips at 255 and 30% of the
-  excess blooms. Blur sigma 0.5 px; noise 2 DN + shot noise x gain.
+  of 0.3, gain between 0.1 and 8; over-exposure clips at full scale and 30% of
+  the excess blooms. Then ``imaging.D435_IR_OPTICS``: its lens (PSF sigma
+  0.5 px), 2 DN read noise plus 2 sqrt(gain) DN shot noise at full scale,
+  linear, uncompressed.
 
 Rendering is deterministic in the seed and the frame number.
 """
@@ -33,7 +47,7 @@ Rendering is deterministic in the seed and the frame number.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -43,7 +57,20 @@ from ..camera_model import CameraModel
 from ..frame_ids import optical_frame
 from ..frames import Frame, FramePair, MarkerTruth
 from ..geometry import Transform
-from .imaging import background, blur, caster, dot_pattern, texels_per_module
+from .imaging import (
+    COLOR_OPTICS,
+    D435_IR_OPTICS,
+    KINECT_IR_OPTICS,
+    Optics,
+    background,
+    blur,
+    caster,
+    deliver_u8,
+    deliver_u16,
+    dot_pattern,
+    lens,
+    texels_per_module,
+)
 from .lighting import Lighting, auto_gain, lighting, vignetting, visible_field
 from .materials import BLACK_IR, BLACK_VISIBLE, Material, material, spot_texture
 from .render import composite, marker_texture
@@ -59,6 +86,13 @@ D435_PROJECTOR = 0.6
 BACKGROUND_DEPTH_M = 3.0
 BLOOM_FRACTION = 0.3
 BLOOM_SIGMA_PX = 2.0
+#: Auto exposure's target for the median of the delivered colour image (gamma-encoded).
+COLOR_TARGET = 0.45
+COLOR_MAX_GAIN = 16.0
+#: Noise that the colour gain amplifies, DN (on top of ``COLOR_OPTICS.noise_dn``).
+COLOR_GAIN_NOISE_DN = 2.0
+KINECT_NOISE_COUNTS = 10.0
+KINECT_NOISE_FRACTION = 0.02
 
 
 @dataclass(frozen=True)
@@ -92,10 +126,12 @@ def marker_truth(setup: Setup, distance_m: float) -> MarkerTruth:
     return MarkerTruth(setup.marker_id, pose, setup.size_m)
 
 
-def _noise(
-    rng: np.random.Generator, shape: tuple[int, ...], sigma: NDArray[np.float32] | float
-) -> NDArray[np.float32]:
-    return rng.standard_normal(shape, dtype=np.float32) * np.float32(1.0) * sigma
+def at_gain(optics: Optics, gain: float, gain_noise_dn: float = 0.0) -> Optics:
+    """``optics`` behind an exposure gain: shot noise (and ``gain_noise_dn``) grow as sqrt(gain)."""
+    root = math.sqrt(gain)
+    return replace(
+        optics, noise_dn=optics.noise_dn + gain_noise_dn * root, shot_dn=optics.shot_dn * root
+    )
 
 
 def _marker_maps(
@@ -182,12 +218,10 @@ def render_color(
         composite(refl, box, value.astype(np.float32), mask)
     illum = visible_field(light, cam.width, cam.height) * vignetting(cam.width, cam.height, 0.3)
     scene = refl * illum[..., None]
-    gain = auto_gain(scene, 0.45, 16.0)
-    img = blur(scene * np.float32(gain), 0.6)
-    shot = np.sqrt(np.maximum(img, 0) * np.float32(gain / 255.0)) * np.float32(0.05)
-    sigma = np.float32((1.5 + 2.0 * math.sqrt(gain)) / 255.0) + shot
-    img = (img + _noise(rng, img.shape, sigma)).astype(np.float32)
-    return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    optics = COLOR_OPTICS
+    gain = auto_gain(scene, COLOR_TARGET**optics.gamma, COLOR_MAX_GAIN)
+    exposed = lens(scene * np.float32(gain), optics)
+    return deliver_u8(exposed, at_gain(optics, gain, COLOR_GAIN_NOISE_DN), rng)
 
 
 def render_kinect_ir(
@@ -204,10 +238,8 @@ def render_kinect_ir(
         refl = _coaxial_reflectance(setup, mat, bits, works, z, KINECT_EMITTER_OFFSET_M)
         value = KINECT_SCALE * refl / z**2
         composite(amp, box, value.astype(np.float32), mask)
-    amp = _bloom(amp, 65535.0)
-    amp = blur(amp, 0.5)
-    amp = amp + _noise(rng, amp.shape, 10.0 + 0.02 * amp)
-    return np.clip(amp, 0, 65535).astype(np.uint16)
+    amp = lens(_bloom(amp, 65535.0), KINECT_IR_OPTICS)
+    return deliver_u16(amp, rng, KINECT_NOISE_COUNTS, KINECT_NOISE_FRACTION)
 
 
 def render_d435_ir(
@@ -243,11 +275,8 @@ def render_d435_ir(
             value = value + dots[y0:y1, x0:x1] * D435_PROJECTOR * refl_p / z**2
         composite(signal, box, value.astype(np.float32), mask)
     gain = float(np.clip(auto_gain(signal, 0.3, 8.0), 0.1, 8.0))
-    img = _bloom(signal * np.float32(gain), 1.0)
-    img = blur(img, 0.5)
-    sigma = 2.0 / 255.0 + np.sqrt(np.clip(img, 0, 1) / 255.0) * 0.05 * math.sqrt(gain)
-    img = img + _noise(rng, img.shape, sigma)
-    return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    img = lens(_bloom(signal * np.float32(gain), 1.0), D435_IR_OPTICS)
+    return deliver_u8(img, at_gain(D435_IR_OPTICS, gain), rng)
 
 
 def render_pair(

@@ -44,15 +44,29 @@ from ..geometry import Transform
 from .render import RayCaster, composite, marker_texture
 from .sensors import SensorPreset
 
-
-@lru_cache(maxsize=8)
-def _raycaster(key: str, camera: CameraModel) -> RayCaster:
-    return RayCaster(camera)
+_CASTERS: dict[tuple[object, ...], RayCaster] = {}
+_CASTERS_KEPT = 8
 
 
 def caster(camera: CameraModel) -> RayCaster:
-    key = f"{camera!r}{camera.D.tobytes().hex()}"
-    return _raycaster(key, camera)
+    """The ray caster of ``camera``, built once per distinct model.
+
+    Keyed on the model's values, not its identity: sensor presets build new (equal)
+    models on every call, and building a caster undistorts every pixel of the image.
+    """
+    key = (
+        camera.width,
+        camera.height,
+        camera.distortion_model,
+        camera.K.tobytes(),
+        camera.D.tobytes(),
+    )
+    found = _CASTERS.get(key)
+    if found is None:
+        if len(_CASTERS) >= _CASTERS_KEPT:
+            del _CASTERS[next(iter(_CASTERS))]
+        found = _CASTERS[key] = RayCaster(camera)
+    return found
 
 
 @dataclass(frozen=True)
@@ -107,6 +121,21 @@ def deliver_u8(
         if ok:
             out = np.asarray(cv2.imdecode(buf, cv2.IMREAD_UNCHANGED), dtype=np.uint8)
     return out
+
+
+def deliver_u16(
+    amplitude: NDArray[np.float32],
+    rng: np.random.Generator,
+    read_counts: float = 3.0,
+    fraction: float = 0.01,
+) -> NDArray[np.uint16]:
+    """Noise and quantisation of a time-of-flight amplitude image: 16-bit counts, linear.
+
+    Amplitude noise grows with the signal: sigma = ``read_counts`` + ``fraction`` of it.
+    """
+    noise = rng.normal(0.0, 1.0, size=amplitude.shape).astype(np.float32)
+    noise *= read_counts + fraction * amplitude
+    return np.clip(amplitude + noise, 0, 65535).astype(np.uint16)
 
 
 @lru_cache(maxsize=8)
@@ -211,9 +240,7 @@ def render_ir(
         canvas = np.full((cam.height, cam.width), 600.0, np.float32)
         canvas *= background(cam.width, cam.height, 1, seed) * 1.6 + 0.2
         _markers_in(canvas, cam, T_ir_color, truth, dictionary, "ir16")
-        canvas = lens(canvas, optics or KINECT_IR_OPTICS)
-        noise = rng.normal(0.0, 1.0, size=canvas.shape).astype(np.float32) * (3.0 + 0.01 * canvas)
-        return np.clip(canvas + noise, 0, 65535).astype(np.uint16)
+        return deliver_u16(lens(canvas, optics or KINECT_IR_OPTICS), rng)
     canvas = background(cam.width, cam.height, 1, seed) * 0.2 + 0.25
     _markers_in(canvas, cam, T_ir_color, truth, dictionary, "ir8")
     if emitter_on:
