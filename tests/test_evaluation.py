@@ -17,7 +17,9 @@ from retrocam.errors import ConfigError
 from retrocam.evaluation.distance import load_csv, parse_source
 from retrocam.evaluation.grid import GridSpec, findings, run_grid, write_report
 from retrocam.evaluation.plots import COLORS, plot_probability
+from retrocam.evaluation.probability import FrameOutcome, bin_outcomes
 from retrocam.frames import Frame, FramePair
+from retrocam.geometry import Transform
 from retrocam.sim.experiment import Setup, render_pair
 from tests.conftest import write_recording
 
@@ -155,13 +157,62 @@ def test_the_grid_runs_at_reduced_size_and_reports(tmp_path: Path) -> None:
     assert len(result.docs) == 5
     files = write_report(result, tmp_path / "grid")
     names = sorted(f.name for f in files)
-    assert names == ["grid_d435.png", "report.md", "results.json", "tilt_d435.png"]
+    assert names == [
+        "fusion_vs_better.png",
+        "grid_d435.png",
+        "report.md",
+        "results.json",
+        "tilt_d435.png",
+    ]
     report = (tmp_path / "grid" / "report.md").read_text()
     assert "## Findings of the paper, checked" in report and "## Pose accuracy" in report
+    assert "## Fused pose against the better single stream" in report
     texts = {t: ok for t, ok, _ in findings(result)}
     assert texts["The fused probability is never below the better single stream"] is True
+    # D435 paper in daylight: both streams detect on most of the rail (3 frames, one per
+    # bin), so frames are compared, at most one per rendered frame; the report shows n.
+    fvb = result.doc("d435", "paper", "daylight")["fusion_vs_better"]  # type: ignore[index]
+    n = fvb["n"]
+    assert 1 <= n <= 3 and fvb["ratio"] is not None
+    assert f"| d435 paper daylight tilt 30 | {n} |" in report
+    saved = json.loads((tmp_path / "grid" / "results.json").read_text())
+    assert all("fusion_vs_better" in c["bins"] for c in saved)
     for f in files:
         assert f.stat().st_size > 1000
+
+
+def _at(x: float) -> Transform:
+    return Transform(t=np.array([x, 0.0, 1.0]))
+
+
+def test_fused_against_the_better_stream_counts_only_frames_where_both_detected() -> None:
+    truth = _at(0.0)
+    both = {"rgb": True, "ir": True, "fused": True}
+    # Translation errors (m) of rgb, ir, fused in four frames where both streams detected.
+    errs = [(0.010, 0.020, 0.005), (0.010, 0.020, 0.030), (0.020, 0.010, 0.015), (0.0, 0.0, 0.0)]
+    outcomes = [
+        FrameOutcome(i, 1.05, both, {"rgb": _at(c), "ir": _at(r), "fused": _at(f)}, truth)
+        for i, (c, r, f) in enumerate(errs)
+    ]
+    # A colour-only frame with a large error, which must not count.
+    only_rgb = {"rgb": True, "ir": False, "fused": True}
+    outcomes.append(FrameOutcome(9, 1.05, only_rgb, {"rgb": _at(1.0), "fused": _at(1.0)}, truth))
+    f = bin_outcomes(outcomes, 0.5, 2.0)["fusion_vs_better"]
+    assert f["n"] == 4
+    rms = {
+        k: float(np.sqrt(np.mean(np.square(v))))
+        for k, v in zip(("rgb", "ir", "fused"), zip(*errs, strict=True), strict=True)
+    }
+    assert f["rms_m"]["rgb"] == pytest.approx(rms["rgb"], abs=1e-6)
+    assert f["rms_m"]["fused"] == pytest.approx(rms["fused"], abs=1e-6)
+    # RGB's RMS is sqrt(6e-4 / 4), IR's sqrt(9e-4 / 4): RGB is the better stream.
+    assert f["better"] == "rgb"
+    assert f["ratio"] == pytest.approx(rms["fused"] / rms["rgb"], abs=1e-3)
+    # Frame 1 is worse than both; frames 1 and 2 are worse than the better of the two
+    # (frame 3's errors are all zero: equal is not worse).
+    assert f["worse_than_both"] == 1 and f["worse_than_better"] == 2
+    # No frame with both streams: only n.
+    assert bin_outcomes(outcomes[-1:], 0.5, 2.0)["fusion_vs_better"] == {"n": 0}
 
 
 def test_a_missing_recording_is_one_clear_line(tmp_path: Path) -> None:

@@ -17,8 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from ..detect import MarkersConfig
-from ..sim.experiment import CameraName, Setup, render_pair
-from .plots import plot_grid, plot_tilts
+from ..sim.experiment import KINECT_SCALE, CameraName, Setup, render_pair
+from ..sim.materials import BLACK_IR, material
+from .plots import plot_fusion_ratio, plot_grid, plot_tilts
 from .probability import STREAMS, bin_outcomes, farthest, overall
 from .run import evaluate_pairs
 
@@ -147,7 +148,9 @@ def findings(result: GridResult) -> list[tuple[str, bool | None, str]]:
     if all(docs.values()):
         far = {m: farthest(d, "ir") for m, d in docs.items() if d}
         ovs = {m: overall(d)["ir"] for m, d in docs.items() if d}
-        ok = far["retro1"] >= max(far.values()) and ovs["retro2"] <= min(ovs.values())
+        rest = max(far[m] for m in MATERIALS if m != "retro1")
+        # A tie is no evidence either way: both reach the same bin (often the rail's end).
+        farthest_ok: bool | None = None if far["retro1"] == rest else far["retro1"] > rest
         ties = [m for m in MATERIALS if m != "retro1" and far[m] == far["retro1"]]
         tie = (
             f" (tied with {', '.join(ties)} at {far['retro1']:.1f} m"
@@ -157,17 +160,23 @@ def findings(result: GridResult) -> list[tuple[str, bool | None, str]]:
         )
         out.append(
             (
-                "Kinect IR detects Retro 1 farthest and Retro 2 worst",
-                ok,
+                "Kinect IR detects Retro 1 farthest",
+                farthest_ok,
                 "farthest bin with p >= 0.5: "
                 + ", ".join(f"{m} {far[m]:.1f} m" for m in MATERIALS)
-                + tie
-                + "; overall p "
-                + ", ".join(f"{m} {_fmt(ovs[m])}" for m in MATERIALS),
+                + tie,
+            )
+        )
+        out.append(
+            (
+                "Kinect IR detects Retro 2 worst",
+                ovs["retro2"] <= min(ovs.values()) and ovs["retro2"] < max(ovs.values()),
+                "overall p " + ", ".join(f"{m} {_fmt(ovs[m])}" for m in MATERIALS),
             )
         )
     else:
-        out.append(("Kinect IR detects Retro 1 farthest and Retro 2 worst", None, ""))
+        out.append(("Kinect IR detects Retro 1 farthest", None, ""))
+        out.append(("Kinect IR detects Retro 2 worst", None, ""))
     d435 = {m: ov("d435", m, "daylight", "ir") for m in MATERIALS}
     if None not in d435.values():
         vals2 = {m: v for m, v in d435.items() if v is not None}
@@ -242,10 +251,103 @@ def findings(result: GridResult) -> list[tuple[str, bool | None, str]]:
         (
             "The fused probability is never below the better single stream",
             worst >= 0.0,
-            f"smallest fused - max(RGB, IR) over all bins: {worst:+.2f}",
+            f"smallest fused - max(RGB, IR) over all bins: {worst:+.2f} (holds by definition: "
+            "a frame counts as fused when either stream detects)",
         )
     )
     return out
+
+
+def _all_bins(doc: dict[str, Any], stream: str, p: float) -> bool:
+    return bool(doc["bins"]) and all(b[stream]["p"] == p for b in doc["bins"])
+
+
+def finding_notes(result: GridResult) -> list[str]:
+    """Why the findings that the simulation does not show come out as they do (the model's limits).
+
+    Each note is written only when the numbers it explains are in the run.
+    """
+    spec = result.spec
+    notes: list[str] = []
+    ks = {m: result.doc("kinect2", m, "daylight") for m in MATERIALS}
+    if all(ks.values()):
+        far = {m: farthest(d, "ir") for m, d in ks.items() if d}
+        if far["retro1"] == far["paper"]:
+            paper = KINECT_SCALE * material("paper").ir_diffuse / spec.max_m**2
+            black = KINECT_SCALE * BLACK_IR / spec.max_m**2
+            notes.append(
+                "*Retro 1 farthest (Kinect IR):* the model's time-of-flight amplitude falls "
+                "with distance squared but does not run out on the rail: at "
+                f"{spec.max_m:g} m paper white still reads about {paper:.0f} counts against "
+                f"{black:.0f} for the black bits, above the sensor's noise (10 counts + 2%), so "
+                "paper and Retro 1 both reach the rail's end and the rail is too short to rank "
+                "them. Retro 1's advantage in the paper lies beyond it or in effects the model "
+                "leaves out (multipath, the amplitude's real noise floor)."
+            )
+        r2 = ks["retro2"]
+        if r2 is not None and _all_bins(r2, "ir", 0.0):
+            notes.append(
+                "*Retro 2 on the Kinect, p = 0.00 at every distance:* in the model 30% of "
+                "Retro 2's white area, the one-module quiet zone included, carries blotches "
+                "about a third of a module across where retroreflection fails. Beside the "
+                "retroreflecting foil they are as dark as the black bits, and the background "
+                "3 m away is dark too (the Kinect sees only its own emitter), so blotches that "
+                "span the quiet zone join the black border to the background: the detector "
+                "finds the outline of the white frame but never the black square inside it. "
+                "The blotch pattern is fixed on the marker and the same in every frame, so "
+                "nothing varies along the rail to let a frame through; the blotches' share "
+                "and size are representative, not measured."
+            )
+    dd = {m: result.doc("d435", m, "daylight") for m in ("retro1", "retro2")}
+    if all(d is not None and _all_bins(d, "ir", 0.0) for d in dd.values()):
+        notes.append(
+            "*D435 IR on foil, p = 0.00 at every distance (daylight and room):* in near IR "
+            "both foils are darker diffusely (0.20 and 0.25) than paper (0.80), so under ambient "
+            "light their white bits hardly stand out from the black ones, while the projector's "
+            "dots, retroreflected straight back, saturate. The white bits become a sparse field "
+            "of saturated dots whose bloom reaches the black bits. The dot pattern is fixed in "
+            "the image (no parallax, no speckle), so this holds at every distance and frame."
+        )
+    room = result.doc("d435", "paper", "room")
+    if room is not None and overall(room)["ir"] > 0:
+        seen = [b for b in room["bins"] if b["ir"]["p"] > 0]
+        notes.append(
+            "*Underexposed room, D435 IR:* it fails on paper only as long as the projector's "
+            "dots saturate the white bits and bloom into the black ones; the dots fall with "
+            "distance squared, and the D435 IR detects paper again from "
+            f"{min(b['lo'] for b in seen):.1f} m on ({len(seen)} of {len(room['bins'])} bins "
+            f"with p > 0, overall p {_fmt(overall(room)['ir'])}), which exceeds the report's "
+            "10% bound for 'fails'. In the model the room's ambient IR alone (0.02, at most 8x "
+            "gain) leaves paper white at a dim but usable contrast once the dots stop "
+            "saturating; the paper's camera may have had less ambient IR or a higher dot "
+            "density."
+        )
+    tilt_docs = {
+        (cam, t): result.doc(cam, spec.tilt_material, spec.tilt_light, t)
+        for cam in spec.cameras
+        for t in spec.tilts
+    }
+    if tilt_docs and all(d is not None for d in tilt_docs.values()):
+        flat = all(
+            len({overall(tilt_docs[(cam, t)] or {})["ir"] for t in spec.tilts}) == 1
+            for cam in spec.cameras
+        )
+        if flat:
+            mat = material(spec.tilt_material)
+            factors = ", ".join(
+                f"{t:g} deg: {mat.retro(30.0 - t, 0.5) / mat.retro_gain:.2f}" for t in spec.tilts
+            )
+            notes.append(
+                "*Tilt:* the tilts 0, 15 and 30 degrees put the light at 30, 15 and 0 degrees "
+                f"of entrance, all inside {spec.tilt_material}'s acceptance "
+                f"({mat.acceptance_deg:g} deg); its retroreflection falls to "
+                f"({factors}) of its peak, which moves no configuration across the detector's "
+                "threshold: the Kinect's IR stays far above it at every tilt, the D435's fails "
+                "at every tilt for the dot pattern's reason above. The model has no other tilt "
+                "effect (no specular glare, no foil texture), so it cannot show the paper's "
+                "preference for 30 degrees."
+            )
+    return notes
 
 
 def _med(err: dict[str, list[dict[str, Any]]], stream: str, key: str) -> str:
@@ -253,27 +355,52 @@ def _med(err: dict[str, list[dict[str, Any]]], stream: str, key: str) -> str:
     return f"{vals[len(vals) // 2]:.2f}" if vals else "-"
 
 
-def pose_accuracy(result: GridResult) -> tuple[list[str], int, int]:
-    """Markdown rows of pose error per configuration, and how often fusion beat or matched the better stream."""
+def pose_accuracy(result: GridResult) -> list[str]:
+    """Markdown rows of the median pose error per configuration (medians of per-bin medians)."""
     rows = []
-    not_worse = compared = 0
     for setup, doc in result.docs.items():
         err = doc["pose_error"]
-        by_bin: dict[float, dict[str, dict[str, Any]]] = {}
-        for s in STREAMS:
-            for e in err[s]:
-                by_bin.setdefault(e["lo"], {})[s] = e
-        for _lo, streams in sorted(by_bin.items()):
-            if {"rgb", "ir", "fused"} <= set(streams):
-                compared += 1
-                better = min(streams["rgb"]["translation_m"], streams["ir"]["translation_m"])
-                # Equal within a millimetre counts as not worse (medians of a few frames).
-                if streams["fused"]["translation_m"] <= better + 0.001:
-                    not_worse += 1
-
         cols = [_med(err, st, k) for k in ("translation_pct", "rotation_deg") for st in STREAMS]
         rows.append(f"| {setup.label()} | " + " | ".join(cols) + " |")
-    return rows, not_worse, compared
+    return rows
+
+
+def _mm(x: float) -> str:
+    return f"{1000 * x:.1f}"
+
+
+def fusion_rows(result: GridResult) -> list[str]:
+    """Markdown rows: fused against the better single stream, per configuration."""
+    rows = []
+    for setup, doc in result.docs.items():
+        f = doc["fusion_vs_better"]
+        n = f["n"]
+        if n == 0:
+            rows.append(f"| {setup.label()} | 0 | - | - | - | - | - | - |")
+            continue
+        rms = f["rms_m"]
+        ratio = f["ratio"]
+        rows.append(
+            f"| {setup.label()} | {n} | {_mm(rms['rgb'])} | {_mm(rms['ir'])} | "
+            f"{_mm(rms['fused'])} | {'-' if ratio is None else f'{ratio:.2f}'} "
+            f"({'RGB' if f['better'] == 'rgb' else 'IR'}) | "
+            f"{f['worse_than_better']} ({100 * f['worse_than_better'] / n:.0f}%) | "
+            f"{f['worse_than_both']} ({100 * f['worse_than_both'] / n:.0f}%) |"
+        )
+    return rows
+
+
+def fusion_totals(result: GridResult) -> tuple[int, int, int, int]:
+    """Frames compared, configurations with frames, configurations with ratio <= 1, frames worse than both."""
+    frames = configs = beats = worse = 0
+    for doc in result.docs.values():
+        f = doc["fusion_vs_better"]
+        if f["n"]:
+            frames += f["n"]
+            configs += 1
+            beats += f["ratio"] is not None and f["ratio"] <= 1.0
+            worse += f["worse_than_both"]
+    return frames, configs, beats, worse
 
 
 def to_json(result: GridResult) -> list[dict[str, Any]]:
@@ -319,6 +446,18 @@ def write_report(result: GridResult, out_dir: Path) -> list[Path]:
                     stream="ir",
                 )
             )
+    ratio_rows = [
+        (s.label(), d["fusion_vs_better"].get("ratio"), d["fusion_vs_better"]["n"])
+        for s, d in result.docs.items()
+    ]
+    if ratio_rows:
+        files.append(
+            plot_fusion_ratio(
+                ratio_rows,
+                out_dir / "fusion_vs_better.png",
+                "fused translation RMS relative to the better stream",
+            )
+        )
     lines = [
         "# Detection probability vs distance: the paper's grid in simulation",
         "",
@@ -333,6 +472,14 @@ def write_report(result: GridResult, out_dir: Path) -> list[Path]:
     ]
     for text, ok, numbers in findings(result):
         lines.append(f"| {text} | {_finding(ok)} | {numbers} |")
+    notes = finding_notes(result)
+    if notes:
+        lines += [
+            "",
+            "Where the simulation does not show a finding, or shows it all or nothing:",
+            "",
+        ]
+        lines += [f"- {n}" for n in notes]
     lines += [
         "",
         "## Summary per configuration",
@@ -348,20 +495,36 @@ def write_report(result: GridResult, out_dir: Path) -> list[Path]:
             f"| {setup.label()} | {_fmt(o['rgb'])} | {_fmt(o['ir'])} | {_fmt(o['fused'])} | "
             f"{farthest(doc, 'rgb'):.1f} | {farthest(doc, 'ir'):.1f} | {farthest(doc, 'fused'):.1f} |"
         )
-    rows, not_worse, compared = pose_accuracy(result)
+    frames, configs, beats, worse = fusion_totals(result)
     lines += [
         "",
         "## Pose accuracy",
         "",
-        "Median over bins of the per-bin median errors against ground truth.",
+        "Median over bins of the per-bin median errors against ground truth, over every frame",
+        "where the stream detected the marker.",
         "",
         "| configuration | RGB t (% of distance) | IR t (%) | fused t (%) "
         "| RGB rot (deg) | IR rot (deg) | fused rot (deg) |",
         "|---|---|---|---|---|---|---|",
-        *rows,
+        *pose_accuracy(result),
         "",
-        f"Fused translation error was no worse than the better single stream (within 1 mm) "
-        f"in {not_worse} of {compared} bins where all three had poses.",
+        "## Fused pose against the better single stream",
+        "",
+        "Only over the frames where both streams detected the marker (n per configuration):",
+        "elsewhere the fused pose is the one stream's pose. Translation error against ground",
+        "truth, RMS over those frames in mm. Ratio = fused RMS / the smaller of the RGB and IR",
+        "RMS (in brackets: which stream that is); below 1 fusion beats the better stream.",
+        "'Worse than better' counts frames whose fused error exceeds the smaller of that frame's",
+        "two single-stream errors, 'worse than both' frames whose fused error exceeds both.",
+        "",
+        "| configuration | n | RGB RMS (mm) | IR RMS (mm) | fused RMS (mm) | fused / better "
+        "| worse than better | worse than both |",
+        "|---|---|---|---|---|---|---|---|",
+        *fusion_rows(result),
+        "",
+        f"Fused RMS was at most the better stream's in {beats} of the {configs} configurations "
+        f"where both streams detected; {worse} of {frames} such frames had a fused pose worse "
+        "than both streams' (fusion_vs_better.png).",
         "",
     ]
     lines += [

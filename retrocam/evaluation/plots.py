@@ -116,3 +116,37 @@ def plot_tilts(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_fusion_ratio(
+    rows: Sequence[tuple[str, float | None, int]], path: Path, title: str
+) -> Path:
+    """Fused translation RMS / the better single stream's, one bar per configuration.
+
+    ``rows`` holds ``(configuration, ratio or None, n frames)``; configurations
+    without frames where both streams detected show no bar.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 0.32 * len(rows) + 1.2))
+    ys = list(range(len(rows)))[::-1]
+    ratios = [r if r is not None else 0.0 for _, r, _ in rows]
+    ax.barh(ys, ratios, color=COLORS["fused"], height=0.6)
+    for y, (_, r, n) in zip(ys, rows, strict=True):
+        ax.text(
+            (r or 0.0) + 0.02,
+            y,
+            f"{r:.2f} (n={n})" if r is not None else "n=0",
+            va="center",
+            fontsize=7,
+        )
+    ax.axvline(1.0, color="#000000", lw=1.0)
+    ax.set_yticks(ys)
+    ax.set_yticklabels([label for label, _, _ in rows], fontsize=7)
+    ax.set_xlim(0, max([1.4, *(r + 0.4 for r in ratios)]))
+    ax.set_xlabel("fused translation RMS / better single stream's (frames where both detect)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

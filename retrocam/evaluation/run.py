@@ -126,4 +126,14 @@ def describe(doc: dict[str, Any]) -> str:
             f"{b['lo']:.2f}-{b['hi']:.2f}    {b['captured']:>6}  "
             f"{b['rgb']['p']:>6.2f} {b['ir']['p']:>6.2f} {b['fused']['p']:>6.2f}"
         )
+    f = doc.get("fusion_vs_better", {})
+    if f.get("n"):
+        rms = f["rms_m"]
+        ratio = "-" if f["ratio"] is None else f"{f['ratio']:.2f}"
+        lines.append(
+            f"frames where both streams detected: {f['n']}; translation RMS RGB "
+            f"{1000 * rms['rgb']:.1f} mm, IR {1000 * rms['ir']:.1f} mm, fused "
+            f"{1000 * rms['fused']:.1f} mm (fused / better {ratio}); fused worse than both "
+            f"in {f['worse_than_both']}"
+        )
     return "\n".join(lines)
