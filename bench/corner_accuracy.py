@@ -35,8 +35,10 @@ from retrocam.camera_model import CameraModel
 from retrocam.corners import COLOR_GAMMA, refine_edges
 from retrocam.detect import MarkerDetector, MarkersConfig, StreamDetectorConfig
 from retrocam.dictionary import load_dictionary
+from retrocam.edge_shift import measure_black_shrink_px
 from retrocam.frames import MarkerTruth
 from retrocam.geometry import FloatArray
+from retrocam.image_sampling import LensMapping, linear_lut
 from retrocam.sim.imaging import render_color, render_ir
 from retrocam.sim.scene import facing
 from retrocam.sim.sensors import preset
@@ -139,10 +141,19 @@ def photo_references(data: Path = DATA) -> list[PhotoReference]:
 
 
 def detector(
-    method: str, dictionary: str, size_m: float, stream: str = "color", edge_offset_px: float = 0.0
+    method: str,
+    dictionary: str,
+    size_m: float,
+    stream: str = "color",
+    edge_offset_px: float = 0.0,
+    measure_edge_shift: bool = True,
 ) -> MarkerDetector:
     """retrocam's detector with ``method`` as its corner refinement."""
-    cfg = StreamDetectorConfig(refinement=method, edge_offset_px=edge_offset_px)  # type: ignore[arg-type]
+    cfg = StreamDetectorConfig(
+        refinement=method,  # type: ignore[arg-type]
+        edge_offset_px=edge_offset_px,
+        measure_edge_shift=measure_edge_shift,
+    )
     return MarkerDetector(
         load_dictionary(dictionary),
         MarkersConfig(dictionary=dictionary, size_m=size_m),
@@ -206,9 +217,26 @@ def _reference_chessboard(ref: PhotoReference, b: cv2.aruco.CharucoBoard) -> Flo
     return ref.camera.project(b.getChessboardCorners() @ ref.R_cam_board.T + ref.t_cam_board)
 
 
-def photo_errors(method: str, refs: list[PhotoReference], edge_offset_px: float = 0.0) -> Errors:
+def bit_edge_shift_px(ref: PhotoReference) -> float:
+    """The shift towards black that ``edge_shift`` measures on one photo's marker bits, px."""
+    det = detector("edges", BOARD_DICT, MARKER_M, measure_edge_shift=False)
+    found = det.detect_image(ref.image, ref.camera)
+    mapping = LensMapping(ref.camera)
+    ideal = np.stack([mapping.to_ideal(d.corners_px) for d in found])
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250)
+    bits = np.stack([cv2.aruco.generateImageMarker(d, f.id, 8, borderBits=1) > 127 for f in found])
+    gray = cv2.cvtColor(ref.image, cv2.COLOR_BGR2GRAY)
+    return measure_black_shrink_px(gray, linear_lut(COLOR_GAMMA), ideal, bits, mapping)
+
+
+def photo_errors(
+    method: str,
+    refs: list[PhotoReference],
+    edge_offset_px: float = 0.0,
+    measure_edge_shift: bool = True,
+) -> Errors:
     """Errors of ``method`` over all markers of the photos."""
-    det = detector(method, BOARD_DICT, MARKER_M, edge_offset_px=edge_offset_px)
+    det = detector(method, BOARD_DICT, MARKER_M, "color", edge_offset_px, measure_edge_shift)
     pairs = []
     for ref in refs:
         for d in det.detect_image(ref.image, ref.camera):
@@ -294,14 +322,17 @@ def edge_cost_us(refs: list[PhotoReference], repeat: int = 50) -> dict[int, floa
     det = detector("subpix", BOARD_DICT, MARKER_M)
     ref = refs[0]
     gray = cv2.cvtColor(ref.image, cv2.COLOR_BGR2GRAY)
-    quads = np.stack([d.corners_px for d in det.detect_image(gray)])
+    found = det.detect_image(gray)
+    quads = np.stack([d.corners_px for d in found])
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250)
+    bits = np.stack([cv2.aruco.generateImageMarker(d, f.id, 8, borderBits=1) > 127 for f in found])
     out = {}
     for n in (1, 4, len(quads)):
         best = float("inf")
         for _ in range(5):
             t0 = time.perf_counter()
             for _ in range(repeat):
-                refine_edges(gray, quads[:n], 8, ref.camera, gamma=COLOR_GAMMA)
+                refine_edges(gray, quads[:n], 8, ref.camera, gamma=COLOR_GAMMA, bits=bits[:n])
             best = min(best, (time.perf_counter() - t0) / repeat)
         out[n] = best / n * 1e6
     return out
@@ -329,11 +360,19 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for m in METHODS:
         print(_row(m, photo_errors(m, refs)))
+    print(_row("edges, measure_edge_shift false", photo_errors("edges", refs, 0.0, False)))
     offset = chessboard_edge_offset_px(refs)
-    print(_row(f"edges, edge_offset_px {offset:.2f}", photo_errors("edges", refs, offset)))
     print(
-        f"\nedge_offset_px {offset:.3f}: what the photos do to an edge by themselves, measured on"
-        " the chessboard's squares (see chessboard_edge_offset_px)"
+        _row(
+            f"edges, measure_edge_shift false, edge_offset_px {offset:.2f}",
+            photo_errors("edges", refs, offset, False),
+        )
+    )
+    shifts = ", ".join(f"{bit_edge_shift_px(r):.3f}" for r in refs)
+    print(
+        f"\nHow far the photos move edges towards black, px: {shifts} on each photo's marker bits"
+        f" (edge_shift.py, what `edges` undoes by default); {offset:.3f} on the chessboard's"
+        " squares against the saddle points (chessboard_edge_offset_px)"
     )
     costs = edge_cost_us(refs)
     load = os.getloadavg()[0]

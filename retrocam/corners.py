@@ -23,8 +23,11 @@ How (``refine_edges``), for every marker at once, starting from OpenCV's corners
    steepest point of the profile stands in for the crossing.
 3. Fit a line to the crossings of each edge (total least squares), drop
    crossings further than 3 robust sigmas from it, and fit again.
-4. Intersect adjacent lines, map the corners back to distorted pixels, and
-   repeat once from the new corners.
+4. Intersect adjacent lines, and repeat once from the new corners.
+5. With the markers' bits, measure how far the image moves edges towards
+   black, beyond what a symmetric blur does, on the boundaries between the
+   bits (edge_shift.py), move every line outwards by that, intersect again and
+   map the corners back to distorted pixels.
 
 A marker whose refinement fails anywhere (an edge with too few crossings, a
 corner that moves more than 1.5 modules) keeps the corners it came with.
@@ -33,13 +36,14 @@ corner that moves more than 1.5 modules) keeps the corners it came with.
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .camera_model import CameraModel
+from .edge_shift import measure_black_shrink_px
 from .geometry import FloatArray
+from .image_sampling import LensMapping, full_scale, linear_lut, sample
 
 #: Profiles laid across each edge.
 PROFILES_PER_EDGE = 12
@@ -68,6 +72,7 @@ def refine_edges(
     iterations: int = 2,
     gamma: float = 1.0,
     edge_offset_px: float = 0.0,
+    bits: NDArray[np.bool_] | None = None,
 ) -> FloatArray:
     """Corners ``(M, 4, 2)`` refined from the edges of ``M`` markers in a grey image.
 
@@ -81,33 +86,48 @@ def refine_edges(
             (``dictionary.markerSize + 2``).
         camera: the stream's model; with distortion, lines are fitted in
             undistorted pixels. None treats the image as distortion-free.
-        iterations: fit rounds, each starting from the previous corners.
+        iterations: fit rounds, each starting from the previous corners. The
+            second matters on small markers: the first reads its levels a
+            module's fraction from OpenCV's corners, which sit inside the edge
+            (on 32 px renders one round leaves markers 0.6 % small, two 0.2 %).
         gamma: the encoding of uint8 values; levels are compared in linear
             light ``(v / 255) ** gamma``. Colour cameras encode about 2.2 (sRGB),
             under which halfway between encoded levels lies inside the edge.
-        edge_offset_px: moves every fitted edge outwards by this much, for an
-            imaging chain (or print) that shifts edges by itself; 0 trusts the
-            halfway crossing. ``bench/corner_accuracy.py`` measures it on the
-            squares of a chessboard, whose corners are unbiased.
+        edge_offset_px: moves every fitted edge outwards by this much, on top
+            of what ``bits`` measure: for a chain that shifts edges in a way the
+            bits do not show. ``bench/corner_accuracy.py`` measures the shift on
+            the squares of a chessboard, whose corners are unbiased.
+        bits: ``(M, modules, modules)`` each marker's cells, True where white,
+            in its own orientation. With them, how far the image moves edges
+            towards black is measured on the markers' bit boundaries and undone
+            (edge_shift.py); None trusts the halfway crossing.
     """
     quads = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
     if len(quads) == 0:
         return quads.copy()
     img = np.asarray(image)
-    lut = _linear_lut(gamma) if img.dtype == np.uint8 else None
-    mapping = _Mapping(camera)
+    lut = linear_lut(gamma) if img.dtype == np.uint8 else None
+    mapping = LensMapping(camera)
     ideal = mapping.to_ideal(quads.reshape(-1, 2)).reshape(-1, 4, 2)
     current = ideal.copy()
     ok = np.ones(len(quads), dtype=bool)
-    for i in range(iterations):
+    lines = np.zeros((len(quads), 4, 3))
+    for i in range(max(iterations, 1)):
         # The first round searches 4 px either side (OpenCV's corners err by about 1 px),
         # later rounds 2 px around the fitted edge, with the same number of samples.
         reach_px = 4.0 if i == 0 else 2.0
-        lines, good = _fit_edges(img, lut, current, modules, mapping, reach_px)
-        lines[..., 2] += edge_offset_px
-        new = _intersect(lines)
-        ok &= good & np.all(np.isfinite(new), axis=(1, 2))
+        fitted, good = _fit_edges(img, lut, current, modules, mapping, reach_px)
+        new = _intersect(fitted)
+        good &= np.all(np.isfinite(new), axis=(1, 2))
+        ok &= good
+        lines = np.where(ok[:, None, None], fitted, lines)
         current = np.where(ok[:, None, None], new, current)
+    shift = edge_offset_px
+    if bits is not None and np.any(ok):
+        shift += measure_black_shrink_px(img, lut, current[ok], bits[ok], mapping)
+    if shift != 0.0:
+        lines[..., 2] += shift
+        current = np.where(ok[:, None, None], _intersect(lines), current)
     module_px = _side_px(ideal) / modules
     moved = np.max(np.linalg.norm(current - ideal, axis=2), axis=1)
     ok &= moved < 1.5 * module_px
@@ -121,48 +141,11 @@ def _along(skip: float) -> FloatArray:
     return np.linspace(skip, 1.0 - skip, PROFILES_PER_EDGE)
 
 
-@lru_cache(maxsize=4)
-def _linear_lut(gamma: float) -> FloatArray:
-    """uint8 value to linear light, 0..255."""
-    return 255.0 * (np.arange(256) / 255.0) ** gamma
-
-
-class _Mapping:
-    """Image pixels to undistorted ("ideal") pixels and back, for one camera model."""
-
-    def __init__(self, camera: CameraModel | None) -> None:
-        self.camera = None if camera is None or camera.is_rectified else camera
-
-    def to_ideal(self, px: FloatArray) -> FloatArray:
-        if self.camera is None:
-            return px
-        xy = self.camera.normalize(px)
-        return xy @ self.camera.K[:2, :2].T + self.camera.K[:2, 2]
-
-    def to_image(self, ideal: FloatArray) -> FloatArray:
-        if self.camera is None:
-            return ideal
-        K = self.camera.K
-        y = (ideal[:, 1] - K[1, 2]) / K[1, 1]
-        x = (ideal[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
-        D = self.camera.D
-        if self.camera.distortion_model not in ("plumb_bob", "rational_polynomial"):
-            return self.camera.project(np.stack([x, y, np.ones_like(x)], axis=1))
-        # OpenCV's Brown-Conrady model, written out: cv2.projectPoints costs ten times more.
-        k1, k2, p1, p2, k3 = D[:5]
-        k4, k5, k6 = D[5:8] if len(D) >= 8 else (0.0, 0.0, 0.0)
-        r2 = x * x + y * y
-        radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        return np.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=1)
-
-
 def _side_px(quads: FloatArray) -> FloatArray:
     return np.mean(np.linalg.norm(quads - quads[:, _NEXT], axis=2), axis=1)
 
 
-def _local_maps(mapping: _Mapping, base: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _local_maps(mapping: LensMapping, base: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Image positions ``(..., 2)`` of ideal-pixel points and the Jacobians ``(..., 2, 2)`` there.
 
     Profiles span a few pixels, over which distortion is affine to far below
@@ -179,38 +162,12 @@ def _local_maps(mapping: _Mapping, base: FloatArray) -> tuple[FloatArray, FloatA
     return img[0].reshape(base.shape), jac.reshape(*base.shape, 2)
 
 
-def _sample(img: NDArray[Any], lut: FloatArray | None, px: FloatArray) -> FloatArray:
-    """Bilinear samples of ``img`` at image points of any shape ``(..., 2)``.
-
-    Done by hand rather than with ``cv2.remap``: remap rounds its result to the
-    image's type (whole grey levels for uint8) and quantises positions to 1/32
-    px. ``lut`` (for uint8 images) makes pixel values linear before they are
-    interpolated.
-    """
-    shape = px.shape[:-1]
-    px = px.reshape(-1, 2)
-    h, w = img.shape[:2]
-    x = np.clip(px[:, 0], 0.0, w - 1.001)
-    y = np.clip(px[:, 1], 0.0, h - 1.001)
-    x0 = x.astype(np.intp)
-    y0 = y.astype(np.intp)
-    fx = x - x0
-    fy = y - y0
-    a, b = img[y0, x0], img[y0, x0 + 1]
-    c, d = img[y0 + 1, x0], img[y0 + 1, x0 + 1]
-    if lut is not None:
-        a, b, c, d = lut[a], lut[b], lut[c], lut[d]
-    top = a * (1 - fx) + b * fx
-    bottom = c * (1 - fx) + d * fx
-    return np.asarray(top * (1 - fy) + bottom * fy, dtype=np.float64).reshape(shape)
-
-
 def _fit_edges(
     img: NDArray[np.generic],
     lut: FloatArray | None,
     quads: FloatArray,
     modules: int,
-    mapping: _Mapping,
+    mapping: LensMapping,
     reach_px: float,
 ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Lines ``(M, 4, 3)`` (``a x + b y = c``, unit normal pointing out) and which markers fitted."""
@@ -239,7 +196,7 @@ def _fit_edges(
     img_base, jac = _local_maps(mapping, base)  # (M,4,P,2), (M,4,P,2,2)
     img_normal = np.einsum("mepij,mej->mepi", jac, normal)  # the normal's image direction
     pts_img = img_base[:, :, :, None, :] + offsets[:, :, None, :, None] * img_normal[:, :, :, None]
-    samples = _sample(img, lut, pts_img)  # (M, 4, P, S + 2L)
+    samples = sample(img, lut, pts_img)  # (M, 4, P, S + 2L)
     profile = samples[..., :SEARCH_SAMPLES]
     black = samples[..., SEARCH_SAMPLES : SEARCH_SAMPLES + LEVEL_SAMPLES].mean(axis=-1)
     white = samples[..., SEARCH_SAMPLES + LEVEL_SAMPLES :].mean(axis=-1)
@@ -260,7 +217,7 @@ def _fit_edges(
     # Where the white margin saturates, its true level is unknown and the halfway level
     # too low; the steepest point of the profile is still the edge while the clip lies
     # above the halfway level (true white below twice the clip), so use that there.
-    saturated = white >= 0.99 * _full_scale(img, lut)
+    saturated = white >= 0.99 * full_scale(img, lut)
     if np.any(saturated):
         slope = np.diff(profile, axis=-1)
         j = np.clip(np.argmax(slope, axis=-1), 1, SEARCH_SAMPLES - 3)
@@ -282,15 +239,6 @@ def _fit_edges(
     lines = _weighted_line(pts, inliers.astype(np.float64), normal)
     good = np.all(inliers.sum(axis=-1) >= MIN_CROSSINGS, axis=1)
     return lines, good
-
-
-def _full_scale(img: NDArray[Any], lut: FloatArray | None) -> float:
-    """The value a saturated pixel reads, in the units levels are measured in."""
-    if lut is not None:
-        return float(lut[255])
-    if img.dtype == np.uint16:
-        return 65535.0
-    return float("inf")
 
 
 def _masked_median(values: FloatArray, mask: NDArray[np.bool_]) -> FloatArray:

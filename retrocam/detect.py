@@ -92,11 +92,18 @@ class StreamDetectorConfig:
             "under blur), or OpenCV's alone (cv2.aruco CORNER_REFINE_*)"
         },
     )
+    measure_edge_shift: bool = field(
+        default=True,
+        metadata={
+            "doc": "edges: measure on the boundaries between each image's marker bits how far "
+            "the camera's processing and the print move edges towards black, and undo it"
+        },
+    )
     edge_offset_px: float = field(
         default=0.0,
         metadata={
-            "doc": "edges: move every fitted edge outwards by this many pixels, for optics or "
-            "prints that shift edges (measure it: python -m bench.corner_accuracy)"
+            "doc": "edges: also move every fitted edge outwards by this many pixels, for a "
+            "shift the bits do not show (measure it: python -m bench.corner_accuracy)"
         },
     )
     inverted: bool = field(default=False, metadata={"doc": "also find white-on-black markers"})
@@ -289,6 +296,8 @@ class MarkerDetector:
         self._ids = None if markers.ids is None else frozenset(markers.ids)
         self._local = threading.local()
         self._noise_model = model_for(self.cfg.refinement)
+        # Marker id to its cells; filled as ids are seen (a dict item write is atomic).
+        self._cells: dict[int, NDArray[np.bool_]] = {}
 
     def _detector(self) -> cv2.aruco.ArucoDetector:
         # One ArucoDetector per thread: detect() is then safe to call concurrently without
@@ -298,6 +307,16 @@ class MarkerDetector:
             det = cv2.aruco.ArucoDetector(self._dictionary, self._params)
             self._local.detector = det
         return det
+
+    def _bits(self, marker_id: int) -> NDArray[np.bool_]:
+        """Marker ``marker_id``'s cells, border included, True where white (cached per id)."""
+        cells = self._cells.get(marker_id)
+        if cells is None:
+            n = self._dictionary.markerSize + 2
+            image = cv2.aruco.generateImageMarker(self._dictionary, marker_id, n, borderBits=1)
+            cells = np.asarray(image) > 127
+            self._cells[marker_id] = cells
+        return cells
 
     def prepare(self, image: NDArray[Any], emitter_on: bool | None = None) -> NDArray[np.uint8]:
         """The 8-bit grey image detection runs on: grey conversion, tone map, dot suppression."""
@@ -321,6 +340,11 @@ class MarkerDetector:
             linear = image if image.dtype == np.uint16 else gray
             modules = self._dictionary.markerSize + 2
             gamma = COLOR_GAMMA if image.ndim == 3 else 1.0
+            bits = (
+                np.stack([self._bits(int(i)) for i in np.asarray(ids).reshape(-1)])
+                if self.cfg.measure_edge_shift
+                else None
+            )
             quads = refine_edges(
                 linear,
                 np.asarray(corners),
@@ -328,6 +352,7 @@ class MarkerDetector:
                 camera,
                 gamma=gamma,
                 edge_offset_px=self.cfg.edge_offset_px,
+                bits=bits,
             )
         else:
             quads = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)

@@ -8,18 +8,20 @@ are the targets with the margin that separates them from what was measured
 
 - OpenCV's SUBPIX: markers -2.6% small, corners 0.83 px RMS. This is the
   problem the refinement exists for; the test keeps the reference honest.
-- ``edges`` as shipped: -0.76%, 0.47 px. The chessboard's own black squares,
-  measured with the same halfway crossing, come out 0.11 px per edge smaller
-  than the saddle points place them, which is -0.7% on these 32 px markers: the
-  photos (print, optics, camera processing) shift edges by themselves, and no
-  local edge criterion sees that. Tolerance: within 1% small, RMS 0.5 px.
-- ``edges`` with ``edge_offset_px`` measured on those chessboard squares:
-  +0.14%, 0.44 px. Tolerance: the target, +-0.5% and 0.5 px.
+- ``edges`` as shipped (the halfway crossing, and the shift towards black
+  measured on the bits undone): +0.24%, 0.45 px, distance +0.08%. Tolerance:
+  the target, +-0.5% and 0.5 px.
+- ``edges`` trusting the halfway crossing alone: -0.76%. The photos move every
+  edge about 0.11-0.14 px towards black by themselves (print, optics, camera
+  processing); no criterion local to one edge sees that.
+- That shift, measured two independent ways: on each photo's marker bits
+  (edge_shift.py) 0.11-0.14 px; on the chessboard's own squares against the
+  saddle points 0.113 px. They must agree within 0.04 px.
 
 Renders (the simulator's lens, noise and JPEG; a 15 cm marker at 0.5-2.5 m,
 0-60 degrees of tilt, both presets): the mean distance error must stay within
 0.1% for colour and 0.3% for IR, the targets (measured: under 0.02% colour,
-0.07% for Kinect IR, whose white saturates at 0.5 m).
+0.03% IR).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import pytest
 
 from bench.corner_accuracy import (
     PhotoReference,
+    bit_edge_shift_px,
     chessboard_edge_offset_px,
     photo_errors,
     photo_references,
@@ -56,17 +59,22 @@ def test_opencv_subpix_shows_the_bias_the_refinement_removes(photos: list) -> No
 def test_edges_on_real_photos(photos: list) -> None:
     e = photo_errors("edges", photos)
     assert e.markers == 51
-    assert -0.01 < e.size_bias < 0.0
-    assert e.corner_rms_px <= 0.5
-
-
-def test_edges_with_the_chessboard_edge_offset_on_real_photos(photos: list) -> None:
-    offset = chessboard_edge_offset_px(photos)
-    assert 0.05 < offset < 0.2
-    e = photo_errors("edges", photos, offset)
     assert abs(e.size_bias) <= 0.005
     assert e.corner_rms_px <= 0.5
     assert abs(e.distance_bias) <= 0.005
+
+
+def test_the_halfway_crossing_alone_leaves_the_photos_shift(photos: list) -> None:
+    e = photo_errors("edges", photos, measure_edge_shift=False)
+    assert -0.01 < e.size_bias < -0.005
+    assert e.corner_rms_px <= 0.5
+
+
+def test_the_shift_on_the_bits_agrees_with_the_chessboard_squares(photos: list) -> None:
+    on_squares = chessboard_edge_offset_px(photos)
+    assert 0.05 < on_squares < 0.2
+    for ref in photos:
+        assert abs(bit_edge_shift_px(ref) - on_squares) <= 0.04, ref.name
 
 
 @pytest.mark.parametrize("sensor", ["d435", "kinect2"])
@@ -137,3 +145,76 @@ def test_a_marker_without_an_edge_keeps_its_corners() -> None:
     inverted = 250 - _square_image(corners[0], 1.0)  # white square on black: not ours
     assert np.array_equal(refine_edges(inverted, corners, 6), corners)
     assert refine_edges(flat, np.zeros((0, 4, 2)), 6).shape == (0, 4, 2)
+
+
+def _marker_image(
+    cells: np.ndarray, corners: np.ndarray, shrink_px: float, sigma: float = 1.0
+) -> np.ndarray:
+    """A marker's cells (True white) drawn on a white page into a quad, its black shrunk by
+    ``shrink_px`` on every side (a morphological erosion at 16x), then blurred; linear light."""
+    scale = 16
+    n = cells.shape[0]
+    h, w = 240, 320
+    square = np.array([[0, 0], [n, 0], [n, n], [0, n]], np.float32)
+    H = cv2.getPerspectiveTransform(square, ((corners + 0.5) * scale - 0.5).astype(np.float32))
+    black = (~cells).astype(np.uint8) * 255
+    # Source pixel p of the 64x cell image covers cells (p + 0.5) / 64 at its centre.
+    to_cells = np.array([[1 / 64, 0, 0.5 / 64], [0, 1 / 64, 0.5 / 64], [0, 0, 1]])
+    big = cv2.warpPerspective(
+        cv2.resize(black, (n * 64, n * 64), interpolation=cv2.INTER_NEAREST),
+        H @ to_cells,
+        (w * scale, h * scale),
+        flags=cv2.INTER_NEAREST,
+    )
+    r = round(shrink_px * scale)
+    if r > 0:
+        big = cv2.erode(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    page = np.where(big > 127, 30.0, 220.0).astype(np.float32)
+    img = cv2.resize(page, (w, h), interpolation=cv2.INTER_AREA)
+    return np.asarray(cv2.GaussianBlur(img, (0, 0), sigma), dtype=np.float32)
+
+
+def _cells(marker_id: int) -> np.ndarray:
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    return np.asarray(cv2.aruco.generateImageMarker(d, marker_id, 6, borderBits=1)) > 127
+
+
+def test_a_marker_whose_black_shrinks_is_measured_and_put_back() -> None:
+    # Black shrunk by 0.25 px on every side, as an imaging chain that favours white does:
+    # the halfway crossing follows the shrunk edges, the bits say by how much.
+    truth = np.array([[[100.0, 60.0], [212.0, 70.0], [204.0, 180.0], [92.0, 172.0]]])
+    rng = np.random.default_rng(1)
+    start = truth + rng.normal(0, 0.5, truth.shape)
+    for marker_id in (0, 7, 23):
+        cells = _cells(marker_id)[None]
+        img = _marker_image(cells[0], truth[0], 0.25)
+        plain = refine_edges(img, start, 6)
+        fixed = refine_edges(img, start, 6, bits=cells)
+        inward = np.linalg.norm(plain - truth, axis=2).mean()
+        assert 0.2 < inward < 0.45, marker_id  # a 0.25 px shift per edge moves a corner ~0.35 px
+        # Measured: 0.27 px off before, 0.01-0.016 px after; 0.04 px leaves room for the
+        # 1/16 px raster of the drawing and its erosion disc.
+        assert np.abs(fixed - truth).max() < 0.04, marker_id
+
+
+def test_an_unshrunk_marker_is_left_where_the_crossing_puts_it() -> None:
+    truth = np.array([[[100.0, 60.0], [212.0, 70.0], [204.0, 180.0], [92.0, 172.0]]])
+    start = truth + 0.4
+    for marker_id in (0, 7, 23):
+        cells = _cells(marker_id)[None]
+        img = _marker_image(cells[0], truth[0], 0.0, sigma=1.8)
+        plain = refine_edges(img, start, 6)
+        fixed = refine_edges(img, start, 6, bits=cells)
+        # The measured shift is noise about zero: it moves the corners by under 0.02 px
+        # (measured: 0.001); both stay on the truth (measured 0.003 px).
+        assert np.abs(fixed - plain).max() < 0.02, marker_id
+        assert np.abs(fixed - truth).max() < 0.05, marker_id
+
+
+def test_too_few_bit_boundaries_measure_nothing() -> None:
+    # A marker whose interior is all white has no bit boundaries two modules in.
+    cells = np.ones((1, 6, 6), bool)
+    cells[0, 0, :] = cells[0, -1, :] = cells[0, :, 0] = cells[0, :, -1] = False
+    corners = np.array([[[100.0, 60.0], [212.0, 70.0], [204.0, 180.0], [92.0, 172.0]]])
+    img = _marker_image(cells[0], corners[0], 0.25)
+    assert np.array_equal(refine_edges(img, corners, 6, bits=cells), refine_edges(img, corners, 6))
