@@ -20,90 +20,133 @@ residual is ``(t_m - t_hat, Log(R_m @ R_hat^T))``, so the measurement Jacobian
 is ``[I6 0]``. The update uses the Joseph form, so the covariance stays
 symmetric and positive definite. ``ImmPoseFilter`` runs several such models
 with different process noise as one interacting multiple model filter.
+
+The filter runs on every marker of every pair, on 3x3 to 12x12 matrices,
+where numpy's cost is its per-call overhead, not the arithmetic. So the
+3-vector algebra of SO(3) (``Exp``, ``Log``, the left Jacobian, products of
+rotations) is done in scalar Python from closed forms, the two models are
+held as stacked arrays that one numpy call updates together, and what
+depends only on the step length (the process noise, the transitions) is
+cached.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple, cast
 
 import numpy as np
 
 from ..geometry import FloatArray
 
 _I3 = np.eye(3)
+Matrix3 = list[list[float]]
 
 
-def hat(v: FloatArray) -> FloatArray:
-    """The skew-symmetric matrix of ``v`` (``hat(a) @ b == cross(a, b)``)."""
-    x, y, z = float(v[0]), float(v[1]), float(v[2])
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+def _rodrigues(x: float, y: float, z: float, a: float, b: float, scale: float = 1.0) -> Matrix3:
+    """``scale * (I + a hat(phi) + b hat(phi)^2)`` for ``phi = (x, y, z)``, as nested lists.
+
+    With ``hat(phi)^2 = phi phi^T - |phi|^2 I``; ``Exp`` and the left Jacobian
+    are both of this form.
+    """
+    a2 = x * x + y * y + z * z
+    s, sa, sb = scale, scale * a, scale * b
+    return [
+        [s + sb * (x * x - a2), sb * x * y - sa * z, sb * x * z + sa * y],
+        [sb * x * y + sa * z, s + sb * (y * y - a2), sb * y * z - sa * x],
+        [sb * x * z - sa * y, sb * y * z + sa * x, s + sb * (z * z - a2)],
+    ]
+
+
+def _exp_coefficients(a2: float) -> tuple[float, float]:
+    """``sin(a) / a`` and ``(1 - cos(a)) / a^2`` for a rotation of squared angle ``a2``."""
+    if a2 < 1e-12:
+        return 1.0 - a2 / 6.0, 0.5 - a2 / 24.0
+    angle = math.sqrt(a2)
+    return math.sin(angle) / angle, (1.0 - math.cos(angle)) / a2
+
+
+def _exp_list(x: float, y: float, z: float) -> Matrix3:
+    """``Exp((x, y, z))`` as nested lists (Rodrigues)."""
+    a, b = _exp_coefficients(x * x + y * y + z * z)
+    return _rodrigues(x, y, z, a, b)
+
+
+def _mul(a: Matrix3, b: Matrix3) -> Matrix3:
+    """The product of two 3x3 matrices given as nested lists."""
+    b0, b1, b2 = b
+    return [
+        [
+            r0 * b0[0] + r1 * b1[0] + r2 * b2[0],
+            r0 * b0[1] + r1 * b1[1] + r2 * b2[1],
+            r0 * b0[2] + r1 * b1[2] + r2 * b2[2],
+        ]
+        for r0, r1, r2 in a
+    ]
 
 
 def so3_exp(phi: FloatArray) -> FloatArray:
     """The rotation matrix of the rotation vector ``phi`` (Rodrigues), in scalar arithmetic."""
     x, y, z = (float(v) for v in phi)
+    return np.array(_exp_list(x, y, z))
+
+
+def exp_and_left_jacobian(x: float, y: float, z: float, scale: float) -> tuple[Matrix3, Matrix3]:
+    """``Exp(phi)`` and ``scale * J_l(phi)`` for ``phi = (x, y, z)``, as nested lists.
+
+    ``J_l`` is SO(3)'s left Jacobian, ``Exp(phi + e) ~= Exp(J_l(phi) e) @ Exp(phi)``:
+    ``I + (1 - cos a) / a^2 hat(phi) + (a - sin a) / a^3 hat(phi)^2``.
+    """
     a2 = x * x + y * y + z * z
     if a2 < 1e-12:
-        A, B = 1.0 - a2 / 6.0, 0.5 - a2 / 24.0
+        a, b, c = 1.0 - a2 / 6.0, 0.5 - a2 / 24.0, 1.0 / 6.0 - a2 / 120.0
     else:
         angle = math.sqrt(a2)
-        A, B = math.sin(angle) / angle, (1.0 - math.cos(angle)) / a2
-    # R = I + A hat(phi) + B hat(phi)^2, with hat(phi)^2 = phi phi^T - |phi|^2 I.
-    return np.array(
-        [
-            [1.0 + B * (x * x - a2), B * x * y - A * z, B * x * z + A * y],
-            [B * x * y + A * z, 1.0 + B * (y * y - a2), B * y * z - A * x],
-            [B * x * z - A * y, B * y * z + A * x, 1.0 + B * (z * z - a2)],
-        ]
-    )
+        sin = math.sin(angle)
+        a, b, c = sin / angle, (1.0 - math.cos(angle)) / a2, (angle - sin) / (a2 * angle)
+    return _rodrigues(x, y, z, a, b), _rodrigues(x, y, z, b, c, scale)
 
 
-def so3_log(R: FloatArray) -> FloatArray:
-    """The rotation vector of ``R``, of length in ``[0, pi]``."""
-    (xx, xy, xz), (yx, yy, yz), (zx, zy, zz) = np.asarray(R, dtype=np.float64).tolist()
+def _log_list(m: Matrix3) -> tuple[float, float, float] | None:
+    """The rotation vector of the rotation ``m`` (nested lists); None near a half turn."""
+    (xx, xy, xz), (yx, yy, yz), (zx, zy, zz) = m
     ax, ay, az = zy - yz, xz - zx, yx - xy
     sin2 = math.sqrt(ax * ax + ay * ay + az * az)  # 2 sin(angle)
     angle = math.atan2(sin2 / 2.0, (xx + yy + zz - 1.0) / 2.0)
     if angle < 1e-8:
-        return np.array([ax, ay, az]) / 2.0
+        return ax / 2.0, ay / 2.0, az / 2.0
     if angle < math.pi - 1e-6:
-        return np.array([ax, ay, az]) * (angle / sin2)
+        k = angle / sin2
+        return ax * k, ay * k, az * k
+    return None
+
+
+def so3_log(R: FloatArray) -> FloatArray:
+    """The rotation vector of ``R``, of length in ``[0, pi]``."""
+    m = np.asarray(R, dtype=np.float64)
+    phi = _log_list(m.tolist())
+    if phi is not None:
+        return np.array(phi)
     # Near a half turn the antisymmetric part vanishes: take the axis from R + I.
-    s = (np.asarray(R, dtype=np.float64) + _I3) / 2.0
+    (xx, xy, xz), (yx, yy, yz), (zx, zy, zz) = m.tolist()
+    angle = math.atan2(math.hypot(zy - yz, xz - zx, yx - xy) / 2.0, (xx + yy + zz - 1.0) / 2.0)
+    s = (m + _I3) / 2.0
     i = int(np.argmax(np.diag(s)))
     axis = s[:, i] / math.sqrt(max(float(s[i, i]), 1e-12))
-    return axis * angle
-
-
-def left_jacobian(phi: FloatArray) -> FloatArray:
-    """SO(3)'s left Jacobian: ``Exp(phi + e) ~= Exp(J_l(phi) e) @ Exp(phi)``."""
-    angle = float(np.linalg.norm(phi))
-    k = hat(phi)
-    if angle < 1e-6:
-        return _I3 + 0.5 * k
-    a = (1.0 - math.cos(angle)) / angle**2
-    b = (angle - math.sin(angle)) / angle**3
-    return _I3 + a * k + b * (k @ k)
-
-
-def so3_log_many(R: FloatArray) -> FloatArray:
-    """``so3_log`` of each rotation of ``R`` (N, 3, 3): rotation vectors (N, 3)."""
-    flat = R.reshape(-1, 9)
-    axis2 = flat[:, [7, 2, 3]] - flat[:, [5, 6, 1]]
-    sin2 = np.sqrt(np.einsum("ni,ni->n", axis2, axis2))
-    cos = (flat[:, 0] + flat[:, 4] + flat[:, 8] - 1.0) / 2.0
-    angle = np.arctan2(sin2 / 2.0, cos)
-    scale = np.where(angle < 1e-8, 0.5, angle / np.where(sin2 > 0, sin2, 1.0))
-    out: FloatArray = axis2 * scale[:, None]
-    if np.any(angle >= math.pi - 1e-6):  # half turns: see so3_log
-        for i in np.flatnonzero(angle >= math.pi - 1e-6):
-            out[i] = so3_log(R[i])
+    out: FloatArray = axis * angle
     return out
 
 
-@dataclass
-class Innovation:
+def _log_many(R: FloatArray) -> list[tuple[float, float, float]]:
+    """``so3_log`` of each rotation of ``R`` (N, 3, 3), as tuples."""
+    out = []
+    for i, m in enumerate(R.tolist()):
+        phi = _log_list(m)
+        out.append(phi if phi is not None else tuple(so3_log(R[i]).tolist()))
+    return out
+
+
+class Innovation(NamedTuple):
     """A measurement compared with each model's prediction.
 
     Attributes:
@@ -117,6 +160,15 @@ class Innovation:
     S_inv: FloatArray
     d2: FloatArray
     log_det_S: FloatArray
+
+
+class _StepConstants(NamedTuple):
+    """What a prediction over one step length needs besides the state (see ``predict``)."""
+
+    dt: float
+    Q: FloatArray  # (2, 12, 12): each model's process noise
+    F: FloatArray  # (2, 12, 12): each model's transition; predict fills in the rotation blocks
+    G: FloatArray  # (2, 12, 12): the transitions of the vector part of the state
 
 
 class ImmPoseFilter:
@@ -138,9 +190,15 @@ class ImmPoseFilter:
     filter mixes their states by how likely each model is, after each
     measurement it weighs them again by its likelihood under each. Mixing on
     SE(3) is done in the error state about the pose of the model being mixed
-    into. The models are held as stacked arrays (still first), so a step costs
-    a few vectorised numpy calls; ``R``, ``t`` and ``P`` are the combined
-    estimate, the moment-matched mixture of the two.
+    into.
+
+    The models are held as stacked arrays, the still one first: rotations
+    ``Rs`` (2, 3, 3), covariances ``Ps`` (2, 12, 12), and the vector part of
+    the state ``x`` (2, 12) in the error state's layout, ``(t, 0, v, w)``: its
+    rotation slots stay zero (the rotations are in ``Rs``), so one addition
+    applies an error-state correction to ``t``, ``v`` and ``w`` at once.
+    ``R``, ``t`` and ``pose_cov`` are the combined estimate, the moment-matched
+    mixture of the two.
     """
 
     def __init__(
@@ -156,9 +214,8 @@ class ImmPoseFilter:
         sigma_w0: float,
     ) -> None:
         self.Rs = np.repeat(np.asarray(R, dtype=np.float64)[None], 2, axis=0)
-        self.ts = np.repeat(np.asarray(t, dtype=np.float64)[None], 2, axis=0)
-        self.vs = np.zeros((2, 3))
-        self.ws = np.zeros((2, 3))
+        self.x = np.zeros((2, 12))
+        self.x[:, :3] = t
         P0 = np.zeros((12, 12))
         P0[:6, :6] = (cov + cov.T) / 2.0
         P0[6:9, 6:9] = _I3 * sigma_v0**2
@@ -167,40 +224,52 @@ class ImmPoseFilter:
         self.q = np.array([[lin] * 3 + [ang] * 3 for lin, ang in (q_still, q_moving)])
         self.Ps[0, 6:, :] = 0.0  # the still model has no velocity
         self.Ps[0, :, 6:] = 0.0
-        self.mu = np.array([0.5, 0.5])
+        self.mu = (0.5, 0.5)
         self.switch_rate_hz = switch_rate_hz
         self.stamp_ns = int(stamp_ns)
-        self._q_cache: tuple[float, FloatArray] | None = None
+        self._constants: _StepConstants | None = None
         self._updates = 0
         self._combine()
 
     @property
-    def pose_cov(self) -> FloatArray:
-        """The combined pose's 6x6 covariance (``POSE_COVARIANCE``)."""
-        out: FloatArray = self.P[:6, :6].copy()
-        return out
+    def ts(self) -> FloatArray:
+        """Each model's position, (2, 3)."""
+        return self.x[:, :3]
 
-    def _delta(self) -> FloatArray:
-        """The moving model's state relative to the still one's, as an error state."""
-        d = np.empty(12)
-        d[:3] = self.ts[1] - self.ts[0]
-        d[3:6] = so3_log(self.Rs[1] @ self.Rs[0].T)
-        d[6:9] = self.vs[1] - self.vs[0]
-        d[9:] = self.ws[1] - self.ws[0]
-        return d
+    @property
+    def vs(self) -> FloatArray:
+        """Each model's linear velocity, (2, 3)."""
+        return self.x[:, 6:9]
+
+    @property
+    def ws(self) -> FloatArray:
+        """Each model's angular velocity, (2, 3)."""
+        return self.x[:, 9:]
 
     def _combine(self) -> None:
-        d = self._delta()
-        mu0, mu1 = float(self.mu[0]), float(self.mu[1])
-        ref, step = (0, mu1 * d) if mu0 >= mu1 else (1, -mu0 * d)
-        self.t = self.ts[ref] + step[:3]
-        self.R = so3_exp(step[3:6]) @ self.Rs[ref]
-        self.P = mu0 * self.Ps[0] + mu1 * self.Ps[1] + (mu0 * mu1) * np.outer(d, d)
+        """The combined estimate, from the moving model's state relative to the still one's.
 
-    def _process_noise(self, dt: float) -> FloatArray:
-        """The process noise of both models over ``dt`` seconds."""
-        if self._q_cache is not None and self._q_cache[0] == dt:
-            return self._q_cache[1]
+        That difference, an error state ``d``, is kept for the next ``predict`` to mix
+        the models with: this runs after every change of their states, so it is current.
+        """
+        d = self.x[1] - self.x[0]
+        d[3:6] = so3_log(self.Rs[1] @ self.Rs[0].T)
+        self._d = d
+        mu0, mu1 = self.mu
+        ref, step = (0, mu1 * d) if mu0 >= mu1 else (1, -mu0 * d)
+        self.t = self.x[ref, :3] + step[:3]
+        sx, sy, sz = step[3:6].tolist()
+        self.R = np.array(_mul(_exp_list(sx, sy, sz), self.Rs[ref].tolist()))
+        d6 = d[:6]
+        P0, P1 = self.Ps[0, :6, :6], self.Ps[1, :6, :6]
+        # The combined pose's 6x6 covariance (POSE_COVARIANCE), a new array each time.
+        self.pose_cov = P0 + mu1 * (P1 - P0) + (mu0 * mu1) * (d6[:, None] * d6)
+
+    def _step_constants(self, dt: float) -> _StepConstants:
+        """The process noise and the transitions over ``dt`` seconds, computed once per step
+        length (the pairs of a camera mostly come at one rate)."""
+        if self._constants is not None and self._constants.dt == dt:
+            return self._constants
         Q = np.zeros((2, 12, 12))
         idx = np.arange(6)
         Q[0, idx, idx] = self.q[0] * dt  # still: a random walk of the pose
@@ -208,8 +277,17 @@ class ImmPoseFilter:
         Q[1, idx, idx + 6] = self.q[1] * (dt**2 / 2.0)
         Q[1, idx + 6, idx] = self.q[1] * (dt**2 / 2.0)
         Q[1, idx + 6, idx + 6] = self.q[1] * dt
-        self._q_cache = (dt, Q)
-        return Q
+        # The still model keeps its pose and drops any velocity: diag(I6, 0). The moving
+        # one: t' = t + v dt; its rotation blocks depend on w, so predict writes them.
+        F = np.zeros((2, 12, 12))
+        F[0, :6, :6] = np.eye(6)
+        F[1] = np.eye(12)
+        F[1, 0:3, 6:9] = _I3 * dt
+        # The same for x, whose rotation slots stay zero.
+        G = F.copy()
+        G[:, 3:6, :] = 0.0
+        self._constants = _StepConstants(dt, Q, F, G)
+        return self._constants
 
     def predict(self, stamp_ns: int, max_dt_s: float) -> float:
         """Mix, then move both models to ``stamp_ns``; returns the step in seconds.
@@ -227,70 +305,63 @@ class ImmPoseFilter:
         # Mixing: into each model goes the other's state, weighted by the chance that the
         # marker switched to this model from the other one.
         p = 1.0 - math.exp(-self.switch_rate_hz * dt)
-        mu0, mu1 = float(self.mu[0]), float(self.mu[1])
+        mu0, mu1 = self.mu
         c0, c1 = (1.0 - p) * mu0 + p * mu1, p * mu0 + (1.0 - p) * mu1
         w10, w01 = p * mu1 / c0, p * mu0 / c1  # model 1's share in model 0, and back
-        d = self._delta()
-        dd = np.outer(d, d)
-        P0, P1 = self.Ps[0], self.Ps[1]
-        self.Ps = np.stack(
-            [
-                P0 + w10 * (P1 - P0) + (w10 * (1.0 - w10)) * dd,
-                P1 + w01 * (P0 - P1) + (w01 * (1.0 - w01)) * dd,
-            ]
-        )
-        step = np.stack([w10 * d, -w01 * d])
-        self.ts = self.ts + step[:, :3]
-        self.Rs = np.stack([so3_exp(step[0, 3:6]), so3_exp(step[1, 3:6])]) @ self.Rs
-        self.vs = self.vs + step[:, 6:9]
-        self.ws = self.ws + step[:, 9:]
-        self.mu = np.array([c0, c1])
+        self.mu = (c0, c1)
+        d, Ps = self._d, self.Ps
+        shares = np.array([w10, -w01])
+        spreads = np.array([w10 * (1.0 - w10), w01 * (1.0 - w01)])
+        Ps = Ps + np.multiply.outer(shares, Ps[1] - Ps[0])
+        Ps += np.multiply.outer(spreads, np.outer(d, d))
+        x = self.x + np.multiply.outer(shares, d)  # its rotation slots go to Rs below
         # Prediction: the still model stays where it is (and drops the velocity it was
         # mixed with); the moving one moves on at its velocity.
-        self.vs[0] = 0.0
-        self.ws[0] = 0.0
-        Q = self._process_noise(dt)
-        phi = self.ws[1] * dt
-        rot = so3_exp(phi)
-        F = np.eye(12)
-        F[0:3, 6:9] = _I3 * dt
-        F[3:6, 3:6] = rot
-        F[3:6, 9:12] = left_jacobian(phi) * dt
-        self.ts[1] = self.ts[1] + self.vs[1] * dt
-        self.Rs[1] = rot @ self.Rs[1]
-        P = np.empty((2, 12, 12))
-        P[0] = self.Ps[0]
-        P[0, 6:, :] = 0.0  # the still model: F = diag(I6, 0), its pose as it was
-        P[0, :, 6:] = 0.0
-        P[1] = F @ self.Ps[1] @ F.T
-        self.Ps = P + Q
+        k = self._step_constants(dt)
+        (s0x, s0y, s0z, s1x, s1y, s1z), (wx, wy, wz) = x[:, 3:6].ravel().tolist(), x[1, 9:].tolist()
+        rot, jac = exp_and_left_jacobian(wx * dt, wy * dt, wz * dt, dt)
+        Rs = self.Rs.tolist()
+        self.Rs = np.array(
+            [
+                _mul(_exp_list(s0x, s0y, s0z), Rs[0]),
+                _mul(rot, _mul(_exp_list(s1x, s1y, s1z), Rs[1])),
+            ]
+        )
+        self.x = (k.G @ x[:, :, None])[:, :, 0]
+        F = k.F
+        F[1, 3:6, 3:6] = rot
+        F[1, 3:6, 9:12] = jac
+        self.Ps = F @ Ps @ F.transpose(0, 2, 1) + k.Q
         return dt
 
     def innovation(self, R_m: FloatArray, t_m: FloatArray, C: FloatArray) -> Innovation:
         """The measurement ``(R_m, t_m)`` of covariance ``C`` against both models."""
         r = np.empty((2, 6))
-        r[:, :3] = t_m - self.ts
-        r[:, 3:] = so3_log_many(R_m @ self.Rs.transpose(0, 2, 1))
+        np.subtract(t_m, self.x[:, :3], out=r[:, :3])
+        r[:, 3:] = _log_many(R_m @ self.Rs.transpose(0, 2, 1))
         S = self.Ps[:, :6, :6] + C
-        S = (S + S.transpose(0, 2, 1)) / 2.0
-        S_inv = np.linalg.inv(S)
+        S_inv = cast(FloatArray, np.linalg.inv(S))
         d2 = np.einsum("mi,mij,mj->m", r, S_inv, r)
         _, log_det = np.linalg.slogdet(S)
-        return Innovation(r, np.asarray(S_inv, dtype=np.float64), d2, log_det)
+        return Innovation(r, S_inv, d2, log_det)
 
     def update(self, C: FloatArray, inn: Innovation) -> None:
         """Update both models with one measurement and weigh them by its likelihood."""
-        K = self.Ps[:, :, :6] @ inn.S_inv  # (2, 12, 6): P H^T S^-1
-        d = np.einsum("mij,mj->mi", K, inn.residual)
-        self.ts = self.ts + d[:, :3]
-        self.Rs = np.stack([so3_exp(d[0, 3:6]), so3_exp(d[1, 3:6])]) @ self.Rs
-        self.vs = self.vs + d[:, 6:9]
-        self.ws = self.ws + d[:, 9:]
-        # Joseph form (I - K H) P (I - K H)^T + K C K^T, with H = [I6 0] written out.
-        Kt = K.transpose(0, 2, 1)
-        A = self.Ps - K @ self.Ps[:, :6, :]
-        P = A - A[:, :, :6] @ Kt + K @ C @ Kt
-        self.Ps = (P + P.transpose(0, 2, 1)) / 2.0
+        Ps = self.Ps
+        K = Ps[:, :, :6] @ inn.S_inv  # (2, 12, 6): P H^T S^-1
+        x = self.x + (K @ inn.residual[:, :, None])[:, :, 0]
+        (d0x, d0y, d0z, d1x, d1y, d1z) = x[:, 3:6].ravel().tolist()
+        x[:, 3:6] = 0.0
+        self.x = x
+        Rs = self.Rs.tolist()
+        self.Rs = np.array(
+            [_mul(_exp_list(d0x, d0y, d0z), Rs[0]), _mul(_exp_list(d1x, d1y, d1z), Rs[1])]
+        )
+        # Joseph form (I - K H) P (I - K H)^T + K C K^T, with H = [I6 0] written out:
+        # with A = (I - K H) P, that is A - A H^T K^T + K C K^T = A + (K C - A H^T) K^T.
+        A = Ps - K @ Ps[:, :6, :]
+        P = A + (K @ C - A[:, :, :6]) @ K.transpose(0, 2, 1)
+        self.Ps = (P + P.transpose(0, 2, 1)) * 0.5
         self._updates += 1
         if self._updates % 256 == 0:  # products of rotations drift from the group by rounding
             u, _, vt = np.linalg.svd(self.Rs)
@@ -298,13 +369,13 @@ class ImmPoseFilter:
         # Model weights by the measurement's likelihood under each (in logs, then floored so
         # that neither model is ever ruled out for good).
         (d2_0, d2_1), (ld_0, ld_1) = inn.d2.tolist(), inn.log_det_S.tolist()
-        mu0, mu1 = self.mu.tolist()
+        mu0, mu1 = self.mu
         w0 = math.log(max(mu0, 1e-300)) - 0.5 * (d2_0 + ld_0)
         w1 = math.log(max(mu1, 1e-300)) - 0.5 * (d2_1 + ld_1)
         top = max(w0, w1)
         e0, e1 = math.exp(w0 - top), math.exp(w1 - top)
         m0, m1 = max(e0 / (e0 + e1), 1e-6), max(e1 / (e0 + e1), 1e-6)
-        self.mu = np.array([m0, m1]) / (m0 + m1)
+        self.mu = (m0 / (m0 + m1), m1 / (m0 + m1))
         self._combine()
 
     def coast(self) -> None:

@@ -60,6 +60,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -68,7 +69,7 @@ from ..geometry import FloatArray, Transform
 from ..result import PairResult
 from ..schema import check, in_range, positive
 from ..stats import chi2_quantile
-from .se3_filter import ImmPoseFilter, Innovation
+from .se3_filter import ImmPoseFilter
 
 
 @dataclass(frozen=True)
@@ -194,8 +195,7 @@ class _Track:
     state: TrackState = "tentative"
 
 
-@dataclass(frozen=True)
-class _Measurement:
+class _Measurement(NamedTuple):
     T: Transform
     cov: FloatArray
     flipped: bool = False  # the other IPPE solution than fusion's
@@ -300,11 +300,14 @@ class TrackerStage:
             return self._start(alternatives[0], stamp_ns), alternatives[0]
         f = track.filter
         f.predict(stamp_ns, o.lost_after_s)
-        scored: list[tuple[float, int, _Measurement, Innovation]] = []
-        for i, meas in enumerate(alternatives):
-            inn = f.innovation(meas.T.R, meas.T.t, meas.cov)
-            scored.append((float(np.min(inn.d2)), i, meas, inn))
-        d2, _, meas, inn = min(scored, key=lambda s: (s[0], s[1]))
+        meas = alternatives[0]
+        inn = f.innovation(meas.T.R, meas.T.t, meas.cov)
+        d2 = min(inn.d2.tolist())
+        for other in alternatives[1:]:  # the nearest wins; on a tie, the earlier one
+            other_inn = f.innovation(other.T.R, other.T.t, other.cov)
+            other_d2 = min(other_inn.d2.tolist())
+            if other_d2 < d2:
+                d2, meas, inn = other_d2, other, other_inn
         if d2 <= self._gate:
             f.update(meas.cov, inn)
             track.updates += 1
