@@ -17,7 +17,15 @@ from pathlib import Path
 from typing import Any
 
 from ..detect import MarkersConfig
-from ..sim.experiment import KINECT_SCALE, CameraName, Setup, render_pair
+from ..sim.experiment import (
+    KINECT_NOISE_COUNTS,
+    KINECT_NOISE_FRACTION,
+    KINECT_SCALE,
+    CameraName,
+    Setup,
+    render_pair,
+)
+from ..sim.lighting import lighting
 from ..sim.materials import BLACK_IR, material
 from .plots import plot_fusion_ratio, plot_grid, plot_tilts
 from .probability import STREAMS, bin_outcomes, farthest, overall
@@ -279,7 +287,8 @@ def finding_notes(result: GridResult) -> list[str]:
                 "*Retro 1 farthest (Kinect IR):* the model's time-of-flight amplitude falls "
                 "with distance squared but does not run out on the rail: at "
                 f"{spec.max_m:g} m paper white still reads about {paper:.0f} counts against "
-                f"{black:.0f} for the black bits, above the sensor's noise (10 counts + 2%), so "
+                f"{black:.0f} for the black bits, above the sensor's noise "
+                f"({KINECT_NOISE_COUNTS:g} counts + {100 * KINECT_NOISE_FRACTION:g}%), so "
                 "paper and Retro 1 both reach the rail's end and the rail is too short to rank "
                 "them. Retro 1's advantage in the paper lies beyond it or in effects the model "
                 "leaves out (multipath, the amplitude's real noise floor)."
@@ -300,9 +309,11 @@ def finding_notes(result: GridResult) -> list[str]:
             )
     dd = {m: result.doc("d435", m, "daylight") for m in ("retro1", "retro2")}
     if all(d is not None and _all_bins(d, "ir", 0.0) for d in dd.values()):
+        diffuse = {m: material(m).ir_diffuse for m in MATERIALS}
         notes.append(
-            "*D435 IR on foil, p = 0.00 at every distance (daylight and room):* in near IR "
-            "both foils are darker diffusely (0.20 and 0.25) than paper (0.80), so under ambient "
+            "*D435 IR on foil, p = 0.00 at every distance in daylight:* in near IR both foils "
+            f"are darker diffusely ({diffuse['retro1']:.2f} and {diffuse['retro2']:.2f}) than "
+            f"paper ({diffuse['paper']:.2f}), so under ambient "
             "light their white bits hardly stand out from the black ones, while the projector's "
             "dots, retroreflected straight back, saturate. The white bits become a sparse field "
             "of saturated dots whose bloom reaches the black bits. The dot pattern is fixed in "
@@ -311,16 +322,22 @@ def finding_notes(result: GridResult) -> list[str]:
     room = result.doc("d435", "paper", "room")
     if room is not None and overall(room)["ir"] > 0:
         seen = [b for b in room["bins"] if b["ir"]["p"] > 0]
+        p_room = overall(room)["ir"]
+        verdict = (
+            "which exceeds the report's 10% bound for 'fails'"
+            if p_room > 0.1
+            else "within the report's 10% bound for 'fails', but not zero"
+        )
         notes.append(
             "*Underexposed room, D435 IR:* it fails on paper only as long as the projector's "
             "dots saturate the white bits and bloom into the black ones; the dots fall with "
             "distance squared, and the D435 IR detects paper again from "
             f"{min(b['lo'] for b in seen):.1f} m on ({len(seen)} of {len(room['bins'])} bins "
-            f"with p > 0, overall p {_fmt(overall(room)['ir'])}), which exceeds the report's "
-            "10% bound for 'fails'. In the model the room's ambient IR alone (0.02, at most 8x "
-            "gain) leaves paper white at a dim but usable contrast once the dots stop "
-            "saturating; the paper's camera may have had less ambient IR or a higher dot "
-            "density."
+            f"with p > 0, overall p {_fmt(p_room)}), {verdict}. In the model the room's "
+            f"ambient IR alone ({lighting('room').ir:g} of daylight's "
+            f"{lighting('daylight').ir:g}, at most 8x gain) leaves paper white at a dim but "
+            "usable contrast once the dots stop saturating; the paper's camera may have had "
+            "less ambient IR or a higher dot density."
         )
     tilt_docs = {
         (cam, t): result.doc(cam, spec.tilt_material, spec.tilt_light, t)
@@ -536,9 +553,10 @@ def write_report(result: GridResult, out_dir: Path) -> list[Path]:
         "  rail, and probabilities come out near 0 or 1 where the paper measured gradual fall-off.",
         "- For the same reason a tilt only matters where it moves a configuration across that",
         "  threshold; within 2.5 m none of the tilt sweep does.",
-        "- Fusion averages the streams by their expected variance, which does not remove a",
-        "  stream's bias: IR corners of a small, low-resolution marker sit slightly inwards,",
-        "  so IR distances run long and the fused pose can be a little worse than colour alone.",
+        "- A stream's bias is not in its covariance. Where one stream's corners are biased",
+        "  (IR's small, low-resolution marker), weighting the streams by their covariances",
+        "  cannot remove it, and the fused pose can be worse than the better stream alone:",
+        "  the table of the fused pose against the better stream shows where.",
         "",
     ]
     lines += ["## Per-bin numbers", ""]

@@ -143,7 +143,7 @@ def plot_fusion_ratio(
     ax.set_yticks(ys)
     ax.set_yticklabels([label for label, _, _ in rows], fontsize=7)
     ax.set_xlim(0, max([1.4, *(r + 0.4 for r in ratios)]))
-    ax.set_xlabel("fused translation RMS / better single stream's (frames where both detect)")
+    ax.set_xlabel("fused RMS / better stream's RMS (frames where both detect)", fontsize=9)
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3, axis="x")
     fig.tight_layout()
