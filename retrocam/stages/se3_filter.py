@@ -73,16 +73,31 @@ def _exp_list(x: float, y: float, z: float) -> Matrix3:
 
 
 def _mul(a: Matrix3, b: Matrix3) -> Matrix3:
-    """The product of two 3x3 matrices given as nested lists."""
-    b0, b1, b2 = b
+    """``a @ b`` for 3x3 matrices given as nested lists."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = b
     return [
         [
-            r0 * b0[0] + r1 * b1[0] + r2 * b2[0],
-            r0 * b0[1] + r1 * b1[1] + r2 * b2[1],
-            r0 * b0[2] + r1 * b1[2] + r2 * b2[2],
-        ]
-        for r0, r1, r2 in a
+            a00 * b00 + a01 * b10 + a02 * b20,
+            a00 * b01 + a01 * b11 + a02 * b21,
+            a00 * b02 + a01 * b12 + a02 * b22,
+        ],
+        [
+            a10 * b00 + a11 * b10 + a12 * b20,
+            a10 * b01 + a11 * b11 + a12 * b21,
+            a10 * b02 + a11 * b12 + a12 * b22,
+        ],
+        [
+            a20 * b00 + a21 * b10 + a22 * b20,
+            a20 * b01 + a21 * b11 + a22 * b21,
+            a20 * b02 + a21 * b12 + a22 * b22,
+        ],
     ]
+
+
+def _mul_t(a: Matrix3, b: Matrix3) -> Matrix3:
+    """``a @ b.T`` for 3x3 matrices given as nested lists."""
+    return [[r0 * c0 + r1 * c1 + r2 * c2 for c0, c1, c2 in b] for r0, r1, r2 in a]
 
 
 def so3_exp(phi: FloatArray) -> FloatArray:
@@ -137,13 +152,13 @@ def so3_log(R: FloatArray) -> FloatArray:
     return out
 
 
-def _log_many(R: FloatArray) -> list[tuple[float, float, float]]:
-    """``so3_log`` of each rotation of ``R`` (N, 3, 3), as tuples."""
-    out = []
-    for i, m in enumerate(R.tolist()):
-        phi = _log_list(m)
-        out.append(phi if phi is not None else tuple(so3_log(R[i]).tolist()))
-    return out
+def _log(m: Matrix3) -> tuple[float, float, float]:
+    """``so3_log`` of a rotation given as nested lists."""
+    phi = _log_list(m)
+    if phi is not None:
+        return phi
+    x, y, z = so3_log(np.array(m)).tolist()
+    return x, y, z
 
 
 class Innovation(NamedTuple):
@@ -192,11 +207,12 @@ class ImmPoseFilter:
     SE(3) is done in the error state about the pose of the model being mixed
     into.
 
-    The models are held as stacked arrays, the still one first: rotations
-    ``Rs`` (2, 3, 3), covariances ``Ps`` (2, 12, 12), and the vector part of
-    the state ``x`` (2, 12) in the error state's layout, ``(t, 0, v, w)``: its
-    rotation slots stay zero (the rotations are in ``Rs``), so one addition
-    applies an error-state correction to ``t``, ``v`` and ``w`` at once.
+    The models are held stacked, the still one first: covariances ``Ps``
+    (2, 12, 12), the vector part of the state ``x`` (2, 12) in the error
+    state's layout, ``(t, 0, v, w)``, and the rotations ``Rs``, two 3x3
+    matrices as nested lists (their algebra is scalar). The rotation slots of
+    ``x`` stay zero (the rotations are in ``Rs``), so one addition applies an
+    error-state correction to ``t``, ``v`` and ``w`` at once.
     ``R``, ``t`` and ``pose_cov`` are the combined estimate, the moment-matched
     mixture of the two.
     """
@@ -213,7 +229,8 @@ class ImmPoseFilter:
         sigma_v0: float,
         sigma_w0: float,
     ) -> None:
-        self.Rs = np.repeat(np.asarray(R, dtype=np.float64)[None], 2, axis=0)
+        R0 = np.asarray(R, dtype=np.float64).tolist()
+        self.Rs: list[Matrix3] = [R0, R0]
         self.x = np.zeros((2, 12))
         self.x[:, :3] = t
         P0 = np.zeros((12, 12))
@@ -253,13 +270,13 @@ class ImmPoseFilter:
         the models with: this runs after every change of their states, so it is current.
         """
         d = self.x[1] - self.x[0]
-        d[3:6] = so3_log(self.Rs[1] @ self.Rs[0].T)
+        d[3:6] = _log(_mul_t(self.Rs[1], self.Rs[0]))
         self._d = d
         mu0, mu1 = self.mu
         ref, step = (0, mu1 * d) if mu0 >= mu1 else (1, -mu0 * d)
         self.t = self.x[ref, :3] + step[:3]
         sx, sy, sz = step[3:6].tolist()
-        self.R = np.array(_mul(_exp_list(sx, sy, sz), self.Rs[ref].tolist()))
+        self.R = np.array(_mul(_exp_list(sx, sy, sz), self.Rs[ref]))
         d6 = d[:6]
         P0, P1 = self.Ps[0, :6, :6], self.Ps[1, :6, :6]
         # The combined pose's 6x6 covariance (POSE_COVARIANCE), a new array each time.
@@ -320,13 +337,11 @@ class ImmPoseFilter:
         k = self._step_constants(dt)
         (s0x, s0y, s0z, s1x, s1y, s1z), (wx, wy, wz) = x[:, 3:6].ravel().tolist(), x[1, 9:].tolist()
         rot, jac = exp_and_left_jacobian(wx * dt, wy * dt, wz * dt, dt)
-        Rs = self.Rs.tolist()
-        self.Rs = np.array(
-            [
-                _mul(_exp_list(s0x, s0y, s0z), Rs[0]),
-                _mul(rot, _mul(_exp_list(s1x, s1y, s1z), Rs[1])),
-            ]
-        )
+        R0, R1 = self.Rs
+        self.Rs = [
+            _mul(_exp_list(s0x, s0y, s0z), R0),
+            _mul(rot, _mul(_exp_list(s1x, s1y, s1z), R1)),
+        ]
         self.x = (k.G @ x[:, :, None])[:, :, 0]
         F = k.F
         F[1, 3:6, 3:6] = rot
@@ -338,7 +353,8 @@ class ImmPoseFilter:
         """The measurement ``(R_m, t_m)`` of covariance ``C`` against both models."""
         r = np.empty((2, 6))
         np.subtract(t_m, self.x[:, :3], out=r[:, :3])
-        r[:, 3:] = _log_many(R_m @ self.Rs.transpose(0, 2, 1))
+        Rm = R_m.tolist()
+        r[:, 3:] = [_log(_mul_t(Rm, R)) for R in self.Rs]
         S = self.Ps[:, :6, :6] + C
         S_inv = cast(FloatArray, np.linalg.inv(S))
         d2 = np.einsum("mi,mij,mj->m", r, S_inv, r)
@@ -353,10 +369,8 @@ class ImmPoseFilter:
         (d0x, d0y, d0z, d1x, d1y, d1z) = x[:, 3:6].ravel().tolist()
         x[:, 3:6] = 0.0
         self.x = x
-        Rs = self.Rs.tolist()
-        self.Rs = np.array(
-            [_mul(_exp_list(d0x, d0y, d0z), Rs[0]), _mul(_exp_list(d1x, d1y, d1z), Rs[1])]
-        )
+        R0, R1 = self.Rs
+        self.Rs = [_mul(_exp_list(d0x, d0y, d0z), R0), _mul(_exp_list(d1x, d1y, d1z), R1)]
         # Joseph form (I - K H) P (I - K H)^T + K C K^T, with H = [I6 0] written out:
         # with A = (I - K H) P, that is A - A H^T K^T + K C K^T = A + (K C - A H^T) K^T.
         A = Ps - K @ Ps[:, :6, :]
@@ -364,8 +378,8 @@ class ImmPoseFilter:
         self.Ps = (P + P.transpose(0, 2, 1)) * 0.5
         self._updates += 1
         if self._updates % 256 == 0:  # products of rotations drift from the group by rounding
-            u, _, vt = np.linalg.svd(self.Rs)
-            self.Rs = u @ vt
+            u, _, vt = np.linalg.svd(np.array(self.Rs))
+            self.Rs = (u @ vt).tolist()
         # Model weights by the measurement's likelihood under each (in logs, then floored so
         # that neither model is ever ruled out for good).
         (d2_0, d2_1), (ld_0, ld_1) = inn.d2.tolist(), inn.log_det_S.tolist()
