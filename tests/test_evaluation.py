@@ -78,6 +78,10 @@ def test_counts_follow_the_papers_definitions(known: Path) -> None:
     # is least constrained (IPPE's two solutions meet): translation within 1% of distance,
     # rotation within 6 degrees out to 2 m.
     assert all(e["translation_pct"] < 1.0 and e["rotation_deg"] < 6.0 for e in err["fused"])
+    # Fused against the better stream: only pairs 0, 4 and 5 have both streams.
+    fvb = doc["fusion_vs_better"]
+    assert fvb["n"] == 3 and set(fvb["rms_m"]) == {"rgb", "ir", "fused"}
+    assert 0 <= fvb["worse_than_both"] <= fvb["worse_than_better"] <= 3
 
 
 def test_distances_from_a_csv_log(known: Path, tmp_path: Path) -> None:
