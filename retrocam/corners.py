@@ -57,9 +57,12 @@ MIN_CROSSINGS = 6
 _NEXT = np.array([1, 2, 3, 0])
 _PREV = np.array([3, 0, 1, 2])
 _SEARCH_U = np.linspace(-1.0, 1.0, SEARCH_SAMPLES)
+_SEARCH_STEP = float(_SEARCH_U[1] - _SEARCH_U[0])
 _LEVEL_U = np.concatenate(
     [-np.linspace(0.35, 0.65, LEVEL_SAMPLES), np.linspace(0.35, 0.65, LEVEL_SAMPLES)]
 )
+#: Turns a direction (dx, dy), reversed to (dy, dx), into its outward normal (dy, -dx).
+_OUT = np.array([1.0, -1.0])
 #: The encoding of colour cameras' 8-bit output (sRGB is about 2.2); IR is linear.
 COLOR_GAMMA = 2.2
 
@@ -111,24 +114,29 @@ def refine_edges(
     ideal = mapping.to_ideal(quads.reshape(-1, 2)).reshape(-1, 4, 2)
     current = ideal.copy()
     ok = np.ones(len(quads), dtype=bool)
-    lines = np.zeros((len(quads), 4, 3))
+    module_px = _side_px(ideal) / modules
+    todo = np.arange(len(quads))
+    lines = _Lines(np.zeros_like(ideal), np.zeros_like(ideal), ok)
     for i in range(max(iterations, 1)):
         # The first round searches 4 px either side (OpenCV's corners err by about 1 px),
         # later rounds 2 px around the fitted edge, with the same number of samples.
-        reach_px = 4.0 if i == 0 else 2.0
-        fitted, good = _fit_edges(img, lut, current, modules, mapping, reach_px)
-        new = _intersect(fitted)
-        good &= np.all(np.isfinite(new), axis=(1, 2))
-        ok &= good
-        lines = np.where(ok[:, None, None], fitted, lines)
-        current = np.where(ok[:, None, None], new, current)
+        fitted = _fit_edges(img, lut, current[todo], modules, mapping, 4.0 if i == 0 else 2.0)
+        new = fitted.corners()
+        good = fitted.good & np.isfinite(new).all(axis=(1, 2))
+        ok[todo] &= good
+        moved = np.linalg.norm(new - current[todo], axis=2).max(axis=1)
+        lines.p[todo], lines.d[todo] = fitted.p, fitted.d
+        current[todo] = np.where(good[:, None, None], new, current[todo])
+        # Another round only where this one moved a corner by a tenth of a module or more:
+        # its levels, read a third of a module from the edge, were read that far off.
+        todo = todo[good & (moved >= 0.1 * module_px[todo])]
+        if len(todo) == 0:
+            break
     shift = edge_offset_px
-    if bits is not None and np.any(ok):
+    if bits is not None and ok.any():
         shift += measure_black_shrink_px(img, lut, current[ok], bits[ok], mapping)
     if shift != 0.0:
-        lines[..., 2] += shift
-        current = np.where(ok[:, None, None], _intersect(lines), current)
-    module_px = _side_px(ideal) / modules
+        current = np.where(ok[:, None, None], lines.moved_out(shift).corners(), current)
     moved = np.max(np.linalg.norm(current - ideal, axis=2), axis=1)
     ok &= moved < 1.5 * module_px
     out = mapping.to_image(current.reshape(-1, 2)).reshape(-1, 4, 2)
@@ -142,24 +150,53 @@ def _along(skip: float) -> FloatArray:
 
 
 def _side_px(quads: FloatArray) -> FloatArray:
-    return np.mean(np.linalg.norm(quads - quads[:, _NEXT], axis=2), axis=1)
+    d = quads - quads[:, _NEXT]
+    return np.add.reduce(np.sqrt(np.add.reduce(d * d, axis=-1)), axis=-1) * 0.25
 
 
-def _local_maps(mapping: LensMapping, base: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Image positions ``(..., 2)`` of ideal-pixel points and the Jacobians ``(..., 2, 2)`` there.
+class _Lines:
+    """Four fitted lines per marker: a point ``p`` and a direction ``d``, ``(M, 4, 2)`` each.
+
+    Line ``i`` is the fit of edge ``i`` (corner ``i`` to corner ``i + 1``), and ``good``
+    ``(M,)`` says which markers had enough crossings on every edge.
+    """
+
+    def __init__(self, p: FloatArray, d: FloatArray, good: NDArray[np.bool_]) -> None:
+        self.p, self.d, self.good = p, d, good
+
+    def corners(self) -> FloatArray:
+        """Corner ``i`` is where line ``i - 1`` (into it) meets line ``i`` (out of it)."""
+        p0, d0 = self.p[:, _PREV], self.d[:, _PREV]
+        dp = self.p - p0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = (dp[..., 0] * self.d[..., 1] - dp[..., 1] * self.d[..., 0]) / (
+                d0[..., 0] * self.d[..., 1] - d0[..., 1] * self.d[..., 0]
+            )
+        return p0 + lam[..., None] * d0
+
+    def moved_out(self, px: float) -> _Lines:
+        """The lines moved ``px`` outwards along their own normals."""
+        norm = np.sqrt(np.add.reduce(self.d * self.d, axis=-1))[..., None]
+        # OpenCV orders corners clockwise in the image (y down): outwards is (dy, -dx).
+        out = self.d[..., ::-1] * _OUT / norm
+        return _Lines(self.p + px * out, self.d, self.good)
+
+
+def _local_maps(
+    mapping: LensMapping, base: FloatArray, normal: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Image positions ``(M, 4, P, 2)`` of ideal-pixel points, and the image step of one
+    ideal pixel along each edge's normal there.
 
     Profiles span a few pixels, over which distortion is affine to far below
-    0.01 px, so three projections per profile replace one per sample.
+    0.01 px, so two projections per profile replace one per sample.
     """
-    flat = base.reshape(-1, 2)
     if mapping.camera is None:
-        eye = np.broadcast_to(np.eye(2), (*base.shape[:-1], 2, 2))
-        return base, eye
-    step = 1.0
-    pts = np.concatenate([flat, flat + np.array([step, 0.0]), flat + np.array([0.0, step])])
-    img = mapping.to_image(pts).reshape(3, -1, 2)
-    jac = np.stack([(img[1] - img[0]) / step, (img[2] - img[0]) / step], axis=-1)
-    return img[0].reshape(base.shape), jac.reshape(*base.shape, 2)
+        return base, np.broadcast_to(normal[:, :, None, :], base.shape)
+    flat = base.reshape(-1, 2)
+    step = (base + normal[:, :, None, :]).reshape(-1, 2)
+    img = mapping.to_image(np.concatenate([flat, step])).reshape(2, *base.shape)
+    return img[0], img[1] - img[0]
 
 
 def _fit_edges(
@@ -169,56 +206,54 @@ def _fit_edges(
     modules: int,
     mapping: LensMapping,
     reach_px: float,
-) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """Lines ``(M, 4, 3)`` (``a x + b y = c``, unit normal pointing out) and which markers fitted."""
+) -> _Lines:
+    """The four edges of every marker, fitted to their halfway crossings."""
     start = quads
-    end = quads[:, _NEXT]
-    edge = end - start  # (M, 4, 2)
-    length = np.linalg.norm(edge, axis=2, keepdims=True)
-    along = edge / np.maximum(length, 1e-9)
+    edge = quads[:, _NEXT] - start  # (M, 4, 2)
+    length = np.sqrt(np.add.reduce(edge * edge, axis=-1))  # (M, 4)
+    along = edge / np.maximum(length, 1e-9)[..., None]
     # OpenCV orders corners clockwise in the image (y down), so the outward normal of
     # each edge is its direction turned by -90 degrees: (dy, -dx).
-    normal = np.stack([along[..., 1], -along[..., 0]], axis=-1)
+    normal = along[..., ::-1] * _OUT
     # The module size across an edge is that along its neighbours: under a steep tilt the
     # edge's own length says nothing about how far its border and margin reach.
-    across = 0.5 * (length[:, _PREV, 0] + length[:, _NEXT, 0])
-    module = across / modules  # (M, 4) px
+    module = (length[:, _PREV] + length[:, _NEXT]) * (0.5 / modules)  # (M, 4) px
 
-    t = _along(min(max(0.75 / modules, 0.05), 0.3))
-    base = start[:, :, None, :] + t[None, None, :, None] * edge[:, :, None, :]  # (M,4,P,2)
+    # Profiles across the edge at ``t_px`` along it, the ends near the corners skipped.
+    t_px = _along(min(max(0.75 / modules, 0.05), 0.3)) * length[..., None]  # (M, 4, P)
+    base = start[:, :, None, :] + t_px[..., None] * along[:, :, None, :]  # (M, 4, P, 2)
+    img_base, img_normal = _local_maps(mapping, base, normal)
 
-    # Crossing search window: half a module, at most ``reach_px``, either side of the edge.
+    # Crossing search window: half a module, at most ``reach_px``, either side of the edge;
+    # then the levels across the middle of the border module (inside) and of the margin
+    # (outside). One sampling call reads them all: offsets (M, 4, S + 2L) along the normal.
     reach = np.minimum(0.45 * module, reach_px)  # (M, 4)
-    u = _SEARCH_U
-    # Levels across the middle of the border module (inside) and the margin (outside).
-    # One sampling call reads both: offsets (M, 4, S + 2L) along the normal.
-    offsets = np.concatenate([reach[..., None] * u, module[..., None] * _LEVEL_U], axis=-1)
-    img_base, jac = _local_maps(mapping, base)  # (M,4,P,2), (M,4,P,2,2)
-    img_normal = np.einsum("mepij,mej->mepi", jac, normal)  # the normal's image direction
-    pts_img = img_base[:, :, :, None, :] + offsets[:, :, None, :, None] * img_normal[:, :, :, None]
-    samples = sample(img, lut, pts_img)  # (M, 4, P, S + 2L)
+    offsets = np.concatenate([reach[..., None] * _SEARCH_U, module[..., None] * _LEVEL_U], -1)
+    pts = img_base[:, :, :, None, :] + offsets[:, :, None, :, None] * img_normal[:, :, :, None, :]
+    samples = sample(img, lut, pts)  # (M, 4, P, S + 2L)
     profile = samples[..., :SEARCH_SAMPLES]
-    black = samples[..., SEARCH_SAMPLES : SEARCH_SAMPLES + LEVEL_SAMPLES].mean(axis=-1)
-    white = samples[..., SEARCH_SAMPLES + LEVEL_SAMPLES :].mean(axis=-1)
-    half = 0.5 * (black + white)  # (M, 4, P)
+    black = np.add.reduce(samples[..., SEARCH_SAMPLES : SEARCH_SAMPLES + LEVEL_SAMPLES], -1)
+    white = np.add.reduce(samples[..., SEARCH_SAMPLES + LEVEL_SAMPLES :], -1)
+    black *= 1.0 / LEVEL_SAMPLES
+    white *= 1.0 / LEVEL_SAMPLES
     # An edge with less contrast than this is not the marker's (or is lost in noise).
     contrast_ok = (white - black) > 0.15 * np.maximum(np.abs(white), np.abs(black))
 
     # Crossings of the halfway level between consecutive samples; keep the one nearest 0.
-    d = profile - half[..., None]
+    d = profile - (0.5 * (black + white))[..., None]
     lo, hi = d[..., :-1], d[..., 1:]
     crosses = (lo <= 0) & (hi > 0)
-    frac = np.where(crosses, -lo / np.where(crosses, hi - lo, 1.0), 0.0)
-    pos_u = u[:-1] + frac * (u[1] - u[0])  # in units of reach
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pos_u = _SEARCH_U[:-1] + (lo / (lo - hi)) * _SEARCH_STEP  # in units of reach
     dist = np.where(crosses, np.abs(pos_u), np.inf)
-    k = np.argmin(dist, axis=-1)
-    found = np.isfinite(np.take_along_axis(dist, k[..., None], axis=-1)[..., 0]) & contrast_ok
-    cross_u = np.take_along_axis(pos_u, k[..., None], axis=-1)[..., 0]
+    k = dist.argmin(axis=-1)[..., None]
+    found = contrast_ok & (np.take_along_axis(dist, k, -1)[..., 0] < np.inf)
+    cross_u = np.take_along_axis(pos_u, k, -1)[..., 0]
     # Where the white margin saturates, its true level is unknown and the halfway level
     # too low; the steepest point of the profile is still the edge while the clip lies
     # above the halfway level (true white below twice the clip), so use that there.
     saturated = white >= 0.99 * full_scale(img, lut)
-    if np.any(saturated):
+    if saturated.any():
         slope = np.diff(profile, axis=-1)
         j = np.clip(np.argmax(slope, axis=-1), 1, SEARCH_SAMPLES - 3)
         g0, g1, g2 = (
@@ -226,50 +261,41 @@ def _fit_edges(
         )
         curv = g0 - 2 * g1 + g2
         peak = np.where(curv < 0, 0.5 * (g0 - g2) / np.where(curv < 0, curv, -1.0), 0.0)
-        steep_u = u[0] + (j + 0.5 + np.clip(peak, -0.5, 0.5)) * (u[1] - u[0])
+        steep_u = _SEARCH_U[0] + (j + 0.5 + np.clip(peak, -0.5, 0.5)) * _SEARCH_STEP
         cross_u = np.where(saturated, steep_u, cross_u)
         found |= saturated & contrast_ok
-    pts = base + (cross_u * reach[..., None])[..., None] * normal[:, :, None, :]  # (M,4,P,2)
+    cross_px = np.where(found, cross_u * reach[..., None], 0.0)  # (M, 4, P), outwards
 
+    # Each edge is a line c = a + b t in its own frame (t along the old edge, c along its
+    # normal): the crossings err along the normal only, so this is plain least squares.
     # Fit, drop crossings beyond 3 robust sigmas (at least 0.1 px), fit again.
-    line = _weighted_line(pts, found.astype(np.float64), normal)
-    resid = np.abs(np.einsum("mepk,mek->mep", pts, line[..., :2]) - line[..., 2:3])
+    a, b = _regress(t_px, cross_px, found)
+    resid = np.abs(cross_px - a[..., None] - b[..., None] * t_px)
     sigma = 1.4826 * _masked_median(resid, found)
     inliers = found & (resid <= np.maximum(3.0 * sigma, 0.1)[..., None])
-    lines = _weighted_line(pts, inliers.astype(np.float64), normal)
-    good = np.all(inliers.sum(axis=-1) >= MIN_CROSSINGS, axis=1)
-    return lines, good
+    a, b = _regress(t_px, cross_px, inliers)
+    good = (np.add.reduce(inliers, -1) >= MIN_CROSSINGS).all(axis=1)
+    return _Lines(start + a[..., None] * normal, along + b[..., None] * normal, good)
+
+
+def _regress(t: FloatArray, c: FloatArray, w: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
+    """Least-squares ``c = a + b t`` over the last axis, where ``w`` holds: ``a``, ``b`` (M, 4)."""
+    wt = np.where(w, t, 0.0)
+    wc = np.where(w, c, 0.0)
+    sw = np.add.reduce(w, -1).astype(np.float64)
+    st = np.add.reduce(wt, -1)
+    sc = np.add.reduce(wc, -1)
+    stt = np.add.reduce(wt * t, -1)
+    stc = np.add.reduce(wt * c, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        b = (sw * stc - st * sc) / (sw * stt - st * st)
+        a = (sc - b * st) / sw
+    return a, b
 
 
 def _masked_median(values: FloatArray, mask: NDArray[np.bool_]) -> FloatArray:
     """Median over the last axis of the entries where ``mask`` holds (0 where none does)."""
     ordered = np.sort(np.where(mask, values, np.inf), axis=-1)
-    n = mask.sum(axis=-1)
+    n = np.add.reduce(mask, -1)
     mid = np.take_along_axis(ordered, np.maximum((n - 1) // 2, 0)[..., None], axis=-1)[..., 0]
     return np.where(n > 0, mid, 0.0)
-
-
-def _weighted_line(pts: FloatArray, w: FloatArray, normal: FloatArray) -> FloatArray:
-    """Total-least-squares lines ``(M, 4, 3)`` through weighted points, normals kept outward."""
-    sw = np.maximum(w.sum(axis=-1), 1e-12)
-    mean = np.einsum("mep,mepi->mei", w, pts) / sw[..., None]  # (M, 4, 2)
-    c = pts - mean[:, :, None, :]
-    sxx = np.einsum("mep,mep,mep->me", w, c[..., 0], c[..., 0])
-    syy = np.einsum("mep,mep,mep->me", w, c[..., 1], c[..., 1])
-    sxy = np.einsum("mep,mep,mep->me", w, c[..., 0], c[..., 1])
-    # The direction of largest spread, in closed form; the normal is perpendicular to it.
-    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    n = np.stack([-np.sin(theta), np.cos(theta)], axis=-1)
-    n = np.where((np.sum(n * normal, axis=-1) < 0)[..., None], -n, n)
-    return np.concatenate([n, np.sum(n * mean, axis=-1, keepdims=True)], axis=-1)
-
-
-def _intersect(lines: FloatArray) -> FloatArray:
-    """Corner ``i`` is where edge ``i - 1`` (into it) meets edge ``i`` (out of it)."""
-    a = lines[:, _PREV]
-    b = lines
-    det = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = (a[..., 2] * b[..., 1] - a[..., 1] * b[..., 2]) / det
-        y = (a[..., 0] * b[..., 2] - a[..., 2] * b[..., 0]) / det
-    return np.stack([x, y], axis=-1)

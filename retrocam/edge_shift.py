@@ -39,6 +39,7 @@ On renders, whose blur is symmetric in linear light, ``d`` comes out within
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
 import cv2
@@ -56,6 +57,8 @@ MAX_SHIFT_MODULES = 0.2
 _PROFILE_T = np.linspace(-0.4, 0.4, 17)
 #: Where the two cells' levels are read, in modules from the boundary.
 _LEVEL_T = np.array([-0.6, -0.5, -0.4, 0.4, 0.5, 0.6])
+#: Edge i runs from corner i to corner i + 1.
+_NEXT = np.array([1, 2, 3, 0])
 
 
 def measure_black_shrink_px(
@@ -75,16 +78,18 @@ def measure_black_shrink_px(
             white, in the marker's own orientation (corner 0 at cell (0, 0)).
         mapping: the stream's lens mapping.
     """
-    m_count, n = len(bits), bits.shape[1]
-    if m_count == 0 or n < 5:
+    n = bits.shape[1]
+    if len(bits) == 0 or n < 5:
         return 0.0
-    m, k, s, uv = _boundaries(bits)
+    found = [_boundaries(b.tobytes(), n) for b in bits]
+    m = np.concatenate([np.full(len(f[0]), i, dtype=np.intp) for i, f in enumerate(found)])
     if len(m) < MIN_BOUNDARIES:
         return 0.0
+    k = np.concatenate([f[0] for f in found])
+    s = np.concatenate([f[1] for f in found])
+    uv1 = np.concatenate([f[2] for f in found])  # (T, S + 6, 3), homogeneous
     H = np.stack([_homography(q, n) for q in ideal_quads])  # (M, 3, 3)
-    pts = np.concatenate([uv, np.ones((*uv.shape[:-1], 1))], axis=-1) @ np.transpose(
-        H[m], (0, 2, 1)
-    )
+    pts = np.matmul(uv1, np.transpose(H, (0, 2, 1))[m])
     ideal = pts[..., :2] / pts[..., 2:]
     values = sample(img, lut, mapping.to_image(ideal.reshape(-1, 2)).reshape(ideal.shape))
     profile, levels = values[:, : len(_PROFILE_T)], values[:, len(_PROFILE_T) :]
@@ -96,60 +101,62 @@ def measure_black_shrink_px(
     d = (profile - 0.5 * (low + high)[:, None]) * s[:, None]
     lo, hi = d[:, :-1], d[:, 1:]
     crosses = (lo <= 0) & (hi > 0)
-    step = _PROFILE_T[1] - _PROFILE_T[0]
     frac = np.where(crosses, -lo / np.where(crosses, hi - lo, 1.0), 0.0)
-    pos = _PROFILE_T[:-1] + frac * step
+    pos = _PROFILE_T[:-1] + frac * (_PROFILE_T[1] - _PROFILE_T[0])
     dist = np.where(crosses, np.abs(pos), np.inf)
+    rows = np.arange(len(m))
     j = np.argmin(dist, axis=1)
-    ok &= np.isfinite(dist[np.arange(len(j)), j])
-    if ok.sum() < MIN_BOUNDARIES:
+    ok &= np.isfinite(dist[rows, j])
+    if np.count_nonzero(ok) < MIN_BOUNDARIES:
         return 0.0
-    module_px = (
-        np.mean(np.linalg.norm(ideal_quads - np.roll(ideal_quads, -1, axis=1), axis=2), axis=1) / n
-    )
-    resid = pos[np.arange(len(j)), j][ok] * module_px[m][ok]  # px
+    sides = np.linalg.norm(ideal_quads - ideal_quads[:, _NEXT], axis=2)
+    module_px = sides.mean(axis=1) / n
+    resid = pos[rows, j][ok] * module_px[m][ok]  # px
     g = (2.0 * k / n - 1.0 - s)[ok]
     shrink = _slope(resid, g)
     # One trimmed refit: a boundary read off a neighbouring edge, or a dirty bit, stays out.
     err = np.abs(resid - g * shrink)
-    keep = err <= max(3.0 * 1.4826 * float(np.median(err)), 0.05)
-    if keep.sum() >= MIN_BOUNDARIES:
+    keep = err <= max(3.0 * 1.4826 * _median(err), 0.05)
+    if np.count_nonzero(keep) >= MIN_BOUNDARIES:
         shrink = _slope(resid[keep], g[keep])
-    limit = MAX_SHIFT_MODULES * float(np.median(module_px))
-    return float(np.clip(shrink, -limit, limit))
+    limit = MAX_SHIFT_MODULES * float(module_px.min())
+    return min(max(shrink, -limit), limit)
+
+
+def _median(x: FloatArray) -> float:
+    half = len(x) // 2
+    return float(np.partition(x, half)[half])
 
 
 def _slope(y: FloatArray, g: FloatArray) -> float:
     return float(np.sum(y * g) / max(float(np.sum(g * g)), 1e-12))
 
 
-def _boundaries(
-    bits: NDArray[np.bool_],
-) -> tuple[NDArray[np.intp], FloatArray, FloatArray, FloatArray]:
-    """Marker index, grid position ``k``, side ``s`` and the sample points (T, S + 6, 2) in cells."""
-    n = bits.shape[1]
+@lru_cache(maxsize=1024)
+def _boundaries(cells: bytes, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """One marker's boundaries: grid position ``k``, side ``s`` and sample points ``(T, S + 6, 3)``.
+
+    ``cells`` is the marker's ``(n, n)`` bool cells as bytes (cached per pattern: a
+    dictionary has few). Points are homogeneous marker cells ``(u, v, 1)``.
+    """
+    bits = np.frombuffer(cells, dtype=np.bool_).reshape(n, n)
     # Along rows (axis 0: boundary between columns k - 1 and k) and along columns (axis 1),
     # on the interior rows 1 .. n - 2, for k = 2 .. n - 2.
     rows = slice(1, n - 1)
-    left = np.stack(
-        [bits[:, rows, 1 : n - 2], np.transpose(bits[:, 1 : n - 2, rows], (0, 2, 1))], axis=1
-    )
-    right = np.stack(
-        [bits[:, rows, 2 : n - 1], np.transpose(bits[:, 2 : n - 1, rows], (0, 2, 1))], axis=1
-    )
-    m, axis, ri, ki = np.nonzero(left != right)
+    left = np.stack([bits[rows, 1 : n - 2], bits[1 : n - 2, rows].T])
+    right = np.stack([bits[rows, 2 : n - 1], bits[2 : n - 1, rows].T])
+    axis, ri, ki = np.nonzero(left != right)
     k = (ki + 2).astype(np.float64)
-    s = np.where(left[m, axis, ri, ki], -1.0, 1.0)  # +1: black on the low side
-    centre = ri + 1.5
+    s = np.where(left[axis, ri, ki], -1.0, 1.0)  # +1: black on the low side
     t = np.concatenate([_PROFILE_T, _LEVEL_T])
     along = k[:, None] + t[None, :]
-    across = np.broadcast_to(centre[:, None], along.shape)
-    uv = np.where(
-        (axis == 0)[:, None, None],
-        np.stack([along, across], axis=-1),
-        np.stack([across, along], axis=-1),
-    )
-    return m, k, s, uv
+    across = np.broadcast_to((ri + 1.5)[:, None], along.shape)
+    by_row = (axis == 0)[:, None]
+    uv1 = np.stack([np.where(by_row, along, across), np.where(by_row, across, along)], axis=-1)
+    uv1 = np.concatenate([uv1, np.ones((*along.shape, 1))], axis=-1)
+    for a in (k, s, uv1):
+        a.flags.writeable = False
+    return k, s, uv1
 
 
 def _homography(quad: FloatArray, n: int) -> FloatArray:
