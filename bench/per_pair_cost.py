@@ -9,8 +9,11 @@ the default configuration) and then the ``tracker`` stage; a fresh stage each
 round. What each step costs is read off the real calls, by timing the
 functions the pipeline calls:
 
-- refinement, OpenCV SUBPIX: ``detectMarkers`` with SUBPIX minus the same call
-  without refinement, on the same grey images (this step runs inside OpenCV);
+- refinement, OpenCV SUBPIX: it runs inside ``detectMarkers``, so it is timed
+  as the ``cornerSubPix`` call it makes per marker (same window and stopping
+  rule), and cross-checked as detection with SUBPIX minus detection without
+  (a mean with its standard error: that difference is small against the
+  noise of detection itself);
 - refinement, edges: the SUBPIX above plus ``refine_edges``, which starts from
   SUBPIX's corners; ``refine_edges`` alone is what the edges refinement adds;
 - covariance: ``with_covariances``, for every detection of both streams;
@@ -148,10 +151,38 @@ class _Figures:
         return np.asarray(self.steps[step])
 
 
-def _subpix_us(grays: list[np.ndarray], none: Any, subpix: Any) -> float:
-    """CPU time of OpenCV's SUBPIX refinement on these images: detection with it minus
-    detection without. Each image is detected once untimed (so that it is in the caches
-    for both), then in the order none, SUBPIX, SUBPIX, none, which cancels a drift."""
+def _subpix_us(grays: list[np.ndarray], none: Any, params: Any, module_cells: int) -> float:
+    """CPU time of OpenCV's SUBPIX refinement on these images: the ``cornerSubPix`` call
+    ``detectMarkers`` makes for each marker under SUBPIX, with its window rule (the
+    configured window, narrowed to ``relativeCornerRefinmentWinSize`` of the mean module
+    size), on the unrefined corners."""
+    crit = (
+        cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS,
+        params.cornerRefinementMaxIterations,
+        params.cornerRefinementMinAccuracy,
+    )
+    total = 0
+    for gray in grays:
+        corners, ids, _ = none.detectMarkers(gray)
+        for quad in corners if ids is not None else ():
+            pts = np.ascontiguousarray(quad.reshape(4, 2), dtype=np.float32)
+            side = float(np.linalg.norm(pts - np.roll(pts, 1, axis=0), axis=1).mean())
+            module = side / module_cells
+            win = min(
+                params.cornerRefinementWinSize,
+                max(1, round(params.relativeCornerRefinmentWinSize * module)),
+            )
+            t0 = time.thread_time_ns()
+            cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), crit)
+            total += time.thread_time_ns() - t0
+    return total / 1e3
+
+
+def _subpix_in_detection_us(grays: list[np.ndarray], none: Any, subpix: Any) -> float:
+    """The same seen from outside: ``detectMarkers`` with SUBPIX minus without, on the
+    same images (each detected once untimed first, then none, SUBPIX, SUBPIX, none, which
+    cancels a drift). Dominated by the noise of detection itself; a cross-check of the
+    mean only."""
     total = 0
     for gray in grays:
         none.detectMarkers(gray)
@@ -180,16 +211,20 @@ def _measure(sensor: str, pairs: list[FramePair], rounds: int) -> _Figures:
 
     edges, subpix = processor("edges"), processor("subpix")
     grays = [[edges.color.prepare(p.color.image), edges.ir.prepare(p.ir.image)] for p in pairs]
-    aruco = {
-        r: cv2.aruco.ArucoDetector(d, build_detector_parameters(_with_refinement(det.color, r)))
-        for r in ("none", "subpix")
+    params = {
+        r: build_detector_parameters(_with_refinement(det.color, r)) for r in ("none", "subpix")
     }
+    aruco = {r: cv2.aruco.ArucoDetector(d, p) for r, p in params.items()}
+    module_cells = d.markerSize + 2 * params["subpix"].markerBorderBits
     refine, cov, fusion = _CallTimer(), _CallTimer(), _CallTimer()
     fig = _Figures()
     for _ in range(rounds):
         (stage,) = build_stages((StageConfig("tracker", TrackerOptions()),), sensor)
         for k, pair in enumerate(pairs):
-            fig.add("subpix", _subpix_us(grays[k], aruco["none"], aruco["subpix"]))
+            fig.add("subpix", _subpix_us(grays[k], aruco["none"], params["subpix"], module_cells))
+            fig.add(
+                "subpix_outside", _subpix_in_detection_us(grays[k], aruco["none"], aruco["subpix"])
+            )
             t0 = time.thread_time_ns()
             subpix.process(pair)
             fig.add("pair_subpix", (time.thread_time_ns() - t0) / 1e3)
@@ -267,7 +302,12 @@ def main() -> None:
                 f"pair); load average {load0} before, {_load()} after"
             )
             print(f"  {'step':<44} {'median':>8} {'p90':>8}")
-            print(_row("refinement: OpenCV SUBPIX", fig.of("subpix")))
+            print(_row("refinement: OpenCV SUBPIX (its cornerSubPix)", fig.of("subpix")))
+            outside = fig.of("subpix_outside")
+            print(
+                f"  {'  cross-check, detection with minus without':<44} "
+                f"mean {outside.mean():.0f} +- {outside.std() / math.sqrt(len(outside)):.0f}"
+            )
             print(_row("refinement: edges (SUBPIX + line fits)", fig.of("subpix") + line_fits))
             print(_row("  line fits alone (what edges adds)", line_fits))
             print(_row("covariance (with_covariances)", fig.of("covariance")))
