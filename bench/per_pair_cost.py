@@ -20,6 +20,8 @@ functions the pipeline calls:
 - fusion: ``fuse`` (``weights: covariance``);
 - tracker: ``TrackerStage.process`` (the pair of each round that starts the
   tracks is left out: a track starts once, it is stepped on every pair).
+- whole pair, for scale: ``PairProcessor.process`` with ``edges`` (the
+  default) and with ``subpix`` refinement.
 
 The budget line is what the refinement and the filter add to every pair
 (the edges line fits and the tracker), against the 1 ms allowed; the line
