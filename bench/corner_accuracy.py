@@ -38,7 +38,7 @@ from retrocam.dictionary import load_dictionary
 from retrocam.edge_shift import measure_black_shrink_px
 from retrocam.frames import MarkerTruth
 from retrocam.geometry import FloatArray
-from retrocam.image_sampling import LensMapping, linear_lut
+from retrocam.image_sampling import Lens, linear_lut
 from retrocam.sim.imaging import render_color, render_ir
 from retrocam.sim.scene import facing
 from retrocam.sim.sensors import preset
@@ -221,12 +221,12 @@ def bit_edge_shift_px(ref: PhotoReference) -> float:
     """The shift towards black that ``edge_shift`` measures on one photo's marker bits, px."""
     det = detector("edges", BOARD_DICT, MARKER_M, measure_edge_shift=False)
     found = det.detect_image(ref.image, ref.camera)
-    mapping = LensMapping(ref.camera)
-    ideal = np.stack([mapping.to_ideal(d.corners_px) for d in found])
+    lens = Lens.of(ref.camera)
+    ideal = np.stack([lens.to_ideal(d.corners_px) for d in found])
     d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250)
     bits = np.stack([cv2.aruco.generateImageMarker(d, f.id, 8, borderBits=1) > 127 for f in found])
     gray = cv2.cvtColor(ref.image, cv2.COLOR_BGR2GRAY)
-    return measure_black_shrink_px(gray, linear_lut(COLOR_GAMMA), ideal, bits, mapping)
+    return measure_black_shrink_px(gray, linear_lut(COLOR_GAMMA), ideal, bits, lens)
 
 
 def photo_errors(

@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from . import edge_kernels
 from .camera_model import CameraModel
 from .corners import COLOR_GAMMA, refine_edges
 from .errors import ConfigError
@@ -298,6 +299,8 @@ class MarkerDetector:
         self._noise_model = model_for(self.cfg.refinement)
         # Marker id to its cells; filled as ids are seen (a dict item write is atomic).
         self._cells: dict[int, NDArray[np.bool_]] = {}
+        if self.cfg.refinement == "edges":
+            edge_kernels.warm_up()
 
     def _detector(self) -> cv2.aruco.ArucoDetector:
         # One ArucoDetector per thread: detect() is then safe to call concurrently without

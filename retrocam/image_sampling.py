@@ -1,13 +1,15 @@
-"""Reading an image at sub-pixel points, and the lens mapping between image and ideal pixels.
+"""Image levels in linear light, and the lens mapping between image and ideal pixels.
 
 The ``edges`` corner refinement (corners.py) and the edge-shift measurement
 (edge_shift.py) fit straight lines in *ideal* pixels (the camera matrix applied
 to undistorted normalised coordinates, where a marker's edges are straight)
-and read the image at points mapped back through the lens.
+and read the image at points mapped back through the lens (edge_kernels.py).
 """
 
 from __future__ import annotations
 
+import threading
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -16,6 +18,11 @@ from numpy.typing import NDArray
 
 from .camera_model import CameraModel
 from .geometry import FloatArray
+
+#: Lens codes of the compiled kernels (edge_kernels.py, which holds the same values).
+LENS_NONE = 0
+LENS_BROWN_CONRADY = 1
+LENS_EQUIDISTANT = 2
 
 
 @lru_cache(maxsize=4)
@@ -33,59 +40,59 @@ def full_scale(img: NDArray[Any], lut: FloatArray | None) -> float:
     return float("inf")
 
 
-class LensMapping:
-    """Image pixels to undistorted ("ideal") pixels and back, for one camera model."""
+@dataclass(frozen=True)
+class Lens:
+    """A camera model as the compiled kernels take it (edge_kernels.py).
 
-    def __init__(self, camera: CameraModel | None) -> None:
-        self.camera = None if camera is None or camera.is_rectified else camera
+    Attributes:
+        K: the 3x3 camera matrix.
+        D: distortion coefficients padded to 8 (Brown-Conrady: k1 k2 p1 p2 k3
+            k4 k5 k6; equidistant: k1..k4).
+        code: ``LENS_NONE``, ``LENS_BROWN_CONRADY`` or ``LENS_EQUIDISTANT``.
+        camera: the model itself (None for ``LENS_NONE``).
+    """
+
+    K: FloatArray
+    D: FloatArray
+    code: int
+    camera: CameraModel | None = None
+
+    @classmethod
+    def of(cls, camera: CameraModel | None) -> Lens:
+        """The lens of ``camera``; None (or no distortion) maps ideal pixels to themselves.
+
+        Cached per model object (a stream keeps its model), most recent 16.
+        """
+        if camera is None:
+            return _NO_LENS
+        with _LENSES_LOCK:
+            found = _LENSES.get(id(camera))
+        if found is not None and found[0] is camera:
+            return found[1]
+        D = np.zeros(8)
+        D[: min(len(camera.D), 8)] = camera.D[:8]
+        K = np.ascontiguousarray(camera.K, dtype=np.float64)
+        if camera.is_rectified:
+            lens = cls(K, D, LENS_NONE)
+        elif camera.distortion_model == "equidistant":
+            lens = cls(K, D, LENS_EQUIDISTANT, camera)
+        else:
+            lens = cls(K, D, LENS_BROWN_CONRADY, camera)
+        with _LENSES_LOCK:
+            if len(_LENSES) >= 16:
+                del _LENSES[next(iter(_LENSES))]
+            _LENSES[id(camera)] = (camera, lens)
+        return lens
 
     def to_ideal(self, px: FloatArray) -> FloatArray:
+        """Image pixels ``(N, 2)`` to ideal pixels."""
         if self.camera is None:
-            return px
+            return np.asarray(px, dtype=np.float64)
         xy = self.camera.normalize(px)
-        return xy @ self.camera.K[:2, :2].T + self.camera.K[:2, 2]
-
-    def to_image(self, ideal: FloatArray) -> FloatArray:
-        """Ideal pixels ``(N, 2)`` to image pixels."""
-        if self.camera is None:
-            return ideal
-        K = self.camera.K
-        y = (ideal[:, 1] - K[1, 2]) / K[1, 1]
-        x = (ideal[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
-        D = self.camera.D
-        if self.camera.distortion_model not in ("plumb_bob", "rational_polynomial"):
-            return self.camera.project(np.stack([x, y, np.ones_like(x)], axis=1))
-        # OpenCV's Brown-Conrady model, written out: cv2.projectPoints costs ten times more.
-        k1, k2, p1, p2, k3 = D[:5]
-        k4, k5, k6 = D[5:8] if len(D) >= 8 else (0.0, 0.0, 0.0)
-        r2 = x * x + y * y
-        radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        return np.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=1)
+        return xy @ self.K[:2, :2].T + self.K[:2, 2]
 
 
-def sample(img: NDArray[Any], lut: FloatArray | None, px: FloatArray) -> FloatArray:
-    """Bilinear samples of ``img`` at image points of any shape ``(..., 2)``.
-
-    Done by hand rather than with ``cv2.remap``: remap rounds its result to the
-    image's type (whole grey levels for uint8) and quantises positions to 1/32
-    px. ``lut`` (for uint8 images) makes pixel values linear before they are
-    interpolated.
-    """
-    shape = px.shape[:-1]
-    px = px.reshape(-1, 2)
-    h, w = img.shape[:2]
-    x = np.clip(px[:, 0], 0.0, w - 1.001)
-    y = np.clip(px[:, 1], 0.0, h - 1.001)
-    x0 = x.astype(np.intp)
-    y0 = y.astype(np.intp)
-    fx = x - x0
-    fy = y - y0
-    a, b = img[y0, x0], img[y0, x0 + 1]
-    c, d = img[y0 + 1, x0], img[y0 + 1, x0 + 1]
-    if lut is not None:
-        a, b, c, d = lut[a], lut[b], lut[c], lut[d]
-    top = a * (1 - fx) + b * fx
-    bottom = c * (1 - fx) + d * fx
-    return np.asarray(top * (1 - fy) + bottom * fy, dtype=np.float64).reshape(shape)
+_NO_LENS = Lens(np.eye(3), np.zeros(8), LENS_NONE)
+#: id(model) to (model, lens): the model is held so that its id is not reused.
+_LENSES: dict[int, tuple[CameraModel, Lens]] = {}
+_LENSES_LOCK = threading.Lock()

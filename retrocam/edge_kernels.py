@@ -1,0 +1,554 @@
+"""The inner loops of the ``edges`` refinement, compiled with numba.
+
+What they compute is described in corners.py (fitting the edges) and
+edge_shift.py (the shift towards black read off the bits); this module holds
+only the loops. They run once per pair and stream, on a few hundred sample
+points per marker, where numpy's per-call overhead (a few microseconds per
+operation, a few hundred operations) would cost a millisecond or more per
+marker; compiled, a lone marker takes tens of microseconds. The kernels
+release the GIL, so the colour and IR halves of a pair refine in parallel.
+
+Compiled code is cached next to this file (``cache=True``) when that directory
+is writable, else numba compiles on first use in each process (a few seconds).
+
+Images are read with bilinear interpolation at exact positions; ``lut`` (256
+entries, or empty) maps uint8 values to linear light before interpolation.
+Lens models (``lens``): 0 none (ideal pixels are image pixels), 1 Brown-Conrady
+(plumb_bob and rational_polynomial, ``D`` padded to 8), 2 equidistant.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numba
+import numpy as np
+
+from .image_sampling import LENS_EQUIDISTANT, LENS_NONE
+
+_jit = numba.njit(cache=True, nogil=True, fastmath=False)
+
+
+@_jit
+def _bilinear(img, lut, x, y):  # type: ignore[no-untyped-def]
+    h, w = img.shape
+    x = min(max(x, 0.0), w - 1.001)
+    y = min(max(y, 0.0), h - 1.001)
+    x0 = int(x)
+    y0 = int(y)
+    fx = x - x0
+    fy = y - y0
+    if lut.shape[0] > 0:
+        # Only uint8 images come with a table; int() types the index for the others too.
+        a = lut[int(img[y0, x0])]
+        b = lut[int(img[y0, x0 + 1])]
+        c = lut[int(img[y0 + 1, x0])]
+        d = lut[int(img[y0 + 1, x0 + 1])]
+    else:
+        a = float(img[y0, x0])
+        b = float(img[y0, x0 + 1])
+        c = float(img[y0 + 1, x0])
+        d = float(img[y0 + 1, x0 + 1])
+    top = a + fx * (b - a)
+    bottom = c + fx * (d - c)
+    return top + fy * (bottom - top)
+
+
+@_jit
+def _to_image(u, v, K, D, lens):  # type: ignore[no-untyped-def]
+    """An ideal pixel ``(u, v)`` to the image pixel the lens puts it at."""
+    if lens == LENS_NONE:
+        return u, v
+    y = (v - K[1, 2]) / K[1, 1]
+    x = (u - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    if lens == LENS_EQUIDISTANT:
+        r = math.sqrt(x * x + y * y)
+        if r > 1e-12:
+            th = math.atan(r)
+            th2 = th * th
+            thd = th * (1 + th2 * (D[0] + th2 * (D[1] + th2 * (D[2] + th2 * D[3]))))
+            xd = x * thd / r
+            yd = y * thd / r
+        else:
+            xd, yd = x, y
+    else:
+        r2 = x * x + y * y
+        radial = (1 + r2 * (D[0] + r2 * (D[1] + r2 * D[4]))) / (
+            1 + r2 * (D[5] + r2 * (D[6] + r2 * D[7]))
+        )
+        xd = x * radial + 2 * D[2] * x * y + D[3] * (r2 + 2 * x * x)
+        yd = y * radial + D[2] * (r2 + 2 * y * y) + 2 * D[3] * x * y
+    return K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]
+
+
+@_jit
+def to_image_points(ideal, K, D, lens):  # type: ignore[no-untyped-def]
+    """Ideal pixels ``(N, 2)`` to image pixels."""
+    out = np.empty_like(ideal)
+    for i in range(ideal.shape[0]):
+        out[i, 0], out[i, 1] = _to_image(ideal[i, 0], ideal[i, 1], K, D, lens)
+    return out
+
+
+@_jit
+def _median(values, n):  # type: ignore[no-untyped-def]
+    if n == 0:
+        return 0.0
+    ordered = np.sort(values[:n])
+    return ordered[(n - 1) // 2]
+
+
+@_jit
+def _regress(t, c, use, count):  # type: ignore[no-untyped-def]
+    """Least squares ``c = a + b t`` over the entries where ``use`` holds."""
+    sw = st = sc = stt = stc = 0.0
+    for i in range(count):
+        if use[i]:
+            sw += 1.0
+            st += t[i]
+            sc += c[i]
+            stt += t[i] * t[i]
+            stc += t[i] * c[i]
+    den = sw * stt - st * st
+    if sw < 2 or den <= 0:
+        return math.nan, math.nan
+    b = (sw * stc - st * sc) / den
+    return (sc - b * st) / sw, b
+
+
+@_jit
+def refine_quads(  # type: ignore[no-untyped-def]
+    img,
+    lut,
+    full_scale,
+    quads,
+    modules,
+    iterations,
+    K,
+    D,
+    lens,
+    along_t,
+    search_u,
+    level_u,
+    min_crossings,
+):
+    """Every marker's edges fitted to their halfway crossings, in rounds (corners.py).
+
+    Args:
+        quads: ``(M, 4, 2)`` starting corners, ideal pixels, OpenCV's order.
+        iterations: at most this many rounds; the first searches 4 px either side
+            of the edge, later ones 2 px, and a marker gets another round only
+            when its last moved a corner by a tenth of a module or more.
+        along_t: ``(P,)`` where the profiles lie along an edge, 0..1.
+        search_u: ``(S,)`` crossing search offsets, in units of the reach.
+        level_u: ``(2L,)`` level offsets in modules, inside (negative) first.
+
+    Returns:
+        The corners ``(M, 4, 2)``, the last fitted lines' points and directions
+        ``(M, 4, 2)`` each (line ``i`` fits edge ``i``, corner ``i`` to ``i + 1``),
+        and which markers fitted ``(M,)``: ``min_crossings`` inliers on every
+        edge in every round, and finite corners.
+    """
+    m_count = quads.shape[0]
+    corners = quads.copy()
+    p_out = np.zeros((m_count, 4, 2))
+    d_out = np.zeros((m_count, 4, 2))
+    ok = np.ones(m_count, dtype=np.bool_)
+    new = np.empty((4, 2))
+    n_prof = along_t.shape[0]
+    t_px = np.empty(n_prof)
+    cross = np.empty(n_prof)
+    found = np.zeros(n_prof, dtype=np.bool_)
+    resid = np.empty(n_prof)
+    profile = np.empty(search_u.shape[0])
+    for m in range(m_count):
+        module_px = _side(corners[m]) / modules
+        for r in range(max(iterations, 1)):
+            reach_px = 4.0 if r == 0 else 2.0
+            if not _fit_marker(
+                img,
+                lut,
+                full_scale,
+                corners[m],
+                modules,
+                reach_px,
+                K,
+                D,
+                lens,
+                along_t,
+                search_u,
+                level_u,
+                min_crossings,
+                p_out[m],
+                d_out[m],
+                t_px,
+                cross,
+                found,
+                resid,
+                profile,
+            ):
+                ok[m] = False
+                break
+            _intersect(p_out[m], d_out[m], 0.0, new)
+            moved = 0.0
+            for i in range(4):
+                if not (math.isfinite(new[i, 0]) and math.isfinite(new[i, 1])):
+                    ok[m] = False
+                moved = max(
+                    moved, math.hypot(new[i, 0] - corners[m, i, 0], new[i, 1] - corners[m, i, 1])
+                )
+            if not ok[m]:
+                break
+            corners[m] = new
+            # Another round only where this one moved a corner by a tenth of a module or
+            # more: its levels, read a third of a module from the edge, were that far off.
+            if moved < 0.1 * module_px:
+                break
+    return corners, p_out, d_out, ok
+
+
+@_jit
+def shifted_corners(p, d, shift):  # type: ignore[no-untyped-def]
+    """Corners ``(M, 4, 2)`` of the lines ``(p, d)`` each moved ``shift`` px outwards."""
+    out = np.empty_like(p)
+    for m in range(p.shape[0]):
+        _intersect(p[m], d[m], shift, out[m])
+    return out
+
+
+@_jit
+def _side(q):  # type: ignore[no-untyped-def]
+    total = 0.0
+    for i in range(4):
+        j = (i + 1) % 4
+        total += math.hypot(q[j, 0] - q[i, 0], q[j, 1] - q[i, 1])
+    return 0.25 * total
+
+
+@_jit
+def _intersect(p, d, shift, out):  # type: ignore[no-untyped-def]
+    """Corner ``i`` where line ``i - 1`` meets line ``i``, each moved ``shift`` outwards."""
+    for i in range(4):
+        j = (i + 3) % 4
+        # OpenCV orders corners clockwise in the image (y down): outwards is (dy, -dx).
+        nj = math.hypot(d[j, 0], d[j, 1])
+        ni = math.hypot(d[i, 0], d[i, 1])
+        pjx = p[j, 0] + shift * d[j, 1] / nj
+        pjy = p[j, 1] - shift * d[j, 0] / nj
+        pix = p[i, 0] + shift * d[i, 1] / ni
+        piy = p[i, 1] - shift * d[i, 0] / ni
+        den = d[j, 0] * d[i, 1] - d[j, 1] * d[i, 0]
+        if den == 0.0:
+            out[i, 0] = out[i, 1] = math.nan
+            continue
+        lam = ((pix - pjx) * d[i, 1] - (piy - pjy) * d[i, 0]) / den
+        out[i, 0] = pjx + lam * d[j, 0]
+        out[i, 1] = pjy + lam * d[j, 1]
+
+
+@_jit
+def _fit_marker(  # type: ignore[no-untyped-def]
+    img,
+    lut,
+    full_scale,
+    quad,
+    modules,
+    reach_px,
+    K,
+    D,
+    lens,
+    along_t,
+    search_u,
+    level_u,
+    min_crossings,
+    p_out,
+    d_out,
+    t_px,
+    cross,
+    found,
+    resid,
+    profile,
+):
+    """One marker's four edges, fitted to their halfway crossings; False when one fails.
+
+    ``p_out``, ``d_out`` (4, 2) receive the lines; the last five arguments are scratch.
+    """
+    n_prof = along_t.shape[0]
+    n_search = search_u.shape[0]
+    n_level = level_u.shape[0] // 2
+    step_u = search_u[1] - search_u[0]
+    fitted = True
+    for e in range(4):
+        f = (e + 1) % 4
+        sx, sy = quad[e, 0], quad[e, 1]
+        length = max(math.hypot(quad[f, 0] - sx, quad[f, 1] - sy), 1e-9)
+        ax = (quad[f, 0] - sx) / length
+        ay = (quad[f, 1] - sy) / length
+        # OpenCV orders corners clockwise in the image (y down): outwards is (dy, -dx).
+        nx, ny = ay, -ax
+        # The module across an edge is that along its neighbours (a tilt foreshortens one
+        # direction only).
+        g = (e + 3) % 4
+        h = (f + 1) % 4
+        prev_len = math.hypot(quad[e, 0] - quad[g, 0], quad[e, 1] - quad[g, 1])
+        next_len = math.hypot(quad[h, 0] - quad[f, 0], quad[h, 1] - quad[f, 1])
+        module = 0.5 * (prev_len + next_len) / modules
+        reach = min(0.45 * module, reach_px)
+        for p in range(n_prof):
+            t = along_t[p] * length
+            t_px[p] = t
+            bx = sx + t * ax
+            by = sy + t * ay
+            ix, iy = _to_image(bx, by, K, D, lens)
+            jx, jy = _to_image(bx + nx, by + ny, K, D, lens)
+            # Profiles span a few pixels, over which the lens is affine: one ideal pixel
+            # along the normal moves (gx, gy) in the image.
+            gx, gy = jx - ix, jy - iy
+            black = 0.0
+            white = 0.0
+            for j in range(n_level):
+                o = level_u[j] * module
+                black += _bilinear(img, lut, ix + o * gx, iy + o * gy)
+                o = level_u[n_level + j] * module
+                white += _bilinear(img, lut, ix + o * gx, iy + o * gy)
+            black /= n_level
+            white /= n_level
+            for k in range(n_search):
+                o = search_u[k] * reach
+                profile[k] = _bilinear(img, lut, ix + o * gx, iy + o * gy)
+            found[p] = False
+            # An edge with less contrast than this is not the marker's (or is lost in noise).
+            if not (white - black) > 0.15 * max(abs(white), abs(black)):
+                continue
+            if white >= 0.99 * full_scale:
+                # The margin saturates: its true level is unknown and the halfway level too
+                # low; the steepest point is the edge while the clip lies above the halfway
+                # level (true white below twice the clip).
+                jbest = 0
+                gbest = -math.inf
+                for k in range(n_search - 1):
+                    slope = profile[k + 1] - profile[k]
+                    if slope > gbest:
+                        gbest = slope
+                        jbest = k
+                jbest = min(max(jbest, 1), n_search - 3)
+                g0 = profile[jbest] - profile[jbest - 1]
+                g1 = profile[jbest + 1] - profile[jbest]
+                g2 = profile[jbest + 2] - profile[jbest + 1]
+                curv = g0 - 2 * g1 + g2
+                peak = 0.5 * (g0 - g2) / curv if curv < 0 else 0.0
+                peak = min(max(peak, -0.5), 0.5)
+                cross[p] = (search_u[0] + (jbest + 0.5 + peak) * step_u) * reach
+                found[p] = True
+                continue
+            # The crossing of the halfway level nearest the current edge.
+            half = 0.5 * (black + white)
+            best = math.inf
+            for k in range(n_search - 1):
+                lo = profile[k] - half
+                hi = profile[k + 1] - half
+                if lo <= 0 < hi:
+                    pos = search_u[k] + lo / (lo - hi) * step_u
+                    if abs(pos) < abs(best):
+                        best = pos
+            if best != math.inf:
+                cross[p] = best * reach
+                found[p] = True
+        # Each edge is a line c = a + b t in its own frame (t along the old edge, c along its
+        # normal); the crossings err along the normal only, so plain least squares. Fit,
+        # drop crossings beyond 3 robust sigmas (at least 0.1 px), fit again.
+        a, b = _regress(t_px, cross, found, n_prof)
+        k = 0
+        for p in range(n_prof):
+            if found[p]:
+                resid[k] = abs(cross[p] - a - b * t_px[p])
+                k += 1
+        limit = max(3.0 * 1.4826 * _median(resid, k), 0.1)
+        inliers = 0
+        for p in range(n_prof):
+            if found[p]:
+                if abs(cross[p] - a - b * t_px[p]) <= limit:
+                    inliers += 1
+                else:
+                    found[p] = False
+        a, b = _regress(t_px, cross, found, n_prof)
+        if inliers < min_crossings or not (math.isfinite(a) and math.isfinite(b)):
+            fitted = False
+        p_out[e, 0] = sx + a * nx
+        p_out[e, 1] = sy + a * ny
+        d_out[e, 0] = ax + b * nx
+        d_out[e, 1] = ay + b * ny
+    return fitted
+
+
+@_jit
+def _cell_pixel(h, u, v, K, D, lens, img, lut):  # type: ignore[no-untyped-def]
+    """The image level at marker cell coordinates ``(u, v)`` (``h``: cells to ideal pixels)."""
+    z = h[2, 0] * u + h[2, 1] * v + h[2, 2]
+    x = (h[0, 0] * u + h[0, 1] * v + h[0, 2]) / z
+    y = (h[1, 0] * u + h[1, 1] * v + h[1, 2]) / z
+    ix, iy = _to_image(x, y, K, D, lens)
+    return _bilinear(img, lut, ix, iy)
+
+
+@_jit
+def bit_boundary_offsets(  # type: ignore[no-untyped-def]
+    img, lut, full_scale, H, window, marker, k, s, axis, across, K, D, lens, samples
+):
+    """Where each bit boundary crosses halfway, in cells from its grid position (edge_shift.py).
+
+    Args:
+        H: ``(M, 3, 3)`` marker cells to ideal pixels.
+        window: ``(M,)`` how far either side of its grid position a boundary is
+            searched, in cells (a few pixels: finer sampling on larger markers).
+        marker, k, s, axis, across: ``(T,)`` per boundary: its marker, its grid
+            position, +1 where black lies on its low side (-1 on its high side),
+            0 for a boundary between columns (searched along u) or 1 between rows
+            (along v), and the row's or column's middle.
+        samples: points per search profile.
+
+    Returns:
+        ``(T,)`` offsets in cells along the profile (NaN where none was read: too
+        little contrast, a saturated white side, no crossing). The cells' levels
+        are read 0.4-0.6 cells either side.
+    """
+    n = marker.shape[0]
+    out = np.full(n, np.nan)
+    vals = np.empty(samples)
+    for i in range(n):
+        h = H[marker[i]]
+        w = window[marker[i]]
+        low = high = 0.0
+        for j in range(3):
+            o = 0.4 + 0.1 * j
+            if axis[i] == 0:
+                low += _cell_pixel(h, k[i] - o, across[i], K, D, lens, img, lut)
+                high += _cell_pixel(h, k[i] + o, across[i], K, D, lens, img, lut)
+            else:
+                low += _cell_pixel(h, across[i], k[i] - o, K, D, lens, img, lut)
+                high += _cell_pixel(h, across[i], k[i] + o, K, D, lens, img, lut)
+        low /= 3.0
+        high /= 3.0
+        black, white = (low, high) if s[i] > 0 else (high, low)
+        if not (white - black) > 0.15 * max(abs(white), abs(black)):
+            continue
+        if white >= 0.99 * full_scale:
+            continue
+        step = 2.0 * w / (samples - 1)
+        for j in range(samples):
+            t = k[i] - w + j * step
+            if axis[i] == 0:
+                vals[j] = _cell_pixel(h, t, across[i], K, D, lens, img, lut)
+            else:
+                vals[j] = _cell_pixel(h, across[i], t, K, D, lens, img, lut)
+        half = 0.5 * (low + high)
+        best = math.inf
+        for j in range(samples - 1):
+            # Rising from black to white along the profile, whichever side black is on.
+            lo = (vals[j] - half) * s[i]
+            hi = (vals[j + 1] - half) * s[i]
+            if lo <= 0 < hi:
+                pos = -w + (j + lo / (lo - hi)) * step
+                if abs(pos) < abs(best):
+                    best = pos
+        if best != math.inf:
+            out[i] = best
+    return out
+
+
+@_jit
+def square_homographies(quads, n):  # type: ignore[no-untyped-def]
+    """``(M, 3, 3)``: marker cells ``(u, v)`` in ``[0, n]^2`` to each quad's points, corner 0
+    at the origin (the square-to-quadrilateral mapping in closed form)."""
+    out = np.zeros((quads.shape[0], 3, 3))
+    for m in range(quads.shape[0]):
+        q = quads[m]
+        dx1, dy1 = q[1, 0] - q[2, 0], q[1, 1] - q[2, 1]
+        dx2, dy2 = q[3, 0] - q[2, 0], q[3, 1] - q[2, 1]
+        dx3 = q[0, 0] - q[1, 0] + q[2, 0] - q[3, 0]
+        dy3 = q[0, 1] - q[1, 1] + q[2, 1] - q[3, 1]
+        den = dx1 * dy2 - dx2 * dy1
+        g = (dx3 * dy2 - dx2 * dy3) / den if den != 0.0 else 0.0
+        h = (dx1 * dy3 - dx3 * dy1) / den if den != 0.0 else 0.0
+        H = out[m]
+        H[0, 0] = (q[1, 0] - q[0, 0] + g * q[1, 0]) / n
+        H[0, 1] = (q[3, 0] - q[0, 0] + h * q[3, 0]) / n
+        H[0, 2] = q[0, 0]
+        H[1, 0] = (q[1, 1] - q[0, 1] + g * q[1, 1]) / n
+        H[1, 1] = (q[3, 1] - q[0, 1] + h * q[3, 1]) / n
+        H[1, 2] = q[0, 1]
+        H[2, 0] = g / n
+        H[2, 1] = h / n
+        H[2, 2] = 1.0
+    return out
+
+
+@_jit
+def black_shrink(offsets, k, s, marker, quads, n, min_boundaries):  # type: ignore[no-untyped-def]
+    """The least-squares shrink of black, px, from the boundaries' offsets (edge_shift.py).
+
+    Each boundary's offset (cells) times its marker's module (px) is modelled as
+    ``shrink * (2 k / n - 1 - s)``; one trimmed refit drops boundaries beyond 3
+    robust sigmas (at least 0.05 px). NaN without ``min_boundaries`` offsets.
+    """
+    t = offsets.shape[0]
+    resid = np.empty(t)
+    g = np.empty(t)
+    count = 0
+    for i in range(t):
+        if math.isfinite(offsets[i]):
+            resid[count] = offsets[i] * _side(quads[marker[i]]) / n
+            g[count] = 2.0 * k[i] / n - 1.0 - s[i]
+            count += 1
+    if count < min_boundaries:
+        return math.nan
+    sy = sgg = 0.0
+    for i in range(count):
+        sy += resid[i] * g[i]
+        sgg += g[i] * g[i]
+    shrink = sy / max(sgg, 1e-12)
+    err = np.empty(count)
+    for i in range(count):
+        err[i] = abs(resid[i] - g[i] * shrink)
+    limit = max(3.0 * 1.4826 * _median(err, count), 0.05)
+    sy = sgg = 0.0
+    kept = 0
+    for i in range(count):
+        if err[i] <= limit:
+            sy += resid[i] * g[i]
+            sgg += g[i] * g[i]
+            kept += 1
+    if kept >= min_boundaries:
+        shrink = sy / max(sgg, 1e-12)
+    return shrink
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel for the image types detection reads.
+
+    Once per process; ``MarkerDetector`` calls it when it is built for the ``edges``
+    refinement, so that the daemon does it before it reports ready and the first
+    pair does not wait for the compiler (seconds on first use; about half a second
+    from the cache).
+    """
+    global _warm  # noqa: PLW0603 - once per process
+    with _WARM_LOCK:
+        if _warm:
+            return
+        from .corners import refine_edges
+
+        quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])
+        cells = np.zeros((1, 6, 6), dtype=np.bool_)
+        cells[0, 2:4, 2:4] = True
+        K = np.array([[100.0, 0.0, 16.0], [0.0, 100.0, 16.0], [0.0, 0.0, 1.0]])
+        for dtype in (np.uint8, np.uint16, np.float32):
+            img = np.full((32, 32), 200, dtype=dtype)
+            img[8:24, 8:24] = 20
+            refine_edges(img, quad, 6, gamma=2.2, bits=cells)
+        to_image_points(quad[0], K, np.zeros(8), LENS_EQUIDISTANT)
+        _warm = True
+
+
+_warm = False
+_WARM_LOCK = threading.Lock()
