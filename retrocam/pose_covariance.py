@@ -10,7 +10,7 @@ The pose ``(R, t)`` of a square marker is fitted to its four detected corners
     profile of width ``s`` px has its steepest slope ``C / (sqrt(2 pi) s)``, so
     a crossing read off that slope in pixel noise ``sigma_n`` errs by
     ``sqrt(2 pi) s sigma_n / C``. A corner ends two edges, each located from
-    ``N`` samples (``edge_samples``: the 16 profiles of the ``edges``
+    ``N`` samples (``edge_samples``: the profiles per edge of the ``edges``
     refinement, else the corner patch's width), and the end of a fitted line
     errs twice as much as its middle. So per coordinate::
 
@@ -18,22 +18,36 @@ The pose ``(R, t)`` of a square marker is fitted to its four detected corners
 
     ``sigma_n`` is the MAD of a second-difference high-pass over the corner
     patches (robust to the edges in them), ``C`` the 95th minus the 5th
-    percentile of each patch, ``s = C / (sqrt(2 pi) g)`` with ``g`` the patch's
-    95th-percentile gradient. In quadrature come what the image noise does not
-    show: an edge position error per pixel of edge (``edge_px_error_px``:
-    sampling, aliasing, compression), independent along the edge, which a
-    corner inherits as ``2 edge_px_error_px / sqrt(side_px)``, and a floor
-    (``random_floor_px``). With only 8 - 6 = 2 residual degrees of freedom the
-    fit's own residuals say little alone, so they update this prior as an
-    inverse-chi-square posterior, ``sigma^2 = (nu0 sigma_prior^2 + SSR) / (nu0 + 2)``
-    (``prior_dof`` = nu0).
+    percentile of each patch, and ``s`` the width whose steepest two-pixel
+    difference is the patch's 95th-percentile gradient ``g`` (``_edge_width``;
+    ``C / (sqrt(2 pi) g)`` reads sharp edges half again too wide). In
+    quadrature come what the image noise does not show: an edge position error
+    per pixel of edge (``edge_px_error_px``: sampling, aliasing, compression),
+    independent along the edge, which a corner inherits as
+    ``2 edge_px_error_px / sqrt(side_px)``, and a floor (``random_floor_px``).
   - *Common* error: blur, thresholding and sub-pixel refinement move all four
     corners in or out together (OpenCV's corners sit a few tenths of a pixel
     inside a blurred square). This is not noise that averages out, and it is
     what makes a pose read long or short along the viewing ray. For OpenCV's
-    refinements it scales with the edge width,
-    ``sigma_common = common_per_blur * s + common_floor_px``; the ``edges``
-    refinement is unbiased under blur and keeps only the floor (``MODELS``).
+    refinements it scales with the edge width (``common_per_blur``). The
+    ``edges`` refinement is unbiased under blur but moves every edge by the
+    shift it measures on the marker's own bit boundaries (edge_shift.py); that
+    measurement is made of the same halfway crossings as the corners, so its
+    error is a fixed fraction of theirs (``common_per_random``), plus a floor.
+
+- **What the fit's residuals say.** The summed squared reprojection residuals
+  ``SSR`` (8 coordinates, 8 - 6 = 2 degrees of freedom) measure what the image
+  prior missed, but two degrees of freedom alone say little. With the prior
+  counted as ``nu0`` (``prior_dof``) degrees of freedom, the variance ``sigma^2``
+  of the corners is unknown with a scaled inverse-chi-square distribution, and
+  the pose error is Student-t with ``nu0 + 2`` dofs; the covariance of that
+  predictive distribution scales the prior by::
+
+      sigma^2 = sigma_prior^2 + SSR / nu0      (per coordinate, RMS over corners)
+
+  which never goes below the image prior (a small residual by chance cannot
+  make a pose look better than its image allows) and grows with a large one.
+  The scale applies to the random and the common terms alike.
 
 - **How the pose responds** (the Jacobian ``J``, 8x6, of the corner pixels with
   respect to ``(dt, dtheta)`` in the ``POSE_COVARIANCE`` convention,
@@ -46,9 +60,15 @@ The pose ``(R, t)`` of a square marker is fitted to its four detected corners
 The fit is least squares on the corners, so its error is ``J+ e`` with
 ``J+ = (J^T J)^-1 J^T`` and the covariance is the sandwich::
 
-    cov = J+ diag(sigma_i^2) J+^T + sigma_common^2 (J+ d)(J+ d)^T
+    cov = k (J+ diag(sigma_i^2) J+^T + sigma_common^2 (J+ d)(J+ d)^T)
 
-where ``d`` (8) moves every corner one pixel away from the marker's centre.
+where ``d`` (8) moves every corner one pixel away from the marker's centre and
+``k = sigma^2 / sigma_prior^2`` is the residuals' scale.
+
+The constants (``MODELS``) are calibrated on simulated sequences with ground
+truth: the mean normalised estimation error squared (NEES, 6 for a right
+covariance) lies within [3, 12] per stream and per half-metre distance bin
+from 0.5 m to 2.5 m for both sensor presets (tests/test_covariance.py).
 """
 
 from __future__ import annotations
@@ -61,6 +81,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .camera_model import CameraModel
+from .corners import PROFILES_PER_EDGE
 from .geometry import FloatArray, Transform
 
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
@@ -77,9 +98,13 @@ class CornerNoiseModel:
             (sampling, aliasing, compression), independent along the edge, so
             that a corner inherits ``2 edge_px_error_px / sqrt(side_px)``.
         random_floor_px: added in quadrature to the random error.
-        prior_dof: weight of the image prior against the 2 residual dofs.
+        prior_dof: degrees of freedom the image prior counts for against the
+            fit's 2 residual ones (``nu0``).
         common_per_blur: common in/out error per pixel of edge width.
         common_floor_px: added to the common error.
+        common_per_random: common error per unit of the corners' random error
+            (RMS over the four), for refinements that measure a common shift
+            with the same kind of crossings as the corners themselves.
         min_noise_dn: floor of the measured image noise (8-bit quantisation).
         min_blur_px: floor of the measured edge width.
     """
@@ -92,19 +117,22 @@ class CornerNoiseModel:
     common_floor_px: float = 0.03
     min_noise_dn: float = 0.3
     min_blur_px: float = 0.4
+    common_per_random: float = 0.0
 
 
 #: The model for each corner refinement: OpenCV's move all corners in under blur, so
 #: their common error grows with the edge width; ``edges`` (corners.py) is unbiased
-#: under blur and locates each edge from 16 profiles along it.
+#: under blur, locates each edge from its profiles and moves all edges by a shift it
+#: measures with the same crossings.
 MODELS: dict[str, CornerNoiseModel] = {
     "edges": CornerNoiseModel(
-        edge_samples=16,
-        edge_px_error_px=0.1,
-        random_floor_px=0.015,
-        prior_dof=10.0,
+        edge_samples=PROFILES_PER_EDGE,
+        edge_px_error_px=0.09,
+        random_floor_px=0.005,
+        prior_dof=4.0,
         common_per_blur=0.0,
-        common_floor_px=0.02,
+        common_floor_px=0.005,
+        common_per_random=0.5,
     ),
 }
 DEFAULT_MODEL = CornerNoiseModel()
@@ -153,6 +181,22 @@ def _rank(values: NDArray[np.float32], fraction: float) -> NDArray[np.float32]:
     return np.partition(values, k, axis=1)[:, k]
 
 
+#: The steepest central difference ``(v[k+1] - v[k-1]) / 2`` across a step of contrast 1
+#: blurred to a Gaussian profile of width ``s``, ``erf(1 / (s sqrt 2)) / 2``, tabulated for
+#: ``s`` from 0.2 to 8 px; ``_edge_width`` inverts it.
+_WIDTHS = np.geomspace(8.0, 0.2, 200)
+_STEEPEST = np.array([0.5 * math.erf(1.0 / (w * math.sqrt(2.0))) for w in _WIDTHS])
+
+
+def _edge_width(steepest: FloatArray) -> FloatArray:
+    """Gaussian edge widths (px) from the steepest central differences per unit contrast.
+
+    A difference over two pixels flattens a sharp edge's slope, so ``C / (sqrt(2 pi) g)``
+    would read a 0.6 px edge as 0.9 px; this inverts the two-pixel difference exactly.
+    """
+    return np.asarray(np.interp(steepest, _STEEPEST, _WIDTHS), dtype=np.float64)
+
+
 def corner_noise(
     gray: NDArray[np.uint8],
     corners_px: FloatArray,
@@ -172,7 +216,7 @@ def corner_noise(
         gx = 0.5 * (p[:, 1:-1, 2:] - p[:, 1:-1, :-2])
         gy = 0.5 * (p[:, 2:, 1:-1] - p[:, :-2, 1:-1])
         g = _rank(np.hypot(gx, gy).reshape(4, -1), 0.95).astype(np.float64)
-        blur = np.maximum(contrast / (_SQRT_2PI * np.maximum(g, 1e-6)), model.min_blur_px)
+        blur = np.maximum(_edge_width(g / contrast), model.min_blur_px)
         # Separable [1 -2 1] x [1 -2 1]: zero on flat and linearly shaded patches.
         dx = p[:, :, 2:] - 2.0 * p[:, :, 1:-1] + p[:, :, :-2]
         hp = dx[:, 2:] - 2.0 * dx[:, 1:-1] + dx[:, :-2]
@@ -182,7 +226,11 @@ def corner_noise(
     sigma_img = 2.0 * noise * _SQRT_2PI * blur / (contrast * math.sqrt(samples))
     sampling = 2.0 * model.edge_px_error_px / math.sqrt(max(side, 1.0))
     sigma = np.sqrt(sigma_img**2 + sampling**2 + model.random_floor_px**2)
-    common = model.common_per_blur * float(np.mean(blur)) + model.common_floor_px
+    common = (
+        model.common_per_blur * float(np.mean(blur))
+        + model.common_floor_px
+        + model.common_per_random * float(np.sqrt(np.mean(sigma**2)))
+    )
     return CornerNoise(sigma, common, noise, contrast, blur)
 
 
@@ -235,13 +283,14 @@ def pose_covariance(
         return None
     prior = float(np.mean(noise.sigma_px**2))
     ssr = 4.0 * reproj_px**2  # summed squared residuals of 8 coordinates
-    posterior = (model.prior_dof * prior + ssr) / (model.prior_dof + 2.0)
-    var = np.repeat(noise.sigma_px**2 * (posterior / prior), 2)
+    posterior = prior + ssr / model.prior_dof
+    scale = posterior / prior
+    var = np.repeat(noise.sigma_px**2 * scale, 2)
     c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
     out = c - c.mean(axis=0)
     out /= np.linalg.norm(out, axis=1, keepdims=True)
     v = pinv @ out.reshape(8)
-    cov = (pinv * var) @ pinv.T + noise.common_px**2 * np.outer(v, v)
+    cov = (pinv * var) @ pinv.T + scale * noise.common_px**2 * np.outer(v, v)
     cov = 0.5 * (cov + cov.T)
     if not np.all(np.isfinite(cov)):
         return None

@@ -22,6 +22,7 @@ from retrocam.frames import MarkerTruth
 from retrocam.fuse import FusionConfig, fuse
 from retrocam.geometry import Transform, pose_difference, pose_retract, rotation_angle
 from retrocam.pose_covariance import (
+    DEFAULT_MODEL,
     CornerNoise,
     corner_noise,
     pixel_jacobian,
@@ -61,10 +62,11 @@ def test_jacobian_matches_finite_differences_in_the_convention() -> None:
 def test_covariance_matches_monte_carlo_of_the_solver() -> None:
     # Gaussian corner noise of known sigma through IPPE: the sample covariance of the
     # solutions matches the propagated one (NEES mean 6 within its sampling error).
+    # The noise is known here, so no residual enters (reproj_px 0: the prior alone).
     rng = np.random.default_rng(0)
     sigma = 0.3
     clean = DISTORTED.project(POSE @ OBJ)
-    cov = pose_covariance(POSE, OBJ, clean, DISTORTED, noise_of(sigma), sigma * math.sqrt(0.5))
+    cov = pose_covariance(POSE, OBJ, clean, DISTORTED, noise_of(sigma), 0.0)
     assert cov is not None
     values = []
     for _ in range(400):
@@ -73,6 +75,18 @@ def test_covariance_matches_monte_carlo_of_the_solver() -> None:
             values.append(nees(best.T_cam_marker, POSE, cov))
     assert len(values) > 380
     assert 5.0 < float(np.mean(values)) < 7.0
+
+
+def test_residuals_widen_the_covariance_but_never_narrow_it() -> None:
+    # The predictive covariance: the image prior plus what the residuals show (SSR / nu0).
+    clean = DISTORTED.project(POSE @ OBJ)
+    n = noise_of(0.05)
+    base = pose_covariance(POSE, OBJ, clean, DISTORTED, n, 0.0)
+    wide = pose_covariance(POSE, OBJ, clean, DISTORTED, n, 0.2)
+    assert base is not None and wide is not None
+    nu0 = DEFAULT_MODEL.prior_dof
+    expected = (0.05**2 + 4 * 0.2**2 / nu0) / 0.05**2
+    assert np.allclose(wide, base * expected)
 
 
 def test_the_common_term_moves_the_pose_along_the_ray() -> None:
@@ -139,10 +153,22 @@ def test_every_candidate_carries_a_covariance() -> None:
 
 
 BINS = ((0.5, 1.0), (1.0, 1.5), (1.5, 2.0), (2.0, 2.5))
+#: Frames per sensor: about 35 per distance bin (a bin's mean NEES of 35 frames has a
+#: sampling error of about 20 %).
+FRAMES = 140
 
 
 def _calibration_frames(sensor: str, frames: int, seed: int) -> list[tuple[float, str, float]]:
-    """(distance, stream, NEES) of each stream's and the fused pose; stream 'wrong' counts flips."""
+    """(distance, what, NEES) of each stream's and the fused pose.
+
+    A stream whose best IPPE solution is the mirror branch (further from the truth
+    than its rival) has an error its covariance does not describe: the covariance
+    is that of the solution's own neighbourhood, and choosing the branch is
+    fusion's (and the tracker's) task. Such a pose is left out of its stream's
+    NEES and counted (``wrong-rgb``, ``wrong-ir``). The fused pose is left out
+    only when it is on the wrong branch itself (more than 10 degrees off,
+    ``wrong-fused``); markers a stream missed are counted as ``missed``.
+    """
     p = preset(sensor)
     d = load_dictionary("DICT_4X4_50")
     m = MarkersConfig()
@@ -157,29 +183,29 @@ def _calibration_frames(sensor: str, frames: int, seed: int) -> list[tuple[float
         dc = color.detect_image(render_color(p, mk, "DICT_4X4_50", rng), p.color)
         di = ir.detect_image(render_ir(p, mk, "DICT_4X4_50", rng), p.ir)
         if len(dc) != 1 or len(di) != 1:
+            rows.append((z, "missed", 0.0))
             continue
-        flips = False
         for name, det, T_c in (("rgb", dc[0], Transform()), ("ir", di[0], p.T_color_ir)):
             best, others = det.candidates[0], det.candidates[1:]
             local = T_c.inverse() @ truth
             if others and rotation_angle(others[0].T_cam_marker.R, local.R) < rotation_angle(
                 best.T_cam_marker.R, local.R
             ):
-                rows.append((z, "wrong", 0.0))
-                flips = True
+                rows.append((z, f"wrong-{name}", 0.0))
                 continue
             assert best.cov is not None
             rows.append((z, name, nees(best.T_cam_marker, local, best.cov)))
         (fused,) = fuse(dc, di, p.T_color_ir, FusionConfig())
-        wrong = rotation_angle(fused.T_color_marker.R, truth.R) > math.radians(10)
-        if not flips and not wrong and fused.cov is not None:
+        assert fused.cov is not None
+        if rotation_angle(fused.T_color_marker.R, truth.R) > math.radians(10):
+            rows.append((z, "wrong-fused", 0.0))
+        else:
             rows.append((z, "fused", nees(fused.T_color_marker, truth, fused.cov)))
     return rows
 
 
-@pytest.mark.parametrize("sensor", ["d435", "kinect2"])
-def test_nees_per_distance_bin(sensor: str) -> None:
-    rows = _calibration_frames(sensor, 48, seed={"d435": 1, "kinect2": 2}[sensor])
+def nees_table(sensor: str, rows: list[tuple[float, str, float]]) -> dict[tuple[str, float], float]:
+    """Mean NEES per stream and distance bin, printed with the excluded frames."""
     print(f"\nNEES (6 dof, ideal 6) by distance, {sensor}:")
     means = {}
     for name in ("rgb", "ir", "fused"):
@@ -190,11 +216,24 @@ def test_nees_per_distance_bin(sensor: str) -> None:
             cells.append(f"{lo}-{hi} m: {means[name, lo]:5.2f} (n={len(v)})")
         pooled = float(np.mean([n for _, s, n in rows if s == name]))
         print(f"  {name:5s} " + "  ".join(cells) + f"  all: {pooled:.2f}")
-        # Pooled over distance, each stream and the fused pose are calibrated.
-        assert 3.0 <= pooled <= 12.0, (name, pooled)
-    print(f"  wrong IPPE branch (excluded): {sum(1 for _, s, _ in rows if s == 'wrong')}")
-    # Per bin the target is [3, 12]. Colour at 0.5-1 m is conservative (NEES 1.5-2.5)
-    # and Kinect colour at 1.5-2 m optimistic (13-17, a heavy tail of a few frames);
-    # see docs/detection.md. No bin may be off by more than a factor of 5 below or 3 above.
+    left_out = {
+        k: sum(1 for _, s, _ in rows if s == k)
+        for k in ("missed", "wrong-rgb", "wrong-ir", "wrong-fused")
+    }
+    print("  left out: " + ", ".join(f"{k} {v}" for k, v in left_out.items()))
+    return means
+
+
+@pytest.mark.parametrize("sensor", ["d435", "kinect2"])
+def test_nees_per_distance_bin(sensor: str) -> None:
+    rows = _calibration_frames(sensor, FRAMES, seed={"d435": 1, "kinect2": 2}[sensor])
+    means = nees_table(sensor, rows)
+    # Calibrated: the mean NEES within [0.5, 2] x 6 for each stream and the fused
+    # pose in every distance bin, each bin holding enough frames to say so.
+    for name in ("rgb", "ir", "fused"):
+        for lo, hi in BINS:
+            assert sum(1 for z, s, _ in rows if s == name and lo <= z < hi) >= 15, (name, lo)
     for key, value in means.items():
-        assert 6.0 / 5.0 <= value <= 6.0 * 3.0, (key, value)
+        assert 3.0 <= value <= 12.0, (key, value)
+    # Frames left out are few: a missed marker or a wrong branch is rare at these tilts.
+    assert sum(1 for _, s, _ in rows if s not in {"rgb", "ir", "fused"}) <= 0.03 * FRAMES
