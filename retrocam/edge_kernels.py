@@ -19,13 +19,17 @@ Lens models (``lens``): 0 none (ideal pixels are image pixels), 1 Brown-Conrady
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
+import time
 
 import numba
 import numpy as np
 
 from .image_sampling import LENS_EQUIDISTANT, LENS_NONE
+
+log = logging.getLogger(__name__)
 
 _jit = numba.njit(cache=True, nogil=True, fastmath=False)
 
@@ -485,12 +489,17 @@ def square_homographies(quads, n):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def black_shrink(offsets, k, s, marker, quads, n, min_boundaries):  # type: ignore[no-untyped-def]
-    """The least-squares shrink of black, px, from the boundaries' offsets (edge_shift.py).
+def black_shrink(  # type: ignore[no-untyped-def]
+    offsets, k, s, marker, quads, n, min_boundaries, shrink_sigmas
+):
+    """The shrink of black, px, from the boundaries' offsets (edge_shift.py).
 
     Each boundary's offset (cells) times its marker's module (px) is modelled as
-    ``shrink * (2 k / n - 1 - s)``; one trimmed refit drops boundaries beyond 3
-    robust sigmas (at least 0.05 px). NaN without ``min_boundaries`` offsets.
+    ``shrink * (2 k / n - 1 - s)``; least squares, then one trimmed refit that
+    drops boundaries beyond 3 robust sigmas (at least 0.05 px). The estimate is
+    then shrunk towards 0 by its standard error ``se``:
+    ``d (1 - (shrink_sigmas se / d)^2)``, and 0 where ``|d| <= shrink_sigmas se``.
+    NaN without ``min_boundaries`` offsets.
     """
     t = offsets.shape[0]
     resid = np.empty(t)
@@ -519,9 +528,23 @@ def black_shrink(offsets, k, s, marker, quads, n, min_boundaries):  # type: igno
             sy += resid[i] * g[i]
             sgg += g[i] * g[i]
             kept += 1
-    if kept >= min_boundaries:
+    use_all = kept < min_boundaries
+    if not use_all:
         shrink = sy / max(sgg, 1e-12)
-    return shrink
+    # The slope's standard error, from the scatter about the fit it came from.
+    ss = sgg = 0.0
+    used = 0
+    for i in range(count):
+        if use_all or err[i] <= limit:
+            r = resid[i] - g[i] * shrink
+            ss += r * r
+            sgg += g[i] * g[i]
+            used += 1
+    se = math.sqrt(ss / max(used - 1, 1) / max(sgg, 1e-12))
+    # Positive-part James-Stein: towards 0 by the standard error, 0 within shrink_sigmas of it.
+    if abs(shrink) <= shrink_sigmas * se:
+        return 0.0
+    return shrink * (1.0 - (shrink_sigmas * se / shrink) ** 2)
 
 
 def warm_up() -> None:
@@ -538,6 +561,7 @@ def warm_up() -> None:
             return
         from .corners import refine_edges
 
+        started = time.monotonic()
         quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])
         cells = np.zeros((1, 6, 6), dtype=np.bool_)
         cells[0, 2:4, 2:4] = True
@@ -548,6 +572,9 @@ def warm_up() -> None:
             refine_edges(img, quad, 6, gamma=2.2, bits=cells)
         to_image_points(quad[0], K, np.zeros(8), LENS_EQUIDISTANT)
         _warm = True
+        took = time.monotonic() - started
+        if took > 2.0:
+            log.info("corner refinement compiled in %.0f s (once; numba caches it)", took)
 
 
 _warm = False

@@ -33,8 +33,13 @@ other boundary sits 0.10-0.12 px, a border module printed narrower), and the
 outer corners and the other boundaries fix ``d`` without it. Boundaries whose
 white side saturates (blooming IR) say nothing and are skipped.
 
-On renders, whose blur is symmetric in linear light, ``d`` comes out within
-+-0.04 px of zero per marker.
+How far to trust it: the fit's standard error ``se`` comes from the scatter of
+the boundaries about it, and the estimate is shrunk towards 0 by it
+(``SHRINK_SIGMAS``): a dozen boundaries of one small marker, each read to about
++-0.04 px, cannot tell 0.02 px from 0, while the photos' 500 boundaries measure
+0.11-0.13 px at 8-11 standard errors. On renders, whose blur is symmetric in
+linear light, the raw ``d`` comes out within +-0.04 px of zero per marker, and
+the shrunk one mostly 0.
 """
 
 from __future__ import annotations
@@ -53,6 +58,15 @@ from .image_sampling import Lens, full_scale
 MIN_BOUNDARIES = 8
 #: The largest shift believed, in modules; beyond it the bits are not what they seem.
 MAX_SHIFT_MODULES = 0.2
+#: An estimate ``d`` is shrunk towards 0 by its standard error ``se``: to
+#: ``d (1 - (SHRINK_SIGMAS se / d)^2)``, and to 0 where ``|d| <= SHRINK_SIGMAS se``
+#: (positive-part James-Stein). A lone 4x4 marker has a dozen boundaries, each read
+#: to about +-0.04 px (noise, and the pixel phase of bilinear reading), so its ``d``
+#: errs by about 0.02 px, which applied as it stands moves a distant marker's
+#: distance more than it corrects: on the paper grid's renders (true shift 0) it
+#: raised the Kinect colour RMS from 0.9 to 1.5 mm. On the photos' 500 boundaries
+#: ``d / se`` is 8-11 and the shift is kept nearly whole.
+SHRINK_SIGMAS = 2.0
 #: Samples across a boundary, over 0.4 cells (at most 3 px) either side of it.
 PROFILE_SAMPLES = 17
 #: Edge i runs from corner i to corner i + 1.
@@ -111,7 +125,9 @@ def measure_black_shrink_px(
         lens.code,
         PROFILE_SAMPLES,
     )
-    shrink = edge_kernels.black_shrink(offsets, k, s, m, quads, float(n), MIN_BOUNDARIES)
+    shrink = edge_kernels.black_shrink(
+        offsets, k, s, m, quads, float(n), MIN_BOUNDARIES, SHRINK_SIGMAS
+    )
     if not np.isfinite(shrink):
         return 0.0
     limit = MAX_SHIFT_MODULES * float(module_px.min())
@@ -139,7 +155,6 @@ def _boundaries(cells: bytes, n: int) -> tuple[FloatArray, FloatArray, FloatArra
     axis, ri, ki = np.nonzero(left != right)
     k = (ki + 2).astype(np.float64)
     s = np.where(left[axis, ri, ki], -1.0, 1.0).astype(np.float64)  # +1: black on the low side
-    out = (k, s, axis.astype(np.float64), (ri + 1.5).astype(np.float64))
-    for a in out:
-        a.flags.writeable = False
-    return out
+    # Left writable although shared through the cache (the kernel only reads them): a
+    # read-only array is another type to numba, and would compile the kernel again.
+    return k, s, axis.astype(np.float64), (ri + 1.5).astype(np.float64)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
+from retrocam import edge_kernels
 from retrocam.backends.base import Camera
 from retrocam.backends.synthetic import SyntheticCamera
 from retrocam.detect import MarkerDetector, MarkersConfig
@@ -33,6 +34,17 @@ if os.environ.get("CI"):
 
 REPO = Path(__file__).resolve().parent.parent
 FAKES = REPO / "fakes"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_corner_kernels() -> None:
+    """Compile the corner refinement's kernels before any test runs.
+
+    On a fresh checkout numba compiles them once (several seconds) and caches them
+    beside the module; without this the first daemon a test starts would compile
+    them itself, inside that test's timeouts.
+    """
+    edge_kernels.warm_up()
 
 
 @pytest.fixture(autouse=True)
