@@ -122,6 +122,22 @@ def refine_edges(
     quads = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
     if len(quads) == 0:
         return quads.copy()
+    finite = np.isfinite(quads).all(axis=(1, 2))
+    if not finite.all():
+        # A marker without finite corners keeps them; the others are refined.
+        out = quads.copy()
+        if finite.any():
+            out[finite] = refine_edges(
+                image,
+                quads[finite],
+                modules,
+                camera,
+                iterations,
+                gamma,
+                edge_offset_px,
+                None if bits is None else bits[finite],
+            )
+        return out
     img = _kernel_image(image)
     lut = linear_lut(gamma) if img.dtype == np.uint8 else _NO_LUT
     lens = Lens.of(camera)

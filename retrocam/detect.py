@@ -322,7 +322,20 @@ class MarkerDetector:
         return cells
 
     def prepare(self, image: NDArray[Any], emitter_on: bool | None = None) -> NDArray[np.uint8]:
-        """The 8-bit grey image detection runs on: grey conversion, tone map, dot suppression."""
+        """The 8-bit grey image detection runs on: grey conversion, tone map, dot suppression.
+
+        Raises:
+            ValueError: an image that is neither 8-bit BGR nor 8- or 16-bit grey.
+        """
+        if not (
+            (image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8)
+            or (image.ndim == 2 and image.dtype in (np.uint8, np.uint16))
+        ):
+            msg = (
+                f"{self.stream} image must be 8-bit BGR or 8/16-bit grey, "
+                f"got {image.dtype} {image.shape}"
+            )
+            raise ValueError(msg)
         if image.ndim == 3:
             return np.asarray(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), dtype=np.uint8)
         gray = tone_map(image, self.cfg.tone_map)
@@ -339,8 +352,9 @@ class MarkerDetector:
         if ids is None or len(ids) == 0:
             return []
         if self.cfg.refinement == "edges":
-            # Edge levels must be linear in light: raw 16-bit IR, not its tone-mapped version.
-            linear = image if image.dtype == np.uint16 else gray
+            # Edge levels must be linear in light: the raw IR image (16-bit, or 8-bit whose
+            # tone map or dot removal would bend or move its edges), colour's grey decoded.
+            linear = image if image.ndim == 2 else gray
             modules = self._dictionary.markerSize + 2
             gamma = COLOR_GAMMA if image.ndim == 3 else 1.0
             bits = (

@@ -31,11 +31,18 @@ from .image_sampling import LENS_EQUIDISTANT, LENS_NONE
 
 log = logging.getLogger(__name__)
 
+#: Corner i of a marker in its cells, over its side (OpenCV's order), and the direction
+#: into the marker across edge i (corner i to i + 1).
+_CELL_CORNERS = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+_INWARD = np.array([[0.0, 1.0], [-1.0, 0.0], [0.0, -1.0], [1.0, 0.0]])
+
 _jit = numba.njit(cache=True, nogil=True, fastmath=False)
 
 
 @_jit
 def _bilinear(img, lut, x, y):  # type: ignore[no-untyped-def]
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return math.nan
     h, w = img.shape
     x = min(max(x, 0.0), w - 1.001)
     y = min(max(y, 0.0), h - 1.001)
@@ -83,7 +90,9 @@ def _to_image(u, v, K, D, lens):  # type: ignore[no-untyped-def]
         )
         xd = x * radial + 2 * D[2] * x * y + D[3] * (r2 + 2 * x * x)
         yd = y * radial + D[2] * (r2 + 2 * y * y) + 2 * D[3] * x * y
-    return K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]
+    # As OpenCV projects a distorted point: fx, fy, cx, cy, no skew (its undistortPoints,
+    # which made the ideal pixels, ignores skew the same way).
+    return K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]
 
 
 @_jit
@@ -283,6 +292,8 @@ def _fit_marker(  # type: ignore[no-untyped-def]
     n_level = level_u.shape[0] // 2
     step_u = search_u[1] - search_u[0]
     fitted = True
+    H = np.empty((3, 3))
+    _square_homography(quad, float(modules), H)
     for e in range(4):
         f = (e + 1) % 4
         sx, sy = quad[e, 0], quad[e, 1]
@@ -291,31 +302,42 @@ def _fit_marker(  # type: ignore[no-untyped-def]
         ay = (quad[f, 1] - sy) / length
         # OpenCV orders corners clockwise in the image (y down): outwards is (dy, -dx).
         nx, ny = ay, -ax
-        # The module across an edge is that along its neighbours (a tilt foreshortens one
-        # direction only).
-        g = (e + 3) % 4
-        h = (f + 1) % 4
-        prev_len = math.hypot(quad[e, 0] - quad[g, 0], quad[e, 1] - quad[g, 1])
-        next_len = math.hypot(quad[h, 0] - quad[f, 0], quad[h, 1] - quad[f, 1])
-        module = 0.5 * (prev_len + next_len) / modules
-        reach = min(0.45 * module, reach_px)
+        # The edge in the marker's cells, and the direction into the marker there.
+        c0u, c0v = _CELL_CORNERS[e, 0] * modules, _CELL_CORNERS[e, 1] * modules
+        c1u, c1v = _CELL_CORNERS[f, 0] * modules, _CELL_CORNERS[f, 1] * modules
+        wu, wv = _INWARD[e, 0], _INWARD[e, 1]
         for p in range(n_prof):
-            t = along_t[p] * length
-            t_px[p] = t
-            bx = sx + t * ax
-            by = sy + t * ay
+            # The profile's foot on the edge, through the quad's homography from the edge
+            # in cells, and the module across the edge there: under a tilt it is not the
+            # edge's own length over the modules, and under strong perspective it shrinks
+            # towards the far end.
+            cu = c0u + along_t[p] * (c1u - c0u)
+            cv = c0v + along_t[p] * (c1v - c0v)
+            bx, by = _apply(H, cu, cv)
+            mx0, my0 = _apply(H, cu - 0.5 * wu, cv - 0.5 * wv)
+            mx1, my1 = _apply(H, cu + 0.5 * wu, cv + 0.5 * wv)
+            module = math.hypot(mx1 - mx0, my1 - my0)
+            reach = min(0.45 * module, reach_px)
+            t_px[p] = (bx - sx) * ax + (by - sy) * ay
             ix, iy = _to_image(bx, by, K, D, lens)
             jx, jy = _to_image(bx + nx, by + ny, K, D, lens)
             # Profiles span a few pixels, over which the lens is affine: one ideal pixel
             # along the normal moves (gx, gy) in the image.
             gx, gy = jx - ix, jy - iy
+            # The levels in the middle of the border module (inside) and of the margin
+            # (outside), placed in cells: along the edge's normal in pixels they would,
+            # near an acute corner of a strongly converging marker, cross the next edge.
             black = 0.0
             white = 0.0
             for j in range(n_level):
-                o = level_u[j] * module
-                black += _bilinear(img, lut, ix + o * gx, iy + o * gy)
-                o = level_u[n_level + j] * module
-                white += _bilinear(img, lut, ix + o * gx, iy + o * gy)
+                o = level_u[j]
+                lx, ly = _apply(H, cu - o * wu, cv - o * wv)
+                lx, ly = _to_image(lx, ly, K, D, lens)
+                black += _bilinear(img, lut, lx, ly)
+                o = level_u[n_level + j]
+                lx, ly = _apply(H, cu - o * wu, cv - o * wv)
+                lx, ly = _to_image(lx, ly, K, D, lens)
+                white += _bilinear(img, lut, lx, ly)
             black /= n_level
             white /= n_level
             for k in range(n_search):
@@ -389,9 +411,7 @@ def _fit_marker(  # type: ignore[no-untyped-def]
 @_jit
 def _cell_pixel(h, u, v, K, D, lens, img, lut):  # type: ignore[no-untyped-def]
     """The image level at marker cell coordinates ``(u, v)`` (``h``: cells to ideal pixels)."""
-    z = h[2, 0] * u + h[2, 1] * v + h[2, 2]
-    x = (h[0, 0] * u + h[0, 1] * v + h[0, 2]) / z
-    y = (h[1, 0] * u + h[1, 1] * v + h[1, 2]) / z
+    x, y = _apply(h, u, v)
     ix, iy = _to_image(x, y, K, D, lens)
     return _bilinear(img, lut, ix, iy)
 
@@ -413,9 +433,9 @@ def bit_boundary_offsets(  # type: ignore[no-untyped-def]
         samples: points per search profile.
 
     Returns:
-        ``(T,)`` offsets in cells along the profile (NaN where none was read: too
-        little contrast, a saturated white side, no crossing). The cells' levels
-        are read 0.4-0.6 cells either side.
+        ``(T,)`` offsets in ideal pixels along the profile (NaN where none was read:
+        too little contrast, a saturated white side, no crossing). The cells'
+        levels are read 0.4-0.6 cells either side.
     """
     n = marker.shape[0]
     out = np.full(n, np.nan)
@@ -457,44 +477,62 @@ def bit_boundary_offsets(  # type: ignore[no-untyped-def]
                 if abs(pos) < abs(best):
                     best = pos
         if best != math.inf:
-            out[i] = best
+            # In ideal pixels along the profile: under a tilt, cells along one axis are
+            # shorter than along the other, and shorter at the far end.
+            if axis[i] == 0:
+                x0, y0 = _apply(h, k[i] - w, across[i])
+                x1, y1 = _apply(h, k[i] + w, across[i])
+            else:
+                x0, y0 = _apply(h, across[i], k[i] - w)
+                x1, y1 = _apply(h, across[i], k[i] + w)
+            out[i] = best * math.hypot(x1 - x0, y1 - y0) / (2.0 * w)
     return out
 
 
 @_jit
 def square_homographies(quads, n):  # type: ignore[no-untyped-def]
-    """``(M, 3, 3)``: marker cells ``(u, v)`` in ``[0, n]^2`` to each quad's points, corner 0
-    at the origin (the square-to-quadrilateral mapping in closed form)."""
+    """``(M, 3, 3)``: marker cells ``(u, v)`` in ``[0, n]^2`` to each quad's points."""
     out = np.zeros((quads.shape[0], 3, 3))
     for m in range(quads.shape[0]):
-        q = quads[m]
-        dx1, dy1 = q[1, 0] - q[2, 0], q[1, 1] - q[2, 1]
-        dx2, dy2 = q[3, 0] - q[2, 0], q[3, 1] - q[2, 1]
-        dx3 = q[0, 0] - q[1, 0] + q[2, 0] - q[3, 0]
-        dy3 = q[0, 1] - q[1, 1] + q[2, 1] - q[3, 1]
-        den = dx1 * dy2 - dx2 * dy1
-        g = (dx3 * dy2 - dx2 * dy3) / den if den != 0.0 else 0.0
-        h = (dx1 * dy3 - dx3 * dy1) / den if den != 0.0 else 0.0
-        H = out[m]
-        H[0, 0] = (q[1, 0] - q[0, 0] + g * q[1, 0]) / n
-        H[0, 1] = (q[3, 0] - q[0, 0] + h * q[3, 0]) / n
-        H[0, 2] = q[0, 0]
-        H[1, 0] = (q[1, 1] - q[0, 1] + g * q[1, 1]) / n
-        H[1, 1] = (q[3, 1] - q[0, 1] + h * q[3, 1]) / n
-        H[1, 2] = q[0, 1]
-        H[2, 0] = g / n
-        H[2, 1] = h / n
-        H[2, 2] = 1.0
+        _square_homography(quads[m], n, out[m])
     return out
 
 
 @_jit
+def _square_homography(q, n, H):  # type: ignore[no-untyped-def]
+    """``H``: cells ``(u, v)`` in ``[0, n]^2`` to the quad ``q`` (4, 2), corner 0 at the
+    origin (the square-to-quadrilateral mapping in closed form)."""
+    dx1, dy1 = q[1, 0] - q[2, 0], q[1, 1] - q[2, 1]
+    dx2, dy2 = q[3, 0] - q[2, 0], q[3, 1] - q[2, 1]
+    dx3 = q[0, 0] - q[1, 0] + q[2, 0] - q[3, 0]
+    dy3 = q[0, 1] - q[1, 1] + q[2, 1] - q[3, 1]
+    den = dx1 * dy2 - dx2 * dy1
+    g = (dx3 * dy2 - dx2 * dy3) / den if den != 0.0 else 0.0
+    h = (dx1 * dy3 - dx3 * dy1) / den if den != 0.0 else 0.0
+    H[0, 0] = (q[1, 0] - q[0, 0] + g * q[1, 0]) / n
+    H[0, 1] = (q[3, 0] - q[0, 0] + h * q[3, 0]) / n
+    H[0, 2] = q[0, 0]
+    H[1, 0] = (q[1, 1] - q[0, 1] + g * q[1, 1]) / n
+    H[1, 1] = (q[3, 1] - q[0, 1] + h * q[3, 1]) / n
+    H[1, 2] = q[0, 1]
+    H[2, 0] = g / n
+    H[2, 1] = h / n
+    H[2, 2] = 1.0
+
+
+@_jit
+def _apply(H, u, v):  # type: ignore[no-untyped-def]
+    z = H[2, 0] * u + H[2, 1] * v + H[2, 2]
+    return (H[0, 0] * u + H[0, 1] * v + H[0, 2]) / z, (H[1, 0] * u + H[1, 1] * v + H[1, 2]) / z
+
+
+@_jit
 def black_shrink(  # type: ignore[no-untyped-def]
-    offsets, k, s, marker, quads, n, min_boundaries, shrink_sigmas
+    offsets, k, s, n, min_boundaries, shrink_sigmas
 ):
     """The shrink of black, px, from the boundaries' offsets (edge_shift.py).
 
-    Each boundary's offset (cells) times its marker's module (px) is modelled as
+    Each boundary's offset (ideal px) is modelled as
     ``shrink * (2 k / n - 1 - s)``; least squares, then one trimmed refit that
     drops boundaries beyond 3 robust sigmas (at least 0.05 px). The estimate is
     then shrunk towards 0 by its standard error ``se``:
@@ -507,7 +545,7 @@ def black_shrink(  # type: ignore[no-untyped-def]
     count = 0
     for i in range(t):
         if math.isfinite(offsets[i]):
-            resid[count] = offsets[i] * _side(quads[marker[i]]) / n
+            resid[count] = offsets[i]
             g[count] = 2.0 * k[i] / n - 1.0 - s[i]
             count += 1
     if count < min_boundaries:

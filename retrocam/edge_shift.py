@@ -56,8 +56,10 @@ from .image_sampling import Lens, full_scale
 
 #: Fewest boundaries, over all markers of an image, for a measurement.
 MIN_BOUNDARIES = 8
-#: The largest shift believed, in modules; beyond it the bits are not what they seem.
+#: The largest shift believed, in modules and in pixels; beyond it the bits are not what
+#: they seem (the photos' chain shifts 0.11-0.14 px).
 MAX_SHIFT_MODULES = 0.2
+MAX_SHIFT_PX = 0.5
 #: An estimate ``d`` is shrunk towards 0 by its standard error ``se``: to
 #: ``d (1 - (SHRINK_SIGMAS se / d)^2)``, and to 0 where ``|d| <= SHRINK_SIGMAS se``
 #: (positive-part James-Stein). A lone 4x4 marker has a dozen boundaries, each read
@@ -125,12 +127,10 @@ def measure_black_shrink_px(
         lens.code,
         PROFILE_SAMPLES,
     )
-    shrink = edge_kernels.black_shrink(
-        offsets, k, s, m, quads, float(n), MIN_BOUNDARIES, SHRINK_SIGMAS
-    )
+    shrink = edge_kernels.black_shrink(offsets, k, s, float(n), MIN_BOUNDARIES, SHRINK_SIGMAS)
     if not np.isfinite(shrink):
         return 0.0
-    limit = MAX_SHIFT_MODULES * float(module_px.min())
+    limit = min(MAX_SHIFT_MODULES * float(module_px.min()), MAX_SHIFT_PX)
     return min(max(float(shrink), -limit), limit)
 
 

@@ -97,14 +97,18 @@ def test_renders_bias_subpix_like_the_real_photos() -> None:
 
 
 def _square_image(
-    corners: np.ndarray, sigma: float, black: float = 30, white: float = 220
+    corners: np.ndarray,
+    sigma: float,
+    black: float = 30,
+    white: float = 220,
+    size: tuple[int, int] = (320, 240),
 ) -> np.ndarray:
     """A blurred black square with a white margin, drawn at 16x and averaged down."""
     scale = 16
-    big = np.full((240 * scale, 320 * scale), white, np.float32)
+    big = np.full((size[1] * scale, size[0] * scale), white, np.float32)
     pts = np.round((corners + 0.5) * scale - 0.5).astype(np.int32)
     cv2.fillPoly(big, [pts], black)
-    img = cv2.resize(big, (320, 240), interpolation=cv2.INTER_AREA)
+    img = cv2.resize(big, size, interpolation=cv2.INTER_AREA)
     return np.asarray(cv2.GaussianBlur(img, (0, 0), sigma), dtype=np.float32)
 
 
@@ -218,3 +222,50 @@ def test_too_few_bit_boundaries_measure_nothing() -> None:
     corners = np.array([[[100.0, 60.0], [212.0, 70.0], [204.0, 180.0], [92.0, 172.0]]])
     img = _marker_image(cells[0], corners[0], 0.25)
     assert np.array_equal(refine_edges(img, corners, 6, bits=cells), refine_edges(img, corners, 6))
+
+
+def _yawed(cx: float, cy: float, side: float, yaw_deg: float, f: float) -> np.ndarray:
+    """The image of a square ``side`` px wide at distance ``f``, turned ``yaw_deg`` about y."""
+    h = side / 2
+    a = np.radians(yaw_deg)
+    pts = np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]])
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    p = pts @ R.T + [0, 0, f]
+    return p[:, :2] / p[:, 2:] * f + [cx, cy]
+
+
+def test_a_strongly_converging_square_reads_its_levels_inside_it() -> None:
+    # Turned 75 degrees and close (f 400 px): the near edge is 3.5x the far one, and a
+    # level read half a module along an edge's normal near the far corners would land
+    # past the next edge. Levels are placed in the marker's cells instead (measured 0.08
+    # px; 1.1 px when they were read along the normal).
+    truth = _yawed(320.2, 240.3, 200, 75, 400)
+    img = _square_image(truth, 0.8, size=(640, 480))
+    refined = refine_edges(img, truth[None] + 0.3, 6)[0]
+    assert np.abs(refined - truth).max() < 0.25
+
+
+def test_a_marker_without_finite_corners_keeps_them_and_the_others_are_refined() -> None:
+    truth = np.array([[100.3, 60.7], [210.2, 72.1], [199.6, 180.4], [91.8, 170.9]])
+    img = _square_image(truth, 1.0)
+    quads = np.stack([truth + 0.4, np.full((4, 2), np.nan), np.full((4, 2), np.inf)])
+    out = refine_edges(img, quads, 6, bits=np.zeros((3, 6, 6), bool))
+    assert np.abs(out[0] - truth).max() < 0.1
+    assert np.isnan(out[1]).all() and np.isinf(out[2]).all()
+
+
+@pytest.mark.parametrize("yaw", [60.0, 75.0])
+def test_the_shift_is_measured_in_pixels_along_each_boundary_under_a_tilt(yaw: float) -> None:
+    # Turned far, the cells along one axis are a fraction of those along the other; the
+    # shift is read per boundary in pixels along its own profile, so a 0.25 px shrink
+    # is still put back, and a clean marker gets none.
+    truth = _yawed(160.2, 120.3, 150, yaw, 600)
+    cells = _cells(7)[None]
+    # Measured: 0.023-0.032 px off with the shift, 0.32-0.41 px without it.
+    for shrink, limit in ((0.25, 0.08), (0.0, 0.06)):
+        img = _marker_image(cells[0], truth, shrink)
+        plain = refine_edges(img, truth[None] + 0.3, 6)
+        fixed = refine_edges(img, truth[None] + 0.3, 6, bits=cells)
+        assert np.abs(fixed - truth).max() < limit, (yaw, shrink)
+        if shrink:
+            assert np.abs(plain - truth).max() > 0.2
