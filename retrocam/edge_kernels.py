@@ -67,6 +67,23 @@ def _bilinear(img, lut, x, y):  # type: ignore[no-untyped-def]
 
 
 @_jit
+def _bilinear_unclipped(img, lut, x, y, clip):  # type: ignore[no-untyped-def]
+    """``_bilinear``, or NaN where one of the four pixels read is at or above ``clip``."""
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return math.nan
+    h, w = img.shape
+    x0 = int(min(max(x, 0.0), w - 1.001))
+    y0 = int(min(max(y, 0.0), h - 1.001))
+    for dy in range(2):
+        for dx in range(2):
+            v = img[y0 + dy, x0 + dx]
+            level = lut[int(v)] if lut.shape[0] > 0 else float(v)
+            if level >= clip:
+                return math.nan
+    return _bilinear(img, lut, x, y)
+
+
+@_jit
 def _to_image(u, v, K, D, lens):  # type: ignore[no-untyped-def]
     """An ideal pixel ``(u, v)`` to the image pixel the lens puts it at."""
     if lens == LENS_NONE:
@@ -102,6 +119,114 @@ def to_image_points(ideal, K, D, lens):  # type: ignore[no-untyped-def]
     for i in range(ideal.shape[0]):
         out[i, 0], out[i, 1] = _to_image(ideal[i, 0], ideal[i, 1], K, D, lens)
     return out
+
+
+@_jit
+def _clipped_edge(profile, u, black, clip):  # type: ignore[no-untyped-def]
+    """Where a step whose bright side is clipped at ``clip`` lies, in units of ``u``; NaN if
+    the profile does not show it.
+
+    The profile (NaN where a sample touched a clipped pixel) is modelled as
+    ``black + A Phi((u - e) / s)``, a step blurred by a Gaussian in linear light,
+    and ``e``, ``s`` and the true step ``A`` are fitted by damped Gauss-Newton. The
+    steepest point, which stood in before, leans towards black by up to a pixel:
+    the clip truncates the slope on the bright side.
+    """
+    n = u.shape[0]
+    low = black + 0.03 * (clip - black)
+    # Start from the steepest rise among the samples read.
+    e = math.nan
+    best = -math.inf
+    used = 0
+    for k in range(n - 1):
+        if not (math.isfinite(profile[k]) and math.isfinite(profile[k + 1])):
+            continue
+        if profile[k + 1] > low:
+            used += 1
+        g = profile[k + 1] - profile[k]
+        if g > best:
+            best = g
+            e = 0.5 * (u[k] + u[k + 1])
+    if used < 3 or not math.isfinite(e):
+        return math.nan
+    step = u[1] - u[0]
+    s = 2.0 * step
+    a = 2.0 * (clip - black)
+    lam = 1e-3
+    for _ in range(30):
+        jtj = np.zeros((3, 3))
+        jtr = np.zeros(3)
+        cost = 0.0
+        for k in range(n):
+            if not math.isfinite(profile[k]):
+                continue
+            z = (u[k] - e) / s
+            cdf = 0.5 * math.erfc(-z / math.sqrt(2.0))
+            pdf = math.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
+            r = profile[k] - black - a * cdf
+            j0 = -a * pdf / s
+            j1 = -a * pdf * z / s
+            j2 = cdf
+            jac = (j0, j1, j2)
+            for i in range(3):
+                jtr[i] += jac[i] * r
+                for j in range(3):
+                    jtj[i, j] += jac[i] * jac[j]
+            cost += r * r
+        for i in range(3):
+            jtj[i, i] *= 1.0 + lam
+        d0, d1, d2 = _solve3(jtj, jtr)
+        if not (math.isfinite(d0) and math.isfinite(d1) and math.isfinite(d2)):
+            return math.nan
+        e_new = e + d0
+        s_new = min(max(s + d1, 0.05 * step), 20.0 * step)
+        a_new = min(max(a + d2, clip - black), 50.0 * (clip - black))
+        new_cost = 0.0
+        for k in range(n):
+            if not math.isfinite(profile[k]):
+                continue
+            z = (u[k] - e_new) / s_new
+            r = profile[k] - black - a_new * 0.5 * math.erfc(-z / math.sqrt(2.0))
+            new_cost += r * r
+        if new_cost <= cost:
+            converged = abs(d0) < 1e-4 * step
+            e, s, a = e_new, s_new, a_new
+            lam *= 0.3
+            if converged:
+                break
+        else:
+            lam *= 10.0
+    if not (u[0] <= e <= u[n - 1]):
+        return math.nan
+    return e
+
+
+@_jit
+def _solve3(m, b):  # type: ignore[no-untyped-def]
+    """``m x = b`` for a 3x3 ``m``, by Cramer's rule (NaN when singular)."""
+    det = (
+        m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+        - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+        + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])
+    )
+    if det == 0.0 or not math.isfinite(det):
+        return math.nan, math.nan, math.nan
+    x0 = (
+        b[0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+        - m[0, 1] * (b[1] * m[2, 2] - m[1, 2] * b[2])
+        + m[0, 2] * (b[1] * m[2, 1] - m[1, 1] * b[2])
+    ) / det
+    x1 = (
+        m[0, 0] * (b[1] * m[2, 2] - m[1, 2] * b[2])
+        - b[0] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+        + m[0, 2] * (m[1, 0] * b[2] - b[1] * m[2, 0])
+    ) / det
+    x2 = (
+        m[0, 0] * (m[1, 1] * b[2] - b[1] * m[2, 1])
+        - m[0, 1] * (m[1, 0] * b[2] - b[1] * m[2, 0])
+        + b[0] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])
+    ) / det
+    return x0, x1, x2
 
 
 @_jit
@@ -348,25 +473,18 @@ def _fit_marker(  # type: ignore[no-untyped-def]
             if not (white - black) > 0.15 * max(abs(white), abs(black)):
                 continue
             if white >= 0.99 * full_scale:
-                # The margin saturates: its true level is unknown and the halfway level too
-                # low; the steepest point is the edge while the clip lies above the halfway
-                # level (true white below twice the clip).
-                jbest = 0
-                gbest = -math.inf
-                for k in range(n_search - 1):
-                    slope = profile[k + 1] - profile[k]
-                    if slope > gbest:
-                        gbest = slope
-                        jbest = k
-                jbest = min(max(jbest, 1), n_search - 3)
-                g0 = profile[jbest] - profile[jbest - 1]
-                g1 = profile[jbest + 1] - profile[jbest]
-                g2 = profile[jbest + 2] - profile[jbest + 1]
-                curv = g0 - 2 * g1 + g2
-                peak = 0.5 * (g0 - g2) / curv if curv < 0 else 0.0
-                peak = min(max(peak, -0.5), 0.5)
-                cross[p] = (search_u[0] + (jbest + 0.5 + peak) * step_u) * reach
-                found[p] = True
+                # The margin saturates: its true level is unknown, and so is the halfway
+                # level. The ramp below the clip still has the blurred step's shape: fit it.
+                # Samples that touch a clipped pixel read low; leave them out.
+                for k in range(n_search):
+                    o = search_u[k] * reach
+                    profile[k] = _bilinear_unclipped(
+                        img, lut, ix + o * gx, iy + o * gy, 0.99 * full_scale
+                    )
+                pos = _clipped_edge(profile, search_u, black, full_scale)
+                if math.isfinite(pos):
+                    cross[p] = pos * reach
+                    found[p] = True
                 continue
             # The crossing of the halfway level nearest the current edge.
             half = 0.5 * (black + white)

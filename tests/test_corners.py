@@ -269,3 +269,20 @@ def test_the_shift_is_measured_in_pixels_along_each_boundary_under_a_tilt(yaw: f
         assert np.abs(fixed - truth).max() < limit, (yaw, shrink)
         if shrink:
             assert np.abs(plain - truth).max() > 0.2
+
+
+@pytest.mark.parametrize("turn_deg", [0.0, 13.0])
+def test_a_square_on_a_clipped_white_margin_is_fitted_below_the_clip(turn_deg: float) -> None:
+    # 16-bit IR of a retroreflective margin twice as bright as the sensor's clip. The
+    # ramp below the clip is fitted as a blurred step, without the samples that touch a
+    # clipped pixel: measured 0.40 px (axis-aligned, where the clip falls on whole
+    # pixels) and 0.32 px; the steepest point, which stood in before, sat 1.5 and
+    # 1.1 px towards black. Sharp optics and heavy clipping leave little ramp to fit:
+    # see docs/performance-and-accuracy.md.
+    c, s = np.cos(np.radians(turn_deg)), np.sin(np.radians(turn_deg))
+    half = np.array([[-60.0, -60.0], [60.0, -60.0], [60.0, 60.0], [-60.0, 60.0]])
+    truth = half @ np.array([[c, s], [-s, c]]) + [160.3, 120.7]
+    linear = _square_image(truth, 1.5, black=1300, white=2.0 * 65535)
+    img = np.clip(linear, 0, 65535).astype(np.uint16)
+    refined = refine_edges(img, truth[None] + 0.3, 6)[0]
+    assert np.abs(refined - truth).max() < 0.5
