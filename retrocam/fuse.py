@@ -19,6 +19,16 @@ Done correctly:
   covariance is ``(I_a + I_b)^-1``. Each stream counts in each direction by
   how well it knows it: the coarser IR stream weighs little along the viewing
   ray, where a square's depth is weak, and more across it.
+- An IR pose in the colour frame is only as good as ``T_color_ir``. Before it
+  is fused its covariance gains what a calibration error of
+  ``extrinsic_rotation_deg`` / ``extrinsic_translation_m`` does to it
+  (``extrinsic_covariance``; both 0 by default: exact): a tenth of
+  a degree moves a marker at 2 m by 3.5 mm across the ray, far more than the IR
+  corners allow. Taken as exact, the extrinsic lets the two streams' thin error
+  ellipsoids, a baseline apart, triangulate depth from their lateral
+  disagreement, which puts the fused pose beyond both streams along the ray:
+  a 0.1 degree error made a Kinect's fused translation ten times worse than
+  colour alone, most pairs worse than both streams.
 - IPPE branches are chosen by the Mahalanobis distance between the streams,
   ``d2 = e^T (cov_a + cov_b)^-1 e``. A pair beyond the chi-square quantile
   ``gate_probability`` (6 dof) is flagged inconsistent and its fused
@@ -51,7 +61,7 @@ from .geometry import (
     rotation_angle,
 )
 from .pose_covariance import rotate_covariance
-from .schema import check, in_range, positive
+from .schema import check, in_range, non_negative, positive
 from .stats import chi2_quantile
 
 Weights = Literal["covariance", "uncertainty", "equal"]
@@ -93,6 +103,22 @@ class FusionConfig:
         metadata={
             **check(in_range(0, 1)),
             "doc": "an IPPE solution counts as a rival when best/second error exceeds this",
+        },
+    )
+    extrinsic_rotation_deg: float = field(
+        default=0.0,
+        metadata={
+            **check(non_negative),
+            "doc": "covariance: standard deviation, per axis, of the rotation of T_color_ir "
+            "(its calibration error; factory calibrations are good to about 0.1), added to "
+            "the IR pose before it is fused; 0 takes the extrinsic as exact",
+        },
+    )
+    extrinsic_translation_m: float = field(
+        default=0.0,
+        metadata={
+            **check(non_negative),
+            "doc": "covariance: standard deviation, per axis, of the translation of T_color_ir",
         },
     )
     max_disagreement_deg: float = field(
@@ -282,6 +308,36 @@ def _stream_pose(
     )
 
 
+def extrinsic_covariance(lever_m: FloatArray, cfg: FusionConfig) -> FloatArray:
+    """What an error in ``T_color_ir`` adds to an IR pose's covariance in the colour frame.
+
+    With ``T_color_ir = (Exp(phi) R, t + tau)``, an IR pose ``(R_ir, t_ir)`` lands at
+    ``t = Exp(phi) R t_ir + t + tau`` and ``Exp(phi) R R_ir``: its position moves by
+    ``phi x lever + tau`` (``lever`` = ``R t_ir``, from the IR camera to the marker, in
+    colour axes) and its rotation by ``phi``. So a calibration good to 0.1 degrees
+    moves a marker at 2 m by 3.5 mm across the ray, ten times what the IR corners
+    themselves allow there. The error is the same in every pair, not noise that
+    averages out, which is why it belongs to the IR pose and not to the fused one.
+    """
+    s_phi = np.radians(cfg.extrinsic_rotation_deg) ** 2
+    s_tau = cfg.extrinsic_translation_m**2
+    L = np.asarray(lever_m, dtype=np.float64)
+    # d(position)/d(phi) = -[lever]x; d(rotation)/d(phi) = I.
+    A = np.zeros((6, 3))
+    A[:3] = -np.array([[0.0, -L[2], L[1]], [L[2], 0.0, -L[0]], [-L[1], L[0], 0.0]])
+    A[3:] = np.eye(3)
+    out = s_phi * (A @ A.T)
+    out[:3, :3] += s_tau * np.eye(3)
+    return out
+
+
+def _with_extrinsic(p: StreamPose, T_color_ir: Transform, cfg: FusionConfig) -> StreamPose:
+    if p.cov is None:
+        return p
+    lever = p.T_color_marker.t - T_color_ir.t
+    return replace(p, cov=p.cov + extrinsic_covariance(lever, cfg))
+
+
 def _pair_up(
     color: list[Detection], ir: list[Detection], T_color_ir: Transform
 ) -> list[tuple[Detection | None, Detection | None]]:
@@ -402,7 +458,12 @@ def _fuse_covariance(
     cfg: FusionConfig,
 ) -> MarkerPose:
     best: tuple[tuple[float, float], StreamPose, StreamPose] | None = None
-    poses_b = [_stream_pose(b, cb, T_color_ir, cfg, None) for cb in plausible_b]
+    # The IR poses with the extrinsic's uncertainty: against the colour pose, the error
+    # of T_color_ir is an error of the IR pose (see extrinsic_covariance).
+    poses_b = [
+        _with_extrinsic(_stream_pose(b, cb, T_color_ir, cfg, None), T_color_ir, cfg)
+        for cb in plausible_b
+    ]
     for ca in plausible_a:
         pa = _stream_pose(a, ca, None, cfg, None)
         for cb, pb in zip(plausible_b, poses_b, strict=True):

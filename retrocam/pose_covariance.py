@@ -129,10 +129,10 @@ MODELS: dict[str, CornerNoiseModel] = {
         edge_samples=PROFILES_PER_EDGE,
         edge_px_error_px=0.09,
         random_floor_px=0.005,
-        prior_dof=4.0,
+        prior_dof=6.0,
         common_per_blur=0.0,
         common_floor_px=0.005,
-        common_per_random=0.5,
+        common_per_random=0.35,
     ),
 }
 DEFAULT_MODEL = CornerNoiseModel()

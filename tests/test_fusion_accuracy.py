@@ -9,6 +9,7 @@ through ``PairProcessor``. The numbers are printed (``pytest -s``).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from retrocam.dictionary import load_dictionary
 from retrocam.frame_ids import optical_frame
 from retrocam.frames import Frame, FramePair, MarkerTruth
 from retrocam.fuse import FusionConfig, fuse
+from retrocam.geometry import Transform
 from retrocam.pipeline import PairProcessor
 from retrocam.sim.imaging import render_color, render_ir
 from retrocam.sim.scene import facing
@@ -28,6 +30,9 @@ from tests.bags import kinect2_bag, realsense_bag
 
 DICT = "DICT_4X4_50"
 FRAMES = 44
+#: Fusion as configured for a factory-calibrated camera: T_color_ir good to about
+#: 0.1 degrees and 0.5 mm (per axis, one standard deviation).
+CALIBRATED = FusionConfig(extrinsic_rotation_deg=0.1, extrinsic_translation_m=0.0005)
 
 
 def sequence(sensor: str, frames: int = FRAMES, seed: int = 3) -> list[FramePair]:
@@ -67,21 +72,34 @@ def replay(path: Path) -> list[FramePair]:
         return list(cam.pairs())
 
 
-def errors(pairs: list[FramePair], originals: list[FramePair]) -> dict[str, list[float]]:
-    """Translation errors (m) of each stream and of the fused pose, per configuration."""
+def errors(
+    pairs: list[FramePair], originals: list[FramePair], extrinsic_error: Transform | None = None
+) -> dict[str, list[float]]:
+    """Translation errors (m) of each stream and of the fused pose, per configuration.
+
+    ``extrinsic_error`` spoils each pair's ``T_color_ir`` (``error @ T_color_ir``), as a
+    real calibration is never exact.
+    """
     d = load_dictionary(DICT)
     m = MarkersConfig()
-    proc = PairProcessor(MarkerDetector(d, m, stream="color"), MarkerDetector(d, m, stream="ir"))
+    proc = PairProcessor(
+        MarkerDetector(d, m, stream="color"), MarkerDetector(d, m, stream="ir"), CALIBRATED
+    )
     out: dict[str, list[float]] = {
         "rgb": [],
         "ir": [],
         "covariance": [],
+        "exact": [],
         "uncertainty": [],
         "equal": [],
     }
     worse = 0
-    for got, orig in zip(pairs, originals, strict=True):
+    excess = 0.0
+    for pair, orig in zip(pairs, originals, strict=True):
         truth = orig.truth[0].T_color_marker
+        got = pair
+        if extrinsic_error is not None:
+            got = replace(pair, T_color_ir=extrinsic_error @ pair.T_color_ir)
         result = proc.process(got)
         if len(result.markers) != 1 or result.markers[0].sources != ("color", "ir"):
             continue
@@ -95,10 +113,15 @@ def errors(pairs: list[FramePair], originals: list[FramePair]) -> dict[str, list
         for w in ("uncertainty", "equal"):
             (f,) = fuse(result.color, result.ir, got.T_color_ir, FusionConfig(weights=w))  # type: ignore[arg-type]
             e[w] = float(np.linalg.norm(f.T_color_marker.t - truth.t))
+        # Covariance fusion that takes the extrinsic as exact (the default configuration).
+        (f,) = fuse(result.color, result.ir, got.T_color_ir, FusionConfig())
+        e["exact"] = float(np.linalg.norm(f.T_color_marker.t - truth.t))
         worse += e["covariance"] > max(e["rgb"], e["ir"])
+        excess = max(excess, e["covariance"] / max(e["rgb"], e["ir"]) - 1.0)
         for k, v in e.items():
             out[k].append(v)
     out["worse_than_both"] = [float(worse)]
+    out["excess"] = [excess]
     return out
 
 
@@ -106,8 +129,21 @@ def rms(values: list[float]) -> float:
     return float(np.sqrt(np.mean(np.square(values))))
 
 
-@pytest.mark.parametrize("layout", ["realsense-ros", "kinect2_bridge"])
-def test_fused_translation_beats_the_better_stream(tmp_path: Path, layout: str) -> None:
+def figures_of(e: dict[str, list[float]], title: str) -> dict[str, float]:
+    """RMS per configuration, printed with each over the better stream."""
+    figures = {k: rms(v) for k, v in e.items() if k not in ("worse_than_both", "excess")}
+    better = min(figures["rgb"], figures["ir"])
+    print(f"\n{title}: translation RMS over {len(e['rgb'])} pairs, and over the better stream")
+    for k, v in figures.items():
+        print(f"  {k:11s} {v * 1000:6.3f} mm  {v / better:5.3f}x")
+    print(
+        f"  fused worse than both streams: {int(e['worse_than_both'][0])} pairs"
+        f" (at most {100 * max(e['excess'][0], 0.0):.2f} % worse than the worse stream)"
+    )
+    return {**figures, "better": better, "worse": e["worse_than_both"][0], "excess": e["excess"][0]}
+
+
+def recorded(tmp_path: Path, layout: str) -> tuple[list[FramePair], list[FramePair]]:
     sensor = "d435" if layout == "realsense-ros" else "kinect2"
     originals = sequence(sensor)
     path = (
@@ -115,14 +151,43 @@ def test_fused_translation_beats_the_better_stream(tmp_path: Path, layout: str) 
         if sensor == "d435"
         else kinect2_bag(tmp_path / "k2.bag", originals)
     )
-    e = errors(replay(path), originals)
+    return replay(path), originals
+
+
+#: The fused translation RMS over the better stream's, at most.
+MAX_RATIO = 0.9
+#: A fused pose further from the truth than both streams' is allowed in at most one
+#: pair of the 44, and then by at most 2 % of the worse stream's error: when the IR
+#: rotation pulls the fused rotation off colour's, colour's correlation between depth
+#: and tilt moves the fused depth a few micrometres with it.
+MAX_WORSE, MAX_EXCESS = 1, 0.02
+
+
+@pytest.mark.parametrize("layout", ["realsense-ros", "kinect2_bridge"])
+def test_fused_translation_beats_the_better_stream(tmp_path: Path, layout: str) -> None:
+    pairs, originals = recorded(tmp_path, layout)
+    e = errors(pairs, originals)
     assert len(e["rgb"]) == FRAMES  # every pair fused from both streams
-    figures = {k: rms(v) for k, v in e.items() if k != "worse_than_both"}
-    better = min(figures["rgb"], figures["ir"])
-    print(f"\n{layout}: translation RMS over {len(e['rgb'])} pairs, and over the better stream")
-    for k, v in figures.items():
-        print(f"  {k:11s} {v * 1000:6.3f} mm  {v / better:5.3f}x")
-    print(f"  fused worse than both streams: {int(e['worse_than_both'][0])} pairs")
-    assert figures["covariance"] <= 1.0 * better
-    assert figures["covariance"] < figures["equal"]
-    assert e["worse_than_both"][0] <= 0.1 * FRAMES
+    f = figures_of(e, layout)
+    assert f["covariance"] <= MAX_RATIO * f["better"]
+    assert f["covariance"] < f["equal"]
+    assert f["worse"] <= MAX_WORSE
+    assert f["excess"] <= MAX_EXCESS
+
+
+@pytest.mark.parametrize("layout", ["realsense-ros", "kinect2_bridge"])
+def test_an_extrinsic_off_by_a_tenth_of_a_degree_costs_fusion_nothing(
+    tmp_path: Path, layout: str
+) -> None:
+    # A calibration 0.1 degrees off (yaw) moves IR poses by 3.5 mm across the ray at 2 m.
+    # Fusion that takes the extrinsic as exact triangulates depth over the baseline from
+    # that lateral gap; with the extrinsic's uncertainty in the IR covariance
+    # (CALIBRATED) the error costs nothing measurable.
+    pairs, originals = recorded(tmp_path, layout)
+    spoiled = Transform.from_euler_xyz((0.0, math.radians(0.1), 0.0))
+    f = figures_of(errors(pairs, originals, spoiled), f"{layout}, extrinsic 0.1 deg off")
+    assert f["covariance"] <= MAX_RATIO * f["better"]
+    assert f["worse"] <= MAX_WORSE
+    assert f["excess"] <= MAX_EXCESS
+    # Taken as exact, the same extrinsic makes the fused pose worse than colour alone.
+    assert f["exact"] > 1.1 * f["better"]
