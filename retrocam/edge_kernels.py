@@ -645,6 +645,54 @@ def _apply(H, u, v):  # type: ignore[no-untyped-def]
 
 
 @_jit
+def measure_shrink(  # type: ignore[no-untyped-def]
+    img,
+    lut,
+    full_scale,
+    quads,
+    n,
+    marker,
+    k,
+    s,
+    axis,
+    across,
+    K,
+    D,
+    lens,
+    samples,
+    min_boundaries,
+    shrink_sigmas,
+    max_modules,
+    max_px,
+):
+    """The shift towards black measured on the markers' bit boundaries, px (edge_shift.py).
+
+    ``quads`` ``(M, 4, 2)`` are the fitted corners in ideal pixels, ``n`` the cells
+    across a marker, border included, and ``marker``,
+    ``k``, ``s``, ``axis``, ``across`` the boundaries (see ``bit_boundary_offsets``).
+    Each boundary is searched 0.4 cells either side, or 3 px on larger markers, so
+    that samples stay within 0.4 px. 0 without evidence; clipped to ``max_modules``
+    of the smallest marker's module and to ``max_px``.
+    """
+    m_count = quads.shape[0]
+    H = square_homographies(quads, n)
+    window = np.empty(m_count)
+    smallest = math.inf
+    for m in range(m_count):
+        module = _side(quads[m]) / n
+        smallest = min(smallest, module)
+        window[m] = min(0.4, 3.0 / max(module, 1e-9))
+    offsets = bit_boundary_offsets(
+        img, lut, full_scale, H, window, marker, k, s, axis, across, K, D, lens, samples
+    )
+    shrink = black_shrink(offsets, k, s, n, min_boundaries, shrink_sigmas)
+    if not math.isfinite(shrink):
+        return 0.0
+    limit = min(max_modules * smallest, max_px)
+    return min(max(shrink, -limit), limit)
+
+
+@_jit
 def black_shrink(  # type: ignore[no-untyped-def]
     offsets, k, s, n, min_boundaries, shrink_sigmas
 ):

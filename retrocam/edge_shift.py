@@ -105,37 +105,28 @@ def measure_black_shrink_px(
         m = np.repeat(np.arange(len(found)), [len(f[0]) for f in found])
     if len(m) < MIN_BOUNDARIES:
         return 0.0
-    quads = np.ascontiguousarray(ideal_quads, dtype=np.float64)
-    scale = full_scale(img, lut if lut.size else None)
-    H = edge_kernels.square_homographies(quads, float(n))
-    module_px = _side_px(quads) / n
-    # Search 0.4 cells either side, or 3 px on larger markers: samples stay within 0.4 px.
-    window = np.minimum(0.4, 3.0 / np.maximum(module_px, 1e-9))
-    offsets = edge_kernels.bit_boundary_offsets(
-        img,
-        lut,
-        scale,
-        H,
-        window,
-        m,
-        k,
-        s,
-        axis,
-        across,
-        lens.K,
-        lens.D,
-        lens.code,
-        PROFILE_SAMPLES,
+    return float(
+        edge_kernels.measure_shrink(
+            img,
+            lut,
+            full_scale(img, lut if lut.size else None),
+            np.ascontiguousarray(ideal_quads, dtype=np.float64),
+            float(n),
+            m,
+            k,
+            s,
+            axis,
+            across,
+            lens.K,
+            lens.D,
+            lens.code,
+            PROFILE_SAMPLES,
+            MIN_BOUNDARIES,
+            SHRINK_SIGMAS,
+            MAX_SHIFT_MODULES,
+            MAX_SHIFT_PX,
+        )
     )
-    shrink = edge_kernels.black_shrink(offsets, k, s, float(n), MIN_BOUNDARIES, SHRINK_SIGMAS)
-    if not np.isfinite(shrink):
-        return 0.0
-    limit = min(MAX_SHIFT_MODULES * float(module_px.min()), MAX_SHIFT_PX)
-    return min(max(float(shrink), -limit), limit)
-
-
-def _side_px(quads: FloatArray) -> FloatArray:
-    return np.linalg.norm(quads - quads[:, _NEXT], axis=2).mean(axis=1)
 
 
 @lru_cache(maxsize=1024)
