@@ -48,11 +48,19 @@ from numpy.typing import NDArray
 
 from . import edge_kernels
 from .camera_model import CameraModel
-from .edge_shift import measure_black_shrink_px
+from .edge_shift import (
+    MAX_SHIFT_MODULES,
+    MAX_SHIFT_PX,
+    MIN_BOUNDARIES,
+    PROFILE_SAMPLES,
+    SHRINK_SIGMAS,
+    boundaries_of,
+)
 from .geometry import FloatArray
 from .image_sampling import Lens, full_scale, linear_lut
 
 _NO_LUT = np.zeros(0)
+_NO_BOUNDARIES = (np.zeros(0, dtype=np.intp), *(np.zeros(0) for _ in range(4)))
 
 
 def _kernel_image(image: NDArray[Any]) -> NDArray[Any]:
@@ -71,8 +79,6 @@ SEARCH_SAMPLES = 21
 LEVEL_SAMPLES = 4
 #: Fewest crossings an edge needs for a line fit.
 MIN_CROSSINGS = 6
-# Edge i runs from corner i to corner i + 1; these index the next and previous edge.
-_NEXT = np.array([1, 2, 3, 0])
 _SEARCH_U = np.linspace(-1.0, 1.0, SEARCH_SAMPLES)
 _LEVEL_U = np.concatenate(
     [-np.linspace(0.35, 0.65, LEVEL_SAMPLES), np.linspace(0.35, 0.65, LEVEL_SAMPLES)]
@@ -119,63 +125,44 @@ def refine_edges(
             towards black is measured on the markers' bit boundaries and undone
             (edge_shift.py); None trusts the halfway crossing.
     """
-    quads = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
+    quads = np.ascontiguousarray(np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2))
     if len(quads) == 0:
         return quads.copy()
-    finite = np.isfinite(quads).all(axis=(1, 2))
-    if not finite.all():
-        # A marker without finite corners keeps them; the others are refined.
-        out = quads.copy()
-        if finite.any():
-            out[finite] = refine_edges(
-                image,
-                quads[finite],
-                modules,
-                camera,
-                iterations,
-                gamma,
-                edge_offset_px,
-                None if bits is None else bits[finite],
-            )
-        return out
     img = _kernel_image(image)
     lut = linear_lut(gamma) if img.dtype == np.uint8 else _NO_LUT
     lens = Lens.of(camera)
-    ideal = lens.to_ideal(quads.reshape(-1, 2)).reshape(-1, 4, 2)
-    full = full_scale(img, lut if lut.size else None)
-    current, p, d, ok = edge_kernels.refine_quads(
-        img,
-        lut,
-        full,
-        ideal,
-        modules,
-        iterations,
-        lens.K,
-        lens.D,
-        lens.code,
-        _along(min(max(0.75 / modules, 0.05), 0.3)),
-        _SEARCH_U,
-        _LEVEL_U,
-        MIN_CROSSINGS,
+    m, k, s, axis, across = boundaries_of(bits) if bits is not None else _NO_BOUNDARIES
+    return np.asarray(
+        edge_kernels.refine_all(
+            img,
+            lut,
+            full_scale(img, lut if lut.size else None),
+            quads,
+            modules,
+            iterations,
+            lens.K,
+            lens.D,
+            lens.code,
+            _along(min(max(0.75 / modules, 0.05), 0.3)),
+            _SEARCH_U,
+            _LEVEL_U,
+            MIN_CROSSINGS,
+            float(edge_offset_px),
+            m,
+            k,
+            s,
+            axis,
+            across,
+            PROFILE_SAMPLES,
+            MIN_BOUNDARIES,
+            SHRINK_SIGMAS,
+            MAX_SHIFT_MODULES,
+            MAX_SHIFT_PX,
+        )
     )
-    shift = edge_offset_px
-    if bits is not None and ok.any():
-        shift += measure_black_shrink_px(img, lut, current[ok], bits[ok], lens)
-    if shift != 0.0:
-        current = edge_kernels.shifted_corners(p, d, shift)
-    # A marker whose corners moved more than 1.5 modules was not refined but lost.
-    moved = np.sqrt(np.add.reduce((current - ideal) ** 2, axis=-1)).max(axis=1)
-    ok &= moved < 1.5 * _side_px(ideal) / modules
-    out = edge_kernels.to_image_points(current.reshape(-1, 2), lens.K, lens.D, lens.code)
-    return np.where(ok[:, None, None], out.reshape(-1, 4, 2), quads)
 
 
 @lru_cache(maxsize=8)
 def _along(skip: float) -> FloatArray:
     """Where the profiles lie along an edge, 0..1, ``skip`` kept clear at either end."""
     return np.linspace(skip, 1.0 - skip, PROFILES_PER_EDGE)
-
-
-def _side_px(quads: FloatArray) -> FloatArray:
-    d = quads - quads[:, _NEXT]
-    return np.add.reduce(np.sqrt(np.add.reduce(d * d, axis=-1)), axis=-1) * 0.25

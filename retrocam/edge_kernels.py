@@ -113,6 +113,60 @@ def _to_image(u, v, K, D, lens):  # type: ignore[no-untyped-def]
 
 
 @_jit
+def _to_ideal(px, py, K, D, lens):  # type: ignore[no-untyped-def]
+    """An image pixel to the ideal pixel whose image it is (``_to_image`` inverted).
+
+    Brown-Conrady by OpenCV's fixed-point iteration (``cv2.undistortPoints``), the
+    equidistant model by Newton's method on the angle; both to 1e-12.
+    """
+    if lens == LENS_NONE:
+        return px, py
+    x0 = (px - K[0, 2]) / K[0, 0]
+    y0 = (py - K[1, 2]) / K[1, 1]
+    if lens == LENS_EQUIDISTANT:
+        thd = math.sqrt(x0 * x0 + y0 * y0)
+        if thd > 1e-12:
+            th = thd
+            for _ in range(20):
+                t2 = th * th
+                f = th * (1 + t2 * (D[0] + t2 * (D[1] + t2 * (D[2] + t2 * D[3])))) - thd
+                df = 1 + t2 * (3 * D[0] + t2 * (5 * D[1] + t2 * (7 * D[2] + t2 * 9 * D[3])))
+                step = f / df
+                th -= step
+                if abs(step) < 1e-12:
+                    break
+            scale = math.tan(th) / thd
+            x, y = x0 * scale, y0 * scale
+        else:
+            x, y = x0, y0
+    else:
+        x, y = x0, y0
+        for _ in range(50):
+            r2 = x * x + y * y
+            icdist = (1 + r2 * (D[5] + r2 * (D[6] + r2 * D[7]))) / (
+                1 + r2 * (D[0] + r2 * (D[1] + r2 * D[4]))
+            )
+            dx = 2 * D[2] * x * y + D[3] * (r2 + 2 * x * x)
+            dy = D[2] * (r2 + 2 * y * y) + 2 * D[3] * x * y
+            nx = (x0 - dx) * icdist
+            ny = (y0 - dy) * icdist
+            done = abs(nx - x) < 1e-12 and abs(ny - y) < 1e-12
+            x, y = nx, ny
+            if done:
+                break
+    return K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]
+
+
+@_jit
+def to_ideal_points(px, K, D, lens):  # type: ignore[no-untyped-def]
+    """Image pixels ``(N, 2)`` to ideal pixels."""
+    out = np.empty_like(px)
+    for i in range(px.shape[0]):
+        out[i, 0], out[i, 1] = _to_ideal(px[i, 0], px[i, 1], K, D, lens)
+    return out
+
+
+@_jit
 def to_image_points(ideal, K, D, lens):  # type: ignore[no-untyped-def]
     """Ideal pixels ``(N, 2)`` to image pixels."""
     out = np.empty_like(ideal)
@@ -344,6 +398,123 @@ def refine_quads(  # type: ignore[no-untyped-def]
             if moved < 0.1 * module_px:
                 break
     return corners, p_out, d_out, ok
+
+
+@_jit
+def refine_all(  # type: ignore[no-untyped-def]
+    img,
+    lut,
+    full_scale,
+    quads_px,
+    modules,
+    iterations,
+    K,
+    D,
+    lens,
+    along_t,
+    search_u,
+    level_u,
+    min_crossings,
+    edge_offset_px,
+    marker,
+    k,
+    s,
+    axis,
+    across,
+    samples,
+    min_boundaries,
+    shrink_sigmas,
+    max_modules,
+    max_px,
+):
+    """``refine_edges`` from image corners to image corners (corners.py), in one call.
+
+    Corners to ideal pixels, the rounds of edge fits, the shift towards black measured
+    on the boundaries given (``marker``, ``k``, ``s``, ``axis``, ``across``; empty for
+    none) plus ``edge_offset_px``, and back to image pixels. A marker that does not fit
+    (or whose corners move more than 1.5 modules) keeps the corners it came with.
+    """
+    m_count = quads_px.shape[0]
+    ideal = np.empty((m_count, 4, 2))
+    for m in range(m_count):
+        for i in range(4):
+            ideal[m, i, 0], ideal[m, i, 1] = _to_ideal(
+                quads_px[m, i, 0], quads_px[m, i, 1], K, D, lens
+            )
+    corners, p, d, ok = refine_quads(
+        img,
+        lut,
+        full_scale,
+        ideal,
+        modules,
+        iterations,
+        K,
+        D,
+        lens,
+        along_t,
+        search_u,
+        level_u,
+        min_crossings,
+    )
+    shift = edge_offset_px
+    if marker.shape[0] > 0:
+        # The boundaries of the markers that fitted, renumbered among them.
+        index = np.full(m_count, -1, dtype=np.intp)
+        fitted = 0
+        for m in range(m_count):
+            if ok[m]:
+                index[m] = fitted
+                fitted += 1
+        if fitted > 0:
+            quads_ok = np.empty((fitted, 4, 2))
+            for m in range(m_count):
+                if ok[m]:
+                    quads_ok[index[m]] = corners[m]
+            keep = np.zeros(marker.shape[0], dtype=np.bool_)
+            for t in range(marker.shape[0]):
+                keep[t] = ok[marker[t]]
+            shift += measure_shrink(
+                img,
+                lut,
+                full_scale,
+                quads_ok,
+                float(modules),
+                index[marker[keep]],
+                k[keep],
+                s[keep],
+                axis[keep],
+                across[keep],
+                K,
+                D,
+                lens,
+                samples,
+                min_boundaries,
+                shrink_sigmas,
+                max_modules,
+                max_px,
+            )
+    if shift != 0.0:
+        moved_lines = shifted_corners(p, d, shift)
+        for m in range(m_count):
+            if ok[m]:
+                corners[m] = moved_lines[m]
+    out = quads_px.copy()
+    for m in range(m_count):
+        if not ok[m]:
+            continue
+        limit = 1.5 * _side(ideal[m]) / modules
+        far = False
+        for i in range(4):
+            if (
+                not math.hypot(corners[m, i, 0] - ideal[m, i, 0], corners[m, i, 1] - ideal[m, i, 1])
+                < limit
+            ):
+                far = True
+        if far:
+            continue
+        for i in range(4):
+            out[m, i, 0], out[m, i, 1] = _to_image(corners[m, i, 0], corners[m, i, 1], K, D, lens)
+    return out
 
 
 @_jit

@@ -96,13 +96,7 @@ def measure_black_shrink_px(
     n = bits.shape[1]
     if len(bits) == 0 or n < 5:
         return 0.0
-    found = [_boundaries(b.tobytes(), n) for b in bits]
-    if len(found) == 1:
-        k, s, axis, across = found[0]
-        m = np.zeros(len(k), dtype=np.intp)
-    else:
-        k, s, axis, across = (np.concatenate([f[i] for f in found]) for i in range(4))
-        m = np.repeat(np.arange(len(found)), [len(f[0]) for f in found])
+    m, k, s, axis, across = boundaries_of(bits)
     if len(m) < MIN_BOUNDARIES:
         return 0.0
     return float(
@@ -127,6 +121,21 @@ def measure_black_shrink_px(
             MAX_SHIFT_PX,
         )
     )
+
+
+def boundaries_of(
+    bits: NDArray[np.bool_],
+) -> tuple[NDArray[np.intp], FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The bit boundaries of markers ``(M, n, n)``: marker, ``k``, ``s``, ``axis``, ``across``."""
+    n = bits.shape[1]
+    if len(bits) == 0 or n < 5:
+        return np.zeros(0, dtype=np.intp), *(np.zeros(0) for _ in range(4))  # type: ignore[return-value]
+    found = [_boundaries(b.tobytes(), n) for b in bits]
+    if len(found) == 1:
+        return (np.zeros(len(found[0][0]), dtype=np.intp), *found[0])
+    k, s, axis, across = (np.concatenate([f[i] for f in found]) for i in range(4))
+    m = np.repeat(np.arange(len(found)), [len(f[0]) for f in found])
+    return m, k, s, axis, across
 
 
 @lru_cache(maxsize=1024)
