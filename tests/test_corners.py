@@ -40,8 +40,10 @@ from bench.corner_accuracy import (
     sim_errors,
     sim_poses,
 )
+from retrocam import edge_kernels
 from retrocam.camera_model import CameraModel
 from retrocam.corners import refine_edges
+from retrocam.image_sampling import Lens
 
 
 @pytest.fixture(scope="module")
@@ -286,3 +288,27 @@ def test_a_square_on_a_clipped_white_margin_is_fitted_below_the_clip(turn_deg: f
     img = np.clip(linear, 0, 65535).astype(np.uint16)
     refined = refine_edges(img, truth[None] + 0.3, 6)[0]
     assert np.abs(refined - truth).max() < 0.5
+
+
+@pytest.mark.parametrize(
+    ("model", "coefficients"),
+    [
+        ("plumb_bob", [-0.35, 0.12, 0.001, -0.002, 0.01]),
+        ("rational_polynomial", [0.2, -0.1, 0.001, 0.002, 0.01, 0.3, -0.05, 0.02]),
+        ("equidistant", [0.1, -0.02, 0.003, -0.001]),
+    ],
+)
+def test_the_kernels_lens_agrees_with_opencv(model: str, coefficients: list[float]) -> None:
+    # The refinement maps corners to ideal pixels and samples back through its own lens
+    # code; it must be OpenCV's model (undistortPoints, projectPoints), skew included.
+    camera = CameraModel.from_coefficients(
+        640, 480, [[500, 2.0, 320], [0, 510, 240], [0, 0, 1]], coefficients, model
+    )
+    lens = Lens.of(camera)
+    px = np.random.default_rng(0).uniform([10, 10], [630, 470], (200, 2))
+    ideal = edge_kernels.to_ideal_points(px, lens.K, lens.D, lens.code)
+    assert np.abs(ideal - lens.to_ideal(px)).max() < 1e-8
+    back = edge_kernels.to_image_points(ideal, lens.K, lens.D, lens.code)
+    assert np.abs(back - px).max() < 1e-8
+    xy = (ideal - [320.0, 240.0]) @ np.linalg.inv(camera.K[:2, :2]).T
+    assert np.abs(camera.project(np.c_[xy, np.ones(len(xy))]) - px).max() < 1e-6
