@@ -32,13 +32,11 @@ import cv2
 import numpy as np
 
 from retrocam.camera_model import CameraModel
-from retrocam.corners import COLOR_GAMMA, refine_edges
+from retrocam.corners import COLOR_GAMMA, Lens, linear_lut, measure_black_shrink_px, refine_edges
 from retrocam.detect import MarkerDetector, MarkersConfig, StreamDetectorConfig
 from retrocam.dictionary import load_dictionary
-from retrocam.edge_shift import measure_black_shrink_px
 from retrocam.frames import MarkerTruth
 from retrocam.geometry import FloatArray
-from retrocam.image_sampling import Lens, linear_lut
 from retrocam.sim.imaging import render_color, render_ir
 from retrocam.sim.scene import facing
 from retrocam.sim.sensors import preset
@@ -371,7 +369,7 @@ def main() -> None:
     shifts = ", ".join(f"{bit_edge_shift_px(r):.3f}" for r in refs)
     print(
         f"\nHow far the photos move edges towards black, px: {shifts} on each photo's marker bits"
-        f" (edge_shift.py, what `edges` undoes by default); {offset:.3f} on the chessboard's"
+        f" (corners/edge_shift.py, what `edges` undoes by default); {offset:.3f} on the chessboard's"
         " squares against the saddle points (chessboard_edge_offset_px)"
     )
     costs = edge_cost_us(refs)

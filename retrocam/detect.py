@@ -29,9 +29,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from . import edge_kernels
 from .camera_model import CameraModel
 from .corners import COLOR_GAMMA, refine_edges
+from .corners.kernels import warm_up
 from .errors import ConfigError
 from .frames import Frame, Stream
 from .geometry import FloatArray, Transform
@@ -41,7 +41,8 @@ from .schema import check, positive
 
 Refinement = Literal["edges", "none", "subpix", "contour", "apriltag"]
 
-#: OpenCV's refinement under each choice; ``edges`` starts from SUBPIX corners (see corners.py).
+#: OpenCV's refinement under each choice; ``edges`` starts from SUBPIX corners
+#: (see corners/refine.py).
 _REFINEMENT = {
     "edges": cv2.aruco.CORNER_REFINE_SUBPIX,
     "none": cv2.aruco.CORNER_REFINE_NONE,
@@ -300,7 +301,7 @@ class MarkerDetector:
         # Marker id to its cells; filled as ids are seen (a dict item write is atomic).
         self._cells: dict[int, NDArray[np.bool_]] = {}
         if self.cfg.refinement == "edges":
-            edge_kernels.warm_up()
+            warm_up()
 
     def _detector(self) -> cv2.aruco.ArucoDetector:
         # One ArucoDetector per thread: detect() is then safe to call concurrently without

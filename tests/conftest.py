@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
-from retrocam import edge_kernels
 from retrocam.backends.base import Camera
 from retrocam.backends.synthetic import SyntheticCamera
+from retrocam.corners.kernels import warm_up
 from retrocam.detect import MarkerDetector, MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import FramePair, MarkerTruth
@@ -44,7 +44,7 @@ def _compiled_corner_kernels() -> None:
     beside the module; without this the first daemon a test starts would compile
     them itself, inside that test's timeouts.
     """
-    edge_kernels.warm_up()
+    warm_up()
 
 
 @pytest.fixture(autouse=True)

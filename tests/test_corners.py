@@ -15,7 +15,7 @@ are the targets with the margin that separates them from what was measured
   edge about 0.11-0.14 px towards black by themselves (print, optics, camera
   processing); no criterion local to one edge sees that.
 - That shift, measured two independent ways: on each photo's marker bits
-  (edge_shift.py) 0.11-0.14 px; on the chessboard's own squares against the
+  (corners/edge_shift.py) 0.11-0.14 px; on the chessboard's own squares against the
   saddle points 0.113 px. They must agree within 0.04 px.
 
 Renders (the simulator's lens, noise and JPEG; a 15 cm marker at 0.5-2.5 m,
@@ -40,10 +40,9 @@ from bench.corner_accuracy import (
     sim_errors,
     sim_poses,
 )
-from retrocam import edge_kernels
 from retrocam.camera_model import CameraModel
-from retrocam.corners import refine_edges
-from retrocam.image_sampling import Lens
+from retrocam.corners import Lens, refine_edges
+from retrocam.corners import kernels as edge_kernels
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 """The inner loops of the ``edges`` refinement, compiled with numba.
 
-What they compute is described in corners.py (fitting the edges) and
+What they compute is described in refine.py (fitting the edges) and
 edge_shift.py (the shift towards black read off the bits); this module holds
 only the loops. They run once per pair and stream, on a few hundred sample
 points per marker, where numpy's per-call overhead (a few microseconds per
@@ -27,7 +27,7 @@ import time
 import numba
 import numpy as np
 
-from .image_sampling import LENS_EQUIDISTANT, LENS_NONE
+from .lens import LENS_EQUIDISTANT, LENS_NONE
 
 log = logging.getLogger(__name__)
 
@@ -325,7 +325,7 @@ def refine_quads(  # type: ignore[no-untyped-def]
     level_u,
     min_crossings,
 ):
-    """Every marker's edges fitted to their halfway crossings, in rounds (corners.py).
+    """Every marker's edges fitted to their halfway crossings, in rounds (refine.py).
 
     Args:
         quads: ``(M, 4, 2)`` starting corners, ideal pixels, OpenCV's order.
@@ -427,7 +427,7 @@ def refine_all(  # type: ignore[no-untyped-def]
     max_modules,
     max_px,
 ):
-    """``refine_edges`` from image corners to image corners (corners.py), in one call.
+    """``refine_edges`` from image corners to image corners (refine.py), in one call.
 
     Corners to ideal pixels, the rounds of edge fits, the shift towards black measured
     on the boundaries given (``marker``, ``k``, ``s``, ``axis``, ``across``; empty for
@@ -934,7 +934,7 @@ def warm_up() -> None:
     with _WARM_LOCK:
         if _warm:
             return
-        from .corners import refine_edges
+        from .refine import refine_edges
 
         started = time.monotonic()
         quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])

@@ -1,9 +1,9 @@
 """Image levels in linear light, and the lens mapping between image and ideal pixels.
 
-The ``edges`` corner refinement (corners.py) and the edge-shift measurement
+The ``edges`` corner refinement (refine.py) and the edge-shift measurement
 (edge_shift.py) fit straight lines in *ideal* pixels (the camera matrix applied
 to undistorted normalised coordinates, where a marker's edges are straight)
-and read the image at points mapped back through the lens (edge_kernels.py).
+and read the image at points mapped back through the lens (kernels.py).
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .camera_model import CameraModel
-from .geometry import FloatArray
+from ..camera_model import CameraModel
+from ..geometry import FloatArray
 
-#: Lens codes of the compiled kernels (edge_kernels.py, which holds the same values).
+#: Lens codes of the compiled kernels (kernels.py).
 LENS_NONE = 0
 LENS_BROWN_CONRADY = 1
 LENS_EQUIDISTANT = 2
@@ -42,7 +42,7 @@ def full_scale(img: NDArray[Any], lut: FloatArray | None) -> float:
 
 @dataclass(frozen=True)
 class Lens:
-    """A camera model as the compiled kernels take it (edge_kernels.py).
+    """A camera model as the compiled kernels take it (kernels.py).
 
     Attributes:
         K: the 3x3 camera matrix.

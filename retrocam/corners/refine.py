@@ -7,7 +7,7 @@ read that much long. An edge position taken where the intensity crosses
 halfway between the black level just inside the edge and the white level just
 outside it does not move under a symmetric blur, whatever its width.
 
-How (``refine_edges``; its loops are compiled, in edge_kernels.py), starting
+How (``refine_edges``; its loops are compiled, in kernels.py), starting
 from OpenCV's corners:
 
 1. Work in undistorted pixels (the camera matrix applied to normalised
@@ -46,8 +46,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import edge_kernels
-from .camera_model import CameraModel
+from ..camera_model import CameraModel
+from ..geometry import FloatArray
+from . import kernels
 from .edge_shift import (
     MAX_SHIFT_MODULES,
     MAX_SHIFT_PX,
@@ -56,8 +57,7 @@ from .edge_shift import (
     SHRINK_SIGMAS,
     boundaries_of,
 )
-from .geometry import FloatArray
-from .image_sampling import Lens, full_scale, linear_lut
+from .lens import Lens, full_scale, linear_lut
 
 _NO_LUT = np.zeros(0)
 _NO_BOUNDARIES = (np.zeros(0, dtype=np.intp), *(np.zeros(0) for _ in range(4)))
@@ -133,7 +133,7 @@ def refine_edges(
     lens = Lens.of(camera)
     m, k, s, axis, across = boundaries_of(bits) if bits is not None else _NO_BOUNDARIES
     return np.asarray(
-        edge_kernels.refine_all(
+        kernels.refine_all(
             img,
             lut,
             full_scale(img, lut if lut.size else None),
