@@ -105,17 +105,22 @@ class FusionConfig:
             "doc": "an IPPE solution counts as a rival when best/second error exceeds this",
         },
     )
+    # A real T_color_ir is never exact, and fusion that takes it as exact triangulates
+    # depth from the streams' small lateral gap: 0.1 degrees of calibration error made
+    # the fused translation 3-12x colour's (tests/test_fusion_accuracy.py). The defaults
+    # are what a factory calibration holds to (D435 and Kinect V2 alike, about 0.1
+    # degrees and half a millimetre); 0 takes the extrinsic as exact.
     extrinsic_rotation_deg: float = field(
-        default=0.0,
+        default=0.1,
         metadata={
             **check(non_negative),
             "doc": "covariance: standard deviation, per axis, of the rotation of T_color_ir "
-            "(its calibration error; factory calibrations are good to about 0.1), added to "
-            "the IR pose before it is fused; 0 takes the extrinsic as exact",
+            "(its calibration error), added to every IR pose in the colour frame; 0 takes "
+            "the extrinsic as exact",
         },
     )
     extrinsic_translation_m: float = field(
-        default=0.0,
+        default=0.0005,
         metadata={
             **check(non_negative),
             "doc": "covariance: standard deviation, per axis, of the translation of T_color_ir",
@@ -390,7 +395,10 @@ def fuse(
             sp = _stream_pose(a, a.candidates[0], None, cfg, None)
             out.append(MarkerPose(a.id, ("color",), sp.T_color_marker, color=sp, cov=sp.cov))
         elif b is not None and a is None:
-            sp = _stream_pose(b, b.candidates[0], T_color_ir, cfg, None)
+            # In the colour frame an IR pose is as uncertain as the extrinsic that put it there.
+            sp = _with_extrinsic(
+                _stream_pose(b, b.candidates[0], T_color_ir, cfg, None), T_color_ir, cfg
+            )
             out.append(MarkerPose(b.id, ("ir",), sp.T_color_marker, ir=sp, cov=sp.cov))
         elif a is not None and b is not None:
             out.append(_fuse_both(a, b, T_color_ir, cfg))

@@ -10,7 +10,14 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from retrocam.detect import Detection, PoseCandidate
-from retrocam.fuse import FusionConfig, chi2_quantile_6dof, fuse, fuse_information, weight_of
+from retrocam.fuse import (
+    FusionConfig,
+    chi2_quantile_6dof,
+    extrinsic_covariance,
+    fuse,
+    fuse_information,
+    weight_of,
+)
 from retrocam.geometry import Transform, pose_difference, quat_angle, rotation_angle
 from retrocam.pose_covariance import rotate_covariance
 
@@ -246,12 +253,22 @@ def test_chi_square_quantiles_of_6_dof() -> None:
 def test_single_streams_publish_their_covariance_in_the_colour_frame() -> None:
     T = Transform.from_euler_xyz((math.pi, 0.3, 0.0), (0.1, 0.0, 1.2))
     cov_ir = diag_cov((0.001, 0.002, 0.01))
-    (m,) = fuse([], [with_cov(3, "ir", (in_ir(T), 0.1, cov_ir))], T_COLOR_IR)
+    exact = FusionConfig(extrinsic_rotation_deg=0.0, extrinsic_translation_m=0.0)
+    (m,) = fuse([], [with_cov(3, "ir", (in_ir(T), 0.1, cov_ir))], T_COLOR_IR, exact)
     assert m.cov is not None
     assert m.ir is not None
     assert m.ir.cov is not None
     assert np.allclose(m.cov, rotate_covariance(cov_ir, T_COLOR_IR.R))
     assert np.allclose(m.ir.cov, m.cov)
+    # By default the extrinsic's calibration error comes on top: 0.1 degrees at 1.2 m is
+    # about 2 mm across the ray, more than these IR corners allow.
+    cfg = FusionConfig()
+    (d,) = fuse([], [with_cov(3, "ir", (in_ir(T), 0.1, cov_ir))], T_COLOR_IR)
+    assert d.cov is not None
+    lever = d.T_color_marker.t - T_COLOR_IR.t
+    extra = extrinsic_covariance(lever, cfg)
+    assert np.allclose(d.cov, rotate_covariance(cov_ir, T_COLOR_IR.R) + extra)
+    assert math.sqrt(extra[0, 0]) > 0.0015
     (c,) = fuse([with_cov(3, "color", (T, 0.1, cov_ir))], [], T_COLOR_IR)
     assert c.cov is not None
     assert np.allclose(c.cov, cov_ir)
@@ -264,10 +281,13 @@ def test_information_fusion_takes_each_direction_from_the_stream_that_knows_it()
     b = Transform(truth.R, truth.t + np.array([0.02, 0.0, 0.001]))
     cov_a = diag_cov((0.001, 0.001, 0.02))
     cov_b = diag_cov((0.02, 0.001, 0.001))
+    # The algebra of the information form, with the extrinsic taken as exact.
+    exact = FusionConfig(extrinsic_rotation_deg=0.0, extrinsic_translation_m=0.0)
     (m,) = fuse(
         [with_cov(1, "color", (a, 0.1, cov_a))],
         [with_cov(1, "ir", (in_ir(b), 0.1, ir_cov(cov_b)))],
         T_COLOR_IR,
+        exact,
     )
     assert m.cov is not None
     err = m.T_color_marker.t - truth.t
@@ -331,7 +351,8 @@ def test_the_chi_square_gate_flags_inconsistent_streams_and_inflates_the_covaria
     cov_b = diag_cov((0.002, 0.002, 0.004))
     rgb = with_cov(1, "color", (a, 0.1, cov_a))
     ir = with_cov(1, "ir", (in_ir(b), 0.1, ir_cov(cov_b)))
-    (m,) = fuse([rgb], [ir], T_COLOR_IR)
+    exact = FusionConfig(extrinsic_rotation_deg=0.0, extrinsic_translation_m=0.0)
+    (m,) = fuse([rgb], [ir], T_COLOR_IR, exact)
     assert m.consistent is False
     assert m.streams_d2 == pytest.approx(0.02**2 / (0.001**2 + 0.002**2), rel=1e-3)
     # Still the information-weighted mean (4:1 in x), with a covariance that covers the gap.
@@ -340,7 +361,10 @@ def test_the_chi_square_gate_flags_inconsistent_streams_and_inflates_the_covaria
     assert m.cov is not None
     assert np.allclose(m.cov, plain * m.streams_d2 / chi2_quantile_6dof(0.999), rtol=1e-3)
     # Within a looser gate, the same pair is consistent and its covariance is not inflated.
-    (loose,) = fuse([rgb], [ir], T_COLOR_IR, FusionConfig(gate_probability=1 - 1e-15))
+    loose_gate = FusionConfig(
+        gate_probability=1 - 1e-15, extrinsic_rotation_deg=0.0, extrinsic_translation_m=0.0
+    )
+    (loose,) = fuse([rgb], [ir], T_COLOR_IR, loose_gate)
     assert loose.consistent is True
     assert loose.cov is not None
     assert np.allclose(loose.cov, plain, rtol=1e-3)

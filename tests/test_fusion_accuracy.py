@@ -32,7 +32,8 @@ DICT = "DICT_4X4_50"
 FRAMES = 44
 #: Fusion as configured for a factory-calibrated camera: T_color_ir good to about
 #: 0.1 degrees and 0.5 mm (per axis, one standard deviation).
-CALIBRATED = FusionConfig(extrinsic_rotation_deg=0.1, extrinsic_translation_m=0.0005)
+#: The defaults: a factory calibration's error, 0.1 degrees and 0.5 mm.
+CALIBRATED = FusionConfig()
 
 
 def sequence(sensor: str, frames: int = FRAMES, seed: int = 3) -> list[FramePair]:
@@ -113,8 +114,9 @@ def errors(
         for w in ("uncertainty", "equal"):
             (f,) = fuse(result.color, result.ir, got.T_color_ir, FusionConfig(weights=w))  # type: ignore[arg-type]
             e[w] = float(np.linalg.norm(f.T_color_marker.t - truth.t))
-        # Covariance fusion that takes the extrinsic as exact (the default configuration).
-        (f,) = fuse(result.color, result.ir, got.T_color_ir, FusionConfig())
+        # Covariance fusion that takes the extrinsic as exact.
+        exact = FusionConfig(extrinsic_rotation_deg=0.0, extrinsic_translation_m=0.0)
+        (f,) = fuse(result.color, result.ir, got.T_color_ir, exact)
         e["exact"] = float(np.linalg.norm(f.T_color_marker.t - truth.t))
         worse += e["covariance"] > max(e["rgb"], e["ir"])
         excess = max(excess, e["covariance"] / max(e["rgb"], e["ir"]) - 1.0)
