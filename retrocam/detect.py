@@ -36,7 +36,7 @@ from .errors import ConfigError
 from .frames import Frame, Stream
 from .geometry import FloatArray, Transform
 from .ir_preprocess import ToneMapConfig, suppress_dots, tone_map
-from .pose_covariance import model_for, with_covariances
+from .pose_covariance import clipped_near, model_for, with_covariances
 from .schema import check, positive
 
 Refinement = Literal["edges", "none", "subpix", "contour", "apriltag"]
@@ -384,7 +384,8 @@ class MarkerDetector:
             cands = estimate_poses(pts, size, camera) if camera is not None else ()
             if cands and camera is not None:
                 obj = marker_object_points(size)
-                cands = with_covariances(cands, gray, pts, obj, camera, self._noise_model)
+                clipped = clipped_near(image if image.ndim == 2 else gray, pts)
+                cands = with_covariances(cands, gray, pts, obj, camera, self._noise_model, clipped)
             out.append(
                 Detection(mid, self.stream, pts, size if camera is not None else None, cands)
             )

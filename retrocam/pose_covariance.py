@@ -107,6 +107,12 @@ class CornerNoiseModel:
             with the same kind of crossings as the corners themselves.
         min_noise_dn: floor of the measured image noise (8-bit quantisation).
         min_blur_px: floor of the measured edge width.
+        clipped_px: where the sensor clips next to a corner (a retroreflective
+            margin close to an IR camera), added in quadrature to the random
+            error and to the common one: the edge is then read off the ramp below
+            the clip, which on clipped test squares errs by 0.25-0.4 px and on
+            renders of a saturated Kinect IR marker by up to 0.8 px, mostly
+            towards black; the image's noise and contrast do not show it.
     """
 
     edge_samples: int | None = None
@@ -118,6 +124,7 @@ class CornerNoiseModel:
     min_noise_dn: float = 0.3
     min_blur_px: float = 0.4
     common_per_random: float = 0.0
+    clipped_px: float = 0.5
 
 
 #: The model for each corner refinement: OpenCV's move all corners in under blur, so
@@ -201,8 +208,12 @@ def corner_noise(
     gray: NDArray[np.uint8],
     corners_px: FloatArray,
     model: CornerNoiseModel = DEFAULT_MODEL,
+    clipped: bool = False,
 ) -> CornerNoise:
-    """The corner-noise prior of one detection, from the 8-bit image detection ran on."""
+    """The corner-noise prior of one detection, from the 8-bit image detection ran on.
+
+    ``clipped``: the sensor's image clips next to the corners (``clipped_near``).
+    """
     c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
     d = c[[1, 2, 3, 0]] - c
     side = float(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2).mean())
@@ -225,13 +236,33 @@ def corner_noise(
     samples = model.edge_samples or 2 * r + 1
     sigma_img = 2.0 * noise * _SQRT_2PI * blur / (contrast * math.sqrt(samples))
     sampling = 2.0 * model.edge_px_error_px / math.sqrt(max(side, 1.0))
-    sigma = np.sqrt(sigma_img**2 + sampling**2 + model.random_floor_px**2)
+    clip = model.clipped_px if clipped else 0.0
+    sigma = np.sqrt(sigma_img**2 + sampling**2 + model.random_floor_px**2 + clip**2)
     common = (
         model.common_per_blur * float(np.mean(blur))
         + model.common_floor_px
         + model.common_per_random * float(np.sqrt(np.mean(sigma**2)))
     )
+    common = math.hypot(common, clip)
     return CornerNoise(sigma, common, noise, contrast, blur)
+
+
+def clipped_near(image: NDArray[np.generic], corners_px: FloatArray) -> bool:
+    """Whether the sensor's image (8- or 16-bit) reaches its largest value by the corners.
+
+    The patches are those ``corner_noise`` reads, in the image as delivered (before
+    any tone map): a clipped margin is what makes the refinement read an edge off
+    the ramp below the clip.
+    """
+    img = np.asarray(image)
+    if img.dtype not in (np.uint8, np.uint16) or img.ndim != 2:
+        return False
+    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
+    d = c[[1, 2, 3, 0]] - c
+    side = float(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2).mean())
+    r = min(max(round(side / 10.0), 3), 8)
+    p = _patches(img, c, r)
+    return p is not None and float(p.max()) >= 0.99 * float(np.iinfo(img.dtype).max)
 
 
 def pixel_jacobian(
@@ -326,9 +357,13 @@ def with_covariances(
     object_points: FloatArray,
     camera: CameraModel,
     model: CornerNoiseModel = DEFAULT_MODEL,
+    clipped: bool = False,
 ) -> tuple[S, ...]:
-    """``solutions`` (pose candidates of one detection), each with its covariance attached."""
-    noise = corner_noise(gray, corners_px, model)
+    """``solutions`` (pose candidates of one detection), each with its covariance attached.
+
+    ``clipped``: the sensor's image clips next to the corners (``clipped_near``).
+    """
+    noise = corner_noise(gray, corners_px, model, clipped)
     return tuple(
         replace(  # type: ignore[type-var]
             s,

@@ -237,3 +237,23 @@ def test_nees_per_distance_bin(sensor: str) -> None:
         assert 3.0 <= value <= 12.0, (key, value)
     # Frames left out are few: a missed marker or a wrong branch is rare at these tilts.
     assert sum(1 for _, s, _ in rows if s not in {"rgb", "ir", "fused"}) <= 0.03 * FRAMES
+
+
+def test_a_clipped_margin_widens_the_corner_noise() -> None:
+    # 16-bit IR of a retroreflective margin beyond the sensor's clip: the refinement reads
+    # each edge off the ramp below the clip, which the image's noise and contrast cannot
+    # show, so the corners' random and common errors gain clipped_px.
+    from retrocam.pose_covariance import DEFAULT_MODEL, clipped_near, corner_noise
+
+    corners = np.array([[60.0, 50.0], [160.0, 50.0], [160.0, 150.0], [60.0, 150.0]])
+    img = np.full((200, 220), 65535, np.uint16)
+    img[50:150, 60:160] = 1300
+    assert clipped_near(img, corners)
+    assert not clipped_near((img // 2).astype(np.uint16), corners)
+    assert not clipped_near(np.zeros((200, 220, 3), np.uint8), corners)  # not the sensor's image
+    gray = (img // 257).astype(np.uint8)
+    plain = corner_noise(gray, corners, DEFAULT_MODEL)
+    clipped = corner_noise(gray, corners, DEFAULT_MODEL, clipped=True)
+    assert np.all(clipped.sigma_px >= DEFAULT_MODEL.clipped_px)
+    assert np.all(clipped.sigma_px > plain.sigma_px)
+    assert clipped.common_px >= DEFAULT_MODEL.clipped_px > plain.common_px
