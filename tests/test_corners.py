@@ -9,13 +9,13 @@ are the targets with the margin that separates them from what was measured
 - OpenCV's SUBPIX: markers -2.6% small, corners 0.83 px RMS. This is the
   problem the refinement exists for; the test keeps the reference honest.
 - ``edges`` as shipped (the halfway crossing, and the shift towards black
-  measured on the bits undone): +0.24%, 0.45 px, distance +0.08%. Tolerance:
+  measured on the bits undone): +0.21%, 0.46 px, distance +0.11%. Tolerance:
   the target, +-0.5% and 0.5 px.
 - ``edges`` trusting the halfway crossing alone: -0.76%. The photos move every
   edge about 0.11-0.14 px towards black by themselves (print, optics, camera
   processing); no criterion local to one edge sees that.
 - That shift, measured two independent ways: on each photo's marker bits
-  (corners/edge_shift.py) 0.11-0.14 px; on the chessboard's own squares against the
+  (corners/edge_shift.py) 0.11-0.13 px; on the chessboard's own squares against the
   saddle points 0.113 px. They must agree within 0.04 px.
 
 Renders (the simulator's lens, noise and JPEG; a 15 cm marker at 0.5-2.5 m,
@@ -25,6 +25,8 @@ Renders (the simulator's lens, noise and JPEG; a 15 cm marker at 0.5-2.5 m,
 """
 
 from __future__ import annotations
+
+import tempfile
 
 import cv2
 import numpy as np
@@ -311,3 +313,24 @@ def test_the_kernels_lens_agrees_with_opencv(model: str, coefficients: list[floa
     assert np.abs(back - px).max() < 1e-8
     xy = (ideal - [320.0, 240.0]) @ np.linalg.inv(camera.K[:2, :2]).T
     assert np.abs(camera.project(np.c_[xy, np.ones(len(xy))]) - px).max() < 1e-6
+
+
+def test_the_kernels_are_cached_where_the_user_can_write(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: object
+) -> None:
+    # An installation read-only to a service user without a home: numba could neither
+    # keep the kernels beside the module nor in ~/.cache, and would refuse to import them.
+    import os
+
+    real_access = os.access
+    here = os.path.dirname(edge_kernels.__file__)
+    monkeypatch.setattr(os, "access", lambda p, m: False if str(p) == here else real_access(p, m))
+    monkeypatch.setattr(edge_kernels.numba.config, "CACHE_DIR", "", raising=False)
+    monkeypatch.setenv("CACHE_DIRECTORY", str(tmp_path))
+    assert edge_kernels._cache_dir() == os.path.join(str(tmp_path), "retrocam-numba")
+    monkeypatch.delenv("CACHE_DIRECTORY")
+    monkeypatch.setenv("XDG_CACHE_HOME", "/nonexistent-cache")
+    monkeypatch.setenv("HOME", "/nonexistent")
+    assert edge_kernels._cache_dir().startswith(tempfile.gettempdir())
+    monkeypatch.setattr(os, "access", real_access)
+    assert edge_kernels._cache_dir() is None  # the checkout is writable: beside the module

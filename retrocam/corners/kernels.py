@@ -21,8 +21,11 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -30,6 +33,33 @@ import numpy as np
 from .lens import LENS_EQUIDISTANT, LENS_NONE
 
 log = logging.getLogger(__name__)
+
+
+def _cache_dir() -> str | None:
+    """Where numba keeps the compiled kernels when it cannot keep them beside this module.
+
+    numba caches in ``__pycache__`` next to the source, or under the user's cache
+    directory; an installation that is read-only to a service user without a home
+    (``systemd/retrocam.service``) has neither, and numba would refuse to import
+    the module at all. Then: ``$CACHE_DIRECTORY`` (systemd's ``CacheDirectory=``),
+    ``$XDG_CACHE_HOME`` or ``~/.cache``, else the temporary directory.
+    """
+    if getattr(numba.config, "CACHE_DIR", "") or os.access(Path(__file__).parent, os.W_OK):
+        return None
+    candidates = [os.environ.get("CACHE_DIRECTORY", "").split(":")[0]]
+    candidates.append(os.environ.get("XDG_CACHE_HOME", ""))
+    candidates.append(str(Path.home() / ".cache") if Path.home().is_dir() else "")
+    for base in filter(None, candidates):
+        if os.access(base, os.W_OK):
+            return str(Path(base) / "retrocam-numba")
+    return str(Path(tempfile.gettempdir()) / f"retrocam-numba-{os.getuid()}")
+
+
+_CACHE = _cache_dir()
+if _CACHE is not None:
+    # Read by numba when a cached function is first compiled or loaded (its config
+    # attributes are made at run time, hence setattr).
+    setattr(numba.config, "CACHE_DIR", _CACHE)  # noqa: B010
 
 #: Corner i of a marker in its cells, over its side (OpenCV's order), and the direction
 #: into the marker across edge i (corner i to i + 1).
