@@ -128,7 +128,7 @@ class CornerNoiseModel:
 
 
 #: The model for each corner refinement: OpenCV's move all corners in under blur, so
-#: their common error grows with the edge width; ``edges`` (corners.py) is unbiased
+#: their common error grows with the edge width; ``edges`` (corners/) is unbiased
 #: under blur, locates each edge from its profiles and moves all edges by a shift it
 #: measures with the same crossings.
 MODELS: dict[str, CornerNoiseModel] = {

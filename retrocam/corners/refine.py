@@ -20,10 +20,11 @@ from OpenCV's corners:
    module and its white level in the middle of the margin module outside (not
    inside the marker, whose white bits may bloom), then finds the crossing of
    the halfway level nearest the current edge, to a fraction of a sample.
-   Module sizes across an edge come from its neighbouring edges (a steep tilt
-   foreshortens one direction only). Levels are compared in linear light
-   (``gamma``); where the margin saturates, its true level is unknown, and the
-   steepest point of the profile stands in for the crossing.
+   The module across the edge, and where the levels are read, come from the
+   quad's homography at each profile (a tilt foreshortens one direction only,
+   and perspective shrinks the far end). Levels are compared in linear light
+   (``gamma``); where the margin clips, its true level is unknown, and the
+   ramp below the clip is fitted as a blurred step instead (kernels.py).
 3. Fit a line to the crossings of each edge (least squares across the old
    edge, along which the crossings err), drop crossings further than 3 robust
    sigmas from it, and fit again.
