@@ -177,7 +177,15 @@ def test_the_grid_runs_at_reduced_size_and_reports(tmp_path: Path) -> None:
     # bin), so frames are compared, at most one per rendered frame; the report shows n.
     fvb = result.doc("d435", "paper", "daylight")["fusion_vs_better"]  # type: ignore[index]
     n = fvb["n"]
-    assert 1 <= n <= 3 and fvb["ratio"] is not None
+    assert 1 <= n <= 3
+    # The ratio is the fused RMS over the better stream's (the RMS are rounded to the
+    # micrometre, a few parts in 1000 of these millimetre errors), and the counts are
+    # of frames.
+    rms = fvb["rms_m"]
+    better = min(("rgb", "ir"), key=lambda s: rms[s])
+    assert fvb["better"] == better
+    assert fvb["ratio"] == pytest.approx(rms["fused"] / rms[better], rel=5e-3)
+    assert 0 <= fvb["worse_than_both"] <= fvb["worse_than_better"] <= n
     assert f"| d435 paper daylight tilt 30 | {n} |" in report
     saved = json.loads((tmp_path / "grid" / "results.json").read_text())
     assert all("fusion_vs_better" in c["bins"] for c in saved)
