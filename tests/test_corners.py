@@ -43,8 +43,7 @@ from bench.corner_accuracy import (
     sim_poses,
 )
 from retrocam.camera_model import CameraModel
-from retrocam.corners import Lens, refine_edges
-from retrocam.corners import kernels as edge_kernels
+from retrocam.corners import Lens, imaging_kernels, jit, refine_edges
 
 
 @pytest.fixture(scope="module")
@@ -307,9 +306,9 @@ def test_the_kernels_lens_agrees_with_opencv(model: str, coefficients: list[floa
     )
     lens = Lens.of(camera)
     px = np.random.default_rng(0).uniform([10, 10], [630, 470], (200, 2))
-    ideal = edge_kernels.to_ideal_points(px, lens.K, lens.D, lens.code)
+    ideal = imaging_kernels.to_ideal_points(px, lens.K, lens.D, lens.code)
     assert np.abs(ideal - lens.to_ideal(px)).max() < 1e-8
-    back = edge_kernels.to_image_points(ideal, lens.K, lens.D, lens.code)
+    back = imaging_kernels.to_image_points(ideal, lens.K, lens.D, lens.code)
     assert np.abs(back - px).max() < 1e-8
     xy = (ideal - [320.0, 240.0]) @ np.linalg.inv(camera.K[:2, :2]).T
     assert np.abs(camera.project(np.c_[xy, np.ones(len(xy))]) - px).max() < 1e-6
@@ -323,14 +322,14 @@ def test_the_kernels_are_cached_where_the_user_can_write(
     import os
 
     real_access = os.access
-    here = os.path.dirname(edge_kernels.__file__)
+    here = os.path.dirname(jit.__file__)
     monkeypatch.setattr(os, "access", lambda p, m: False if str(p) == here else real_access(p, m))
-    monkeypatch.setattr(edge_kernels.numba.config, "CACHE_DIR", "", raising=False)
+    monkeypatch.setattr(jit.numba.config, "CACHE_DIR", "", raising=False)
     monkeypatch.setenv("CACHE_DIRECTORY", str(tmp_path))
-    assert edge_kernels._cache_dir() == os.path.join(str(tmp_path), "retrocam-numba")
+    assert jit._cache_dir() == os.path.join(str(tmp_path), "retrocam-numba")
     monkeypatch.delenv("CACHE_DIRECTORY")
     monkeypatch.setenv("XDG_CACHE_HOME", "/nonexistent-cache")
     monkeypatch.setenv("HOME", "/nonexistent")
-    assert edge_kernels._cache_dir().startswith(tempfile.gettempdir())
+    assert jit._cache_dir().startswith(tempfile.gettempdir())
     monkeypatch.setattr(os, "access", real_access)
-    assert edge_kernels._cache_dir() is None  # the checkout is writable: beside the module
+    assert jit._cache_dir() is None  # the checkout is writable: beside the module

@@ -4,7 +4,8 @@
   fitted to their halfway crossings, in undistorted pixels.
 - ``edge_shift.py``: how far the camera and the print move edges towards black,
   measured on the markers' own bit boundaries, and undone.
-- ``kernels.py``: their inner loops, compiled with numba.
+- ``edge_kernels.py``, ``shift_kernels.py``, ``imaging_kernels.py``: their inner
+  loops, compiled with numba (``jit.py``: the compiler's cache, the warm-up).
 - ``lens.py``: the camera model as the kernels take it; uint8 to linear light.
 
 Measured on real photos and renders in docs/performance-and-accuracy.md.

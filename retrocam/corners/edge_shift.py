@@ -51,8 +51,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..geometry import FloatArray
-from . import kernels
 from .lens import Lens, full_scale
+from .shift_kernels import measure_shrink
 
 #: Fewest boundaries, over all markers of an image, for a measurement.
 MIN_BOUNDARIES = 8
@@ -100,7 +100,7 @@ def measure_black_shrink_px(
     if len(m) < MIN_BOUNDARIES:
         return 0.0
     return float(
-        kernels.measure_shrink(
+        measure_shrink(
             img,
             lut,
             full_scale(img, lut if lut.size else None),
@@ -145,7 +145,7 @@ def _boundaries(cells: bytes, n: int) -> tuple[FloatArray, FloatArray, FloatArra
     ``cells`` is the marker's ``(n, n)`` bool cells as bytes (cached per pattern: a
     dictionary has few). ``axis`` is 0 for a boundary between columns ``k - 1`` and
     ``k`` on the row whose middle is at ``v = across``, 1 for one between rows on a
-    column (see ``kernels.bit_boundary_offsets``).
+    column (see ``shift_kernels.bit_boundary_offsets``).
     """
     bits = np.frombuffer(cells, dtype=np.bool_).reshape(n, n)
     # Along the interior rows 1 .. n - 2 and columns likewise, for k = 2 .. n - 2.

@@ -3,7 +3,7 @@
 The ``edges`` corner refinement (refine.py) and the edge-shift measurement
 (edge_shift.py) fit straight lines in *ideal* pixels (the camera matrix applied
 to undistorted normalised coordinates, where a marker's edges are straight)
-and read the image at points mapped back through the lens (kernels.py).
+and read the image at points mapped back through the lens (imaging_kernels.py).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from ..camera_model import CameraModel
 from ..geometry import FloatArray
 
-#: Lens codes of the compiled kernels (kernels.py).
+#: Lens codes of the compiled kernels (imaging_kernels.py).
 LENS_NONE = 0
 LENS_BROWN_CONRADY = 1
 LENS_EQUIDISTANT = 2
@@ -42,7 +42,7 @@ def full_scale(img: NDArray[Any], lut: FloatArray | None) -> float:
 
 @dataclass(frozen=True)
 class Lens:
-    """A camera model as the compiled kernels take it (kernels.py).
+    """A camera model as the compiled kernels take it (imaging_kernels.py).
 
     Attributes:
         K: the 3x3 camera matrix.

@@ -7,7 +7,7 @@ read that much long. An edge position taken where the intensity crosses
 halfway between the black level just inside the edge and the white level just
 outside it does not move under a symmetric blur, whatever its width.
 
-How (``refine_edges``; its loops are compiled, in kernels.py), starting
+How (``refine_edges``; its loops are compiled, in edge_kernels.py), starting
 from OpenCV's corners:
 
 1. Work in undistorted pixels (the camera matrix applied to normalised
@@ -24,7 +24,7 @@ from OpenCV's corners:
    quad's homography at each profile (a tilt foreshortens one direction only,
    and perspective shrinks the far end). Levels are compared in linear light
    (``gamma``); where the margin clips, its true level is unknown, and the
-   ramp below the clip is fitted as a blurred step instead (kernels.py).
+   ramp below the clip is fitted as a blurred step instead (edge_kernels.py).
 3. Fit a line to the crossings of each edge (least squares across the old
    edge, along which the crossings err), drop crossings further than 3 robust
    sigmas from it, and fit again.
@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 
 from ..camera_model import CameraModel
 from ..geometry import FloatArray
-from . import kernels
+from .edge_kernels import refine_all
 from .edge_shift import (
     MAX_SHIFT_MODULES,
     MAX_SHIFT_PX,
@@ -134,7 +134,7 @@ def refine_edges(
     lens = Lens.of(camera)
     m, k, s, axis, across = boundaries_of(bits) if bits is not None else _NO_BOUNDARIES
     return np.asarray(
-        kernels.refine_all(
+        refine_all(
             img,
             lut,
             full_scale(img, lut if lut.size else None),
