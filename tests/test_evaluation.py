@@ -15,9 +15,10 @@ import pytest
 
 from retrocam.errors import ConfigError
 from retrocam.evaluation.distance import load_csv, parse_source
-from retrocam.evaluation.grid import GridSpec, findings, run_grid, write_report
+from retrocam.evaluation.grid import GridSpec, run_grid
 from retrocam.evaluation.plots import COLORS, plot_probability
 from retrocam.evaluation.probability import FrameOutcome, bin_outcomes
+from retrocam.evaluation.report import findings, write_report
 from retrocam.frames import Frame, FramePair
 from retrocam.geometry import Transform
 from retrocam.sim.experiment import Setup, render_pair

@@ -9,9 +9,10 @@ from pathlib import Path
 
 from ..errors import ConfigError
 from ..evaluation.distance import parse_source
-from ..evaluation.grid import CAMERAS, LIGHTS, MATERIALS, TILTS, GridSpec, run_grid, write_report
+from ..evaluation.grid import CAMERAS, LIGHTS, MATERIALS, TILTS, GridSpec, run_grid
 from ..evaluation.plots import plot_probability
 from ..evaluation.probability import STREAMS, bin_outcomes
+from ..evaluation.report import write_report
 from ..evaluation.run import describe, evaluate_pairs, recording_pairs, with_distances
 from .progress import Progress
 
