@@ -122,6 +122,9 @@ class FramePair:
         camera_name: the configured camera name (``front``, ...).
         seq: pair sequence number, counted by the camera since it was opened.
         truth: ground-truth marker poses when the source knows them, else empty.
+        host_stamp: the colour frame's capture time on the host clock (ns since the
+            UNIX epoch), mapped from its device stamp (``host_time.py``); None until mapped.
+        stamp_source: how ``host_stamp`` was derived (see ``host_time.py``); "" until mapped.
     """
 
     color: Frame
@@ -130,6 +133,8 @@ class FramePair:
     camera_name: str = "camera"
     seq: int = 0
     truth: tuple[MarkerTruth, ...] = ()
+    host_stamp: int | None = None
+    stamp_source: str = ""
 
     def __post_init__(self) -> None:
         if not self.color.is_color:
@@ -148,6 +153,11 @@ class FramePair:
     def stamp_ns(self) -> int:
         """The pair's timestamp: the colour frame's device timestamp."""
         return self.color.stamp_ns
+
+    @property
+    def host_stamp_ns(self) -> int:
+        """The pair's capture time on the host clock; the colour frame's arrival until mapped."""
+        return self.color.host_stamp_ns if self.host_stamp is None else int(self.host_stamp)
 
     @property
     def emitter_on(self) -> bool | None:
