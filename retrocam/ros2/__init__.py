@@ -1,0 +1,1 @@
+"""ROS 2: the messages, TF and diagnostics retrocam publishes, and the transport that carries them."""
