@@ -2,8 +2,9 @@
 
 ::
 
-    {"camera": "front", "stamp_ns": 1700000000000000000, "seq": 12, "emitter": null,
-     "skew_ns": 0,
+    {"camera": "front", "stamp_ns": 1700000000000000000,
+     "host_stamp_ns": 1765950000012345678, "stamp_source": "mapped",
+     "seq": 12, "emitter": null, "skew_ns": 0,
      "markers": [{"id": 7, "sources": ["rgb", "ir"],
                   "t": [x, y, z], "q": [qx, qy, qz, qw], "distance": 1.234,
                   "agreement_deg": 0.4, "cov": [36 numbers] | null, "consistent": true,
@@ -13,7 +14,16 @@
 
 - Poses are of the marker in the colour optical frame (x right, y down,
   z forward), metres; ``q`` is ``(x, y, z, w)`` with ``w >= 0``.
-- ``stamp_ns`` is the colour frame's device timestamp; ``seq`` the pair's
+- ``stamp_ns`` is the colour frame's device timestamp (the camera's own
+  clock, whatever it counts from); ``host_stamp_ns`` the same instant on the
+  host clock (ns since the UNIX epoch, the clock ROS header stamps use), and
+  ``stamp_source`` how it was obtained: ``global_time`` / ``system_time`` (the
+  SDK already gave host time), ``mapped`` (device clock mapped by the offset
+  and drift estimated from arrivals, ``host_time.py``), ``recorded`` (a
+  replayed recording's header stamp), ``synthetic`` (a simulated camera's
+  clock), or ``arrival`` (unmapped: the colour frame's arrival time). Use
+  ``host_stamp_ns`` to relate pairs to anything else on the robot (TF, other
+  cameras); ``stamp_ns`` only to relate pairs of one camera. ``seq`` is the pair's
   sequence number; ``emitter`` whether the IR projector lit the IR frame
   (null when unknown); ``skew_ns`` colour minus IR timestamp.
 - Markers are sorted by id. ``agreement_deg`` is the rotation between the two
@@ -82,7 +92,18 @@ STATUS_CAMERA_KEYS = (
 STATUS_KEYS = ("time", "uptime_s", "config", "cameras", "outputs", "output_errors")
 
 #: Keys every output object has, in order.
-PAIR_KEYS = ("camera", "stamp_ns", "seq", "emitter", "skew_ns", "markers")
+PAIR_KEYS = (
+    "camera",
+    "stamp_ns",
+    "host_stamp_ns",
+    "stamp_source",
+    "seq",
+    "emitter",
+    "skew_ns",
+    "markers",
+)
+#: ``stamp_source`` of a pair whose host stamp was never mapped (its colour frame's arrival).
+UNMAPPED_STAMP_SOURCE = "arrival"
 MARKER_KEYS = (
     "id",
     "sources",
@@ -166,11 +187,16 @@ def pair_to_dict(
     emitter: bool | None,
     skew_ns: int,
     markers: list[MarkerPose],
+    *,
+    host_stamp_ns: int,
+    stamp_source: str,
 ) -> dict[str, Any]:
-    """The output object of one frame pair."""
+    """The output object of one frame pair (an empty ``stamp_source`` means ``"arrival"``)."""
     return {
         "camera": camera,
         "stamp_ns": int(stamp_ns),
+        "host_stamp_ns": int(host_stamp_ns),
+        "stamp_source": stamp_source or UNMAPPED_STAMP_SOURCE,
         "seq": int(seq),
         "emitter": emitter,
         "skew_ns": int(skew_ns),
@@ -188,6 +214,8 @@ def result_to_dict(result: PairResult) -> dict[str, Any]:
         pair.emitter_on,
         pair.skew_ns,
         list(result.markers),
+        host_stamp_ns=pair.host_stamp_ns,
+        stamp_source=pair.stamp_source,
     )
 
 

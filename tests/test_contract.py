@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 
@@ -24,6 +25,8 @@ def test_contract_fields_and_types(d435_pairs: list[FramePair]) -> None:
     assert tuple(obj) == PAIR_KEYS
     assert obj["camera"] == pair.camera_name
     assert obj["stamp_ns"] == pair.color.stamp_ns
+    assert obj["host_stamp_ns"] == pair.host_stamp_ns
+    assert obj["stamp_source"] == (pair.stamp_source or "arrival")
     assert obj["seq"] == pair.seq
     assert obj["emitter"] is False  # the synthetic D435 reports its projector state
     assert isinstance(obj["skew_ns"], int)
@@ -42,6 +45,25 @@ def test_contract_fields_and_types(d435_pairs: list[FramePair]) -> None:
             assert s["reproj_px"] >= 0
             assert 0.0 < s["weight"] < 1.0
         assert abs(mk["rgb"]["weight"] + mk["ir"]["weight"] - 1.0) < 1e-3
+
+
+def test_host_stamp_and_its_source(d435_pairs: list[FramePair]) -> None:
+    """A mapped pair carries its host stamp; an unmapped one its colour frame's arrival."""
+    d = load_dictionary("DICT_4X4_50")
+    m = MarkersConfig(sizes_m={23: 0.10})
+    proc = PairProcessor(MarkerDetector(d, m, stream="color"), MarkerDetector(d, m, stream="ir"))
+    raw = replace(d435_pairs[0], host_stamp=None, stamp_source="")
+    obj = json.loads(dumps(result_to_dict(proc.process(raw))))
+    assert obj["stamp_ns"] == raw.color.stamp_ns
+    assert obj["host_stamp_ns"] == raw.color.host_stamp_ns
+    assert obj["stamp_source"] == "arrival"
+    host = 1_765_950_000_012_345_678
+    mapped = replace(raw, host_stamp=host, stamp_source="mapped")
+    obj = json.loads(dumps(result_to_dict(proc.process(mapped))))
+    assert tuple(obj) == PAIR_KEYS
+    assert obj["stamp_ns"] == raw.color.stamp_ns  # the device stamp is kept as it was
+    assert obj["host_stamp_ns"] == host  # exact: an int through JSON
+    assert obj["stamp_source"] == "mapped"
 
 
 def _symmetric_36(values: list[float]) -> bool:

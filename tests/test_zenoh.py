@@ -129,7 +129,16 @@ def test_poses_status_and_ros2_messages_reach_a_subscriber(
     ]
     wait_keys(got, keys)
     line = json.loads(got["retrocam/side/markers"][0])
-    assert set(line) == {"camera", "stamp_ns", "seq", "emitter", "skew_ns", "markers"}
+    assert set(line) == {
+        "camera",
+        "stamp_ns",
+        "host_stamp_ns",
+        "stamp_source",
+        "seq",
+        "emitter",
+        "skew_ns",
+        "markers",
+    }
     assert line["camera"] == "side" and {m["id"] for m in line["markers"]} == {7, 23}
     front = [json.loads(b) for b in got["retrocam/front/markers"]]
     status = json.loads(got["retrocam/status"][-1])
