@@ -9,46 +9,54 @@ traceback.
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 from .. import __version__
 from ..errors import RetrocamError
-from . import (
-    backends_cmd,
-    detect_cmd,
-    devices_cmd,
-    doctor_cmd,
-    emitter_cmd,
-    eval_cmd,
-    listen_cmd,
-    marker_cmd,
-    record_cmd,
-    replay_cmd,
-    run_cmd,
-    simulate_cmd,
-    status_cmd,
-    udev_cmd,
-)
 
-COMMANDS = (
-    run_cmd,
-    replay_cmd,
-    detect_cmd,
-    record_cmd,
-    backends_cmd,
-    listen_cmd,
-    emitter_cmd,
-    status_cmd,
-    devices_cmd,
-    doctor_cmd,
-    udev_cmd,
-    marker_cmd,
-    simulate_cmd,
-    eval_cmd,
+#: Every subcommand, in the order ``--help`` lists them: its name, the module of
+#: ``retrocam.cli`` that builds its arguments and runs it, and its one-line help.
+#:
+#: The help is repeated here so that ``retrocam --help`` and ``retrocam
+#: --version`` list the commands without importing their modules: those pull in
+#: OpenCV's detector, the compiled corner kernels (numba), rosbags, matplotlib or
+#: Zenoh, about a second of start-up a command that needs none of them should
+#: not pay. Only the command on the command line is imported and given its full
+#: arguments (``tests/test_startup.py`` checks both, and that these lines match
+#: what each module says).
+COMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("run", "run_cmd", "run the daemon (default: fake cameras replaying fakes/)"),
+    ("replay", "replay_cmd", "detect and fuse markers in a recording"),
+    ("detect", "detect_cmd", "detect markers in images"),
+    ("record", "record_cmd", "record a camera to a rosbag2/MCAP file"),
+    ("backends", "backends_cmd", "list camera backends and why any is unavailable"),
+    ("listen", "listen_cmd", "print what a running daemon publishes on Zenoh"),
+    ("emitter", "emitter_cmd", "show or set a camera's IR projector (off | on | interleaved)"),
+    ("status", "status_cmd", "show a running daemon's health (over Zenoh)"),
+    (
+        "devices",
+        "devices_cmd",
+        "list connected RealSense and Kinect V2 cameras (USB speed, access, SDK)",
+    ),
+    ("doctor", "doctor_cmd", "check SDKs, drivers, udev rules, USB ports and metadata"),
+    ("udev", "udev_cmd", "install or print the cameras' udev rules"),
+    (
+        "marker",
+        "marker_cmd",
+        "write print-ready markers (SVG or PDF) and a cut mask for retroreflective foil",
+    ),
+    (
+        "simulate",
+        "simulate_cmd",
+        "render the paper's rail experiment into a recording with ground truth",
+    ),
+    ("eval", "eval_cmd", "detection probability vs distance (RGB, IR, fused), as in the paper"),
 )
+_NAMES = {name for name, _, _ in COMMANDS}
 
 
 #: syslog priorities by logging level, for journald's ``<N>`` line prefixes.
@@ -87,8 +95,29 @@ def setup_logging(level: str) -> None:
     root.setLevel(level.upper())
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every subcommand."""
+def command_in(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` names, or None (``--version``, ``--help``, nothing, a typo).
+
+    The first word that is neither an option nor the value of ``--log-level``
+    (which argparse also accepts abbreviated, as ``--log debug``).
+    """
+    words = iter(argv)
+    for word in words:
+        if word.startswith("-"):
+            if "=" not in word and len(word) > 2 and "--log-level".startswith(word):
+                next(words, None)
+            continue
+        return word if word in _NAMES else None
+    return None
+
+
+def build_parser(load: Collection[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser.
+
+    Args:
+        load: the subcommands to import and give their full arguments; every
+            other one is listed by name and help only. None: all of them.
+    """
     parser = argparse.ArgumentParser(
         prog="retrocam",
         description="Detect retroreflective ArUco markers in the RGB and IR images of depth cameras.",
@@ -98,8 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
     level_help = "messages on standard error at this level and above (default: info)"
     parser.add_argument("--log-level", default="info", choices=levels, help=level_help)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for module in COMMANDS:
-        module.add_parser(sub)
+    for name, module, help_line in COMMANDS:
+        if load is None or name in load:
+            importlib.import_module(f"{__package__}.{module}").add_parser(sub)
+        else:
+            sub.add_parser(name, help=help_line)
     # Also accepted after the command (`retrocam run --log-level debug`).
     for command in sub.choices.values():
         command.add_argument(
@@ -110,8 +142,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = sys.argv[1:] if argv is None else list(argv)
+    command = command_in(words)
+    parser = build_parser(load=() if command is None else (command,))
+    args = parser.parse_args(words)
     setup_logging(args.log_level)
     try:
         return int(args.func(args))
