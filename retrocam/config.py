@@ -15,6 +15,7 @@
     pipeline: {workers: 2, queue_size: 4}
     stages: [{filter: {ids: [7, 23]}}]   # per camera, in this order, after fusion
     outputs: [stdout, {zenoh: {ros2: true}}]   # each on its own thread and queue
+    robot: {stamp_tolerance_ms: 16}   # with cameras.<name>.mount: one pose per marker in base_link
 
 Relative paths are resolved against the directory of the file that names
 them. Every value is checked; the first problem is reported with its key path
@@ -36,11 +37,14 @@ import yaml
 from .backends.registry import load_backend_options
 from .detect import MarkersConfig, StreamDetectorConfig
 from .errors import ConfigError
+from .frame_ids import CameraFrames, frame_id_problem
 from .fuse import FusionConfig
 from .outputs.base import OutputConfig, OutputQueueConfig
 from .outputs.registry import OUTPUT_KINDS, parse_outputs
 from .pipeline.pipeline import PipelineConfig
 from .pipeline.processor import LitIrPolicy
+from .robot.config import MountConfig, RobotConfig
+from .robot.frames import CameraPlacement, FrameTree
 from .schema import check, parse, positive
 from .stages.registry import StageConfig, parse_stages
 from .transport.zenoh_config import ZenohOptions, ZenohSection
@@ -58,6 +62,7 @@ TOP_LEVEL = (
     "stages",
     "outputs",
     "daemon",
+    "robot",
     "zenoh",
 )
 
@@ -127,6 +132,22 @@ class CameraConfig:
     options: Any
     queue: QueuePolicy = "auto"
     enabled: bool = True
+    mount: MountConfig | None = None
+    frame_prefix: str | None = None  # None: the default, "<name>_"
+
+    @property
+    def frames(self) -> CameraFrames:
+        """The camera's frame ids (``frame_ids.CameraFrames``)."""
+        return CameraFrames.of(self.name, self.frame_prefix)
+
+
+def _prefix_problem(prefix: str | None) -> str | None:
+    if prefix is None or frame_id_problem(f"{prefix}link") is None:
+        return None
+    return (
+        "a frame prefix starts ROS frame ids: letters, digits, '_', '-', '.', '/', "
+        "starting with a letter or '_' (no leading slash, no spaces)"
+    )
 
 
 @dataclass(frozen=True)
@@ -144,6 +165,22 @@ class _CameraCommon:
     enabled: bool = field(
         default=True, metadata={"doc": "false keeps the section but runs no camera"}
     )
+    mount: MountConfig | None = field(
+        default=None,
+        metadata={
+            "doc": "where the camera sits on the robot, T_parent_<prefix>link (REP 103: "
+            "metres, radians, x forward, y left, z up); the link is at the colour sensor. "
+            "null: poses stay in the camera's colour optical frame"
+        },
+    )
+    frame_prefix: str | None = field(
+        default=None,
+        metadata={
+            **check(_prefix_problem),
+            "doc": "what the camera's frame ids start with (<prefix>link, "
+            "<prefix>color_optical_frame, <prefix>marker_<id>); null: '<name>_'",
+        },
+    )
 
 
 @dataclass(frozen=True)
@@ -158,12 +195,23 @@ class Config:
     stages: tuple[StageConfig, ...] = ()
     outputs: tuple[OutputConfig, ...] = ()
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
     origin: str = "<embedded default>"
     base_dir: Path = field(default_factory=Path.cwd)
 
     def zenoh(self) -> ZenohOptions | None:
         """The options of the first ``zenoh`` output, None without one (what clients connect to)."""
         return next((o.options for o in self.outputs if o.kind == "zenoh"), None)
+
+    def frame_tree(self) -> FrameTree:
+        """The static frame tree of the enabled cameras' mounts and ``robot.transforms``."""
+        return frame_tree(self.cameras, self.robot)
+
+
+def frame_tree(cameras: dict[str, CameraConfig], robot: RobotConfig) -> FrameTree:
+    """Check and build the frame tree of ``cameras`` (disabled ones left out); ``ConfigError``."""
+    placements = {n: CameraPlacement(c.frames, c.mount) for n, c in cameras.items() if c.enabled}
+    return FrameTree.build(placements, robot)
 
 
 def _legacy_detection(data: Any) -> Any:
@@ -209,7 +257,7 @@ def parse_camera(name: str, data: Any, base_dir: Path | None) -> CameraConfig:
     if not isinstance(data, dict):
         msg = f"{where}: expected a mapping with at least 'backend', got {data!r}"
         raise ConfigError(msg)
-    common_keys = {"backend", "queue", "enabled"}
+    common_keys = {"backend", "queue", "enabled", "mount", "frame_prefix"}
     common = parse(_CameraCommon, {k: v for k, v in data.items() if k in common_keys}, where)
     try:
         options_cls = load_backend_options(common.backend)
@@ -217,7 +265,15 @@ def parse_camera(name: str, data: Any, base_dir: Path | None) -> CameraConfig:
         raise ConfigError(f"{where}.backend: {exc}") from None
     rest = {k: v for k, v in data.items() if k not in common_keys}
     options: Any = parse(options_cls, rest, where, base_dir=base_dir)
-    return CameraConfig(str(name), common.backend, options, common.queue, common.enabled)
+    return CameraConfig(
+        str(name),
+        common.backend,
+        options,
+        common.queue,
+        common.enabled,
+        common.mount,
+        common.frame_prefix,
+    )
 
 
 def parse_config(data: Any, origin: str, base_dir: Path) -> Config:
@@ -244,8 +300,11 @@ def parse_config(data: Any, origin: str, base_dir: Path) -> Config:
             "poses nobody receives (for nothing but control, add a zenoh output)"
         )
         raise ConfigError(msg)
+    cameras = {str(n): parse_camera(str(n), c, base_dir) for n, c in cams.items()}
+    robot = parse(RobotConfig, data.get("robot"), "robot")
+    frame_tree(cameras, robot)  # frames that collide, mounts not connected: errors now
     return Config(
-        cameras={str(n): parse_camera(str(n), c, base_dir) for n, c in cams.items()},
+        cameras=cameras,
         markers=parse(MarkersConfig, data.get("markers"), "markers"),
         detection=parse(DetectionConfig, _legacy_detection(data.get("detection")), "detection"),
         fusion=parse(FusionConfig, data.get("fusion"), "fusion"),
@@ -253,6 +312,7 @@ def parse_config(data: Any, origin: str, base_dir: Path) -> Config:
         stages=parse_stages(data.get("stages", ["tracker"]), "stages", base_dir),
         outputs=outputs,
         daemon=parse(DaemonConfig, data.get("daemon"), "daemon"),
+        robot=robot,
         origin=origin,
         base_dir=base_dir,
     )

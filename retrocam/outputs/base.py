@@ -6,6 +6,12 @@ nothing but itself. ``write`` is the one method an output must implement; the
 others have do-nothing defaults. An output that publishes the daemon's status
 sets ``takes_status`` and implements ``write_status``; one that offers remote
 control (a transport such as Zenoh) implements ``serve``.
+
+Robot-frame results (``robot/result.py``: one pose per marker in the output
+frame, fused across cameras) reach an output that sets ``takes_robot``,
+through ``write_robot``, on the same thread and behind the same queue as the
+pair results. An output that publishes frames (TF) gets the static frame tree
+once, before its thread starts, through ``attach_frames``.
 """
 
 from __future__ import annotations
@@ -19,6 +25,8 @@ from ..schema import check, in_range
 if TYPE_CHECKING:
     from ..control import Control
     from ..result import PairResult
+    from ..robot.frames import FrameTree
+    from ..robot.result import RobotResult
 
 QueuePolicy = Literal["drop_oldest", "block"]
 
@@ -30,6 +38,8 @@ class Output(ABC):
     name: str = "output"
     #: True when ``write_status`` does something (the daemon sends status snapshots then).
     takes_status: ClassVar[bool] = False
+    #: True when ``write_robot`` does something (robot-frame results are queued for it then).
+    takes_robot: ClassVar[bool] = False
 
     @abstractmethod
     def write(self, result: PairResult) -> None:
@@ -37,6 +47,16 @@ class Output(ABC):
 
     def write_status(self, snapshot: dict[str, Any]) -> None:  # noqa: B027
         """Take one status snapshot of the daemon (only called when ``takes_status``)."""
+
+    def write_robot(self, result: RobotResult) -> None:  # noqa: B027
+        """Take one robot-frame result (only called when ``takes_robot``)."""
+
+    def attach_frames(self, frames: FrameTree) -> None:  # noqa: B027
+        """Take the static frame tree (mounts, camera frames); called once, before the output starts.
+
+        ``frames.static_edges(camera, T_color_ir)`` needs a pair's extrinsics, so an
+        output that publishes the IR frames does so once a camera's first result arrives.
+        """
 
     def serve(self, control: Control) -> None:  # noqa: B027
         """Offer ``control`` (cameras, status, emitter) to remote clients, if this output can."""

@@ -18,6 +18,12 @@ worker's thread calls ``Output.write``. What a full queue does:
 
 Drops are counted per camera.
 
+Robot-frame results (``RobotResult``, for outputs that ``takes_robot``) share
+the queue and its policy with the pair results: ``put_robot`` queues one as
+``put`` does, dropping oldest first when the queue is full, and the output's
+thread calls ``write_robot``. Their drops are counted under the key ``robot``
+of ``dropped_by_camera`` (no camera has that name: camera names are checked).
+
 An output whose ``write`` raises is logged once and counted in ``failed``;
 the next result is tried again (a full disk may get room); a final flush or
 close that raises counts as a failure too, since buffered data was lost.
@@ -40,7 +46,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..result import PairResult
+from ..robot.result import RobotResult
 from .base import Output, QueuePolicy
+
+#: The ``dropped_by_camera`` key of dropped robot-frame results.
+ROBOT_KEY = "robot"
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +60,7 @@ class OutputStats:
     """Counters of one output since the daemon started.
 
     Attributes:
-        written: results the output took.
+        written: results the output took (pair and robot-frame results).
         dropped: results discarded because its queue was full.
         dropped_by_camera: ``dropped`` per camera.
         failed: writes that raised, plus a final flush or close that raised.
@@ -82,7 +92,7 @@ class OutputWorker:
         self.size = size
         # Each queued result with whether it came from a recording (and may not be dropped
         # by a ``block`` queue); a status snapshot waits in a slot of its own.
-        self._results: deque[tuple[PairResult, bool]] = deque()
+        self._results: deque[tuple[PairResult | RobotResult, bool]] = deque()
         self._status: dict[str, Any] | None = None
         self._cond = threading.Condition()
         self._closing = False
@@ -101,7 +111,10 @@ class OutputWorker:
         self._thread.start()
 
     def put(
-        self, result: PairResult, lossless: bool = False, stop: threading.Event | None = None
+        self,
+        result: PairResult | RobotResult,
+        lossless: bool = False,
+        stop: threading.Event | None = None,
     ) -> bool:
         """Queue ``result``; False when it was not queued (closing, dropped, or a wait ended by ``stop``).
 
@@ -127,6 +140,18 @@ class OutputWorker:
             self._cond.notify_all()
             return True
 
+    def put_robot(
+        self, result: RobotResult, lossless: bool = False, stop: threading.Event | None = None
+    ) -> bool:
+        """Queue a robot-frame result like ``put`` (same queue, same policy); False when not queued.
+
+        Outputs that do not ``takes_robot`` are skipped (False). ``lossless``
+        says every contributing camera is a recording.
+        """
+        if not self.output.takes_robot:
+            return False
+        return self.put(result, lossless, stop)
+
     def put_status(self, snapshot: dict[str, Any]) -> None:
         """Queue a status snapshot, replacing one not yet written."""
         if not self.output.takes_status:
@@ -145,13 +170,13 @@ class OutputWorker:
                 return True
         return False
 
-    def _count_drop(self, result: PairResult) -> None:
-        camera = result.pair.camera_name
+    def _count_drop(self, result: PairResult | RobotResult) -> None:
+        camera = result.pair.camera_name if isinstance(result, PairResult) else ROBOT_KEY
         self._dropped[camera] = self._dropped.get(camera, 0) + 1
 
     # -- the output's thread --------------------------------------------------------------------
 
-    def _next(self) -> tuple[PairResult | None, dict[str, Any] | None] | None:
+    def _next(self) -> tuple[PairResult | RobotResult | None, dict[str, Any] | None] | None:
         with self._cond:
             while not self._results and self._status is None and not self._closing:
                 self._cond.wait()
@@ -170,7 +195,10 @@ class OutputWorker:
         while (item := self._next()) is not None:
             result, status = item
             try:
-                if result is not None:
+                if isinstance(result, RobotResult):
+                    self.output.write_robot(result)
+                    self._written += 1
+                elif result is not None:
                     self.output.write(result)
                     self._written += 1
                 elif status is not None:
