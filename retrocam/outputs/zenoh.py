@@ -6,8 +6,8 @@ Published keys (``<p>`` is ``prefix``, ``retrocam`` by default):
 ``<p>/<camera>/markers``        the output contract, one JSON sample per frame pair
 ``<p>/<camera>/status``         that camera's status, once per status period
 ``<p>/status``                  the whole daemon's status, once per status period
-``<p>/<camera>/marker_poses``   with ``ros2: true``: CDR geometry_msgs/PoseArray
-``<p>/<camera>/marker_ids``     with ``ros2: true``: CDR std_msgs/Int32MultiArray
+``<p>/<camera>/marker_poses``   with ``ros2: bridge``: CDR geometry_msgs/PoseArray
+``<p>/<camera>/marker_ids``     with ``ros2: bridge``: CDR std_msgs/Int32MultiArray
 ==============================  =============================================================
 
 The same session answers the control queryables (``transport/zenoh_control.py``)
@@ -67,7 +67,7 @@ class ZenohOutput(Output):
         """Publish one result (and its ROS 2 messages when enabled)."""
         cam = result.pair.camera_name
         self._put(f"{self.prefix}/{cam}/markers", dumps(result_to_dict(result)))
-        if self.cfg.ros2:
+        if self.cfg.ros2_mode == "bridge":
             self._put(
                 f"{self.prefix}/{cam}/marker_poses",
                 ros2.encode(ros2.pose_array(result), ros2.POSES_TYPE),
