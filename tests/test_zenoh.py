@@ -22,7 +22,7 @@ import zenoh
 
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
-from retrocam.transport import ros2
+from retrocam.ros2 import messages as ros2
 from retrocam.transport.zenoh_config import ZenohOptions
 from retrocam.transport.zenoh_session import open_session
 from tests.conftest import FAKES, REPO

@@ -35,7 +35,7 @@ def _text(key: str, payload: bytes) -> str:
 
 
 def _decoded(key: str, payload: bytes) -> str:
-    from ..transport import ros2
+    from ..ros2 import messages as ros2
 
     if key.endswith("/marker_poses"):
         msg = ros2.decode(payload, ros2.POSES_TYPE)

@@ -1,14 +1,63 @@
-"""The ``zenoh`` output: results and status published on Zenoh, and the control endpoint.
+"""The ``zenoh`` output: results and status on Zenoh, ROS 2 topics, and the control endpoint.
 
-Published keys (``<p>`` is ``prefix``, ``retrocam`` by default):
+**Zenoh JSON**, in every ``ros2`` mode (``<p>`` is ``prefix``, ``retrocam`` by default):
 
 ==============================  =============================================================
 ``<p>/<camera>/markers``        the output contract, one JSON sample per frame pair
 ``<p>/<camera>/status``         that camera's status, once per status period
 ``<p>/status``                  the whole daemon's status, once per status period
-``<p>/<camera>/marker_poses``   with ``ros2: bridge``: CDR geometry_msgs/PoseArray
-``<p>/<camera>/marker_ids``     with ``ros2: bridge``: CDR std_msgs/Int32MultiArray
 ==============================  =============================================================
+
+**ROS 2** (``ros2: rmw_zenoh``, the default, or ``bridge``): one node
+(``node_name`` in ``ros_namespace``) publishes the topics below. Relative names
+are in the node's namespace; ``<camera>`` is the camera's configured name.
+Frames are ``frame_ids.py``'s (``<prefix>`` is the camera's frame prefix,
+``front_`` by default); every header stamp is the pair's host stamp.
+
+===============================  ========================================  ==============================
+topic                            type                                      frame
+===============================  ========================================  ==============================
+``<camera>/marker_poses``        geometry_msgs/PoseArray                   ``<prefix>color_optical_frame``
+``<camera>/marker_points``       sensor_msgs/PointCloud2 (x y z id)        the same header
+``<camera>/marker_ids``          std_msgs/Int32MultiArray                  (no header)
+``<camera>/marker_<id>/pose``    geometry_msgs/PoseWithCovarianceStamped   ``<prefix>color_optical_frame``
+``<camera>/marker_visuals``      visualization_msgs/MarkerArray            ``<prefix>color_optical_frame``
+``marker_poses``                 geometry_msgs/PoseArray                   the output frame (base_link)
+``marker_points``                sensor_msgs/PointCloud2 (x y z id)        the same header
+``marker_ids``                   std_msgs/Int32MultiArray                  (no header)
+``marker_<id>/pose``             geometry_msgs/PoseWithCovarianceStamped   the output frame
+``marker_visuals``               visualization_msgs/MarkerArray            the output frame
+``/tf``                          tf2_msgs/TFMessage                        optical / output frame
+``/tf_static``                   tf2_msgs/TFMessage                        the frame tree
+``/diagnostics``                 diagnostic_msgs/DiagnosticArray           (none)
+===============================  ========================================  ==============================
+
+The ``<camera>/`` topics come with every pair, the others with every
+robot-frame result; ``marker_<id>/pose`` only when that marker was seen.
+QoS: reliable, volatile, depth 10 (rclcpp's default, which every default
+subscriber matches); ``/tf`` depth 100 and ``/tf_static`` transient local,
+depth 1, as tf2's broadcasters. ``/diagnostics`` every ``diagnostics_period_s``.
+
+Why each message, and what the tools that read them expect, is in
+``docs/ros2.md``. Notes:
+
+- A message is built and encoded only when its topic has a subscriber
+  (``has_subscribers``): a robot's CPU is better spent detecting. ``/tf_static``
+  is always published: it is transient local, and its cache must hold the
+  tree for whoever subscribes later.
+- ``/tf`` carries ``<prefix>marker_<id>`` per pair and ``marker_<id>`` per
+  robot result in the output frame (``ros2/tf.py``), with ``publish_tf``.
+- The robot-frame topics carry only results in the output frame; a camera
+  without a mount has its poses on its own topics.
+- A marker without a covariance gets no ``marker_<id>/pose``
+  (``ros2/messages.py``).
+- ``/diagnostics`` comes from the status snapshots, so it is at most as
+  frequent as ``daemon.status_period_s``.
+
+In ``bridge`` mode the keys are zenoh-bridge-ros2dds's, ``<p>/<topic>``
+(``ros2/bridge.py``): ``<p>/<camera>/marker_poses`` and ``.../marker_ids`` are
+the keys earlier versions published with ``ros2: true``. Set the bridge's
+``namespace`` to ``<p>`` to get the topic names above in ROS 2.
 
 The same session answers the control queryables (``transport/zenoh_control.py``)
 once the daemon hands its ``Control`` to ``serve``.
@@ -18,24 +67,153 @@ from __future__ import annotations
 
 import json
 import logging
-from typing import Any, ClassVar
+import time
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from ..contract import dumps, result_to_dict
 from ..control import Control
+from ..errors import ConfigError
 from ..result import PairResult
-from ..transport import ros2
+from ..ros2 import diagnostics, markers, messages, tf
+from ..ros2.qos import Qos
 from ..transport.zenoh_config import ZenohOptions
 from ..transport.zenoh_control import ZenohControlServer
 from ..transport.zenoh_session import open_session
 from .base import Output
 
+if TYPE_CHECKING:
+    from ..robot.frames import FrameTree
+    from ..robot.result import RobotResult
+    from ..ros2.node import Ros2Node, TopicPublisher
+
 log = logging.getLogger(__name__)
+
+#: QoS of the marker topics: rclcpp's default, which every subscriber's default matches.
+DATA_QOS = Qos(reliable=True, transient_local=False, depth=10)
+#: tf2's broadcasters: /tf keeps 100, /tf_static is latched with depth 1.
+TF_QOS = Qos(reliable=True, transient_local=False, depth=100)
+TF_STATIC_QOS = Qos(reliable=True, transient_local=True, depth=1)
+DIAGNOSTICS_QOS = Qos(reliable=True, transient_local=False, depth=10)
+
+#: The namespace of the fused drawings in ``marker_visuals``.
+FUSED_NS = "fused"
+
+
+class Ros2Topics:
+    """The ROS 2 side of the output: publishers made on first use, messages when subscribed."""
+
+    def __init__(self, node: Ros2Node, cfg: ZenohOptions) -> None:
+        self.node = node
+        self.cfg = cfg
+        self.static = tf.StaticTf()
+        self.diagnostics = diagnostics.Diagnostics(cfg.node_name, cfg.diagnostics_period_s)
+        self._pubs: dict[str, TopicPublisher] = {}
+        self._warned: set[str] = set()
+        self._unnamed: set[str] = set()
+
+    def pub(self, topic: str, msgtype: str, qos: Qos = DATA_QOS) -> TopicPublisher:
+        """The publisher of ``topic`` (declared the first time it is asked for)."""
+        p = self._pubs.get(topic)
+        if p is None:
+            p = self._pubs[topic] = self.node.publisher(topic, msgtype, qos)
+        return p
+
+    def attach(self, frames: FrameTree) -> None:
+        self.static.attach(frames)
+
+    def _send(self, topic: str, msgtype: str, build: Any, qos: Qos = DATA_QOS) -> None:
+        p = self.pub(topic, msgtype, qos)
+        if p.has_subscribers():
+            msg = build()
+            if msg is not None:
+                p.publish(msg)
+
+    def _markers(self, scope: str, ms: messages.MarkerSet, ns: str) -> None:
+        """The per-set topics under ``scope`` ("" for the node's, ``<camera>/`` for a camera's)."""
+        self._send(f"{scope}marker_poses", messages.POSE_ARRAY, lambda: messages.pose_array(ms))
+        self._send(
+            f"{scope}marker_points", messages.MARKER_POINTS, lambda: messages.marker_points(ms)
+        )
+        self._send(f"{scope}marker_ids", messages.MARKER_IDS, lambda: messages.marker_ids(ms))
+        self._send(
+            f"{scope}marker_visuals", messages.MARKER_ARRAY, lambda: markers.marker_array(ms, ns)
+        )
+        for m in ms.markers:
+            if m.cov is not None:
+                self._send(
+                    f"{scope}marker_{m.id}/pose",
+                    messages.POSE_WITH_COVARIANCE,
+                    lambda m=m: messages.pose_with_covariance(ms, m),
+                )
+
+    def write(self, result: PairResult) -> None:
+        cam = result.pair.camera_name
+        if cam in self._unnamed:
+            return
+        try:
+            self.pub(f"{cam}/marker_poses", messages.POSE_ARRAY)
+        except ConfigError as exc:
+            # A camera name that is no ROS name token (``front-left``): its JSON still goes out.
+            self._unnamed.add(cam)
+            log.warning("ros2: camera %s gets no ROS 2 topics: %s", cam, exc)
+            return
+        if self.static.update(cam, result.pair.T_color_ir):
+            p = self.pub("/tf_static", messages.TF_MESSAGE, TF_STATIC_QOS)
+            p.publish(self.static.message(result.pair.host_stamp_ns))
+        ms = messages.pair_markers(result)
+        self._markers(f"{cam}/", ms, cam)
+        if self.cfg.publish_tf and ms.markers:
+            if self.static.collides(cam):
+                self._warn_once(
+                    cam,
+                    f"camera {cam}: its marker frames (empty frame_prefix) would be named like "
+                    "the fused ones, so they are left off /tf",
+                )
+            else:
+                child = self.static.frames(cam).marker
+                self._send(
+                    "/tf", messages.TF_MESSAGE, lambda: tf.marker_transforms(ms, child), TF_QOS
+                )
+
+    def write_robot(self, result: RobotResult) -> None:
+        tree = self.static.tree
+        if tree is not None and result.frame_id != tree.output_frame:
+            return  # an unmounted camera's poses: already on its own topics
+        ms = messages.robot_markers(result)
+        self._markers("", ms, FUSED_NS)
+        if self.cfg.publish_tf and ms.markers:
+            self._send(
+                "/tf",
+                messages.TF_MESSAGE,
+                lambda: tf.marker_transforms(ms, tf.fused_marker_frame),
+                TF_QOS,
+            )
+
+    def write_status(self, snapshot: dict[str, Any]) -> None:
+        now = time.time_ns()
+        if self.diagnostics.due(now):
+            self._send(
+                "/diagnostics",
+                messages.DIAGNOSTIC_ARRAY,
+                lambda: self.diagnostics.message(snapshot, now),
+                DIAGNOSTICS_QOS,
+            )
+
+    def _warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            log.warning("ros2: %s", text)
+
+    def close(self) -> None:
+        self._pubs.clear()
+        self.node.close()
 
 
 class ZenohOutput(Output):
     """Publishes on one Zenoh session; see the module docstring."""
 
     takes_status: ClassVar[bool] = True
+    takes_robot: ClassVar[bool] = True
 
     def __init__(self, options: ZenohOptions | None = None) -> None:
         cfg = options or ZenohOptions()
@@ -45,11 +223,30 @@ class ZenohOutput(Output):
         self.session = open_session(cfg)
         self._publishers: dict[str, Any] = {}
         self._server: ZenohControlServer | None = None
+        self.ros2: Ros2Topics | None = None
+        mode = cfg.ros2_mode
+        if mode != "none":
+            from ..ros2.node import open_node
+
+            try:
+                node = open_node(
+                    self.session,
+                    mode,
+                    domain_id=cfg.domain_id,
+                    namespace=cfg.ros_namespace,
+                    name=cfg.node_name,
+                    bridge_prefix=self.prefix,
+                )
+            except Exception:
+                self.session.close()
+                raise
+            self.ros2 = Ros2Topics(node, cfg)
         log.info(
-            "zenoh: %s session, listening on %s%s",
+            "zenoh: %s session, listening on %s%s; ROS 2: %s",
             cfg.mode,
             ", ".join(cfg.listen) or "nothing",
             f", connected to {', '.join(cfg.connect)}" if cfg.connect else "",
+            mode,
         )
 
     def _put(self, key: str, payload: bytes | str) -> None:
@@ -63,31 +260,42 @@ class ZenohOutput(Output):
         if self._server is None:
             self._server = ZenohControlServer(self.session, self.prefix, control)
 
+    def attach_frames(self, frames: FrameTree) -> None:
+        """Publish ``/tf_static`` from this tree (mounts and camera frames)."""
+        if self.ros2 is not None:
+            self.ros2.attach(frames)
+
     def write(self, result: PairResult) -> None:
-        """Publish one result (and its ROS 2 messages when enabled)."""
+        """Publish one result: the JSON, and the ROS 2 topics that have subscribers."""
         cam = result.pair.camera_name
         self._put(f"{self.prefix}/{cam}/markers", dumps(result_to_dict(result)))
-        if self.cfg.ros2_mode == "bridge":
-            self._put(
-                f"{self.prefix}/{cam}/marker_poses",
-                ros2.encode(ros2.pose_array(result), ros2.POSES_TYPE),
-            )
-            self._put(
-                f"{self.prefix}/{cam}/marker_ids",
-                ros2.encode(ros2.marker_ids(result), ros2.IDS_TYPE),
-            )
+        if self.ros2 is not None:
+            self.ros2.write(result)
+
+    def write_robot(self, result: RobotResult) -> None:
+        """Publish one robot-frame result on the fused ROS 2 topics."""
+        if self.ros2 is not None:
+            self.ros2.write_robot(result)
 
     def write_status(self, snapshot: dict[str, Any]) -> None:
-        """Publish the daemon's status and each camera's."""
+        """Publish the daemon's status and each camera's, and ``/diagnostics`` when due."""
         for name, cam in snapshot["cameras"].items():
             self._put(f"{self.prefix}/{name}/status", json.dumps(cam))
         self._put(f"{self.prefix}/status", json.dumps(snapshot))
+        if self.ros2 is not None:
+            self.ros2.write_status(snapshot)
 
     def close(self) -> None:
         """Undeclare everything and close the session."""
         if self._server is not None:
             self._server.close()
             self._server = None
+        if self.ros2 is not None:
+            try:
+                self.ros2.close()
+            except Exception:
+                log.debug("zenoh: closing the ROS 2 node failed", exc_info=True)
+            self.ros2 = None
         for pub in self._publishers.values():
             try:
                 pub.undeclare()
