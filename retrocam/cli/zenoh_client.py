@@ -20,18 +20,50 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--connect",
         action="append",
-        help="Zenoh endpoint of the daemon (default: the config's listen endpoints, else tcp/127.0.0.1:7447)",
+        help="Zenoh endpoint of the daemon (default: the config's listen endpoints on this "
+        "machine, else tcp/127.0.0.1:7448, the daemon's default)",
     )
     p.add_argument("--prefix", help="key prefix (default: the config's, else retrocam)")
 
 
+def local_endpoint(endpoint: str) -> str | None:
+    """Where a client on this machine reaches a daemon that listens on ``endpoint``.
+
+    A wildcard address (``0.0.0.0``, ``[::]``) is reached on loopback. A port
+    chosen by the system (``:0``) cannot be known in advance: None.
+    """
+    if endpoint.rsplit(":", 1)[-1].split("#", maxsplit=1)[0] == "0":
+        return None
+    return endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+
+
 def client_config(args: argparse.Namespace) -> ZenohOptions:
-    """A peer that listens on nothing and connects to the daemon's endpoints."""
+    """A peer that listens on nothing and connects to the daemon.
+
+    Where to: ``--connect`` when given; else the daemon's own listen endpoints
+    (the configuration's, else the default ``tcp/127.0.0.1:7448``), which work
+    with or without a router; else, when the daemon listens on none that can be
+    known, the endpoints the daemon connects to (a router), through which it is
+    found by gossip.
+    """
     base = (load_config(args.config).zenoh() if args.config else None) or ZenohOptions()
-    connect = tuple(
-        args.connect or [e.replace("0.0.0.0", "127.0.0.1") for e in base.listen] or base.connect
+    direct = [e for e in map(local_endpoint, base.listen) if e]
+    if args.connect:
+        connect = tuple(args.connect)
+    elif direct:
+        connect = tuple(direct)
+    else:
+        connect = base.connect
+    # Straight to the daemon, a client needs no other sessions' endpoints.
+    gossip = not (args.connect or direct) and base.gossip_scouting
+    return replace(
+        base,
+        mode="peer",
+        listen=(),
+        connect=connect,
+        gossip_scouting=gossip,
+        prefix=args.prefix or base.prefix,
     )
-    return replace(base, mode="peer", listen=(), connect=connect, prefix=args.prefix or base.prefix)
 
 
 class _NoAnswerError(Exception):
