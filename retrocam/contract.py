@@ -222,3 +222,20 @@ def result_to_dict(result: PairResult) -> dict[str, Any]:
 def dumps(obj: dict[str, Any]) -> str:
     """One compact JSON line (no trailing newline)."""
     return json.dumps(obj, separators=(",", ":"), allow_nan=False)
+
+
+def result_json(result: PairResult) -> str:
+    """``dumps(result_to_dict(result))``, worked out once per result.
+
+    Every output that carries the contract (stdout, jsonl, record, zenoh) is
+    handed the same result object, so the first to ask serialises it and the
+    others reuse the string. Outputs run on their own threads; two asking at
+    once may both serialise, which costs time but gives the same string.
+    """
+    cached = result.__dict__.get("_contract_json")
+    if cached is None:
+        cached = dumps(result_to_dict(result))
+        # PairResult is frozen for its fields; this memo is no field of it.
+        object.__setattr__(result, "_contract_json", cached)
+    return str(cached)
+

@@ -48,6 +48,8 @@ class Frame:
         model: this stream's camera model (intrinsics, distortion); its size equals the image's.
         frame_id: name of this stream's optical frame (as in ROS ``header.frame_id``).
         metadata: per-frame facts; see ``METADATA_KEYS``.
+        decode_ms: milliseconds spent decoding the image from its message (replay);
+            0 where a device delivered the pixels. Reported in ``StageTimes.decode_ms``.
     """
 
     image: NDArray[Any]
@@ -57,6 +59,7 @@ class Frame:
     model: CameraModel
     frame_id: str = ""
     metadata: Mapping[str, Any] = field(default_factory=dict)
+    decode_ms: float = 0.0
 
     def __post_init__(self) -> None:
         img = self.image

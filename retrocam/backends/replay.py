@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -433,14 +434,17 @@ class ReplayCamera(Camera):
 
     def _frame(self, stream: Stream, msg: Any, recorded: dict[str, Any]) -> Frame:
         """A frame from an image message and its recorded metadata (empty for foreign bags)."""
+        started = time.perf_counter()
         try:
-            pixels = decode_image(msg)
+            # IR straight to grey: a JPEG is decoded from its luma plane alone (images.py).
+            pixels = decode_image(msg, grey=stream == "ir")
         except ImageDecodeError as exc:
             msg_ = (
                 f"{self.options.source}: {stream} image at {time_to_ns(msg.header.stamp)} ns: {exc}"
             )
             raise _UndecodableError(msg_) from None
         image = as_color(pixels) if stream == "color" else as_ir(pixels)
+        decode_ms = (time.perf_counter() - started) * 1000.0
         model = self._models[stream]
         if (image.shape[1], image.shape[0]) != model.size:
             msg_ = (
@@ -462,7 +466,7 @@ class ReplayCamera(Camera):
             self._stamp_last = raw_stamp
         stamp = raw_stamp + self._loop_offset_ns
         fid = self._frame_ids[0 if stream == "color" else 1]
-        return Frame(image, stamp, self.now_ns(), seq, model, fid, meta)
+        return Frame(image, stamp, self.now_ns(), seq, model, fid, meta, decode_ms)
 
     def _truth(self, msg: Any, recorded_sizes: Any) -> tuple[MarkerTruth, ...]:
         if msg is None:

@@ -60,6 +60,14 @@ def warm_up() -> None:
     refinement, so that the daemon does it before it reports ready and the first
     pair does not wait for the compiler (seconds on first use; about half a second
     from the cache).
+
+    Only the types frames hold are prepared: uint8 (colour's grey, D435 IR) and
+    uint16 (Kinect IR). float32, which only a caller passing float images reaches,
+    is compiled or loaded on its first call; preparing it here cost every start
+    0.06 s of CPU. Of what start-up pays for the kernels, importing numba (0.2-0.45
+    s) and its first load from the cache (0.35-0.43 s, numba setting up its
+    compiler's registries, which happens once whatever is loaded) are numba's own;
+    each further type costs 0.06 s.
     """
     global _warm  # noqa: PLW0603 - once per process
     with _WARM_LOCK:
@@ -74,7 +82,7 @@ def warm_up() -> None:
         cells = np.zeros((1, 6, 6), dtype=np.bool_)
         cells[0, 2:4, 2:4] = True
         K = np.array([[100.0, 0.0, 16.0], [0.0, 100.0, 16.0], [0.0, 0.0, 1.0]])
-        for dtype in (np.uint8, np.uint16, np.float32):
+        for dtype in (np.uint8, np.uint16):
             img = np.full((32, 32), 200, dtype=dtype)
             img[8:24, 8:24] = 20
             refine_edges(img, quad, 6, gamma=2.2, bits=cells)

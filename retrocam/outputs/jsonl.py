@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from ..contract import dumps, result_to_dict
+from ..contract import result_json
 from ..errors import RecordingError
 from ..result import PairResult
 from ..schema import check, positive
@@ -43,7 +43,7 @@ class _JsonLines(Output):
         if self._stream is None:
             return
         try:
-            self._stream.write(dumps(result_to_dict(result)) + "\n")
+            self._stream.write(result_json(result) + "\n")
             self.lines += 1
             self._pending += 1
             if self._pending >= self._flush_every:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from ..contract import dumps, result_to_dict
+from ..contract import result_json
 from ..errors import RecordingError
 from ..recording import RecordingWriter, WriterOptions
 from ..recording.recover import recover_leftovers
@@ -150,7 +150,7 @@ class RecordOutput(Output):
             writer.write_markers(
                 result.pair.camera_name,
                 result.pair.color.host_stamp_ns,
-                dumps(result_to_dict(result)),
+                result_json(result),
             )
 
     def flush(self) -> None:

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 from ..outputs.worker import OutputWorker
 from ..result import PairResult
@@ -106,6 +108,7 @@ class CameraDelivery:
                 self._done()
 
     def _deliver(self, result: PairResult) -> None:
+        started = time.perf_counter()
         for stage in self.stages:
             try:
                 result = stage.process(result)
@@ -118,6 +121,15 @@ class CameraDelivery:
                         self.camera,
                         stage.name,
                     )
+        result = _with_times(result, (time.perf_counter() - started) * 1000.0)
         for out in self.outputs:
             out.put(result, self.lossless, self._halt)
         self.delivered += 1
+
+
+def _with_times(result: PairResult, stages_ms: float) -> PairResult:
+    """``result`` with its stage chain's time and its pair's decode time in ``times``."""
+    pair = result.pair
+    decode_ms = pair.color.decode_ms + pair.ir.decode_ms
+    times = replace(result.times, decode_ms=decode_ms, stages_ms=stages_ms)
+    return replace(result, times=times)
