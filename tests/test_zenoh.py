@@ -20,6 +20,7 @@ from typing import Any
 import pytest
 import zenoh
 
+from retrocam.cli.zenoh_client import client_config
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
 from retrocam.ros2 import messages as ros2
@@ -42,7 +43,7 @@ def daemon_on_zenoh(cameras: dict[str, Any]) -> Iterator[tuple[Daemon, int]]:
         {
             "cameras": cameras,
             "markers": {"sizes_m": {23: 0.10}},
-            "outputs": [{"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]}}],
+            "outputs": [{"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": []}}],
         },
         "test",
         REPO,
@@ -73,7 +74,10 @@ def running() -> Iterator[tuple[Daemon, int, dict[str, list[Any]]]]:
                 "side": {"backend": "replay", "source": str(FAKES / "kinect2.mcap"), "loop": True},
             },
             "markers": {"sizes_m": {23: 0.10}},
-            "outputs": [{"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "ros2": True}}],
+            # ros2: true is the bridge layout (the earlier boolean, still accepted); no router
+            "outputs": [
+                {"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "ros2": True}}
+            ],
             "daemon": {"status_period_s": 0.3},
         },
         "test",
@@ -256,10 +260,41 @@ def test_status_without_a_daemon_is_one_clear_line() -> None:
     assert out.stderr.strip().splitlines()[-1].startswith("retrocam: error:")
 
 
-def test_the_default_zenoh_configuration_stays_on_the_machine() -> None:
+def test_the_default_zenoh_configuration_stays_on_the_machine_and_off_7447() -> None:
     cfg = ZenohOptions()
-    assert cfg.mode == "peer" and cfg.multicast_scouting is False
-    assert all("127.0.0.1" in e for e in cfg.listen) and cfg.connect == ()
+    assert cfg.mode == "peer" and cfg.multicast_scouting is False and cfg.gossip_scouting
+    # It listens on a loopback port of its own, and leaves 7447 to a router it connects to.
+    assert cfg.listen == ("tcp/127.0.0.1:7448",)
+    assert cfg.connect == ("tcp/localhost:7447",)
+    assert cfg.ros2 == "rmw_zenoh"
+
+
+def _client(*argv: str) -> ZenohOptions:
+    from retrocam.cli.main import build_parser
+
+    return client_config(build_parser().parse_args(["status", *argv]))
+
+
+def test_clients_find_the_daemon_where_it_listens(tmp_path: Path) -> None:
+    # Default: the daemon's own loopback endpoint, which works with or without a router.
+    cfg = _client()
+    assert cfg.connect == ("tcp/127.0.0.1:7448",) and cfg.listen == ()
+    assert not cfg.gossip_scouting
+    # A daemon listening on every address is reached on loopback.
+    conf = tmp_path / "all.yaml"
+    conf.write_text(
+        "cameras: {c: {backend: synthetic, preset: d435}}\n"
+        "outputs: [{zenoh: {listen: [tcp/0.0.0.0:7500, 'tcp/[::]:7501']}}]\n"
+    )
+    assert _client("-c", str(conf)).connect == ("tcp/127.0.0.1:7500", "tcp/[::1]:7501")
+    # A port the system picks cannot be known: the client goes through the router, by gossip.
+    conf.write_text(
+        "cameras: {c: {backend: synthetic, preset: d435}}\n"
+        "outputs: [{zenoh: {listen: [tcp/localhost:0]}}]\n"
+    )
+    cfg = _client("-c", str(conf))
+    assert cfg.connect == ("tcp/localhost:7447",) and cfg.gossip_scouting
+    assert _client("--connect", "tcp/10.0.0.2:7448").connect == ("tcp/10.0.0.2:7448",)
 
 
 def test_a_port_in_use_is_one_clear_line(tmp_path: Path) -> None:
@@ -283,5 +318,6 @@ def test_a_port_in_use_is_one_clear_line(tmp_path: Path) -> None:
     assert out.returncode == 1
     assert "Traceback" not in out.stderr
     assert "retrocam: error: zenoh: cannot open a session" in out.stderr
+    assert f"tcp/127.0.0.1:{port} is already in use by another process" in out.stderr
     # The top-level zenoh: section of earlier versions still works, and says it is deprecated.
     assert "the top-level section is deprecated" in out.stderr
