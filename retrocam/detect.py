@@ -312,6 +312,14 @@ class MarkerDetector:
             self._local.detector = det
         return det
 
+    def _variant(self, name: str, cfg: StreamDetectorConfig) -> cv2.aruco.ArucoDetector:
+        """A per-thread detector of other parameters (``find_corners``), made once."""
+        det = getattr(self._local, name, None)
+        if det is None:
+            det = cv2.aruco.ArucoDetector(self._dictionary, build_detector_parameters(cfg))
+            setattr(self._local, name, det)
+        return det
+
     def _bits(self, marker_id: int) -> NDArray[np.bool_]:
         """Marker ``marker_id``'s cells, border included, True where white (cached per id)."""
         cells = self._cells.get(marker_id)
@@ -349,8 +357,52 @@ class MarkerDetector:
     ) -> list[Detection]:
         """Markers in ``image``; with ``camera`` each gets its pose candidates."""
         gray = self.prepare(image, emitter_on)
-        corners, ids, _ = self._detector().detectMarkers(gray)
+        corners, ids = self.find_corners(gray)
+        return self.finish(image, gray, corners, ids, camera)
+
+    @property
+    def min_distance_to_border(self) -> int:
+        """OpenCV's ``minDistanceToBorder``: how near the image's edge a corner may lie."""
+        return int(self._params.minDistanceToBorder)
+
+    def find_corners(
+        self, gray: NDArray[np.uint8], refine: bool = True, crop: bool = False
+    ) -> tuple[FloatArray, NDArray[np.int64]]:
+        """OpenCV's markers in a prepared grey image (or a crop of one): corners (N, 4, 2)
+        as OpenCV refined them, and their ids (N,). Nothing found gives two empty arrays.
+
+        ``refine`` False skips OpenCV's corner refinement (for a scan whose corners only
+        say where to look). ``crop`` True searches a crop: OpenCV's border distance is
+        not applied (the caller applies it to the full image). In a crop, a quad that
+        touches the crop's edge (the white surround of a marker cut off there) can be
+        grouped with the marker's own and, failing the border check, take it with it:
+        the marker is then lost although it lies well inside."""
+        if crop:
+            detector = self._variant(
+                "crop", replace(self.cfg, aruco={**self.cfg.aruco, "minDistanceToBorder": 0})
+            )
+        elif refine:
+            detector = self._detector()
+        else:
+            detector = self._variant("coarse", replace(self.cfg, refinement="none"))
+        corners, ids, _ = detector.detectMarkers(gray)
         if ids is None or len(ids) == 0:
+            return np.empty((0, 4, 2)), np.empty(0, np.int64)
+        quads = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+        return quads, np.asarray(ids, dtype=np.int64).reshape(-1)
+
+    def finish(
+        self,
+        image: NDArray[Any],
+        gray: NDArray[np.uint8],
+        corners: FloatArray,
+        ids: NDArray[np.int64],
+        camera: CameraModel | None = None,
+    ) -> list[Detection]:
+        """Detections from OpenCV's corners in the full image: the ``edges`` refinement on
+        the full image, the ids filter, poses and covariances (``detect_image``'s last steps,
+        shared with the search in regions of interest, ``retrocam/search``)."""
+        if len(ids) == 0:
             return []
         if self.cfg.refinement == "edges":
             # Edge levels must be linear in light: the raw IR image (16-bit, or 8-bit whose

@@ -4,10 +4,17 @@
 runs IR detection in the calling thread, then fuses. OpenCV releases the GIL
 while it detects, so the two really run at once, and several workers keep
 both cores busy while a camera thread decodes the next pair.
+
+Under ``detection.search.mode: roi`` (the default) the streams are searched
+where markers are predicted (``retrocam/search``): with ``guide: ir_first``
+IR is detected first and colour after it, in the calling thread, because
+colour is then searched where IR found the markers. ``mode: full`` searches
+every image whole, as before the search existed.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -17,6 +24,7 @@ from ..detect import Detection, MarkerDetector
 from ..frames import Frame, FramePair
 from ..fuse import FusionConfig, fuse
 from ..result import PairResult, StageTimes
+from ..search import PairSearch, SearchConfig, StreamCost
 
 #: Decides per pair whether the IR frame is detected (for example, not when the
 #: projector's dots are on it); None detects every IR frame.
@@ -51,11 +59,23 @@ class PairProcessor:
         ir: MarkerDetector,
         fusion: FusionConfig | None = None,
         pool: ThreadPoolExecutor | None = None,
+        search: SearchConfig | None = None,
     ) -> None:
         self.color = color
         self.ir = ir
         self.fusion = fusion or FusionConfig()
         self._pool = pool
+        self.search_config = search or SearchConfig()
+        self.search = (
+            PairSearch(self.search_config, color, ir) if self.search_config.mode == "roi" else None
+        )
+        self._local = threading.local()
+
+    @property
+    def last_costs(self) -> tuple[StreamCost, StreamCost] | None:
+        """Colour's and IR's search cost of the last pair this thread processed under
+        ``mode: roi`` (for benchmarks), None before one."""
+        return getattr(self._local, "costs", None)
 
     @staticmethod
     def _timed(detector: MarkerDetector, frame: Frame) -> tuple[list[Detection], float]:
@@ -68,6 +88,8 @@ class PairProcessor:
     ) -> PairResult:
         """Detect, estimate poses and fuse one pair."""
         t0 = time.perf_counter()
+        if self.search is not None:
+            return self._process_search(self.search, pair, queued_ms, detect_ir, t0)
         future = self._pool.submit(self._timed, self.color, pair.color) if self._pool else None
         ir_dets, ir_ms = self._timed(self.ir, pair.ir) if detect_ir else ([], 0.0)
         color_dets, color_ms = future.result() if future else self._timed(self.color, pair.color)
@@ -75,6 +97,22 @@ class PairProcessor:
         markers = fuse(color_dets, ir_dets, pair.T_color_ir, self.fusion)
         t2 = time.perf_counter()
         times = StageTimes(queued_ms, color_ms, ir_ms, (t2 - t1) * 1000.0, (t2 - t0) * 1000.0)
+        return PairResult(
+            pair, tuple(color_dets), tuple(ir_dets), tuple(markers), times, not detect_ir
+        )
+
+    def _process_search(
+        self, search: PairSearch, pair: FramePair, queued_ms: float, detect_ir: bool, t0: float
+    ) -> PairResult:
+        color_dets, ir_dets, color_cost, ir_cost = search.detect(pair, detect_ir, self._pool)
+        self._local.costs = (color_cost, ir_cost)
+        t1 = time.perf_counter()
+        markers = fuse(color_dets, ir_dets, pair.T_color_ir, self.fusion)
+        t2 = time.perf_counter()
+        search.observe(pair, markers)
+        times = StageTimes(
+            queued_ms, color_cost.wall_ms, ir_cost.wall_ms, (t2 - t1) * 1000.0, (t2 - t0) * 1000.0
+        )
         return PairResult(
             pair, tuple(color_dets), tuple(ir_dets), tuple(markers), times, not detect_ir
         )

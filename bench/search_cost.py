@@ -1,0 +1,261 @@
+"""What the search in regions of interest costs and loses against full-frame detection.
+
+A simulated sequence (``moving_sequence``): three markers in front of a
+D435 or a Kinect V2 at 30 fps,
+
+- marker 7 (15 cm) swinging sideways at up to 1.9 m/s at 1.0-1.3 m,
+  turning as it goes;
+- marker 23 (10 cm) entering the view from the right at 1 m/s and stopping;
+- marker 3 (15 cm) standing at 1.6 m, then leaving the view to the left at
+  1.5 m/s.
+
+Both ``mode: full`` and ``mode: roi`` (each guide) process the same pairs in
+this process, one after the other, without a thread pool, so that
+``time.process_time`` per pair is the CPU of that pair alone (OpenCV's own
+threads included). Printed per mode:
+
+- recall: markers found per stream over markers wholly in that stream's image
+  (ground truth), and how many of the full search's detections each mode
+  missed;
+- pose error of the fused pose against ground truth (translation mm,
+  rotation degrees; RMS over the markers both modes found);
+- the frames marker 23 took to be found after the full search first found it;
+- CPU per pair (mean and 95th percentile) and its split by step (thread
+  time, from ``StreamCost``), wall time per pair (latency).
+
+Run: ``python -m bench.search_cost [--sensor d435|kinect2] [--frames 60]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.dictionary import load_dictionary
+from retrocam.frame_ids import optical_frame
+from retrocam.frames import Frame, FramePair, MarkerTruth
+from retrocam.geometry import Transform
+from retrocam.pipeline import PairProcessor
+from retrocam.result import PairResult
+from retrocam.search import SearchConfig
+from retrocam.sim.imaging import render_color, render_ir
+from retrocam.sim.scene import facing
+from retrocam.sim.sensors import preset
+from retrocam.stages.se3_filter import so3_log
+
+DICT = "DICT_4X4_50"
+FPS = 30.0
+#: The id that enters the view, and when (seconds) it starts to move in.
+ENTERING = 23
+
+
+def scene_at(t: float) -> tuple[MarkerTruth, ...]:
+    """The three markers at ``t`` seconds (see the module docstring)."""
+    swing = 2.0 * math.pi * t / 1.3
+    m7 = facing(
+        (0.4 * math.sin(swing), 0.1, 1.15 + 0.15 * math.sin(0.7 * swing)),
+        yaw_deg=20.0 * math.sin(swing),
+        pitch_deg=10.0,
+    )
+    x23 = 1.6 - 1.0 * min(max(t - 0.2, 0.0), 1.4)
+    m23 = facing((x23, -0.25, 1.2), yaw_deg=-10.0, pitch_deg=15.0)
+    x3 = -0.3 - 1.5 * max(t - 0.8, 0.0)
+    m3 = facing((x3, 0.3, 1.6), yaw_deg=5.0, pitch_deg=20.0)
+    return (MarkerTruth(7, m7, 0.15), MarkerTruth(ENTERING, m23, 0.10), MarkerTruth(3, m3, 0.15))
+
+
+def moving_sequence(sensor: str = "d435", frames: int = 60, seed: int = 5) -> list[FramePair]:
+    """Rendered pairs of ``scene_at`` at 30 fps."""
+    p = preset(sensor)
+    rng = np.random.default_rng(seed)
+    pairs = []
+    for k in range(frames):
+        truth = scene_at(k / FPS)
+        stamp = 1_700_000_000_000_000_000 + round(k * 1e9 / FPS)
+        color = Frame(
+            render_color(p, truth, DICT, rng, seed),
+            stamp,
+            stamp,
+            k,
+            p.color,
+            optical_frame("cam", "color"),
+        )
+        ir = Frame(
+            render_ir(p, truth, DICT, rng, False, seed),
+            stamp + p.skew_ns,
+            stamp,
+            k,
+            p.ir,
+            optical_frame("cam", "ir"),
+        )
+        pairs.append(FramePair(color, ir, p.T_color_ir, "cam", k, truth))
+    return pairs
+
+
+def in_view(pair: FramePair, truth: MarkerTruth, stream: str) -> bool:
+    """True when the marker's four corners lie inside the stream's image, 2 px in."""
+    from retrocam.detect import marker_object_points
+
+    frame = pair.color if stream == "color" else pair.ir
+    T = (
+        truth.T_color_marker
+        if stream == "color"
+        else pair.T_color_ir.inverse() @ truth.T_color_marker
+    )
+    pts = T @ marker_object_points(truth.size_m)
+    if np.any(pts[:, 2] <= 0.05):
+        return False
+    px = frame.model.project(pts)
+    w, h = frame.model.size
+    return bool(np.all(px >= 2) and np.all(px[:, 0] < w - 2) and np.all(px[:, 1] < h - 2))
+
+
+def processors(sensor: str = "d435") -> dict[str, PairProcessor]:
+    """``full`` and ``roi`` (both guides) processors sharing one pair of detectors."""
+    d = load_dictionary(DICT)
+    m = MarkersConfig(sizes_m={ENTERING: 0.10})
+    color = MarkerDetector(d, m, stream="color")
+    ir = MarkerDetector(d, m, stream="ir")
+    return {
+        "full": PairProcessor(color, ir, search=SearchConfig(mode="full")),
+        "roi ir_first": PairProcessor(color, ir, search=SearchConfig(guide="ir_first")),
+        "roi none": PairProcessor(color, ir, search=SearchConfig(guide="none")),
+    }
+
+
+@dataclass
+class Run:
+    """One mode's results and costs over a sequence."""
+
+    results: list[PairResult] = field(default_factory=list)
+    cpu_ms: list[float] = field(default_factory=list)
+    wall_ms: list[float] = field(default_factory=list)
+    steps_ms: dict[str, float] = field(default_factory=dict)
+    whole: dict[str, int] = field(default_factory=dict)
+
+
+def run(proc: PairProcessor, pairs: list[FramePair]) -> Run:
+    """Process ``pairs`` in order on this thread, timing each."""
+    out = Run()
+    for pair in pairs:
+        c0, w0 = time.process_time(), time.perf_counter()
+        result = proc.process(pair)
+        out.cpu_ms.append((time.process_time() - c0) * 1000.0)
+        out.wall_ms.append((time.perf_counter() - w0) * 1000.0)
+        out.results.append(result)
+        costs = proc.last_costs
+        if costs is not None and proc.search is not None:
+            for stream, cost in zip(("color", "ir"), costs, strict=True):
+                for step in ("prepare", "plan", "discovery", "locate", "finish"):
+                    key = f"{stream} {step}"
+                    out.steps_ms[key] = out.steps_ms.get(key, 0.0) + getattr(cost, f"{step}_ms")
+                out.whole[stream] = out.whole.get(stream, 0) + (cost.how == "whole")
+    return out
+
+
+def found(result: PairResult, stream: str) -> set[int]:
+    """Ids the stream detected in the pair."""
+    return {d.id for d in (result.color if stream == "color" else result.ir)}
+
+
+def recall(r: Run, pairs: list[FramePair], stream: str) -> float:
+    """Markers found over markers wholly in view, in ``stream``."""
+    seen = total = 0
+    for result, pair in zip(r.results, pairs, strict=True):
+        ids = found(result, stream)
+        for truth in pair.truth:
+            if in_view(pair, truth, stream):
+                total += 1
+                seen += truth.id in ids
+    return seen / max(total, 1)
+
+
+def missed(r: Run, full: Run, stream: str) -> int:
+    """Detections of the full search that ``r`` did not make."""
+    return sum(
+        len(found(f, stream) - found(g, stream))
+        for f, g in zip(full.results, r.results, strict=True)
+    )
+
+
+def pose_errors(r: Run, full: Run, pairs: list[FramePair]) -> tuple[float, float, int]:
+    """RMS translation (mm) and rotation (degrees) errors of the fused poses against ground
+    truth, over the markers both ``r`` and ``full`` found; and their count."""
+    dt: list[float] = []
+    dr: list[float] = []
+    for a, b, pair in zip(r.results, full.results, pairs, strict=True):
+        truth = {t.id: t.T_color_marker for t in pair.truth}
+        common = {m.id for m in a.markers} & {m.id for m in b.markers}
+        for m in a.markers:
+            if m.id in common:
+                T: Transform = truth[m.id]
+                dt.append(float(np.linalg.norm(m.T_color_marker.t - T.t)) * 1000.0)
+                dr.append(math.degrees(float(np.linalg.norm(so3_log(T.R.T @ m.T_color_marker.R)))))
+    if not dt:
+        return math.nan, math.nan, 0
+    return float(np.sqrt(np.mean(np.square(dt)))), float(np.sqrt(np.mean(np.square(dr)))), len(dt)
+
+
+def first_found(r: Run, marker_id: int) -> int | None:
+    """The first pair index where ``marker_id`` was found in either stream."""
+    for k, result in enumerate(r.results):
+        if any(m.id == marker_id for m in result.markers):
+            return k
+    return None
+
+
+def entering_delay(r: Run, full: Run, marker_id: int = ENTERING) -> int | None:
+    """Frames after the full search first found ``marker_id`` until ``r`` did (0: same pair)."""
+    a, b = first_found(r, marker_id), first_found(full, marker_id)
+    if a is None or b is None:
+        return None
+    return a - b
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sensor", default="d435", choices=["d435", "kinect2"])
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=5)
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    pairs = moving_sequence(args.sensor, args.frames, args.seed)
+    print(f"{args.sensor}: {len(pairs)} pairs rendered in {time.perf_counter() - t0:.1f} s")
+    procs = processors(args.sensor)
+    runs = {}
+    for name, proc in procs.items():
+        run(proc, pairs[:3])  # warm-up: compiled kernels, first allocations
+        if proc.search is not None:
+            proc.search.predictor.forget("cam")
+        runs[name] = run(proc, pairs)
+    full = runs["full"]
+    base_cpu = float(np.mean(full.cpu_ms))
+    for name, r in runs.items():
+        et, er, n = pose_errors(r, full, pairs)
+        delay = entering_delay(r, full)
+        cpu = float(np.mean(r.cpu_ms))
+        print(f"\n{name}")
+        print(
+            f"  recall color {recall(r, pairs, 'color'):.3f} ir {recall(r, pairs, 'ir'):.3f}; "
+            f"missed vs full: color {missed(r, full, 'color')}, ir {missed(r, full, 'ir')}"
+        )
+        print(f"  fused pose RMS error: {et:.2f} mm, {er:.3f} deg over {n} markers")
+        print(f"  marker {ENTERING} found {delay} frames after the full search found it")
+        print(
+            f"  CPU per pair: mean {cpu:.1f} ms ({cpu / base_cpu:.2f}x full), "
+            f"p95 {np.percentile(r.cpu_ms, 95):.1f} ms; wall mean {np.mean(r.wall_ms):.1f} ms, "
+            f"p95 {np.percentile(r.wall_ms, 95):.1f} ms"
+        )
+        if r.steps_ms:
+            steps = ", ".join(f"{k} {v / len(pairs):.2f}" for k, v in r.steps_ms.items() if v)
+            print(f"  per pair by step (thread ms): {steps}")
+            print(f"  whole-image searches: {r.whole}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,48 @@
+"""Discovery: a cheap whole-image scan for markers no prediction covers.
+
+The prepared grey image is scaled by ``discovery_scale`` (area averaging,
+``cv2.INTER_AREA``, which keeps a marker's edges as edges) and OpenCV's
+detector runs on it without corner refinement: the scan only says where a
+marker is. Each marker found gets a region around its corners, scaled back
+to full resolution (pixel centres: ``x_full = (x + 0.5) / s - 0.5``), and is
+then detected in that region at full resolution like a predicted one, so a
+discovered marker's corners and pose are those of a full-frame search.
+
+At half scale a marker's side halves: a 4x4 marker (6 cells across, border
+included) then needs about 20 px of side at full resolution to decode; what
+that costs in range is measured in docs/performance-and-accuracy.md.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ..detect import MarkerDetector
+from .roi import Region, region_around
+
+#: Extra padding (full-resolution pixels) for corners found at reduced scale: a
+#: coarse corner is off by up to a pixel of the small image.
+_COARSE_PAD = 2.0
+
+
+def discover(detector: MarkerDetector, gray: NDArray[np.uint8], scale: float) -> list[Region]:
+    """Regions (full-resolution pixels) around every marker found in ``gray`` scaled by ``scale``."""
+    h, w = gray.shape[:2]
+    if scale >= 1.0:
+        small = gray
+    else:
+        size = (max(1, round(w * scale)), max(1, round(h * scale)))
+        small = np.asarray(cv2.resize(gray, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
+    sx, sy = w / small.shape[1], h / small.shape[0]
+    corners, _ = detector.find_corners(small, refine=False)
+    out = []
+    for quad in corners:
+        full = np.empty_like(quad)
+        full[:, 0] = (quad[:, 0] + 0.5) * sx - 0.5
+        full[:, 1] = (quad[:, 1] + 0.5) * sy - 0.5
+        region = region_around(full, _COARSE_PAD * max(sx, sy), (w, h))
+        if region is not None:
+            out.append(region)
+    return out

@@ -1,0 +1,150 @@
+"""A pair's two streams searched in regions of interest, IR guiding colour.
+
+``PairSearch`` decides, per pair, where each stream is searched
+(``stream.py``) and feeds the fused result back into its ``Predictor``:
+
+- **IR** is searched around the markers predicted for the pair's stamp,
+  with a discovery scan every ``discovery_every`` pairs (by sequence number).
+- **Colour**, with ``guide: ir_first`` and the IR frame detected, waits for
+  IR: every marker IR found this pair is carried into the colour frame
+  (``T_color_ir`` and the IR pose) and projected through the colour camera,
+  and colour is searched there and around the markers predicted from earlier
+  pairs that IR did not find. The IR-found pose is of this very pair, so its
+  region is tight (the pose's covariance, the extrinsic's uncertainty and the
+  motion over the exposures' skew). Colour gets no discovery scan of its own;
+  instead its whole image is searched every ``full_color_every`` pairs, for
+  markers IR cannot see (a foil the D435's IR over-exposes, a paper marker).
+  A pair whose IR frame is not detected (a lit frame under ``lit_ir_frames:
+  skip``) searches colour on its own, as with ``guide: none``.
+- With ``guide: none`` the two streams are searched at once, each around
+  its own predictions with its own discovery scans.
+
+Either stream is searched whole while nothing is predicted in it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from ..detect import Detection, MarkerDetector
+from ..frames import FramePair
+from ..fuse import MarkerPose
+from ..geometry import FloatArray, Transform
+from .options import SearchConfig
+from .predict import Prediction, Predictor
+from .stream import StreamCost, search_stream
+
+#: Added to an IR-found pose carried into colour (1 sigma): the factory extrinsic's
+#: error (0.5 mm, 0.1 degrees) and motion between the two exposures.
+_GUIDE_STD = (0.002, math.radians(0.5))
+
+
+def _rotated(cov: FloatArray, R: FloatArray) -> FloatArray:
+    out = np.empty((6, 6))
+    for i in (0, 3):
+        for j in (0, 3):
+            out[i : i + 3, j : j + 3] = R @ cov[i : i + 3, j : j + 3] @ R.T
+    return out
+
+
+def guided_predictions(
+    ir_dets: Sequence[Detection], T_color_ir: Transform, skew_s: float, speed_m_s: float = 2.0
+) -> list[Prediction]:
+    """Each IR detection's pose (every IPPE solution kept) as a colour-frame prediction."""
+    out = []
+    lin, ang = _GUIDE_STD
+    lin = math.hypot(lin, speed_m_s * abs(skew_s))
+    extra = np.diag([lin**2] * 3 + [ang**2] * 3)
+    for det in ir_dets:
+        if det.size_m is None:
+            continue
+        for cand in det.candidates[:2]:
+            T = T_color_ir @ cand.T_cam_marker
+            base = np.diag([0.005**2] * 3 + [math.radians(2.0) ** 2] * 3)
+            cov = _rotated(cand.cov, T_color_ir.R) if cand.cov is not None else base
+            out.append(Prediction(det.id, det.size_m, T, cov + extra, 0.0))
+    return out
+
+
+class PairSearch:
+    """Both streams of a pair searched by the ``detection.search`` options; thread-safe."""
+
+    def __init__(self, config: SearchConfig, color: MarkerDetector, ir: MarkerDetector) -> None:
+        self.config = config
+        self.color = color
+        self.ir = ir
+        self.predictor = Predictor(config.accel_m_s2, config.spin_accel_rad_s2, config.lost_after_s)
+
+    def _search(
+        self,
+        detector: MarkerDetector,
+        pair: FramePair,
+        preds: Sequence[Prediction],
+        *,
+        whole: bool,
+        discover: bool,
+    ) -> tuple[list[Detection], StreamCost]:
+        c = self.config
+        ir = detector.stream == "ir"
+        frame = pair.ir if ir else pair.color
+        T = pair.T_color_ir.inverse() if ir else Transform()
+        return search_stream(
+            detector,
+            frame,
+            preds,
+            T,
+            whole=whole,
+            discover=discover,
+            padding_sigmas=c.padding_sigmas,
+            discovery_scale=c.discovery_scale,
+            max_area_fraction=c.max_area_fraction,
+        )
+
+    def detect(
+        self, pair: FramePair, detect_ir: bool, pool: ThreadPoolExecutor | None
+    ) -> tuple[list[Detection], list[Detection], StreamCost, StreamCost]:
+        """Colour and IR detections of ``pair`` and what each search cost."""
+        c = self.config
+        preds = self.predictor.predict(pair.camera_name, pair.stamp_ns)
+        discover = pair.seq % c.discovery_every == 0
+        if c.guide == "ir_first" and detect_ir:
+            ir_dets, ir_cost = self._search(self.ir, pair, preds, whole=False, discover=discover)
+            guided = guided_predictions(ir_dets, pair.T_color_ir, pair.skew_ns / 1e9)
+            found = {p.id for p in guided}
+            color_preds = guided + [p for p in preds if p.id not in found]
+            whole = pair.seq % c.full_color_every == 0
+            color_dets, color_cost = self._search(
+                self.color, pair, color_preds, whole=whole, discover=False
+            )
+            return color_dets, ir_dets, color_cost, ir_cost
+        future = (
+            pool.submit(self._search, self.color, pair, preds, whole=False, discover=discover)
+            if pool
+            else None
+        )
+        ir_dets, ir_cost = (
+            self._search(self.ir, pair, preds, whole=False, discover=discover)
+            if detect_ir
+            else ([], StreamCost())
+        )
+        color_dets, color_cost = (
+            future.result()
+            if future
+            else self._search(self.color, pair, preds, whole=False, discover=discover)
+        )
+        return color_dets, ir_dets, color_cost, ir_cost
+
+    def observe(self, pair: FramePair, markers: Sequence[MarkerPose]) -> None:
+        """The pair's fused markers, for the predictions of the pairs that follow."""
+        items = []
+        for m in markers:
+            sp = m.color or m.ir
+            size = sp.detection.size_m if sp is not None else None
+            if size is None:
+                continue
+            items.append((m.id, size, m.T_color_marker, m.cov))
+        self.predictor.observe(pair.camera_name, pair.stamp_ns, items)

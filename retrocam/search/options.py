@@ -1,0 +1,87 @@
+"""The ``detection.search`` options: where in each image the detector looks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from ..schema import check, in_range, positive
+
+SearchMode = Literal["roi", "full"]
+Guide = Literal["ir_first", "none"]
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """Detection in regions of interest around predicted markers (see docs/detection.md)."""
+
+    mode: SearchMode = field(
+        default="full",
+        metadata={
+            "doc": "roi: search around each known marker's predicted corners, with periodic "
+            "reduced-resolution discovery scans; full: the whole of every image, every pair"
+        },
+    )
+    discovery_every: int = field(
+        default=3,
+        metadata={
+            **check(in_range(1, 1000)),
+            "doc": "roi: a discovery scan for new markers every this many pairs (by sequence "
+            "number; 3 finds a marker within 3 frames of it becoming detectable)",
+        },
+    )
+    discovery_scale: float = field(
+        default=0.5,
+        metadata={
+            **check(in_range(0.1, 1.0)),
+            "doc": "roi: discovery scans run on the image scaled by this factor",
+        },
+    )
+    padding_sigmas: float = field(
+        default=3.0,
+        metadata={
+            **check(in_range(0.5, 20)),
+            "doc": "roi: a region covers the predicted corners this many standard deviations out",
+        },
+    )
+    accel_m_s2: float = field(
+        default=5.0,
+        metadata={
+            **check(positive),
+            "doc": "roi: a marker's unforeseen linear acceleration (1 sigma), widening regions "
+            "with the time since it was last seen",
+        },
+    )
+    spin_accel_rad_s2: float = field(
+        default=20.0,
+        metadata={**check(positive), "doc": "roi: the same for its angular acceleration"},
+    )
+    lost_after_s: float = field(
+        default=0.3,
+        metadata={
+            **check(positive),
+            "doc": "roi: a marker not seen for this long is no longer predicted",
+        },
+    )
+    max_area_fraction: float = field(
+        default=0.5,
+        metadata={
+            **check(in_range(0.01, 1.0)),
+            "doc": "roi: when the regions cover more of an image than this, it is searched whole",
+        },
+    )
+    guide: Guide = field(
+        default="ir_first",
+        metadata={
+            "doc": "ir_first: detect IR first and search colour where IR's markers project "
+            "(colour then waits for IR); none: both streams at once, each on its own"
+        },
+    )
+    full_color_every: int = field(
+        default=15,
+        metadata={
+            **check(in_range(1, 10000)),
+            "doc": "ir_first: a whole colour image is searched every this many pairs, for "
+            "markers IR does not see",
+        },
+    )

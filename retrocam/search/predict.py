@@ -1,0 +1,176 @@
+"""Where each known marker will be at a pair's stamp: poses, covariances, image corners.
+
+``Predictor`` keeps, per camera and marker id, the last few fused poses
+(``T_color_marker`` and its covariance) that detection produced, and
+extrapolates them to the stamp of the pair about to be detected:
+
+- with two observations, at constant linear and angular velocity (the
+  velocity from the two poses' difference);
+- with one, at rest, with a velocity uncertainty of ``_SPEED_M_S`` /
+  ``_SPIN_RAD_S`` (a marker just found may be moving at any speed a hand or a
+  robot gives it).
+
+The predicted covariance is the newer pose's, plus that of the velocity
+estimate times the step (the two poses taken as independent), plus white
+acceleration of ``accel_m_s2`` / ``spin_accel_rad_s2`` (1 sigma) over the
+step: ``(a dt^2 / 2)^2``.
+
+**Why the detection results and not the tracker's tracks.** The tracker runs on
+the delivery thread, after the pairs are put back in order; with two workers
+and a queue of four its state lags the pair being detected by up to six
+pairs. The fused results are known as soon as a worker finishes a pair, so
+they are the freshest source there is, and they exist with or without a
+tracker stage.
+
+**Threads.** Detection workers call ``observe`` and ``predict`` concurrently and
+out of order (pair n+1 may be detected before pair n is done). Every call
+takes one lock; ``predict`` uses the two observations nearest the stamp
+asked for, before or after it (one after is an interpolation), so a
+prediction a frame or two stale is extrapolated over the gap and an
+observation that arrives late still counts. Observations further than
+``lost_after_s`` from the stamp are not used (a replay started over, a
+marker gone); a marker without any is not predicted.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import FloatArray, Transform
+from ..stages.se3_filter import so3_exp, so3_log
+
+#: Observations kept per marker: enough for two workers finishing out of order.
+_HISTORY = 6
+#: A marker seen once may be moving at up to about this speed (1 sigma).
+_SPEED_M_S = 1.0
+_SPIN_RAD_S = 2.0
+#: A pose without a covariance (fusion weights other than ``covariance``) is taken
+#: as good to this (1 sigma): 5 mm, 2 degrees.
+_FALLBACK_STD = (0.005, math.radians(2.0))
+
+
+@dataclass(frozen=True, eq=False)
+class Prediction:
+    """One marker's predicted pose at a stamp, in the colour optical frame.
+
+    Attributes:
+        id: marker id.
+        size_m: its side length.
+        T_color_marker: the predicted pose.
+        cov: its 6x6 covariance (x y z rx ry rz, fixed axes of the colour frame).
+        age_s: time from the newest observation used to the stamp.
+    """
+
+    id: int
+    size_m: float
+    T_color_marker: Transform
+    cov: FloatArray
+    age_s: float
+
+
+@dataclass(frozen=True, eq=False)
+class _Observation:
+    stamp_ns: int
+    T: Transform
+    cov: FloatArray
+    size_m: float
+
+
+def _fallback_cov() -> FloatArray:
+    lin, ang = _FALLBACK_STD
+    return np.diag([lin**2] * 3 + [ang**2] * 3)
+
+
+class Predictor:
+    """Recent fused poses per camera and marker, extrapolated on request; thread-safe."""
+
+    def __init__(
+        self, accel_m_s2: float = 5.0, spin_accel_rad_s2: float = 20.0, lost_after_s: float = 0.3
+    ) -> None:
+        self.accel_m_s2 = accel_m_s2
+        self.spin_accel_rad_s2 = spin_accel_rad_s2
+        self.lost_after_ns = round(lost_after_s * 1e9)
+        self._lock = threading.Lock()
+        self._seen: dict[str, dict[int, deque[_Observation]]] = {}
+
+    def observe(
+        self,
+        camera: str,
+        stamp_ns: int,
+        markers: Iterable[tuple[int, float, Transform, FloatArray | None]],
+    ) -> None:
+        """Poses detected in a pair: ``(id, size_m, T_color_marker, cov or None)`` each.
+
+        A marker that appears twice in one pair (two prints of one id) is not
+        predicted from that pair: which of them moved where is unknown.
+        """
+        items = list(markers)
+        counts: dict[int, int] = {}
+        for marker_id, *_ in items:
+            counts[marker_id] = counts.get(marker_id, 0) + 1
+        with self._lock:
+            seen = self._seen.setdefault(camera, {})
+            for marker_id, size, T, cov in items:
+                if counts[marker_id] > 1:
+                    continue
+                c = _fallback_cov() if cov is None else np.asarray(cov, dtype=np.float64)
+                history = seen.setdefault(marker_id, deque(maxlen=_HISTORY))
+                if any(o.stamp_ns == stamp_ns for o in history):
+                    continue
+                history.append(_Observation(int(stamp_ns), T, c, size))
+            # Forget what is far older than this pair (markers gone for good).
+            for marker_id in [
+                m
+                for m, h in seen.items()
+                if all(abs(o.stamp_ns - stamp_ns) > 4 * self.lost_after_ns for o in h)
+            ]:
+                del seen[marker_id]
+
+    def forget(self, camera: str) -> None:
+        """Drop everything known of ``camera`` (it reconnected, a replay started over)."""
+        with self._lock:
+            self._seen.pop(camera, None)
+
+    def predict(self, camera: str, stamp_ns: int) -> list[Prediction]:
+        """Every marker of ``camera`` seen within ``lost_after_s`` of ``stamp_ns``, predicted to it."""
+        with self._lock:
+            seen = self._seen.get(camera, {})
+            nearest = {
+                marker_id: sorted(
+                    (o for o in h if 0 < abs(o.stamp_ns - stamp_ns) <= self.lost_after_ns),
+                    key=lambda o: abs(o.stamp_ns - stamp_ns),
+                )[:2]
+                for marker_id, h in seen.items()
+            }
+        out = []
+        for marker_id, obs in nearest.items():
+            if obs:
+                out.append(self._extrapolate(marker_id, obs, stamp_ns))
+        return out
+
+    def _extrapolate(self, marker_id: int, obs: list[_Observation], stamp_ns: int) -> Prediction:
+        ref = obs[0]  # nearest in time
+        dt = (stamp_ns - ref.stamp_ns) / 1e9
+        cov = ref.cov.copy()
+        R, t = ref.T.R, ref.T.t
+        if len(obs) == 2 and obs[1].stamp_ns != ref.stamp_ns:
+            other = obs[1]
+            span = (ref.stamp_ns - other.stamp_ns) / 1e9
+            v = (ref.T.t - other.T.t) / span
+            w = so3_log(ref.T.R @ other.T.R.T) / span
+            t = t + v * dt
+            R = so3_exp(w * dt) @ R
+            cov += (dt / span) ** 2 * (ref.cov + other.cov)
+        else:
+            cov[:3, :3] += np.eye(3) * (_SPEED_M_S * dt) ** 2
+            cov[3:, 3:] += np.eye(3) * (_SPIN_RAD_S * dt) ** 2
+        half = dt * dt / 2.0
+        cov[:3, :3] += np.eye(3) * (self.accel_m_s2 * half) ** 2
+        cov[3:, 3:] += np.eye(3) * (self.spin_accel_rad_s2 * half) ** 2
+        return Prediction(marker_id, ref.size_m, Transform._trusted(R, t), cov, abs(dt))

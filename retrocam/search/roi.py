@@ -1,0 +1,221 @@
+"""Regions of interest: predicted markers to image rectangles, and OpenCV run in them.
+
+A predicted pose (``predict.py``) is carried into the stream's optical frame
+and its four corners are projected through the stream's camera model,
+distortion included. Each corner's 2x2 pixel covariance comes from the pose
+covariance through the projection's Jacobian (numerical, six perturbations
+of the pose); a region is the corners' bounding box grown by
+``padding_sigmas`` times the largest corner standard deviation, plus a
+margin that OpenCV's detector needs around a marker:
+
+- the quiet zone its contour search and adaptive threshold see (the largest
+  default threshold window is 23 px, so 12 px beyond the black border), and
+- a quarter of the marker's side, so that the white surround of a marker is
+  in the crop and its border never touches the crop's edge
+  (``minDistanceToBorder``).
+
+Overlapping regions are merged into their bounding box until none overlap,
+so a marker lies wholly inside at most one crop and is found once.
+
+``detect_in`` runs ``MarkerDetector.find_corners(crop=True)`` on each crop at full
+resolution (OpenCV's relative size limits, ``minMarkerPerimeterRate`` and
+``maxMarkerPerimeterRate``, then scale with the crop; a crop holds its
+marker with a margin, so the lower limit only admits smaller contours, which
+must still decode) and maps the corners back into the full image. OpenCV's
+border distance is applied to the full image, not to the crop (see
+``find_corners``): a crop's corners then agree with a full search's to
+1e-4 px. The
+``edges`` refinement then runs on the full image as for a full-frame search,
+so a marker's corners and pose do not depend on how it was found.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..camera_model import CameraModel
+from ..detect import MarkerDetector, marker_object_points
+from ..geometry import FloatArray, Transform
+from ..stages.se3_filter import so3_exp
+from .predict import Prediction
+
+#: Pixels kept around a marker beyond its padding (see the module docstring).
+MARGIN_PX = 12
+#: ... and this fraction of its side.
+MARGIN_SIDE = 0.25
+#: Perturbation of the pose for the projection's Jacobian (m, rad).
+_STEP = (1e-4, 1e-4)
+#: A quad with a corner this near an edge of its crop (inside the image) is not taken.
+_CROP_EDGE_PX = 3
+#: A corner predicted nearer than this to the camera plane is not projected.
+_MIN_Z_M = 0.05
+
+
+@dataclass(frozen=True)
+class Region:
+    """A rectangle of an image, ``[x0, x1) x [y0, y1)`` in whole pixels."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+
+    @property
+    def area(self) -> int:
+        """Pixels covered."""
+        return max(0, self.x1 - self.x0) * max(0, self.y1 - self.y0)
+
+    def overlaps(self, other: Region) -> bool:
+        """True when the two rectangles share a pixel."""
+        return (
+            self.x0 < other.x1 and other.x0 < self.x1 and self.y0 < other.y1 and other.y0 < self.y1
+        )
+
+    def union(self, other: Region) -> Region:
+        """The bounding box of both."""
+        return Region(
+            min(self.x0, other.x0),
+            min(self.y0, other.y0),
+            max(self.x1, other.x1),
+            max(self.y1, other.y1),
+        )
+
+
+#: The six perturbed poses of the Jacobian: translations along x, y, z, then rotations
+#: about them (fixed axes, as the covariance is written).
+_ROT_STEPS = [so3_exp(np.eye(3)[k] * _STEP[1]) for k in range(3)]
+
+
+def projected_corners(
+    preds: Sequence[Prediction], T_stream_color: Transform, camera: CameraModel
+) -> list[tuple[FloatArray, FloatArray] | None]:
+    """Each predicted marker's corners in a stream's image (4, 2) and each corner's 2x2
+    pixel covariance (4, 2, 2); None for a marker with a corner behind the camera.
+
+    One projection call for all markers and their seven poses (the prediction and the
+    six perturbations of the numerical Jacobian)."""
+    if not preds:
+        return []
+    pts = np.empty((len(preds), 7, 4, 3))
+    Rs, ts = T_stream_color.R, T_stream_color.t
+    for n, pred in enumerate(preds):
+        obj = marker_object_points(pred.size_m)
+        R, t = pred.T_color_marker.R, pred.T_color_marker.t
+        local = obj @ R.T  # the corners about the marker's centre, in the colour frame
+        pts[n, :] = local + t
+        for k in range(3):
+            pts[n, 1 + k] = local + t
+            pts[n, 1 + k, :, k] += _STEP[0]
+            pts[n, 4 + k] = local @ _ROT_STEPS[k].T + t
+    pts = pts @ Rs.T + ts
+    behind = np.any(pts[..., 2] < _MIN_Z_M, axis=(1, 2))
+    px = camera.project(np.where(pts[..., 2:3] < _MIN_Z_M, 1.0, pts).reshape(-1, 3))
+    px = px.reshape(len(preds), 7, 4, 2)
+    out: list[tuple[FloatArray, FloatArray] | None] = []
+    for n, pred in enumerate(preds):
+        if behind[n]:
+            out.append(None)
+            continue
+        base = px[n, 0]
+        J = np.empty((4, 2, 6))
+        for k in range(6):
+            J[:, :, k] = (px[n, 1 + k] - base) / _STEP[k // 3]
+        out.append((base, J @ pred.cov @ J.transpose(0, 2, 1)))
+    return out
+
+
+def region_around(
+    corners_px: FloatArray, pad_px: float, image_size: tuple[int, int]
+) -> Region | None:
+    """The rectangle holding ``corners_px`` grown by ``pad_px`` and the detector's margin,
+    clipped to the image (``(width, height)``); None when it lies wholly outside or the
+    marker it would hold could not fit."""
+    c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(c)):
+        return None
+    side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
+    grow = pad_px + MARGIN_PX + MARGIN_SIDE * side
+    w, h = image_size
+    x0 = max(0, int(np.floor(c[:, 0].min() - grow)))
+    y0 = max(0, int(np.floor(c[:, 1].min() - grow)))
+    x1 = min(w, int(np.ceil(c[:, 0].max() + grow)) + 1)
+    y1 = min(h, int(np.ceil(c[:, 1].max() + grow)) + 1)
+    if x1 - x0 < 2 * MARGIN_PX or y1 - y0 < 2 * MARGIN_PX:
+        return None
+    return Region(x0, y0, x1, y1)
+
+
+def predicted_regions(
+    preds: Iterable[Prediction],
+    T_stream_color: Transform,
+    camera: CameraModel,
+    padding_sigmas: float,
+) -> list[Region]:
+    """One region per predicted marker that falls (partly) in the image."""
+    out = []
+    for got in projected_corners(list(preds), T_stream_color, camera):
+        if got is None:
+            continue
+        corners, cov_px = got
+        # The largest eigenvalue of each corner's 2x2 covariance, in closed form.
+        a, b, d = cov_px[:, 0, 0], cov_px[:, 0, 1], cov_px[:, 1, 1]
+        top = (a + d) / 2.0 + np.sqrt(((a - d) / 2.0) ** 2 + b * b)
+        sigma = float(np.sqrt(max(float(np.max(top)), 0.0)))
+        if not np.isfinite(sigma):
+            continue
+        region = region_around(corners, padding_sigmas * sigma, camera.size)
+        if region is not None:
+            out.append(region)
+    return out
+
+
+def merge(regions: Sequence[Region]) -> list[Region]:
+    """Regions merged until none overlap (each group replaced by its bounding box)."""
+    out = list(regions)
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                if out[i].overlaps(out[j]):
+                    out[i] = out[i].union(out.pop(j))
+                    merged = True
+                    break
+            if merged:
+                break
+    return out
+
+
+def detect_in(
+    detector: MarkerDetector, gray: NDArray[np.uint8], regions: Sequence[Region]
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """OpenCV's corners (N, 4, 2) in full-image pixels and ids (N,) of the markers inside
+    ``regions`` (which must not overlap), each crop searched at full resolution."""
+    quads: list[FloatArray] = []
+    ids: list[NDArray[np.int64]] = []
+    h, w = gray.shape[:2]
+    border = detector.min_distance_to_border
+    for r in regions:
+        crop = np.ascontiguousarray(gray[r.y0 : r.y1, r.x0 : r.x1])
+        c, i = detector.find_corners(crop, crop=True)
+        if not len(i):
+            continue
+        c = c + np.array([r.x0, r.y0], dtype=np.float64)
+        # OpenCV's border distance, applied to the full image as a full search does; and a
+        # quad against an edge of the crop inside the image is a marker cut off there.
+        lo_x = border if r.x0 == 0 else r.x0 + _CROP_EDGE_PX
+        lo_y = border if r.y0 == 0 else r.y0 + _CROP_EDGE_PX
+        hi_x = w - 1 - border if r.x1 == w else r.x1 - 1 - _CROP_EDGE_PX
+        hi_y = h - 1 - border if r.y1 == h else r.y1 - 1 - _CROP_EDGE_PX
+        x, y = c[:, :, 0], c[:, :, 1]
+        keep = np.all((x >= lo_x) & (x <= hi_x) & (y >= lo_y) & (y <= hi_y), axis=1)
+        if np.any(keep):
+            quads.append(c[keep])
+            ids.append(i[keep])
+    if not quads:
+        return np.empty((0, 4, 2)), np.empty(0, np.int64)
+    return np.concatenate(quads), np.concatenate(ids)
