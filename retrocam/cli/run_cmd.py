@@ -105,8 +105,9 @@ def check(config: Config) -> str:
 
     ``load_config`` has validated every section (camera options through the
     backends' SDK-free options classes); this also builds the marker dictionary
-    and the detector parameters and the stages as ``Daemon.run`` does. No camera
-    is opened and no output is created.
+    and the detector parameters and the stages as ``Daemon.run`` does, and the
+    robot's frame tree (mounts connected to the output frame, frames that do not
+    collide). No camera is opened and no output is created.
 
     Raises:
         ConfigError: the dictionary or the detection parameters are invalid.
@@ -123,9 +124,16 @@ def check(config: Config) -> str:
     ]
     outputs = [out.kind for out in config.outputs]
     noun = "camera" if len(cameras) == 1 else "cameras"
+    tree = config.frame_tree()
+    mounted = [n for n in tree.cameras if tree.mounted(n)]
+    robot = (
+        f"; robot frame: {tree.output_frame} ({len(mounted)} mounted)"
+        if tree.output_frame is not None and config.robot.enabled
+        else ""
+    )
     return (
         f"{config.origin}: ok ({len(cameras)} {noun}: {', '.join(cameras)}; "
-        f"outputs: {', '.join(outputs) or 'none'})"
+        f"outputs: {', '.join(outputs) or 'none'}{robot})"
     )
 
 

@@ -19,6 +19,13 @@ Once per ``daemon.status_period_s`` it builds a status snapshot
 (``status()``), hands it to outputs that take status (Zenoh) and, once it has
 told systemd READY, pings the systemd watchdog while it is healthy.
 
+With a camera ``mount`` (or any output that takes robot-frame results) the
+daemon also runs a ``RobotFuser`` (``robot/multi_camera.py``): every camera's
+results, after its stages, go to it, and it sends one pose per marker in the
+output frame to the outputs. Every output is handed the frame tree
+(``Output.attach_frames``) before it starts; the fuser's counters are the
+status's ``robot`` key (None without a fuser).
+
 The daemon is the ``Control`` (``control.py``) that transports serve.
 
 Exit status of ``run``: 0 when every camera ran to its end or until the stop
@@ -45,6 +52,7 @@ from ..frames import FramePair
 from ..outputs import Output, build_outputs
 from ..outputs.registry import preflight
 from ..pipeline import OutputSpec, Pipeline, Policy, lit_ir_gate
+from ..robot.multi_camera import RobotFuser
 from ..stages import Stage, build_stages
 from ..stats import Percentiles
 from .camera_runner import Backoff, CameraRunner, wait_all
@@ -210,6 +218,7 @@ class Daemon:
             "cameras": {name: self.camera_status(name) for name in self.runners},
             "outputs": outputs,
             "output_errors": pipe.output_errors if pipe is not None else {},
+            "robot": pipe.robot.counters() if pipe is not None and pipe.robot else None,
         }
 
     def _update_rates(self) -> None:
@@ -288,6 +297,7 @@ class Daemon:
         self.pipeline = pipeline = Pipeline(
             color, ir, specs, cfg.fusion, cfg.pipeline, lit_ir_gate(cfg.detection.lit_ir_frames)
         )
+        self._attach_robot(pipeline, specs)
         notifier = systemd.Notifier.from_environment()
         try:
             for name, run in self.runners.items():
@@ -318,6 +328,16 @@ class Daemon:
                     c.last_error,
                 )
         return 1 if failed or broken or pipeline.output_errors else 0
+
+    def _attach_robot(self, pipeline: Pipeline, specs: list[OutputSpec]) -> None:
+        """Hand every output the frame tree; run a fuser when an output wants robot results."""
+        cfg = self.config
+        tree = cfg.frame_tree()  # the enabled cameras: those that run
+        for spec in specs:
+            spec.output.attach_frames(tree)
+        takers = [w for w in pipeline.outputs if w.output.robot_wanted()]
+        if cfg.robot.enabled and takers:
+            pipeline.attach_robot(RobotFuser(tree, cfg.robot, takers, cfg.markers.size_for))
 
     @staticmethod
     def _policy(run: CameraRunner) -> Policy:

@@ -51,6 +51,13 @@ class Output(ABC):
     def write_robot(self, result: RobotResult) -> None:  # noqa: B027
         """Take one robot-frame result (only called when ``takes_robot``)."""
 
+    def robot_wanted(self) -> bool:
+        """Whether robot results are queued for this output (asked after ``attach_frames``).
+
+        ``takes_robot`` by default; the JSON outputs want them only when a camera is mounted.
+        """
+        return self.takes_robot
+
     def attach_frames(self, frames: FrameTree) -> None:  # noqa: B027
         """Take the static frame tree (mounts, camera frames); called once, before the output starts.
 

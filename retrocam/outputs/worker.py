@@ -145,10 +145,10 @@ class OutputWorker:
     ) -> bool:
         """Queue a robot-frame result like ``put`` (same queue, same policy); False when not queued.
 
-        Outputs that do not ``takes_robot`` are skipped (False). ``lossless``
-        says every contributing camera is a recording.
+        Outputs that do not want robot results (``Output.robot_wanted``) are
+        skipped (False). ``lossless`` says every contributing camera is a recording.
         """
-        if not self.output.takes_robot:
+        if not self.output.robot_wanted():
             return False
         return self.put(result, lossless, stop)
 

@@ -14,6 +14,10 @@
                                   ▼
              one OutputWorker thread per output, each behind its own bounded queue
 
+With ``attach_robot`` every delivery also hands its results to a robot-frame
+fuser (``robot/multi_camera.py``), which has a thread of its own and sends
+robot results to the same output queues.
+
 Cameras call ``submit``; ``close_camera`` says one has no more pairs. The
 pipeline is ``finished`` when every camera is closed and every pair taken has
 been handed to every output's queue. ``shutdown`` then drains the outputs.
@@ -27,7 +31,7 @@ import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 
@@ -43,6 +47,9 @@ from ..stats import Percentiles
 from .delivery import CameraDelivery
 from .lanes import LaneQueues, LaneStats, Policy
 from .processor import IrGate, PairProcessor
+
+if TYPE_CHECKING:
+    from ..robot.multi_camera import RobotFuser
 
 log = logging.getLogger(__name__)
 
@@ -125,9 +132,17 @@ class Pipeline:
         self._workers: list[threading.Thread] = []
         self._halt = threading.Event()
         self._started = False
+        #: The robot-frame fuser every delivery hands its results to (``attach_robot``).
+        self.robot: RobotFuser | None = None
         #: Pairs per camera that were taken in or queued but never reached the outputs, set
         #: by ``shutdown`` (a stop request cuts the drain short).
         self.abandoned: dict[str, int] = {}
+
+    def attach_robot(self, robot: RobotFuser) -> None:
+        """Hand every camera's results (after its stages) to ``robot`` too; call before ``start``."""
+        self.robot = robot
+        for d in self._deliveries.values():
+            d.robot = robot
 
     def add_camera(
         self,
@@ -142,7 +157,12 @@ class Pipeline:
         self._lanes.add_lane(name, size, policy, max_in_flight=self.config.workers + size)
         self._counters[name] = ProcessingCounters()
         self._deliveries[name] = CameraDelivery(
-            name, stages, self.outputs, policy == "block", lambda: self._lanes.done(name)
+            name,
+            stages,
+            self.outputs,
+            policy == "block",
+            lambda: self._lanes.done(name),
+            self.robot,
         )
 
     def start(self) -> None:
@@ -158,6 +178,8 @@ class Pipeline:
             cv2.setNumThreads(self.config.opencv_threads)
         for out in self.outputs:
             out.start()
+        if self.robot is not None:
+            self.robot.start()
         for d in self._deliveries.values():
             d.start()
         for i in range(self.config.workers):
@@ -184,8 +206,18 @@ class Pipeline:
         return bool(self._workers) and all(t.is_alive() for t in self._workers)
 
     def finished(self) -> bool:
-        """True when every camera is closed and every pair taken has reached the outputs' queues."""
-        return self._lanes.finished()
+        """True when every camera is closed and every pair taken has reached the outputs' queues.
+
+        With a robot-frame fuser, also its robot results: once every lane is
+        finished nothing more can come, so the fuser is closed (it publishes
+        what waits without waiting longer) and must have ended.
+        """
+        if not self._lanes.finished():
+            return False
+        if self.robot is None:
+            return True
+        self.robot.close()
+        return self.robot.idle() and self.robot.join(0)
 
     def queue_stats(self, camera: str) -> LaneStats:
         """Lane counters of ``camera``."""
@@ -275,6 +307,10 @@ class Pipeline:
             t.join(remaining())
         for d in self._deliveries.values():
             d.join(remaining())
+        if self.robot is not None:  # after the deliveries: what they handed over is published
+            self.robot.close()
+            if not self.robot.join(remaining()):
+                self.robot.halt()
         # The colour pool's threads are idle once every worker has ended: wait for them
         # then (they end at once); a worker still stuck in a detection is abandoned.
         idle = not any(t.is_alive() for t in self._workers)

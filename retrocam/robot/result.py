@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..geometry import FloatArray, Transform
 
 
@@ -38,6 +40,12 @@ class RobotMarker:
         cov: its 6x6 covariance (``fuse.POSE_COVARIANCE`` order), or None.
         size_m: the marker's side length.
         contributions: each camera's pose, in camera-name order.
+        consistent: whether the cameras' poses agreed within their covariances (the
+            chi-square gate of ``robot.gate_probability``); None unless two or more
+            cameras saw it with covariances. When False the published pose is the most
+            certain camera's own (weight 1), not an average.
+        cameras_d2: the chi-square statistic of that test (``6 (n - 1)`` degrees of freedom
+            for ``n`` cameras), None when not computed.
     """
 
     id: int
@@ -45,6 +53,18 @@ class RobotMarker:
     cov: FloatArray | None
     size_m: float
     contributions: tuple[Contribution, ...]
+    consistent: bool | None = None
+    cameras_d2: float | None = None
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The cameras that contributed, in camera-name order."""
+        return tuple(c.camera for c in self.contributions)
+
+    @property
+    def distance_m(self) -> float:
+        """Distance from the output frame's origin to the marker centre."""
+        return float(np.linalg.norm(self.T_frame_marker.t))
 
 
 @dataclass(frozen=True, eq=False)
