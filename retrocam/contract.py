@@ -39,6 +39,11 @@
   {"t", "q", "cov"}}``; ``t``, ``q`` and ``cov`` above are then the filtered
   pose, ``measured`` the pair's own.
 
+With a camera ``mount`` the JSON outputs also write robot-frame lines: the
+markers of one instant in the robot's output frame, fused across cameras
+(``robot_to_dict`` at the end of this module). A robot line has ``frame`` and
+no ``camera``; a pair line has ``camera``.
+
 The contract is stable: it is only ever extended by adding fields. Numbers are
 rounded (positions to 1 um, quaternions to 1e-6, pixels to 1e-3,
 covariances to 4 significant digits) so
@@ -55,6 +60,7 @@ import numpy as np
 from .fuse import MarkerPose, StreamPose, TrackInfo
 from .geometry import FloatArray, Transform
 from .result import PairResult
+from .robot.result import RobotMarker, RobotResult
 
 #: The contract's names of the streams: the code says ``color`` where the contract says ``rgb``.
 SOURCE_NAMES = {"color": "rgb", "ir": "ir"}
@@ -89,7 +95,7 @@ STATUS_CAMERA_KEYS = (
     "emitter",
 )
 #: Keys of the whole daemon's status snapshot.
-STATUS_KEYS = ("time", "uptime_s", "config", "cameras", "outputs", "output_errors")
+STATUS_KEYS = ("time", "uptime_s", "config", "cameras", "outputs", "output_errors", "robot")
 
 #: Keys every output object has, in order.
 PAIR_KEYS = (
@@ -239,3 +245,74 @@ def result_json(result: PairResult) -> str:
         object.__setattr__(result, "_contract_json", cached)
     return str(cached)
 
+
+# -- robot-frame lines -----------------------------------------------------------------------
+#
+# With a camera ``mount`` the JSON outputs also write one line per robot-frame
+# result (``robot/result.py``): the markers of one instant in the output frame,
+# fused across the cameras that saw them::
+#
+#     {"frame": "base_link", "stamp_ns": 1765950000012345678,
+#      "markers": [{"id": 7, "t": [x, y, z], "q": [qx, qy, qz, qw], "distance": 1.9,
+#                   "size_m": 0.15, "cov": [36 numbers] | null,
+#                   "consistent": true | false | null, "cameras_d2": 3.1 | null,
+#                   "cameras": [{"camera": "front", "seq": 12,
+#                                "stamp_ns": 1765950000012345678, "t": [...], "q": [...],
+#                                "cov": [...] | null, "weight": 0.61}, ...]}]}
+#
+# - A robot line has ``frame`` and no ``camera``; a pair line has ``camera``.
+#   That is how a reader tells them apart.
+# - ``frame`` is the output frame (``robot.output_frame``, by default the
+#   mounts' parent, ``base_link``). ``stamp_ns`` is on the host clock (ns since
+#   the UNIX epoch): the latest contributing pair's ``host_stamp_ns``.
+# - ``t``, ``q`` and ``cov`` are the marker's pose in ``frame``; ``cov`` is
+#   row-major x y z rx ry rz, position along ``frame``'s axes and a small
+#   rotation about its fixed axes, as ``geometry_msgs/PoseWithCovariance``
+#   orders it. ``distance`` is from ``frame``'s origin.
+# - ``cameras`` are each camera's own pose in ``frame`` with its share
+#   ``weight`` (0..1) of the published pose. ``consistent`` false: the cameras
+#   disagreed beyond their covariances (the chi-square gate), and the published
+#   pose is the most certain camera's (weight 1), not an average.
+# - Pair lines are unchanged: their poses stay in the colour optical frame.
+
+#: Keys every robot-frame line has, in order.
+ROBOT_KEYS = ("frame", "stamp_ns", "markers")
+
+
+def robot_marker_to_dict(m: RobotMarker) -> dict[str, Any]:
+    """One marker of a robot-frame line."""
+    t, q = _pose(m.T_frame_marker)
+    cameras = []
+    for c in m.contributions:
+        ct, cq = _pose(c.T_frame_marker)
+        cameras.append(
+            {
+                "camera": c.camera,
+                "seq": int(c.seq),
+                "stamp_ns": int(c.stamp_ns),
+                "t": ct,
+                "q": cq,
+                "cov": _cov(c.cov),
+                "weight": round(float(c.weight), 6),
+            }
+        )
+    return {
+        "id": int(m.id),
+        "t": t,
+        "q": q,
+        "distance": round(m.distance_m, 6),
+        "size_m": round(float(m.size_m), 6),
+        "cov": _cov(m.cov),
+        "consistent": m.consistent,
+        "cameras_d2": None if m.cameras_d2 is None else round(float(m.cameras_d2), 4),
+        "cameras": cameras,
+    }
+
+
+def robot_to_dict(result: RobotResult) -> dict[str, Any]:
+    """The JSON object of one robot-frame result (see the notes above ``ROBOT_KEYS``)."""
+    return {
+        "frame": result.frame_id,
+        "stamp_ns": int(result.stamp_ns),
+        "markers": [robot_marker_to_dict(m) for m in result.markers],
+    }

@@ -1,4 +1,10 @@
-"""JSON-lines outputs: the output contract, one line per frame pair, to stdout or a file."""
+"""JSON-lines outputs: the output contract, one line per frame pair, to stdout or a file.
+
+When a camera has a ``mount``, robot-frame results are written too, as lines
+of their own (``contract.robot_to_dict``: they have ``frame`` and no
+``camera``), interleaved with the pair lines in the order they were produced.
+Without a mount no robot lines are written, so the output is what it was.
+"""
 
 from __future__ import annotations
 
@@ -8,9 +14,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from ..contract import result_json
+from ..contract import dumps, result_json, robot_to_dict
 from ..errors import RecordingError
 from ..result import PairResult
+from ..robot.frames import FrameTree
+from ..robot.result import RobotResult
 from ..schema import check, positive
 from .base import Output
 
@@ -32,8 +40,11 @@ class JsonlFileOptions:
 
 
 class _JsonLines(Output):
+    takes_robot = True
+
     def __init__(self, stream: TextIO | None, flush_every: int, name: str) -> None:
         self.name = name
+        self._robot_lines = False
         self._stream: TextIO | None = stream
         self._flush_every = flush_every
         self._pending = 0
@@ -50,6 +61,27 @@ class _JsonLines(Output):
                 self.flush()
         except BrokenPipeError:
             # The reader went away (`retrocam run | head`): stop writing, do not crash.
+            self._stream = None
+        except OSError as exc:
+            msg = f"{self.name}: cannot write: {exc.strerror or exc}"
+            raise RecordingError(msg) from None
+
+    def attach_frames(self, frames: FrameTree) -> None:
+        self._robot_lines = frames.output_frame is not None
+
+    def robot_wanted(self) -> bool:
+        return self._robot_lines
+
+    def write_robot(self, result: RobotResult) -> None:
+        if not self._robot_lines or self._stream is None:
+            return
+        try:
+            self._stream.write(dumps(robot_to_dict(result)) + "\n")
+            self.lines += 1
+            self._pending += 1
+            if self._pending >= self._flush_every:
+                self.flush()
+        except BrokenPipeError:
             self._stream = None
         except OSError as exc:
             msg = f"{self.name}: cannot write: {exc.strerror or exc}"

@@ -11,6 +11,10 @@ thread per camera:
 - a blocking output that is full holds up only this camera's delivery (its
   lane fills, see ``lanes.py``), never another camera or the detection workers.
 
+With a robot-frame fuser (``robot/multi_camera.py``) each result goes to it
+too, after the outputs: ``submit`` never waits for a live camera, so the
+cross-camera wait happens on the fuser's own thread and holds up no camera.
+
 A pair whose processing failed arrives as ``None`` and is skipped, keeping the
 order. The lane is told ``done`` only once a result has been handed on, so
 ``Pipeline.finished`` means that every result has reached every output queue.
@@ -23,10 +27,14 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from ..outputs.worker import OutputWorker
 from ..result import PairResult
 from ..stages.base import Stage
+
+if TYPE_CHECKING:
+    from ..robot.multi_camera import RobotFuser
 
 log = logging.getLogger(__name__)
 
@@ -41,12 +49,14 @@ class CameraDelivery:
         outputs: Sequence[OutputWorker],
         lossless: bool,
         done: Callable[[], None],
+        robot: RobotFuser | None = None,
     ) -> None:
         self.camera = camera
         self.stages = list(stages)
         self.outputs = list(outputs)
         self.lossless = lossless
         self._done = done
+        self.robot = robot
         self._waiting: dict[int, PairResult | None] = {}
         self._next = 0
         self._cond = threading.Condition()
@@ -124,6 +134,8 @@ class CameraDelivery:
         result = _with_times(result, (time.perf_counter() - started) * 1000.0)
         for out in self.outputs:
             out.put(result, self.lossless, self._halt)
+        if self.robot is not None:
+            self.robot.submit(result, self.lossless, self._halt)
         self.delivered += 1
 
 
