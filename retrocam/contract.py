@@ -93,6 +93,7 @@ STATUS_CAMERA_KEYS = (
     "detect_ir_ms",
     "stages",
     "emitter",
+    "clock",
 )
 #: Keys of the whole daemon's status snapshot.
 STATUS_KEYS = ("time", "uptime_s", "config", "cameras", "outputs", "output_errors", "robot")

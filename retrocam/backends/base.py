@@ -1,8 +1,11 @@
 """The ``Camera`` interface every backend implements.
 
 ``read`` is a template method: the base class checks state, owns the timeout,
-the counters, the pair sequence numbers and the clock; a backend implements
-only the narrow hooks ``_open``, ``_close`` and ``_read_pair``. Options are a
+the counters, the pair sequence numbers and the clock, and puts every pair's
+capture time on the host clock (``host_time.HostTime``, by the colour frame's
+``timestamp_domain``; an option ``latency_ms`` of a backend's options is the
+constant latency it subtracts). A backend implements only the narrow hooks
+``_open``, ``_close`` and ``_read_pair``. Options are a
 backend's own frozen dataclass, validated on construction (unknown keys are
 errors).
 """
@@ -20,6 +23,7 @@ from typing import Any, ClassVar, Self, TypeVar
 
 from ..errors import CameraError, EndOfStreamError, FrameTimeoutError
 from ..frames import FramePair
+from ..host_time import ClockState, HostTime
 from ..schema import parse
 
 C = TypeVar("C")
@@ -105,6 +109,8 @@ class Camera(ABC):
         )
         self.stats = CameraStats()
         self._clock = clock
+        #: Maps device stamps to the host clock; used only by the thread that reads.
+        self.host_time = HostTime(float(getattr(self.options, "latency_ms", 0.0) or 0.0))
         self._is_open = False
         self._seq = 0
 
@@ -120,6 +126,7 @@ class Camera(ABC):
         if not self._is_open:
             self.stats = CameraStats()
             self._seq = 0
+            self.host_time.restart()
             self._open()
             self._is_open = True
             Camera._open_cameras.add(self)
@@ -176,7 +183,7 @@ class Camera(ABC):
             self.stats.timeouts += 1
             msg = f"camera {self.name!r}: no frame pair within {timeout} s"
             raise FrameTimeoutError(msg)
-        pair = replace(pair, camera_name=self.name, seq=self._seq)
+        pair = self.host_time.stamp(replace(pair, camera_name=self.name, seq=self._seq))
         self._seq += 1
         st = self.stats
         st.pairs += 1
@@ -194,6 +201,10 @@ class Camera(ABC):
             except EndOfStreamError:
                 return
             n += 1
+
+    def clock_state(self) -> ClockState:
+        """How this camera's stamps are put on the host clock (for its status)."""
+        return self.host_time.state()
 
     def now_ns(self) -> int:
         """The host clock, for stamping frames as they arrive."""

@@ -10,6 +10,12 @@ Pairs of a retrocam recording come back exactly as they were recorded (they
 share a log time). Streams of foreign bags are paired by header timestamp
 within ``pair_tolerance_ms`` (default half the median frame period).
 
+Stamps: a bag's header stamps are host (ROS) time, so every pair's
+``host_stamp`` is its colour image's header stamp, ``stamp_source``
+``"recorded"``. Its device stamp (``stamp_ns``) is the one retrocam's own
+recordings keep in their metadata JSON, else the header stamp too. A loop
+shifts both by the same whole clip length, so they keep rising.
+
 Intrinsics come from the camera_info topics, or from calibration files
 (``color_calibration`` / ``ir_calibration``) for bags without them. The
 IR->colour transform is chained from ``/tf_static`` and ``/tf`` between the two
@@ -176,6 +182,8 @@ class ReplayCamera(Camera):
         self._frame_counts = {"color": 0, "ir": 0}
         self._reset_damage()
         self._stamp_sample: list[int] = []
+        #: The header stamp of the last image decoded of each stream (loop offset included).
+        self._header_ns: dict[str, int] = {"color": 0, "ir": 0}
         self._stamp_last = 0
         self._pacer.reset()
         available = reader.topics
@@ -407,7 +415,10 @@ class ReplayCamera(Camera):
         self.stats.unpaired_ir = self._pairer.stats.unpaired_ir
         if got is None:
             return None
-        return FramePair(got[0], got[1], self._T_color_ir)
+        # A foreign bag's frames carry their header stamps as device stamps too.
+        return FramePair(
+            got[0], got[1], self._T_color_ir, host_stamp=got[0].stamp_ns, stamp_source="recorded"
+        )
 
     def _flush_group(self) -> FramePair | None:
         assert self._topics is not None
@@ -430,7 +441,14 @@ class ReplayCamera(Camera):
         except _UndecodableError as exc:
             self._lost(str(exc))
             return None
-        return FramePair(color, ir, self._T_color_ir, truth=truth)
+        return FramePair(
+            color,
+            ir,
+            self._T_color_ir,
+            truth=truth,
+            host_stamp=self._header_ns["color"],
+            stamp_source="recorded",
+        )
 
     def _frame(self, stream: Stream, msg: Any, recorded: dict[str, Any]) -> Frame:
         """A frame from an image message and its recorded metadata (empty for foreign bags)."""
@@ -464,7 +482,9 @@ class ReplayCamera(Camera):
             if len(self._stamp_sample) < 64:
                 self._stamp_sample.append(raw_stamp)
             self._stamp_last = raw_stamp
-        stamp = raw_stamp + self._loop_offset_ns
+        self._header_ns[stream] = raw_stamp + self._loop_offset_ns
+        device = recorded.get("stamp_ns")
+        stamp = (device if isinstance(device, int) else raw_stamp) + self._loop_offset_ns
         fid = self._frame_ids[0 if stream == "color" else 1]
         return Frame(image, stamp, self.now_ns(), seq, model, fid, meta, decode_ms)
 

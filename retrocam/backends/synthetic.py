@@ -9,12 +9,21 @@ IR image, and in ``interleaved`` mode every other frame has it.
 
 Frames are rendered deterministically from ``seed`` and the frame number, so a
 recording of this camera is reproducible bit for bit.
+
+Host stamps (``stamp_source`` ``"synthetic"``): paced (``speed`` > 0), a
+frame's host stamp is the host time at which the simulated sensor took it,
+the moment it fell due (the first frame's read, plus its device time since,
+divided by ``speed``), so it lines up with real time, TF and other cameras as a
+device's would. Unpaced (``speed: 0``) there is no real time to follow, and the
+host stamp is the simulated clock itself (``start_ns``, a UNIX-epoch time, plus
+the frame's time), which keeps recordings made with ``retrocam simulate``
+reproducible.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -121,6 +130,7 @@ class SyntheticCamera(Camera):
         self._pacer = Pacer(self.options.speed)
         self._frame_number = 0
         self._started_at: float | None = None
+        self._host_at_start = 0  # the host clock when frame 0 fell due (paced)
         self._emitter: _SyntheticEmitter | None = None
 
     @property
@@ -200,7 +210,16 @@ class SyntheticCamera(Camera):
             optical_frame(self.name, "ir"),
             ir_meta,
         )
-        return FramePair(color, ir, p.T_color_ir, self.name, frame_number, truth)
+        return FramePair(
+            color,
+            ir,
+            p.T_color_ir,
+            self.name,
+            frame_number,
+            truth,
+            host_stamp=stamp,
+            stamp_source="synthetic",
+        )
 
     def _read_pair(self, timeout: float | None) -> FramePair | None:
         n = self._frame_number
@@ -210,6 +229,7 @@ class SyntheticCamera(Camera):
             now = time.monotonic()
             if self._started_at is None:
                 self._started_at = now
+                self._host_at_start = self.now_ns()
             due = int((now - self._started_at) * self.options.speed * self.fps)
             if self.options.frames is not None:
                 due = min(due, self.options.frames)
@@ -224,4 +244,8 @@ class SyntheticCamera(Camera):
             self._frame_number = n
             return None
         self._frame_number = n + 1
-        return self.render(n)
+        pair = self.render(n)
+        if self.options.speed > 0:
+            due = self._host_at_start + round(n * 1e9 / self.fps / self.options.speed)
+            pair = replace(pair, host_stamp=due)
+        return pair

@@ -217,6 +217,7 @@ class CameraRunner:
             dropped_frames=b.dropped_frames + now.dropped_frames,
             reconnects=self._reconnects,
             since_open=replace(last),
+            clock=self.camera.clock_state().as_dict(),
         )
 
     def _make_snapshot(self) -> RunnerSnapshot:

@@ -26,11 +26,16 @@ key                    life  meaning
 ``markers``            run   markers in processed pairs
 ``since_open``         open  ``pairs``, ``timeouts``, ``unpaired``, ``dropped_frames``,
                              ``last_skew_ns``, ``max_abs_skew_ns`` of the current open
+``clock``              open  how stamps are put on the host clock
+                             (``host_time.ClockState``): ``source``, ``offset_ms``,
+                             ``drift_ppm``, ``residual_p99_ms``, ``settled``,
+                             ``latency_ms``; ``resets`` counts over the run
 =====================  ====  ===========================================================
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,6 +53,7 @@ class DeviceCounts:
     dropped_frames: int = 0
     reconnects: int = 0
     since_open: CameraStats = field(default_factory=CameraStats)
+    clock: Mapping[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -65,6 +71,7 @@ class CameraStatistics:
     failed: int
     markers: int
     since_open: CameraStats
+    clock: Mapping[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The record as status JSON."""
@@ -88,6 +95,7 @@ class CameraStatistics:
                 "last_skew_ns": o.last_skew_ns,
                 "max_abs_skew_ns": o.max_abs_skew_ns,
             },
+            "clock": None if self.clock is None else dict(self.clock),
         }
 
     def summary(self) -> str:
@@ -116,4 +124,5 @@ def camera_statistics(
         failed=failed,
         markers=markers,
         since_open=counts.since_open,
+        clock=counts.clock,
     )

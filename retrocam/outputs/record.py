@@ -149,7 +149,7 @@ class RecordOutput(Output):
         if self.options.poses:
             writer.write_markers(
                 result.pair.camera_name,
-                result.pair.color.host_stamp_ns,
+                result.pair.host_stamp_ns,  # the pair's own log time
                 result_json(result),
             )
 

@@ -6,16 +6,23 @@ Layout for a camera called ``front``::
     /tf_static                     tf2_msgs/TFMessage  front_color_optical_frame -> front_ir_optical_frame
     /front/color/image_raw         sensor_msgs/Image (or .../image_raw/compressed, CompressedImage)
     /front/color/camera_info       sensor_msgs/CameraInfo
-    /front/color/metadata          std_msgs/String   JSON: seq, host_stamp_ns, metadata, truth sizes
+    /front/color/metadata          std_msgs/String   JSON: stamp_ns (device), stamp_source, seq,
+                                                     host_stamp_ns (arrival), metadata, truth sizes
     /front/ir/image_raw            sensor_msgs/Image mono8 / mono16 (or /compressed, png)
     /front/ir/camera_info, /front/ir/metadata
     /front/ground_truth            tf2_msgs/TFMessage  colour optical frame -> front/marker_<id>
     /front/markers                 std_msgs/String   the fused result (output contract JSON),
                                                      written by the daemon's record output
 
-Header stamps are device timestamps; every message of one pair is logged at
-the same log time (the pair's host receive time), which is how replay pairs
-them back exactly. Foxglove opens the files; ``ros2 bag play`` plays them.
+Header stamps are host-clock times (``FramePair.host_stamp_ns``, see
+``host_time.py``): the colour frame's capture time on the host clock, the IR
+frame's that less the pair's skew, so TF lookups and ``ros2 bag play --clock``
+agree with the rest of the robot. The device stamps stay in the metadata JSON
+(``stamp_ns``), with ``stamp_source`` saying how the header stamp was
+obtained. Every message of one pair is logged at the same log time, the pair's
+host stamp, which is how replay pairs them back exactly. (Recordings made
+before this layout stamped headers with the device time and logged the colour
+frame's arrival.) Foxglove opens the files; ``ros2 bag play`` plays them.
 
 Output paths: ``NAME.mcap`` gives one MCAP file; any other path gives a
 rosbag2 directory (``metadata.yaml`` + MCAP file), the layout ``ros2 bag``
@@ -309,7 +316,7 @@ class RecordingWriter:
         self._write(
             self._conn_tf,
             log_ns,
-            tf_message([transform_stamped(pair.T_color_ir, color_id, ir_id, pair.color.stamp_ns)]),
+            tf_message([transform_stamped(pair.T_color_ir, color_id, ir_id, pair.host_stamp_ns)]),
         )
         # The description and /tf_static get a chunk of their own: every pair needs them, and
         # a small chunk is less likely to be where a file is damaged.
@@ -334,7 +341,7 @@ class RecordingWriter:
         if self._writer is None:
             msg = "recording is not open"
             raise RecordingError(msg)
-        log_ns = pair.color.host_stamp_ns
+        log_ns = pair.host_stamp_ns
         topics = self._cameras.get(pair.camera_name) or self._add_camera(pair, log_ns)
         color_id, ir_id = self._frame_ids(pair.camera_name)
         for frame, fid, stream, conn_img, conn_info, conn_meta in (
@@ -348,10 +355,13 @@ class RecordingWriter:
             ),
             (pair.ir, ir_id, "ir", topics.ir_image, topics.ir_info, topics.ir_meta),
         ):
-            self._write(conn_img, log_ns, self._image(frame.image, frame.stamp_ns, fid, stream))
-            self._write(conn_info, log_ns, camera_info(frame.model, frame.stamp_ns, fid))
+            # The IR frame's host stamp: the pair's, less the skew the device measured.
+            header_ns = pair.host_stamp_ns + (frame.stamp_ns - pair.color.stamp_ns)
+            self._write(conn_img, log_ns, self._image(frame.image, header_ns, fid, stream))
+            self._write(conn_info, log_ns, camera_info(frame.model, header_ns, fid))
             meta: dict[str, Any] = {
                 "stamp_ns": frame.stamp_ns,
+                "stamp_source": pair.stamp_source or "arrival",
                 "seq": frame.seq,
                 "host_stamp_ns": frame.host_stamp_ns,
                 "pair_seq": pair.seq,
@@ -373,7 +383,10 @@ class RecordingWriter:
                 )
             transforms = [
                 transform_stamped(
-                    m.T_color_marker, color_id, f"{pair.camera_name}/marker_{m.id}", pair.stamp_ns
+                    m.T_color_marker,
+                    color_id,
+                    f"{pair.camera_name}/marker_{m.id}",
+                    pair.host_stamp_ns,
                 )
                 for m in pair.truth
             ]

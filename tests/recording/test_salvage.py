@@ -52,7 +52,8 @@ def small_pairs() -> list[FramePair]:
         host = p.color.host_stamp_ns + i * 33_000_000
         color = dataclasses.replace(p.color, stamp_ns=stamp, host_stamp_ns=host, seq=i)
         ir = dataclasses.replace(p.ir, stamp_ns=stamp, host_stamp_ns=host, seq=i)
-        out.append(dataclasses.replace(p, color=color, ir=ir, seq=i))
+        # Logged (and header-stamped) at the pair's host stamp: one log time per pair.
+        out.append(dataclasses.replace(p, color=color, ir=ir, seq=i, host_stamp=host))
     return out
 
 

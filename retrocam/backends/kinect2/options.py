@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from ...schema import check, non_negative, positive
+from ...schema import check, in_range, non_negative, positive
 from ..modes import StreamMode, mode_or_auto
 from ..options import TransformOptions
 
@@ -51,6 +51,13 @@ class Kinect2Options:
     )
     pair_tolerance_ms: float = field(
         default=16.7, metadata={**check(positive), "doc": "half a frame period at 30 fps"}
+    )
+    latency_ms: float = field(
+        default=0.0,
+        metadata={
+            **check(in_range(0, 1000)),
+            "doc": "constant exposure-to-arrival delay subtracted from mapped host stamps",
+        },
     )
     speed: float = field(
         default=1.0,

@@ -83,6 +83,13 @@ class RealSenseOptions:
     record_to: Path | None = field(
         default=None, metadata={"doc": "also write an SDK recording (.db3) while streaming"}
     )
+    latency_ms: float = field(
+        default=0.0,
+        metadata={
+            **check(in_range(0, 1000)),
+            "doc": "constant exposure-to-arrival delay subtracted from mapped host stamps",
+        },
+    )
 
     def mode(self, stream: Literal["color", "ir"]) -> StreamMode | None:
         """The requested mode of ``stream``; None for ``auto``."""
