@@ -51,6 +51,7 @@ bench: $(STAMP)
 	$(BIN)/python -m bench.daemon_realtime --seconds 30
 	$(BIN)/python -m bench.output_isolation --seconds 20
 	$(BIN)/python -m bench.per_pair_cost --pairs 30 --rounds 5
+	$(BIN)/python -m bench.replay_vs_naive --pairs 90 --runs 5
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -6,6 +6,9 @@ A D435-like camera (1280x720 colour + 848x480 IR) and a Kinect-like camera
 detection workers, fusion, and publishing on Zenoh (loopback). Latency is
 measured per pair from the moment its camera thread submits it to the moment
 the Zenoh put for it returned on the output's own thread ("pair in -> published").
+Per camera it also prints the mean per pair of every ``StageTimes`` step
+(``retrocam/result.py``; 0 where a step's part does not time it), and for the
+whole process the CPU per pair and the cores both cameras keep busy.
 
 The clips are rendered once with the synthetic cameras at 30 fps (--frames
 pairs each, compressed like fakes/: JPEG colour, lossless IR) into --cache.
@@ -30,7 +33,7 @@ from retrocam.config import parse_config
 from retrocam.daemon import Daemon
 from retrocam.outputs.zenoh import ZenohOutput
 from retrocam.recording import RecordingWriter, WriterOptions
-from retrocam.result import PairResult
+from retrocam.result import PairResult, StageTimes
 from retrocam.transport.zenoh_config import ZenohOptions
 
 
@@ -56,6 +59,7 @@ class TimedZenoh(ZenohOutput):
         super().__init__(options)
         self.submitted = submitted
         self.ms: dict[str, list[float]] = {}
+        self.times: dict[str, list[StageTimes]] = {}
 
     def write(self, result: PairResult) -> None:
         super().write(result)
@@ -63,6 +67,7 @@ class TimedZenoh(ZenohOutput):
         t0 = self.submitted.pop(key, None)
         if t0 is not None:
             self.ms.setdefault(key[0], []).append((time.perf_counter() - t0) * 1000.0)
+            self.times.setdefault(key[0], []).append(result.times)
 
 
 def main() -> None:
@@ -142,8 +147,22 @@ def main() -> None:
             f"latency pair in -> published p50 {p50:.1f} ms, p90 {p90:.1f} ms, p99 {p99:.1f} ms, max {ms.max():.1f} ms"
         )
     print(f"zenoh output queue: {out_dropped} results dropped")
+    steps = ("queued_ms", "detect_color_ms", "detect_ir_ms", "process_ms", *StageTimes.STEPS)
+    for name in daemon.runners:
+        kept = latency.times.get(name, [])[base.get(name, 0) :]
+        if kept:
+            means = ", ".join(
+                f"{s.removesuffix('_ms')} {np.mean([getattr(t, s) for t in kept]):.2f}"
+                for s in steps
+            )
+            print(f"{name:8s} ms per pair, mean: {means}")
     cpu = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
+    processed = sum(s.pairs_in for s in stats1.values())
     print(f"CPU {cpu / (args.seconds + args.warmup):.2f} cores busy on average")
+    print(
+        f"CPU per pair {cpu / max(processed, 1) * 1000:.1f} ms (whole run, start-up included, "
+        f"{processed} pairs)"
+    )
     print(f"peak memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
 
 
