@@ -1,0 +1,159 @@
+"""Latency from a frame pair to its robot-frame ROS 2 message, with one and with two cameras.
+
+The whole daemon runs: mounted synthetic D435-like cameras (paced, ``--fps``),
+the detection workers, fusion, the tracker, the robot-frame fuser, and the
+zenoh output as a native rmw_zenoh node on loopback. A subscriber in this
+process, on its own Zenoh session, takes the fused ``/marker_poses``
+(``geometry_msgs/PoseArray`` in ``base_link``) and each camera's
+``/<camera>/marker_poses`` from their rmw_zenoh data keys and decodes them.
+
+Latency of a message: the host time it was decoded by the subscriber minus
+the host time its pair was handed to the pipeline (the camera thread's
+submit, after the frame was rendered). A fused message is matched to its pair
+by its header stamp, which is the latest contributing pair's host stamp.
+With two cameras the fuser waits, per marker, for the other camera's pair of
+the same instant (``robot.wait_ms``), so its figure includes that wait.
+
+Only messages with at least one pose are counted (the synthetic marker
+leaves the view at times), so a topic's message rate may be below the pair rate.
+
+    python bench/ros2_latency.py [--seconds 15] [--fps 15] [--warmup 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from retrocam.config import parse_config
+from retrocam.daemon import Daemon
+from retrocam.recording.messages import time_to_ns, typestore
+
+POSES = "geometry_msgs/msg/PoseArray"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def config(cameras: list[str], fps: float, port: int) -> Any:
+    # The same scene (seed) and mount for every camera, so the fuser's gate keeps them together.
+    cams = {
+        name: {
+            "backend": "synthetic",
+            "preset": "d435",
+            "fps": fps,
+            "seed": 7,
+            "mount": {"xyz": [0.2, 0.0, 0.5], "rpy": [0.0, 0.2, 0.0]},
+        }
+        for name in cameras
+    }
+    return parse_config(
+        {
+            "cameras": cams,
+            "markers": {"sizes_m": {23: 0.10}},
+            "outputs": [{"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": []}}],
+        },
+        "bench",
+        Path.cwd(),
+    )
+
+
+def run(cameras: list[str], args: argparse.Namespace) -> None:
+    port = free_port()
+    daemon = Daemon(config(cameras, args.fps, port))
+    submitted: dict[int, int] = {}  # host stamp -> host time the pair entered the pipeline
+    original = daemon._submitter
+
+    def stamping(name: str) -> Any:
+        submit = original(name)
+
+        def wrapped(pair: Any, stop: Any) -> Any:
+            submitted[pair.host_stamp_ns] = time.time_ns()
+            return submit(pair, stop)
+
+        return wrapped
+
+    daemon._submitter = stamping  # type: ignore[method-assign]
+    received: dict[str, list[tuple[int, int]]] = {}  # topic -> (header stamp, decoded at)
+    lock = threading.Lock()
+    store = typestore()
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
+    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+
+    def on_sample(sample: Any) -> None:
+        msg = store.deserialize_cdr(sample.payload.to_bytes(), POSES)
+        now = time.time_ns()
+        topic = "/" + str(sample.key_expr).split("/geometry_msgs::")[0].split("/", 1)[1]
+        if msg.poses:
+            with lock:
+                received.setdefault(topic, []).append((time_to_ns(msg.header.stamp), now))
+
+    thread = threading.Thread(target=daemon.run, daemon=True)
+    thread.start()
+    assert daemon.ready.wait(60), "the daemon did not start"
+    session = zenoh.open(conf)
+    subs = [
+        session.declare_subscriber("*/marker_poses/**", on_sample),
+        session.declare_subscriber("*/*/marker_poses/**", on_sample),
+    ]
+    time.sleep(args.warmup)
+    with lock:
+        received.clear()
+    pairs0 = {n: daemon.statistics(n).processed for n in cameras}
+    time.sleep(args.seconds)
+    with lock:
+        got = {k: list(v) for k, v in received.items()}
+    rates = {n: (daemon.statistics(n).processed - pairs0[n]) / args.seconds for n in cameras}
+    for s in subs:
+        s.undeclare()
+    session.close()
+    daemon.request_stop()
+    thread.join(15)
+    print(
+        f"{len(cameras)} camera(s) at {args.fps:g} fps, {args.seconds:g} s measured; pairs "
+        "processed per second: " + ", ".join(f"{n} {r:.1f}" for n, r in rates.items())
+    )
+    for topic in sorted(got):
+        ms = np.array([(t - submitted[s]) / 1e6 for s, t in got[topic] if s in submitted])
+        if len(ms) == 0:
+            print(f"  {topic:22s} no message matched a pair")
+            continue
+        p50, p99 = np.percentile(ms, [50, 99])
+        print(
+            f"  {topic:22s} {len(ms) / args.seconds:5.1f} msgs/s  pair -> decoded "
+            f"p50 {p50:6.1f} ms  p99 {p99:6.1f} ms  max {ms.max():6.1f} ms"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=15.0)
+    ap.add_argument("--fps", type=float, default=15.0)
+    ap.add_argument("--warmup", type=float, default=3.0, help="seconds left out of the figures")
+    args = ap.parse_args()
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python "
+        f"{platform.python_version()}, load average {os.getloadavg()[0]:.1f}"
+    )
+    run(["front"], args)
+    run(["front", "rear"], args)
+
+
+if __name__ == "__main__":
+    main()
