@@ -52,6 +52,7 @@ bench: $(STAMP)
 	$(BIN)/python -m bench.output_isolation --seconds 20
 	$(BIN)/python -m bench.per_pair_cost --pairs 30 --rounds 5
 	$(BIN)/python -m bench.replay_vs_naive --pairs 90 --runs 5
+	$(BIN)/python -m bench.ros2_latency --seconds 20
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
