@@ -19,4 +19,4 @@ daemon:
   reconnect_max_s: 30
 outputs:
   - record: {path: /var/lib/retrocam/recordings, max_size_mb: 4096, max_duration_s: 600}
-  - zenoh: {listen: ["tcp/127.0.0.1:7447"], ros2: true}
+  - zenoh: {ros2: rmw_zenoh}   # ROS 2 topics via the local rmw_zenohd; JSON under retrocam/ (docs/ros2.md)

@@ -17,5 +17,6 @@ detection:
 outputs:
   - record: {path: /var/lib/retrocam/recordings, max_size_mb: 2048, max_duration_s: 600}
   - zenoh:
-      listen: ["tcp/127.0.0.1:7447"]   # loopback only; see docs/user-guide.md to reach it from another machine
-      ros2: true                        # also geometry_msgs/PoseArray for zenoh-bridge-ros2dds
+      listen: ["tcp/127.0.0.1:7448"]   # loopback only, beside the router's 7447; docs/user-guide.md: from another machine
+      connect: ["tcp/localhost:7447"]  # rmw_zenohd, when it runs (retried until it does)
+      ros2: rmw_zenoh                  # a native ROS 2 node (rmw_zenoh_cpp); 'bridge' for zenoh-bridge-ros2dds

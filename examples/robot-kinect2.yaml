@@ -13,4 +13,4 @@ detection:
     tone_map: {method: percentile}              # or kinect_sdk: v / (65535 * 0.24)
 outputs:
   - record: {path: /var/lib/retrocam/recordings, max_size_mb: 2048, max_duration_s: 600}
-  - zenoh: {listen: ["tcp/127.0.0.1:7447"]}
+  - zenoh: {}   # the defaults: listen tcp/127.0.0.1:7448, connect a router at tcp/localhost:7447, ROS 2 via rmw_zenoh

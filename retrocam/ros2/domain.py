@@ -21,7 +21,7 @@ DOMAIN_ID_MAX = 232
 
 
 def domain_problem(value: int | None) -> str | None:
-    """Check: a ROS 2 domain id (or None)."""
+    """Check: 0 to 232."""
     if value is None or 0 <= value <= DOMAIN_ID_MAX:
         return None
     return f"must be between 0 and {DOMAIN_ID_MAX} (a ROS 2 domain id)"

@@ -32,7 +32,7 @@ _TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
 
 def node_name_problem(name: str) -> str | None:
-    """Why ``name`` is not a valid ROS 2 node name, or None."""
+    """Check: a ROS 2 node name: letters, digits, _."""
     if not name:
         return "must not be empty"
     if len(name) > NODE_NAME_MAX:
@@ -61,7 +61,7 @@ def _absolute_problem(name: str, what: str) -> str | None:
 
 
 def namespace_problem(namespace: str) -> str | None:
-    """Why ``namespace`` is not a valid ROS 2 node namespace, or None."""
+    """Check: a ROS 2 namespace, / or /a/b."""
     return _absolute_problem(namespace, "a namespace")
 
 
