@@ -8,7 +8,7 @@
       - jsonl: {path: poses.jsonl, append: true, queue: {size: 128, policy: drop_oldest}}
       - jsonl: poses.jsonl          # the short form gives the path
       - record: {path: /data/retrocam, max_size_mb: 1024, max_duration_s: 600}
-      - zenoh: {listen: ["tcp/127.0.0.1:7447"], ros2: true}
+      - zenoh: {ros2: rmw_zenoh}   # listens on tcp/127.0.0.1:7448, connects a router on 7447
 
 Every output takes a ``queue`` key besides its own options (``OutputQueueConfig``).
 Its default policy is the kind's: ``block`` for files and recordings, which
