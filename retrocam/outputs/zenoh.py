@@ -4,6 +4,8 @@
 
 ==============================  =============================================================
 ``<p>/<camera>/markers``        the output contract, one JSON sample per frame pair
+``<p>/markers``                 with a mounted camera: one robot-frame result per instant
+                                (``contract.robot_to_dict``), in the output frame
 ``<p>/<camera>/status``         that camera's status, once per status period
 ``<p>/status``                  the whole daemon's status, once per status period
 ==============================  =============================================================
@@ -70,7 +72,7 @@ import logging
 import time
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from ..contract import dumps, result_to_dict
+from ..contract import dumps, result_to_dict, robot_to_dict
 from ..control import Control
 from ..errors import ConfigError
 from ..result import PairResult
@@ -224,6 +226,7 @@ class ZenohOutput(Output):
         self._publishers: dict[str, Any] = {}
         self._server: ZenohControlServer | None = None
         self.ros2: Ros2Topics | None = None
+        self._output_frame: str | None = None
         mode = cfg.ros2_mode
         if mode != "none":
             from ..ros2.node import open_node
@@ -262,8 +265,13 @@ class ZenohOutput(Output):
 
     def attach_frames(self, frames: FrameTree) -> None:
         """Publish ``/tf_static`` from this tree (mounts and camera frames)."""
+        self._output_frame = frames.output_frame
         if self.ros2 is not None:
             self.ros2.attach(frames)
+
+    def robot_wanted(self) -> bool:
+        """Robot-frame results are wanted when a camera is mounted (the tree has an output frame)."""
+        return self._output_frame is not None
 
     def write(self, result: PairResult) -> None:
         """Publish one result: the JSON, and the ROS 2 topics that have subscribers."""
@@ -273,7 +281,10 @@ class ZenohOutput(Output):
             self.ros2.write(result)
 
     def write_robot(self, result: RobotResult) -> None:
-        """Publish one robot-frame result on the fused ROS 2 topics."""
+        """Publish one robot-frame result in the output frame: JSON and the fused ROS 2 topics."""
+        if result.frame_id != self._output_frame:
+            return  # an unmounted camera's poses: already under its own keys and topics
+        self._put(f"{self.prefix}/markers", dumps(robot_to_dict(result)))
         if self.ros2 is not None:
             self.ros2.write_robot(result)
 

@@ -9,6 +9,7 @@ Zenoh sessions on loopback.
 
 from __future__ import annotations
 
+import json
 import socket
 import threading
 from collections.abc import Iterator
@@ -238,6 +239,10 @@ def test_an_rmw_zenoh_subscriber_reads_every_topic_and_the_tf_chain_closes(
     from tests.ros2.rmw_zenoh_peer import RmwZenohPeer
 
     peer = RmwZenohPeer([f"tcp/127.0.0.1:{daemon_port}"])
+    robot_json: list[dict[str, Any]] = []
+    json_sub = peer.session.declare_subscriber(
+        "retrocam/markers", lambda s: robot_json.append(json.loads(s.payload.to_bytes()))
+    )
     try:
         wanted = [
             "/front/marker_poses",
@@ -300,5 +305,8 @@ def test_an_rmw_zenoh_subscriber_reads_every_topic_and_the_tf_chain_closes(
             assert chained is not None and chained.almost_equal(pub, atol_m=1e-6, atol_rad=1e-6)
             checked += 1
         assert checked >= 1, "no fused result with the same stamp as a /tf marker edge"
+        # The same robot-frame results as JSON, under the prefix, in the output frame.
+        assert robot_json and {j["frame"] for j in robot_json} == {"base_link"}
     finally:
+        json_sub.undeclare()
         peer.close()
