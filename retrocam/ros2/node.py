@@ -102,10 +102,14 @@ def open_node(
     """
     from ..errors import ConfigError
     from . import names
+    from ..transport.zenoh_config import key_prefix
     from .domain import resolve_domain_id
 
     names.check_node(namespace, name)
     domain = resolve_domain_id(domain_id)
+    if bridge_prefix and (problem := key_prefix(bridge_prefix)):
+        msg = f"ROS 2 bridge prefix {bridge_prefix!r}: {problem}"
+        raise ConfigError(msg)
     if mode == "rmw_zenoh":
         from .rmw_zenoh import RmwZenohNode
 

@@ -461,6 +461,8 @@ def test_bad_types_modes_and_domains_are_one_line(
     node.close()
     with pytest.raises(ConfigError, match="expected 'rmw_zenoh' or 'bridge'"):
         open_node(session, "dds")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="bridge prefix 'a/\\*\\*': must be"):
+        open_node(session, "bridge", bridge_prefix="a/**")
     with pytest.raises(ConfigError, match="node name 'a.b'"):
         open_node(session, "rmw_zenoh", name="a.b")
     # The domain: configured wins, else ROS_DOMAIN_ID, else 0.
