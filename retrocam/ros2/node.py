@@ -101,8 +101,8 @@ def open_node(
         ConfigError: an invalid name, namespace, domain or mode.
     """
     from ..errors import ConfigError
-    from . import names
     from ..transport.zenoh_config import key_prefix
+    from . import names
     from .domain import resolve_domain_id
 
     names.check_node(namespace, name)
