@@ -162,7 +162,7 @@ class Ros2Topics:
         if self.static.update(cam, result.pair.T_color_ir):
             p = self.pub("/tf_static", messages.TF_MESSAGE, TF_STATIC_QOS)
             p.publish(self.static.message(result.pair.host_stamp_ns))
-        ms = messages.pair_markers(result)
+        ms = messages.pair_markers(result, self.static.optical_frame(cam))
         self._markers(f"{cam}/", ms, cam)
         if self.cfg.publish_tf and ms.markers:
             if self.static.collides(cam):
@@ -193,13 +193,14 @@ class Ros2Topics:
 
     def write_status(self, snapshot: dict[str, Any]) -> None:
         now = time.time_ns()
-        if self.diagnostics.due(now):
-            self._send(
-                "/diagnostics",
-                messages.DIAGNOSTIC_ARRAY,
-                lambda: self.diagnostics.message(snapshot, now),
-                DIAGNOSTICS_QOS,
-            )
+        if not self.diagnostics.due(now):
+            return
+        p = self.pub("/diagnostics", messages.DIAGNOSTIC_ARRAY, DIAGNOSTICS_QOS)
+        if p.has_subscribers():
+            p.publish(self.diagnostics.message(snapshot, now))
+        else:
+            # Kept as the baseline, so a subscriber's first message compares with a recent report.
+            self.diagnostics.remember(snapshot, now)
 
     def _warn_once(self, key: str, text: str) -> None:
         if key not in self._warned:

@@ -191,6 +191,10 @@ class Diagnostics:
         """True when a message is due at ``now_ns`` (the first always is)."""
         return self._last_ns is None or now_ns - self._last_ns >= self.period_s * 1e9 * 0.999
 
+    def remember(self, snapshot: Mapping[str, Any], stamp_ns: int) -> None:
+        """Take ``snapshot`` as the previous report without building a message."""
+        self._prev, self._last_ns = snapshot, stamp_ns
+
     def message(self, snapshot: Mapping[str, Any], stamp_ns: int) -> Any:
         """The ``DiagnosticArray`` of ``snapshot``; remembers it for the next comparison."""
         prev = self._prev

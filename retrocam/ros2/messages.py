@@ -108,10 +108,16 @@ def _size_of(m: Any) -> float | None:
     return None
 
 
-def pair_markers(result: PairResult) -> MarkerSet:
-    """One camera's markers, in its colour optical frame, at the pair's host stamp."""
+def pair_markers(result: PairResult, frame_id: str | None = None) -> MarkerSet:
+    """One camera's markers, in its colour optical frame, at the pair's host stamp.
+
+    ``frame_id`` names that frame; None takes the colour frame's own
+    (``Frame.frame_id``, else the default name). A caller that publishes the
+    frame tree passes the tree's name, so that messages and TF agree for a
+    camera with its own ``frame_prefix``.
+    """
     pair = result.pair
-    frame_id = pair.color.frame_id or optical_frame(pair.camera_name, "color")
+    frame_id = frame_id or pair.color.frame_id or optical_frame(pair.camera_name, "color")
     views = tuple(
         MarkerView(m.id, m.T_color_marker, m.cov, _size_of(m), tuple(m.sources))
         for m in result.markers

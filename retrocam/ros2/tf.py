@@ -83,6 +83,12 @@ class StaticTf:
             return self.tree.frames(camera)
         return CameraFrames.of(camera)
 
+    def optical_frame(self, camera: str) -> str | None:
+        """The tree's name of ``camera``'s colour optical frame; None when no tree knows it."""
+        if self.tree is not None and camera in self.tree.cameras:
+            return self.tree.frames(camera).color_optical
+        return None
+
     def update(self, camera: str, T_color_ir: Transform) -> bool:
         """Record ``camera``'s extrinsics; True when they are new or changed (publish again)."""
         old = self._extrinsics.get(camera)

@@ -424,3 +424,11 @@ def test_diagnostics_are_spaced_by_their_period() -> None:
     d.message(snapshot(cam_status()), HOST_NS)
     assert not d.due(HOST_NS + 1_000_000_000)
     assert d.due(HOST_NS + 2_000_000_000)
+
+
+def test_reports_remembered_without_a_subscriber_are_the_baseline() -> None:
+    # Nobody listened to the first report; the next message still sees the stall.
+    d = diagnostics.Diagnostics("retrocam", 1.0)
+    d.remember(snapshot(cam_status()), HOST_NS)
+    msg = d.message(snapshot(cam_status()), HOST_NS + 1_000_000_000)
+    assert msg.status[0].level == diagnostics.ERROR

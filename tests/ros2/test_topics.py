@@ -310,3 +310,20 @@ def test_an_rmw_zenoh_subscriber_reads_every_topic_and_the_tf_chain_closes(
     finally:
         json_sub.undeclare()
         peer.close()
+
+
+def test_a_camera_with_its_own_frame_prefix_is_published_in_the_trees_frames() -> None:
+    # The pair's frames carry the default name; the tree (what /tf_static says) wins.
+    mount = MountConfig(xyz=(0.3, -0.1, 0.8))
+    frames = CameraFrames.of("front", "robot_front_")
+    t, node = topics()
+    t.attach(FrameTree.build({"front": CameraPlacement(frames, mount)}))
+    t.write(a_result())
+    assert node.pubs["front/marker_poses"].sent[0].header.frame_id == (
+        "robot_front_color_optical_frame"
+    )
+    tf_msg = node.pubs["/tf"].sent[0]
+    assert {ts.header.frame_id for ts in tf_msg.transforms} == {"robot_front_color_optical_frame"}
+    assert tf_msg.transforms[0].child_frame_id == "robot_front_marker_23"
+    static = {ts.child_frame_id for ts in node.pubs["/tf_static"].sent[0].transforms}
+    assert "robot_front_color_optical_frame" in static and "robot_front_link" in static
