@@ -307,8 +307,14 @@ def test_with_a_router_on_7447_the_daemon_starts_and_publishes_through_it(
     try:
         assert d.ready.wait(15), "the daemon did not start beside the router"
         assert wait_until(lambda: "retrocam/front/markers" in got, 20.0), sorted(set(got))
-        # A ROS 2 node on a session with the default connect is found and read through the
-        # router too, by a subscriber that knows nothing but the router's address.
+        # The daemon's own ROS 2 node (ros2: rmw_zenoh by default) is found and read by an
+        # rmw_zenoh subscriber that knows nothing but the router's address.
+        daemon_peer = peer_factory([router_on_7447])
+        daemon_peer.subscribe("/front/marker_poses", timeout_s=20.0)
+        poses = daemon_peer.wait_samples("/front/marker_poses", 2, timeout_s=20.0)
+        assert poses[-1].msg.header.frame_id == "front_color_optical_frame"
+        assert daemon_peer.problems == []
+        # So is a node on a session of its own with the default connect.
         session = open_session(ZenohOptions(listen=(f"tcp/127.0.0.1:{free_port()}",)))
         try:
             node = open_node(session, "rmw_zenoh", name="beside_router")
