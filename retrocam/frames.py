@@ -126,8 +126,11 @@ class FramePair:
         seq: pair sequence number, counted by the camera since it was opened.
         truth: ground-truth marker poses when the source knows them, else empty.
         host_stamp: the colour frame's capture time on the host clock (ns since the
-            UNIX epoch), mapped from its device stamp (``host_time.py``); None until mapped.
-        stamp_source: how ``host_stamp`` was derived (see ``host_time.py``); "" until mapped.
+            UNIX epoch), mapped from its device stamp by ``Camera.read``
+            (``host_time.py``) or set by the backend; None until then.
+        stamp_source: how ``host_stamp`` was derived: ``global_time``,
+            ``system_time``, ``mapped``, ``recorded`` or ``synthetic`` (see
+            ``host_time.py``); "" until mapped (the contract then says ``arrival``).
     """
 
     color: Frame

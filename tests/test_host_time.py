@@ -418,9 +418,13 @@ def test_the_daemon_outputs_host_stamps_by_domain(monkeypatch: pytest.MonkeyPatc
     truth = d.runners["dev"].camera.truth  # type: ignore[attr-defined]
     assert {line["stamp_source"] for line in dev} == {"mapped"}
     # The exposure was at `truth`; the USB transfer of 2 ms is the configured latency, so
-    # what remains is this machine's scheduling, a few ms on a shared 2-core box.
+    # what remains is the error of the mapping under this machine's scheduling.
     late_ms = [(line["host_stamp_ns"] - truth[line["seq"]]) / 1e6 for line in dev]
-    assert np.median(late_ms[30:]) < 5.0
+    # Measured at a load average of 7 on 2 cores: median 0.17 ms, at most 0.3 ms after
+    # 1 s. The envelope needs only some frames that were read promptly; the bounds leave
+    # room for a busier machine.
+    assert np.median(late_ms[30:]) < 2.0
+    assert max(late_ms[30:]) < 10.0
     assert min(late_ms) > -1.0
     assert {line["stamp_source"] for line in by_cam["rec"]} == {"recorded"}
     assert [line["host_stamp_ns"] for line in by_cam["rec"]] == [

@@ -5,7 +5,9 @@ timestamps are synthetic (frame index x 33369 us), so the two streams are read
 on their own threads and paired by ``FramePairer`` within
 ``pair_tolerance_ms``; every pair reports its skew. Device timestamps are put
 on the host clock by one offset fixed at the first frame, so stamps stay
-monotonic and spaced by the device while reading as wall-clock time.
+monotonic and spaced by the device while reading as wall-clock time; their
+drift (33369 us a frame is about 1000 ppm off a sensor at exactly 30 fps) is left to
+``host_time.py``, which maps them to each pair's host stamp.
 """
 
 from __future__ import annotations
