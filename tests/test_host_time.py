@@ -25,6 +25,7 @@ from retrocam.backends import registry
 from retrocam.backends.base import Camera
 from retrocam.backends.replay import ReplayCamera
 from retrocam.backends.synthetic import SyntheticCamera
+from retrocam.cli.status_cmd import render
 from retrocam.config import parse_config
 from retrocam.contract import STATUS_CAMERA_KEYS, result_to_dict
 from retrocam.daemon import Daemon
@@ -438,7 +439,14 @@ def test_the_daemon_outputs_host_stamps_by_domain(monkeypatch: pytest.MonkeyPatc
     clock = status["clock"]
     assert clock["source"] == "mapped" and clock["latency_ms"] == 2.0
     assert clock["resets"] == 0
+    # 200 ppm fast; over a 3 s run the envelope's scatter (tenths of a ms over half the
+    # window) allows about 100 ppm of error in the slope.
+    assert clock["drift_ppm"] == pytest.approx(-200.0, abs=100.0)
     assert d.camera_status("rec")["clock"]["source"] == "recorded"
+    # `retrocam status` shows it, one line a camera.
+    text = render(d.status())
+    assert "clock mapped, drift -" in text  # the device runs fast: the host is slower
+    assert "clock recorded" in text and "clock synthetic" in text
 
 
 # -- recordings ------------------------------------------------------------------------------------

@@ -28,6 +28,22 @@ def _ms(p: dict[str, Any] | None, key: str) -> str:
     return "-" if v is None else f"{v:.1f}"
 
 
+def _clock(clock: dict[str, Any] | None) -> str:
+    """One line on how the camera's stamps reach the host clock (docs/timestamps.md)."""
+    if not clock or not clock.get("source"):
+        return ""
+    parts = [f"clock {clock['source']}"]
+    if clock["source"] == "mapped":
+        parts.append(f"drift {clock['drift_ppm']:+.1f} ppm")
+        if not clock.get("settled"):
+            parts.append("settling")
+    if clock.get("residual_p99_ms") is not None:
+        parts.append(f"arrival jitter p99 {clock['residual_p99_ms']:.1f} ms")
+    if clock.get("resets"):
+        parts.append(f"{clock['resets']} resets")
+    return ", ".join(parts)
+
+
 def render(status: dict[str, Any]) -> str:
     """The status as a few lines of text."""
     lines = [f"retrocam daemon, up {status['uptime_s']:.0f} s, config {status['config']}"]
@@ -45,6 +61,9 @@ def render(status: dict[str, Any]) -> str:
         )
         if c.get("error"):
             lines.append(f"{'':<12} {c['error']}")
+        clock = _clock(c.get("clock"))
+        if clock:
+            lines.append(f"{'':<12} {clock}")
     for out, n in (status.get("output_errors") or {}).items():
         lines.append(f"output {out}: {n} failed writes")
     return "\n".join(lines)
