@@ -7,6 +7,13 @@ process, on its own Zenoh session, takes the fused ``/marker_poses``
 (``geometry_msgs/PoseArray`` in ``base_link``) and each camera's
 ``/<camera>/marker_poses`` from their rmw_zenoh data keys and decodes them.
 
+Rendering a D435 frame costs more than detecting it, and on a small machine
+it would hold the cameras far below ``--fps``. So each camera's first
+``--loop`` frames are rendered once, before the daemon starts, and replayed
+in a loop with fresh stamps (``CachedRender``): the camera stays a paced live
+source whose host stamps follow real time, and the figures are the
+pipeline's, not the renderer's.
+
 Latency of a message: the host time it was decoded by the subscriber minus
 the host time its pair was handed to the pipeline (the camera thread's
 submit, after the frame was rendered). A fused message is matched to its pair
@@ -17,7 +24,7 @@ the same instant (``robot.wait_ms``), so its figure includes that wait.
 Only messages with at least one pose are counted (the synthetic marker
 leaves the view at times), so a topic's message rate may be below the pair rate.
 
-    python bench/ros2_latency.py [--seconds 15] [--fps 15] [--warmup 3]
+    python bench/ros2_latency.py [--seconds 15] [--fps 15] [--warmup 3] [--loop 30]
 """
 
 from __future__ import annotations
@@ -28,17 +35,44 @@ import platform
 import socket
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zenoh
 
+from retrocam.backends.synthetic import SyntheticCamera
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
 from retrocam.recording.messages import time_to_ns, typestore
 
 POSES = "geometry_msgs/msg/PoseArray"
+SEED = 7
+
+
+class CachedRender:
+    """``SyntheticCamera.render`` from frames rendered once, restamped for frame ``n``."""
+
+    def __init__(self, names: list[str], fps: float, loop: int) -> None:
+        self.loop = loop
+        self.frames: dict[tuple[str, int], Any] = {}
+        self.original = SyntheticCamera.render
+        for name in names:
+            cam = SyntheticCamera(name, preset="d435", fps=fps, speed=0, seed=SEED)
+            for k in range(loop):
+                self.frames[(name, k)] = self.original(cam, k)
+
+    def __call__(self, cam: SyntheticCamera, n: int) -> Any:
+        base = self.frames[(cam.name, n % self.loop)]
+        shift = round(n * 1e9 / cam.fps) - round((n % self.loop) * 1e9 / cam.fps)
+        now = cam.now_ns()
+        return replace(
+            base,
+            color=replace(base.color, stamp_ns=base.color.stamp_ns + shift, host_stamp_ns=now),
+            ir=replace(base.ir, stamp_ns=base.ir.stamp_ns + shift, host_stamp_ns=now),
+            host_stamp=base.host_stamp + shift,
+        )
 
 
 def free_port() -> int:
@@ -54,7 +88,7 @@ def config(cameras: list[str], fps: float, port: int) -> Any:
             "backend": "synthetic",
             "preset": "d435",
             "fps": fps,
-            "seed": 7,
+            "seed": SEED,
             "mount": {"xyz": [0.2, 0.0, 0.5], "rpy": [0.0, 0.2, 0.0]},
         }
         for name in cameras
@@ -71,6 +105,12 @@ def config(cameras: list[str], fps: float, port: int) -> Any:
 
 
 def run(cameras: list[str], args: argparse.Namespace) -> None:
+    render = CachedRender(cameras, args.fps, args.loop)
+
+    def patched(cam: SyntheticCamera, n: int) -> Any:  # a function binds as a method; render not
+        return render(cam, n)
+
+    SyntheticCamera.render = patched  # type: ignore[method-assign,assignment]
     port = free_port()
     daemon = Daemon(config(cameras, args.fps, port))
     submitted: dict[int, int] = {}  # host stamp -> host time the pair entered the pipeline
@@ -125,6 +165,7 @@ def run(cameras: list[str], args: argparse.Namespace) -> None:
     session.close()
     daemon.request_stop()
     thread.join(15)
+    SyntheticCamera.render = render.original  # type: ignore[method-assign]
     print(
         f"{len(cameras)} camera(s) at {args.fps:g} fps, {args.seconds:g} s measured; pairs "
         "processed per second: " + ", ".join(f"{n} {r:.1f}" for n, r in rates.items())
@@ -145,6 +186,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=15.0)
     ap.add_argument("--fps", type=float, default=15.0)
+    ap.add_argument("--loop", type=int, default=30, help="frames rendered once per camera")
     ap.add_argument("--warmup", type=float, default=3.0, help="seconds left out of the figures")
     args = ap.parse_args()
     print(
