@@ -8,26 +8,36 @@ different sides and runs detection and fusion on the frames.
 
 from __future__ import annotations
 
+import functools
+import json
 import math
 import threading
 import time
 from collections.abc import Iterable
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from retrocam.camera_model import CameraModel
-from retrocam.frame_ids import CameraFrames
-from retrocam.frames import Frame, FramePair
-from retrocam.fuse import MarkerPose
+from retrocam.config import parse_config
+from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.dictionary import load_dictionary
+from retrocam.frame_ids import CameraFrames, optical_frame
+from retrocam.frames import Frame, FramePair, MarkerTruth
+from retrocam.fuse import MarkerPose, mahalanobis2
 from retrocam.geometry import Transform, pose_difference, pose_retract
 from retrocam.outputs.base import Output
 from retrocam.outputs.worker import OutputWorker
+from retrocam.pipeline import PairProcessor
 from retrocam.result import PairResult
 from retrocam.robot.combine import Seen, combine
 from retrocam.robot.config import MountConfig, RobotConfig
 from retrocam.robot.frames import CameraPlacement, FrameTree
 from retrocam.robot.multi_camera import RobotFuser
 from retrocam.robot.result import RobotResult
+from retrocam.sim.imaging import render_color, render_ir
+from retrocam.sim.sensors import preset
 from retrocam.stats import chi2_quantile
 
 START_NS = 1_700_000_000_000_000_000
@@ -233,3 +243,179 @@ def test_an_unmounted_camera_gets_its_own_optical_frame_at_once() -> None:
     assert r.frame_id == "front_color_optical_frame"
     assert r.markers[0].T_frame_marker.almost_equal(T)
     assert fuser.counters()["unmounted"] == 1
+
+
+# -- accuracy on rendered frames ---------------------------------------------------------------
+
+#: Wider apart for the rendered test: 0.6 m to either side of a marker 1.2 m ahead, so
+#: each camera sees it turned by 27 degrees, from opposite sides.
+WIDE = {
+    "left": MountConfig(xyz=(0.0, 0.6, 0.4), rpy=(0.0, 0.0, -math.atan2(0.6, 1.2))),
+    "right": MountConfig(xyz=(0.0, -0.6, 0.4), rpy=(0.0, 0.0, math.atan2(0.6, 1.2))),
+}
+#: The marker upright, facing the robot: its z axis to -x, its x axis to the robot's right.
+T_WALL = Transform(
+    np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), np.array([1.2, 0.0, 0.4])
+)
+RENDERED_FRAMES = 40
+
+
+def _wall_at(k: int) -> Transform:
+    """Frame ``k``'s marker pose in base_link: 1.0 m to 2.2 m ahead, 0.2 m to either side,
+    turned up to 20 degrees, so each frame's rendering errors differ."""
+    s = k / (RENDERED_FRAMES - 1)
+    turn = Transform.from_euler_xyz((0.0, 0.0, math.radians(20.0 * math.sin(5.0 * s))))
+    return Transform(
+        (turn @ T_WALL).R, np.array([1.0 + 1.2 * s, 0.2 * math.sin(7.0 * s), 0.4 + 0.1 * s])
+    )
+
+
+@functools.cache
+def _processor() -> PairProcessor:
+    d = load_dictionary("DICT_4X4_50")
+    return PairProcessor(
+        MarkerDetector(d, MarkersConfig(), None, "color"),
+        MarkerDetector(d, MarkersConfig(), None, "ir"),
+    )
+
+
+def _rendered(tree: FrameTree, camera: str, k: int, seed: int) -> PairResult:
+    """Frame ``k`` of ``camera`` rendered as a D435 sees the marker, detected and fused."""
+    p = preset("d435")
+    T_out = tree.T_output_color_optical(camera)
+    assert T_out is not None
+    truth = (MarkerTruth(7, T_out.inverse() @ _wall_at(k), 0.15),)
+    rng = np.random.default_rng([seed, k])
+    stamp = START_NS + k * PERIOD_NS
+    img = render_color(p, truth, "DICT_4X4_50", rng)
+    color = Frame(img, stamp, stamp, k, p.color, optical_frame(camera, "color"))
+    img = render_ir(p, truth, "DICT_4X4_50", rng)
+    ir = Frame(img, stamp + p.skew_ns, stamp, k, p.ir, optical_frame(camera, "ir"))
+    return _processor().process(
+        FramePair(color, ir, p.T_color_ir, camera, k, truth, host_stamp=stamp)
+    )
+
+
+@pytest.fixture(scope="module")
+def rendered_run() -> tuple[list[RobotResult], dict[str, object]]:
+    cams = {n: CameraPlacement(CameraFrames.of(n), WIDE[n]) for n in WIDE}
+    tree = FrameTree.build(cams)
+    cap = Capture()
+    # Rendered first, then handed over at once: the fuser waits only for cameras that
+    # still deliver, and rendering a pair takes longer than the frame interval.
+    left = [_rendered(tree, "left", k, seed=11) for k in range(RENDERED_FRAMES)]
+    right = [_rendered(tree, "right", k, seed=12) for k in range(RENDERED_FRAMES)]
+    fuser, worker = _fuser(tree, cap, wait_ms=1000.0)
+    for a, b in zip(left, right, strict=True):  # as from recordings: lossless
+        fuser.submit(a, lossless=True)
+        fuser.submit(b, lossless=True)
+    _finish(fuser, worker)
+    return [r for _, r in cap.robot], fuser.counters()
+
+
+def test_rendered_cameras_agree_within_their_covariances(rendered_run) -> None:  # type: ignore[no-untyped-def]
+    """Two cameras' robot-frame poses of one marker, frame by frame.
+
+    Each camera's pose comes with the covariance fusion gives it; moved into
+    base_link, the two should differ by no more than the sum of both allows:
+    d2 (6 dof) within the 0.99 quantile (16.8) in at least 80 % of the frames.
+    Exact covariances would put 99 % there; measured (seeded, so repeatable):
+    87 %, median d2 9.5 against chi-square's 5.3, i.e. the per-camera pose
+    covariances of these renderings are about 1.8 times optimistic. That is
+    the detector's covariance model, not the transform: the Monte Carlo test
+    in test_robot_frame.py checks the transform on its own.
+    """
+    results, _ = rendered_run
+    fused = [m for r in results for m in r.markers if len(m.contributions) == 2]
+    assert len(fused) >= RENDERED_FRAMES - 2  # the first instant cannot wait: no history yet
+    gate = chi2_quantile(0.99, 6)
+    d2 = []
+    for m in fused:
+        a, b = m.contributions
+        assert a.cov is not None and b.cov is not None
+        d2.append(mahalanobis2(a.T_frame_marker, a.cov, b.T_frame_marker, b.cov))
+    within = np.mean(np.array(d2) <= gate)
+    print(f"\nd2 median {np.median(d2):.2f}, within the 0.99 gate: {within:.0%}")
+    assert within >= 0.8
+
+
+def test_rendered_fused_error_is_at_most_the_better_cameras(rendered_run) -> None:  # type: ignore[no-untyped-def]
+    """RMS position and rotation error over the frames: fused <= 1.05 x the better camera's.
+
+    Two independent estimates fused by information should beat both; the 5 %
+    allowance covers the sampling noise of 40 frames in a ratio of RMS values.
+    Measured: position 0.90 / 0.91 mm per camera, 0.25 mm fused; rotation
+    0.45 / 0.34 degrees, 0.12 fused (the cameras look from opposite sides, so
+    one's poorly measured depth and tilt are the other's well measured axes).
+    """
+    results, _ = rendered_run
+    fused = [m for r in results for m in r.markers if len(m.contributions) == 2]
+    err: dict[str, list[float]] = {"left": [], "right": [], "fused": []}
+    rot: dict[str, list[float]] = {"left": [], "right": [], "fused": []}
+    for m in fused:
+        truth = _wall_at(m.contributions[0].seq)
+        for c in m.contributions:
+            e = pose_difference(truth, c.T_frame_marker)
+            err[c.camera].append(float(np.linalg.norm(e[:3])))
+            rot[c.camera].append(float(np.linalg.norm(e[3:])))
+        e = pose_difference(truth, m.T_frame_marker)
+        err["fused"].append(float(np.linalg.norm(e[:3])))
+        rot["fused"].append(float(np.linalg.norm(e[3:])))
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
+    rms_rot = {k: float(np.degrees(np.sqrt(np.mean(np.square(v))))) for k, v in rot.items()}
+    print("\nRMS position mm: " + ", ".join(f"{k} {v * 1000:.2f}" for k, v in rms.items()))
+    print("RMS rotation deg: " + ", ".join(f"{k} {v:.3f}" for k, v in rms_rot.items()))
+    assert rms["fused"] <= 1.05 * min(rms["left"], rms["right"])
+    assert rms_rot["fused"] <= 1.05 * min(rms_rot["left"], rms_rot["right"])
+
+
+# -- the daemon, end to end --------------------------------------------------------------------
+
+
+def test_daemon_writes_robot_lines_beside_pair_lines(tmp_path: Path) -> None:
+    """Two synthetic cameras on one mount (so they render one consistent scene) into jsonl.
+
+    Pair lines stay as they were (they have ``camera``); robot lines have
+    ``frame`` and no ``camera``, carry the markers in base_link, and fuse the
+    two cameras' poses; the status reports the fuser's counters.
+    """
+    from retrocam.daemon import Daemon
+
+    out = tmp_path / "poses.jsonl"
+    mount = {"xyz": [0.1, 0.0, 0.5], "rpy": [0.0, 0.1, 0.0]}
+    cam = {"backend": "synthetic", "preset": "d435", "speed": 0, "frames": 12, "mount": mount}
+    cfg = parse_config(
+        {
+            "cameras": {"a": {**cam, "seed": 1}, "b": {**cam, "seed": 2}},
+            "robot": {"wait_ms": 1000},
+            "outputs": [{"jsonl": {"path": str(out)}}],
+        },
+        "test",
+        tmp_path,
+    )
+    daemon = Daemon(cfg)
+    assert daemon.run() == 0
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    pairs = [x for x in lines if "camera" in x]
+    robot = [x for x in lines if "frame" in x]
+    assert len(pairs) == 24
+    assert robot and all("camera" not in x for x in robot)
+    assert {x["frame"] for x in robot} == {"base_link"}
+    two = [m for x in robot for m in x["markers"] if len(m["cameras"]) == 2]
+    assert two, "no marker was fused from both cameras"
+    for m in two:
+        assert abs(sum(c["weight"] for c in m["cameras"]) - 1.0) < 1e-5
+        assert len(m["cov"]) == 36
+    # Each robot-frame pose is the mount applied to that camera's colour-frame pose.
+    tree = cfg.frame_tree()
+    T_out = tree.T_output_color_optical("a")
+    assert T_out is not None
+    by_seq = {(p["camera"], p["seq"]): p for p in pairs}
+    for m in two:
+        c = m["cameras"][0]
+        pair = by_seq[(c["camera"], c["seq"])]
+        [pm] = [x for x in pair["markers"] if x["id"] == m["id"]]
+        expected = T_out @ Transform.from_quat(pm["q"], pm["t"])
+        assert np.allclose(c["t"], expected.t, atol=2e-6)
+    status = daemon.status()["robot"]
+    assert status["frame"] == "base_link" and status["fused"] == len(two)

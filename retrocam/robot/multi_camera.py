@@ -17,7 +17,9 @@ so a replay stays lossless). The fuser's own thread then:
    waits for the other cameras that saw that marker within their last
    ``robot.recent_frames`` results and are still delivering (their latest
    result arrived within ``recent_frames`` frame intervals). Nobody else is
-   waited for, so a marker that only one camera sees goes out at once. A
+   waited for, so a marker that only one camera sees goes out at once.
+   ("Still delivering" is judged by the pace its results arrive at, which is
+   slower than the frame rate when processing falls behind.) A
    camera stops being waited for as soon as its result for that instant
    arrives, with the marker or without it, or a result of a later instant
    does (results of one camera arrive in order). The wait ends at
@@ -89,13 +91,24 @@ class _Camera:
     last_arrival: float = -1e9
     last_stamp_ns: int | None = None
     intervals: deque[float] = field(default_factory=lambda: deque(maxlen=INTERVAL_WINDOW))
+    arrivals: deque[float] = field(default_factory=lambda: deque(maxlen=INTERVAL_WINDOW))
     last_seen: dict[int, int] = field(default_factory=dict)  # marker id -> result number
 
     def interval_s(self) -> float:
-        if not self.intervals:
-            return DEFAULT_INTERVAL_S
-        ordered = sorted(self.intervals)
-        return ordered[len(ordered) // 2]
+        """The frame interval, from the stamps (a median)."""
+        return _median(self.intervals, DEFAULT_INTERVAL_S)
+
+    def pace_s(self) -> float:
+        """How often its results arrive here: the frame interval, or longer when
+        processing falls behind (a recording replayed as fast as it goes)."""
+        return max(self.interval_s(), _median(self.arrivals, 0.0))
+
+
+def _median(values: deque[float], default: float) -> float:
+    if not values:
+        return default
+    ordered = sorted(values)
+    return ordered[len(ordered) // 2]
 
 
 @dataclass
@@ -306,6 +319,8 @@ class RobotFuser:
         state = self._cameras.setdefault(camera, _Camera())
         if state.last_stamp_ns is not None and stamp > state.last_stamp_ns:
             state.intervals.append((stamp - state.last_stamp_ns) / 1e9)
+        if state.results:
+            state.arrivals.append(max(0.0, arrived - state.last_arrival))
         for inst in self._pending:  # results of one camera arrive in order: it has moved on
             if not inst.reported(camera) and inst.stamp_ns < stamp - self._tolerance_ns:
                 inst.moved_on.add(camera)
@@ -346,7 +361,7 @@ class RobotFuser:
             if name == camera or marker_id not in state.last_seen:
                 continue
             recent = state.results - state.last_seen[marker_id] < self.config.recent_frames
-            alive = now - state.last_arrival <= self.config.recent_frames * state.interval_s()
+            alive = now - state.last_arrival <= self.config.recent_frames * state.pace_s()
             if recent and alive:
                 out.add(name)
         return out
