@@ -12,7 +12,9 @@ D435 or a Kinect V2 at 30 fps,
 Both ``mode: full`` and ``mode: roi`` (each guide) process the same pairs in
 this process, one after the other, without a thread pool, so that
 ``time.process_time`` per pair is the CPU of that pair alone (OpenCV's own
-threads included). Printed per mode:
+threads included). The modes take turns ``--repeats`` times and each one's
+CPU is the median of its repeats, as other work on the machine comes and
+goes. Printed per mode:
 
 - recall: markers found per stream over markers wholly in that stream's image
   (ground truth), and how many of the full search's detections each mode
@@ -123,8 +125,8 @@ def processors(sensor: str = "d435") -> dict[str, PairProcessor]:
     ir = MarkerDetector(d, m, stream="ir")
     return {
         "full": PairProcessor(color, ir, search=SearchConfig(mode="full")),
-        "roi ir_first": PairProcessor(color, ir, search=SearchConfig(guide="ir_first")),
-        "roi none": PairProcessor(color, ir, search=SearchConfig(guide="none")),
+        "roi ir_first": PairProcessor(color, ir, search=SearchConfig(mode="roi", guide="ir_first")),
+        "roi none": PairProcessor(color, ir, search=SearchConfig(mode="roi", guide="none")),
     }
 
 
@@ -222,23 +224,30 @@ def main() -> None:
     ap.add_argument("--sensor", default="d435", choices=["d435", "kinect2"])
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     t0 = time.perf_counter()
     pairs = moving_sequence(args.sensor, args.frames, args.seed)
     print(f"{args.sensor}: {len(pairs)} pairs rendered in {time.perf_counter() - t0:.1f} s")
     procs = processors(args.sensor)
-    runs = {}
-    for name, proc in procs.items():
+    for proc in procs.values():
         run(proc, pairs[:3])  # warm-up: compiled kernels, first allocations
-        if proc.search is not None:
-            proc.search.predictor.forget("cam")
-        runs[name] = run(proc, pairs)
+    # The modes take turns, --repeats times, so that a load that comes and goes on the
+    # machine is shared out between them; each mode's CPU is its median over the repeats.
+    runs: dict[str, Run] = {}
+    cpus: dict[str, list[float]] = {name: [] for name in procs}
+    for _ in range(args.repeats):
+        for name, proc in procs.items():
+            if proc.search is not None:
+                proc.search.predictor.forget("cam")
+            runs[name] = run(proc, pairs)
+            cpus[name].append(float(np.mean(runs[name].cpu_ms)))
     full = runs["full"]
-    base_cpu = float(np.mean(full.cpu_ms))
+    base_cpu = float(np.median(cpus["full"]))
     for name, r in runs.items():
         et, er, n = pose_errors(r, full, pairs)
         delay = entering_delay(r, full)
-        cpu = float(np.mean(r.cpu_ms))
+        cpu = float(np.median(cpus[name]))
         print(f"\n{name}")
         print(
             f"  recall color {recall(r, pairs, 'color'):.3f} ir {recall(r, pairs, 'ir'):.3f}; "
@@ -247,8 +256,9 @@ def main() -> None:
         print(f"  fused pose RMS error: {et:.2f} mm, {er:.3f} deg over {n} markers")
         print(f"  marker {ENTERING} found {delay} frames after the full search found it")
         print(
-            f"  CPU per pair: mean {cpu:.1f} ms ({cpu / base_cpu:.2f}x full), "
-            f"p95 {np.percentile(r.cpu_ms, 95):.1f} ms; wall mean {np.mean(r.wall_ms):.1f} ms, "
+            f"  CPU per pair: mean {cpu:.1f} ms ({cpu / base_cpu:.2f}x full; repeats "
+            f"{', '.join(f'{c:.1f}' for c in cpus[name])}), p95 {np.percentile(r.cpu_ms, 95):.1f} ms; "
+            f"wall mean {np.mean(r.wall_ms):.1f} ms, "
             f"p95 {np.percentile(r.wall_ms, 95):.1f} ms"
         )
         if r.steps_ms:

@@ -46,6 +46,7 @@ from .pipeline.processor import LitIrPolicy
 from .robot.config import MountConfig, RobotConfig
 from .robot.frames import CameraPlacement, FrameTree
 from .schema import check, parse, positive
+from .search.options import SearchConfig
 from .stages.registry import StageConfig, parse_stages
 from .transport.zenoh_config import ZenohOptions, ZenohSection
 
@@ -97,6 +98,7 @@ class DetectionConfig:
         default="skip",
         metadata={"doc": "interleaved projector: skip the lit IR frames, or detect on them too"},
     )
+    search: SearchConfig = field(default_factory=SearchConfig)
 
 
 @dataclass(frozen=True)

@@ -295,7 +295,13 @@ class Daemon:
         color, ir, stages = self._prepared
         specs = self._output_specs()
         self.pipeline = pipeline = Pipeline(
-            color, ir, specs, cfg.fusion, cfg.pipeline, lit_ir_gate(cfg.detection.lit_ir_frames)
+            color,
+            ir,
+            specs,
+            cfg.fusion,
+            cfg.pipeline,
+            lit_ir_gate(cfg.detection.lit_ir_frames),
+            cfg.detection.search,
         )
         self._attach_robot(pipeline, specs)
         notifier = systemd.Notifier.from_environment()

@@ -42,6 +42,7 @@ from ..outputs.base import Output, QueuePolicy
 from ..outputs.worker import OutputStats, OutputWorker, close_all
 from ..result import PairResult
 from ..schema import check, in_range
+from ..search.options import SearchConfig
 from ..stages.base import Stage
 from ..stats import Percentiles
 from .delivery import CameraDelivery
@@ -114,10 +115,11 @@ class Pipeline:
         fusion: FusionConfig | None = None,
         config: PipelineConfig | None = None,
         ir_gate: IrGate | None = None,
+        search: SearchConfig | None = None,
     ) -> None:
         self.config = config or PipelineConfig()
         self._pool = ThreadPoolExecutor(self.config.workers, thread_name_prefix="retrocam-color")
-        self.processor = PairProcessor(color, ir, fusion, self._pool)
+        self.processor = PairProcessor(color, ir, fusion, self._pool, search)
         self._lanes: LaneQueues[FramePair] = LaneQueues()
         specs = [o if isinstance(o, OutputSpec) else OutputSpec(o) for o in outputs]
         self.outputs = [OutputWorker(s.output, s.policy, s.size) for s in specs]

@@ -43,6 +43,10 @@ from .stream import StreamCost, search_stream
 _GUIDE_STD = (0.002, math.radians(0.5))
 
 
+#: The colour stream's own frame (a Transform checks its matrix when made: made once).
+_IDENTITY = Transform()
+
+
 def _rotated(cov: FloatArray, R: FloatArray) -> FloatArray:
     out = np.empty((6, 6))
     for i in (0, 3):
@@ -91,7 +95,7 @@ class PairSearch:
         c = self.config
         ir = detector.stream == "ir"
         frame = pair.ir if ir else pair.color
-        T = pair.T_color_ir.inverse() if ir else Transform()
+        T = pair.T_color_ir.inverse() if ir else _IDENTITY
         return search_stream(
             detector,
             frame,

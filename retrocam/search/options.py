@@ -23,11 +23,11 @@ class SearchConfig:
         },
     )
     discovery_every: int = field(
-        default=3,
+        default=2,
         metadata={
             **check(in_range(1, 1000)),
             "doc": "roi: a discovery scan for new markers every this many pairs (by sequence "
-            "number; 3 finds a marker within 3 frames of it becoming detectable)",
+            "number): a marker is found at most this many pairs after it becomes detectable",
         },
     )
     discovery_scale: float = field(
@@ -71,10 +71,11 @@ class SearchConfig:
         },
     )
     guide: Guide = field(
-        default="ir_first",
+        default="none",
         metadata={
-            "doc": "ir_first: detect IR first and search colour where IR's markers project "
-            "(colour then waits for IR); none: both streams at once, each on its own"
+            "doc": "none: both streams at once, each around its own predictions with its own "
+            "discovery scans; ir_first: IR first, then colour where IR's markers project "
+            "(colour waits for IR; only for a camera whose IR view covers its colour view)"
         },
     )
     full_color_every: int = field(

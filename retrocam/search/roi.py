@@ -31,6 +31,7 @@ so a marker's corners and pose do not depend on how it was found.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -135,15 +136,17 @@ def region_around(
     clipped to the image (``(width, height)``); None when it lies wholly outside or the
     marker it would hold could not fit."""
     c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 2)
-    if not np.all(np.isfinite(c)):
+    if not np.isfinite(c).all():
         return None
-    side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
+    edges = c - c[[1, 2, 3, 0]]
+    side = float(np.sqrt((edges * edges).sum(axis=1)).mean())
     grow = pad_px + MARGIN_PX + MARGIN_SIDE * side
     w, h = image_size
-    x0 = max(0, int(np.floor(c[:, 0].min() - grow)))
-    y0 = max(0, int(np.floor(c[:, 1].min() - grow)))
-    x1 = min(w, int(np.ceil(c[:, 0].max() + grow)) + 1)
-    y1 = min(h, int(np.ceil(c[:, 1].max() + grow)) + 1)
+    (xmin, ymin), (xmax, ymax) = c.min(axis=0).tolist(), c.max(axis=0).tolist()
+    x0 = max(0, math.floor(xmin - grow))
+    y0 = max(0, math.floor(ymin - grow))
+    x1 = min(w, math.ceil(xmax + grow) + 1)
+    y1 = min(h, math.ceil(ymax + grow) + 1)
     if x1 - x0 < 2 * MARGIN_PX or y1 - y0 < 2 * MARGIN_PX:
         return None
     return Region(x0, y0, x1, y1)

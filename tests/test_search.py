@@ -1,0 +1,345 @@
+"""Detection in regions of interest (retrocam/search) against full-frame detection.
+
+The sequence is bench/search_cost.py's: three markers in front of a simulated
+D435 at 30 fps, one swinging sideways at up to 1.9 m/s, one entering the view
+(from pair 20 in IR, 31 in colour), one standing and then leaving it. Every
+``roi`` figure is compared with ``full`` on the same pairs in this process.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from bench.search_cost import (
+    ENTERING,
+    Run,
+    entering_delay,
+    in_view,
+    missed,
+    moving_sequence,
+    pose_errors,
+    processors,
+    recall,
+    run,
+)
+from retrocam.config import parse_config
+from retrocam.detect import marker_object_points
+from retrocam.errors import ConfigError
+from retrocam.frames import FramePair
+from retrocam.fuse import fuse
+from retrocam.geometry import Transform
+from retrocam.outputs.base import Output
+from retrocam.pipeline import Pipeline, PipelineConfig
+from retrocam.result import PairResult
+from retrocam.search import Prediction, Predictor, SearchConfig
+from retrocam.search.roi import Region, detect_in, merge, predicted_regions
+from retrocam.sim.scene import facing
+
+FRAMES = 60  # bench/search_cost.py's sequence: marker 23 enters both views, marker 3 leaves
+
+
+@pytest.fixture(scope="module")
+def pairs() -> list[FramePair]:
+    return moving_sequence("d435", FRAMES, seed=5)
+
+
+@pytest.fixture(scope="module")
+def runs(pairs: list[FramePair]) -> dict[str, Run]:
+    return {name: run(proc, pairs) for name, proc in processors().items()}
+
+
+# -- the search against the full detector ------------------------------------------------
+
+
+def test_recall_within_one_point_of_full(runs: dict[str, Run], pairs: list[FramePair]) -> None:
+    # Recall against ground truth (markers wholly in the image); the target is 1 point.
+    for stream in ("color", "ir"):
+        full = recall(runs["full"], pairs, stream)
+        got = recall(runs["roi none"], pairs, stream)
+        print(f"roi none {stream}: recall {got:.3f} (full {full:.3f})")
+        assert got >= full - 0.01, (stream, got, full)
+
+
+def test_ir_first_misses_only_what_ir_did_not_see(
+    runs: dict[str, Run], pairs: list[FramePair]
+) -> None:
+    # guide ir_first has no colour discovery: IR within 1 point, and a colour detection of
+    # the full search is missed only where IR did not find that marker and it was not
+    # predicted (here marker 3, back in colour view at pair 32 after 23 hid it).
+    guided, full = runs["roi ir_first"], runs["full"]
+    assert recall(guided, pairs, "ir") >= recall(full, pairs, "ir") - 0.01
+    for g, f in zip(guided.results, full.results, strict=True):
+        lost = {d.id for d in f.color} - {d.id for d in g.color}
+        assert not lost & {d.id for d in g.ir}
+    assert missed(guided, full, "color") <= 2
+
+
+@pytest.mark.parametrize("mode", ["roi none", "roi ir_first"])
+def test_pose_error_within_five_percent_of_full(
+    runs: dict[str, Run], pairs: list[FramePair], mode: str
+) -> None:
+    # RMS fused error against ground truth over the markers both modes found: the crops'
+    # corners are a full search's (to 1e-4 px, see below), so poses agree but for the
+    # markers one mode found and the other did not.
+    t_roi, r_roi, n_roi = pose_errors(runs[mode], runs["full"], pairs)
+    t_full, r_full, n_full = pose_errors(runs["full"], runs[mode], pairs)
+    print(
+        f"{mode}: {t_roi:.2f} mm {r_roi:.3f} deg ({n_roi}); full {t_full:.2f} mm {r_full:.3f} deg"
+    )
+    assert n_roi == n_full > 50
+    assert t_roi <= 1.05 * t_full
+    assert r_roi <= 1.05 * r_full
+
+
+def test_entering_marker_found_within_three_frames(runs: dict[str, Run]) -> None:
+    # discovery_every 2: a marker is found at most 2 pairs after the full search first finds
+    # it (so in the third frame at the latest), given the discovery scan sees it too.
+    delay = entering_delay(runs["roi none"], runs["full"], ENTERING)
+    print(f"marker {ENTERING} found {delay} frames after the full search")
+    assert delay is not None
+    assert 0 <= delay <= 2
+
+
+def test_roi_searches_crops_most_of_the_time(runs: dict[str, Run]) -> None:
+    # Whole images only at the start (nothing predicted): the crops do the work.
+    whole = runs["roi none"].whole
+    assert whole["color"] <= 5
+    assert whole["ir"] <= 5
+
+
+def test_full_mode_is_the_full_frame_detector(pairs: list[FramePair]) -> None:
+    procs = processors()
+    full = procs["full"]
+    assert full.search is None
+    for pair in pairs[::7]:
+        result = full.process(pair)
+        color = full.color.detect(pair.color)
+        ir = full.ir.detect(pair.ir)
+        assert [d.id for d in result.color] == [d.id for d in color]
+        assert [d.id for d in result.ir] == [d.id for d in ir]
+        for a, b in zip((*result.color, *result.ir), (*color, *ir), strict=True):
+            np.testing.assert_array_equal(a.corners_px, b.corners_px)
+            assert a.best is not None and b.best is not None
+            np.testing.assert_array_equal(a.best.T_cam_marker.t, b.best.T_cam_marker.t)
+        fused = fuse(color, ir, pair.T_color_ir, full.fusion)
+        assert [m.id for m in result.markers] == [m.id for m in fused]
+
+
+def test_crop_corners_agree_with_the_full_image(pairs: list[FramePair]) -> None:
+    # OpenCV's corners found in a crop (margin included) are those of the whole image to
+    # 1e-3 px, so the edges refinement, poses and covariances that follow are the same.
+    det = processors()["full"].color
+    compared = 0
+    for pair in pairs[:20:4]:
+        gray = det.prepare(pair.color.image)
+        corners, ids = det.find_corners(gray)
+        regions = [
+            Region(
+                max(0, int(q[:, 0].min()) - 40),
+                max(0, int(q[:, 1].min()) - 40),
+                min(gray.shape[1], int(q[:, 0].max()) + 41),
+                min(gray.shape[0], int(q[:, 1].max()) + 41),
+            )
+            for q in corners
+        ]
+        got, got_ids = detect_in(det, gray, merge(regions))
+        assert sorted(got_ids.tolist()) == sorted(ids.tolist())
+        for q, i in zip(corners, ids, strict=True):
+            (k,) = np.flatnonzero(got_ids == i)
+            np.testing.assert_allclose(got[k], q, atol=1e-3)
+            compared += 1
+    assert compared >= 5
+
+
+# -- predictions ------------------------------------------------------------------------
+
+
+def _pose(x: float, z: float = 1.0, yaw: float = 0.0) -> Transform:
+    return facing((x, 0.0, z), yaw_deg=yaw)
+
+
+def test_constant_velocity_is_extrapolated_exactly() -> None:
+    p = Predictor()
+    ms = 1_000_000
+    p.observe("cam", 0, [(7, 0.15, _pose(0.0, yaw=0.0), np.eye(6) * 1e-8)])
+    p.observe("cam", 33 * ms, [(7, 0.15, _pose(0.033, yaw=1.0), np.eye(6) * 1e-8)])
+    (pred,) = p.predict("cam", 99 * ms)
+    expected = _pose(0.099, yaw=3.0)
+    np.testing.assert_allclose(pred.T_color_marker.t, expected.t, atol=1e-9)
+    np.testing.assert_allclose(pred.T_color_marker.R, expected.R, atol=1e-9)
+    assert math.isclose(pred.age_s, 0.066)
+    # Its uncertainty grows with the step: white acceleration of 5 m/s^2 over 66 ms.
+    assert math.sqrt(pred.cov[0, 0]) == pytest.approx(5.0 * 0.066**2 / 2, rel=0.01)
+
+
+def test_predictions_use_the_nearest_observations_in_any_order() -> None:
+    # Workers finish pairs out of order: the same observations give the same prediction
+    # whatever order they arrive in, and a later one interpolates.
+    ms = 1_000_000
+    obs = [(k * 33 * ms, _pose(0.01 * k)) for k in range(4)]
+    a, b = Predictor(), Predictor()
+    for stamp, T in obs:
+        a.observe("cam", stamp, [(7, 0.15, T, None)])
+    for stamp, T in reversed(obs):
+        b.observe("cam", stamp, [(7, 0.15, T, None)])
+    (pa,) = a.predict("cam", 5 * 33 * ms)
+    (pb,) = b.predict("cam", 5 * 33 * ms)
+    np.testing.assert_allclose(pa.T_color_marker.t, pb.T_color_marker.t)
+    np.testing.assert_allclose(pa.T_color_marker.t, [0.05, 0.0, 1.0], atol=1e-12)
+    # Observations too far from the stamp (a replay started over) are not used.
+    assert a.predict("cam", 10**12) == []
+
+
+def test_predicted_region_holds_the_true_marker() -> None:
+    # A marker moving at 2 m/s, seen at two stamps, predicted two frames on: its true
+    # corners fall inside the region (3 sigma of white acceleration of 5 m/s^2).
+    from retrocam.sim.sensors import preset
+
+    cam = preset("d435").color
+    ms = 1_000_000
+    p = Predictor()
+    p.observe("cam", 0, [(7, 0.15, _pose(0.0, 1.2), np.eye(6) * 1e-7)])
+    p.observe("cam", 33 * ms, [(7, 0.15, _pose(0.066, 1.2), np.eye(6) * 1e-7)])
+    (pred,) = p.predict("cam", 99 * ms)
+    (region,) = predicted_regions([pred], Transform(), cam, 3.0)
+    # The marker braked at 5 m/s^2 meanwhile: 1 sigma of the model, within the 3 sigma.
+    true_x = 0.066 + 2.0 * 0.066 - 5.0 * 0.066**2 / 2
+    corners = cam.project(_pose(true_x, 1.2) @ marker_object_points(0.15))
+    assert np.all(corners[:, 0] > region.x0) and np.all(corners[:, 0] < region.x1)
+    assert np.all(corners[:, 1] > region.y0) and np.all(corners[:, 1] < region.y1)
+
+
+def test_regions_merge_until_none_overlap() -> None:
+    regions = [Region(0, 0, 10, 10), Region(5, 5, 20, 20), Region(30, 30, 40, 40)]
+    out = merge([*regions, Region(18, 18, 32, 32)])
+    assert out == [Region(0, 0, 40, 40)]
+    assert merge(regions) == [Region(0, 0, 20, 20), Region(30, 30, 40, 40)]
+
+
+def test_marker_behind_the_camera_is_not_projected() -> None:
+    from retrocam.sim.sensors import preset
+
+    behind = Prediction(7, 0.15, _pose(0.0, -1.0), np.eye(6) * 1e-6, 0.0)
+    assert predicted_regions([behind], Transform(), preset("d435").color, 3.0) == []
+
+
+def test_predictor_is_thread_safe() -> None:
+    # Four threads observe and predict at once, as the detection workers do: nothing
+    # raises, every prediction is finite and of a marker that was observed.
+    p = Predictor(lost_after_s=10.0)
+    errors: list[BaseException] = []
+    ms = 1_000_000
+
+    def work(offset: int) -> None:
+        try:
+            for k in range(300):
+                stamp = (4 * k + offset) * 33 * ms
+                p.observe("cam", stamp, [(offset, 0.15, _pose(0.001 * k), None)])
+                for pred in p.predict("cam", stamp + 33 * ms):
+                    assert np.all(np.isfinite(pred.T_color_marker.t))
+                    assert pred.id in range(4)
+        except BaseException as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+
+
+class _Collect(Output):
+    def __init__(self) -> None:
+        self.results: list[PairResult] = []
+
+    def write(self, result: PairResult) -> None:
+        self.results.append(result)
+
+
+def test_two_workers_keep_recall(pairs: list[FramePair], runs: dict[str, Run]) -> None:
+    # The pipeline's two workers detect pairs at once and out of order, each predicting
+    # from whatever pairs are done. A marker one worker discovers is unknown to the pair
+    # the other is detecting meanwhile: with W workers a new marker costs up to W - 1
+    # pairs more than in sequence. Here two markers (re)appear in each stream (23 enters,
+    # 3 comes back from behind it): at most 2 misses more than the sequential search.
+    proc = processors()["roi none"]
+    out = _Collect()
+    pipe = Pipeline(
+        proc.color,
+        proc.ir,
+        [out],
+        config=PipelineConfig(workers=2, queue_size=2),
+        search=SearchConfig(mode="roi"),
+    )
+    pipe.add_camera("cam", "block")
+    pipe.start()
+    for pair in pairs:
+        pipe.submit("cam", pair)
+    pipe.close_camera("cam")
+    assert pipe.join(60.0)
+    pipe.shutdown(10.0)
+    assert pipe.counters("cam").failed == 0
+    got = Run(results=out.results)
+    assert [r.pair.seq for r in got.results] == [p.seq for p in pairs]
+    for stream in ("color", "ir"):
+        extra = missed(got, runs["full"], stream) - missed(runs["roi none"], runs["full"], stream)
+        print(f"2 workers, {stream}: {extra} misses more than in sequence")
+        assert extra <= 2
+
+
+def test_nothing_predicted_searches_the_whole_image(pairs: list[FramePair]) -> None:
+    proc = processors()["roi none"]
+    proc.process(pairs[0])
+    costs = proc.last_costs
+    assert costs is not None
+    assert costs[0].how == "whole" and costs[1].how == "whole"
+    proc.process(pairs[1])
+    costs = proc.last_costs
+    assert costs is not None
+    assert costs[0].how == "regions" and costs[1].how == "regions"
+
+
+def test_in_view_of_ground_truth(pairs: list[FramePair]) -> None:
+    # The recall's denominator: marker 23 is outside both images at the start.
+    first = pairs[0]
+    (m23,) = [t for t in first.truth if t.id == ENTERING]
+    assert not in_view(first, m23, "color") and not in_view(first, m23, "ir")
+
+
+# -- configuration ------------------------------------------------------------------------
+
+
+def test_search_is_configured_under_detection(tmp_path: Path) -> None:
+    def parsed(search: dict[str, Any]) -> SearchConfig:
+        data = {"cameras": {"a": {"backend": "synthetic"}}, "detection": {"search": search}}
+        return parse_config(data, "test", tmp_path).detection.search
+
+    assert parsed({}) == SearchConfig()
+    assert parsed({"mode": "roi", "discovery_every": 3, "guide": "ir_first"}) == replace(
+        SearchConfig(), mode="roi", discovery_every=3, guide="ir_first"
+    )
+    with pytest.raises(ConfigError, match=r"detection\.search\.discovery_every"):
+        parsed({"discovery_every": 0})
+    with pytest.raises(ConfigError, match=r"detection\.search\.mode"):
+        parsed({"mode": "fast"})
+
+
+def test_pool_mode_matches_sequential(pairs: list[FramePair]) -> None:
+    # guide none with a pool runs colour on the pool's thread: same detections.
+    seq = processors()["roi none"]
+    with ThreadPoolExecutor(1) as pool:
+        par = processors()["roi none"]
+        par._pool = pool
+        for pair in pairs[:8]:
+            a, b = seq.process(pair), par.process(pair)
+            assert [d.id for d in a.color] == [d.id for d in b.color]
+            assert [d.id for d in a.ir] == [d.id for d in b.ir]
