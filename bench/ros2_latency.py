@@ -21,6 +21,9 @@ by its header stamp, which is the latest contributing pair's host stamp.
 With two cameras the fuser waits, per marker, for the other camera's pair of
 the same instant (``robot.wait_ms``), so its figure includes that wait.
 
+It first times building and CDR-encoding each message of one pair (thread
+CPU time, median), which is what a topic without subscribers saves.
+
 Only messages with at least one pose are counted (the synthetic marker
 leaves the view at times), so a topic's message rate may be below the pair rate.
 
@@ -182,17 +185,89 @@ def run(cameras: list[str], args: argparse.Namespace) -> None:
         )
 
 
+def message_cost(repeat: int) -> None:
+    """CPU time to build and CDR-encode each message of one pair with two markers."""
+    from retrocam.camera_model import CameraModel
+    from retrocam.detect import Detection
+    from retrocam.frames import Frame, FramePair
+    from retrocam.fuse import MarkerPose, StreamPose
+    from retrocam.geometry import Transform
+    from retrocam.result import PairResult
+    from retrocam.ros2 import diagnostics, markers, messages, tf
+
+    model = CameraModel.pinhole(8, 6, 5.0)
+    color = Frame(np.zeros((6, 8, 3), np.uint8), 1, 1, 0, model, "front_color_optical_frame")
+    ir = Frame(np.zeros((6, 8), np.uint8), 1, 1, 0, model, "front_ir_optical_frame")
+    marks = []
+    for i, z in ((7, 0.8), (23, 1.4)):
+        T = Transform.from_quat((1.0, 0.0, 0.0, 0.0), (0.1, -0.05, z))
+        det = Detection(i, "color", np.zeros((4, 2)), 0.1)
+        stream = StreamPose(T, 0.1, 50.0, 1.0, False, det, np.eye(6) * 1e-6)
+        marks.append(MarkerPose(i, ("color", "ir"), T, color=stream, cov=np.eye(6) * 1e-6))
+    result = PairResult(FramePair(color, ir, Transform.identity(), "front"), (), (), tuple(marks))
+    ms = messages.pair_markers(result)
+    static = tf.StaticTf()
+    static.update("front", Transform.identity())
+
+    def the_set() -> Any:
+        fresh = messages.pair_markers(result)
+        for m in fresh.markers:
+            _ = m.quat  # computed once per marker and pair, shared by every message
+        return []
+
+    cases = {
+        "the set (once: quaternions)": (the_set, messages.POSE_ARRAY),
+        "PoseArray": (lambda: messages.pose_array(ms), messages.POSE_ARRAY),
+        "PointCloud2 (ids)": (lambda: messages.marker_points(ms), messages.MARKER_POINTS),
+        "Int32MultiArray": (lambda: messages.marker_ids(ms), messages.MARKER_IDS),
+        "PoseWithCovarianceStamped x2": (
+            lambda: [messages.pose_with_covariance(ms, m) for m in ms.markers],
+            messages.POSE_WITH_COVARIANCE,
+        ),
+        "MarkerArray": (lambda: markers.marker_array(ms, "front"), messages.MARKER_ARRAY),
+        "TFMessage (/tf)": (
+            lambda: tf.marker_transforms(ms, lambda i: f"front_marker_{i}"),
+            messages.TF_MESSAGE,
+        ),
+    }
+    print(f"build + CDR encode per pair with 2 markers (median of {repeat}):")
+    total = 0.0
+    for name, (build, msgtype) in cases.items():
+        times = []
+        for _ in range(repeat):
+            t0 = time.thread_time_ns()
+            built = build()
+            for msg in built if isinstance(built, list) else [built]:
+                messages.encode(msg, msgtype)
+            times.append((time.thread_time_ns() - t0) / 1e3)
+        med = float(np.median(times))
+        total += med
+        print(f"  {name:30s} {med:7.1f} us")
+    print(f"  {'all of them':30s} {total:7.1f} us")
+    d = diagnostics.Diagnostics()
+    cam = {"state": "streaming", "pairs_in": 1, "device": {"serial": "1"}}
+    snap = {"cameras": {"front": cam, "rear": cam}, "outputs": {}}
+    t0 = time.thread_time_ns()
+    for _ in range(repeat):
+        messages.encode(d.message(snap, 1), messages.DIAGNOSTIC_ARRAY)
+    print(
+        f"  DiagnosticArray, 2 cameras       {(time.thread_time_ns() - t0) / 1e3 / repeat:7.1f} us"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=15.0)
     ap.add_argument("--fps", type=float, default=15.0)
     ap.add_argument("--loop", type=int, default=30, help="frames rendered once per camera")
+    ap.add_argument("--repeat", type=int, default=2000, help="rounds of the message-cost timing")
     ap.add_argument("--warmup", type=float, default=3.0, help="seconds left out of the figures")
     args = ap.parse_args()
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python "
         f"{platform.python_version()}, load average {os.getloadavg()[0]:.1f}"
     )
+    message_cost(args.repeat)
     run(["front"], args)
     run(["front", "rear"], args)
 

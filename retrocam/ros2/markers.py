@@ -39,6 +39,8 @@ THICKNESS_M = 0.002
 FALLBACK_SIZE_M = 0.1
 
 _CUBE, _TEXT, _ADD, _DELETEALL = 1, 9, 0, 3
+_NO_BYTES = np.zeros(0, dtype=np.uint8)
+_IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 _COLOURS = {
     ("color", "ir"): (0.1, 0.8, 0.2),
     ("color",): (0.2, 0.4, 1.0),
@@ -57,33 +59,36 @@ def _duration(seconds: float) -> Any:
 
 
 def _marker(hdr: Any, ns: str, ident: int, kind: int, action: int, **kw: Any) -> Any:
-    Vector3 = msg_class("geometry_msgs/msg/Vector3")
+    """A ``Marker`` with every field set: ``kw`` over do-nothing defaults."""
     fields: dict[str, Any] = {
         "header": hdr,
         "ns": ns,
         "id": ident,
         "type": kind,
         "action": action,
-        "pose": pose(Transform.identity()),
-        "scale": Vector3(x=1.0, y=1.0, z=1.0),
-        "color": _rgba((1.0, 1.0, 1.0), 1.0),
-        "lifetime": _duration(0.0),
+        "lifetime": None,
         "frame_locked": False,
         "points": [],
         "colors": [],
         "texture_resource": "",
-        "texture": msg_class("sensor_msgs/msg/CompressedImage")(
-            header=hdr, format="", data=np.zeros(0, dtype=np.uint8)
-        ),
+        "texture": None,
         "uv_coordinates": [],
         "text": "",
         "mesh_resource": "",
-        "mesh_file": msg_class("visualization_msgs/msg/MeshFile")(
-            filename="", data=np.zeros(0, dtype=np.uint8)
-        ),
+        "mesh_file": None,
         "mesh_use_embedded_materials": False,
     }
     fields.update(kw)
+    if fields["texture"] is None:
+        fields["texture"] = msg_class("sensor_msgs/msg/CompressedImage")(
+            header=hdr, format="", data=_NO_BYTES
+        )
+    if fields["mesh_file"] is None:
+        fields["mesh_file"] = msg_class("visualization_msgs/msg/MeshFile")(
+            filename="", data=_NO_BYTES
+        )
+    if fields["lifetime"] is None:
+        fields["lifetime"] = _duration(0.0)
     return msg_class("visualization_msgs/msg/Marker")(**fields)
 
 
@@ -91,26 +96,31 @@ def _drawings(hdr: Any, ns: str, m: MarkerView, lifetime: Any) -> list[Any]:
     Vector3 = msg_class("geometry_msgs/msg/Vector3")
     size = m.size_m or FALLBACK_SIZE_M
     rgb = _COLOURS.get(tuple(sorted(m.sources)), _COLOURS[()])
+    at = pose(m.T_frame_marker, m.quat)
     square = _marker(
         hdr,
         ns,
         m.id,
         _CUBE,
         _ADD,
-        pose=pose(m.T_frame_marker),
+        pose=at,
         scale=Vector3(x=size, y=size, z=THICKNESS_M),
         color=_rgba(rgb, 0.6),
         lifetime=lifetime,
     )
-    # The label floats a quarter side in front of the face (the marker's +z).
-    label_at = m.T_frame_marker @ Transform.from_quat((0, 0, 0, 1), (0.0, 0.0, 0.25 * size))
+    # The label floats a quarter side in front of the face (along the marker's +z).
+    T = m.T_frame_marker
+    x, y, z = (float(v) for v in T.t + 0.25 * size * T.R[:, 2])
+    label_at = msg_class("geometry_msgs/msg/Pose")(
+        position=msg_class("geometry_msgs/msg/Point")(x=x, y=y, z=z), orientation=at.orientation
+    )
     label = _marker(
         hdr,
         f"{ns}/ids",
         m.id,
         _TEXT,
         _ADD,
-        pose=pose(label_at),
+        pose=label_at,
         scale=Vector3(x=0.0, y=0.0, z=0.4 * size),  # TEXT uses z: the height of a capital
         color=_rgba((1.0, 1.0, 1.0), 1.0),
         lifetime=lifetime,
@@ -123,7 +133,18 @@ def marker_array(markers: MarkerSet, ns: str, lifetime_s: float = LIFETIME_S) ->
     """The drawings of one set under namespace ``ns`` (see the module docstring)."""
     hdr = header(markers.stamp_ns, markers.frame_id)
     lifetime = _duration(lifetime_s)
-    out = [_marker(hdr, "", 0, _CUBE, _DELETEALL)]
+    Vector3 = msg_class("geometry_msgs/msg/Vector3")
+    clear = _marker(
+        hdr,
+        "",
+        0,
+        _CUBE,
+        _DELETEALL,
+        pose=pose(Transform.identity(), _IDENTITY_QUAT),
+        scale=Vector3(x=1.0, y=1.0, z=1.0),
+        color=_rgba((1.0, 1.0, 1.0), 1.0),
+    )
+    out = [clear]
     for m in markers.markers:
         out.extend(_drawings(hdr, ns, m, lifetime))
     return msg_class("visualization_msgs/msg/MarkerArray")(markers=out)

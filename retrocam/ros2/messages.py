@@ -39,6 +39,7 @@ every source; it is exact for small rotations about the fixed axes.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -84,6 +85,11 @@ class MarkerView:
     cov: FloatArray | None
     size_m: float | None
     sources: tuple[str, ...] = ()
+
+    @cached_property
+    def quat(self) -> FloatArray:
+        """The pose's rotation as (x, y, z, w), computed once for every message of the set."""
+        return self.T_frame_marker.quat
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,9 +137,9 @@ def robot_markers(result: RobotResult) -> MarkerSet:
     return MarkerSet(result.frame_id, result.stamp_ns, views)
 
 
-def pose(T: Transform) -> Any:
-    """A ``geometry_msgs/msg/Pose`` of ``T``."""
-    t, q = T.t, T.quat
+def pose(T: Transform, quat: FloatArray | None = None) -> Any:
+    """A ``geometry_msgs/msg/Pose`` of ``T`` (``quat``: its rotation, when known already)."""
+    t, q = T.t, T.quat if quat is None else quat
     return msg_class("geometry_msgs/msg/Pose")(
         position=msg_class("geometry_msgs/msg/Point")(x=float(t[0]), y=float(t[1]), z=float(t[2])),
         orientation=msg_class("geometry_msgs/msg/Quaternion")(
@@ -146,7 +152,7 @@ def pose_array(markers: MarkerSet) -> Any:
     """The ``PoseArray`` of a set: one pose per marker, in set order."""
     return msg_class(POSE_ARRAY)(
         header=header(markers.stamp_ns, markers.frame_id),
-        poses=[pose(m.T_frame_marker) for m in markers.markers],
+        poses=[pose(m.T_frame_marker, m.quat) for m in markers.markers],
     )
 
 
@@ -202,7 +208,7 @@ def pose_with_covariance(markers: MarkerSet, marker: MarkerView) -> Any | None:
     if marker.cov is None:
         return None
     body = msg_class("geometry_msgs/msg/PoseWithCovariance")(
-        pose=pose(marker.T_frame_marker), covariance=ros_covariance(marker.cov)
+        pose=pose(marker.T_frame_marker, marker.quat), covariance=ros_covariance(marker.cov)
     )
     return msg_class(POSE_WITH_COVARIANCE)(
         header=header(markers.stamp_ns, markers.frame_id), pose=body

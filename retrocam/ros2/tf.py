@@ -33,7 +33,7 @@ from typing import Any
 
 from ..frame_ids import CameraFrames
 from ..geometry import Transform
-from ..recording.messages import tf_message, transform_stamped
+from ..recording.messages import header, msg_class, tf_message, transform_stamped
 from ..robot.frames import FrameTree, StaticEdge, camera_edges
 from .messages import MarkerSet
 
@@ -49,12 +49,20 @@ def fused_marker_frame(marker_id: int) -> str:
 
 def marker_transforms(markers: MarkerSet, child: Callable[[int], str]) -> Any:
     """``TFMessage`` with ``markers.frame_id -> child(id)`` per marker, at the set's stamp."""
-    return tf_message(
-        [
-            transform_stamped(m.T_frame_marker, markers.frame_id, child(m.id), markers.stamp_ns)
-            for m in markers.markers
-        ]
-    )
+    Vector3 = msg_class("geometry_msgs/msg/Vector3")
+    Quaternion = msg_class("geometry_msgs/msg/Quaternion")
+    Tr = msg_class("geometry_msgs/msg/Transform")
+    Stamped = msg_class("geometry_msgs/msg/TransformStamped")
+    hdr = header(markers.stamp_ns, markers.frame_id)
+    out = []
+    for m in markers.markers:
+        t, q = m.T_frame_marker.t, m.quat
+        tr = Tr(
+            translation=Vector3(x=float(t[0]), y=float(t[1]), z=float(t[2])),
+            rotation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+        )
+        out.append(Stamped(header=hdr, child_frame_id=child(m.id), transform=tr))
+    return tf_message(out)
 
 
 def static_message(edges: Iterable[StaticEdge], stamp_ns: int) -> Any:
