@@ -296,21 +296,60 @@ def _rendered(tree: FrameTree, camera: str, k: int, seed: int) -> PairResult:
     )
 
 
+def _wide_tree(shift_right_m: float = 0.0) -> FrameTree:
+    right = WIDE["right"]
+    moved = MountConfig(
+        xyz=(right.xyz[0], right.xyz[1] + shift_right_m, right.xyz[2]), rpy=right.rpy
+    )
+    mounts = {"left": WIDE["left"], "right": moved}
+    return FrameTree.build({n: CameraPlacement(CameraFrames.of(n), mounts[n]) for n in mounts})
+
+
 @pytest.fixture(scope="module")
-def rendered_run() -> tuple[list[RobotResult], dict[str, object]]:
-    cams = {n: CameraPlacement(CameraFrames.of(n), WIDE[n]) for n in WIDE}
-    tree = FrameTree.build(cams)
-    cap = Capture()
-    # Rendered first, then handed over at once: the fuser waits only for cameras that
-    # still deliver, and rendering a pair takes longer than the frame interval.
+def rendered_pairs() -> tuple[list[PairResult], list[PairResult]]:
+    tree = _wide_tree()
     left = [_rendered(tree, "left", k, seed=11) for k in range(RENDERED_FRAMES)]
     right = [_rendered(tree, "right", k, seed=12) for k in range(RENDERED_FRAMES)]
+    return left, right
+
+
+def _run_fuser(
+    tree: FrameTree, left: list[PairResult], right: list[PairResult]
+) -> tuple[list[RobotResult], dict[str, object]]:
+    # Rendered first, then handed over at once: the fuser waits only for cameras that
+    # still deliver, and rendering a pair takes longer than the frame interval.
+    cap = Capture()
     fuser, worker = _fuser(tree, cap, wait_ms=1000.0)
     for a, b in zip(left, right, strict=True):  # as from recordings: lossless
         fuser.submit(a, lossless=True)
         fuser.submit(b, lossless=True)
     _finish(fuser, worker)
     return [r for _, r in cap.robot], fuser.counters()
+
+
+@pytest.fixture(scope="module")
+def rendered_run(
+    rendered_pairs: tuple[list[PairResult], list[PairResult]],
+) -> tuple[list[RobotResult], dict[str, object]]:
+    return _run_fuser(_wide_tree(), *rendered_pairs)
+
+
+def test_a_mount_off_by_a_centimetre_is_reported_not_averaged(rendered_pairs) -> None:  # type: ignore[no-untyped-def]
+    """The right camera's mount 1 cm off sideways: the gate (0.999) catches most instants.
+
+    Its poses then sit 1 cm from the left camera's, some 10 sigma of their
+    sideways uncertainty: the fuser publishes the more certain camera's pose
+    (weight 1) and marks the marker inconsistent instead of averaging.
+    """
+    results, counters = _run_fuser(_wide_tree(0.01), *rendered_pairs)
+    two = [m for r in results for m in r.markers if len(m.contributions) == 2]
+    flagged = [m for m in two if m.consistent is False]
+    print(f"\nmount 1 cm off: {len(flagged)} of {len(two)} instants flagged inconsistent")
+    assert len(flagged) >= 0.9 * len(two)
+    assert counters["inconsistent"] == len(flagged)
+    for m in flagged:
+        chosen = [c for c in m.contributions if c.weight == 1.0]
+        assert len(chosen) == 1 and m.T_frame_marker.almost_equal(chosen[0].T_frame_marker)
 
 
 def test_rendered_cameras_agree_within_their_covariances(rendered_run) -> None:  # type: ignore[no-untyped-def]
@@ -419,3 +458,21 @@ def test_daemon_writes_robot_lines_beside_pair_lines(tmp_path: Path) -> None:
         assert np.allclose(c["t"], expected.t, atol=2e-6)
     status = daemon.status()["robot"]
     assert status["frame"] == "base_link" and status["fused"] == len(two)
+
+
+def test_robot_results_share_an_outputs_queue_and_its_policy() -> None:
+    """drop_oldest for robot results as for pairs; their drops are counted under ``robot``."""
+    cap = Capture()
+    worker = OutputWorker(cap, "drop_oldest", 2)  # not started: the queue fills
+    for k in range(3):
+        assert worker.put_robot(RobotResult("base_link", START_NS + k, ()))
+    worker.put(_result("left", 0, []))
+    stats = worker.stats()
+    assert stats.dropped == 2 and stats.dropped_by_camera == {"robot": 2}
+    assert worker.close(1.0)
+    assert [r.stamp_ns for _, r in cap.robot] == [START_NS + 2] and cap.pairs == 1
+
+    class PairsOnly(Capture):
+        takes_robot = False
+
+    assert not OutputWorker(PairsOnly()).put_robot(RobotResult("base_link", START_NS, ()))

@@ -235,3 +235,35 @@ def test_covariance_none_stays_none_and_rotation_is_exact() -> None:
     T, _ = pose_to_frame(A, Transform(t=np.array([1.0, 0, 0])), cov)
     np.testing.assert_allclose(T.t, [1.0, 1.0, 0.0], atol=1e-12)
     assert rotation_angle(T.R, A.R) < 1e-12
+
+
+# -- the command line --------------------------------------------------------------------------
+
+
+def test_run_check_names_the_robot_frame(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from retrocam.cli.main import main
+
+    path = tmp_path / "robot.yaml"
+    path.write_text(
+        "cameras:\n"
+        "  left: {backend: synthetic, mount: {xyz: [0, 0.3, 0.4], rpy: [0, 0, -0.2]}}\n"
+        "  right: {backend: synthetic, mount: {xyz: [0, -0.3, 0.4], rpy: [0, 0, 0.2]}}\n"
+    )
+    assert main(["run", "--check", "-c", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert out.endswith("outputs: stdout; robot frame: base_link (2 mounted))\n")
+
+
+def test_run_check_reports_a_bad_mount_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from retrocam.cli.main import main
+
+    path = tmp_path / "robot.yaml"
+    path.write_text("cameras:\n  left: {backend: synthetic, mount: {parent: /base_link}}\n")
+    assert main(["run", "--check", "-c", str(path)]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and "Traceback" not in err[0]
+    assert "cameras.left.mount: parent: '/base_link': a frame id has no leading slash" in err[0]
