@@ -40,8 +40,9 @@ so a replay stays lossless). The fuser's own thread then:
 Counters (``counters()``, the daemon's status under ``robot``): results in,
 results dropped, instants that waited, waits that timed out, markers fused
 from two or more cameras, markers from a single camera, inconsistent
-markers, late poses, robot results out, and the added latency (from a
-result's arrival here to its robot result leaving, p50/p90/p99).
+markers, late poses, robot results out, results of unmounted cameras,
+failures (logged once), and the added latency (from a result's arrival here
+to its robot result leaving, p50/p90/p99).
 """
 
 from __future__ import annotations
@@ -144,6 +145,7 @@ class RobotCounters:
     late: int = 0
     results_out: int = 0
     unmounted: int = 0
+    errors: int = 0
     latency_ms: Percentiles = field(default_factory=Percentiles)
 
 
@@ -177,6 +179,7 @@ class RobotFuser:
         self._closed = False
         self._halt = threading.Event()
         self._busy = False
+        self._holding = False  # markers pending publication (set by the fuser's thread)
         self._cameras: dict[str, _Camera] = {}
         self._pending: list[_Instant] = []
         self._counters = RobotCounters()
@@ -231,7 +234,7 @@ class RobotFuser:
     def idle(self) -> bool:
         """True when nothing is queued, pending or being handled."""
         with self._cond:
-            return not self._inbox and not self._busy and not self._unpublished()
+            return not self._inbox and not self._busy and not self._holding
 
     def counters(self) -> dict[str, Any]:
         """The counters as the daemon's status shows them."""
@@ -249,6 +252,7 @@ class RobotFuser:
                 "late": c.late,
                 "results_out": c.results_out,
                 "unmounted": c.unmounted,
+                "errors": c.errors,
                 "pending": len(self._pending),
             }
         out["latency_ms"] = {
@@ -296,9 +300,15 @@ class RobotFuser:
                     self._take(*item)
                 self._advance(flush=closing)
             except Exception:
-                log.exception("robot frame: a result could not be fused")
+                self._counters.errors += 1
+                if self._counters.errors == 1:
+                    log.exception(
+                        "robot frame: a result could not be fused (further failures are only counted)"
+                    )
             finally:
+                holding = self._unpublished()
                 with self._cond:
+                    self._holding = holding
                     self._busy = False
             if closing:
                 return
