@@ -267,3 +267,25 @@ def test_run_check_reports_a_bad_mount_in_one_line(
     err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert len(err) == 1 and "Traceback" not in err[0]
     assert "cameras.left.mount: parent: '/base_link': a frame id has no leading slash" in err[0]
+
+
+def test_a_frame_prefix_renames_the_images_frames() -> None:
+    """The daemon stamps a camera's images with its configured frames, as its TF tree names them."""
+    from retrocam.daemon import Daemon
+    from retrocam.outputs.base import Output
+
+    class Collect(Output):
+        def __init__(self) -> None:
+            self.ids: list[tuple[str, str]] = []
+
+        def write(self, result) -> None:  # type: ignore[no-untyped-def]
+            self.ids.append((result.pair.color.frame_id, result.pair.ir.frame_id))
+
+    cam = {"backend": "synthetic", "speed": 0, "frames": 2}
+    cfg = _config({"a": {**cam, "frame_prefix": "robot1/cam_"}, "b": cam})
+    out = Collect()
+    assert Daemon(cfg, outputs=[out]).run() == 0
+    assert sorted(set(out.ids)) == [
+        ("b_color_optical_frame", "b_ir_optical_frame"),
+        ("robot1/cam_color_optical_frame", "robot1/cam_ir_optical_frame"),
+    ]

@@ -38,7 +38,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from .. import systemd
@@ -48,6 +48,7 @@ from ..config import Config
 from ..control import ControlError
 from ..detect import MarkerDetector
 from ..dictionary import load_dictionary
+from ..frame_ids import CameraFrames, default_prefix
 from ..frames import FramePair
 from ..outputs import Output, build_outputs
 from ..outputs.registry import preflight
@@ -77,6 +78,18 @@ class _Rates:
     pairs_out: int = 0
     fps_in: float = 0.0
     fps_out: float = 0.0
+
+
+def _with_frame_ids(pair: FramePair, frames: CameraFrames) -> FramePair:
+    """``pair`` with its images stamped in the camera's configured frames (``frame_prefix``).
+
+    Backends stamp with the default names (``<camera>_color_optical_frame``);
+    a camera with its own prefix has its images, recordings and messages in
+    the frames its TF tree names.
+    """
+    color = replace(pair.color, frame_id=frames.color_optical)
+    ir = replace(pair.ir, frame_id=frames.ir_optical)
+    return replace(pair, color=color, ir=ir)
 
 
 def _pct(p: Percentiles) -> dict[str, float | None]:
@@ -353,8 +366,13 @@ class Daemon:
         return "block" if run.camera.can_wait else "drop_oldest"
 
     def _submitter(self, name: str) -> Any:
+        frames = self.config.cameras[name].frames
+        renamed = frames.prefix != default_prefix(name)
+
         def submit(pair: FramePair, stop: threading.Event) -> bool:
             assert self.pipeline is not None
+            if renamed:
+                pair = _with_frame_ids(pair, frames)
             return self.pipeline.submit(name, pair, stop)
 
         return submit
