@@ -476,3 +476,24 @@ def test_robot_results_share_an_outputs_queue_and_its_policy() -> None:
         takes_robot = False
 
     assert not OutputWorker(PairsOnly()).put_robot(RobotResult("base_link", START_NS, ()))
+
+
+def test_a_second_camera_on_other_markers_adds_no_latency() -> None:
+    """bench/robot_latency's load for 1.5 s: one camera, then two on different markers.
+
+    Neither waits (no instant waits, no timeouts), and the median added latency
+    with the second camera stays within 2 ms of the single camera's (both are a
+    thread hand-over, ~0.3 ms; the allowance is for a loaded machine).
+    """
+    from bench.robot_latency import measure
+
+    one = measure("one", seconds=1.5)
+    two = measure("two_disjoint", seconds=1.5)
+    assert two["counters"]["waits"] == 0 and two["counters"]["timeouts"] == 0
+    assert one["latency_ms"]["n"] == 45 and two["latency_ms"]["n"] == 90
+    assert two["latency_ms"]["p50"] <= one["latency_ms"]["p50"] + 2.0
+    shared = measure("two_shared", seconds=1.5)
+    # With the marker shared the first camera's result waits for the second's (5 ms later),
+    # but never for the whole frame interval.
+    assert shared["counters"]["fused"] >= 40
+    assert 3.0 <= shared["first_ms"]["p50"] < 33.0
