@@ -11,55 +11,14 @@
 ==============================  =============================================================
 
 **ROS 2** (``ros2: rmw_zenoh``, the default, or ``bridge``): one node
-(``node_name`` in ``ros_namespace``) publishes the topics below. Relative names
-are in the node's namespace; ``<camera>`` is the camera's configured name.
-Frames are ``frame_ids.py``'s (``<prefix>`` is the camera's frame prefix,
-``front_`` by default); every header stamp is the pair's host stamp.
-
-===============================  ========================================  ==============================
-topic                            type                                      frame
-===============================  ========================================  ==============================
-``<camera>/marker_poses``        geometry_msgs/PoseArray                   ``<prefix>color_optical_frame``
-``<camera>/marker_points``       sensor_msgs/PointCloud2 (x y z id)        the same header
-``<camera>/marker_ids``          std_msgs/Int32MultiArray                  (no header)
-``<camera>/marker_<id>/pose``    geometry_msgs/PoseWithCovarianceStamped   ``<prefix>color_optical_frame``
-``<camera>/marker_visuals``      visualization_msgs/MarkerArray            ``<prefix>color_optical_frame``
-``marker_poses``                 geometry_msgs/PoseArray                   the output frame (base_link)
-``marker_points``                sensor_msgs/PointCloud2 (x y z id)        the same header
-``marker_ids``                   std_msgs/Int32MultiArray                  (no header)
-``marker_<id>/pose``             geometry_msgs/PoseWithCovarianceStamped   the output frame
-``marker_visuals``               visualization_msgs/MarkerArray            the output frame
-``/tf``                          tf2_msgs/TFMessage                        optical / output frame
-``/tf_static``                   tf2_msgs/TFMessage                        the frame tree
-``/diagnostics``                 diagnostic_msgs/DiagnosticArray           (none)
-===============================  ========================================  ==============================
-
-The ``<camera>/`` topics come with every pair, the others with every
-robot-frame result; ``marker_<id>/pose`` only when that marker was seen.
-QoS: reliable, volatile, depth 10 (rclcpp's default, which every default
-subscriber matches); ``/tf`` depth 100 and ``/tf_static`` transient local,
-depth 1, as tf2's broadcasters. ``/diagnostics`` every ``diagnostics_period_s``.
-
-Why each message, and what the tools that read them expect, is in
-``docs/ros2.md``. Notes:
-
-- A message is built and encoded only when its topic has a subscriber
-  (``has_subscribers``): a robot's CPU is better spent detecting. ``/tf_static``
-  is always published: it is transient local, and its cache must hold the
-  tree for whoever subscribes later.
-- ``/tf`` carries ``<prefix>marker_<id>`` per pair and ``marker_<id>`` per
-  robot result in the output frame (``ros2/tf.py``), with ``publish_tf``.
-- The robot-frame topics carry only results in the output frame; a camera
-  without a mount has its poses on its own topics.
-- A marker without a covariance gets no ``marker_<id>/pose``
-  (``ros2/messages.py``).
-- ``/diagnostics`` comes from the status snapshots, so it is at most as
-  frequent as ``daemon.status_period_s``.
+(``node_name`` in ``ros_namespace``) publishes the poses, TF and diagnostics
+that ``ros2/topics.py`` lists, with the table of topics, types, frames and QoS;
+why each message is in ``docs/ros2.md``.
 
 In ``bridge`` mode the keys are zenoh-bridge-ros2dds's, ``<p>/<topic>``
 (``ros2/bridge.py``): ``<p>/<camera>/marker_poses`` and ``.../marker_ids`` are
 the keys earlier versions published with ``ros2: true``. Set the bridge's
-``namespace`` to ``<p>`` to get the topic names above in ROS 2.
+``namespace`` to ``<p>`` to get the topic names of ``ros2/topics.py`` in ROS 2.
 
 The same session answers the control queryables (``transport/zenoh_control.py``)
 once the daemon hands its ``Control`` to ``serve``.
@@ -69,15 +28,12 @@ from __future__ import annotations
 
 import json
 import logging
-import time
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from ..contract import dumps, result_to_dict, robot_to_dict
 from ..control import Control
-from ..errors import ConfigError
 from ..result import PairResult
-from ..ros2 import diagnostics, markers, messages, tf
-from ..ros2.qos import Qos
+from ..ros2.topics import Ros2Topics
 from ..transport.zenoh_config import ZenohOptions
 from ..transport.zenoh_control import ZenohControlServer
 from ..transport.zenoh_session import open_session
@@ -86,130 +42,8 @@ from .base import Output
 if TYPE_CHECKING:
     from ..robot.frames import FrameTree
     from ..robot.result import RobotResult
-    from ..ros2.node import Ros2Node, TopicPublisher
 
 log = logging.getLogger(__name__)
-
-#: QoS of the marker topics: rclcpp's default, which every subscriber's default matches.
-DATA_QOS = Qos(reliable=True, transient_local=False, depth=10)
-#: tf2's broadcasters: /tf keeps 100, /tf_static is latched with depth 1.
-TF_QOS = Qos(reliable=True, transient_local=False, depth=100)
-TF_STATIC_QOS = Qos(reliable=True, transient_local=True, depth=1)
-DIAGNOSTICS_QOS = Qos(reliable=True, transient_local=False, depth=10)
-
-#: The namespace of the fused drawings in ``marker_visuals``.
-FUSED_NS = "fused"
-
-
-class Ros2Topics:
-    """The ROS 2 side of the output: publishers made on first use, messages when subscribed."""
-
-    def __init__(self, node: Ros2Node, cfg: ZenohOptions) -> None:
-        self.node = node
-        self.cfg = cfg
-        self.static = tf.StaticTf()
-        self.diagnostics = diagnostics.Diagnostics(cfg.node_name, cfg.diagnostics_period_s)
-        self._pubs: dict[str, TopicPublisher] = {}
-        self._warned: set[str] = set()
-        self._unnamed: set[str] = set()
-
-    def pub(self, topic: str, msgtype: str, qos: Qos = DATA_QOS) -> TopicPublisher:
-        """The publisher of ``topic`` (declared the first time it is asked for)."""
-        p = self._pubs.get(topic)
-        if p is None:
-            p = self._pubs[topic] = self.node.publisher(topic, msgtype, qos)
-        return p
-
-    def attach(self, frames: FrameTree) -> None:
-        self.static.attach(frames)
-
-    def _send(self, topic: str, msgtype: str, build: Any, qos: Qos = DATA_QOS) -> None:
-        p = self.pub(topic, msgtype, qos)
-        if p.has_subscribers():
-            msg = build()
-            if msg is not None:
-                p.publish(msg)
-
-    def _markers(self, scope: str, ms: messages.MarkerSet, ns: str) -> None:
-        """The per-set topics under ``scope`` ("" for the node's, ``<camera>/`` for a camera's)."""
-        self._send(f"{scope}marker_poses", messages.POSE_ARRAY, lambda: messages.pose_array(ms))
-        self._send(
-            f"{scope}marker_points", messages.MARKER_POINTS, lambda: messages.marker_points(ms)
-        )
-        self._send(f"{scope}marker_ids", messages.MARKER_IDS, lambda: messages.marker_ids(ms))
-        self._send(
-            f"{scope}marker_visuals", messages.MARKER_ARRAY, lambda: markers.marker_array(ms, ns)
-        )
-        for m in ms.markers:
-            if m.cov is not None:
-                self._send(
-                    f"{scope}marker_{m.id}/pose",
-                    messages.POSE_WITH_COVARIANCE,
-                    lambda m=m: messages.pose_with_covariance(ms, m),
-                )
-
-    def write(self, result: PairResult) -> None:
-        cam = result.pair.camera_name
-        if cam in self._unnamed:
-            return
-        try:
-            self.pub(f"{cam}/marker_poses", messages.POSE_ARRAY)
-        except ConfigError as exc:
-            # A camera name that is no ROS name token (``front-left``): its JSON still goes out.
-            self._unnamed.add(cam)
-            log.warning("ros2: camera %s gets no ROS 2 topics: %s", cam, exc)
-            return
-        if self.static.update(cam, result.pair.T_color_ir):
-            p = self.pub("/tf_static", messages.TF_MESSAGE, TF_STATIC_QOS)
-            p.publish(self.static.message(result.pair.host_stamp_ns))
-        ms = messages.pair_markers(result, self.static.optical_frame(cam))
-        self._markers(f"{cam}/", ms, cam)
-        if self.cfg.publish_tf and ms.markers:
-            if self.static.collides(cam):
-                self._warn_once(
-                    cam,
-                    f"camera {cam}: its marker frames (empty frame_prefix) would be named like "
-                    "the fused ones, so they are left off /tf",
-                )
-            else:
-                child = self.static.frames(cam).marker
-                self._send(
-                    "/tf", messages.TF_MESSAGE, lambda: tf.marker_transforms(ms, child), TF_QOS
-                )
-
-    def write_robot(self, result: RobotResult) -> None:
-        tree = self.static.tree
-        if tree is not None and result.frame_id != tree.output_frame:
-            return  # an unmounted camera's poses: already on its own topics
-        ms = messages.robot_markers(result)
-        self._markers("", ms, FUSED_NS)
-        if self.cfg.publish_tf and ms.markers:
-            self._send(
-                "/tf",
-                messages.TF_MESSAGE,
-                lambda: tf.marker_transforms(ms, tf.fused_marker_frame),
-                TF_QOS,
-            )
-
-    def write_status(self, snapshot: dict[str, Any]) -> None:
-        now = time.time_ns()
-        if not self.diagnostics.due(now):
-            return
-        p = self.pub("/diagnostics", messages.DIAGNOSTIC_ARRAY, DIAGNOSTICS_QOS)
-        if p.has_subscribers():
-            p.publish(self.diagnostics.message(snapshot, now))
-        else:
-            # Kept as the baseline, so a subscriber's first message compares with a recent report.
-            self.diagnostics.remember(snapshot, now)
-
-    def _warn_once(self, key: str, text: str) -> None:
-        if key not in self._warned:
-            self._warned.add(key)
-            log.warning("ros2: %s", text)
-
-    def close(self) -> None:
-        self._pubs.clear()
-        self.node.close()
 
 
 class ZenohOutput(Output):

@@ -23,15 +23,15 @@ from retrocam.config import parse_config
 from retrocam.daemon import Daemon
 from retrocam.frame_ids import CameraFrames
 from retrocam.geometry import Transform
-from retrocam.outputs import zenoh as zenoh_output
-from retrocam.outputs.zenoh import Ros2Topics
 from retrocam.recording.messages import time_to_ns, transform_of
 from retrocam.recording.tf import TfGraph
 from retrocam.robot.config import MountConfig
 from retrocam.robot.frames import CameraPlacement, FrameTree
 from retrocam.robot.result import RobotMarker, RobotResult
 from retrocam.ros2 import messages, names
+from retrocam.ros2 import topics as zenoh_output
 from retrocam.ros2.qos import Qos
+from retrocam.ros2.topics import Ros2Topics
 from retrocam.transport.zenoh_config import ZenohOptions
 from tests.conftest import REPO
 from tests.ros2.test_messages import HOST_NS, facing, marker_pose, pair_result
