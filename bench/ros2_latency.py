@@ -22,7 +22,11 @@ With two cameras the fuser waits, per marker, for the other camera's pair of
 the same instant (``robot.wait_ms``), so its figure includes that wait.
 
 It first times building and CDR-encoding each message of one pair (thread
-CPU time, median), which is what a topic without subscribers saves.
+CPU time, median), which is what a topic without subscribers saves. Then it
+splits a fused message's way into its two steps, without images or
+detection (``ros2_part``, on ``bench/robot_latency.measure``): the fuser's
+(a camera's result -> its robot result written) and the ROS 2 step's (the
+zenoh output takes the robot result -> a subscriber has decoded it).
 
 Only messages with at least one pose are counted (the synthetic marker
 leaves the view at times), so a topic's message rate may be below the pair rate.
@@ -255,6 +259,56 @@ def message_cost(repeat: int) -> None:
     )
 
 
+def ros2_part(scenario: str, seconds: float, fps: float) -> None:
+    """The ROS 2 step alone: a robot result taken by the zenoh output -> decoded by a subscriber.
+
+    ``bench/robot_latency.measure`` plays the cameras' deliveries into the
+    robot-frame fuser (no images, no detection) with this output attached;
+    its own figure is the fuser's part (camera result -> robot result written).
+    """
+    from bench.robot_latency import measure
+    from retrocam.outputs.zenoh import ZenohOutput
+    from retrocam.transport.zenoh_config import ZenohOptions
+
+    port = free_port()
+    taken: dict[int, int] = {}
+
+    class Timed(ZenohOutput):
+        def write_robot(self, result: Any) -> None:
+            taken[result.stamp_ns] = time.time_ns()
+            super().write_robot(result)
+
+    out = Timed(ZenohOptions(listen=(f"tcp/127.0.0.1:{port}",), connect=(), ros2="rmw_zenoh"))
+    store = typestore()
+    decoded: list[tuple[int, int]] = []
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
+    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(conf)
+
+    def on_sample(sample: Any) -> None:
+        msg = store.deserialize_cdr(sample.payload.to_bytes(), POSES)
+        decoded.append((time_to_ns(msg.header.stamp), time.time_ns()))
+
+    sub = session.declare_subscriber("*/marker_poses/**", on_sample)
+    time.sleep(0.5)  # the publisher learns of the subscriber
+    figures = measure(scenario, seconds, fps, extra=[out])
+    time.sleep(0.2)
+    sub.undeclare()
+    session.close()
+    out.close()
+    ms = np.array([(t - taken[s]) / 1e6 for s, t in decoded if s in taken])
+    fuser = figures["latency_ms"]
+    p50, p99 = np.percentile(ms, [50, 99]) if len(ms) else (float("nan"),) * 2
+    print(
+        f"  {scenario:12s} fuser (camera result -> robot result) p50 {fuser['p50']:6.2f} ms "
+        f"p99 {fuser['p99']:6.2f} ms | ROS 2 (robot result -> decoded, {len(ms)} msgs) "
+        f"p50 {p50:5.2f} ms p99 {p99:5.2f} ms"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=15.0)
@@ -268,6 +322,9 @@ def main() -> None:
         f"{platform.python_version()}, load average {os.getloadavg()[0]:.1f}"
     )
     message_cost(args.repeat)
+    print(f"the robot stage and the ROS 2 step alone, {args.fps:g} fps, {args.seconds:g} s:")
+    for scenario in ("one", "two_shared"):
+        ros2_part(scenario, args.seconds, args.fps)
     run(["front"], args)
     run(["front", "rear"], args)
 

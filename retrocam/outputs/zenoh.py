@@ -62,6 +62,7 @@ class ZenohOutput(Output):
         self._server: ZenohControlServer | None = None
         self.ros2: Ros2Topics | None = None
         self._output_frame: str | None = None
+        self._frames_attached = False
         mode = cfg.ros2_mode
         if mode != "none":
             from ..ros2.node import open_node
@@ -101,12 +102,16 @@ class ZenohOutput(Output):
     def attach_frames(self, frames: FrameTree) -> None:
         """Publish ``/tf_static`` from this tree (mounts and camera frames)."""
         self._output_frame = frames.output_frame
+        self._frames_attached = True
         if self.ros2 is not None:
             self.ros2.attach(frames)
 
     def robot_wanted(self) -> bool:
-        """Robot-frame results are wanted when a camera is mounted (the tree has an output frame)."""
-        return self._output_frame is not None
+        """Robot-frame results are wanted when a camera is mounted (the tree has an output frame).
+
+        Before a tree is attached (an output driven without the daemon) every result is taken.
+        """
+        return not self._frames_attached or self._output_frame is not None
 
     def write(self, result: PairResult) -> None:
         """Publish one result: the JSON, and the ROS 2 topics that have subscribers."""
@@ -117,7 +122,7 @@ class ZenohOutput(Output):
 
     def write_robot(self, result: RobotResult) -> None:
         """Publish one robot-frame result in the output frame: JSON and the fused ROS 2 topics."""
-        if result.frame_id != self._output_frame:
+        if self._frames_attached and result.frame_id != self._output_frame:
             return  # an unmounted camera's poses: already under its own keys and topics
         self._put(f"{self.prefix}/markers", dumps(robot_to_dict(result)))
         if self.ros2 is not None:
