@@ -15,6 +15,12 @@ and prints each run's CPU (user + system of the finished child, from
 ``resource.getrusage(RUSAGE_CHILDREN)``), its wall time, and the medians and
 the median of the per-run ratios A/B. Both write their output to /dev/null.
 
+Both are also run on a bag of 2 pairs: what that costs is each program's fixed
+cost (interpreter, imports, for retrocam numba's cache load and the bag's
+topics), and the difference, divided by the pairs between, its cost per pair.
+On a short bag the fixed cost dominates the ratio; on a long one the ratio
+tends to the ratio per pair.
+
     python -m bench.replay_vs_naive [--pairs 90] [--runs 5] [--keep DIR]
 """
 
@@ -98,16 +104,26 @@ def main() -> None:
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     )
     with tempfile.TemporaryDirectory() as tmp:
-        bag = write_bag((args.keep or Path(tmp)) / f"realsense-{args.pairs}", args.pairs)
+        where = args.keep or Path(tmp)
+        bag = write_bag(where / f"realsense-{args.pairs}", args.pairs)
+        short = write_bag(where / "realsense-2", 2)
         python = sys.executable
-        a = [python, "-m", "retrocam", "replay", str(bag)]
-        b = [python, "-m", "bench.naive_loop", str(bag)]
+
+        def commands(path: Path) -> tuple[list[str], list[str]]:
+            return (
+                [python, "-m", "retrocam", "replay", str(path)],
+                [python, "-m", "bench.naive_loop", str(path)],
+            )
+
+        a, b = commands(bag)
+        sa, sb = commands(short)
         run(a)  # a warm-up each: the page cache, numba's cache
         run(b)
-        rows = []
+        rows, fixed = [], []
         for n in range(args.runs):
             (ca, wa), (cb, wb) = run(a), run(b)
             rows.append((ca, wa, cb, wb))
+            fixed.append((run(sa)[0], run(sb)[0]))
             print(
                 f"run {n + 1}: replay {ca:.2f} s CPU, {wa:.2f} s wall; naive {cb:.2f} s CPU, "
                 f"{wb:.2f} s wall; CPU ratio {ca / cb:.2f}"
@@ -118,6 +134,13 @@ def main() -> None:
         f"median of {args.runs} ({args.pairs} pairs): retrocam replay {med[0]:.2f} s CPU, "
         f"{med[1]:.2f} s wall; naive loop {med[2]:.2f} s CPU, {med[3]:.2f} s wall; "
         f"CPU ratio replay / naive {ratio:.2f}"
+    )
+    fa, fb = (statistics.median(col) for col in zip(*fixed, strict=True))
+    per_a = (med[0] - fa) / (args.pairs - 2) * 1000
+    per_b = (med[2] - fb) / (args.pairs - 2) * 1000
+    print(
+        f"fixed cost (a 2-pair bag): replay {fa:.2f} s CPU, naive {fb:.2f} s; per pair beyond: "
+        f"replay {per_a:.1f} ms CPU, naive {per_b:.1f} ms, ratio {per_a / per_b:.2f}"
     )
 
 
