@@ -10,6 +10,8 @@ read it like any driver's:
   the device's serial as ``hardware_id`` (realsense-ros's choice), else its
   model, else the camera's name;
 - one ``<node name>: outputs`` for the outputs' queues;
+- with a mounted camera, one ``<node name>: robot frame`` for the fuser
+  (WARN when cameras disagreed on a marker: a mount is off);
 - every value a ``KeyValue`` string: state, rates, counters, latency
   percentiles, projector state.
 
@@ -178,6 +180,35 @@ def outputs_status(node: str, snapshot: Mapping[str, Any], prev: Mapping[str, An
     )
 
 
+def robot_status(node: str, robot: Mapping[str, Any], prev: Mapping[str, Any] | None) -> Any:
+    """The ``DiagnosticStatus`` of the robot-frame fuser (status key ``robot``).
+
+    WARN when, since the last report, cameras disagreed on a marker beyond
+    their covariances (``inconsistent``: a mount or calibration is off), or
+    results were dropped or failed in the fuser.
+    """
+    values: list[tuple[str, str]] = []
+    _flat("", robot, values)
+    problems = []
+    if prev is not None:
+        for key, text in (
+            ("inconsistent", "markers on which the cameras disagreed (check the mounts)"),
+            ("dropped", "camera results dropped"),
+            ("errors", "errors"),
+        ):
+            d = _delta(robot, prev, key)
+            if d > 0:
+                problems.append(f"{d} {text}")
+    text = "; ".join(problems) if problems else f"in {robot.get('frame')}"
+    return msg_class("diagnostic_msgs/msg/DiagnosticStatus")(
+        level=WARN if problems else OK,
+        name=f"{node}: robot frame",
+        message=text,
+        hardware_id="none",
+        values=_key_values(values),
+    )
+
+
 class Diagnostics:
     """Turns status snapshots into ``DiagnosticArray`` messages, one every ``period_s``."""
 
@@ -204,6 +235,8 @@ class Diagnostics:
             for name, cam in snapshot["cameras"].items()
         ]
         status.append(outputs_status(self.node, snapshot, prev))
+        if snapshot.get("robot"):
+            status.append(robot_status(self.node, snapshot["robot"], (prev or {}).get("robot")))
         self._prev, self._last_ns = snapshot, stamp_ns
         return msg_class("diagnostic_msgs/msg/DiagnosticArray")(
             header=header(stamp_ns, ""), status=status

@@ -432,3 +432,15 @@ def test_reports_remembered_without_a_subscriber_are_the_baseline() -> None:
     d.remember(snapshot(cam_status()), HOST_NS)
     msg = d.message(snapshot(cam_status()), HOST_NS + 1_000_000_000)
     assert msg.status[0].level == diagnostics.ERROR
+
+
+def test_cameras_that_disagree_make_the_robot_frame_warn() -> None:
+    d = diagnostics.Diagnostics("retrocam", 1.0)
+    robot = {"frame": "base_link", "inconsistent": 0, "dropped": 0, "errors": 0, "fused": 10}
+    first = {**snapshot(cam_status()), "robot": robot}
+    msg = roundtrip(d.message(first, HOST_NS), messages.DIAGNOSTIC_ARRAY)
+    st = msg.status[-1]
+    assert (st.name, st.level, st.message) == ("retrocam: robot frame", 0, "in base_link")
+    later = {**snapshot(cam_status(pairs_in=130)), "robot": {**robot, "inconsistent": 3}}
+    st = d.message(later, HOST_NS + 10**9).status[-1]
+    assert st.level == diagnostics.WARN and "3 markers" in st.message and "mounts" in st.message
