@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import socket
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -327,3 +328,77 @@ def test_a_camera_with_its_own_frame_prefix_is_published_in_the_trees_frames() -
     assert tf_msg.transforms[0].child_frame_id == "robot_front_marker_23"
     static = {ts.child_frame_id for ts in node.pubs["/tf_static"].sent[0].transforms}
     assert "robot_front_color_optical_frame" in static and "robot_front_link" in static
+
+
+def test_the_bridge_layout_keeps_the_old_keys_and_adds_the_new_topics() -> None:
+    """ros2: bridge publishes plain CDR under <prefix>/<topic>, as zenoh-bridge-ros2dds maps them."""
+    import zenoh
+    import zenoh.ext
+
+    port = free_port()
+    cfg = parse_config(
+        {
+            "cameras": {
+                "front": {
+                    "backend": "synthetic",
+                    "preset": "d435",
+                    "fps": 10,
+                    "mount": {"xyz": [0.2, 0.0, 0.5]},
+                }
+            },
+            "markers": {"sizes_m": {23: 0.10}},
+            "outputs": [
+                {"zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "ros2": "bridge"}}
+            ],
+        },
+        "test",
+        REPO,
+    )
+    got: dict[str, list[bytes]] = {}
+
+    def on_sample(s: Any) -> None:
+        got.setdefault(str(s.key_expr), []).append(s.payload.to_bytes())
+
+    d = Daemon(cfg)
+    thread = threading.Thread(target=d.run, daemon=True)
+    thread.start()
+    assert d.ready.wait(20)
+    conf = zenoh.Config()
+    conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
+    conf.insert_json5("listen/endpoints", "[]")
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    user = zenoh.open(conf)
+    subs = [
+        user.declare_subscriber("retrocam/**", on_sample),
+        # /tf_static is transient local: a late subscriber asks the publisher's cache.
+        zenoh.ext.declare_advanced_subscriber(
+            user, "retrocam/tf_static", on_sample, history=zenoh.ext.HistoryConfig()
+        ),
+    ]
+    want = {
+        "retrocam/front/marker_poses": messages.POSE_ARRAY,
+        "retrocam/front/marker_ids": messages.MARKER_IDS,
+        "retrocam/front/marker_points": messages.MARKER_POINTS,
+        "retrocam/marker_poses": messages.POSE_ARRAY,
+        "retrocam/tf": messages.TF_MESSAGE,
+        "retrocam/tf_static": messages.TF_MESSAGE,
+    }
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not all(got.get(k) for k in want):
+            time.sleep(0.05)
+        assert all(got.get(k) for k in want), sorted(got)
+        for key, msgtype in want.items():
+            messages.decode(got[key][-1], msgtype)  # plain CDR, no attachment needed
+        fused = messages.decode(got["retrocam/marker_poses"][-1], messages.POSE_ARRAY)
+        assert fused.header.frame_id == "base_link"
+        static = messages.decode(got["retrocam/tf_static"][-1], messages.TF_MESSAGE)
+        assert ("base_link", "front_link") in {
+            (ts.header.frame_id, ts.child_frame_id) for ts in static.transforms
+        }
+    finally:
+        for s in subs:
+            s.undeclare()
+        user.close()
+        d.request_stop()
+        thread.join(10)
