@@ -368,7 +368,7 @@ def test_the_bridge_layout_keeps_the_old_keys_and_adds_the_new_topics() -> None:
     conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("scouting/multicast/enabled", "false")
     user = zenoh.open(conf)
-    subs = [
+    subs: list[Any] = [
         user.declare_subscriber("retrocam/**", on_sample),
         # /tf_static is transient local: a late subscriber asks the publisher's cache.
         zenoh.ext.declare_advanced_subscriber(
