@@ -71,13 +71,15 @@ def scene_at(t: float) -> tuple[MarkerTruth, ...]:
     return (MarkerTruth(7, m7, 0.15), MarkerTruth(ENTERING, m23, 0.10), MarkerTruth(3, m3, 0.15))
 
 
-def moving_sequence(sensor: str = "d435", frames: int = 60, seed: int = 5) -> list[FramePair]:
-    """Rendered pairs of ``scene_at`` at 30 fps."""
+def moving_sequence(
+    sensor: str = "d435", frames: int = 60, seed: int = 5, ids: frozenset[int] | None = None
+) -> list[FramePair]:
+    """Rendered pairs of ``scene_at`` at 30 fps (only the markers ``ids``, when given)."""
     p = preset(sensor)
     rng = np.random.default_rng(seed)
     pairs = []
     for k in range(frames):
-        truth = scene_at(k / FPS)
+        truth = tuple(t for t in scene_at(k / FPS) if ids is None or t.id in ids)
         stamp = 1_700_000_000_000_000_000 + round(k * 1e9 / FPS)
         color = Frame(
             render_color(p, truth, DICT, rng, seed),
@@ -225,9 +227,11 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--ids", type=int, nargs="*", help="render only these markers (7, 23, 3)")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    pairs = moving_sequence(args.sensor, args.frames, args.seed)
+    ids = frozenset(args.ids) if args.ids else None
+    pairs = moving_sequence(args.sensor, args.frames, args.seed, ids)
     print(f"{args.sensor}: {len(pairs)} pairs rendered in {time.perf_counter() - t0:.1f} s")
     procs = processors(args.sensor)
     for proc in procs.values():
