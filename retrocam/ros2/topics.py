@@ -103,6 +103,7 @@ class Ros2Topics:
         return p
 
     def attach(self, frames: FrameTree) -> None:
+        """Publish ``/tf_static`` and name the cameras' frames from ``frames`` from now on."""
         self.static.attach(frames)
 
     def _send(self, topic: str, msgtype: str, build: Any, qos: Qos = DATA_QOS) -> None:
@@ -131,6 +132,7 @@ class Ros2Topics:
                 )
 
     def write(self, result: PairResult) -> None:
+        """One camera's pair: ``/tf_static`` when its extrinsics are new, its topics, ``/tf``."""
         cam = result.pair.camera_name
         if cam in self._unnamed:
             return
@@ -160,6 +162,7 @@ class Ros2Topics:
                 )
 
     def write_robot(self, result: RobotResult) -> None:
+        """One robot-frame result in the output frame: the fused topics and ``/tf``."""
         tree = self.static.tree
         if tree is not None and result.frame_id != tree.output_frame:
             return  # an unmounted camera's poses: already on its own topics
@@ -174,6 +177,7 @@ class Ros2Topics:
             )
 
     def write_status(self, snapshot: dict[str, Any]) -> None:
+        """``/diagnostics`` from a status snapshot, when one is due (``diagnostics_period_s``)."""
         now = time.time_ns()
         if not self.diagnostics.due(now):
             return
@@ -190,5 +194,6 @@ class Ros2Topics:
             log.warning("ros2: %s", text)
 
     def close(self) -> None:
+        """Undeclare the node and its publishers; the session stays open."""
         self._pubs.clear()
         self.node.close()
