@@ -20,7 +20,9 @@ import difflib
 import math
 import re
 import threading
-from collections.abc import Mapping
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any, Literal
@@ -242,6 +244,10 @@ def _check_with_opencv(
         raise ConfigError(msg) from None
 
 
+def _ms_since(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1000.0
+
+
 def marker_object_points(size_m: float) -> FloatArray:
     """The four corners of a marker in its own frame, in detection order."""
     h = size_m / 2.0
@@ -312,6 +318,17 @@ class MarkerDetector:
             self._local.detector = det
         return det
 
+    @contextmanager
+    def timing(self) -> Iterator[dict[str, float]]:
+        """A dict that the detections made on this thread inside the ``with`` fill with
+        their steps' wall milliseconds (see ``detect_image``)."""
+        times: dict[str, float] = {}
+        self._local.times = times
+        try:
+            yield times
+        finally:
+            self._local.times = None
+
     def _variant(self, name: str, cfg: StreamDetectorConfig) -> cv2.aruco.ArucoDetector:
         """A per-thread detector of other parameters (``find_corners``), made once."""
         det = getattr(self._local, name, None)
@@ -353,12 +370,26 @@ class MarkerDetector:
         return gray
 
     def detect_image(
-        self, image: NDArray[Any], camera: CameraModel | None = None, emitter_on: bool | None = None
+        self,
+        image: NDArray[Any],
+        camera: CameraModel | None = None,
+        emitter_on: bool | None = None,
+        times: dict[str, float] | None = None,
     ) -> list[Detection]:
-        """Markers in ``image``; with ``camera`` each gets its pose candidates."""
+        """Markers in ``image``; with ``camera`` each gets its pose candidates.
+
+        ``times``, when given, gains the wall milliseconds of the steps
+        (``tone_map_ms``, and ``finish``'s ``refine_ms`` and ``pnp_ms``), as
+        ``StageTimes`` names them; without it, so does the dict of an enclosing
+        ``timing()`` on this thread."""
+        if times is None:
+            times = getattr(self._local, "times", None)
+        t0 = time.perf_counter()
         gray = self.prepare(image, emitter_on)
+        if times is not None:
+            times["tone_map_ms"] = times.get("tone_map_ms", 0.0) + _ms_since(t0)
         corners, ids = self.find_corners(gray)
-        return self.finish(image, gray, corners, ids, camera)
+        return self.finish(image, gray, corners, ids, camera, times)
 
     @property
     def min_distance_to_border(self) -> int:
@@ -398,18 +429,23 @@ class MarkerDetector:
         corners: FloatArray,
         ids: NDArray[np.int64],
         camera: CameraModel | None = None,
+        times: dict[str, float] | None = None,
     ) -> list[Detection]:
         """Detections from OpenCV's corners in the full image: the ``edges`` refinement on
         the full image, the ids filter, poses and covariances (``detect_image``'s last steps,
-        shared with the search in regions of interest, ``retrocam/search``)."""
+        shared with the search in regions of interest, ``retrocam/search``). ``times`` gains
+        ``refine_ms`` and ``pnp_ms`` (wall milliseconds) when given."""
         if len(ids) == 0:
             return []
+        t0 = time.perf_counter()
         if self.cfg.refinement == "edges":
             # Edge levels must be linear in light: the raw IR image (16-bit, or 8-bit whose
             # tone map or dot removal would bend or move its edges), colour's grey decoded.
             linear = image if image.ndim == 2 else gray
             modules = self._dictionary.markerSize + 2
-            gamma = COLOR_GAMMA if image.ndim == 3 else 1.0
+            # By stream, not by channels: colour decoded straight to grey (replay's
+            # ``color_decode: grey``) is gamma-encoded all the same.
+            gamma = COLOR_GAMMA if self.stream == "color" else 1.0
             bits = (
                 np.stack([self._bits(int(i)) for i in np.asarray(ids).reshape(-1)])
                 if self.cfg.measure_edge_shift
@@ -426,6 +462,7 @@ class MarkerDetector:
             )
         else:
             quads = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+        t1 = time.perf_counter()
         out = []
         for quad, marker_id in zip(quads, np.asarray(ids).reshape(-1), strict=True):
             mid = int(marker_id)
@@ -441,11 +478,15 @@ class MarkerDetector:
             out.append(
                 Detection(mid, self.stream, pts, size if camera is not None else None, cands)
             )
+        if times is not None:
+            times["refine_ms"] = times.get("refine_ms", 0.0) + (t1 - t0) * 1000.0
+            times["pnp_ms"] = times.get("pnp_ms", 0.0) + _ms_since(t1)
         return out
 
-    def detect(self, frame: Frame) -> list[Detection]:
-        """Markers in a frame, with poses in the frame's optical frame."""
+    def detect(self, frame: Frame, times: dict[str, float] | None = None) -> list[Detection]:
+        """Markers in a frame, with poses in the frame's optical frame (``times``: as for
+        ``detect_image``)."""
         emitter = frame.metadata.get("emitter_on")
         return self.detect_image(
-            frame.image, frame.model, None if emitter is None else bool(emitter)
+            frame.image, frame.model, None if emitter is None else bool(emitter), times
         )

@@ -50,6 +50,15 @@ def lit_ir_gate(policy: LitIrPolicy) -> IrGate | None:
     return gate
 
 
+def _steps(*streams: dict[str, float]) -> dict[str, float]:
+    """The streams' step times (``StageTimes`` field names) added up."""
+    out: dict[str, float] = {}
+    for steps in streams:
+        for name, ms in steps.items():
+            out[name] = out.get(name, 0.0) + ms
+    return out
+
+
 class PairProcessor:
     """Detects both streams of a pair concurrently and fuses the result. Thread-safe."""
 
@@ -78,10 +87,13 @@ class PairProcessor:
         return getattr(self._local, "costs", None)
 
     @staticmethod
-    def _timed(detector: MarkerDetector, frame: Frame) -> tuple[list[Detection], float]:
+    def _timed(
+        detector: MarkerDetector, frame: Frame
+    ) -> tuple[list[Detection], float, dict[str, float]]:
         t0 = time.perf_counter()
-        dets = detector.detect(frame)
-        return dets, (time.perf_counter() - t0) * 1000.0
+        with detector.timing() as steps:
+            dets = detector.detect(frame)
+        return dets, (time.perf_counter() - t0) * 1000.0, steps
 
     def process(
         self, pair: FramePair, queued_ms: float = 0.0, detect_ir: bool = True
@@ -91,12 +103,21 @@ class PairProcessor:
         if self.search is not None:
             return self._process_search(self.search, pair, queued_ms, detect_ir, t0)
         future = self._pool.submit(self._timed, self.color, pair.color) if self._pool else None
-        ir_dets, ir_ms = self._timed(self.ir, pair.ir) if detect_ir else ([], 0.0)
-        color_dets, color_ms = future.result() if future else self._timed(self.color, pair.color)
+        ir_dets, ir_ms, ir_steps = self._timed(self.ir, pair.ir) if detect_ir else ([], 0.0, {})
+        color_dets, color_ms, color_steps = (
+            future.result() if future else self._timed(self.color, pair.color)
+        )
         t1 = time.perf_counter()
         markers = fuse(color_dets, ir_dets, pair.T_color_ir, self.fusion)
         t2 = time.perf_counter()
-        times = StageTimes(queued_ms, color_ms, ir_ms, (t2 - t1) * 1000.0, (t2 - t0) * 1000.0)
+        times = StageTimes(
+            queued_ms,
+            color_ms,
+            ir_ms,
+            (t2 - t1) * 1000.0,
+            (t2 - t0) * 1000.0,
+            **_steps(color_steps, ir_steps),
+        )
         return PairResult(
             pair, tuple(color_dets), tuple(ir_dets), tuple(markers), times, not detect_ir
         )
@@ -111,7 +132,12 @@ class PairProcessor:
         t2 = time.perf_counter()
         search.observe(pair, markers)
         times = StageTimes(
-            queued_ms, color_cost.wall_ms, ir_cost.wall_ms, (t2 - t1) * 1000.0, (t2 - t0) * 1000.0
+            queued_ms,
+            color_cost.wall_ms,
+            ir_cost.wall_ms,
+            (t2 - t1) * 1000.0,
+            (t2 - t0) * 1000.0,
+            **_steps(color_cost.steps, ir_cost.steps),
         )
         return PairResult(
             pair, tuple(color_dets), tuple(ir_dets), tuple(markers), times, not detect_ir

@@ -57,11 +57,11 @@ class SearchConfig:
         metadata={**check(positive), "doc": "roi: the same for its angular acceleration"},
     )
     lost_after_s: float = field(
-        default=0.1,
+        default=0.25,
         metadata={
             **check(positive),
             "doc": "roi: a marker not seen for this long is no longer predicted (discovery "
-            "finds it again; a longer gap only grows its region)",
+            "finds it again)",
         },
     )
     max_area_fraction: float = field(

@@ -91,7 +91,7 @@ class Predictor:
     """Recent fused poses per camera and marker, extrapolated on request; thread-safe."""
 
     def __init__(
-        self, accel_m_s2: float = 5.0, spin_accel_rad_s2: float = 20.0, lost_after_s: float = 0.1
+        self, accel_m_s2: float = 5.0, spin_accel_rad_s2: float = 20.0, lost_after_s: float = 0.25
     ) -> None:
         self.accel_m_s2 = accel_m_s2
         self.spin_accel_rad_s2 = spin_accel_rad_s2

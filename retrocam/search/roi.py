@@ -14,6 +14,11 @@ margin that OpenCV's detector needs around a marker:
   in the crop and its border never touches the crop's edge
   (``minDistanceToBorder``).
 
+A prediction whose padding would exceed ``MAX_PAD_SIDES`` times the
+marker's side, or whose centre falls outside the image (a marker leaving the
+view, which OpenCV could not find cut off), gets no region: it is left to
+discovery.
+
 Overlapping regions are merged into their bounding box until none overlap,
 so a marker lies wholly inside at most one crop and is found once.
 
@@ -50,6 +55,10 @@ MARGIN_PX = 12
 MARGIN_SIDE = 0.25
 #: Perturbation of the pose for the projection's Jacobian (m, rad).
 _STEP = (1e-4, 1e-4)
+#: A prediction whose padding would exceed this many of the marker's sides gets no
+#: region: a region that large costs more than the discovery scan that will find the
+#: marker again (a marker that left the view, or unseen for long).
+MAX_PAD_SIDES = 4.0
 #: A quad with a corner this near an edge of its crop (inside the image) is not taken.
 _CROP_EDGE_PX = 3
 #: A corner predicted nearer than this to the camera plane is not projected.
@@ -168,8 +177,14 @@ def predicted_regions(
         a, b, d = cov_px[:, 0, 0], cov_px[:, 0, 1], cov_px[:, 1, 1]
         top = (a + d) / 2.0 + np.sqrt(((a - d) / 2.0) ** 2 + b * b)
         sigma = float(np.sqrt(max(float(np.max(top)), 0.0)))
-        if not np.isfinite(sigma):
-            continue
+        edges = corners - corners[[1, 2, 3, 0]]
+        side = float(np.sqrt((edges * edges).sum(axis=1)).mean())
+        if not np.isfinite(sigma) or padding_sigmas * sigma > MAX_PAD_SIDES * max(side, 1.0):
+            continue  # too uncertain to be worth a region: left to discovery
+        cx, cy = corners.mean(axis=0).tolist()
+        w, h = camera.size
+        if not (0.0 <= cx < w and 0.0 <= cy < h):
+            continue  # leaving the view: OpenCV finds only whole markers
         region = region_around(corners, padding_sigmas * sigma, camera.size)
         if region is not None:
             out.append(region)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 from ..detect import Detection, MarkerDetector
@@ -51,6 +51,9 @@ class StreamCost:
         locate_ms: OpenCV's detector, on the crops or on the whole image.
         finish_ms: the corner refinement, poses and covariances.
         wall_ms: the whole search, wall-clock.
+        steps: wall milliseconds by ``StageTimes`` field: ``tone_map_ms``,
+            ``discovery_ms``, ``roi_detect_ms`` (OpenCV in the crops), ``refine_ms``,
+            ``pnp_ms``.
     """
 
     how: How = "skipped"
@@ -62,6 +65,7 @@ class StreamCost:
     locate_ms: float = 0.0
     finish_ms: float = 0.0
     wall_ms: float = 0.0
+    steps: dict[str, float] = field(default_factory=dict)
 
     @property
     def cpu_ms(self) -> float:
@@ -86,20 +90,22 @@ def search_stream(
     emitter = frame.metadata.get("emitter_on")
     gray = detector.prepare(frame.image, None if emitter is None else bool(emitter))
     c1 = time.thread_time()
+    steps = {"tone_map_ms": (time.perf_counter() - w0) * 1000.0}
     discovery_ms = 0.0
     regions = []
     if not whole:
         regions = predicted_regions(preds, T_stream_color, frame.model, padding_sigmas)
         whole = not regions
     if not whole and discover:
-        d0 = time.thread_time()
+        d0, dw = time.thread_time(), time.perf_counter()
         regions += discovery_scan(detector, gray, discovery_scale)
         discovery_ms = (time.thread_time() - d0) * 1000.0
+        steps["discovery_ms"] = (time.perf_counter() - dw) * 1000.0
     if not whole:
         regions = merge(regions)
         fraction = sum(r.area for r in regions) / float(gray.shape[0] * gray.shape[1])
         whole = fraction > max_area_fraction
-    c2 = time.thread_time()
+    c2, w2 = time.thread_time(), time.perf_counter()
     if whole:
         corners, ids = detector.find_corners(gray)
         how: How = "whole"
@@ -107,8 +113,9 @@ def search_stream(
     else:
         corners, ids = detect_in(detector, gray, regions)
         how, count = "regions", len(regions)
+        steps["roi_detect_ms"] = (time.perf_counter() - w2) * 1000.0
     c3 = time.thread_time()
-    dets = detector.finish(frame.image, gray, corners, ids, frame.model)
+    dets = detector.finish(frame.image, gray, corners, ids, frame.model, steps)
     c4 = time.thread_time()
     cost = StreamCost(
         how,
@@ -120,5 +127,6 @@ def search_stream(
         (c3 - c2) * 1000.0,
         (c4 - c3) * 1000.0,
         (time.perf_counter() - w0) * 1000.0,
+        steps,
     )
     return dets, cost
