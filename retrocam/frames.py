@@ -32,6 +32,7 @@ METADATA_KEYS: Mapping[str, str] = MappingProxyType(
         "sequence_id": "RealSense on/off sequence id (0 or 1) in interleaved mode",
         "timestamp_domain": "what the device clock counts from, as the SDK names it",
         "frame_number": "the device's frame counter",
+        "decoded_grey": "True on a colour frame decoded straight to 8-bit grey (replay)",
     }
 )
 
@@ -41,7 +42,10 @@ class Frame:
     """One image from one stream of a camera.
 
     Attributes:
-        image: BGR uint8 (H, W, 3) for colour; uint8 or uint16 (H, W) for IR.
+        image: BGR uint8 (H, W, 3) for colour; uint8 or uint16 (H, W) for IR. A colour
+            frame whose metadata says ``decoded_grey`` holds its uint8 grey (H, W)
+            instead (the replay backend's ``color_decode: grey``, for runs whose
+            outputs need no colours).
         stamp_ns: device timestamp in nanoseconds (the capture time the camera reports).
         host_stamp_ns: host wall-clock time in nanoseconds when the frame was received.
         seq: the stream's frame sequence number.
@@ -143,7 +147,9 @@ class FramePair:
     stamp_source: str = ""
 
     def __post_init__(self) -> None:
-        if not self.color.is_color:
+        color = self.color
+        grey = color.metadata.get("decoded_grey") is True and color.image.dtype == np.uint8
+        if not (color.is_color or grey):
             msg = "FramePair.color must hold a colour (H, W, 3) image"
             raise ValueError(msg)
         if self.ir.is_color:

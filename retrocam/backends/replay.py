@@ -94,6 +94,14 @@ class ReplayOptions:
             "doc": "how far apart a colour and an IR stamp may be; null: half the frame period",
         },
     )
+    color_decode: Literal["bgr", "grey"] = field(
+        default="bgr",
+        metadata={
+            "doc": "grey: colour images decoded straight to 8-bit grey, all detection needs "
+            "(a 1280x720 JPEG in 1.8 ms instead of 6.9 ms); outputs then get no colours, so "
+            "a record output would record grey; `retrocam replay` uses it"
+        },
+    )
 
 
 class ReplayCamera(Camera):
@@ -454,14 +462,21 @@ class ReplayCamera(Camera):
         """A frame from an image message and its recorded metadata (empty for foreign bags)."""
         started = time.perf_counter()
         try:
-            # IR straight to grey: a JPEG is decoded from its luma plane alone (images.py).
-            pixels = decode_image(msg, grey=stream == "ir")
+            # IR straight to grey, and colour too when asked: a JPEG is then decoded
+            # from its luma plane alone (images.py).
+            grey = stream == "ir" or self.options.color_decode == "grey"
+            pixels = decode_image(msg, grey=grey)
         except ImageDecodeError as exc:
             msg_ = (
                 f"{self.options.source}: {stream} image at {time_to_ns(msg.header.stamp)} ns: {exc}"
             )
             raise _UndecodableError(msg_) from None
-        image = as_color(pixels) if stream == "color" else as_ir(pixels)
+        if stream == "ir":
+            image = as_ir(pixels)
+        elif grey:
+            image = pixels if pixels.dtype == np.uint8 else (pixels >> 8).astype(np.uint8)
+        else:
+            image = as_color(pixels)
         decode_ms = (time.perf_counter() - started) * 1000.0
         model = self._models[stream]
         if (image.shape[1], image.shape[0]) != model.size:
@@ -475,6 +490,8 @@ class ReplayCamera(Camera):
         recorded_meta = recorded.get("metadata")
         recorded_seq = recorded.get("seq")
         meta = dict(recorded_meta) if isinstance(recorded_meta, dict) else {}
+        if stream == "color" and grey:
+            meta["decoded_grey"] = True
         seq = recorded_seq if isinstance(recorded_seq, int) else count
         raw_stamp = time_to_ns(msg.header.stamp)
         if stream == "color" and not self._loop_offset_ns:

@@ -97,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
             "topics": args.topics,
             "camera": args.camera,
             "accept_damage": args.accept_damage,
+            # Its outputs print poses only: detection's grey is all the colour it needs.
+            "color_decode": "grey",
         },
         "replay",
     )

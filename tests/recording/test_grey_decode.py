@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from retrocam.backends.replay import ReplayCamera
+from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.dictionary import load_dictionary
 from retrocam.recording.images import compress_image, decode_image, image_to_msg
 
 FAKES = Path(__file__).resolve().parents[2] / "fakes"
@@ -73,3 +75,27 @@ def test_replay_decodes_ir_to_one_channel_and_times_each_decode() -> None:
     # milliseconds, an 848x480 one about one; neither can be free or take a second.
     assert 0.0 < pair.color.decode_ms < 1000.0
     assert 0.0 < pair.ir.decode_ms < 1000.0
+
+
+def test_colour_decoded_to_grey_detects_the_same_corners() -> None:
+    """``color_decode: grey`` (what ``retrocam replay`` uses) changes no detection.
+
+    The grey decode differs from converting the BGR decode on a few pixels by a few
+    levels (above), which cannot move a corner fitted along a 100 px edge by more
+    than a hundredth of a pixel; on the stored D435 clip the corners are the same.
+    """
+    dictionary = load_dictionary("DICT_4X4_50")
+    detector = MarkerDetector(dictionary, MarkersConfig(sizes_m={23: 0.10}), stream="color")
+    corners: dict[str, list[dict[int, np.ndarray]]] = {}
+    for mode in ("bgr", "grey"):
+        with ReplayCamera("d435", source=FAKES / "d435.mcap", speed=0, color_decode=mode) as cam:
+            pairs = list(cam.pairs())
+        assert {p.color.image.ndim for p in pairs} == {3 if mode == "bgr" else 2}
+        corners[mode] = [
+            {d.id: np.asarray(d.corners_px) for d in detector.detect(p.color)} for p in pairs
+        ]
+    assert len(corners["bgr"]) == 16
+    for bgr, grey in zip(corners["bgr"], corners["grey"], strict=True):
+        assert bgr.keys() == grey.keys() and len(bgr) == 2
+        for marker_id, c in bgr.items():
+            assert np.abs(grey[marker_id] - c).max() <= 0.01
