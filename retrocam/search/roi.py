@@ -168,8 +168,19 @@ def predicted_regions(
     padding_sigmas: float,
 ) -> list[Region]:
     """One region per predicted marker that falls (partly) in the image."""
+    return [r for _, r in regions_by_id(preds, T_stream_color, camera, padding_sigmas)]
+
+
+def regions_by_id(
+    preds: Iterable[Prediction],
+    T_stream_color: Transform,
+    camera: CameraModel,
+    padding_sigmas: float,
+) -> list[tuple[int, Region]]:
+    """``predicted_regions`` with the id of the marker each region is for."""
     out = []
-    for got in projected_corners(list(preds), T_stream_color, camera):
+    preds = list(preds)
+    for pred, got in zip(preds, projected_corners(preds, T_stream_color, camera), strict=True):
         if got is None:
             continue
         corners, cov_px = got
@@ -187,7 +198,7 @@ def predicted_regions(
             continue  # leaving the view: OpenCV finds only whole markers
         region = region_around(corners, padding_sigmas * sigma, camera.size)
         if region is not None:
-            out.append(region)
+            out.append((pred.id, region))
     return out
 
 
@@ -237,3 +248,21 @@ def detect_in(
     if not quads:
         return np.empty((0, 4, 2)), np.empty(0, np.int64)
     return np.concatenate(quads), np.concatenate(ids)
+
+
+def add_new(
+    corners: FloatArray, ids: NDArray[np.int64], more: FloatArray, more_ids: NDArray[np.int64]
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """``corners``/``ids`` with those of ``more`` that are not already among them (the same
+    id with every corner within 1 px)."""
+    keep = [
+        k
+        for k in range(len(more_ids))
+        if not any(
+            ids[j] == more_ids[k] and np.abs(corners[j] - more[k]).max() < 1.0
+            for j in range(len(ids))
+        )
+    ]
+    if not keep:
+        return corners, ids
+    return np.concatenate([corners, more[keep]]), np.concatenate([ids, more_ids[keep]])

@@ -8,7 +8,10 @@ OpenCV looks:
   ``MarkerDetector.detect``;
 - **regions**: OpenCV in the crops around the predicted markers
   (``roi.py``), plus, when ``discover`` is set, the regions a
-  reduced-resolution scan found (``discovery.py``), merged. When the merged
+  reduced-resolution scan found (``discovery.py``), merged. A pair without a
+  scheduled scan gets one all the same when a predicted marker was not found
+  in its region (it jumped, was hidden, the camera jerked), so that it is lost
+  for this pair at most rather than until the next scheduled scan. When the merged
   regions cover more than ``max_area_fraction`` of the image (predictions too
   uncertain, or markers filling the view) the image is searched whole, as
   that is then no dearer.
@@ -32,7 +35,7 @@ from ..frames import Frame
 from ..geometry import Transform
 from .discovery import discover as discovery_scan
 from .predict import Prediction
-from .roi import detect_in, merge, predicted_regions
+from .roi import Region, add_new, detect_in, merge, regions_by_id
 
 How = Literal["whole", "regions", "skipped"]
 
@@ -93,19 +96,29 @@ def search_stream(
     steps = {"tone_map_ms": (time.perf_counter() - w0) * 1000.0}
     discovery_ms = 0.0
     regions = []
+    expected: set[int] = set()
     if not whole:
-        regions = predicted_regions(preds, T_stream_color, frame.model, padding_sigmas)
+        by_id = regions_by_id(preds, T_stream_color, frame.model, padding_sigmas)
+        regions = [r for _, r in by_id]
+        expected = {i for i, _ in by_id}
         whole = not regions
-    if not whole and discover:
+
+    def scan() -> list[Region]:
+        nonlocal discovery_ms
         d0, dw = time.thread_time(), time.perf_counter()
-        regions += discovery_scan(detector, gray, discovery_scale)
-        discovery_ms = (time.thread_time() - d0) * 1000.0
-        steps["discovery_ms"] = (time.perf_counter() - dw) * 1000.0
+        found = discovery_scan(detector, gray, discovery_scale)
+        discovery_ms += (time.thread_time() - d0) * 1000.0
+        steps["discovery_ms"] = steps.get("discovery_ms", 0.0) + (time.perf_counter() - dw) * 1000.0
+        return found
+
+    if not whole and discover:
+        regions += scan()
     if not whole:
         regions = merge(regions)
         fraction = sum(r.area for r in regions) / float(gray.shape[0] * gray.shape[1])
         whole = fraction > max_area_fraction
     c2, w2 = time.thread_time(), time.perf_counter()
+    planned_scan_ms = discovery_ms
     if whole:
         corners, ids = detector.find_corners(gray)
         how: How = "whole"
@@ -114,6 +127,14 @@ def search_stream(
         corners, ids = detect_in(detector, gray, regions)
         how, count = "regions", len(regions)
         steps["roi_detect_ms"] = (time.perf_counter() - w2) * 1000.0
+        if not discover and expected - set(ids.tolist()):
+            # A predicted marker is not where it was expected (it jumped, was hidden, or the
+            # camera jerked): scan now rather than lose it until the next scheduled scan.
+            more = merge(scan())
+            w3 = time.perf_counter()
+            corners, ids = add_new(corners, ids, *detect_in(detector, gray, more))
+            steps["roi_detect_ms"] += (time.perf_counter() - w3) * 1000.0
+            count += len(more)
     c3 = time.thread_time()
     dets = detector.finish(frame.image, gray, corners, ids, frame.model, steps)
     c4 = time.thread_time()
@@ -122,9 +143,9 @@ def search_stream(
         count,
         fraction,
         (c1 - c0) * 1000.0,
-        max(0.0, (c2 - c1) * 1000.0 - discovery_ms),
+        max(0.0, (c2 - c1) * 1000.0 - planned_scan_ms),
         discovery_ms,
-        (c3 - c2) * 1000.0,
+        max(0.0, (c3 - c2) * 1000.0 - (discovery_ms - planned_scan_ms)),
         (c4 - c3) * 1000.0,
         (time.perf_counter() - w0) * 1000.0,
         steps,
