@@ -493,3 +493,33 @@ def test_recordings_stamp_headers_with_host_time_and_replay_it(
     assert [p.stamp_ns for p in back] == [p.stamp_ns for p in pairs]
     assert [p.skew_ns for p in back] == [p.skew_ns for p in pairs]
     assert {p.stamp_source for p in back} == {"recorded"}
+
+
+def test_a_kinect_frame_counter_clock_is_mapped_with_its_drift(tmp_path: Path) -> None:
+    pytest.importorskip("openni")
+    from retrocam.backends.kinect2 import Kinect2Camera
+    from tests.backends.kinect2_device import FakeOniStream, kinect_pair, write_iai_calibration
+
+    for n in range(4):
+        kinect_pair(n)  # rendered up front: a render inside a stream would look like a stall
+    calib = write_iai_calibration(tmp_path / "calib", kinect_pair(0))
+    streams = {"color": FakeOniStream("color"), "ir": FakeOniStream("ir")}
+    # The stand-in delivers at 30 fps and stamps frame n at n x 33369 us, as the driver does:
+    # its clock runs 1070 ppm fast, 8.6 ms too much over 8 s.
+    with Kinect2Camera("kinect", uri="Dummy", calibration=calib, streams=streams) as cam:
+        pairs = [cam.read(timeout=3.0) for _ in range(240)]
+        state = cam.clock_state()
+    assert {p.stamp_source for p in pairs} == {"mapped"}
+    assert np.all(np.diff([p.host_stamp_ns for p in pairs]) >= 0)
+    first, last = pairs[60], pairs[-1]  # settled: 2 s of frames in
+    frames = last.color.seq - first.color.seq
+    assert last.stamp_ns - first.stamp_ns == frames * 33_369_000
+    host_error_ms = (last.host_stamp_ns - first.host_stamp_ns - frames * 1e9 / 30) / 1e6
+    # The drift is found: measured -1080 to -1101 ppm in 8 s runs on two cores at a load
+    # average of 9, with arrivals up to 70 ms late (p99).
+    assert state.drift_ppm == pytest.approx(-1070, abs=250), state
+    # So the host stamps advance at the true 30 fps, not the counter's. Each end is off by
+    # about the smallest delay among its neighbours' arrivals, and the mapping at 2 s has
+    # seen few: measured -2.8, -0.24 and -0.32 ms over the same runs, against the 6.5 ms
+    # that the device stamps gain over these 6 s.
+    assert abs(host_error_ms) < 4.0, (host_error_ms, state)
