@@ -308,6 +308,45 @@ def test_nothing_predicted_searches_the_whole_image(pairs: list[FramePair]) -> N
     assert costs[0].how == "regions" and costs[1].how == "regions"
 
 
+def test_a_marker_that_jumps_is_found_in_the_same_pair(pairs: list[FramePair]) -> None:
+    # Marker 7 is where it was predicted up to pair 9; pair 11 (no scheduled scan: odd)
+    # shows it 0.5 m to the left. Its region is empty, so a scan runs in that pair and
+    # finds it there, in both streams.
+    from retrocam.frames import Frame, MarkerTruth
+    from retrocam.sim.imaging import render_color, render_ir
+    from retrocam.sim.sensors import preset
+
+    proc = processors()["roi none"]
+    for pair in pairs[:10]:
+        proc.process(pair)
+    p = preset("d435")
+    moved = tuple(
+        MarkerTruth(
+            t.id,
+            Transform(t.T_color_marker.R, t.T_color_marker.t + np.array([-0.5, 0.0, 0.0])),
+            0.15,
+        )
+        for t in pairs[11].truth
+        if t.id == 7
+    )
+    rng = np.random.default_rng(1)
+    src = pairs[11]
+    jumped = replace(
+        src,
+        color=replace(src.color, image=render_color(p, moved, "DICT_4X4_50", rng, 5)),
+        ir=replace(src.ir, image=render_ir(p, moved, "DICT_4X4_50", rng, False, 5)),
+        truth=moved,
+    )
+    assert isinstance(jumped.color, Frame) and jumped.seq % 2 == 1
+    result = proc.process(jumped)
+    assert {d.id for d in result.color} == {7} and {d.id for d in result.ir} == {7}
+    costs = proc.last_costs
+    assert costs is not None
+    assert all(c.how == "regions" and c.discovery_ms > 0.0 for c in costs)
+    (m,) = result.markers
+    assert np.linalg.norm(m.T_color_marker.t - moved[0].T_color_marker.t) < 0.02
+
+
 def test_in_view_of_ground_truth(pairs: list[FramePair]) -> None:
     # The recall's denominator: marker 23 is outside both images at the start.
     first = pairs[0]
