@@ -30,7 +30,7 @@ import json
 import logging
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from ..contract import dumps, result_to_dict, robot_to_dict
+from ..contract import dumps, result_json, robot_to_dict
 from ..control import Control
 from ..result import PairResult
 from ..ros2.topics import Ros2Topics
@@ -116,7 +116,7 @@ class ZenohOutput(Output):
     def write(self, result: PairResult) -> None:
         """Publish one result: the JSON, and the ROS 2 topics that have subscribers."""
         cam = result.pair.camera_name
-        self._put(f"{self.prefix}/{cam}/markers", dumps(result_to_dict(result)))
+        self._put(f"{self.prefix}/{cam}/markers", result_json(result))
         if self.ros2 is not None:
             self.ros2.write(result)
 
