@@ -98,8 +98,9 @@ class ReplayOptions:
         default="bgr",
         metadata={
             "doc": "grey: colour images decoded straight to 8-bit grey, all detection needs "
-            "(a 1280x720 JPEG in 1.8 ms instead of 6.9 ms); outputs then get no colours, so "
-            "a record output would record grey; `retrocam replay` uses it"
+            "(1280x720 JPEG colour + 848x480 IR: 3.2 ms of CPU per pair instead of 4.5-5.6); "
+            "outputs then get no colours, so a record output would record grey; "
+            "`retrocam replay` uses it"
         },
     )
 

@@ -12,9 +12,10 @@ keeps 16 bits, so ``16UC1; png compressed`` is lossless IR), or just ``jpeg`` /
 
 Decoding straight to grey (``decode_image(msg, grey=True)``, what replay does
 for IR): a JPEG is decoded with ``IMREAD_GRAYSCALE``, which takes the luma
-plane only and skips chroma upsampling and the colour conversion (a 1280x720
-colour JPEG: 1.8 ms instead of 6.5 ms plus 0.4 ms for ``cvtColor``; a grey
-JPEG costs the same either way). It equals ``cvtColor(BGR2GRAY)`` of the colour
+plane only and skips chroma upsampling and the colour conversion (a pair of
+1280x720 colour and 848x480 grey JPEGs: 3.2 ms of CPU instead of 4.5-5.6 ms,
+and detection's ``cvtColor`` of 0.2 ms is spared; a grey JPEG costs the same
+either way). It equals ``cvtColor(BGR2GRAY)`` of the colour
 decode within JPEG's rounding (at most a few grey levels, on a handful of
 pixels). PNG and raw images are decoded as they are and then converted, so a
 16-bit PNG stays 16 bits.
