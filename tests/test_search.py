@@ -347,6 +347,25 @@ def test_a_marker_that_jumps_is_found_in_the_same_pair(pairs: list[FramePair]) -
     assert np.linalg.norm(m.T_color_marker.t - moved[0].T_color_marker.t) < 0.02
 
 
+def test_discovery_is_not_swallowed_by_skipped_ir_frames() -> None:
+    # Interleaved projector, lit (even) IR frames skipped: IR is still scanned, on the
+    # first detected frame at least discovery_every pairs after its last scan; a pair
+    # arriving just out of order is not due, a sequence started over is.
+    from retrocam.search import PairSearch
+
+    procs = processors()
+    search = PairSearch(SearchConfig(mode="roi"), procs["full"].color, procs["full"].ir)
+    src = moving_sequence("d435", 1)[0]
+
+    def due(seq: int) -> bool:
+        return search._due(replace(src, seq=seq), "ir")
+
+    assert [due(s) for s in (1, 3, 5, 7)] == [True, True, True, True]
+    assert [due(s) for s in (9, 8, 10, 11)] == [True, False, False, True]
+    assert due(41)
+    assert due(0)  # far behind: the camera reopened
+
+
 def test_in_view_of_ground_truth(pairs: list[FramePair]) -> None:
     # The recall's denominator: marker 23 is outside both images at the start.
     first = pairs[0]

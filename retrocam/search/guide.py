@@ -4,7 +4,10 @@
 (``stream.py``) and feeds the fused result back into its ``Predictor``:
 
 - **IR** is searched around the markers predicted for the pair's stamp,
-  with a discovery scan every ``discovery_every`` pairs (by sequence number).
+  with a discovery scan on the first pair IR is detected in at least
+  ``discovery_every`` pairs after its last scan (with ``emitter_mode:
+  interleaved`` and lit frames skipped, a scan on every second sequence
+  number would otherwise always fall on the skipped ones).
 - **Colour**, with ``guide: ir_first`` and the IR frame detected, waits for
   IR: every marker IR found this pair is carried into the colour frame
   (``T_color_ir`` and the IR pose) and projected through the colour camera,
@@ -25,6 +28,7 @@ Either stream is searched whole while nothing is predicted in it.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 
@@ -82,6 +86,21 @@ class PairSearch:
         self.color = color
         self.ir = ir
         self.predictor = Predictor(config.accel_m_s2, config.spin_accel_rad_s2, config.lost_after_s)
+        self._lock = threading.Lock()
+        self._last_scan: dict[tuple[str, str], int] = {}
+
+    def _due(self, pair: FramePair, stream: str) -> bool:
+        """Whether this pair's ``stream`` gets a discovery scan: ``discovery_every`` of its
+        sequence numbers after the last one that did (a sequence far behind it, a camera
+        reopened, starts over; a pair just behind it came out of order and is not due)."""
+        key = (pair.camera_name, stream)
+        every = self.config.discovery_every
+        with self._lock:
+            last = self._last_scan.get(key)
+            if last is None or pair.seq - last >= every or pair.seq < last - 2 * every - 8:
+                self._last_scan[key] = pair.seq
+                return True
+            return False
 
     def _search(
         self,
@@ -114,9 +133,10 @@ class PairSearch:
         """Colour and IR detections of ``pair`` and what each search cost."""
         c = self.config
         preds = self.predictor.predict(pair.camera_name, pair.stamp_ns)
-        discover = pair.seq % c.discovery_every == 0
+        discover = self._due(pair, "color")
+        ir_discover = self._due(pair, "ir") if detect_ir else False
         if c.guide == "ir_first" and detect_ir:
-            ir_dets, ir_cost = self._search(self.ir, pair, preds, whole=False, discover=discover)
+            ir_dets, ir_cost = self._search(self.ir, pair, preds, whole=False, discover=ir_discover)
             guided = guided_predictions(ir_dets, pair.T_color_ir, pair.skew_ns / 1e9)
             found = {p.id for p in guided}
             color_preds = guided + [p for p in preds if p.id not in found]
@@ -131,7 +151,7 @@ class PairSearch:
             else None
         )
         ir_dets, ir_cost = (
-            self._search(self.ir, pair, preds, whole=False, discover=discover)
+            self._search(self.ir, pair, preds, whole=False, discover=ir_discover)
             if detect_ir
             else ([], StreamCost())
         )
