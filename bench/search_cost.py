@@ -243,7 +243,7 @@ def main() -> None:
     for _ in range(args.repeats):
         for name, proc in procs.items():
             if proc.search is not None:
-                proc.search.predictor.forget("cam")
+                proc.search.forget("cam")
             runs[name] = run(proc, pairs)
             cpus[name].append(float(np.mean(runs[name].cpu_ms)))
     full = runs["full"]

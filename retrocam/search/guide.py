@@ -89,6 +89,13 @@ class PairSearch:
         self._lock = threading.Lock()
         self._last_scan: dict[tuple[str, str], int] = {}
 
+    def forget(self, camera: str) -> None:
+        """Drop what is known of ``camera``: its markers and its scans' schedule."""
+        self.predictor.forget(camera)
+        with self._lock:
+            for key in [k for k in self._last_scan if k[0] == camera]:
+                del self._last_scan[key]
+
     def _due(self, pair: FramePair, stream: str) -> bool:
         """Whether this pair's ``stream`` gets a discovery scan: ``discovery_every`` of its
         sequence numbers after the last one that did (a sequence far behind it, a camera
