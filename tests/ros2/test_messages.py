@@ -115,6 +115,17 @@ def msg_transform(p: Any) -> Transform:
     )
 
 
+def ros_error(sample: Transform, mean: Transform) -> list[float]:
+    """A pose's error the ROS way: position minus mean in the header frame, and the rotation
+    vector of q_sample * q_mean^-1 (a rotation about the header frame's fixed axes)."""
+    q_mean_inv = np.array([*(-mean.quat[:3]), mean.quat[3]])
+    dq = quat_mul(sample.quat, q_mean_inv)
+    dq = dq if dq[3] >= 0 else -dq
+    angle = 2.0 * math.atan2(np.linalg.norm(dq[:3]), dq[3])
+    axis = dq[:3] / max(np.linalg.norm(dq[:3]), 1e-300)
+    return [*(sample.t - mean.t), *(angle * axis)]
+
+
 # -- headers and decoding ---------------------------------------------------------------------
 
 
@@ -185,18 +196,11 @@ def test_pose_covariance_matches_ros_convention_by_monte_carlo(result: PairResul
     got = roundtrip(messages.pose_with_covariance(ms, m), messages.POSE_WITH_COVARIANCE)
     C = np.asarray(got.pose.covariance).reshape(6, 6)  # row-major
     mean = msg_transform(got.pose.pose)
-    q_mean_inv = np.array([*(-mean.quat[:3]), mean.quat[3]])
     rng = np.random.default_rng(4)
     assert m.cov is not None
     draws = rng.multivariate_normal(np.zeros(6), m.cov, size=40_000)
-    errs = np.empty_like(draws)
-    for i, d in enumerate(draws):
-        s = pose_retract(m.T_frame_marker, d)  # a pose as retrocam's covariance spreads them
-        dq = quat_mul(s.quat, q_mean_inv)
-        dq = dq if dq[3] >= 0 else -dq
-        angle = 2.0 * math.atan2(np.linalg.norm(dq[:3]), dq[3])
-        axis = dq[:3] / max(np.linalg.norm(dq[:3]), 1e-300)
-        errs[i] = [*(s.t - mean.t), *(angle * axis)]
+    # Poses as retrocam's covariance spreads them, measured the ROS way.
+    errs = np.array([ros_error(pose_retract(m.T_frame_marker, d), mean) for d in draws])
     empirical = np.cov(errs.T)
     scale = np.max(np.abs(C))
     np.testing.assert_allclose(empirical, C, atol=0.03 * scale)
@@ -444,3 +448,31 @@ def test_cameras_that_disagree_make_the_robot_frame_warn() -> None:
     later = {**snapshot(cam_status(pairs_in=130)), "robot": {**robot, "inconsistent": 3}}
     st = d.message(later, HOST_NS + 10**9).status[-1]
     assert st.level == diagnostics.WARN and "3 markers" in st.message and "mounts" in st.message
+
+
+def test_the_fused_pose_covariance_in_base_link_matches_poses_moved_there(
+    result: PairResult,
+) -> None:
+    """The whole way of a covariance: a camera's pose spread in its optical frame, each sample
+    moved into base_link by the mount's chain, measured the ROS way in base_link, against the
+    robot-frame PoseWithCovarianceStamped (robot/transform.py's move, then this module's message).
+    Same sampling tolerance as above: 3 % of the largest entry."""
+    from retrocam.robot.transform import pose_to_frame
+
+    T_out_opt = mounted_tree().T_output_color_optical("front")
+    assert T_out_opt is not None
+    m = result.markers[0]
+    assert m.cov is not None
+    T_fused, cov_fused = pose_to_frame(T_out_opt, m.T_color_marker, m.cov)
+    robot = RobotResult("base_link", HOST_NS, (RobotMarker(m.id, T_fused, cov_fused, 0.1, ()),))
+    rs = messages.robot_markers(robot)
+    got = roundtrip(messages.pose_with_covariance(rs, rs.markers[0]), messages.POSE_WITH_COVARIANCE)
+    assert got.header.frame_id == "base_link"
+    C = np.asarray(got.pose.covariance).reshape(6, 6)
+    mean = msg_transform(got.pose.pose)
+    rng = np.random.default_rng(9)
+    draws = rng.multivariate_normal(np.zeros(6), m.cov, size=40_000)
+    # Each sample seen from base_link, through the mount's chain.
+    errs = [ros_error(T_out_opt @ pose_retract(m.T_color_marker, d), mean) for d in draws]
+    empirical = np.cov(np.array(errs).T)
+    np.testing.assert_allclose(empirical, C, atol=0.03 * np.max(np.abs(C)))
