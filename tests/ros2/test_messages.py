@@ -189,7 +189,8 @@ def test_pose_covariance_matches_ros_convention_by_monte_carlo(result: PairResul
     about the header frame's fixed X, Y, Z axes, here read from the quaternion
     q_sample * q_mean^-1 written out by hand. 40 000 samples: each entry's
     sampling error is about sigma_i sigma_j / sqrt(N) = 0.5 % of the largest
-    entry; the tolerance is 3 % of it, and 1 % relative on the diagonal.
+    entry; the tolerance is 3 % of it. On the diagonal a variance's relative
+    sampling error is sqrt(2 / N) = 0.7 %; the tolerance is 3 % relative.
     """
     ms = messages.pair_markers(result)
     m = ms.markers[0]
@@ -204,7 +205,7 @@ def test_pose_covariance_matches_ros_convention_by_monte_carlo(result: PairResul
     empirical = np.cov(errs.T)
     scale = np.max(np.abs(C))
     np.testing.assert_allclose(empirical, C, atol=0.03 * scale)
-    np.testing.assert_allclose(np.diag(empirical), np.diag(C), rtol=0.01 * 3)
+    np.testing.assert_allclose(np.diag(empirical), np.diag(C), rtol=0.03)
     # The same samples read with the rotation about the marker's own axes (the other
     # convention) miss by several times the tolerance: the test tells the two apart at
     # this marker's attitude.
