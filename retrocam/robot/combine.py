@@ -20,9 +20,18 @@ published with its own covariance and weight 1, the others get weight 0, and
 the marker says ``consistent: false``. A robot that sees that flag knows that
 the cameras need their mounts checked.
 
-Without a covariance on every contribution (a configuration without one) the
+Without a covariance on any contribution (a configuration without one) the
 poses are averaged with equal weights (``fuse.fuse_transforms``) and the
 published covariance is None.
+
+**Covariances that cannot be used.** A covariance with a NaN or an infinity,
+or one that is not positive definite (a zero or singular matrix, a negative
+variance), says nothing trustworthy about its pose: inverted it would turn the
+fused pose and covariance into NaN or raise. ``usable_covariance`` tells them
+apart; the fuser removes such a covariance from its camera's pose (and counts
+it, ``bad_covariance``). When some of a marker's cameras still have one, only
+those are fused (the others get weight 0): a pose without a stated
+uncertainty is not averaged, as an equal, into poses that have one.
 """
 
 from __future__ import annotations
@@ -49,6 +58,21 @@ class Seen:
     cov: FloatArray | None
 
 
+def usable_covariance(cov: FloatArray | None) -> bool:
+    """True when ``cov`` is a finite, symmetric positive definite 6x6 matrix."""
+    if cov is None:
+        return False
+    c = np.asarray(cov, dtype=np.float64)
+    if c.shape != (6, 6) or not np.isfinite(c).all():
+        return False
+    try:
+        np.linalg.cholesky(0.5 * (c + c.T))
+    except np.linalg.LinAlgError:
+        return False
+    # Positive definite, but so close to singular that its inverse is not finite.
+    return bool(np.isfinite(np.linalg.inv(c)).all())
+
+
 def _contribution(s: Seen, weight: float) -> Contribution:
     return Contribution(s.camera, s.seq, s.stamp_ns, s.T_frame_marker, s.cov, float(weight))
 
@@ -64,7 +88,21 @@ def combine(
     if len(views) == 1:
         v = views[0]
         return RobotMarker(marker_id, v.T_frame_marker, v.cov, size_m, (_contribution(v, 1.0),))
-    if any(v.cov is None for v in views):
+    with_cov = [v for v in views if v.cov is not None]
+    if with_cov and len(with_cov) < len(views):
+        part = combine(marker_id, size_m, with_cov, gate_probability)
+        weights = {c.camera: c.weight for c in part.contributions}
+        contributions = tuple(_contribution(v, weights.get(v.camera, 0.0)) for v in views)
+        return RobotMarker(
+            marker_id,
+            part.T_frame_marker,
+            part.cov,
+            size_m,
+            contributions,
+            part.consistent,
+            part.cameras_d2,
+        )
+    if not with_cov:
         w = 1.0 / len(views)
         fused = fuse_transforms([v.T_frame_marker for v in views], [w] * len(views))
         return RobotMarker(

@@ -41,8 +41,10 @@ Counters (``counters()``, the daemon's status under ``robot``): results in,
 results dropped, instants that waited, waits that timed out, markers fused
 from two or more cameras, markers from a single camera, inconsistent
 markers, late poses, robot results out, results of unmounted cameras,
-failures (logged once), and the added latency (from a result's arrival here
-to its robot result leaving, p50/p90/p99).
+covariances that could not be used (NaN, infinite or not positive definite:
+the pose is kept without it, ``combine.py``), failures (logged once; a
+marker whose fusion fails is dropped, never retried), and the added latency
+(from a result's arrival here to its robot result leaving, p50/p90/p99).
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ from typing import Any
 from ..outputs.worker import OutputWorker
 from ..result import PairResult
 from ..stats import Percentiles
-from .combine import Seen, combine
+from .combine import Seen, combine, usable_covariance
 from .config import RobotConfig
 from .frames import FrameTree
 from .result import Contribution, RobotMarker, RobotResult
@@ -145,6 +147,7 @@ class RobotCounters:
     late: int = 0
     results_out: int = 0
     unmounted: int = 0
+    bad_covariance: int = 0
     errors: int = 0
     latency_ms: Percentiles = field(default_factory=Percentiles)
 
@@ -252,6 +255,7 @@ class RobotFuser:
                 "late": c.late,
                 "results_out": c.results_out,
                 "unmounted": c.unmounted,
+                "bad_covariance": c.bad_covariance,
                 "errors": c.errors,
                 "pending": len(self._pending),
             }
@@ -300,11 +304,7 @@ class RobotFuser:
                     self._take(*item)
                 self._advance(flush=closing)
             except Exception:
-                self._counters.errors += 1
-                if self._counters.errors == 1:
-                    log.exception(
-                        "robot frame: a result could not be fused (further failures are only counted)"
-                    )
+                self._failed("a result could not be fused")
             finally:
                 holding = self._unpublished()
                 with self._cond:
@@ -312,6 +312,12 @@ class RobotFuser:
                     self._busy = False
             if closing:
                 return
+
+    def _failed(self, what: str, *args: object) -> None:
+        """Count a failure; the first is logged with its traceback, the others only counted."""
+        self._counters.errors += 1
+        if self._counters.errors == 1:
+            log.exception("robot frame: " + what + " (further failures are only counted)", *args)
 
     def _take(self, result: PairResult, lossless: bool, arrived: float) -> None:
         pair = result.pair
@@ -323,7 +329,11 @@ class RobotFuser:
         stamp = pair.host_stamp_ns
         markers: dict[int, Seen] = {}
         for m in result.markers:
-            T, cov = pose_to_frame(T_out, m.T_color_marker, m.cov)
+            cov = m.cov
+            if cov is not None and not usable_covariance(cov):
+                self._counters.bad_covariance += 1
+                cov = None
+            T, cov = pose_to_frame(T_out, m.T_color_marker, cov)
             markers[m.id] = Seen(camera, pair.seq, stamp, T, cov)
         view = CameraView(camera, pair.seq, stamp, markers, arrived, lossless)
         state = self._cameras.setdefault(camera, _Camera())
@@ -415,8 +425,13 @@ class RobotFuser:
         used: list[CameraView] = []
         for marker_id in ready:
             seen = [v.markers[marker_id] for v in inst.views.values() if marker_id in v.markers]
+            inst.emitted.add(marker_id)  # first: a marker that cannot be fused is not retried
+            try:
+                m = combine(marker_id, self._size_of(marker_id), seen, self.config.gate_probability)
+            except Exception:
+                self._failed("marker %d could not be fused", marker_id)
+                continue
             used += [v for v in inst.views.values() if marker_id in v.markers]
-            m = combine(marker_id, self._size_of(marker_id), seen, self.config.gate_probability)
             markers.append(m)
             if len(seen) > 1:
                 self._counters.fused += 1
@@ -424,7 +439,6 @@ class RobotFuser:
                 self._counters.single += 1
             if m.consistent is False:
                 self._counters.inconsistent += 1
-            inst.emitted.add(marker_id)
         views = used or list(inst.views.values())
         inst.published = True
         stamp = max(v.stamp_ns for v in views)
@@ -440,16 +454,22 @@ class RobotFuser:
             self.tree.result_frame(camera) if camera in self.tree.cameras else pair.color.frame_id
         )
         stamp = pair.host_stamp_ns
-        markers = tuple(
-            RobotMarker(
-                m.id,
-                m.T_color_marker,
-                m.cov,
-                self._size_of(m.id),
-                (Contribution(camera, pair.seq, stamp, m.T_color_marker, m.cov, 1.0),),
+        robot_markers = []
+        for m in sorted(result.markers, key=lambda m: m.id):
+            cov = m.cov
+            if cov is not None and not usable_covariance(cov):
+                self._counters.bad_covariance += 1
+                cov = None
+            robot_markers.append(
+                RobotMarker(
+                    m.id,
+                    m.T_color_marker,
+                    cov,
+                    self._size_of(m.id),
+                    (Contribution(camera, pair.seq, stamp, m.T_color_marker, cov, 1.0),),
+                )
             )
-            for m in sorted(result.markers, key=lambda m: m.id)
-        )
+        markers = tuple(robot_markers)
         self._counters.unmounted += 1
         self._send(RobotResult(frame, stamp, markers), lossless, arrived, self._clock())
 
