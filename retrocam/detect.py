@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 
 from .camera_model import CameraModel
 from .corners import COLOR_GAMMA, refine_edges
-from .corners.jit import warm_up
+from .corners.warm_up import warm_up
 from .errors import ConfigError
 from .frames import Frame, Stream
 from .geometry import FloatArray, Transform

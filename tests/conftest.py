@@ -17,7 +17,7 @@ from hypothesis import settings
 
 from retrocam.backends.base import Camera
 from retrocam.backends.synthetic import SyntheticCamera
-from retrocam.corners.jit import warm_up
+from retrocam.corners.warm_up import warm_up
 from retrocam.detect import MarkerDetector, MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import FramePair, MarkerTruth

@@ -5,7 +5,8 @@
 - ``edge_shift.py``: how far the camera and the print move edges towards black,
   measured on the markers' own bit boundaries, and undone.
 - ``edge_kernels.py``, ``shift_kernels.py``, ``imaging_kernels.py``: their inner
-  loops, compiled with numba (``jit.py``: the compiler's cache, the warm-up).
+  loops, compiled with numba (``jit.py``: the compiler and its cache;
+  ``warm_up.py``: loading the kernel before the first pair).
 - ``lens.py``: the camera model as the kernels take it; uint8 to linear light.
 
 Measured on real photos and renders in docs/performance-and-accuracy.md.

@@ -71,7 +71,8 @@ class Lens:
             return found[1]
         D = np.zeros(8)
         D[: min(len(camera.D), 8)] = camera.D[:8]
-        K = np.ascontiguousarray(camera.K, dtype=np.float64)
+        K = _read_only(np.array(camera.K, dtype=np.float64))
+        D = _read_only(D)
         if camera.is_rectified:
             lens = cls(K, D, LENS_NONE)
         elif camera.distortion_model == "equidistant":
@@ -92,7 +93,18 @@ class Lens:
         return xy @ self.K[:2, :2].T + self.K[:2, 2]
 
 
-_NO_LENS = Lens(np.eye(3), np.zeros(8), LENS_NONE)
+def _read_only(a: NDArray[Any]) -> NDArray[Any]:
+    """``a``, made read-only: the compiled kernels see every lens the same type.
+
+    numba compiles (and caches) one version of a kernel per signature, and an
+    array's read-only flag is part of its type; a camera model's matrix is
+    read-only, a fresh array is not (warm_up.py).
+    """
+    a.flags.writeable = False
+    return a
+
+
+_NO_LENS = Lens(_read_only(np.eye(3)), _read_only(np.zeros(8)), LENS_NONE)
 #: id(model) to (model, lens): the model is held so that its id is not reused.
 _LENSES: dict[int, tuple[CameraModel, Lens]] = {}
 _LENSES_LOCK = threading.Lock()

@@ -65,11 +65,18 @@ _NO_BOUNDARIES = (np.zeros(0, dtype=np.intp), *(np.zeros(0) for _ in range(4)))
 
 
 def _kernel_image(image: NDArray[Any]) -> NDArray[Any]:
-    """The image as the kernels read it: uint8, uint16 or float32, C-contiguous, one channel."""
+    """The image as the kernels read it: uint8, uint16 or float32, C-contiguous, one channel.
+
+    Always a read-only view (no copy): an image wrapped from a message's bytes is
+    read-only and a decoded one is not, and numba would otherwise keep and load
+    one compiled version of the kernel for each (warm_up.py).
+    """
     img = np.asarray(image)
     if img.dtype not in (np.uint8, np.uint16, np.float32):
         img = img.astype(np.float32)
-    return np.ascontiguousarray(img)
+    view = np.ascontiguousarray(img).view()
+    view.flags.writeable = False
+    return view
 
 
 #: Profiles laid across each edge.

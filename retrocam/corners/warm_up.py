@@ -1,0 +1,66 @@
+"""Loading the corner refinement's compiled kernel before the first pair needs it.
+
+Kept apart from ``jit.py`` so that the kernel modules import ``jit`` and this
+module imports them: ``jit.py`` stays a leaf and the package has no import
+circle.
+
+What it loads: detection calls one compiled entry point, ``refine_all``
+(edge_kernels.py; every other kernel is inlined into it by numba), once per
+image type. numba keeps one cached machine-code object per *signature*, and a
+signature includes each array's read-only flag: a decoded JPEG is writable, an
+image wrapped from a message's bytes is read-only, a camera model's matrix is
+read-only and the identity used without a model is not. ``refine_edges`` hands
+the kernel read-only views of the image and ``Lens`` holds its arrays read-only,
+so whatever the source, one signature per image type is used, and the one
+loaded here is the one the pairs call (before, the warm-up loaded a signature
+with a writable matrix that no pair with a camera model used, and the first
+pair loaded one more: 0.06 s of CPU each).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+
+from .refine import refine_edges
+
+log = logging.getLogger(__name__)
+
+#: The image types frames hold: uint8 (colour's grey, D435 IR) and uint16 (Kinect
+#: IR). float32, reached only by a caller passing float images, is loaded or
+#: compiled on its first call.
+WARM_DTYPES = (np.uint8, np.uint16)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernel for the image types detection reads.
+
+    Once per process; ``MarkerDetector`` calls it when it is built for the ``edges``
+    refinement, so that the daemon does it before it reports ready and the first
+    pair does not wait for the compiler (seconds on a fresh installation; from the
+    cache about 0.5 s of CPU, most of it numba setting up its compiler once,
+    whatever is loaded, and 0.06 s for each image type).
+    """
+    global _warm  # noqa: PLW0603 - once per process
+    with _WARM_LOCK:
+        if _warm:
+            return
+        started = time.monotonic()
+        quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])
+        cells = np.zeros((1, 6, 6), dtype=np.bool_)
+        cells[0, 2:4, 2:4] = True
+        for dtype in WARM_DTYPES:
+            img = np.full((32, 32), 200, dtype=dtype)
+            img[8:24, 8:24] = 20
+            refine_edges(img, quad, 6, gamma=2.2, bits=cells)
+        _warm = True
+        took = time.monotonic() - started
+        if took > 2.0:
+            log.info("corner refinement compiled in %.0f s (once; numba caches it)", took)
+
+
+_warm = False
+_WARM_LOCK = threading.Lock()
