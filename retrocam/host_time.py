@@ -74,6 +74,10 @@ from .frames import FramePair
 PASS_THROUGH = ("global_time", "system_time")
 #: Domains whose stamps wrap, and their period in nanoseconds (RealSense's 32-bit us counter).
 WRAPS_NS = {"hardware_clock": (1 << 32) * 1000}
+#: The largest drift the fit believes: 2 %. Crystals are within 100 ppm, the Kinect V2's
+#: frame counter is 1100 ppm off; a clock 1 % off (a counter multiplied by the wrong
+#: period) must still map, and a steeper slope over two seconds is jitter, not drift.
+MAX_DRIFT_PPM = 20000.0
 #: How many recent residuals the state's percentile is taken over.
 RESIDUALS_KEPT = 300
 
@@ -139,7 +143,7 @@ class ClockMapper:
         drift_after_s: float = 2.0,
         reset_ms: float = 100.0,
         reset_after_s: float = 1.0,
-        max_drift_ppm: float = 5000.0,
+        max_drift_ppm: float = MAX_DRIFT_PPM,
         wrap_ns: int | None = None,
     ) -> None:
         if not 0 < block_s < window_s:

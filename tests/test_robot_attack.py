@@ -15,7 +15,9 @@ import pytest
 
 from retrocam.fuse import MarkerPose
 from retrocam.geometry import Transform
+from retrocam.host_time import ClockMapper
 from retrocam.robot.combine import Seen, combine, usable_covariance
+from tests.test_host_time import FPS, LATENCY_MS, errors_ms, mapped, simulate
 from tests.test_multi_camera import (
     COV,
     T_BASE_MARKER,
@@ -122,3 +124,26 @@ def test_combine_fuses_only_the_poses_with_a_covariance() -> None:
     assert [round(c.weight, 6) for c in m.contributions] == [0.5, 0.5, 0.0]
     assert np.allclose(m.T_frame_marker.t, T_BASE_MARKER.t, atol=1e-9)
     assert m.consistent is True and m.cov is not None
+
+
+# -- host stamps of odd clocks ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("drift_ppm", [-10000.0, 10000.0])
+def test_a_clock_one_percent_off_is_mapped_not_reset(drift_ppm: float) -> None:
+    """A device clock 1 % off (a frame counter multiplied by the wrong period) is still a
+    line. Before, the fit's slope was clamped at 5000 ppm: the stamps then slid away from
+    the arrivals until a reset, 20 ms off at +1 % and 100 ms off at -1 %."""
+    run = simulate(7, 30.0, drift_ppm=drift_ppm)
+    latency = round(LATENCY_MS * 1e6)
+    mapper = ClockMapper(latency_ns=latency)
+    stamps = mapped(run, mapper)
+    err = errors_ms(run, stamps)
+    # From 3 s on (the drift is estimated from 2 s of frames) within a millisecond, as
+    # any other clock (measured 0.1 ms); before it, a level line is off by up to
+    # 1 % of the 2 s (measured 17 ms), which is what the bound of the first 3 s allows.
+    assert err[int(3 * FPS) :].max() < 1.0
+    assert err.max() < 25.0
+    assert mapper.resets == 0
+    assert mapper.drift_ppm == pytest.approx(-drift_ppm / (1 + drift_ppm * 1e-6), rel=0.01)
+    assert np.all(np.diff(stamps) >= 0) and np.all(stamps <= run.arrival - latency)
