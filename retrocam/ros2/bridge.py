@@ -39,6 +39,7 @@ class BridgePublisher:
         self.topic = topic
         self.msgtype = msgtype
         self.key = key
+        self.closed = False
         reliability = zenoh.Reliability.RELIABLE if qos.reliable else zenoh.Reliability.BEST_EFFORT
         self._advanced = qos.transient_local
         self._pub: Any
@@ -61,6 +62,10 @@ class BridgePublisher:
         return True if self._advanced else bool(self._pub.matching_status.matching)
 
     def close(self) -> None:
+        """Undeclare the publisher (idempotent)."""
+        if self.closed:
+            return
+        self.closed = True
         try:
             self._pub.undeclare()
         except Exception:
@@ -83,6 +88,7 @@ class BridgeNode:
         full = names.fully_qualified(topic, self.namespace, self.name)
         type_hash(msgtype)  # an unknown type is a ConfigError here too
         pub = BridgePublisher(self.session, bridge_key(self.prefix, full), full, msgtype, qos)
+        self._publishers = [p for p in self._publishers if not p.closed]
         self._publishers.append(pub)
         return pub
 

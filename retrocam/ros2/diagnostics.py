@@ -12,6 +12,8 @@ read it like any driver's:
 - one ``<node name>: outputs`` for the outputs' queues;
 - with a mounted camera, one ``<node name>: robot frame`` for the fuser
   (WARN when cameras disagreed on a marker: a mount is off);
+- from the zenoh output, one ``<node name>: ros2`` (WARN when markers with
+  NaN or infinite values were left out, or ids found no pose topic);
 - every value a ``KeyValue`` string: state, rates, counters, latency
   percentiles, projector state.
 
@@ -209,6 +211,31 @@ def robot_status(node: str, robot: Mapping[str, Any], prev: Mapping[str, Any] | 
     )
 
 
+def ros2_status(node: str, ros2: Mapping[str, Any], prev: Mapping[str, Any] | None) -> Any:
+    """The ``DiagnosticStatus`` of the ROS 2 side (status key ``ros2``, ``Ros2Topics.counters``).
+
+    WARN when markers were left out for non-finite values, or ids found no
+    ``marker_<id>/pose`` topic, since the last report (since start for the first).
+    """
+    problems = []
+    for key, text in (
+        ("markers_not_finite", "markers with NaN/inf poses or covariances left out"),
+        ("marker_topics_refused", "marker ids without a pose topic (max_marker_topics)"),
+    ):
+        d = int(ros2.get(key) or 0) - int((prev or {}).get(key) or 0)
+        if d > 0:
+            problems.append(f"{d} {text}")
+    return msg_class("diagnostic_msgs/msg/DiagnosticStatus")(
+        level=WARN if problems else OK,
+        name=f"{node}: ros2",
+        message="; ".join(problems)
+        if problems
+        else f"{ros2.get('marker_topics', 0)} marker topics",
+        hardware_id="none",
+        values=_key_values([(k, str(v)) for k, v in ros2.items()]),
+    )
+
+
 class Diagnostics:
     """Turns status snapshots into ``DiagnosticArray`` messages, one every ``period_s``."""
 
@@ -237,6 +264,8 @@ class Diagnostics:
         status.append(outputs_status(self.node, snapshot, prev))
         if snapshot.get("robot"):
             status.append(robot_status(self.node, snapshot["robot"], (prev or {}).get("robot")))
+        if snapshot.get("ros2"):
+            status.append(ros2_status(self.node, snapshot["ros2"], (prev or {}).get("ros2")))
         self._prev, self._last_ns = snapshot, stamp_ns
         return msg_class("diagnostic_msgs/msg/DiagnosticArray")(
             header=header(stamp_ns, ""), status=status

@@ -34,10 +34,18 @@ pose is given in, in the same order. So the matrix is published as it is, and
 ``tests/ros2/test_messages.py`` checks it by sampling. robot_localization reads
 the rotation block as roll/pitch/yaw variances, a linearisation it makes for
 every source; it is exact for small rotations about the fixed axes.
+
+**Non-finite values.** A pose or covariance holding NaN or infinity (a
+degenerate PnP, a singular information matrix, arithmetic on either) would be
+taken as a value by tf2 and robot_localization and poison their state. Such a
+marker is left out of every message of its set (``MarkerSet.dropped`` lists
+its id, and the zenoh output counts it in ``/diagnostics``); a non-finite or
+non-positive marker size is taken as unknown.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -105,13 +113,42 @@ class MarkerSet:
     frame_id: str
     stamp_ns: int
     markers: tuple[MarkerView, ...]
+    dropped: tuple[int, ...] = ()
+
+
+def _size(value: float | None) -> float | None:
+    """A usable side length, or None (unknown) for a missing, non-finite or non-positive one."""
+    if value is None:
+        return None
+    v = float(value)
+    return v if math.isfinite(v) and v > 0 else None
 
 
 def _size_of(m: Any) -> float | None:
     for stream in (m.color, m.ir):
-        if stream is not None and stream.detection.size_m is not None:
-            return float(stream.detection.size_m)
+        if stream is not None and (size := _size(stream.detection.size_m)) is not None:
+            return size
     return None
+
+
+def finite(view: MarkerView) -> bool:
+    """True when the marker's pose, and its covariance if it has one, hold only finite numbers."""
+    T = view.T_frame_marker
+    if not (np.isfinite(T.R).all() and np.isfinite(T.t).all()):
+        return False
+    return view.cov is None or bool(np.isfinite(np.asarray(view.cov, dtype=np.float64)).all())
+
+
+def _marker_set(frame_id: str, stamp_ns: int, views: Any) -> MarkerSet:
+    """A set of the finite ``views``; the ids of the others in ``dropped`` (module docstring)."""
+    kept: list[MarkerView] = []
+    dropped: list[int] = []
+    for v in views:
+        if finite(v):
+            kept.append(v)
+        else:
+            dropped.append(v.id)
+    return MarkerSet(frame_id, stamp_ns, tuple(kept), tuple(dropped))
 
 
 def pair_markers(result: PairResult, frame_id: str | None = None) -> MarkerSet:
@@ -124,17 +161,17 @@ def pair_markers(result: PairResult, frame_id: str | None = None) -> MarkerSet:
     """
     pair = result.pair
     frame_id = frame_id or pair.color.frame_id or optical_frame(pair.camera_name, "color")
-    views = tuple(
+    views = (
         MarkerView(m.id, m.T_color_marker, m.cov, _size_of(m), tuple(m.sources))
         for m in result.markers
     )
-    return MarkerSet(frame_id, pair.host_stamp_ns, views)
+    return _marker_set(frame_id, pair.host_stamp_ns, views)
 
 
 def robot_markers(result: RobotResult) -> MarkerSet:
     """The fused markers of one robot result, in the output frame."""
-    views = tuple(MarkerView(m.id, m.T_frame_marker, m.cov, m.size_m) for m in result.markers)
-    return MarkerSet(result.frame_id, result.stamp_ns, views)
+    views = (MarkerView(m.id, m.T_frame_marker, m.cov, _size(m.size_m)) for m in result.markers)
+    return _marker_set(result.frame_id, result.stamp_ns, views)
 
 
 def pose(T: Transform, quat: FloatArray | None = None) -> Any:

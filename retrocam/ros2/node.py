@@ -53,6 +53,10 @@ class TopicPublisher(Protocol):
         """
         ...
 
+    def close(self) -> None:
+        """Undeclare this publisher alone (idempotent); its node forgets it."""
+        ...
+
 
 class Ros2Node(Protocol):
     """A ROS 2 node: a namespace and a name, and its publishers."""

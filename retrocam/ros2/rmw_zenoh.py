@@ -149,6 +149,7 @@ class RmwZenohPublisher:
         self.gid = gid(self.token_key)
         self._lock = threading.Lock()
         self._seq = 0
+        self.closed = False
         reliability = zenoh.Reliability.RELIABLE if qos.reliable else zenoh.Reliability.BEST_EFFORT
         self._advanced = qos.transient_local
         self._pub: Any
@@ -178,6 +179,9 @@ class RmwZenohPublisher:
         """CDR-serialise ``msg`` and put it with its attachment."""
         payload = bytes(typestore().serialize_cdr(msg, self.msgtype))
         with self._lock:
+            if self.closed:
+                msg = f"ROS 2 publisher {self.topic}: closed"
+                raise RuntimeError(msg)
             self._seq += 1
             att = attachment(self._seq, time.time_ns() if stamp_ns is None else stamp_ns, self.gid)
             self._pub.put(payload, attachment=att)
@@ -189,7 +193,11 @@ class RmwZenohPublisher:
         return bool(self._pub.matching_status.matching)
 
     def close(self) -> None:
-        """Undeclare the token, then the publisher."""
+        """Undeclare the token, then the publisher (idempotent)."""
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
         for entity in (self._token, self._pub):
             try:
                 entity.undeclare()
@@ -228,6 +236,8 @@ class RmwZenohNode:
             pub = RmwZenohPublisher(
                 self.session, self.token_key, next(self._ids), self.domain_id, full, msgtype, qos
             )
+            # Publishers closed on their own (idle marker topics) are forgotten here.
+            self._publishers = [p for p in self._publishers if not p.closed]
             self._publishers.append(pub)
         return pub
 

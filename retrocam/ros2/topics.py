@@ -43,6 +43,18 @@ Why each message, and what the tools that read them expect, is in
   without a mount has its poses on its own topics.
 - A marker without a covariance gets no ``marker_<id>/pose``
   (``ros2/messages.py``).
+- A marker whose pose or covariance holds NaN or infinity is left out of
+  every message of its set, counted (``markers_not_finite`` in the
+  ``<node>: ros2`` status of ``/diagnostics``) and logged once per camera.
+- ``marker_<id>/pose`` publishers are bounded: at most ``max_marker_topics``
+  exist at once (each is a publisher and a token in the ROS 2 graph, and ids
+  come from the scene, false detections included). When the bound is reached,
+  the publisher of the id unseen for longest is undeclared for a new id if
+  that id has been unseen for ``MARKER_TOPIC_IDLE_S``; otherwise the new id
+  gets no topic for now (``marker_topics_refused``, logged once) and keeps
+  its place in the arrays and on ``/tf``. An id that returns later is
+  declared again; its sequence numbers start again at 1, which an rmw_zenoh
+  subscriber notes as lost messages.
 - ``/diagnostics`` comes from the status snapshots, so it is at most as
   frequent as ``daemon.status_period_s``.
 
@@ -57,6 +69,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import OrderedDict
 from typing import TYPE_CHECKING, Any
 
 from ..errors import ConfigError
@@ -81,6 +94,11 @@ DIAGNOSTICS_QOS = Qos(reliable=True, transient_local=False, depth=10)
 
 #: The namespace of the fused drawings in ``marker_visuals``.
 FUSED_NS = "fused"
+#: A ``marker_<id>/pose`` publisher unused this long may make room for a new id (seconds).
+MARKER_TOPIC_IDLE_S = 10.0
+
+#: The clock of the idle times (a module attribute, so tests can move it).
+_clock = time.monotonic
 
 
 class Ros2Topics:
@@ -92,8 +110,14 @@ class Ros2Topics:
         self.static = tf.StaticTf()
         self.diagnostics = diagnostics.Diagnostics(cfg.node_name, cfg.diagnostics_period_s)
         self._pubs: dict[str, TopicPublisher] = {}
+        #: ``marker_<id>/pose`` publishers, least recently used first, with when each was used.
+        self._id_pubs: OrderedDict[str, tuple[TopicPublisher, float]] = OrderedDict()
         self._warned: set[str] = set()
         self._unnamed: set[str] = set()
+        #: Markers left out of the messages for a NaN or infinite pose or covariance.
+        self.nonfinite_markers = 0
+        #: Times a marker id found no ``marker_<id>/pose`` topic (``max_marker_topics`` reached).
+        self.marker_topics_refused = 0
 
     def pub(self, topic: str, msgtype: str, qos: Qos = DATA_QOS) -> TopicPublisher:
         """The publisher of ``topic`` (declared the first time it is asked for)."""
@@ -125,11 +149,44 @@ class Ros2Topics:
         )
         for m in ms.markers:
             if m.cov is not None:
-                self._send(
-                    f"{scope}marker_{m.id}/pose",
-                    messages.POSE_WITH_COVARIANCE,
-                    lambda m=m: messages.pose_with_covariance(ms, m),
+                p = self._marker_pub(f"{scope}marker_{m.id}/pose")
+                if p is not None and p.has_subscribers():
+                    p.publish(messages.pose_with_covariance(ms, m))
+
+    def _marker_pub(self, topic: str) -> TopicPublisher | None:
+        """The ``marker_<id>/pose`` publisher of ``topic``, None when the bound refuses one."""
+        now = _clock()
+        entry = self._id_pubs.get(topic)
+        if entry is not None:
+            self._id_pubs[topic] = (entry[0], now)
+            self._id_pubs.move_to_end(topic)
+            return entry[0]
+        if len(self._id_pubs) >= self.cfg.max_marker_topics:
+            oldest = next(iter(self._id_pubs), None)
+            if oldest is None or now - self._id_pubs[oldest][1] < MARKER_TOPIC_IDLE_S:
+                self.marker_topics_refused += 1
+                self._warn_once(
+                    "max_marker_topics",
+                    f"{self.cfg.max_marker_topics} marker_<id>/pose topics in use "
+                    f"(max_marker_topics); {topic} and other new ids get none until some "
+                    f"id is unseen for {MARKER_TOPIC_IDLE_S:g} s",
                 )
+                return None
+            old, _ = self._id_pubs.pop(oldest)
+            old.close()
+        p = self.node.publisher(topic, messages.POSE_WITH_COVARIANCE, DATA_QOS)
+        self._id_pubs[topic] = (p, now)
+        return p
+
+    def _count_dropped(self, where: str, ms: messages.MarkerSet) -> None:
+        if ms.dropped:
+            self.nonfinite_markers += len(ms.dropped)
+            self._warn_once(
+                f"nonfinite:{where}",
+                f"{where}: marker(s) {', '.join(map(str, ms.dropped))} with a NaN or infinite "
+                "pose or covariance left out of the ROS 2 messages (counted in /diagnostics; "
+                "logged once)",
+            )
 
     def write(self, result: PairResult) -> None:
         """One camera's pair: ``/tf_static`` when its extrinsics are new, its topics, ``/tf``."""
@@ -147,6 +204,7 @@ class Ros2Topics:
             p = self.pub("/tf_static", messages.TF_MESSAGE, TF_STATIC_QOS)
             p.publish(self.static.message(result.pair.host_stamp_ns))
         ms = messages.pair_markers(result, self.static.optical_frame(cam))
+        self._count_dropped(f"camera {cam}", ms)
         self._markers(f"{cam}/", ms, cam)
         if self.cfg.publish_tf and ms.markers:
             if self.static.collides(cam):
@@ -167,6 +225,7 @@ class Ros2Topics:
         if tree is not None and result.frame_id != tree.output_frame:
             return  # an unmounted camera's poses: already on its own topics
         ms = messages.robot_markers(result)
+        self._count_dropped("robot frame", ms)
         self._markers("", ms, FUSED_NS)
         if self.cfg.publish_tf and ms.markers:
             self._send(
@@ -181,12 +240,21 @@ class Ros2Topics:
         now = time.time_ns()
         if not self.diagnostics.due(now):
             return
+        snapshot = {**snapshot, "ros2": self.counters()}
         p = self.pub("/diagnostics", messages.DIAGNOSTIC_ARRAY, DIAGNOSTICS_QOS)
         if p.has_subscribers():
             p.publish(self.diagnostics.message(snapshot, now))
         else:
             # Kept as the baseline, so a subscriber's first message compares with a recent report.
             self.diagnostics.remember(snapshot, now)
+
+    def counters(self) -> dict[str, int]:
+        """What ``/diagnostics`` reports of the ROS 2 side itself (``diagnostics.ros2_status``)."""
+        return {
+            "markers_not_finite": self.nonfinite_markers,
+            "marker_topics": len(self._id_pubs),
+            "marker_topics_refused": self.marker_topics_refused,
+        }
 
     def _warn_once(self, key: str, text: str) -> None:
         if key not in self._warned:
@@ -196,4 +264,5 @@ class Ros2Topics:
     def close(self) -> None:
         """Undeclare the node and its publishers; the session stays open."""
         self._pubs.clear()
+        self._id_pubs.clear()
         self.node.close()

@@ -53,7 +53,7 @@ from typing import Literal
 
 from ..ros2.domain import domain_problem
 from ..ros2.names import namespace_problem, node_name_problem
-from ..schema import check, positive
+from ..schema import check, non_negative, positive
 
 Ros2Mode = Literal["rmw_zenoh", "bridge", "none"]
 
@@ -140,6 +140,14 @@ class ZenohOptions:
     )
     publish_tf: bool = field(
         default=True, metadata={"doc": "ROS 2: publish the markers' poses on /tf"}
+    )
+    max_marker_topics: int = field(
+        default=256,
+        metadata={
+            **check(non_negative),
+            "doc": "ROS 2: most marker_<id>/pose topics at once (ids unseen for 10 s make room; "
+            "0: none)",
+        },
     )
     diagnostics_period_s: float = field(
         default=1.0,

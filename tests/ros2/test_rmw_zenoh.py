@@ -411,6 +411,7 @@ def test_bridge_layout_is_plain_cdr_under_prefix_and_topic(
             {"diagnostics_period_s": 0},
             "outputs[0].zenoh.diagnostics_period_s: must be greater than 0",
         ),
+        ({"max_marker_topics": -1}, "outputs[0].zenoh.max_marker_topics: must not be negative"),
     ],
 )
 def test_bad_ros2_options_are_one_line(options: dict[str, Any], message: str) -> None:

@@ -47,14 +47,19 @@ class RecordingPublisher:
     qos: Qos
     subscribed: bool = False
     sent: list[Any] = field(default_factory=list)
+    closed: bool = False
 
     def publish(self, msg: Any, stamp_ns: int | None = None) -> None:
+        assert not self.closed, f"{self.topic}: published after close"
         # What a node does with it: CDR, which fails on a message of the wrong type.
         messages.encode(msg, self.msgtype)
         self.sent.append(msg)
 
     def has_subscribers(self) -> bool:
         return self.subscribed or self.qos.transient_local
+
+    def close(self) -> None:
+        self.closed = True
 
 
 class RecordingNode:
@@ -63,7 +68,7 @@ class RecordingNode:
         self.pubs: dict[str, RecordingPublisher] = {}
 
     def publisher(self, topic: str, msgtype: str, qos: Qos) -> RecordingPublisher:
-        assert topic not in self.pubs, f"{topic} declared twice"
+        assert topic not in self.pubs or self.pubs[topic].closed, f"{topic} declared twice"
         names.fully_qualified(topic)  # a real node refuses a bad name the same way
         p = self.pubs[topic] = RecordingPublisher(topic, msgtype, qos, self.subscribed)
         return p

@@ -1,0 +1,142 @@
+"""The ROS 2 topics against bad values and many markers.
+
+- A pose or covariance with NaN or infinity (a degenerate PnP, a singular
+  information matrix) must never reach the wire: robot_localization and tf2
+  take a NaN as a value and poison their state with it. Such a marker is left
+  out of every ROS 2 message of its set and counted in ``/diagnostics``.
+- Every marker id gets its own ``marker_<id>/pose`` publisher, with a
+  liveliness token in the ROS 2 graph. Ids come from the scene (or from false
+  detections), so their number is bounded (``max_marker_topics``) and the
+  publishers of ids not seen for a while make room for new ones.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from retrocam.geometry import Transform
+from retrocam.robot.result import RobotMarker, RobotResult
+from retrocam.ros2 import messages
+from retrocam.ros2 import topics as ros2_topics
+from tests.ros2.test_messages import HOST_NS, facing, marker_pose, pair_result
+from tests.ros2.test_topics import topics
+
+
+def all_floats(msg: Any) -> list[float]:
+    """Every float of a rosbags message, recursively (arrays included)."""
+    out: list[float] = []
+    if isinstance(msg, float):
+        out.append(msg)
+    elif isinstance(msg, np.ndarray):
+        if msg.dtype.kind == "f":
+            out.extend(float(v) for v in msg.ravel())
+    elif isinstance(msg, (list, tuple)):
+        for v in msg:
+            out.extend(all_floats(v))
+    elif hasattr(msg, "__dataclass_fields__"):
+        for name in msg.__dataclass_fields__:
+            out.extend(all_floats(getattr(msg, name)))
+    return out
+
+
+def nan_pose() -> Transform:
+    # Composition skips validation, so a NaN from upstream arithmetic keeps travelling.
+    return Transform._trusted(np.eye(3), np.array([math.nan, 0.0, 1.0]))
+
+
+def bad_result() -> Any:
+    good = marker_pose(23, facing((0.1, -0.05, 0.9), (0.2, 0.1, 0.3)), np.eye(6) * 1e-6, 0.1)
+    nan_t = marker_pose(5, nan_pose(), np.eye(6) * 1e-6, 0.1)
+    cov = np.eye(6) * 1e-6
+    cov[3, 3] = math.inf
+    inf_cov = marker_pose(9, facing((0.3, 0.0, 1.1), (0.0, 0.1, 0.0)), cov, 0.1)
+    return pair_result("front", [good, nan_t, inf_cov])
+
+
+def test_a_non_finite_pose_or_covariance_never_reaches_a_message() -> None:
+    t, node = topics()
+    t.write(bad_result())
+    sent = {name: p.sent for name, p in node.pubs.items() if p.sent}
+    for name, msgs in sent.items():
+        for msg in msgs:
+            assert all(math.isfinite(v) for v in all_floats(msg)), name
+    assert [p.position.x for p in sent["front/marker_poses"][0].poses] == [pytest.approx(0.1)]
+    assert list(sent["front/marker_ids"][0].data) == [23]
+    points = np.frombuffer(bytes(sent["front/marker_points"][0].data), messages.POINT_DTYPE)
+    assert points["id"].tolist() == [23] and np.isfinite(points["x"]).all()
+    assert [ts.child_frame_id for ts in sent["/tf"][0].transforms] == ["front_marker_23"]
+    drawn = {m.id for m in sent["front/marker_visuals"][0].markers[1:]}
+    assert drawn == {23}
+    assert "front/marker_5/pose" not in node.pubs and "front/marker_9/pose" not in node.pubs
+    assert t.nonfinite_markers == 2
+
+
+def test_a_non_finite_fused_marker_is_dropped_and_counted_in_diagnostics() -> None:
+    t, node = topics()
+    ok = RobotMarker(23, facing((0.5, 0.1, 0.2), (0.1, 0.0, 0.0)), np.eye(6) * 1e-6, 0.1, ())
+    bad = RobotMarker(4, nan_pose(), np.eye(6) * 1e-6, 0.1, ())
+    t.write_robot(RobotResult("base_link", HOST_NS, (bad, ok)))
+    assert list(node.pubs["marker_ids"].sent[0].data) == [23]
+    assert "marker_4/pose" not in node.pubs
+    t.write_status({"cameras": {}, "outputs": {}})
+    status = node.pubs["/diagnostics"].sent[0].status
+    ros2 = [s for s in status if s.name == "retrocam: ros2"]
+    assert len(ros2) == 1
+    values = {kv.key: kv.value for kv in ros2[0].values}
+    assert values["markers_not_finite"] == "1"
+    # The first report has no baseline: a count since start is a warning on its own.
+    assert ros2[0].level == 1  # WARN
+
+
+def test_a_non_finite_marker_size_draws_the_fallback_square() -> None:
+    t, node = topics()
+    m = marker_pose(23, facing((0.1, -0.05, 0.9), (0.2, 0.1, 0.3)), None, math.nan)
+    t.write(pair_result("front", [m]))
+    square = node.pubs["front/marker_visuals"].sent[0].markers[1]
+    assert square.scale.x == pytest.approx(0.1) and math.isfinite(square.scale.z)
+
+
+def many_ids(first: int, n: int) -> Any:
+    cov = np.eye(6) * 1e-6
+    return pair_result(
+        "front",
+        [
+            marker_pose(i, facing((0.01 * i, 0.0, 1.0), (0.0, 0.0, 0.1)), cov, 0.1)
+            for i in range(first, first + n)
+        ],
+    )
+
+
+def per_id(node: Any) -> list[str]:
+    return sorted(n for n, p in node.pubs.items() if n.endswith("/pose") and not p.closed)
+
+
+def test_per_marker_topics_are_bounded_and_idle_ones_make_room(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    now = [1000.0]
+    monkeypatch.setattr(ros2_topics, "_clock", lambda: now[0])
+    t, node = topics(max_marker_topics=8)
+    t.write(many_ids(0, 12))  # 12 ids at once: the first 8 get topics, 4 are refused
+    assert len(per_id(node)) == 8
+    assert t.marker_topics_refused == 4
+    # The same 12 a second later: nothing idle, still 8.
+    now[0] += 1.0
+    t.write(many_ids(0, 12))
+    assert len(per_id(node)) == 8
+    # Long after, other ids: the idle publishers are undeclared for them.
+    now[0] += ros2_topics.MARKER_TOPIC_IDLE_S + 1.0
+    t.write(many_ids(100, 3))
+    live = per_id(node)
+    assert len(live) == 8
+    assert {f"front/marker_{i}/pose" for i in (100, 101, 102)} <= set(live)
+    closed = [n for n, p in node.pubs.items() if p.closed]
+    assert len(closed) == 3
+    # An evicted id that comes back gets a publisher again (no crash on the name).
+    now[0] += ros2_topics.MARKER_TOPIC_IDLE_S + 1.0
+    t.write(many_ids(0, 1))
+    assert "front/marker_0/pose" in per_id(node)
