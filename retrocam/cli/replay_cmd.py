@@ -103,19 +103,20 @@ def run(args: argparse.Namespace) -> int:
         "replay",
     )
     # A retrocam recording knows its markers; use that unless the user said otherwise.
-    probe = ReplayCamera("replay", options)
-    with probe:
-        scene = probe.scene_description() or {}
-        name = (
-            probe.topics.color.image.strip("/").split("/")[0]
-            if probe.topics and probe.topics.preset == "retrocam"
-            else "replay"
+    # The recording is opened once: the camera that read its scene is the one the
+    # daemon replays (its open is then a no-op; it starts from the first pair).
+    camera = ReplayCamera("replay", options).open()
+    try:
+        topics = camera.topics
+        if topics is not None and topics.preset == "retrocam":
+            camera.name = topics.color.image.strip("/").split("/")[0]
+        config = Config(
+            cameras={camera.name: CameraConfig(camera.name, "replay", options)},
+            markers=_markers(args, camera.scene_description() or {}),
+            origin=f"replay {path}",
+            base_dir=Path.cwd(),
         )
-    config = Config(
-        cameras={name: CameraConfig(name, "replay", options)},
-        markers=_markers(args, scene),
-        origin=f"replay {path}",
-        base_dir=Path.cwd(),
-    )
-    output = StdoutOutput() if args.json else TextOutput()
-    return run_daemon(Daemon(config, outputs=[output]))
+        output = StdoutOutput() if args.json else TextOutput()
+        return run_daemon(Daemon(config, outputs=[output], cameras={camera.name: camera}))
+    finally:
+        camera.close()

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from .. import systemd
+from ..backends.base import Camera
 from ..backends.capabilities import EmitterMode
 from ..backends.registry import load_backend
 from ..config import Config
@@ -101,9 +102,18 @@ def _pct(p: Percentiles) -> dict[str, float | None]:
 class Daemon:
     """Runs a configuration; see the module docstring."""
 
-    def __init__(self, config: Config, outputs: list[Output] | None = None) -> None:
+    def __init__(
+        self,
+        config: Config,
+        outputs: list[Output] | None = None,
+        cameras: dict[str, Camera] | None = None,
+    ) -> None:
         self.config = config
         self._given_outputs = list(outputs) if outputs is not None else None
+        #: Camera objects the caller built for some of the configured names (``retrocam
+        #: replay`` hands over the recording it opened to read its scene); an open one is
+        #: not opened again. The caller closes them if the daemon never runs.
+        self._given_cameras = dict(cameras or {})
         self._stop = threading.Event()  # tells the cameras to stop (also at the end of sources)
         # Set by request_stop / request_reload, which a signal handler calls: plain flags,
         # because a handler that took a lock (an Event's) could deadlock against the main
@@ -286,7 +296,9 @@ class Daemon:
         for name, cam_cfg in cfg.cameras.items():
             if not cam_cfg.enabled:
                 continue
-            camera = load_backend(cam_cfg.backend)(name, cam_cfg.options)
+            camera = self._given_cameras.get(name) or load_backend(cam_cfg.backend)(
+                name, cam_cfg.options
+            )
             runners[name] = CameraRunner(
                 cam_cfg, camera, self._submitter(name), backoff, self._stop
             )
