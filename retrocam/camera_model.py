@@ -23,6 +23,7 @@ messages of ROS 1 or ROS 2.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -185,9 +186,9 @@ class CameraModel:
         """Focal length along y in pixels."""
         return float(self.K[1, 1])
 
-    @property
+    @cached_property
     def is_rectified(self) -> bool:
-        """True when every distortion coefficient is zero."""
+        """True when every distortion coefficient is zero (read once: ``D`` is read-only)."""
         return bool(np.all(self.D == 0))
 
     def projection_matrix(self) -> FloatArray:

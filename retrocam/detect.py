@@ -24,7 +24,7 @@ import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Any, Literal
 
 import cv2
@@ -250,8 +250,21 @@ def _ms_since(t0: float) -> float:
 
 def marker_object_points(size_m: float) -> FloatArray:
     """The four corners of a marker in its own frame, in detection order."""
+    return _object_points(float(size_m)).copy()
+
+
+@lru_cache(maxsize=256)
+def _object_points(size_m: float) -> FloatArray:
+    """``marker_object_points``, read-only and made once per size (a pose per marker and
+    stream in every pair needs them)."""
     h = size_m / 2.0
-    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+    out = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+    out.setflags(write=False)
+    return out
+
+
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
 
 
 def estimate_poses(
@@ -260,25 +273,35 @@ def estimate_poses(
     """Both IPPE solutions for a square marker, best first.
 
     The corners are undistorted to normalised coordinates first, so every
-    distortion model (including fisheye) is handled the same way.
+    distortion model (including fisheye) is handled the same way. Both solutions
+    are projected back in one call (the reprojection errors).
     """
-    obj = marker_object_points(size_m)
+    obj = _object_points(float(size_m))
     norm = camera.normalize(corners_px).reshape(-1, 1, 2)
     try:
         count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            obj.reshape(-1, 1, 3), norm, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+            obj.reshape(-1, 1, 3), norm, _EYE3, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
         )
     except cv2.error:
         return ()
-    out = []
+    poses = []
     for rvec, tvec in zip(rvecs[:count], tvecs[:count], strict=True):
-        T = Transform.from_rvec(rvec, tvec)
-        if T.t[2] <= 0:
+        R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
+        t = np.asarray(tvec, dtype=np.float64).reshape(3)
+        x, y, z = t.tolist()
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            msg = "array holds NaN or infinite values"
+            raise ValueError(msg)
+        if z <= 0:
             continue
-        proj = camera.project(T @ obj)
-        err = float(np.sqrt(np.mean(np.sum((proj - corners_px) ** 2, axis=1))))
-        if math.isfinite(err):
-            out.append(PoseCandidate(T, err))
+        poses.append(Transform._trusted(R, t))
+    if not poses:
+        return ()
+    # p = R X + t for every solution, as Transform.__matmul__ maps points.
+    pts = np.concatenate([obj @ T.R.T + T.t for T in poses])
+    proj = camera.project(pts).reshape(len(poses), 4, 2)
+    errs = np.sqrt(np.mean(np.sum((proj - corners_px) ** 2, axis=2), axis=1)).tolist()
+    out = [PoseCandidate(T, e) for T, e in zip(poses, errs, strict=True) if math.isfinite(e)]
     return tuple(sorted(out, key=lambda c: c.reproj_px))
 
 
@@ -472,7 +495,7 @@ class MarkerDetector:
             size = self.markers.size_for(mid)
             cands = estimate_poses(pts, size, camera) if camera is not None else ()
             if cands and camera is not None:
-                obj = marker_object_points(size)
+                obj = _object_points(float(size))
                 clipped = clipped_near(image if image.ndim == 2 else gray, pts)
                 cands = with_covariances(cands, gray, pts, obj, camera, self._noise_model, clipped)
             out.append(

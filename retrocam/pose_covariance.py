@@ -169,22 +169,52 @@ class CornerNoise:
     blur_px: FloatArray
 
 
-def _patches(gray: NDArray[np.uint8], corners: FloatArray, r: int) -> NDArray[np.float32] | None:
-    """(4, 2r+1, 2r+1) patches centred on the corners, shifted inside the image at its border."""
-    h, w = gray.shape[:2]
+def _side_and_radius(corners: FloatArray) -> tuple[float, int]:
+    """Mean side (px) of the quad ``corners`` (4, 2) and the corner patches' half-width.
+
+    Plain floats: on four corners numpy's per-call cost is most of the work.
+    """
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = corners.tolist()
+    side = (
+        math.sqrt((x1 - x0) ** 2 + (y1 - y0) ** 2)
+        + math.sqrt((x2 - x1) ** 2 + (y2 - y1) ** 2)
+        + math.sqrt((x3 - x2) ** 2 + (y3 - y2) ** 2)
+        + math.sqrt((x0 - x3) ** 2 + (y0 - y3) ** 2)
+    ) / 4.0
+    return side, min(max(round(side / 10.0), 3), 8)
+
+
+def _windows(shape: tuple[int, ...], corners: FloatArray, r: int) -> list[tuple[int, int]] | None:
+    """Top-left ``(x, y)`` of the ``2r+1`` windows centred on the (rounded) corners,
+    shifted inside the image at its border; None when the image is smaller than one."""
+    h, w = shape[:2]
     n = 2 * r + 1
     if h < n or w < n:
         return None
-    xs = np.clip(np.rint(corners[:, 0]).astype(int) - r, 0, w - n)
-    ys = np.clip(np.rint(corners[:, 1]).astype(int) - r, 0, h - n)
-    return np.stack([gray[y : y + n, x : x + n] for x, y in zip(xs, ys, strict=True)]).astype(
-        np.float32
-    )
+    # round() and np.rint both round halves to even.
+    return [
+        (min(max(round(x) - r, 0), w - n), min(max(round(y) - r, 0), h - n))
+        for x, y in corners.tolist()
+    ]
+
+
+def _patches(gray: NDArray[np.uint8], corners: FloatArray, r: int) -> NDArray[np.float32] | None:
+    """(4, 2r+1, 2r+1) patches centred on the corners, shifted inside the image at its border."""
+    at = _windows(gray.shape, corners, r)
+    if at is None:
+        return None
+    n = 2 * r + 1
+    return np.array([gray[y : y + n, x : x + n] for x, y in at], dtype=np.float32)
+
+
+def _rank_index(count: int, fraction: float) -> int:
+    """Where the element at ``fraction`` of ``count`` sorted ones sits."""
+    return round(fraction * (count - 1))
 
 
 def _rank(values: NDArray[np.float32], fraction: float) -> NDArray[np.float32]:
     """Per row of ``values`` (4, N), the element at ``fraction`` of the sorted row."""
-    k = round(fraction * (values.shape[1] - 1))
+    k = _rank_index(values.shape[1], fraction)
     return np.partition(values, k, axis=1)[:, k]
 
 
@@ -215,23 +245,25 @@ def corner_noise(
     ``clipped``: the sensor's image clips next to the corners (``clipped_near``).
     """
     c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
-    d = c[[1, 2, 3, 0]] - c
-    side = float(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2).mean())
-    r = min(max(round(side / 10.0), 3), 8)
+    side, r = _side_and_radius(c)
     p = _patches(gray, c, r)
     if p is None:
         contrast, blur, noise = np.ones(4), np.full(4, model.min_blur_px), model.min_noise_dn
     else:
         flat = p.reshape(4, -1)
-        contrast = np.maximum(_rank(flat, 0.95) - _rank(flat, 0.05), 1.0).astype(np.float64)
+        # Both ranks from one partition: each k-th element lands where sorting puts it.
+        k05, k95 = _rank_index(flat.shape[1], 0.05), _rank_index(flat.shape[1], 0.95)
+        ranked = np.partition(flat, (k05, k95), axis=1)
+        contrast = np.maximum(ranked[:, k95] - ranked[:, k05], 1.0).astype(np.float64)
         gx = 0.5 * (p[:, 1:-1, 2:] - p[:, 1:-1, :-2])
         gy = 0.5 * (p[:, 2:, 1:-1] - p[:, :-2, 1:-1])
         g = _rank(np.hypot(gx, gy).reshape(4, -1), 0.95).astype(np.float64)
         blur = np.maximum(_edge_width(g / contrast), model.min_blur_px)
         # Separable [1 -2 1] x [1 -2 1]: zero on flat and linearly shaded patches.
         dx = p[:, :, 2:] - 2.0 * p[:, :, 1:-1] + p[:, :, :-2]
-        hp = dx[:, 2:] - 2.0 * dx[:, 1:-1] + dx[:, :-2]
-        mad = float(_rank(np.abs(hp).reshape(1, -1), 0.5)[0])
+        hp = np.abs(dx[:, 2:] - 2.0 * dx[:, 1:-1] + dx[:, :-2]).reshape(-1)
+        k = _rank_index(hp.shape[0], 0.5)
+        mad = float(np.partition(hp, k)[k])
         noise = max(1.4826 * mad / 6.0, model.min_noise_dn)
     samples = model.edge_samples or 2 * r + 1
     sigma_img = 2.0 * noise * _SQRT_2PI * blur / (contrast * math.sqrt(samples))
@@ -258,42 +290,60 @@ def clipped_near(image: NDArray[np.generic], corners_px: FloatArray) -> bool:
     if img.dtype not in (np.uint8, np.uint16) or img.ndim != 2:
         return False
     c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
-    d = c[[1, 2, 3, 0]] - c
-    side = float(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2).mean())
-    r = min(max(round(side / 10.0), 3), 8)
-    p = _patches(img, c, r)
-    return p is not None and float(p.max()) >= 0.99 * float(np.iinfo(img.dtype).max)
+    _, r = _side_and_radius(c)
+    at = _windows(img.shape, c, r)
+    if at is None:
+        return False
+    n = 2 * r + 1
+    top = 0.99 * float(np.iinfo(img.dtype).max)
+    return any(float(img[y : y + n, x : x + n].max()) >= top for x, y in at)
 
 
 def pixel_jacobian(
     T_cam_marker: Transform, object_points: FloatArray, camera: CameraModel
 ) -> FloatArray:
     """(8, 6) Jacobian of the corner pixels w.r.t. ``(dt, dtheta)`` (``POSE_COVARIANCE``)."""
-    p = T_cam_marker @ object_points
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    return pixel_jacobians((T_cam_marker,), object_points, camera)[0]
+
+
+def pixel_jacobians(
+    poses: tuple[Transform, ...] | list[Transform], object_points: FloatArray, camera: CameraModel
+) -> FloatArray:
+    """(n, 8, 6) Jacobians of ``pixel_jacobian`` for n poses of one marker at once.
+
+    One detection has two pose solutions; computing their Jacobians together halves
+    the numpy and OpenCV calls, which on 4x2 arrays are most of the cost.
+    """
+    n = len(poses)
+    R = np.array([T.R for T in poses])  # (n, 3, 3)
+    t = np.array([T.t for T in poses])  # (n, 3)
+    a = np.matmul(object_points, R.transpose(0, 2, 1))  # R X: corners about the centre
+    p = a + t[:, None, :]  # (n, 4, 3)
+    z = p[:, :, 2]
+    xz, yz = p[:, :, 0] / z, p[:, :, 1] / z
     if camera.is_rectified:
-        lens = np.broadcast_to(camera.K[:2, :2], (4, 2, 2))
+        lens = np.broadcast_to(camera.K[:2, :2], (n, 4, 2, 2))
     else:
         # The lens's local 2x2 Jacobian at each corner, by forward differences.
         eps = 1e-6
-        rays = np.ones((12, 3))
-        rays[:4, :2] = rays[4:8, :2] = rays[8:, :2] = p[:, :2] / z[:, None]
-        rays[4:8, 0] += eps
-        rays[8:, 1] += eps
-        px = camera.project(rays)
-        lens = np.stack([px[4:8] - px[:4], px[8:] - px[:4]], axis=2) / eps  # (4, 2, 2)
-    dn_dp = np.zeros((4, 2, 3))
-    dn_dp[:, 0, 0] = dn_dp[:, 1, 1] = 1.0 / z
-    dn_dp[:, 0, 2] = -x / z**2
-    dn_dp[:, 1, 2] = -y / z**2
-    B = np.matmul(lens, dn_dp)  # d pixel / d point, (4, 2, 3)
+        rays = np.ones((n, 3, 4, 3))
+        rays[:, :, :, 0] = xz[:, None, :]
+        rays[:, :, :, 1] = yz[:, None, :]
+        rays[:, 1, :, 0] += eps
+        rays[:, 2, :, 1] += eps
+        px = camera.project(rays.reshape(-1, 3)).reshape(n, 3, 4, 2)
+        lens = np.stack([px[:, 1] - px[:, 0], px[:, 2] - px[:, 0]], axis=3) / eps  # (n, 4, 2, 2)
+    dn_dp = np.zeros((n, 4, 2, 3))
+    dn_dp[:, :, 0, 0] = dn_dp[:, :, 1, 1] = 1.0 / z
+    dn_dp[:, :, 0, 2] = -p[:, :, 0] / z**2
+    dn_dp[:, :, 1, 2] = -p[:, :, 1] / z**2
+    B = np.matmul(lens, dn_dp)  # d pixel / d point, (n, 4, 2, 3)
     # d(Exp(w) a)/dw at w = 0 is -[a]x, with a = R X the corner relative to the centre.
-    a = p - T_cam_marker.t
-    S = np.zeros((4, 3, 3))
-    S[:, 0, 1], S[:, 0, 2] = a[:, 2], -a[:, 1]
-    S[:, 1, 0], S[:, 1, 2] = -a[:, 2], a[:, 0]
-    S[:, 2, 0], S[:, 2, 1] = a[:, 1], -a[:, 0]
-    return np.concatenate([B, np.matmul(B, S)], axis=2).reshape(8, 6)
+    S = np.zeros((n, 4, 3, 3))
+    S[:, :, 0, 1], S[:, :, 0, 2] = a[:, :, 2], -a[:, :, 1]
+    S[:, :, 1, 0], S[:, :, 1, 2] = -a[:, :, 2], a[:, :, 0]
+    S[:, :, 2, 0], S[:, :, 2, 1] = a[:, :, 1], -a[:, :, 0]
+    return np.concatenate([B, np.matmul(B, S)], axis=3).reshape(n, 8, 6)
 
 
 def pose_covariance(
@@ -306,26 +356,48 @@ def pose_covariance(
     model: CornerNoiseModel = DEFAULT_MODEL,
 ) -> FloatArray | None:
     """6x6 covariance (``POSE_COVARIANCE``) of one pose solution; None when degenerate."""
-    J = pixel_jacobian(T_cam_marker, object_points, camera)
-    info = J.T @ J
+    return pose_covariances(
+        (T_cam_marker,), (reproj_px,), object_points, corners_px, camera, noise, model
+    )[0]
+
+
+def pose_covariances(
+    poses: tuple[Transform, ...] | list[Transform],
+    reprojs_px: tuple[float, ...] | list[float],
+    object_points: FloatArray,
+    corners_px: FloatArray,
+    camera: CameraModel,
+    noise: CornerNoise,
+    model: CornerNoiseModel = DEFAULT_MODEL,
+) -> list[FloatArray | None]:
+    """``pose_covariance`` of several pose solutions of one detection, computed together."""
+    J = pixel_jacobians(poses, object_points, camera)
+    Jt = J.transpose(0, 2, 1)
     try:
-        pinv = np.linalg.solve(info, J.T)
+        pinv = np.linalg.solve(np.matmul(Jt, J), Jt)  # (n, 6, 8)
     except np.linalg.LinAlgError:
-        return None
-    prior = float(np.mean(noise.sigma_px**2))
-    ssr = 4.0 * reproj_px**2  # summed squared residuals of 8 coordinates
-    posterior = prior + ssr / model.prior_dof
-    scale = posterior / prior
-    var = np.repeat(noise.sigma_px**2 * scale, 2)
+        if len(poses) == 1:
+            return [None]
+        # One of them is degenerate: each on its own, so that the others still get theirs.
+        return [
+            pose_covariances((T,), (e,), object_points, corners_px, camera, noise, model)[0]
+            for T, e in zip(poses, reprojs_px, strict=True)
+        ]
+    sigma2 = noise.sigma_px**2
+    prior = float(np.mean(sigma2))
+    # Summed squared residuals of 8 coordinates, 4 reproj^2.
+    scale = [(prior + 4.0 * e**2 / model.prior_dof) / prior for e in reprojs_px]
+    var = np.repeat(sigma2[None, :] * np.array(scale)[:, None], 2, axis=1)  # (n, 8)
     c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
     out = c - c.mean(axis=0)
     out /= np.linalg.norm(out, axis=1, keepdims=True)
-    v = pinv @ out.reshape(8)
-    cov = (pinv * var) @ pinv.T + scale * noise.common_px**2 * np.outer(v, v)
-    cov = 0.5 * (cov + cov.T)
-    if not np.all(np.isfinite(cov)):
-        return None
-    return cov
+    v = np.matmul(pinv, out.reshape(8))  # (n, 6)
+    common = np.array([s * noise.common_px**2 for s in scale])
+    cov = np.matmul(pinv * var[:, None, :], pinv.transpose(0, 2, 1))
+    cov += common[:, None, None] * (v[:, :, None] * v[:, None, :])
+    cov = 0.5 * (cov + cov.transpose(0, 2, 1))
+    finite = np.isfinite(cov).all(axis=(1, 2)).tolist()
+    return [cov[i] if ok else None for i, ok in enumerate(finite)]
 
 
 def rotate_covariance(cov: FloatArray, R_ab: FloatArray) -> FloatArray:
@@ -363,13 +435,19 @@ def with_covariances(
 
     ``clipped``: the sensor's image clips next to the corners (``clipped_near``).
     """
+    if not solutions:
+        return solutions
     noise = corner_noise(gray, corners_px, model, clipped)
+    covs = pose_covariances(
+        [s.T_cam_marker for s in solutions],
+        [s.reproj_px for s in solutions],
+        object_points,
+        corners_px,
+        camera,
+        noise,
+        model,
+    )
     return tuple(
-        replace(  # type: ignore[type-var]
-            s,
-            cov=pose_covariance(
-                s.T_cam_marker, object_points, corners_px, camera, noise, s.reproj_px, model
-            ),
-        )
-        for s in solutions
+        replace(s, cov=cov)  # type: ignore[type-var]
+        for s, cov in zip(solutions, covs, strict=True)
     )
