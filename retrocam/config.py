@@ -213,7 +213,26 @@ class Config:
 def frame_tree(cameras: dict[str, CameraConfig], robot: RobotConfig) -> FrameTree:
     """Check and build the frame tree of ``cameras`` (disabled ones left out); ``ConfigError``."""
     placements = {n: CameraPlacement(c.frames, c.mount) for n, c in cameras.items() if c.enabled}
+    _no_disabled_parent(cameras, robot)
     return FrameTree.build(placements, robot)
+
+
+def _no_disabled_parent(cameras: dict[str, CameraConfig], robot: RobotConfig) -> None:
+    """A frame of a disabled camera is published by nobody: nothing may hang off it."""
+    disabled = {f: n for n, c in cameras.items() if not c.enabled for f in c.frames.fixed()}
+    parents = [
+        (f"cameras.{n}.mount.parent", c.mount.parent)
+        for n, c in cameras.items()
+        if c.enabled and c.mount is not None
+    ]
+    parents += [(f"robot.transforms[{i}].parent", e.parent) for i, e in enumerate(robot.transforms)]
+    for where, parent in parents:
+        if parent in disabled:
+            msg = (
+                f"{where}: {parent!r} is a frame of camera {disabled[parent]!r}, which is "
+                "disabled; enable it or mount on a robot frame"
+            )
+            raise ConfigError(msg)
 
 
 def _legacy_detection(data: Any) -> Any:

@@ -9,10 +9,13 @@ whatever a bad value did not touch, counting what it had to set aside.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from retrocam.config import parse_config
+from retrocam.errors import ConfigError
 from retrocam.fuse import MarkerPose
 from retrocam.geometry import Transform
 from retrocam.host_time import ClockMapper
@@ -28,6 +31,151 @@ from tests.test_multi_camera import (
     _seen_by,
     _tree,
 )
+
+# -- configuration that validates as numbers but makes no sense --------------------------------
+
+
+def _cam(**kw: object) -> dict:
+    return {"backend": "synthetic", **kw}
+
+
+#: name -> (the file's data, the line's start: the key path and what is wrong)
+_NONSENSE: dict[str, tuple[dict, str]] = {
+    "mount a million metres away": (
+        {"cameras": {"a": _cam(mount={"xyz": [1e6, 0, 0]})}},
+        "cameras.a.mount: xyz: 1e+06 m from the parent",
+    ),
+    "rpy in degrees": (
+        {"cameras": {"a": _cam(mount={"rpy": [0, 0, 90]})}},
+        "cameras.a.mount: rpy: 90 rad is more than a turn",
+    ),
+    "a transform a kilometre long": (
+        {
+            "cameras": {"a": _cam(mount={"parent": "mast"})},
+            "robot": {"transforms": [{"child": "mast", "xyz": [0, 0, 1200]}]},
+        },
+        "robot.transforms[0]: xyz: 1200 m from the parent",
+    ),
+    "output frame is the camera's optical frame": (
+        {"cameras": {"a": _cam(mount={})}, "robot": {"output_frame": "a_color_optical_frame"}},
+        "robot.output_frame: 'a_color_optical_frame' is camera 'a''s frame",
+    ),
+    "output frame is a camera's link": (
+        {
+            "cameras": {"a": _cam(mount={}), "b": _cam(mount={"parent": "a_link"})},
+            "robot": {"output_frame": "a_link"},
+        },
+        "robot.output_frame: 'a_link' is camera 'a''s frame",
+    ),
+    "mounted inside another camera": (
+        {"cameras": {"a": _cam(mount={}), "b": _cam(mount={"parent": "a_color_optical_frame"})}},
+        "cameras.b.mount.parent: 'a_color_optical_frame' is inside camera 'a'; mount on its "
+        "link, 'a_link'",
+    ),
+    "two cameras mounted on each other": (
+        {
+            "cameras": {
+                "a": _cam(mount={"parent": "b_link"}),
+                "b": _cam(mount={"parent": "a_link"}),
+            }
+        },
+        "cameras.a.mount.parent: the mounts and robot.transforms form a loop",
+    ),
+    "a transform loop nobody is mounted on": (
+        {
+            "cameras": {"a": _cam(mount={})},
+            "robot": {"transforms": [{"parent": "x", "child": "y"}, {"parent": "y", "child": "x"}]},
+        },
+        "robot.transforms[0]: the mounts and robot.transforms form a loop (y -> x -> y)",
+    ),
+    "mounted on a disabled camera": (
+        {"cameras": {"a": _cam(enabled=False, mount={}), "b": _cam(mount={"parent": "a_link"})}},
+        "cameras.b.mount.parent: 'a_link' is a frame of camera 'a', which is disabled",
+    ),
+    "output frame without any mount": (
+        {"cameras": {"a": _cam()}, "robot": {"output_frame": "base_link"}},
+        "robot.output_frame: 'base_link' is set but no enabled camera has a mount",
+    ),
+    "prefixes that collide": (
+        {"cameras": {"a_": _cam(), "a": _cam(frame_prefix="a__")}},
+        "cameras.a.frame_prefix: frame 'a__link' is also camera 'a_''s",
+    ),
+    "zero stamp tolerance": (
+        {"cameras": {"a": _cam(mount={})}, "robot": {"stamp_tolerance_ms": 0}},
+        "robot.stamp_tolerance_ms: must be above 0 and at most 1000",
+    ),
+    "an unbounded fuser queue": (
+        {"cameras": {"a": _cam(mount={})}, "robot": {"queue_size": 10**12}},
+        "robot.queue_size: must be between 1 and 100000",
+    ),
+    "a chain that misses the output frame": (
+        {
+            "cameras": {"a": _cam(mount={"parent": "mast"})},
+            "robot": {
+                "output_frame": "base_link",
+                "transforms": [{"parent": "odom", "child": "mast"}],
+            },
+        },
+        "cameras.a.mount.parent: 'mast' is not connected to the output frame 'base_link'",
+    ),
+    "a frame id with a space": (
+        {"cameras": {"a": _cam(mount={"parent": "base link"})}},
+        "cameras.a.mount: parent: 'base link': a frame id has no spaces",
+    ),
+    "a unicode prefix": (
+        {"cameras": {"a": _cam(frame_prefix="kämera_")}},
+        "cameras.a.frame_prefix: a frame prefix starts ROS frame ids",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(_NONSENSE))
+def test_nonsense_configuration_is_one_line_naming_the_key(case: str) -> None:
+    data, start = _NONSENSE[case]
+    with pytest.raises(ConfigError) as err:
+        parse_config(data, "robot.yaml", Path("."))
+    line = str(err.value)
+    assert "\n" not in line
+    assert line.startswith(start), line
+
+
+def test_sensible_edge_cases_are_kept() -> None:
+    """What is odd but meaningful stays valid: no wait at all, a full turn, a camera on
+    another camera's link, a tool frame on a camera's link, 100 m exactly, an empty prefix."""
+    config = parse_config(
+        {
+            "cameras": {
+                "a": _cam(mount={"xyz": [100.0, 0, 0], "rpy": [0, 0, -6.28]}),
+                "b": _cam(mount={"parent": "a_link"}, frame_prefix=""),
+            },
+            "robot": {"wait_ms": 0, "transforms": [{"parent": "a_link", "child": "tool"}]},
+        },
+        "robot.yaml",
+        Path("."),
+    )
+    tree = config.frame_tree()
+    assert tree.output_frame == "base_link"
+    assert tree.mounted("b") and tree.frames("b").link == "link"
+
+
+@pytest.mark.parametrize("check_only", [True, False])
+def test_the_command_line_says_it_in_one_line_and_fails(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], check_only: bool
+) -> None:
+    from retrocam.cli.main import main
+
+    path = tmp_path / "bad.yaml"
+    path.write_text(
+        "cameras:\n"
+        "  a: {backend: synthetic, mount: {parent: b_link}}\n"
+        "  b: {backend: synthetic, mount: {parent: a_link}}\n"
+    )
+    args = ["run", "--check", "-c", str(path)] if check_only else ["run", "-c", str(path)]
+    assert main(args) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and "Traceback" not in err[0]
+    assert "cameras.a.mount.parent: the mounts and robot.transforms form a loop" in err[0]
+
 
 # -- covariances that cannot be used -------------------------------------------------------------
 

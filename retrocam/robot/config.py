@@ -20,10 +20,16 @@ import numpy as np
 
 from ..frame_ids import frame_id_problem
 from ..geometry import Transform
-from ..schema import check, in_range, positive
+from ..schema import check, in_range
 
 #: How far from 1 a configured quaternion's length may be (rounded decimals in a file).
 UNIT_QUAT_TOLERANCE = 1e-3
+#: The farthest a static edge may reach, metres. A camera or a robot part farther than
+#: this from its parent is a unit mistake (millimetres for metres) or a typo; a robot
+#: of a hundred metres is not a robot retrocam serves.
+MAX_EDGE_M = 100.0
+#: The largest roll, pitch or yaw, radians: one turn. Beyond it the angle is in degrees.
+MAX_ANGLE_RAD = 2.0 * math.pi
 
 
 def _finite(values: tuple[float, ...] | None, what: str) -> None:
@@ -36,6 +42,16 @@ def _frame(name: str, what: str) -> None:
     if (problem := frame_id_problem(name)) is not None:
         msg = f"{what}: {problem}"
         raise ValueError(msg)
+
+
+def _tolerance(value: float | None) -> str | None:
+    """Check: 0 < value <= 1000.
+
+    ``stamp_tolerance_ms`` of 0 would make no two free-running cameras' stamps one instant.
+    """
+    if value is None or 0.0 < value <= 1000.0:
+        return None
+    return "must be above 0 and at most 1000 (with 0 no two cameras' stamps are ever one instant)"
 
 
 @dataclass(frozen=True)
@@ -61,6 +77,18 @@ class Pose:
         _finite(self.xyz, "xyz")
         _finite(self.rpy, "rpy")
         _finite(self.q, "q")
+        if (far := max(abs(v) for v in self.xyz)) > MAX_EDGE_M:
+            msg = (
+                f"xyz: {far:g} m from the parent; a static edge is at most {MAX_EDGE_M:g} m "
+                "(metres, not millimetres)"
+            )
+            raise ValueError(msg)
+        if self.rpy is not None and (turn := max(abs(v) for v in self.rpy)) > MAX_ANGLE_RAD:
+            msg = (
+                f"rpy: {turn:g} rad is more than a turn; angles are radians, not degrees "
+                f"(at most {MAX_ANGLE_RAD:.4g})"
+            )
+            raise ValueError(msg)
         if self.rpy is not None and self.q is not None:
             msg = "give the rotation as rpy or as q, not both"
             raise ValueError(msg)
@@ -127,7 +155,7 @@ class RobotConfig:
     stamp_tolerance_ms: float = field(
         default=16.0,
         metadata={
-            **check(in_range(0.0, 1000.0)),
+            **check(_tolerance),
             "doc": "pairs of different cameras whose host stamps lie within this are one "
             "instant (16 ms: half a 30 fps period, so free-running cameras always match)",
         },
@@ -165,7 +193,10 @@ class RobotConfig:
     )
     queue_size: int = field(
         default=64,
-        metadata={**check(positive), "doc": "camera results waiting for the robot-frame fuser"},
+        metadata={
+            **check(in_range(1, 100_000)),
+            "doc": "camera results waiting for the robot-frame fuser",
+        },
     )
 
     def __post_init__(self) -> None:

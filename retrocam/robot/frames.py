@@ -132,6 +132,15 @@ class FrameTree:
                 if parent in owner and owner[parent] == name:
                     msg = f"cameras.{name}.mount.parent: {parent!r} is this camera's own frame"
                     raise ConfigError(msg)
+                if parent in owner and parent != cameras[owner[parent]].frames.link:
+                    # Only a camera's link has a configured place; its other frames hang
+                    # off the link by the sensor's own geometry.
+                    other = cameras[owner[parent]].frames.link
+                    msg = (
+                        f"cameras.{name}.mount.parent: {parent!r} is inside camera "
+                        f"{owner[parent]!r}; mount on its link, {other!r}, or on a robot frame"
+                    )
+                    raise ConfigError(msg)
                 parents[cam.frames.link] = (parent, cam.mount.transform)
         extra = []
         for i, edge in enumerate(robot.transforms):
@@ -149,8 +158,31 @@ class FrameTree:
             extra.append(StaticEdge(edge.parent, edge.child, edge.transform))
         tree = cls(cameras, parents, tuple(extra), None)
         mounted = [n for n, c in cameras.items() if c.mount is not None]
-        roots = {n: tree._to_root(cameras[n].frames.link)[0] for n in mounted}
+        for i, edge in enumerate(robot.transforms):
+            try:
+                tree._to_root(edge.child)
+            except ConfigError as e:
+                raise ConfigError(f"robot.transforms[{i}]: {e}") from None
+        roots = {}
+        for n in mounted:
+            try:
+                roots[n] = tree._to_root(cameras[n].frames.link)[0]
+            except ConfigError as e:
+                raise ConfigError(f"cameras.{n}.mount.parent: {e}") from None
         output = robot.output_frame
+        if output is not None and output in owner:
+            msg = (
+                f"robot.output_frame: {output!r} is camera {owner[output]!r}'s frame; poses "
+                "in the robot frame are given in a robot frame (base_link, or one of "
+                "robot.transforms), and an unmounted camera's stay in its optical frame"
+            )
+            raise ConfigError(msg)
+        if output is not None and not mounted and robot.enabled:
+            msg = (
+                f"robot.output_frame: {output!r} is set but no enabled camera has a mount, so "
+                "no pose could be given in it; give the cameras a mount"
+            )
+            raise ConfigError(msg)
         if output is None and mounted:
             distinct = sorted(set(roots.values()))
             if len(distinct) > 1:
@@ -181,7 +213,9 @@ class FrameTree:
             parent, T_parent_child = self._parents[frame]
             T = T_parent_child @ T
             if parent in seen:
-                msg = f"robot.transforms: the edges form a loop ({' -> '.join([*seen, parent])})"
+                msg = (
+                    f"the mounts and robot.transforms form a loop ({' -> '.join([*seen, parent])})"
+                )
                 raise ConfigError(msg)
             seen.append(parent)
             frame = parent
