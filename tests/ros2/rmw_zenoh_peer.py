@@ -10,7 +10,8 @@ nothing of it. It
   type, type hash, QoS);
 - derives the data key of a topic itself from the token
   (``<domain>/<topic without '/'>/<type>/<hash>``) and subscribes to it,
-  with history (a query of the publisher's cache) when the token's QoS says
+  with history (a query of the publisher's cache), subscriber detection and,
+  for a reliable topic, recovery by heartbeat when the token's QoS says
   transient local, as rmw_zenoh's transient-local subscriptions do;
 - checks every sample as rmw_zenoh's subscriber would need it: a 33-byte
   attachment (int64 sequence number, int64 source timestamp, GID length 16,
@@ -252,7 +253,16 @@ class RmwZenohPeer:
         sub = _Sub(entity, None)
         with self._lock:
             self._subs[topic] = sub
+        handle: Any
         if entity.qos.durability == "transient_local":
+            # As rmw_zenoh's transient-local subscriptions: detectable, querying the caches of
+            # publishers present and late, and, when reliable, recovering a missed last sample
+            # from the publishers' heartbeats.
+            recovery = (
+                zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True)
+                if entity.qos.reliability == "reliable"
+                else None
+            )
             handle = zenoh.ext.declare_advanced_subscriber(
                 self.session,
                 entity.data_key,
@@ -260,6 +270,8 @@ class RmwZenohPeer:
                 history=zenoh.ext.HistoryConfig(
                     detect_late_publishers=True, max_samples=entity.qos.depth
                 ),
+                recovery=recovery,
+                subscriber_detection=True,
             )
         else:
             handle = self.session.declare_subscriber(entity.data_key, on_sample)

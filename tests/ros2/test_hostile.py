@@ -13,6 +13,8 @@
 from __future__ import annotations
 
 import math
+import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -22,8 +24,12 @@ from retrocam.geometry import Transform
 from retrocam.robot.result import RobotMarker, RobotResult
 from retrocam.ros2 import messages
 from retrocam.ros2 import topics as ros2_topics
+from retrocam.ros2.node import open_node
+from retrocam.transport.zenoh_config import ZenohOptions
+from retrocam.transport.zenoh_session import open_session
+from tests.ros2.rmw_zenoh_peer import RmwZenohPeer
 from tests.ros2.test_messages import HOST_NS, facing, marker_pose, pair_result
-from tests.ros2.test_topics import topics
+from tests.ros2.test_topics import free_port, topics
 
 
 def all_floats(msg: Any) -> list[float]:
@@ -140,3 +146,102 @@ def test_per_marker_topics_are_bounded_and_idle_ones_make_room(
     now[0] += ros2_topics.MARKER_TOPIC_IDLE_S + 1.0
     t.write(many_ids(0, 1))
     assert "front/marker_0/pose" in per_id(node)
+
+
+# -- over real Zenoh sessions ------------------------------------------------------------------
+
+
+def _router(port: int) -> Any:
+    return open_session(ZenohOptions(mode="router", listen=(f"tcp/127.0.0.1:{port}",), connect=()))
+
+
+def _wait(cond: Any, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return bool(cond())
+
+
+def test_a_restarted_router_finds_the_node_again_for_new_subscribers() -> None:
+    router_port, own = free_port(), free_port()
+    router = _router(router_port)
+    session = open_session(
+        ZenohOptions(listen=(f"tcp/127.0.0.1:{own}",), connect=(f"tcp/127.0.0.1:{router_port}",))
+    )
+    node = open_node(session, "rmw_zenoh", name="retrocam")
+    pub = node.publisher("/markers", messages.POSE_ARRAY)
+    stop = threading.Event()
+
+    def publish() -> None:
+        while not stop.is_set():
+            pub.publish(messages.pose_array(messages.MarkerSet("cam", time.time_ns(), ())))
+            time.sleep(0.05)
+
+    feeder = threading.Thread(target=publish, daemon=True)
+    peers: list[RmwZenohPeer] = []
+    try:
+        feeder.start()
+        first = RmwZenohPeer([f"tcp/127.0.0.1:{router_port}"])
+        peers.append(first)
+        first.subscribe("/markers")
+        first.wait_samples("/markers", 3)
+        router.close()
+        router = _router(router_port)  # the robot's router restarted (same port)
+        # A node started after the restart knows only the router: it must find the
+        # publisher's token and get samples once the session has reconnected (retries
+        # every 1 s growing to 4 s; 20 s leaves room for a loaded machine).
+        second = RmwZenohPeer([f"tcp/127.0.0.1:{router_port}"])
+        peers.append(second)
+        second.subscribe("/markers", timeout_s=20.0)
+        second.wait_samples("/markers", 3, timeout_s=20.0)
+        # The subscriber from before the restart still gets samples (a direct link, or
+        # through the new router).
+        before = len(first.samples("/markers"))
+        assert _wait(lambda: len(first.samples("/markers")) > before + 2, 20.0)
+        assert first.problems == [] and second.problems == []
+    finally:
+        stop.set()
+        feeder.join(5)
+        for p in peers:
+            p.close()
+        node.close()
+        session.close()
+        router.close()
+
+
+def test_a_subscriber_that_never_reads_does_not_block_the_publisher() -> None:
+    own = free_port()
+    session = open_session(ZenohOptions(listen=(f"tcp/127.0.0.1:{own}",), connect=()))
+    node = open_node(session, "rmw_zenoh", name="retrocam")
+    pub = node.publisher("/big", messages.MARKER_POINTS)
+    stuck = threading.Event()
+    peer = RmwZenohPeer([f"tcp/127.0.0.1:{own}"])
+    try:
+        entity = peer.publisher("/big")
+        # A subscriber whose callback never returns: its session stops reading the link.
+        sub = peer.session.declare_subscriber(entity.data_key, lambda _s: stuck.wait(60))
+        assert _wait(pub.has_subscribers, 10.0)
+        cloud = many_ids(0, 1)
+        ms = messages.pair_markers(cloud)
+        big = messages.marker_points(ms)
+        big.data = np.zeros(256 * 1024, dtype=np.uint8)  # 256 kB a message
+        big.width, big.row_step = len(big.data) // 16, len(big.data)
+        t0 = time.monotonic()
+        for _ in range(400):  # 100 MB: far beyond any socket and queue buffers
+            pub.publish(big)
+        took = time.monotonic() - t0
+        # With CongestionControl.DROP (as rmw_zenoh for KEEP_LAST) a full link drops
+        # samples instead of blocking the daemon's output thread: measured 0.2 s here.
+        # BLOCK waits for the stuck reader until Zenoh gives the link up (its
+        # wait_before_close, 5 s: measured 5.8 s), so 3 s tells the two apart with
+        # room for a loaded machine.
+        assert took < 3.0, f"publishing blocked for {took:.1f} s"
+        stuck.set()
+        sub.undeclare()
+    finally:
+        stuck.set()
+        peer.close()
+        node.close()
+        session.close()
