@@ -57,6 +57,12 @@ closes or a frame arrives below the line; memory is bounded by the window.
   again from that frame (``resets`` counts it). A clock known to wrap
   (``wrap_ns``: RealSense ``hardware_clock`` is a 32-bit microsecond counter)
   is unwrapped instead when the wrapped stamp fits the line.
+- *A device clock that stops* (every stamp 0, or the same value on end, from a
+  driver that does not fill it in): a frame whose device stamp equals the one
+  before while more than ``reset_ms`` of arrivals have passed since the stamp
+  last moved carries no timing; it is stamped with its arrival less
+  ``latency_ms`` and left out of the fit (``stopped`` counts them). Repeated
+  stamps within ``reset_ms`` (a frame sent twice) are mapped as usual.
 - *Stamps never run backwards*: a refit may move the line by a few
   microseconds; a stamp is never earlier than the one before, and never later
   than the frame's own arrival less ``latency_ms``.
@@ -157,6 +163,9 @@ class ClockMapper:
         self.max_drift = max_drift_ppm * 1e-6
         self.wrap_ns = wrap_ns
         self.resets = 0
+        #: Frames stamped by their arrival because the device stamp had stopped advancing.
+        self.stopped = 0
+        self._advanced_a = 0  # arrival of the last frame whose device stamp moved on
         # Closed blocks' lowest points (x, z): x = device ns since the anchor,
         # z = (arrival - device) ns minus the anchor's. Python ints: exact.
         self._blocks: deque[tuple[int, int]] = deque(maxlen=max(2, round(window_s / block_s)))
@@ -202,6 +211,10 @@ class ClockMapper:
                 x = d - self._anchor_d
             else:
                 x = self._reset(d, a)
+        if self._last_x is not None and x == self._last_x and a - self._advanced_a > self.reset_ns:
+            return self._by_arrival(a)
+        if self._last_x is None or x != self._last_x:
+            self._advanced_a = a
         z = a - d - self._anchor_off
         r = z - self._line(x)
         if r < -self.reset_ns:
@@ -227,8 +240,19 @@ class ClockMapper:
         self._residuals.append(a - self.latency_ns - host)
         return host
 
+    def _by_arrival(self, a: int) -> int:
+        """A frame of a device clock that has stopped: stamped by its arrival (see the docstring)."""
+        self.stopped += 1
+        host = a - self.latency_ns
+        if self._last_host is not None:
+            host = max(host, self._last_host)
+        self._last_host = host
+        self._residuals.append(a - self.latency_ns - host)
+        return host
+
     def _start(self, d: int, a: int) -> None:
         self._started = True
+        self._advanced_a = a
         self._anchor_d = d
         self._anchor_off = a - d
         self._clear()  # the first block starts with this frame, at x = z = 0

@@ -20,7 +20,7 @@ from retrocam.fuse import MarkerPose
 from retrocam.geometry import Transform
 from retrocam.host_time import ClockMapper
 from retrocam.robot.combine import Seen, combine, usable_covariance
-from tests.test_host_time import FPS, LATENCY_MS, errors_ms, mapped, simulate
+from tests.test_host_time import FPS, LATENCY_MS, Run, errors_ms, mapped, simulate
 from tests.test_multi_camera import (
     COV,
     T_BASE_MARKER,
@@ -294,4 +294,32 @@ def test_a_clock_one_percent_off_is_mapped_not_reset(drift_ppm: float) -> None:
     assert err.max() < 25.0
     assert mapper.resets == 0
     assert mapper.drift_ppm == pytest.approx(-drift_ppm / (1 + drift_ppm * 1e-6), rel=0.01)
+    assert np.all(np.diff(stamps) >= 0) and np.all(stamps <= run.arrival - latency)
+
+
+@pytest.mark.parametrize("stops_at_s", [0.0, 5.0])
+def test_a_device_clock_that_stops_is_stamped_by_arrival(stops_at_s: float) -> None:
+    """Device stamps of 0 on every frame (a driver that leaves them out), or a clock that
+    freezes after 5 s. Before, every frame from then on got one and the same host stamp
+    (the error grew to the length of the run: 10 s); now, from ``reset_ms`` after the
+    clock stopped, each is stamped by its arrival less the latency."""
+    run = simulate(4, 10.0)
+    k = int(stops_at_s * FPS)
+    device = run.device.copy()
+    device[k:] = 0 if k == 0 else device[k]
+    latency = round(LATENCY_MS * 1e6)
+    mapper = ClockMapper(latency_ns=latency)
+    stamps = mapped(Run(run.host, device, run.arrival), mapper)
+    err = errors_ms(run, stamps)
+    # The first frame stamped by arrival: reset_ms (100 ms) of arrivals after the stamp
+    # last moved (three or four frames at 30 fps).
+    first = int(np.argmax(run.arrival - run.arrival[k] > 100_000_000))
+    assert k < first <= k + 10
+    assert mapper.stopped == len(stamps) - first
+    assert np.all(stamps[first:] == np.maximum.accumulate(run.arrival - latency)[first:])
+    # By arrival the error is the frame's scheduling delay: median 0.6 ms in this
+    # simulation, the stalls up to 300 ms in its tail.
+    assert np.median(err[first:]) < 1.5
+    if k:  # while the clock ran it was mapped as any other (measured at most 0.9 ms)
+        assert err[int(FPS) : k].max() < 1.0
     assert np.all(np.diff(stamps) >= 0) and np.all(stamps <= run.arrival - latency)
