@@ -11,7 +11,7 @@ rmw validators apply them):
 - A topic name is absolute (``/tf``), relative to the node's namespace
   (``markers`` in ``/robot1`` is ``/robot1/markers``) or private (``~/status``
   is ``/<namespace>/<node>/status``). The fully qualified name obeys the
-  namespace rules and has at most 247 characters.
+  namespace rules and has at most 247 characters; a namespace at most 245.
 
 Substitutions such as ``{node}`` are not supported. Every check raises
 ``ConfigError`` with one line saying what is wrong with which name.
@@ -27,6 +27,8 @@ from ..errors import ConfigError
 
 NODE_NAME_MAX = 255
 TOPIC_NAME_MAX = 247  # 255 minus the 8 characters DDS implementations prepend ("rt/" ...)
+#: rmw's RMW_NAMESPACE_MAX_LENGTH: room is left for the shortest topic in it, ``/x``.
+NAMESPACE_MAX = TOPIC_NAME_MAX - 2
 
 _TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
@@ -61,7 +63,9 @@ def _absolute_problem(name: str, what: str) -> str | None:
 
 
 def namespace_problem(namespace: str) -> str | None:
-    """Check: a ROS 2 namespace, / or /a/b."""
+    """Check: a ROS 2 namespace, / or /a/b, at most 245 characters."""
+    if len(namespace) > NAMESPACE_MAX:
+        return f"a namespace must have at most {NAMESPACE_MAX} characters"
     return _absolute_problem(namespace, "a namespace")
 
 

@@ -130,9 +130,18 @@ class Ros2Topics:
         """Publish ``/tf_static`` and name the cameras' frames from ``frames`` from now on."""
         self.static.attach(frames)
 
+    def _pub_or_none(self, topic: str, msgtype: str, qos: Qos) -> TopicPublisher | None:
+        """``pub``, or None for a name ROS 2 refuses (logged once per topic)."""
+        try:
+            return self.pub(topic, msgtype, qos)
+        except ConfigError as exc:
+            # A valid namespace can still leave too little room for a long topic name.
+            self._warn_once(f"name:{topic}", f"{exc}; the topic is left out")
+            return None
+
     def _send(self, topic: str, msgtype: str, build: Any, qos: Qos = DATA_QOS) -> None:
-        p = self.pub(topic, msgtype, qos)
-        if p.has_subscribers():
+        p = self._pub_or_none(topic, msgtype, qos)
+        if p is not None and p.has_subscribers():
             msg = build()
             if msg is not None:
                 p.publish(msg)
@@ -174,7 +183,11 @@ class Ros2Topics:
                 return None
             old, _ = self._id_pubs.pop(oldest)
             old.close()
-        p = self.node.publisher(topic, messages.POSE_WITH_COVARIANCE, DATA_QOS)
+        try:
+            p = self.node.publisher(topic, messages.POSE_WITH_COVARIANCE, DATA_QOS)
+        except ConfigError as exc:  # a long namespace leaves no room for this id's name
+            self._warn_once(f"name:{topic}", f"{exc}; the topic is left out")
+            return None
         self._id_pubs[topic] = (p, now)
         return p
 

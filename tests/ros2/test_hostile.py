@@ -245,3 +245,36 @@ def test_a_subscriber_that_never_reads_does_not_block_the_publisher() -> None:
         peer.close()
         node.close()
         session.close()
+
+
+def test_a_namespace_longer_than_ros_allows_is_a_config_error() -> None:
+    from retrocam.ros2 import names
+
+    assert names.namespace_problem("/" + "n" * (names.TOPIC_NAME_MAX - 3)) is None
+    problem = names.namespace_problem("/" + "n" * (names.TOPIC_NAME_MAX - 2))
+    assert problem is not None and "245" in problem
+
+
+def test_topics_too_long_for_a_long_namespace_are_skipped_not_raised(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    # A valid namespace so long that only the node's shorter topics fit in ROS 2's 247
+    # characters: the others are left out, each logged once; nothing raises per result.
+    ns = "/" + "n" * 230
+    session = open_session(ZenohOptions(listen=(), connect=()))
+    try:
+        cfg = ZenohOptions(ros_namespace=ns, listen=(), connect=())
+        node = open_node(session, "rmw_zenoh", namespace=ns, name="retrocam")
+        t = ros2_topics.Ros2Topics(node, cfg)
+        T = facing((0.5, 0.1, 0.2), (0.1, 0.0, 0.0))
+        fused = RobotResult(
+            "base_link", HOST_NS, (RobotMarker(12345, T, np.eye(6) * 1e-6, 0.1, ()),)
+        )
+        for _ in range(3):
+            t.write_robot(fused)  # marker_poses fits (244), marker_12345/pose (248) does not
+            t.write(many_ids(0, 1))  # <ns>/front/marker_poses (250) does not
+        too_long = [r.message for r in caplog.records if "at most 247" in r.message]
+        assert len(too_long) == len(set(too_long)) >= 2, too_long
+        t.close()
+    finally:
+        session.close()
