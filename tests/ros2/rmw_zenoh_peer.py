@@ -7,7 +7,9 @@ nothing of it. It
 - finds publishers the way rmw_zenoh builds its graph cache: a liveliness
   query on ``@ros2_lv/<domain>/**``, each token parsed into its parts (domain,
   session id, node and entity ids, kind, enclave, namespace, node name, topic,
-  type, type hash, QoS);
+  type, type hash, QoS), and a liveliness subscriber that follows tokens as
+  they come (so a publisher declared later, such as a restarted daemon's, is
+  known too);
 - derives the data key of a topic itself from the token
   (``<domain>/<topic without '/'>/<type>/<hash>``) and subscribes to it,
   with history (a query of the publisher's cache), subscriber detection and,
@@ -15,7 +17,7 @@ nothing of it. It
   transient local, as rmw_zenoh's transient-local subscriptions do;
 - checks every sample as rmw_zenoh's subscriber would need it: a 33-byte
   attachment (int64 sequence number, int64 source timestamp, GID length 16,
-  16-byte GID), the GID equal to XXH3-128 of the publisher's token, the CDR
+  16-byte GID), the GID equal to XXH3-128 of a publisher token of the topic, the CDR
   payload decodable by rosbags, and the token's type hash equal to rosbags'
   RIHS01 hash of the standard definition.
 
@@ -199,6 +201,27 @@ class RmwZenohPeer:
         self._lock = threading.Lock()
         self._subs: dict[str, _Sub] = {}
         self.entities: list[Entity] = []
+        # As rmw_zenoh's graph cache: every token of the domain, kept up to date by a
+        # liveliness subscriber (with history: the tokens already there). A sample's GID
+        # must be that of a publisher of its topic seen in the graph; kept after the token
+        # goes, for samples still in flight.
+        self._gids: dict[str, set[bytes]] = {}
+        self._graph = self.session.liveliness().declare_subscriber(
+            f"{ADMIN}/{domain_id}/**", self._on_token, history=True
+        )
+
+    def _on_token(self, sample: Any) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            e = parse_token(str(sample.key_expr))
+        except ValueError as exc:
+            with self._lock:
+                self.problems.append(str(exc))
+            return
+        if e.kind == "MP" and e.topic is not None:
+            with self._lock:
+                self._gids.setdefault(e.topic, set()).add(e.gid)
 
     # -- the graph ---------------------------------------------------------------
     def discover(self, timeout_s: float = 2.0) -> list[Entity]:
@@ -293,9 +316,10 @@ class RmwZenohPeer:
             gid = att[17:]
             if gid_len != 16:
                 self.problems.append(f"{topic}: GID length {gid_len}, expected 16")
-            if gid != entity.gid:
+            if gid != entity.gid and gid not in self._gids.get(topic, ()):
                 self.problems.append(
-                    f"{topic}: GID {gid.hex()} != XXH3 of its token {entity.gid.hex()}"
+                    f"{topic}: GID {gid.hex()} is XXH3 of no publisher token of the topic "
+                    f"(subscribed to {entity.gid.hex()})"
                 )
             try:
                 msg = TYPES.deserialize_cdr(payload, entity.msgtype)
@@ -318,11 +342,14 @@ class RmwZenohPeer:
         return got
 
     def check_sequence(self, topic: str) -> None:
-        """Sequence numbers rise by one from sample to sample; stamps are after 2020."""
+        """Each publisher's (GID's) sequence numbers rise by one from sample to sample, as
+        rmw_zenoh's subscriptions expect (a gap is a MESSAGE_LOST event); stamps after 2020."""
         got = self.samples(topic)
-        for a, b in itertools.pairwise(got):
-            if b.seq != a.seq + 1:
-                self.problems.append(f"{topic}: sequence {a.seq} then {b.seq}")
+        for gid in {s.gid for s in got}:
+            mine = [s for s in got if s.gid == gid]
+            for a, b in itertools.pairwise(mine):
+                if b.seq != a.seq + 1:
+                    self.problems.append(f"{topic}: sequence {a.seq} then {b.seq}")
         for s in got:
             if not 1_577_836_800 * 10**9 < s.stamp_ns < s.received_ns + 60 * 10**9:
                 self.problems.append(f"{topic}: implausible source timestamp {s.stamp_ns}")
@@ -334,4 +361,5 @@ class RmwZenohPeer:
         for s in subs:
             if s.handle is not None:
                 s.handle.undeclare()
+        self._graph.undeclare()
         self.session.close()

@@ -13,8 +13,13 @@
 from __future__ import annotations
 
 import math
+import signal
+import socket
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -278,3 +283,59 @@ def test_topics_too_long_for_a_long_namespace_are_skipped_not_raised(
         t.close()
     finally:
         session.close()
+
+
+def test_sighup_brings_the_node_back_and_sigterm_ends_the_daemon(tmp_path: Path) -> None:
+    """The zenoh output across a reload (its port freed and taken again) and a stop."""
+    port = free_port()
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(
+        "cameras:\n  front: {backend: synthetic, preset: d435, fps: 15}\n"
+        "markers: {dictionary: DICT_4X4_50, size_m: 0.15}\n"
+        f"outputs:\n  - zenoh: {{listen: ['tcp/127.0.0.1:{port}'], connect: []}}\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    peer: RmwZenohPeer | None = None
+    try:
+        assert _wait(lambda: not _port_free(port), 60.0), "the daemon never listened"
+        peer = RmwZenohPeer([f"tcp/127.0.0.1:{port}"])
+        first = peer.subscribe("/front/marker_poses", timeout_s=30.0)
+        peer.wait_samples("/front/marker_poses", 3, timeout_s=30.0)
+        proc.send_signal(signal.SIGHUP)
+        # The reloaded daemon is a new session (new id, new GIDs) on the same port; the
+        # subscriber, which follows the key, gets its samples without subscribing again.
+        assert _wait(
+            lambda: any(s.gid != first.gid for s in peer.samples("/front/marker_poses")), 60.0
+        ), "no sample from the reloaded daemon"
+        zids = {e.zid for e in peer.discover() if e.topic == "/front/marker_poses"}
+        assert len(zids) == 1 and first.zid not in zids  # the old node left the graph
+        peer.check_sequence("/front/marker_poses")
+        assert peer.problems == []
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0, out
+        # Measured 0.5 s; 15 s is a loaded machine stopping its camera and closing Zenoh.
+        assert time.monotonic() - t0 < 15.0
+        assert "Traceback" not in out and "reloaded" in out
+        assert _wait(lambda: not peer.discover(), 10.0), "tokens left behind after the stop"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+        if peer is not None:
+            peer.close()
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
