@@ -46,6 +46,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -243,8 +244,10 @@ def weight_of(side_px: float, reproj_px: float, cfg: FusionConfig) -> float:
     return float(side_px**2 / sigma2)
 
 
+@lru_cache(maxsize=64)
 def chi2_quantile_6dof(probability: float) -> float:
-    """The ``probability`` quantile of the chi-square distribution with 6 degrees of freedom."""
+    """The ``probability`` quantile of the chi-square distribution with 6 degrees of freedom
+    (found by bisection; remembered, as every fused pair asks for the configured one)."""
     return chi2_quantile(probability, 6)
 
 
@@ -266,14 +269,37 @@ def fuse_information(
     pose's difference from the linearisation point) is applied and the step
     repeated about the result. Returns the fused pose and ``(sum I_i)^-1``.
     """
+    x, cov, _ = _fuse_information(poses, covs, iterations)
+    return x, cov
+
+
+def _fuse_information(
+    poses: Sequence[Transform], covs: Sequence[FloatArray], iterations: int = 2
+) -> tuple[Transform, FloatArray, list[FloatArray]]:
+    """``fuse_information`` and the informations ``I_i`` it used.
+
+    Sums run in the order of the poses, as numpy's reduction over a first axis
+    does. The first step's term of the linearisation pose itself is left out: its
+    difference from itself is zero but for rounding (``Exp`` of ``R R^T``, 1e-16).
+    """
     infos = [np.linalg.inv(c) for c in covs]
-    total = np.sum(infos, axis=0)
+    total = infos[0]
+    for info in infos[1:]:
+        total = total + info
     fused_cov = np.linalg.inv(total)
-    x = poses[int(np.argmax([np.trace(i) for i in infos]))]
-    for _ in range(iterations):
-        rhs = np.sum([i @ pose_difference(x, p) for i, p in zip(infos, poses, strict=True)], axis=0)
-        x = pose_retract(x, fused_cov @ rhs)
-    return x, 0.5 * (fused_cov + fused_cov.T)
+    traces = [float(np.trace(i)) for i in infos]
+    start = traces.index(max(traces))
+    x = poses[start]
+    for step in range(iterations):
+        rhs = None
+        for k, (i, p) in enumerate(zip(infos, poses, strict=True)):
+            if step == 0 and k == start:
+                continue
+            term = i @ pose_difference(x, p)
+            rhs = term if rhs is None else rhs + term
+        if rhs is not None:
+            x = pose_retract(x, fused_cov @ rhs)
+    return x, 0.5 * (fused_cov + fused_cov.T), infos
 
 
 def mahalanobis2(Ta: Transform, cov_a: FloatArray, Tb: Transform, cov_b: FloatArray) -> float:
@@ -486,8 +512,10 @@ def _fuse_covariance(
     assert pa.cov is not None
     assert pb.cov is not None
     agreement = float(np.degrees(rotation_angle(pa.T_color_marker.R, pb.T_color_marker.R)))
-    fused, cov = fuse_information([pa.T_color_marker, pb.T_color_marker], [pa.cov, pb.cov])
-    share_a = float(np.clip(np.trace(cov @ np.linalg.inv(pa.cov)) / 6.0, 0.0, 1.0))
+    fused, cov, (info_a, _) = _fuse_information(
+        [pa.T_color_marker, pb.T_color_marker], [pa.cov, pb.cov]
+    )
+    share_a = min(max(float(np.trace(cov @ info_a)) / 6.0, 0.0), 1.0)
     gate = chi2_quantile_6dof(cfg.gate_probability)
     consistent = d2 <= gate
     if _beyond_limits(pa, pb, agreement, cfg):

@@ -266,14 +266,25 @@ def corner_noise(
         mad = float(np.partition(hp, k)[k])
         noise = max(1.4826 * mad / 6.0, model.min_noise_dn)
     samples = model.edge_samples or 2 * r + 1
-    sigma_img = 2.0 * noise * _SQRT_2PI * blur / (contrast * math.sqrt(samples))
     sampling = 2.0 * model.edge_px_error_px / math.sqrt(max(side, 1.0))
     clip = model.clipped_px if clipped else 0.0
-    sigma = np.sqrt(sigma_img**2 + sampling**2 + model.random_floor_px**2 + clip**2)
+    # Per corner in plain floats (four values: numpy's per-call cost would be most of it),
+    # in the order of the array expressions they replace, so rounding is the same.
+    gain = 2.0 * noise * _SQRT_2PI
+    root = math.sqrt(samples)
+    sampling2, floor2, clip2 = sampling**2, model.random_floor_px**2, clip**2
+    sigmas = []
+    for b, k in zip(blur.tolist(), contrast.tolist(), strict=True):
+        img = gain * b / (k * root)
+        sigmas.append(math.sqrt(img * img + sampling2 + floor2 + clip2))
+    sigma = np.array(sigmas)
+    blurs = blur.tolist()
+    mean_blur = (blurs[0] + blurs[1] + blurs[2] + blurs[3]) / 4.0
+    sq = [v * v for v in sigmas]
     common = (
-        model.common_per_blur * float(np.mean(blur))
+        model.common_per_blur * mean_blur
         + model.common_floor_px
-        + model.common_per_random * float(np.sqrt(np.mean(sigma**2)))
+        + model.common_per_random * math.sqrt((sq[0] + sq[1] + sq[2] + sq[3]) / 4.0)
     )
     common = math.hypot(common, clip)
     return CornerNoise(sigma, common, noise, contrast, blur)
@@ -320,6 +331,9 @@ def pixel_jacobians(
     a = np.matmul(object_points, R.transpose(0, 2, 1))  # R X: corners about the centre
     p = a + t[:, None, :]  # (n, 4, 3)
     z = p[:, :, 2]
+    iz = 1.0 / z
+    # Divided, not times 1/z: the lens's forward differences below amplify the last bit
+    # of the rays by 1/eps.
     xz, yz = p[:, :, 0] / z, p[:, :, 1] / z
     if camera.is_rectified:
         lens = np.broadcast_to(camera.K[:2, :2], (n, 4, 2, 2))
@@ -332,18 +346,16 @@ def pixel_jacobians(
         rays[:, 1, :, 0] += eps
         rays[:, 2, :, 1] += eps
         px = camera.project(rays.reshape(-1, 3)).reshape(n, 3, 4, 2)
-        lens = np.stack([px[:, 1] - px[:, 0], px[:, 2] - px[:, 0]], axis=3) / eps  # (n, 4, 2, 2)
-    dn_dp = np.zeros((n, 4, 2, 3))
-    dn_dp[:, :, 0, 0] = dn_dp[:, :, 1, 1] = 1.0 / z
-    dn_dp[:, :, 0, 2] = -p[:, :, 0] / z**2
-    dn_dp[:, :, 1, 2] = -p[:, :, 1] / z**2
-    B = np.matmul(lens, dn_dp)  # d pixel / d point, (n, 4, 2, 3)
-    # d(Exp(w) a)/dw at w = 0 is -[a]x, with a = R X the corner relative to the centre.
-    S = np.zeros((n, 4, 3, 3))
-    S[:, :, 0, 1], S[:, :, 0, 2] = a[:, :, 2], -a[:, :, 1]
-    S[:, :, 1, 0], S[:, :, 1, 2] = -a[:, :, 2], a[:, :, 0]
-    S[:, :, 2, 0], S[:, :, 2, 1] = a[:, :, 1], -a[:, :, 0]
-    return np.concatenate([B, np.matmul(B, S)], axis=3).reshape(n, 8, 6)
+        lens = (px[:, 1:] - px[:, :1]).transpose(0, 2, 3, 1) / eps  # (n, 4, 2, 2)
+    # d pixel / d point: the lens times d(x/z, y/z)/dp = [[1, 0, -x/z], [0, 1, -y/z]] / z.
+    J = np.empty((n, 4, 2, 6))
+    B = J[..., :3]
+    B[..., :2] = lens * iz[:, :, None, None]
+    B[..., 2] = -(lens[..., 0] * xz[:, :, None] + lens[..., 1] * yz[:, :, None]) * iz[:, :, None]
+    # d(Exp(w) a)/dw at w = 0 is -[a]x (a = R X, the corner relative to the centre), and
+    # a row b of B times -[a]x is a x b.
+    J[..., 3:] = np.cross(a[:, :, None, :], B)
+    return J.reshape(n, 8, 6)
 
 
 def pose_covariance(
@@ -383,16 +395,28 @@ def pose_covariances(
             pose_covariances((T,), (e,), object_points, corners_px, camera, noise, model)[0]
             for T, e in zip(poses, reprojs_px, strict=True)
         ]
-    sigma2 = noise.sigma_px**2
-    prior = float(np.mean(sigma2))
+    # The per-corner and per-solution numbers in plain floats, in the order numpy's
+    # array expressions would take them (the same rounding).
+    sq = [v * v for v in noise.sigma_px.tolist()]
+    prior = (sq[0] + sq[1] + sq[2] + sq[3]) / 4.0
+    if not prior > 0.0:  # no image prior (a model without floors on a flawless image)
+        return [None] * len(poses)
     # Summed squared residuals of 8 coordinates, 4 reproj^2.
     scale = [(prior + 4.0 * e**2 / model.prior_dof) / prior for e in reprojs_px]
-    var = np.repeat(sigma2[None, :] * np.array(scale)[:, None], 2, axis=1)  # (n, 8)
-    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
-    out = c - c.mean(axis=0)
-    out /= np.linalg.norm(out, axis=1, keepdims=True)
-    v = np.matmul(pinv, out.reshape(8))  # (n, 6)
-    common = np.array([s * noise.common_px**2 for s in scale])
+    var = np.array([[v * k for v in sq for _ in (0, 1)] for k in scale])  # (n, 8)
+    # Unit vectors from the marker's centre to its corners.
+    pts = np.asarray(corners_px, dtype=np.float64).reshape(4, 2).tolist()
+    cx = (pts[0][0] + pts[1][0] + pts[2][0] + pts[3][0]) / 4.0
+    cy = (pts[0][1] + pts[1][1] + pts[2][1] + pts[3][1]) / 4.0
+    out = []
+    for x, y in pts:
+        dx, dy = x - cx, y - cy
+        length = math.sqrt(dx * dx + dy * dy)
+        if length == 0.0:  # a corner on the centre: no quad, no in/out direction
+            return [None] * len(poses)
+        out += (dx / length, dy / length)
+    v = np.matmul(pinv, np.array(out))  # (n, 6)
+    common = np.array([k * noise.common_px**2 for k in scale])
     cov = np.matmul(pinv * var[:, None, :], pinv.transpose(0, 2, 1))
     cov += common[:, None, None] * (v[:, :, None] * v[:, None, :])
     cov = 0.5 * (cov + cov.transpose(0, 2, 1))
