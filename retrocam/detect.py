@@ -286,8 +286,9 @@ def estimate_poses(
         return ()
     poses = []
     for rvec, tvec in zip(rvecs[:count], tvecs[:count], strict=True):
-        R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
-        t = np.asarray(tvec, dtype=np.float64).reshape(3)
+        rot, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
+        R: FloatArray = np.asarray(rot, dtype=np.float64)
+        t: FloatArray = np.asarray(tvec, dtype=np.float64).reshape(3)
         x, y, z = t.tolist()
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             msg = "array holds NaN or infinite values"

@@ -282,7 +282,7 @@ def _fuse_information(
     does. The first step's term of the linearisation pose itself is left out: its
     difference from itself is zero but for rounding (``Exp`` of ``R R^T``, 1e-16).
     """
-    infos = [np.linalg.inv(c) for c in covs]
+    infos: list[FloatArray] = [np.asarray(np.linalg.inv(c), dtype=np.float64) for c in covs]
     total = infos[0]
     for info in infos[1:]:
         total = total + info

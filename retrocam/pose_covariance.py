@@ -274,8 +274,8 @@ def corner_noise(
     root = math.sqrt(samples)
     sampling2, floor2, clip2 = sampling**2, model.random_floor_px**2, clip**2
     sigmas = []
-    for b, k in zip(blur.tolist(), contrast.tolist(), strict=True):
-        img = gain * b / (k * root)
+    for b, con in zip(blur.tolist(), contrast.tolist(), strict=True):
+        img = gain * b / (con * root)
         sigmas.append(math.sqrt(img * img + sampling2 + floor2 + clip2))
     sigma = np.array(sigmas)
     blurs = blur.tolist()
@@ -408,7 +408,7 @@ def pose_covariances(
     pts = np.asarray(corners_px, dtype=np.float64).reshape(4, 2).tolist()
     cx = (pts[0][0] + pts[1][0] + pts[2][0] + pts[3][0]) / 4.0
     cy = (pts[0][1] + pts[1][1] + pts[2][1] + pts[3][1]) / 4.0
-    out = []
+    out: list[float] = []
     for x, y in pts:
         dx, dy = x - cx, y - cy
         length = math.sqrt(dx * dx + dy * dy)
