@@ -43,6 +43,8 @@ Why each message, and what the tools that read them expect, is in
   without a mount has its poses on its own topics.
 - A marker without a covariance gets no ``marker_<id>/pose``
   (``ros2/messages.py``).
+- Colour-IR extrinsics holding NaN or infinity are left off ``/tf_static``
+  (logged once); the camera's topics go on.
 - A marker whose pose or covariance holds NaN or infinity is left out of
   every message of its set, counted (``markers_not_finite`` in the
   ``<node>: ros2`` status of ``/diagnostics``) and logged once per camera.
@@ -71,6 +73,8 @@ import logging
 import time
 from collections import OrderedDict
 from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from ..errors import ConfigError
 from ..result import PairResult
@@ -213,7 +217,16 @@ class Ros2Topics:
             self._unnamed.add(cam)
             log.warning("ros2: camera %s gets no ROS 2 topics: %s", cam, exc)
             return
-        if self.static.update(cam, result.pair.T_color_ir):
+        T_color_ir = result.pair.T_color_ir
+        if not (np.isfinite(T_color_ir.R).all() and np.isfinite(T_color_ir.t).all()):
+            # A bad calibration read: its NaN on /tf_static would break every lookup
+            # through this camera; the colour-frame topics need no IR edge and go on.
+            self._warn_once(
+                f"extrinsics:{cam}",
+                f"camera {cam}: its colour-IR extrinsics hold NaN or infinity; "
+                "they are left off /tf_static (logged once)",
+            )
+        elif self.static.update(cam, T_color_ir):
             p = self.pub("/tf_static", messages.TF_MESSAGE, TF_STATIC_QOS)
             p.publish(self.static.message(result.pair.host_stamp_ns))
         ms = messages.pair_markers(result, self.static.optical_frame(cam))

@@ -339,3 +339,21 @@ def _port_free(port: int) -> bool:
         except OSError:
             return False
     return True
+
+
+def test_non_finite_extrinsics_never_reach_tf_static(caplog: pytest.LogCaptureFixture) -> None:
+    t, node = topics()
+    result = many_ids(0, 1)
+    object.__setattr__(result.pair, "T_color_ir", nan_pose())
+    for _ in range(3):
+        t.write(result)
+    for msg in node.pubs["/tf_static"].sent if "/tf_static" in node.pubs else []:
+        assert all(math.isfinite(v) for v in all_floats(msg))
+    # The camera's own topics go on: they are in the colour frame, which needs no IR edge.
+    assert len(node.pubs["front/marker_poses"].sent) == 3
+    assert sum("extrinsics" in r.message for r in caplog.records) == 1
+    # Finite extrinsics later are published as usual.
+    good = many_ids(0, 1)
+    t.write(good)
+    (tree,) = node.pubs["/tf_static"].sent
+    assert {ts.child_frame_id for ts in tree.transforms} >= {"front_ir_optical_frame"}
