@@ -56,7 +56,7 @@ import xxhash
 import zenoh
 import zenoh.ext
 
-from ..errors import ConfigError
+from ..errors import ConfigError, RetrocamError
 from ..recording.messages import typestore
 from . import names
 from .qos import DEFAULT_QOS, Qos, qos_keyexpr
@@ -68,6 +68,31 @@ GID_SIZE = 16
 ATTACHMENT = struct.Struct("<qqB16s")  # 33 bytes
 #: rmw_zenoh's SAMPLE_MISS_DETECTION_HEARTBEAT_PERIOD for reliable transient-local publishers.
 HEARTBEAT_PERIOD_S = 0.5
+
+
+def check_zenoh() -> None:
+    """Raise ``RetrocamError`` when the installed zenoh cannot publish as rmw_zenoh does.
+
+    rmw_zenoh (0.2.4 on Jazzy, and Rolling since April 2025) uses advanced
+    publishers with *sporadic* heartbeats for reliable transient-local topics,
+    which Zenoh has had since 1.3; an older eclipse-zenoh would fail on the
+    first such topic, in the middle of a run.
+    """
+    try:
+        zenoh.ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=HEARTBEAT_PERIOD_S)
+        zenoh.ext.declare_advanced_publisher  # noqa: B018
+    except (AttributeError, TypeError):
+        try:
+            from importlib.metadata import version
+
+            found = version("eclipse-zenoh")
+        except Exception:
+            found = "unknown"
+        msg = (
+            f"ros2: rmw_zenoh needs eclipse-zenoh 1.3 or newer (advanced publishers with "
+            f"sporadic heartbeats), found {found}; upgrade it or use ros2: bridge"
+        )
+        raise RetrocamError(msg) from None
 
 
 def type_hash(msgtype: str) -> str:
@@ -212,6 +237,7 @@ class RmwZenohNode:
         self, session: Any, domain_id: int, namespace: str, name: str, enclave: str = "/"
     ) -> None:
         names.check_node(namespace, name)
+        check_zenoh()
         self.session = session
         self.domain_id = domain_id
         self.namespace = namespace

@@ -357,3 +357,24 @@ def test_non_finite_extrinsics_never_reach_tf_static(caplog: pytest.LogCaptureFi
     t.write(good)
     (tree,) = node.pubs["/tf_static"].sent
     assert {ts.child_frame_id for ts in tree.transforms} >= {"front_ir_optical_frame"}
+
+
+def test_a_zenoh_without_sporadic_heartbeats_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    import zenoh.ext
+
+    from retrocam.errors import RetrocamError
+
+    class OldMissDetection:  # zenoh before 1.3: periodic heartbeats only
+        def __init__(self, *, heartbeat: float | None = None) -> None:
+            self.heartbeat = heartbeat
+
+    monkeypatch.setattr(zenoh.ext, "MissDetectionConfig", OldMissDetection)
+    session = open_session(ZenohOptions(listen=(), connect=()))
+    try:
+        with pytest.raises(RetrocamError) as info:
+            open_node(session, "rmw_zenoh")
+        text = str(info.value)
+        assert "eclipse-zenoh" in text and "\n" not in text
+        assert not list(session.liveliness().get("@ros2_lv/**", timeout=0.5))  # nothing declared
+    finally:
+        session.close()
