@@ -287,7 +287,7 @@ def _fuse_information(
     for info in infos[1:]:
         total = total + info
     fused_cov = np.linalg.inv(total)
-    traces = [float(np.trace(i)) for i in infos]
+    traces = [sum(i.diagonal().tolist()) for i in infos]
     start = traces.index(max(traces))
     x = poses[start]
     for step in range(iterations):

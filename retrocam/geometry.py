@@ -290,10 +290,23 @@ def pose_difference(T_ref: Transform, T: Transform) -> FloatArray:
     The error vector of the pose covariance convention (``fuse.POSE_COVARIANCE``):
     position and a small rotation, both about the axes of the frame the poses are in.
     """
-    return np.concatenate([T.t - T_ref.t, rotation_log(T.R @ T_ref.R.T)])
+    out = np.empty(6)
+    out[:3] = T.t - T_ref.t
+    w, _ = cv2.Rodrigues(T.R @ T_ref.R.T)
+    out[3:] = w.reshape(3)
+    return out
 
 
 def pose_retract(T_ref: Transform, d: ArrayLike) -> Transform:
     """``T_ref`` moved by ``d = (dt, dtheta)``: the inverse of ``pose_difference``."""
     v = np.asarray(d, dtype=np.float64).reshape(6)
-    return Transform._trusted(rotation_exp(v[3:]) @ T_ref.R, T_ref.t + v[:3])
+    exp, _ = cv2.Rodrigues(np.ascontiguousarray(v[3:]))
+    out = object.__new__(Transform)
+    # Built as _trusted builds it, without its conversions: both arrays are new float64.
+    R: FloatArray = np.asarray(exp, dtype=np.float64) @ T_ref.R
+    t: FloatArray = T_ref.t + v[:3]
+    R.setflags(write=False)
+    t.setflags(write=False)
+    object.__setattr__(out, "R", R)
+    object.__setattr__(out, "t", t)
+    return out

@@ -354,7 +354,11 @@ def pixel_jacobians(
     B[..., 2] = -(lens[..., 0] * xz[:, :, None] + lens[..., 1] * yz[:, :, None]) * iz[:, :, None]
     # d(Exp(w) a)/dw at w = 0 is -[a]x (a = R X, the corner relative to the centre), and
     # a row b of B times -[a]x is a x b.
-    J[..., 3:] = np.cross(a[:, :, None, :], B)
+    a0, a1, a2 = a[:, :, None, 0], a[:, :, None, 1], a[:, :, None, 2]
+    b0, b1, b2 = B[..., 0], B[..., 1], B[..., 2]
+    J[..., 3] = a1 * b2 - a2 * b1
+    J[..., 4] = a2 * b0 - a0 * b2
+    J[..., 5] = a0 * b1 - a1 * b0
     return J.reshape(n, 8, 6)
 
 
