@@ -16,6 +16,8 @@ functions the pipeline calls:
   noise of detection itself);
 - refinement, edges: the SUBPIX above plus ``refine_edges``, which starts from
   SUBPIX's corners; ``refine_edges`` alone is what the edges refinement adds;
+- poses: ``estimate_poses`` (IPPE and both solutions' reprojection errors) and
+  ``clipped_near``, for every detection of both streams;
 - covariance: ``with_covariances``, for every detection of both streams;
 - fusion: ``fuse`` (``weights: covariance``);
 - tracker: ``TrackerStage.process`` (the pair of each round that starts the
@@ -25,7 +27,8 @@ functions the pipeline calls:
 
 The budget line is what the refinement and the filter add to every pair
 (the edges line fits and the tracker), against the 1 ms allowed; the line
-after it adds covariance and fusion. Every figure is CPU time of the calling
+after it adds covariance and fusion, and the floor line is everything a pair
+costs after OpenCV's detection (poses, covariance, fusion and tracker). Every figure is CPU time of the calling
 thread, with OpenCV on one thread so that all of its work is counted there,
 in microseconds per pair (both streams): the median and the 90th percentile
 over all pairs and rounds, with the load average the runs had. On a shared
@@ -219,6 +222,7 @@ def _measure(sensor: str, pairs: list[FramePair], rounds: int) -> _Figures:
     aruco = {r: cv2.aruco.ArucoDetector(d, p) for r, p in params.items()}
     module_cells = d.markerSize + 2 * params["subpix"].markerBorderBits
     refine, cov, fusion = _CallTimer(), _CallTimer(), _CallTimer()
+    poses = _CallTimer()
     fig = _Figures()
     for _ in range(rounds):
         (stage,) = build_stages((StageConfig("tracker", TrackerOptions()),), sensor)
@@ -233,6 +237,8 @@ def _measure(sensor: str, pairs: list[FramePair], rounds: int) -> _Figures:
             with (
                 _timing(retrocam.detect, "refine_edges", refine),
                 _timing(retrocam.detect, "with_covariances", cov),
+                _timing(retrocam.detect, "estimate_poses", poses),
+                _timing(retrocam.detect, "clipped_near", poses),
                 _timing(retrocam.pipeline.processor, "fuse", fusion),
             ):
                 t0 = time.thread_time_ns()
@@ -240,6 +246,7 @@ def _measure(sensor: str, pairs: list[FramePair], rounds: int) -> _Figures:
                 fig.add("pair_edges", (time.thread_time_ns() - t0) / 1e3)
             fig.add("line_fits", refine.take())
             fig.add("covariance", cov.take())
+            fig.add("poses", poses.take())
             fig.add("fusion", fusion.take())
             t0 = time.thread_time_ns()
             stage.process(result)
@@ -312,11 +319,14 @@ def main() -> None:
             )
             print(_row("refinement: edges (SUBPIX + line fits)", fig.of("subpix") + line_fits))
             print(_row("  line fits alone (what edges adds)", line_fits))
+            print(_row("poses (estimate_poses, clipped_near)", fig.of("poses")))
             print(_row("covariance (with_covariances)", fig.of("covariance")))
             print(_row("fusion (fuse, weights: covariance)", fig.of("fusion")))
             print(_row("tracker (TrackerStage.process)", tracker))
             print(_row("line fits + tracker", budget, f"budget {BUDGET_US:.0f}"))
             print(_row("line fits + covariance + fusion + tracker", added))
+            floor = fig.of("poses") + fig.of("covariance") + fig.of("fusion") + tracker
+            print(_row("floor: poses + covariance + fusion + tracker", floor))
             print(_row("whole pair, edges (PairProcessor.process)", fig.of("pair_edges")))
             print(_row("whole pair, subpix (PairProcessor.process)", fig.of("pair_subpix")))
             print()
