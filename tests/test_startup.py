@@ -11,10 +11,17 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
+from retrocam.backends.replay import ReplayCamera
 from retrocam.cli import main as cli
+from retrocam.corners import aot, edge_kernels, refine
+from tests.conftest import FAKES, fusing_processor
 
 HEAVY = ("cv2", "numpy", "numba", "rosbags", "matplotlib", "zenoh", "retrocam.detect")
 
@@ -92,3 +99,105 @@ def test_the_listed_help_matches_each_command_module() -> None:
 def test_a_command_still_parses_its_own_arguments() -> None:
     args = cli.build_parser(load=["replay"]).parse_args(["replay", "bag.mcap", "--json"])
     assert args.command == "replay" and args.path == "bag.mcap" and args.json
+
+
+# -- the corner kernel built ahead of time (retrocam/corners/aot.py) ----------------------------
+
+
+@pytest.fixture(scope="module")
+def built_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A directory holding the kernel module built for this key and this processor.
+
+    The installation's own when it has one (``python -m retrocam.corners.aot``);
+    otherwise one built for these tests (about 25 s).
+    """
+    if aot.import_from(aot.directory()) is not None:
+        return aot.directory()
+    where = tmp_path_factory.mktemp("aot")
+    aot.build(where)
+    return where
+
+
+def _kernel_calls(monkeypatch: pytest.MonkeyPatch) -> list[tuple[tuple[Any, ...], Any]]:
+    """``refine_all``'s arguments and results (numba's, JIT) for the fakes' pairs.
+
+    Six pairs of each recording through both detectors: uint8 colour grey and
+    D435 IR, uint16 Kinect IR; and the Kinect IR calls once more as float32.
+    """
+    calls: list[tuple[tuple[Any, ...], Any]] = []
+
+    def numba_kernel(dtype: np.dtype[Any]) -> Callable[..., Any]:
+        def call(*args: Any) -> Any:
+            out = edge_kernels.refine_all(*args)
+            calls.append((args, out))
+            return out
+
+        return call
+
+    monkeypatch.setattr(refine, "refine_all_for", numba_kernel)
+    processor = fusing_processor()
+    for name in ("d435.mcap", "kinect2.mcap"):
+        with ReplayCamera("aot", source=FAKES / name, speed=0) as cam:
+            for _ in range(6):
+                processor.process(cam.read())
+    # float32 (a caller's float image; frames never hold one): the Kinect IR calls again.
+    for args, _ in [c for c in calls if c[0][0].dtype == np.uint16]:
+        img = args[0].astype(np.float32)
+        img.flags.writeable = False
+        numba_kernel(img.dtype)(img, args[1], float("inf"), *args[3:])
+    return calls
+
+
+def test_the_built_kernel_gives_numbas_corners_bit_for_bit(
+    built_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The same source compiled ahead of time: corners equal to the last bit, every image type."""
+    module = aot.import_from(built_dir)
+    assert module is not None
+    calls = _kernel_calls(monkeypatch)
+    seen = {np.dtype(args[0].dtype) for args, _ in calls}
+    assert seen == set(aot.EXPORTS), seen
+    assert sum(len(out) for _, out in calls) >= 40  # markers refined, not empty calls
+    for args, out in calls:
+        ahead = getattr(module, aot.EXPORTS[np.dtype(args[0].dtype)])(*args)
+        assert ahead.shape == out.shape
+        assert ahead.tobytes() == out.tobytes()
+
+
+def test_a_replay_with_the_built_kernel_never_imports_numba(built_dir: Path) -> None:
+    code = (
+        "from pathlib import Path\n"
+        "import contextlib, io\n"
+        "import retrocam.corners.aot as aot\n"
+        f"aot.directory = lambda: Path({str(built_dir)!r})\n"
+        "from retrocam.cli.main import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        f"    assert main(['replay', {str(FAKES / 'd435.mcap')!r}]) == 0\n"
+        "assert aot.load() is not None"
+    )
+    loaded = _loaded_after(code)
+    assert "numba" not in loaded and "cv2" in loaded
+
+
+def test_the_key_follows_the_kernel_source(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An edited kernel does not load a module built from the old source."""
+    for name in aot.SOURCES:
+        (tmp_path / name).write_bytes((aot.HERE / name).read_bytes())
+    monkeypatch.setattr(aot, "HERE", tmp_path)
+    before = aot.key()
+    with (tmp_path / "edge_kernels.py").open("a") as f:
+        f.write("\n# edited\n")
+    assert aot.key() != before
+    assert aot.import_from(aot.directory()) is None
+
+
+def test_without_a_built_module_numba_compiles_the_kernel(built_dir: Path) -> None:
+    code = (
+        "import os\n"
+        "os.environ['RETROCAM_AOT'] = '0'\n"
+        "import numpy as np\nfrom retrocam.corners import aot, edge_kernels\n"
+        "from retrocam.corners.warm_up import warm_up\n"
+        "warm_up()\n"
+        "assert aot.load() is None and aot.refine_all_for(np.uint8) is edge_kernels.refine_all"
+    )
+    assert "numba" in _loaded_after(code)

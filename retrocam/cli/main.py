@@ -45,6 +45,11 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("doctor", "doctor_cmd", "check SDKs, drivers, udev rules, USB ports and metadata"),
     ("udev", "udev_cmd", "install or print the cameras' udev rules"),
     (
+        "kernels",
+        "kernels_cmd",
+        "build the corner kernel for this computer (start-up without numba)",
+    ),
+    (
         "marker",
         "marker_cmd",
         "write print-ready markers (SVG or PDF) and a cut mask for retroreflective foil",

@@ -105,18 +105,18 @@ def run(args: argparse.Namespace) -> int:
     # A retrocam recording knows its markers; use that unless the user said otherwise.
     # The recording is opened once: the camera that read its scene is the one the
     # daemon replays (its open is then a no-op; it starts from the first pair).
-    camera = ReplayCamera("replay", options).open()
+    replay = ReplayCamera("replay", options).open()
     try:
-        topics = camera.topics
+        topics = replay.topics
         if topics is not None and topics.preset == "retrocam":
-            camera.name = topics.color.image.strip("/").split("/")[0]
+            replay.name = topics.color.image.strip("/").split("/")[0]
         config = Config(
-            cameras={camera.name: CameraConfig(camera.name, "replay", options)},
-            markers=_markers(args, camera.scene_description() or {}),
+            cameras={replay.name: CameraConfig(replay.name, "replay", options)},
+            markers=_markers(args, replay.scene_description() or {}),
             origin=f"replay {path}",
             base_dir=Path.cwd(),
         )
         output = StdoutOutput() if args.json else TextOutput()
-        return run_daemon(Daemon(config, outputs=[output], cameras={camera.name: camera}))
+        return run_daemon(Daemon(config, outputs=[output], cameras={replay.name: replay}))
     finally:
-        camera.close()
+        replay.close()

@@ -52,7 +52,6 @@ from numpy.typing import NDArray
 
 from ..geometry import FloatArray
 from .lens import Lens, full_scale
-from .shift_kernels import measure_shrink
 
 #: Fewest boundaries, over all markers of an image, for a measurement.
 MIN_BOUNDARIES = 8
@@ -99,6 +98,10 @@ def measure_black_shrink_px(
     m, k, s, axis, across = boundaries_of(bits)
     if len(m) < MIN_BOUNDARIES:
         return 0.0
+    # Imported here: detection reaches this kernel inlined in refine_all, possibly
+    # built ahead of time (aot.py), and must not import numba for it.
+    from .shift_kernels import measure_shrink
+
     return float(
         measure_shrink(
             img,

@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 
 from ..camera_model import CameraModel
 from ..geometry import FloatArray
-from .edge_kernels import refine_all
+from .aot import refine_all_for
 from .edge_shift import (
     MAX_SHIFT_MODULES,
     MAX_SHIFT_PX,
@@ -141,7 +141,7 @@ def refine_edges(
     lens = Lens.of(camera)
     m, k, s, axis, across = boundaries_of(bits) if bits is not None else _NO_BOUNDARIES
     return np.asarray(
-        refine_all(
+        refine_all_for(img.dtype)(
             img,
             lut,
             full_scale(img, lut if lut.size else None),

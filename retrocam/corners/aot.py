@@ -1,0 +1,218 @@
+"""The corner kernel compiled ahead of time: start-up without numba.
+
+Loading ``refine_all`` (edge_kernels.py) from numba's cache costs every process
+importing numba (0.2-0.45 s of CPU) and numba setting up its compiler on the
+first load (0.35-0.43 s), before anything is detected. The same kernel, built
+once with ``numba.pycc`` into an extension module, is imported in well under a
+millisecond and needs no numba at run time. Built for the host's processor it
+runs a lone marker faster than the JIT-compiled one, and its corners are
+bit-identical (tests/test_startup.py compares them on recorded D435 pairs).
+
+Build it once on the computer that runs retrocam (numba and a C compiler are
+needed for the build only; about 15 s of CPU)::
+
+    retrocam kernels build
+
+The module's file name carries a key: a hash of the kernels' source, the
+numba, numpy and Python versions and the processor (model and instruction-set
+flags: code built for the host may use instructions another processor lacks).
+A module whose key does not match is not loaded, so an edited kernel, an
+upgrade or a copied installation falls back to numba (cached JIT) until it is
+built again; ``RETROCAM_AOT=0`` also forces the fallback.
+
+Known limits: ``numba.pycc`` is deprecated by numba (pending removal; still in
+0.68); its functions do not release the GIL, so the colour and IR halves of a
+pair refine one after the other (0.1 ms a pair on the D435 bag).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import logging
+import os
+import sys
+import tempfile
+import threading
+from collections.abc import Callable
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+HERE = Path(__file__).resolve().parent
+#: What the compiled code is made from: a change to any of them needs a new build.
+SOURCES = (
+    "aot.py",
+    "jit.py",
+    "lens.py",
+    "imaging_kernels.py",
+    "shift_kernels.py",
+    "edge_kernels.py",
+)
+#: Image type to the exported function's name.
+EXPORTS: dict[np.dtype[Any], str] = {np.dtype(np.uint8): "refine_all_u1"}
+EXPORTS[np.dtype(np.uint16)] = "refine_all_u2"
+EXPORTS[np.dtype(np.float32)] = "refine_all_f4"
+#: /proc/cpuinfo fields that say which instructions the processor has.
+_CPU_FIELDS = (
+    "vendor_id",
+    "cpu family",
+    "model",
+    "model name",
+    "flags",
+    "Features",
+    "CPU implementer",
+    "CPU architecture",
+    "CPU variant",
+    "CPU part",
+)
+
+
+def _processor() -> str:
+    """The processor's model and instruction-set flags (first processor of /proc/cpuinfo)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text(errors="replace")
+    except OSError:
+        import platform
+
+        return f"{platform.machine()} {platform.processor()}"
+    first = text.split("\n\n", 1)[0]
+    fields = (line.split(":", 1) for line in first.splitlines() if ":" in line)
+    return "\n".join(f"{k.strip()}={v.strip()}" for k, v in fields if k.strip() in _CPU_FIELDS)
+
+
+def _version(dist: str) -> str:
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "none"
+
+
+def key() -> str:
+    """The key a module built now, here, carries (see the module docstring)."""
+    h = hashlib.sha256()
+    for name in SOURCES:
+        h.update((HERE / name).read_bytes())
+    for part in (_version("numba"), np.__version__, sys.implementation.cache_tag, _processor()):
+        h.update(b"\0" + part.encode())
+    return h.hexdigest()[:16]
+
+
+def module_name(k: str | None = None) -> str:
+    return f"retrocam_kernels_{k or key()}"
+
+
+def directory() -> Path:
+    """Where the module is kept: beside this package if writable, else a cache directory.
+
+    The same places numba's cache uses (jit.py): ``$CACHE_DIRECTORY``,
+    ``$XDG_CACHE_HOME``, ``~/.cache``, else the temporary directory.
+    """
+    beside = HERE / "__pycache__"
+    if os.access(beside if beside.is_dir() else HERE, os.W_OK):
+        return beside
+    candidates = [os.environ.get("CACHE_DIRECTORY", "").split(":")[0]]
+    candidates.append(os.environ.get("XDG_CACHE_HOME", ""))
+    candidates.append(str(Path.home() / ".cache") if Path.home().is_dir() else "")
+    for base in filter(None, candidates):
+        if os.access(base, os.W_OK):
+            return Path(base) / "retrocam-numba"
+    return Path(tempfile.gettempdir()) / f"retrocam-numba-{os.getuid()}"
+
+
+def _module_path(where: Path, name: str) -> Path | None:
+    found = sorted(where.glob(f"{name}.*.so")) + sorted(where.glob(f"{name}.so"))
+    return found[0] if found else None
+
+
+def load() -> Any | None:
+    """The built module for this key, imported once; None without one (or with RETROCAM_AOT=0)."""
+    global _loaded  # noqa: PLW0603 - once per process
+    with _LOCK:
+        if _loaded is not _UNTRIED:
+            return _loaded
+        _loaded = None
+        if os.environ.get("RETROCAM_AOT", "1") == "0":
+            return None
+        _loaded = import_from(directory())
+        return _loaded
+
+
+def import_from(where: Path) -> Any | None:
+    """The module built for this key in ``where``, imported; None if there is none."""
+    name = module_name()
+    path = _module_path(where, name)
+    if path is None:
+        return None
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        return None
+    try:
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    except ImportError as exc:
+        log.warning("corner kernel %s not loaded (%s); using numba", path, exc)
+        return None
+    return module
+
+
+def refine_all_for(dtype: np.dtype[Any]) -> Callable[..., Any]:
+    """``refine_all`` for images of ``dtype``: the built module's, else numba's."""
+    module = load()
+    if module is not None:
+        return getattr(module, EXPORTS[np.dtype(dtype)])
+    from .edge_kernels import refine_all
+
+    return refine_all
+
+
+def build(where: Path | None = None) -> Path:
+    """Compile the kernel for this processor into ``where`` (default ``directory()``).
+
+    Written under a temporary name and renamed, so a process starting meanwhile
+    sees either no module or a whole one; modules of other keys there are removed.
+    Returns the module's path.
+    """
+    from numba import from_dtype, types
+    from numba.pycc import CC
+
+    from .edge_kernels import refine_all
+
+    where = where or directory()
+    where.mkdir(parents=True, exist_ok=True)
+    name = module_name()
+    ro = lambda dt, nd: types.Array(dt, nd, "C", readonly=True)  # noqa: E731
+    rw = lambda dt, nd: types.Array(dt, nd, "C")  # noqa: E731
+    f8, i8 = types.float64, types.int64
+    cc = CC(name)
+    cc.target_cpu = "host"
+    cc.verbose = False
+    with tempfile.TemporaryDirectory(dir=where) as tmp:
+        cc.output_dir = tmp
+        for dtype, export in EXPORTS.items():
+            # The signature refine.py calls with: read-only image and matrix (refine.py,
+            # lens.py), everything else as the caller makes it.
+            img = ro(from_dtype(dtype), 2)
+            args: list[Any] = [img, rw(f8, 1), f8, rw(f8, 3), i8, i8, ro(f8, 2), ro(f8, 1), i8]
+            args += [rw(f8, 1), rw(f8, 1), rw(f8, 1), i8, f8, rw(i8, 1)]
+            args += [rw(f8, 1)] * 4 + [i8, i8, f8, f8, f8]
+            cc.export(export, rw(f8, 3)(*args))(refine_all.py_func)
+        cc.compile()
+        built = _module_path(Path(tmp), name)
+        if built is None:
+            raise RuntimeError(f"numba.pycc wrote no module into {tmp}")
+        target = where / built.name
+        os.replace(built, target)
+    for old in where.glob("retrocam_kernels_*.so"):
+        if old != target:  # built for another key: never loaded again
+            old.unlink(missing_ok=True)
+    return target
+
+
+_UNTRIED: Any = object()
+_loaded: Any = _UNTRIED
+_LOCK = threading.Lock()
