@@ -21,7 +21,15 @@ topics), and the difference, divided by the pairs between, its cost per pair.
 On a short bag the fixed cost dominates the ratio; on a long one the ratio
 tends to the ratio per pair.
 
-    python -m bench.replay_vs_naive [--pairs 90] [--runs 5] [--keep DIR]
+Both programs are measured as installed: their modules' bytecode is written
+first (``compileall``; pip does it when it installs a package). Without it, an
+environment with ``PYTHONDONTWRITEBYTECODE`` set compiles retrocam's 94
+modules from source in every process, 0.26 s of CPU that no installation pays.
+retrocam's corner kernel is the one built ahead of time when ``retrocam kernels
+build`` has been run (the first line says which), else numba's; ``--jit`` makes
+it numba's either way (``RETROCAM_AOT=0``).
+
+    python -m bench.replay_vs_naive [--pairs 90] [--runs 5] [--keep DIR] [--jit]
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from retrocam.backends.replay import ReplayCamera
+from retrocam.corners import aot
 from retrocam.geometry import Transform
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -99,9 +108,22 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=90)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--keep", type=Path, help="write the bag here and keep it")
+    ap.add_argument("--jit", action="store_true", help="numba's kernel even if one is built")
     args = ap.parse_args()
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
+    if args.jit:
+        os.environ["RETROCAM_AOT"] = "0"
+    built = aot.import_from(aot.directory()) is not None and not args.jit
+    print(f"corner kernel: {'built ahead of time' if built else 'numba (cached JIT)'}")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    subprocess.run(
+        [sys.executable, "-m", "compileall", "-q", "retrocam", "bench"],
+        check=True,
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
     )
     with tempfile.TemporaryDirectory() as tmp:
         where = args.keep or Path(tmp)
