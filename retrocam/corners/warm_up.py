@@ -15,6 +15,10 @@ so whatever the source, one signature per image type is used, and the one
 loaded here is the one the pairs call (before, the warm-up loaded a signature
 with a writable matrix that no pair with a camera model used, and the first
 pair loaded one more: 0.06 s of CPU each).
+
+With the kernel built ahead of time (aot.py, ``retrocam kernels build``) there
+is nothing to compile or load: the warm-up's calls then only import that
+module and numba is never imported.
 """
 
 from __future__ import annotations
