@@ -249,6 +249,40 @@ class RmwZenohNode:
         self._lock = threading.Lock()
         self._publishers: list[RmwZenohPublisher] = []
         self._token: Any = session.liveliness().declare_token(self.token_key)
+        self._look_for_namesakes(enclave)
+
+    def _look_for_namesakes(self, enclave: str) -> None:
+        """Warn, once and in the background, when another node has this name in this domain.
+
+        Two daemons left with the default ``node_name`` would both be
+        ``/retrocam``: ROS 2 tools (``ros2 node info``, parameters, launch
+        files) cannot tell such nodes apart. Their topics still work, so this
+        only warns; the query does not hold up start-up.
+        """
+        key = "/".join(
+            [LIVELINESS_PREFIX, str(self.domain_id), "*", "*", "*", "NN",
+             names.mangle(enclave), names.mangle(self.namespace), names.mangle(self.name)]
+        )  # fmt: skip
+        full = f"{self.namespace.rstrip('/')}/{self.name}"
+        warned = threading.Event()
+
+        def on_reply(reply: Any) -> None:
+            ok = getattr(reply, "ok", None)
+            if ok is None or warned.is_set():
+                return
+            other = str(ok.key_expr)
+            if other != self.token_key:
+                warned.set()
+                log.warning(
+                    "ros2: another node has the same name, %s, in domain %d (%s); ROS 2 tools "
+                    "cannot tell the two apart: give each daemon its own node_name",
+                    full, self.domain_id, other,
+                )  # fmt: skip
+
+        try:
+            self.session.liveliness().get(key, on_reply, timeout=2.0)
+        except Exception:
+            log.debug("ros2: looking for nodes named %s failed", full, exc_info=True)
 
     def publisher(self, topic: str, msgtype: str, qos: Qos = DEFAULT_QOS) -> RmwZenohPublisher:
         """A publisher of ``msgtype`` on ``topic`` (absolute, relative or ``~/``)."""

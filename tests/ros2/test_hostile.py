@@ -378,3 +378,23 @@ def test_a_zenoh_without_sporadic_heartbeats_is_one_line(monkeypatch: pytest.Mon
         assert not list(session.liveliness().get("@ros2_lv/**", timeout=0.5))  # nothing declared
     finally:
         session.close()
+
+
+def test_a_second_node_of_the_same_name_is_warned_about(caplog: pytest.LogCaptureFixture) -> None:
+    port = free_port()
+    a = open_session(ZenohOptions(listen=(f"tcp/127.0.0.1:{port}",), connect=()))
+    b = open_session(ZenohOptions(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        first = open_node(a, "rmw_zenoh", namespace="/robot1", name="retrocam")
+        other = open_node(b, "rmw_zenoh", namespace="/robot1", name="other_name")
+        time.sleep(1.0)  # the first node's token reaches the other session meanwhile
+        assert not [r for r in caplog.records if "same name" in r.message]
+        second = open_node(b, "rmw_zenoh", namespace="/robot1", name="retrocam")
+        assert _wait(lambda: any("same name" in r.message for r in caplog.records), 5.0)
+        (warning,) = [r for r in caplog.records if "same name" in r.message]
+        assert "/robot1/retrocam" in warning.message and "node_name" in warning.message
+        for n in (first, other, second):
+            n.close()
+    finally:
+        b.close()
+        a.close()
