@@ -8,6 +8,7 @@ whatever a bad value did not touch, counting what it had to set aside.
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 
@@ -19,7 +20,10 @@ from retrocam.errors import ConfigError
 from retrocam.fuse import MarkerPose
 from retrocam.geometry import Transform
 from retrocam.host_time import ClockMapper
+from retrocam.outputs.worker import OutputWorker
 from retrocam.robot.combine import Seen, combine, usable_covariance
+from retrocam.robot.config import RobotConfig
+from retrocam.robot.multi_camera import RobotFuser
 from tests.test_host_time import FPS, LATENCY_MS, Run, errors_ms, mapped, simulate
 from tests.test_multi_camera import (
     COV,
@@ -323,3 +327,116 @@ def test_a_device_clock_that_stops_is_stamped_by_arrival(stops_at_s: float) -> N
     if k:  # while the clock ran it was mapped as any other (measured at most 0.9 ms)
         assert err[int(FPS) : k].max() < 1.0
     assert np.all(np.diff(stamps) >= 0) and np.all(stamps <= run.arrival - latency)
+
+
+# -- recordings: the wait is for the other recording, not for the wall clock -------------------
+
+
+def _lossless_fuser(queue_size: int = 64) -> tuple[RobotFuser, OutputWorker, Capture]:
+    tree = _tree()
+    capture = Capture()
+    worker = OutputWorker(capture, "block", 1000)
+    worker.start()
+    fuser = RobotFuser(tree, RobotConfig(queue_size=queue_size), [worker], lambda i: 0.15)
+    fuser.expect("left")
+    fuser.expect("right")
+    fuser.start()
+    return fuser, worker, capture
+
+
+def test_a_recording_waits_for_the_other_recording_however_long_it_takes() -> None:
+    """Replayed as fast as it goes, one recording may run ahead of the other by far more
+    than a frame interval. Before, the wait was wall-clock (one frame interval), so which
+    poses were fused depended on the machine's speed: two runs of the same two synthetic
+    recordings fused 2 and 8 of ~60 markers and dropped 16 and 40 as late."""
+    fuser, worker, capture = _lossless_fuser()
+    tree = fuser.tree
+    assert fuser.submit(_result("left", 1, [_seen_by(tree, "left")]), lossless=True)
+    time.sleep(0.3)  # ten frame intervals: a live camera would have been given up
+    assert capture.robot == []
+    assert fuser.submit(_result("right", 1, [_seen_by(tree, "right")]), lossless=True)
+    _finish(fuser, worker)
+    [(_, r)] = capture.robot
+    assert r.markers[0].cameras == ("left", "right")
+    c = fuser.counters()
+    assert (c["fused"], c["single"], c["late"], c["timeouts"]) == (1, 0, 0, 0)
+
+
+def test_a_recording_that_ended_is_not_waited_for() -> None:
+    fuser, worker, capture = _lossless_fuser()
+    tree = fuser.tree
+    assert fuser.submit(_result("left", 1, [_seen_by(tree, "left")]), lossless=True)
+    time.sleep(0.05)
+    assert capture.robot == []
+    fuser.finish("right")
+    deadline = time.monotonic() + 2.0
+    while not capture.robot and time.monotonic() < deadline:
+        time.sleep(0.01)
+    # Published at once on finish (well within the fuser's 0.1 s poll), not at close.
+    assert len(capture.robot) == 1 and capture.robot[0][1].markers[0].cameras == ("left",)
+    _finish(fuser, worker)
+
+
+def test_a_recording_far_ahead_is_held_back_not_buffered_without_bound() -> None:
+    """The recording that runs ahead waits in ``submit`` once ``queue_size`` of its
+    instants wait for the other one; the other's results release it."""
+    fuser, worker, _ = _lossless_fuser(queue_size=3)
+    tree = fuser.tree
+    handed: list[int] = []
+
+    def left() -> None:
+        for seq in range(1, 11):
+            fuser.submit(_result("left", seq, [_seen_by(tree, "left")]), lossless=True)
+            handed.append(seq)
+
+    thread = threading.Thread(target=left)
+    thread.start()
+    time.sleep(0.4)
+    # Three instants held for right, and at most the inbox's three results besides.
+    assert 3 <= len(handed) <= 6, handed
+    for seq in range(1, 11):
+        fuser.submit(_result("right", seq, [_seen_by(tree, "right")]), lossless=True)
+    thread.join(5.0)
+    assert not thread.is_alive() and len(handed) == 10
+    _finish(fuser, worker)
+    c = fuser.counters()
+    assert (c["fused"], c["single"], c["late"], c["dropped"]) == (10, 0, 0, 0)
+
+
+def test_two_replayed_cameras_fuse_the_same_way_every_run(tmp_path: Path) -> None:
+    """Two synthetic cameras replayed as fast as they go (lossless, like recordings), with
+    the default wait, through the daemon: every instant is fused from both, each time;
+    the shorter one's end leaves the rest to the longer one at once."""
+    from retrocam.daemon import Daemon
+
+    mount = {"xyz": [0.1, 0.0, 0.5], "rpy": [0.0, 0.1, 0.0]}
+    cam = {"backend": "synthetic", "preset": "d435", "speed": 0, "mount": mount}
+    runs = []
+    for _ in range(2):
+        cfg = parse_config(
+            {
+                "cameras": {
+                    "a": {**cam, "seed": 1, "frames": 10},
+                    "b": {**cam, "seed": 2, "frames": 6},
+                },
+                "outputs": [{"jsonl": {"path": str(tmp_path / "p.jsonl")}}],
+            },
+            "test",
+            tmp_path,
+        )
+        daemon = Daemon(cfg)
+        assert daemon.run() == 0
+        c = daemon.status()["robot"]
+        runs.append({k: c[k] for k in ("fused", "single", "late", "results_out", "dropped")})
+    # The synthetic scene has two markers in view of both cameras (measured).
+    assert (
+        runs[0]
+        == runs[1]
+        == {
+            "fused": 12,
+            "single": 8,
+            "late": 0,
+            "results_out": 10,
+            "dropped": 0,
+        }
+    )

@@ -136,6 +136,12 @@ class Pipeline:
         self._started = False
         #: The robot-frame fuser every delivery hands its results to (``attach_robot``).
         self.robot: RobotFuser | None = None
+        # Per camera, pairs handed on by its delivery (or failed), to tell the fuser when
+        # a closed camera has nothing more to come.
+        self._handed: dict[str, int] = {}
+        self._handed_lock = threading.Lock()
+        self._closed_cameras: set[str] = set()
+        self._finished_cameras: set[str] = set()
         #: Pairs per camera that were taken in or queued but never reached the outputs, set
         #: by ``shutdown`` (a stop request cuts the drain short).
         self.abandoned: dict[str, int] = {}
@@ -143,8 +149,10 @@ class Pipeline:
     def attach_robot(self, robot: RobotFuser) -> None:
         """Hand every camera's results (after its stages) to ``robot`` too; call before ``start``."""
         self.robot = robot
-        for d in self._deliveries.values():
+        for name, d in self._deliveries.items():
             d.robot = robot
+            if d.lossless:
+                robot.expect(name)
 
     def add_camera(
         self,
@@ -163,9 +171,12 @@ class Pipeline:
             stages,
             self.outputs,
             policy == "block",
-            lambda: self._lanes.done(name),
+            lambda: self._delivered(name),
             self.robot,
         )
+        self._handed[name] = 0
+        if self.robot is not None and policy == "block":
+            self.robot.expect(name)
 
     def start(self) -> None:
         """Start the output, delivery and worker threads.
@@ -197,6 +208,30 @@ class Pipeline:
     def close_camera(self, camera: str) -> None:
         """``camera`` will submit nothing more."""
         self._lanes.close(camera)
+        with self._handed_lock:
+            self._closed_cameras.add(camera)
+        self._maybe_finished(camera)
+
+    def _delivered(self, camera: str) -> None:
+        """A pair of ``camera`` was handed on (or failed): its lane's ``done``."""
+        self._lanes.done(camera)
+        with self._handed_lock:
+            self._handed[camera] += 1
+        self._maybe_finished(camera)
+
+    def _maybe_finished(self, camera: str) -> None:
+        """Tell the fuser once a closed camera's every pair has been handed on: a recording's
+        instants stop waiting for it (``RobotFuser.finish``)."""
+        if self.robot is None:
+            return
+        lane = self._lanes.stats(camera)
+        with self._handed_lock:
+            if camera not in self._closed_cameras or camera in self._finished_cameras:
+                return
+            if self._handed[camera] < lane.put - lane.dropped:
+                return
+            self._finished_cameras.add(camera)
+        self.robot.finish(camera)
 
     def publish_status(self, snapshot: dict[str, Any]) -> None:
         """Hand a status snapshot to every output that takes status (never waits)."""

@@ -37,6 +37,18 @@ so a replay stays lossless). The fuser's own thread then:
    without any marker is published empty, so a consumer learns that nothing
    was seen.
 
+**Recordings.** A recording (a lossless camera, announced by ``expect``) is
+replayed as fast as it can be read, or at a speed of its own, and may run
+far ahead of another: a wall-clock wait would make what is fused depend on
+the machine's speed. So an instant begun by a recording's result waits,
+without a deadline, for every other mounted recording that has not finished
+(``finish``, from the pipeline once a camera's last pair is handed on) and
+is not already past the instant's stamp; nothing of it is published before.
+The same recordings then give the same robot results on every run. A
+recording with ``queue_size`` instants held back this way waits in
+``submit`` until the other catches up, so the memory stays bounded. Live
+cameras are waited for as above, with the deadline.
+
 Counters (``counters()``, the daemon's status under ``robot``): results in,
 results dropped, instants that waited, waits that timed out, markers fused
 from two or more cameras, markers from a single camera, inconsistent
@@ -123,6 +135,7 @@ class _Instant:
     awaited: dict[int, set[str]] = field(default_factory=dict)  # marker id -> cameras
     emitted: set[int] = field(default_factory=set)
     deadline: float | None = None  # set when the instant first waits for someone
+    recordings: set[str] = field(default_factory=set)  # recordings it waits for, unbounded
     published: bool = False
     timed_out: bool = False
 
@@ -185,6 +198,10 @@ class RobotFuser:
         self._holding = False  # markers pending publication (set by the fuser's thread)
         self._cameras: dict[str, _Camera] = {}
         self._pending: list[_Instant] = []
+        self._recordings: set[str] = set()  # lossless cameras announced by ``expect``
+        self._finished: set[str] = set()  # cameras that will submit nothing more
+        self._news = False  # a camera finished: the fuser's thread looks again
+        self._ahead: dict[str, int] = {}  # camera -> its instants held back for recordings
         self._counters = RobotCounters()
         self._thread = threading.Thread(target=self._run, name="retrocam-robot", daemon=True)
 
@@ -194,6 +211,21 @@ class RobotFuser:
         """Start the fuser's thread."""
         self._thread.start()
 
+    def expect(self, camera: str) -> None:
+        """``camera`` is a recording (lossless): its results are waited for without a deadline.
+
+        Call before it submits; ``finish`` must follow once it has submitted its last.
+        """
+        with self._cond:
+            self._recordings.add(camera)
+
+    def finish(self, camera: str) -> None:
+        """``camera`` will submit nothing more: nobody waits for it any longer."""
+        with self._cond:
+            self._finished.add(camera)
+            self._news = True
+            self._cond.notify_all()
+
     def submit(
         self, result: PairResult, lossless: bool = False, stop: threading.Event | None = None
     ) -> bool:
@@ -202,10 +234,12 @@ class RobotFuser:
         Never waits for a live camera's result: a full inbox drops its oldest
         result (counted in ``dropped``). A recording's (``lossless``) waits for room.
         """
+        camera = result.pair.camera_name
+        size = self.config.queue_size
         with self._cond:
             if self._closed:
                 return False
-            while lossless and len(self._inbox) >= self.config.queue_size:
+            while lossless and (len(self._inbox) >= size or self._ahead.get(camera, 0) >= size):
                 if self._closed or self._halt.is_set() or (stop is not None and stop.is_set()):
                     return False
                 self._cond.wait(0.05)
@@ -281,6 +315,8 @@ class RobotFuser:
         """The next result, or None when a wait has ended or the fuser is closing."""
         with self._cond:
             while not self._inbox and not self._closed and not self._halt.is_set():
+                if self._news:
+                    break
                 deadline = self._next_deadline()
                 if deadline is None:
                     self._cond.wait(0.1)
@@ -290,6 +326,7 @@ class RobotFuser:
                     break
                 self._cond.wait(min(remaining, 0.1))
             item = self._inbox.popleft() if self._inbox else None
+            self._news = False
             self._busy = True
             self._cond.notify_all()
             return item
@@ -307,9 +344,16 @@ class RobotFuser:
                 self._failed("a result could not be fused")
             finally:
                 holding = self._unpublished()
+                ahead: dict[str, int] = {}
+                for inst in self._pending:
+                    if self._awaits_recordings(inst):
+                        for name in inst.views:
+                            ahead[name] = ahead.get(name, 0) + 1
                 with self._cond:
                     self._holding = holding
+                    self._ahead = ahead
                     self._busy = False
+                    self._cond.notify_all()
             if closing:
                 return
 
@@ -345,6 +389,8 @@ class RobotFuser:
             if not inst.reported(camera) and inst.stamp_ns < stamp - self._tolerance_ns:
                 inst.moved_on.add(camera)
         inst = self._instant_for(camera, stamp, arrived)
+        if lossless and len(inst.views) == 0:
+            inst.recordings = self._recordings_to_await(camera, stamp)
         for marker_id in markers:
             if marker_id in inst.emitted:
                 self._counters.late += 1
@@ -357,7 +403,12 @@ class RobotFuser:
         state.last_stamp_ns = stamp
         for marker_id in markers:
             state.last_seen[marker_id] = state.results
-        waiting = {c for ids in inst.awaited.values() for c in ids if not inst.reported(c)}
+        waiting = {
+            c
+            for ids in inst.awaited.values()
+            for c in ids
+            if not inst.reported(c) and c not in inst.recordings
+        }
         if waiting and inst.deadline is None:
             inst.deadline = inst.started + self._wait_s(waiting)
             self._counters.waits += 1
@@ -374,11 +425,36 @@ class RobotFuser:
         self._pending.append(inst)
         return inst
 
+    def _recordings_to_await(self, camera: str, stamp: int) -> set[str]:
+        """The other recordings an instant begun by a recording waits for: all that are
+        mounted, not finished and not already past ``stamp``."""
+        with self._cond:
+            recordings = self._recordings - self._finished - {camera}
+        out = set()
+        for name in recordings:
+            state = self._cameras.get(name)
+            past = state is not None and state.last_stamp_ns is not None
+            if past and state.last_stamp_ns > stamp + self._tolerance_ns:  # type: ignore[union-attr,operator]
+                continue
+            if self.tree.mounted(name):
+                out.add(name)
+        return out
+
+    def _awaits_recordings(self, inst: _Instant) -> bool:
+        """True while ``inst`` waits for a recording that has neither reported nor finished."""
+        if not inst.recordings:
+            return False
+        with self._cond:
+            finished = set(self._finished)
+        return any(not inst.reported(c) and c not in finished for c in inst.recordings)
+
     def _watchers(self, marker_id: int, camera: str, now: float) -> set[str]:
         """The other cameras worth waiting for on ``marker_id``: they saw it lately and still deliver."""
         out = set()
+        with self._cond:
+            finished = set(self._finished)
         for name, state in self._cameras.items():
-            if name == camera or marker_id not in state.last_seen:
+            if name == camera or marker_id not in state.last_seen or name in finished:
                 continue
             recent = state.results - state.last_seen[marker_id] < self.config.recent_frames
             alive = now - state.last_arrival <= self.config.recent_frames * state.pace_s()
@@ -403,20 +479,27 @@ class RobotFuser:
         keep = []
         for inst in self._pending:
             expired = flush or (inst.deadline is not None and now >= inst.deadline)
+            held = not flush and self._awaits_recordings(inst)
             ready = []
             for marker_id in sorted(inst.markers() - inst.emitted):
-                waiting = {c for c in inst.awaited.get(marker_id, ()) if not inst.reported(c)}
+                if held:
+                    break
+                waiting = {
+                    c
+                    for c in inst.awaited.get(marker_id, ())
+                    if not inst.reported(c) and c not in inst.recordings
+                }
                 if not waiting or expired:
                     ready.append(marker_id)
                     if waiting and not inst.timed_out and not flush:
                         inst.timed_out = True
                         self._counters.timeouts += 1
-            if ready or (not inst.published and not inst.markers()):
+            if ready or (not inst.published and not inst.markers() and not held):
                 self._publish(inst, ready, now)
             # An instant is kept while a camera may still add to it: for one frame interval
             # past its wait (late results are counted, not published twice).
             horizon = inst.started + 2.0 * self._span_s()
-            if not flush and (inst.markers() - inst.emitted or now < horizon):
+            if not flush and (inst.markers() - inst.emitted or now < horizon or held):
                 keep.append(inst)
         self._pending = keep
 
