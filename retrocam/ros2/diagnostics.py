@@ -246,8 +246,15 @@ class Diagnostics:
         self._prev: Mapping[str, Any] | None = None
 
     def due(self, now_ns: int) -> bool:
-        """True when a message is due at ``now_ns`` (the first always is)."""
-        return self._last_ns is None or now_ns - self._last_ns >= self.period_s * 1e9 * 0.999
+        """True when a message is due at ``now_ns`` (the first always is).
+
+        ``now_ns`` is the host clock, which can step back (NTP correcting a
+        clock that ran ahead): a time before the last report makes one due at
+        once, rather than none until the clock has caught up again.
+        """
+        if self._last_ns is None or now_ns < self._last_ns:
+            return True
+        return now_ns - self._last_ns >= self.period_s * 1e9 * 0.999
 
     def remember(self, snapshot: Mapping[str, Any], stamp_ns: int) -> None:
         """Take ``snapshot`` as the previous report without building a message."""

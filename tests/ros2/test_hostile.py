@@ -398,3 +398,17 @@ def test_a_second_node_of_the_same_name_is_warned_about(caplog: pytest.LogCaptur
     finally:
         b.close()
         a.close()
+
+
+def test_diagnostics_go_on_after_the_clock_steps_back() -> None:
+    # The host clock stepped back an hour (NTP correcting an RTC that ran ahead): the
+    # next report is due at once, not an hour later.
+    from retrocam.ros2.diagnostics import Diagnostics
+
+    d = Diagnostics("retrocam", 1.0)
+    d.message({"cameras": {}, "outputs": {}}, HOST_NS)
+    assert not d.due(HOST_NS + 500_000_000)
+    assert d.due(HOST_NS - 3600 * 10**9)
+    d.message({"cameras": {}, "outputs": {}}, HOST_NS - 3600 * 10**9)
+    assert not d.due(HOST_NS - 3600 * 10**9 + 500_000_000)
+    assert d.due(HOST_NS - 3599 * 10**9)
