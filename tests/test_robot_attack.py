@@ -24,6 +24,7 @@ from retrocam.outputs.worker import OutputWorker
 from retrocam.robot.combine import Seen, combine, usable_covariance
 from retrocam.robot.config import RobotConfig
 from retrocam.robot.multi_camera import RobotFuser
+from retrocam.robot.result import RobotResult
 from tests.test_host_time import FPS, LATENCY_MS, Run, errors_ms, mapped, simulate
 from tests.test_multi_camera import (
     COV,
@@ -440,3 +441,62 @@ def test_two_replayed_cameras_fuse_the_same_way_every_run(tmp_path: Path) -> Non
             "dropped": 0,
         }
     )
+
+
+# -- outputs that stall, and the fuser's own queue ------------------------------------------------
+
+
+class _Stuck(Capture):
+    """An output whose robot writes hang until released."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.release = threading.Event()
+
+    def write_robot(self, result: RobotResult) -> None:
+        self.release.wait(5.0)
+        super().write_robot(result)
+
+
+def test_a_stalled_output_drops_robot_results_and_holds_up_nobody() -> None:
+    tree = _tree()
+    stuck = _Stuck()
+    worker = OutputWorker(stuck, "drop_oldest", 2)
+    worker.start()
+    fuser = RobotFuser(tree, RobotConfig(), [worker], lambda i: 0.15)
+    fuser.start()
+    started = time.monotonic()
+    for seq in range(1, 21):  # only left: each instant goes out at once
+        assert fuser.submit(_result("left", seq, [_seen_by(tree, "left")]))
+    deadline = time.monotonic() + 2.0
+    while fuser.counters()["results_out"] < 20 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    # The fuser handed all 20 on within a fraction of a second, the output writing none
+    # beyond the one it hangs in (2 s is the bound for a loaded machine).
+    assert fuser.counters()["results_out"] == 20
+    assert time.monotonic() - started < 2.0
+    # One being written (if the output's thread took it in time) and two queued.
+    assert worker.stats().dropped_by_camera.get("robot", 0) in (17, 18)
+    stuck.release.set()
+    fuser.close()
+    assert fuser.join(2.0)
+    assert worker.close(2.0)
+    # Every result is written or counted as dropped: nothing vanishes.
+    assert len(stuck.robot) + worker.stats().dropped_by_camera["robot"] == 20
+
+
+def test_a_full_fuser_queue_drops_the_oldest_live_result_and_counts_it() -> None:
+    tree = _tree()
+    capture = Capture()
+    worker = OutputWorker(capture, "drop_oldest", 1000)
+    fuser = RobotFuser(tree, RobotConfig(queue_size=4), [worker], lambda i: 0.15)
+    # Not started: nothing leaves the inbox, so it overflows.
+    for seq in range(1, 11):
+        assert fuser.submit(_result("left", seq, []))
+    assert fuser.counters()["dropped"] == 6
+    worker.start()
+    fuser.start()
+    _finish(fuser, worker)
+    assert [r.stamp_ns for _, r in capture.robot] == [
+        _result("left", seq, []).pair.host_stamp_ns for seq in range(7, 11)
+    ]
