@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import re
 import struct
 import threading
 import time
@@ -138,6 +139,10 @@ def parse_token(token: str) -> Entity:
     parts = token.split("/")
     if len(parts) < 9 or parts[0] != ADMIN or any(not p for p in parts):
         raise ValueError(f"token {token!r}: not @ros2_lv/<9 or 13 non-empty chunks>")
+    # The session id as Zenoh writes one (rmw_zenoh takes zenoh's own text of it):
+    # a 128-bit number in lowercase hexadecimal without leading zeros.
+    if not re.fullmatch(r"[1-9a-f][0-9a-f]{0,31}", parts[2]):
+        raise ValueError(f"token {token!r}: session id {parts[2]!r} is not Zenoh's hex form")
     kind = parts[5]
     if kind not in KINDS:
         raise ValueError(f"token {token!r}: unknown entity kind {kind!r}")
