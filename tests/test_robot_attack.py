@@ -500,3 +500,37 @@ def test_a_full_fuser_queue_drops_the_oldest_live_result_and_counts_it() -> None
     assert [r.stamp_ns for _, r in capture.robot] == [
         _result("left", seq, []).pair.host_stamp_ns for seq in range(7, 11)
     ]
+
+
+# -- cameras at different rates ------------------------------------------------------------------
+
+
+def test_a_slower_camera_is_not_waited_for_between_its_frames() -> None:
+    """Left at 30 fps, right at 15 fps, both seeing the marker, fed in real time. Right has
+    no frame at left's every other stamp; before, each of those instants waited for it
+    until its next frame (33-66 ms: the 30 fps camera's p90 added latency was 54 ms).
+    Now only the instants with a right frame due wait, and none times out once right's
+    interval is known."""
+    tree = _tree()
+    capture = Capture()
+    fuser, worker = _fuser(tree, capture)
+    t0 = time.monotonic()
+    n = 24
+    for k in range(n):
+        while time.monotonic() < t0 + k / 30.0:
+            time.sleep(0.001)
+        fuser.submit(_result("left", k, [_seen_by(tree, "left")]))
+        if k % 2 == 0:
+            fuser.submit(_result("right", k, [_seen_by(tree, "right")]))
+    _finish(fuser, worker)
+    c = fuser.counters()
+    even = n // 2
+    # The first instant knows nobody yet (single); every later even one is fused.
+    assert c["fused"] == even - 1
+    assert c["single"] == 1 + n // 2
+    # Waits: at most one per even instant (left's result comes first), none at odd ones.
+    assert c["waits"] <= even
+    # Until right has sent two results its interval is taken as 33 ms: the first odd
+    # instant waits for it, once.
+    assert c["timeouts"] <= 1
+    assert c["late"] == 1  # right's first pose: left's went out at once

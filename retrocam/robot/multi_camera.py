@@ -15,8 +15,10 @@ so a replay stays lossless). The fuser's own thread then:
    ``robot.stamp_tolerance_ms``; otherwise it starts one.
 3. **Waits**, boundedly, per marker. When an instant first holds a marker, it
    waits for the other cameras that saw that marker within their last
-   ``robot.recent_frames`` results and are still delivering (their latest
-   result arrived within ``recent_frames`` frame intervals). Nobody else is
+   ``robot.recent_frames`` results, are still delivering (their latest
+   result arrived within ``recent_frames`` frame intervals) and have a frame
+   due at the instant's stamp (``_due``: a slower camera has none at the
+   faster one's stamps in between). Nobody else is
    waited for, so a marker that only one camera sees goes out at once.
    ("Still delivering" is judged by the pace its results arrive at, which is
    slower than the frame rate when processing falls behind.) A
@@ -397,7 +399,7 @@ class RobotFuser:
         inst.views[camera] = view
         for marker_id in markers:
             if marker_id not in inst.awaited:
-                inst.awaited[marker_id] = self._watchers(marker_id, camera, arrived)
+                inst.awaited[marker_id] = self._watchers(marker_id, camera, arrived, inst.stamp_ns)
         state.results += 1
         state.last_arrival = arrived
         state.last_stamp_ns = stamp
@@ -448,8 +450,9 @@ class RobotFuser:
             finished = set(self._finished)
         return any(not inst.reported(c) and c not in finished for c in inst.recordings)
 
-    def _watchers(self, marker_id: int, camera: str, now: float) -> set[str]:
-        """The other cameras worth waiting for on ``marker_id``: they saw it lately and still deliver."""
+    def _watchers(self, marker_id: int, camera: str, now: float, stamp: int) -> set[str]:
+        """The other cameras worth waiting for on ``marker_id``: they saw it lately, still
+        deliver, and have a frame due at ``stamp``."""
         out = set()
         with self._cond:
             finished = set(self._finished)
@@ -458,9 +461,24 @@ class RobotFuser:
                 continue
             recent = state.results - state.last_seen[marker_id] < self.config.recent_frames
             alive = now - state.last_arrival <= self.config.recent_frames * state.pace_s()
-            if recent and alive:
+            if recent and alive and self._due(state, stamp):
                 out.add(name)
         return out
+
+    def _due(self, state: _Camera, stamp: int) -> bool:
+        """Whether a frame of this camera can be one instant with ``stamp``, from its last
+        stamp and its frame interval: a 15 fps camera has no frame at a 30 fps camera's
+        every other stamp, and is not waited for there. A frame is due when ``stamp`` lies
+        within the tolerance (plus a tenth of an interval for the interval's own
+        uncertainty) of its last stamp plus a whole number of intervals."""
+        if state.last_stamp_ns is None:
+            return True
+        ahead = stamp - state.last_stamp_ns
+        if ahead <= self._tolerance_ns:
+            return True
+        interval = state.interval_s() * 1e9
+        k = max(1, round(ahead / interval))
+        return abs(ahead - k * interval) <= self._tolerance_ns + 0.1 * interval
 
     def _wait_s(self, cameras: set[str]) -> float:
         if self.config.wait_ms is not None:
