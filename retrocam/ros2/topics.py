@@ -168,6 +168,8 @@ class Ros2Topics:
 
     def _marker_pub(self, topic: str) -> TopicPublisher | None:
         """The ``marker_<id>/pose`` publisher of ``topic``, None when the bound refuses one."""
+        if self.cfg.max_marker_topics == 0:
+            return None  # none wanted: nothing refused, nothing to warn of
         now = _clock()
         entry = self._id_pubs.get(topic)
         if entry is not None:

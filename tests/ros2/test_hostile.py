@@ -412,3 +412,13 @@ def test_diagnostics_go_on_after_the_clock_steps_back() -> None:
     d.message({"cameras": {}, "outputs": {}}, HOST_NS - 3600 * 10**9)
     assert not d.due(HOST_NS - 3600 * 10**9 + 500_000_000)
     assert d.due(HOST_NS - 3599 * 10**9)
+
+
+def test_max_marker_topics_zero_publishes_none_and_warns_of_nothing(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    t, node = topics(max_marker_topics=0)
+    t.write(many_ids(0, 3))
+    assert per_id(node) == [] and t.marker_topics_refused == 0
+    assert not [r for r in caplog.records if "max_marker_topics" in r.message]
+    assert len(node.pubs["front/marker_poses"].sent) == 1
