@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -534,3 +535,73 @@ def test_a_slower_camera_is_not_waited_for_between_its_frames() -> None:
     # instant waits for it, once.
     assert c["timeouts"] <= 1
     assert c["late"] == 1  # right's first pose: left's went out at once
+
+
+# -- shutdown while the fuser waits ----------------------------------------------------------------
+
+
+def test_close_while_waiting_publishes_at_once_and_ends_the_thread() -> None:
+    """wait_ms at its largest (1 s): a stop does not sit it out. What waits is published
+    without waiting (nothing promised is lost), and the thread ends."""
+    tree = _tree()
+    capture = Capture()
+    fuser, worker = _fuser(tree, capture, wait_ms=1000.0)
+    for seq in (1, 2):
+        fuser.submit(_result("left", seq, [_seen_by(tree, "left")]))
+        fuser.submit(_result("right", seq, [_seen_by(tree, "right")]))
+    time.sleep(0.05)
+    fuser.submit(_result("left", 3, [_seen_by(tree, "left")]))  # right is waited for
+    time.sleep(0.05)
+    assert fuser.counters()["pending"] >= 1
+    started = time.monotonic()
+    fuser.close()
+    assert fuser.join(0.5)  # measured ~0.1 s at most: the fuser's poll
+    assert time.monotonic() - started < 0.5
+    assert worker.close(1.0)
+    third = [r for _, r in capture.robot if r.stamp_ns == _result("left", 3, []).pair.host_stamp_ns]
+    assert len(third) == 1 and third[0].markers[0].cameras == ("left",)
+    assert not [t for t in threading.enumerate() if t is fuser._thread and t.is_alive()]
+
+
+def test_a_stop_releases_a_recording_held_back_in_submit() -> None:
+    fuser, worker, _ = _lossless_fuser(queue_size=1)
+    tree = fuser.tree
+    stop = threading.Event()
+    returned: list[bool] = []
+
+    def left() -> None:
+        for seq in range(1, 6):
+            returned.append(
+                fuser.submit(_result("left", seq, [_seen_by(tree, "left")]), True, stop)
+            )
+
+    thread = threading.Thread(target=left)
+    thread.start()
+    time.sleep(0.3)
+    assert thread.is_alive()  # held back: right never comes
+    stop.set()
+    thread.join(1.0)
+    assert not thread.is_alive() and returned[-1] is False
+    fuser.halt()
+    assert fuser.join(1.0)
+    assert worker.close(1.0)
+
+
+def test_clock_status_is_finite_json_for_every_odd_clock() -> None:
+    """Status JSON cannot hold NaN: the clock state after resets, wraps, a stopped clock,
+    stamps of 0 and negative ones, is made of finite numbers."""
+    import json
+
+    from retrocam.host_time import HostTime
+    from tests.conftest import synthetic_pairs
+
+    pairs = synthetic_pairs(frames=3)
+    for device in ([0, 0, 0], [-5, -4, -3], [10**18, 5, 2**40], [7, 7, 7]):
+        ht = HostTime(latency_ms=2.0)
+        arrival = 1_765_950_000_000_000_000
+        for pair, d in zip(pairs, device, strict=True):
+            color = replace(pair.color, stamp_ns=d, host_stamp_ns=arrival, metadata={})
+            stamped = ht.stamp(replace(pair, color=color, host_stamp=None))
+            assert stamped.host_stamp is not None and stamped.host_stamp <= arrival - 2_000_000
+            arrival += 200_000_000
+        json.dumps(ht.state().as_dict(), allow_nan=False)
