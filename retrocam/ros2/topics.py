@@ -55,8 +55,8 @@ Why each message, and what the tools that read them expect, is in
   that id has been unseen for ``MARKER_TOPIC_IDLE_S``; otherwise the new id
   gets no topic for now (``marker_topics_refused``, logged once) and keeps
   its place in the arrays and on ``/tf``. An id that returns later is
-  declared again; its sequence numbers start again at 1, which an rmw_zenoh
-  subscriber notes as lost messages.
+  declared again as a new publisher (a new entity id, so a new GID, whose
+  sequence numbers start at 1 without a subscriber counting a gap).
 - ``/diagnostics`` comes from the status snapshots, so it is at most as
   frequent as ``daemon.status_period_s``.
 

@@ -422,3 +422,37 @@ def test_max_marker_topics_zero_publishes_none_and_warns_of_nothing(
     assert per_id(node) == [] and t.marker_topics_refused == 0
     assert not [r for r in caplog.records if "max_marker_topics" in r.message]
     assert len(node.pubs["front/marker_poses"].sent) == 1
+
+
+def test_a_redeclared_marker_topic_is_a_new_publisher_to_rmw_zenoh(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Evicted and declared again: a new entity id and GID, its sequence from 1, so a
+    # subscriber tracking sequence numbers per GID (rmw_zenoh's MESSAGE_LOST) sees no gap.
+    now = [1000.0]
+    monkeypatch.setattr(ros2_topics, "_clock", lambda: now[0])
+    own = free_port()
+    session = open_session(ZenohOptions(listen=(f"tcp/127.0.0.1:{own}",), connect=()))
+    peer = RmwZenohPeer([f"tcp/127.0.0.1:{own}"])
+    try:
+        cfg = ZenohOptions(max_marker_topics=1, listen=(), connect=())
+        t = ros2_topics.Ros2Topics(open_node(session, "rmw_zenoh"), cfg)
+        t.write(many_ids(0, 1))
+        peer.subscribe("/front/marker_0/pose")
+        time.sleep(0.5)  # the subscription reaches the node's session
+        for _ in range(3):
+            t.write(many_ids(0, 1))
+        peer.wait_samples("/front/marker_0/pose", 3)
+        now[0] += ros2_topics.MARKER_TOPIC_IDLE_S + 1
+        t.write(many_ids(1, 1))  # id 1 takes the place of id 0
+        now[0] += ros2_topics.MARKER_TOPIC_IDLE_S + 1
+        t.write(many_ids(0, 1))  # id 0 returns: declared again
+        assert _wait(lambda: len(peer.samples("/front/marker_0/pose")) >= 4, 10.0)
+        got = peer.samples("/front/marker_0/pose")
+        assert len({s.gid for s in got}) == 2 and got[-1].seq == 1
+        peer.check_sequence("/front/marker_0/pose")
+        assert peer.problems == []
+        t.close()
+    finally:
+        peer.close()
+        session.close()
