@@ -605,3 +605,43 @@ def test_clock_status_is_finite_json_for_every_odd_clock() -> None:
             assert stamped.host_stamp is not None and stamped.host_stamp <= arrival - 2_000_000
             arrival += 200_000_000
         json.dumps(ht.state().as_dict(), allow_nan=False)
+
+
+@pytest.mark.parametrize("fps", [6.0, 90.0])
+def test_a_hardware_clock_wraps_at_six_and_ninety_fps_without_a_reset(fps: float) -> None:
+    """RealSense's 32-bit microsecond counter wraps every 71.6 minutes; 3 s after the start
+    here. At 6 fps a wrap is 167 ms of device time between frames, at 90 fps 11 ms."""
+    from retrocam.host_time import WRAPS_NS
+
+    wrap = WRAPS_NS["hardware_clock"]
+    run = simulate(5, 12.0, fps=fps)
+    device = (run.device - run.device[0] + wrap - 3 * 10**9) % wrap
+    latency = round(LATENCY_MS * 1e6)
+    mapper = ClockMapper(latency_ns=latency, wrap_ns=wrap)
+    stamps = mapped(Run(run.host, device, run.arrival), mapper)
+    assert mapper.resets == 0
+    # The wrap changes nothing: the stamps are those of the same clock without one.
+    unwrapped = mapped(run, ClockMapper(latency_ns=latency))
+    assert np.array_equal(stamps, unwrapped)
+    # From 3 s on within 1.5 ms: at 6 fps a 0.5 s block has three frames to find a
+    # quick one among (measured 1.03 ms at 4 s on this seed, 0.13 ms from 5 s on).
+    assert errors_ms(run, stamps)[int(3 * fps) :].max() < 1.5
+    assert np.all(np.diff(stamps) >= 0) and np.all(stamps <= run.arrival - latency)
+
+
+def test_bursty_arrivals_change_nothing_once_settled() -> None:
+    """USB delivering three frames at once: each burst's first two frames arrive a frame
+    or two late. They lie above the envelope and do not move it."""
+    run = simulate(3, 20.0)
+    arrival = run.arrival.copy()
+    for i in range(0, len(arrival) - 2, 3):
+        arrival[i : i + 3] = arrival[i + 2]
+    latency = round(LATENCY_MS * 1e6)
+    mapper = ClockMapper(latency_ns=latency)
+    stamps = mapped(Run(run.host, run.device, arrival), mapper)
+    err = errors_ms(run, stamps)
+    # The last frame of each burst arrives as it would have: the envelope is theirs
+    # (measured 0.1 ms from 3 s on).
+    assert err[int(3 * FPS) :].max() < 1.0
+    assert mapper.resets == 0
+    assert np.all(np.diff(stamps) >= 0) and np.all(stamps <= arrival - latency)
