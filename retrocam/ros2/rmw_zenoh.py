@@ -22,8 +22,8 @@ graph (``ros2 node list``, ``ros2 topic list``, ``ros2 topic info -v``)::
 Names are mangled (every ``/`` becomes ``%``; the default enclave and
 namespace ``/`` read ``%``), ``<zid>`` is the Zenoh session's id, and the QoS
 is written as ``qos.qos_keyexpr`` says. Ids are numbered as rmw_zenoh numbers
-the entities of one context: one counter from 0, the node first, then each
-publisher in the order it is created.
+the entities of one context: one counter per Zenoh session from 0, shared by
+its nodes and publishers in the order they are created.
 
 **The attachment** of every sample, 33 bytes little-endian: an int64 sequence
 number (from 1, per publisher), the int64 source timestamp in ns since the
@@ -68,6 +68,17 @@ GID_SIZE = 16
 ATTACHMENT = struct.Struct("<qqB16s")  # 33 bytes
 #: rmw_zenoh's SAMPLE_MISS_DETECTION_HEARTBEAT_PERIOD for reliable transient-local publishers.
 HEARTBEAT_PERIOD_S = 0.5
+
+
+#: One entity counter per Zenoh session (by its id), as rmw_zenoh has one per context.
+_counters: dict[str, itertools.count[int]] = {}
+_counters_lock = threading.Lock()
+
+
+def _entity_ids(zid: str) -> itertools.count[int]:
+    """The entity counter of the session ``zid``: nodes and publishers share it, from 0."""
+    with _counters_lock:
+        return _counters.setdefault(zid, itertools.count())
 
 
 def check_zenoh() -> None:
@@ -243,7 +254,9 @@ class RmwZenohNode:
         self.namespace = namespace
         self.name = name
         self.zid = str(session.info.zid())
-        self._ids = itertools.count()
+        # Shared by every node of this session: two nodes never have one id
+        # (``next`` on an itertools.count is atomic).
+        self._ids = _entity_ids(self.zid)
         self.node_id = next(self._ids)
         self.token_key = node_token(domain_id, self.zid, self.node_id, enclave, namespace, name)
         self._lock = threading.Lock()

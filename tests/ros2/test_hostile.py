@@ -456,3 +456,25 @@ def test_a_redeclared_marker_topic_is_a_new_publisher_to_rmw_zenoh(
     finally:
         peer.close()
         session.close()
+
+
+def test_two_nodes_on_one_session_number_their_entities_with_one_counter() -> None:
+    # rmw_zenoh numbers the entities of a context (one Zenoh session) with one counter,
+    # nodes included: the graph cache tells nodes of one session apart by that id.
+    own = free_port()
+    session = open_session(ZenohOptions(listen=(f"tcp/127.0.0.1:{own}",), connect=()))
+    peer = RmwZenohPeer([f"tcp/127.0.0.1:{own}"])
+    try:
+        a = open_node(session, "rmw_zenoh", name="retrocam")
+        a.publisher("/a", messages.POSE_ARRAY)
+        b = open_node(session, "rmw_zenoh", name="retrocam")  # a namesake on the same session
+        b.publisher("/b", messages.POSE_ARRAY)
+        assert _wait(lambda: len(peer.discover()) == 4, 10.0)
+        ids = sorted((e.node_id, e.entity_id) for e in peer.entities)
+        assert len({e.entity_id for e in peer.entities}) == 4, ids
+        assert len({e.node_id for e in peer.entities if e.kind == "NN"}) == 2, ids
+        a.close()
+        b.close()
+    finally:
+        peer.close()
+        session.close()
