@@ -350,15 +350,23 @@ def extrinsic_covariance(lever_m: FloatArray, cfg: FusionConfig) -> FloatArray:
     themselves allow there. The error is the same in every pair, not noise that
     averages out, which is why it belongs to the IR pose and not to the fused one.
     """
-    s_phi = np.radians(cfg.extrinsic_rotation_deg) ** 2
+    s_phi = float(np.radians(cfg.extrinsic_rotation_deg)) ** 2
     s_tau = cfg.extrinsic_translation_m**2
-    L = np.asarray(lever_m, dtype=np.float64)
+    x, y, z = np.asarray(lever_m, dtype=np.float64).reshape(3).tolist()
     # d(position)/d(phi) = -[lever]x; d(rotation)/d(phi) = I.
-    A = np.zeros((6, 3))
-    A[:3] = -np.array([[0.0, -L[2], L[1]], [L[2], 0.0, -L[0]], [-L[1], L[0], 0.0]])
-    A[3:] = np.eye(3)
+    A = np.array(
+        [
+            [0.0, z, -y],
+            [-z, 0.0, x],
+            [y, -x, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+        ]
+    )
     out = s_phi * (A @ A.T)
-    out[:3, :3] += s_tau * np.eye(3)
+    for k in range(3):
+        out[k, k] += s_tau
     return out
 
 
