@@ -7,8 +7,11 @@ one place a user looks. Without one, ``ROS_DOMAIN_ID`` is honoured as every
 ROS 2 node honours it (set it in the unit with ``Environment=``), and without
 that the domain is 0, ROS 2's default.
 
-Valid ids are 0 to 232: the range ROS 2 documents for DDS's port arithmetic,
-which rmw_zenoh keeps so that one id means the same on every middleware.
+Valid ids are 0 to 232: the range ROS 2 documents, from DDS's port
+arithmetic. rmw_zenoh itself takes any id (it only writes it into keys,
+``rmw_init.cpp``), but a robot whose nodes use DDS too, or reach retrocam
+through zenoh-bridge-ros2dds, cannot go beyond 232, so retrocam keeps to the
+range every middleware shares.
 """
 
 from __future__ import annotations
