@@ -22,7 +22,7 @@ built again; ``RETROCAM_AOT=0`` also forces the fallback.
 
 Known limits: ``numba.pycc`` is deprecated by numba (pending removal; still in
 0.68); its functions do not release the GIL, so the colour and IR halves of a
-pair refine one after the other (0.1 ms a pair on the D435 bag).
+pair refine one after the other (0.1-0.2 ms a pair on the D435 bag).
 """
 
 from __future__ import annotations
