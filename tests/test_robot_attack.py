@@ -645,3 +645,23 @@ def test_bursty_arrivals_change_nothing_once_settled() -> None:
     assert err[int(3 * FPS) :].max() < 1.0
     assert mapper.resets == 0
     assert np.all(np.diff(stamps) >= 0) and np.all(stamps <= arrival - latency)
+
+
+def test_a_live_camera_with_a_blocking_queue_is_waited_for_by_the_clock() -> None:
+    """``queue: block`` on a device makes its results lossless, but it is no recording
+    (the daemon announces only cameras that can wait): a device that is unplugged must
+    not stop the others, so it is waited for with the deadline."""
+    tree = _tree()
+    capture = Capture()
+    fuser, worker = _fuser(tree, capture)
+    for seq in (1, 2):
+        fuser.submit(_result("left", seq, [_seen_by(tree, "left")]), lossless=True)
+        fuser.submit(_result("right", seq, [_seen_by(tree, "right")]), lossless=True)
+    time.sleep(0.05)
+    fuser.submit(_result("left", 3, [_seen_by(tree, "left")]), lossless=True)  # right is away
+    deadline = time.monotonic() + 2.0
+    while len(capture.robot) < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(capture.robot) == 3  # after one frame interval (33 ms), not at close
+    assert fuser.counters()["timeouts"] == 1
+    _finish(fuser, worker)

@@ -334,6 +334,10 @@ class Daemon:
             for name, run in self.runners.items():
                 policy = self._policy(run)
                 pipeline.add_camera(name, policy, stages=stages[name])
+                if pipeline.robot is not None and run.camera.can_wait:
+                    # A recording read as fast as it goes: the fuser waits for it by its
+                    # results, not the wall clock (a live camera with queue: block is not one).
+                    pipeline.robot.expect(name)
             for spec in specs:
                 spec.output.serve(self)
             pipeline.start()

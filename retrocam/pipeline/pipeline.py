@@ -149,10 +149,8 @@ class Pipeline:
     def attach_robot(self, robot: RobotFuser) -> None:
         """Hand every camera's results (after its stages) to ``robot`` too; call before ``start``."""
         self.robot = robot
-        for name, d in self._deliveries.items():
+        for d in self._deliveries.values():
             d.robot = robot
-            if d.lossless:
-                robot.expect(name)
 
     def add_camera(
         self,
@@ -175,8 +173,6 @@ class Pipeline:
             self.robot,
         )
         self._handed[name] = 0
-        if self.robot is not None and policy == "block":
-            self.robot.expect(name)
 
     def start(self) -> None:
         """Start the output, delivery and worker threads.

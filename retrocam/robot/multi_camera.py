@@ -39,9 +39,10 @@ so a replay stays lossless). The fuser's own thread then:
    without any marker is published empty, so a consumer learns that nothing
    was seen.
 
-**Recordings.** A recording (a lossless camera, announced by ``expect``) is
-replayed as fast as it can be read, or at a speed of its own, and may run
-far ahead of another: a wall-clock wait would make what is fused depend on
+**Recordings.** A recording read as fast as it goes (a camera that can
+wait, ``Camera.can_wait``, announced by ``expect``; a live camera with
+``queue: block`` is not one, since a device that is away must not stop the
+others) may run far ahead of another: a wall-clock wait would make what is fused depend on
 the machine's speed. So an instant begun by a recording's result waits,
 without a deadline, for every other mounted recording that has not finished
 (``finish``, from the pipeline once a camera's last pair is handed on) and
