@@ -166,8 +166,9 @@ def test_the_built_kernel_gives_numbas_corners_bit_for_bit(
 
 def test_a_replay_with_the_built_kernel_never_imports_numba(built_dir: Path) -> None:
     code = (
+        "import contextlib, io, os\n"
         "from pathlib import Path\n"
-        "import contextlib, io\n"
+        "os.environ.pop('RETROCAM_AOT', None)\n"
         "import retrocam.corners.aot as aot\n"
         f"aot.directory = lambda: Path({str(built_dir)!r})\n"
         "from retrocam.cli.main import main\n"
