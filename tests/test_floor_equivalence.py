@@ -27,7 +27,17 @@ from retrocam.detect import (
 )
 from retrocam.fuse import FusionConfig, MarkerPose, fuse
 from retrocam.geometry import Transform, rotation_angle
-from retrocam.pose_covariance import clipped_near, corner_noise, model_for, with_covariances
+from retrocam.pose_covariance import (
+    CornerNoise,
+    clipped_near,
+    corner_noise,
+    model_for,
+    pixel_jacobian,
+    pixel_jacobians,
+    pose_covariance,
+    pose_covariances,
+    with_covariances,
+)
 from retrocam.result import PairResult
 from retrocam.sim.sensors import preset
 from retrocam.stages.registry import StageConfig, build_stages
@@ -193,3 +203,33 @@ def test_tracker_states_are_the_stored_ones(ref: dict[str, Any]) -> None:
                 _same(_cov(m.track.cov_measured), ref[p + "cov_measured"], p + " measured cov")
         stored = {str(a): str(b) for a, b in ref[f"{name}/counters"]}
         assert {a: str(b) for a, b in stage.counters().items()} == stored, name
+
+
+def _noise() -> CornerNoise:
+    return CornerNoise(np.array([0.1, 0.12, 0.09, 0.11]), 0.05, 1.0, np.full(4, 90.0), np.ones(4))
+
+
+def test_solutions_together_give_what_each_gives_alone(ref: dict[str, Any]) -> None:
+    # Stacked arrays run the same formulas; only the order of a few sums may differ.
+    p = next(_detections(ref, "d435_headon", 0, "color"))
+    det = _stored_detection(ref, p, "color")
+    assert len(det.candidates) == 2
+    cam = preset("d435").color
+    obj = marker_object_points(float(ref[p + "size"]))
+    poses = [c.T_cam_marker for c in det.candidates]
+    errs = [c.reproj_px for c in det.candidates]
+    together = pose_covariances(poses, errs, obj, det.corners_px, cam, _noise())
+    for T, e, cov in zip(poses, errs, together, strict=True):
+        alone = pose_covariance(T, obj, det.corners_px, cam, _noise(), e)
+        assert cov is not None and alone is not None
+        _same(cov, alone, "together vs alone")
+        _same(pixel_jacobians([T], obj, cam)[0], pixel_jacobian(T, obj, cam), "jacobian")
+
+
+def test_a_quad_without_an_outward_direction_has_no_covariance() -> None:
+    # A corner on the quad's centre: no in/out direction for the common error (before,
+    # a division by zero made the covariance NaN, hence None; now it says so directly).
+    corners = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0], [1.0, 1.0]])
+    T = Transform.from_euler_xyz((0.3, 0.2, 0.0), (0.0, 0.0, 1.0))
+    obj = marker_object_points(0.15)
+    assert pose_covariance(T, obj, corners, preset("d435").color, _noise(), 0.1) is None
