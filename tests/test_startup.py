@@ -9,6 +9,7 @@ process has imported everything already.
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from collections.abc import Callable
@@ -202,3 +203,22 @@ def test_without_a_built_module_numba_compiles_the_kernel(built_dir: Path) -> No
         "assert aot.load() is None and aot.refine_all_for(np.uint8) is edge_kernels.refine_all"
     )
     assert "numba" in _loaded_after(code)
+
+
+def test_a_build_beside_the_package_is_found_by_a_user_who_cannot_write_there(
+    built_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The owner builds beside the code; the service user's own cache directory is elsewhere."""
+    package = tmp_path / "corners"
+    (package / "__pycache__").mkdir(parents=True)
+    for name in aot.SOURCES:
+        (package / name).write_bytes((aot.HERE / name).read_bytes())
+    built = next(built_dir.glob(f"{aot.module_name()}*.so"))
+    shutil.copy(built, package / "__pycache__" / built.name)
+    monkeypatch.setattr(aot, "HERE", package)
+    monkeypatch.setattr(aot, "directory", lambda: tmp_path / "service-cache")
+    monkeypatch.setattr(aot, "_loaded", aot._UNTRIED)
+    monkeypatch.delenv("RETROCAM_AOT", raising=False)
+    module = aot.load()
+    assert module is not None
+    assert Path(module.__file__).parent == package / "__pycache__"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 from ..errors import RetrocamError
 
@@ -32,9 +33,13 @@ def run(args: argparse.Namespace) -> int:
             raise RetrocamError(f"building the corner kernel failed: {exc}") from exc
         print(f"built {path}")
         return 0
-    where = aot.directory()
-    if aot.import_from(where) is None:
-        print(f"not built for this computer (key {aot.key()}, in {where}): numba is used")
+    module = aot.load()
+    if module is None and os.environ.get("RETROCAM_AOT") == "0":
+        print("RETROCAM_AOT=0 is set: numba is used")
         return 1
-    print(f"built for this computer (key {aot.key()}, in {where})")
+    if module is None:
+        where = aot.directory()
+        print(f"not built for this computer (key {aot.key()}; builds go to {where}): numba is used")
+        return 1
+    print(f"built for this computer: {module.__file__}")
     return 0

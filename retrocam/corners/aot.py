@@ -138,7 +138,12 @@ def load() -> Any | None:
         _loaded = None
         if os.environ.get("RETROCAM_AOT", "1") == "0":
             return None
-        _loaded = import_from(directory())
+        # Beside the package first: a build by the installation's owner lands there
+        # and a service user who may not write there still reads it.
+        for where in dict.fromkeys((HERE / "__pycache__", directory())):
+            _loaded = import_from(where)
+            if _loaded is not None:
+                break
         return _loaded
 
 
