@@ -214,7 +214,7 @@ def record() -> dict[str, np.ndarray]:
 def main() -> None:
     data = record()
     PATH.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(PATH, **data)
+    np.savez_compressed(PATH, **data)  # type: ignore[arg-type]
     print(f"wrote {PATH} ({PATH.stat().st_size / 1e3:.0f} kB, {len(data)} arrays)")
     for name in SEQUENCES:
         amb = []
