@@ -114,6 +114,8 @@ def built_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """
     if aot.import_from(aot.directory()) is not None:
         return aot.directory()
+    if not any(shutil.which(c) for c in ("cc", "gcc", "clang")):
+        pytest.skip("no C compiler here: numba.pycc needs one to build the module")
     where = tmp_path_factory.mktemp("aot")
     aot.build(where)
     return where
