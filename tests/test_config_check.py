@@ -260,3 +260,19 @@ def test_urls_and_options_without_the_sdk(bare_python: Path) -> None:
     assert (
         "needs pyrealsense2" in done.stdout and "pip install 'retrocam[realsense]'" in done.stdout
     )
+
+
+def test_a_garbage_ros_domain_id_fails_the_check_as_it_fails_the_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The domain of an rmw_zenoh output without ``domain_id`` comes from the environment."""
+    path = tmp_path / "c.yaml"
+    path.write_text(
+        "cameras:\n  front: {backend: synthetic}\noutputs:\n  - zenoh: {ros2: rmw_zenoh}\n"
+    )
+    monkeypatch.setenv("ROS_DOMAIN_ID", "robot7")
+    assert main(["run", "--check", "-c", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "ROS_DOMAIN_ID='robot7'" in err and "Traceback" not in err
+    monkeypatch.setenv("ROS_DOMAIN_ID", "7")
+    assert main(["run", "--check", "-c", str(path)]) == 0

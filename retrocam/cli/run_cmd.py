@@ -119,6 +119,13 @@ def check(config: Config) -> str:
     MarkerDetector(dictionary, config.markers, config.detection.color, "color", "detection.color")
     MarkerDetector(dictionary, config.markers, config.detection.ir, "ir", "detection.ir")
     build_stages(config.stages, "check")  # stages are cheap to build and hold no resources
+    for out in config.outputs:
+        # A zenoh output's ROS 2 domain may come from ROS_DOMAIN_ID, which only the
+        # environment the daemon runs in can say: checked here as the run checks it.
+        if out.kind == "zenoh" and getattr(out.options, "ros2", "none") == "rmw_zenoh":
+            from ..ros2.domain import resolve_domain_id
+
+            resolve_domain_id(out.options.domain_id)
     cameras = [
         name if cam.enabled else f"{name} (disabled)" for name, cam in config.cameras.items()
     ]
