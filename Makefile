@@ -30,7 +30,11 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
+# Bytecode is compiled first, as an installed package has it: the suite starts retrocam in
+# many subprocesses, and where PYTHONDONTWRITEBYTECODE is set each one would compile every
+# module from source again (0.26 s each).
 pytest: $(STAMP)
+	@$(BIN)/python -m compileall -q retrocam tests bench > /dev/null
 	$(BIN)/pytest
 
 # Regenerate the recordings the fake cameras replay (see fakes/README.md): the
