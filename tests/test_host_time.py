@@ -505,8 +505,22 @@ def test_a_kinect_frame_counter_clock_is_mapped_with_its_drift(tmp_path: Path) -
     calib = write_iai_calibration(tmp_path / "calib", kinect_pair(0))
     streams = {"color": FakeOniStream("color"), "ir": FakeOniStream("ir")}
     # The stand-in delivers at 30 fps and stamps frame n at n x 33369 us, as the driver does:
-    # its clock runs 1070 ppm fast, 8.6 ms too much over 8 s.
-    with Kinect2Camera("kinect", uri="Dummy", calibration=calib, streams=streams) as cam:
+    # its clock runs 1070 ppm fast, 8.6 ms too much over 8 s. The host clock is the one
+    # stand-in beyond the driver: a frame arrives 2 ms after its due time on the true 30 fps
+    # schedule, plus up to 5 ms of scheduling delay. On the real clock, arrivals depend on
+    # how busy the test process is (its other threads hold the GIL), and a stretch of
+    # seconds with no frame on time once moved the envelope by 800 ppm.
+    rng = np.random.default_rng(3)
+    t0 = time.time_ns()
+
+    def host_clock() -> int:
+        stream = streams["color" if threading.current_thread().name.endswith("color") else "ir"]
+        n = stream.index - 1  # the frame read_frame just returned
+        return t0 + round(n * 1e9 / 30) + 2_000_000 + int(rng.exponential(1e6)) % 5_000_000
+
+    with Kinect2Camera(
+        "kinect", uri="Dummy", calibration=calib, streams=streams, clock=host_clock
+    ) as cam:
         pairs = [cam.read(timeout=3.0) for _ in range(240)]
         state = cam.clock_state()
     assert {p.stamp_source for p in pairs} == {"mapped"}
@@ -515,13 +529,9 @@ def test_a_kinect_frame_counter_clock_is_mapped_with_its_drift(tmp_path: Path) -
     frames = last.color.seq - first.color.seq
     assert last.stamp_ns - first.stamp_ns == frames * 33_369_000
     host_error_ms = (last.host_stamp_ns - first.host_stamp_ns - frames * 1e9 / 30) / 1e6
-    # The drift is found: measured -1080 to -1101 ppm in 8 s runs on two cores at a load
-    # average of 9, with arrivals up to 70 ms late (p99); once -650 ppm at a load of 10,
-    # where for seconds no frame arrived on time, so the lower envelope sat a few ms high
-    # at one end. The estimator's accuracy is pinned by the simulated clocks above; this
-    # checks that the Kinect's counter reaches the mapper and its drift is found, with a
-    # tolerance that a clock taken as exact (0 ppm) can never pass.
-    assert -1700 < state.drift_ppm < -450, state
+    # The drift is found (the simulated clocks above pin the estimator's accuracy; this
+    # checks that the Kinect's counter reaches it through the backend).
+    assert state.drift_ppm == pytest.approx(-1070, abs=100), state
     # So the host stamps advance at the true 30 fps, not the counter's. Each end is off by
     # about the smallest delay among its neighbours' arrivals, and the mapping at 2 s has
     # seen few: measured -2.8, -0.24 and -0.32 ms over the same runs, against the 6.5 ms

@@ -210,6 +210,7 @@ class Kinect2Camera(Camera):
                 self._flip[s],
                 limits.get(s),
                 runtime.wait_ready if streams[s] in self._owned_streams else None,
+                clock=self.now_ns,
             )
             for s in names
         }

@@ -142,8 +142,10 @@ class StreamReader:
         flip: bool = False,
         limit: int | None = None,
         wait_ready: Callable[[Any, float], bool] | None = None,
+        clock: Callable[[], int] = time.time_ns,
     ) -> None:
         self.name = stream_name
+        self.clock = clock
         self.wait_ready = wait_ready
         self.stream = stream
         self.flip = flip
@@ -197,12 +199,15 @@ class StreamReader:
                 if self.wait_ready is not None and not self.wait_ready(self.stream, 0.1):
                     continue
                 frame = self.stream.read_frame()
+                # Arrival is when the driver handed the frame over, before the conversion
+                # (a 1920x1080 colour frame takes milliseconds, more when the GIL is busy).
+                arrived_ns = self.clock()
                 raw = RawFrame(
                     self.name,
                     convert(self.name, frame, self.flip),
                     int(frame.timestamp),
                     int(frame.frameIndex),
-                    time.time_ns(),
+                    arrived_ns,
                 )
             except Exception as exc:  # driver errors end this reader and are reported by read
                 if self._running.is_set():
