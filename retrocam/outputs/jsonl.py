@@ -51,10 +51,14 @@ class _JsonLines(Output):
         self.lines = 0
 
     def write(self, result: PairResult) -> None:
-        if self._stream is None:
-            return
+        if self._stream is not None:
+            self._write_line(result_json(result))
+
+    def _write_line(self, line: str) -> None:
+        """One JSON line (pair or robot); flushed every ``flush_every`` lines."""
+        assert self._stream is not None
         try:
-            self._stream.write(result_json(result) + "\n")
+            self._stream.write(line + "\n")
             self.lines += 1
             self._pending += 1
             if self._pending >= self._flush_every:
@@ -73,19 +77,8 @@ class _JsonLines(Output):
         return self._robot_lines
 
     def write_robot(self, result: RobotResult) -> None:
-        if not self._robot_lines or self._stream is None:
-            return
-        try:
-            self._stream.write(dumps(robot_to_dict(result)) + "\n")
-            self.lines += 1
-            self._pending += 1
-            if self._pending >= self._flush_every:
-                self.flush()
-        except BrokenPipeError:
-            self._stream = None
-        except OSError as exc:
-            msg = f"{self.name}: cannot write: {exc.strerror or exc}"
-            raise RecordingError(msg) from None
+        if self._robot_lines and self._stream is not None:
+            self._write_line(dumps(robot_to_dict(result)))
 
     def flush(self) -> None:
         if self._stream is None:
