@@ -251,11 +251,15 @@ def records_end(data: bytes) -> int:
     return p
 
 
-def resync(b: Any, start: int, size: int) -> int | None:
-    """The offset of the next chunk after ``start`` that passes its checks, or None."""
+def resync(b: Any, start: int, size: int, before: int | None = None) -> int | None:
+    """The offset of the next chunk after ``start`` that passes its checks, or None.
+
+    With ``before``, only a chunk starting before that offset is looked for.
+    """
     p = start
+    stop = size if before is None else min(before, size)
     while True:
-        p = b.find(b"\x06", p, size)
+        p = b.find(b"\x06", p, stop)
         if p < 0:
             return None
         try:

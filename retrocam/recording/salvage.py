@@ -222,6 +222,11 @@ def scan(path: Path) -> Scan:
                 if o + 9 + length > size:
                     raise BadRecordError("record cut off")
                 s, e = o + 9, o + 9 + length
+                # An overwritten length must not carry the scan over good chunks: a record
+                # that is not a chunk holds none, so a chunk that passes its checks inside it
+                # means the length is wrong.
+                if resync(b, s, size, before=e) is not None:
+                    raise BadRecordError(f"record type 0x{op:02x} has a damaged length")
                 if op in (OP_SCHEMA, OP_CHANNEL):
                     _add_definitions(result, b, s, e, op)
                 elif op == OP_MESSAGE:

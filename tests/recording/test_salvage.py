@@ -341,6 +341,23 @@ def test_the_cuts_that_gave_tracebacks_give_pairs_or_one_line(
     assert (cut == -1) == (len(intact) == PAIRS)
 
 
+def test_an_overwritten_length_between_chunks_loses_no_chunk(
+    tmp_path: Path, stored: Path, small_pairs: list[FramePair]
+) -> None:
+    """A message index after a chunk whose length is overwritten must not carry the scan on.
+
+    Its new length still fits in the file, so a scan that trusted it jumped into
+    the middle of a later chunk and lost the good chunks it stepped over.
+    """
+    data = bytearray(stored.read_bytes())
+    first = salvage.scan(stored).chunks[0]
+    index_at = first.records_start + first.records_length  # the first message index record
+    assert data[index_at] == 0x07
+    data[index_at + 2] ^= 0xA5  # the length's second byte: the record now reaches far on
+    got = _check_salvage(tmp_path, bytes(data), set(pair_chunks_cached(stored)), small_pairs)
+    assert got == PAIRS
+
+
 @SWEEP
 @given(fraction=st.floats(0.0, 1.0))
 def test_truncation_anywhere_salvages_every_intact_chunk(
