@@ -37,7 +37,7 @@ from .corners.warm_up import warm_up
 from .errors import ConfigError
 from .frames import Frame, Stream
 from .geometry import FloatArray, Transform
-from .ir_preprocess import ToneMapConfig, suppress_dots, tone_map
+from .ir_preprocess import ToneMapConfig, describe_tone_map, suppress_dots, tone_map
 from .pose_covariance import clipped_near, model_for, with_covariances
 from .schema import check, positive
 
@@ -406,6 +406,17 @@ class MarkerDetector:
         (``tone_map_ms``, and ``finish``'s ``refine_ms`` and ``pnp_ms``), as
         ``StageTimes`` names them; without it, so does the dict of an enclosing
         ``timing()`` on this thread."""
+        return self.detect_seen(image, camera, emitter_on, times)[0]
+
+    def detect_seen(
+        self,
+        image: NDArray[Any],
+        camera: CameraModel | None = None,
+        emitter_on: bool | None = None,
+        times: dict[str, float] | None = None,
+    ) -> tuple[list[Detection], NDArray[np.uint8]]:
+        """``detect_image``'s detections and the prepared 8-bit image they were found in
+        (what a viewer shows: the tone-mapped IR, not the raw 16-bit one)."""
         if times is None:
             times = getattr(self._local, "times", None)
         t0 = time.perf_counter()
@@ -413,7 +424,17 @@ class MarkerDetector:
         if times is not None:
             times["tone_map_ms"] = times.get("tone_map_ms", 0.0) + _ms_since(t0)
         corners, ids = self.find_corners(gray)
-        return self.finish(image, gray, corners, ids, camera, times)
+        return self.finish(image, gray, corners, ids, camera, times), gray
+
+    def describe_prepare(self, image: NDArray[Any], emitter_on: bool | None = None) -> str:
+        """How ``prepare`` turns ``image`` into what the detector sees, for viewers:
+        ``grey``, or the IR tone map (``percentile 1-99.99 %``) and dot removal."""
+        if image.ndim == 3:
+            return "grey"
+        out = describe_tone_map(self.cfg.tone_map, image.dtype)
+        if self.cfg.suppress_dots and emitter_on is not False:
+            out += f", dots removed ({self.cfg.dot_kernel_px} px)"
+        return out
 
     @property
     def min_distance_to_border(self) -> int:
@@ -510,7 +531,13 @@ class MarkerDetector:
     def detect(self, frame: Frame, times: dict[str, float] | None = None) -> list[Detection]:
         """Markers in a frame, with poses in the frame's optical frame (``times``: as for
         ``detect_image``)."""
+        return self.detect_frame(frame, times)[0]
+
+    def detect_frame(
+        self, frame: Frame, times: dict[str, float] | None = None
+    ) -> tuple[list[Detection], NDArray[np.uint8]]:
+        """``detect``'s detections and the prepared image they were found in (``detect_seen``)."""
         emitter = frame.metadata.get("emitter_on")
-        return self.detect_image(
+        return self.detect_seen(
             frame.image, frame.model, None if emitter is None else bool(emitter), times
         )

@@ -112,6 +112,22 @@ def tone_map(image: NDArray[Any], cfg: ToneMapConfig | None = None) -> NDArray[n
     return _to_u8(out, cfg.gamma)
 
 
+def describe_tone_map(cfg: ToneMapConfig, dtype: Any) -> str:
+    """The tone map ``tone_map(image of dtype, cfg)`` applies, in words (``percentile
+    1-99.99 %``, ``none``, ``16-bit >> 8``), for viewers that show the mapped image."""
+    method = cfg.method
+    if method == "auto":
+        method = "percentile" if np.dtype(dtype) == np.uint16 else "none"
+    gamma = f", gamma {cfg.gamma:g}" if cfg.gamma != 1.0 else ""
+    if method == "none":
+        return "none" if np.dtype(dtype) == np.uint8 else "16-bit >> 8"
+    if method == "percentile":
+        return f"percentile {cfg.low_percentile:g}-{cfg.high_percentile:g} %{gamma}"
+    if method == "linear":
+        return f"linear 0-{cfg.max_value}{gamma}"
+    return "kinect_sdk"
+
+
 def histogram_percentiles(image: NDArray[Any], percents: tuple[float, ...]) -> tuple[float, ...]:
     """Exact percentiles (lower value) of an integer image, from its histogram."""
     counts = np.bincount(image.reshape(-1), minlength=256)

@@ -6,6 +6,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import numpy as np
+from numpy.typing import NDArray
+
 from .detect import Detection
 from .frames import FramePair
 from .fuse import MarkerPose
@@ -80,6 +83,10 @@ class PairResult:
         times: stage timings.
         ir_skipped: True when IR detection was skipped for this pair.
         annotations: what stages added, by stage name (empty without stages).
+        ir_seen: the 8-bit IR image the detector searched (tone-mapped, dots removed;
+            the raw image itself when it needed neither), None when IR was skipped.
+            Viewers show this: raw 16-bit IR looks black in most of them.
+        ir_seen_as: how ``ir_seen`` was made from the raw image (``percentile 1-99.99 %``).
     """
 
     pair: FramePair
@@ -89,3 +96,5 @@ class PairResult:
     times: StageTimes = StageTimes()
     ir_skipped: bool = False
     annotations: Mapping[str, Any] = field(default_factory=dict)
+    ir_seen: NDArray[np.uint8] | None = field(default=None, repr=False)
+    ir_seen_as: str = ""

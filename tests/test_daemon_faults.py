@@ -256,7 +256,7 @@ def test_processing_that_fails_on_every_pair_fails_the_run_and_logs_once(
     def broken(self: MarkerDetector, frame: object) -> list[object]:
         raise RuntimeError("a detector that cannot run")
 
-    monkeypatch.setattr(MarkerDetector, "detect", broken)
+    monkeypatch.setattr(MarkerDetector, "detect_frame", broken)
     cfg = parse_config(
         {
             "cameras": {

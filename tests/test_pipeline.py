@@ -113,7 +113,7 @@ def test_a_pair_that_breaks_detection_is_counted_and_skipped(
 ) -> None:
     out = Collect()
     rgb, ir = detectors()
-    original = rgb.detect
+    original = rgb.detect_frame
     bad_seq = 2
 
     def flaky(frame):  # type: ignore[no-untyped-def]
@@ -121,7 +121,7 @@ def test_a_pair_that_breaks_detection_is_counted_and_skipped(
             raise RuntimeError("simulated detector bug")
         return original(frame)
 
-    monkeypatch.setattr(rgb, "detect", flaky)
+    monkeypatch.setattr(rgb, "detect_frame", flaky)
     pipe = Pipeline(rgb, ir, [out], config=PipelineConfig(workers=2))
     pipe.add_camera("a", "block")
     pipe.start()

@@ -20,6 +20,9 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Literal
 
+import numpy as np
+from numpy.typing import NDArray
+
 from ..detect import Detection, MarkerDetector
 from ..frames import Frame, FramePair
 from ..fuse import FusionConfig, fuse
@@ -89,11 +92,11 @@ class PairProcessor:
     @staticmethod
     def _timed(
         detector: MarkerDetector, frame: Frame
-    ) -> tuple[list[Detection], float, dict[str, float]]:
+    ) -> tuple[list[Detection], float, dict[str, float], NDArray[np.uint8]]:
         t0 = time.perf_counter()
         with detector.timing() as steps:
-            dets = detector.detect(frame)
-        return dets, (time.perf_counter() - t0) * 1000.0, steps
+            dets, seen = detector.detect_frame(frame)
+        return dets, (time.perf_counter() - t0) * 1000.0, steps, seen
 
     def process(
         self, pair: FramePair, queued_ms: float = 0.0, detect_ir: bool = True
@@ -103,8 +106,10 @@ class PairProcessor:
         if self.search is not None:
             return self._process_search(self.search, pair, queued_ms, detect_ir, t0)
         future = self._pool.submit(self._timed, self.color, pair.color) if self._pool else None
-        ir_dets, ir_ms, ir_steps = self._timed(self.ir, pair.ir) if detect_ir else ([], 0.0, {})
-        color_dets, color_ms, color_steps = (
+        ir_dets, ir_ms, ir_steps, ir_seen = (
+            self._timed(self.ir, pair.ir) if detect_ir else ([], 0.0, {}, None)
+        )
+        color_dets, color_ms, color_steps, _ = (
             future.result() if future else self._timed(self.color, pair.color)
         )
         t1 = time.perf_counter()
@@ -119,7 +124,16 @@ class PairProcessor:
             **_steps(color_steps, ir_steps),
         )
         return PairResult(
-            pair, tuple(color_dets), tuple(ir_dets), tuple(markers), times, not detect_ir
+            pair,
+            tuple(color_dets),
+            tuple(ir_dets),
+            tuple(markers),
+            times,
+            not detect_ir,
+            ir_seen=ir_seen,
+            ir_seen_as=self.ir.describe_prepare(pair.ir.image, pair.emitter_on)
+            if detect_ir
+            else "",
         )
 
     def _process_search(
@@ -140,5 +154,14 @@ class PairProcessor:
             **_steps(color_cost.steps, ir_cost.steps),
         )
         return PairResult(
-            pair, tuple(color_dets), tuple(ir_dets), tuple(markers), times, not detect_ir
+            pair,
+            tuple(color_dets),
+            tuple(ir_dets),
+            tuple(markers),
+            times,
+            not detect_ir,
+            ir_seen=ir_cost.seen,
+            ir_seen_as=self.ir.describe_prepare(pair.ir.image, pair.emitter_on)
+            if detect_ir
+            else "",
         )

@@ -30,6 +30,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+from numpy.typing import NDArray
+
 from ..detect import Detection, MarkerDetector
 from ..frames import Frame
 from ..geometry import Transform
@@ -57,6 +60,7 @@ class StreamCost:
         steps: wall milliseconds by ``StageTimes`` field: ``tone_map_ms``,
             ``discovery_ms``, ``roi_detect_ms`` (OpenCV in the crops), ``refine_ms``,
             ``pnp_ms``.
+        seen: the prepared 8-bit image the detector searched (None when skipped).
     """
 
     how: How = "skipped"
@@ -69,6 +73,7 @@ class StreamCost:
     finish_ms: float = 0.0
     wall_ms: float = 0.0
     steps: dict[str, float] = field(default_factory=dict)
+    seen: NDArray[np.uint8] | None = field(default=None, repr=False)
 
     @property
     def cpu_ms(self) -> float:
@@ -149,5 +154,6 @@ def search_stream(
         (c4 - c3) * 1000.0,
         (time.perf_counter() - w0) * 1000.0,
         steps,
+        gray,
     )
     return dets, cost
