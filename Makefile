@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # The suite exercises the camera SDKs for real, so it installs them; where a wheel
 # does not exist for the platform, `make test EXTRAS=dev` runs without them.
-EXTRAS ?= dev,realsense,kinect2,zenoh
+EXTRAS ?= dev,realsense,kinect2,zenoh,foxglove
 
 .PHONY: run test lint typecheck pytest fakes bench docs clean
 
