@@ -16,7 +16,8 @@ rmw validators apply them):
 Substitutions such as ``{node}`` are not supported. Every check raises
 ``ConfigError`` with one line saying what is wrong with which name.
 
-No zenoh import here: the configuration checks these names anywhere.
+No zenoh import here: the configuration checks these names (and Zenoh key prefixes,
+``key_prefix``) anywhere, the transport's options included.
 """
 
 from __future__ import annotations
@@ -121,3 +122,14 @@ def dds_type_name(msgtype: str) -> str:
 def mangle(name: str) -> str:
     """A name as one chunk of a Zenoh key: every ``/`` becomes ``%`` (``/`` alone is ``%``)."""
     return name.replace("/", "%")
+
+
+def key_prefix(value: str) -> str | None:
+    """Check: chunks of a Zenoh key expression, with none of Zenoh's special characters."""
+    chunks = value.strip("/").split("/")
+    if not value.strip("/"):
+        return "must not be empty"
+    bad = set("*$?#") & set(value)
+    if bad or any(not c or c.strip() != c or any(ch.isspace() for ch in c) for c in chunks):
+        return "must be '/'-separated chunks without spaces or any of * $ ? #"
+    return None

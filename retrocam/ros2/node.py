@@ -105,13 +105,12 @@ def open_node(
         ConfigError: an invalid name, namespace, domain or mode.
     """
     from ..errors import ConfigError
-    from ..transport.zenoh_config import key_prefix
     from . import names
     from .domain import resolve_domain_id
 
     names.check_node(namespace, name)
     domain = resolve_domain_id(domain_id)
-    if bridge_prefix and (problem := key_prefix(bridge_prefix)):
+    if bridge_prefix and (problem := names.key_prefix(bridge_prefix)):
         msg = f"ROS 2 bridge prefix {bridge_prefix!r}: {problem}"
         raise ConfigError(msg)
     if mode == "rmw_zenoh":

@@ -72,13 +72,12 @@ from __future__ import annotations
 import logging
 import time
 from collections import OrderedDict
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from ..errors import ConfigError
 from ..result import PairResult
-from ..transport.zenoh_config import ZenohOptions
 from . import diagnostics, markers, messages, tf
 from .qos import Qos
 
@@ -105,10 +104,25 @@ MARKER_TOPIC_IDLE_S = 10.0
 _clock = time.monotonic
 
 
+class TopicOptions(Protocol):
+    """What the topics take from the output's options (the ``zenoh`` output's ``ZenohOptions``
+    has these fields; the transport's options are not imported here, as the transport
+    checks ROS names with this package)."""
+
+    @property
+    def node_name(self) -> str: ...
+    @property
+    def diagnostics_period_s(self) -> float: ...
+    @property
+    def max_marker_topics(self) -> int: ...
+    @property
+    def publish_tf(self) -> bool: ...
+
+
 class Ros2Topics:
     """The ROS 2 side of the output: publishers made on first use, messages when subscribed."""
 
-    def __init__(self, node: Ros2Node, cfg: ZenohOptions) -> None:
+    def __init__(self, node: Ros2Node, cfg: TopicOptions) -> None:
         self.node = node
         self.cfg = cfg
         self.static = tf.StaticTf()

@@ -52,7 +52,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from ..ros2.domain import domain_problem
-from ..ros2.names import namespace_problem, node_name_problem
+from ..ros2.names import key_prefix, namespace_problem, node_name_problem
 from ..schema import check, non_negative, positive
 
 Ros2Mode = Literal["rmw_zenoh", "bridge", "none"]
@@ -61,17 +61,6 @@ Ros2Mode = Literal["rmw_zenoh", "bridge", "none"]
 ROUTER_ENDPOINT = "tcp/localhost:7447"
 #: The daemon's own loopback endpoint, which the command-line clients connect to.
 DAEMON_ENDPOINT = "tcp/127.0.0.1:7448"
-
-
-def key_prefix(value: str) -> str | None:
-    """Check: chunks of a Zenoh key expression, with none of Zenoh's special characters."""
-    chunks = value.strip("/").split("/")
-    if not value.strip("/"):
-        return "must not be empty"
-    bad = set("*$?#") & set(value)
-    if bad or any(not c or c.strip() != c or any(ch.isspace() for ch in c) for c in chunks):
-        return "must be '/'-separated chunks without spaces or any of * $ ? #"
-    return None
 
 
 def ros2_mode(value: Ros2Mode | bool) -> Ros2Mode:
