@@ -69,103 +69,18 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 from ..outputs.worker import OutputWorker
 from ..result import PairResult
-from ..stats import Percentiles
 from .combine import Seen, combine, usable_covariance
 from .config import RobotConfig
 from .frames import FrameTree
+from .instants import DEFAULT_INTERVAL_S, CameraState, CameraView, Instant, RobotCounters
 from .result import Contribution, RobotMarker, RobotResult
 from .transform import pose_to_frame
 
 log = logging.getLogger(__name__)
-
-#: The frame interval assumed for a camera until two of its results have been seen.
-DEFAULT_INTERVAL_S = 1.0 / 30.0
-#: Stamp differences kept per camera for its observed frame interval (a median).
-INTERVAL_WINDOW = 15
-
-
-@dataclass(frozen=True, eq=False)
-class CameraView:
-    """One mounted camera's result in the output frame: its markers by id."""
-
-    camera: str
-    seq: int
-    stamp_ns: int
-    markers: dict[int, Seen]
-    arrived: float
-    lossless: bool
-
-
-@dataclass
-class _Camera:
-    """What the fuser knows of one camera's recent results."""
-
-    results: int = 0
-    last_arrival: float = -1e9
-    last_stamp_ns: int | None = None
-    intervals: deque[float] = field(default_factory=lambda: deque(maxlen=INTERVAL_WINDOW))
-    arrivals: deque[float] = field(default_factory=lambda: deque(maxlen=INTERVAL_WINDOW))
-    last_seen: dict[int, int] = field(default_factory=dict)  # marker id -> result number
-
-    def interval_s(self) -> float:
-        """The frame interval, from the stamps (a median)."""
-        return _median(self.intervals, DEFAULT_INTERVAL_S)
-
-    def pace_s(self) -> float:
-        """How often its results arrive here: the frame interval, or longer when
-        processing falls behind (a recording replayed as fast as it goes)."""
-        return max(self.interval_s(), _median(self.arrivals, 0.0))
-
-
-def _median(values: deque[float], default: float) -> float:
-    if not values:
-        return default
-    ordered = sorted(values)
-    return ordered[len(ordered) // 2]
-
-
-@dataclass
-class _Instant:
-    stamp_ns: int
-    started: float
-    views: dict[str, CameraView] = field(default_factory=dict)
-    moved_on: set[str] = field(default_factory=set)  # cameras whose later results arrived
-    awaited: dict[int, set[str]] = field(default_factory=dict)  # marker id -> cameras
-    emitted: set[int] = field(default_factory=set)
-    deadline: float | None = None  # set when the instant first waits for someone
-    recordings: set[str] = field(default_factory=set)  # recordings it waits for, unbounded
-    published: bool = False
-    timed_out: bool = False
-
-    def reported(self, camera: str) -> bool:
-        return camera in self.views or camera in self.moved_on
-
-    def markers(self) -> set[int]:
-        return {i for v in self.views.values() for i in v.markers}
-
-
-@dataclass
-class RobotCounters:
-    """The fuser's counters since it started (see the module docstring)."""
-
-    results_in: int = 0
-    dropped: int = 0
-    waits: int = 0
-    timeouts: int = 0
-    fused: int = 0
-    single: int = 0
-    inconsistent: int = 0
-    late: int = 0
-    results_out: int = 0
-    unmounted: int = 0
-    bad_covariance: int = 0
-    errors: int = 0
-    latency_ms: Percentiles = field(default_factory=Percentiles)
 
 
 class RobotFuser:
@@ -199,8 +114,8 @@ class RobotFuser:
         self._halt = threading.Event()
         self._busy = False
         self._holding = False  # markers pending publication (set by the fuser's thread)
-        self._cameras: dict[str, _Camera] = {}
-        self._pending: list[_Instant] = []
+        self._cameras: dict[str, CameraState] = {}
+        self._pending: list[Instant] = []
         self._recordings: set[str] = set()  # lossless cameras announced by ``expect``
         self._finished: set[str] = set()  # cameras that will submit nothing more
         self._news = False  # a camera finished: the fuser's thread looks again
@@ -383,7 +298,7 @@ class RobotFuser:
             T, cov = pose_to_frame(T_out, m.T_color_marker, cov)
             markers[m.id] = Seen(camera, pair.seq, stamp, T, cov)
         view = CameraView(camera, pair.seq, stamp, markers, arrived, lossless)
-        state = self._cameras.setdefault(camera, _Camera())
+        state = self._cameras.setdefault(camera, CameraState())
         if state.last_stamp_ns is not None and stamp > state.last_stamp_ns:
             state.intervals.append((stamp - state.last_stamp_ns) / 1e9)
         if state.results:
@@ -416,7 +331,7 @@ class RobotFuser:
             inst.deadline = inst.started + self._wait_s(waiting)
             self._counters.waits += 1
 
-    def _instant_for(self, camera: str, stamp: int, arrived: float) -> _Instant:
+    def _instant_for(self, camera: str, stamp: int, arrived: float) -> Instant:
         candidates = [
             i
             for i in self._pending
@@ -424,7 +339,7 @@ class RobotFuser:
         ]
         if candidates:
             return min(candidates, key=lambda i: abs(i.stamp_ns - stamp))
-        inst = _Instant(stamp, arrived)
+        inst = Instant(stamp, arrived)
         self._pending.append(inst)
         return inst
 
@@ -443,7 +358,7 @@ class RobotFuser:
                 out.add(name)
         return out
 
-    def _awaits_recordings(self, inst: _Instant) -> bool:
+    def _awaits_recordings(self, inst: Instant) -> bool:
         """True while ``inst`` waits for a recording that has neither reported nor finished."""
         if not inst.recordings:
             return False
@@ -466,7 +381,7 @@ class RobotFuser:
                 out.add(name)
         return out
 
-    def _due(self, state: _Camera, stamp: int) -> bool:
+    def _due(self, state: CameraState, stamp: int) -> bool:
         """Whether a frame of this camera can be one instant with ``stamp``, from its last
         stamp and its frame interval: a 15 fps camera has no frame at a 30 fps camera's
         every other stamp, and is not waited for there. A frame is due when ``stamp`` lies
@@ -522,7 +437,7 @@ class RobotFuser:
                 keep.append(inst)
         self._pending = keep
 
-    def _publish(self, inst: _Instant, ready: list[int], now: float) -> None:
+    def _publish(self, inst: Instant, ready: list[int], now: float) -> None:
         markers: list[RobotMarker] = []
         used: list[CameraView] = []
         for marker_id in ready:
