@@ -46,7 +46,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -55,15 +54,16 @@ from .detect import Detection, PoseCandidate
 from .geometry import (
     FloatArray,
     Transform,
-    average_quaternions,
-    matrix_from_quat,
-    pose_difference,
-    pose_retract,
     rotation_angle,
 )
 from .pose_covariance import rotate_covariance
+from .pose_fusion import (
+    chi2_quantile_6dof,
+    fuse_information_terms,
+    fuse_transforms,
+    mahalanobis2,
+)
 from .schema import check, in_range, non_negative, positive
-from .stats import chi2_quantile
 
 Weights = Literal["covariance", "uncertainty", "equal"]
 
@@ -242,70 +242,6 @@ def weight_of(side_px: float, reproj_px: float, cfg: FusionConfig) -> float:
         return 1.0
     sigma2 = reproj_px**2 + cfg.corner_noise_px**2
     return float(side_px**2 / sigma2)
-
-
-@lru_cache(maxsize=64)
-def chi2_quantile_6dof(probability: float) -> float:
-    """The ``probability`` quantile of the chi-square distribution with 6 degrees of freedom
-    (found by bisection; remembered, as every fused pair asks for the configured one)."""
-    return chi2_quantile(probability, 6)
-
-
-def fuse_transforms(poses: Sequence[Transform], weights: Sequence[float]) -> Transform:
-    """Weighted mean pose: mean translation, Markley mean rotation."""
-    w = np.asarray(weights, dtype=np.float64)
-    t = np.sum([p.t * wi for p, wi in zip(poses, w, strict=True)], axis=0) / float(np.sum(w))
-    q = average_quaternions(np.stack([p.quat for p in poses]), w)
-    return Transform._trusted(matrix_from_quat(q), t)
-
-
-def fuse_information(
-    poses: Sequence[Transform], covs: Sequence[FloatArray], iterations: int = 2
-) -> tuple[Transform, FloatArray]:
-    """Information-form fusion of poses with covariances (``POSE_COVARIANCE``), one frame.
-
-    Linearised about the pose with the most information, the tangent-space
-    estimate ``(sum I_i)^-1 sum I_i d_i`` (``I_i = cov_i^-1``, ``d_i`` the i-th
-    pose's difference from the linearisation point) is applied and the step
-    repeated about the result. Returns the fused pose and ``(sum I_i)^-1``.
-    """
-    x, cov, _ = _fuse_information(poses, covs, iterations)
-    return x, cov
-
-
-def _fuse_information(
-    poses: Sequence[Transform], covs: Sequence[FloatArray], iterations: int = 2
-) -> tuple[Transform, FloatArray, list[FloatArray]]:
-    """``fuse_information`` and the informations ``I_i`` it used.
-
-    Sums run in the order of the poses, as numpy's reduction over a first axis
-    does. The first step's term of the linearisation pose itself is left out: its
-    difference from itself is zero but for rounding (``Exp`` of ``R R^T``, 1e-16).
-    """
-    infos: list[FloatArray] = [np.asarray(np.linalg.inv(c), dtype=np.float64) for c in covs]
-    total = infos[0]
-    for info in infos[1:]:
-        total = total + info
-    fused_cov = np.linalg.inv(total)
-    traces = [sum(i.diagonal().tolist()) for i in infos]
-    start = traces.index(max(traces))
-    x = poses[start]
-    for step in range(iterations):
-        rhs = None
-        for k, (i, p) in enumerate(zip(infos, poses, strict=True)):
-            if step == 0 and k == start:
-                continue
-            term = i @ pose_difference(x, p)
-            rhs = term if rhs is None else rhs + term
-        if rhs is not None:
-            x = pose_retract(x, fused_cov @ rhs)
-    return x, 0.5 * (fused_cov + fused_cov.T), infos
-
-
-def mahalanobis2(Ta: Transform, cov_a: FloatArray, Tb: Transform, cov_b: FloatArray) -> float:
-    """Squared Mahalanobis distance between two independent pose estimates."""
-    e = pose_difference(Ta, Tb)
-    return float(e @ np.linalg.solve(cov_a + cov_b, e))
 
 
 def _plausible(det: Detection, cfg: FusionConfig) -> tuple[PoseCandidate, ...]:
@@ -520,7 +456,7 @@ def _fuse_covariance(
     assert pa.cov is not None
     assert pb.cov is not None
     agreement = float(np.degrees(rotation_angle(pa.T_color_marker.R, pb.T_color_marker.R)))
-    fused, cov, (info_a, _) = _fuse_information(
+    fused, cov, (info_a, _) = fuse_information_terms(
         [pa.T_color_marker, pb.T_color_marker], [pa.cov, pb.cov]
     )
     share_a = min(max(float(np.trace(cov @ info_a)) / 6.0, 0.0), 1.0)

@@ -10,16 +10,10 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from retrocam.detect import Detection, PoseCandidate
-from retrocam.fuse import (
-    FusionConfig,
-    chi2_quantile_6dof,
-    extrinsic_covariance,
-    fuse,
-    fuse_information,
-    weight_of,
-)
+from retrocam.fuse import FusionConfig, extrinsic_covariance, fuse, weight_of
 from retrocam.geometry import Transform, pose_difference, quat_angle, rotation_angle
 from retrocam.pose_covariance import rotate_covariance
+from retrocam.pose_fusion import chi2_quantile_6dof, fuse_information
 
 T_COLOR_IR = Transform.from_euler_xyz((0.004, -0.01, 0.002), (0.015, 0.0003, -0.0002))
 

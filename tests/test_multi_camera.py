@@ -25,11 +25,12 @@ from retrocam.detect import MarkerDetector, MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frame_ids import CameraFrames, optical_frame
 from retrocam.frames import Frame, FramePair, MarkerTruth
-from retrocam.fuse import MarkerPose, mahalanobis2
+from retrocam.fuse import MarkerPose
 from retrocam.geometry import Transform, pose_difference, pose_retract
 from retrocam.outputs.base import Output
 from retrocam.outputs.worker import OutputWorker
 from retrocam.pipeline import PairProcessor
+from retrocam.pose_fusion import mahalanobis2
 from retrocam.result import PairResult
 from retrocam.robot.combine import Seen, combine
 from retrocam.robot.config import MountConfig, RobotConfig

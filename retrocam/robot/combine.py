@@ -2,7 +2,7 @@
 
 Each camera's pose of the marker (after that camera's stages, moved into the
 output frame by ``transform.py``) is a *contribution*. With covariances they
-are fused in information form on SE(3) (``fuse.fuse_information``): the fused
+are fused in information form on SE(3) (``pose_fusion.fuse_information``): the fused
 covariance is ``(sum_i cov_i^-1)^-1`` and each contribution's weight is its
 information share, ``trace(cov_fused cov_i^-1) / 6``, as ``fuse.py`` weighs
 the colour and IR streams.
@@ -21,7 +21,7 @@ the marker says ``consistent: false``. A robot that sees that flag knows that
 the cameras need their mounts checked.
 
 Without a covariance on any contribution (a configuration without one) the
-poses are averaged with equal weights (``fuse.fuse_transforms``) and the
+poses are averaged with equal weights (``pose_fusion.fuse_transforms``) and the
 published covariance is None.
 
 **Covariances that cannot be used.** A covariance with a NaN or an infinity,
@@ -41,8 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..fuse import fuse_information, fuse_transforms
 from ..geometry import FloatArray, Transform, pose_difference
+from ..pose_fusion import fuse_information, fuse_transforms
 from ..stats import chi2_quantile
 from .result import Contribution, RobotMarker
 
