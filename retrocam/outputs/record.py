@@ -7,9 +7,14 @@
 
 Each segment is one MCAP file, ``<path>/<prefix>_<UTC start>_<n>.mcap``, in
 retrocam's recording layout (``retrocam replay`` plays it), plus the fused
-result of every pair on ``/<camera>/markers``. A new segment starts when the
-current one reaches ``max_size_mb`` (counted as the message bytes written, so
-no file-system call per pair) or ``max_duration_s``.
+result of every pair on ``/<camera>/markers`` as JSON and, for Foxglove and
+``ros2 bag``, as typed messages: ``/tf``, ``/<camera>/marker_poses``,
+``/<camera>/marker_visuals`` and the image annotations
+(``recording/detections.py``; ``tf``, ``marker_topics`` and ``annotations``
+choose them, ``poses: false`` leaves out every detection topic). Chunks are
+zstd-compressed unless ``chunk_compression`` says otherwise. A new segment
+starts when the current one reaches ``max_size_mb`` (the file's size as
+written, counted without a file-system call per pair) or ``max_duration_s``.
 
 While a segment is written it lives in ``NAME.mcap.partial/``. On SIGTERM or
 SIGINT the daemon closes it properly. After a SIGKILL or a power cut the
@@ -26,15 +31,21 @@ import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from ..contract import result_json
 from ..errors import RecordingError
 from ..recording import RecordingWriter, WriterOptions
+from ..recording.detections import TypedDetections, write_detections
 from ..recording.recover import recover_leftovers
+from ..recording.writer import ChunkCompression
 from ..result import PairResult
+from ..ros2.tf import StaticTf
 from ..schema import check, in_range, positive
 from .base import Output
+
+if TYPE_CHECKING:
+    from ..robot.frames import FrameTree
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +70,7 @@ class RecordOptions:
     )
     max_size_mb: float = field(
         default=1024.0,
-        metadata={**check(positive), "doc": "a new segment at this many message bytes written"},
+        metadata={**check(positive), "doc": "a new segment once the file is this large"},
     )
     max_duration_s: float = field(
         default=600.0, metadata={**check(positive), "doc": "a new segment after this long"}
@@ -71,7 +82,28 @@ class RecordOptions:
     jpeg_quality: int = field(
         default=90, metadata={**check(in_range(1, 100)), "doc": "JPEG quality of colour images"}
     )
-    poses: bool = field(default=True, metadata={"doc": "also record the fused results"})
+    chunk_compression: ChunkCompression = field(
+        default="zstd",
+        metadata={"doc": "MCAP chunk compression: zstd, lz4 or none (docs/recordings.md)"},
+    )
+    poses: bool = field(
+        default=True,
+        metadata={"doc": "also record the fused results (false: no detection topics at all)"},
+    )
+    tf: bool = field(
+        default=True,
+        metadata={"doc": "the markers on /tf, colour optical frame -> <prefix>marker_<id>"},
+    )
+    marker_topics: bool = field(
+        default=True,
+        metadata={"doc": "/<camera>/marker_poses (PoseArray) and marker_visuals (MarkerArray)"},
+    )
+    annotations: bool = field(
+        default=True,
+        metadata={
+            "doc": "foxglove_msgs/ImageAnnotations on /<camera>/color/annotations and ir/..."
+        },
+    )
 
 
 def _log_failed(w: RecordingWriter) -> None:
@@ -104,12 +136,22 @@ class RecordOutput(Output):
         self._segment = 0
         self.segments: list[Path] = []
         self._stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        self._typed = TypedDetections(options.tf, options.marker_topics, options.annotations)
+        #: Names the markers' TF frames as the live ROS 2 output does (the tree's prefixes).
+        self._frames = StaticTf()
+
+    def attach_frames(self, frames: FrameTree) -> None:
+        """Name the markers' TF frames with the cameras' configured frame prefixes."""
+        self._frames.attach(frames)
 
     def _open_segment(self) -> RecordingWriter:
         self._segment += 1
         path = self.directory / f"{self.options.prefix}_{self._stamp}_{self._segment:04d}.mcap"
         writer = RecordingWriter(
-            path, WriterOptions.preset(self.options.compression, self.options.jpeg_quality)
+            path,
+            WriterOptions.preset(
+                self.options.compression, self.options.jpeg_quality, self.options.chunk_compression
+            ),
         )
         writer.open()
         self._writer = writer
@@ -121,7 +163,7 @@ class RecordOutput(Output):
         w = self._writer
         if w is None:
             return
-        too_big = w.bytes_written >= self.options.max_size_mb * 1e6
+        too_big = w.size_bytes >= self.options.max_size_mb * 1e6
         too_long = time.monotonic() - self._started >= self.options.max_duration_s
         if too_big or too_long:
             self._close_segment()
@@ -152,6 +194,9 @@ class RecordOutput(Output):
                 result.pair.host_stamp_ns,  # the pair's own log time
                 result_json(result),
             )
+            if self._typed.any:
+                cam = result.pair.camera_name
+                write_detections(writer, result, self._frames.frames(cam).marker, self._typed)
 
     def flush(self) -> None:
         """Chunks reach the disk as they fill; nothing more to push."""

@@ -150,6 +150,27 @@ def decompress(compression: str, data: bytes, size: int) -> bytes:
     raise BadRecordError(f"unsupported chunk compression {compression!r}")
 
 
+def decompress_prefix(compression: str, data: bytes) -> bytes:
+    """What a cut-off compressed chunk still gives: the records of its complete blocks.
+
+    zstd and lz4 frames are made of blocks that decode one by one, so the part
+    before a cut decodes to a prefix of the records (empty when the cut is in
+    the first block, or the bytes are not a frame at all).
+    """
+    try:
+        if compression == "zstd":
+            import zstandard
+
+            return bytes(zstandard.ZstdDecompressor().decompressobj().decompress(data))
+        if compression == "lz4":
+            import lz4.frame  # type: ignore[import-untyped]
+
+            return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data))
+    except Exception:  # a damaged frame: nothing from it is trusted
+        return b""
+    return data
+
+
 def chunk_header(b: Any, o: int, size: int) -> tuple[int, int, int, str, int, int]:
     """(record end, uncompressed size, crc, compression, records start, records length)."""
     if o + 9 > size:
@@ -212,11 +233,12 @@ def chunk_at(b: Any, o: int, size: int) -> tuple[ChunkInfo, int, bytes]:
     """The chunk at ``o`` if it passes its checks: (info, record end, records)."""
     end, usize, crc, comp, rstart, rlen = chunk_header(b, o, size)
     if end > size:
-        # Cut off: an uncompressed chunk still holds the records before the cut.
-        if comp != "":
-            raise BadRecordError("compressed chunk cut off")
-        data = bytes(b[rstart:size])
+        # Cut off: the records before the cut are still there (a compressed chunk's in
+        # its complete blocks).
+        data = decompress_prefix(comp, bytes(b[rstart:size]))[:usize]
         data = data[: records_end(data)]
+        if comp != "" and not data:
+            raise BadRecordError("compressed chunk cut off")
         info = ChunkInfo(o, rstart, size - rstart, comp, usize, -1, True, "cut off inside a chunk")
         return info, size, data
     try:

@@ -13,6 +13,8 @@ Layout for a camera called ``front``::
     /front/ground_truth            tf2_msgs/TFMessage  colour optical frame -> front/marker_<id>
     /front/markers                 std_msgs/String   the fused result (output contract JSON),
                                                      written by the daemon's record output
+    /tf, /front/marker_poses, /front/marker_visuals, /front/{color,ir}/annotations
+                                   the same result as typed messages (``detections.py``)
 
 Header stamps are host-clock times (``FramePair.host_stamp_ns``, see
 ``host_time.py``): the colour frame's capture time on the host clock, the IR
@@ -27,18 +29,38 @@ frame's arrival.) Foxglove opens the files; ``ros2 bag play`` plays them.
 Output paths: ``NAME.mcap`` gives one MCAP file; any other path gives a
 rosbag2 directory (``metadata.yaml`` + MCAP file), the layout ``ros2 bag``
 writes itself.
+
+**Chunk compression.** Chunks are zstd-compressed by default
+(``WriterOptions.chunk_compression``: ``zstd``, ``lz4`` or ``none``), as the
+MCAP specification has it: the chunk record names its compression, its
+``uncompressed_crc`` is the CRC-32 of the uncompressed records (retrocam fills
+it in; rosbags writes 0) and its records field holds the compressed bytes.
+rosbags' own MCAP writer compresses only with zstd at its default level and
+never with lz4, so ``_CrcMcapWriter`` sets the compressor itself.
+
+**rosbag2 metadata.** A single-file recording is written as
+``NAME.mcap.partial/NAME.mcap.partial.mcap`` and renamed when finished;
+rosbags' metadata would name the temporary file and say
+``ros_distro: rosbags``. The metadata embedded in the MCAP file (and
+``metadata.yaml`` of a directory recording) names the finished file instead,
+and ``ros_distro`` is the environment's ``ROS_DISTRO``, or an empty string
+when it is unset: what rosbag2's own writer stores then, and what every
+rosbag2 reader accepts (it reads the field as a string).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import yaml
 from rosbags.interfaces import (
     Qos,
     QosDurability,
@@ -55,14 +77,21 @@ from ..errors import RecordingError
 from ..frame_ids import optical_frame
 from ..frames import FramePair
 from ..schema import check, in_range
+from .foxglove_msgs import writing_store
 from .images import compress_image, image_to_msg
-from .messages import camera_info, string_message, tf_message, transform_stamped, typestore
+from .messages import camera_info, string_message, tf_message, transform_stamped
 
 FORMAT_NAME = "retrocam-recording"
 FORMAT_VERSION = 1
 DESCRIPTION_TOPIC = "/retrocam/recording"
 
 ImageStorage = Literal["raw", "jpeg", "png"]
+ChunkCompression = Literal["zstd", "lz4", "none"]
+CHUNK_COMPRESSIONS: tuple[ChunkCompression, ...] = ("zstd", "lz4", "none")
+
+#: zstd's level for chunks. Measured on raw D435 pairs (docs/recordings.md): level 1 gives
+#: most of the size of level 3 for about half the CPU time.
+ZSTD_LEVEL = 1
 
 
 @dataclass(frozen=True)
@@ -78,9 +107,13 @@ class WriterOptions:
     color: ImageStorage = "raw"
     ir: ImageStorage = "raw"
     jpeg_quality: int = field(default=90, metadata=check(in_range(1, 100)))
+    #: How chunks are compressed (``zstd``, ``lz4``, ``none``); see the module docstring.
+    chunk_compression: ChunkCompression = "zstd"
 
     @classmethod
-    def preset(cls, name: str, jpeg_quality: int = 90) -> WriterOptions:
+    def preset(
+        cls, name: str, jpeg_quality: int = 90, chunk_compression: ChunkCompression = "zstd"
+    ) -> WriterOptions:
         """``none`` (raw), ``png`` (both lossless) or ``jpeg`` (colour JPEG, IR lossless PNG)."""
         table: dict[str, tuple[ImageStorage, ImageStorage]] = {
             "none": ("raw", "raw"),
@@ -90,8 +123,11 @@ class WriterOptions:
         if name not in table:
             msg = f"unknown compression {name!r}; choose none, png or jpeg"
             raise ValueError(msg)
+        if chunk_compression not in CHUNK_COMPRESSIONS:
+            msg = f"unknown chunk compression {chunk_compression!r}; choose zstd, lz4 or none"
+            raise ValueError(msg)
         color, ir = table[name]
-        return cls(color, ir, jpeg_quality)
+        return cls(color, ir, jpeg_quality, chunk_compression)
 
 
 def _latched_qos() -> Qos:
@@ -115,11 +151,51 @@ def _latched_qos() -> Qos:
 CHUNK_BYTES = 1 << 19
 
 
+def _compressor(kind: ChunkCompression) -> tuple[str, Callable[[bytes], bytes]]:
+    """MCAP's name of the chunk compression and the function that compresses a chunk."""
+    if kind == "zstd":
+        import zstandard
+
+        return "zstd", zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress
+    if kind == "lz4":
+        import lz4.frame  # type: ignore[import-untyped]
+
+        return "lz4", lz4.frame.compress
+    return "", bytes
+
+
+def rosbag2_metadata(text: str, file_name: str | None, ros_distro: str) -> str:
+    """rosbag2 metadata YAML (``metadata.yaml`` or the MCAP record's) naming ``file_name``
+    (None: as it is) with ``ros_distro``; see the module docstring."""
+    data = yaml.safe_load(text)
+    info = data.get("rosbag2_bagfile_information", data)
+    if file_name is not None:
+        info["relative_file_paths"] = [file_name]
+        for entry in info.get("files") or []:
+            entry["path"] = file_name
+    info["ros_distro"] = ros_distro
+    return str(yaml.safe_dump(data, default_flow_style=False, sort_keys=False))
+
+
+def ros_distro() -> str:
+    """The ``ros_distro`` recordings store: ``$ROS_DISTRO``, or empty when it is unset."""
+    return os.environ.get("ROS_DISTRO", "").strip()
+
+
 class _CrcMcapWriter(McapWriter):
-    """rosbags' MCAP writer, storing each chunk's CRC (rosbags writes 0: "not checked")."""
+    """rosbags' MCAP writer, storing each chunk's CRC (rosbags writes 0: "not checked"),
+    compressing chunks as ``use_compression`` says and writing the metadata right."""
 
     #: Called once a chunk has been handed to the operating system.
     on_chunk: Any = None
+    #: The name of the finished file, for the embedded rosbag2 metadata (None: as rosbags has it).
+    final_name: str | None = None
+    #: The file's length after the last chunk written (compressed, as on disk).
+    file_bytes = 0
+
+    def use_compression(self, kind: ChunkCompression) -> None:
+        """Compress every chunk from now on with ``kind``."""
+        self.compression, self.compressor = _compressor(kind)
 
     def close_chunk(self) -> None:
         data = self.chunk.bio.getbuffer()
@@ -128,6 +204,7 @@ class _CrcMcapWriter(McapWriter):
         start = self.bio.tell()
         super().close_chunk()
         end = self.bio.tell()
+        self.file_bytes = end
         # The chunk record: opcode, length, start time, end time, uncompressed size, then CRC.
         self.bio.seek(start + 1 + 8 + 24)
         self.bio.write(crc.to_bytes(4, "little"))
@@ -137,7 +214,7 @@ class _CrcMcapWriter(McapWriter):
             self.on_chunk()
 
     def close(self, version: int, metadata: str) -> None:
-        super().close(version, metadata)
+        super().close(version, rosbag2_metadata(metadata, self.final_name, ros_distro()).strip())
         _store_summary_crc(self.path)
 
 
@@ -209,6 +286,7 @@ class RecordingWriter:
         self._conn_tf: Any = None
         self._conn_desc: Any = None
         self._markers: dict[str, Any] = {}
+        self._typed: dict[str, Any] = {}
         #: Pairs handed to the writer.
         self.pairs_written = 0
         #: Pairs whose every message is in a chunk the operating system accepted: what a
@@ -219,6 +297,17 @@ class RecordingWriter:
         self.failed = False
         #: Message bytes handed to the storage so far (before MCAP's chunk compression).
         self.bytes_written = 0
+
+    @property
+    def size_bytes(self) -> int:
+        """The file's size so far: the chunks written (compressed) and the open chunk's records.
+
+        Counted without a file-system call, for segment rotation.
+        """
+        storage = self._writer.storage if self._writer is not None else None
+        if isinstance(storage, _CrcMcapWriter):
+            return int(storage.file_bytes + storage.chunk.bio.tell())
+        return self.bytes_written
 
     def open(self) -> RecordingWriter:
         """Create the bag; raises ``RecordingError`` when the path exists or is not writable."""
@@ -234,7 +323,10 @@ class RecordingWriter:
             storage = self._writer.storage
             if isinstance(storage, _CrcMcapWriter):
                 storage.on_chunk = self._chunk_written
-            ts = typestore()
+                storage.use_compression(self.options.chunk_compression)
+                if self.single_file:
+                    storage.final_name = self.path.name
+            ts = writing_store()
             self._conn_desc = self._writer.add_connection(
                 DESCRIPTION_TOPIC, "std_msgs/msg/String", typestore=ts
             )
@@ -258,7 +350,7 @@ class RecordingWriter:
 
     def _write(self, conn: Any, log_ns: int, msg: Any) -> None:
         assert self._writer is not None
-        data = typestore().serialize_cdr(msg, conn.msgtype)
+        data = writing_store().serialize_cdr(msg, conn.msgtype)
         self.bytes_written += len(data)
         try:
             self._writer.write(conn, log_ns, data)
@@ -267,13 +359,14 @@ class RecordingWriter:
             msg_ = f"{self.path}: writing failed: {exc.strerror or exc}"
             raise RecordingError(msg_) from None
 
-    def _frame_ids(self, name: str) -> tuple[str, str]:
+    def frame_ids(self, name: str) -> tuple[str, str]:
+        """The colour and IR optical frame ids camera ``name``'s images are stamped with here."""
         return optical_frame(name, "color"), optical_frame(name, "ir")
 
     def _add_camera(self, pair: FramePair, log_ns: int) -> _CameraTopics:
         assert self._writer is not None
         name = pair.camera_name
-        ts = typestore()
+        ts = writing_store()
         add = self._writer.add_connection
         if pair.ir.image.dtype != np.uint8 and self.options.ir == "jpeg":
             msg = f"{self.path}: 16-bit IR cannot be stored as JPEG; use png or raw"
@@ -299,7 +392,7 @@ class RecordingWriter:
             ir_meta=add(f"/{name}/ir/metadata", "std_msgs/msg/String", typestore=ts),
         )
         self._cameras[name] = topics
-        color_id, ir_id = self._frame_ids(name)
+        color_id, ir_id = self.frame_ids(name)
         description = {
             "format": FORMAT_NAME,
             "version": FORMAT_VERSION,
@@ -343,7 +436,7 @@ class RecordingWriter:
             raise RecordingError(msg)
         log_ns = pair.host_stamp_ns
         topics = self._cameras.get(pair.camera_name) or self._add_camera(pair, log_ns)
-        color_id, ir_id = self._frame_ids(pair.camera_name)
+        color_id, ir_id = self.frame_ids(pair.camera_name)
         for frame, fid, stream, conn_img, conn_info, conn_meta in (
             (
                 pair.color,
@@ -379,7 +472,7 @@ class RecordingWriter:
                 topics.truth = self._writer.add_connection(
                     f"/{pair.camera_name}/ground_truth",
                     "tf2_msgs/msg/TFMessage",
-                    typestore=typestore(),
+                    typestore=writing_store(),
                 )
             transforms = [
                 transform_stamped(
@@ -413,9 +506,36 @@ class RecordingWriter:
         conn = self._markers.get(camera)
         if conn is None:
             conn = self._markers[camera] = self._writer.add_connection(
-                f"/{camera}/markers", "std_msgs/msg/String", typestore=typestore()
+                f"/{camera}/markers", "std_msgs/msg/String", typestore=writing_store()
             )
         self._write(conn, log_ns, string_message(contract_json))
+
+    def write_message(self, topic: str, msgtype: str, log_ns: int, msg: Any) -> None:
+        """Append ``msg`` (a message of ``writing_store()``'s types) on ``topic``.
+
+        The topic is added at its first message. Log a pair's messages at its host
+        stamp, as every other message of the pair, so replay groups them.
+        """
+        if self._writer is None:
+            msg_ = "recording is not open"
+            raise RecordingError(msg_)
+        conn = self._typed.get(topic)
+        if conn is None:
+            conn = self._typed[topic] = self._writer.add_connection(
+                topic, msgtype, typestore=writing_store()
+            )
+        elif conn.msgtype != msgtype:
+            msg_ = f"{self.path}: topic {topic} holds {conn.msgtype}, not {msgtype}"
+            raise RecordingError(msg_)
+        self._write(conn, log_ns, msg)
+
+    def _fix_metadata_yaml(self) -> None:
+        """``metadata.yaml`` with the real ``ros_distro`` (rosbags writes ``rosbags``)."""
+        meta = self._bag_dir / "metadata.yaml"
+        text = rosbag2_metadata(meta.read_text("utf-8"), None, ros_distro())
+        temp = meta.with_name("metadata.yaml.tmp")
+        temp.write_text(text, "utf-8")
+        temp.replace(meta)
 
     @property
     def _inner_file(self) -> Path:
@@ -443,6 +563,8 @@ class RecordingWriter:
             if self.single_file:
                 self._inner_file.replace(self.path)
                 shutil.rmtree(self._bag_dir, ignore_errors=True)
+            else:
+                self._fix_metadata_yaml()
         except OSError as exc:
             self.failed = True
             msg = f"{self.path}: finishing the recording failed: {exc.strerror or exc}"

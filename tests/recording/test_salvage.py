@@ -59,11 +59,12 @@ def small_pairs() -> list[FramePair]:
 
 @pytest.fixture(scope="module")
 def stored(small_pairs: list[FramePair], tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A recording of 16 small pairs, about two pairs to a chunk."""
+    """A recording of 16 small pairs, about two pairs to a chunk, chunks uncompressed (the
+    damage sweeps know where each pair's bytes are; test_salvage_zstd.py has zstd chunks)."""
     path = tmp_path_factory.mktemp("stored") / "rec.mcap"
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(writer, "CHUNK_BYTES", 20_000)
-        write_recording(path, small_pairs, WriterOptions.preset("png"))
+        write_recording(path, small_pairs, WriterOptions.preset("png", chunk_compression="none"))
     return path
 
 
@@ -226,7 +227,9 @@ def test_a_corrupted_jpeg_is_a_lost_pair_not_an_ir_only_pair(
 def test_a_flipped_byte_in_a_jpeg_fails_its_chunk_crc(
     tmp_path: Path, d435_pairs: list[FramePair]
 ) -> None:
-    path = write_recording(tmp_path / "j.mcap", d435_pairs, WriterOptions.preset("jpeg"))
+    # Uncompressed chunks, so the JPEG is found in the file (a zstd chunk: test_salvage_zstd.py).
+    options = WriterOptions.preset("jpeg", chunk_compression="none")
+    path = write_recording(tmp_path / "j.mcap", d435_pairs, options)
     data = bytearray(path.read_bytes())
     at = data.index(b"\xff\xd8\xff", len(data) // 2) + 500  # inside a JPEG in the middle
     data[at] ^= 0x55
