@@ -9,6 +9,7 @@
       - jsonl: poses.jsonl          # the short form gives the path
       - record: {path: /data/retrocam, max_size_mb: 1024, max_duration_s: 600}
       - zenoh: {ros2: rmw_zenoh}   # listens on tcp/127.0.0.1:7448, connects a router on 7447
+      - foxglove                    # a live view on ws://127.0.0.1:8765 (docs/live-view.md)
 
 Every output takes a ``queue`` key besides its own options (``OutputQueueConfig``).
 Its default policy is the kind's: ``block`` for files and recordings, which
@@ -27,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
+from ..foxglove.options import FoxgloveOptions
 from ..plugins import Kind, parse_entries
 from ..schema import parse
 from ..transport.zenoh_config import ZenohOptions
@@ -60,6 +62,12 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
         ZenohOptions,
         "retrocam.outputs.zenoh:ZenohOutput",
         doc="results and status on Zenoh, plus remote control",
+        policy="drop_oldest",
+    ),
+    "foxglove": OutputKind(
+        FoxgloveOptions,
+        "retrocam.outputs.foxglove:FoxgloveOutput",
+        doc="a live view in Foxglove (WebSocket): images, annotations, 3D markers, TF",
         policy="drop_oldest",
     ),
 }
@@ -107,6 +115,9 @@ def _destinations(kind: str, options: Any) -> list[str]:
         return [f"the recordings {Path(options.path).resolve() / options.prefix}_*"]
     if kind == "zenoh":
         return [f"the endpoint {e}" for e in options.listen]
+    if kind == "foxglove" and options.port != 0:
+        # One port, one server; port 0 takes any free port, so such outputs never collide.
+        return [f"the port {options.port} (a Foxglove server)"]
     return []
 
 
@@ -126,6 +137,8 @@ def preflight(configs: Sequence[OutputConfig], path: str = "outputs") -> None:
             importlib.import_module(module)
         except ImportError as exc:
             msg = f"{where}: needs {exc.name}, which is not installed"
+            if exc.name == "foxglove":
+                msg += " (pip install 'retrocam[foxglove]')"
             raise ConfigError(msg) from None
         target: Path | None = None
         if cfg.kind == "jsonl":
@@ -165,8 +178,9 @@ def build_outputs(configs: Sequence[OutputConfig]) -> list[Output]:
                 factory = OUTPUT_KINDS[cfg.kind].load()
             except ImportError as exc:
                 msg = f"output {cfg.kind!r} needs {exc.name}, which is not installed"
-                if exc.name == "zenoh":
-                    msg += ": pip install 'retrocam[zenoh]'"
+                extra = {"zenoh": "zenoh", "foxglove": "foxglove"}.get(exc.name or "")
+                if extra:
+                    msg += f": pip install 'retrocam[{extra}]'"
                 raise ConfigError(msg) from None
             made.append(factory(cfg.options))
     except BaseException:

@@ -1,0 +1,74 @@
+"""The live view's topics, and the rate limit of each camera's images.
+
+=====================================  ===========================  ==================================
+topic                                  schema                       frame
+=====================================  ===========================  ==================================
+``/<camera>/color/image/compressed``   foxglove.CompressedImage     ``<prefix>color_optical_frame``
+``/<camera>/color/annotations``        foxglove.ImageAnnotations    (pixels of that image)
+``/<camera>/ir/image/compressed``      foxglove.CompressedImage     ``<prefix>ir_optical_frame``
+``/<camera>/ir/annotations``           foxglove.ImageAnnotations    (pixels of that image)
+``/<camera>/markers``                  foxglove.SceneUpdate         ``<prefix>color_optical_frame``
+``/markers``                           foxglove.SceneUpdate         the output frame (``base_link``)
+``/tf``                                foxglove.FrameTransforms     markers: optical / output frame
+``/tf_static``                         foxglove.FrameTransforms     the frame tree
+``/retrocam/status``                   JSON (no schema)             the daemon's status snapshot
+=====================================  ===========================  ==================================
+
+Frame ids are ``frame_ids.py``'s and the TF edges those of the ROS 2 output
+(``ros2/tf.py``): per pair ``<prefix>color_optical_frame -> <prefix>marker_<id>``,
+per robot-frame result ``<output frame> -> marker_<id>``. So a user sees one
+tree in Foxglove whether it comes from this output, from ROS 2 or from a
+recording. The images are ``image`` rather than ``image_raw`` (the name
+recordings use) because they are not raw: the IR one is the tone-mapped image
+the detector searched, and both may be scaled.
+
+``/<camera>/...`` topics are advertised when the camera's first result
+arrives; ``/markers`` when the first robot-frame result in the output frame
+does.
+"""
+
+from __future__ import annotations
+
+STATUS = "/retrocam/status"
+TF = "/tf"
+TF_STATIC = "/tf_static"
+MARKERS = "/markers"
+
+
+def image(camera: str, stream: str) -> str:
+    """``/<camera>/<stream>/image/compressed``."""
+    return f"/{camera}/{stream}/image/compressed"
+
+
+def annotations(camera: str, stream: str) -> str:
+    """``/<camera>/<stream>/annotations``."""
+    return f"/{camera}/{stream}/annotations"
+
+
+def camera_markers(camera: str) -> str:
+    """``/<camera>/markers``."""
+    return f"/{camera}/markers"
+
+
+class Rate:
+    """At most ``hz`` events per second on average, from a faster source.
+
+    ``due(now)`` is True when the next event is due; the due time then moves by one
+    period, not to ``now``, so a 30 Hz source limited to 10 Hz gives every third
+    frame despite jitter instead of every fourth. After a gap longer than a period
+    (no frames, nobody subscribed) the schedule restarts at ``now``.
+    """
+
+    def __init__(self, hz: float) -> None:
+        self.period = 1.0 / float(hz)
+        self._next: float | None = None
+
+    def due(self, now: float) -> bool:
+        """True when an event at ``now`` is within the rate (and counts it)."""
+        if self._next is not None and now < self._next:
+            return False
+        if self._next is None or now - self._next > self.period:
+            self._next = now + self.period
+        else:
+            self._next += self.period
+        return True
