@@ -31,6 +31,11 @@ from ..errors import RetrocamError
 COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("run", "run_cmd", "run the daemon (default: fake cameras replaying fakes/)"),
     ("replay", "replay_cmd", "detect and fuse markers in a recording"),
+    (
+        "view",
+        "view_cmd",
+        "draw a recording's detections: a contact sheet PNG, optionally a video",
+    ),
     ("detect", "detect_cmd", "detect markers in images"),
     ("record", "record_cmd", "record a camera to a rosbag2/MCAP file"),
     ("backends", "backends_cmd", "list camera backends and why any is unavailable"),

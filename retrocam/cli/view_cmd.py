@@ -1,0 +1,209 @@
+"""``retrocam view``: pictures of a recording, annotated, without a viewer.
+
+The recording goes through the daemon as ``retrocam replay`` sends it (the
+same replay camera, detection, fusion and stage chain, as fast as it
+decodes), with one output, ``view.output.ViewOutput``, that draws: a contact
+sheet (``view/sheet.py``) and, with ``--video``, an annotated video
+(``view/video.py``).
+
+Configuration: the markers (dictionary, sizes) are the ones the recording
+describes, as for ``replay``; ``-c FILE`` takes the markers, detection,
+fusion, pipeline and stage sections from a configuration file instead (its
+cameras, outputs and robot sections are not used: the camera is the
+recording, the output is the pictures).
+
+Everything a user can get wrong is checked before the recording is read:
+``--every`` and ``--rows`` (argparse), the sheet's and the video's paths
+(writable, a known extension), the configuration file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from ..backends.registry import load_backend
+from ..backends.replay import ReplayCamera
+from ..config import CameraConfig, Config, load_config
+from ..daemon import Daemon
+from ..detect import MarkersConfig
+from ..errors import ConfigError
+from ..recording.sdk_files import is_realsense_sdk_recording
+from ..robot.config import RobotConfig
+from ..schema import parse
+from ..view.output import ViewOutput
+from ..view.sheet import ContactSheet
+from ..view.video import VideoOut, codec_for
+from .arguments import count
+from .run_cmd import run_daemon
+
+MAX_ROWS = 48  # 48 rows of 270 px: a sheet about 13 000 pixels tall at most
+
+
+def _bounded(lo: int, hi: int) -> Any:
+    def parse_int(text: str) -> int:
+        value = count(text)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"expected {lo} to {hi}, got {text!r}")
+        return value
+
+    return parse_int
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "view",
+        help="draw a recording's detections: a contact sheet PNG, optionally a video",
+        description="Run a recording (what `retrocam replay` accepts) through detection and "
+        "fusion and draw the results: a contact sheet of colour and IR images with the "
+        "detected corners, ids and pose axes drawn and each marker's pose written beside "
+        "them, and with --video an annotated video of every pair. The IR shown is the image "
+        "the detector searched (16-bit IR tone-mapped), with its tone map named on it.",
+    )
+    p.add_argument("path", metavar="REC", help="the recording")
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        help="the contact sheet, a .png (default: REC's name with -sheet.png, here)",
+    )
+    p.add_argument(
+        "--every",
+        type=count,
+        help="rows of every N-th pair (default 1); the sheet widens the step when more "
+        "would not fit. The video takes every N-th pair too (default: every pair)",
+    )
+    p.add_argument(
+        "--rows",
+        type=_bounded(2, MAX_ROWS),
+        default=16,
+        help=f"the most rows a sheet holds (default 16, at most {MAX_ROWS})",
+    )
+    p.add_argument(
+        "--tile-width",
+        type=_bounded(160, 1920),
+        default=480,
+        help="the colour image's width in the sheet, pixels (default 480); IR gets the same height",
+    )
+    p.add_argument("--video", type=Path, help="also write an annotated video (.mp4 or .avi)")
+    p.add_argument(
+        "-c", "--config", help="take markers, detection, fusion and stages from this file"
+    )
+    p.add_argument("--camera", help="camera of a multi-camera retrocam recording")
+    p.add_argument(
+        "--topics",
+        default="auto",
+        choices=["auto", "retrocam", "realsense", "kinect2"],
+        help="topic preset (default: auto-detect)",
+    )
+    p.add_argument(
+        "--accept-damage",
+        action="store_true",
+        help="a damaged recording exits 0 (the pictures show what is intact either way)",
+    )
+    p.set_defaults(func=run)
+
+
+def writable_file(path: Path, what: str) -> Path:
+    """``path`` if a file can be created or replaced there.
+
+    Raises:
+        ConfigError: a directory, a missing directory, or no permission.
+    """
+    if path.is_dir():
+        raise ConfigError(f"{what} {path}: is a directory")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(f"{what} {path}: no such directory {str(parent)!r}")
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ConfigError(f"{what} {path}: permission denied")
+    return path
+
+
+def _sheet_path(args: argparse.Namespace) -> Path:
+    if args.output is None:
+        name = Path(args.path).name
+        for suffix in (".mcap", ".db3", ".bag"):
+            name = name.removesuffix(suffix)
+        return Path(f"{name or 'recording'}-sheet.png")
+    if args.output.suffix.lower() != ".png":
+        raise ConfigError(f"-o {args.output}: the sheet is a PNG; name it .png")
+    return Path(args.output)
+
+
+def _config(args: argparse.Namespace, camera: CameraConfig, scene: dict[str, Any]) -> Config:
+    """The configuration ``view`` runs: one camera, the recording; see the module docstring."""
+    cameras = {camera.name: camera}
+    origin = f"view {args.path}"
+    if args.config:
+        base = load_config(args.config)
+        return replace(base, cameras=cameras, outputs=(), robot=RobotConfig(), origin=origin)
+    return Config(
+        cameras=cameras,
+        markers=MarkersConfig().with_scene(scene),
+        origin=origin,
+        base_dir=Path.cwd(),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    path = Path(args.path)
+    sheet_path = writable_file(_sheet_path(args), "-o")
+    video: VideoOut | None = None
+    if args.video is not None:
+        codec_for(args.video)
+        writable_file(args.video, "--video")
+        video = VideoOut(args.video, args.every or 1)
+    if args.config:
+        load_config(args.config)  # a bad file is reported before the recording is read
+    title = path.name
+    if is_realsense_sdk_recording(path):
+        cls = load_backend("realsense")
+        options: Any = parse(cls.Options, {"file": str(path), "speed": 0.0}, "view")
+        camera = CameraConfig("realsense", "realsense", options)
+        status, output = _view(args, _config(args, camera, {}), {}, title, video)
+    else:
+        replay_options = parse(
+            ReplayCamera.Options,
+            {
+                "source": str(path),
+                "speed": 0.0,
+                "topics": args.topics,
+                "camera": args.camera,
+                "accept_damage": args.accept_damage,
+            },
+            "view",
+        )
+        replay = ReplayCamera("replay", replay_options).open()
+        try:
+            topics = replay.topics
+            if topics is not None and topics.preset == "retrocam":
+                replay.name = topics.color.image.strip("/").split("/")[0]
+            title = f"{path.name} | camera {replay.name} | {replay.info.model}"
+            camera = CameraConfig(replay.name, "replay", replay_options)
+            config = _config(args, camera, replay.scene_description() or {})
+            status, output = _view(args, config, {replay.name: replay}, title, video)
+        finally:
+            replay.close()
+    output.raise_failure()
+    output.sheet.write(sheet_path)
+    print(sheet_path)
+    if video is not None and video.frames:
+        print(f"{video.path} ({video.frames} frames, {video.fps:.1f} fps)")
+    return status
+
+
+def _view(
+    args: argparse.Namespace,
+    config: Config,
+    cameras: dict[str, Any],
+    title: str,
+    video: VideoOut | None,
+) -> tuple[int, ViewOutput]:
+    sheet = ContactSheet(title, args.every or 1, args.rows, args.tile_width)
+    output = ViewOutput(sheet, video)
+    status = run_daemon(Daemon(config, outputs=[output], cameras=cameras))
+    return status, output

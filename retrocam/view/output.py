@@ -1,0 +1,53 @@
+"""``ViewOutput``: the pipeline's results turned into a contact sheet and a video.
+
+An ordinary ``Output``, so ``retrocam view`` runs a recording through the
+daemon exactly as ``retrocam replay`` does (detection, fusion, the stage
+chain) and this output only draws what comes out. It runs on the output's own
+thread. A failure of its own (the video cannot be written) is kept, further
+results are ignored, and ``raise_failure`` raises it on the caller's thread,
+so the command ends with that one line instead of a log of failed writes.
+"""
+
+from __future__ import annotations
+
+from ..errors import RetrocamError
+from ..outputs.base import Output
+from ..result import PairResult
+from .sheet import ContactSheet
+from .video import VideoOut
+
+
+class ViewOutput(Output):
+    """Feeds every result to a ``ContactSheet`` and, when given, a ``VideoOut``."""
+
+    name = "view"
+
+    def __init__(self, sheet: ContactSheet, video: VideoOut | None = None) -> None:
+        self.sheet = sheet
+        self.video = video
+        self.pairs = 0
+        self.failure: RetrocamError | None = None
+
+    def write(self, result: PairResult) -> None:
+        if self.failure is not None:
+            return
+        index = self.pairs
+        self.pairs += 1
+        try:
+            self.sheet.add(result)
+            if self.video is not None:
+                self.video.add(result, index)
+        except RetrocamError as exc:
+            self.failure = exc
+
+    def close(self) -> None:
+        if self.video is not None and self.failure is None:
+            try:
+                self.video.close()
+            except RetrocamError as exc:
+                self.failure = exc
+
+    def raise_failure(self) -> None:
+        """Raise what went wrong on the output's thread, if anything did."""
+        if self.failure is not None:
+            raise self.failure

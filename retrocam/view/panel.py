@@ -1,0 +1,129 @@
+"""The words beside a pair's pictures: each marker's pose, distance and sources.
+
+``pair_lines`` describes one result; ``text_panel`` draws lines into a
+block of a given size. Poses are the published ones, in the colour optical
+frame (x right, y down, z forward), as the output contract gives them;
+roll, pitch and yaw are the fixed-axis x-y-z angles of that rotation
+(``R = Rz(yaw) Ry(pitch) Rx(roll)``, the inverse of
+``Transform.from_euler_xyz``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..contract import SOURCE_NAMES
+from ..geometry import FloatArray
+from ..result import PairResult
+from .draw import BGR, TEXT, Image, put_text, text_size
+
+DETAIL: BGR = (200, 200, 200)
+WARN: BGR = (0, 160, 255)
+BACKGROUND: BGR = (40, 40, 40)
+
+
+@dataclass(frozen=True)
+class Line:
+    """One line of a panel and its colour."""
+
+    text: str
+    colour: BGR = TEXT
+
+
+def rpy_deg(R: FloatArray) -> tuple[float, float, float]:
+    """Roll, pitch, yaw in degrees of ``R = Rz(yaw) Ry(pitch) Rx(roll)``; pitch in
+    [-90, 90]. At pitch +-90 (gimbal lock) roll is reported 0 and yaw takes it all."""
+    R = np.asarray(R, dtype=np.float64)
+    s = float(np.clip(-R[2, 0], -1.0, 1.0))
+    pitch = math.asin(s)
+    if abs(s) < 1.0 - 1e-12:
+        roll = math.atan2(R[2, 1], R[2, 2])
+        yaw = math.atan2(R[1, 0], R[0, 0])
+    else:
+        roll = 0.0
+        yaw = math.atan2(-R[0, 1], R[1, 1])
+    return math.degrees(roll), math.degrees(pitch), math.degrees(yaw)
+
+
+def _sources(names: tuple[str, ...]) -> str:
+    return "+".join(SOURCE_NAMES.get(s, s) for s in names)
+
+
+def _agreement(m: object) -> Line | None:
+    consistent = getattr(m, "consistent", None)
+    d2 = getattr(m, "streams_d2", None)
+    agree = getattr(m, "agreement_deg", None)
+    angle = f", {agree:.1f} deg apart" if agree is not None else ""
+    if consistent is True:
+        return Line(f"   streams consistent (d2 {d2:.1f}{angle})", DETAIL)
+    if consistent is False:
+        return Line(f"   streams INCONSISTENT (d2 {d2:.1f}{angle})", WARN)
+    if agree is not None:
+        return Line(f"   streams {agree:.1f} deg apart", DETAIL)
+    return None
+
+
+def marker_lines(result: PairResult) -> list[Line]:
+    """Per published marker: id, distance, sources; position; roll-pitch-yaw; whether the
+    two streams agree. Then markers detected but not published, then "no markers"."""
+    out: list[Line] = []
+    for m in result.markers:
+        T = m.T_color_marker
+        x, y, z = (float(v) for v in T.t)
+        roll, pitch, yaw = rpy_deg(T.R)
+        out.append(Line(f"#{m.id}  {m.distance_m:.3f} m  {_sources(m.sources)}"))
+        out.append(Line(f"   xyz {x:+.3f} {y:+.3f} {z:+.3f} m", DETAIL))
+        out.append(Line(f"   rpy {roll:+.1f} {pitch:+.1f} {yaw:+.1f} deg", DETAIL))
+        agreement = _agreement(m)
+        if agreement is not None:
+            out.append(agreement)
+    published = {m.id for m in result.markers}
+    seen: dict[int, list[str]] = {}
+    for stream, dets in (("color", result.color), ("ir", result.ir)):
+        for d in dets:
+            if d.id not in published:
+                seen.setdefault(d.id, []).append(stream)
+    for mid in sorted(seen):
+        out.append(Line(f"#{mid}  detected ({_sources(tuple(seen[mid]))}), not published", WARN))
+    if not out:
+        out.append(Line("no markers", DETAIL))
+    return out
+
+
+def pair_lines(result: PairResult, index: int, t0_ns: int) -> list[Line]:
+    """The pair's place (its index in the recording, seq, seconds since the first pair),
+    the projector's state and whether IR was searched, then ``marker_lines``."""
+    pair = result.pair
+    head = f"pair {index} | seq {pair.seq} | +{(pair.stamp_ns - t0_ns) / 1e9:.3f} s"
+    lit = pair.emitter_on
+    if lit is not None:
+        head += " | emitter on" if lit else " | emitter off"
+    lines = [Line(head)]
+    if result.ir_skipped:
+        lines.append(Line("IR detection skipped", WARN))
+    return lines + marker_lines(result)
+
+
+def text_panel(
+    lines: list[Line], width: int, height: int, font_scale: float = 0.5, pad: int = 8
+) -> Image:
+    """``lines`` drawn top-down on a dark block; lines that do not fit are counted in a
+    last ``... N more`` line, and a line too wide is cut at the block's edge."""
+    panel = np.empty((height, width, 3), np.uint8)
+    panel[:] = BACKGROUND
+    _, h, depth = text_size("Ag", font_scale)
+    step = h + depth + 4
+    fits = max(0, (height - pad) // step)
+    shown = lines if len(lines) <= fits else lines[: max(0, fits - 1)]
+    y = pad + h
+    for line in shown:
+        put_text(panel, line.text, (pad, y), font_scale, line.colour, shadow=False)
+        y += step
+    if len(shown) < len(lines) and fits > 0:
+        put_text(
+            panel, f"... {len(lines) - len(shown)} more", (pad, y), font_scale, WARN, shadow=False
+        )
+    return panel
