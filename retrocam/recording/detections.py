@@ -62,7 +62,7 @@ def write_detections(
     writer: RecordingWriter,
     result: PairResult,
     marker_frame: Callable[[int], str],
-    what: TypedDetections = TypedDetections(),  # noqa: B008 (frozen)
+    what: TypedDetections = TypedDetections(),
 ) -> None:
     """Append ``result``'s typed messages (module docstring) to ``writer``.
 

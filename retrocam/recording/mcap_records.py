@@ -163,7 +163,7 @@ def decompress_prefix(compression: str, data: bytes) -> bytes:
 
             return bytes(zstandard.ZstdDecompressor().decompressobj().decompress(data))
         if compression == "lz4":
-            import lz4.frame  # type: ignore[import-untyped]
+            import lz4.frame
 
             return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data))
     except Exception:  # a damaged frame: nothing from it is trusted

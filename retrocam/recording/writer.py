@@ -89,8 +89,8 @@ ImageStorage = Literal["raw", "jpeg", "png"]
 ChunkCompression = Literal["zstd", "lz4", "none"]
 CHUNK_COMPRESSIONS: tuple[ChunkCompression, ...] = ("zstd", "lz4", "none")
 
-#: zstd's level for chunks. Measured on raw D435 pairs (docs/recordings.md): level 1 gives
-#: most of the size of level 3 for about half the CPU time.
+#: zstd's level for chunks. On 20 raw D435 pairs (bench/recording_size.py, docs/recordings.md)
+#: level 1 made 17.8 MB of 63.5 MB for 7 ms of CPU per pair, level 3 16.9 MB for 21 ms.
 ZSTD_LEVEL = 1
 
 
