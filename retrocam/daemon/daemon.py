@@ -38,7 +38,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any
 
 from .. import systemd
@@ -56,9 +56,8 @@ from ..outputs.registry import preflight
 from ..pipeline import OutputSpec, Pipeline, Policy, lit_ir_gate
 from ..robot.multi_camera import RobotFuser
 from ..stages import Stage, build_stages
-from ..stats import Percentiles
 from .camera_runner import Backoff, CameraRunner, wait_all
-from .statistics import CameraStatistics, camera_statistics
+from .statistics import CameraStatistics, RateMeter, camera_statistics, percentiles_dict
 
 log = logging.getLogger(__name__)
 
@@ -72,15 +71,6 @@ STOP_BUDGET_S = 1.5
 COMMAND_TIMEOUT_S = 2.0
 
 
-@dataclass
-class _Rates:
-    t: float = field(default_factory=time.monotonic)
-    pairs_in: int = 0
-    pairs_out: int = 0
-    fps_in: float = 0.0
-    fps_out: float = 0.0
-
-
 def _with_frame_ids(pair: FramePair, frames: CameraFrames) -> FramePair:
     """``pair`` with its images stamped in the camera's configured frames (``frame_prefix``).
 
@@ -91,12 +81,6 @@ def _with_frame_ids(pair: FramePair, frames: CameraFrames) -> FramePair:
     color = replace(pair.color, frame_id=frames.color_optical)
     ir = replace(pair.ir, frame_id=frames.ir_optical)
     return replace(pair, color=color, ir=ir)
-
-
-def _pct(p: Percentiles) -> dict[str, float | None]:
-    return {
-        f"p{q}": (None if (v := p.percentile(q)) is None else round(v, 2)) for q in (50, 90, 99)
-    }
 
 
 class Daemon:
@@ -127,7 +111,7 @@ class Daemon:
         self.reload_check: Callable[[], bool] | None = None
         self.runners: dict[str, CameraRunner] = {}
         self.pipeline: Pipeline | None = None
-        self._rates: dict[str, _Rates] = {}
+        self._rates: dict[str, RateMeter] = {}
         self._started = time.time()
         self.ready = threading.Event()
         self._prepared: tuple[MarkerDetector, MarkerDetector, dict[str, list[Stage]]] | None = None
@@ -200,7 +184,7 @@ class Daemon:
         """Health of one camera, from what its thread has published: state, rates, counters."""
         run = self._runner(camera)
         snap = run.snapshot()
-        rates = self._rates.setdefault(camera, _Rates())
+        rates = self._rates.setdefault(camera, RateMeter())
         out: dict[str, Any] = {
             "camera": camera,
             "backend": run.config.backend,
@@ -221,10 +205,10 @@ class Daemon:
             c = pipe.counters(camera)
             out.update(
                 processing_error=c.last_error if c.failed else "",
-                latency_ms=_pct(c.latency_ms),
+                latency_ms=percentiles_dict(c.latency_ms),
                 # The status key keeps the contract's name of the colour stream.
-                detect_rgb_ms=_pct(c.detect_color_ms),
-                detect_ir_ms=_pct(c.detect_ir_ms),
+                detect_rgb_ms=percentiles_dict(c.detect_color_ms),
+                detect_ir_ms=percentiles_dict(c.detect_ir_ms),
                 stages=pipe.stage_counters(camera),
             )
         out["emitter"] = snap.emitter
@@ -245,16 +229,9 @@ class Daemon:
         }
 
     def _update_rates(self) -> None:
-        now = time.monotonic()
         for name in self.runners:
-            r = self._rates.setdefault(name, _Rates())
-            dt = now - r.t
-            if dt <= 0:
-                continue
             st = self.statistics(name)
-            r.fps_in = (st.pairs_in - r.pairs_in) / dt
-            r.fps_out = (st.processed - r.pairs_out) / dt
-            r.t, r.pairs_in, r.pairs_out = now, st.pairs_in, st.processed
+            self._rates.setdefault(name, RateMeter()).update(st.pairs_in, st.processed)
 
     # -- running ------------------------------------------------------------------------------
 

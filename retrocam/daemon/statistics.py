@@ -35,11 +35,13 @@ key                    life  meaning
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from ..backends.base import CameraStats
+from ..stats import Percentiles
 
 
 @dataclass(frozen=True)
@@ -126,3 +128,31 @@ def camera_statistics(
         since_open=counts.since_open,
         clock=counts.clock,
     )
+
+
+@dataclass
+class RateMeter:
+    """A camera's pairs in and out per second, between two status ticks."""
+
+    t: float = field(default_factory=time.monotonic)
+    pairs_in: int = 0
+    pairs_out: int = 0
+    fps_in: float = 0.0
+    fps_out: float = 0.0
+
+    def update(self, pairs_in: int, pairs_out: int) -> None:
+        """Rates since the last update, from the run's counts now."""
+        now = time.monotonic()
+        dt = now - self.t
+        if dt <= 0:
+            return
+        self.fps_in = (pairs_in - self.pairs_in) / dt
+        self.fps_out = (pairs_out - self.pairs_out) / dt
+        self.t, self.pairs_in, self.pairs_out = now, pairs_in, pairs_out
+
+
+def percentiles_dict(p: Percentiles) -> dict[str, float | None]:
+    """``{"p50": ..., "p90": ..., "p99": ...}`` in milliseconds to 0.01 (None before a value)."""
+    return {
+        f"p{q}": (None if (v := p.percentile(q)) is None else round(v, 2)) for q in (50, 90, 99)
+    }
