@@ -269,6 +269,7 @@ class FoxgloveOutput(Output):
 
     def write_robot(self, result: RobotResult) -> None:
         """Send one robot-frame result in the output frame: ``/markers`` and ``/tf``."""
+        self._send_static()
         if self._frames_attached and result.frame_id != self._output_frame:
             return  # an unmounted camera's poses: already on its own topics
         if self._markers is None:

@@ -47,7 +47,9 @@ class FoxgloveClient:
     """One connection; ``recv_until`` gathers decoded messages by topic."""
 
     def __init__(self, url: str, subscribe: tuple[str, ...] | None = None) -> None:
-        self.ws: ClientConnection = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5)
+        self.ws: ClientConnection = connect(
+            url, subprotocols=[SUBPROTOCOL], open_timeout=5, legacy=True, max_size=None
+        )
         assert self.ws.subprotocol == SUBPROTOCOL
         self.server_info: dict[str, Any] = {}
         self.channels: dict[int, Channel] = {}
