@@ -85,17 +85,53 @@ def result() -> PairResult:
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (x, y, z, w) quaternions."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array(
+    """Hamilton product of (x, y, z, w) quaternions; either may be a stack (N, 4)."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
+    return np.stack(
         [
             aw * bx + ax * bw + ay * bz - az * by,
             aw * by - ax * bz + ay * bw + az * bx,
             aw * bz + ax * by - ay * bx + az * bw,
             aw * bw - ax * bx - ay * by - az * bz,
-        ]
+        ],
+        axis=-1,
     )
+
+
+def quat_exp(w: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4) of rotation vectors (N, 3)."""
+    angle = np.linalg.norm(w, axis=1, keepdims=True)
+    axis = w / np.maximum(angle, 1e-300)
+    return np.hstack([np.sin(angle / 2) * axis, np.cos(angle / 2)])
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Vectors (N, 3) rotated by the unit quaternion q (4,): q v q^-1."""
+    q_inv = np.array([*(-q[:3]), q[3]])
+    pure = np.hstack([v, np.zeros((len(v), 1))])
+    return quat_mul(quat_mul(q, pure), q_inv)[:, :3]
+
+
+def spread_the_ros_way(
+    T_hat: Transform, draws: np.ndarray, mean: Transform, T_left: Transform | None = None
+) -> np.ndarray:
+    """Each draw d = (dt, dtheta) applied to ``T_hat`` as the covariance convention says
+    (t + dt, Exp(dtheta) R), optionally seen through ``T_left`` (T_left @ sample), then
+    measured against ``mean`` the ROS way: position minus the mean's, and the rotation
+    vector of q_sample * q_mean^-1. All in quaternions written out here, for all draws
+    at once (``ros_error`` is the same for one pose)."""
+    q = quat_mul(quat_exp(draws[:, 3:]), T_hat.quat)
+    t = T_hat.t + draws[:, :3]
+    if T_left is not None:
+        q = quat_mul(T_left.quat, q)
+        t = quat_rotate(T_left.quat, t) + T_left.t
+    q_mean_inv = np.array([*(-mean.quat[:3]), mean.quat[3]])
+    dq = quat_mul(q, q_mean_inv)
+    dq = np.where(dq[:, 3:] >= 0, dq, -dq)
+    vec = np.linalg.norm(dq[:, :3], axis=1, keepdims=True)
+    angle = 2.0 * np.arctan2(vec, dq[:, 3:])
+    return np.hstack([t - mean.t, angle * dq[:, :3] / np.maximum(vec, 1e-300)])
 
 
 def quat_to_matrix(q: Any) -> np.ndarray:
@@ -201,7 +237,10 @@ def test_pose_covariance_matches_ros_convention_by_monte_carlo(result: PairResul
     assert m.cov is not None
     draws = rng.multivariate_normal(np.zeros(6), m.cov, size=40_000)
     # Poses as retrocam's covariance spreads them, measured the ROS way.
-    errs = np.array([ros_error(pose_retract(m.T_frame_marker, d), mean) for d in draws])
+    errs = spread_the_ros_way(m.T_frame_marker, draws, mean)
+    # The batch agrees with the one-pose reading through retrocam's own retraction.
+    for d, e in zip(draws[:3], errs[:3], strict=True):
+        assert ros_error(pose_retract(m.T_frame_marker, d), mean) == pytest.approx(e, abs=1e-12)
     empirical = np.cov(errs.T)
     scale = np.max(np.abs(C))
     np.testing.assert_allclose(empirical, C, atol=0.03 * scale)
@@ -474,6 +513,9 @@ def test_the_fused_pose_covariance_in_base_link_matches_poses_moved_there(
     rng = np.random.default_rng(9)
     draws = rng.multivariate_normal(np.zeros(6), m.cov, size=40_000)
     # Each sample seen from base_link, through the mount's chain.
-    errs = [ros_error(T_out_opt @ pose_retract(m.T_color_marker, d), mean) for d in draws]
-    empirical = np.cov(np.array(errs).T)
+    errs = spread_the_ros_way(m.T_color_marker, draws, mean, T_out_opt)
+    for d, e in zip(draws[:3], errs[:3], strict=True):
+        one = ros_error(T_out_opt @ pose_retract(m.T_color_marker, d), mean)
+        assert one == pytest.approx(e, abs=1e-12)
+    empirical = np.cov(errs.T)
     np.testing.assert_allclose(empirical, C, atol=0.03 * np.max(np.abs(C)))
