@@ -48,7 +48,13 @@ class FoxgloveClient:
 
     def __init__(self, url: str, subscribe: tuple[str, ...] | None = None) -> None:
         self.ws: ClientConnection = connect(
-            url, subprotocols=[SUBPROTOCOL], open_timeout=5, legacy=True, max_size=None
+            url,
+            subprotocols=[SUBPROTOCOL],
+            open_timeout=5,
+            legacy=True,
+            max_size=None,
+            max_queue=None,
+            close_timeout=2,
         )
         assert self.ws.subprotocol == SUBPROTOCOL
         self.server_info: dict[str, Any] = {}

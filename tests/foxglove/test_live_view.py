@@ -352,6 +352,5 @@ def test_closing_disconnects_clients(d435_results: list[PairResult]) -> None:
     out.close()  # idempotent
     from websockets.exceptions import ConnectionClosed
 
-    client.pump(0.5)
     with pytest.raises(ConnectionClosed):
-        client.ws.recv(timeout=2.0)
+        client.pump(3.0)
