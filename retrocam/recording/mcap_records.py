@@ -235,10 +235,10 @@ def chunk_at(b: Any, o: int, size: int) -> tuple[ChunkInfo, int, bytes]:
     if end > size:
         # Cut off: the records before the cut are still there (a compressed chunk's in
         # its complete blocks).
+        # A compressed chunk cut in its first block gives no records, and is still what a
+        # writer stopped mid-chunk leaves: "cut off", not damage.
         data = decompress_prefix(comp, bytes(b[rstart:size]))[:usize]
         data = data[: records_end(data)]
-        if comp != "" and not data:
-            raise BadRecordError("compressed chunk cut off")
         info = ChunkInfo(o, rstart, size - rstart, comp, usize, -1, True, "cut off inside a chunk")
         return info, size, data
     try:
