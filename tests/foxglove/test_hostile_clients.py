@@ -1,0 +1,119 @@
+"""Clients that misbehave get an error and change nothing else; the writer never waits for them."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+from retrocam.outputs.foxglove import FoxgloveOutput
+from retrocam.result import PairResult
+
+from .client import FoxgloveClient
+from .conftest import start, subscribed, wait_until
+from .raw import StalledClient, frame
+
+
+def test_malformed_requests_get_an_error_and_the_other_client_goes_on(
+    output: FoxgloveOutput, d435_results: list[PairResult]
+) -> None:
+    cam = d435_results[0].pair.camera_name
+    image = f"/{cam}/color/image/compressed"
+    with subscribed(output, d435_results[0], image) as good, FoxgloveClient(output.url) as bad:
+        bad.wait_for_topics({image})
+        for text in (
+            "not json{",
+            "[1, 2, 3]",
+            '{"op": "subscribe"}',
+            '{"op": "no such op"}',
+            '{"op": "subscribe", "subscriptions": [{"id": 1, "channelId": 999999}]}',
+            '{"op": "unsubscribe", "subscriptionIds": [424242]}',
+            '{"op": "subscribe", "subscriptions": [{"id": -1, "channelId": "x"}]}',
+        ):
+            bad.ws.send(text)
+        bad.pump(0.5)
+        # Each got an error status (level 2), with what was wrong.
+        errors = [s for s in bad.statuses if s["level"] == 2]
+        assert len(errors) >= 5, bad.statuses
+        assert any("999999" in s["message"] for s in errors)
+        # The good client still gets every image, and nothing is sent to a channel that
+        # nobody subscribed to because of the bad requests.
+        for r in d435_results[1:4]:
+            output.write(r)
+            time.sleep(0.11)  # the image rate is 10 Hz
+        good.recv_until({image: 3})
+    assert output.sent.get("color_image") == 3
+    assert "ir_image" not in output.sent
+
+
+def test_hundreds_of_subscribes_and_unsubscribes_leave_the_subscriptions_exact(
+    output: FoxgloveOutput, d435_results: list[PairResult]
+) -> None:
+    cam = d435_results[0].pair.camera_name
+    image = f"/{cam}/color/image/compressed"
+    output.write(d435_results[0])
+    with FoxgloveClient(output.url) as churn:
+        churn.wait_for_topics({image})
+        cid = churn.topics()[image].id
+        for i in range(300):
+            churn.ws.send(
+                json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": cid}]})
+            )
+            churn.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [i]}))
+        churn.pump(1.0)
+        wait_until(lambda: output.listener.subscribes >= 300)
+        # All unsubscribed: the channel has no sink and a write costs nothing again.
+        output.sent.clear()
+        output.write(d435_results[1])
+        assert output.sent == {}
+        # And a last subscribe works as the first did.
+        churn.subscribe(image)
+        wait_until(lambda: output.listener.subscribes >= 301)
+        output.write(d435_results[2])
+        churn.recv_until({image: 1})
+
+
+def test_a_client_that_never_reads_does_not_slow_the_writer(d435_results: list[PairResult]) -> None:
+    # Every write encodes both images: the rate limit is far above the write rate.
+    out = start(image_rate_hz=1000.0, client_backlog=16)
+    try:
+        cam = d435_results[0].pair.camera_name
+        with subscribed(out, d435_results[0]) as good:
+            ids = [c.id for c in good.channels.values()]
+            stalled = StalledClient(out.port, ids)
+            wait_until(lambda: out.listener.subscribes >= 2 * len(ids))
+            times = []
+            for i in range(120):
+                t0 = time.perf_counter()
+                out.write(d435_results[i % len(d435_results)])
+                times.append(time.perf_counter() - t0)
+                if i % 10 == 0:
+                    good.pump(0.01)  # the good client reads as it goes
+            good.recv_until({f"/{cam}/color/image/compressed": 100}, timeout=20)
+            stalled.close()
+    finally:
+        out.close()
+    ms = np.array(times) * 1000
+    # The stalled client's window filled after a few frames; from then on its messages
+    # are dropped by the SDK. The writer's time stays what encoding costs: the last
+    # writes are as fast as the first ones (a writer waiting for the client would
+    # stall for good once its window is full).
+    first, last = np.median(ms[5:25]), np.median(ms[-20:])
+    assert last < 2.0 * first + 2.0, (first, last)
+    assert np.percentile(ms, 99) < 20 * first + 20, ms.max()
+
+
+def test_a_truncated_frame_and_a_binary_garbage_frame_change_nothing(
+    output: FoxgloveOutput, d435_results: list[PairResult]
+) -> None:
+    cam = d435_results[0].pair.camera_name
+    markers = f"/{cam}/markers"
+    with subscribed(output, d435_results[0], markers) as good:
+        garbage = StalledClient(output.port, [])
+        garbage.sock.sendall(frame(b"\xff\x00\x13\x37garbage", opcode=0x2))
+        garbage.sock.sendall(frame(b'{"op": "subscribe", "subscr')[:-5])  # cut mid-frame
+        garbage.close()
+        for r in d435_results[1:3]:
+            output.write(r)
+        good.recv_until({markers: 2})
