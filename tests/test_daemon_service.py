@@ -203,7 +203,11 @@ def test_segments_rotate_by_size(tmp_path: Path) -> None:
     from retrocam.backends.synthetic import SyntheticCamera
     from retrocam.result import PairResult
 
-    out = RecordOutput(RecordOptions(path=tmp_path / "rec", max_size_mb=3.0, compression="none"))
+    # Chunks uncompressed: the size is the raw pairs' (zstd: tests/recording/test_typed_records.py).
+    options = RecordOptions(
+        path=tmp_path / "rec", max_size_mb=3.0, compression="none", chunk_compression="none"
+    )
+    out = RecordOutput(options)
     with SyntheticCamera("c", preset="d435", frames=6, speed=0) as cam:
         for pair in cam.pairs():  # about 3.2 MB per raw D435 pair
             out.write(PairResult(pair, (), (), ()))
