@@ -68,7 +68,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "-o",
         "--output",
         type=Path,
-        help="the contact sheet, a .png (default: REC's name with -sheet.png, here)",
+        help="the contact sheet, a .png, or a directory for the default name "
+        "(default: REC's name with -sheet.png, in the current directory)",
     )
     p.add_argument(
         "--every",
@@ -124,14 +125,18 @@ def writable_file(path: Path, what: str) -> Path:
 
 
 def _sheet_path(args: argparse.Namespace) -> Path:
-    if args.output is None:
+    """``-o``; without it (or when it names a directory) ``REC-sheet.png`` (``d435.mcap``:
+    ``d435-sheet.png``) in the current directory (or that one)."""
+    out = args.output
+    if out is None or out.is_dir():
         name = Path(args.path).name
         for suffix in (".mcap", ".db3", ".bag"):
             name = name.removesuffix(suffix)
-        return Path(f"{name or 'recording'}-sheet.png")
-    if args.output.suffix.lower() != ".png":
-        raise ConfigError(f"-o {args.output}: the sheet is a PNG; name it .png")
-    return Path(args.output)
+        default = Path(f"{name or 'recording'}-sheet.png")
+        return default if out is None else out / default
+    if out.suffix.lower() != ".png":
+        raise ConfigError(f"-o {out}: the sheet is a PNG; name it .png")
+    return Path(out)
 
 
 def _config(args: argparse.Namespace, camera: CameraConfig, scene: dict[str, Any]) -> Config:
@@ -190,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
             replay.close()
     output.raise_failure()
     output.sheet.write(sheet_path)
-    print(sheet_path)
+    print(f"{sheet_path}: {output.sheet.summary()}")
     if video is not None and video.frames:
         print(f"{video.path} ({video.frames} frames, {video.fps:.1f} fps)")
     return status

@@ -137,10 +137,11 @@ def draw_overlay(
 
     ``image`` is the overlay's image resized by ``scale``. Drawn in this order,
     each over the ones before: the state line at the top-left of the image
-    (``state``, else the overlay's own), the pose axes (z, y, x), each marker's
-    label just above its top-left corner, and last each marker's outline
-    (green when published, orange when detected but not published), so nothing
-    covers the pixels of a detected corner.
+    (``state``, else the overlay's own), each marker's label just above its
+    top-left corner (or its projected origin), the pose axes (z, y, x), and
+    last each marker's outline (green when published, orange when detected but
+    not published): the geometry goes over the words, and nothing covers the
+    pixels of a detected corner.
     """
     font = 0.45 if image.shape[0] < 400 else 0.6
     state = overlay.state if state is None else state
@@ -148,15 +149,15 @@ def draw_overlay(
         _, h, _ = text_size(state, font)
         put_text(image, state, (6, 6 + h), font)
     for m in overlay.markers:
+        x, y = scaled_px(m.anchor_px, scale)
+        _, _, depth = text_size(m.label, font)
+        put_text(image, m.label, (round(x), round(y) - thickness - depth - 4), font)
+    for m in overlay.markers:
         if m.axes_px is None:
             continue
         pts = _pts(m.axes_px, scale)
         for axis in (3, 2, 1):
             cv2.line(image, pts[0, 0], pts[axis, 0], AXES[axis - 1], thickness, cv2.LINE_8, _SHIFT)
-    for m in overlay.markers:
-        x, y = scaled_px(m.anchor_px, scale)
-        _, _, depth = text_size(m.label, font)
-        put_text(image, m.label, (round(x), round(y) - thickness - depth - 4), font)
     for m in overlay.markers:
         if m.corners_px is not None:
             colour = OUTLINE if m.published else UNPUBLISHED

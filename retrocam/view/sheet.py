@@ -40,6 +40,9 @@ GAP = 6
 PANEL_WIDTH = 420
 HEADER_FONT = 0.6
 SHEET_BACKGROUND = (24, 24, 24)
+#: The banner of a sheet without detections: OpenCV's simplex font at this scale and stroke.
+BANNER_SCALE = 1.4
+BANNER_THICKNESS = 2
 
 
 def row_height(color_size: tuple[int, int], tile_width: int) -> int:
@@ -120,6 +123,14 @@ class ContactSheet:
         height = row_height(result.pair.color.image.shape[1::-1], self.tile_width)
         self.rows.append((index, pair_row(result, index, self.first_stamp_ns, height)))
 
+    def summary(self) -> str:
+        """One line on what the sheet shows: ``4 rows of 10 pairs, every 3rd pair``, and
+        ``no markers detected in 10 pairs`` when nothing was."""
+        text = f"{len(self.rows)} rows of {self.pairs} pairs, every {_ordinal(self.stride)}"
+        if self.pairs and not self.ids:
+            text += f"; {no_markers_text(self.pairs)}"
+        return text
+
     def header_lines(self) -> list[Line]:
         """What the header says (``render`` draws it)."""
         lines = [Line(self.title)]
@@ -150,8 +161,7 @@ class ContactSheet:
         _, h, depth = text_size("Ag", HEADER_FONT)
         step = h + depth + 8
         banner = self.pairs > 0 and not self.ids
-        big = 1.4
-        _, bh, bdepth = text_size("Ag", big, 2)
+        _, bh, bdepth = text_size("Ag", BANNER_SCALE, BANNER_THICKNESS)
         header_h = GAP + step * len(head) + (bh + bdepth + 24 if banner else 0) + GAP
         header = np.empty((header_h, width, 3), np.uint8)
         header[:] = BACKGROUND
@@ -166,9 +176,9 @@ class ContactSheet:
                 no_markers_text(self.pairs),
                 (GAP + 4, y),
                 cv2.FONT_HERSHEY_SIMPLEX,
-                big,
+                BANNER_SCALE,
                 TEXT,
-                2,
+                BANNER_THICKNESS,
                 cv2.LINE_AA,
             )
         parts = [header]
