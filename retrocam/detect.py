@@ -21,7 +21,7 @@ import math
 import re
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from functools import cached_property, lru_cache
@@ -353,11 +353,14 @@ class MarkerDetector:
         finally:
             self._local.times = None
 
-    def _variant(self, name: str, cfg: StreamDetectorConfig) -> cv2.aruco.ArucoDetector:
-        """A per-thread detector of other parameters (``find_corners``), made once."""
+    def _variant(
+        self, name: str, cfg: Callable[[], StreamDetectorConfig]
+    ) -> cv2.aruco.ArucoDetector:
+        """A per-thread detector of other parameters (``find_corners``), made once from
+        ``cfg()`` (called only then: a pair searches dozens of crops)."""
         det = getattr(self._local, name, None)
         if det is None:
-            det = cv2.aruco.ArucoDetector(self._dictionary, build_detector_parameters(cfg))
+            det = cv2.aruco.ArucoDetector(self._dictionary, build_detector_parameters(cfg()))
             setattr(self._local, name, det)
         return det
 
@@ -441,8 +444,17 @@ class MarkerDetector:
         """OpenCV's ``minDistanceToBorder``: how near the image's edge a corner may lie."""
         return int(self._params.minDistanceToBorder)
 
+    def aruco_parameter(self, name: str) -> float:
+        """One of the stream's OpenCV ``DetectorParameters`` as configured."""
+        return float(getattr(self._params, name))
+
     def find_corners(
-        self, gray: NDArray[np.uint8], refine: bool = True, crop: bool = False
+        self,
+        gray: NDArray[np.uint8],
+        refine: bool = True,
+        crop: bool = False,
+        min_perimeter_rate: float = 0.0,
+        overrides: Mapping[str, int | float] | None = None,
     ) -> tuple[FloatArray, NDArray[np.int64]]:
         """OpenCV's markers in a prepared grey image (or a crop of one): corners (N, 4, 2)
         as OpenCV refined them, and their ids (N,). Nothing found gives two empty arrays.
@@ -452,15 +464,31 @@ class MarkerDetector:
         not applied (the caller applies it to the full image). In a crop, a quad that
         touches the crop's edge (the white surround of a marker cut off there) can be
         grouped with the marker's own and, failing the border check, take it with it:
-        the marker is then lost although it lies well inside."""
+        the marker is then lost although it lies well inside.
+
+        ``min_perimeter_rate`` (crops only) raises OpenCV's ``minMarkerPerimeterRate``
+        for this call: a crop made for markers of a known size need not decode the
+        small contours its noise makes (``retrocam/search/roi.py``). Callers quantise
+        it, as each value is a detector of its own, made once per thread. ``overrides``
+        (with ``refine`` False) sets further ``DetectorParameters`` for a scan (the
+        discovery scan's threshold windows, ``retrocam/search/discovery.py``)."""
         if crop:
-            detector = self._variant(
-                "crop", replace(self.cfg, aruco={**self.cfg.aruco, "minDistanceToBorder": 0})
-            )
+            rate = float(self._params.minMarkerPerimeterRate)
+            if min_perimeter_rate > rate:
+                rate = min(min_perimeter_rate, 0.5 * float(self._params.maxMarkerPerimeterRate))
+            aruco = {**self.cfg.aruco, "minDistanceToBorder": 0}
+            if rate > float(self._params.minMarkerPerimeterRate):
+                aruco["minMarkerPerimeterRate"] = rate
+            detector = self._variant(f"crop{rate:g}", lambda: replace(self.cfg, aruco=aruco))
         elif refine:
             detector = self._detector()
+        elif overrides:
+            detector = self._variant(
+                f"coarse{sorted(overrides.items())}",
+                lambda: replace(self.cfg, refinement="none", aruco={**self.cfg.aruco, **overrides}),
+            )
         else:
-            detector = self._variant("coarse", replace(self.cfg, refinement="none"))
+            detector = self._variant("coarse", lambda: replace(self.cfg, refinement="none"))
         corners, ids, _ = detector.detectMarkers(gray)
         if ids is None or len(ids) == 0:
             return np.empty((0, 4, 2)), np.empty(0, np.int64)

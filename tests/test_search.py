@@ -15,6 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 
@@ -40,7 +41,14 @@ from retrocam.outputs.base import Output
 from retrocam.pipeline import Pipeline, PipelineConfig
 from retrocam.result import PairResult
 from retrocam.search import Prediction, Predictor, SearchConfig
-from retrocam.search.roi import Region, detect_in, merge, predicted_regions
+from retrocam.search.roi import (
+    Region,
+    crop_perimeter_rate,
+    detect_in,
+    merge,
+    predicted_regions,
+    region_around,
+)
 from retrocam.sim.scene import facing
 
 FRAMES = 60  # bench/search_cost.py's sequence: marker 23 enters both views, marker 3 leaves
@@ -157,6 +165,79 @@ def test_crop_corners_agree_with_the_full_image(pairs: list[FramePair]) -> None:
             np.testing.assert_allclose(got[k], q, atol=1e-3)
             compared += 1
     assert compared >= 5
+
+
+def test_crops_sized_for_their_markers_find_the_same_corners(pairs: list[FramePair]) -> None:
+    # A region knows the size of the marker it was made for, and OpenCV then skips the
+    # contours too small to be it: the same markers, the same corners, exactly.
+    for det, which in ((processors()["full"].color, "color"), (processors()["full"].ir, "ir")):
+        compared = 0
+        for pair in pairs[:40:5]:
+            frame = pair.color if which == "color" else pair.ir
+            gray = det.prepare(frame.image)
+            corners, _ = det.find_corners(gray)
+            sized = [region_around(q, 6.0, frame.model.size) for q in corners]
+            sized = [r for r in sized if r is not None]
+            assert all(r.min_side_px > 20.0 for r in sized)
+            assert all(crop_perimeter_rate(r) > 0.3 for r in merge(sized))
+            unsized = [Region(r.x0, r.y0, r.x1, r.y1) for r in sized]
+            assert crop_perimeter_rate(unsized[0]) == 0.0 if unsized else True
+            got, got_ids = detect_in(det, gray, merge(sized))
+            want, want_ids = detect_in(det, gray, merge(unsized))
+            assert got_ids.tolist() == want_ids.tolist()
+            np.testing.assert_array_equal(got, want)
+            compared += len(got_ids)
+        assert compared >= 8, which
+
+
+def test_a_merged_region_is_sized_for_its_smaller_marker() -> None:
+    small, large = Region(0, 0, 100, 100, 30.0), Region(50, 50, 300, 300, 120.0)
+    (merged,) = merge([small, large])
+    assert merged == Region(0, 0, 300, 300) and merged.min_side_px == 30.0
+    # Half the small marker's perimeter over the crop's longer side, quantised down.
+    assert crop_perimeter_rate(merged) == pytest.approx(0.2)
+    assert crop_perimeter_rate(Region(0, 0, 300, 300)) == 0.0
+
+
+def test_discovery_scans_with_two_threshold_windows() -> None:
+    from retrocam.search.discovery import scan_windows
+
+    det = processors()["full"].color
+    # OpenCV's default windows are 3, 13 and 23 px; at half scale the scan thresholds
+    # with 3 and 13 px (6 and 26 px of the full image); at full scale as configured.
+    assert scan_windows(det, 0.5) == {
+        "adaptiveThreshWinSizeMax": 13,
+        "adaptiveThreshWinSizeStep": 10,
+    }
+    assert scan_windows(det, 1.0) == {}
+    assert scan_windows(det, 0.1) == {"adaptiveThreshWinSizeMax": 3}
+
+
+def test_discovery_finds_what_three_windows_find(pairs: list[FramePair]) -> None:
+    # Every marker that a scan with all three windows finds lies inside a region of the
+    # two-window scan, in both streams, on every pair of the moving-marker sequence.
+    from retrocam.search.discovery import discover
+
+    procs = processors()
+    for det, which in ((procs["full"].color, "color"), (procs["full"].ir, "ir")):
+        total = 0
+        for pair in pairs:
+            frame = pair.color if which == "color" else pair.ir
+            gray = det.prepare(frame.image)
+            h, w = gray.shape
+            small = cv2.resize(gray, (round(w / 2), round(h / 2)), interpolation=cv2.INTER_AREA)
+            quads, _ = det.find_corners(np.asarray(small, dtype=np.uint8), refine=False)
+            regions = discover(det, gray, 0.5)
+            for q in (quads + 0.5) * 2.0 - 0.5:
+                assert any(
+                    r.x0 <= q[:, 0].min()
+                    and q[:, 0].max() < r.x1
+                    and r.y0 <= q[:, 1].min()
+                    and q[:, 1].max() < r.y1
+                    for r in regions
+                ), (which, pair.seq)
+            total += len(quads)
+        assert total >= 90, which
 
 
 # -- predictions ------------------------------------------------------------------------

@@ -11,9 +11,19 @@ discovered marker's corners and pose are those of a full-frame search.
 At half scale a marker's side halves: a 4x4 marker (6 cells across, border
 included) then needs about 20 px of side at full resolution to decode; what
 that costs in range is measured in docs/performance-and-accuracy.md.
+
+The scan's adaptive-threshold windows are the stream's, scaled with the image
+(``scan_windows``): OpenCV thresholds the image once per window, and that is
+most of a scan's cost. At half scale the default windows 3, 13 and 23 px
+become 3 and 13 px (6 and 26 px of the full image), which still span the
+largest full-resolution window: on the simulated moving-marker sequences
+(D435 and Kinect V2, 240 scans) they found the same markers as the three
+windows at 0.55x the CPU of a scan.
 """
 
 from __future__ import annotations
+
+import math
 
 import cv2
 import numpy as np
@@ -27,6 +37,23 @@ from .roi import Region, region_around
 _COARSE_PAD = 2.0
 
 
+def scan_windows(detector: MarkerDetector, scale: float) -> dict[str, int]:
+    """``DetectorParameters`` overrides for a scan at ``scale``: two threshold windows,
+    the stream's smallest and its largest scaled with the image (rounded up to odd), or
+    the smallest alone when the scaled one is no larger; nothing when the windows are
+    left as they are (no scaling, or no more windows than configured)."""
+    lo = int(detector.aruco_parameter("adaptiveThreshWinSizeMin"))
+    hi = int(detector.aruco_parameter("adaptiveThreshWinSizeMax"))
+    step = int(detector.aruco_parameter("adaptiveThreshWinSizeStep"))
+    scaled = max(lo, math.ceil(hi * scale))
+    scaled += 1 - scaled % 2
+    if scaled >= hi or (hi - lo) // max(step, 1) + 1 <= 2:
+        return {}
+    if scaled == lo:
+        return {"adaptiveThreshWinSizeMax": lo}
+    return {"adaptiveThreshWinSizeMax": scaled, "adaptiveThreshWinSizeStep": scaled - lo}
+
+
 def discover(detector: MarkerDetector, gray: NDArray[np.uint8], scale: float) -> list[Region]:
     """Regions (full-resolution pixels) around every marker found in ``gray`` scaled by ``scale``."""
     h, w = gray.shape[:2]
@@ -36,7 +63,9 @@ def discover(detector: MarkerDetector, gray: NDArray[np.uint8], scale: float) ->
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
         small = np.asarray(cv2.resize(gray, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
     sx, sy = w / small.shape[1], h / small.shape[0]
-    corners, _ = detector.find_corners(small, refine=False)
+    corners, _ = detector.find_corners(
+        small, refine=False, overrides=scan_windows(detector, min(scale, 1.0))
+    )
     out = []
     for quad in corners:
         full = np.empty_like(quad)
