@@ -22,7 +22,8 @@ the oldest of them when a client reads slower (a stalled one, a slow link). A
 client whose control messages pile up (one that floods the server with
 requests and reads no answers) is disconnected by the SDK. Malformed
 requests, unknown channel ids and the like get an error status from the SDK
-and change nothing.
+and change nothing; what the SDK logs about them is bounded
+(``foxglove/logs.py``).
 
 **/tf_static** has no latching in this protocol, so the tree is sent again
 whenever a client subscribes to it (the SDK's listener tells), and whenever a
@@ -54,6 +55,7 @@ from foxglove.channels import (
 from ..errors import RetrocamError
 from ..foxglove import messages, topics
 from ..foxglove.images import encode_jpeg, shown_image
+from ..foxglove.logs import limit_client_logs
 from ..foxglove.options import FoxgloveOptions, is_loopback
 from ..ros2.messages import pair_markers, robot_markers
 from ..ros2.tf import StaticTf, fused_marker_frame
@@ -133,6 +135,7 @@ class FoxgloveOutput(Output):
         # test's, never see each other's topics).
         self.context = foxglove.Context()
         self.listener = _Listener()
+        limit_client_logs()
         try:
             self.server = foxglove.start_server(
                 name=cfg.name,

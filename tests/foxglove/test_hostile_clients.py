@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import logging
 import time
 
 import numpy as np
+import pytest
 
 from retrocam.outputs.foxglove import FoxgloveOutput
 from retrocam.result import PairResult
@@ -117,3 +119,20 @@ def test_a_truncated_frame_and_a_binary_garbage_frame_change_nothing(
         for r in d435_results[1:3]:
             output.write(r)
         good.recv_until({markers: 2})
+
+
+def test_a_flood_of_bad_requests_is_not_a_flood_of_log_lines(
+    output: FoxgloveOutput, caplog: pytest.LogCaptureFixture
+) -> None:
+    from retrocam.foxglove.logs import BURST, limit_client_logs
+
+    limit = limit_client_logs()
+    before = limit.suppressed
+    caplog.set_level(logging.INFO)
+    flood = StalledClient(output.port, [])
+    for _ in range(200):
+        flood.send_text("{not json")
+    wait_until(lambda: limit.suppressed - before >= 200 - BURST)
+    flood.close()
+    about_requests = [r for r in caplog.records if "Invalid message" in r.getMessage()]
+    assert len(about_requests) <= BURST

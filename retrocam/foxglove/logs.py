@@ -1,0 +1,75 @@
+"""A bound on what clients can make the SDK log.
+
+The Foxglove SDK logs (through Python's ``logging``, under ``foxglove.*``) one
+ERROR line per invalid request a client sends. A client that sends thousands
+would fill the robot's journal, so the per-client loggers pass at most
+``BURST`` records per ``WINDOW_S`` seconds; the rest are counted, and the count
+is logged once the window has passed. The server's own loggers (start,
+shutdown, clients registered) are left alone.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+#: The SDK's loggers that speak about one client's requests and connection.
+CLIENT_LOGGERS = (
+    "foxglove.websocket.connected_client",
+    "foxglove.websocket.connected_client.poller",
+)
+BURST = 5
+WINDOW_S = 10.0
+
+log = logging.getLogger(__name__)
+
+
+class ClientLogLimit(logging.Filter):
+    """Passes ``burst`` records per ``window_s`` seconds; counts and reports the rest."""
+
+    def __init__(self, burst: int = BURST, window_s: float = WINDOW_S) -> None:
+        super().__init__()
+        self.burst = burst
+        self.window_s = window_s
+        self._lock = threading.Lock()
+        self._start = time.monotonic()
+        self._passed = 0
+        self.suppressed = 0
+        self._pending = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        now = time.monotonic()
+        report = 0
+        with self._lock:
+            if now - self._start >= self.window_s:
+                report, self._pending = self._pending, 0
+                self._start, self._passed = now, 0
+            ok = self._passed < self.burst
+            if ok:
+                self._passed += 1
+            else:
+                self._pending += 1
+                self.suppressed += 1
+        if report:
+            log.warning(
+                "foxglove: %d more messages about clients' requests were not logged "
+                "(at most %d per %.0f s)",
+                report,
+                self.burst,
+                self.window_s,
+            )
+        return ok
+
+
+#: The one limit of the process, shared by every server (the SDK's loggers are global).
+_LIMIT = ClientLogLimit()
+
+
+def limit_client_logs() -> ClientLogLimit:
+    """Install the limit on the SDK's client loggers (once per process); returns it."""
+    for name in CLIENT_LOGGERS:
+        logger = logging.getLogger(name)
+        if _LIMIT not in logger.filters:
+            logger.addFilter(_LIMIT)
+    return _LIMIT
