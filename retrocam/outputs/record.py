@@ -187,7 +187,8 @@ class RecordOutput(Output):
         """Record one pair and its result."""
         self._rotate_if_due()
         writer = self._writer or self._open_segment()
-        writer.write_pair(result.pair)
+        # The pair's detections go into its chunk: a damaged chunk takes them together.
+        writer.write_pair(result.pair, finish=False)
         if self.options.poses:
             writer.write_markers(
                 result.pair.camera_name,
@@ -197,6 +198,7 @@ class RecordOutput(Output):
             if self._typed.any:
                 cam = result.pair.camera_name
                 write_detections(writer, result, self._frames.frames(cam).marker, self._typed)
+        writer.finish_pair()
 
     def flush(self) -> None:
         """Chunks reach the disk as they fill; nothing more to push."""

@@ -429,8 +429,12 @@ class RecordingWriter:
             return image_to_msg(image, stamp_ns, frame_id)
         return compress_image(image, stamp_ns, frame_id, storage, self.options.jpeg_quality)
 
-    def write_pair(self, pair: FramePair) -> None:
-        """Append one pair (and its ground truth, when it has some)."""
+    def write_pair(self, pair: FramePair, finish: bool = True) -> None:
+        """Append one pair (and its ground truth, when it has some).
+
+        With ``finish=False`` the caller appends more of the pair's messages (its
+        detections) and then calls ``finish_pair``, so that they share its chunk.
+        """
         if self._writer is None:
             msg = "recording is not open"
             raise RecordingError(msg)
@@ -486,6 +490,11 @@ class RecordingWriter:
             self._write(topics.truth, log_ns, tf_message(transforms))
         self.pairs_written += 1
         self._pairs_pending += 1
+        if finish:
+            self.finish_pair()
+
+    def finish_pair(self) -> None:
+        """The pair's messages are all written: close the chunk if it is full."""
         self._close_chunk_if_full()
 
     def _close_chunk_if_full(self) -> None:

@@ -378,3 +378,24 @@ def test_segments_rotate_on_the_compressed_file_size(
     # which the raw message bytes (above 2 MB after one pair) would not have allowed.
     assert 1 < len(sizes) < len(results)
     assert all(s < 2e6 + 1.2e6 for s in sizes)  # over by at most one pair (< 1.2 MB)
+
+
+def test_a_pairs_detections_share_its_chunk(recording: Path) -> None:
+    """A damaged chunk takes a pair's images and its detections together, not one of them."""
+    from retrocam.recording import mcap_records, salvage
+
+    scan = salvage.scan(recording)
+    data = recording.read_bytes()
+    topic = {c.id: c.topic for c in scan.channels.values()}
+    chunk_of: dict[tuple[str, int], int] = {}
+    for c in scan.chunks:
+        records = mcap_records.chunk_at(data, c.offset, len(data))[2]
+        for op, s, e in mcap_records.iter_records(records):
+            if op == mcap_records.OP_MESSAGE:
+                m = mcap_records.message_record(records, s, e)
+                chunk_of[(topic[m.channel_id], m.log_time)] = c.offset
+    images = {t: off for (name, t), off in chunk_of.items() if name.endswith("compressed")}
+    assert images
+    for (name, t), off in chunk_of.items():
+        if name in ("/tf", "/d435/markers") or name.endswith(("annotations", "marker_poses")):
+            assert off == images[t], name
