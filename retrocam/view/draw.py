@@ -105,6 +105,12 @@ def text_size(text: str, font_scale: float, thickness: int = 1) -> tuple[int, in
     return int(w), int(h), int(base)
 
 
+def font_for(height: int) -> float:
+    """The font scale for text in a tile or panel ``height`` pixels tall: 0.5 at 270 px
+    (a 480-wide 16:9 tile), between 0.35 and 0.6."""
+    return float(np.clip(height / 540.0, 0.35, 0.6))
+
+
 def put_text(
     image: Image,
     text: str,
@@ -143,7 +149,7 @@ def draw_overlay(
     not published): the geometry goes over the words, and nothing covers the
     pixels of a detected corner.
     """
-    font = 0.45 if image.shape[0] < 400 else 0.6
+    font = font_for(image.shape[0])
     state = overlay.state if state is None else state
     if state:
         _, h, _ = text_size(state, font)

@@ -12,13 +12,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..contract import SOURCE_NAMES
 from ..geometry import FloatArray
 from ..result import PairResult
-from .draw import BGR, TEXT, Image, put_text, text_size
+
+if TYPE_CHECKING:
+    from ..fuse import MarkerPose
+
+from .draw import BGR, TEXT, Image, font_for, put_text, text_size
 
 DETAIL: BGR = (200, 200, 200)
 WARN: BGR = (0, 160, 255)
@@ -52,34 +57,31 @@ def _sources(names: tuple[str, ...]) -> str:
     return "+".join(SOURCE_NAMES.get(s, s) for s in names)
 
 
-def _agreement(m: object) -> Line | None:
-    consistent = getattr(m, "consistent", None)
-    d2 = getattr(m, "streams_d2", None)
-    agree = getattr(m, "agreement_deg", None)
-    angle = f", {agree:.1f} deg apart" if agree is not None else ""
-    if consistent is True:
-        return Line(f"   streams consistent (d2 {d2:.1f}{angle})", DETAIL)
-    if consistent is False:
-        return Line(f"   streams INCONSISTENT (d2 {d2:.1f}{angle})", WARN)
-    if agree is not None:
-        return Line(f"   streams {agree:.1f} deg apart", DETAIL)
-    return None
+def _agreement(m: MarkerPose) -> tuple[str, bool]:
+    """Whether the two streams' poses agree, in a few words, and whether that is a warning."""
+    if m.consistent is not None and m.streams_d2 is not None:
+        word = "consistent" if m.consistent else "INCONSISTENT"
+        return f"{word} (d2 {m.streams_d2:.1f})", not m.consistent
+    if m.agreement_deg is not None:
+        return f"{m.agreement_deg:.1f} deg apart", False
+    return "", False
 
 
 def marker_lines(result: PairResult) -> list[Line]:
-    """Per published marker: id, distance, sources; position; roll-pitch-yaw; whether the
-    two streams agree. Then markers detected but not published, then "no markers"."""
+    """Three lines per published marker: id, distance, sources and whether the two
+    streams' poses are consistent (their squared Mahalanobis distance ``d2`` within the
+    fusion's gate; without covariances, the angle between them); position; roll, pitch,
+    yaw. Then markers detected but not published; "no markers" when there is nothing."""
     out: list[Line] = []
     for m in result.markers:
         T = m.T_color_marker
         x, y, z = (float(v) for v in T.t)
         roll, pitch, yaw = rpy_deg(T.R)
-        out.append(Line(f"#{m.id}  {m.distance_m:.3f} m  {_sources(m.sources)}"))
+        agreement, warn = _agreement(m)
+        head = f"#{m.id}  {m.distance_m:.3f} m  {_sources(m.sources)}  {agreement}".rstrip()
+        out.append(Line(head, WARN if warn else TEXT))
         out.append(Line(f"   xyz {x:+.3f} {y:+.3f} {z:+.3f} m", DETAIL))
         out.append(Line(f"   rpy {roll:+.1f} {pitch:+.1f} {yaw:+.1f} deg", DETAIL))
-        agreement = _agreement(m)
-        if agreement is not None:
-            out.append(agreement)
     published = {m.id for m in result.markers}
     seen: dict[int, list[str]] = {}
     for stream, dets in (("color", result.color), ("ir", result.ir)):
@@ -108,10 +110,23 @@ def pair_lines(result: PairResult, index: int, t0_ns: int) -> list[Line]:
 
 
 def text_panel(
-    lines: list[Line], width: int, height: int, font_scale: float = 0.5, pad: int = 8
+    lines: list[Line], width: int, height: int, font_scale: float | None = None, pad: int = 8
 ) -> Image:
-    """``lines`` drawn top-down on a dark block; lines that do not fit are counted in a
-    last ``... N more`` line, and a line too wide is cut at the block's edge."""
+    """``lines`` drawn top-down on a dark block.
+
+    Without ``font_scale``, the largest of 0.55 down to ``font_for(height)`` at which
+    every line fits. Lines that still do not fit are counted in a last ``... N more``
+    line, and a line too wide is cut at the block's edge.
+    """
+    if font_scale is None:
+        smallest = font_for(height)
+        font_scale = smallest
+        for scale in np.arange(0.55, smallest, -0.05):
+            _, h, depth = text_size("Ag", float(scale))
+            widest = max(text_size(line.text, float(scale))[0] for line in lines) if lines else 0
+            if pad + len(lines) * (h + depth + 4) <= height and widest + 2 * pad <= width:
+                font_scale = float(scale)
+                break
     panel = np.empty((height, width, 3), np.uint8)
     panel[:] = BACKGROUND
     _, h, depth = text_size("Ag", font_scale)

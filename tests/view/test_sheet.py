@@ -252,13 +252,25 @@ def test_a_long_recording_keeps_the_sheet_small(d435_pairs: list[FramePair]) -> 
 
 
 def test_the_panel_cuts_what_does_not_fit_and_says_how_much() -> None:
+    def orange(block: np.ndarray) -> bool:  # the "... N more" note's colour, anti-aliased
+        b, _, r = (block[..., k].astype(int) for k in range(3))
+        return bool(np.any((r > 150) & (b < 60)))
+
     lines = [Line(f"line {i}") for i in range(40)]
     small = text_panel(lines, 200, 100)
-    tall = text_panel(lines[:3], 200, 100)
     assert small.shape == (100, 200, 3)
-    # The last row of a full panel holds the "... N more" note, in its own colour.
-    assert np.any(np.all(small[60:100] == (0, 160, 255), axis=-1))
-    assert not np.any(np.all(tall == (0, 160, 255), axis=-1))
+    assert orange(small[55:100]) and not orange(small[:45])
+    assert not orange(text_panel(lines[:3], 200, 100))
+
+    # Few lines get a larger font than many: the first line's letters are taller.
+    def first_line_height(panel: np.ndarray) -> int:
+        ink = np.flatnonzero((panel.max(axis=(1, 2)) > 100))
+        gaps = np.flatnonzero(np.diff(ink) > 1)
+        return int(ink[gaps[0]] - ink[0] + 1) if gaps.size else int(ink[-1] - ink[0] + 1)
+
+    few = first_line_height(text_panel(lines[:2], 300, 180))
+    many = first_line_height(text_panel(lines[:30], 300, 180))
+    assert few >= 1.4 * many
 
 
 def test_roll_pitch_yaw_invert_from_euler_xyz() -> None:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from retrocam.view.sheet import GAP, row_height
+from tests.bags import kinect2_bag
 from tests.conftest import FAKES, synthetic_pairs, write_recording
 from tests.test_cli import assert_one_line_error, retrocam
 
@@ -46,6 +47,15 @@ def test_a_written_recording_gives_a_sheet_and_a_video(tmp_path: Path) -> None:
     n, size, fps = _frames(tmp_path / "six.mp4")
     assert (n, fps) == (6, pytest.approx(30.0, rel=1e-3))
     assert size[0] == 960 + 954
+
+
+def test_a_kinect2_bridge_bag_with_16_bit_ir(tmp_path: Path) -> None:
+    """A foreign bag (ROS 1, compressed colour, 16-bit IR): what replay reads, view draws."""
+    bag = kinect2_bag(tmp_path / "k2.bag", synthetic_pairs("kinect2", 3), compressed=True)
+    proc = retrocam("view", str(bag), "--video", "k2.mp4", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[0] == "k2-sheet.png: 3 rows of 3 pairs, every pair"
+    assert _frames(tmp_path / "k2.mp4")[0] == 3
 
 
 def test_the_kinect_fake_every_third_pair(tmp_path: Path) -> None:
