@@ -264,7 +264,7 @@ def test_the_panel_cuts_what_does_not_fit_and_says_how_much() -> None:
 
     # Few lines get a larger font than many: the first line's letters are taller.
     def first_line_height(panel: np.ndarray) -> int:
-        ink = np.flatnonzero((panel.max(axis=(1, 2)) > 100))
+        ink = np.flatnonzero(panel.max(axis=(1, 2)) > 100)
         gaps = np.flatnonzero(np.diff(ink) > 1)
         return int(ink[gaps[0]] - ink[0] + 1) if gaps.size else int(ink[-1] - ink[0] + 1)
 
