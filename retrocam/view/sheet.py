@@ -14,7 +14,7 @@ other row is dropped and the stride doubles, so whatever the length, the sheet
 spans the whole recording evenly (every ``every * 2**k``-th pair, between
 ``max_rows / 2`` and ``max_rows`` rows) and says in its header how many pairs
 were left out. This works as the pairs stream by, without knowing their
-number in advance, and keeps at most ``max_rows + 1`` rendered rows in memory.
+number in advance, and keeps at most ``max_rows`` rendered rows in memory.
 Every pair is in the video (``--video``), which is the way to see them all.
 
 A recording in which nothing was detected gets a sheet whose header says so in
