@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from retrocam.view.sheet import GAP, row_height
+from retrocam.backends.realsense import RealSenseCamera
+from tests.backends.realsense_device import SoftwareD435, read_pairs
 from tests.bags import kinect2_bag
 from tests.conftest import FAKES, synthetic_pairs, write_recording
 from tests.test_cli import assert_one_line_error, retrocam
@@ -56,6 +58,23 @@ def test_a_kinect2_bridge_bag_with_16_bit_ir(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.splitlines()[0] == "k2-sheet.png: 3 rows of 3 pairs, every pair"
     assert _frames(tmp_path / "k2.mp4")[0] == 3
+
+
+def test_a_realsense_sdk_recording_with_lit_frames_skipped(tmp_path: Path) -> None:
+    """An rs.recorder file of an interleaved projector: played through the SDK as replay
+    plays it; the lit IR frames are skipped and shown from the raw image (the pictures
+    are checked in test_sheet.py; here, that the command gets through them all)."""
+    path = tmp_path / "rec.db3"
+    sw = SoftwareD435()
+    cam = RealSenseCamera("front", device=sw.device, emitter="interleaved", record_to=path)
+    with cam.open():
+        read_pairs(cam, 6, sw)
+    proc = retrocam("view", str(path), "--video", "rec.mp4", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    head = proc.stdout.splitlines()[0]
+    assert head.startswith("rec-sheet.png: ") and "every pair" in head
+    frames = _frames(tmp_path / "rec.mp4")[0]
+    assert frames >= 6 and f"{frames} rows of {frames} pairs" in head
 
 
 def test_the_kinect_fake_every_third_pair(tmp_path: Path) -> None:
