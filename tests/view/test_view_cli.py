@@ -10,8 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
-from retrocam.view.sheet import GAP, row_height
 from retrocam.backends.realsense import RealSenseCamera
+from retrocam.view.sheet import GAP, row_height
 from tests.backends.realsense_device import SoftwareD435, read_pairs
 from tests.bags import kinect2_bag
 from tests.conftest import FAKES, synthetic_pairs, write_recording
