@@ -399,3 +399,27 @@ def test_a_pairs_detections_share_its_chunk(recording: Path) -> None:
     for (name, t), off in chunk_of.items():
         if name in ("/tf", "/d435/markers") or name.endswith(("annotations", "marker_poses")):
             assert off == images[t], name
+
+
+def test_kinect_ir_annotations_say_the_tone_map_on_the_16_bit_image(
+    tmp_path: Path, kinect2_pairs: list[FramePair]
+) -> None:
+    from retrocam.detect import MarkerDetector, MarkersConfig
+    from retrocam.dictionary import load_dictionary
+    from retrocam.pipeline.processor import PairProcessor
+
+    m = MarkersConfig(sizes_m={7: 0.15, 23: 0.10})
+    d = load_dictionary(m.dictionary)
+    processor = PairProcessor(
+        MarkerDetector(d, m, stream="color"), MarkerDetector(d, m, stream="ir")
+    )
+    result = processor.process(kinect2_pairs[0])
+    assert result.ir, "the Kinect's IR sees the markers"
+    path = _record(tmp_path, [result])
+    got = _decoded(path)
+    ((_, image),) = got["/kinect2/ir/image_raw/compressed"]
+    assert image.format.startswith("16UC1")  # the raw 16-bit IR, losslessly
+    ((_, ann),) = got["/kinect2/ir/annotations"]
+    assert _ns(ann.texts[-1].timestamp) == _ns(image.header.stamp)
+    assert "percentile" in ann.texts[-1].text  # the state line names the tone map
+    assert len([a for a in ann.points if a.type == 2]) == len(result.ir)
