@@ -68,32 +68,41 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "-o",
         "--output",
         type=Path,
+        metavar="SHEET.png",
         help="the contact sheet, a .png, or a directory for the default name "
         "(default: REC's name with -sheet.png, in the current directory)",
     )
     p.add_argument(
         "--every",
         type=count,
+        metavar="N",
         help="rows of every N-th pair (default 1); the sheet widens the step when more "
         "would not fit. The video takes every N-th pair too (default: every pair)",
     )
     p.add_argument(
         "--rows",
         type=_bounded(2, MAX_ROWS),
+        metavar="R",
         default=16,
         help=f"the most rows a sheet holds (default 16, at most {MAX_ROWS})",
     )
     p.add_argument(
         "--tile-width",
         type=_bounded(160, 1920),
+        metavar="PX",
         default=480,
         help="the colour image's width in the sheet, pixels (default 480); IR gets the same height",
     )
-    p.add_argument("--video", type=Path, help="also write an annotated video (.mp4 or .avi)")
     p.add_argument(
-        "-c", "--config", help="take markers, detection, fusion and stages from this file"
+        "--video", type=Path, metavar="OUT.mp4", help="also write an annotated video (.mp4 or .avi)"
     )
-    p.add_argument("--camera", help="camera of a multi-camera retrocam recording")
+    p.add_argument(
+        "-c",
+        "--config",
+        metavar="CONFIG",
+        help="take markers, detection, fusion and stages from this file",
+    )
+    p.add_argument("--camera", metavar="NAME", help="camera of a multi-camera retrocam recording")
     p.add_argument(
         "--topics",
         default="auto",
