@@ -25,7 +25,13 @@ goes. Printed per mode:
 - CPU per pair (mean and 95th percentile) and its split by step (thread
   time, from ``StreamCost``), wall time per pair (latency).
 
-Run: ``python -m bench.search_cost [--sensor d435|kinect2] [--frames 60]``.
+``--opencv-threads 0 1`` runs every mode with OpenCV's default thread pool (0)
+and on one thread (1), taking turns as well, each against ``full`` with the
+same setting: in crops OpenCV's pool costs more CPU in waking and waiting
+than it does work (docs/performance-and-accuracy.md).
+
+Run: ``python -m bench.search_cost [--sensor d435|kinect2] [--frames 60]
+[--opencv-threads 0 1]``.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from retrocam.detect import MarkerDetector, MarkersConfig
@@ -228,41 +235,63 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--ids", type=int, nargs="*", help="render only these markers (7, 23, 3)")
+    ap.add_argument(
+        "--opencv-threads",
+        type=int,
+        nargs="*",
+        default=[0],
+        help="OpenCV thread counts to run every mode with (0: OpenCV's default)",
+    )
     args = ap.parse_args()
     t0 = time.perf_counter()
     ids = frozenset(args.ids) if args.ids else None
     pairs = moving_sequence(args.sensor, args.frames, args.seed, ids)
-    print(f"{args.sensor}: {len(pairs)} pairs rendered in {time.perf_counter() - t0:.1f} s")
+    default_threads = cv2.getNumThreads()
+    print(
+        f"{args.sensor}: {len(pairs)} pairs rendered in {time.perf_counter() - t0:.1f} s; "
+        f"OpenCV's default thread pool: {default_threads}"
+    )
     procs = processors(args.sensor)
     for proc in procs.values():
         run(proc, pairs[:3])  # warm-up: compiled kernels, first allocations
-    # The modes take turns, --repeats times, so that a load that comes and goes on the
-    # machine is shared out between them; each mode's CPU is its median over the repeats.
-    runs: dict[str, Run] = {}
-    cpus: dict[str, list[float]] = {name: [] for name in procs}
+    # The modes (and thread counts) take turns, --repeats times, so that a load that comes
+    # and goes on the machine is shared out between them; each one's CPU is its median over
+    # the repeats.
+    variants = [(name, n) for n in args.opencv_threads for name in procs]
+    runs: dict[tuple[str, int], Run] = {}
+    cpus: dict[tuple[str, int], list[float]] = {v: [] for v in variants}
     for _ in range(args.repeats):
-        for name, proc in procs.items():
+        for name, threads in variants:
+            cv2.setNumThreads(threads or default_threads)
+            proc = procs[name]
             if proc.search is not None:
                 proc.search.forget("cam")
-            runs[name] = run(proc, pairs)
-            cpus[name].append(float(np.mean(runs[name].cpu_ms)))
-    full = runs["full"]
-    base_cpu = float(np.median(cpus["full"]))
-    for name, r in runs.items():
+            runs[name, threads] = run(proc, pairs)
+            cpus[name, threads].append(float(np.mean(runs[name, threads].cpu_ms)))
+    cv2.setNumThreads(default_threads)
+    first = args.opencv_threads[0]
+    full = runs["full", first]
+    for (name, threads), r in runs.items():
+        base_cpu = float(np.median(cpus["full", threads]))
         et, er, n = pose_errors(r, full, pairs)
         delay = entering_delay(r, full)
-        cpu = float(np.median(cpus[name]))
-        print(f"\n{name}")
+        cpu = float(np.median(cpus[name, threads]))
+        label = "OpenCV's default threads" if threads == 0 else f"OpenCV on {threads} thread(s)"
+        print(f"\n{name}, {label}")
         print(
             f"  recall color {recall(r, pairs, 'color'):.3f} ir {recall(r, pairs, 'ir'):.3f}; "
             f"missed vs full: color {missed(r, full, 'color')}, ir {missed(r, full, 'ir')}"
         )
         print(f"  fused pose RMS error: {et:.2f} mm, {er:.3f} deg over {n} markers")
         print(f"  marker {ENTERING} found {delay} frames after the full search found it")
+        against = ""
+        if threads != first:
+            ref = float(np.median(cpus["full", first]))
+            against = f", {cpu / ref:.2f}x full with the first thread setting"
         print(
-            f"  CPU per pair: mean {cpu:.1f} ms ({cpu / base_cpu:.2f}x full; repeats "
-            f"{', '.join(f'{c:.1f}' for c in cpus[name])}), p95 {np.percentile(r.cpu_ms, 95):.1f} ms; "
-            f"wall mean {np.mean(r.wall_ms):.1f} ms, "
+            f"  CPU per pair: mean {cpu:.1f} ms ({cpu / base_cpu:.2f}x full{against}; repeats "
+            f"{', '.join(f'{c:.1f}' for c in cpus[name, threads])}), "
+            f"p95 {np.percentile(r.cpu_ms, 95):.1f} ms; wall mean {np.mean(r.wall_ms):.1f} ms, "
             f"p95 {np.percentile(r.wall_ms, 95):.1f} ms"
         )
         if r.steps_ms:
