@@ -42,6 +42,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -90,12 +91,29 @@ def _channel_ids(url: str) -> list[int]:
         return [ch.id for ch in c.channels.values()]
 
 
+def _paced(fn: Any, items: list[Any], n: int) -> tuple[list[float], list[float]]:
+    """``fn(item)`` ``n`` times at 30 per second: CPU and wall microseconds of each call."""
+    cpu, wall = [], []
+    t_start = time.monotonic()
+    for i in range(n):
+        time.sleep(max(0.0, t_start + i / 30.0 - time.monotonic()))
+        c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
+        fn(items[i % len(items)])
+        cpu.append((time.thread_time_ns() - c0) / 1000)
+        wall.append((time.perf_counter_ns() - w0) / 1000)
+    return cpu, wall
+
+
 def part1(writes: int) -> None:
     print(f"part 1: the output's write at 30 pairs/s, {writes} writes per case (microseconds)")
     print(
         f"{'camera':8} {'case':8} {'cpu p50':>8} {'cpu p99':>8} {'wall p50':>8} {'wall p99':>8}"
         f" {'proc cpu %':>10}  sent"
     )
+    # The measurement's own floor: the same timers around a call that does nothing, at the
+    # same pace (waking from a sleep costs the next few microseconds their caches).
+    cpu, wall = _paced(lambda _: None, [None], writes)
+    print(f"{'-':8} {'no-op':8} {_pct(cpu)} {_pct(wall)} {'':>10}  (a call doing nothing)")
     for preset in ("d435", "kinect2"):
         results = [fusing_processor().process(p) for p in synthetic_pairs(preset, 6)]
         for case in ("none", "reader", "stalled"):
@@ -108,15 +126,8 @@ def part1(writes: int) -> None:
                 if case == "stalled":
                     stalled = StalledClient(out.port, _channel_ids(out.url))
                 time.sleep(0.5)
-                cpu, wall = [], []
                 p0, t_start = time.process_time(), time.monotonic()
-                for i in range(writes):
-                    due = t_start + i / 30.0
-                    time.sleep(max(0.0, due - time.monotonic()))
-                    c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
-                    out.write(results[i % len(results)])
-                    cpu.append((time.thread_time_ns() - c0) / 1000)
-                    wall.append((time.perf_counter_ns() - w0) / 1000)
+                cpu, wall = _paced(out.write, results, writes)
                 proc_cpu = 100 * (time.process_time() - p0) / (time.monotonic() - t_start)
             finally:
                 if stalled is not None:

@@ -35,17 +35,17 @@ TF_STATIC = "/tf_static"
 MARKERS = "/markers"
 
 
-def image(camera: str, stream: str) -> str:
+def image_topic(camera: str, stream: str) -> str:
     """``/<camera>/<stream>/image/compressed``."""
     return f"/{camera}/{stream}/image/compressed"
 
 
-def annotations(camera: str, stream: str) -> str:
+def annotations_topic(camera: str, stream: str) -> str:
     """``/<camera>/<stream>/annotations``."""
     return f"/{camera}/{stream}/annotations"
 
 
-def camera_markers(camera: str) -> str:
+def markers_topic(camera: str) -> str:
     """``/<camera>/markers``."""
     return f"/{camera}/markers"
 

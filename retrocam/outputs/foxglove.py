@@ -51,6 +51,7 @@ from foxglove.channels import (
     ImageAnnotationsChannel,
     SceneUpdateChannel,
 )
+from foxglove.websocket import ServerListener
 
 from ..errors import RetrocamError
 from ..foxglove import messages, topics
@@ -78,7 +79,7 @@ log = logging.getLogger(__name__)
 _clock = time.monotonic
 
 
-class _Listener:
+class _Listener(ServerListener):
     """The SDK's ``ServerListener``: which topics gained a subscriber.
 
     Called on the SDK's own threads; it only records, so it never waits for the output.
@@ -207,15 +208,17 @@ class FoxgloveOutput(Output):
     def _camera(self, camera: str) -> _CameraChannels:
         cam = self._cameras.get(camera)
         if cam is None:
-            streams = {
+            streams: dict[str, _StreamChannels] = {
                 s: _StreamChannels(
-                    CompressedImageChannel(topics.image(camera, s), context=self.context),
-                    ImageAnnotationsChannel(topics.annotations(camera, s), context=self.context),
+                    CompressedImageChannel(topics.image_topic(camera, s), context=self.context),
+                    ImageAnnotationsChannel(
+                        topics.annotations_topic(camera, s), context=self.context
+                    ),
                     topics.Rate(self.cfg.image_rate_hz),
                 )
                 for s in self.cfg.streams
             }
-            markers = SceneUpdateChannel(topics.camera_markers(camera), context=self.context)
+            markers = SceneUpdateChannel(topics.markers_topic(camera), context=self.context)
             f = self.static.frames(camera)
             cam = self._cameras[camera] = _CameraChannels(
                 streams, markers, frames={"color": f.color_optical, "ir": f.ir_optical}

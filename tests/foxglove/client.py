@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from websockets.sync.client import ClientConnection, connect
+from websockets.typing import Subprotocol
 
 from . import proto
 
@@ -46,10 +47,10 @@ class Received:
 class FoxgloveClient:
     """One connection; ``recv_until`` gathers decoded messages by topic."""
 
-    def __init__(self, url: str, subscribe: tuple[str, ...] | None = None) -> None:
+    def __init__(self, url: str) -> None:
         self.ws: ClientConnection = connect(
             url,
-            subprotocols=[SUBPROTOCOL],
+            subprotocols=[Subprotocol(SUBPROTOCOL)],
             open_timeout=5,
             legacy=True,
             max_size=None,

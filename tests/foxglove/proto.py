@@ -39,6 +39,7 @@ def _varint(buf: bytes, i: int) -> tuple[int, int]:
 def fields(buf: bytes) -> Iterator[tuple[int, int, Any]]:
     """(field number, wire type, raw value) of every field in ``buf``."""
     i = 0
+    value: Any
     while i < len(buf):
         key, i = _varint(buf, i)
         number, wire = key >> 3, key & 7

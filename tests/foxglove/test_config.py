@@ -88,7 +88,10 @@ def test_only_loopback_is_bound_unless_another_address_is_configured(
     try:
         with socket.create_connection(("127.0.0.1", out.port), timeout=2):
             pass
-        with pytest.raises(ConnectionRefusedError), socket.create_connection((addr, out.port), timeout=2):
+        with (
+            pytest.raises(ConnectionRefusedError),
+            socket.create_connection((addr, out.port), timeout=2),
+        ):
             pass
     finally:
         out.close()

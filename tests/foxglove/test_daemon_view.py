@@ -100,7 +100,7 @@ def test_a_stalled_and_a_hostile_viewer_leave_the_jsonl_rate_and_the_daemon_heal
         assert before > 3.0
         assert during >= 0.7 * before, (before, during)
         assert status["cameras"]["front"]["state"] == "streaming"
-        seqs = [o["seq"] for o in _lines(out)]
+        seqs = [int(str(o["seq"])) for o in _lines(out)]
         assert seqs == sorted(seqs)
 
         proc.send_signal(signal.SIGTERM)
