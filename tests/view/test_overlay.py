@@ -39,6 +39,7 @@ def test_corners_are_the_detections_and_the_axes_start_at_the_marker_centre(
         assert set(by_id) >= {d.id for d in dets}
         for d in dets:
             drawn = by_id[d.id]
+            assert drawn.corners_px is not None
             assert np.array_equal(drawn.corners_px, d.corners_px)
             if drawn.published:
                 # The pose's origin is the marker's centre: where the diagonals cross, to
