@@ -79,31 +79,40 @@ def test_hundreds_of_subscribes_and_unsubscribes_leave_the_subscriptions_exact(
 def test_a_client_that_never_reads_does_not_slow_the_writer(d435_results: list[PairResult]) -> None:
     # Every write encodes both images: the rate limit is far above the write rate.
     out = start(image_rate_hz=1000.0, client_backlog=16)
+    cam = d435_results[0].pair.camera_name
+
+    def writes(n: int, good: FoxgloveClient) -> np.ndarray:
+        ms = []
+        for i in range(n):
+            t0 = time.perf_counter()
+            out.write(d435_results[i % len(d435_results)])
+            ms.append((time.perf_counter() - t0) * 1000)
+            if i % 10 == 0:
+                good.pump(0.01)  # the good client reads as it goes
+        return np.array(ms)
+
     try:
-        cam = d435_results[0].pair.camera_name
         with subscribed(out, d435_results[0]) as good:
+            alone = writes(60, good)
             ids = [c.id for c in good.channels.values()]
             stalled = StalledClient(out.port, ids)
             wait_until(lambda: out.listener.subscribes >= 2 * len(ids))
-            times = []
-            for i in range(120):
-                t0 = time.perf_counter()
-                out.write(d435_results[i % len(d435_results)])
-                times.append(time.perf_counter() - t0)
-                if i % 10 == 0:
-                    good.pump(0.01)  # the good client reads as it goes
+            beside = writes(120, good)  # its 4 KiB window is full after the first frames
+            # The good client gets images all along, and the newest one last (a backlog
+            # that overflows drops its oldest).
             good.recv_until({f"/{cam}/color/image/compressed": 100}, timeout=20)
+            good.pump(1.0)
+            last = good.messages(f"/{cam}/color/image/compressed")[-1].message["timestamp"]
             stalled.close()
     finally:
         out.close()
-    ms = np.array(times) * 1000
-    # The stalled client's window filled after a few frames; from then on its messages
-    # are dropped by the SDK. The writer's time stays what encoding costs: the last
-    # writes are as fast as the first ones (a writer waiting for the client would
-    # stall for good once its window is full).
-    first, last = np.median(ms[5:25]), np.median(ms[-20:])
-    assert last < 2.0 * first + 2.0, (first, last)
-    assert np.percentile(ms, 99) < 20 * first + 20, ms.max()
+    # A writer that waited for the stalled client would stop for good once its window
+    # is full; this one goes on at what encoding costs (the machine is shared, so the
+    # bound is loose: three times the time without the stalled client, plus 5 ms).
+    newest = d435_results[119 % len(d435_results)].pair.host_stamp_ns
+    assert last["seconds"] * 1_000_000_000 + last.get("nanos", 0) == newest
+    assert np.median(beside[-60:]) < 3 * np.median(alone) + 5, (alone, beside)
+    assert np.percentile(beside, 90) < 3 * np.percentile(alone, 90) + 5, (alone, beside)
 
 
 def test_a_truncated_frame_and_a_binary_garbage_frame_change_nothing(
