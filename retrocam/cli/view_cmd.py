@@ -31,6 +31,7 @@ from ..config import CameraConfig, Config, load_config
 from ..daemon import Daemon
 from ..detect import MarkersConfig
 from ..errors import ConfigError
+from ..pipeline import OutputSpec
 from ..recording.sdk_files import is_realsense_sdk_recording
 from ..robot.config import RobotConfig
 from ..schema import parse
@@ -40,6 +41,8 @@ from ..view.video import VideoOut, codec_for
 from .arguments import count
 from .run_cmd import run_daemon
 
+#: Results queued for the drawing: each holds its pair's images.
+VIEW_QUEUE = 4
 MAX_ROWS = 48  # 48 rows of 270 px: a sheet about 13 000 pixels tall at most
 
 
@@ -219,5 +222,8 @@ def _view(
 ) -> tuple[int, ViewOutput]:
     sheet = ContactSheet(title, args.every or 1, args.rows, args.tile_width)
     output = ViewOutput(sheet, video)
-    status = run_daemon(Daemon(config, outputs=[output], cameras=cameras))
+    # A short queue: every queued result holds its pair's images (a 1080p pair is 8 MB), and
+    # the drawing may fall behind the detection; ``block`` keeps the replay lossless.
+    spec = OutputSpec(output, "block", VIEW_QUEUE)
+    status = run_daemon(Daemon(config, outputs=[spec], cameras=cameras))
     return status, output

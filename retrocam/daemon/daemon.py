@@ -89,7 +89,7 @@ class Daemon:
     def __init__(
         self,
         config: Config,
-        outputs: list[Output] | None = None,
+        outputs: list[Output | OutputSpec] | None = None,
         cameras: dict[str, Camera] | None = None,
     ) -> None:
         self.config = config
@@ -237,7 +237,9 @@ class Daemon:
 
     def _output_specs(self) -> list[OutputSpec]:
         if self._given_outputs is not None:
-            return [OutputSpec(o) for o in self._given_outputs]
+            # An output handed over as it is gets the default queue; an ``OutputSpec``
+            # brings its own (``retrocam view`` keeps a short one: its results hold images).
+            return [o if isinstance(o, OutputSpec) else OutputSpec(o) for o in self._given_outputs]
         configs = self.config.outputs
         made = build_outputs(configs)
         return [
