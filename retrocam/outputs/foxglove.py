@@ -300,7 +300,7 @@ class FoxgloveOutput(Output):
             self._count("status")
 
     def close(self) -> None:
-        """Stop the server (clients are disconnected) and close the channels."""
+        """Stop the server: clients are disconnected, and the channels go with the context."""
         if self._closed:
             return
         self._closed = True
