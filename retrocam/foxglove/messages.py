@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from foxglove.messages import (
+    CameraCalibration,
     Color,
     CompressedImage,
     CubePrimitive,
@@ -55,6 +56,7 @@ from ..ros2.markers import FALLBACK_SIZE_M, LIFETIME_S, THICKNESS_M
 from ..view.overlay import AXIS_RGB, OUTLINE_RGB, UNPUBLISHED_RGB, ImageOverlay, foxglove_pixels
 
 if TYPE_CHECKING:
+    from ..camera_model import CameraModel
     from ..geometry import FloatArray, Transform
     from ..robot.frames import StaticEdge
     from ..ros2.messages import MarkerSet, MarkerView
@@ -87,6 +89,39 @@ def compressed_image(jpeg: bytes, stamp_ns: int, frame_id: str) -> CompressedIma
     """A JPEG image in ``frame_id`` (the stream's optical frame) at ``stamp_ns``."""
     return CompressedImage(
         timestamp=timestamp(stamp_ns), frame_id=frame_id, data=jpeg, format="jpeg"
+    )
+
+
+def camera_calibration(
+    model: CameraModel,
+    stamp_ns: int,
+    frame_id: str,
+    size: tuple[int, int],
+    scale: tuple[float, float] = (1.0, 1.0),
+) -> CameraCalibration:
+    """The intrinsics of an image sent at ``size`` (width, height), scaled by ``scale``.
+
+    Scaling maps pixel *corners* (``u_corner' = s u_corner``) and OpenCV's pixel
+    coordinates sit half a pixel inside them, so ``f' = s f`` and ``c' = s (c + 0.5) - 0.5``.
+    The distortion acts on normalised coordinates and stays as it is. ``P = [K | 0]``
+    as for an unrectified monocular camera (``CameraModel.projection_matrix``).
+    """
+    sx, sy = scale
+    K = np.array(model.K, dtype=np.float64)
+    K[0, :] = [K[0, 0] * sx, K[0, 1] * sx, sx * (K[0, 2] + 0.5) - 0.5]
+    K[1, 1:] = [K[1, 1] * sy, sy * (K[1, 2] + 0.5) - 0.5]
+    P = np.zeros((3, 4))
+    P[:, :3] = K
+    return CameraCalibration(
+        timestamp=timestamp(stamp_ns),
+        frame_id=frame_id,
+        width=int(size[0]),
+        height=int(size[1]),
+        distortion_model=model.distortion_model,
+        D=[float(v) for v in model.D],
+        K=[float(v) for v in K.reshape(-1)],
+        R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        P=[float(v) for v in P.reshape(-1)],
     )
 
 

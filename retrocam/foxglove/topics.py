@@ -5,8 +5,10 @@ topic                                  schema                       frame
 =====================================  ===========================  ==================================
 ``/<camera>/color/image/compressed``   foxglove.CompressedImage     ``<prefix>color_optical_frame``
 ``/<camera>/color/annotations``        foxglove.ImageAnnotations    (pixels of that image)
+``/<camera>/color/camera_info``        foxglove.CameraCalibration   ``<prefix>color_optical_frame``
 ``/<camera>/ir/image/compressed``      foxglove.CompressedImage     ``<prefix>ir_optical_frame``
 ``/<camera>/ir/annotations``           foxglove.ImageAnnotations    (pixels of that image)
+``/<camera>/ir/camera_info``           foxglove.CameraCalibration   ``<prefix>ir_optical_frame``
 ``/<camera>/markers``                  foxglove.SceneUpdate         ``<prefix>color_optical_frame``
 ``/markers``                           foxglove.SceneUpdate         the output frame (``base_link``)
 ``/tf``                                foxglove.FrameTransforms     markers: optical / output frame
@@ -18,9 +20,11 @@ Frame ids are ``frame_ids.py``'s and the TF edges those of the ROS 2 output
 (``ros2/tf.py``): per pair ``<prefix>color_optical_frame -> <prefix>marker_<id>``,
 per robot-frame result ``<output frame> -> marker_<id>``. So a user sees one
 tree in Foxglove whether it comes from this output, from ROS 2 or from a
-recording. The images are ``image`` rather than ``image_raw`` (the name
-recordings use) because they are not raw: the IR one is the tone-mapped image
-the detector searched, and both may be scaled.
+recording. ``camera_info`` holds the intrinsics of the image as sent (scaled
+with it), so Foxglove's 3D panel can place the image in the scene. The images
+are ``image`` rather than ``image_raw`` (the name recordings use) because they
+are not raw: the IR one is the tone-mapped image the detector searched, and
+both may be scaled.
 
 ``/<camera>/...`` topics are advertised when the camera's first result
 arrives; ``/markers`` when the first robot-frame result in the output frame
@@ -43,6 +47,11 @@ def image_topic(camera: str, stream: str) -> str:
 def annotations_topic(camera: str, stream: str) -> str:
     """``/<camera>/<stream>/annotations``."""
     return f"/{camera}/{stream}/annotations"
+
+
+def camera_info_topic(camera: str, stream: str) -> str:
+    """``/<camera>/<stream>/camera_info`` (realsense-ros's name)."""
+    return f"/{camera}/{stream}/camera_info"
 
 
 def markers_topic(camera: str) -> str:

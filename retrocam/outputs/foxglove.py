@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import foxglove
 import numpy as np
 from foxglove.channels import (
+    CameraCalibrationChannel,
     CompressedImageChannel,
     FrameTransformsChannel,
     ImageAnnotationsChannel,
@@ -111,6 +112,7 @@ class _Listener(ServerListener):
 class _StreamChannels:
     image: CompressedImageChannel
     annotations: ImageAnnotationsChannel
+    info: CameraCalibrationChannel
     rate: topics.Rate
 
 
@@ -214,6 +216,9 @@ class FoxgloveOutput(Output):
                     ImageAnnotationsChannel(
                         topics.annotations_topic(camera, s), context=self.context
                     ),
+                    CameraCalibrationChannel(
+                        topics.camera_info_topic(camera, s), context=self.context
+                    ),
                     topics.Rate(self.cfg.image_rate_hz),
                 )
                 for s in self.cfg.streams
@@ -238,8 +243,10 @@ class FoxgloveOutput(Output):
         for stream, ch in cam.streams.items():
             want_image = ch.image.has_sinks()
             want_notes = self.cfg.annotations and ch.annotations.has_sinks()
-            if (want_image or want_notes) and ch.rate.due(now):
-                self._send_stream(result, stream, ch, cam.frames[stream], want_image, want_notes)
+            want_info = ch.info.has_sinks()
+            if (want_image or want_notes or want_info) and ch.rate.due(now):
+                wants = (want_image, want_notes, want_info)
+                self._send_stream(result, stream, ch, cam.frames[stream], wants)
         want_scene = self.cfg.scene and cam.markers.has_sinks()
         want_tf = self.cfg.publish_tf and self._tf.has_sinks()
         if want_scene or want_tf:
@@ -258,11 +265,20 @@ class FoxgloveOutput(Output):
         stream: Any,
         ch: _StreamChannels,
         frame_id: str,
-        want_image: bool,
-        want_notes: bool,
+        wants: tuple[bool, bool, bool],
     ) -> None:
+        """One stream's image, annotations and calibration, those that are wanted."""
+        want_image, want_notes, want_info = wants
         shown = shown_image(result, stream, self.cfg.image_scale, self.cfg.max_width)
         overlay = image_overlay(result, stream)
+        model = (result.pair.color if stream == "color" else result.pair.ir).model
+        if want_info and model is not None:
+            h, w = shown.image.shape[:2]
+            info = messages.camera_calibration(
+                model, overlay.stamp_ns, frame_id, (w, h), shown.scale
+            )
+            ch.info.log(info)
+            self._count(f"{stream}_camera_info")
         if want_image:
             jpeg = encode_jpeg(shown.image, self.cfg.jpeg_quality)
             ch.image.log(messages.compressed_image(jpeg, overlay.stamp_ns, frame_id))

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from retrocam.camera_model import CameraModel
 from retrocam.frame_ids import CameraFrames
 from retrocam.frames import FramePair
 from retrocam.geometry import Transform
@@ -208,7 +209,9 @@ def test_a_skipped_ir_frame_shows_the_raw_ir_tone_mapped_and_says_so(
     assert any("IR detection skipped" in t and "shown as percentile" in t for t in texts)
 
 
-def test_scaled_images_carry_annotations_scaled_with_them(d435_results: list[PairResult]) -> None:
+def test_scaled_images_carry_annotations_and_intrinsics_scaled_with_them(
+    d435_results: list[PairResult],
+) -> None:
     first, result = d435_results[0], d435_results[1]
     h, w = result.pair.color.image.shape[:2]
     out = start(max_width=320, streams=("color",))
@@ -216,7 +219,13 @@ def test_scaled_images_carry_annotations_scaled_with_them(d435_results: list[Pai
         cam = result.pair.camera_name
         with subscribed(out, first) as client:
             out.write(result)
-            client.recv_until({f"/{cam}/color/image/compressed": 1, f"/{cam}/color/annotations": 1})
+            client.recv_until(
+                {
+                    f"/{cam}/color/image/compressed": 1,
+                    f"/{cam}/color/annotations": 1,
+                    f"/{cam}/color/camera_info": 1,
+                }
+            )
     finally:
         out.close()
     img = _jpeg(client.messages(f"/{cam}/color/image/compressed")[-1])
@@ -230,6 +239,25 @@ def test_scaled_images_carry_annotations_scaled_with_them(d435_results: list[Pai
     for det, loop in zip(sorted(result.color, key=lambda d: d.id), loops, strict=True):
         drawn = np.array([[p["x"], p["y"]] for p in loop["points"]])
         np.testing.assert_allclose(drawn, (det.corners_px + 0.5) * [sx, sy], rtol=0, atol=1e-9)
+    # The intrinsics sent are those of the scaled image: a point projects through them
+    # (the lens's distortion included) onto the scaled image where the full-size model
+    # puts it, in OpenCV's pixel convention, to a millionth of a pixel.
+    info = client.messages(f"/{cam}/color/camera_info")[-1].message
+    model = result.pair.color.model
+    assert model is not None
+    assert (info["width"], info["height"]) == (img.shape[1], img.shape[0])
+    assert info["frame_id"] == f"{cam}_color_optical_frame"
+    assert info["distortion_model"] == model.distortion_model
+    sent = CameraModel(
+        info["width"],
+        info["height"],
+        np.array(info["K"]).reshape(3, 3),
+        info["distortion_model"],
+        np.array(info.get("D", [0.0] * len(model.D))),
+    )
+    pts = np.array([[0.1, -0.05, 0.8], [-0.3, 0.2, 1.5], [0.0, 0.0, 2.0]])
+    want = (model.project(pts) + 0.5) * [sx, sy] - 0.5
+    np.testing.assert_allclose(sent.project(pts), want, rtol=0, atol=1e-6)
 
 
 def test_nothing_is_built_for_channels_nobody_subscribes_to(
