@@ -142,3 +142,17 @@ def test_an_example_configuration_with_the_view_is_valid() -> None:
     cfg = load_config(REPO / "examples" / "live-view.yaml")
     kinds = [o.kind for o in cfg.outputs]
     assert "foxglove" in kinds
+
+
+def test_the_port_is_free_again_at_once_after_close() -> None:
+    # A reload stops the running outputs, then builds the new ones on the same port.
+    first = start()
+    client = FoxgloveClient(first.url)
+    client.pump(0.2)
+    first.close()
+    again = FoxgloveOutput(FoxgloveOptions(port=first.port))
+    try:
+        assert again.port == first.port
+    finally:
+        again.close()
+        client.close()
