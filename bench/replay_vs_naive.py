@@ -29,7 +29,11 @@ retrocam's corner kernel is the one built ahead of time when ``retrocam kernels
 build`` has been run (the first line says which), else numba's; ``--jit`` makes
 it numba's either way (``RETROCAM_AOT=0``).
 
+``--search roi`` and ``--opencv-threads 1`` are passed on to ``retrocam replay``
+(the search in regions of interest; OpenCV on one thread).
+
     python -m bench.replay_vs_naive [--pairs 90] [--runs 5] [--keep DIR] [--jit]
+        [--search full|roi] [--opencv-threads N]
 """
 
 from __future__ import annotations
@@ -109,7 +113,13 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--keep", type=Path, help="write the bag here and keep it")
     ap.add_argument("--jit", action="store_true", help="numba's kernel even if one is built")
+    ap.add_argument("--search", choices=["full", "roi"], help="retrocam replay --search")
+    ap.add_argument("--opencv-threads", type=int, help="retrocam replay --opencv-threads")
     args = ap.parse_args()
+    extra = [] if args.search is None else ["--search", args.search]
+    if args.opencv_threads is not None:
+        extra += ["--opencv-threads", str(args.opencv_threads)]
+    print(f"retrocam replay {' '.join(extra) or '(defaults)'}")
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     )
@@ -133,7 +143,7 @@ def main() -> None:
 
         def commands(path: Path) -> tuple[list[str], list[str]]:
             return (
-                [python, "-m", "retrocam", "replay", str(path)],
+                [python, "-m", "retrocam", "replay", str(path), *extra],
                 [python, "-m", "bench.naive_loop", str(path)],
             )
 

@@ -15,6 +15,7 @@ from ..detect import MarkersConfig
 from ..errors import ConfigError
 from ..outputs.jsonl import StdoutOutput
 from ..outputs.text import TextOutput
+from ..pipeline.pipeline import MAX_WORKERS
 from ..recording.sdk_files import is_realsense_sdk_recording
 from ..schema import parse
 from .run_cmd import run_daemon
@@ -51,6 +52,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--json", action="store_true", help="print the output contract (one JSON line per pair)"
     )
     p.add_argument(
+        "--search",
+        choices=["full", "roi"],
+        help="detection.search.mode: full, the whole of every image; roi, regions around "
+        "known markers with discovery scans (default: the configuration's default, full)",
+    )
+    p.add_argument(
+        "--opencv-threads",
+        type=int,
+        metavar="N",
+        help="OpenCV's thread pool (pipeline.opencv_threads; default: OpenCV's own)",
+    )
+    p.add_argument(
         "--accept-damage",
         action="store_true",
         help="a damaged recording exits 0: replay what is intact and log the pairs lost "
@@ -77,6 +90,19 @@ def _markers(args: argparse.Namespace, scene: dict[str, Any]) -> MarkersConfig:
     return markers
 
 
+def _tuned(config: Config, args: argparse.Namespace) -> Config:
+    """``config`` with the search mode and OpenCV's thread pool of the command line."""
+    if args.search is not None:
+        search = replace(config.detection.search, mode=args.search)
+        config = replace(config, detection=replace(config.detection, search=search))
+    if args.opencv_threads is not None:
+        if not 1 <= args.opencv_threads <= MAX_WORKERS:
+            raise ConfigError(f"--opencv-threads: must be from 1 to {MAX_WORKERS}")
+        pipeline = replace(config.pipeline, opencv_threads=args.opencv_threads)
+        config = replace(config, pipeline=pipeline)
+    return config
+
+
 def run(args: argparse.Namespace) -> int:
     path = Path(args.path)
     if is_realsense_sdk_recording(path):
@@ -87,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
             origin=f"replay {path}",
             base_dir=Path.cwd(),
         )
+        config = _tuned(config, args)
         output = StdoutOutput() if args.json else TextOutput()
         return run_daemon(Daemon(config, outputs=[output]))
     options = parse(
@@ -116,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
             origin=f"replay {path}",
             base_dir=Path.cwd(),
         )
+        config = _tuned(config, args)
         output = StdoutOutput() if args.json else TextOutput()
         return run_daemon(Daemon(config, outputs=[output], cameras={replay.name: replay}))
     finally:

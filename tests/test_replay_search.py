@@ -1,0 +1,53 @@
+"""``retrocam replay --search roi`` and ``--opencv-threads``, run as a user runs them.
+
+The search in regions of interest must give the whole-image search's results on
+the stored D435 clip: the same markers in every pair, and poses equal to within
+what the crops change (their OpenCV corners agree with the whole image's to
+1e-3 px, tests/test_search.py; the edges refinement then runs on the full image).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from typing import Any
+
+import numpy as np
+
+from tests.conftest import FAKES, REPO
+
+
+def _replay(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "retrocam", "replay", str(FAKES / "d435.mcap"), "--json", *args],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+        check=False,
+    )
+
+
+def _markers(proc: subprocess.CompletedProcess[str]) -> list[dict[int, Any]]:
+    assert proc.returncode == 0, proc.stderr
+    return [{m["id"]: m for m in json.loads(line)["markers"]} for line in proc.stdout.splitlines()]
+
+
+def test_roi_replays_the_clip_as_full_does() -> None:
+    full = _markers(_replay("--search", "full"))
+    roi = _markers(_replay("--search", "roi", "--opencv-threads", "1"))
+    assert len(full) == len(roi) == 16
+    for a, b in zip(full, roi, strict=True):
+        assert a.keys() == b.keys() and a
+        for i in a:
+            # 0.1 mm: far below the poses' own error (millimetres at these distances).
+            np.testing.assert_allclose(a[i]["t"], b[i]["t"], atol=1e-4)
+            assert sorted(a[i]["sources"]) == sorted(b[i]["sources"])
+
+
+def test_opencv_threads_out_of_range_is_one_line() -> None:
+    proc = _replay("--opencv-threads", "0")
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert "--opencv-threads: must be from 1 to 64" in proc.stderr
