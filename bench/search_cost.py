@@ -25,6 +25,9 @@ goes. Printed per mode:
 - CPU per pair (mean and 95th percentile) and its split by step (thread
   time, from ``StreamCost``), wall time per pair (latency).
 
+CPU per pair is printed as the median of the repeats and as their least (other
+work on the machine only adds to a turn's CPU), each against ``full``'s.
+
 ``--opencv-threads 0 1`` runs every mode with OpenCV's default thread pool (0)
 and on one thread (1), taking turns as well, each against ``full`` with the
 same setting: in crops OpenCV's pool costs more CPU in waking and waiting
@@ -288,8 +291,12 @@ def main() -> None:
         if threads != first:
             ref = float(np.median(cpus["full", first]))
             against = f", {cpu / ref:.2f}x full with the first thread setting"
+        # Other work on the machine only adds to a turn's CPU: the least of the repeats is
+        # the figure it disturbed least.
+        least = min(cpus[name, threads]) / min(cpus["full", threads])
         print(
-            f"  CPU per pair: mean {cpu:.1f} ms ({cpu / base_cpu:.2f}x full{against}; repeats "
+            f"  CPU per pair: mean {cpu:.1f} ms ({cpu / base_cpu:.2f}x full{against}; "
+            f"least of the repeats {min(cpus[name, threads]):.1f} ms, {least:.2f}x full's; repeats "
             f"{', '.join(f'{c:.1f}' for c in cpus[name, threads])}), "
             f"p95 {np.percentile(r.cpu_ms, 95):.1f} ms; wall mean {np.mean(r.wall_ms):.1f} ms, "
             f"p95 {np.percentile(r.wall_ms, 95):.1f} ms"
