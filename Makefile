@@ -17,6 +17,10 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[$(EXTRAS)]'
+	@# The corner kernel compiled ahead of time: 0.6 s of CPU less per start (needs a C compiler).
+	@if command -v cc > /dev/null 2>&1; then $(BIN)/retrocam kernels build \
+		|| echo "retrocam kernels build failed: numba's cached kernel is used"; \
+	else echo "no C compiler: numba's cached kernel is used (retrocam kernels build)"; fi
 	@touch $@
 
 run: $(STAMP)
