@@ -263,6 +263,7 @@ def main() -> None:
     variants = [(name, n) for n in args.opencv_threads for name in procs]
     runs: dict[tuple[str, int], Run] = {}
     cpus: dict[tuple[str, int], list[float]] = {v: [] for v in variants}
+    steps: dict[tuple[str, int], list[dict[str, float]]] = {v: [] for v in variants}
     for _ in range(args.repeats):
         for name, threads in variants:
             cv2.setNumThreads(threads or default_threads)
@@ -270,6 +271,7 @@ def main() -> None:
             if proc.search is not None:
                 proc.search.forget("cam")
             runs[name, threads] = run(proc, pairs)
+            steps[name, threads].append(runs[name, threads].steps_ms)
             cpus[name, threads].append(float(np.mean(runs[name, threads].cpu_ms)))
     cv2.setNumThreads(default_threads)
     first = args.opencv_threads[0]
@@ -302,8 +304,12 @@ def main() -> None:
             f"p95 {np.percentile(r.wall_ms, 95):.1f} ms"
         )
         if r.steps_ms:
-            steps = ", ".join(f"{k} {v / len(pairs):.2f}" for k, v in r.steps_ms.items() if v)
-            print(f"  per pair by step (thread ms): {steps}")
+            med = {
+                k: float(np.median([turn.get(k, 0.0) for turn in steps[name, threads]]))
+                for k in r.steps_ms
+            }
+            line = ", ".join(f"{k} {v / len(pairs):.2f}" for k, v in med.items() if v)
+            print(f"  per pair by step (thread ms, median of the repeats): {line}")
             print(f"  whole-image searches: {r.whole}")
 
 
