@@ -28,7 +28,7 @@ from retrocam.recording import RecordingWriter
 from retrocam.recording.tf import TfGraph
 from retrocam.result import PairResult
 from retrocam.robot.frames import CameraPlacement, FrameTree
-from retrocam.view.overlay import pair_overlays
+from retrocam.view.overlay import AXIS_RGB, pair_overlays
 from tests.conftest import fusing_processor
 
 #: The IR frames are stamped this much after the colour frames, so that the two streams'
@@ -153,11 +153,8 @@ def test_annotations_are_the_detected_corners_on_the_image_with_their_stamp(
                 o, x, y, z = np.asarray(m.axes_px) + 0.5
                 got = np.array([[p.x, p.y] for p in a.points])
                 np.testing.assert_allclose(got, [o, x, o, y, o, z], atol=1e-9)
-                assert [(c.r, c.g, c.b) for c in a.outline_colors] == [
-                    (1.0, 0.0, 0.0),
-                    (0.0, 1.0, 0.0),
-                    (0.0, 0.3, 1.0),
-                ]
+                # One colour per segment: x, y, z as every viewer draws them.
+                assert [(c.r, c.g, c.b) for c in a.outline_colors] == list(AXIS_RGB)
             labels = {t.text for t in ann.texts}
             assert {m.label for m in overlay.markers} <= labels
 
