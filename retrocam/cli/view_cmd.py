@@ -14,7 +14,21 @@ recording, the output is the pictures).
 
 Everything a user can get wrong is checked before the recording is read:
 ``--every`` and ``--rows`` (argparse), the sheet's and the video's paths
-(writable, a known extension), the configuration file.
+(writable, a known extension, not the recording or inside it), the
+configuration file.
+
+How a run ends, and what the pictures then say:
+
+- the recording ends: exit 0 (1 when it was damaged, unless ``--accept-damage``);
+  the damage is also written in the sheet's header;
+- SIGINT or SIGTERM: the pairs read so far are drawn and written, the sheet's
+  header and the command's line say the run was stopped early, and the exit
+  status is 130. A signal while the files are written does not cut them short;
+- the video cannot be written or a pair cannot be drawn: the sheet of the
+  pairs before it is written, saying so, then one error line, exit 1.
+
+Files appear whole or not at all (``view/files.py``); an existing file of the
+same name is replaced.
 """
 
 from __future__ import annotations
@@ -36,13 +50,15 @@ from ..recording.sdk_files import is_realsense_sdk_recording
 from ..robot.config import RobotConfig
 from ..schema import parse
 from ..view.output import ViewOutput
-from ..view.sheet import ContactSheet
+from ..view.sheet import ContactSheet, counted
 from ..view.video import VideoOut, codec_for
 from .arguments import count
-from .run_cmd import run_daemon
+from .run_cmd import Signals
 
 #: Results queued for the drawing: each holds its pair's images.
 VIEW_QUEUE = 4
+#: The exit status of a run stopped by SIGINT or SIGTERM (as for Ctrl-C elsewhere).
+INTERRUPTED = 130
 MAX_ROWS = 48  # 48 rows of 270 px: a sheet about 13 000 pixels tall at most
 
 
@@ -136,6 +152,21 @@ def writable_file(path: Path, what: str) -> Path:
     return path
 
 
+def outside_recording(path: Path, recording: Path, what: str) -> Path:
+    """``path`` unless it is the recording or lies inside a recording directory (a
+    rosbag2 directory: a sheet written there would become part of the bag).
+
+    Raises:
+        ConfigError: it is, or does.
+    """
+    target, source = path.resolve(), recording.resolve()
+    if target == source:
+        raise ConfigError(f"{what} {path}: is the recording; choose another name")
+    if recording.is_dir() and source in target.parents:
+        raise ConfigError(f"{what} {path}: is inside the recording {recording}; write elsewhere")
+    return path
+
+
 def _sheet_path(args: argparse.Namespace) -> Path:
     """``-o``; without it (or when it names a directory) ``REC-sheet.png`` (``d435.mcap``:
     ``d435-sheet.png``) in the current directory (or that one)."""
@@ -168,12 +199,30 @@ def _config(args: argparse.Namespace, camera: CameraConfig, scene: dict[str, Any
 
 def run(args: argparse.Namespace) -> int:
     path = Path(args.path)
-    sheet_path = writable_file(_sheet_path(args), "-o")
+    sheet_path = outside_recording(writable_file(_sheet_path(args), "-o"), path, "-o")
     video: VideoOut | None = None
     if args.video is not None:
         codec_for(args.video)
-        writable_file(args.video, "--video")
+        outside_recording(writable_file(args.video, "--video"), path, "--video")
         video = VideoOut(args.video, args.every or 1)
+    with Signals() as signals:
+        try:
+            return _run(args, path, sheet_path, video, signals)
+        except BaseException:
+            if video is not None and not video.written:
+                video.discard()  # no partial video left behind
+            raise
+
+
+def _run(
+    args: argparse.Namespace,
+    path: Path,
+    sheet_path: Path,
+    video: VideoOut | None,
+    signals: Signals,
+) -> int:
+    """``run`` with SIGINT and SIGTERM asking the daemon to stop (see the module
+    docstring); ``signals`` stays installed while the files are written."""
     if args.config:
         load_config(args.config)  # a bad file is reported before the recording is read
     title = path.name
@@ -181,7 +230,8 @@ def run(args: argparse.Namespace) -> int:
         cls = load_backend("realsense")
         options: Any = parse(cls.Options, {"file": str(path), "speed": 0.0}, "view")
         camera = CameraConfig("realsense", "realsense", options)
-        status, output = _view(args, _config(args, camera, {}), {}, title, video)
+        status, output = _view(args, _config(args, camera, {}), {}, title, video, signals)
+        damage = None
     else:
         replay_options = parse(
             ReplayCamera.Options,
@@ -202,15 +252,46 @@ def run(args: argparse.Namespace) -> int:
             title = f"{path.name} | camera {replay.name} | {replay.info.model}"
             camera = CameraConfig(replay.name, "replay", replay_options)
             config = _config(args, camera, replay.scene_description() or {})
-            status, output = _view(args, config, {replay.name: replay}, title, video)
+            damage_reports = _remember_damage(replay)
+            status, output = _view(args, config, {replay.name: replay}, title, video, signals)
+            damage = damage_reports[0] if damage_reports else None
         finally:
             replay.close()
+    # A signal that comes once the daemon has ended (while the files are written) cuts
+    # nothing short: the exit status says it came, the pictures are whole.
+    interrupted = signals.stop
+    sheet = output.sheet
+    if damage is not None:
+        sheet.notes.append(damage.removeprefix(f"{args.path}: "))
+    stopped = ""
+    if output.failure is not None:
+        stopped = f"stopped after {counted(output.failed_at or 0, 'pair')}: {output.failure}"
+    elif interrupted:
+        stopped = f"stopped by a signal after {counted(sheet.pairs, 'pair')}"
+    if stopped:
+        sheet.notes.append(f"{stopped}; the rest of the recording is not shown")
+    sheet.write(sheet_path)
+    print(f"{sheet_path}: {sheet.summary()}" + (f" ({stopped})" if interrupted else ""))
+    if video is not None and video.written:
+        print(f"{video.path} ({counted(video.frames, 'frame')}, {video.fps:.1f} fps)")
     output.raise_failure()
-    output.sheet.write(sheet_path)
-    print(f"{sheet_path}: {output.sheet.summary()}")
-    if video is not None and video.frames:
-        print(f"{video.path} ({video.frames} frames, {video.fps:.1f} fps)")
-    return status
+    return INTERRUPTED if signals.stop else status
+
+
+def _remember_damage(replay: ReplayCamera) -> list[str]:
+    """The reports of the damage ``replay`` finds, as it finds them: the daemon closes
+    the camera (and its reader, which the report needs) before the sheet is written."""
+    reports: list[str] = []
+    report = replay.damage_report
+
+    def remembered() -> str | None:
+        text = report()
+        if text is not None and not reports:
+            reports.append(text)
+        return text
+
+    setattr(replay, "damage_report", remembered)  # noqa: B010 (on this instance only)
+    return reports
 
 
 def _view(
@@ -219,11 +300,12 @@ def _view(
     cameras: dict[str, Any],
     title: str,
     video: VideoOut | None,
+    signals: Signals,
 ) -> tuple[int, ViewOutput]:
     sheet = ContactSheet(title, args.every or 1, args.rows, args.tile_width)
     output = ViewOutput(sheet, video)
     # A short queue: every queued result holds its pair's images (a 1080p pair is 8 MB), and
     # the drawing may fall behind the detection; ``block`` keeps the replay lossless.
     spec = OutputSpec(output, "block", VIEW_QUEUE)
-    status = run_daemon(Daemon(config, outputs=[spec], cameras=cameras))
+    status = signals.run(Daemon(config, outputs=[spec], cameras=cameras))
     return status, output

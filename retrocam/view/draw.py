@@ -11,6 +11,12 @@ pixel coordinate ``x`` (OpenCV's convention: the top-left pixel's centre is 0)
 lands at ``(x + 0.5) * s - 0.5`` (``scaled_px``). Lines are drawn with four
 bits of sub-pixel precision, so a corner lands on the pixel that holds it.
 
+Far ends: an axis may end far outside the image (a marker near its edge, close
+to the camera). Its segment is clipped to the image, with a margin, in floating
+point before it is turned into cv2's fixed-point pixels (``clip_segment``): a
+coordinate beyond 2**27 pixels would overflow them and draw the line the other
+way. A point that is not finite is not drawn.
+
 Text: OpenCV's Hershey fonts have ASCII only, so the overlay's ``·``
 separators are drawn as ``|`` (``ascii_text``).
 """
@@ -99,6 +105,33 @@ def _pts(px: FloatArray, scale: Scale) -> NDArray[np.int32]:
     return fixed.astype(np.int32).reshape(-1, 1, 2)
 
 
+def clip_segment(
+    p0: FloatArray, p1: FloatArray, width: int, height: int, margin: float = 8.0
+) -> tuple[FloatArray, FloatArray] | None:
+    """The part of the segment ``p0``-``p1`` inside the image grown by ``margin`` pixels on
+    every side (Liang-Barsky), or None when none of it is, or an end is not finite."""
+    a, b = np.asarray(p0, dtype=np.float64), np.asarray(p1, dtype=np.float64)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        return None
+    d = b - a
+    t0, t1 = 0.0, 1.0
+    lo, hi = -margin, np.array([width - 1 + margin, height - 1 + margin])
+    for k in (0, 1):
+        for p, q in ((-d[k], a[k] - lo), (d[k], hi[k] - a[k])):
+            if p == 0.0:
+                if q < 0.0:
+                    return None  # parallel to this edge and outside it
+                continue
+            t = q / p
+            if p < 0.0:
+                t0 = max(t0, t)
+            else:
+                t1 = min(t1, t)
+    if t0 > t1:
+        return None
+    return a + t0 * d, a + t1 * d
+
+
 def text_size(text: str, font_scale: float, thickness: int = 1) -> tuple[int, int, int]:
     """Width, height above the baseline, and depth below it, of ``text`` in pixels."""
     (w, h), base = cv2.getTextSize(ascii_text(text), FONT, font_scale, thickness)
@@ -154,18 +187,25 @@ def draw_overlay(
     if state:
         _, h, _ = text_size(state, font)
         put_text(image, state, (6, 6 + h), font)
+    height, width = image.shape[:2]
     for m in overlay.markers:
         x, y = scaled_px(m.anchor_px, scale)
+        if not (-width <= x <= 2 * width and -height <= y <= 2 * height):
+            continue  # not finite, or far off the image: nothing of the label would show
         _, _, depth = text_size(m.label, font)
         put_text(image, m.label, (round(x), round(y) - thickness - depth - 4), font)
     for m in overlay.markers:
         if m.axes_px is None:
             continue
-        pts = _pts(m.axes_px, scale)
+        axes = scaled_px(m.axes_px, scale)
         for axis in (3, 2, 1):
-            cv2.line(image, pts[0, 0], pts[axis, 0], AXES[axis - 1], thickness, cv2.LINE_8, _SHIFT)
+            seg = clip_segment(axes[0], axes[axis], width, height)
+            if seg is None:
+                continue
+            a, b = _pts(np.asarray(seg), 1.0)
+            cv2.line(image, a[0], b[0], AXES[axis - 1], thickness, cv2.LINE_8, _SHIFT)
     for m in overlay.markers:
-        if m.corners_px is not None:
+        if m.corners_px is not None and np.all(np.isfinite(m.corners_px)):
             colour = OUTLINE if m.published else UNPUBLISHED
             cv2.polylines(
                 image, [_pts(m.corners_px, scale)], True, colour, thickness, cv2.LINE_8, _SHIFT

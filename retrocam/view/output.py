@@ -3,9 +3,11 @@
 An ordinary ``Output``, so ``retrocam view`` runs a recording through the
 daemon exactly as ``retrocam replay`` does (detection, fusion, the stage
 chain) and this output only draws what comes out. It runs on the output's own
-thread. A failure of its own (the video cannot be written) is kept, further
-results are ignored, and ``raise_failure`` raises it on the caller's thread,
-so the command ends with that one line instead of a log of failed writes.
+thread. A failure of its own (the video cannot be written, a pair that cannot
+be drawn) is kept, further results are ignored, the partial video is removed,
+and ``raise_failure`` raises it on the caller's thread, so the command ends
+with that one line instead of a log of failed writes. ``failed_at`` says after
+how many pairs, for the sheet's header.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ class ViewOutput(Output):
         self.video = video
         self.pairs = 0
         self.failure: RetrocamError | None = None
+        self.failed_at: int | None = None
 
     def write(self, result: PairResult) -> None:
         if self.failure is not None:
@@ -38,7 +41,14 @@ class ViewOutput(Output):
             if self.video is not None:
                 self.video.add(result, index)
         except RetrocamError as exc:
-            self.failure = exc
+            self._fail(exc, index)
+        except Exception as exc:  # a bug in the drawing: one line, not a log per pair
+            self._fail(RetrocamError(f"pair {index} could not be drawn: {exc!r}"), index)
+
+    def _fail(self, exc: RetrocamError, index: int) -> None:
+        self.failure, self.failed_at = exc, index
+        if self.video is not None:
+            self.video.discard()
 
     def close(self) -> None:
         if self.video is not None and self.failure is None:

@@ -112,11 +112,29 @@ def axis_points(size_m: float) -> FloatArray:
     return np.array([[0.0, 0.0, 0.0], [half, 0.0, 0.0], [0.0, half, 0.0], [0.0, 0.0, half]])
 
 
+#: How far past the image's corners (as a factor of their angle's tangent) a projected
+#: point may lie. A lens model is fitted inside the image only: beyond it the distortion
+#: polynomial folds back (a Kinect V2 colour model maps a point 72 degrees right of the
+#: axis to the far left of the image), and a line to it would cross the image.
+VIEW_MARGIN = 1.25
+
+
+def view_radius(model: CameraModel) -> float:
+    """The largest undistorted normalised radius (``hypot(x, y) / z``) of the image's
+    corners: how far off the optical axis the model's image reaches."""
+    w, h = model.width - 1, model.height - 1
+    corners = np.array([[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]])
+    return float(np.max(np.hypot(*model.normalize(corners).T)))
+
+
 def project_axes(T_cam_marker: Transform, size_m: float, model: CameraModel) -> FloatArray | None:
     """Pixels of ``axis_points`` under the pose; None when a point lies behind the camera
-    (projecting it would draw a line across the image) or the result is not finite."""
+    or more than ``VIEW_MARGIN`` past the image's corners (projecting it would draw a
+    line across the image), or the result is not finite."""
     pts = np.asarray(T_cam_marker @ axis_points(size_m), dtype=np.float64)
     if not np.all(np.isfinite(pts)) or np.any(pts[:, 2] <= 1e-6):
+        return None
+    if np.any(np.hypot(pts[:, 0], pts[:, 1]) / pts[:, 2] > VIEW_MARGIN * view_radius(model)):
         return None
     px = model.project(pts)
     return px if np.all(np.isfinite(px)) else None

@@ -33,6 +33,7 @@ import numpy as np
 from ..errors import RetrocamError
 from ..result import PairResult
 from .draw import TEXT, Image, annotated, ir_shown, put_text, text_size
+from .files import write_whole
 from .overlay import pair_overlays
 from .panel import BACKGROUND, DETAIL, WARN, Line, pair_lines, text_panel
 
@@ -64,6 +65,11 @@ def pair_row(result: PairResult, index: int, t0_ns: int, height: int) -> Image:
     return np.hstack([color, gap, ir, gap, panel])
 
 
+def counted(n: int, noun: str) -> str:
+    """``1 row``, ``2 rows``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def _ordinal(n: int) -> str:
     if n == 1:
         return "pair"
@@ -93,6 +99,9 @@ class ContactSheet:
     last_stamp_ns: int | None = None
     first_host_ns: int | None = None
     rows: list[tuple[int, Image]] = field(default_factory=list)
+    #: Warnings for the header, under the title: the recording was damaged, the run was
+    #: stopped early. ``retrocam view`` adds them when the run ends.
+    notes: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.every < 1 or self.max_rows < 2:
@@ -126,21 +135,23 @@ class ContactSheet:
     def summary(self) -> str:
         """One line on what the sheet shows: ``4 rows of 10 pairs, every 3rd pair``, and
         ``no markers detected in 10 pairs`` when nothing was."""
-        text = f"{len(self.rows)} rows of {self.pairs} pairs, every {_ordinal(self.stride)}"
+        rows, pairs = counted(len(self.rows), "row"), counted(self.pairs, "pair")
+        text = f"{rows} of {pairs}, every {_ordinal(self.stride)}"
         if self.pairs and not self.ids:
             text += f"; {no_markers_text(self.pairs)}"
         return text
 
     def header_lines(self) -> list[Line]:
         """What the header says (``render`` draws it)."""
-        lines = [Line(self.title)]
+        lines = [Line(self.title), *(Line(note, WARN) for note in self.notes)]
         if self.pairs == 0:
             return [*lines, Line("no pairs were read", WARN)]
         assert self.first_stamp_ns is not None and self.last_stamp_ns is not None
         span = (self.last_stamp_ns - self.first_stamp_ns) / 1e9
         rate = f" ({(self.pairs - 1) / span:.1f} pairs/s)" if span > 0 else ""
         start = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime((self.first_host_ns or 0) / 1e9))
-        lines.append(Line(f"{self.pairs} pairs over {span:.3f} s{rate}, from {start}", DETAIL))
+        pairs = counted(self.pairs, "pair")
+        lines.append(Line(f"{pairs} over {span:.3f} s{rate}, from {start}", DETAIL))
         if self.ids:
             seen = ", ".join(f"#{i} in {n}" for i, n in sorted(self.ids.items()))
             lines.append(
@@ -192,7 +203,8 @@ class ContactSheet:
         return np.vstack(parts)
 
     def write(self, path: Path) -> Image:
-        """Render and write the sheet as PNG; returns the image.
+        """Render and write the sheet as PNG; returns the image. The file appears whole or
+        not at all (``files.write_whole``); an existing file is replaced.
 
         Raises:
             RetrocamError: the file could not be written.
@@ -202,7 +214,7 @@ class ContactSheet:
             ok, data = cv2.imencode(".png", image)
             if not ok:
                 raise OSError("PNG encoding failed")
-            Path(path).write_bytes(data.tobytes())
+            write_whole(Path(path), data.tobytes())
         except OSError as exc:
             msg = f"{path}: cannot write the sheet: {getattr(exc, 'strerror', None) or exc}"
             raise RetrocamError(msg) from None

@@ -16,6 +16,13 @@ Any other extension is refused before anything runs (``codec_for``).
 first frames written (up to ``RATE_SAMPLE``, held back until then), so
 ``--every 3`` of a 30 fps recording plays at 10 fps, in real time. A video of
 one frame is written at 1 fps.
+
+**Whole or not at all.** The frames go to a hidden partial file beside the
+video (``files.partial_path``), renamed to the video's name at ``close`` once
+it reads back with every frame written. OpenCV's writer does not report a
+failed write (a full disk): it is caught by that check, whose file then holds
+fewer frames or no index, and the partial file is removed. ``discard`` removes
+it when the run fails.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ import numpy as np
 from ..errors import ConfigError, RetrocamError
 from ..result import PairResult
 from .draw import Image, annotated, ir_shown, put_text, text_size
+from .files import discard, partial_path, publish
 from .overlay import pair_overlays
 from .panel import BACKGROUND
 
@@ -36,6 +44,7 @@ VIDEO_HEIGHT = 540
 #: Frames held back to measure the frame rate before the file is opened.
 RATE_SAMPLE = 8
 STRIP_FONT = 0.55
+STRIP_PAD = 6
 
 #: Container (file extension) -> the fourcc OpenCV writes into it.
 CODECS = {".mp4": "mp4v", ".avi": "MJPG"}
@@ -59,15 +68,26 @@ def _even(n: int) -> int:
     return n + (n % 2)
 
 
-def strip_text(result: PairResult, index: int, t0_ns: int) -> str:
-    """The line above a frame: ``pair 3 | +0.200 s | #7 0.80 m rgb+ir | #23 ...``."""
-    parts = [f"pair {index}", f"+{(result.pair.stamp_ns - t0_ns) / 1e9:.3f} s"]
+def strip_text(result: PairResult, index: int, t0_ns: int, width: int | None = None) -> str:
+    """The line above a frame: ``pair 3 | +0.200 s | #7 0.80 m rgb+ir | #23 ...``.
+
+    With ``width``, the markers that fit in a strip that many pixels wide, and the
+    rest counted (``| +12 more``), so no marker runs off the frame unsaid."""
+    head = [f"pair {index}", f"+{(result.pair.stamp_ns - t0_ns) / 1e9:.3f} s"]
+    names = []
     for m in result.markers:
         src = "+".join("rgb" if s == "color" else s for s in m.sources)
-        parts.append(f"#{m.id} {m.distance_m:.2f} m {src}")
-    if not result.markers:
-        parts.append("no markers")
-    return " | ".join(parts)
+        names.append(f"#{m.id} {m.distance_m:.2f} m {src}")
+    if not names:
+        return " | ".join([*head, "no markers"])
+    text = " | ".join(head + names)
+    if width is None:
+        return text
+    shown = len(names)
+    while shown > 0 and text_size(text, STRIP_FONT)[0] > width - 2 * STRIP_PAD:
+        shown -= 1
+        text = " | ".join([*head, *names[:shown], f"+{len(names) - shown} more"])
+    return text
 
 
 def video_frame(result: PairResult, index: int, t0_ns: int, height: int) -> Image:
@@ -84,7 +104,8 @@ def video_frame(result: PairResult, index: int, t0_ns: int, height: int) -> Imag
     frame[:] = BACKGROUND
     frame[strip_h : strip_h + height, : color.shape[1]] = color
     frame[strip_h : strip_h + height, color.shape[1] : color.shape[1] + ir.shape[1]] = ir
-    put_text(frame, strip_text(result, index, t0_ns), (6, 6 + h), STRIP_FONT, shadow=False)
+    text = strip_text(result, index, t0_ns, width)
+    put_text(frame, text, (STRIP_PAD, STRIP_PAD + h), STRIP_FONT, shadow=False)
     return frame
 
 
@@ -99,6 +120,9 @@ class VideoOut:
     def __init__(self, path: Path, every: int = 1) -> None:
         self.path = Path(path)
         self.codec = codec_for(self.path)
+        self.partial = partial_path(self.path)
+        #: The video is complete under its name (``close`` succeeded).
+        self.written = False
         self.every = every
         self.frames = 0
         self.fps: float | None = None
@@ -133,9 +157,10 @@ class VideoOut:
         h, w = self._pending[0][1].shape[:2]
         self._size = (w, h)
         writer = cv2.VideoWriter(
-            str(self.path), cv2.VideoWriter.fourcc(*self.codec), self.fps, self._size
+            str(self.partial), cv2.VideoWriter.fourcc(*self.codec), self.fps, self._size
         )
         if not writer.isOpened():
+            discard(self.partial)
             msg = f"{self.path}: cannot write the video (OpenCV's {self.codec} writer did not open)"
             raise RetrocamError(msg)
         self._writer = writer
@@ -154,13 +179,49 @@ class VideoOut:
         self.frames += 1
 
     def close(self) -> None:
-        """Write what is held back and finish the file (idempotent). A video of no frames
-        is not created."""
+        """Write what is held back, finish the file and give it its name (idempotent). A
+        video of no frames is not created.
+
+        Raises:
+            RetrocamError: the video did not read back whole (the partial file is removed).
+        """
         if self._writer is None and self._pending:
             self._open()
+        if self._writer is None:
+            return
+        self._writer.release()
+        self._writer = None
+        readable = frames_in(self.partial)
+        if readable != self.frames:
+            discard(self.partial)
+            got = "no readable video" if readable is None else f"{readable} frames"
+            msg = (
+                f"{self.path}: the video was not written ({got} of {self.frames} read back; "
+                "is the disk full?)"
+            )
+            raise RetrocamError(msg)
+        try:
+            publish(self.partial, self.path)
+            self.written = True
+        except OSError as exc:
+            discard(self.partial)
+            raise RetrocamError(f"{self.path}: cannot write the video: {exc.strerror}") from None
+
+    def discard(self) -> None:
+        """Stop writing and remove the partial file: the video is not created."""
         if self._writer is not None:
             self._writer.release()
             self._writer = None
-            if not self.path.is_file() or self.path.stat().st_size == 0:
-                msg = f"{self.path}: the video was not written (is the disk full?)"
-                raise RetrocamError(msg)
+        self._pending = []
+        discard(self.partial)
+
+
+def frames_in(path: Path) -> int | None:
+    """The frame count a video file's index gives, None when it does not open."""
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            return None
+        return int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    finally:
+        cap.release()

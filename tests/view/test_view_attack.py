@@ -1,0 +1,357 @@
+"""``retrocam view`` against what a careless or unlucky user gives it: geometry at the
+edge of the lens model, far-off and non-finite points, a full disk, a signal midway,
+a damaged recording, a drawing that fails, and outputs aimed at the recording itself.
+Each defect found is pinned here; what held is pinned beside it."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from retrocam.cli.main import main
+from retrocam.errors import RetrocamError
+from retrocam.frames import FramePair
+from retrocam.geometry import Transform
+from retrocam.recording.writer import WriterOptions
+from retrocam.view import video as video_module
+from retrocam.view.draw import AXES, OUTLINE, annotated, clip_segment, draw_overlay, scaled_px
+from retrocam.view.overlay import ImageOverlay, MarkerOverlay, pair_overlays, project_axes
+from retrocam.view.sheet import ContactSheet, row_height
+from retrocam.view.video import VideoOut, strip_text
+from tests.conftest import FAKES, REPO, write_recording
+from tests.test_cli import assert_one_line_error, retrocam
+from tests.view.test_overlay import _kinect_processor
+from tests.view.test_sheet import _blank, _pixel
+
+
+def _red(image: np.ndarray) -> np.ndarray:
+    """Pixels of the x axis's colour."""
+    b, g, r = AXES[0]
+    return np.all(image == (b, g, r), axis=2)
+
+
+# -- axes at the edge of what a lens model can say ------------------------------------------------
+
+
+def test_an_axis_past_the_lens_models_reach_is_not_drawn_the_wrong_way(
+    kinect2_pairs: list[FramePair],
+) -> None:
+    """A 40 cm marker 10 cm in front of a Kinect's colour camera, its origin near the right
+    edge: its x axis ends 71 degrees off the optical axis, where the fitted distortion
+    polynomial has folded back and maps the end to the far left (x = -6700). Such axes
+    are not given, so no line crosses the image; a 5 cm marker at the same place, whose
+    ends lie inside the image's reach, still gets its axes, pointing right."""
+    model = kinect2_pairs[0].color.model
+    T = Transform(t=np.array([0.085, 0.0, 0.1]))
+    ends = np.asarray(T @ np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0]]))
+    assert model.project(ends)[1, 0] < 0  # the folded projection that drew a line leftwards
+    assert project_axes(T, 0.4, model) is None
+    small = project_axes(T, 0.05, model)
+    assert small is not None and small[1, 0] > small[0, 0] > 1800
+
+
+def test_an_axis_ending_far_off_the_image_is_drawn_towards_its_end() -> None:
+    """An x axis to (1e12, 50): the line runs right from the origin to the image's edge
+    (cv2's fixed-point pixels overflowed and drew it leftwards, to x = 0)."""
+    axes = np.array([[50.0, 50.0], [1e12, 50.0], [50.0, 10.0], [-3e9, 1e10]])
+    marker = MarkerOverlay(3, None, axes, True, ("color",), 1.0)
+    drawn = draw_overlay(
+        np.zeros((100, 120, 3), np.uint8), ImageOverlay("color", 120, 100, (marker,), "", 0)
+    )
+    cols = np.flatnonzero(_red(drawn).any(axis=0))
+    assert cols.min() >= 48 and cols.max() == 119
+
+
+def test_clip_segment() -> None:
+    """Liang-Barsky against a 100x80 image with the default 8 px margin."""
+    a, b = clip_segment(np.array([50.0, 40.0]), np.array([1e12, 40.0]), 100, 80)  # type: ignore[misc]
+    assert a.tolist() == [50.0, 40.0] and b == pytest.approx([107.0, 40.0])
+    assert clip_segment(np.array([-50.0, -50.0]), np.array([-20.0, 200.0]), 100, 80) is None
+    assert clip_segment(np.array([10.0, np.nan]), np.array([20.0, 20.0]), 100, 80) is None
+    inside = clip_segment(np.array([1.0, 2.0]), np.array([30.0, 40.0]), 100, 80)
+    assert inside is not None and [p.tolist() for p in inside] == [[1.0, 2.0], [30.0, 40.0]]
+
+
+def test_labels_and_outlines_that_are_not_finite_are_left_out() -> None:
+    """A label anchored at NaN made ``round`` raise, which lost the whole pair; now the
+    pair is drawn and the finite marker with it."""
+    bad = MarkerOverlay(1, None, np.full((4, 2), np.nan), True, ("color",), None)
+    corners = np.array([[np.nan, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    bad_corners = MarkerOverlay(2, corners, None, False)
+    good = MarkerOverlay(
+        3, np.array([[20.0, 20.0], [40.0, 20.0], [40.0, 40.0], [20.0, 40.0]]), None, False
+    )
+    overlay = ImageOverlay("color", 120, 100, (bad, bad_corners, good), "", 0)
+    drawn = draw_overlay(np.zeros((100, 120, 3), np.uint8), overlay)
+    assert _pixel(drawn, np.array([40.0, 30.0])) != (0, 0, 0)  # the finite outline
+    assert not drawn[:15, :15].any()  # nothing from the non-finite one near the origin
+
+
+# -- the corners land on the detected corners at any tile size ------------------------------------
+
+
+@pytest.mark.parametrize("tile_width", [333, 1001, 1919])
+def test_kinect_outlines_pass_through_the_corners_at_odd_tile_widths(
+    kinect2_pairs: list[FramePair], tile_width: int
+) -> None:
+    """1920x1080 colour and 512x424 IR, scaled by factors that are no integer fraction
+    (the IR tile is up-scaled at 1919): each detected corner's pixel, to the nearest
+    pixel, has the outline's colour in both tiles."""
+    result = _kinect_processor().process(kinect2_pairs[0])
+    assert result.color and result.ir
+    height = row_height((1920, 1080), tile_width)
+    checked = 0
+    frames = (kinect2_pairs[0].color.image, kinect2_pairs[0].ir.image)
+    for overlay, image in zip(pair_overlays(result), frames, strict=True):
+        drawn = annotated(np.zeros(image.shape[:2], np.uint8), overlay, height, state="")
+        scale = (drawn.shape[1] / image.shape[1], height / image.shape[0])
+        for m in overlay.markers:
+            if m.corners_px is None:
+                continue
+            for c in scaled_px(m.corners_px, scale):
+                assert _pixel(drawn, c) == OUTLINE, (overlay.stream, m.id, tile_width)
+                checked += 1
+    assert checked >= 12  # two markers in colour, at least one in IR
+
+
+# -- the words ------------------------------------------------------------------------------------
+
+
+def test_one_pair_is_one_row_and_one_frame(d435_pairs: list[FramePair]) -> None:
+    sheet = ContactSheet("one")
+    sheet.add(_blank(d435_pairs[0]))
+    assert sheet.summary().startswith("1 row of 1 pair, every pair")
+    assert sheet.header_lines()[1].text.startswith("1 pair over 0.000 s, from ")
+
+
+def test_the_video_strip_says_how_many_markers_it_could_not_fit(
+    d435_pairs: list[FramePair],
+) -> None:
+    """30 markers do not fit on a 1914-pixel strip: it names those that fit, and counts
+    the rest, rather than running off the frame."""
+    markers = tuple(
+        SimpleNamespace(id=k, distance_m=1.0 + k / 100, sources=("color", "ir")) for k in range(30)
+    )
+    result = dataclasses.replace(_blank(d435_pairs[0]), markers=markers)  # type: ignore[arg-type]
+    text = strip_text(result, 0, result.pair.stamp_ns, width=1914)
+    assert text.endswith(" more")
+    named = text.count("#")
+    more = int(text.rsplit("+", 1)[1].split()[0])
+    assert named + more == 30 and 5 <= named < 30
+    assert "#0 1.00 m rgb+ir" in text
+    from retrocam.view.draw import text_size
+    from retrocam.view.video import STRIP_FONT
+
+    assert text_size(text, STRIP_FONT)[0] <= 1914 - 12
+
+
+# -- outputs: never the recording, whole or not at all --------------------------------------------
+
+
+@pytest.mark.parametrize("out", ["bag/", "bag/x.png", "bag/sub/../x.png"])
+def test_the_sheet_is_never_written_into_a_recording_directory(tmp_path: Path, out: str) -> None:
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "sub").mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    before = sorted(bag.rglob("*"))
+    proc = retrocam("view", "bag", "-o", out, cwd=tmp_path)
+    assert_one_line_error(proc, 2, "is inside the recording bag; write elsewhere")
+    assert sorted(bag.rglob("*")) == before
+
+
+def test_the_video_is_never_the_recording(tmp_path: Path) -> None:
+    (tmp_path / "rec.avi").write_bytes(b"not a video, a recording a user named .avi")
+    proc = retrocam("view", "rec.avi", "--video", "./rec.avi", cwd=tmp_path)
+    assert_one_line_error(proc, 2, "--video rec.avi: is the recording; choose another name")
+
+
+def _limited(limit: int) -> Any:
+    """A child's preexec: files may grow to ``limit`` bytes (writes past it fail with
+    EFBIG, as on a full disk; SIGXFSZ is ignored so the write returns the error)."""
+
+    def preexec() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+
+    return preexec
+
+
+def test_a_full_disk_leaves_the_old_sheet_and_no_partial_file(tmp_path: Path) -> None:
+    """The Kinect fake's two-row sheet (about 1.2 MB) against a 300 kB limit: one line,
+    status 1, the existing sheet of that name untouched, nothing else left."""
+    old = tmp_path / "s.png"
+    old.write_bytes(b"the sheet of yesterday")
+    proc = subprocess.run(
+        [sys.executable, "-m", "retrocam", "view", str(FAKES / "kinect2.mcap"), "-o", "s.png",
+         "--every", "5"],
+        capture_output=True, text=True, cwd=tmp_path, timeout=120, check=False,
+        preexec_fn=_limited(300_000), env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"},
+    )  # fmt: skip
+    assert_one_line_error(proc, 1, "s.png: cannot write the sheet: File too large")
+    assert old.read_bytes() == b"the sheet of yesterday"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.png"]
+
+
+@contextlib.contextmanager
+def _file_size_limit(limit: int) -> Iterator[None]:
+    previous = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+        signal.signal(signal.SIGXFSZ, previous)
+
+
+@pytest.mark.parametrize("suffix", [".mp4", ".avi"])
+def test_a_video_cut_short_by_a_full_disk_is_an_error_not_a_file(
+    tmp_path: Path, d435_pairs: list[FramePair], suffix: str
+) -> None:
+    """OpenCV's writer says nothing when a write fails: the video is read back, and one
+    that holds fewer frames (or no index) than were written is an error, and removed."""
+    noise = np.random.default_rng(1).integers(0, 256, d435_pairs[0].color.image.shape, np.uint8)
+    video = VideoOut(tmp_path / f"v{suffix}")
+    with _file_size_limit(200_000):
+        for seq in range(12):
+            r = _blank(d435_pairs[0], seq)
+            color = dataclasses.replace(r.pair.color, image=noise)
+            video.add(dataclasses.replace(r, pair=dataclasses.replace(r.pair, color=color)), seq)
+        with pytest.raises(RetrocamError, match=r"the video was not written \(.* of 12 read back"):
+            video.close()
+    assert not video.written and list(tmp_path.iterdir()) == []
+
+
+def test_a_video_is_published_whole(tmp_path: Path, d435_pairs: list[FramePair]) -> None:
+    """While frames are written only the partial file exists; after close, only the video."""
+    video = VideoOut(tmp_path / "v.mp4")
+    for seq in range(10):
+        video.add(_blank(d435_pairs[0], seq), seq)
+    assert [p.name for p in tmp_path.iterdir()] == [".v.partial.mp4"]
+    video.close()
+    assert [p.name for p in tmp_path.iterdir()] == ["v.mp4"] and video.written
+
+
+# -- how a run ends -------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def long_recording(tmp_path_factory: pytest.TempPathFactory, d435_pairs: list[FramePair]) -> Path:
+    """80 D435 pairs at 30 fps (two rendered pairs repeated, colour as JPEG): a few
+    seconds of replay on the shared 2-core machine."""
+    pairs = []
+    t0 = d435_pairs[0].color.stamp_ns
+    for k in range(80):
+        p = d435_pairs[k % 2]
+        step = t0 + k * 33_333_333 - p.color.stamp_ns  # on both clocks
+        c = dataclasses.replace(
+            p.color, stamp_ns=p.color.stamp_ns + step, host_stamp_ns=p.color.host_stamp_ns + step
+        )
+        i = dataclasses.replace(
+            p.ir, stamp_ns=p.ir.stamp_ns + step, host_stamp_ns=p.ir.host_stamp_ns + step
+        )
+        pairs.append(dataclasses.replace(p, color=c, ir=i, seq=k, host_stamp=None))
+    path = tmp_path_factory.mktemp("long") / "long.mcap"
+    return write_recording(path, pairs, WriterOptions.preset("jpeg"))
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_midway_writes_what_was_read_and_says_so(
+    tmp_path: Path, long_recording: Path, signum: int
+) -> None:
+    """Stopped after its first pairs: exit 130, the sheet and the video of the pairs read
+    so far, whole, the command's line saying the run was stopped, nothing partial."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "retrocam", "view", str(long_recording), "-o", "s.png",
+         "--video", "v.mp4"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not (tmp_path / ".v.partial.mp4").exists():  # 8 frames drawn: the video opened
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.02)
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    line = out.splitlines()[0]
+    assert line.startswith("s.png: ") and "(stopped by a signal after " in line
+    pairs = int(line.split("stopped by a signal after ")[1].split()[0])
+    assert 8 <= pairs < 80, out + err
+    assert cv2.imread(str(tmp_path / "s.png")) is not None
+    assert out.splitlines()[1].startswith(f"v.mp4 ({pairs} frames")
+    assert video_module.frames_in(tmp_path / "v.mp4") == pairs
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.png", "v.mp4"]
+
+
+def _sheet_headers(monkeypatch: pytest.MonkeyPatch) -> list[list[str]]:
+    """The header lines of every sheet written, captured as it is written."""
+    seen: list[list[str]] = []
+    write = ContactSheet.write
+
+    def spy(self: ContactSheet, path: Path) -> Any:
+        seen.append([line.text for line in self.header_lines()])
+        return write(self, path)
+
+    monkeypatch.setattr(ContactSheet, "write", spy)
+    return seen
+
+
+def test_a_damaged_recording_says_so_on_the_sheet(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The D435 fake cut at two thirds: the header says where it was damaged (the log's
+    error line is gone once the sheet is all that is left)."""
+    data = (FAKES / "d435.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    headers = _sheet_headers(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    assert main(["view", str(cut), "-o", "cut.png", "--accept-damage"]) == 0
+    (head,) = headers
+    assert head[1].startswith("recording damaged after pair 10: an unknown number of pairs lost")
+
+
+def test_a_pair_that_cannot_be_drawn_ends_the_run_with_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A drawing bug on the fourth pair: the sheet of the pairs before it is written and
+    says so, no video is left, one error line and status 1 (it was a log line per pair
+    and status 0, with a sheet that did not say it missed pairs)."""
+    real = video_module.video_frame
+
+    def flaky(result: Any, index: int, t0_ns: int, height: int) -> Any:
+        if index == 3:
+            raise ValueError("a bug")
+        return real(result, index, t0_ns, height)
+
+    monkeypatch.setattr(video_module, "video_frame", flaky)
+    headers = _sheet_headers(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    status = main(["view", str(FAKES / "kinect2.mcap"), "-o", "k.png", "--video", "k.mp4"])
+    err = capsys.readouterr().err
+    assert status == 1
+    errors = [line for line in err.splitlines() if line.startswith("retrocam: error:")]
+    assert errors == ["retrocam: error: pair 3 could not be drawn: ValueError('a bug')"]
+    assert headers[0][1].startswith("stopped after 3 pairs: pair 3 could not be drawn")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["k.png"]
+
+
+def test_the_repository_fakes_are_left_alone() -> None:
+    """The tests above wrote nowhere near the recordings they read."""
+    assert not list(FAKES.glob(".*partial*")) and not list(REPO.glob("*-sheet.png"))
