@@ -264,8 +264,8 @@ def _run(
     if damage is not None:
         sheet.notes.append(damage.removeprefix(f"{args.path}: "))
     stopped = ""
-    if output.failure is not None:
-        stopped = f"stopped after {counted(output.failed_at or 0, 'pair')}: {output.failure}"
+    if output.failed_at is not None:  # a pair failed; not the video's close (the sheet is whole)
+        stopped = f"stopped after {counted(output.failed_at, 'pair')}: {output.failure}"
     elif interrupted:
         stopped = f"stopped by a signal after {counted(sheet.pairs, 'pair')}"
     if stopped:

@@ -194,10 +194,10 @@ class VideoOut:
         readable = frames_in(self.partial)
         if readable != self.frames:
             discard(self.partial)
-            got = "no readable video" if readable is None else f"{readable} frames"
+            got = "none" if readable is None else str(readable)
             msg = (
-                f"{self.path}: the video was not written ({got} of {self.frames} read back; "
-                "is the disk full?)"
+                f"{self.path}: the video was not written ({got} of its {self.frames} frames "
+                "read back; is the disk full?)"
             )
             raise RetrocamError(msg)
         try:

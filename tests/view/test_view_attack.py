@@ -232,7 +232,9 @@ def test_a_video_cut_short_by_a_full_disk_is_an_error_not_a_file(
             r = _blank(d435_pairs[0], seq)
             color = dataclasses.replace(r.pair.color, image=noise)
             video.add(dataclasses.replace(r, pair=dataclasses.replace(r.pair, color=color)), seq)
-        with pytest.raises(RetrocamError, match=r"the video was not written \(.* of 12 read back"):
+        with pytest.raises(
+            RetrocamError, match=r"the video was not written \(\w+ of its 12 frames read back"
+        ):
             video.close()
     assert not video.written and list(tmp_path.iterdir()) == []
 
@@ -355,3 +357,23 @@ def test_a_pair_that_cannot_be_drawn_ends_the_run_with_one_line(
 def test_the_repository_fakes_are_left_alone() -> None:
     """The tests above wrote nowhere near the recordings they read."""
     assert not list(FAKES.glob(".*partial*")) and not list(REPO.glob("*-sheet.png"))
+
+
+def test_a_video_that_fails_at_the_end_leaves_the_whole_sheet(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The video reads back short at close (a full disk): every pair is on the sheet, whose
+    header does not say it stopped; the video is not left; one error line, status 1."""
+    monkeypatch.setattr(video_module, "frames_in", lambda path: 3)
+    headers = _sheet_headers(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    status = main(["view", str(FAKES / "kinect2.mcap"), "-o", "k.png", "--video", "k.avi"])
+    out, err = capsys.readouterr()
+    assert status == 1
+    assert out.splitlines() == ["k.png: 10 rows of 10 pairs, every pair"]
+    assert [line for line in err.splitlines() if line.startswith("retrocam: error:")] == [
+        "retrocam: error: k.avi: the video was not written (3 of its 10 frames read back; "
+        "is the disk full?)"
+    ]
+    assert not any("stopped" in line for line in headers[0])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["k.png"]
