@@ -87,17 +87,23 @@ def ir_shown(result: PairResult, overlay: ImageOverlay) -> tuple[Image, str]:
     detection was skipped for the pair, the raw image through the default tone
     map (percentile for 16-bit, none for 8-bit), and the state line says both
     (``emitter on · IR detection skipped · shown with tone map: none``).
+
+    A raw image of one value (a sensor that sent zeros, or saturated through) looks
+    like any black or white picture after a tone map: the state line then ends with
+    ``raw IR all 0`` (or ``all 65535``), so the picture is not taken for a dark room.
     """
     state = overlay.state
+    raw = result.pair.ir.image
+    lo, hi = int(raw.min()), int(raw.max())
+    constant = f"raw IR all {lo}" if lo == hi else ""
     if result.ir_seen is not None:
         seen_as = result.ir_seen_as
         if seen_as and state.endswith(seen_as):
             state = state[: len(state) - len(seen_as)] + f"tone map: {seen_as}"
-        return result.ir_seen, state
-    raw = result.pair.ir.image
+        return result.ir_seen, " · ".join(s for s in (state, constant) if s)
     cfg = ToneMapConfig()
     shown = f"shown with tone map: {describe_tone_map(cfg, raw.dtype)}"
-    return tone_map(raw, cfg), " · ".join(s for s in (state, shown) if s)
+    return tone_map(raw, cfg), " · ".join(s for s in (state, shown, constant) if s)
 
 
 def _pts(px: FloatArray, scale: Scale) -> NDArray[np.int32]:

@@ -28,7 +28,15 @@ from retrocam.frames import FramePair
 from retrocam.geometry import Transform
 from retrocam.recording.writer import WriterOptions
 from retrocam.view import video as video_module
-from retrocam.view.draw import AXES, OUTLINE, annotated, clip_segment, draw_overlay, scaled_px
+from retrocam.view.draw import (
+    AXES,
+    OUTLINE,
+    annotated,
+    clip_segment,
+    draw_overlay,
+    ir_shown,
+    scaled_px,
+)
 from retrocam.view.overlay import ImageOverlay, MarkerOverlay, pair_overlays, project_axes
 from retrocam.view.sheet import ContactSheet, row_height
 from retrocam.view.video import VideoOut, strip_text
@@ -377,3 +385,20 @@ def test_a_video_that_fails_at_the_end_leaves_the_whole_sheet(
     ]
     assert not any("stopped" in line for line in headers[0])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["k.png"]
+
+
+@pytest.mark.parametrize("value", [0, 65535])
+def test_a_constant_16_bit_ir_image_says_so(kinect2_pairs: list[FramePair], value: int) -> None:
+    """All zeros (a sensor that sent nothing) and all 65535 (saturated through) come out
+    of the tone map plain black and plain white, as a dark or a glaring room would: the
+    state line says the raw image held one value."""
+    pair = kinect2_pairs[0]
+    flat = dataclasses.replace(pair.ir, image=np.full_like(pair.ir.image, value))
+    result = _kinect_processor().process(dataclasses.replace(pair, ir=flat))
+    _, overlay = pair_overlays(result)
+    image, state = ir_shown(result, overlay)
+    assert state == f"tone map: percentile 1-99.99 % · raw IR all {value}"
+    assert int(image.min()) == int(image.max()) == (0 if value == 0 else 255)
+    # A real image does not get the note.
+    real = _kinect_processor().process(pair)
+    assert "raw IR all" not in ir_shown(real, pair_overlays(real)[1])[1]
