@@ -53,6 +53,13 @@ def rpy_deg(R: FloatArray) -> tuple[float, float, float]:
     return math.degrees(roll), math.degrees(pitch), math.degrees(yaw)
 
 
+def signed(value: float, digits: int) -> str:
+    """``value`` with its sign and ``digits`` decimals; one that rounds to zero is
+    ``+0.0``, not ``-0.0`` (a roll of -0.04 degrees is no rotation the other way)."""
+    rounded = round(value, digits) + 0.0  # -0.0 + 0.0 is +0.0
+    return f"{rounded:+.{digits}f}"
+
+
 def _sources(names: tuple[str, ...]) -> str:
     return "+".join(SOURCE_NAMES.get(s, s) for s in names)
 
@@ -80,8 +87,10 @@ def marker_lines(result: PairResult) -> list[Line]:
         agreement, warn = _agreement(m)
         head = f"#{m.id}  {m.distance_m:.3f} m  {_sources(m.sources)}  {agreement}".rstrip()
         out.append(Line(head, WARN if warn else TEXT))
-        out.append(Line(f"   xyz {x:+.3f} {y:+.3f} {z:+.3f} m", DETAIL))
-        out.append(Line(f"   rpy {roll:+.1f} {pitch:+.1f} {yaw:+.1f} deg", DETAIL))
+        xyz = " ".join(signed(v, 3) for v in (x, y, z))
+        rpy = " ".join(signed(v, 1) for v in (roll, pitch, yaw))
+        out.append(Line(f"   xyz {xyz} m", DETAIL))
+        out.append(Line(f"   rpy {rpy} deg", DETAIL))
     published = {m.id for m in result.markers}
     seen: dict[int, list[str]] = {}
     for stream, dets in (("color", result.color), ("ir", result.ir)):

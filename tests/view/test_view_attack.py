@@ -402,3 +402,54 @@ def test_a_constant_16_bit_ir_image_says_so(kinect2_pairs: list[FramePair], valu
     # A real image does not get the note.
     real = _kinect_processor().process(pair)
     assert "raw IR all" not in ir_shown(real, pair_overlays(real)[1])[1]
+
+
+def test_the_panel_shows_the_pose_replay_publishes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every pair of the Kinect fake: each marker's xyz and rpy on the panel are the
+    position and rotation ``retrocam replay --json`` publishes for it (after fusion and
+    the stage chain), to the panel's printed precision (1 mm, 0.1 degree)."""
+    import json
+
+    from retrocam.view import sheet as sheet_module
+    from retrocam.view.panel import rpy_deg
+
+    proc = retrocam("replay", "--json", str(FAKES / "kinect2.mcap"))
+    assert proc.returncode == 0, proc.stderr
+    published = {
+        (msg["seq"], m["id"]): m
+        for msg in map(json.loads, proc.stdout.splitlines())
+        for m in msg["markers"]
+    }
+    panels: dict[int, list[str]] = {}
+    real = sheet_module.pair_lines
+
+    def spy(result: Any, index: int, t0_ns: int) -> Any:
+        lines = real(result, index, t0_ns)
+        panels[result.pair.seq] = [line.text for line in lines]
+        return lines
+
+    monkeypatch.setattr(sheet_module, "pair_lines", spy)
+    monkeypatch.chdir(tmp_path)
+    assert main(["view", str(FAKES / "kinect2.mcap"), "-o", "k.png"]) == 0
+    assert len(panels) == 10
+    checked = 0
+    for seq, lines in panels.items():
+        for k, line in enumerate(lines):
+            if not line.startswith("#") or "not published" in line:
+                continue
+            mid = int(line[1:].split()[0])
+            m = published[(seq, mid)]
+            xyz = [float(v) for v in lines[k + 1].split()[1:4]]
+            rpy = [float(v) for v in lines[k + 2].split()[1:4]]
+            assert xyz == pytest.approx(m["t"], abs=0.0005 + 1e-6), (seq, mid)
+            want = rpy_deg(Transform.from_quat(m["q"]).R)
+            assert rpy == pytest.approx(want, abs=0.05 + 0.002), (seq, mid)
+            assert f"{m['distance']:.3f} m" in line
+            checked += 1
+    assert checked == len(published) == 20
+    # No "-0.0": a value that rounds to zero is printed unsigned-zero.
+    assert not any(
+        "-0.0 " in line or line.endswith("-0.0 deg") for ls in panels.values() for line in ls
+    )
