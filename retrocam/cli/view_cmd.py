@@ -44,7 +44,7 @@ from ..backends.replay import ReplayCamera
 from ..config import CameraConfig, Config, load_config
 from ..daemon import Daemon
 from ..detect import MarkersConfig
-from ..errors import ConfigError
+from ..errors import ConfigError, RecordingError
 from ..pipeline import OutputSpec
 from ..recording.sdk_files import is_realsense_sdk_recording
 from ..robot.config import RobotConfig
@@ -182,6 +182,27 @@ def _sheet_path(args: argparse.Namespace) -> Path:
     return Path(out)
 
 
+#: How replay's error for a multi-camera recording ends (it names the camera option).
+CAMERA_OPTION = "the camera option"
+#: What a replay camera of ``-c CONFIG`` gives a recording that lacks it.
+CALIBRATION = ("color_calibration", "ir_calibration", "T_color_ir")
+
+
+def _calibration(args: argparse.Namespace, path: Path) -> dict[str, Any]:
+    """The calibration options (``CALIBRATION``) of ``-c``'s replay camera: the one whose
+    source is this recording, else the only one. A recording without camera_info or
+    transforms is viewed with them, as ``retrocam run`` would replay it."""
+    if not args.config:
+        return {}
+    replays = [c for c in load_config(args.config).cameras.values() if c.backend == "replay"]
+    same = [c for c in replays if Path(c.options.source).resolve() == path.resolve()]
+    chosen = same or (replays if len(replays) == 1 else [])
+    if not chosen:
+        return {}
+    options = chosen[0].options
+    return {k: getattr(options, k) for k in CALIBRATION if getattr(options, k) is not None}
+
+
 def _config(args: argparse.Namespace, camera: CameraConfig, scene: dict[str, Any]) -> Config:
     """The configuration ``view`` runs: one camera, the recording; see the module docstring."""
     cameras = {camera.name: camera}
@@ -244,7 +265,21 @@ def _run(
             },
             "view",
         )
-        replay = ReplayCamera("replay", replay_options).open()
+        replay_options = replace(replay_options, **_calibration(args, path))
+        try:
+            replay = ReplayCamera("replay", replay_options).open()
+        except RecordingError as exc:
+            text = str(exc)
+            if not text.endswith(CAMERA_OPTION):  # the option of a replay camera; here a flag
+                raise
+            raise RecordingError(
+                f"{path}: {text.removesuffix(CAMERA_OPTION)}--camera NAME"
+            ) from None
+        except ConfigError as exc:
+            if "; give " not in str(exc):
+                raise
+            msg = f"{exc}; for retrocam view, in a replay camera of a -c CONFIG file"
+            raise ConfigError(msg) from None
         try:
             topics = replay.topics
             if topics is not None and topics.preset == "retrocam":

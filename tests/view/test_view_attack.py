@@ -453,3 +453,59 @@ def test_the_panel_shows_the_pose_replay_publishes(
     assert not any(
         "-0.0 " in line or line.endswith("-0.0 deg") for ls in panels.values() for line in ls
     )
+
+
+def test_a_bag_without_camera_info_is_viewed_with_calibrations_from_c(
+    tmp_path: Path, d435_pairs: list[FramePair]
+) -> None:
+    """A realsense-ros bag of bare images: the error says where view takes calibrations
+    (replay's own hint names options view has no flag for), and a replay camera in -c
+    that gives them makes the bag viewable."""
+    from tests.bags import BagBuilder
+
+    bag = BagBuilder(tmp_path / "bare", 2)
+    for p in d435_pairs[:2]:
+        c, i = p.color, p.ir
+        bag.image("/camera/camera/color/image_raw", c.stamp_ns, c.stamp_ns, "c", c.image, "bgr8")
+        bag.image(
+            "/camera/camera/infra1/image_rect_raw", i.stamp_ns, i.stamp_ns, "i", i.image, "mono8"
+        )
+    bag.close()
+    proc = retrocam("view", "bare", "-o", "b.png", cwd=tmp_path)
+    assert_one_line_error(
+        proc, 2, "give color_calibration: FILE (OpenCV or ROS camera YAML); for retrocam view, in a "
+        "replay camera of a -c CONFIG file"
+    )  # fmt: skip
+    d435_pairs[0].color.model.save_opencv_yaml(tmp_path / "color.yaml")
+    (tmp_path / "ir.yaml").write_text(d435_pairs[0].ir.model.to_ros_yaml())
+    t = [float(v) for v in d435_pairs[0].T_color_ir.t]
+    (tmp_path / "c.yaml").write_text(
+        "cameras:\n  front:\n    backend: replay\n    source: bare\n"
+        "    color_calibration: color.yaml\n    ir_calibration: ir.yaml\n"
+        f"    T_color_ir: {{translation: {t}}}\n"
+        "markers: {sizes_m: {23: 0.10}}\n"
+    )
+    proc = retrocam("view", "bare", "-o", "b.png", "-c", "c.yaml", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines() == ["b.png: 2 rows of 2 pairs, every pair"]
+    assert cv2.imread(str(tmp_path / "b.png")) is not None
+
+
+def test_a_two_camera_recording_asks_for_camera(
+    tmp_path: Path, d435_pairs: list[FramePair], kinect2_pairs: list[FramePair]
+) -> None:
+    from retrocam.recording.writer import RecordingWriter
+
+    with RecordingWriter(tmp_path / "two.mcap") as w:
+        for a, b in zip(d435_pairs[:1], kinect2_pairs[:1], strict=True):
+            w.write_pair(dataclasses.replace(a, camera_name="front"))
+            w.write_pair(dataclasses.replace(b, camera_name="rear"))
+    proc = retrocam("view", "two.mcap", cwd=tmp_path)
+    assert_one_line_error(
+        proc, 1, "two.mcap: this recording holds cameras front, rear; choose one with --camera NAME"
+    )
+    proc = retrocam("view", "two.mcap", "--camera", "side", cwd=tmp_path)
+    assert_one_line_error(proc, 1, "camera 'side' is not in this recording (it holds front, rear)")
+    proc = retrocam("view", "two.mcap", "--camera", "rear", cwd=tmp_path)
+    assert proc.stdout.startswith("two-sheet.png: 1 row of 1 pair, every pair"), proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["two-sheet.png", "two.mcap"]
