@@ -64,7 +64,10 @@ MAX_ROWS = 48  # 48 rows of 270 px: a sheet about 13 000 pixels tall at most
 
 def _bounded(lo: int, hi: int) -> Any:
     def parse_int(text: str) -> int:
-        value = count(text)
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
         if not lo <= value <= hi:
             raise argparse.ArgumentTypeError(f"expected {lo} to {hi}, got {text!r}")
         return value
@@ -154,7 +157,8 @@ def writable_file(path: Path, what: str) -> Path:
 
 def outside_recording(path: Path, recording: Path, what: str) -> Path:
     """``path`` unless it is the recording or lies inside a recording directory (a
-    rosbag2 directory: a sheet written there would become part of the bag).
+    rosbag2 directory, which holds ``metadata.yaml``: a sheet written there would become
+    part of the bag).
 
     Raises:
         ConfigError: it is, or does.
@@ -162,7 +166,7 @@ def outside_recording(path: Path, recording: Path, what: str) -> Path:
     target, source = path.resolve(), recording.resolve()
     if target == source:
         raise ConfigError(f"{what} {path}: is the recording; choose another name")
-    if recording.is_dir() and source in target.parents:
+    if (recording / "metadata.yaml").is_file() and source in target.parents:
         raise ConfigError(f"{what} {path}: is inside the recording {recording}; write elsewhere")
     return path
 

@@ -175,6 +175,9 @@ def test_bad_inputs_cost_one_line(tmp_path: Path, args: list[str], status: int, 
         (["--every", "x"], "argument --every: expected a whole number"),
         (["--rows", "1000"], "argument --rows: expected 2 to 48, got '1000'"),
         (["--tile-width", "10"], "argument --tile-width: expected 160 to 1920"),
+        (["--rows", "0"], "argument --rows: expected 2 to 48, got '0'"),
+        (["--rows", "-3"], "argument --rows: expected 2 to 48, got '-3'"),
+        (["--every", "1e9"], "argument --every: expected a whole number, got '1e9'"),
     ],
 )
 def test_numbers_are_refused_before_the_recording_is_read(
