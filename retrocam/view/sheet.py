@@ -167,8 +167,8 @@ class ContactSheet:
 
     def render(self) -> Image:
         """The sheet as one BGR image."""
-        head = self.header_lines()
         width = max([PANEL_WIDTH * 2] + [row.shape[1] for _, row in self.rows])
+        head = wrapped(self.header_lines(), width - 2 * (GAP + 4), HEADER_FONT)
         _, h, depth = text_size("Ag", HEADER_FONT)
         step = h + depth + 8
         banner = self.pairs > 0 and not self.ids
@@ -219,6 +219,25 @@ class ContactSheet:
             msg = f"{path}: cannot write the sheet: {getattr(exc, 'strerror', None) or exc}"
             raise RetrocamError(msg) from None
         return image
+
+
+def wrapped(lines: list[Line], width: int, font_scale: float) -> list[Line]:
+    """``lines`` broken after their commas where they are wider than ``width`` pixels, the
+    continuations indented; so a header naming 30 marker ids shows them all rather than
+    running off the sheet. A line without a comma to break at is left as it is."""
+    out: list[Line] = []
+    for line in lines:
+        words = line.text.split(", ")
+        current = words[0]
+        for word in words[1:]:
+            joined = f"{current}, {word}"
+            if text_size(joined, font_scale)[0] <= width:
+                current = joined
+            else:
+                out.append(Line(current + ",", line.colour))
+                current = f"    {word}"
+        out.append(Line(current, line.colour))
+    return out
 
 
 def no_markers_text(pairs: int) -> str:

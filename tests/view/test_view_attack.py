@@ -509,3 +509,22 @@ def test_a_two_camera_recording_asks_for_camera(
     proc = retrocam("view", "two.mcap", "--camera", "rear", cwd=tmp_path)
     assert proc.stdout.startswith("two-sheet.png: 1 row of 1 pair, every pair"), proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["two-sheet.png", "two.mcap"]
+
+
+def test_a_header_of_many_markers_wraps_within_the_sheet(d435_pairs: list[FramePair]) -> None:
+    """30 marker ids seen (a wall of markers): the header names each, in lines that fit
+    the sheet; before, one line ran 2,700 pixels off a 1,389-pixel sheet."""
+    from retrocam.view.draw import text_size
+    from retrocam.view.sheet import GAP, HEADER_FONT, wrapped
+
+    sheet = ContactSheet("wall")
+    sheet.add(_blank(d435_pairs[0]))
+    sheet.ids = dict.fromkeys(range(30), 1)
+    sheet.with_markers = 1
+    width = sheet.render().shape[1]
+    lines = wrapped(sheet.header_lines(), width - 2 * (GAP + 4), HEADER_FONT)
+    ids = [line.text for line in lines if "#" in line.text]
+    assert len(ids) >= 2
+    assert all(text_size(t, HEADER_FONT)[0] <= width - 2 * (GAP + 4) for t in ids)
+    text = " ".join(ids)
+    assert all(f"#{k} in 1" in text for k in range(30))
