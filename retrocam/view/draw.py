@@ -198,8 +198,14 @@ def draw_overlay(
         x, y = scaled_px(m.anchor_px, scale)
         if not (-width <= x <= 2 * width and -height <= y <= 2 * height):
             continue  # not finite, or far off the image: nothing of the label would show
-        _, _, depth = text_size(m.label, font)
-        put_text(image, m.label, (round(x), round(y) - thickness - depth - 4), font)
+        w, h, depth = text_size(m.label, font)
+        # Above the anchor; below it when that would be off the top (a marker at the top
+        # edge), and moved in from the right edge, so a label is never drawn off the image.
+        left = max(2, min(round(x), width - w - 2))
+        base = round(y) - thickness - depth - 4
+        if base - h < 0:
+            base = round(y) + thickness + h + 4
+        put_text(image, m.label, (left, base), font)
     for m in overlay.markers:
         if m.axes_px is None:
             continue

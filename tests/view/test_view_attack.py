@@ -528,3 +528,20 @@ def test_a_header_of_many_markers_wraps_within_the_sheet(d435_pairs: list[FrameP
     assert all(text_size(t, HEADER_FONT)[0] <= width - 2 * (GAP + 4) for t in ids)
     text = " ".join(ids)
     assert all(f"#{k} in 1" in text for k in range(30))
+
+
+@pytest.mark.parametrize("corner", [(2.0, 1.0), (150.0, 60.0)])
+def test_a_label_at_the_image_edge_stays_on_the_image(corner: tuple[float, float]) -> None:
+    """A marker touching the top edge, and one at the right edge: the label is drawn
+    (below the corner, or moved in) instead of above or beyond the image, where it was
+    lost. White text on black: its pixels are the only ones bright in all channels."""
+    x, y = corner
+    quad = np.array([[x, y], [x + 28, y], [x + 28, y + 28], [x, y + 28]])
+    marker = MarkerOverlay(3, quad, None, True, ("color",), 1.234)
+    drawn = draw_overlay(
+        np.zeros((120, 180, 3), np.uint8), ImageOverlay("color", 180, 120, (marker,), "", 0)
+    )
+    text = np.all(drawn > 120, axis=2)
+    assert text.sum() > 40
+    cols = np.flatnonzero(text.any(axis=0))
+    assert cols.max() < 179
