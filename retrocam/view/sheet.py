@@ -15,6 +15,11 @@ spans the whole recording evenly (every ``every * 2**k``-th pair, between
 ``max_rows / 2`` and ``max_rows`` rows) and says in its header how many pairs
 were left out. This works as the pairs stream by, without knowing their
 number in advance, and keeps at most ``max_rows`` rendered rows in memory.
+
+The rows also fit in ``MAX_SHEET_HEIGHT`` pixels: with large tiles
+(``--tile-width 1920`` makes 1086-pixel D435 rows) the cap is lowered to what
+fits (15 rows), once the first row's height is known, so a sheet never
+becomes an image that viewers refuse to open, nor holds gigabytes of rows.
 Every pair is in the video (``--video``), which is the way to see them all.
 
 A recording in which nothing was detected gets a sheet whose header says so in
@@ -38,6 +43,9 @@ from .overlay import pair_overlays
 from .panel import BACKGROUND, DETAIL, WARN, Line, pair_lines, text_panel
 
 GAP = 6
+#: The tallest the rows of a sheet may be together, in pixels: 16384 is the side that
+#: image viewers and browsers open without complaint.
+MAX_SHEET_HEIGHT = 16384
 PANEL_WIDTH = 420
 HEADER_FONT = 0.6
 SHEET_BACKGROUND = (24, 24, 24)
@@ -108,6 +116,8 @@ class ContactSheet:
             msg = "every must be at least 1 and max_rows at least 2"
             raise ValueError(msg)
         self.stride = self.every
+        #: ``max_rows``, lowered when the rows would not fit ``MAX_SHEET_HEIGHT``.
+        self.row_cap = self.max_rows
 
     def add(self, result: PairResult) -> None:
         """Count ``result`` and, when it falls on the stride, render its row."""
@@ -124,12 +134,14 @@ class ContactSheet:
             self.ids[mid] = self.ids.get(mid, 0) + 1
         if index % self.stride:
             return
-        if len(self.rows) >= self.max_rows:
+        height = row_height(result.pair.color.image.shape[1::-1], self.tile_width)
+        if not self.rows:
+            self.row_cap = max(2, min(self.max_rows, MAX_SHEET_HEIGHT // (height + GAP)))
+        if len(self.rows) >= self.row_cap:
             self.stride *= 2
             self.rows = [(i, row) for i, row in self.rows if i % self.stride == 0]
             if index % self.stride:
                 return
-        height = row_height(result.pair.color.image.shape[1::-1], self.tile_width)
         self.rows.append((index, pair_row(result, index, self.first_stamp_ns, height)))
 
     def summary(self) -> str:
@@ -161,7 +173,7 @@ class ContactSheet:
         left = self.pairs - shown
         rows = f"rows: every {_ordinal(self.stride)}, {shown} of {self.pairs} shown"
         if left:
-            rows += f", {left} left out (at most {self.max_rows} rows; --video shows every pair)"
+            rows += f", {left} left out (at most {self.row_cap} rows; --video shows every pair)"
         lines.append(Line(rows, DETAIL))
         return lines
 

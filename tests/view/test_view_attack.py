@@ -545,3 +545,24 @@ def test_a_label_at_the_image_edge_stays_on_the_image(corner: tuple[float, float
     assert text.sum() > 40
     cols = np.flatnonzero(text.any(axis=0))
     assert cols.max() < 179
+
+
+def test_large_tiles_lower_the_row_cap_to_fit_the_sheet(d435_pairs: list[FramePair]) -> None:
+    """--rows 48 --tile-width 1920 of D435 pairs: rows of 1086 pixels, 48 of them a
+    52,000-pixel sheet of 0.7 GB. The cap drops to the 15 that fit 16384 pixels, the
+    header says so, and the sheet spans the recording as before."""
+    from retrocam.view.sheet import MAX_SHEET_HEIGHT
+
+    sheet = ContactSheet("big", max_rows=48, tile_width=1920)
+    small = [_blank(d435_pairs[0], k) for k in range(40)]
+    for r in small:
+        sheet.add(r)
+    height = row_height((1280, 720), 1920)
+    assert sheet.row_cap == MAX_SHEET_HEIGHT // (height + 6) == 15
+    assert 8 <= len(sheet.rows) <= 15 and sheet.rows[0][0] == 0
+    assert len(sheet.rows) * (height + 6) <= MAX_SHEET_HEIGHT
+    assert "(at most 15 rows;" in sheet.header_lines()[-1].text
+    # The default tiles keep the cap asked for.
+    default = ContactSheet("d", max_rows=48)
+    default.add(small[0])
+    assert default.row_cap == 48
