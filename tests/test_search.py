@@ -176,12 +176,12 @@ def test_crops_sized_for_their_markers_find_the_same_corners(pairs: list[FramePa
             frame = pair.color if which == "color" else pair.ir
             gray = det.prepare(frame.image)
             corners, _ = det.find_corners(gray)
-            sized = [region_around(q, 6.0, frame.model.size) for q in corners]
-            sized = [r for r in sized if r is not None]
+            around = [region_around(q, 6.0, frame.model.size) for q in corners]
+            sized = [r for r in around if r is not None]
             assert all(r.min_side_px > 20.0 for r in sized)
             assert all(crop_perimeter_rate(r) > 0.3 for r in merge(sized))
             unsized = [Region(r.x0, r.y0, r.x1, r.y1) for r in sized]
-            assert crop_perimeter_rate(unsized[0]) == 0.0 if unsized else True
+            assert all(crop_perimeter_rate(r) == 0.0 for r in unsized)
             got, got_ids = detect_in(det, gray, merge(sized))
             want, want_ids = detect_in(det, gray, merge(unsized))
             assert got_ids.tolist() == want_ids.tolist()
