@@ -12,14 +12,17 @@ import threading
 import time
 from pathlib import Path
 
-from tests.conftest import REPO
+from tests.conftest import FAKES, REPO
 
 from .client import FoxgloveClient
 from .raw import StalledClient
 
+# The D435 fake replayed as a live camera at a pace a loaded two-core machine keeps
+# (15 fps recorded, a quarter speed): the jsonl rate is then the pace, unless the
+# viewers slow the pipeline, which is what the test looks for.
 CONFIG = """\
 cameras:
-  front: {{backend: synthetic, preset: d435, fps: 8}}
+  front: {{backend: replay, source: {source}, loop: true, speed: 0.25, queue: drop_oldest}}
 markers: {{sizes_m: {{23: 0.10}}}}
 outputs:
   - jsonl: {out}
@@ -45,7 +48,7 @@ def test_a_stalled_and_a_hostile_viewer_leave_the_jsonl_rate_and_the_daemon_heal
 ) -> None:
     out = tmp_path / "poses.jsonl"
     cfg = tmp_path / "view.yaml"
-    cfg.write_text(CONFIG.format(out=out))
+    cfg.write_text(CONFIG.format(out=out, source=FAKES / "d435.mcap"))
     proc = subprocess.Popen(
         [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
         cwd=REPO,
@@ -71,7 +74,7 @@ def test_a_stalled_and_a_hostile_viewer_leave_the_jsonl_rate_and_the_daemon_heal
         while time.monotonic() < deadline and not (port and len(_lines(out)) >= 4):
             time.sleep(0.05)
         assert port, "".join(stderr)
-        before = _rate(out, 2.0)
+        before = _rate(out, 3.0)
 
         # A viewer subscribed to everything that never reads, one that floods the server
         # with bad and churning requests, and one that behaves.
@@ -97,7 +100,7 @@ def test_a_stalled_and_a_hostile_viewer_leave_the_jsonl_rate_and_the_daemon_heal
 
         # Detection and the jsonl output kept their rate (the machine is shared, so
         # within 30 %), and the daemon reports its camera streaming.
-        assert before > 3.0
+        assert before > 2.0  # the pace is 3.75 pairs/s
         assert during >= 0.7 * before, (before, during)
         assert status["cameras"]["front"]["state"] == "streaming"
         seqs = [int(str(o["seq"])) for o in _lines(out)]
