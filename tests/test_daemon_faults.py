@@ -232,8 +232,13 @@ def test_a_reload_that_could_not_start_leaves_the_running_configuration_untouche
         before = len(poses.read_text().splitlines())
         proc.send_signal(signal.SIGHUP)
         lines = wait_for_line(proc, "reload:")
-        time.sleep(1.0)
-        after = len(poses.read_text().splitlines())
+        # The old configuration keeps writing poses: wait for new ones (a loaded machine
+        # renders the synthetic camera's pairs slowly, so no fixed wait is long enough).
+        deadline = time.monotonic() + 20.0
+        after = before
+        while after <= before and time.monotonic() < deadline:
+            time.sleep(0.1)
+            after = len(poses.read_text().splitlines())
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=15)
     finally:
@@ -244,7 +249,7 @@ def test_a_reload_that_could_not_start_leaves_the_running_configuration_untouche
     assert (
         log.count("camera front: opened") == 0
     )  # never closed and reopened (first open read earlier)
-    assert after > before  # the old configuration kept writing its poses
+    assert after > before, log  # the old configuration kept writing its poses
     assert "Traceback" not in log
 
 
