@@ -312,7 +312,11 @@ def _run(
     sheet.write(sheet_path)
     print(f"{sheet_path}: {sheet.summary()}" + (f" ({stopped})" if interrupted else ""))
     if video is not None and video.written:
-        print(f"{video.path} ({counted(video.frames, 'frame')}, {video.fps:.1f} fps)")
+        fps, measured = video.fps or 1.0, video.rate_fps
+        rate = f"{fps:.1f} fps"
+        if measured is not None and abs(fps - measured) > 0.01 * measured:
+            rate += f", not the recording's {measured:.3g}: it does not play in real time"
+        print(f"{video.path} ({counted(video.frames, 'frame')}, {rate})")
     output.raise_failure()
     return INTERRUPTED if signals.stop else status
 

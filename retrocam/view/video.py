@@ -15,7 +15,11 @@ Any other extension is refused before anything runs (``codec_for``).
 **Frame rate.** The recording's: the median step between the stamps of the
 first frames written (up to ``RATE_SAMPLE``, held back until then), so
 ``--every 3`` of a 30 fps recording plays at 10 fps, in real time. A video of
-one frame is written at 1 fps.
+one frame is written at 1 fps. A rate its container cannot hold is brought
+into ``FPS_RANGE`` (OpenCV's MJPG writer refuses under 1 fps, so ``--every 60``
+of a 30 fps recording plays at 1 fps, not 0.5; its mp4v writer refuses 100 000
+fps, which bogus stamps a microsecond apart would ask for); ``rate_fps`` keeps
+the measured one, and the command says the video does not play in real time.
 
 **Whole or not at all.** The frames go to a hidden partial file beside the
 video (``files.partial_path``), renamed to the video's name at ``close`` once
@@ -48,6 +52,10 @@ STRIP_PAD = 6
 
 #: Container (file extension) -> the fourcc OpenCV writes into it.
 CODECS = {".mp4": "mp4v", ".avi": "MJPG"}
+#: Container -> the frame rates its writer opens with (measured with OpenCV 4 and 5's
+#: FFmpeg: mp4v opens at 0.05 and 1000 fps, not at 0.001 or 100 000; MJPG asserts
+#: fps >= 1).
+FPS_RANGE = {".mp4": (0.05, 1000.0), ".avi": (1.0, 1000.0)}
 
 
 def codec_for(path: Path) -> str:
@@ -126,6 +134,8 @@ class VideoOut:
         self.every = every
         self.frames = 0
         self.fps: float | None = None
+        #: The recording's rate (``fps`` is this, within ``FPS_RANGE``).
+        self.rate_fps: float | None = None
         self._pending: list[tuple[int, Image]] = []
         self._writer: cv2.VideoWriter | None = None
         self._size: tuple[int, int] | None = None
@@ -153,7 +163,9 @@ class VideoOut:
         stamps = [s for s, _ in self._pending]
         steps = np.diff(np.asarray(stamps, dtype=np.float64))
         steps = steps[steps > 0]
-        self.fps = float(1e9 / np.median(steps)) if steps.size else 1.0
+        self.rate_fps = float(1e9 / np.median(steps)) if steps.size else 1.0
+        lo, hi = FPS_RANGE[self.path.suffix.lower()]
+        self.fps = float(np.clip(self.rate_fps, lo, hi))
         h, w = self._pending[0][1].shape[:2]
         self._size = (w, h)
         writer = cv2.VideoWriter(

@@ -265,15 +265,16 @@ def long_recording(tmp_path_factory: pytest.TempPathFactory, d435_pairs: list[Fr
     """80 D435 pairs at 30 fps (two rendered pairs repeated, colour as JPEG): a few
     seconds of replay on the shared 2-core machine."""
     pairs = []
-    t0 = d435_pairs[0].color.stamp_ns
+    t0, h0 = d435_pairs[0].color.stamp_ns, d435_pairs[0].color.host_stamp_ns
     for k in range(80):
         p = d435_pairs[k % 2]
-        step = t0 + k * 33_333_333 - p.color.stamp_ns  # on both clocks
+        step = t0 + k * 33_333_333 - p.color.stamp_ns  # device clock
+        host = h0 + k * 33_333_333 - p.color.host_stamp_ns  # host clock: the log order
         c = dataclasses.replace(
-            p.color, stamp_ns=p.color.stamp_ns + step, host_stamp_ns=p.color.host_stamp_ns + step
+            p.color, stamp_ns=p.color.stamp_ns + step, host_stamp_ns=p.color.host_stamp_ns + host
         )
         i = dataclasses.replace(
-            p.ir, stamp_ns=p.ir.stamp_ns + step, host_stamp_ns=p.ir.host_stamp_ns + step
+            p.ir, stamp_ns=p.ir.stamp_ns + step, host_stamp_ns=p.ir.host_stamp_ns + host
         )
         pairs.append(dataclasses.replace(p, color=c, ir=i, seq=k, host_stamp=None))
     path = tmp_path_factory.mktemp("long") / "long.mcap"
@@ -566,3 +567,32 @@ def test_large_tiles_lower_the_row_cap_to_fit_the_sheet(d435_pairs: list[FramePa
     default = ContactSheet("d", max_rows=48)
     default.add(small[0])
     assert default.row_cap == 48
+
+
+@pytest.mark.parametrize(
+    ("suffix", "step_s", "fps"), [(".avi", 2.0, 1.0), (".mp4", 2.0, 0.5), (".mp4", 1e-6, 1000.0)]
+)
+def test_a_video_rate_its_container_cannot_hold_is_brought_into_range(
+    tmp_path: Path, d435_pairs: list[FramePair], suffix: str, step_s: float, fps: float
+) -> None:
+    """Pairs 2 s apart (``--every 60`` of 30 fps) in an .avi: OpenCV's MJPG writer refuses
+    0.5 fps and the whole video was lost; it is written at 1 fps. An .mp4 holds 0.5 fps.
+    Stamps a microsecond apart (a million fps, which mp4v refuses): 1000 fps."""
+    video = VideoOut(tmp_path / f"v{suffix}")
+    for seq in range(3):
+        video.add(_blank(d435_pairs[0], seq, stamp_step_ns=round(step_s * 1e9)), seq)
+    video.close()
+    assert video.written and video.frames == 3
+    assert video.rate_fps == pytest.approx(1 / step_s, rel=0.05)  # stamps of 1 us: 1.024 us
+    assert video.fps == pytest.approx(fps)
+    assert video_module.frames_in(video.path) == 3
+
+
+def test_the_command_says_when_the_video_is_not_real_time(
+    tmp_path: Path, long_recording: Path
+) -> None:
+    proc = retrocam("view", str(long_recording), "--every", "40", "--video", "v.avi", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[1] == (
+        "v.avi (2 frames, 1.0 fps, not the recording's 0.75: it does not play in real time)"
+    )
