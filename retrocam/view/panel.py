@@ -118,14 +118,20 @@ def pair_lines(result: PairResult, index: int, t0_ns: int) -> list[Line]:
     return lines + marker_lines(result)
 
 
+def more_lines(n: int) -> str:
+    """The note for lines a panel could not show: ``12 more lines`` (lines, not markers:
+    a published marker takes three)."""
+    return f"{n} more line{'' if n == 1 else 's'}"
+
+
 def text_panel(
     lines: list[Line], width: int, height: int, font_scale: float | None = None, pad: int = 8
 ) -> Image:
     """``lines`` drawn top-down on a dark block.
 
     Without ``font_scale``, the largest of 0.55 down to ``font_for(height)`` at which
-    every line fits. Lines that still do not fit are counted in a last ``... N more``
-    line, and a line too wide is cut at the block's edge.
+    every line fits. Lines that still do not fit are counted in a last
+    ``... N more lines`` line, and a line too wide is cut at the block's edge.
     """
     if font_scale is None:
         smallest = font_for(height)
@@ -148,6 +154,11 @@ def text_panel(
         y += step
     if len(shown) < len(lines) and fits > 0:
         put_text(
-            panel, f"... {len(lines) - len(shown)} more", (pad, y), font_scale, WARN, shadow=False
+            panel,
+            f"... {more_lines(len(lines) - len(shown))}",
+            (pad, y),
+            font_scale,
+            WARN,
+            shadow=False,
         )
     return panel

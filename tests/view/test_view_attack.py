@@ -596,3 +596,26 @@ def test_the_command_says_when_the_video_is_not_real_time(
     assert proc.stdout.splitlines()[1] == (
         "v.avi (2 frames, 1.0 fps, not the recording's 0.75: it does not play in real time)"
     )
+
+
+def test_a_panel_of_30_markers_counts_the_lines_it_cuts(monkeypatch: pytest.MonkeyPatch) -> None:
+    """90 lines (30 published markers) in a 270-pixel row: the last line drawn says how
+    many lines are not shown, as lines (the note said "... 78 more", read as markers)."""
+    from retrocam.view import panel as panel_module
+    from retrocam.view.panel import Line, text_panel
+
+    drawn: list[str] = []
+    real = panel_module.put_text
+
+    def spy(image: Any, text: str, *args: Any, **kwargs: Any) -> None:
+        drawn.append(text)
+        real(image, text, *args, **kwargs)
+
+    monkeypatch.setattr(panel_module, "put_text", spy)
+    lines = [Line(f"#{k // 3} line {k % 3}") for k in range(90)]
+    text_panel(lines, 420, 270)
+    shown = len(drawn) - 1
+    assert 5 < shown < 90
+    assert drawn[-1] == f"... {90 - shown} more lines"
+    assert drawn[:shown] == [line.text for line in lines[:shown]]
+    assert panel_module.more_lines(1) == "1 more line"
