@@ -619,3 +619,26 @@ def test_a_panel_of_30_markers_counts_the_lines_it_cuts(monkeypatch: pytest.Monk
     assert drawn[-1] == f"... {90 - shown} more lines"
     assert drawn[:shown] == [line.text for line in lines[:shown]]
     assert panel_module.more_lines(1) == "1 more line"
+
+
+def test_the_time_span_is_the_device_clocks_and_the_start_the_host_clocks(
+    d435_pairs: list[FramePair],
+) -> None:
+    """Four pairs 100 ms apart on the device clock, whose host stamps (the wall clock, a
+    different epoch) jitter: the header spans 0.300 s and starts at the first pair's
+    host stamp, in UTC; the panel's times are the device clock's too."""
+    from retrocam.view.panel import pair_lines
+
+    host0 = 1_797_000_000_000_000_000  # 2026-12-11 14:40:00 UTC
+    sheet = ContactSheet("clocks")
+    results = []
+    for k, jitter in enumerate((0, 7_000_000, -3_000_000, 11_000_000)):
+        r = _blank(d435_pairs[0], k)
+        pair = dataclasses.replace(r.pair, host_stamp=host0 + k * 100_000_000 + jitter)
+        results.append(dataclasses.replace(r, pair=pair))
+        sheet.add(results[-1])
+    assert sheet.header_lines()[1].text == (
+        "4 pairs over 0.300 s (10.0 pairs/s), from 2026-12-11 14:40:00 UTC"
+    )
+    head = pair_lines(results[3], 3, results[0].pair.stamp_ns)[0].text
+    assert head == "pair 3 | seq 3 | +0.300 s"
