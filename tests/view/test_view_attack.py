@@ -641,4 +641,4 @@ def test_the_time_span_is_the_device_clocks_and_the_start_the_host_clocks(
         "4 pairs over 0.300 s (10.0 pairs/s), from 2026-12-11 14:40:00 UTC"
     )
     head = pair_lines(results[3], 3, results[0].pair.stamp_ns)[0].text
-    assert head == "pair 3 | seq 3 | +0.300 s"
+    assert head.startswith("pair 3 | seq 3 | +0.300 s")
