@@ -44,7 +44,7 @@ from ..backends.replay import ReplayCamera
 from ..config import CameraConfig, Config, load_config
 from ..daemon import Daemon
 from ..detect import MarkersConfig
-from ..errors import ConfigError, RecordingError
+from ..errors import ConfigError, RecordingError, RetrocamError
 from ..pipeline import OutputSpec
 from ..recording.sdk_files import is_realsense_sdk_recording
 from ..robot.config import RobotConfig
@@ -59,6 +59,10 @@ from .run_cmd import Signals
 VIEW_QUEUE = 4
 #: The exit status of a run stopped by SIGINT or SIGTERM (as for Ctrl-C elsewhere).
 INTERRUPTED = 130
+#: How long the drawing may take to finish once the daemon has returned (an output it
+#: abandoned at a stop still finishes its write and closes; a video's close encodes the
+#: frames held back and reads the file back).
+FINISH_WAIT_S = 120.0
 MAX_ROWS = 48  # 48 rows of 270 px: a sheet about 13 000 pixels tall at most
 
 
@@ -351,4 +355,9 @@ def _view(
     # the drawing may fall behind the detection; ``block`` keeps the replay lossless.
     spec = OutputSpec(output, "block", VIEW_QUEUE)
     status = signals.run(Daemon(config, outputs=[spec], cameras=cameras))
+    # See ViewOutput.done. An output that took no pair has nothing to finish (and is never
+    # closed when the daemon ended before its pipeline started).
+    if output.pairs and not output.done.wait(FINISH_WAIT_S):
+        msg = f"the drawing did not finish within {FINISH_WAIT_S:.0f} s of the run's end"
+        raise RetrocamError(msg)
     return status, output

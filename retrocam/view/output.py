@@ -8,9 +8,18 @@ be drawn) is kept, further results are ignored, the partial video is removed,
 and ``raise_failure`` raises it on the caller's thread, so the command ends
 with that one line instead of a log of failed writes. ``failed_at`` says after
 how many pairs, for the sheet's header.
+
+``done`` is set once ``close`` has finished. The daemon gives its outputs a
+short budget when it is stopped by a signal, and abandons one that takes
+longer, but its thread still finishes the write under way and closes it:
+``retrocam view`` waits for ``done`` before it writes the sheet, so the sheet
+is not rendered while rows are still being added, and the video is finished
+(and named) before the command says so.
 """
 
 from __future__ import annotations
+
+import threading
 
 from ..errors import RetrocamError
 from ..outputs.base import Output
@@ -30,6 +39,7 @@ class ViewOutput(Output):
         self.pairs = 0
         self.failure: RetrocamError | None = None
         self.failed_at: int | None = None
+        self.done = threading.Event()
 
     def write(self, result: PairResult) -> None:
         if self.failure is not None:
@@ -51,11 +61,14 @@ class ViewOutput(Output):
             self.video.discard()
 
     def close(self) -> None:
-        if self.video is not None and self.failure is None:
-            try:
-                self.video.close()
-            except RetrocamError as exc:
-                self.failure = exc
+        try:
+            if self.video is not None and self.failure is None:
+                try:
+                    self.video.close()
+                except RetrocamError as exc:
+                    self.failure = exc
+        finally:
+            self.done.set()
 
     def raise_failure(self) -> None:
         """Raise what went wrong on the output's thread, if anything did."""

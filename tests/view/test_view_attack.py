@@ -642,3 +642,37 @@ def test_the_time_span_is_the_device_clocks_and_the_start_the_host_clocks(
     )
     head = pair_lines(results[3], 3, results[0].pair.stamp_ns)[0].text
     assert head.startswith("pair 3 | seq 3 | +0.300 s")
+
+
+def test_a_slow_video_close_at_a_stop_is_waited_for(
+    tmp_path: Path, long_recording: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:  # fmt: skip
+    """At a signal the daemon gives its outputs 1.5 s, then abandons them; a video whose
+    close takes 2.5 s (a slow disk) was still being finished when the command wrote the
+    sheet and returned: no video, a partial file left. Now the command waits for it."""
+    import threading
+
+    real_close = VideoOut.close
+
+    def slow_close(self: VideoOut) -> None:
+        time.sleep(2.5)
+        real_close(self)
+
+    monkeypatch.setattr(VideoOut, "close", slow_close)
+    monkeypatch.chdir(tmp_path)
+
+    def interrupt() -> None:
+        deadline = time.monotonic() + 60
+        while not (tmp_path / ".v.partial.mp4").exists() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=interrupt, daemon=True).start()
+    status = main(["view", str(long_recording), "-o", "s.png", "--video", "v.mp4"])
+    out = capsys.readouterr().out.splitlines()
+    assert status == 130
+    assert "(stopped by a signal after " in out[0]
+    frames = int(out[1].split("(")[1].split()[0])
+    assert frames >= 8 and video_module.frames_in(tmp_path / "v.mp4") == frames
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.png", "v.mp4"]
