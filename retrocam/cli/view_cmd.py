@@ -160,9 +160,10 @@ def writable_file(path: Path, what: str) -> Path:
 
 
 def outside_recording(path: Path, recording: Path, what: str) -> Path:
-    """``path`` unless it is the recording or lies inside a recording directory (a
-    rosbag2 directory, which holds ``metadata.yaml``: a sheet written there would become
-    part of the bag).
+    """``path`` unless it is the recording or lies inside a recording directory: a
+    rosbag2 directory (it holds ``metadata.yaml``), given as the recording or as the
+    directory of the storage file given. A sheet written there would become part of
+    the bag.
 
     Raises:
         ConfigError: it is, or does.
@@ -170,8 +171,10 @@ def outside_recording(path: Path, recording: Path, what: str) -> Path:
     target, source = path.resolve(), recording.resolve()
     if target == source:
         raise ConfigError(f"{what} {path}: is the recording; choose another name")
-    if (recording / "metadata.yaml").is_file() and source in target.parents:
-        raise ConfigError(f"{what} {path}: is inside the recording {recording}; write elsewhere")
+    for bag in (recording, recording.parent):
+        if (bag / "metadata.yaml").is_file() and bag.resolve() in target.parents:
+            msg = f"{what} {path}: is inside the recording {bag}; write elsewhere"
+            raise ConfigError(msg)
     return path
 
 

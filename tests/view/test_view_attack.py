@@ -170,15 +170,26 @@ def test_the_video_strip_says_how_many_markers_it_could_not_fit(
 # -- outputs: never the recording, whole or not at all --------------------------------------------
 
 
-@pytest.mark.parametrize("out", ["bag/", "bag/x.png", "bag/sub/../x.png"])
-def test_the_sheet_is_never_written_into_a_recording_directory(tmp_path: Path, out: str) -> None:
+@pytest.mark.parametrize(
+    ("rec", "out", "named"),
+    [
+        ("bag", "bag/", "bag"),
+        ("bag", "bag/x.png", "bag"),
+        ("bag", "bag/sub/../x.png", "bag"),
+        ("bag/bag_0.mcap", "bag/x.png", "bag"),  # the storage file of the bag
+    ],
+)
+def test_the_sheet_is_never_written_into_a_recording_directory(
+    tmp_path: Path, rec: str, out: str, named: str
+) -> None:
     bag = tmp_path / "bag"
     bag.mkdir()
     (bag / "sub").mkdir()
     (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    (bag / "bag_0.mcap").write_bytes(b"")
     before = sorted(bag.rglob("*"))
-    proc = retrocam("view", "bag", "-o", out, cwd=tmp_path)
-    assert_one_line_error(proc, 2, "is inside the recording bag; write elsewhere")
+    proc = retrocam("view", rec, "-o", out, cwd=tmp_path)
+    assert_one_line_error(proc, 2, f"is inside the recording {named}; write elsewhere")
     assert sorted(bag.rglob("*")) == before
 
 
