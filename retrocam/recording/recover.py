@@ -9,7 +9,10 @@ any chunk that is damaged.
 
 The daemon's ``record`` output recovers what it finds left over when it
 starts; a leftover with nothing readable is moved aside to
-``NAME.mcap.damaged``. ``RecordingReader`` reads unfinished recordings
+``NAME.mcap.damaged``. A leftover whose finished copy cannot be written (a
+full disk, a read-only file system) is left as it is and tried again at the
+next start: nothing is wrong with it, and it would never be finished once
+moved aside. ``RecordingReader`` reads unfinished recordings
 directly (no copy).
 """
 
@@ -25,6 +28,10 @@ log = logging.getLogger(__name__)
 
 PARTIAL_SUFFIX = ".partial"
 DAMAGED_SUFFIX = ".damaged"
+
+
+class RecoveredWriteError(RecordingError):
+    """The source is readable, but its finished copy could not be written (a full disk)."""
 
 
 @dataclass(frozen=True)
@@ -76,8 +83,8 @@ def recover(source: Path, target: Path) -> Recovered:
     as ``target.recovering`` and renamed).
 
     Raises:
-        RecordingError: nothing readable (not an MCAP file, or no channel survived), or
-            ``target`` cannot be written.
+        RecordingError: nothing readable (not an MCAP file, or no channel survived).
+        RecoveredWriteError: ``target`` cannot be written (the source is left untouched).
     """
     from mcap.writer import CompressionType, Writer
 
@@ -116,7 +123,7 @@ def recover(source: Path, target: Path) -> Recovered:
     except OSError as exc:
         temp.unlink(missing_ok=True)
         msg = f"{target}: cannot write the recovered recording: {exc.strerror or exc}"
-        raise RecordingError(msg) from None
+        raise RecoveredWriteError(msg) from None
     return Recovered(target, messages, len(channels), scan.clean, scan.summary())
 
 
@@ -125,7 +132,8 @@ def recover_leftovers(directory: Path) -> list[Recovered]:
 
     Never raises: a leftover that cannot be read is moved aside to
     ``NAME.mcap.damaged`` with the reason logged, so it is not tried again and
-    nothing is deleted.
+    nothing is deleted. One whose finished copy cannot be written stays, to be
+    tried at the next start.
     """
     out: list[Recovered] = []
     try:
@@ -137,6 +145,9 @@ def recover_leftovers(directory: Path) -> list[Recovered]:
         final = partial.with_name(partial.name.removesuffix(PARTIAL_SUFFIX))
         try:
             rec = recover(partial, final)
+        except RecoveredWriteError as exc:
+            log.error("%s; %s stays as it is, to be finished at the next start", exc, partial)
+            continue
         except RecordingError as exc:
             _set_aside(partial, final, str(exc))
             continue

@@ -234,6 +234,23 @@ def _store_summary_crc(path: Path) -> None:
         fh.write(crc.to_bytes(4, "little"))
 
 
+def _check_camera_name(path: Path, name: str) -> None:
+    """Refuse a camera name that is not one ROS name token (the configuration's rule).
+
+    The name is the first level of every topic (``/<camera>/color/image_raw``):
+    ``front cam`` or ``1front`` make topics ROS 2 refuses, and ``a/b`` or ``front/``
+    topics that no reader (retrocam's replay included) takes back apart.
+    """
+    from ..config import CAMERA_NAME  # (imported here: the configuration imports the outputs)
+
+    if not CAMERA_NAME.fullmatch(name):
+        msg = (
+            f"{path}: camera name {name!r} cannot name ROS topics; a camera name has "
+            "letters, digits and underscores and starts with a letter"
+        )
+        raise RecordingError(msg)
+
+
 class _Writer(Writer):
     STORAGE_PLUGINS = {  # noqa: RUF012 (rosbags' own attribute)
         **Writer.STORAGE_PLUGINS,
@@ -314,6 +331,8 @@ class RecordingWriter:
         if self.path.exists():
             msg = f"{self.path} exists already; retrocam does not overwrite recordings"
             raise RecordingError(msg)
+        for name in self.devices:  # known before any pair: refused before a file exists
+            _check_camera_name(self.path, name)
         if self._bag_dir.exists():
             shutil.rmtree(self._bag_dir)
         try:
@@ -366,6 +385,7 @@ class RecordingWriter:
     def _add_camera(self, pair: FramePair, log_ns: int) -> _CameraTopics:
         assert self._writer is not None
         name = pair.camera_name
+        _check_camera_name(self.path, name)
         ts = writing_store()
         add = self._writer.add_connection
         if pair.ir.image.dtype != np.uint8 and self.options.ir == "jpeg":
