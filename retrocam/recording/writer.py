@@ -365,7 +365,18 @@ class RecordingWriter:
         return self.open()
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is not None and self.pairs_written == 0:
+            # Refused before its first pair (16-bit IR as JPEG, a bad camera name): no
+            # recording, rather than an empty one that a second try may not overwrite.
+            self.discard()
+            return
         self.close()
+
+    def discard(self) -> None:
+        """Stop without finishing and remove what was written (``open`` made all of it)."""
+        self._abort()
+        self.failed = True
+        shutil.rmtree(self._bag_dir, ignore_errors=True)
 
     def _write(self, conn: Any, log_ns: int, msg: Any) -> None:
         assert self._writer is not None

@@ -342,14 +342,43 @@ def test_a_camera_name_that_makes_no_ros_topic_is_refused(
     # "/1front/...") or that retrocam's own replay cannot take apart ("/a/b/color/...").
     pair = dataclasses.replace(d435_pairs[0], camera_name=name)
     path = tmp_path / "rec.mcap"
-    with RecordingWriter(path) as w, pytest.raises(RecordingError, match="camera name") as exc:
+    with pytest.raises(RecordingError, match="camera name") as exc, RecordingWriter(path) as w:
         w.write_pair(pair)
     assert "\n" not in str(exc.value)
+    assert not list(tmp_path.iterdir())  # refused at its first pair: no (empty) recording
     # A writer told its cameras (as ``retrocam record`` does) refuses before making a file.
     other = tmp_path / "other.mcap"
     with pytest.raises(RecordingError, match="camera name"):
         RecordingWriter(other, devices={name: {}}).open()
     assert not other.exists() and not list(tmp_path.glob("other*"))
+
+
+@pytest.mark.parametrize("out", ["rec.mcap", "bag"])
+def test_a_recording_refused_at_its_first_pair_leaves_no_file(
+    tmp_path: Path, kinect2_pairs: list[FramePair], out: str
+) -> None:
+    # ``retrocam record --ir-compression jpeg`` of a Kinect: its IR has 16 bits.
+    path = tmp_path / out
+    options = WriterOptions(ir="jpeg")
+    with pytest.raises(RecordingError, match="16-bit IR"), RecordingWriter(path, options) as w:
+        w.write_pair(kinect2_pairs[0])
+    assert not list(tmp_path.iterdir())
+    with RecordingWriter(path, WriterOptions(ir="png")) as w:  # a second try is not refused
+        w.write_pair(kinect2_pairs[0])
+    assert len(replay(path)) == 1
+
+
+def test_a_failure_after_the_first_pair_keeps_the_recording(
+    tmp_path: Path, d435_pairs: list[FramePair]
+) -> None:
+    path = tmp_path / "rec.mcap"
+    try:
+        with RecordingWriter(path) as w:
+            w.write_pair(d435_pairs[0])
+            raise KeyboardInterrupt  # (Ctrl-C after the first pair)
+    except KeyboardInterrupt:
+        pass
+    assert len(replay(path)) == 1
 
 
 # -- crashes and full disks ------------------------------------------------------------------
