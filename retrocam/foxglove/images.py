@@ -7,7 +7,8 @@
   was skipped for a pair there is no such image; the raw IR is then tone-mapped
   with the detector's default (``ir_preprocess.ToneMapConfig()``: percentile
   for 16-bit, as is for 8-bit) and the overlay's state line says it was skipped
-  and which map was used (``shown_as``).
+  and which map was used (``shown_as``). A raw IR image of one value is named
+  on the state line (``raw IR all 0``), as ``retrocam view`` does.
 
 Scaling: ``image_scale`` first, then down to ``max_width`` if still wider, by
 area averaging. Annotations are given in the sent image's pixels, so they are
@@ -38,7 +39,8 @@ class ShownImage:
         image: the (scaled) 8-bit image, BGR or grey.
         scale: (sx, sy), sent pixels per original pixel along x and y.
         shown_as: for IR, how it was made when it is not the detector's image
-            (``IR detection skipped, shown as percentile 1-99.99 %``); else empty.
+            (``shown as percentile 1-99.99 %``) and ``raw IR all <value>`` for a raw
+            image of one value, for the state line; else empty.
     """
 
     image: NDArray[np.uint8]
@@ -55,14 +57,24 @@ def output_size(width: int, height: int, image_scale: float, max_width: int) -> 
 
 
 def source_image(result: PairResult, stream: Stream) -> tuple[NDArray[Any], str]:
-    """The unscaled 8-bit image ``stream`` shows, and how IR was made when not the detector's."""
+    """The unscaled 8-bit image ``stream`` shows, and what the state line adds for IR.
+
+    For IR that is how the image was made when it is not the detector's, and
+    ``raw IR all 0`` (or ``all 65535``) when the raw image holds one value: after a
+    tone map such an image is plain black or white, like a dark room or a blinding
+    one, and only the raw values tell a sensor that sent zeros (or saturated
+    through) apart from them; ``retrocam view`` says the same.
+    """
     if stream == "color":
         return result.pair.color.image, ""
-    if result.ir_seen is not None:
-        return result.ir_seen, ""
     raw = result.pair.ir.image
+    lo, hi = int(raw.min()), int(raw.max())
+    constant = f"raw IR all {lo}" if lo == hi else ""
+    if result.ir_seen is not None:
+        return result.ir_seen, constant
     cfg = ToneMapConfig()
-    return tone_map(raw, cfg), f"shown as {describe_tone_map(cfg, raw.dtype)}"
+    shown_as = f"shown as {describe_tone_map(cfg, raw.dtype)}"
+    return tone_map(raw, cfg), " · ".join(s for s in (shown_as, constant) if s)
 
 
 def shown_image(

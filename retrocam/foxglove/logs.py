@@ -4,8 +4,15 @@ The Foxglove SDK logs (through Python's ``logging``, under ``foxglove.*``) one
 ERROR line per invalid request a client sends. A client that sends thousands
 would fill the robot's journal, so the per-client loggers pass at most
 ``BURST`` records per ``WINDOW_S`` seconds; the rest are counted, and the count
-is logged once the window has passed. The server's own loggers (start,
-shutdown, clients registered) are left alone.
+is logged once the window has passed.
+
+The server's logger also says ``Registered client <address>`` and
+``Unregistered client <address>`` at INFO for every connection, so a client
+that reconnects in a loop would fill the journal as well. Those two lines get a
+limit of their own (``ConnectionLogLimit``; a request flood does not hide who
+connects), and the server's other lines (start, shutdown) are left alone. The
+lines are told apart by their text: if a later SDK words them differently they
+pass unlimited rather than being lost.
 """
 
 from __future__ import annotations
@@ -27,6 +34,9 @@ log = logging.getLogger(__name__)
 
 class ClientLogLimit(logging.Filter):
     """Passes ``burst`` records per ``window_s`` seconds; counts and reports the rest."""
+
+    #: What the records are about, for the count of those not logged.
+    about = "clients' requests"
 
     def __init__(self, burst: int = BURST, window_s: float = WINDOW_S) -> None:
         super().__init__()
@@ -53,23 +63,42 @@ class ClientLogLimit(logging.Filter):
                 self.suppressed += 1
         if report:
             log.warning(
-                "foxglove: %d more messages about clients' requests were not logged "
-                "(at most %d per %.0f s)",
+                "foxglove: %d more messages about %s were not logged (at most %d per %.0f s)",
                 report,
+                self.about,
                 self.burst,
                 self.window_s,
             )
         return ok
 
 
-#: The one limit of the process, shared by every server (the SDK's loggers are global).
+class ConnectionLogLimit(ClientLogLimit):
+    """``ClientLogLimit`` for the server logger's lines about connections only."""
+
+    about = "clients connecting and leaving"
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if not record.getMessage().startswith(CONNECTION_LINES):
+            return True
+        return super().filter(record)
+
+
+#: The SDK's logger of the server as a whole, and the starts of its per-connection lines.
+SERVER_LOGGER = "foxglove.websocket.server"
+CONNECTION_LINES = ("Registered client", "Unregistered client")
+
+#: The limits of the process, shared by every server (the SDK's loggers are global).
 _LIMIT = ClientLogLimit()
+_CONNECTIONS = ConnectionLogLimit()
 
 
 def limit_client_logs() -> ClientLogLimit:
-    """Install the limit on the SDK's client loggers (once per process); returns it."""
+    """Install the limits on the SDK's loggers (once per process); returns the requests' one."""
     for name in CLIENT_LOGGERS:
         logger = logging.getLogger(name)
         if _LIMIT not in logger.filters:
             logger.addFilter(_LIMIT)
+    server = logging.getLogger(SERVER_LOGGER)
+    if _CONNECTIONS not in server.filters:
+        server.addFilter(_CONNECTIONS)
     return _LIMIT

@@ -20,12 +20,15 @@ the live view, RViz and the recordings show the same things.
   every entity of its topic older than itself, and each entity has a lifetime
   of ``ros2.markers.LIFETIME_S``, so markers no longer seen vanish.
 - **Frame transforms**: static edges (the frame tree) and one per marker.
+- **Status**: the daemon's snapshot as strict JSON (``status_json``).
 """
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from foxglove.messages import (
@@ -287,3 +290,30 @@ def marker_transforms(markers: MarkerSet, child: Callable[[int], str]) -> FrameT
             for m in markers.markers
         ]
     )
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with numpy scalars and arrays as Python values, non-finite floats as None."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def status_json(snapshot: dict[str, Any]) -> bytes:
+    """The daemon's status as strict JSON for ``/retrocam/status``.
+
+    Foxglove parses JSON messages as a browser does (``JSON.parse``), which refuses
+    Python's ``NaN`` and ``Infinity``: one such value (a latency with no samples, a
+    device's unreadable laser power) would make the whole snapshot unreadable in the
+    Raw Messages panel. Non-finite numbers are sent as null, numpy numbers as numbers,
+    anything else JSON has no type for as its text.
+    """
+    return json.dumps(_plain(snapshot), default=str, allow_nan=False).encode()

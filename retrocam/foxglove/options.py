@@ -20,7 +20,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from ..schema import check, in_range, positive
+from ..schema import check, in_range
 
 Stream = Literal["color", "ir"]
 
@@ -29,6 +29,11 @@ _HOSTNAME = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)(\.(?!-)[A-Za-z0-9-]{1,63}
 
 #: Loopback names: binding to these is the default and is not announced as a warning.
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
+
+#: The most messages the SDK may queue per client. The backlog is what a stalled client
+#: holds in memory, so it needs a ceiling: 1024 messages of 1080p JPEGs (about 200 KB
+#: each) are some 200 MB per stalled client; a million would be hundreds of gigabytes.
+MAX_CLIENT_BACKLOG = 1024
 
 
 def host_problem(value: Any) -> str | None:
@@ -115,9 +120,9 @@ class FoxgloveOptions:
     client_backlog: int = field(
         default=64,
         metadata={
-            **check(positive),
+            **check(in_range(1, MAX_CLIENT_BACKLOG)),
             "doc": "messages queued per client; a client that reads slower loses the oldest "
-            "(bounds the memory a stalled client holds)",
+            "(bounds the memory a stalled client holds: 1024 1080p JPEGs are about 200 MB)",
         },
     )
 

@@ -33,6 +33,8 @@ does.
 
 from __future__ import annotations
 
+from collections import deque
+
 STATUS = "/retrocam/status"
 TF = "/tf"
 TF_STATIC = "/tf_static"
@@ -81,3 +83,35 @@ class Rate:
         else:
             self._next += self.period
         return True
+
+
+class Lifetime:
+    """How long the 3D markers of one topic live in Foxglove: past the next update.
+
+    Foxglove's 3D panel removes an entity ``lifetime`` after it *received* it. Each
+    update deletes the older entities of its topic first, so a marker no longer seen
+    goes at once, whatever the lifetime; the lifetime only decides how long the last
+    markers stay after updates stop (a camera that stalls, the daemon ending). It must
+    therefore outlast the interval between updates, or a slow camera's markers blink:
+    at a pair every 1.2 s (a loaded machine, a low frame rate) a fixed 0.5 s would show
+    them for 0.5 s and hide them for 0.7 s.
+
+    ``update(now)`` is called per update and gives ``factor`` times the longest of the
+    last ``window`` intervals, at least ``least`` (the RViz markers' 0.5 s, what a 15-30
+    fps camera gets) and at most ``most``, so stale markers never stay longer than that.
+    """
+
+    def __init__(
+        self, least: float, most: float = 5.0, window: int = 8, factor: float = 2.5
+    ) -> None:
+        self.least, self.most, self.factor = float(least), float(most), float(factor)
+        self._intervals: deque[float] = deque(maxlen=window)
+        self._last: float | None = None
+
+    def update(self, now: float) -> float:
+        """Record an update at ``now`` (seconds, monotonic); the lifetime to give it."""
+        if self._last is not None and now > self._last:
+            self._intervals.append(now - self._last)
+        self._last = now
+        longest = max(self._intervals, default=0.0)
+        return min(self.most, max(self.least, self.factor * longest))

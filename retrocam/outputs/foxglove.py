@@ -36,7 +36,6 @@ without it, and building the output without it is one line naming the extra.
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
@@ -59,6 +58,7 @@ from ..foxglove import messages, topics
 from ..foxglove.images import encode_jpeg, shown_image
 from ..foxglove.logs import limit_client_logs
 from ..foxglove.options import FoxgloveOptions, is_loopback
+from ..ros2.markers import LIFETIME_S
 from ..ros2.messages import pair_markers, robot_markers
 from ..ros2.tf import StaticTf, fused_marker_frame
 from ..view.overlay import image_overlay
@@ -120,6 +120,8 @@ class _StreamChannels:
 class _CameraChannels:
     streams: dict[str, _StreamChannels]
     markers: SceneUpdateChannel
+    #: The 3D markers' lifetime, from the interval between this camera's results.
+    lifetime: topics.Lifetime = field(default_factory=lambda: topics.Lifetime(LIFETIME_S))
     #: The last ``T_color_ir`` seen (by identity: a camera hands the same object on).
     extrinsics: Transform | None = None
     frames: dict[str, str] = field(default_factory=dict)
@@ -169,6 +171,7 @@ class FoxgloveOutput(Output):
         self._tf = FrameTransformsChannel(topics.TF, context=self.context)
         self._tf_static = FrameTransformsChannel(topics.TF_STATIC, context=self.context)
         self._markers: SceneUpdateChannel | None = None
+        self._fused_lifetime = topics.Lifetime(LIFETIME_S)
         self._status = (
             foxglove.Channel(topics.STATUS, message_encoding="json", context=self.context)
             if cfg.status
@@ -240,6 +243,7 @@ class FoxgloveOutput(Output):
                 self._static_changed = True
         self._send_static()
         now = _clock()
+        lifetime_s = cam.lifetime.update(now)
         for stream, ch in cam.streams.items():
             want_image = ch.image.has_sinks()
             want_notes = self.cfg.annotations and ch.annotations.has_sinks()
@@ -252,7 +256,8 @@ class FoxgloveOutput(Output):
         if want_scene or want_tf:
             markers = pair_markers(result, cam.frames["color"])
             if want_scene:
-                cam.markers.log(messages.scene_update(markers, pair.camera_name))
+                update = messages.scene_update(markers, pair.camera_name, lifetime_s)
+                cam.markers.log(update)
                 self._count("scene")
             if want_tf and markers.markers and not self.static.collides(pair.camera_name):
                 frames = self.static.frames(pair.camera_name)
@@ -296,13 +301,14 @@ class FoxgloveOutput(Output):
             return  # an unmounted camera's poses: already on its own topics
         if self._markers is None:
             self._markers = SceneUpdateChannel(topics.MARKERS, context=self.context)
+        lifetime_s = self._fused_lifetime.update(_clock())
         want_scene = self.cfg.scene and self._markers.has_sinks()
         want_tf = self.cfg.publish_tf and self._tf.has_sinks()
         if not (want_scene or want_tf):
             return
         markers = robot_markers(result)
         if want_scene:
-            self._markers.log(messages.scene_update(markers, "fused"))
+            self._markers.log(messages.scene_update(markers, "fused", lifetime_s))
             self._count("fused_scene")
         if want_tf and markers.markers:
             self._tf.log(messages.marker_transforms(markers, fused_marker_frame))
@@ -312,7 +318,7 @@ class FoxgloveOutput(Output):
         """Send the daemon's status as JSON (and ``/tf_static`` to a new subscriber)."""
         self._send_static()
         if self._status is not None and self._status.has_sinks():
-            self._status.log(json.dumps(snapshot, default=str).encode())
+            self._status.log(messages.status_json(snapshot))
             self._count("status")
 
     def close(self) -> None:
