@@ -55,8 +55,19 @@ class RecordingReader:
         try:
             exists = self.path.exists()
             mcap = mcap_in(self.path) if exists else None
-            if mcap is not None and self.path.is_dir() and len(list(self.path.glob("*.mcap"))) > 1:
+            files = (
+                sorted(self.path.glob("*.mcap")) if mcap is not None and self.path.is_dir() else []
+            )
+            if len(files) > 1:
                 mcap = None  # a split bag: rosbags reads its files together
+                if not (self.path / "metadata.yaml").exists():
+                    # Not a bag: the record output's directory of segments, say.
+                    msg = (
+                        f"{self.path}: a directory of {len(files)} MCAP files without a "
+                        f"rosbag2 metadata.yaml, not one recording; give one file, "
+                        f"such as {files[0]}"
+                    )
+                    raise RecordingError(msg)
         except OSError as exc:
             msg = f"{self.path}: cannot read the recording: {exc.strerror or exc}"
             raise RecordingError(msg) from None

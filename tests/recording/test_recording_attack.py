@@ -267,6 +267,9 @@ def test_a_tiny_max_size_rotates_after_every_pair_and_each_segment_stands_alone(
     # 1 kB is less than one pair: every pair fills its segment, the next opens a new one.
     assert len(segments) == len(results)
     assert not list(tmp_path.glob("*.partial"))
+    # The directory of segments is no bag: the error names a file to give instead.
+    with pytest.raises(RecordingError, match=r"a directory of 4 MCAP files .* give one file"):
+        replay(tmp_path)
     for seg, r in zip(segments, results, strict=True):
         assert sum(_check_self_contained(seg).values()) == 2 + PER_PAIR
         (got,) = replay(seg)
