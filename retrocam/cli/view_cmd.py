@@ -9,8 +9,8 @@ sheet (``view/sheet.py``) and, with ``--video``, an annotated video
 Configuration: the markers (dictionary, sizes) are the ones the recording
 describes, as for ``replay``; ``-c FILE`` takes the markers, detection,
 fusion, pipeline and stage sections from a configuration file instead (its
-cameras, outputs and robot sections are not used: the camera is the
-recording, the output is the pictures).
+outputs and robot sections are not used: the output is the pictures; of its
+cameras, only a replay camera's calibrations, for a bag without them).
 
 Everything a user can get wrong is checked before the recording is read:
 ``--every`` and ``--rows`` (argparse), the sheet's and the video's paths
@@ -24,8 +24,9 @@ How a run ends, and what the pictures then say:
 - SIGINT or SIGTERM: the pairs read so far are drawn and written, the sheet's
   header and the command's line say the run was stopped early, and the exit
   status is 130. A signal while the files are written does not cut them short;
-- the video cannot be written or a pair cannot be drawn: the sheet of the
-  pairs before it is written, saying so, then one error line, exit 1.
+- a pair cannot be drawn: the sheet of the pairs before it is written, saying
+  so, then one error line, exit 1; the video cannot be written: the sheet (of
+  every pair) is written, then one error line, exit 1.
 
 Files appear whole or not at all (``view/files.py``); an existing file of the
 same name is replaced.
@@ -34,7 +35,6 @@ same name is replaced.
 from __future__ import annotations
 
 import argparse
-import os
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -54,6 +54,7 @@ from ..view.sheet import ContactSheet, counted
 from ..view.video import VideoOut, codec_for
 from .arguments import count
 from .run_cmd import Signals
+from .view_paths import outside_recording, sheet_path, writable_file
 
 #: Results queued for the drawing: each holds its pair's images.
 VIEW_QUEUE = 4
@@ -143,56 +144,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def writable_file(path: Path, what: str) -> Path:
-    """``path`` if a file can be created or replaced there.
-
-    Raises:
-        ConfigError: a directory, a missing directory, or no permission.
-    """
-    if path.is_dir():
-        raise ConfigError(f"{what} {path}: is a directory")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise ConfigError(f"{what} {path}: no such directory {str(parent)!r}")
-    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        raise ConfigError(f"{what} {path}: permission denied")
-    return path
-
-
-def outside_recording(path: Path, recording: Path, what: str) -> Path:
-    """``path`` unless it is the recording or lies inside a recording directory: a
-    rosbag2 directory (it holds ``metadata.yaml``), given as the recording or as the
-    directory of the storage file given. A sheet written there would become part of
-    the bag.
-
-    Raises:
-        ConfigError: it is, or does.
-    """
-    target, source = path.resolve(), recording.resolve()
-    if target == source:
-        raise ConfigError(f"{what} {path}: is the recording; choose another name")
-    for bag in (recording, recording.parent):
-        if (bag / "metadata.yaml").is_file() and bag.resolve() in target.parents:
-            msg = f"{what} {path}: is inside the recording {bag}; write elsewhere"
-            raise ConfigError(msg)
-    return path
-
-
-def _sheet_path(args: argparse.Namespace) -> Path:
-    """``-o``; without it (or when it names a directory) ``REC-sheet.png`` (``d435.mcap``:
-    ``d435-sheet.png``) in the current directory (or that one)."""
-    out = args.output
-    if out is None or out.is_dir():
-        name = Path(args.path).name
-        for suffix in (".mcap", ".db3", ".bag"):
-            name = name.removesuffix(suffix)
-        default = Path(f"{name or 'recording'}-sheet.png")
-        return default if out is None else out / default
-    if out.suffix.lower() != ".png":
-        raise ConfigError(f"-o {out}: the sheet is a PNG; name it .png")
-    return Path(out)
-
-
 #: How replay's error for a multi-camera recording ends (it names the camera option).
 CAMERA_OPTION = "the camera option"
 #: What a replay camera of ``-c CONFIG`` gives a recording that lacks it.
@@ -231,7 +182,7 @@ def _config(args: argparse.Namespace, camera: CameraConfig, scene: dict[str, Any
 
 def run(args: argparse.Namespace) -> int:
     path = Path(args.path)
-    sheet_path = outside_recording(writable_file(_sheet_path(args), "-o"), path, "-o")
+    sheet_file = outside_recording(writable_file(sheet_path(args), "-o"), path, "-o")
     video: VideoOut | None = None
     if args.video is not None:
         codec_for(args.video)
@@ -239,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
         video = VideoOut(args.video, args.every or 1)
     with Signals() as signals:
         try:
-            return _run(args, path, sheet_path, video, signals)
+            return _run(args, path, sheet_file, video, signals)
         except BaseException:
             if video is not None and not video.written:
                 video.discard()  # no partial video left behind
@@ -249,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
 def _run(
     args: argparse.Namespace,
     path: Path,
-    sheet_path: Path,
+    sheet_file: Path,
     video: VideoOut | None,
     signals: Signals,
 ) -> int:
@@ -316,8 +267,8 @@ def _run(
         stopped = f"stopped by a signal after {counted(sheet.pairs, 'pair')}"
     if stopped:
         sheet.notes.append(f"{stopped}; the rest of the recording is not shown")
-    sheet.write(sheet_path)
-    print(f"{sheet_path}: {sheet.summary()}" + (f" ({stopped})" if interrupted else ""))
+    sheet.write(sheet_file)
+    print(f"{sheet_file}: {sheet.summary()}" + (f" ({stopped})" if interrupted else ""))
     if video is not None and video.written:
         fps, measured = video.fps or 1.0, video.rate_fps
         rate = f"{fps:.1f} fps"
