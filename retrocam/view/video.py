@@ -228,8 +228,36 @@ class VideoOut:
         discard(self.partial)
 
 
+def _mp4_boxes(path: Path) -> set[bytes]:
+    """The types of an MP4 file's top-level boxes, read from their 8-byte headers (a
+    size of 1 means a 64-bit size follows; 0, the box runs to the end)."""
+    types: set[bytes] = set()
+    size = Path(path).stat().st_size
+    with open(path, "rb") as f:
+        at = 0
+        while at + 8 <= size:
+            f.seek(at)
+            head = f.read(16)
+            length, kind = int.from_bytes(head[:4], "big"), head[4:8]
+            if length == 1 and len(head) == 16:
+                length = int.from_bytes(head[8:16], "big")
+            elif length == 0:
+                length = size - at
+            if length < 8:
+                break  # not a box: a damaged file
+            types.add(kind)
+            at += length
+    return types
+
+
 def frames_in(path: Path) -> int | None:
-    """The frame count a video file's index gives, None when it does not open."""
+    """The frame count a video file's index gives, None when it does not open.
+
+    An MP4 cut short has no ``moov`` box (the index, written last); it is found so
+    here rather than by FFmpeg, which would print ``moov atom not found`` beside the
+    command's one line."""
+    if Path(path).suffix.lower() == ".mp4" and b"moov" not in _mp4_boxes(path):
+        return None
     cap = cv2.VideoCapture(str(path))
     try:
         if not cap.isOpened():

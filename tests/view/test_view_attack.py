@@ -687,3 +687,21 @@ def test_a_slow_video_close_at_a_stop_is_waited_for(
     frames = int(out[1].split("(")[1].split()[0])
     assert frames >= 8 and video_module.frames_in(tmp_path / "v.mp4") == frames
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.png", "v.mp4"]
+
+
+def test_a_cut_mp4_is_found_without_ffmpegs_noise(
+    tmp_path: Path, d435_pairs: list[FramePair], capfd: pytest.CaptureFixture[str]
+) -> None:
+    """A whole .mp4 has its moov box and reads back; the same file cut in half has none,
+    and is reported without FFmpeg writing "moov atom not found" to standard error."""
+    video = VideoOut(tmp_path / "v.mp4")
+    for seq in range(4):
+        video.add(_blank(d435_pairs[0], seq), seq)
+    video.close()
+    assert b"moov" in video_module._mp4_boxes(video.path)
+    assert video_module.frames_in(video.path) == 4
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(video.path.read_bytes()[: video.path.stat().st_size // 2])
+    capfd.readouterr()
+    assert video_module.frames_in(cut) is None
+    assert "moov" not in capfd.readouterr().err
