@@ -22,11 +22,14 @@ partial segment lacks its MCAP summary; everything up to the last chunk that
 reached the disk is still there. ``retrocam replay`` reads it as it is, and
 this output finishes it into ``NAME.mcap`` when it next starts. A full disk is
 an output error: logged, counted, and the daemon exits 1 at the end, while
-acquisition carries on.
+acquisition carries on. The failed segment stays unfinished, and a new segment
+is tried ``RETRY_S`` after each failure, so recording resumes once there is
+room; the pairs in between are counted as failed writes.
 """
 
 from __future__ import annotations
 
+import glob
 import logging
 import time
 from dataclasses import dataclass, field
@@ -48,6 +51,10 @@ if TYPE_CHECKING:
     from ..robot.frames import FrameTree
 
 log = logging.getLogger(__name__)
+
+#: After a segment failed (a full disk), the seconds before a new segment is tried: one file
+#: system call per pair would be cheap, but an empty segment per attempt would litter.
+RETRY_S = 5.0
 
 
 def file_prefix(value: str) -> str | None:
@@ -133,6 +140,9 @@ class RecordOutput(Output):
         self.recovered = recover_leftovers(self.directory)
         self._writer: RecordingWriter | None = None
         self._started = 0.0
+        #: After a failure: no new segment before this time (monotonic), and why.
+        self._retry_at = 0.0
+        self._failure = ""
         self._segment = 0
         self.segments: list[Path] = []
         self._stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
@@ -144,16 +154,37 @@ class RecordOutput(Output):
         """Name the markers' TF frames with the cameras' configured frame prefixes."""
         self._frames.attach(frames)
 
+    def _segment_path(self) -> Path:
+        """The next segment's name that no file takes yet, finished, unfinished or set aside.
+
+        (A daemon restarted within the second it started last has the same start stamp.)
+        """
+        while True:
+            self._segment += 1
+            name = f"{self.options.prefix}_{self._stamp}_{self._segment:04d}.mcap"
+            if not any(self.directory.glob(glob.escape(name) + "*")):
+                return self.directory / name
+
     def _open_segment(self) -> RecordingWriter:
-        self._segment += 1
-        path = self.directory / f"{self.options.prefix}_{self._stamp}_{self._segment:04d}.mcap"
+        now = time.monotonic()
+        if now < self._retry_at:
+            msg = (
+                f"record: not recording since {self._failure}; a new segment is tried "
+                f"in {self._retry_at - now:.0f} s"
+            )
+            raise RecordingError(msg)
+        path = self._segment_path()
         writer = RecordingWriter(
             path,
             WriterOptions.preset(
                 self.options.compression, self.options.jpeg_quality, self.options.chunk_compression
             ),
         )
-        writer.open()
+        try:
+            writer.open()
+        except RecordingError as exc:
+            self._failed_now(str(exc))
+            raise
         self._writer = writer
         self._started = time.monotonic()
         log.info("record: writing %s", path)
@@ -167,6 +198,10 @@ class RecordOutput(Output):
         too_long = time.monotonic() - self._started >= self.options.max_duration_s
         if too_big or too_long:
             self._close_segment()
+
+    def _failed_now(self, reason: str) -> None:
+        self._retry_at = time.monotonic() + RETRY_S
+        self._failure = reason
 
     def _close_segment(self) -> None:
         w, self._writer = self._writer, None
@@ -187,6 +222,15 @@ class RecordOutput(Output):
         """Record one pair and its result."""
         self._rotate_if_due()
         writer = self._writer or self._open_segment()
+        try:
+            self._write(writer, result)
+        except RecordingError as exc:
+            if writer.failed:  # the segment stopped (a full disk): a new one later
+                self._close_segment()
+                self._failed_now(str(exc))
+            raise
+
+    def _write(self, writer: RecordingWriter, result: PairResult) -> None:
         # The pair's detections go into its chunk: a damaged chunk takes them together.
         writer.write_pair(result.pair, finish=False)
         if self.options.poses:

@@ -333,8 +333,13 @@ class RecordingWriter:
             raise RecordingError(msg)
         for name in self.devices:  # known before any pair: refused before a file exists
             _check_camera_name(self.path, name)
-        if self._bag_dir.exists():
-            shutil.rmtree(self._bag_dir)
+        if self._bag_dir != self.path and self._bag_dir.exists():
+            # A writer that never finished left it: its pairs are still readable there.
+            msg = (
+                f"{self._bag_dir} exists: an unfinished recording of {self.path.name} "
+                "(retrocam replay reads it as it is); move it away to record again"
+            )
+            raise RecordingError(msg)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._writer = _Writer(self._bag_dir, version=9, storage_plugin=StoragePlugin.MCAP)
@@ -356,7 +361,7 @@ class RecordingWriter:
                 offered_qos_profiles=[_latched_qos()],
             )
         except OSError as exc:
-            self._abort()
+            self.discard()  # (no pair in it: a full disk must not leave empty leftovers)
             msg = f"{self.path}: cannot create recording: {exc.strerror or exc}"
             raise RecordingError(msg) from None
         return self

@@ -412,6 +412,120 @@ def test_a_leftover_that_cannot_be_finished_for_a_full_disk_is_kept_for_the_next
     assert len(replay(done.path)) == len(results)
 
 
+class _Disk:
+    """The file system the segments go to: ``full`` makes every write of a chunk fail."""
+
+    full = False
+
+    def __init__(self, real: Any) -> None:
+        self._real = real
+
+    def write(self, data: Any) -> int:
+        if _Disk.full:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return int(self._real.write(data))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._real, name)
+
+
+@pytest.fixture
+def disk(monkeypatch: pytest.MonkeyPatch) -> type[_Disk]:
+    """Every segment's file on ``_Disk``; a chunk closes after every pair."""
+    real_init = writer._CrcMcapWriter.__init__
+
+    def init(self: Any, *args: Any) -> None:
+        real_init(self, *args)
+        self.bio = _Disk(self.bio)
+
+    monkeypatch.setattr(writer._CrcMcapWriter, "__init__", init)
+    monkeypatch.setattr(writer, "CHUNK_BYTES", 1)
+    monkeypatch.setattr(_Disk, "full", False)
+    return _Disk
+
+
+def test_recording_resumes_in_a_new_segment_once_a_full_disk_has_room(
+    tmp_path: Path,
+    results: list[PairResult],
+    disk: type[_Disk],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from retrocam.outputs import record
+
+    clock = [100.0]
+    monkeypatch.setattr(record.time, "monotonic", lambda: clock[0])
+    out = RecordOutput(RecordOptions(path=tmp_path, compression="jpeg"))
+    for r in results[:3]:
+        out.write(r)
+    disk.full = True
+    with pytest.raises(RecordingError, match="No space left on device"):
+        out.write(results[3])
+    # Until RETRY_S has passed, each pair fails at once, saying why, and no file is tried.
+    clock[0] += 1.0
+    with pytest.raises(RecordingError, match=r"not recording since .*No space left"):
+        out.write(results[0])
+    assert len(list(tmp_path.iterdir())) == 1
+    disk.full = False  # room again
+    clock[0] += record.RETRY_S
+    for r in results[:3]:
+        out.write(r)
+    out.close()
+    (first,) = tmp_path.glob("*.partial")  # stays unfinished; finished at the next start
+    assert [p.host_stamp_ns for p in replay(first)] == [r.pair.host_stamp_ns for r in results[:3]]
+    (second,) = out.segments
+    assert second.name.endswith("_0002.mcap")
+    assert [p.host_stamp_ns for p in replay(second)] == [r.pair.host_stamp_ns for r in results[:3]]
+    _check_self_contained(second)
+
+
+def test_a_segment_that_cannot_be_created_leaves_nothing(
+    tmp_path: Path,
+    results: list[PairResult],
+    disk: type[_Disk],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    def full_open(self: Any) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(writer._Writer, "open", full_open)
+    out = RecordOutput(RecordOptions(path=tmp_path))
+    with pytest.raises(RecordingError, match="cannot create recording: No space left"):
+        out.write(results[0])
+    out.close()
+    assert list(tmp_path.iterdir()) == []  # no empty leftover for the next start to set aside
+
+
+def test_an_unfinished_recording_of_the_same_name_is_kept(
+    tmp_path: Path, d435_pairs: list[FramePair]
+) -> None:
+    # ``retrocam record -o clip.mcap`` killed, then run again: the first run's pairs are
+    # in clip.mcap.partial/, and the second run must not delete them.
+    partial = tmp_path / "clip.mcap.partial"
+    partial.mkdir()
+    (partial / "clip.mcap.partial.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\0" * 100)
+    with pytest.raises(RecordingError, match="unfinished recording of clip.mcap"):
+        RecordingWriter(tmp_path / "clip.mcap").open()
+    assert (partial / "clip.mcap.partial.mcap").stat().st_size == 108
+
+
+def test_a_restart_within_the_same_second_takes_the_next_segment_names(
+    tmp_path: Path, results: list[PairResult], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from retrocam.outputs import record
+
+    monkeypatch.setattr(record.time, "strftime", lambda *_: "20260101T000000Z")
+    first = RecordOutput(RecordOptions(path=tmp_path, compression="jpeg"))
+    first.write(results[0])
+    first._writer = None  # killed: its segment stays unfinished
+    again = RecordOutput(RecordOptions(path=tmp_path, compression="jpeg"))
+    assert [r.path.name for r in again.recovered] == ["retrocam_20260101T000000Z_0001.mcap"]
+    again.write(results[1])
+    again.close()
+    assert [p.name for p in again.segments] == ["retrocam_20260101T000000Z_0002.mcap"]
+    (pair,) = replay(again.segments[0])
+    assert pair.host_stamp_ns == results[1].pair.host_stamp_ns
+
+
 _KILLED_WRITER = """
 import sys, dataclasses, numpy as np
 from pathlib import Path
