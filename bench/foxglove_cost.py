@@ -25,7 +25,12 @@ line being readable, p50 and p99. A replay's stamps are the recording's, so
 the latency is given above that of the fastest pair of the whole run (the
 release time is known only up to a constant: stamp / speed).
 
-    python bench/foxglove_cost.py [--writes 150] [--seconds 8]
+``--camera kinect2 --worst`` replays the Kinect fake (1920x1080 colour) with
+every pair's images sent at full size and JPEG quality 100, the most the
+output can be asked to encode: the pairs per second through jsonl must stay
+the camera's, since encoding runs on the output's own thread.
+
+    python bench/foxglove_cost.py [--writes 150] [--seconds 8] [--camera kinect2] [--worst]
 """
 
 from __future__ import annotations
@@ -146,19 +151,26 @@ cameras:
 markers: {{sizes_m: {{23: 0.10}}}}
 outputs:
   - jsonl: {out}
-  - foxglove: {{port: 0}}
+  - foxglove: {fox}
 """
 
 
-#: Replay speed: the fake is 15 fps, so 0.5 gives 7.5 pairs/s, which two shared cores sustain.
+#: Replay speed: the D435 fake is 15 fps, so 0.5 gives 7.5 pairs/s, which two shared cores
+#: sustain (the Kinect fake is 10 fps: 5 pairs/s).
 SPEED = 0.5
+#: The foxglove output's options: the defaults, or the most work per pair (``--worst``):
+#: every pair's images sent, full size, at JPEG quality 100.
+FOXGLOVE = "{port: 0}"
+WORST = "{port: 0, image_rate_hz: 1000, image_scale: 1.0, max_width: 0, jpeg_quality: 100}"
 
 
-def part2(seconds: float) -> None:
+def part2(seconds: float, camera: str = "d435", speed: float = SPEED, worst: bool = False) -> None:
     work = Path(tempfile.mkdtemp(prefix="retrocam-foxglove-bench-"))
     out = work / "poses.jsonl"
     cfg = work / "bench.yaml"
-    cfg.write_text(CONFIG.format(out=out, source=REPO / "fakes" / "d435.mcap", speed=SPEED))
+    source = REPO / "fakes" / f"{camera}.mcap"
+    fox = WORST if worst else FOXGLOVE
+    cfg.write_text(CONFIG.format(out=out, source=source, speed=speed, fox=fox))
     proc = subprocess.Popen(
         [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
         cwd=REPO,
@@ -200,8 +212,8 @@ def part2(seconds: float) -> None:
             time.sleep(0.1)
         url = f"ws://127.0.0.1:{port[0]}"
         print(
-            "\npart 2: retrocam run, the D435 fake replayed at 7.5 pairs/s as a live camera, "
-            f"jsonl + foxglove, {seconds:g} s per case"
+            f"\npart 2: retrocam run, the {camera} fake replayed at speed {speed:g} as a live "
+            f"camera, jsonl + foxglove {fox}, {seconds:g} s per case"
         )
         print(
             f"{'case':8} {'pairs/s':>8} {'lat p50 ms':>10} {'lat p99 ms':>10}  (above the fastest)"
@@ -220,7 +232,7 @@ def part2(seconds: float) -> None:
             rate = len(got) / (time.monotonic() - t0)
             # A replayed pair is released at (its stamp - the first's) / SPEED after the
             # start, so arrival - stamp / SPEED is a constant plus the pair's latency.
-            lat = [(a - s / SPEED) / 1e6 for s, a in got]
+            lat = [(a - s / speed) / 1e6 for s, a in got]
             rows.append((case, rate, lat))
         floor = min(min(lat) for _, _, lat in rows)
         for case, rate, lat in rows:
@@ -244,6 +256,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--writes", type=int, default=150)
     ap.add_argument("--seconds", type=float, default=8.0)
+    ap.add_argument("--camera", choices=("d435", "kinect2"), default="d435", help="part 2's fake")
+    ap.add_argument("--speed", type=float, default=SPEED, help="part 2's replay speed")
+    ap.add_argument(
+        "--worst", action="store_true", help="part 2: every pair's images, full size, quality 100"
+    )
     args = ap.parse_args()
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
@@ -251,7 +268,7 @@ def main() -> None:
     )
     if args.writes:
         part1(args.writes)
-    part2(args.seconds)
+    part2(args.seconds, args.camera, args.speed, args.worst)
 
 
 if __name__ == "__main__":

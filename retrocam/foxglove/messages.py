@@ -17,8 +17,10 @@ the live view, RViz and the recordings show the same things.
   (``ros2.markers.THICKNESS_M`` thick) at its pose and its id as a
   camera-facing label a quarter side in front of the face; coloured by the
   streams that saw it as in RViz's ``marker_visuals``. Each update first deletes
-  every entity of its topic older than itself, and each entity has a lifetime
-  of ``ros2.markers.LIFETIME_S``, so markers no longer seen vanish.
+  every entity of its topic older than itself, so markers no longer seen vanish
+  with the next update; each entity has a lifetime (``topics.Lifetime``: at least
+  ``ros2.markers.LIFETIME_S``, longer for a slow camera) so the last ones vanish
+  when updates stop.
 - **Frame transforms**: static edges (the frame tree) and one per marker.
 - **Status**: the daemon's snapshot as strict JSON (``status_json``).
 """

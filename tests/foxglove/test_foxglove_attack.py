@@ -444,3 +444,36 @@ def test_every_message_of_a_stream_carries_its_image_s_stamp_and_frame(
     assert {_stamp_ns(e["timestamp"]) for e in scene["entities"]} == {pair.host_stamp_ns}
     tf = client.messages("/tf")[-1].message["transforms"]
     assert {_stamp_ns(t["timestamp"]) for t in tf} == {pair.host_stamp_ns}
+
+
+def test_without_mounts_robot_results_are_not_wanted_and_markers_stay_per_camera(
+    d435_results: list[PairResult],
+) -> None:
+    """No camera mounted: there is no output frame, so ``/markers`` would only repeat the
+    camera's own topic in its optical frame. It is never advertised; the camera's
+    markers and its frame tree (without a mount edge) are."""
+    from retrocam.frame_ids import CameraFrames
+    from retrocam.geometry import Transform
+    from retrocam.robot.frames import CameraPlacement, FrameTree
+    from retrocam.robot.result import RobotMarker, RobotResult
+
+    cam = d435_results[0].pair.camera_name
+    out = start(streams=())
+    out.attach_frames(FrameTree.build({cam: CameraPlacement(CameraFrames.of(cam), None)}))
+    try:
+        assert not out.robot_wanted()
+        T = Transform.from_euler_xyz((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+        robot = RobotResult(f"{cam}_color_optical_frame", 1, (RobotMarker(7, T, None, 0.15, ()),))
+        out.write_robot(robot)
+        with subscribed(out, d435_results[0], f"/{cam}/markers", "/tf_static") as client:
+            out.write(d435_results[1])
+            client.recv_until({f"/{cam}/markers": 1, "/tf_static": 1})
+            assert "/markers" not in client.topics()
+    finally:
+        out.close()
+    static = {
+        (t["parent_frame_id"], t["child_frame_id"])
+        for t in client.messages("/tf_static")[-1].message["transforms"]
+    }
+    assert (f"{cam}_link", f"{cam}_color_frame") in static
+    assert not any(parent == "base_link" for parent, _ in static)
