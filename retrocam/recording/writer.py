@@ -178,8 +178,15 @@ def rosbag2_metadata(text: str, file_name: str | None, ros_distro: str) -> str:
 
 
 def ros_distro() -> str:
-    """The ``ros_distro`` recordings store: ``$ROS_DISTRO``, or empty when it is unset."""
-    return os.environ.get("ROS_DISTRO", "").strip()
+    """The ``ros_distro`` recordings store: ``$ROS_DISTRO``, or empty when it is unset.
+
+    Stored as it is, however odd (YAML quotes it), except that bytes that are not
+    UTF-8 become U+FFFD: Python hands them over as lone surrogates, which YAML
+    would write as escapes that decode to no valid text in other readers.
+    """
+    raw = os.environ.get("ROS_DISTRO", "")
+    text = raw.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+    return text.strip()
 
 
 class _CrcMcapWriter(McapWriter):

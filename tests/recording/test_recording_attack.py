@@ -324,8 +324,8 @@ def test_200_markers_in_one_pair(tmp_path: Path, results: list[PairResult]) -> N
 
 @pytest.mark.parametrize(
     "distro",
-    ["garbage: {[", "x" * 10_000, "jazzy\n  rolling", "\x07"],
-    ids=["yaml", "10kB", "newline", "control"],
+    ["garbage: {[", "x" * 10_000, "jazzy\n  rolling", "\x07", "jazzy\udcff"],
+    ids=["yaml", "10kB", "newline", "control", "not-utf8"],
 )
 def test_any_ros_distro_gives_metadata_that_parses(
     tmp_path: Path, results: list[PairResult], monkeypatch: pytest.MonkeyPatch, distro: str
@@ -334,7 +334,9 @@ def test_any_ros_distro_gives_metadata_that_parses(
     (seg,) = _record(tmp_path, results[:1], compression="jpeg")
     info = _check_rosbag2_metadata(seg, _check_structure(seg))
     assert isinstance(info["ros_distro"], str)
-    assert info["ros_distro"] == distro.strip()
+    # As it was set; bytes that are not UTF-8 (Python's lone surrogates) as U+FFFD.
+    assert info["ros_distro"] == distro.strip().replace("\udcff", "\ufffd")
+    info["ros_distro"].encode("utf-8")  # text any reader can decode
 
 
 @pytest.mark.parametrize("name", ["front cam", "1front", "a/b", "front/", "x//y", "ü", ""])
