@@ -602,7 +602,10 @@ class RecordingWriter:
         self.failed = True
         if self._writer is not None:
             writer, self._writer = self._writer, None
-            writer.abort()
+            try:
+                writer.abort()
+            except OSError:
+                pass  # closing flushes what a full disk refused once already: the same error
 
     def close(self) -> None:
         """Finish the file (index and summary); idempotent."""

@@ -427,6 +427,12 @@ class _Disk:
             raise OSError(errno.ENOSPC, "No space left on device")
         return int(self._real.write(data))
 
+    def close(self) -> None:
+        # A buffered file flushes at close: on a full disk that fails too, after closing.
+        self._real.close()
+        if _Disk.full:
+            raise OSError(errno.ENOSPC, "No space left on device")
+
     def __getattr__(self, name: str) -> Any:
         return getattr(self._real, name)
 
