@@ -50,6 +50,7 @@ rosbag2 reader accepts (it reads the field as a string).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -602,10 +603,9 @@ class RecordingWriter:
         self.failed = True
         if self._writer is not None:
             writer, self._writer = self._writer, None
-            try:
+            # Closing flushes what a full disk refused once already: the same error again.
+            with contextlib.suppress(OSError):
                 writer.abort()
-            except OSError:
-                pass  # closing flushes what a full disk refused once already: the same error
 
     def close(self) -> None:
         """Finish the file (index and summary); idempotent."""
