@@ -83,7 +83,8 @@ def recover(source: Path, target: Path) -> Recovered:
     as ``target.recovering`` and renamed).
 
     Raises:
-        RecordingError: nothing readable (not an MCAP file, or no channel survived).
+        RecordingError: nothing readable (not an MCAP file, or no channel survived), or
+            ``target`` is a finished file already (it is never replaced).
         RecoveredWriteError: ``target`` cannot be written (the source is left untouched).
     """
     from mcap.writer import CompressionType, Writer
@@ -93,6 +94,10 @@ def recover(source: Path, target: Path) -> Recovered:
     f = mcap_in(source)
     if f is None:
         msg = f"{source}: no MCAP file to recover"
+        raise RecordingError(msg)
+    if target.exists() and not is_unfinished(target):
+        # (An unfinished target is a recovery cut short, and is redone.)
+        msg = f"{source}: not recovered into {target.name}, which exists already"
         raise RecordingError(msg)
     scan = salvage.scan(f)
     if not scan.channels or not (scan.chunks or scan.loose):
@@ -143,6 +148,10 @@ def recover_leftovers(directory: Path) -> list[Recovered]:
         return out
     for partial in partials:
         final = partial.with_name(partial.name.removesuffix(PARTIAL_SUFFIX))
+        if final.is_file() and _is_empty_dir(partial):
+            # Stopped after the finished file was moved into place, before tidying up.
+            _remove(partial)
+            continue
         try:
             rec = recover(partial, final)
         except RecoveredWriteError as exc:
@@ -181,6 +190,13 @@ def _set_aside(partial: Path, final: Path, reason: str) -> None:
         log.error("%s; it could not be moved aside either (%s)", reason, exc.strerror or exc)
         return
     log.error("%s; moved it aside to %s", reason, aside)
+
+
+def _is_empty_dir(path: Path) -> bool:
+    try:
+        return path.is_dir() and not any(path.iterdir())
+    except OSError:
+        return False
 
 
 def _remove(path: Path) -> None:

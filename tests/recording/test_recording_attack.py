@@ -668,3 +668,46 @@ def test_the_structure_check_catches_a_wrong_message_index(tmp_path: Path) -> No
     path.write_bytes(bytes(blob))
     with pytest.raises((AssertionError, KeyError)):
         _check_structure(path)
+
+
+def test_a_cut_inside_a_large_lz4_chunk_gives_its_complete_blocks(
+    tmp_path: Path,
+    small_pairs: list[FramePair],  # noqa: F811
+) -> None:
+    # Every pair in one chunk of about 200 KiB: lz4 frames hold 64 KiB blocks.
+    path = write_recording(
+        tmp_path / "one.mcap", small_pairs, WriterOptions.preset("png", chunk_compression="lz4")
+    )
+    scan = salvage.scan(path)
+    (big,) = [c for c in scan.chunks if c.uncompressed_size > 150_000]
+    cut = big.records_start + int(0.9 * big.records_length)
+    # _check_salvage: every pair delivered is exact (images equal to those written).
+    got = _check_salvage(tmp_path, path.read_bytes()[:cut], set(), small_pairs)
+    # The complete blocks' pairs (at least two 64 KiB blocks of the 200), less the one cut.
+    assert 3 <= got < PAIRS
+
+
+def test_a_kill_between_finishing_and_tidying_up_is_no_damage(
+    tmp_path: Path, results: list[PairResult], caplog: pytest.LogCaptureFixture
+) -> None:
+    # Killed after the finished file was renamed into place, before its emptied
+    # NAME.mcap.partial/ was removed: the recording is whole.
+    (seg,) = _record(tmp_path, results[:2], compression="jpeg")
+    (tmp_path / f"{seg.name}.partial").mkdir()
+    with caplog.at_level("WARNING"):
+        assert recover_leftovers(tmp_path) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == [seg.name]
+    assert "ERROR" not in caplog.text and len(replay(seg)) == 2
+
+
+def test_recovery_never_replaces_a_finished_file(tmp_path: Path, results: list[PairResult]) -> None:
+    (seg,) = _record(tmp_path, results[:2], compression="jpeg")
+    before = seg.read_bytes()
+    partial = tmp_path / f"{seg.name}.partial"
+    partial.mkdir()
+    (partial / f"{seg.name}.partial.mcap").write_bytes(before[:-3000])
+    recover_leftovers(tmp_path)
+    assert seg.read_bytes() == before
+    # The leftover is kept (set aside, with the reason), not deleted.
+    (aside,) = tmp_path.glob("*.damaged")
+    assert (aside / f"{seg.name}.partial.mcap").stat().st_size == len(before) - 3000
