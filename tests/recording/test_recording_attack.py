@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import lz4.frame  # type: ignore[import-untyped]
+import numpy as np
 import pytest
 import yaml
 import zstandard
@@ -711,3 +712,38 @@ def test_recovery_never_replaces_a_finished_file(tmp_path: Path, results: list[P
     # The leftover is kept (set aside, with the reason), not deleted.
     (aside,) = tmp_path.glob("*.damaged")
     assert (aside / f"{seg.name}.partial.mcap").stat().st_size == len(before) - 3000
+
+
+def test_a_marker_with_a_non_finite_covariance_writes_no_nan(
+    tmp_path: Path, results: list[PairResult]
+) -> None:
+    # A pose itself cannot hold NaN (``Transform`` refuses it); its covariance can. Live
+    # ROS 2 leaves such a marker out of /tf and the pose topics; so does the recording.
+    from retrocam.recording.detections import write_detections
+
+    r0 = results[0]
+    bad = dataclasses.replace(r0.markers[0], cov=np.full((6, 6), np.nan))
+    result = dataclasses.replace(r0, markers=(bad, *r0.markers[1:]))
+    path = tmp_path / "rec.mcap"
+    with RecordingWriter(path) as w:
+        w.write_pair(result.pair, finish=False)
+        write_detections(w, result, lambda i: f"d435_marker_{i}")
+        w.finish_pair()
+    decoded = _decode_all(path)
+    kept = sorted(m.id for m in r0.markers[1:])
+    children = [t.child_frame_id for t in decoded["/tf"][0][1].transforms]
+    assert children == [f"d435_marker_{i}" for i in kept]
+    assert len(decoded["/d435/marker_poses"][0][1].poses) == len(kept)
+
+    def numbers(msg: Any) -> list[float]:
+        """Every float in a decoded message (mcap-ros2-support's classes have slots)."""
+        if isinstance(msg, float):
+            return [msg]
+        if isinstance(msg, (list, tuple)):
+            return [x for v in msg for x in numbers(v)]
+        slots = getattr(type(msg), "__slots__", ())
+        return [x for name in slots for x in numbers(getattr(msg, name))]
+
+    for topic in ("/tf", "/d435/marker_poses", "/d435/marker_visuals"):
+        values = numbers(decoded[topic][0][1])
+        assert len(values) >= 7 and np.isfinite(values).all(), topic
