@@ -10,7 +10,8 @@ the live view, RViz and the recordings show the same things.
   (``LINE_LOOP``; green when published, orange when detected but not
   published), the published pose's axes as three ``LINE_LIST`` segments (red
   x, green y, blue z, each half the side long), and the label (``id · 1.23 m``)
-  at the top-left corner; the IR image's state line (lit, skipped, tone map)
+  at the marker's first corner, moved in where it would leave the image
+  (``label_position``); the IR image's state line (lit, skipped, tone map)
   in its top-left corner. Every annotation and its image carry the image's
   header stamp: Foxglove's image panel pairs them by that stamp.
 - **Scene updates**: per marker a flat cube of the marker's side
@@ -135,6 +136,28 @@ def _points(px: FloatArray, scale: tuple[float, float]) -> list[Point2]:
     return [Point2(x=float(x), y=float(y)) for x, y in p]
 
 
+#: A label's width per character, as a share of its font size (Foxglove's sans-serif digits
+#: and letters are narrower than this, so a label moved in by it is inside the image).
+CHAR_WIDTH = 0.62
+
+
+def label_position(
+    anchor: tuple[float, float], text: str, font: float, size: tuple[float, float]
+) -> tuple[float, float]:
+    """Where a label at ``anchor`` goes so that all of it is on a ``size`` (w, h) image.
+
+    Foxglove puts a text annotation's bottom-left corner at its position, so a label
+    at a corner near the top edge would be drawn above the image, and one near the
+    right edge would run off it. It is moved down and in by what it lacks, as far as
+    the image's size allows; elsewhere it stays on its corner.
+    """
+    w, h = size
+    width = CHAR_WIDTH * font * len(text)
+    x = min(max(anchor[0], 0.0), max(0.0, w - width))
+    y = min(max(anchor[1], font), max(font, h))
+    return float(x), float(y)
+
+
 def image_annotations(
     overlay: ImageOverlay, scale: tuple[float, float] = (1.0, 1.0), extra_state: str = ""
 ) -> ImageAnnotations:
@@ -144,7 +167,8 @@ def image_annotations(
     tone-mapped for showing).
     """
     ts = timestamp(overlay.stamp_ns)
-    big = max(overlay.width * scale[0], overlay.height * scale[1])
+    size = (overlay.width * scale[0], overlay.height * scale[1])
+    big = max(size)
     line = max(1.0, LINE_PER_KPX * big / 1000.0)
     font = max(10.0, FONT_PER_KPX * big / 1000.0)
     points: list[PointsAnnotation] = []
@@ -173,11 +197,12 @@ def image_annotations(
                         thickness=line,
                     )
                 )
-        anchor = _points(m.anchor_px[None, :], scale)[0]
+        ax, ay = foxglove_pixels(m.anchor_px) * np.asarray(scale, dtype=np.float64)
+        lx, ly = label_position((float(ax), float(ay)), m.label, font, size)
         texts.append(
             TextAnnotation(
                 timestamp=ts,
-                position=anchor,
+                position=Point2(x=lx, y=ly),
                 text=m.label,
                 font_size=font,
                 text_color=_color((1.0, 1.0, 1.0)),

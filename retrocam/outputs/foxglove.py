@@ -65,7 +65,7 @@ from ..view.overlay import image_overlay
 from .base import Output
 
 if TYPE_CHECKING:
-    from foxglove.websocket import ChannelView, Client
+    from foxglove.websocket import ChannelView, Client, WebSocketServer
 
     from ..geometry import Transform
     from ..result import PairResult
@@ -78,6 +78,9 @@ log = logging.getLogger(__name__)
 
 #: The clock of the image rate limit (a module attribute, so tests can move it).
 _clock = time.monotonic
+
+#: How long a port in use is tried again at start (see ``FoxgloveOutput._start_server``).
+BIND_RETRY_S = 0.5
 
 
 class _Listener(ServerListener):
@@ -141,18 +144,7 @@ class FoxgloveOutput(Output):
         self.context = foxglove.Context()
         self.listener = _Listener()
         limit_client_logs()
-        try:
-            self.server = foxglove.start_server(
-                name=cfg.name,
-                host=cfg.host,
-                port=cfg.port,
-                context=self.context,
-                server_listener=self.listener,
-                message_backlog_size=cfg.client_backlog,
-            )
-        except Exception as exc:  # the SDK raises for a port in use, an unknown host, ...
-            msg = f"foxglove: cannot listen on {cfg.endpoint}: {exc}"
-            raise RetrocamError(msg) from None
+        self.server = self._start_server()
         self.port = self.server.port
         host = f"[{cfg.host}]" if ":" in cfg.host else cfg.host
         self.url = f"ws://{host}:{self.port}"
@@ -181,6 +173,34 @@ class FoxgloveOutput(Output):
         self._closed = False
         #: Messages sent, by kind (for tests and the benchmark).
         self.sent: dict[str, int] = {}
+
+    def _start_server(self) -> WebSocketServer:
+        """The SDK's server on ``host:port``; a port in use is retried for ``BIND_RETRY_S``.
+
+        The SDK's ``stop`` returns a moment before its sockets are closed, so binding
+        the port of an output that has just closed (a reload with a viewer connected)
+        failed with 'Address already in use' about one time in eight; 10 ms later it
+        succeeds. A port that another process holds fails after the retries, as one line.
+        """
+        cfg = self.cfg
+        deadline = time.monotonic() + BIND_RETRY_S
+        while True:
+            try:
+                return foxglove.start_server(
+                    name=cfg.name,
+                    host=cfg.host,
+                    port=cfg.port,
+                    context=self.context,
+                    server_listener=self.listener,
+                    message_backlog_size=cfg.client_backlog,
+                )
+            except Exception as exc:  # the SDK raises for a port in use, an unknown host, ...
+                in_use = "in use" in str(exc).lower()
+                if in_use and cfg.port and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                    continue
+                msg = f"foxglove: cannot listen on {cfg.endpoint}: {exc}"
+                raise RetrocamError(msg) from None
 
     # -- frames -------------------------------------------------------------------------------
 

@@ -18,8 +18,10 @@ import time
 from typing import Any
 
 import cv2
+import foxglove
 import numpy as np
 import pytest
+from foxglove.channels import ImageAnnotationsChannel
 
 from retrocam.errors import ConfigError, RetrocamError
 from retrocam.foxglove.images import output_size, shown_image
@@ -32,6 +34,7 @@ from retrocam.outputs.registry import parse_outputs
 from retrocam.result import PairResult
 from tests.conftest import REPO, fusing_processor
 
+from . import proto
 from .client import FoxgloveClient
 from .conftest import start, subscribed, wait_until
 from .raw import StalledClient, frame
@@ -477,3 +480,64 @@ def test_without_mounts_robot_results_are_not_wanted_and_markers_stay_per_camera
     }
     assert (f"{cam}_link", f"{cam}_color_frame") in static
     assert not any(parent == "base_link" for parent, _ in static)
+
+
+def test_labels_at_the_image_s_edges_are_moved_onto_the_image() -> None:
+    """Foxglove draws a text annotation above and right of its position (its bottom-left
+    corner): a marker at the top edge would have its label above the image, one at the
+    right edge would have it run off. Such labels are moved in; others stay put."""
+    from retrocam.foxglove.messages import CHAR_WIDTH, image_annotations
+    from retrocam.view.overlay import ImageOverlay, MarkerOverlay
+
+    def quad(x: float, y: float) -> np.ndarray:
+        return np.array([[x, y], [x + 40, y], [x + 40, y + 40], [x, y + 40]], dtype=np.float64)
+
+    markers = (
+        MarkerOverlay(1, quad(300.0, 2.0), None, True, ("color",), 0.8),  # top edge
+        MarkerOverlay(2, quad(1275.0, 300.0), None, True, ("color",), 1.2),  # right edge
+        MarkerOverlay(3, quad(600.0, 400.0), None, False),  # inside
+    )
+    overlay = ImageOverlay("color", 1280, 720, markers, "", 1_000)
+    scale = (0.5, 0.5)
+    texts = _texts(image_annotations(overlay, scale))
+    w, h = 640.0, 360.0
+    for t in texts:
+        x, y, font, text = t
+        assert x >= 0.0 and x + CHAR_WIDTH * font * len(text) <= w + 1e-9, t
+        assert font <= y <= h, t
+    inside = next(t for t in texts if t[3] == "3")
+    assert inside[:2] == pytest.approx(((600.0 + 0.5) * 0.5, (400.0 + 0.5) * 0.5), abs=1e-9)
+    top = next(t for t in texts if t[3].startswith("1 · "))
+    assert top[0] == pytest.approx((300.0 + 0.5) * 0.5, abs=1e-9)  # only moved down
+
+
+def _texts(notes: Any) -> list[tuple[float, float, float, str]]:
+    """(x, y, font size, text) of each text annotation, read back as a client does."""
+    ch = ImageAnnotationsChannel("/decode", context=foxglove.Context())
+    schema = ch.schema()
+    assert schema is not None
+    types = proto.descriptor_set(bytes(schema.data))
+    msg = proto.decode(types, "foxglove.ImageAnnotations", notes.encode())
+    return [
+        (
+            t["position"].get("x", 0.0),
+            t["position"].get("y", 0.0),
+            t["font_size"],
+            t["text"],
+        )
+        for t in msg["texts"]
+    ]
+
+
+def test_a_reload_with_a_viewer_connected_binds_the_port_again_every_time() -> None:
+    """A reload closes the output and binds its port again at once. The SDK's ``stop``
+    returns a moment before its sockets are gone, so with a client connected the new
+    bind failed with 'Address already in use' about one time in eight (20 of 150)."""
+    for _ in range(40):
+        first = start()
+        client = FoxgloveClient(first.url)
+        client.pump(0.02)
+        first.close()
+        again = FoxgloveOutput(FoxgloveOptions(port=first.port))
+        again.close()
+        client.close()
