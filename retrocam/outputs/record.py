@@ -137,6 +137,14 @@ class RecordOutput(Output):
         except OSError as exc:
             msg = f"record: cannot create {self.directory}: {exc.strerror or exc}"
             raise RecordingError(msg) from None
+        if options.compression != "jpeg" and options.jpeg_quality != 90:
+            # Valid, but a sign of a misread option: only ``compression: jpeg`` stores JPEG.
+            log.warning(
+                "record: jpeg_quality %d has no effect with compression: %s (only jpeg stores "
+                "JPEG images)",
+                options.jpeg_quality,
+                options.compression,
+            )
         self.recovered = recover_leftovers(self.directory)
         self._writer: RecordingWriter | None = None
         self._started = 0.0

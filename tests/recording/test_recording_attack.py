@@ -747,3 +747,22 @@ def test_a_marker_with_a_non_finite_covariance_writes_no_nan(
     for topic in ("/tf", "/d435/marker_poses", "/d435/marker_visuals"):
         values = numbers(decoded[topic][0][1])
         assert len(values) >= 7 and np.isfinite(values).all(), topic
+
+
+@pytest.mark.parametrize(
+    ("options", "warned"),
+    [
+        ({"compression": "none", "jpeg_quality": 50}, True),
+        ({"compression": "png", "jpeg_quality": 50, "chunk_compression": "lz4"}, True),
+        ({"compression": "jpeg", "jpeg_quality": 50, "chunk_compression": "zstd"}, False),
+        ({"compression": "none", "chunk_compression": "none"}, False),
+    ],
+)
+def test_options_that_validate_but_do_nothing_are_named(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, options: dict[str, Any], warned: bool
+) -> None:
+    # JPEG images in zstd chunks are valid and sensible (zstd still packs the rest of the
+    # pair; docs/recordings.md has the figures); a JPEG quality without JPEG does nothing.
+    with caplog.at_level("WARNING"):
+        RecordOutput(RecordOptions(path=tmp_path, **options)).close()
+    assert ("jpeg_quality 50 has no effect" in caplog.text) is warned
