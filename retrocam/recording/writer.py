@@ -147,8 +147,10 @@ def _latched_qos() -> Qos:
     )
 
 
-#: A pair's messages close their chunk once it holds this much (rosbags closes at 1 MiB), so
-#: a damaged chunk takes few pairs with it.
+#: A pair's messages close their chunk once it holds this much, so a damaged chunk takes few
+#: pairs with it. rosbags closes a chunk by itself past 1 MiB, also inside a pair (between a
+#: raw colour image and its IR); ``_CrcMcapWriter.hold`` defers that to the pair's end, so a
+#: chunk always holds whole pairs (a raw 1080p pair makes one chunk of about 7 MB).
 CHUNK_BYTES = 1 << 19
 
 
@@ -205,7 +207,12 @@ class _CrcMcapWriter(McapWriter):
         """Compress every chunk from now on with ``kind``."""
         self.compression, self.compressor = _compressor(kind)
 
+    #: A pair is being written: rosbags' own close at 1 MiB waits for its end (``finish_pair``).
+    hold = False
+
     def close_chunk(self) -> None:
+        if self.hold:
+            return
         data = self.chunk.bio.getbuffer()
         crc = zlib.crc32(data)  # (a CRC of 0 reads as "not checked": one chunk in 2**32)
         del data
@@ -484,6 +491,7 @@ class RecordingWriter:
             raise RecordingError(msg)
         log_ns = pair.host_stamp_ns
         topics = self._cameras.get(pair.camera_name) or self._add_camera(pair, log_ns)
+        self._hold(True)  # the pair's messages in one chunk, however large (finish_pair)
         color_id, ir_id = self.frame_ids(pair.camera_name)
         for frame, fid, stream, conn_img, conn_info, conn_meta in (
             (
@@ -541,7 +549,13 @@ class RecordingWriter:
         """The pair's messages are all written: close the chunk if it is full."""
         self._close_chunk_if_full()
 
+    def _hold(self, on: bool) -> None:
+        storage = self._writer.storage if self._writer is not None else None
+        if isinstance(storage, _CrcMcapWriter):
+            storage.hold = on
+
     def _close_chunk_if_full(self) -> None:
+        self._hold(False)
         storage = self._writer.storage if self._writer is not None else None
         if isinstance(storage, _CrcMcapWriter) and storage.chunk.bio.tell() >= CHUNK_BYTES:
             try:
@@ -611,6 +625,7 @@ class RecordingWriter:
         """Finish the file (index and summary); idempotent."""
         if self._writer is None:
             return
+        self._hold(False)  # (a pair never finished: its messages are written all the same)
         writer, self._writer = self._writer, None
         try:
             writer.close()

@@ -575,11 +575,14 @@ def test_sigkill_mid_zstd_chunk_then_restart_keeps_every_pair_on_disk(tmp_path: 
             break
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(10)
+    for line in proc.stdout:  # what it printed before the kill reached it
+        written, on_disk = map(int, line.split())
     assert (rec / "seg.mcap.partial").is_dir()
     (done,) = RecordOutput(RecordOptions(path=rec)).recovered
     got = replay(done.path)
-    # Everything in the chunks that reached the disk; the open chunk never did.
-    assert len(got) == on_disk
+    # Everything in the chunks that reached the disk; the open chunk never did. (The kill may
+    # land after the writer closed one more chunk for the next pair, before it printed.)
+    assert 20 <= on_disk <= len(got) <= written + 1
     _check_structure(done.path)
 
 
@@ -766,3 +769,26 @@ def test_options_that_validate_but_do_nothing_are_named(
     with caplog.at_level("WARNING"):
         RecordOutput(RecordOptions(path=tmp_path, **options)).close()
     assert ("jpeg_quality 50 has no effect" in caplog.text) is warned
+
+
+def test_a_pair_larger_than_rosbags_chunk_limit_stays_in_one_chunk(
+    tmp_path: Path, results: list[PairResult]
+) -> None:
+    # Raw D435 colour is 2.7 MB, past the 1 MiB at which rosbags closes a chunk by itself
+    # (between a pair's colour and IR, once). A pair's messages stay together: a damaged
+    # chunk takes whole pairs, and "pairs on disk" counts whole pairs.
+    (seg,) = _record(tmp_path, results, compression="none", chunk_compression="zstd")
+    scan = salvage.scan(seg)
+    blob = seg.read_bytes()
+    setup = {
+        c.id for c in scan.channels.values() if c.topic in ("/tf_static", "/retrocam/recording")
+    }
+    chunks_of: dict[int, set[int]] = {}
+    for k, c in enumerate(scan.chunks):
+        data = mcap_records.chunk_at(blob, c.offset, scan.size)[2]
+        for op, s, _ in salvage.iter_records(data):
+            if op == salvage.OP_MESSAGE and mcap_records.u16(data, s) not in setup:
+                chunks_of.setdefault(mcap_records.u64(data, s + 6), set()).add(k)
+    assert sorted(chunks_of) == [r.pair.host_stamp_ns for r in results]
+    assert all(len(ks) == 1 for ks in chunks_of.values()), chunks_of
+    _check_structure(seg)
