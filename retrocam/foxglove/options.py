@@ -50,6 +50,18 @@ def host_problem(value: Any) -> str | None:
     return f"{value!r} is neither an IP address nor a host name (no scheme, no port: use port)"
 
 
+#: The narrowest ``max_width``: a limit below it leaves an image too small to show a marker
+#: (a typo such as ``max_width: 6`` would send 6-pixel images that pass every check).
+MIN_WIDTH = 64
+
+
+def width_limit(value: Any) -> str | None:
+    """Check: 0, or 64 to 100000."""
+    if value is None or value == 0 or MIN_WIDTH <= value <= 100_000:
+        return None
+    return f"must be 0 (no limit) or between {MIN_WIDTH} and 100000 pixels"
+
+
 def is_loopback(host: str) -> bool:
     """True for an address or name that only this machine reaches."""
     if host in LOOPBACK:
@@ -98,7 +110,7 @@ class FoxgloveOptions:
     max_width: int = field(
         default=0,
         metadata={
-            **check(in_range(0, 100_000)),
+            **check(width_limit),
             "doc": "images wider than this (after image_scale) are scaled down to it; 0: no limit",
         },
     )

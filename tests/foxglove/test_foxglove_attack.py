@@ -62,6 +62,7 @@ def _lifetime_s(entity: dict[str, Any]) -> float:
         ({"jpeg_quality": 0}, "jpeg_quality"),
         ({"port": -1}, "port"),
         ({"max_width": -1}, "max_width"),
+        ({"max_width": 6}, "between 64 and 100000"),  # 6-pixel images
         # A backlog of millions would let one stalled client hold gigabytes of JPEGs.
         ({"client_backlog": 1_000_000}, "client_backlog"),
         ({"client_backlog": 2**64}, "client_backlog"),
