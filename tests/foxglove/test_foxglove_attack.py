@@ -542,3 +542,35 @@ def test_a_reload_with_a_viewer_connected_binds_the_port_again_every_time() -> N
         again = FoxgloveOutput(FoxgloveOptions(port=first.port))
         again.close()
         client.close()
+
+
+def test_requests_for_capabilities_the_server_does_not_offer_are_refused(
+    output: FoxgloveOutput,
+) -> None:
+    """The server offers no capability (``serverInfo.capabilities`` is empty): a client
+    cannot publish, read or set parameters, call services or fetch files from it."""
+    with FoxgloveClient(output.url) as client:
+        client.pump(0.2)
+        assert client.server_info["capabilities"] == []
+        for request in (
+            {
+                "op": "advertise",
+                "channels": [{"id": 1, "topic": "/x", "encoding": "json", "schemaName": "x"}],
+            },
+            {"op": "getParameters", "parameterNames": ["a"], "id": "1"},
+            {"op": "setParameters", "parameters": [{"name": "a", "value": 1}]},
+            {"op": "subscribeConnectionGraph"},
+            {"op": "fetchAsset", "uri": "file:///etc/passwd", "requestId": 1},
+        ):
+            client.ws.send(json.dumps(request))
+        client.ws.send(struct.pack("<BI", 1, 1) + b'{"a": 1}')  # client message data
+        client.ws.send(struct.pack("<BII", 2, 1, 1) + b"x")  # a service call
+        wait_until(lambda: (client.pump(0.05), len(client.statuses) >= 7)[1])
+        refused = [s["message"] for s in client.statuses]
+        for capability in ("clientPublish", "parameters", "connection graph", "assets"):
+            assert any(f"support {capability} capability" in m for m in refused), refused
+        assert all(s["level"] == 2 for s in client.statuses)  # errors
+        assert not any("root:" in m for m in refused)  # no file content came back
+    with FoxgloveClient(output.url) as after:
+        after.pump(0.2)
+        assert after.server_info["name"] == "retrocam"
