@@ -565,7 +565,9 @@ def test_requests_for_capabilities_the_server_does_not_offer_are_refused(
             client.ws.send(json.dumps(request))
         client.ws.send(struct.pack("<BI", 1, 1) + b'{"a": 1}')  # client message data
         client.ws.send(struct.pack("<BII", 2, 1, 1) + b"x")  # a service call
-        wait_until(lambda: (client.pump(0.05), len(client.statuses) >= 7)[1])
+        deadline = time.monotonic() + 5.0
+        while len(client.statuses) < 7 and time.monotonic() < deadline:
+            client.pump(0.05)
         refused = [s["message"] for s in client.statuses]
         for capability in ("clientPublish", "parameters", "connection graph", "assets"):
             assert any(f"support {capability} capability" in m for m in refused), refused
