@@ -114,7 +114,7 @@ def axis_points(size_m: float) -> FloatArray:
 
 #: How far past the image's corners (as a factor of their angle's tangent) a projected
 #: point may lie. A lens model is fitted inside the image only: beyond it the distortion
-#: polynomial folds back (a Kinect V2 colour model maps a point 72 degrees right of the
+#: polynomial folds back (a Kinect V2 colour model maps a point 71 degrees right of the
 #: axis to the far left of the image), and a line to it would cross the image.
 VIEW_MARGIN = 1.25
 
