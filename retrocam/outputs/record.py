@@ -216,6 +216,11 @@ class RecordOutput(Output):
         if w is None:
             return
         if w.failed:
+            if w.pairs_on_disk == 0:
+                # Failed at its first chunk (a disk still full): nothing to keep or recover.
+                w.discard()
+                log.error("record: %s failed before any pair reached it; removed", w.path)
+                return
             _log_failed(w)
             return
         try:

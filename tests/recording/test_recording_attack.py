@@ -474,6 +474,12 @@ def test_recording_resumes_in_a_new_segment_once_a_full_disk_has_room(
     with pytest.raises(RecordingError, match=r"not recording since .*No space left"):
         out.write(results[0])
     assert len(list(tmp_path.iterdir())) == 1
+    # The retry while the disk is still full: that segment fails at its first chunk, and
+    # is removed (nothing of it reached the disk; the next start would set it aside).
+    clock[0] += record.RETRY_S
+    with pytest.raises(RecordingError, match="No space left on device"):
+        out.write(results[0])
+    assert len(list(tmp_path.iterdir())) == 1
     disk.full = False  # room again
     clock[0] += record.RETRY_S
     for r in results[:3]:
@@ -482,7 +488,7 @@ def test_recording_resumes_in_a_new_segment_once_a_full_disk_has_room(
     (first,) = tmp_path.glob("*.partial")  # stays unfinished; finished at the next start
     assert [p.host_stamp_ns for p in replay(first)] == [r.pair.host_stamp_ns for r in results[:3]]
     (second,) = out.segments
-    assert second.name.endswith("_0002.mcap")
+    assert second.name.endswith("_0003.mcap")
     assert [p.host_stamp_ns for p in replay(second)] == [r.pair.host_stamp_ns for r in results[:3]]
     _check_self_contained(second)
 
