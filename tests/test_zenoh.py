@@ -153,7 +153,12 @@ def test_poses_status_and_ros2_messages_reach_a_subscriber(
     # The ROS 2 messages decode as what a ROS 2 node would receive, and match the JSON.
     poses = ros2.decode(got["retrocam/front/marker_poses"][0], ros2.POSES_TYPE)
     ids = ros2.decode(got["retrocam/front/marker_ids"][0], ros2.IDS_TYPE)
-    first = front[0]
+    # The subscriber's keys are declared one after the other, so the first message of
+    # each may come from different pairs: compare with the JSON line of the same stamp.
+    stamp = poses.header.stamp.sec * 1_000_000_000 + poses.header.stamp.nanosec
+    same = [f for f in front if f["host_stamp_ns"] == stamp]
+    assert same, f"no JSON line of stamp {stamp} among {[f['host_stamp_ns'] for f in front]}"
+    first = same[0]
     assert list(ids.data) == [m["id"] for m in first["markers"]]
     assert poses.header.frame_id == "front_color_optical_frame"
     for pose, m in zip(poses.poses, first["markers"], strict=True):

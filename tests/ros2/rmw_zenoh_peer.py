@@ -202,7 +202,11 @@ class RmwZenohPeer:
         conf.insert_json5("timestamping/enabled", "true")
         self.session = zenoh.open(conf)
         self.domain_id = domain_id
-        self.problems: list[str] = []
+        self._problems: list[str] = []
+        # Samples whose GID no token had announced when they arrived: Zenoh orders neither
+        # a new publisher's liveliness token before its first sample (different keys) nor
+        # across a loaded machine's threads, so ``problems`` gives the token time to come.
+        self._unannounced: list[tuple[str, bytes, bytes]] = []
         self._lock = threading.Lock()
         self._subs: dict[str, _Sub] = {}
         self.entities: list[Entity] = []
@@ -215,6 +219,26 @@ class RmwZenohPeer:
             f"{ADMIN}/{domain_id}/**", self._on_token, history=True
         )
 
+    @property
+    def problems(self) -> list[str]:
+        """What did not fit so far; a sample's GID that no publisher token of its topic has
+        announced counts only once the token has had 3 s to arrive."""
+        deadline = time.monotonic() + 3.0
+        while True:
+            with self._lock:
+                missing = [
+                    (topic, gid, sub)
+                    for topic, gid, sub in self._unannounced
+                    if gid not in self._gids.get(topic, ())
+                ]
+                if not missing or time.monotonic() > deadline:
+                    return self._problems + [
+                        f"{topic}: GID {gid.hex()} is XXH3 of no publisher token of the topic "
+                        f"(subscribed to {sub.hex()})"
+                        for topic, gid, sub in missing
+                    ]
+            time.sleep(0.05)
+
     def _on_token(self, sample: Any) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
             return
@@ -222,7 +246,7 @@ class RmwZenohPeer:
             e = parse_token(str(sample.key_expr))
         except ValueError as exc:
             with self._lock:
-                self.problems.append(str(exc))
+                self._problems.append(str(exc))
             return
         if e.kind == "MP" and e.topic is not None:
             with self._lock:
@@ -241,7 +265,7 @@ class RmwZenohPeer:
             try:
                 found.append(parse_token(token))
             except ValueError as exc:
-                self.problems.append(str(exc))
+                self._problems.append(str(exc))
         self.entities = found
         return found
 
@@ -267,10 +291,10 @@ class RmwZenohPeer:
         try:
             expected = TYPES.hash_rihs01(entity.msgtype)
         except Exception as exc:
-            self.problems.append(f"{topic}: type {entity.dds_type} unknown to rosbags ({exc})")
+            self._problems.append(f"{topic}: type {entity.dds_type} unknown to rosbags ({exc})")
         else:
             if entity.type_hash != expected:
-                self.problems.append(
+                self._problems.append(
                     f"{topic}: type hash {entity.type_hash} != rosbags' {expected}"
                 )
 
@@ -313,23 +337,20 @@ class RmwZenohPeer:
         now = time.time_ns()
         with self._lock:
             if key != entity.data_key:
-                self.problems.append(f"{topic}: sample on {key}, expected {entity.data_key}")
+                self._problems.append(f"{topic}: sample on {key}, expected {entity.data_key}")
             if len(att) != 33:
-                self.problems.append(f"{topic}: attachment of {len(att)} bytes, expected 33")
+                self._problems.append(f"{topic}: attachment of {len(att)} bytes, expected 33")
                 return
             seq, stamp, gid_len = struct.unpack_from("<qqB", att)
             gid = att[17:]
             if gid_len != 16:
-                self.problems.append(f"{topic}: GID length {gid_len}, expected 16")
+                self._problems.append(f"{topic}: GID length {gid_len}, expected 16")
             if gid != entity.gid and gid not in self._gids.get(topic, ()):
-                self.problems.append(
-                    f"{topic}: GID {gid.hex()} is XXH3 of no publisher token of the topic "
-                    f"(subscribed to {entity.gid.hex()})"
-                )
+                self._unannounced.append((topic, gid, entity.gid))
             try:
                 msg = TYPES.deserialize_cdr(payload, entity.msgtype)
             except Exception as exc:
-                self.problems.append(f"{topic}: CDR does not decode as {entity.msgtype}: {exc}")
+                self._problems.append(f"{topic}: CDR does not decode as {entity.msgtype}: {exc}")
                 return
             self._subs[topic].samples.append(Sample(key, seq, stamp, gid, msg, now))
 
@@ -354,10 +375,10 @@ class RmwZenohPeer:
             mine = [s for s in got if s.gid == gid]
             for a, b in itertools.pairwise(mine):
                 if b.seq != a.seq + 1:
-                    self.problems.append(f"{topic}: sequence {a.seq} then {b.seq}")
+                    self._problems.append(f"{topic}: sequence {a.seq} then {b.seq}")
         for s in got:
             if not 1_577_836_800 * 10**9 < s.stamp_ns < s.received_ns + 60 * 10**9:
-                self.problems.append(f"{topic}: implausible source timestamp {s.stamp_ns}")
+                self._problems.append(f"{topic}: implausible source timestamp {s.stamp_ns}")
 
     def close(self) -> None:
         with self._lock:
