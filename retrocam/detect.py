@@ -39,6 +39,8 @@ from .frames import Frame, Stream
 from .geometry import FloatArray, Transform
 from .ir_preprocess import ToneMapConfig, describe_tone_map, suppress_dots, tone_map
 from .pose_covariance import clipped_near, model_for, with_covariances
+from .pose_solutions import beyond_kernels
+from .pose_solutions import solve as solve_poses
 from .schema import check, positive
 
 Refinement = Literal["edges", "none", "subpix", "contour", "apriltag"]
@@ -543,11 +545,7 @@ class MarkerDetector:
                 continue
             pts = np.asarray(quad, dtype=np.float64).reshape(4, 2)
             size = self.markers.size_for(mid)
-            cands = estimate_poses(pts, size, camera) if camera is not None else ()
-            if cands and camera is not None:
-                obj = _object_points(float(size))
-                clipped = clipped_near(image if image.ndim == 2 else gray, pts)
-                cands = with_covariances(cands, gray, pts, obj, camera, self._noise_model, clipped)
+            cands = self._solutions(image, gray, pts, size, camera) if camera is not None else ()
             out.append(
                 Detection(mid, self.stream, pts, size if camera is not None else None, cands)
             )
@@ -555,6 +553,26 @@ class MarkerDetector:
             times["refine_ms"] = times.get("refine_ms", 0.0) + (t1 - t0) * 1000.0
             times["pnp_ms"] = times.get("pnp_ms", 0.0) + _ms_since(t1)
         return out
+
+    def _solutions(
+        self,
+        image: NDArray[Any],
+        gray: NDArray[np.uint8],
+        pts: FloatArray,
+        size: float,
+        camera: CameraModel,
+    ) -> tuple[PoseCandidate, ...]:
+        """One detection's pose candidates with covariances: the compiled step
+        (``pose_solutions.solve``), or the numpy forms for a lens it does not model."""
+        obj = _object_points(float(size))
+        clipped = clipped_near(image if image.ndim == 2 else gray, pts)
+        if beyond_kernels(camera):
+            cands = estimate_poses(pts, size, camera)
+            if not cands:
+                return cands
+            return with_covariances(cands, gray, pts, obj, camera, self._noise_model, clipped)
+        sols = solve_poses(pts, obj, camera, gray, self._noise_model, clipped)
+        return tuple(PoseCandidate(T, e, c) for T, e, c in sols)
 
     def detect(self, frame: Frame, times: dict[str, float] | None = None) -> list[Detection]:
         """Markers in a frame, with poses in the frame's optical frame (``times``: as for

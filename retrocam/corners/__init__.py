@@ -8,6 +8,10 @@
   loops, compiled with numba (``jit.py``: the compiler and its cache;
   ``warm_up.py``: loading the kernel before the first pair).
 - ``lens.py``: the camera model as the kernels take it; uint8 to linear light.
+- ``pose_kernels.py``: not the refinement but what follows it per detection, in
+  the same compiled module: the IPPE solutions' reprojection, the corner-noise
+  prior and the covariances (``retrocam/pose_solutions.py`` calls it;
+  ``pose_layout.py``: its parameters and flags, importable without numba).
 
 Measured on real photos and renders in docs/performance-and-accuracy.md.
 """

@@ -52,11 +52,15 @@ SOURCES = (
     "imaging_kernels.py",
     "shift_kernels.py",
     "edge_kernels.py",
+    "pose_kernels.py",
+    "pose_layout.py",
 )
 #: Image type to the exported function's name.
 EXPORTS: dict[np.dtype[Any], str] = {np.dtype(np.uint8): "refine_all_u1"}
 EXPORTS[np.dtype(np.uint16)] = "refine_all_u2"
 EXPORTS[np.dtype(np.float32)] = "refine_all_f4"
+#: The per-detection pose kernel (pose_kernels.py); its image is always 8-bit.
+POSE_EXPORT = "solve_detection"
 #: /proc/cpuinfo fields that say which instructions the processor has.
 _CPU_FIELDS = (
     "vendor_id",
@@ -175,6 +179,16 @@ def refine_all_for(dtype: np.dtype[Any]) -> Callable[..., Any]:
     return refine_all
 
 
+def pose_kernel() -> Callable[..., Any]:
+    """``solve_detection`` (pose_kernels.py): the built module's, else numba's."""
+    module = load()
+    if module is not None:
+        return getattr(module, POSE_EXPORT)
+    from .pose_kernels import solve_detection
+
+    return solve_detection
+
+
 def build(where: Path | None = None) -> Path:
     """Compile the kernel for this processor into ``where`` (default ``directory()``).
 
@@ -186,6 +200,7 @@ def build(where: Path | None = None) -> Path:
     from numba.pycc import CC
 
     from .edge_kernels import refine_all
+    from .pose_kernels import solve_detection
 
     where = where or directory()
     where.mkdir(parents=True, exist_ok=True)
@@ -206,6 +221,10 @@ def build(where: Path | None = None) -> Path:
             args += [rw(f8, 1), rw(f8, 1), rw(f8, 1), i8, f8, rw(i8, 1)]
             args += [rw(f8, 1)] * 4 + [i8, i8, f8, f8, f8]
             cc.export(export, rw(f8, 3)(*args))(refine_all.py_func)
+        # The signature pose_solutions.py calls with: inputs read-only, outputs fresh.
+        pose: list[Any] = [ro(types.uint8, 2)] + [ro(f8, 2)] * 5 + [ro(f8, 1), i8]
+        pose += [ro(f8, 1)] * 3 + [rw(f8, 3), rw(f8, 1), rw(f8, 3)]
+        cc.export(POSE_EXPORT, i8(*pose))(solve_detection.py_func)
         cc.compile()
         built = _module_path(Path(tmp), name)
         if built is None:

@@ -69,6 +69,15 @@ def to_image(u, v, K, D, lens):  # type: ignore[no-untyped-def]
         return u, v
     y = (v - K[1, 2]) / K[1, 1]
     x = (u - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return from_normalised(x, y, K, D, lens)
+
+
+@jit
+def from_normalised(x, y, K, D, lens):  # type: ignore[no-untyped-def]
+    """Undistorted normalised coordinates ``(x/z, y/z)`` to the image pixel the lens puts
+    them at, as OpenCV's ``projectPoints`` does (fx, fy, cx, cy; no skew)."""
+    if lens == LENS_NONE:
+        return K[0, 0] * x + K[0, 2], K[1, 1] * y + K[1, 2]
     if lens == LENS_EQUIDISTANT:
         r = math.sqrt(x * x + y * y)
         if r > 1e-12:

@@ -26,9 +26,14 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+from .aot import pose_kernel
+from .lens import LENS_NONE
+from .pose_layout import N_PARAMS, P_PRIOR_DOF
 from .refine import refine_edges
 
 log = logging.getLogger(__name__)
@@ -60,10 +65,43 @@ def warm_up() -> None:
             img = np.full((32, 32), 200, dtype=dtype)
             img[8:24, 8:24] = 20
             refine_edges(img, quad, 6, gamma=2.2, bits=cells)
+        _warm_pose_kernel()
         _warm = True
         took = time.monotonic() - started
         if took > 2.0:
             log.info("corner refinement compiled in %.0f s (once; numba caches it)", took)
+
+
+def _warm_pose_kernel() -> None:
+    """Load the pose kernel (pose_kernels.py) with the types ``pose_solutions.solve``
+    passes: every input read-only, 8-bit image, one solution of a 10 cm marker."""
+
+    def ro(a: NDArray[np.float64] | NDArray[np.uint8]) -> Any:
+        a.setflags(write=False)
+        return a
+
+    img = np.full((64, 64), 200, np.uint8)
+    img[16:48, 16:48] = 20
+    h = 0.05
+    obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+    params = np.zeros(N_PARAMS)
+    params[P_PRIOR_DOF] = 4.0
+    pose_kernel()(
+        ro(img),
+        ro(np.array([[16.0, 16.0], [48.0, 16.0], [48.0, 48.0], [16.0, 48.0]])),
+        ro(np.zeros((1, 3))),
+        ro(np.array([[0.0, 0.0, 1.0]])),
+        ro(obj),
+        ro(np.array([[320.0, 0.0, 32.0], [0.0, 320.0, 32.0], [0.0, 0.0, 1.0]])),
+        ro(np.zeros(8)),
+        LENS_NONE,
+        ro(params),
+        ro(np.linspace(0.0, 0.5, 8)),
+        ro(np.linspace(8.0, 0.2, 8)),
+        np.empty((1, 3, 3)),
+        np.empty(1),
+        np.empty((1, 6, 6)),
+    )
 
 
 _warm = False

@@ -1,0 +1,139 @@
+"""A detection's pose solutions with their covariances: IPPE, then one compiled call.
+
+``solve`` is what detection runs for every marker it finds (``MarkerDetector.finish``):
+OpenCV undistorts the corners and solves IPPE, and the compiled kernel
+(``retrocam/corners/pose_kernels.py``) turns both solutions into rotation
+matrices, drops those behind the camera, reprojects them, measures the
+corner-noise prior and computes each one's covariance. It gives what
+``detect.estimate_poses`` followed by ``pose_covariance.with_covariances``
+give (the numpy forms, which document the method and which the tests hold it
+to), at a tenth of their CPU.
+
+A lens with distortion coefficients beyond the eight the kernels model (a thin
+prism or a tilted sensor, 12 or 14 coefficients) takes the numpy forms.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .camera_model import CameraModel
+from .corners.aot import pose_kernel
+from .corners.lens import Lens
+from .corners.pose_layout import COV_OK, N_PARAMS, P_CLIPPED, POSE_OK
+from .geometry import FloatArray, Transform
+from .pose_covariance import _STEEPEST, _WIDTHS, CornerNoiseModel
+
+#: A pose solution: the pose, its RMS reprojection error (px), its covariance or None.
+Solution = tuple[Transform, float, FloatArray | None]
+
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
+_STEEPEST_RO = np.ascontiguousarray(_STEEPEST, dtype=np.float64)
+_WIDTHS_RO = np.ascontiguousarray(_WIDTHS, dtype=np.float64)
+_STEEPEST_RO.setflags(write=False)
+_WIDTHS_RO.setflags(write=False)
+
+
+@lru_cache(maxsize=16)
+def _params(model: CornerNoiseModel, clipped: bool) -> NDArray[np.float64]:
+    """``model`` as the kernel's ``params`` (read-only; cached: a stream has one model)."""
+    p = np.array(
+        [
+            float(model.edge_samples or 0),
+            model.edge_px_error_px,
+            model.random_floor_px,
+            model.prior_dof,
+            model.common_per_blur,
+            model.common_floor_px,
+            model.min_noise_dn,
+            model.min_blur_px,
+            model.common_per_random,
+            model.clipped_px,
+            0.0,
+        ]
+    )
+    if p.shape != (N_PARAMS,):  # pose_kernels.py's P_* list and this one disagree
+        raise RuntimeError("pose kernel parameters out of step")
+    p[P_CLIPPED] = 1.0 if clipped else 0.0
+    p.setflags(write=False)
+    return p
+
+
+def _read_only(a: NDArray[np.generic]) -> NDArray[np.generic]:
+    """A read-only C-contiguous view of ``a``: the kernel's one signature takes its inputs so."""
+    out = np.ascontiguousarray(a).view()
+    out.setflags(write=False)
+    return out
+
+
+def beyond_kernels(camera: CameraModel) -> bool:
+    """Whether ``camera``'s lens has coefficients the kernels do not model (beyond 8)."""
+    return len(camera.D) > 8 and bool(np.any(camera.D[8:]))
+
+
+def solve(
+    corners_px: FloatArray,
+    object_points: FloatArray,
+    camera: CameraModel,
+    gray: NDArray[np.uint8],
+    model: CornerNoiseModel,
+    clipped: bool = False,
+) -> list[Solution]:
+    """Both IPPE solutions of one detection's corners (4, 2), best first, each with its
+    covariance (None where degenerate); solutions behind the camera are left out.
+
+    ``gray``: the 8-bit image detection ran on (the corner-noise prior reads it);
+    ``clipped``: the sensor's image clips next to the corners (``clipped_near``).
+
+    Raises:
+        ValueError: IPPE gave a non-finite translation.
+    """
+    corners = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
+    norm = camera.normalize(corners).reshape(-1, 1, 2)
+    try:
+        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            object_points.reshape(-1, 1, 3), norm, _EYE3, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+        )
+    except cv2.error:
+        return []
+    if count == 0:
+        return []
+    r = np.array(rvecs[:count], dtype=np.float64).reshape(count, 3)
+    t = np.array(tvecs[:count], dtype=np.float64).reshape(count, 3)
+    if not np.isfinite(t).all():
+        msg = "array holds NaN or infinite values"
+        raise ValueError(msg)
+    r.setflags(write=False)
+    t.setflags(write=False)
+    lens = Lens.of(camera)
+    R = np.empty((count, 3, 3))
+    reproj = np.empty(count)
+    cov = np.empty((count, 6, 6))
+    flags = pose_kernel()(
+        _read_only(gray),
+        _read_only(corners),
+        r,
+        t,
+        _read_only(object_points),
+        lens.K,
+        lens.D,
+        lens.code,
+        _params(model, clipped),
+        _STEEPEST_RO,
+        _WIDTHS_RO,
+        R,
+        reproj,
+        cov,
+    )
+    out: list[Solution] = []
+    for s in range(count):
+        if flags & (POSE_OK << (2 * s)):
+            c = cov[s] if flags & (COV_OK << (2 * s)) else None
+            out.append((Transform._trusted(R[s], t[s]), float(reproj[s]), c))
+    out.sort(key=lambda sol: sol[1])
+    return out

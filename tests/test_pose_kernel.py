@@ -1,0 +1,185 @@
+"""The compiled pose step (``pose_solutions.solve``) gives what the numpy forms give.
+
+``solve`` replaces ``estimate_poses`` followed by ``with_covariances`` in detection
+for speed. It is held to the stored results of every detection of
+tests/floor_cases.py (the same tolerances as tests/test_floor_equivalence.py:
+1e-9 relative, 1e-9 m and rad), with the compiled kernel loaded the way
+detection loads it (the module built ahead of time where there is one, numba
+otherwise), and to the numpy forms on lenses of every model, on solutions
+behind the camera, on degenerate quads and at the image's border.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from retrocam.camera_model import CameraModel
+from retrocam.detect import estimate_poses, marker_object_points
+from retrocam.geometry import Transform
+from retrocam.pose_covariance import clipped_near, model_for, with_covariances
+from retrocam.pose_solutions import beyond_kernels, solve
+from retrocam.sim.sensors import preset
+
+from .floor_cases import PATH
+from .test_floor_equivalence import _cases, _detections, _pose_of, _same, _same_pose
+
+MODEL = model_for("edges")
+
+
+@pytest.fixture(scope="module")
+def ref() -> dict[str, Any]:
+    if not PATH.exists():
+        pytest.skip("stored cases missing")
+    with np.load(PATH) as data:
+        return {k: data[k] for k in data.files}
+
+
+def test_every_stored_detection_gets_its_stored_poses_and_covariances(ref: dict[str, Any]) -> None:
+    checked = 0
+    for name, sensor, k in _cases(ref):
+        cams = {"color": preset(sensor).color, "ir": preset(sensor).ir}
+        for stream in ("color", "ir"):
+            gray = ref[f"{name}/{k}/{stream}/gray"]
+            raw = ref[f"{name}/{k}/{stream}/raw"]
+            for p in _detections(ref, name, k, stream):
+                corners = ref[p + "corners"]
+                obj = marker_object_points(float(ref[p + "size"]))
+                clipped = clipped_near(raw, corners)
+                got = solve(corners, obj, cams[stream], gray, MODEL, clipped)
+                assert len(got) == int(ref[p + "n"]), p
+                for i, (T, e, cov) in enumerate(got):
+                    _same_pose(T, _pose_of(ref, f"{p}{i}/"), p)
+                    _same(e, ref[f"{p}{i}/reproj"], p + " reprojection")
+                    _same(np.nan if cov is None else cov, ref[f"{p}{i}/cov"], f"{p}{i} cov")
+                checked += 1
+    assert checked >= 80
+
+
+def _numpy(corners: Any, size: float, cam: CameraModel, gray: Any, clipped: bool) -> list[Any]:
+    cands = estimate_poses(corners, size, cam)
+    obj = marker_object_points(size)
+    cands = with_covariances(cands, gray, corners, obj, cam, MODEL, clipped) if cands else ()
+    return [(c.T_cam_marker, c.reproj_px, c.cov) for c in cands]
+
+
+def _agree(a: list[Any], b: list[Any], what: str) -> None:
+    assert len(a) == len(b), what
+    for (Ta, ea, ca), (Tb, eb, cb) in zip(a, b, strict=True):
+        _same_pose(Ta, Tb, what)
+        _same(ea, eb, what + " reprojection")
+        _same(np.nan if ca is None else ca, np.nan if cb is None else cb, what + " cov")
+
+
+def _scene(cam: CameraModel, T: Transform, size: float, seed: int) -> tuple[Any, Any]:
+    """The marker's projected corners with 0.2 px noise, and a noisy image with a dark
+    square where the marker is (enough texture for the noise prior's statistics)."""
+    rng = np.random.default_rng(seed)
+    pts = T @ marker_object_points(size)
+    corners = cam.project(pts) + rng.normal(0.0, 0.2, (4, 2))
+    w, h = cam.size
+    gray = np.clip(rng.normal(180.0, 3.0, (h, w)), 0, 255).astype(np.uint8)
+    import cv2
+
+    cv2.fillConvexPoly(gray, np.round(corners).astype(np.int32), 30)
+    return corners, gray
+
+
+LENSES = {
+    "pinhole": CameraModel(640, 480, np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])),
+    "pinhole with skew": CameraModel(
+        640, 480, np.array([[600.0, 2.0, 320], [0, 610.0, 240], [0, 0, 1]])
+    ),
+    "plumb_bob": CameraModel(
+        1280,
+        720,
+        np.array([[910.0, 0, 640], [0, 905.0, 360], [0, 0, 1]]),
+        D=np.array([0.1, -0.25, 0.001, -0.002, 0.08]),
+    ),
+    "rational_polynomial": CameraModel(
+        512,
+        424,
+        np.array([[365.0, 0, 256], [0, 365.0, 212], [0, 0, 1]]),
+        "rational_polynomial",
+        np.array([0.09, -0.27, 0.0005, 0.001, 0.09, 0.01, -0.02, 0.03]),
+    ),
+    "equidistant": CameraModel(
+        848,
+        800,
+        np.array([[285.0, 0, 424], [0, 285.0, 400], [0, 0, 1]]),
+        "equidistant",
+        np.array([-0.01, 0.04, -0.04, 0.007]),
+    ),
+}
+
+
+@pytest.mark.parametrize("lens", sorted(LENSES))
+def test_every_lens_model_gives_the_numpy_forms(lens: str) -> None:
+    cam = LENSES[lens]
+    poses = [
+        Transform.from_euler_xyz((0.3, -0.2, 0.1), (0.05, -0.03, 0.9)),
+        Transform.from_euler_xyz((0.0, 0.05, 0.0), (-0.1, 0.08, 2.5)),  # far, ambiguous
+        Transform.from_euler_xyz((0.7, 0.0, 0.3), (0.15, 0.1, 0.6)),  # steep, off-centre
+    ]
+    for seed, T in enumerate(poses):
+        corners, gray = _scene(cam, T, 0.15, seed)
+        for clipped in (False, True):
+            want = _numpy(corners, 0.15, cam, gray, clipped)
+            assert want, (lens, seed)
+            got = solve(corners, marker_object_points(0.15), cam, gray, MODEL, clipped)
+            _agree(got, want, f"{lens} pose {seed} clipped {clipped}")
+
+
+def test_a_marker_at_the_image_border_and_an_image_smaller_than_a_patch() -> None:
+    cam = LENSES["pinhole"]
+    T = Transform.from_euler_xyz((0.2, 0.1, 0.0), (-0.47, -0.345, 1.0))
+    corners, gray = _scene(cam, T, 0.1, 3)
+    assert corners.min() < 10.0  # the patches are shifted inside the image
+    _agree(
+        solve(corners, marker_object_points(0.1), cam, gray, MODEL),
+        _numpy(corners, 0.1, cam, gray, False),
+        "border",
+    )
+    tiny = gray[:5, :5].copy()  # no patch fits: the model's floors
+    _agree(
+        solve(corners, marker_object_points(0.1), cam, tiny, MODEL),
+        _numpy(corners, 0.1, cam, tiny, False),
+        "tiny image",
+    )
+
+
+def test_a_quad_through_its_centre_has_poses_without_covariances() -> None:
+    cam = LENSES["pinhole"]
+    corners = np.array([[300.0, 200.0], [340.0, 200.0], [300.0, 240.0], [320.0, 220.0]])
+    gray = np.full((480, 640), 120, np.uint8)
+    got = solve(corners, marker_object_points(0.1), cam, gray, MODEL)
+    want = _numpy(corners, 0.1, cam, gray, False)
+    _agree(got, want, "degenerate quad")
+    assert all(cov is None for _, _, cov in got)
+
+
+def test_a_lens_beyond_eight_coefficients_is_left_to_the_numpy_forms() -> None:
+    K = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
+    D = np.r_[0.1, -0.2, 0.0, 0.0, 0.05, 0, 0, 0, 0.01, 0, 0, 0]
+    prism = CameraModel(640, 480, K, "opencv", D)
+    assert beyond_kernels(prism)
+    D[8] = 0.0
+    assert not beyond_kernels(CameraModel(640, 480, K, "opencv", D))
+    assert not beyond_kernels(LENSES["rational_polynomial"])
+
+
+def test_non_finite_corners_give_no_pose_or_the_numpy_error() -> None:
+    cam = LENSES["pinhole"]
+    gray = np.full((480, 640), 120, np.uint8)
+    corners = np.array([[300.0, 200.0], [np.nan, 200.0], [340.0, 240.0], [300.0, 240.0]])
+    try:
+        want: Any = _numpy(corners, 0.1, cam, gray, False)
+    except ValueError as exc:
+        want = exc
+    if isinstance(want, ValueError):
+        with pytest.raises(ValueError, match="NaN or infinite"):
+            solve(corners, marker_object_points(0.1), cam, gray, MODEL)
+    else:
+        _agree(solve(corners, marker_object_points(0.1), cam, gray, MODEL), want, "nan corner")
