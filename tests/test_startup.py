@@ -19,9 +19,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from retrocam import pose_solutions
 from retrocam.backends.replay import ReplayCamera
 from retrocam.cli import main as cli
-from retrocam.corners import aot, edge_kernels, refine
+from retrocam.corners import aot, edge_kernels, pose_kernels, refine
 from tests.conftest import FAKES, fusing_processor
 
 HEAVY = ("cv2", "numpy", "numba", "rosbags", "matplotlib", "zenoh", "retrocam.detect")
@@ -165,6 +166,52 @@ def test_the_built_kernel_gives_numbas_corners_bit_for_bit(
         ahead = getattr(module, aot.EXPORTS[np.dtype(args[0].dtype)])(*args)
         assert ahead.shape == out.shape
         assert ahead.tobytes() == out.tobytes()
+
+
+def test_the_built_pose_kernel_gives_numbas_poses_and_covariances_bit_for_bit(
+    built_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The per-detection pose kernel (pose_kernels.py) compiled ahead of time: every output
+    array equal to the last bit, on every detection of six pairs of each fake."""
+    module = aot.import_from(built_dir)
+    assert module is not None
+    calls: list[tuple[tuple[Any, ...], int]] = []
+
+    def numba_kernel() -> Callable[..., Any]:
+        def call(*args: Any) -> Any:
+            flags = pose_kernels.solve_detection(*args)
+            calls.append((tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args), flags))
+            return flags
+
+        return call
+
+    monkeypatch.setattr(pose_solutions, "pose_kernel", numba_kernel)
+    processor = fusing_processor()
+    for name in ("d435.mcap", "kinect2.mcap"):
+        with ReplayCamera("aot", source=FAKES / name, speed=0) as cam:
+            for _ in range(6):
+                processor.process(cam.read())
+    assert len(calls) >= 40
+    for args, flags in calls:
+        outs = [np.full_like(a, np.nan) for a in args[-3:]]
+        inputs = [_read_only_copy(a) for a in args[:-3]]
+        assert module.solve_detection(*inputs, *outs) == flags
+        (R, reproj, cov), (R_jit, reproj_jit, cov_jit) = outs, args[-3:]
+        # Only what the flags say was written is compared (the rest is np.empty's).
+        for s in range(R.shape[0]):
+            if flags & (pose_kernels.POSE_OK << (2 * s)):
+                assert R[s].tobytes() == R_jit[s].tobytes()
+                assert reproj[s].tobytes() == reproj_jit[s].tobytes()
+            if flags & (pose_kernels.COV_OK << (2 * s)):
+                assert cov[s].tobytes() == cov_jit[s].tobytes()
+
+
+def _read_only_copy(a: Any) -> Any:
+    if not isinstance(a, np.ndarray):
+        return a
+    out = a.copy()
+    out.flags.writeable = False
+    return out
 
 
 def test_a_replay_with_the_built_kernel_never_imports_numba(built_dir: Path) -> None:
