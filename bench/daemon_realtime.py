@@ -14,6 +14,7 @@ The clips are rendered once with the synthetic cameras at 30 fps (--frames
 pairs each, compressed like fakes/: JPEG colour, lossless IR) into --cache.
 
     python bench/daemon_realtime.py [--seconds 20] [--frames 30] [--cache /tmp/retrocam-bench]
+        [--search full|roi] [--opencv-threads N]
 """
 
 from __future__ import annotations
@@ -77,6 +78,12 @@ def main() -> None:
     ap.add_argument("--warmup", type=float, default=2.0, help="seconds left out of the figures")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/retrocam-bench"))
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument(
+        "--search", choices=["full", "roi"], default="full", help="detection.search.mode"
+    )
+    ap.add_argument(
+        "--opencv-threads", type=int, help="pipeline.opencv_threads (default: OpenCV's own)"
+    )
     args = ap.parse_args()
     d435, kinect = clip(args.cache, "d435", args.frames), clip(args.cache, "kinect2", args.frames)
     cfg = parse_config(
@@ -96,7 +103,8 @@ def main() -> None:
                 },
             },
             "markers": {"sizes_m": {23: 0.10}},
-            "pipeline": {"workers": args.workers},
+            "detection": {"search": {"mode": args.search}},
+            "pipeline": {"workers": args.workers, "opencv_threads": args.opencv_threads},
             "outputs": [{"jsonl": "/dev/null"}],  # replaced by the timed Zenoh output below
         },
         "bench",
@@ -135,7 +143,8 @@ def main() -> None:
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     )
     print(
-        f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, {args.workers} workers"
+        f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, {args.workers} workers, "
+        f"search {args.search}, OpenCV threads {args.opencv_threads or 'default'}"
     )
     for name in daemon.runners:
         pairs = stats1[name].pairs_in - stats0[name].pairs_in

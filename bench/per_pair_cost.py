@@ -16,9 +16,11 @@ functions the pipeline calls:
   noise of detection itself);
 - refinement, edges: the SUBPIX above plus ``refine_edges``, which starts from
   SUBPIX's corners; ``refine_edges`` alone is what the edges refinement adds;
-- poses: ``estimate_poses`` (IPPE and both solutions' reprojection errors) and
-  ``clipped_near``, for every detection of both streams;
-- covariance: ``with_covariances``, for every detection of both streams;
+- poses and covariances: ``pose_solutions.solve`` (OpenCV's IPPE, then one
+  compiled call for both solutions' reprojection errors, the corner-noise
+  prior and the covariances) and ``clipped_near``, for every detection of both
+  streams (the numpy forms, ``estimate_poses`` and ``with_covariances``, are
+  timed the same way for a lens they are still used for: coefficients beyond 8);
 - fusion: ``fuse`` (``weights: covariance``);
 - tracker: ``TrackerStage.process`` (the pair of each round that starts the
   tracks is left out: a track starts once, it is stepped on every pair).
@@ -27,8 +29,8 @@ functions the pipeline calls:
 
 The budget line is what the refinement and the filter add to every pair
 (the edges line fits and the tracker), against the 1 ms allowed; the line
-after it adds covariance and fusion, and the floor line is everything a pair
-costs after OpenCV's detection (poses, covariance, fusion and tracker). Every figure is CPU time of the calling
+after it adds poses with covariances and fusion, and the floor line is everything a
+pair costs after OpenCV's detection (poses, covariance, fusion and tracker). Every figure is CPU time of the calling
 thread, with OpenCV on one thread so that all of its work is counted there,
 in microseconds per pair (both streams): the median and the 90th percentile
 over all pairs and rounds, with the load average the runs had. On a shared
@@ -238,6 +240,7 @@ def _measure(sensor: str, pairs: list[FramePair], rounds: int) -> _Figures:
                 _timing(retrocam.detect, "refine_edges", refine),
                 _timing(retrocam.detect, "with_covariances", cov),
                 _timing(retrocam.detect, "estimate_poses", poses),
+                _timing(retrocam.detect, "solve_poses", poses),
                 _timing(retrocam.detect, "clipped_near", poses),
                 _timing(retrocam.pipeline.processor, "fuse", fusion),
             ):
@@ -305,7 +308,7 @@ def main() -> None:
             seen = fig.of("markers")
             line_fits, tracker = fig.of("line_fits"), fig.of("tracker")
             budget = line_fits + tracker
-            added = budget + fig.of("covariance") + fig.of("fusion")
+            added = budget + fig.of("poses") + fig.of("covariance") + fig.of("fusion")
             print(
                 f"{sensor}, {markers} marker(s) in both streams ({seen.mean():.2f} fused per "
                 f"pair); load average {load0} before, {_load()} after"
@@ -319,12 +322,12 @@ def main() -> None:
             )
             print(_row("refinement: edges (SUBPIX + line fits)", fig.of("subpix") + line_fits))
             print(_row("  line fits alone (what edges adds)", line_fits))
-            print(_row("poses (estimate_poses, clipped_near)", fig.of("poses")))
-            print(_row("covariance (with_covariances)", fig.of("covariance")))
+            print(_row("poses and covariances (solve, clipped_near)", fig.of("poses")))
+            print(_row("  numpy covariance (with_covariances)", fig.of("covariance")))
             print(_row("fusion (fuse, weights: covariance)", fig.of("fusion")))
             print(_row("tracker (TrackerStage.process)", tracker))
             print(_row("line fits + tracker", budget, f"budget {BUDGET_US:.0f}"))
-            print(_row("line fits + covariance + fusion + tracker", added))
+            print(_row("line fits + poses + covariance + fusion + tracker", added))
             floor = fig.of("poses") + fig.of("covariance") + fig.of("fusion") + tracker
             print(_row("floor: poses + covariance + fusion + tracker", floor))
             print(_row("whole pair, edges (PairProcessor.process)", fig.of("pair_edges")))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
@@ -136,12 +137,27 @@ def test_a_flood_of_bad_requests_is_not_a_flood_of_log_lines(
     from retrocam.foxglove.logs import BURST, limit_client_logs
 
     limit = limit_client_logs()
+    # A fresh window (the limit is the process's; an earlier test's lines may have
+    # started one that would end mid-flood and let another BURST through).
+    with limit._lock:
+        limit._start, limit._passed = time.monotonic(), 0
     before = limit.suppressed
     caplog.set_level(logging.INFO)
-    flood = StalledClient(output.port, [])
-    for _ in range(200):
-        flood.send_text("{not json")
-    wait_until(lambda: limit.suppressed - before >= 200 - BURST)
+    # The server answers each bad request with a status message; a client whose replies
+    # pile up faster than they are written is dropped as too slow (the SDK's backlog),
+    # which under load happened mid-flood. So the flood stops where the server closed
+    # it, and what is checked is the log lines of the requests that reached it.
+    flood = StalledClient(output.port, [], rcvbuf=1 << 20)
+    with contextlib.suppress(BrokenPipeError, ConnectionResetError):
+        for _ in range(200):
+            flood.send_text("{not json")
+    counts = [-1]
+
+    def settled() -> bool:
+        counts.append(limit.suppressed)
+        return counts[-1] == counts[-2] and counts[-1] - before >= 100
+
+    wait_until(settled, timeout=10.0)
     flood.close()
     about_requests = [r for r in caplog.records if "Invalid message" in r.getMessage()]
     assert len(about_requests) <= BURST
