@@ -26,6 +26,7 @@ import resource
 import threading
 import time
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -44,7 +45,7 @@ def clip(cache: Path, preset: str, frames: int) -> Path:
         return path
     cache.mkdir(parents=True, exist_ok=True)
     print(f"rendering {frames} {preset} pairs into {path} ...", flush=True)
-    ir = "jpeg" if preset == "d435" else "png"
+    ir: Literal["jpeg", "png"] = "jpeg" if preset == "d435" else "png"
     with SyntheticCamera(preset, preset=preset, frames=frames, fps=30, speed=0, seed=7) as cam:
         scene = cam.scene_description()
         with RecordingWriter(path, WriterOptions("jpeg", ir, 85), scene) as w:
