@@ -14,7 +14,7 @@ The clips are rendered once with the synthetic cameras at 30 fps (--frames
 pairs each, compressed like fakes/: JPEG colour, lossless IR) into --cache.
 
     python bench/daemon_realtime.py [--seconds 20] [--frames 30] [--cache /tmp/retrocam-bench]
-        [--search full|roi] [--opencv-threads N]
+        [--search full|roi] [--opencv-threads N] [--color-decode bgr|grey]
 """
 
 from __future__ import annotations
@@ -85,6 +85,12 @@ def main() -> None:
     ap.add_argument(
         "--opencv-threads", type=int, help="pipeline.opencv_threads (default: OpenCV's own)"
     )
+    ap.add_argument(
+        "--color-decode",
+        choices=["bgr", "grey"],
+        default="bgr",
+        help="the replay cameras' color_decode (grey: no output here needs colour)",
+    )
     args = ap.parse_args()
     d435, kinect = clip(args.cache, "d435", args.frames), clip(args.cache, "kinect2", args.frames)
     cfg = parse_config(
@@ -95,12 +101,14 @@ def main() -> None:
                     "source": str(d435),
                     "loop": True,
                     "queue": "drop_oldest",
+                    "color_decode": args.color_decode,
                 },
                 "kinect2": {
                     "backend": "replay",
                     "source": str(kinect),
                     "loop": True,
                     "queue": "drop_oldest",
+                    "color_decode": args.color_decode,
                 },
             },
             "markers": {"sizes_m": {23: 0.10}},
@@ -145,7 +153,8 @@ def main() -> None:
     )
     print(
         f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, {args.workers} workers, "
-        f"search {args.search}, OpenCV threads {args.opencv_threads or 'default'}"
+        f"search {args.search}, OpenCV threads {args.opencv_threads or 'default'}, "
+        f"colour decoded to {args.color_decode}"
     )
     for name in daemon.runners:
         pairs = stats1[name].pairs_in - stats0[name].pairs_in
