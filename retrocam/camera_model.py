@@ -188,8 +188,11 @@ class CameraModel:
 
     @cached_property
     def is_rectified(self) -> bool:
-        """True when every distortion coefficient is zero (read once: ``D`` is read-only)."""
-        return bool(np.all(self.D == 0))
+        """True when the lens is a pinhole: every coefficient zero (read once: ``D`` is
+        read-only) of a polynomial model. An equidistant lens with zero coefficients is
+        the ideal fisheye (``theta_d = theta``), not a pinhole: ``project`` maps it so, and
+        so must ``normalize`` and the compiled kernels."""
+        return self.distortion_model != "equidistant" and bool(np.all(self.D == 0))
 
     def projection_matrix(self) -> FloatArray:
         """The 3x4 ``P = [K | 0]`` used for an unrectified monocular camera_info."""

@@ -332,8 +332,7 @@ class MarkerDetector:
         self._noise_model = model_for(self.cfg.refinement)
         # Marker id to its cells; filled as ids are seen (a dict item write is atomic).
         self._cells: dict[int, NDArray[np.bool_]] = {}
-        if self.cfg.refinement == "edges":
-            warm_up()
+        warm_up(refinement=self.cfg.refinement == "edges")
 
     def _detector(self) -> cv2.aruco.ArucoDetector:
         # One ArucoDetector per thread: detect() is then safe to call concurrently without

@@ -19,7 +19,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from .camera_model import CameraModel
 from .corners.aot import pose_kernel
@@ -78,7 +78,7 @@ def beyond_kernels(camera: CameraModel) -> bool:
 
 def solve(
     corners_px: FloatArray,
-    object_points: FloatArray,
+    object_points: ArrayLike,
     camera: CameraModel,
     gray: NDArray[np.uint8],
     model: CornerNoiseModel,
@@ -91,13 +91,19 @@ def solve(
     ``clipped``: the sensor's image clips next to the corners (``clipped_near``).
 
     Raises:
-        ValueError: IPPE gave a non-finite translation.
+        ValueError: IPPE gave a non-finite translation; ``gray`` is not an 8-bit image.
     """
+    # The compiled module takes exactly these types (aot.py); anything else would be
+    # read as them, not converted.
+    if gray.dtype != np.uint8 or gray.ndim != 2:
+        msg = f"the pose step reads an 8-bit grey image, got {gray.dtype} {gray.shape}"
+        raise ValueError(msg)
+    obj = np.ascontiguousarray(object_points, dtype=np.float64).reshape(4, 3)
     corners = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
     norm = camera.normalize(corners).reshape(-1, 1, 2)
     try:
         count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            object_points.reshape(-1, 1, 3), norm, _EYE3, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+            obj.reshape(-1, 1, 3), norm, _EYE3, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
         )
     except cv2.error:
         return []
@@ -119,7 +125,7 @@ def solve(
         _read_only(corners),
         r,
         t,
-        _read_only(object_points),
+        _read_only(obj),
         lens.K,
         lens.D,
         lens.code,

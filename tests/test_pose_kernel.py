@@ -5,8 +5,9 @@ for speed. It is held to the stored results of every detection of
 tests/floor_cases.py (the same tolerances as tests/test_floor_equivalence.py:
 1e-9 relative, 1e-9 m and rad), with the compiled kernel loaded the way
 detection loads it (the module built ahead of time where there is one, numba
-otherwise), and to the numpy forms on lenses of every model, on solutions
-behind the camera, on degenerate quads and at the image's border.
+otherwise), and to the numpy forms on lenses of every model, on degenerate
+quads and at the image's border: to 1e-9, but covariances through a
+distorting lens to 1e-7 (``DISTORTED_REL`` says why).
 """
 
 from __future__ import annotations
@@ -65,12 +66,30 @@ def _numpy(corners: Any, size: float, cam: CameraModel, gray: Any, clipped: bool
     return [(c.T_cam_marker, c.reproj_px, c.cov) for c in cands]
 
 
-def _agree(a: list[Any], b: list[Any], what: str) -> None:
+#: Covariances through a distorting lens: the lens's 2x2 Jacobian is a forward
+#: difference (step 1e-6) of the projection, and the kernel's projection (Horner form)
+#: and OpenCV's (power sums, times 1/r) differ by up to 2e-13 px, which the step turns
+#: into 2e-9 relative on strong lenses (fisheye at 58 degrees). The difference itself is
+#: only good to about 1e-6, so 1e-7 still tells a changed method from rounding.
+DISTORTED_REL = 1e-7
+
+
+def _close(a: Any, b: Any, what: str, rel: float) -> None:
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    assert x.shape == y.shape, what
+    if np.all(np.isnan(y)):
+        assert np.all(np.isnan(x)), f"{what}: expected none"
+        return
+    err = float(np.max(np.abs(x - y))) / max(float(np.max(np.abs(y))), 1e-300)
+    assert err <= rel, f"{what}: {err:.2e} relative"
+
+
+def _agree(a: list[Any], b: list[Any], what: str, cov_rel: float = 1e-9) -> None:
     assert len(a) == len(b), what
     for (Ta, ea, ca), (Tb, eb, cb) in zip(a, b, strict=True):
         _same_pose(Ta, Tb, what)
         _same(ea, eb, what + " reprojection")
-        _same(np.nan if ca is None else ca, np.nan if cb is None else cb, what + " cov")
+        _close(np.nan if ca is None else ca, np.nan if cb is None else cb, what + " cov", cov_rel)
 
 
 def _scene(cam: CameraModel, T: Transform, size: float, seed: int) -> tuple[Any, Any]:
@@ -123,13 +142,69 @@ def test_every_lens_model_gives_the_numpy_forms(lens: str) -> None:
         Transform.from_euler_xyz((0.0, 0.05, 0.0), (-0.1, 0.08, 2.5)),  # far, ambiguous
         Transform.from_euler_xyz((0.7, 0.0, 0.3), (0.15, 0.1, 0.6)),  # steep, off-centre
     ]
+    rel = 1e-9 if cam.is_rectified else DISTORTED_REL
     for seed, T in enumerate(poses):
         corners, gray = _scene(cam, T, 0.15, seed)
         for clipped in (False, True):
             want = _numpy(corners, 0.15, cam, gray, clipped)
             assert want, (lens, seed)
             got = solve(corners, marker_object_points(0.15), cam, gray, MODEL, clipped)
-            _agree(got, want, f"{lens} pose {seed} clipped {clipped}")
+            _agree(got, want, f"{lens} pose {seed} clipped {clipped}", rel)
+
+
+def test_strong_lenses_at_wide_angles_agree_within_the_forward_differences_reach() -> None:
+    fisheye = LENSES["equidistant"]
+    wide = CameraModel(
+        1280,
+        800,
+        np.array([[400.0, 0, 640], [0, 400.0, 400], [0, 0, 1]]),
+        "rational_polynomial",
+        np.array([2.5, 0.8, 0.0, 0.0, 0.02, 2.9, 1.5, 0.15]),
+    )
+    for cam, T, seed in (
+        (fisheye, Transform.from_euler_xyz((0.4, -0.6, 0.2), (1.3, 0.9, 1.0)), 7),
+        (wide, Transform.from_euler_xyz((0.3, 0.4, 0.1), (0.9, -0.5, 0.8)), 2),
+    ):
+        corners, gray = _scene(cam, T, 0.15, seed)
+        want = _numpy(corners, 0.15, cam, gray, False)
+        assert want
+        got = solve(corners, marker_object_points(0.15), cam, gray, MODEL)
+        _agree(got, want, cam.distortion_model, DISTORTED_REL)
+
+
+def test_an_equidistant_lens_without_coefficients_is_the_ideal_fisheye_not_a_pinhole() -> None:
+    # All four coefficients zero: theta_d = theta. project() maps it so; normalize() and
+    # the kernels once took it for a pinhole (is_rectified), and a pose then reprojected
+    # 11 px off in the numpy forms while the kernel's matched its own wrong pose.
+    K = np.array([[285.0, 0, 424], [0, 285.0, 400], [0, 0, 1]])
+    cam = CameraModel(848, 800, K, "equidistant", np.zeros(4))
+    assert not cam.is_rectified
+    pts = np.array([[0.3, -0.2, 0.9], [-0.6, 0.4, 0.5], [0.0, 0.0, 2.0]])
+    px = cam.project(pts)
+    xy = cam.normalize(px)
+    assert np.allclose(xy, pts[:, :2] / pts[:, 2:], atol=1e-9)
+    T = Transform.from_euler_xyz((0.3, -0.2, 0.1), (0.4, -0.3, 0.9))
+    corners, gray = _scene(cam, T, 0.15, 4)
+    got = solve(corners, marker_object_points(0.15), cam, gray, MODEL)
+    want = _numpy(corners, 0.15, cam, gray, False)
+    _agree(got, want, "ideal fisheye", DISTORTED_REL)
+    assert got[0][1] < 1.0  # reprojects onto the noisy corners (0.2 px), not 11 px off
+
+
+def test_inputs_of_other_types_are_converted_or_refused_not_misread() -> None:
+    cam = LENSES["pinhole"]
+    T = Transform.from_euler_xyz((0.3, -0.2, 0.1), (0.05, -0.03, 0.9))
+    corners, gray = _scene(cam, T, 0.15, 1)
+    obj = marker_object_points(0.15)
+    for odd in (obj.astype(np.float32), obj.reshape(4, 1, 3), np.asfortranarray(obj)):
+        # The same values as (4, 3) doubles: 0.075 m in float32 is a slightly other marker.
+        want = solve(corners, np.array(odd, dtype=np.float64).reshape(4, 3), cam, gray, MODEL)
+        assert want
+        _agree(solve(corners, odd, cam, gray, MODEL), want, f"points {odd.dtype} {odd.shape}")
+    with pytest.raises(ValueError, match="8-bit grey"):
+        solve(corners, obj, cam, gray.astype(np.uint16), MODEL)
+    with pytest.raises(ValueError, match="8-bit grey"):
+        solve(corners, obj, cam, np.dstack([gray] * 3), MODEL)
 
 
 def test_a_marker_at_the_image_border_and_an_image_smaller_than_a_patch() -> None:

@@ -44,32 +44,37 @@ log = logging.getLogger(__name__)
 WARM_DTYPES = (np.uint8, np.uint16)
 
 
-def warm_up() -> None:
-    """Compile (or load from numba's cache) the kernel for the image types detection reads.
+def warm_up(refinement: bool = True) -> None:
+    """Compile (or load from numba's cache) the kernels detection calls: the pose kernel
+    (every detection) and, with ``refinement``, the corner refinement's for the image
+    types detection reads.
 
-    Once per process; ``MarkerDetector`` calls it when it is built for the ``edges``
-    refinement, so that the daemon does it before it reports ready and the first
-    pair does not wait for the compiler (seconds on a fresh installation; from the
-    cache about 0.5 s of CPU, most of it numba setting up its compiler once,
-    whatever is loaded, and 0.06 s for each image type).
+    Once per process and part; ``MarkerDetector`` calls it when it is built (with
+    ``refinement`` for the ``edges`` refinement), so that the daemon does it before it
+    reports ready and the first pair does not wait for the compiler (seconds on a
+    fresh installation; from the cache about 0.5 s of CPU, most of it numba setting up
+    its compiler once, whatever is loaded, and 0.06 s for each image type).
     """
-    global _warm  # noqa: PLW0603 - once per process
+    global _warm, _warm_pose  # noqa: PLW0603 - once per process
     with _WARM_LOCK:
-        if _warm:
+        if _warm or (_warm_pose and not refinement):
             return
         started = time.monotonic()
-        quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])
-        cells = np.zeros((1, 6, 6), dtype=np.bool_)
-        cells[0, 2:4, 2:4] = True
-        for dtype in WARM_DTYPES:
-            img = np.full((32, 32), 200, dtype=dtype)
-            img[8:24, 8:24] = 20
-            refine_edges(img, quad, 6, gamma=2.2, bits=cells)
-        _warm_pose_kernel()
-        _warm = True
+        if not _warm_pose:
+            _warm_pose_kernel()
+            _warm_pose = True
+        if refinement:
+            quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])
+            cells = np.zeros((1, 6, 6), dtype=np.bool_)
+            cells[0, 2:4, 2:4] = True
+            for dtype in WARM_DTYPES:
+                img = np.full((32, 32), 200, dtype=dtype)
+                img[8:24, 8:24] = 20
+                refine_edges(img, quad, 6, gamma=2.2, bits=cells)
+            _warm = True
         took = time.monotonic() - started
         if took > 2.0:
-            log.info("corner refinement compiled in %.0f s (once; numba caches it)", took)
+            log.info("detection kernels compiled in %.0f s (once; numba caches them)", took)
 
 
 def _warm_pose_kernel() -> None:
@@ -105,4 +110,5 @@ def _warm_pose_kernel() -> None:
 
 
 _warm = False
+_warm_pose = False
 _WARM_LOCK = threading.Lock()
