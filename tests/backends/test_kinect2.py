@@ -168,15 +168,14 @@ rec.stop()
 colour.stop()
 rec.close()
 colour.close()
-dev.close()
+# No device is closed: after a Recorder had been attached, Debian's OpenNI2 2.2.0.33
+# crashed in oniDeviceClose (the Dummy's or the player's) in about 1 run in 13, and in
+# its shutdown (seen with every order of closing tried). The recording is complete once
+# the recorder is closed, so the process ends by os._exit, which closes nothing.
 played = runtime.open_file(__import__("pathlib").Path(path))
 stream = played.create_color_stream()
 out = {"is_file": bool(played.is_file()), "frames": stream.get_number_of_frames()}
-stream.close()
-played.close()
 print(json.dumps(out), flush=True)
-# Debian's OpenNI2 2.2.0.33 crashes in its shutdown after a Recorder was used (seen with
-# every order of closing tried); the recording is complete by now, so skip the shutdown.
 import os
 os._exit(0)
 """
