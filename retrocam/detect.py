@@ -39,7 +39,7 @@ from .frames import Frame, Stream
 from .geometry import FloatArray, Transform
 from .ir_preprocess import ToneMapConfig, describe_tone_map, suppress_dots, tone_map
 from .pose_covariance import clipped_near, model_for, with_covariances
-from .pose_solutions import beyond_kernels
+from .pose_solutions import NORMALISED_K, beyond_kernels
 from .pose_solutions import solve as solve_poses
 from .schema import check, positive
 
@@ -265,10 +265,6 @@ def _object_points(size_m: float) -> FloatArray:
     return out
 
 
-_EYE3 = np.eye(3)
-_EYE3.setflags(write=False)
-
-
 def estimate_poses(
     corners_px: FloatArray, size_m: float, camera: CameraModel
 ) -> tuple[PoseCandidate, ...]:
@@ -282,7 +278,7 @@ def estimate_poses(
     norm = camera.normalize(corners_px).reshape(-1, 1, 2)
     try:
         count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            obj.reshape(-1, 1, 3), norm, _EYE3, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+            obj.reshape(-1, 1, 3), norm, NORMALISED_K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
         )
     except cv2.error:
         return ()

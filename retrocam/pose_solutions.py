@@ -31,8 +31,10 @@ from .pose_covariance import _STEEPEST, _WIDTHS, CornerNoiseModel
 #: A pose solution: the pose, its RMS reprojection error (px), its covariance or None.
 Solution = tuple[Transform, float, FloatArray | None]
 
-_EYE3 = np.eye(3)
-_EYE3.setflags(write=False)
+#: The camera matrix IPPE is given: the corners are undistorted to normalised
+#: coordinates first, so every lens model is solved the same way.
+NORMALISED_K = np.eye(3)
+NORMALISED_K.setflags(write=False)
 _STEEPEST_RO = np.ascontiguousarray(_STEEPEST, dtype=np.float64)
 _WIDTHS_RO = np.ascontiguousarray(_WIDTHS, dtype=np.float64)
 _STEEPEST_RO.setflags(write=False)
@@ -103,7 +105,7 @@ def solve(
     norm = camera.normalize(corners).reshape(-1, 1, 2)
     try:
         count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            obj.reshape(-1, 1, 3), norm, _EYE3, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+            obj.reshape(-1, 1, 3), norm, NORMALISED_K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
         )
     except cv2.error:
         return []

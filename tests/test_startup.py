@@ -122,6 +122,15 @@ def built_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return where
 
 
+def _detect_in_the_fakes() -> None:
+    """Six pairs of each fake through both detectors and fusion."""
+    processor = fusing_processor()
+    for name in ("d435.mcap", "kinect2.mcap"):
+        with ReplayCamera("aot", source=FAKES / name, speed=0) as cam:
+            for _ in range(6):
+                processor.process(cam.read())
+
+
 def _kernel_calls(monkeypatch: pytest.MonkeyPatch) -> list[tuple[tuple[Any, ...], Any]]:
     """``refine_all``'s arguments and results (numba's, JIT) for the fakes' pairs.
 
@@ -139,11 +148,7 @@ def _kernel_calls(monkeypatch: pytest.MonkeyPatch) -> list[tuple[tuple[Any, ...]
         return call
 
     monkeypatch.setattr(refine, "refine_all_for", numba_kernel)
-    processor = fusing_processor()
-    for name in ("d435.mcap", "kinect2.mcap"):
-        with ReplayCamera("aot", source=FAKES / name, speed=0) as cam:
-            for _ in range(6):
-                processor.process(cam.read())
+    _detect_in_the_fakes()
     # float32 (a caller's float image; frames never hold one): the Kinect IR calls again.
     for args, _ in [c for c in calls if c[0][0].dtype == np.uint16]:
         img = args[0].astype(np.float32)
@@ -186,11 +191,7 @@ def test_the_built_pose_kernel_gives_numbas_poses_and_covariances_bit_for_bit(
         return call
 
     monkeypatch.setattr(pose_solutions, "pose_kernel", numba_kernel)
-    processor = fusing_processor()
-    for name in ("d435.mcap", "kinect2.mcap"):
-        with ReplayCamera("aot", source=FAKES / name, speed=0) as cam:
-            for _ in range(6):
-                processor.process(cam.read())
+    _detect_in_the_fakes()
     assert len(calls) >= 40
     for args, flags in calls:
         outs = [np.full_like(a, np.nan) for a in args[-3:]]

@@ -26,14 +26,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from .aot import pose_kernel
-from .lens import LENS_NONE
-from .pose_layout import N_PARAMS, P_PRIOR_DOF
 from .refine import refine_edges
 
 log = logging.getLogger(__name__)
@@ -78,35 +73,21 @@ def warm_up(refinement: bool = True) -> None:
 
 
 def _warm_pose_kernel() -> None:
-    """Load the pose kernel (pose_kernels.py) with the types ``pose_solutions.solve``
-    passes: every input read-only, 8-bit image, one solution of a 10 cm marker."""
-
-    def ro(a: NDArray[np.float64] | NDArray[np.uint8]) -> Any:
-        a.setflags(write=False)
-        return a
+    """Load the pose kernel (pose_kernels.py) by the call detection makes: ``solve`` on
+    one 10 cm marker seen head-on by a pinhole, so the signature loaded is the one every
+    detection uses (imported here, not at the top: ``retrocam.pose_solutions`` sits above
+    this package)."""
+    from ..camera_model import CameraModel
+    from ..pose_covariance import model_for
+    from ..pose_solutions import solve
 
     img = np.full((64, 64), 200, np.uint8)
     img[16:48, 16:48] = 20
     h = 0.05
     obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-    params = np.zeros(N_PARAMS)
-    params[P_PRIOR_DOF] = 4.0
-    pose_kernel()(
-        ro(img),
-        ro(np.array([[16.0, 16.0], [48.0, 16.0], [48.0, 48.0], [16.0, 48.0]])),
-        ro(np.zeros((1, 3))),
-        ro(np.array([[0.0, 0.0, 1.0]])),
-        ro(obj),
-        ro(np.array([[320.0, 0.0, 32.0], [0.0, 320.0, 32.0], [0.0, 0.0, 1.0]])),
-        ro(np.zeros(8)),
-        LENS_NONE,
-        ro(params),
-        ro(np.linspace(0.0, 0.5, 8)),
-        ro(np.linspace(8.0, 0.2, 8)),
-        np.empty((1, 3, 3)),
-        np.empty(1),
-        np.empty((1, 6, 6)),
-    )
+    camera = CameraModel(64, 64, np.array([[320.0, 0.0, 32.0], [0.0, 320.0, 32.0], [0, 0, 1]]))
+    corners = np.array([[16.0, 16.0], [48.0, 16.0], [48.0, 48.0], [16.0, 48.0]])
+    solve(corners, obj, camera, img, model_for("edges"))
 
 
 _warm = False
