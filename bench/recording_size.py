@@ -24,7 +24,7 @@ from pathlib import Path
 
 from retrocam.backends.synthetic import SyntheticCamera
 from retrocam.frames import FramePair
-from retrocam.recording import writer as writer_module
+from retrocam.recording import mcap_file
 from retrocam.recording.writer import RecordingWriter, WriterOptions
 
 
@@ -56,12 +56,12 @@ def main() -> None:
     chunkings.append(("lz4", "lz4", None))
     print(f"{len(pairs)} D435 pairs, load average {os.getloadavg()[0]:.2f}")
     print(f"{'images':7} {'chunks':8} {'size MB':>8} {'MB/pair':>8} {'CPU ms/pair':>12}")
-    default_level = writer_module.ZSTD_LEVEL
+    default_level = mcap_file.ZSTD_LEVEL
     with tempfile.TemporaryDirectory() as tmp:
         n = 0
         for storage in ("none", "png", "jpeg"):
             for label, kind, level in chunkings:
-                writer_module.ZSTD_LEVEL = default_level if level is None else level
+                mcap_file.ZSTD_LEVEL = default_level if level is None else level
                 options = WriterOptions.preset(storage, chunk_compression=kind)  # type: ignore[arg-type]
                 sizes, cpus = [], []
                 for _ in range(args.rounds):
@@ -76,7 +76,7 @@ def main() -> None:
                     f"{images:7} {label:8} {size / 1e6:8.1f} {size / 1e6 / len(pairs):8.2f} "
                     f"{cpu_ms:12.1f}"
                 )
-    writer_module.ZSTD_LEVEL = default_level
+    mcap_file.ZSTD_LEVEL = default_level
 
 
 if __name__ == "__main__":

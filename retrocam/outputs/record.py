@@ -40,8 +40,8 @@ from ..contract import result_json
 from ..errors import RecordingError
 from ..recording import RecordingWriter, WriterOptions
 from ..recording.detections import TypedDetections, write_detections
+from ..recording.mcap_file import ChunkCompression
 from ..recording.recover import recover_leftovers
-from ..recording.writer import ChunkCompression
 from ..result import PairResult
 from ..ros2.tf import StaticTf
 from ..schema import check, in_range, positive

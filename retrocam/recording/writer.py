@@ -36,7 +36,7 @@ MCAP specification has it: the chunk record names its compression, its
 ``uncompressed_crc`` is the CRC-32 of the uncompressed records (retrocam fills
 it in; rosbags writes 0) and its records field holds the compressed bytes.
 rosbags' own MCAP writer compresses only with zstd at its default level and
-never with lz4, so ``_CrcMcapWriter`` sets the compressor itself.
+never with lz4, so ``_CrcMcapWriter`` (mcap_file.py) sets the compressor itself.
 
 **rosbag2 metadata.** A single-file recording is written as
 ``NAME.mcap.partial/NAME.mcap.partial.mcap`` and renamed when finished;
@@ -52,16 +52,12 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import shutil
-import zlib
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import yaml
 from rosbags.interfaces import (
     Qos,
     QosDurability,
@@ -71,7 +67,6 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.rosbag2.storage_mcap import McapWriter
 
 from .. import __version__
 from ..errors import RecordingError
@@ -80,6 +75,13 @@ from ..frames import FramePair
 from ..schema import check, in_range
 from .foxglove_msgs import writing_store
 from .images import compress_image, image_to_msg
+from .mcap_file import (
+    CHUNK_COMPRESSIONS,
+    ChunkCompression,
+    _CrcMcapWriter,
+    ros_distro,
+    rosbag2_metadata,
+)
 from .messages import camera_info, string_message, tf_message, transform_stamped
 
 FORMAT_NAME = "retrocam-recording"
@@ -87,12 +89,6 @@ FORMAT_VERSION = 1
 DESCRIPTION_TOPIC = "/retrocam/recording"
 
 ImageStorage = Literal["raw", "jpeg", "png"]
-ChunkCompression = Literal["zstd", "lz4", "none"]
-CHUNK_COMPRESSIONS: tuple[ChunkCompression, ...] = ("zstd", "lz4", "none")
-
-#: zstd's level for chunks. On 20 raw D435 pairs (bench/recording_size.py, docs/recordings.md)
-#: level 1 made 17.8 MB of 63.5 MB for 7 ms of CPU per pair, level 3 16.9 MB for 21 ms.
-ZSTD_LEVEL = 1
 
 
 @dataclass(frozen=True)
@@ -152,101 +148,6 @@ def _latched_qos() -> Qos:
 #: raw colour image and its IR); ``_CrcMcapWriter.hold`` defers that to the pair's end, so a
 #: chunk always holds whole pairs (a raw 1080p pair makes one chunk of about 7 MB).
 CHUNK_BYTES = 1 << 19
-
-
-def _compressor(kind: ChunkCompression) -> tuple[str, Callable[[bytes], bytes]]:
-    """MCAP's name of the chunk compression and the function that compresses a chunk."""
-    if kind == "zstd":
-        import zstandard
-
-        return "zstd", zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress
-    if kind == "lz4":
-        import lz4.frame  # type: ignore[import-untyped]
-
-        return "lz4", lz4.frame.compress
-    return "", bytes
-
-
-def rosbag2_metadata(text: str, file_name: str | None, ros_distro: str) -> str:
-    """rosbag2 metadata YAML (``metadata.yaml`` or the MCAP record's) naming ``file_name``
-    (None: as it is) with ``ros_distro``; see the module docstring."""
-    data = yaml.safe_load(text)
-    info = data.get("rosbag2_bagfile_information", data)
-    if file_name is not None:
-        info["relative_file_paths"] = [file_name]
-        for entry in info.get("files") or []:
-            entry["path"] = file_name
-    info["ros_distro"] = ros_distro
-    return str(yaml.safe_dump(data, default_flow_style=False, sort_keys=False))
-
-
-def ros_distro() -> str:
-    """The ``ros_distro`` recordings store: ``$ROS_DISTRO``, or empty when it is unset.
-
-    Stored as it is, however odd (YAML quotes it), except that bytes that are not
-    UTF-8 become U+FFFD: Python hands them over as lone surrogates, which YAML
-    would write as escapes that decode to no valid text in other readers.
-    """
-    raw = os.environ.get("ROS_DISTRO", "")
-    text = raw.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
-    return text.strip()
-
-
-class _CrcMcapWriter(McapWriter):
-    """rosbags' MCAP writer, storing each chunk's CRC (rosbags writes 0: "not checked"),
-    compressing chunks as ``use_compression`` says and writing the metadata right."""
-
-    #: Called once a chunk has been handed to the operating system.
-    on_chunk: Any = None
-    #: The name of the finished file, for the embedded rosbag2 metadata (None: as rosbags has it).
-    final_name: str | None = None
-    #: The file's length after the last chunk written (compressed, as on disk).
-    file_bytes = 0
-
-    def use_compression(self, kind: ChunkCompression) -> None:
-        """Compress every chunk from now on with ``kind``."""
-        self.compression, self.compressor = _compressor(kind)
-
-    #: A pair is being written: rosbags' own close at 1 MiB waits for its end (``finish_pair``).
-    hold = False
-
-    def close_chunk(self) -> None:
-        if self.hold:
-            return
-        data = self.chunk.bio.getbuffer()
-        crc = zlib.crc32(data)  # (a CRC of 0 reads as "not checked": one chunk in 2**32)
-        del data
-        start = self.bio.tell()
-        super().close_chunk()
-        end = self.bio.tell()
-        self.file_bytes = end
-        # The chunk record: opcode, length, start time, end time, uncompressed size, then CRC.
-        self.bio.seek(start + 1 + 8 + 24)
-        self.bio.write(crc.to_bytes(4, "little"))
-        self.bio.seek(end)
-        self.bio.flush()
-        if self.on_chunk is not None:
-            self.on_chunk()
-
-    def close(self, version: int, metadata: str) -> None:
-        super().close(version, rosbag2_metadata(metadata, self.final_name, ros_distro()).strip())
-        _store_summary_crc(self.path)
-
-
-def _store_summary_crc(path: Path) -> None:
-    """Fill in the footer's summary CRC (rosbags writes 0), so a reader can trust the summary."""
-    with path.open("r+b") as fh:
-        fh.seek(-8 - 29, 2)
-        footer = fh.tell()
-        record = fh.read(29)
-        summary_start = int.from_bytes(record[9:17], "little")
-        if record[0] != 0x02 or not 0 < summary_start < footer:
-            return
-        fh.seek(summary_start)
-        # The summary through the footer's fields before the CRC (opcode and length included).
-        crc = zlib.crc32(fh.read(footer - summary_start) + record[:25])
-        fh.seek(footer + 25)
-        fh.write(crc.to_bytes(4, "little"))
 
 
 def _check_camera_name(path: Path, name: str) -> None:
