@@ -167,14 +167,8 @@ def test_kinect_ir_shows_the_tone_mapped_image_not_a_black_one(
     # A viewer showing the raw image's top 8 bits would show black.
     assert (raw >> 8).max() < 16
     assert {d.id for d in result.ir} == {7, 23}  # the detector's tone map finds the markers
-    out = start(streams=("ir",))
-    try:
-        with subscribed(out, first) as client:
-            out.write(result)
-            cam = result.pair.camera_name
-            client.recv_until({f"/{cam}/ir/image/compressed": 1, f"/{cam}/ir/annotations": 1})
-    finally:
-        out.close()
+    client = _ir_view_of(first, result)
+    cam = result.pair.camera_name
     shown = _jpeg(client.messages(f"/{cam}/ir/image/compressed")[-1])
     assert result.ir_seen is not None
     assert shown.shape == raw.shape
@@ -188,6 +182,20 @@ def test_kinect_ir_shows_the_tone_mapped_image_not_a_black_one(
     assert f"/{cam}/color/image/compressed" not in client.topics()
 
 
+def _ir_view_of(first: PairResult, result: PairResult) -> FoxgloveClient:
+    """A client of an IR-only live view (subscribed once ``first`` is written) that has
+    received ``result``'s IR image and annotations."""
+    out = start(streams=("ir",))
+    try:
+        with subscribed(out, first) as client:
+            out.write(result)
+            cam = result.pair.camera_name
+            client.recv_until({f"/{cam}/ir/image/compressed": 1, f"/{cam}/ir/annotations": 1})
+    finally:
+        out.close()
+    return client
+
+
 def test_a_skipped_ir_frame_shows_the_raw_ir_tone_mapped_and_says_so(
     kinect2_pairs: list[FramePair],
 ) -> None:
@@ -195,14 +203,8 @@ def test_a_skipped_ir_frame_shows_the_raw_ir_tone_mapped_and_says_so(
     first = proc.process(kinect2_pairs[0])
     skipped = proc.process(kinect2_pairs[1], detect_ir=False)
     assert skipped.ir_seen is None
-    out = start(streams=("ir",))
-    try:
-        with subscribed(out, first) as client:
-            out.write(skipped)
-            cam = skipped.pair.camera_name
-            client.recv_until({f"/{cam}/ir/image/compressed": 1, f"/{cam}/ir/annotations": 1})
-    finally:
-        out.close()
+    client = _ir_view_of(first, skipped)
+    cam = skipped.pair.camera_name
     shown = _jpeg(client.messages(f"/{cam}/ir/image/compressed")[-1])
     assert np.percentile(shown, 99.5) > 200
     texts = [t["text"] for t in client.messages(f"/{cam}/ir/annotations")[-1].message["texts"]]
