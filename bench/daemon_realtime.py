@@ -14,7 +14,10 @@ The clips are rendered once with the synthetic cameras at 30 fps (--frames
 pairs each, compressed like fakes/: JPEG colour, lossless IR) into --cache.
 
     python bench/daemon_realtime.py [--seconds 20] [--frames 30] [--cache /tmp/retrocam-bench]
-        [--search full|roi] [--opencv-threads N] [--color-decode bgr|grey]
+        [--search full|roi] [--opencv-threads N] [--color-decode auto|bgr|grey]
+
+The defaults are the daemon's: ``roi``, OpenCV on one thread (``0``: its own
+pool), ``color_decode: auto`` (grey here, as no output takes colour images).
 """
 
 from __future__ import annotations
@@ -80,16 +83,20 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=Path("/tmp/retrocam-bench"))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument(
-        "--search", choices=["full", "roi"], default="full", help="detection.search.mode"
+        "--search", choices=["full", "roi"], default="roi", help="detection.search.mode"
     )
     ap.add_argument(
-        "--opencv-threads", type=int, help="pipeline.opencv_threads (default: OpenCV's own)"
+        "--opencv-threads",
+        type=int,
+        default=1,
+        help="pipeline.opencv_threads (default 1, the daemon's; 0: OpenCV's own pool)",
     )
     ap.add_argument(
         "--color-decode",
-        choices=["bgr", "grey"],
-        default="bgr",
-        help="the replay cameras' color_decode (grey: no output here needs colour)",
+        choices=["auto", "bgr", "grey"],
+        default="auto",
+        help="the replay cameras' color_decode (auto, the default, is grey here: the Zenoh "
+        "output takes no colour images)",
     )
     args = ap.parse_args()
     d435, kinect = clip(args.cache, "d435", args.frames), clip(args.cache, "kinect2", args.frames)
@@ -113,7 +120,7 @@ def main() -> None:
             },
             "markers": {"sizes_m": {23: 0.10}},
             "detection": {"search": {"mode": args.search}},
-            "pipeline": {"workers": args.workers, "opencv_threads": args.opencv_threads},
+            "pipeline": {"workers": args.workers, "opencv_threads": args.opencv_threads or None},
             "outputs": [{"jsonl": "/dev/null"}],  # replaced by the timed Zenoh output below
         },
         "bench",

@@ -249,10 +249,11 @@ def main() -> None:
     parser.add_argument(
         "--pipeline-threads",
         type=int,
-        default=None,
-        help="OpenCV threads inside the pipeline (default: OpenCV's own, as the daemon)",
+        default=1,
+        help="OpenCV threads inside the pipeline (default 1, the daemon's; 0: OpenCV's own)",
     )
     args = parser.parse_args()
+    args.pipeline_threads = args.pipeline_threads or None  # 0: OpenCV's own pool
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"OpenCV {cv2.__version__}, numpy {np.__version__}; OpenCV threads: sequential "

@@ -44,8 +44,8 @@ class Frame:
     Attributes:
         image: BGR uint8 (H, W, 3) for colour; uint8 or uint16 (H, W) for IR. A colour
             frame whose metadata says ``decoded_grey`` holds its uint8 grey (H, W)
-            instead (the replay backend's ``color_decode: grey``, for runs whose
-            outputs need no colours).
+            instead (the replay backend's ``color_decode: grey``, or ``auto`` in a
+            daemon whose outputs take no colour images).
         stamp_ns: device timestamp in nanoseconds (the capture time the camera reports).
         host_stamp_ns: host wall-clock time in nanoseconds when the frame was received.
         seq: the stream's frame sequence number.

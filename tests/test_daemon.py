@@ -289,3 +289,40 @@ def test_what_a_stop_cuts_off_is_counted(caplog: pytest.LogCaptureFixture) -> No
     assert d.pipeline.abandoned["rec"] > 0
     assert d.pipeline.output_stats()["stuck"].abandoned == 3  # one in the write, two queued
     assert "pairs not delivered at the stop" in caplog.text
+
+
+class CollectPoses(Collect):
+    """An output that uses no colours (as the JSON, text and Zenoh outputs)."""
+
+    name = "poses"
+    takes_color = False
+
+
+def _colour_shapes(outputs: list[Output], decode: str | None = None) -> list[Collect]:
+    opts: dict[str, object] = {"backend": "replay", "source": str(FAKES / "d435.mcap"), "speed": 0}
+    if decode is not None:
+        opts["color_decode"] = decode
+    assert Daemon(config({"a": opts}), outputs=outputs).run() == 0  # type: ignore[arg-type]
+    return [o for o in outputs if isinstance(o, Collect)]
+
+
+def test_colour_is_decoded_to_grey_when_no_output_takes_colour_images() -> None:
+    """``color_decode: auto`` (the default): the fakes' JPEG colour becomes grey when every
+    output says it uses no colours, and stays BGR when one takes colour images (a plug-in
+    output that does not say is taken to). Detection finds the same markers either way."""
+    (poses,) = _colour_shapes([CollectPoses()])
+    assert poses.results and {r.pair.color.image.ndim for r in poses.results} == {2}
+    assert all(r.pair.color.metadata.get("decoded_grey") for r in poses.results)
+    both = _colour_shapes([CollectPoses(), Collect()])
+    for out in both:
+        assert {r.pair.color.image.shape[2:] for r in out.results} == {(3,)}
+    grey_ids = [sorted(d.id for d in r.color) for r in poses.results]
+    bgr_ids = [sorted(d.id for d in r.color) for r in both[0].results]
+    assert grey_ids == bgr_ids and any(grey_ids)
+
+
+def test_an_explicit_colour_decode_is_kept_whatever_the_outputs() -> None:
+    (poses,) = _colour_shapes([CollectPoses()], "bgr")
+    assert {r.pair.color.image.ndim for r in poses.results} == {3}
+    (shown,) = _colour_shapes([Collect()], "grey")
+    assert {r.pair.color.image.ndim for r in shown.results} == {2}

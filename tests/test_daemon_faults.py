@@ -258,10 +258,11 @@ def test_processing_that_fails_on_every_pair_fails_the_run_and_logs_once(
 ) -> None:
     from retrocam.detect import MarkerDetector
 
-    def broken(self: MarkerDetector, frame: object) -> list[object]:
+    def broken(self: MarkerDetector, image: object, emitter_on: object = None) -> object:
         raise RuntimeError("a detector that cannot run")
 
-    monkeypatch.setattr(MarkerDetector, "detect_frame", broken)
+    # ``prepare`` is the first step of every search, whole image or regions.
+    monkeypatch.setattr(MarkerDetector, "prepare", broken)
     cfg = parse_config(
         {
             "cameras": {

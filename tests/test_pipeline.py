@@ -113,15 +113,18 @@ def test_a_pair_that_breaks_detection_is_counted_and_skipped(
 ) -> None:
     out = Collect()
     rgb, ir = detectors()
-    original = rgb.detect_frame
+    original = rgb.prepare
     bad_seq = 2
+    # ``prepare`` is the first step of every search (whole image or regions): the bad
+    # pair is known by its colour image, which the pipeline hands on as it is.
+    bad_image = d435_pairs[bad_seq].color.image
 
-    def flaky(frame):  # type: ignore[no-untyped-def]
-        if frame.seq == bad_seq:
+    def flaky(image, emitter_on=None):  # type: ignore[no-untyped-def]
+        if image is bad_image:
             raise RuntimeError("simulated detector bug")
-        return original(frame)
+        return original(image, emitter_on)
 
-    monkeypatch.setattr(rgb, "detect_frame", flaky)
+    monkeypatch.setattr(rgb, "prepare", flaky)
     pipe = Pipeline(rgb, ir, [out], config=PipelineConfig(workers=2))
     pipe.add_camera("a", "block")
     pipe.start()

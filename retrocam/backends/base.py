@@ -113,6 +113,11 @@ class Camera(ABC):
         self.host_time = HostTime(float(getattr(self.options, "latency_ms", 0.0) or 0.0))
         self._is_open = False
         self._seq = 0
+        #: Whether anything after detection wants the colour image in colour (a record
+        #: or live-view output). The daemon sets it before it starts the camera; a
+        #: backend that pays to make colour (a replay decoding JPEG) may deliver grey,
+        #: all detection needs, when it is False. Others ignore it.
+        self.color_wanted = True
 
     # -- lifecycle ----------------------------------------------------------------------------
 

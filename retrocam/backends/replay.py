@@ -94,13 +94,13 @@ class ReplayOptions:
             "doc": "how far apart a colour and an IR stamp may be; null: half the frame period",
         },
     )
-    color_decode: Literal["bgr", "grey"] = field(
-        default="bgr",
+    color_decode: Literal["auto", "bgr", "grey"] = field(
+        default="auto",
         metadata={
             "doc": "grey: colour images decoded straight to 8-bit grey, all detection needs "
-            "(1280x720 JPEG colour + 848x480 IR: 3.2 ms of CPU per pair instead of 4.5-5.6); "
-            "outputs then get no colours, so a record output would record grey; "
-            "`retrocam replay` uses it"
+            "(a 1280x720 JPEG: 2.9 ms of CPU instead of 7.4); outputs then get no colours, "
+            "so a record output would record grey; bgr: in colour; auto: grey unless an "
+            "output takes colour images (record, foxglove, a plug-in's)"
         },
     )
 
@@ -459,13 +459,19 @@ class ReplayCamera(Camera):
             stamp_source="recorded",
         )
 
+    def _color_as_grey(self) -> bool:
+        """Whether colour images are decoded to grey (``color_decode``; for ``auto``,
+        when no output takes colour images: ``color_wanted``, set by the daemon)."""
+        decode = self.options.color_decode
+        return decode == "grey" or (decode == "auto" and not self.color_wanted)
+
     def _frame(self, stream: Stream, msg: Any, recorded: dict[str, Any]) -> Frame:
         """A frame from an image message and its recorded metadata (empty for foreign bags)."""
         started = time.perf_counter()
         try:
             # IR straight to grey, and colour too when asked: a JPEG is then decoded
             # from its luma plane alone (images.py).
-            grey = stream == "ir" or self.options.color_decode == "grey"
+            grey = stream == "ir" or self._color_as_grey()
             pixels = decode_image(msg, grey=grey)
         except ImageDecodeError as exc:
             msg_ = (

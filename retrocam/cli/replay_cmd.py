@@ -55,13 +55,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--search",
         choices=["full", "roi"],
         help="detection.search.mode: full, the whole of every image; roi, regions around "
-        "known markers with discovery scans (default: the configuration's default, full)",
+        "known markers with discovery scans (default: roi)",
     )
     p.add_argument(
         "--opencv-threads",
         type=int,
         metavar="N",
-        help="OpenCV's thread pool (pipeline.opencv_threads; default: OpenCV's own)",
+        help="OpenCV's thread pool (pipeline.opencv_threads; default: 1)",
     )
     p.add_argument(
         "--accept-damage",
@@ -124,8 +124,6 @@ def run(args: argparse.Namespace) -> int:
             "topics": args.topics,
             "camera": args.camera,
             "accept_damage": args.accept_damage,
-            # Its outputs print poses only: detection's grey is all the colour it needs.
-            "color_decode": "grey",
         },
         "replay",
     )

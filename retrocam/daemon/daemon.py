@@ -308,6 +308,7 @@ class Daemon:
             cfg.detection.search,
         )
         self._attach_robot(pipeline, specs)
+        self._tell_cameras_about_color(specs)
         notifier = systemd.Notifier.from_environment()
         try:
             for name, run in self.runners.items():
@@ -352,6 +353,19 @@ class Daemon:
         takers = [w for w in pipeline.outputs if w.output.robot_wanted()]
         if cfg.robot.enabled and takers:
             pipeline.attach_robot(RobotFuser(tree, cfg.robot, takers, cfg.markers.size_for))
+
+    def _tell_cameras_about_color(self, specs: list[OutputSpec]) -> None:
+        """Tell every camera whether an output takes colour images (``Output.takes_color``).
+
+        A replay with ``color_decode: auto`` then decodes colour JPEGs straight to grey
+        when none does (2.9 ms of CPU for a 1280x720 JPEG instead of 7.4). A reload
+        builds new cameras for the new outputs, so this holds across reloads too.
+        """
+        wanted = any(spec.output.takes_color for spec in specs)
+        for run in self.runners.values():
+            run.camera.color_wanted = wanted
+        if not wanted:
+            log.debug("no output takes colour images: replayed colour may be decoded to grey")
 
     @staticmethod
     def _policy(run: CameraRunner) -> Policy:

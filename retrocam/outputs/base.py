@@ -40,6 +40,11 @@ class Output(ABC):
     takes_status: ClassVar[bool] = False
     #: True when ``write_robot`` does something (robot-frame results are queued for it then).
     takes_robot: ClassVar[bool] = False
+    #: True when the output uses the colour image's colours (it records or shows it). When
+    #: no output does, a replayed camera with ``color_decode: auto`` decodes colour to
+    #: grey, which is all detection needs. True here, so that an output that does not
+    #: say (a plug-in's) gets colour.
+    takes_color: ClassVar[bool] = True
 
     @abstractmethod
     def write(self, result: PairResult) -> None:

@@ -41,6 +41,7 @@ class JsonlFileOptions:
 
 class _JsonLines(Output):
     takes_robot = True
+    takes_color = False
 
     def __init__(self, stream: TextIO | None, flush_every: int, name: str) -> None:
         self.name = name

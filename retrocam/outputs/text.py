@@ -19,6 +19,7 @@ class TextOutput(Output):
     """Prints ``camera seq stamp: id sources distance ...`` lines to stdout."""
 
     name = "text"
+    takes_color = False
 
     def __init__(self, options: TextOptions | None = None) -> None:
         self._broken = False

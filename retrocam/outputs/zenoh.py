@@ -51,6 +51,7 @@ class ZenohOutput(Output):
 
     takes_status: ClassVar[bool] = True
     takes_robot: ClassVar[bool] = True
+    takes_color: ClassVar[bool] = False
 
     def __init__(self, options: ZenohOptions | None = None) -> None:
         cfg = options or ZenohOptions()

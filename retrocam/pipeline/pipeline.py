@@ -73,10 +73,11 @@ class PipelineConfig:
         metadata={**check(in_range(1, MAX_QUEUE)), "doc": "pairs queued per camera"},
     )
     opencv_threads: int | None = field(
-        default=None,
+        default=1,
         metadata={
             **check(in_range(1, MAX_WORKERS)),
-            "doc": "OpenCV's thread pool in this process; null keeps OpenCV's default",
+            "doc": "OpenCV's thread pool in this process (1: OpenCV works on the calling "
+            "thread, the pipeline's workers give the parallelism); null keeps OpenCV's default",
         },
     )
 
@@ -177,11 +178,15 @@ class Pipeline:
     def start(self) -> None:
         """Start the output, delivery and worker threads.
 
-        With ``opencv_threads`` set, OpenCV's process-wide thread count is set
-        first. By default it is left alone: on 2 cores, 1 thread and OpenCV's
-        default measured the same (throughput within 2%, p50 latency at 30 fps
-        within 1 ms), and a library should not change process-wide settings
-        without a reason.
+        With ``opencv_threads`` set (1 by default), OpenCV's process-wide thread
+        count is set first; ``null`` leaves it alone. One thread is the default
+        because OpenCV's pool only adds CPU here: a crop of ``search.mode: roi``
+        is too small to split, so the pool's threads wake and wait for nothing,
+        and the pipeline's workers already run pairs (and a pair's two streams)
+        side by side. Two cameras at 30 fps through the daemon on 2 cores
+        (``bench/daemon_realtime.py --search roi``) cost 25.5 ms of CPU per pair
+        on one thread against 28.3 ms with OpenCV's pool (1.49 against 1.66
+        cores); see docs/performance-and-accuracy.md.
         """
         if self.config.opencv_threads is not None:
             cv2.setNumThreads(self.config.opencv_threads)

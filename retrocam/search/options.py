@@ -16,7 +16,7 @@ class SearchConfig:
     """Detection in regions of interest around predicted markers (see docs/detection.md)."""
 
     mode: SearchMode = field(
-        default="full",
+        default="roi",
         metadata={
             "doc": "roi: search around each known marker's predicted corners, with periodic "
             "reduced-resolution discovery scans; full: the whole of every image, every pair"
