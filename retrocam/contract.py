@@ -126,15 +126,19 @@ MARKER_KEYS = (
 )
 
 
+# Both round Python floats (``tolist``): formatting numpy's scalars one by one cost
+# twice as much, 1.5 ms of a pair's serialisation with two markers.
+
+
 def _pose(T: Transform) -> tuple[list[float], list[float]]:
-    return [round(float(v), 6) for v in T.t], [round(float(v), 6) for v in T.quat]
+    return [round(v, 6) for v in T.t.tolist()], [round(v, 6) for v in T.quat.tolist()]
 
 
 def _cov(cov: FloatArray | None) -> list[float] | None:
     """36 numbers, row-major, to 4 significant digits (a covariance spans many decades)."""
     if cov is None:
         return None
-    return [float(f"{v:.4g}") for v in np.asarray(cov, dtype=np.float64).reshape(36)]
+    return [float(f"{v:.4g}") for v in np.asarray(cov, dtype=np.float64).reshape(36).tolist()]
 
 
 def _stream(sp: StreamPose | None) -> dict[str, Any] | None:

@@ -6,6 +6,7 @@ expressed in frame ``b`` into frame ``a`` (``p_a = T_a_b @ p_b``); metres.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, overload
@@ -37,6 +38,10 @@ def quat_from_matrix(R: ArrayLike) -> FloatArray:
     non-orthogonal input.
     """
     m = np.asarray(R, dtype=np.float64)
+    if m.shape == (3, 3):
+        q = _quat_of_rotation(m)
+        if q is not None:
+            return q
     xx, xy, xz = m[0]
     yx, yy, yz = m[1]
     zx, zy, zz = m[2]
@@ -54,6 +59,53 @@ def quat_from_matrix(R: ArrayLike) -> FloatArray:
     _, vectors = np.linalg.eigh(k)
     q = vectors[:, -1]
     return canonical_quat(q)
+
+
+#: How far from orthonormal (max |R R^T - I|) a matrix may be for ``_quat_of_rotation``.
+_ORTHONORMAL_TOL = 1e-12
+
+
+def _quat_of_rotation(m: FloatArray) -> FloatArray | None:
+    """Shepperd's quaternion of a rotation matrix (from the largest of ``w, x, y, z``, so
+    no division by a small number), or None when ``m`` is not a rotation to 1e-12.
+
+    For a rotation it is the eigenvector of ``quat_from_matrix`` to rounding (1e-16),
+    at a tenth of its cost (5 against 50 us): every pose a pair publishes is
+    converted, 8 per pair with two markers. A matrix that is not quite a rotation
+    (a calibration typed by hand) gets the eigenvector, which finds the nearest.
+    """
+    (xx, xy, xz), (yx, yy, yz), (zx, zy, zz) = m.tolist()
+    rows = ((xx, xy, xz), (yx, yy, yz), (zx, zy, zz))
+    for i in range(3):
+        for j in range(i, 3):
+            a, b = rows[i], rows[j]
+            dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+            if abs(dot - (1.0 if i == j else 0.0)) > _ORTHONORMAL_TOL:
+                return None
+    det = xx * (yy * zz - yz * zy) - xy * (yx * zz - yz * zx) + xz * (yx * zy - yy * zx)
+    if det <= 0.0:
+        return None
+    trace = xx + yy + zz
+    if trace >= xx and trace >= yy and trace >= zz:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        q = (zy - yz) / s, (xz - zx) / s, (yx - xy) / s, 0.25 * s
+    elif xx >= yy and xx >= zz:
+        s = 2.0 * math.sqrt(1.0 + xx - yy - zz)
+        q = 0.25 * s, (xy + yx) / s, (xz + zx) / s, (zy - yz) / s
+    elif yy >= zz:
+        s = 2.0 * math.sqrt(1.0 + yy - xx - zz)
+        q = (xy + yx) / s, 0.25 * s, (yz + zy) / s, (xz - zx) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + zz - xx - yy)
+        q = (xz + zx) / s, (yz + zy) / s, 0.25 * s, (yx - xy) / s
+    # canonical_quat's normalisation and sign rule, on plain floats.
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    for component in (q[3], q[0], q[1], q[2]):
+        if abs(component) > 1e-12 * n:
+            if component < 0:
+                n = -n
+            break
+    return np.array([q[0] / n, q[1] / n, q[2] / n, q[3] / n])
 
 
 def matrix_from_quat(q: ArrayLike) -> FloatArray:

@@ -125,3 +125,37 @@ def test_average_rejects_bad_weights() -> None:
 def test_rotation_angle_matches_quaternion_angle(q: np.ndarray) -> None:
     R = matrix_from_quat(q)
     assert rotation_angle(np.eye(3), R) == pytest.approx(quat_angle([0, 0, 0, 1], q), abs=1e-6)
+
+
+def _eigenvector_quat(R: np.ndarray) -> np.ndarray:
+    """``quat_from_matrix``'s general method (Bar-Itzhack), forced: a matrix 1e-9 off
+    orthonormal takes it, and the result is then moved back by that much at most."""
+    return quat_from_matrix(R + 1e-9 * np.eye(3))
+
+
+@given(quats)
+def test_the_fast_quaternion_of_a_rotation_is_the_eigenvectors(q: np.ndarray) -> None:
+    """Shepperd's formula (rotations to 1e-12) against the eigenvector (anything else):
+    the same quaternion, sign included, to what the 1e-9 perturbation moves it."""
+    R = matrix_from_quat(q)
+    fast = quat_from_matrix(R)
+    assert np.allclose(fast, _eigenvector_quat(R), atol=5e-9)
+    assert np.allclose(fast, canonical_quat(q), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "R",
+    [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])],
+)
+def test_half_turns_get_the_canonical_sign(R: np.ndarray) -> None:
+    """w = 0: the first non-zero component is made positive, by both methods."""
+    fast = quat_from_matrix(R)
+    assert np.array_equal(fast, canonical_quat(fast))
+    assert np.allclose(fast, _eigenvector_quat(R), atol=5e-9)
+
+
+def test_a_matrix_not_quite_a_rotation_gets_the_nearest_rotations_quaternion() -> None:
+    R = matrix_from_quat([0.1, 0.7, -0.2, 0.6]) * (1 + 1e-7)  # scaled: not orthonormal
+    q = quat_from_matrix(R)
+    assert np.linalg.norm(q) == pytest.approx(1.0)
+    assert np.allclose(q, canonical_quat([0.1, 0.7, -0.2, 0.6]), atol=1e-9)
