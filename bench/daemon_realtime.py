@@ -98,26 +98,27 @@ def main() -> None:
         help="the replay cameras' color_decode (auto, the default, is grey here: the Zenoh "
         "output takes no colour images)",
     )
+    ap.add_argument(
+        "--cameras",
+        nargs="+",
+        choices=["d435", "kinect2"],
+        default=["d435", "kinect2"],
+        help="the cameras this daemon runs (one each in two processes: no shared interpreter lock)",
+    )
     args = ap.parse_args()
-    d435, kinect = clip(args.cache, "d435", args.frames), clip(args.cache, "kinect2", args.frames)
+    cameras = {
+        name: {
+            "backend": "replay",
+            "source": str(clip(args.cache, name, args.frames)),
+            "loop": True,
+            "queue": "drop_oldest",
+            "color_decode": args.color_decode,
+        }
+        for name in args.cameras
+    }
     cfg = parse_config(
         {
-            "cameras": {
-                "d435": {
-                    "backend": "replay",
-                    "source": str(d435),
-                    "loop": True,
-                    "queue": "drop_oldest",
-                    "color_decode": args.color_decode,
-                },
-                "kinect2": {
-                    "backend": "replay",
-                    "source": str(kinect),
-                    "loop": True,
-                    "queue": "drop_oldest",
-                    "color_decode": args.color_decode,
-                },
-            },
+            "cameras": cameras,
             "markers": {"sizes_m": {23: 0.10}},
             "detection": {"search": {"mode": args.search}},
             "pipeline": {"workers": args.workers, "opencv_threads": args.opencv_threads or None},

@@ -323,3 +323,15 @@ def test_every_marker_of_a_multi_marker_recording_counts_at_its_own_distance() -
     assert standing["captured"] >= 16  # marker 23 is in this bin in every pair
     only7 = json.loads(run_eval(str(FAKES / "d435.mcap"), "--id", "7", "--json").stdout)
     assert sum(b["captured"] for b in only7["bins"]) == 16
+
+
+def test_the_evaluation_detects_every_frame_on_its_own() -> None:
+    """Whatever the daemon's default search, the evaluation's detector keeps no state from
+    one frame to the next (no regions of interest): a frame's detection probability must
+    not depend on the frames replayed before it."""
+    from retrocam.config import MarkersConfig
+    from retrocam.evaluation.run import processor
+
+    proc = processor(MarkersConfig())
+    assert proc.search_config.mode == "full"
+    assert proc.search is None

@@ -15,15 +15,26 @@ from ..dictionary import load_dictionary
 from ..frames import FramePair
 from ..pipeline import PairProcessor
 from ..result import PairResult
+from ..search.options import SearchConfig
 from .distance import interpolate, load_csv
 from .probability import FrameOutcome
 
 
 def processor(markers: MarkersConfig) -> PairProcessor:
-    """Colour and IR detectors with default parameters for ``markers``."""
+    """Colour and IR detectors with default parameters for ``markers``, searching the
+    whole of every image (``mode: full``).
+
+    The evaluation measures the detector's probability of finding a marker in one
+    frame at a distance. The daemon's default, ``mode: roi``, carries what one pair
+    found into where the next is searched, so a frame's outcome would depend on the
+    frames before it (and a missed discovery scan would count as a miss of the
+    detector): each frame is detected on its own here, as in the paper.
+    """
     d = load_dictionary(markers.dictionary)
     return PairProcessor(
-        MarkerDetector(d, markers, stream="color"), MarkerDetector(d, markers, stream="ir")
+        MarkerDetector(d, markers, stream="color"),
+        MarkerDetector(d, markers, stream="ir"),
+        search=SearchConfig(mode="full"),
     )
 
 
