@@ -425,3 +425,30 @@ def test_the_default_chain_is_the_tracker_and_an_empty_list_turns_it_off() -> No
     assert parse_config({"cameras": cams, "stages": []}, "t", REPO).stages == ()
     only_filter = parse_config({"cameras": cams, "stages": ["filter"]}, "t", REPO)
     assert [s.kind for s in only_filter.stages] == ["filter"]  # a list replaces the default
+
+
+@pytest.mark.parametrize("dt", [1e-9, 0.0333333, 0.1, 0.5, 1.0])
+def test_a_steps_noise_and_transitions_are_the_models(dt: float) -> None:
+    """The step's process noise and transitions, built from templates, equal the two models
+    written out entry by entry, to the bit (each entry has one term)."""
+    from retrocam.stages.se3_filter import ImmPoseFilter
+
+    q_still, q_moving = (1e-4, 2e-5), (0.7, 3.0)
+    f = ImmPoseFilter(np.eye(3), np.zeros(3), np.eye(6) * 1e-4, 0, q_still, q_moving, 2.0, 1, 1)
+    c = f._step_constants(dt)
+    Q = np.zeros((2, 12, 12))
+    for k in range(6):
+        still, moving = (q_still[k // 3], q_moving[k // 3])
+        Q[0, k, k] = still * dt  # a random walk of the pose
+        Q[1, k, k] = moving * (dt**3 / 3.0)  # white acceleration
+        Q[1, k, k + 6] = Q[1, k + 6, k] = moving * (dt**2 / 2.0)
+        Q[1, k + 6, k + 6] = moving * dt
+    F = np.zeros((2, 12, 12))
+    F[0, :6, :6] = np.eye(6)  # still: the pose kept, no velocity
+    F[1] = np.eye(12)
+    F[1, 0:3, 6:9] = np.eye(3) * dt  # moving: t' = t + v dt
+    G = F.copy()
+    G[:, 3:6, :] = 0.0  # the vector part has no rotation slots
+    assert np.array_equal(c.Q, Q)
+    assert np.array_equal(c.F, F)
+    assert np.array_equal(c.G, G)

@@ -177,6 +177,42 @@ class Innovation(NamedTuple):
     log_det_S: FloatArray
 
 
+def _process_noise_terms(q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The process noise's coefficients of ``dt``, ``dt^2/2`` and ``dt^3/3``, (2, 12, 12)
+    each, for the spectral densities ``q`` (2, 6: still, moving)."""
+    idx = np.arange(6)
+    terms = np.zeros((3, 2, 12, 12))
+    terms[0, 0, idx, idx] = q[0]  # still: a random walk of the pose
+    terms[0, 1, idx + 6, idx + 6] = q[1]  # moving: white acceleration
+    terms[1, 1, idx, idx + 6] = q[1]
+    terms[1, 1, idx + 6, idx] = q[1]
+    terms[2, 1, idx, idx] = q[1]
+    return terms[0], terms[1], terms[2]
+
+
+def _transition_terms() -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``F = F0 + F_dt dt`` and ``G = G0 + G_dt dt``, (2, 12, 12) each.
+
+    The still model keeps its pose and drops any velocity: diag(I6, 0). The moving
+    one: t' = t + v dt; its rotation blocks depend on w, so predict writes them.
+    ``G`` is the same for x, whose rotation slots stay zero.
+    """
+    F0 = np.zeros((2, 12, 12))
+    F0[0, :6, :6] = np.eye(6)
+    F0[1] = np.eye(12)
+    F_dt = np.zeros((2, 12, 12))
+    F_dt[1, 0:3, 6:9] = _I3
+    G0, G_dt = F0.copy(), F_dt.copy()
+    G0[:, 3:6, :] = 0.0
+    G_dt[:, 3:6, :] = 0.0
+    for a in (F0, F_dt, G0, G_dt):
+        a.setflags(write=False)
+    return F0, F_dt, G0, G_dt
+
+
+_TRANSITIONS = _transition_terms()
+
+
 class _StepConstants(NamedTuple):
     """What a prediction over one step length needs besides the state (see ``predict``)."""
 
@@ -245,6 +281,7 @@ class ImmPoseFilter:
         self.switch_rate_hz = switch_rate_hz
         self.stamp_ns = int(stamp_ns)
         self._constants: _StepConstants | None = None
+        self._q_terms = _process_noise_terms(self.q)
         self._updates = 0
         self._combine()
 
@@ -284,26 +321,20 @@ class ImmPoseFilter:
 
     def _step_constants(self, dt: float) -> _StepConstants:
         """The process noise and the transitions over ``dt`` seconds, computed once per step
-        length (the pairs of a camera mostly come at one rate)."""
+        length (the pairs of a camera mostly come at one rate; stamps that jitter by
+        nanoseconds make every step new, so a new one is a few array products on the
+        templates ``_q_terms`` and ``_TRANSITIONS``: 13 against 62 us).
+
+        Still: a random walk of the pose, ``q_still dt``. Moving: white acceleration,
+        ``q dt^3/3`` on the pose, ``q dt^2/2`` between pose and velocity, ``q dt`` on the
+        velocity. Every entry has one term, so the sums are the products exactly.
+        """
         if self._constants is not None and self._constants.dt == dt:
             return self._constants
-        Q = np.zeros((2, 12, 12))
-        idx = np.arange(6)
-        Q[0, idx, idx] = self.q[0] * dt  # still: a random walk of the pose
-        Q[1, idx, idx] = self.q[1] * (dt**3 / 3.0)  # moving: white acceleration
-        Q[1, idx, idx + 6] = self.q[1] * (dt**2 / 2.0)
-        Q[1, idx + 6, idx] = self.q[1] * (dt**2 / 2.0)
-        Q[1, idx + 6, idx + 6] = self.q[1] * dt
-        # The still model keeps its pose and drops any velocity: diag(I6, 0). The moving
-        # one: t' = t + v dt; its rotation blocks depend on w, so predict writes them.
-        F = np.zeros((2, 12, 12))
-        F[0, :6, :6] = np.eye(6)
-        F[1] = np.eye(12)
-        F[1, 0:3, 6:9] = _I3 * dt
-        # The same for x, whose rotation slots stay zero.
-        G = F.copy()
-        G[:, 3:6, :] = 0.0
-        self._constants = _StepConstants(dt, Q, F, G)
+        q_dt, q_dt2, q_dt3 = self._q_terms
+        Q = q_dt * dt + q_dt2 * (dt**2 / 2.0) + q_dt3 * (dt**3 / 3.0)
+        F0, F_dt, G0, G_dt = _TRANSITIONS
+        self._constants = _StepConstants(dt, Q, F0 + F_dt * dt, G0 + G_dt * dt)
         return self._constants
 
     def predict(self, stamp_ns: int, max_dt_s: float) -> float:
