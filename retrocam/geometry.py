@@ -42,6 +42,9 @@ def quat_from_matrix(R: ArrayLike) -> FloatArray:
         q = _quat_of_rotation(m)
         if q is not None:
             return q
+    if not np.all(np.isfinite(m)):
+        msg = "a rotation matrix holds NaN or infinite values"
+        raise ValueError(msg)
     xx, xy, xz = m[0]
     yx, yy, yz = m[1]
     zx, zy, zz = m[2]
@@ -75,6 +78,8 @@ def _quat_of_rotation(m: FloatArray) -> FloatArray | None:
     (a calibration typed by hand) gets the eigenvector, which finds the nearest.
     """
     (xx, xy, xz), (yx, yy, yz), (zx, zy, zz) = m.tolist()
+    if not math.isfinite(xx + xy + xz + yx + yy + yz + zx + zy + zz):
+        return None  # NaN or infinite: the eigenvector method refuses it
     rows = ((xx, xy, xz), (yx, yy, yz), (zx, zy, zz))
     for i in range(3):
         for j in range(i, 3):
@@ -105,7 +110,8 @@ def _quat_of_rotation(m: FloatArray) -> FloatArray | None:
             if component < 0:
                 n = -n
             break
-    return np.array([q[0] / n, q[1] / n, q[2] / n, q[3] / n])
+    # + 0.0: no negative zeros (-0.0 + 0.0 is 0.0), which would print as -0.0.
+    return np.array([q[0] / n + 0.0, q[1] / n + 0.0, q[2] / n + 0.0, q[3] / n + 0.0])
 
 
 def matrix_from_quat(q: ArrayLike) -> FloatArray:

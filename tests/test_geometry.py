@@ -159,3 +159,17 @@ def test_a_matrix_not_quite_a_rotation_gets_the_nearest_rotations_quaternion() -
     q = quat_from_matrix(R)
     assert np.linalg.norm(q) == pytest.approx(1.0)
     assert np.allclose(q, canonical_quat([0.1, 0.7, -0.2, 0.6]), atol=1e-9)
+
+
+def test_a_matrix_with_nan_is_refused_not_turned_into_a_quaternion() -> None:
+    R = np.eye(3)
+    R[2, 2] = np.nan
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        quat_from_matrix(R)
+
+
+def test_quaternions_of_rotations_about_an_axis_carry_no_negative_zero() -> None:
+    s = math.sqrt(0.5)
+    for q in ([0.0, 0.0, s, s], [s, 0.0, 0.0, s], [0.0, -s, 0.0, s]):
+        out = quat_from_matrix(Transform.from_quat(q).inverse().R)
+        assert not np.any(np.signbit(out[out == 0.0]))

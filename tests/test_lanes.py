@@ -94,3 +94,21 @@ def test_get_times_out() -> None:
     assert time.monotonic() - t0 >= 0.04
     with pytest.raises(ValueError, match="at least one"):
         q.add_lane("y", 0, "block")
+
+
+def test_a_serial_lane_hands_out_its_next_item_once_the_last_is_detected() -> None:
+    q: LaneQueues[int] = LaneQueues()
+    q.add_lane("rec", 4, "block", serial=True)
+    q.add_lane("live", 4, "drop_oldest")
+    for i in range(3):
+        q.put("rec", i)
+        q.put("live", i)
+    first = q.get(0.0)
+    assert first is not None and first[0] == "rec"
+    # While item 0 is detected, the serial lane hands out nothing; the other lane does.
+    others = [q.get(0.0) for _ in range(3)]
+    assert [g[0] for g in others if g] == ["live"] * 3
+    assert q.get(0.0) is None
+    q.detected("rec")  # detected, not yet delivered: the next one may go
+    nxt = q.get(0.0)
+    assert nxt is not None and (nxt[0], nxt[2]) == ("rec", 1)

@@ -169,3 +169,80 @@ def test_a_failing_output_neither_stalls_nor_starves_the_others(
     assert [r.pair.seq for r in good.results] == list(range(len(d435_pairs)))
     assert [r.pair.seq for r in broken.results] == list(range(0, len(d435_pairs), 2))
     assert pipe.output_errors == {"broken": len(d435_pairs) // 2}
+
+
+@pytest.mark.parametrize(
+    ("policy", "mode", "at_most"),
+    [("block", "roi", 1), ("drop_oldest", "roi", 2), ("block", "full", 2)],
+)
+def test_a_recording_searched_around_its_markers_is_detected_one_pair_at_a_time(
+    d435_pairs: list[FramePair],
+    monkeypatch: pytest.MonkeyPatch,
+    policy: str,
+    mode: str,
+    at_most: int,
+) -> None:
+    """Under ``mode: roi`` a pair is searched around the markers of the pairs before it. A
+    recording (``block``) is therefore detected in order, one pair at a time, so that its
+    replay gives the same results every time; live cameras and the full search keep both
+    workers on one camera. With a slowed detector, two workers would overlap every pair."""
+    from retrocam.search.options import SearchConfig
+
+    out = Collect()
+    rgb, ir = detectors()
+    pipe = Pipeline(
+        rgb,
+        ir,
+        [out],
+        config=PipelineConfig(workers=2),
+        search=SearchConfig(mode=mode),  # type: ignore[arg-type]
+    )
+    busy, most = [0], [0]
+    lock = threading.Lock()
+    original = pipe.processor.process
+
+    def slow(*args, **kwargs):  # type: ignore[no-untyped-def]
+        with lock:
+            busy[0] += 1
+            most[0] = max(most[0], busy[0])
+        try:
+            time.sleep(0.02)
+            return original(*args, **kwargs)
+        finally:
+            with lock:
+                busy[0] -= 1
+
+    monkeypatch.setattr(pipe.processor, "process", slow)
+    pipe.add_camera("a", policy, queue_size=64)  # type: ignore[arg-type]  # no drops
+    pipe.start()
+    for i, pair in enumerate(d435_pairs):
+        pipe.submit("a", replace(pair, seq=i, color=replace(pair.color, seq=i)))
+    pipe.close_camera("a")
+    assert pipe.join(30)
+    pipe.shutdown()
+    assert [r.pair.seq for r in out.results] == list(range(len(d435_pairs)))
+    assert most[0] == at_most
+
+
+def test_opencvs_thread_count_is_given_back_at_shutdown(d435_pairs: list[FramePair]) -> None:
+    """``opencv_threads: 1`` (the default) is process-wide in OpenCV: a program that runs a
+    pipeline has its own setting back once the pipeline is shut down."""
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        out = Collect()
+        rgb, ir = detectors()
+        pipe = Pipeline(rgb, ir, [out])
+        pipe.add_camera("a", "block")
+        pipe.start()
+        assert cv2.getNumThreads() == 1
+        pipe.submit("a", d435_pairs[0])
+        pipe.close_camera("a")
+        assert pipe.join(30)
+        pipe.shutdown()
+        assert cv2.getNumThreads() == 2
+        assert len(out.results) == 1
+    finally:
+        cv2.setNumThreads(before)

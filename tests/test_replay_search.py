@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,7 +48,18 @@ def test_roi_replays_the_clip_as_full_does() -> None:
 
 
 def test_opencv_threads_out_of_range_is_one_line() -> None:
-    proc = _replay("--opencv-threads", "0")
+    proc = _replay("--opencv-threads", "-1")
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    assert "--opencv-threads: must be from 1 to 64" in proc.stderr
+    assert "--opencv-threads: must be from 0 to 64" in proc.stderr
+
+
+def test_opencv_threads_zero_is_opencvs_own_pool() -> None:
+    from retrocam.cli.main import build_parser
+    from retrocam.cli.replay_cmd import _tuned
+    from retrocam.config import parse_config
+
+    config = parse_config({"cameras": {"a": {"backend": "synthetic"}}}, "t", Path("."))
+    assert config.pipeline.opencv_threads == 1  # the default
+    args = build_parser().parse_args(["replay", "x.mcap", "--opencv-threads", "0"])
+    assert _tuned(config, args).pipeline.opencv_threads is None

@@ -100,7 +100,9 @@ class ReplayOptions:
             "doc": "grey: colour images decoded straight to 8-bit grey, all detection needs "
             "(a 1280x720 JPEG: 2.9 ms of CPU instead of 7.4); outputs then get no colours, "
             "so a record output would record grey; bgr: in colour; auto: grey unless an "
-            "output takes colour images (record, foxglove, a plug-in's)"
+            "output takes colour images (record, foxglove, a plug-in's). Detection then "
+            "reads the JPEG's luma, which differs from BGR's grey by a level or a few on "
+            "some pixels"
         },
     )
 

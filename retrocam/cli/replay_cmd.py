@@ -61,7 +61,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--opencv-threads",
         type=int,
         metavar="N",
-        help="OpenCV's thread pool (pipeline.opencv_threads; default: 1)",
+        help="OpenCV's thread pool (pipeline.opencv_threads; default: 1; 0: OpenCV's own pool)",
     )
     p.add_argument(
         "--accept-damage",
@@ -96,9 +96,10 @@ def _tuned(config: Config, args: argparse.Namespace) -> Config:
         search = replace(config.detection.search, mode=args.search)
         config = replace(config, detection=replace(config.detection, search=search))
     if args.opencv_threads is not None:
-        if not 1 <= args.opencv_threads <= MAX_WORKERS:
-            raise ConfigError(f"--opencv-threads: must be from 1 to {MAX_WORKERS}")
-        pipeline = replace(config.pipeline, opencv_threads=args.opencv_threads)
+        if not 0 <= args.opencv_threads <= MAX_WORKERS:
+            raise ConfigError(f"--opencv-threads: must be from 0 to {MAX_WORKERS}")
+        # 0: OpenCV's own pool (the configuration's null).
+        pipeline = replace(config.pipeline, opencv_threads=args.opencv_threads or None)
         config = replace(config, pipeline=pipeline)
     return config
 

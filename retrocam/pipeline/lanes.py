@@ -13,6 +13,13 @@ oldest, so one busy camera cannot starve another. Each taken item gets a
 per-lane ordinal, which lets results be emitted in order however many workers
 ran them.
 
+A *serial* lane hands out its next item only once the one before it is
+``detected``: the pipeline makes a recording's lane serial under the search
+in regions of interest, whose predictions for a pair come from the pairs
+before it, so that a replay gives the same results every time (with two
+pairs detected at once, which pair's markers the next one is searched
+around would depend on which finished first).
+
 An item stays *in flight* from ``get`` until ``done``: the pipeline calls
 ``done`` only once the result has been delivered to the outputs, not when
 detection finishes. A lane hands out at most ``max_in_flight`` items at once,
@@ -51,6 +58,8 @@ class _Lane(Generic[T]):
     items: deque[tuple[float, T]] = field(default_factory=deque)
     closed: bool = False
     in_flight: int = 0
+    serial: bool = False
+    detecting: int = 0
     next_ordinal: int = 0
     stats: LaneStats = field(default_factory=LaneStats)
 
@@ -63,14 +72,20 @@ class LaneQueues(Generic[T]):
         self._lanes: dict[str, _Lane[T]] = {}
 
     def add_lane(
-        self, name: str, maxsize: int, policy: Policy, max_in_flight: int | None = None
+        self,
+        name: str,
+        maxsize: int,
+        policy: Policy,
+        max_in_flight: int | None = None,
+        serial: bool = False,
     ) -> None:
-        """Create lane ``name``; ``max_in_flight`` (default: no limit) caps items taken, not done."""
+        """Create lane ``name``; ``max_in_flight`` (default: no limit) caps items taken, not done;
+        ``serial`` hands out one item at a time, the next once the last is ``detected``."""
         if maxsize < 1 or (max_in_flight is not None and max_in_flight < 1):
             msg = "a lane holds at least one item and lets at least one be in flight"
             raise ValueError(msg)
         with self._cond:
-            self._lanes[name] = _Lane(maxsize, policy, max_in_flight or 1 << 30)
+            self._lanes[name] = _Lane(maxsize, policy, max_in_flight or 1 << 30, serial=serial)
 
     def stats(self, name: str) -> LaneStats:
         """A copy of the counters of lane ``name``."""
@@ -114,6 +129,13 @@ class LaneQueues(Generic[T]):
                 for lane in self._lanes.values()
             )
 
+    def detected(self, name: str) -> None:
+        """A worker has finished detecting an item of lane ``name`` (a serial lane may hand
+        out its next one); ``done`` follows once the result is delivered."""
+        with self._cond:
+            self._lanes[name].detecting -= 1
+            self._cond.notify_all()
+
     def done(self, name: str) -> None:
         """A worker has finished with an item it took from lane ``name``."""
         with self._cond:
@@ -123,7 +145,8 @@ class LaneQueues(Generic[T]):
     def get(self, timeout: float) -> tuple[str, int, T, float] | None:
         """The oldest waiting item of any lane as ``(lane, ordinal, item, queued_s)``, or None on timeout.
 
-        The caller must call ``done(lane)`` when it has finished with the item.
+        The caller must call ``detected(lane)`` when it has detected the item and
+        ``done(lane)`` when it has finished with it.
         """
         deadline = time.monotonic() + timeout
         with self._cond:
@@ -131,7 +154,9 @@ class LaneQueues(Generic[T]):
                 ready = [
                     (lane.items[0][0], name)
                     for name, lane in self._lanes.items()
-                    if lane.items and lane.in_flight < lane.max_in_flight
+                    if lane.items
+                    and lane.in_flight < lane.max_in_flight
+                    and not (lane.serial and lane.detecting)
                 ]
                 if ready:
                     _, name = min(ready)
@@ -141,6 +166,7 @@ class LaneQueues(Generic[T]):
                     lane.next_ordinal += 1
                     lane.stats.taken += 1
                     lane.in_flight += 1
+                    lane.detecting += 1
                     self._cond.notify_all()
                     return name, ordinal, item, time.monotonic() - queued_at
                 remaining = deadline - time.monotonic()

@@ -121,6 +121,8 @@ class Pipeline:
         self.config = config or PipelineConfig()
         self._pool = ThreadPoolExecutor(self.config.workers, thread_name_prefix="retrocam-color")
         self.processor = PairProcessor(color, ir, fusion, self._pool, search)
+        #: OpenCV's thread count before ``start`` set it; ``shutdown`` gives it back.
+        self._opencv_threads_before: int | None = None
         self._lanes: LaneQueues[FramePair] = LaneQueues()
         specs = [o if isinstance(o, OutputSpec) else OutputSpec(o) for o in outputs]
         self.outputs = [OutputWorker(s.output, s.policy, s.size) for s in specs]
@@ -163,7 +165,12 @@ class Pipeline:
         """Give camera ``name`` a lane with ``policy`` (``drop_oldest`` for live sources)."""
         size = queue_size or self.config.queue_size
         # Pairs in flight: being detected by any worker, or done and waiting for delivery.
-        self._lanes.add_lane(name, size, policy, max_in_flight=self.config.workers + size)
+        # A recording searched in regions of interest is detected one pair at a time, in
+        # order, so that its replay gives the same results every time (lanes.py).
+        serial = policy == "block" and self.processor.search is not None
+        self._lanes.add_lane(
+            name, size, policy, max_in_flight=self.config.workers + size, serial=serial
+        )
         self._counters[name] = ProcessingCounters()
         self._deliveries[name] = CameraDelivery(
             name,
@@ -179,7 +186,9 @@ class Pipeline:
         """Start the output, delivery and worker threads.
 
         With ``opencv_threads`` set (1 by default), OpenCV's process-wide thread
-        count is set first; ``null`` leaves it alone. One thread is the default
+        count is set first, and ``shutdown`` gives the previous count back (the
+        setting is process-wide: a program that runs a pipeline gets its own back);
+        ``null`` leaves it alone. One thread is the default
         because OpenCV's pool only adds CPU here: a crop of ``search.mode: roi``
         is too small to split, so the pool's threads wake and wait for nothing,
         and the pipeline's workers already run pairs (and a pair's two streams)
@@ -189,6 +198,7 @@ class Pipeline:
         cores); see docs/performance-and-accuracy.md.
         """
         if self.config.opencv_threads is not None:
+            self._opencv_threads_before = cv2.getNumThreads()
             cv2.setNumThreads(self.config.opencv_threads)
         for out in self.outputs:
             out.start()
@@ -294,6 +304,7 @@ class Pipeline:
             try:
                 result = self._process(camera, pair, queued_s)
             finally:
+                self._lanes.detected(camera)
                 # The lane's ``done`` comes from the delivery thread, once it has handed this on.
                 self._deliveries[camera].complete(ordinal, result)
 
@@ -353,6 +364,11 @@ class Pipeline:
         # then (they end at once); a worker still stuck in a detection is abandoned.
         idle = not any(t.is_alive() for t in self._workers)
         self._pool.shutdown(wait=idle, cancel_futures=True)
+        if self._opencv_threads_before is not None and idle:
+            # Given back to the program that ran this pipeline (a worker still stuck in
+            # OpenCV keeps the setting it started with).
+            cv2.setNumThreads(self._opencv_threads_before)
+            self._opencv_threads_before = None
         self._count_abandoned()
         close_all(self.outputs, remaining())
 
