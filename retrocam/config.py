@@ -161,7 +161,8 @@ class _CameraCommon:
         default="auto",
         metadata={
             "doc": "the camera's lane when detection falls behind: drop_oldest, block, or auto "
-            "(block for a source that can wait, such as a recording at speed 0)"
+            "(block for a source that can wait: a recording, at any speed, or a synthetic camera "
+            "at speed 0)"
         },
     )
     enabled: bool = field(

@@ -126,19 +126,23 @@ MARKER_KEYS = (
 )
 
 
-# Both round Python floats (``tolist``): formatting numpy's scalars one by one cost
-# twice as much, 1.5 ms of a pair's serialisation with two markers.
+# Both round Python floats (``tolist``). ``+ 0.0`` turns a negative zero (a component
+# of -1e-18 rounded) into 0.0: the contract never prints -0.0.
 
 
 def _pose(T: Transform) -> tuple[list[float], list[float]]:
-    return [round(v, 6) for v in T.t.tolist()], [round(v, 6) for v in T.quat.tolist()]
+    return (
+        [round(v, 6) + 0.0 for v in T.t.tolist()],
+        [round(v, 6) + 0.0 for v in T.quat.tolist()],
+    )
 
 
 def _cov(cov: FloatArray | None) -> list[float] | None:
     """36 numbers, row-major, to 4 significant digits (a covariance spans many decades)."""
     if cov is None:
         return None
-    return [float(f"{v:.4g}") for v in np.asarray(cov, dtype=np.float64).reshape(36).tolist()]
+    values = np.asarray(cov, dtype=np.float64).reshape(36).tolist()
+    return [float(f"{v:.4g}") + 0.0 for v in values]
 
 
 def _stream(sp: StreamPose | None) -> dict[str, Any] | None:

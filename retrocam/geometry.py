@@ -145,8 +145,9 @@ def canonical_quat(q: ArrayLike) -> FloatArray:
     v = normalize_quat(q)
     for component in (v[3], v[0], v[1], v[2]):
         if abs(component) > 1e-12:
-            return -v if component < 0 else v
-    return v
+            # + 0.0: no negative zeros (-0.0 + 0.0 is 0.0).
+            return (-v if component < 0 else v) + 0.0
+    return v + 0.0
 
 
 def quat_angle(q1: ArrayLike, q2: ArrayLike) -> float:

@@ -102,3 +102,22 @@ def test_covariances_are_null_when_not_estimated() -> None:
     assert out["cov"] is None
     assert out["consistent"] is None
     assert out["rgb"]["cov"] is None
+
+
+def test_the_contract_prints_no_negative_zero() -> None:
+    """A component of -1e-18 (a chain of rotations about one axis) rounds to -0.0, which
+    json prints as such; the contract prints 0.0."""
+    from retrocam.contract import _cov, _pose
+    from retrocam.geometry import Transform
+
+    T = (
+        Transform.from_euler_xyz([0, 0, 0.3], [0, 0, 0.1])
+        @ Transform.from_euler_xyz([0, 0, -0.1])
+        @ Transform.from_euler_xyz([0, 0, -0.2])
+    )
+    t, q = _pose(T)
+    cov = _cov(np.diag([-1e-30, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6]) * 0.0 - 0.0)
+    assert cov is not None
+    printed = json.dumps([t, q, cov])
+    assert "-0.0" not in printed
+    assert q == [0.0, 0.0, 0.0, 1.0]

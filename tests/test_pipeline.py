@@ -172,20 +172,28 @@ def test_a_failing_output_neither_stalls_nor_starves_the_others(
 
 
 @pytest.mark.parametrize(
-    ("policy", "mode", "at_most"),
-    [("block", "roi", 1), ("drop_oldest", "roi", 2), ("block", "full", 2)],
+    ("policy", "recording", "mode", "at_most"),
+    [
+        ("block", None, "roi", 1),  # a block lane, taken for a recording
+        ("block", True, "roi", 1),
+        ("block", False, "roi", 2),  # a live camera configured with queue: block
+        ("drop_oldest", None, "roi", 2),
+        ("block", True, "full", 2),
+    ],
 )
 def test_a_recording_searched_around_its_markers_is_detected_one_pair_at_a_time(
     d435_pairs: list[FramePair],
     monkeypatch: pytest.MonkeyPatch,
     policy: str,
+    recording: bool | None,
     mode: str,
     at_most: int,
 ) -> None:
     """Under ``mode: roi`` a pair is searched around the markers of the pairs before it. A
-    recording (``block``) is therefore detected in order, one pair at a time, so that its
-    replay gives the same results every time; live cameras and the full search keep both
-    workers on one camera. With a slowed detector, two workers would overlap every pair."""
+    recording is therefore detected in order, one pair at a time, so that its replay gives
+    the same results every time; live cameras (whatever their queue policy) and the full
+    search keep both workers on one camera. With a slowed detector, two workers would
+    overlap every pair."""
     from retrocam.search.options import SearchConfig
 
     out = Collect()
@@ -213,7 +221,7 @@ def test_a_recording_searched_around_its_markers_is_detected_one_pair_at_a_time(
                 busy[0] -= 1
 
     monkeypatch.setattr(pipe.processor, "process", slow)
-    pipe.add_camera("a", policy, queue_size=64)  # type: ignore[arg-type]  # no drops
+    pipe.add_camera("a", policy, queue_size=64, recording=recording)  # type: ignore[arg-type]
     pipe.start()
     for i, pair in enumerate(d435_pairs):
         pipe.submit("a", replace(pair, seq=i, color=replace(pair.color, seq=i)))
@@ -244,5 +252,31 @@ def test_opencvs_thread_count_is_given_back_at_shutdown(d435_pairs: list[FramePa
         pipe.shutdown()
         assert cv2.getNumThreads() == 2
         assert len(out.results) == 1
+    finally:
+        cv2.setNumThreads(before)
+
+
+@pytest.mark.parametrize("first_to_stop", ["a", "b"])
+def test_two_pipelines_side_by_side_share_opencvs_thread_count(first_to_stop: str) -> None:
+    """While pipelines run, the one started last has its setting; one that stops leaves the
+    other's in force; the last to stop gives the program its own count back."""
+    import cv2
+
+    from retrocam.pipeline import opencv_threads
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    a, b = object(), object()
+    try:
+        opencv_threads.claim(a, 1)
+        assert cv2.getNumThreads() == 1
+        opencv_threads.claim(b, 3)
+        assert cv2.getNumThreads() == 3
+        opencv_threads.release(a if first_to_stop == "a" else b)
+        assert cv2.getNumThreads() == (3 if first_to_stop == "a" else 1)
+        opencv_threads.release(b if first_to_stop == "a" else a)
+        assert cv2.getNumThreads() == 2
+        opencv_threads.release(a)  # twice: nothing more
+        assert cv2.getNumThreads() == 2
     finally:
         cv2.setNumThreads(before)

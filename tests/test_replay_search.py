@@ -48,18 +48,18 @@ def test_roi_replays_the_clip_as_full_does() -> None:
 
 
 def test_opencv_threads_out_of_range_is_one_line() -> None:
-    proc = _replay("--opencv-threads", "-1")
+    proc = _replay("--opencv-threads", "0")
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    assert "--opencv-threads: must be from 0 to 64" in proc.stderr
+    assert "--opencv-threads: must be from 1 to 64, or default" in proc.stderr
 
 
-def test_opencv_threads_zero_is_opencvs_own_pool() -> None:
+def test_opencv_threads_default_is_opencvs_own_pool() -> None:
     from retrocam.cli.main import build_parser
     from retrocam.cli.replay_cmd import _tuned
     from retrocam.config import parse_config
 
     config = parse_config({"cameras": {"a": {"backend": "synthetic"}}}, "t", Path("."))
     assert config.pipeline.opencv_threads == 1  # the default
-    args = build_parser().parse_args(["replay", "x.mcap", "--opencv-threads", "0"])
+    args = build_parser().parse_args(["replay", "x.mcap", "--opencv-threads", "default"])
     assert _tuned(config, args).pipeline.opencv_threads is None

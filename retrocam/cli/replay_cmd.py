@@ -59,9 +59,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--opencv-threads",
-        type=int,
+        type=_threads,
         metavar="N",
-        help="OpenCV's thread pool (pipeline.opencv_threads; default: 1; 0: OpenCV's own pool)",
+        help="OpenCV's thread pool (pipeline.opencv_threads; default: 1; 'default': "
+        "OpenCV's own pool, the configuration's null)",
     )
     p.add_argument(
         "--accept-damage",
@@ -90,16 +91,28 @@ def _markers(args: argparse.Namespace, scene: dict[str, Any]) -> MarkersConfig:
     return markers
 
 
+def _threads(text: str) -> int | str:
+    """``--opencv-threads``: a count, or ``default`` (OpenCV's own pool; not 0, which
+    OpenCV's ``setNumThreads`` reads as no threads at all)."""
+    if text == "default":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        msg = f"not a thread count or 'default': {text!r}"
+        raise argparse.ArgumentTypeError(msg) from None
+
+
 def _tuned(config: Config, args: argparse.Namespace) -> Config:
     """``config`` with the search mode and OpenCV's thread pool of the command line."""
     if args.search is not None:
         search = replace(config.detection.search, mode=args.search)
         config = replace(config, detection=replace(config.detection, search=search))
     if args.opencv_threads is not None:
-        if not 0 <= args.opencv_threads <= MAX_WORKERS:
-            raise ConfigError(f"--opencv-threads: must be from 0 to {MAX_WORKERS}")
-        # 0: OpenCV's own pool (the configuration's null).
-        pipeline = replace(config.pipeline, opencv_threads=args.opencv_threads or None)
+        threads = None if args.opencv_threads == "default" else args.opencv_threads
+        if threads is not None and not 1 <= threads <= MAX_WORKERS:
+            raise ConfigError(f"--opencv-threads: must be from 1 to {MAX_WORKERS}, or default")
+        pipeline = replace(config.pipeline, opencv_threads=threads)
         config = replace(config, pipeline=pipeline)
     return config
 

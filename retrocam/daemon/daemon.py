@@ -313,7 +313,9 @@ class Daemon:
         try:
             for name, run in self.runners.items():
                 policy = self._policy(run)
-                pipeline.add_camera(name, policy, stages=stages[name])
+                pipeline.add_camera(
+                    name, policy, stages=stages[name], recording=run.camera.can_wait
+                )
                 if pipeline.robot is not None and run.camera.can_wait:
                     # A recording read as fast as it goes: the fuser waits for it by its
                     # results, not the wall clock (a live camera with queue: block is not one).

@@ -33,8 +33,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-import cv2
-
 from ..detect import MarkerDetector
 from ..frames import FramePair
 from ..fuse import FusionConfig
@@ -45,6 +43,7 @@ from ..schema import check, in_range
 from ..search.options import SearchConfig
 from ..stages.base import Stage
 from ..stats import Percentiles
+from . import opencv_threads
 from .delivery import CameraDelivery
 from .lanes import LaneQueues, LaneStats, Policy
 from .processor import IrGate, PairProcessor
@@ -121,8 +120,6 @@ class Pipeline:
         self.config = config or PipelineConfig()
         self._pool = ThreadPoolExecutor(self.config.workers, thread_name_prefix="retrocam-color")
         self.processor = PairProcessor(color, ir, fusion, self._pool, search)
-        #: OpenCV's thread count before ``start`` set it; ``shutdown`` gives it back.
-        self._opencv_threads_before: int | None = None
         self._lanes: LaneQueues[FramePair] = LaneQueues()
         specs = [o if isinstance(o, OutputSpec) else OutputSpec(o) for o in outputs]
         self.outputs = [OutputWorker(s.output, s.policy, s.size) for s in specs]
@@ -161,13 +158,20 @@ class Pipeline:
         policy: Policy,
         queue_size: int | None = None,
         stages: Sequence[Stage] = (),
+        recording: bool | None = None,
     ) -> None:
-        """Give camera ``name`` a lane with ``policy`` (``drop_oldest`` for live sources)."""
+        """Give camera ``name`` a lane with ``policy`` (``drop_oldest`` for live sources).
+
+        ``recording`` says the camera replays a recording (the daemon passes its
+        backend's ``can_wait``; None: a ``block`` lane is taken for one). A recording
+        searched in regions of interest is detected one pair at a time, in order, so
+        that its replay gives the same results every time (lanes.py); a live camera
+        keeps every worker, whatever its queue policy.
+        """
         size = queue_size or self.config.queue_size
         # Pairs in flight: being detected by any worker, or done and waiting for delivery.
-        # A recording searched in regions of interest is detected one pair at a time, in
-        # order, so that its replay gives the same results every time (lanes.py).
-        serial = policy == "block" and self.processor.search is not None
+        in_order = policy == "block" and recording is not False
+        serial = in_order and self.processor.search is not None
         self._lanes.add_lane(
             name, size, policy, max_in_flight=self.config.workers + size, serial=serial
         )
@@ -187,7 +191,7 @@ class Pipeline:
 
         With ``opencv_threads`` set (1 by default), OpenCV's process-wide thread
         count is set first, and ``shutdown`` gives the previous count back (the
-        setting is process-wide: a program that runs a pipeline gets its own back);
+        setting is process-wide: ``opencv_threads.py``);
         ``null`` leaves it alone. One thread is the default
         because OpenCV's pool only adds CPU here: a crop of ``search.mode: roi``
         is too small to split, so the pool's threads wake and wait for nothing,
@@ -198,8 +202,7 @@ class Pipeline:
         cores); see docs/performance-and-accuracy.md.
         """
         if self.config.opencv_threads is not None:
-            self._opencv_threads_before = cv2.getNumThreads()
-            cv2.setNumThreads(self.config.opencv_threads)
+            opencv_threads.claim(self, self.config.opencv_threads)
         for out in self.outputs:
             out.start()
         if self.robot is not None:
@@ -364,11 +367,10 @@ class Pipeline:
         # then (they end at once); a worker still stuck in a detection is abandoned.
         idle = not any(t.is_alive() for t in self._workers)
         self._pool.shutdown(wait=idle, cancel_futures=True)
-        if self._opencv_threads_before is not None and idle:
-            # Given back to the program that ran this pipeline (a worker still stuck in
-            # OpenCV keeps the setting it started with).
-            cv2.setNumThreads(self._opencv_threads_before)
-            self._opencv_threads_before = None
+        if idle:
+            # Given back to the program that ran this pipeline (or to another pipeline
+            # still running); a worker still stuck in OpenCV keeps the setting it had.
+            opencv_threads.release(self)
         self._count_abandoned()
         close_all(self.outputs, remaining())
 
