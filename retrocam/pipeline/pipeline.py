@@ -189,14 +189,13 @@ class Pipeline:
     def start(self) -> None:
         """Start the output, delivery and worker threads.
 
-        With ``opencv_threads`` set (1 by default), OpenCV's process-wide thread
-        count is set first, and ``shutdown`` gives the previous count back (the
-        setting is process-wide: ``opencv_threads.py``);
-        ``null`` leaves it alone. One thread is the default
-        because OpenCV's pool only adds CPU here: a crop of ``search.mode: roi``
-        is too small to split, so the pool's threads wake and wait for nothing,
-        and the pipeline's workers already run pairs (and a pair's two streams)
-        side by side. Two cameras at 30 fps through the daemon on 2 cores
+        With ``opencv_threads`` set (1 by default), OpenCV's thread count is set
+        first, and ``shutdown`` gives the previous count back (the setting is
+        process-wide: ``opencv_threads.py``); ``null`` leaves it alone. One
+        thread is the default because OpenCV's pool only adds CPU here: a crop
+        of ``search.mode: roi`` is too small to split, so the pool's threads wake
+        and wait for nothing, and the pipeline's workers already run pairs (and
+        a pair's two streams) side by side. Two cameras at 30 fps through the daemon on 2 cores
         (``bench/daemon_realtime.py --search roi``) cost 25.5 ms of CPU per pair
         on one thread against 28.3 ms with OpenCV's pool (1.49 against 1.66
         cores); see docs/performance-and-accuracy.md.
