@@ -29,7 +29,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import ConfigError
@@ -241,6 +240,8 @@ class CameraModel:
         Raises:
             ConfigError: unreadable file, or one that holds no camera calibration.
         """
+        import yaml  # here, not at the top: a start that loads no calibration file saves 29 ms
+
         p = Path(path)
         try:
             text = p.read_text(encoding="utf-8", errors="replace")
@@ -291,6 +292,8 @@ class CameraModel:
 
     @classmethod
     def _load_ros(cls, path: Path, text: str, size: tuple[int, int] | None) -> CameraModel:
+        import yaml
+
         data = yaml.safe_load(text)
         if not isinstance(data, dict) or "camera_matrix" not in data:
             msg = f"{path}: neither OpenCV FileStorage nor ROS camera_info YAML (no camera_matrix)"
@@ -322,6 +325,8 @@ class CameraModel:
             "rectification_matrix": mat(3, 3, np.eye(3)),
             "projection_matrix": mat(3, 4, self.projection_matrix()),
         }
+        import yaml
+
         return yaml.safe_dump(data, sort_keys=False)
 
     def save_opencv_yaml(self, path: str | Path) -> None:

@@ -215,6 +215,22 @@ def _read_only_copy(a: Any) -> Any:
     return out
 
 
+def test_a_replay_reads_no_yaml_and_does_not_import_pyyaml() -> None:
+    """PyYAML (29 ms of a start) is imported where a configuration or a calibration file
+    is read, or a recording written; a replay of a recording does none of them."""
+    code = (
+        "import contextlib, io\n"
+        "from retrocam.cli.main import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        f"    assert main(['replay', {str(FAKES / 'd435.mcap')!r}]) == 0\n"
+        "assert 'yaml' not in sys.modules, 'PyYAML imported'\n"
+        "from retrocam.config import default_config\n"
+        "default_config()\n"
+        "assert 'yaml' in sys.modules"
+    )
+    assert "cv2" in _loaded_after(code)
+
+
 def test_a_replay_with_the_built_kernel_never_imports_numba(built_dir: Path) -> None:
     code = (
         "import contextlib, io, os\n"

@@ -18,7 +18,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from rosbags.rosbag2.storage_mcap import McapWriter
 
 ChunkCompression = Literal["zstd", "lz4", "none"]
@@ -45,6 +44,8 @@ def _compressor(kind: ChunkCompression) -> tuple[str, Callable[[bytes], bytes]]:
 def rosbag2_metadata(text: str, file_name: str | None, ros_distro: str) -> str:
     """rosbag2 metadata YAML (``metadata.yaml`` or the MCAP record's) naming ``file_name``
     (None: as it is) with ``ros_distro``."""
+    import yaml  # here: only a recording written imports PyYAML
+
     data = yaml.safe_load(text)
     info = data.get("rosbag2_bagfile_information", data)
     if file_name is not None:
