@@ -108,6 +108,17 @@ def test_results_come_out_in_order_per_camera(d435_pairs: list[FramePair], worke
     assert out.flushed >= 1
 
 
+def _run_camera(pipe: Pipeline, camera: str, pairs: list[FramePair]) -> None:
+    """Start ``pipe``, feed ``pairs`` to ``camera`` numbered 0, 1, ..., let them all through
+    and shut it down."""
+    pipe.start()
+    for i, pair in enumerate(pairs):
+        pipe.submit(camera, replace(pair, seq=i, color=replace(pair.color, seq=i)))
+    pipe.close_camera(camera)
+    assert pipe.join(30)
+    pipe.shutdown()
+
+
 def test_a_pair_that_breaks_detection_is_counted_and_skipped(
     d435_pairs: list[FramePair], monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -127,12 +138,7 @@ def test_a_pair_that_breaks_detection_is_counted_and_skipped(
     monkeypatch.setattr(rgb, "prepare", flaky)
     pipe = Pipeline(rgb, ir, [out], config=PipelineConfig(workers=2))
     pipe.add_camera("a", "block")
-    pipe.start()
-    for i, pair in enumerate(d435_pairs):
-        pipe.submit("a", replace(pair, seq=i, color=replace(pair.color, seq=i)))
-    pipe.close_camera("a")
-    assert pipe.join(30)
-    pipe.shutdown()
+    _run_camera(pipe, "a", d435_pairs)
     assert [r.pair.seq for r in out.results] == [i for i in range(len(d435_pairs)) if i != bad_seq]
     assert pipe.counters("a").failed == 1
 
@@ -222,12 +228,7 @@ def test_a_recording_searched_around_its_markers_is_detected_one_pair_at_a_time(
 
     monkeypatch.setattr(pipe.processor, "process", slow)
     pipe.add_camera("a", policy, queue_size=64, recording=recording)  # type: ignore[arg-type]
-    pipe.start()
-    for i, pair in enumerate(d435_pairs):
-        pipe.submit("a", replace(pair, seq=i, color=replace(pair.color, seq=i)))
-    pipe.close_camera("a")
-    assert pipe.join(30)
-    pipe.shutdown()
+    _run_camera(pipe, "a", d435_pairs)
     assert [r.pair.seq for r in out.results] == list(range(len(d435_pairs)))
     assert most[0] == at_most
 
