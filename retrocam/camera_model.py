@@ -311,6 +311,7 @@ class CameraModel:
 
     def to_ros_yaml(self, camera_name: str = "camera") -> str:
         """This model as ROS camera_info YAML (camera_calibration_parsers layout)."""
+        import yaml
 
         def mat(rows: int, cols: int, values: ArrayLike) -> dict[str, Any]:
             return {"rows": rows, "cols": cols, "data": [float(v) for v in np.ravel(values)]}
@@ -325,8 +326,6 @@ class CameraModel:
             "rectification_matrix": mat(3, 3, np.eye(3)),
             "projection_matrix": mat(3, 4, self.projection_matrix()),
         }
-        import yaml
-
         return yaml.safe_dump(data, sort_keys=False)
 
     def save_opencv_yaml(self, path: str | Path) -> None:
