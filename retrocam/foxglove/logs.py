@@ -7,8 +7,10 @@ would fill the robot's journal, so the per-client loggers pass at most
 is logged once the window has passed.
 
 The server's logger also says ``Registered client <address>`` and
-``Unregistered client <address>`` at INFO for every connection, so a client
-that reconnects in a loop would fill the journal as well. Those two lines get a
+``Unregistered client <address>`` at INFO for every connection, and at ERROR
+``Dropping client <address>: handshake failed`` or ``Failed to send required
+server info`` for one that goes before its handshake is done, so a client that
+reconnects (or resets) in a loop would fill the journal as well. Those lines get a
 limit of their own (``ConnectionLogLimit``; a request flood does not hide who
 connects), and the server's other lines (start, shutdown) are left alone. The
 lines are told apart by their text: if a later SDK words them differently they
@@ -85,7 +87,12 @@ class ConnectionLogLimit(ClientLogLimit):
 
 #: The SDK's logger of the server as a whole, and the starts of its per-connection lines.
 SERVER_LOGGER = "foxglove.websocket.server"
-CONNECTION_LINES = ("Registered client", "Unregistered client")
+CONNECTION_LINES = (
+    "Registered client",
+    "Unregistered client",
+    "Dropping client",
+    "Failed to send required server info",
+)
 
 #: The limits of the process, shared by every server (the SDK's loggers are global).
 _LIMIT = ClientLogLimit()

@@ -25,7 +25,7 @@ from foxglove.channels import ImageAnnotationsChannel
 
 from retrocam.errors import ConfigError, RetrocamError
 from retrocam.foxglove.images import output_size, shown_image
-from retrocam.foxglove.logs import BURST
+from retrocam.foxglove.logs import BURST, CONNECTION_LINES
 from retrocam.foxglove.options import FoxgloveOptions
 from retrocam.frames import FramePair
 from retrocam.outputs import foxglove as fox_output
@@ -195,7 +195,7 @@ def test_status_with_nan_infinity_and_numpy_values_is_strict_json(
 
 
 _CONNECTION_FLOOD = """
-import logging, socket, sys, time
+import logging, socket, struct, sys, time
 logging.basicConfig(level=logging.INFO, stream=sys.stdout, format="%(name)s|%(message)s")
 from retrocam.outputs.foxglove import FoxgloveOptions, FoxgloveOutput
 out = FoxgloveOutput(FoxgloveOptions(port=0))
@@ -204,18 +204,32 @@ hello = (
     b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\\r\\nSec-WebSocket-Version: 13\\r\\n"
     b"Sec-WebSocket-Protocol: foxglove.sdk.v1\\r\\n\\r\\n"
 )
+# Clients that connect properly: each waits for the server's info, so the server has
+# registered it before it leaves (leaving right after the 101 races the registration).
 for _ in range(60):
-    with socket.create_connection(("127.0.0.1", out.port), timeout=2) as s:
+    with socket.create_connection(("127.0.0.1", out.port), timeout=5) as s:
         s.sendall(hello)
-        assert s.recv(12).startswith(b"HTTP/1.1 101")
+        got = b""
+        while b"serverInfo" not in got:
+            chunk = s.recv(4096)
+            assert chunk, "closed before the server's info"
+            got += chunk
+        assert got.startswith(b"HTTP/1.1 101")
+# Clients that reset before the handshake is done, or send no handshake at all.
+for i in range(60):
+    s = socket.create_connection(("127.0.0.1", out.port), timeout=5)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    s.sendall(hello if i % 2 else b"GET / HTTP/1.1\\r\\n\\r\\n")
+    s.close()
 time.sleep(0.5)
 out.close()
 """
 
 
 def test_a_connection_flood_is_not_a_flood_of_log_lines() -> None:
-    """The SDK logs two INFO lines per connection; a client reconnecting in a loop must
-    not fill the robot's journal with them (a few are logged, the rest counted).
+    """The SDK logs two INFO lines per connection, and an ERROR line for one that goes
+    before its handshake is done; a client reconnecting (or resetting) in a loop must not
+    fill the robot's journal with them (a few are logged, the rest counted).
 
     In a process of its own: the SDK's Rust logging caches each logger's level when it
     first logs, so INFO set later in a test run would never reach it (nor the limit).
@@ -230,9 +244,15 @@ def test_a_connection_flood_is_not_a_flood_of_log_lines() -> None:
     )
     assert run.returncode == 0, run.stderr[-2000:]
     lines = run.stdout.splitlines()
-    about = [ln for ln in lines if "egistered client" in ln]
-    assert 1 <= len(about) <= BURST, about  # 120 without the limit
-    assert any("Started server" in ln for ln in lines)  # the server's own lines stay
+    server = [ln.split("|", 1)[1] for ln in lines if ln.startswith("foxglove.websocket.server|")]
+    about = [ln for ln in server if ln.startswith(CONNECTION_LINES)]
+    # 240 or more without the limit; the first lines are the registrations, which
+    # the first clients waited for.
+    assert 1 <= len(about) <= BURST, about
+    assert about[0].startswith("Registered client"), about
+    others = [ln for ln in server if not ln.startswith(CONNECTION_LINES)]
+    assert any(ln.startswith("Started server") for ln in others)  # the server's own lines stay
+    assert len(others) <= 3, others  # nothing else per connection slipped past the limit
 
 
 def test_a_reused_subscription_id_is_refused_and_the_first_one_stays(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import time
@@ -143,21 +142,23 @@ def test_a_flood_of_bad_requests_is_not_a_flood_of_log_lines(
         limit._start, limit._passed = time.monotonic(), 0
     before = limit.suppressed
     caplog.set_level(logging.INFO)
-    # The server answers each bad request with a status message; a client whose replies
-    # pile up faster than they are written is dropped as too slow (the SDK's backlog),
-    # which under load happened mid-flood. So the flood stops where the server closed
-    # it, and what is checked is the log lines of the requests that reached it.
-    flood = StalledClient(output.port, [], rcvbuf=1 << 20)
-    with contextlib.suppress(BrokenPipeError, ConnectionResetError):
-        for _ in range(200):
-            flood.send_text("{not json")
-    counts = [-1]
-
-    def settled() -> bool:
-        counts.append(limit.suppressed)
-        return counts[-1] == counts[-2] and counts[-1] - before >= 100
-
-    wait_until(settled, timeout=10.0)
-    flood.close()
+    # The server answers each bad request with a status message. A client that never
+    # reads its replies is dropped as too slow once they fill the SDK's backlog (which
+    # under load happened mid-flood, at no fixed count), so this one reads them as it
+    # goes: all 200 requests reach the server, and the count is exact.
+    sent = 0
+    with FoxgloveClient(output.url) as flood:
+        for _ in range(10):
+            for _ in range(20):
+                flood.ws.send("{not json")
+            sent += 20
+            deadline = time.monotonic() + 10.0
+            while len([st for st in flood.statuses if st["level"] == 2]) < sent:
+                assert time.monotonic() < deadline, (sent, len(flood.statuses))
+                flood.pump(0.05)
+    wait_until(lambda: limit.suppressed - before >= sent - BURST, timeout=10.0)
+    # All but BURST of the requests' lines counted, and the one or two the client's
+    # leaving makes ("Connection closed by client") on the same limit.
+    assert sent - BURST <= limit.suppressed - before <= sent - BURST + 2
     about_requests = [r for r in caplog.records if "Invalid message" in r.getMessage()]
     assert len(about_requests) <= BURST
