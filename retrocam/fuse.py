@@ -171,6 +171,31 @@ class StreamPose:
     detection: Detection
     cov: FloatArray | None = None
 
+    def with_weight(self, weight: float) -> StreamPose:
+        """This pose with another ``weight``: ``dataclasses.replace`` without its cost
+        (20 us a call, four calls a fused marker; a test holds the two equal)."""
+        return StreamPose(
+            self.T_color_marker,
+            self.reproj_px,
+            self.side_px,
+            weight,
+            self.ambiguous,
+            self.detection,
+            self.cov,
+        )
+
+    def with_cov(self, cov: FloatArray | None) -> StreamPose:
+        """This pose with another ``cov`` (as ``with_weight``)."""
+        return StreamPose(
+            self.T_color_marker,
+            self.reproj_px,
+            self.side_px,
+            self.weight,
+            self.ambiguous,
+            self.detection,
+            cov,
+        )
+
 
 TrackState = Literal["tentative", "confirmed"]
 
@@ -310,7 +335,7 @@ def _with_extrinsic(p: StreamPose, T_color_ir: Transform, cfg: FusionConfig) -> 
     if p.cov is None:
         return p
     lever = p.T_color_marker.t - T_color_ir.t
-    return replace(p, cov=p.cov + extrinsic_covariance(lever, cfg))
+    return p.with_cov(p.cov + extrinsic_covariance(lever, cfg))
 
 
 def _pair_up(
@@ -419,8 +444,8 @@ def _chosen(
     marker_id: int, pa: StreamPose, pb: StreamPose, agreement_deg: float, first: bool
 ) -> MarkerPose:
     """The streams disagree: publish one, report both."""
-    pa = replace(pa, weight=1.0 if first else 0.0)
-    pb = replace(pb, weight=0.0 if first else 1.0)
+    pa = pa.with_weight(1.0 if first else 0.0)
+    pb = pb.with_weight(0.0 if first else 1.0)
     chosen = pa if first else pb
     return MarkerPose(
         marker_id, ("color", "ir"), chosen.T_color_marker, pa, pb, agreement_deg, chosen.cov
@@ -470,8 +495,8 @@ def _fuse_covariance(
         # biased. Averaging still beats guessing which (both cannot be checked
         # here), but the published covariance must cover the disagreement.
         cov = cov * (d2 / gate)
-    pa = replace(pa, weight=share_a)
-    pb = replace(pb, weight=1.0 - share_a)
+    pa = pa.with_weight(share_a)
+    pb = pb.with_weight(1.0 - share_a)
     return MarkerPose(
         a.id, ("color", "ir"), fused, pa, pb, agreement, cov, streams_d2=d2, consistent=consistent
     )

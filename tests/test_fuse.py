@@ -388,3 +388,36 @@ def test_scalar_weights_still_give_a_covariance() -> None:
     )
     assert m.cov is not None
     assert np.allclose(m.cov, cov / 2)
+
+
+def test_a_stream_pose_with_another_weight_or_covariance_keeps_every_other_field() -> None:
+    """``with_weight`` and ``with_cov`` build the pose field by field (for speed); they must
+    equal ``dataclasses.replace``, also once a field is added to ``StreamPose``."""
+    import dataclasses
+
+    from retrocam.fuse import StreamPose
+
+    det = Detection(3, "ir", np.array([[0.0, 0], [10, 0], [10, 10], [0, 10]]))
+    sp = StreamPose(
+        Transform(t=np.array([0.1, 0.2, 1.0])), 0.3, 10.0, 0.7, True, det, np.eye(6) * 1e-4
+    )
+    cov = np.eye(6) * 2e-4
+    for made, wanted in (
+        (sp.with_weight(0.25), dataclasses.replace(sp, weight=0.25)),
+        (sp.with_cov(cov), dataclasses.replace(sp, cov=cov)),
+        (sp.with_cov(None), dataclasses.replace(sp, cov=None)),
+    ):
+        for f in dataclasses.fields(StreamPose):
+            assert getattr(made, f.name) is getattr(wanted, f.name) or (
+                getattr(made, f.name) == getattr(wanted, f.name)
+            ), f.name
+
+
+def test_a_detections_side_is_numpys_mean_of_its_four_sides_to_the_last_bit() -> None:
+    """``side_px`` is worked out in plain floats in numpy's order (it is in every pose's
+    weight and the contract's ``side_px``, so replays must not change by a bit)."""
+    rng = np.random.default_rng(11)
+    for _ in range(2000):
+        c = rng.normal(0.0, 200.0, (4, 2)) + rng.uniform(0.0, 1000.0, 2)
+        want = float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
+        assert Detection(1, "color", c).side_px == want
