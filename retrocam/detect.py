@@ -165,8 +165,9 @@ class Detection:
     def side_px(self) -> float:
         """Mean side length of the marker in the image, in pixels."""
         # In plain floats, in numpy's order of operations (each side's sqrt(dx^2 + dy^2),
-        # summed first to last, over 4): the value of
-        # ``mean(norm(c - roll(c, -1), axis=1))`` at a twentieth of the time.
+        # summed first to last, over 4): for the float64 (4, 2) corners detections hold,
+        # the value of ``mean(norm(c - roll(c, -1), axis=1))`` to the last bit, at a
+        # twentieth of the time.
         c = np.asarray(self.corners_px, dtype=np.float64).reshape(-1, 2).tolist()
         total = 0.0
         for k in range(len(c)):

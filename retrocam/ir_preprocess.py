@@ -87,13 +87,7 @@ class ToneMapConfig:
 
 
 def tone_map(image: NDArray[Any], cfg: ToneMapConfig | None = None) -> NDArray[np.uint8]:
-    """An 8-bit version of a uint8 or uint16 IR image, following ``cfg``.
-
-    Every method maps each pixel by its value alone (the percentiles are of the whole
-    image, taken first), so for integer images the map is computed once per possible
-    value, 256 or 65536 of them, and looked up: the same bytes as mapping every pixel,
-    at 1.5 instead of 5.0 ms of CPU for a 512x424 Kinect frame.
-    """
+    """An 8-bit version of a uint8 or uint16 IR image, following ``cfg``."""
     cfg = cfg or ToneMapConfig()
     method = cfg.method
     if method == "auto":
@@ -102,21 +96,7 @@ def tone_map(image: NDArray[Any], cfg: ToneMapConfig | None = None) -> NDArray[n
         if image.dtype == np.uint8:
             return image
         return (image >> 8).astype(np.uint8)
-    if image.dtype == np.uint8:
-        lut = _mapped(np.arange(256, dtype=np.uint8), image, method, cfg)
-        return np.asarray(cv2.LUT(image, lut), dtype=np.uint8)
-    if image.dtype == np.uint16:
-        lut = _mapped(np.arange(65536, dtype=np.uint16), image, method, cfg)
-        return np.take(lut, image)
-    return _mapped(image, image, method, cfg)
-
-
-def _mapped(
-    values: NDArray[Any], image: NDArray[Any], method: str, cfg: ToneMapConfig
-) -> NDArray[np.uint8]:
-    """``values`` (of ``image``'s type) mapped to 8 bits by ``method``; the percentile
-    range is ``image``'s."""
-    data = values.astype(np.float32)
+    data = image.astype(np.float32)
     if method == "kinect_sdk":
         full = 65535.0 if image.dtype == np.uint16 else 255.0
         out = np.clip(data / (full * KINECT_SDK_SCALE), 0.01, 1.0)
@@ -124,7 +104,7 @@ def _mapped(
     if method == "linear":
         out = np.clip(data / float(cfg.max_value), 0.0, 1.0)
         return _to_u8(out, cfg.gamma)
-    saturated = values >= (cfg.saturation_value if image.dtype == np.uint16 else 255)
+    saturated = image >= (cfg.saturation_value if image.dtype == np.uint16 else 255)
     lo, hi = histogram_percentiles(image, (cfg.low_percentile, cfg.high_percentile))
     hi = max(float(hi), float(lo) + 1.0)
     out = np.clip((data - float(lo)) / (hi - float(lo)), 0.0, 1.0)

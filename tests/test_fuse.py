@@ -392,10 +392,22 @@ def test_scalar_weights_still_give_a_covariance() -> None:
 
 def test_a_stream_pose_with_another_weight_or_covariance_keeps_every_other_field() -> None:
     """``with_weight`` and ``with_cov`` build the pose field by field (for speed); they must
-    equal ``dataclasses.replace``, also once a field is added to ``StreamPose``."""
+    equal ``dataclasses.replace``. A field added to ``StreamPose`` must be added to both
+    builders too (a new field with a default would otherwise be reset), so the fields
+    are listed here and a new one fails this test until the builders are seen to."""
     import dataclasses
 
     from retrocam.fuse import StreamPose
+
+    assert [f.name for f in dataclasses.fields(StreamPose)] == [
+        "T_color_marker",
+        "reproj_px",
+        "side_px",
+        "weight",
+        "ambiguous",
+        "detection",
+        "cov",
+    ]
 
     det = Detection(3, "ir", np.array([[0.0, 0], [10, 0], [10, 10], [0, 10]]))
     sp = StreamPose(

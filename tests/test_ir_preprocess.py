@@ -10,7 +10,6 @@ from retrocam.dictionary import load_dictionary
 from retrocam.frames import MarkerTruth
 from retrocam.ir_preprocess import (
     ToneMapConfig,
-    _mapped,
     dot_fraction,
     histogram_percentiles,
     suppress_dots,
@@ -19,27 +18,6 @@ from retrocam.ir_preprocess import (
 from retrocam.sim.imaging import render_ir
 from retrocam.sim.scene import facing
 from retrocam.sim.sensors import preset
-
-
-@pytest.mark.parametrize("method", ["percentile", "linear", "kinect_sdk"])
-@pytest.mark.parametrize("gamma", [1.0, 2.2])
-@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
-def test_the_lookup_table_gives_the_bytes_of_mapping_every_pixel(
-    method: str, gamma: float, dtype: type
-) -> None:
-    """The map is computed once per possible value and looked up; it must be the
-    per-pixel map exactly, saturated pixels and views of other arrays included."""
-    rng = np.random.default_rng(7)
-    top = np.iinfo(dtype).max
-    img = np.clip(rng.gamma(2.0, top / 40.0, (120, 160)), 0, top).astype(dtype)
-    img[10:30, 10:40] = top  # saturated foil
-    cfg = ToneMapConfig(method=method, gamma=gamma)  # type: ignore[arg-type]
-    for view in (img, img[::2, 1::3], img.T):
-        out = tone_map(view, cfg)
-        assert out.dtype == np.uint8 and out.shape == view.shape
-        np.testing.assert_array_equal(out, _mapped(view, view, method, cfg))
-    if method == "percentile":
-        assert tone_map(img, cfg)[15, 20] == 255  # saturated is white
 
 
 def test_auto_passes_8_bit_through_and_stretches_16_bit() -> None:
