@@ -4,17 +4,22 @@ A D435-like camera (1280x720 colour + 848x480 IR) and a Kinect-like camera
 (1920x1080 colour + 512x424 16-bit IR) replay at 30 fps each, looping, for
 ``--seconds``, through the whole daemon: replay (decoding), the shared
 detection workers, fusion, and publishing on Zenoh (loopback). Latency is
-measured per pair from the moment its camera thread submits it to the moment
-the Zenoh put for it returned on the output's own thread ("pair in -> published").
+measured per pair from the moment its camera thread submits it
+(``PairResult.submitted_s``) to the moment the Zenoh put for it returned on the
+output's own thread ("pair in -> published").
 Per camera it also prints the mean per pair of every ``StageTimes`` step
 (``retrocam/result.py``; 0 where a step's part does not time it), and for the
-whole process the CPU per pair and the cores both cameras keep busy.
+whole process the CPU per pair and the cores both cameras keep busy, over the
+measured seconds (after the warm-up), the cameras' processes included with
+``--camera-processes`` (``pipeline.camera_processes``: each camera, its
+detection and fusion in a process of its own).
 
 The clips are rendered once with the synthetic cameras at 30 fps (--frames
 pairs each, compressed like fakes/: JPEG colour, lossless IR) into --cache.
 
     python bench/daemon_realtime.py [--seconds 20] [--frames 30] [--cache /tmp/retrocam-bench]
         [--search full|roi] [--opencv-threads N] [--color-decode auto|bgr|grey]
+        [--camera-processes]
 
 The defaults are the daemon's: ``roi``, OpenCV on one thread (``0``: its own
 pool), ``color_decode: auto`` (grey here, as no output takes colour images).
@@ -60,19 +65,41 @@ def clip(cache: Path, preset: str, frames: int) -> Path:
 class TimedZenoh(ZenohOutput):
     """The Zenoh output, noting when each result's put has returned."""
 
-    def __init__(self, options: ZenohOptions, submitted: dict[tuple[str, int], float]) -> None:
+    def __init__(self, options: ZenohOptions) -> None:
         super().__init__(options)
-        self.submitted = submitted
         self.ms: dict[str, list[float]] = {}
         self.times: dict[str, list[StageTimes]] = {}
 
     def write(self, result: PairResult) -> None:
         super().write(result)
-        key = (result.pair.camera_name, result.pair.seq)
-        t0 = self.submitted.pop(key, None)
-        if t0 is not None:
-            self.ms.setdefault(key[0], []).append((time.perf_counter() - t0) * 1000.0)
-            self.times.setdefault(key[0], []).append(result.times)
+        name = result.pair.camera_name
+        self.ms.setdefault(name, []).append((time.monotonic() - result.submitted_s) * 1000.0)
+        self.times.setdefault(name, []).append(result.times)
+
+
+def peak_mb(pid: int) -> float:
+    """The peak resident memory of live process ``pid`` in MB (0 when it is gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
+
+
+def cpu_s(pids: list[int]) -> float:
+    """User + system CPU seconds of this process and of the live processes ``pids``."""
+    t = os.times()
+    total = t.user + t.system
+    tick = os.sysconf("SC_CLK_TCK")
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    return total
 
 
 def main() -> None:
@@ -105,6 +132,11 @@ def main() -> None:
         default=["d435", "kinect2"],
         help="the cameras this daemon runs (one each in two processes: no shared interpreter lock)",
     )
+    ap.add_argument(
+        "--camera-processes",
+        action="store_true",
+        help="pipeline.camera_processes: each camera, its detection and fusion in its own process",
+    )
     args = ap.parse_args()
     cameras = {
         name: {
@@ -121,48 +153,42 @@ def main() -> None:
             "cameras": cameras,
             "markers": {"sizes_m": {23: 0.10}},
             "detection": {"search": {"mode": args.search}},
-            "pipeline": {"workers": args.workers, "opencv_threads": args.opencv_threads or None},
+            "pipeline": {
+                "workers": args.workers,
+                "opencv_threads": args.opencv_threads or None,
+                "camera_processes": args.camera_processes,
+            },
             "outputs": [{"jsonl": "/dev/null"}],  # replaced by the timed Zenoh output below
         },
         "bench",
         Path.cwd(),
     )
-    submitted: dict[tuple[str, int], float] = {}
-    latency = TimedZenoh(ZenohOptions(listen=("tcp/127.0.0.1:0",)), submitted)
+    latency = TimedZenoh(ZenohOptions(listen=("tcp/127.0.0.1:0",)))
     daemon = Daemon(cfg, outputs=[latency])
-    original = daemon._submitter
-
-    def stamping(name: str):  # type: ignore[no-untyped-def]
-        submit = original(name)
-
-        def wrapped(pair, stop):  # type: ignore[no-untyped-def]
-            submitted[(name, pair.seq)] = time.perf_counter()
-            return submit(pair, stop)
-
-        return wrapped
-
-    daemon._submitter = stamping  # type: ignore[method-assign]
     t = threading.Thread(target=daemon.run, daemon=True)
-    cpu0 = os.times()
     t.start()
     time.sleep(args.warmup)
+    pids = [p for r in daemon.runners.values() if (p := getattr(r, "pid", None))]
     base = {k: len(v) for k, v in latency.ms.items()}
     stats0 = {n: daemon.statistics(n) for n in daemon.runners}
+    cpu0 = cpu_s(pids)
     wall0 = time.perf_counter()
     time.sleep(args.seconds)
     wall = time.perf_counter() - wall0
+    cpu1 = cpu_s(pids)
+    child_mb = sum(peak_mb(p) for p in pids)
     stats1 = {n: daemon.statistics(n) for n in daemon.runners}
     out_dropped = daemon.pipeline.output_stats()[latency.name].dropped  # type: ignore[union-attr]
     daemon.request_stop()
     t.join(10)
-    cpu1 = os.times()
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     )
     print(
         f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, {args.workers} workers, "
         f"search {args.search}, OpenCV threads {args.opencv_threads or 'default'}, "
-        f"colour decoded to {args.color_decode}"
+        f"colour decoded to {args.color_decode}, "
+        f"{'a process per camera' if args.camera_processes else 'one process'}"
     )
     for name in daemon.runners:
         pairs = stats1[name].pairs_in - stats0[name].pairs_in
@@ -183,14 +209,13 @@ def main() -> None:
                 for s in steps
             )
             print(f"{name:8s} ms per pair, mean: {means}")
-    cpu = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
-    processed = sum(s.pairs_in for s in stats1.values())
-    print(f"CPU {cpu / (args.seconds + args.warmup):.2f} cores busy on average")
-    print(
-        f"CPU per pair {cpu / max(processed, 1) * 1000:.1f} ms (whole run, start-up included, "
-        f"{processed} pairs)"
-    )
-    print(f"peak memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+    cpu = cpu1 - cpu0
+    pairs = sum(stats1[n].pairs_in - stats0[n].pairs_in for n in stats1)
+    print(f"CPU {cpu / wall:.2f} cores busy on average over the measured {wall:.0f} s")
+    print(f"CPU per pair {cpu / max(pairs, 1) * 1000:.1f} ms ({pairs} pairs in)")
+    own_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    extra = f" (+ {child_mb:.0f} MB in the cameras' processes)" if pids else ""
+    print(f"peak memory {own_mb:.0f} MB{extra}")
 
 
 if __name__ == "__main__":

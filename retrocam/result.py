@@ -87,6 +87,10 @@ class PairResult:
             the raw image itself when it needed neither), None when IR was skipped.
             Viewers show this: raw 16-bit IR looks black in most of them.
         ir_seen_as: how ``ir_seen`` was made from the raw image (``percentile 1-99.99 %``).
+        submitted_s: ``time.monotonic()`` when the camera handed the pair to the
+            pipeline (0.0 where no pipeline did). Linux's monotonic clock is the
+            whole computer's, so an output in another process than the camera
+            (``pipeline.camera_processes``) can still tell a pair's age from it.
     """
 
     pair: FramePair
@@ -98,3 +102,4 @@ class PairResult:
     annotations: Mapping[str, Any] = field(default_factory=dict)
     ir_seen: NDArray[np.uint8] | None = field(default=None, repr=False)
     ir_seen_as: str = ""
+    submitted_s: float = 0.0

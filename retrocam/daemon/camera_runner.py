@@ -26,9 +26,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 from ..backends.base import Camera, CameraStats, DeviceInfo
 from ..backends.capabilities import EmitterControl, EmitterState
@@ -354,7 +354,13 @@ class CameraRunner:
             self.thread.join(timeout)
 
 
-def wait_all(runners: list[CameraRunner], timeout: float) -> None:
+class Joinable(Protocol):
+    """A runner of either kind (this module's, or ``process_runner.py``'s)."""
+
+    def join(self, timeout: float) -> None: ...
+
+
+def wait_all(runners: Sequence[Joinable], timeout: float) -> None:
     """Join every runner within ``timeout`` seconds in total."""
     deadline = time.monotonic() + timeout
     for r in runners:

@@ -54,9 +54,12 @@ from ..frames import FramePair
 from ..outputs import Output, build_outputs
 from ..outputs.registry import preflight
 from ..pipeline import OutputSpec, Pipeline, Policy, lit_ir_gate
+from ..result import PairResult
 from ..robot.multi_camera import RobotFuser
 from ..stages import Stage, build_stages
 from .camera_runner import Backoff, CameraRunner, wait_all
+from .process_runner import ProcessRunner
+from .process_wire import CameraReport
 from .statistics import CameraStatistics, RateMeter, camera_statistics, percentiles_dict
 
 log = logging.getLogger(__name__)
@@ -109,7 +112,9 @@ class Daemon:
         #: Asked on the main loop after ``request_reload``: True stops this daemon so the
         #: caller can start the new configuration; False keeps it running, untouched.
         self.reload_check: Callable[[], bool] | None = None
-        self.runners: dict[str, CameraRunner] = {}
+        self.runners: dict[str, CameraRunner | ProcessRunner] = {}
+        #: From a stop request to the end of ``run`` (a camera's process has less).
+        self.stop_budget_s = STOP_BUDGET_S
         self.pipeline: Pipeline | None = None
         self._rates: dict[str, RateMeter] = {}
         self._started = time.time()
@@ -144,7 +149,7 @@ class Daemon:
         """The cameras this daemon runs."""
         return list(self.runners)
 
-    def _runner(self, camera: str) -> CameraRunner:
+    def _runner(self, camera: str) -> CameraRunner | ProcessRunner:
         run = self.runners.get(camera)
         if run is None:
             msg = f"no camera {camera!r} (cameras: {', '.join(self.runners) or 'none'})"
@@ -171,7 +176,10 @@ class Daemon:
 
     def statistics(self, name: str) -> CameraStatistics:
         """The statistics record of camera ``name`` (see ``daemon/statistics.py``)."""
-        snap = self.runners[name].snapshot()
+        run = self.runners[name]
+        if isinstance(run, ProcessRunner):
+            return run.statistics()
+        snap = run.snapshot()
         pipe = self.pipeline
         if pipe is None:
             return camera_statistics(snap.counts, 0, 0, 0, 0)
@@ -183,6 +191,8 @@ class Daemon:
     def camera_status(self, camera: str) -> dict[str, Any]:
         """Health of one camera, from what its thread has published: state, rates, counters."""
         run = self._runner(camera)
+        if isinstance(run, ProcessRunner):
+            return run.status()
         snap = run.snapshot()
         rates = self._rates.setdefault(camera, RateMeter())
         out: dict[str, Any] = {
@@ -214,6 +224,13 @@ class Daemon:
         out["emitter"] = snap.emitter
         return out
 
+    def report(self, camera: str) -> CameraReport:
+        """What a camera's process tells the daemon it runs under (``camera_process.py``)."""
+        run = self._runner(camera)
+        return CameraReport(
+            self.camera_status(camera), self.statistics(camera), run.state, run.attempted
+        )
+
     def status(self) -> dict[str, Any]:
         """The whole daemon's health (what ``retrocam status`` shows)."""
         pipe = self.pipeline
@@ -229,7 +246,9 @@ class Daemon:
         }
 
     def _update_rates(self) -> None:
-        for name in self.runners:
+        for name, run in self.runners.items():
+            if isinstance(run, ProcessRunner):
+                continue  # its process measures its rates
             st = self.statistics(name)
             self._rates.setdefault(name, RateMeter()).update(st.pairs_in, st.processed)
 
@@ -270,17 +289,20 @@ class Daemon:
         )
         ir = MarkerDetector(dictionary, cfg.markers, cfg.detection.ir, "ir", "detection.ir")
         backoff = Backoff(cfg.daemon.reconnect_initial_s, cfg.daemon.reconnect_max_s)
-        runners: dict[str, CameraRunner] = {}
+        runners: dict[str, CameraRunner | ProcessRunner] = {}
         stages: dict[str, list[Stage]] = {}
         for name, cam_cfg in cfg.cameras.items():
             if not cam_cfg.enabled:
                 continue
-            camera = self._given_cameras.get(name) or load_backend(cam_cfg.backend)(
-                name, cam_cfg.options
-            )
-            runners[name] = CameraRunner(
-                cam_cfg, camera, self._submitter(name), backoff, self._stop
-            )
+            given = self._given_cameras.get(name)
+            camera = given or load_backend(cam_cfg.backend)(name, cam_cfg.options)
+            if cfg.pipeline.camera_processes and given is None:
+                # A camera handed over open stays in this process: it cannot move.
+                runners[name] = ProcessRunner(cam_cfg, camera, cfg, backoff, self._stop)
+            else:
+                runners[name] = CameraRunner(
+                    cam_cfg, camera, self._submitter(name), backoff, self._stop
+                )
             stages[name] = build_stages(cfg.stages, name)
         if self._given_outputs is None:
             preflight(cfg.outputs)
@@ -313,9 +335,13 @@ class Daemon:
         try:
             for name, run in self.runners.items():
                 policy = self._policy(run)
-                pipeline.add_camera(
-                    name, policy, stages=stages[name], recording=run.camera.can_wait
-                )
+                if isinstance(run, ProcessRunner):
+                    pipeline.add_remote_camera(name, policy, run.delivered)
+                    run.deliver = self._deliverer(name)
+                else:
+                    pipeline.add_camera(
+                        name, policy, stages=stages[name], recording=run.camera.can_wait
+                    )
                 if pipeline.robot is not None and run.camera.can_wait:
                     # A recording read as fast as it goes: the fuser waits for it by its
                     # results, not the wall clock (a live camera with queue: block is not one).
@@ -330,10 +356,16 @@ class Daemon:
             notifier.notify("STOPPING=1")
             self._shutdown()
         failed = [n for n, r in self.runners.items() if r.state == "failed"]
+        for name, run in self.runners.items():
+            if isinstance(run, ProcessRunner) and run.exit_status not in (None, 0):
+                log.error("camera %s: its process ended with status %s", name, run.exit_status)
+                failed.append(name)
         for name, count in pipeline.output_errors.items():
             log.error("output %s: %d writes failed", name, count)
         broken = []  # cameras whose pairs could not be processed: a bug, or a detector setting
-        for name in self.runners:
+        for name, run in self.runners.items():
+            if isinstance(run, ProcessRunner):
+                continue  # its process said so, and its exit status is counted above
             c = pipeline.counters(name)
             if c.failed:
                 broken.append(name)
@@ -366,11 +398,13 @@ class Daemon:
         wanted = any(spec.output.takes_color for spec in specs)
         for run in self.runners.values():
             run.camera.color_wanted = wanted
+            if isinstance(run, ProcessRunner):
+                run.images = wanted  # without, results cross without their pixels
         if not wanted:
             log.debug("no output takes colour images: replayed colour may be decoded to grey")
 
     @staticmethod
-    def _policy(run: CameraRunner) -> Policy:
+    def _policy(run: CameraRunner | ProcessRunner) -> Policy:
         queue = run.config.queue
         if queue != "auto":
             return queue
@@ -387,6 +421,15 @@ class Daemon:
             return self.pipeline.submit(name, pair, stop)
 
         return submit
+
+    def _deliverer(self, name: str) -> Callable[[PairResult], None]:
+        """What a camera's process's results are handed to (its pipeline delivery)."""
+
+        def deliver(result: PairResult) -> None:
+            assert self.pipeline is not None
+            self.pipeline.deliver(name, result)
+
+        return deliver
 
     def _supervise(self, notifier: systemd.Notifier) -> None:
         assert self.pipeline is not None
@@ -466,12 +509,14 @@ class Daemon:
         if pipe is not None and self._sources_ended:
             while not pipe.drain_outputs(0.1) and not self._stopping():
                 pass
-        deadline = time.monotonic() + STOP_BUDGET_S
+        deadline = time.monotonic() + self.stop_budget_s
 
         def left(share: float = 1.0) -> float:
             return max(0.0, (deadline - time.monotonic()) * share)
 
-        wait_all(list(self.runners.values()), left(0.3))
+        # A camera's process drains its own pipeline first (camera_process.CHILD_STOP_BUDGET_S).
+        processes = any(isinstance(r, ProcessRunner) for r in self.runners.values())
+        wait_all(list(self.runners.values()), left(0.65 if processes else 0.3))
         if pipe is not None:
             for name in self.runners:
                 pipe.close_camera(name)
@@ -483,6 +528,15 @@ class Daemon:
         if self.pipeline is None:
             return
         for name, run in self.runners.items():
+            if isinstance(run, ProcessRunner):
+                # Its process has logged its own summary; this is the daemon's view of it.
+                log.info(
+                    "camera %s: %s, %s (in its process)",
+                    name,
+                    run.state,
+                    run.statistics().summary(),
+                )
+                continue
             c = self.pipeline.counters(name)
             colp = c.detect_color_ms.percentile(50)
             irp = c.detect_ir_ms.percentile(50)

@@ -50,8 +50,11 @@ class CameraDelivery:
         lossless: bool,
         done: Callable[[], None],
         robot: RobotFuser | None = None,
+        timed: bool = True,
     ) -> None:
         self.camera = camera
+        #: False for results timed where they were made (a camera's own process).
+        self.timed = timed
         self.stages = list(stages)
         self.outputs = list(outputs)
         self.lossless = lossless
@@ -131,7 +134,8 @@ class CameraDelivery:
                         self.camera,
                         stage.name,
                     )
-        result = _with_times(result, (time.perf_counter() - started) * 1000.0)
+        if self.timed:
+            result = _with_times(result, (time.perf_counter() - started) * 1000.0)
         for out in self.outputs:
             out.put(result, self.lossless, self._halt)
         if self.robot is not None:

@@ -28,7 +28,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -77,6 +77,15 @@ class PipelineConfig:
             **check(in_range(1, MAX_WORKERS)),
             "doc": "OpenCV's thread pool in this process (1: OpenCV works on the calling "
             "thread, the pipeline's workers give the parallelism); null keeps OpenCV's default",
+        },
+    )
+    camera_processes: bool = field(
+        default=False,
+        metadata={
+            "doc": "run each camera, its detection, fusion and stages in a process of its "
+            "own (workers and queue_size then apply per camera); the outputs and the "
+            "robot-frame fuser stay in the daemon's. For two or more cameras at full rate "
+            "on few cores: see docs/performance-and-accuracy.md"
         },
     )
 
@@ -142,6 +151,10 @@ class Pipeline:
         self._handed_lock = threading.Lock()
         self._closed_cameras: set[str] = set()
         self._finished_cameras: set[str] = set()
+        # Cameras detected in processes of their own (``add_remote_camera``): results
+        # received from each, and what to call once one has been handed on.
+        self._received: dict[str, int] = {}
+        self._remote_done: dict[str, Callable[[], None]] = {}
         #: Pairs per camera that were taken in or queued but never reached the outputs, set
         #: by ``shutdown`` (a stop request cuts the drain short).
         self.abandoned: dict[str, int] = {}
@@ -186,6 +199,35 @@ class Pipeline:
         )
         self._handed[name] = 0
 
+    def add_remote_camera(self, name: str, policy: Policy, delivered: Callable[[], None]) -> None:
+        """A camera detected, fused and staged elsewhere (``daemon/camera_process.py``).
+
+        Its results arrive by ``deliver``, in order; they go to the outputs and
+        the robot-frame fuser as a local camera's do, and ``delivered`` is
+        called once each has been handed on. ``policy`` ``block`` (a recording)
+        makes the outputs wait for room as they do for a local recording.
+        """
+        self._counters[name] = ProcessingCounters()
+        self._received[name] = 0
+        self._remote_done[name] = delivered
+        self._deliveries[name] = CameraDelivery(
+            name,
+            (),
+            self.outputs,
+            policy == "block",
+            lambda: self._delivered(name),
+            self.robot,
+            timed=False,  # its process timed its stages and decoding
+        )
+        self._handed[name] = 0
+
+    def deliver(self, camera: str, result: PairResult) -> None:
+        """A result of remote camera ``camera``, the next in its order."""
+        with self._handed_lock:
+            ordinal = self._received[camera]
+            self._received[camera] = ordinal + 1
+        self._deliveries[camera].complete(ordinal, result)
+
     def start(self) -> None:
         """Start the output, delivery and worker threads.
 
@@ -208,7 +250,9 @@ class Pipeline:
             self.robot.start()
         for d in self._deliveries.values():
             d.start()
-        for i in range(self.config.workers):
+        # Remote cameras bring their results detected: workers only for local ones.
+        local = len(self._deliveries) > len(self._received)
+        for i in range(self.config.workers if local else 0):
             t = threading.Thread(target=self._work, name=f"retrocam-worker-{i}", daemon=True)
             t.start()
             self._workers.append(t)
@@ -219,29 +263,50 @@ class Pipeline:
         return self._lanes.put(camera, pair, stop)
 
     def close_camera(self, camera: str) -> None:
-        """``camera`` will submit nothing more."""
-        self._lanes.close(camera)
+        """``camera`` will submit (or, remote, deliver) nothing more."""
+        if camera not in self._received:
+            self._lanes.close(camera)
         with self._handed_lock:
             self._closed_cameras.add(camera)
         self._maybe_finished(camera)
 
     def _delivered(self, camera: str) -> None:
         """A pair of ``camera`` was handed on (or failed): its lane's ``done``."""
-        self._lanes.done(camera)
+        remote = self._remote_done.get(camera)
+        if remote is None:
+            self._lanes.done(camera)
         with self._handed_lock:
             self._handed[camera] += 1
+        if remote is not None:
+            remote()
         self._maybe_finished(camera)
+
+    def _taken_in(self, camera: str) -> int:
+        """Pairs of ``camera`` that are to reach the outputs: taken into its lane and not
+        dropped, or (remote) received."""
+        if camera in self._received:
+            return self._received[camera]
+        lane = self._lanes.stats(camera)
+        return lane.put - lane.dropped
+
+    def _remote_finished(self) -> bool:
+        """Every remote camera closed, and all it sent handed on."""
+        with self._handed_lock:
+            return all(
+                name in self._closed_cameras and self._handed[name] >= n
+                for name, n in self._received.items()
+            )
 
     def _maybe_finished(self, camera: str) -> None:
         """Tell the fuser once a closed camera's every pair has been handed on: a recording's
         instants stop waiting for it (``RobotFuser.finish``)."""
         if self.robot is None:
             return
-        lane = self._lanes.stats(camera)
+        taken = self._taken_in(camera)
         with self._handed_lock:
             if camera not in self._closed_cameras or camera in self._finished_cameras:
                 return
-            if self._handed[camera] < lane.put - lane.dropped:
+            if self._handed[camera] < taken:
                 return
             self._finished_cameras.add(camera)
         self.robot.finish(camera)
@@ -252,8 +317,11 @@ class Pipeline:
             out.put_status(snapshot)
 
     def workers_alive(self) -> bool:
-        """True while every worker thread runs (they end only once every lane is finished)."""
-        return bool(self._workers) and all(t.is_alive() for t in self._workers)
+        """True while every worker thread runs (they end only once every lane is finished);
+        True without workers when every camera is remote (none are needed then)."""
+        if not self._workers:
+            return self._started and len(self._deliveries) == len(self._received)
+        return all(t.is_alive() for t in self._workers)
 
     def finished(self) -> bool:
         """True when every camera is closed and every pair taken has reached the outputs' queues.
@@ -262,7 +330,7 @@ class Pipeline:
         finished nothing more can come, so the fuser is closed (it publishes
         what waits without waiting longer) and must have ended.
         """
-        if not self._lanes.finished():
+        if not self._lanes.finished() or not self._remote_finished():
             return False
         if self.robot is None:
             return True
@@ -335,13 +403,17 @@ class Pipeline:
     def join(self, timeout: float | None = None) -> bool:
         """Wait until every lane is finished (all pairs delivered); True when they are."""
         deadline = None if timeout is None else time.monotonic() + timeout
-        while not self._lanes.finished():
+
+        def done() -> bool:
+            return self._lanes.finished() and self._remote_finished()
+
+        while not done():
             if deadline is not None and time.monotonic() >= deadline:
                 return False
             if not self.workers_alive() and self._started:
                 break
             time.sleep(0.01)
-        return self._lanes.finished()
+        return done()
 
     def shutdown(self, timeout: float | None = None) -> None:
         """Stop the workers and deliveries (pairs still queued are abandoned), then drain
@@ -375,6 +447,13 @@ class Pipeline:
 
     def _count_abandoned(self) -> None:
         for camera, d in self._deliveries.items():
+            if camera in self._received:
+                # What its process abandoned, it counts itself; here only what came.
+                left = self._received[camera] - d.delivered
+                self.abandoned[camera] = left
+                if left:
+                    log.warning("camera %s: %d results not delivered at the stop", camera, left)
+                continue
             lane = self._lanes.stats(camera)
             queued = lane.put - lane.dropped - lane.taken
             in_flight = lane.taken - d.delivered - self._counters[camera].failed

@@ -101,10 +101,11 @@ class PairProcessor:
     def process(
         self, pair: FramePair, queued_ms: float = 0.0, detect_ir: bool = True
     ) -> PairResult:
-        """Detect, estimate poses and fuse one pair."""
+        """Detect, estimate poses and fuse one pair that waited ``queued_ms`` in its lane."""
         t0 = time.perf_counter()
+        submitted_s = time.monotonic() - queued_ms / 1000.0
         if self.search is not None:
-            return self._process_search(self.search, pair, queued_ms, detect_ir, t0)
+            return self._process_search(self.search, pair, queued_ms, detect_ir, t0, submitted_s)
         future = self._pool.submit(self._timed, self.color, pair.color) if self._pool else None
         ir_dets, ir_ms, ir_steps, ir_seen = (
             self._timed(self.ir, pair.ir) if detect_ir else ([], 0.0, {}, None)
@@ -134,10 +135,17 @@ class PairProcessor:
             ir_seen_as=self.ir.describe_prepare(pair.ir.image, pair.emitter_on)
             if detect_ir
             else "",
+            submitted_s=submitted_s,
         )
 
     def _process_search(
-        self, search: PairSearch, pair: FramePair, queued_ms: float, detect_ir: bool, t0: float
+        self,
+        search: PairSearch,
+        pair: FramePair,
+        queued_ms: float,
+        detect_ir: bool,
+        t0: float,
+        submitted_s: float,
     ) -> PairResult:
         color_dets, ir_dets, color_cost, ir_cost = search.detect(pair, detect_ir, self._pool)
         self._local.costs = (color_cost, ir_cost)
@@ -164,4 +172,5 @@ class PairProcessor:
             ir_seen_as=self.ir.describe_prepare(pair.ir.image, pair.emitter_on)
             if detect_ir
             else "",
+            submitted_s=submitted_s,
         )

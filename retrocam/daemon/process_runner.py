@@ -1,0 +1,355 @@
+"""The daemon's side of a camera in a process of its own (``pipeline.camera_processes``).
+
+A ``ProcessRunner`` stands where a ``CameraRunner`` stands in the daemon and
+answers the same questions (state, statistics, status, the projector), from
+what the camera's process (``camera_process.py``) reports over its pipe. Its
+reader thread hands each result it receives to ``deliver`` (the pipeline's
+delivery of that camera, which passes it to the outputs and the robot-frame
+fuser) and acknowledges it once it has been handed on, which lets the process
+send the next (``process_wire.WINDOW``).
+
+When the process dies without saying goodbye (an SDK that crashed it, an
+out-of-memory kill), a live camera is started again in a new process after the
+reconnect backoff, as a lost device is reopened; its counters carry on from
+where the dead process left them, and the restart counts as a reconnect. A
+recording is not restarted (it would replay from its start): its camera fails.
+
+The camera object given here is built but never opened: it answers what the
+daemon asks before starting (``can_wait``), and the process builds its own.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import multiprocessing
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+from ..backends.base import Camera, CameraStats
+from ..config import CameraConfig, Config
+from ..control import ControlError
+from ..result import PairResult
+from . import camera_process
+from .camera_runner import Backoff
+from .process_wire import CameraReport, Link
+from .statistics import CameraStatistics
+
+log = logging.getLogger(__name__)
+
+#: How long the reader waits for a message before it looks at the stop event.
+POLL_S = 0.05
+#: A process that has sent its ``end`` gets this long to exit before it is killed.
+EXIT_WAIT_S = 2.0
+
+
+@dataclass
+class _Pending:
+    """A control call waiting for its reply."""
+
+    done: threading.Event
+    ok: bool = False
+    value: Any = None
+
+
+def _added(before: CameraStatistics, now: CameraStatistics) -> CameraStatistics:
+    """Run counters of a dead process's camera and of its successor, added."""
+    return replace(
+        now,
+        pairs_in=before.pairs_in + now.pairs_in,
+        timeouts=before.timeouts + now.timeouts,
+        unpaired=before.unpaired + now.unpaired,
+        dropped_frames=before.dropped_frames + now.dropped_frames,
+        device_errors=before.device_errors + now.device_errors,
+        reconnects=before.reconnects + now.reconnects,
+        dropped=before.dropped + now.dropped,
+        processed=before.processed + now.processed,
+        failed=before.failed + now.failed,
+        markers=before.markers + now.markers,
+    )
+
+
+_ZERO = CameraStatistics(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, CameraStats())
+
+
+class ProcessRunner:
+    """One camera run in its own process; see the module docstring."""
+
+    def __init__(
+        self,
+        config: CameraConfig,
+        camera: Camera,
+        whole: Config,
+        backoff: Backoff,
+        stop: threading.Event,
+    ) -> None:
+        self.config = config
+        self.camera = camera
+        self.name = config.name
+        self.backoff = backoff
+        self._whole = whole
+        self._stop = stop
+        #: Called with every result from the process, on the reader thread (set before start).
+        self.deliver: Callable[[PairResult], None] | None = None
+        #: Whether results cross with their images (an output shows or records them).
+        self.images = True
+        self.thread: threading.Thread | None = None
+        self.restarts = 0
+        self.pid: int | None = None
+        #: The process's exit status from its ``end`` (0, or 1 when a pair or an output failed).
+        self.exit_status: int | None = None
+        self._state = "opening"
+        self._error = ""
+        self._attempted = False
+        self._report: CameraReport | None = None
+        self._base = _ZERO  # counters of processes that died before this one
+        self._link: Link | None = None
+        self._generation = 0
+        self._unacked: deque[int] = deque()  # the generation of each result not yet handed on
+        self._lock = threading.Lock()
+        self._calls: dict[int, _Pending] = {}
+        self._ids = itertools.count(1)
+        self._process: Any = None
+
+    # -- what the daemon reads ----------------------------------------------------------------
+
+    @property
+    def state(self) -> str:
+        """The camera's state (``camera_runner.py``'s states)."""
+        return self._state
+
+    @property
+    def error(self) -> str:
+        """Why the camera is reconnecting or failed; empty otherwise."""
+        return self._error
+
+    @property
+    def done(self) -> bool:
+        """True in a final state, once every result the process sent has been received."""
+        return self._state in ("ended", "stopped", "failed")
+
+    @property
+    def attempted(self) -> bool:
+        """True once the camera's first open has succeeded, failed or is being retried."""
+        return self._attempted or self.done
+
+    def statistics(self) -> CameraStatistics:
+        """The camera's statistics record, across the processes it has had."""
+        report = self._report
+        return _added(self._base, report.statistics if report else _ZERO)
+
+    def status(self) -> dict[str, Any]:
+        """The camera's status as its process last reported it, with the process's own facts."""
+        report = self._report
+        out = dict(report.status) if report else self._not_yet_reported()
+        out.update(self.statistics().as_dict())
+        out["state"], out["error"] = self._state, self._error
+        out["process"] = {"pid": self.pid, "restarts": self.restarts}
+        return out
+
+    def _not_yet_reported(self) -> dict[str, Any]:
+        """The status keys (``contract.STATUS_CAMERA_KEYS``) before the process's first report."""
+        none: dict[str, float | None] = {"p50": None, "p90": None, "p99": None}
+        return {
+            "camera": self.name,
+            "backend": self.config.backend,
+            "device": {"model": "", "serial": "", "connection": ""},
+            "fps_in": 0.0,
+            "fps_out": 0.0,
+            "processing_error": "",
+            "latency_ms": none,
+            "detect_rgb_ms": dict(none),
+            "detect_ir_ms": dict(none),
+            "stages": {},
+            "emitter": None,
+        }
+
+    # -- control ------------------------------------------------------------------------------
+
+    def get_emitter(self, timeout_s: float) -> dict[str, Any]:
+        """The projector state, read by the camera's process."""
+        return self._call("get_emitter", (self.name,), timeout_s)
+
+    def set_emitter(
+        self, mode: Any, laser_power_mw: float | None, timeout_s: float
+    ) -> dict[str, Any]:
+        """Switch the projector in the camera's process; returns the state the device reports."""
+        return self._call("set_emitter", (self.name, mode, laser_power_mw), timeout_s)
+
+    def _call(self, method: str, args: tuple[Any, ...], timeout_s: float) -> Any:
+        link = self._link
+        if self._state != "streaming" or link is None:
+            why = {"reconnecting": "is reconnecting", "opening": "is opening"}
+            msg = f"camera {self.name!r} {why.get(self._state, f'has {self._state}')}"
+            raise ControlError(msg)
+        call_id = next(self._ids)
+        pending = _Pending(threading.Event())
+        self._calls[call_id] = pending
+        try:
+            # The process waits up to timeout_s for its camera's thread; this waits for that.
+            if not link.send(("call", call_id, method, args)) or not pending.done.wait(
+                timeout_s + 1.0
+            ):
+                msg = f"camera {self.name!r} did not answer within {timeout_s:g} s"
+                raise ControlError(msg)
+        finally:
+            self._calls.pop(call_id, None)
+        if not pending.ok:
+            raise pending.value
+        return pending.value
+
+    # -- results ------------------------------------------------------------------------------
+
+    def delivered(self) -> None:
+        """The pipeline handed one of this camera's results on: the process may send another."""
+        with self._lock:
+            generation = self._unacked.popleft() if self._unacked else -1
+            link = self._link if generation == self._generation else None
+        if link is not None:
+            link.send(("ack",))
+
+    # -- the reader thread --------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the camera's process and the thread that reads it."""
+        self.thread = threading.Thread(target=self._run, name=f"retrocam-{self.name}", daemon=True)
+        self.thread.start()
+
+    def join(self, timeout: float) -> None:
+        """Wait for the process's end; one still running after ``timeout`` is killed."""
+        if self.thread is not None:
+            self.thread.join(timeout)
+        proc = self._process
+        if proc is not None and proc.is_alive():
+            log.warning("camera %s: its process did not stop in time; killing it", self.name)
+            proc.kill()
+            proc.join(1.0)
+        if self.thread is not None:
+            self.thread.join(0.5)
+
+    def _spawn(self) -> Link:
+        ctx = multiprocessing.get_context("spawn")
+        ours, theirs = ctx.Pipe()
+        level = logging.getLogger().getEffectiveLevel()
+        proc = ctx.Process(
+            target=camera_process.main,
+            args=(theirs, self._whole, self.name, self.images, level),
+            name=f"retrocam-{self.name}",
+            daemon=True,
+        )
+        proc.start()
+        theirs.close()
+        self._process, self.pid = proc, proc.pid
+        link = Link(ours)
+        with self._lock:
+            self._generation += 1
+            self._link = link
+        return link
+
+    def _run(self) -> None:
+        attempt = 0
+        try:
+            while True:
+                link = self._spawn()
+                ended = self._read(link)
+                link.close()
+                code = self._reap(ended)
+                if ended or self._stop.is_set():
+                    if not ended:  # killed at the stop (``join``): it had had its chance
+                        self._set("stopped", f"its process exited ({_exit_text(code)})")
+                    return
+                why = f"its process exited ({_exit_text(code)}) without a word"
+                if self.camera.can_wait:
+                    self._set("failed", why)
+                    log.error("camera %s: %s", self.name, why)
+                    return
+                attempt += 1
+                delay = self.backoff.delay(attempt)
+                self._set("reconnecting", why)
+                log.warning("camera %s: %s; starting it again in %.1f s", self.name, why, delay)
+                self._base = self.statistics()
+                self._base = replace(self._base, reconnects=self._base.reconnects + 1)
+                self._report = None
+                if self._stop.wait(delay):
+                    self._set("stopped")
+                    return
+                self.restarts += 1
+        except Exception:
+            self._set("failed", "internal error (see log)")
+            log.exception("camera %s: running its process failed", self.name)
+
+    def _read(self, link: Link) -> bool:
+        """Take the process's messages until its ``end`` (True) or its death (False)."""
+        stop_sent = False
+        while True:
+            if self._stop.is_set() and not stop_sent:
+                stop_sent = link.send(("stop",)) or True
+            try:
+                message = link.receive(POLL_S)
+            except EOFError:
+                return False
+            if message is None:
+                continue
+            kind = message[0]
+            if kind == "result":
+                self._take(message[1])
+            elif kind == "status":
+                self._reported(message[1], final=False)
+            elif kind == "reply":
+                pending = self._calls.get(message[1])
+                if pending is not None:
+                    pending.ok, pending.value = message[2], message[3]
+                    pending.done.set()
+            elif kind == "end":
+                self.exit_status = int(message[1])
+                if message[2] is not None:
+                    self._reported(message[2], final=True)
+                if not self.done:
+                    self._set("failed", self._error or "its process ended early (see log)")
+                return True
+
+    def _take(self, result: PairResult) -> None:
+        with self._lock:
+            self._unacked.append(self._generation)
+        assert self.deliver is not None, "ProcessRunner.deliver is set before start"
+        self.deliver(result)
+
+    def _reported(self, report: CameraReport, final: bool) -> None:
+        """Take a report; a final state only from the process's ``end``.
+
+        A camera whose source has ended may still have results on their way
+        (its process drains its pipeline before it says ``end``): until then it
+        shows its last state before the end, so that the daemon does not take
+        the camera for done while results are still to come.
+        """
+        self._report = report
+        self._attempted = self._attempted or report.attempted
+        if final or report.state not in ("ended", "stopped", "failed"):
+            self._set(report.state, str(report.status.get("error", "")))
+
+    def _set(self, state: str, error: str = "") -> None:
+        self._state, self._error = state, error
+
+    def _reap(self, ended: bool) -> int | None:
+        proc = self._process
+        if proc is None:
+            return None
+        proc.join(EXIT_WAIT_S if ended else 0.5)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(1.0)
+        return proc.exitcode
+
+
+def _exit_text(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        return f"signal {-code}"
+    return f"status {code}"
+
+
+__all__ = ["ProcessRunner"]

@@ -1,0 +1,350 @@
+"""``pipeline.camera_processes``: each camera, its detection and stages in a process of its own.
+
+These spawn real processes (``multiprocessing``'s spawn), so each test pays
+for an interpreter start and its imports (about 1 s of CPU per camera).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+import pytest
+
+from retrocam.config import parse_config
+from retrocam.contract import STATUS_CAMERA_KEYS, result_json
+from retrocam.control import ControlError
+from retrocam.daemon import Daemon
+from retrocam.daemon.process_runner import ProcessRunner
+from retrocam.daemon.process_wire import dumps, loads
+from retrocam.result import PairResult
+from tests.conftest import FAKES, REPO, synthetic_pairs
+from tests.test_daemon import Collect, run_in_thread, wait_for
+
+
+def config(cameras: dict[str, dict[str, Any]], processes: bool = True, **extra: Any) -> Any:
+    data = {
+        "cameras": cameras,
+        "markers": {"sizes_m": {23: 0.10}},
+        "pipeline": {"camera_processes": processes},
+        **extra,
+    }
+    return parse_config(data, "test", REPO)
+
+
+FAKE_CAMERAS = {
+    "a": {"backend": "replay", "source": str(FAKES / "d435.mcap"), "speed": 0},
+    "b": {"backend": "replay", "source": str(FAKES / "kinect2.mcap"), "speed": 0},
+}
+#: A live camera (paced, never ending) that renders quickly.
+LIVE = {"backend": "synthetic", "preset": "d435", "fps": 10, "emitter": "off"}
+
+
+class Grey(Collect):
+    """A collecting output that takes no colour images (as jsonl, stdout, zenoh)."""
+
+    takes_color = False
+
+
+def by_camera(results: list[PairResult]) -> dict[str, list[str]]:
+    """Each camera's results as the contract's JSON, with the timings left out."""
+    out: dict[str, list[str]] = {}
+    for r in results:
+        doc = json.loads(result_json(r))
+        doc.pop("times", None)
+        out.setdefault(r.pair.camera_name, []).append(json.dumps(doc, sort_keys=True))
+    return out
+
+
+def test_results_are_those_of_one_process_and_cross_without_pixels() -> None:
+    seen: dict[bool, Grey] = {}
+    for processes in (False, True):
+        out = seen[processes] = Grey()
+        d = Daemon(config(FAKE_CAMERAS, processes), outputs=[out])
+        assert d.run() == 0
+        assert {n: r.state for n, r in d.runners.items()} == {"a": "ended", "b": "ended"}
+        assert all(isinstance(r, ProcessRunner) for r in d.runners.values()) is processes
+    assert seen[True].seqs("a") == list(range(16))
+    assert seen[True].seqs("b") == list(range(10))
+    # Bit for bit the same poses, covariances and detections, camera by camera.
+    assert by_camera(seen[True].results) == by_camera(seen[False].results)
+    # No output takes images: they crossed as shapes, no memory behind them.
+    r = seen[True].results[0]
+    assert r.pair.color.image.strides == (0, 0)
+    assert r.pair.color.image.shape == (r.pair.color.model.height, r.pair.color.model.width)
+    assert r.ir_seen is not None and r.ir_seen.strides == (0, 0)
+    # Timings made in the camera's process arrive with the result.
+    assert r.times.detect_color_ms > 0 and r.times.process_ms > 0 and r.submitted_s > 0
+
+
+def test_an_output_that_takes_images_gets_their_pixels() -> None:
+    out = Collect()  # takes colour, as record and foxglove do
+    cameras = {"a": {**FAKE_CAMERAS["a"], "color_decode": "auto"}}
+    d = Daemon(config(cameras), outputs=[out])
+    assert d.run() == 0
+    assert out.seqs("a") == list(range(16))
+    img = out.results[3].pair.color.image
+    assert img.ndim == 3 and img.strides[0] > 0  # BGR, decoded as colour: someone shows it
+    assert int(img.max()) > 0
+
+
+def test_the_wire_keeps_metadata_read_only_and_images_exact() -> None:
+    pair = synthetic_pairs("kinect2", frames=1)[0]
+    result = PairResult(pair, (), (), ())
+    for images in (True, False):
+        kind, back = loads(dumps(("result", result), images))
+        assert kind == "result"
+        assert isinstance(back.pair.ir.metadata, MappingProxyType)
+        assert dict(back.pair.ir.metadata) == dict(pair.ir.metadata)
+        assert back.pair.ir.image.dtype == np.uint16
+        if images:
+            assert np.array_equal(back.pair.ir.image, pair.ir.image)
+            assert np.array_equal(back.pair.color.image, pair.color.image)
+    lean = len(dumps(("result", result), images=False))
+    full = len(dumps(("result", result), images=True))
+    assert lean < 20_000
+    assert full > 1_000_000  # a 1920x1080 BGR image alone is 6 MB
+    with pytest.raises(ValueError, match="not a camera process message"):
+        loads(pickle.dumps([1, 2]))
+
+
+def test_status_has_the_contract_keys_and_the_process() -> None:
+    out = Grey()
+    d = Daemon(config({"live": LIVE}), outputs=[out])
+    t, status = run_in_thread(d)
+    try:
+        wait_for(lambda: "live" in d.runners and d.camera_status("live")["processed"] >= 5)
+        st = d.camera_status("live")
+        assert set(STATUS_CAMERA_KEYS) <= set(st)
+        assert st["state"] == "streaming"
+        assert st["process"]["pid"] != os.getpid() and st["process"]["restarts"] == 0
+        assert st["processed"] >= 5 and st["pairs_in"] >= st["processed"]
+        assert st["device"]["model"]  # from the camera's process
+    finally:
+        d.request_stop()
+        t.join(10)
+    assert status == [0]
+
+
+def test_the_projector_is_switched_in_the_cameras_process() -> None:
+    out = Grey()
+    d = Daemon(config({"live": LIVE}), outputs=[out])
+    t, status = run_in_thread(d)
+    try:
+        wait_for(lambda: "live" in d.runners and d.runners["live"].state == "streaming")
+        assert d.get_emitter("live")["mode"] == "off"
+        state = d.set_emitter("live", "on", 150.0)
+        assert state["camera"] == "live" and state["mode"] == "on"
+        assert state["laser_power_mw"] == pytest.approx(150.0)
+        wait_for(lambda: any(r.pair.emitter_on for r in out.results[-3:]))
+        with pytest.raises(ControlError, match="no camera 'nope'"):
+            d.get_emitter("nope")
+    finally:
+        d.request_stop()
+        t.join(10)
+    assert status == [0]
+
+
+def test_a_live_cameras_process_that_dies_is_started_again() -> None:
+    out = Grey()
+    cfg = config({"live": LIVE}, daemon={"reconnect_initial_s": 0.2})
+    d = Daemon(cfg, outputs=[out])
+    t, status = run_in_thread(d)
+    try:
+        wait_for(lambda: "live" in d.runners)
+        run = d.runners["live"]
+        assert isinstance(run, ProcessRunner)
+        wait_for(lambda: len(out.results) >= 4)
+        first = run.pid
+        assert first is not None
+        before = d.statistics("live")
+        os.kill(first, signal.SIGKILL)  # an SDK that segfaults takes its process with it
+        wait_for(lambda: run.restarts == 1 and run.state == "streaming")
+        assert run.pid != first
+        n = len(out.results)
+        wait_for(lambda: len(out.results) >= n + 4)
+        after = d.statistics("live")
+        # Run counters carry on across the new process; the restart counts as a reconnect.
+        assert after.pairs_in > before.pairs_in and after.processed > before.processed
+        assert after.reconnects == before.reconnects + 1
+        with pytest.raises(ProcessLookupError):
+            os.kill(first, 0)  # the dead process was reaped
+    finally:
+        d.request_stop()
+        t.join(10)
+    assert status == [0]
+
+
+def test_a_recordings_process_that_dies_fails_its_camera_and_not_the_others() -> None:
+    out = Grey()
+    cameras = {
+        "rec": {"backend": "replay", "source": str(FAKES / "d435.mcap"), "speed": 0.2},
+        "live": LIVE,
+    }
+    d = Daemon(config(cameras), outputs=[out])
+    t, status = run_in_thread(d)
+    try:
+        wait_for(lambda: len(out.seqs("rec")) >= 1 and d.runners["rec"].state == "streaming")
+        pid = d.runners["rec"].pid  # type: ignore[union-attr]
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        wait_for(lambda: d.runners["rec"].state == "failed")
+        assert "signal 9" in d.runners["rec"].error
+        n = len(out.seqs("live"))
+        wait_for(lambda: len(out.seqs("live")) >= n + 3)  # the other camera goes on
+        assert d.runners["rec"].restarts == 0  # type: ignore[union-attr]
+    finally:
+        d.request_stop()
+        t.join(10)
+    assert status == [1]  # a camera failed
+
+
+def test_a_control_call_to_a_camera_not_yet_streaming_is_refused() -> None:
+    cfg = config({"live": LIVE})
+    d = Daemon(cfg, outputs=[Grey()])
+    d.prepare()
+    with pytest.raises(ControlError, match="is opening"):
+        d.get_emitter("live")
+
+
+def _children(pid: int) -> list[int]:
+    found = subprocess.run(["pgrep", "-P", str(pid)], check=False, capture_output=True, text=True)
+    return [int(p) for p in found.stdout.split()]
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    # A zombie still answers: it is gone once nothing runs in it.
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    return stat.rsplit(")", 1)[1].split()[0] == "Z"
+
+
+def _all_gone(pids: list[int], timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not all(_gone(p) for p in pids):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def _what(pids: list[int]) -> str:
+    """The command lines of the processes still running, for a failure's message."""
+    lines = []
+    for p in pids:
+        with contextlib.suppress(OSError):
+            lines.append(Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode())
+    return "still running: " + "; ".join(lines)
+
+
+def _start(tmp_path: Path, out: Path) -> subprocess.Popen[str]:
+    cfg = tmp_path / "live.yaml"
+    cfg.write_text(
+        "cameras:\n"
+        "  front: {backend: synthetic, preset: d435, fps: 10}\n"
+        "  back: {backend: synthetic, preset: kinect2, fps: 10}\n"
+        "pipeline: {camera_processes: true}\n"
+        f"outputs:\n  - jsonl: {out}\n"
+    )
+    return subprocess.Popen(
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        start_new_session=True,  # its own process group, as a terminal's job is
+    )
+
+
+def _wait_lines(out: Path, n: int, proc: subprocess.Popen[str]) -> None:
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if out.exists() and {json.loads(x)["camera"] for x in out.read_text().splitlines()[:n]} == {
+            "front",
+            "back",
+        }:
+            return
+        assert proc.poll() is None, proc.communicate()[1]
+        time.sleep(0.1)
+    raise AssertionError("no results from both cameras")
+
+
+def test_ctrl_c_to_the_whole_group_stops_cleanly_within_two_seconds(tmp_path: Path) -> None:
+    out = tmp_path / "poses.jsonl"
+    proc = _start(tmp_path, out)
+    try:
+        _wait_lines(out, 20, proc)
+        children = _children(proc.pid)
+        assert children
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches every process
+        _, stderr = proc.communicate(timeout=10)
+        elapsed = time.monotonic() - t0
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stderr
+    assert elapsed < 2.0
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr
+    assert _all_gone(children, 5.0), _what(children)
+    lines = out.read_text().splitlines()
+    for camera in ("front", "back"):
+        seqs = [o["seq"] for o in map(json.loads, lines) if o["camera"] == camera]
+        assert seqs == list(range(len(seqs)))  # each camera's results whole and in order
+
+
+def test_the_cameras_processes_end_with_a_daemon_that_is_killed(tmp_path: Path) -> None:
+    out = tmp_path / "poses.jsonl"
+    proc = _start(tmp_path, out)
+    try:
+        _wait_lines(out, 10, proc)
+        children = _children(proc.pid)
+        assert children
+        proc.kill()  # no chance to stop them: they see the pipe close
+        proc.communicate(timeout=10)
+        assert _all_gone(children, 10.0), _what(children)
+    finally:
+        proc.kill()
+        for p in _children(proc.pid):
+            os.kill(p, signal.SIGKILL)
+
+
+def test_a_robot_frame_fuses_cameras_from_their_processes() -> None:
+    mount = {"xyz": [0.1, 0.0, 0.3], "rpy": [0.0, 0.0, 0.0]}
+    cameras = {name: {**cam, "mount": mount} for name, cam in FAKE_CAMERAS.items()}
+    robots: dict[bool, list[Any]] = {}
+    for processes in (False, True):
+        out = RobotCollect()
+        d = Daemon(config(cameras, processes), outputs=[out])
+        assert d.run() == 0
+        robots[processes] = out.robot
+    assert len(robots[True]) == len(robots[False]) > 0
+    key = lambda r: (r.stamp_ns, tuple(m.id for m in r.markers))  # noqa: E731
+    assert sorted(map(key, robots[True])) == sorted(map(key, robots[False]))
+
+
+class RobotCollect(Grey):
+    takes_robot = True
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.robot: list[Any] = []
+        self.robot_lock = threading.Lock()
+
+    def write_robot(self, result: Any) -> None:
+        with self.robot_lock:
+            self.robot.append(result)
