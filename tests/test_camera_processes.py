@@ -186,6 +186,33 @@ def test_a_live_cameras_process_that_dies_is_started_again() -> None:
     assert status == [0]
 
 
+def test_a_hung_process_is_killed_and_started_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    from retrocam.daemon import process_runner
+
+    # 10 s in the daemon; shorter here, still 8 of the process's 0.25 s reports.
+    monkeypatch.setattr(process_runner, "HUNG_AFTER_S", 2.0)
+    out = Grey()
+    cfg = config({"live": LIVE}, daemon={"reconnect_initial_s": 0.2})
+    d = Daemon(cfg, outputs=[out])
+    t, status = run_in_thread(d)
+    try:
+        wait_for(lambda: "live" in d.runners and len(out.results) >= 3)
+        run = d.runners["live"]
+        assert isinstance(run, ProcessRunner) and run.pid is not None
+        first = run.pid
+        os.kill(first, signal.SIGSTOP)  # hung as a whole: not one of its threads answers
+        wait_for(lambda: run.state == "reconnecting")
+        assert "hung (silent for 2 s) and was killed" in run.error
+        wait_for(lambda: run.restarts == 1 and run.state == "streaming")
+        n = len(out.results)
+        wait_for(lambda: len(out.results) >= n + 3)
+        assert _gone(first)
+    finally:
+        d.request_stop()
+        t.join(10)
+    assert status == [0]
+
+
 def test_a_recordings_process_that_dies_fails_its_camera_and_not_the_others() -> None:
     out = Grey()
     cameras = {

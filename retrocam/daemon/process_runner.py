@@ -9,7 +9,8 @@ fuser) and acknowledges it once it has been handed on, which lets the process
 send the next (``process_wire.WINDOW``).
 
 When the process dies without saying goodbye (an SDK that crashed it, an
-out-of-memory kill), a live camera is started again in a new process after the
+out-of-memory kill), or hangs as a whole (silent for ``HUNG_AFTER_S``, then
+killed), a live camera is started again in a new process after the
 reconnect backoff, as a lost device is reopened; its counters carry on from
 where the dead process left them, and the restart counts as a reconnect. A
 recording is not restarted (it would replay from its start): its camera fails.
@@ -24,6 +25,7 @@ import itertools
 import logging
 import multiprocessing
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -44,6 +46,10 @@ log = logging.getLogger(__name__)
 POLL_S = 0.05
 #: A process that has sent its ``end`` gets this long to exit before it is killed.
 EXIT_WAIT_S = 2.0
+#: A process that has said nothing for this long (it reports every 0.25 s from a thread
+#: of its own) is hung as a whole: a native call that holds the interpreter lock, a
+#: stopped process. It is killed, and then treated as a process that died.
+HUNG_AFTER_S = 10.0
 
 
 @dataclass
@@ -113,6 +119,7 @@ class ProcessRunner:
         self._calls: dict[int, _Pending] = {}
         self._ids = itertools.count(1)
         self._process: Any = None
+        self._hung = False
 
     # -- what the daemon reads ----------------------------------------------------------------
 
@@ -261,7 +268,12 @@ class ProcessRunner:
                     if not ended:  # killed at the stop (``join``): it had had its chance
                         self._set("stopped", f"its process exited ({_exit_text(code)})")
                     return
-                why = f"its process exited ({_exit_text(code)}) without a word"
+                why = (
+                    f"its process hung (silent for {HUNG_AFTER_S:g} s) and was killed"
+                    if self._hung
+                    else f"its process exited ({_exit_text(code)}) without a word"
+                )
+                self._hung = False
                 if self.camera.can_wait:
                     self._set("failed", why)
                     log.error("camera %s: %s", self.name, why)
@@ -284,6 +296,7 @@ class ProcessRunner:
     def _read(self, link: Link) -> bool:
         """Take the process's messages until its ``end`` (True) or its death (False)."""
         stop_sent = False
+        heard: float | None = None  # counted from the first message: start-up may be slow
         while True:
             if self._stop.is_set() and not stop_sent:
                 stop_sent = link.send(("stop",)) or True
@@ -291,8 +304,19 @@ class ProcessRunner:
                 message = link.receive(POLL_S)
             except EOFError:
                 return False
+            now = time.monotonic()
             if message is None:
+                if heard is not None and now - heard > HUNG_AFTER_S and not stop_sent:
+                    log.error(
+                        "camera %s: its process has said nothing for %.0f s; killing it",
+                        self.name,
+                        now - heard,
+                    )
+                    self._hung = True
+                    self._process.kill()
+                    heard = None
                 continue
+            heard = now
             kind = message[0]
             if kind == "result":
                 self._take(message[1])
