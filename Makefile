@@ -57,6 +57,7 @@ docs: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m bench.pipeline_throughput --pairs 300 --repeat 5
 	$(BIN)/python -m bench.daemon_realtime --seconds 30
+	$(BIN)/python -m bench.daemon_realtime --seconds 30 --warmup 5 --camera-processes
 	$(BIN)/python -m bench.output_isolation --seconds 20
 	$(BIN)/python -m bench.per_pair_cost --pairs 30 --rounds 5
 	$(BIN)/python -m bench.replay_vs_naive --pairs 90 --runs 5

@@ -19,7 +19,11 @@ pairs each, compressed like fakes/: JPEG colour, lossless IR) into --cache.
 
     python bench/daemon_realtime.py [--seconds 20] [--frames 30] [--cache /tmp/retrocam-bench]
         [--search full|roi] [--opencv-threads N] [--color-decode auto|bgr|grey]
-        [--camera-processes]
+        [--camera-processes] [--busy N]
+
+``--busy N`` runs N busy loops beside it for the whole run (other work on the
+robot, a planner: each keeps one core busy when it gets it); their CPU is not
+counted.
 
 The defaults are the daemon's: ``roi``, OpenCV on one thread (``0``: its own
 pool), ``color_decode: auto`` (grey here, as no output takes colour images).
@@ -31,6 +35,8 @@ import argparse
 import os
 import platform
 import resource
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -137,7 +143,20 @@ def main() -> None:
         action="store_true",
         help="pipeline.camera_processes: each camera, its detection and fusion in its own process",
     )
+    ap.add_argument(
+        "--busy", type=int, default=0, help="busy loops beside the daemon (the robot's other work)"
+    )
     args = ap.parse_args()
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.busy)]
+    try:
+        run(args)
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+
+
+def run(args: argparse.Namespace) -> None:
     cameras = {
         name: {
             "backend": "replay",
@@ -188,7 +207,8 @@ def main() -> None:
         f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, {args.workers} workers, "
         f"search {args.search}, OpenCV threads {args.opencv_threads or 'default'}, "
         f"colour decoded to {args.color_decode}, "
-        f"{'a process per camera' if args.camera_processes else 'one process'}"
+        f"{'a process per camera' if args.camera_processes else 'one process'}, "
+        f"{args.busy} busy loops beside"
     )
     for name in daemon.runners:
         pairs = stats1[name].pairs_in - stats0[name].pairs_in

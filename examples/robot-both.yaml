@@ -1,5 +1,6 @@
 # Both cameras at once, as in the paper's experiments: a D435 and a Kinect V2 on
-# one robot, each with its own acquisition thread, sharing the detection workers.
+# one robot, each in a process of its own (acquisition, detection, fusion), so
+# that neither waits for the other's Python and an SDK crash takes one camera.
 cameras:
   d435:
     backend: realsense
@@ -12,8 +13,9 @@ markers:
   dictionary: DICT_4X4_50
   size_m: 0.15
 pipeline:
-  workers: 2
+  workers: 2               # per camera, in its process
   queue_size: 4
+  camera_processes: true
 daemon:
   reconnect_initial_s: 0.5    # a lost camera is reopened after 0.5 s, 1 s, 2 s, ... up to 30 s
   reconnect_max_s: 30

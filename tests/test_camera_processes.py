@@ -10,6 +10,7 @@ import contextlib
 import json
 import os
 import pickle
+import re
 import signal
 import subprocess
 import sys
@@ -213,6 +214,56 @@ def test_a_hung_process_is_killed_and_started_again(monkeypatch: pytest.MonkeyPa
     assert status == [0]
 
 
+def test_a_stalled_process_shows_its_rates_fall_and_control_answers_in_time(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from retrocam.daemon import daemon as daemon_module
+    from retrocam.daemon import process_runner
+
+    monkeypatch.setattr(process_runner, "HUNG_AFTER_S", 60.0)  # not killed during the test
+    out = Grey()
+    cfg = config({"live": LIVE}, daemon={"status_period_s": 0.2})
+    d = Daemon(cfg, outputs=[out])
+    t, status = run_in_thread(d)
+    pid = None
+    try:
+        wait_for(lambda: "live" in d.runners and d.camera_status("live")["fps_in"] > 5)
+        pid = d.runners["live"].pid  # type: ignore[union-attr]
+        assert pid is not None
+        os.kill(pid, signal.SIGSTOP)
+        wait_for(lambda: d.camera_status("live")["fps_in"] == 0.0, timeout=5)
+        assert d.camera_status("live")["process"]["report_age_s"] > 0.2
+        # The daemon says why within its command timeout, before a client's 2 s run out.
+        t0 = time.monotonic()
+        with pytest.raises(ControlError, match="did not answer"):
+            d.get_emitter("live")
+        assert time.monotonic() - t0 <= daemon_module.COMMAND_TIMEOUT_S + 0.1 < 2.0
+    finally:
+        if pid is not None:
+            os.kill(pid, signal.SIGCONT)
+        d.request_stop()
+        t.join(10)
+    assert status == [0]
+
+
+def test_a_process_that_never_speaks_is_taken_for_hung(monkeypatch: pytest.MonkeyPatch) -> None:
+    from retrocam.daemon import process_runner
+
+    # No interpreter imports numpy and OpenCV in 0.2 s: each new process is killed first.
+    monkeypatch.setattr(process_runner, "FIRST_WORD_S", 0.2)
+    cfg = config({"live": LIVE}, daemon={"reconnect_initial_s": 0.1})
+    d = Daemon(cfg, outputs=[Grey()])
+    t, status = run_in_thread(d)
+    try:
+        wait_for(lambda: "live" in d.runners and d.runners["live"].restarts >= 1)  # type: ignore[union-attr]
+        assert "hung (silent for 0.2 s) and was killed" in d.runners["live"].error
+        assert d.runners["live"].state in ("reconnecting", "opening")
+    finally:
+        d.request_stop()
+        t.join(10)
+    assert status == [0]
+
+
 def test_a_recordings_process_that_dies_fails_its_camera_and_not_the_others() -> None:
     out = Grey()
     cameras = {
@@ -328,10 +379,36 @@ def test_ctrl_c_to_the_whole_group_stops_cleanly_within_two_seconds(tmp_path: Pa
     assert elapsed < 2.0
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr
     assert _all_gone(children, 5.0), _what(children)
+    # One summary line per camera, the daemon's (its processes log none of their own).
+    for camera in ("front", "back"):
+        assert len(re.findall(rf"daemon: camera {camera}: stopped, \d+ pairs read", stderr)) == 1
     lines = out.read_text().splitlines()
     for camera in ("front", "back"):
         seqs = [o["seq"] for o in map(json.loads, lines) if o["camera"] == camera]
         assert seqs == list(range(len(seqs)))  # each camera's results whole and in order
+
+
+@pytest.mark.parametrize("when", ["spawning", "opened"])
+def test_a_stop_while_the_cameras_start_is_a_clean_stop(tmp_path: Path, when: str) -> None:
+    """A stop as the robot boots: exit 0, the cameras stopped, not failed; no tracebacks."""
+    out = tmp_path / "poses.jsonl"
+    proc = _start(tmp_path, out)
+    try:
+        deadline = time.monotonic() + 30
+        while len(_children(proc.pid)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if when == "opened":  # the first results: frames are being read
+            while not (out.exists() and out.read_text()) and time.monotonic() < deadline:
+                time.sleep(0.01)
+            os.kill(proc.pid, signal.SIGTERM)
+        else:  # their interpreters are still importing: Ctrl-C reaches them too
+            os.killpg(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr
+    assert "failed" not in stderr and "ERROR" not in stderr, stderr
 
 
 def test_the_cameras_processes_end_with_a_daemon_that_is_killed(tmp_path: Path) -> None:

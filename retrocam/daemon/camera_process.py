@@ -31,7 +31,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from ..config import Config
-from ..control import Control
+from ..control import Control, ControlError
 from ..outputs.base import Output
 from ..pipeline import OutputSpec
 from ..result import PairResult
@@ -62,6 +62,8 @@ class ForwardOutput(Output):
         self.control: Control | None = None
         self._credits = threading.Semaphore(WINDOW)
         self._closing = threading.Event()
+        #: Results not sent: the daemon stopped taking them (a stop) or was gone.
+        self.lost = 0
 
     def serve(self, control: Control) -> None:
         self.control = control
@@ -73,11 +75,10 @@ class ForwardOutput(Output):
     def write(self, result: PairResult) -> None:
         while not self._credits.acquire(timeout=0.05):
             if self._closing.is_set() or self.link.broken:
-                # The daemon is gone or the stop budget ran out: what is left is lost,
-                # and the daemon counts it as abandoned.
-                raise ConnectionError("the daemon no longer takes this camera's results")
+                self.lost += 1  # the daemon is gone, or its stop budget ran out
+                return
         if not self.link.send(("result", result), self.images):
-            raise ConnectionError("the pipe to the daemon is closed")
+            self.lost += 1
 
     def write_status(self, snapshot: dict[str, Any]) -> None:
         """Status goes up by the watcher (``_watch``), more often than snapshots are made."""
@@ -106,6 +107,8 @@ def main(conn: Connection, config: Config, camera: str, images: bool, log_level:
     """The camera process's entry point (``multiprocessing`` spawns it)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # Started with them blocked (process_runner.py); ignored now, a pending one is dropped.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     # Only the daemon talks to systemd (READY, the watchdog): with NotifyAccess=main it
     # would refuse this process's messages, and they would say nothing about the whole.
     for var in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID"):
@@ -120,6 +123,7 @@ def main(conn: Connection, config: Config, camera: str, images: bool, log_level:
     forward = cls(link, camera, images)
     daemon = Daemon(child_config(config, camera), outputs=[OutputSpec(forward, "block", WINDOW)])
     daemon.stop_budget_s = CHILD_STOP_BUDGET_S
+    daemon.log_summary = False  # the daemon logs it, counting every process the camera had
     reader = threading.Thread(
         target=_serve, args=(link, daemon, forward), name="retrocam-link", daemon=True
     )
@@ -134,6 +138,8 @@ def main(conn: Connection, config: Config, camera: str, images: bool, log_level:
     except Exception as exc:  # a configuration the daemon's checks let through
         log.error("camera %s: %s", camera, exc)
     finally:
+        if forward.lost:
+            log.warning("camera %s: %d results not sent to the daemon", camera, forward.lost)
         report = daemon.report(camera) if camera in daemon.runners else None
         link.send(("end", status, report))
         link.close()
@@ -163,12 +169,17 @@ def _serve(link: Link, daemon: Any, forward: ForwardOutput) -> None:
     daemon.request_stop()  # the daemon is gone
 
 
-def _call(link: Link, daemon: Any, call_id: int, method: str, args: tuple[Any, ...]) -> None:
+def _call(
+    link: Link, daemon: Any, call_id: int, method: str, args: tuple[Any, ...], timeout_s: float
+) -> None:
     """Run a control call on this process's daemon and send its answer (or its error)."""
     try:
-        value = getattr(daemon, method)(*args)
+        value = getattr(daemon, method)(*args, timeout_s=timeout_s)
     except Exception as exc:
-        link.send(("reply", call_id, False, exc))
+        try:
+            link.send(("reply", call_id, False, exc))
+        except Exception:  # an exception that does not pickle: its message does
+            link.send(("reply", call_id, False, ControlError(f"{type(exc).__name__}: {exc}")))
     else:
         link.send(("reply", call_id, True, value))
 

@@ -70,8 +70,9 @@ __all__ = ["STOP_BUDGET_S", "Daemon"]
 #: results drain, outputs flush and close. The process must be gone within 2 s
 #: of SIGTERM; this leaves the rest for the interpreter's own exit.
 STOP_BUDGET_S = 1.5
-#: How long a control request waits for the camera's thread to answer.
-COMMAND_TIMEOUT_S = 2.0
+#: How long a control request waits for the camera's thread to answer: less than a
+#: client's default query timeout (2 s), so that the client hears why, not silence.
+COMMAND_TIMEOUT_S = 1.5
 
 
 def _with_frame_ids(pair: FramePair, frames: CameraFrames) -> FramePair:
@@ -115,6 +116,8 @@ class Daemon:
         self.runners: dict[str, CameraRunner | ProcessRunner] = {}
         #: From a stop request to the end of ``run`` (a camera's process has less).
         self.stop_budget_s = STOP_BUDGET_S
+        #: Whether ``run`` ends with a summary line per camera (a camera's process: no).
+        self.log_summary = True
         self.pipeline: Pipeline | None = None
         self._rates: dict[str, RateMeter] = {}
         self._started = time.time()
@@ -156,12 +159,16 @@ class Daemon:
             raise ControlError(msg)
         return run
 
-    def get_emitter(self, camera: str) -> dict[str, Any]:
+    def get_emitter(self, camera: str, timeout_s: float = COMMAND_TIMEOUT_S) -> dict[str, Any]:
         """The projector state of ``camera`` as the device reports it (asked on its thread)."""
-        return {"camera": camera, **self._runner(camera).get_emitter(COMMAND_TIMEOUT_S)}
+        return {"camera": camera, **self._runner(camera).get_emitter(timeout_s)}
 
     def set_emitter(
-        self, camera: str, mode: EmitterMode, laser_power_mw: float | None = None
+        self,
+        camera: str,
+        mode: EmitterMode,
+        laser_power_mw: float | None = None,
+        timeout_s: float = COMMAND_TIMEOUT_S,
     ) -> dict[str, Any]:
         """Switch the projector of ``camera`` on its thread; returns the state the device reports.
 
@@ -169,7 +176,7 @@ class Daemon:
             ControlError: no such camera, it is not streaming, has no projector, or did not answer.
             UnsupportedError: the device refuses the request (with the reason).
         """
-        state = self._runner(camera).set_emitter(mode, laser_power_mw, COMMAND_TIMEOUT_S)
+        state = self._runner(camera).set_emitter(mode, laser_power_mw, timeout_s)
         return {"camera": camera, **state}
 
     # -- status -------------------------------------------------------------------------------
@@ -192,7 +199,12 @@ class Daemon:
         """Health of one camera, from what its thread has published: state, rates, counters."""
         run = self._runner(camera)
         if isinstance(run, ProcessRunner):
-            return run.status()
+            entry = run.status()
+            # Rates from the counters as this process sees them: a process that stops
+            # reporting shows its rates fall to zero, not frozen at their last values.
+            rates = self._rates.setdefault(camera, RateMeter())
+            entry.update(fps_in=round(rates.fps_in, 2), fps_out=round(rates.fps_out, 2))
+            return entry
         snap = run.snapshot()
         rates = self._rates.setdefault(camera, RateMeter())
         out: dict[str, Any] = {
@@ -246,9 +258,7 @@ class Daemon:
         }
 
     def _update_rates(self) -> None:
-        for name, run in self.runners.items():
-            if isinstance(run, ProcessRunner):
-                continue  # its process measures its rates
+        for name in self.runners:
             st = self.statistics(name)
             self._rates.setdefault(name, RateMeter()).update(st.pairs_in, st.processed)
 
@@ -357,8 +367,8 @@ class Daemon:
             self._shutdown()
         failed = [n for n, r in self.runners.items() if r.state == "failed"]
         for name, run in self.runners.items():
+            # A process that failed a pair or an output has logged why; it counts here.
             if isinstance(run, ProcessRunner) and run.exit_status not in (None, 0):
-                log.error("camera %s: its process ended with status %s", name, run.exit_status)
                 failed.append(name)
         for name, count in pipeline.output_errors.items():
             log.error("output %s: %d writes failed", name, count)
@@ -525,21 +535,16 @@ class Daemon:
         self._log_summary()
 
     def _log_summary(self) -> None:
-        if self.pipeline is None:
+        if self.pipeline is None or not self.log_summary:
             return
         for name, run in self.runners.items():
             if isinstance(run, ProcessRunner):
-                # Its process has logged its own summary; this is the daemon's view of it.
-                log.info(
-                    "camera %s: %s, %s (in its process)",
-                    name,
-                    run.state,
-                    run.statistics().summary(),
-                )
-                continue
-            c = self.pipeline.counters(name)
-            colp = c.detect_color_ms.percentile(50)
-            irp = c.detect_ir_ms.percentile(50)
+                st = run.status()
+                colp, irp = st["detect_rgb_ms"]["p50"], st["detect_ir_ms"]["p50"]
+            else:
+                c = self.pipeline.counters(name)
+                colp = c.detect_color_ms.percentile(50)
+                irp = c.detect_ir_ms.percentile(50)
             timing = (
                 f"; detect p50 color {colp:.1f} ms, ir {irp:.1f} ms"
                 if colp is not None and irp is not None

@@ -24,11 +24,13 @@ from __future__ import annotations
 import itertools
 import logging
 import multiprocessing
+import signal
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from multiprocessing import resource_tracker
 from typing import Any
 
 from ..backends.base import Camera, CameraStats
@@ -44,6 +46,12 @@ log = logging.getLogger(__name__)
 
 #: How long the reader waits for a message before it looks at the stop event.
 POLL_S = 0.05
+#: Of a control call's time, what the pipe's two crossings are given: the camera's
+#: process waits the rest for its camera's thread, so its answer arrives in time.
+PIPE_MARGIN_S = 0.3
+#: A new process that has said nothing for this long (its interpreter's start and
+#: imports take 1-3 s) is taken for hung as well.
+FIRST_WORD_S = 30.0
 #: A process that has sent its ``end`` gets this long to exit before it is killed.
 EXIT_WAIT_S = 2.0
 #: A process that has said nothing for this long (it reports every 0.25 s from a thread
@@ -120,6 +128,8 @@ class ProcessRunner:
         self._ids = itertools.count(1)
         self._process: Any = None
         self._hung = False
+        #: ``time.monotonic()`` of the process's last message (None before the first).
+        self.heard_at: float | None = None
 
     # -- what the daemon reads ----------------------------------------------------------------
 
@@ -154,7 +164,13 @@ class ProcessRunner:
         out = dict(report.status) if report else self._not_yet_reported()
         out.update(self.statistics().as_dict())
         out["state"], out["error"] = self._state, self._error
-        out["process"] = {"pid": self.pid, "restarts": self.restarts}
+        heard = self.heard_at
+        out["process"] = {
+            "pid": self.pid,
+            "restarts": self.restarts,
+            # How old the rest of this entry is (reports come every 0.25 s).
+            "report_age_s": None if heard is None else round(time.monotonic() - heard, 2),
+        }
         return out
 
     def _not_yet_reported(self) -> dict[str, Any]:
@@ -196,9 +212,9 @@ class ProcessRunner:
         pending = _Pending(threading.Event())
         self._calls[call_id] = pending
         try:
-            # The process waits up to timeout_s for its camera's thread; this waits for that.
-            if not link.send(("call", call_id, method, args)) or not pending.done.wait(
-                timeout_s + 1.0
+            inner = max(0.05, timeout_s - PIPE_MARGIN_S)
+            if not link.send(("call", call_id, method, args, inner)) or not pending.done.wait(
+                timeout_s
             ):
                 msg = f"camera {self.name!r} did not answer within {timeout_s:g} s"
                 raise ControlError(msg)
@@ -247,7 +263,18 @@ class ProcessRunner:
             name=f"retrocam-{self.name}",
             daemon=True,
         )
-        proc.start()
+        # Its interpreter starts with SIGINT and SIGTERM blocked (a thread's signal mask
+        # survives fork and exec), so a Ctrl-C to the whole group during its 1-3 s of
+        # imports is not a KeyboardInterrupt there; it ignores them once it runs.
+        # multiprocessing starts its resource tracker on the first spawn, unblocking both
+        # in this thread as it does: started first, it leaves the mask alone.
+        resource_tracker.ensure_running()
+        stops = {signal.SIGINT, signal.SIGTERM}
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, stops)
+        try:
+            proc.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
         theirs.close()
         self._process, self.pid = proc, proc.pid
         link = Link(ours)
@@ -269,7 +296,8 @@ class ProcessRunner:
                         self._set("stopped", f"its process exited ({_exit_text(code)})")
                     return
                 why = (
-                    f"its process hung (silent for {HUNG_AFTER_S:g} s) and was killed"
+                    "its process hung (silent for "
+                    f"{HUNG_AFTER_S if self._report else FIRST_WORD_S:g} s) and was killed"
                     if self._hung
                     else f"its process exited ({_exit_text(code)}) without a word"
                 )
@@ -296,7 +324,8 @@ class ProcessRunner:
     def _read(self, link: Link) -> bool:
         """Take the process's messages until its ``end`` (True) or its death (False)."""
         stop_sent = False
-        heard: float | None = None  # counted from the first message: start-up may be slow
+        heard = time.monotonic()
+        silence = FIRST_WORD_S  # until its first message: an interpreter's start is slow
         while True:
             if self._stop.is_set() and not stop_sent:
                 stop_sent = link.send(("stop",)) or True
@@ -306,7 +335,7 @@ class ProcessRunner:
                 return False
             now = time.monotonic()
             if message is None:
-                if heard is not None and now - heard > HUNG_AFTER_S and not stop_sent:
+                if now - heard > silence and not stop_sent and not self._hung:
                     log.error(
                         "camera %s: its process has said nothing for %.0f s; killing it",
                         self.name,
@@ -314,9 +343,9 @@ class ProcessRunner:
                     )
                     self._hung = True
                     self._process.kill()
-                    heard = None
                 continue
-            heard = now
+            heard, silence = now, HUNG_AFTER_S
+            self.heard_at = now
             kind = message[0]
             if kind == "result":
                 self._take(message[1])
@@ -331,8 +360,13 @@ class ProcessRunner:
                 self.exit_status = int(message[1])
                 if message[2] is not None:
                     self._reported(message[2], final=True)
-                if not self.done:
-                    self._set("failed", self._error or "its process ended early (see log)")
+                if not self.done and self._stop.is_set():
+                    # Stopped before its camera's thread had finished (a first frame still
+                    # being read): stopped, as the daemon's own cameras are then.
+                    self._set("stopped")
+                elif not self.done:
+                    self._set("failed", self._error or "its process ended early (see its log)")
+                    log.error("camera %s: %s", self.name, self._error)
                 return True
 
     def _take(self, result: PairResult) -> None:
