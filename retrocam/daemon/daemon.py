@@ -341,6 +341,14 @@ class Daemon:
         )
         self._attach_robot(pipeline, specs)
         self._tell_cameras_about_color(specs)
+        live = [n for n, r in self.runners.items() if isinstance(r, CameraRunner)]
+        live = [n for n in live if not self.runners[n].camera.can_wait]
+        if len(live) > 1:
+            log.info(
+                "cameras %s share one interpreter lock; on a computer whose cores are busy, "
+                "pipeline.camera_processes: true keeps them from holding each other up",
+                ", ".join(live),
+            )
         notifier = systemd.Notifier.from_environment()
         try:
             for name, run in self.runners.items():
