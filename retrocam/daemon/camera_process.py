@@ -26,6 +26,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from multiprocessing.connection import Connection
 from typing import Any
@@ -103,8 +104,20 @@ def child_config(config: Config, camera: str) -> Config:
     )
 
 
-def main(conn: Connection, config: Config, camera: str, images: bool, log_level: int) -> None:
-    """The camera process's entry point (``multiprocessing`` spawns it)."""
+def main(
+    conn: Connection,
+    daemon_class: Callable[..., Any],
+    config: Config,
+    camera: str,
+    images: bool,
+    log_level: int,
+) -> None:
+    """The camera process's entry point (``multiprocessing`` spawns it).
+
+    ``daemon_class`` is the daemon's own class (``Daemon``, handed over by
+    reference): the process runs one, and this module need not import the
+    module that starts it.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     # Started with them blocked (process_runner.py); ignored now, a pending one is dropped.
@@ -116,12 +129,12 @@ def main(conn: Connection, config: Config, camera: str, images: bool, log_level:
     from ..cli.main import setup_logging
 
     setup_logging(logging.getLevelName(log_level))
-    from .daemon import Daemon
-
     link = Link(conn)
     cls = ForwardOutputWithImages if images else ForwardOutput
     forward = cls(link, camera, images)
-    daemon = Daemon(child_config(config, camera), outputs=[OutputSpec(forward, "block", WINDOW)])
+    daemon = daemon_class(
+        child_config(config, camera), outputs=[OutputSpec(forward, "block", WINDOW)]
+    )
     daemon.stop_budget_s = CHILD_STOP_BUDGET_S
     daemon.log_summary = False  # the daemon logs it, counting every process the camera had
     reader = threading.Thread(

@@ -308,7 +308,7 @@ class Daemon:
             camera = given or load_backend(cam_cfg.backend)(name, cam_cfg.options)
             if cfg.pipeline.camera_processes and given is None:
                 # A camera handed over open stays in this process: it cannot move.
-                runners[name] = ProcessRunner(cam_cfg, camera, cfg, backoff, self._stop)
+                runners[name] = ProcessRunner(cam_cfg, camera, cfg, backoff, self._stop, type(self))
             else:
                 runners[name] = CameraRunner(
                     cam_cfg, camera, self._submitter(name), backoff, self._stop

@@ -99,8 +99,11 @@ class ProcessRunner:
         whole: Config,
         backoff: Backoff,
         stop: threading.Event,
+        daemon_class: Callable[..., Any],
     ) -> None:
         self.config = config
+        #: What the camera's process runs (the daemon's class; ``camera_process.main``).
+        self.daemon_class = daemon_class
         self.camera = camera
         self.name = config.name
         self.backoff = backoff
@@ -259,7 +262,7 @@ class ProcessRunner:
         level = logging.getLogger().getEffectiveLevel()
         proc = ctx.Process(
             target=camera_process.main,
-            args=(theirs, self._whole, self.name, self.images, level),
+            args=(theirs, self.daemon_class, self._whole, self.name, self.images, level),
             name=f"retrocam-{self.name}",
             daemon=True,
         )
