@@ -39,7 +39,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeGuard
 
 from .. import systemd
 from ..backends.base import Camera
@@ -58,9 +58,13 @@ from ..result import PairResult
 from ..robot.multi_camera import RobotFuser
 from ..stages import Stage, build_stages
 from .camera_runner import Backoff, CameraRunner, wait_all
-from .process_runner import ProcessRunner
-from .process_wire import CameraReport
 from .statistics import CameraStatistics, RateMeter, camera_statistics, percentiles_dict
+
+if TYPE_CHECKING:
+    # Imported when a camera runs in a process of its own: multiprocessing's pipes
+    # cost every other start-up about 15 ms.
+    from .process_runner import ProcessRunner
+    from .process_wire import CameraReport
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +77,11 @@ STOP_BUDGET_S = 1.5
 #: How long a control request waits for the camera's thread to answer: less than a
 #: client's default query timeout (2 s), so that the client hears why, not silence.
 COMMAND_TIMEOUT_S = 1.5
+
+
+def in_process(run: CameraRunner | ProcessRunner) -> TypeGuard[ProcessRunner]:
+    """True for a camera run in a process of its own (``pipeline.camera_processes``)."""
+    return not isinstance(run, CameraRunner)
 
 
 def _with_frame_ids(pair: FramePair, frames: CameraFrames) -> FramePair:
@@ -184,8 +193,9 @@ class Daemon:
     def statistics(self, name: str) -> CameraStatistics:
         """The statistics record of camera ``name`` (see ``daemon/statistics.py``)."""
         run = self.runners[name]
-        if isinstance(run, ProcessRunner):
+        if in_process(run):
             return run.statistics()
+        assert isinstance(run, CameraRunner)  # for the type checker: in_process said no
         snap = run.snapshot()
         pipe = self.pipeline
         if pipe is None:
@@ -198,13 +208,14 @@ class Daemon:
     def camera_status(self, camera: str) -> dict[str, Any]:
         """Health of one camera, from what its thread has published: state, rates, counters."""
         run = self._runner(camera)
-        if isinstance(run, ProcessRunner):
+        if in_process(run):
             entry = run.status()
             # Rates from the counters as this process sees them: a process that stops
             # reporting shows its rates fall to zero, not frozen at their last values.
             rates = self._rates.setdefault(camera, RateMeter())
             entry.update(fps_in=round(rates.fps_in, 2), fps_out=round(rates.fps_out, 2))
             return entry
+        assert isinstance(run, CameraRunner)
         snap = run.snapshot()
         rates = self._rates.setdefault(camera, RateMeter())
         out: dict[str, Any] = {
@@ -239,6 +250,8 @@ class Daemon:
     def report(self, camera: str) -> CameraReport:
         """What a camera's process tells the daemon it runs under (``camera_process.py``)."""
         run = self._runner(camera)
+        from .process_wire import CameraReport
+
         return CameraReport(
             self.camera_status(camera), self.statistics(camera), run.state, run.attempted
         )
@@ -308,6 +321,8 @@ class Daemon:
             camera = given or load_backend(cam_cfg.backend)(name, cam_cfg.options)
             if cfg.pipeline.camera_processes and given is None:
                 # A camera handed over open stays in this process: it cannot move.
+                from .process_runner import ProcessRunner
+
                 runners[name] = ProcessRunner(cam_cfg, camera, cfg, backoff, self._stop, type(self))
             else:
                 runners[name] = CameraRunner(
@@ -353,7 +368,7 @@ class Daemon:
         try:
             for name, run in self.runners.items():
                 policy = self._policy(run)
-                if isinstance(run, ProcessRunner):
+                if in_process(run):
                     pipeline.add_remote_camera(name, policy, run.delivered)
                     run.deliver = self._deliverer(name)
                 else:
@@ -376,13 +391,13 @@ class Daemon:
         failed = [n for n, r in self.runners.items() if r.state == "failed"]
         for name, run in self.runners.items():
             # A process that failed a pair or an output has logged why; it counts here.
-            if isinstance(run, ProcessRunner) and run.exit_status not in (None, 0):
+            if in_process(run) and run.exit_status not in (None, 0):
                 failed.append(name)
         for name, count in pipeline.output_errors.items():
             log.error("output %s: %d writes failed", name, count)
         broken = []  # cameras whose pairs could not be processed: a bug, or a detector setting
         for name, run in self.runners.items():
-            if isinstance(run, ProcessRunner):
+            if in_process(run):
                 continue  # its process said so, and its exit status is counted above
             c = pipeline.counters(name)
             if c.failed:
@@ -416,7 +431,7 @@ class Daemon:
         wanted = any(spec.output.takes_color for spec in specs)
         for run in self.runners.values():
             run.camera.color_wanted = wanted
-            if isinstance(run, ProcessRunner):
+            if in_process(run):
                 run.images = wanted  # without, results cross without their pixels
         if not wanted:
             log.debug("no output takes colour images: replayed colour may be decoded to grey")
@@ -533,7 +548,7 @@ class Daemon:
             return max(0.0, (deadline - time.monotonic()) * share)
 
         # A camera's process drains its own pipeline first (camera_process.CHILD_STOP_BUDGET_S).
-        processes = any(isinstance(r, ProcessRunner) for r in self.runners.values())
+        processes = any(in_process(r) for r in self.runners.values())
         wait_all(list(self.runners.values()), left(0.65 if processes else 0.3))
         if pipe is not None:
             for name in self.runners:
@@ -546,7 +561,7 @@ class Daemon:
         if self.pipeline is None or not self.log_summary:
             return
         for name, run in self.runners.items():
-            if isinstance(run, ProcessRunner):
+            if in_process(run):
                 st = run.status()
                 colp, irp = st["detect_rgb_ms"]["p50"], st["detect_ir_ms"]["p50"]
             else:
