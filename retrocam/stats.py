@@ -7,8 +7,6 @@ import threading
 from collections import deque
 from functools import lru_cache
 
-import numpy as np
-
 
 class Percentiles:
     """Percentiles over the most recent ``window`` samples."""
@@ -25,11 +23,24 @@ class Percentiles:
             self.count += 1
 
     def percentile(self, q: float) -> float | None:
-        """The ``q``-th percentile (0-100) of the window, or None without samples."""
+        """The ``q``-th percentile (0-100) of the window, or None without samples.
+
+        numpy's default ("linear") definition, worked out here: ``np.percentile``
+        imports ``numpy.ma`` on its first call, 12-20 ms of CPU at the end of
+        every short run for a few numbers (tests/test_stats.py holds the two equal).
+        """
+        if not 0 <= q <= 100:
+            msg = f"a percentile is between 0 and 100, not {q}"
+            raise ValueError(msg)
         with self._lock:
-            if not self._samples:
-                return None
-            return float(np.percentile(np.fromiter(self._samples, float), q))
+            ordered = sorted(self._samples)
+        if not ordered:
+            return None
+        position = (len(ordered) - 1) * q / 100.0
+        below = math.floor(position)
+        above = min(below + 1, len(ordered) - 1)
+        low, high = ordered[below], ordered[above]
+        return low + (high - low) * (position - below)
 
 
 @lru_cache(maxsize=32)
