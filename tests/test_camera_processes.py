@@ -157,7 +157,9 @@ def test_the_projector_is_switched_in_the_cameras_process() -> None:
     assert status == [0]
 
 
-def test_a_live_cameras_process_that_dies_is_started_again() -> None:
+def test_a_live_cameras_process_that_dies_is_started_again(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     out = Grey()
     cfg = config({"live": LIVE}, daemon={"reconnect_initial_s": 0.2})
     d = Daemon(cfg, outputs=[out])
@@ -181,6 +183,11 @@ def test_a_live_cameras_process_that_dies_is_started_again() -> None:
         assert after.reconnects == before.reconnects + 1
         with pytest.raises(ProcessLookupError):
             os.kill(first, 0)  # the dead process was reaped
+        # Once more: a process that streamed resets the backoff, as a reopened device does.
+        os.kill(run.pid, signal.SIGKILL)  # type: ignore[arg-type]
+        wait_for(lambda: run.restarts == 2 and run.state == "streaming")
+        waits = re.findall(r"starting it again in ([\d.]+) s", caplog.text)
+        assert waits == ["0.2", "0.2"]
     finally:
         d.request_stop()
         t.join(10)
@@ -237,7 +244,8 @@ def test_a_stalled_process_shows_its_rates_fall_and_control_answers_in_time(
         t0 = time.monotonic()
         with pytest.raises(ControlError, match="did not answer"):
             d.get_emitter("live")
-        assert time.monotonic() - t0 <= daemon_module.COMMAND_TIMEOUT_S + 0.1 < 2.0
+        # (1.5 s, and no more than the 2 s a client waits even on a loaded machine)
+        assert daemon_module.COMMAND_TIMEOUT_S <= time.monotonic() - t0 < 2.0
     finally:
         if pid is not None:
             os.kill(pid, signal.SIGCONT)
@@ -258,6 +266,9 @@ def test_a_process_that_never_speaks_is_taken_for_hung(monkeypatch: pytest.Monke
         wait_for(lambda: "live" in d.runners and d.runners["live"].restarts >= 1)  # type: ignore[union-attr]
         assert "hung (silent for 0.2 s) and was killed" in d.runners["live"].error
         assert d.runners["live"].state in ("reconnecting", "opening")
+        # Being retried, it counts as tried: a robot whose camera crashes at its first
+        # open still comes up (systemd READY), as with a camera whose open fails.
+        wait_for(d.ready.is_set, timeout=5)
     finally:
         d.request_stop()
         t.join(10)
@@ -297,8 +308,14 @@ def test_a_control_call_to_a_camera_not_yet_streaming_is_refused() -> None:
 
 
 def _children(pid: int) -> list[int]:
+    """The camera processes of daemon ``pid`` (not multiprocessing's resource tracker)."""
     found = subprocess.run(["pgrep", "-P", str(pid)], check=False, capture_output=True, text=True)
-    return [int(p) for p in found.stdout.split()]
+    out = []
+    for p in map(int, found.stdout.split()):
+        with contextlib.suppress(OSError):
+            if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes():
+                out.append(p)
+    return out
 
 
 def _gone(pid: int) -> bool:
@@ -368,7 +385,7 @@ def test_ctrl_c_to_the_whole_group_stops_cleanly_within_two_seconds(tmp_path: Pa
     try:
         _wait_lines(out, 20, proc)
         children = _children(proc.pid)
-        assert children
+        assert len(children) == 2
         t0 = time.monotonic()
         os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches every process
         _, stderr = proc.communicate(timeout=10)
@@ -397,9 +414,11 @@ def test_a_stop_while_the_cameras_start_is_a_clean_stop(tmp_path: Path, when: st
         deadline = time.monotonic() + 30
         while len(_children(proc.pid)) < 2 and time.monotonic() < deadline:
             time.sleep(0.01)
+        assert len(_children(proc.pid)) == 2, "the cameras' processes did not start"
         if when == "opened":  # the first results: frames are being read
             while not (out.exists() and out.read_text()) and time.monotonic() < deadline:
                 time.sleep(0.01)
+            assert out.read_text(), "no results before the stop"
             os.kill(proc.pid, signal.SIGTERM)
         else:  # their interpreters are still importing: Ctrl-C reaches them too
             os.killpg(proc.pid, signal.SIGINT)
@@ -417,14 +436,15 @@ def test_the_cameras_processes_end_with_a_daemon_that_is_killed(tmp_path: Path) 
     try:
         _wait_lines(out, 10, proc)
         children = _children(proc.pid)
-        assert children
+        assert len(children) == 2
         proc.kill()  # no chance to stop them: they see the pipe close
         proc.communicate(timeout=10)
         assert _all_gone(children, 10.0), _what(children)
     finally:
         proc.kill()
-        for p in _children(proc.pid):
-            os.kill(p, signal.SIGKILL)
+        for p in children:  # reparented by now: they are no longer the daemon's children
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p, signal.SIGKILL)
 
 
 def test_a_robot_frame_fuses_cameras_from_their_processes() -> None:
@@ -437,8 +457,14 @@ def test_a_robot_frame_fuses_cameras_from_their_processes() -> None:
         assert d.run() == 0
         robots[processes] = out.robot
     assert len(robots[True]) == len(robots[False]) > 0
-    key = lambda r: (r.stamp_ns, tuple(m.id for m in r.markers))  # noqa: E731
-    assert sorted(map(key, robots[True])) == sorted(map(key, robots[False]))
+
+    def poses(results: list[Any]) -> dict[tuple[int, int], Any]:
+        return {(r.stamp_ns, m.id): m.T_frame_marker.t for r in results for m in r.markers}
+
+    threads, processes = poses(robots[False]), poses(robots[True])
+    assert processes.keys() == threads.keys()
+    for key, t in threads.items():  # the same fused positions in base_link, to the bit
+        assert np.array_equal(processes[key], t), key
 
 
 class RobotCollect(Grey):
@@ -452,3 +478,29 @@ class RobotCollect(Grey):
     def write_robot(self, result: Any) -> None:
         with self.robot_lock:
             self.robot.append(result)
+
+
+def test_a_result_that_does_not_pickle_gives_its_credit_back() -> None:
+    import multiprocessing
+
+    from retrocam.daemon.camera_process import ForwardOutput
+    from retrocam.daemon.process_wire import WINDOW, Link
+
+    ours, theirs = multiprocessing.Pipe()
+    forward = ForwardOutput(Link(theirs), "a", images=False)
+    pair = synthetic_pairs("d435", frames=1)[0]
+    bad = PairResult(pair, (), (), (), annotations={"lock": threading.Lock()})
+    for _ in range(WINDOW + 1):  # more than the window: a leaked credit would block
+        with pytest.raises(TypeError, match="pickle"):
+            forward.write(bad)
+    done = threading.Event()
+    good = PairResult(pair, (), (), ())
+    threading.Thread(target=lambda: (forward.write(good), done.set()), daemon=True).start()
+    assert done.wait(2.0), "a good result waited for a credit the bad ones had kept"
+    assert loads(ours.recv_bytes())[0] == "result"
+
+
+def test_the_backoff_never_overflows() -> None:
+    from retrocam.daemon.camera_runner import Backoff
+
+    assert Backoff(0.5, 30.0).delay(2000) == 30.0  # a camera unplugged for days

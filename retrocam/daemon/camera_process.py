@@ -78,7 +78,14 @@ class ForwardOutput(Output):
             if self._closing.is_set() or self.link.broken:
                 self.lost += 1  # the daemon is gone, or its stop budget ran out
                 return
-        if not self.link.send(("result", result), self.images):
+        try:
+            sent = self.link.send(("result", result), self.images)
+        except Exception:
+            # It did not pickle (a stage's annotation that cannot cross): the credit
+            # comes back, and the output's worker logs and counts the failed write.
+            self._credits.release()
+            raise
+        if not sent:
             self.lost += 1
 
     def write_status(self, snapshot: dict[str, Any]) -> None:
@@ -194,7 +201,10 @@ def _call(
         except Exception:  # an exception that does not pickle: its message does
             link.send(("reply", call_id, False, ControlError(f"{type(exc).__name__}: {exc}")))
     else:
-        link.send(("reply", call_id, True, value))
+        try:
+            link.send(("reply", call_id, True, value))
+        except Exception as exc:
+            link.send(("reply", call_id, False, ControlError(f"{type(exc).__name__}: {exc}")))
 
 
 def _watch(link: Link, daemon: Any, camera: str) -> None:
@@ -202,6 +212,7 @@ def _watch(link: Link, daemon: Any, camera: str) -> None:
     last: tuple[str, bool] | None = None
     sent = 0.0
     tick = threading.Event()
+    failures = 0
     while not link.broken:
         run = daemon.runners.get(camera)
         now = time.monotonic()
@@ -209,7 +220,14 @@ def _watch(link: Link, daemon: Any, camera: str) -> None:
             state = (run.state, run.attempted)
             if state != last or now - sent >= REPORT_PERIOD_S:
                 last, sent = state, now
-                link.send(("status", daemon.report(camera)))
+                try:
+                    link.send(("status", daemon.report(camera)))
+                except Exception:
+                    # One bad report must not silence the process (the daemon would
+                    # take it for hung): logged once, then tried again at the next tick.
+                    failures += 1
+                    if failures == 1:
+                        log.exception("camera %s: reporting its status failed", camera)
         tick.wait(WATCH_PERIOD_S)
 
 

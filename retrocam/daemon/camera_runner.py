@@ -68,7 +68,8 @@ class Backoff:
 
     def delay(self, attempt: int) -> float:
         """The wait before reconnect attempt ``attempt`` (1 for the first)."""
-        return min(self.max_s, self.initial_s * 2 ** max(0, attempt - 1))
+        # The exponent capped: 2 ** 1024 is past a float (a camera unplugged for days).
+        return min(self.max_s, self.initial_s * 2 ** min(max(0, attempt - 1), 64))
 
 
 @dataclass(frozen=True)

@@ -79,7 +79,7 @@ STOP_BUDGET_S = 1.5
 COMMAND_TIMEOUT_S = 1.5
 
 
-def in_process(run: CameraRunner | ProcessRunner) -> TypeGuard[ProcessRunner]:
+def in_own_process(run: CameraRunner | ProcessRunner) -> TypeGuard[ProcessRunner]:
     """True for a camera run in a process of its own (``pipeline.camera_processes``)."""
     return not isinstance(run, CameraRunner)
 
@@ -193,7 +193,7 @@ class Daemon:
     def statistics(self, name: str) -> CameraStatistics:
         """The statistics record of camera ``name`` (see ``daemon/statistics.py``)."""
         run = self.runners[name]
-        if in_process(run):
+        if in_own_process(run):
             return run.statistics()
         assert isinstance(run, CameraRunner)  # for the type checker: in_process said no
         snap = run.snapshot()
@@ -208,7 +208,7 @@ class Daemon:
     def camera_status(self, camera: str) -> dict[str, Any]:
         """Health of one camera, from what its thread has published: state, rates, counters."""
         run = self._runner(camera)
-        if in_process(run):
+        if in_own_process(run):
             entry = run.status()
             # Rates from the counters as this process sees them: a process that stops
             # reporting shows its rates fall to zero, not frozen at their last values.
@@ -356,8 +356,13 @@ class Daemon:
         )
         self._attach_robot(pipeline, specs)
         self._tell_cameras_about_color(specs)
-        live = [n for n, r in self.runners.items() if isinstance(r, CameraRunner)]
-        live = [n for n in live if not self.runners[n].camera.can_wait]
+        live = [
+            n
+            for n, r in self.runners.items()
+            if isinstance(r, CameraRunner)
+            and not r.camera.can_wait
+            and n not in self._given_cameras
+        ]
         if len(live) > 1:
             log.info(
                 "cameras %s share one interpreter lock; on a computer whose cores are busy, "
@@ -368,7 +373,7 @@ class Daemon:
         try:
             for name, run in self.runners.items():
                 policy = self._policy(run)
-                if in_process(run):
+                if in_own_process(run):
                     pipeline.add_remote_camera(name, policy, run.delivered)
                     run.deliver = self._deliverer(name)
                 else:
@@ -390,14 +395,18 @@ class Daemon:
             self._shutdown()
         failed = [n for n, r in self.runners.items() if r.state == "failed"]
         for name, run in self.runners.items():
-            # A process that failed a pair or an output has logged why; it counts here.
-            if in_process(run) and run.exit_status not in (None, 0):
+            # A process that failed a pair or an output has logged why; it counts here
+            # (and pairs that failed in any of its processes, as in one process).
+            bad_exit = in_own_process(run) and run.exit_status not in (None, 0)
+            if name not in failed and (
+                bad_exit or (in_own_process(run) and run.statistics().failed)
+            ):
                 failed.append(name)
         for name, count in pipeline.output_errors.items():
             log.error("output %s: %d writes failed", name, count)
         broken = []  # cameras whose pairs could not be processed: a bug, or a detector setting
         for name, run in self.runners.items():
-            if in_process(run):
+            if in_own_process(run):
                 continue  # its process said so, and its exit status is counted above
             c = pipeline.counters(name)
             if c.failed:
@@ -431,7 +440,7 @@ class Daemon:
         wanted = any(spec.output.takes_color for spec in specs)
         for run in self.runners.values():
             run.camera.color_wanted = wanted
-            if in_process(run):
+            if in_own_process(run):
                 run.images = wanted  # without, results cross without their pixels
         if not wanted:
             log.debug("no output takes colour images: replayed colour may be decoded to grey")
@@ -548,7 +557,7 @@ class Daemon:
             return max(0.0, (deadline - time.monotonic()) * share)
 
         # A camera's process drains its own pipeline first (camera_process.CHILD_STOP_BUDGET_S).
-        processes = any(in_process(r) for r in self.runners.values())
+        processes = any(in_own_process(r) for r in self.runners.values())
         wait_all(list(self.runners.values()), left(0.65 if processes else 0.3))
         if pipe is not None:
             for name in self.runners:
@@ -561,7 +570,7 @@ class Daemon:
         if self.pipeline is None or not self.log_summary:
             return
         for name, run in self.runners.items():
-            if in_process(run):
+            if in_own_process(run):
                 st = run.status()
                 colp, irp = st["detect_rgb_ms"]["p50"], st["detect_ir_ms"]["p50"]
             else:

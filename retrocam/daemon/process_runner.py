@@ -12,7 +12,8 @@ When the process dies without saying goodbye (an SDK that crashed it, an
 out-of-memory kill), or hangs as a whole (silent for ``HUNG_AFTER_S``, then
 killed), a live camera is started again in a new process after the
 reconnect backoff, as a lost device is reopened; its counters carry on from
-where the dead process left them, and the restart counts as a reconnect. A
+the dead process's last report (at most 0.25 s old), and the restart counts as
+a reconnect. A
 recording is not restarted (it would replay from its start): its camera fails.
 
 The camera object given here is built but never opened: it answers what the
@@ -29,7 +30,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from multiprocessing import resource_tracker
 from typing import Any
 
@@ -70,23 +71,19 @@ class _Pending:
 
 
 def _added(before: CameraStatistics, now: CameraStatistics) -> CameraStatistics:
-    """Run counters of a dead process's camera and of its successor, added."""
-    return replace(
-        now,
-        pairs_in=before.pairs_in + now.pairs_in,
-        timeouts=before.timeouts + now.timeouts,
-        unpaired=before.unpaired + now.unpaired,
-        dropped_frames=before.dropped_frames + now.dropped_frames,
-        device_errors=before.device_errors + now.device_errors,
-        reconnects=before.reconnects + now.reconnects,
-        dropped=before.dropped + now.dropped,
-        processed=before.processed + now.processed,
-        failed=before.failed + now.failed,
-        markers=before.markers + now.markers,
-    )
+    """Run counters (every int field) of a dead process's camera and its successor's, added;
+    the current connection's (``since_open``, ``clock``) are the successor's."""
+    summed = {
+        f.name: getattr(before, f.name) + getattr(now, f.name)
+        for f in fields(CameraStatistics)
+        if isinstance(getattr(now, f.name), int)
+    }
+    return replace(now, **summed)
 
 
 _ZERO = CameraStatistics(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, CameraStats())
+#: States after which a camera's process does nothing more.
+FINAL = ("ended", "stopped", "failed")
 
 
 class ProcessRunner:
@@ -118,19 +115,23 @@ class ProcessRunner:
         self.pid: int | None = None
         #: The process's exit status from its ``end`` (0, or 1 when a pair or an output failed).
         self.exit_status: int | None = None
-        self._state = "opening"
-        self._error = ""
+        # Each read by other threads as one value, so that none sees half of a change:
+        # (state, error), and (counters of the processes that died before this one,
+        # this process's last report).
+        self._state_error = ("opening", "")
         self._attempted = False
-        self._report: CameraReport | None = None
-        self._base = _ZERO  # counters of processes that died before this one
+        self._tally: tuple[CameraStatistics, CameraReport | None] = (_ZERO, None)
         self._link: Link | None = None
         self._generation = 0
         self._unacked: deque[int] = deque()  # the generation of each result not yet handed on
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # _run holds it while _spawn takes it too
         self._calls: dict[int, _Pending] = {}
         self._ids = itertools.count(1)
         self._process: Any = None
         self._hung = False
+        self._joined = False
+        self._streamed = False  # this process has reported streaming (resets the backoff)
+        self._silence = FIRST_WORD_S
         #: ``time.monotonic()`` of the process's last message (None before the first).
         self.heard_at: float | None = None
 
@@ -139,17 +140,17 @@ class ProcessRunner:
     @property
     def state(self) -> str:
         """The camera's state (``camera_runner.py``'s states)."""
-        return self._state
+        return self._state_error[0]
 
     @property
     def error(self) -> str:
         """Why the camera is reconnecting or failed; empty otherwise."""
-        return self._error
+        return self._state_error[1]
 
     @property
     def done(self) -> bool:
         """True in a final state, once every result the process sent has been received."""
-        return self._state in ("ended", "stopped", "failed")
+        return self.state in FINAL
 
     @property
     def attempted(self) -> bool:
@@ -158,15 +159,15 @@ class ProcessRunner:
 
     def statistics(self) -> CameraStatistics:
         """The camera's statistics record, across the processes it has had."""
-        report = self._report
-        return _added(self._base, report.statistics if report else _ZERO)
+        base, report = self._tally
+        return _added(base, report.statistics if report else _ZERO)
 
     def status(self) -> dict[str, Any]:
         """The camera's status as its process last reported it, with the process's own facts."""
-        report = self._report
+        report = self._tally[1]
         out = dict(report.status) if report else self._not_yet_reported()
         out.update(self.statistics().as_dict())
-        out["state"], out["error"] = self._state, self._error
+        out["state"], out["error"] = self._state_error
         heard = self.heard_at
         out["process"] = {
             "pid": self.pid,
@@ -207,9 +208,10 @@ class ProcessRunner:
 
     def _call(self, method: str, args: tuple[Any, ...], timeout_s: float) -> Any:
         link = self._link
-        if self._state != "streaming" or link is None:
+        state = self.state
+        if state != "streaming" or link is None:
             why = {"reconnecting": "is reconnecting", "opening": "is opening"}
-            msg = f"camera {self.name!r} {why.get(self._state, f'has {self._state}')}"
+            msg = f"camera {self.name!r} {why.get(state, f'has {state}')}"
             raise ControlError(msg)
         call_id = next(self._ids)
         pending = _Pending(threading.Event())
@@ -248,13 +250,14 @@ class ProcessRunner:
         """Wait for the process's end; one still running after ``timeout`` is killed."""
         if self.thread is not None:
             self.thread.join(timeout)
-        proc = self._process
+        with self._lock:  # no new process starts after this (``_run`` checks under it)
+            self._joined = True
+            proc = self._process
         if proc is not None and proc.is_alive():
             log.warning("camera %s: its process did not stop in time; killing it", self.name)
-            proc.kill()
-            proc.join(1.0)
+            proc.kill()  # its reader sees the pipe close, reaps it and ends
         if self.thread is not None:
-            self.thread.join(0.5)
+            self.thread.join(1.5)
 
     def _spawn(self) -> Link:
         ctx = multiprocessing.get_context("spawn")
@@ -290,32 +293,37 @@ class ProcessRunner:
         attempt = 0
         try:
             while True:
-                link = self._spawn()
-                ended = self._read(link)
-                link.close()
-                code = self._reap(ended)
-                if ended or self._stop.is_set():
-                    if not ended:  # killed at the stop (``join``): it had had its chance
-                        self._set("stopped", f"its process exited ({_exit_text(code)})")
-                    return
-                why = (
-                    "its process hung (silent for "
-                    f"{HUNG_AFTER_S if self._report else FIRST_WORD_S:g} s) and was killed"
-                    if self._hung
-                    else f"its process exited ({_exit_text(code)}) without a word"
-                )
-                self._hung = False
-                if self.camera.can_wait:
-                    self._set("failed", why)
-                    log.error("camera %s: %s", self.name, why)
-                    return
-                attempt += 1
+                with self._lock:
+                    if self._joined or self._stop.is_set():
+                        self._set("stopped")
+                        return
+                    try:
+                        link = self._spawn()
+                    except OSError as exc:  # out of memory, out of processes: try again later
+                        link, why = None, f"its process could not start: {exc}"
+                if link is not None:
+                    ended = self._read(link)
+                    link.close()
+                    code = self._reap(ended)
+                    if ended or self._stop.is_set():
+                        if not ended:  # killed at the stop (``join``): it had had its chance
+                            self._set("stopped", f"its process exited ({_exit_text(code)})")
+                        return
+                    why = self._why_gone(code)
+                    if self.camera.can_wait:
+                        self._set("failed", why)
+                        log.error("camera %s: %s", self.name, why)
+                        return
+                # A process that reached streaming resets the backoff, as a reopened device does.
+                attempt = 1 if self._streamed else attempt + 1
+                self._streamed = False
                 delay = self.backoff.delay(attempt)
+                # Retried, as a camera whose open failed is: the daemon may say READY.
+                self._attempted = True
                 self._set("reconnecting", why)
                 log.warning("camera %s: %s; starting it again in %.1f s", self.name, why, delay)
-                self._base = self.statistics()
-                self._base = replace(self._base, reconnects=self._base.reconnects + 1)
-                self._report = None
+                base = self.statistics()
+                self._tally = (replace(base, reconnects=base.reconnects + 1), None)
                 if self._stop.wait(delay):
                     self._set("stopped")
                     return
@@ -323,12 +331,24 @@ class ProcessRunner:
         except Exception:
             self._set("failed", "internal error (see log)")
             log.exception("camera %s: running its process failed", self.name)
+            proc = self._process
+            if proc is not None and proc.is_alive():
+                proc.kill()
+
+    def _why_gone(self, code: int | None) -> str:
+        """Why a process ended without its ``end``."""
+        if not self._hung:
+            return f"its process exited ({_exit_text(code)}) without a word"
+        self._hung = False
+        return f"its process hung (silent for {self._silence:g} s) and was killed"
 
     def _read(self, link: Link) -> bool:
         """Take the process's messages until its ``end`` (True) or its death (False)."""
         stop_sent = False
         heard = time.monotonic()
-        silence = FIRST_WORD_S  # until its first message: an interpreter's start is slow
+        # Until it streams: an interpreter's start is slow, and so may a device's open be
+        # (a native open that holds the interpreter lock silences its reports too).
+        self._silence = FIRST_WORD_S
         while True:
             if self._stop.is_set() and not stop_sent:
                 stop_sent = link.send(("stop",)) or True
@@ -338,7 +358,7 @@ class ProcessRunner:
                 return False
             now = time.monotonic()
             if message is None:
-                if now - heard > silence and not stop_sent and not self._hung:
+                if now - heard > self._silence and not stop_sent and not self._hung:
                     log.error(
                         "camera %s: its process has said nothing for %.0f s; killing it",
                         self.name,
@@ -347,8 +367,7 @@ class ProcessRunner:
                     self._hung = True
                     self._process.kill()
                 continue
-            heard, silence = now, HUNG_AFTER_S
-            self.heard_at = now
+            heard = self.heard_at = now
             kind = message[0]
             if kind == "result":
                 self._take(message[1])
@@ -368,8 +387,8 @@ class ProcessRunner:
                     # being read): stopped, as the daemon's own cameras are then.
                     self._set("stopped")
                 elif not self.done:
-                    self._set("failed", self._error or "its process ended early (see its log)")
-                    log.error("camera %s: %s", self.name, self._error)
+                    self._set("failed", self.error or "its process ended early (see its log)")
+                    log.error("camera %s: %s", self.name, self.error)
                 return True
 
     def _take(self, result: PairResult) -> None:
@@ -386,13 +405,16 @@ class ProcessRunner:
         shows its last state before the end, so that the daemon does not take
         the camera for done while results are still to come.
         """
-        self._report = report
+        self._tally = (self._tally[0], report)
         self._attempted = self._attempted or report.attempted
-        if final or report.state not in ("ended", "stopped", "failed"):
+        if report.state == "streaming":
+            self._streamed = True
+            self._silence = HUNG_AFTER_S
+        if final or report.state not in FINAL:
             self._set(report.state, str(report.status.get("error", "")))
 
     def _set(self, state: str, error: str = "") -> None:
-        self._state, self._error = state, error
+        self._state_error = (state, error)
 
     def _reap(self, ended: bool) -> int | None:
         proc = self._process

@@ -14,8 +14,9 @@ The daemon sends the camera process:
 - ``("ack",)``: one result has been handed to the outputs (the process sends
   at most ``WINDOW`` results not yet acknowledged, so a daemon that falls
   behind holds its cameras back instead of piling results up in memory);
-- ``("call", call_id, method, args)``: a control call (``get_emitter``,
-  ``set_emitter``) to run on the camera's own daemon;
+- ``("call", call_id, method, args, timeout_s)``: a control call
+  (``get_emitter``, ``set_emitter``) to run on the camera's own daemon, which
+  waits at most ``timeout_s`` for its camera's thread;
 - ``("stop",)``: finish now, as a stop request does.
 
 Messages are pickled by ``dumps``: the frames' metadata (a read-only mapping,
