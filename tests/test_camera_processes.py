@@ -504,3 +504,20 @@ def test_the_backoff_never_overflows() -> None:
     from retrocam.daemon.camera_runner import Backoff
 
     assert Backoff(0.5, 30.0).delay(2000) == 30.0  # a camera unplugged for days
+
+
+def test_counters_of_a_dead_process_and_its_successor_add_up() -> None:
+    from retrocam.backends.base import CameraStats
+    from retrocam.daemon.process_runner import _added
+    from retrocam.daemon.statistics import CameraStatistics
+
+    before = CameraStatistics(10, 1, 2, 3, 4, 0, 5, 9, 1, 18, CameraStats(), {"resets": 2})
+    now = CameraStatistics(4, 0, 1, 0, 0, 1, 0, 4, 0, 8, CameraStats(pairs=4), {"resets": 1})
+    total = _added(before, now)
+    assert (total.pairs_in, total.processed, total.markers, total.reconnects) == (14, 13, 26, 1)
+    assert total.clock == {"resets": 3}
+    assert total.since_open.pairs == 4  # the current connection's, not a sum
+    # Before the new process's first report its clock is the last one known.
+    assert _added(before, CameraStatistics(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, CameraStats())).clock == {
+        "resets": 2
+    }

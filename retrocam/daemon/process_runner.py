@@ -71,13 +71,20 @@ class _Pending:
 
 
 def _added(before: CameraStatistics, now: CameraStatistics) -> CameraStatistics:
-    """Run counters (every int field) of a dead process's camera and its successor's, added;
-    the current connection's (``since_open``, ``clock``) are the successor's."""
-    summed = {
+    """Run counters (every int field, and ``clock.resets``) of a dead process's camera and
+    its successor's, added; the current connection's (``since_open``, the rest of
+    ``clock``) are the successor's."""
+    summed: dict[str, Any] = {
         f.name: getattr(before, f.name) + getattr(now, f.name)
         for f in fields(CameraStatistics)
         if isinstance(getattr(now, f.name), int)
     }
+    if now.clock is not None and before.clock is not None:
+        # ``clock.resets`` counts over the run, like the counters above.
+        resets = int(before.clock.get("resets", 0)) + int(now.clock.get("resets", 0))
+        summed["clock"] = {**now.clock, "resets": resets}
+    elif before.clock is not None and now.clock is None:
+        summed["clock"] = before.clock  # no report from the new process yet
     return replace(now, **summed)
 
 
