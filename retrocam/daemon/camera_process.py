@@ -101,6 +101,14 @@ class ForwardOutputWithImages(ForwardOutput):
     takes_color = True
 
 
+def report(daemon: Any, camera: str) -> CameraReport:
+    """What this process tells the daemon about its camera, from its own daemon's view."""
+    run = daemon.runners[camera]
+    return CameraReport(
+        daemon.camera_status(camera), daemon.statistics(camera), run.state, run.attempted
+    )
+
+
 def child_config(config: Config, camera: str) -> Config:
     """``config`` cut down to ``camera``: its stages, no outputs of its own, no processes."""
     return replace(
@@ -160,8 +168,8 @@ def main(
     finally:
         if forward.lost:
             log.warning("camera %s: %d results not sent to the daemon", camera, forward.lost)
-        report = daemon.report(camera) if camera in daemon.runners else None
-        link.send(("end", status, report))
+        last = report(daemon, camera) if camera in daemon.runners else None
+        link.send(("end", status, last))
         link.close()
         logging.shutdown()
         # Out without the interpreter's finalisation: it would end the daemon threads
@@ -221,7 +229,7 @@ def _watch(link: Link, daemon: Any, camera: str) -> None:
             if state != last or now - sent >= REPORT_PERIOD_S:
                 last, sent = state, now
                 try:
-                    link.send(("status", daemon.report(camera)))
+                    link.send(("status", report(daemon, camera)))
                 except Exception:
                     # One bad report must not silence the process (the daemon would
                     # take it for hung): logged once, then tried again at the next tick.

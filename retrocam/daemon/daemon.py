@@ -64,7 +64,6 @@ if TYPE_CHECKING:
     # Imported when a camera runs in a process of its own: multiprocessing's pipes
     # cost every other start-up about 15 ms.
     from .process_runner import ProcessRunner
-    from .process_wire import CameraReport
 
 log = logging.getLogger(__name__)
 
@@ -246,15 +245,6 @@ class Daemon:
             )
         out["emitter"] = snap.emitter
         return out
-
-    def report(self, camera: str) -> CameraReport:
-        """What a camera's process tells the daemon it runs under (``camera_process.py``)."""
-        run = self._runner(camera)
-        from .process_wire import CameraReport
-
-        return CameraReport(
-            self.camera_status(camera), self.statistics(camera), run.state, run.attempted
-        )
 
     def status(self) -> dict[str, Any]:
         """The whole daemon's health (what ``retrocam status`` shows)."""
