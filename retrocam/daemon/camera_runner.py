@@ -55,6 +55,8 @@ T = TypeVar("T")
 READ_TIMEOUT_S = 0.1
 #: How often the thread re-reads the projector state from the device while streaming.
 EMITTER_REFRESH_S = 1.0
+#: The states after which a camera runs no more (``ended``, ``stopped``, ``failed``).
+FINAL = ("ended", "stopped", "failed")
 #: Errors that reopening cannot cure.
 PERMANENT = (ConfigError, RecordingError, BackendUnavailableError, UnsupportedError)
 
@@ -160,7 +162,7 @@ class CameraRunner:
     @property
     def done(self) -> bool:
         """True in a final state: ended, stopped or failed."""
-        return self._state in ("ended", "stopped", "failed")
+        return self._state in FINAL
 
     def call(self, fn: Callable[[Camera], T], timeout_s: float) -> T:
         """Run ``fn(camera)`` on the camera's thread; see ``CommandQueue.call``."""

@@ -39,7 +39,7 @@ from ..config import CameraConfig, Config
 from ..control import ControlError
 from ..result import PairResult
 from . import camera_process
-from .camera_runner import Backoff
+from .camera_runner import FINAL, Backoff
 from .process_wire import CameraReport, Link
 from .statistics import CameraStatistics
 
@@ -89,8 +89,6 @@ def _added(before: CameraStatistics, now: CameraStatistics) -> CameraStatistics:
 
 
 _ZERO = CameraStatistics(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, CameraStats())
-#: States after which a camera's process does nothing more.
-FINAL = ("ended", "stopped", "failed")
 
 
 class ProcessRunner:

@@ -289,6 +289,10 @@ class Pipeline:
         lane = self._lanes.stats(camera)
         return lane.put - lane.dropped
 
+    def _all_handed(self) -> bool:
+        """Every camera closed, and every pair taken (or result received) handed on."""
+        return self._lanes.finished() and self._remote_finished()
+
     def _remote_finished(self) -> bool:
         """Every remote camera closed, and all it sent handed on."""
         with self._handed_lock:
@@ -330,7 +334,7 @@ class Pipeline:
         finished nothing more can come, so the fuser is closed (it publishes
         what waits without waiting longer) and must have ended.
         """
-        if not self._lanes.finished() or not self._remote_finished():
+        if not self._all_handed():
             return False
         if self.robot is None:
             return True
@@ -403,17 +407,13 @@ class Pipeline:
     def join(self, timeout: float | None = None) -> bool:
         """Wait until every lane is finished (all pairs delivered); True when they are."""
         deadline = None if timeout is None else time.monotonic() + timeout
-
-        def done() -> bool:
-            return self._lanes.finished() and self._remote_finished()
-
-        while not done():
+        while not self._all_handed():
             if deadline is not None and time.monotonic() >= deadline:
                 return False
             if not self.workers_alive() and self._started:
                 break
             time.sleep(0.01)
-        return done()
+        return self._all_handed()
 
     def shutdown(self, timeout: float | None = None) -> None:
         """Stop the workers and deliveries (pairs still queued are abandoned), then drain
