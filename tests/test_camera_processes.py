@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -32,6 +33,18 @@ from retrocam.daemon.process_wire import dumps, loads
 from retrocam.result import PairResult
 from tests.conftest import FAKES, REPO, synthetic_pairs
 from tests.test_daemon import Collect, run_in_thread, wait_for
+
+
+@contextlib.contextmanager
+def running(d: Daemon, exit_status: int = 0) -> Iterator[None]:
+    """Run ``d`` on a thread for the block; then stop it, and check how it ended."""
+    t, status = run_in_thread(d)
+    try:
+        yield
+    finally:
+        d.request_stop()
+        t.join(10)
+    assert status == [exit_status]
 
 
 def config(cameras: dict[str, dict[str, Any]], processes: bool = True, **extra: Any) -> Any:
@@ -123,8 +136,7 @@ def test_the_wire_keeps_metadata_read_only_and_images_exact() -> None:
 def test_status_has_the_contract_keys_and_the_process() -> None:
     out = Grey()
     d = Daemon(config({"live": LIVE}), outputs=[out])
-    t, status = run_in_thread(d)
-    try:
+    with running(d):
         wait_for(lambda: "live" in d.runners and d.camera_status("live")["processed"] >= 5)
         st = d.camera_status("live")
         assert set(STATUS_CAMERA_KEYS) <= set(st)
@@ -132,17 +144,12 @@ def test_status_has_the_contract_keys_and_the_process() -> None:
         assert st["process"]["pid"] != os.getpid() and st["process"]["restarts"] == 0
         assert st["processed"] >= 5 and st["pairs_in"] >= st["processed"]
         assert st["device"]["model"]  # from the camera's process
-    finally:
-        d.request_stop()
-        t.join(10)
-    assert status == [0]
 
 
 def test_the_projector_is_switched_in_the_cameras_process() -> None:
     out = Grey()
     d = Daemon(config({"live": LIVE}), outputs=[out])
-    t, status = run_in_thread(d)
-    try:
+    with running(d):
         wait_for(lambda: "live" in d.runners and d.runners["live"].state == "streaming")
         assert d.get_emitter("live")["mode"] == "off"
         state = d.set_emitter("live", "on", 150.0)
@@ -151,10 +158,6 @@ def test_the_projector_is_switched_in_the_cameras_process() -> None:
         wait_for(lambda: any(r.pair.emitter_on for r in out.results[-3:]))
         with pytest.raises(ControlError, match="no camera 'nope'"):
             d.get_emitter("nope")
-    finally:
-        d.request_stop()
-        t.join(10)
-    assert status == [0]
 
 
 def test_a_live_cameras_process_that_dies_is_started_again(
@@ -163,8 +166,7 @@ def test_a_live_cameras_process_that_dies_is_started_again(
     out = Grey()
     cfg = config({"live": LIVE}, daemon={"reconnect_initial_s": 0.2})
     d = Daemon(cfg, outputs=[out])
-    t, status = run_in_thread(d)
-    try:
+    with running(d):
         wait_for(lambda: "live" in d.runners)
         run = d.runners["live"]
         assert isinstance(run, ProcessRunner)
@@ -188,10 +190,6 @@ def test_a_live_cameras_process_that_dies_is_started_again(
         wait_for(lambda: run.restarts == 2 and run.state == "streaming")
         waits = re.findall(r"starting it again in ([\d.]+) s", caplog.text)
         assert waits == ["0.2", "0.2"]
-    finally:
-        d.request_stop()
-        t.join(10)
-    assert status == [0]
 
 
 def test_a_hung_process_is_killed_and_started_again(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -202,8 +200,7 @@ def test_a_hung_process_is_killed_and_started_again(monkeypatch: pytest.MonkeyPa
     out = Grey()
     cfg = config({"live": LIVE}, daemon={"reconnect_initial_s": 0.2})
     d = Daemon(cfg, outputs=[out])
-    t, status = run_in_thread(d)
-    try:
+    with running(d):
         wait_for(lambda: "live" in d.runners and len(out.results) >= 3)
         run = d.runners["live"]
         assert isinstance(run, ProcessRunner) and run.pid is not None
@@ -215,10 +212,6 @@ def test_a_hung_process_is_killed_and_started_again(monkeypatch: pytest.MonkeyPa
         n = len(out.results)
         wait_for(lambda: len(out.results) >= n + 3)
         assert _gone(first)
-    finally:
-        d.request_stop()
-        t.join(10)
-    assert status == [0]
 
 
 def test_a_stalled_process_shows_its_rates_fall_and_control_answers_in_time(
@@ -229,29 +222,30 @@ def test_a_stalled_process_shows_its_rates_fall_and_control_answers_in_time(
 
     monkeypatch.setattr(process_runner, "HUNG_AFTER_S", 60.0)  # not killed during the test
     out = Grey()
-    cfg = config({"live": LIVE}, daemon={"status_period_s": 0.2})
+    # Rates are taken every 0.5 s, longer than the process's 0.25 s between reports, so
+    # that a running camera never shows a rate of 0 between two of its reports.
+    cfg = config({"live": LIVE}, daemon={"status_period_s": 0.5})
     d = Daemon(cfg, outputs=[out])
-    t, status = run_in_thread(d)
     pid = None
-    try:
-        wait_for(lambda: "live" in d.runners and d.camera_status("live")["fps_in"] > 5)
-        pid = d.runners["live"].pid  # type: ignore[union-attr]
-        assert pid is not None
-        os.kill(pid, signal.SIGSTOP)
-        wait_for(lambda: d.camera_status("live")["fps_in"] == 0.0, timeout=5)
-        assert d.camera_status("live")["process"]["report_age_s"] > 0.2
-        # The daemon says why within its command timeout, before a client's 2 s run out.
-        t0 = time.monotonic()
-        with pytest.raises(ControlError, match="did not answer"):
-            d.get_emitter("live")
-        # (1.5 s, and no more than the 2 s a client waits even on a loaded machine)
-        assert daemon_module.COMMAND_TIMEOUT_S <= time.monotonic() - t0 < 2.0
-    finally:
-        if pid is not None:
-            os.kill(pid, signal.SIGCONT)
-        d.request_stop()
-        t.join(10)
-    assert status == [0]
+    with running(d):
+        try:
+            wait_for(lambda: "live" in d.runners and d.camera_status("live")["fps_in"] > 5)
+            pid = d.runners["live"].pid  # type: ignore[union-attr]
+            assert pid is not None
+            os.kill(pid, signal.SIGSTOP)
+            age = lambda: d.camera_status("live")["process"]["report_age_s"]  # noqa: E731
+            wait_for(lambda: age() > 1.0, timeout=5)  # four reports missed: it is stalled
+            wait_for(lambda: d.camera_status("live")["fps_in"] == 0.0, timeout=5)
+            assert age() > 1.0
+            # The daemon says why within its command timeout, before a client's 2 s run out.
+            t0 = time.monotonic()
+            with pytest.raises(ControlError, match="did not answer"):
+                d.get_emitter("live")
+            # (1.5 s, and no more than the 2 s a client waits even on a loaded machine)
+            assert daemon_module.COMMAND_TIMEOUT_S <= time.monotonic() - t0 < 2.0
+        finally:
+            if pid is not None:
+                os.kill(pid, signal.SIGCONT)
 
 
 def test_a_process_that_never_speaks_is_taken_for_hung(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -261,18 +255,13 @@ def test_a_process_that_never_speaks_is_taken_for_hung(monkeypatch: pytest.Monke
     monkeypatch.setattr(process_runner, "FIRST_WORD_S", 0.2)
     cfg = config({"live": LIVE}, daemon={"reconnect_initial_s": 0.1})
     d = Daemon(cfg, outputs=[Grey()])
-    t, status = run_in_thread(d)
-    try:
+    with running(d):
         wait_for(lambda: "live" in d.runners and d.runners["live"].restarts >= 1)  # type: ignore[union-attr]
         assert "hung (silent for 0.2 s) and was killed" in d.runners["live"].error
         assert d.runners["live"].state in ("reconnecting", "opening")
         # Being retried, it counts as tried: a robot whose camera crashes at its first
         # open still comes up (systemd READY), as with a camera whose open fails.
         wait_for(d.ready.is_set, timeout=5)
-    finally:
-        d.request_stop()
-        t.join(10)
-    assert status == [0]
 
 
 def test_a_recordings_process_that_dies_fails_its_camera_and_not_the_others() -> None:
@@ -282,8 +271,7 @@ def test_a_recordings_process_that_dies_fails_its_camera_and_not_the_others() ->
         "live": LIVE,
     }
     d = Daemon(config(cameras), outputs=[out])
-    t, status = run_in_thread(d)
-    try:
+    with running(d, 1):  # a camera failed
         wait_for(lambda: len(out.seqs("rec")) >= 1 and d.runners["rec"].state == "streaming")
         pid = d.runners["rec"].pid  # type: ignore[union-attr]
         assert pid is not None
@@ -293,10 +281,6 @@ def test_a_recordings_process_that_dies_fails_its_camera_and_not_the_others() ->
         n = len(out.seqs("live"))
         wait_for(lambda: len(out.seqs("live")) >= n + 3)  # the other camera goes on
         assert d.runners["rec"].restarts == 0  # type: ignore[union-attr]
-    finally:
-        d.request_stop()
-        t.join(10)
-    assert status == [1]  # a camera failed
 
 
 def test_a_control_call_to_a_camera_not_yet_streaming_is_refused() -> None:
