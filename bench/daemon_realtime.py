@@ -19,7 +19,11 @@ pairs each, compressed like fakes/: JPEG colour, lossless IR) into --cache.
 
     python bench/daemon_realtime.py [--seconds 20] [--frames 30] [--cache /tmp/retrocam-bench]
         [--search full|roi] [--opencv-threads N] [--color-decode auto|bgr|grey]
-        [--camera-processes] [--busy N]
+        [--camera-processes] [--busy N] [--storage compressed|raw]
+
+``--storage raw`` records the clips uncompressed, so that reading a pair only
+wraps its bytes: the path of a live camera, whose driver delivers raw frames
+(colour is still converted to grey for detection, as a live camera's is).
 
 ``--busy N`` runs N busy loops beside it for the whole run (other work on the
 robot, a planner: each keeps one core busy when it gets it); their CPU is not
@@ -53,16 +57,24 @@ from retrocam.result import PairResult, StageTimes
 from retrocam.transport.zenoh_config import ZenohOptions
 
 
-def clip(cache: Path, preset: str, frames: int) -> Path:
-    path = cache / f"{preset}-{frames}.mcap"
+def clip(cache: Path, preset: str, frames: int, raw: bool = False) -> Path:
+    """The clip of ``frames`` pairs of ``preset``: compressed as fakes/ are, or ``raw``
+    (``sensor_msgs/Image`` in uncompressed chunks: reading a pair wraps its bytes, as a
+    live camera's driver hands over its frames, with no decoding)."""
+    path = cache / f"{preset}-{frames}{'-raw' if raw else ''}.mcap"
     if path.exists():
         return path
     cache.mkdir(parents=True, exist_ok=True)
     print(f"rendering {frames} {preset} pairs into {path} ...", flush=True)
     ir: Literal["jpeg", "png"] = "jpeg" if preset == "d435" else "png"
+    options = (
+        WriterOptions("raw", "raw", chunk_compression="none")
+        if raw
+        else WriterOptions("jpeg", ir, 85)
+    )
     with SyntheticCamera(preset, preset=preset, frames=frames, fps=30, speed=0, seed=7) as cam:
         scene = cam.scene_description()
-        with RecordingWriter(path, WriterOptions("jpeg", ir, 85), scene) as w:
+        with RecordingWriter(path, options, scene) as w:
             for pair in cam.pairs():
                 w.write_pair(pair)
     return path
@@ -144,6 +156,13 @@ def main() -> None:
         help="pipeline.camera_processes: each camera, its detection and fusion in its own process",
     )
     ap.add_argument(
+        "--storage",
+        choices=["compressed", "raw"],
+        default="compressed",
+        help="the clips' images: compressed (JPEG colour, JPEG/PNG IR, decoded per pair) or raw "
+        "(uncompressed, the live path: a camera's driver delivers raw frames)",
+    )
+    ap.add_argument(
         "--busy", type=int, default=0, help="busy loops beside the daemon (the robot's other work)"
     )
     args = ap.parse_args()
@@ -160,7 +179,7 @@ def run(args: argparse.Namespace) -> None:
     cameras = {
         name: {
             "backend": "replay",
-            "source": str(clip(args.cache, name, args.frames)),
+            "source": str(clip(args.cache, name, args.frames, args.storage == "raw")),
             "loop": True,
             "queue": "drop_oldest",
             "color_decode": args.color_decode,
@@ -208,7 +227,7 @@ def run(args: argparse.Namespace) -> None:
         f"search {args.search}, OpenCV threads {args.opencv_threads or 'default'}, "
         f"colour decoded to {args.color_decode}, "
         f"{'a process per camera' if args.camera_processes else 'one process'}, "
-        f"{args.busy} busy loops beside"
+        f"{args.busy} busy loops beside, {args.storage} clips"
     )
     for name in daemon.runners:
         pairs = stats1[name].pairs_in - stats0[name].pairs_in

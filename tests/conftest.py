@@ -8,6 +8,8 @@ runs on the fake backends and real recordings built in ``tmp_path``.
 from __future__ import annotations
 
 import os
+import subprocess
+import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -130,6 +132,21 @@ def write_recording(
         for pair in pairs:
             writer.write_pair(pair)
     return path
+
+
+def wait_for_line(proc: subprocess.Popen[str], text: str, timeout: float = 30.0) -> list[str]:
+    """Read stderr until a line contains ``text``; returns the lines read."""
+    assert proc.stderr is not None
+    lines: list[str] = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        lines.append(line)
+        if text in line:
+            return lines
+    raise AssertionError(f"no line with {text!r} in: {''.join(lines)}")
 
 
 @pytest.fixture(scope="session")

@@ -19,7 +19,7 @@ import pytest
 from retrocam.backends import registry
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
-from tests.conftest import FAKES, REPO
+from tests.conftest import FAKES, REPO, wait_for_line
 
 LIVE = "cameras:\n  front: {backend: synthetic, preset: d435, fps: 15}\n"
 
@@ -32,21 +32,6 @@ def start(cfg: Path) -> subprocess.Popen[str]:
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
-
-
-def wait_for_line(proc: subprocess.Popen[str], text: str, timeout: float = 30.0) -> list[str]:
-    """Read stderr until a line contains ``text``; returns the lines read."""
-    assert proc.stderr is not None
-    lines: list[str] = []
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        line = proc.stderr.readline()
-        if not line:
-            break
-        lines.append(line)
-        if text in line:
-            return lines
-    raise AssertionError(f"no line with {text!r} in: {''.join(lines)}")
 
 
 @pytest.mark.parametrize("gap_s", [0.0, 0.01, 0.05])

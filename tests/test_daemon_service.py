@@ -20,7 +20,7 @@ from retrocam.config import load_config
 from retrocam.outputs.record import RecordOptions, RecordOutput
 from retrocam.recording import RecordingReader
 from retrocam.recording.recover import is_unfinished
-from tests.conftest import REPO
+from tests.conftest import REPO, wait_for_line
 
 CONFIG = """\
 cameras:
@@ -138,19 +138,25 @@ def test_sighup_reloads_the_configuration(tmp_path: Path) -> None:
         "cameras:\n  first: {backend: synthetic, preset: d435, fps: 10}\noutputs: [{jsonl: /dev/null}]\n"
     )
     proc = subprocess.Popen(
-        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)], stderr=subprocess.PIPE, text=True
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
-    time.sleep(3.0)
+    read = wait_for_line(proc, "camera first: opened")
     cfg.write_text(
         "cameras:\n  second: {backend: synthetic, preset: kinect2, fps: 10}\noutputs: [{jsonl: /dev/null}]\n"
     )
     proc.send_signal(signal.SIGHUP)
-    time.sleep(3.0)
+    read += wait_for_line(proc, "camera second: opened")
     cfg.write_text("cameras: {broken\n")
     proc.send_signal(signal.SIGHUP)
-    time.sleep(3.0)
+    read += wait_for_line(proc, "running configuration goes on")
+    # Time for a wrongful restart of the running camera to show before the stop.
+    time.sleep(1.0)
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=15)
+    _, rest = proc.communicate(timeout=15)
+    err = "".join(read) + rest
     assert proc.returncode == 0, err
     assert "camera first: opened" in err
     assert "reloaded" in err and "camera second: opened" in err

@@ -110,12 +110,25 @@ def deliver_u8(
     unit: NDArray[np.float32], optics: Optics, rng: np.random.Generator
 ) -> NDArray[np.uint8]:
     """Noise, encoding and compression of a linear image in 0..1: what the camera delivers."""
-    shot = optics.shot_dn / 255.0 * np.sqrt(np.clip(unit, 0.0, 1.0))
-    noise = rng.normal(0.0, 1.0, size=unit.shape).astype(np.float32)
-    noisy = np.clip(unit + noise * (optics.noise_dn / 255.0 + shot), 0.0, 1.0)
+    # In float32 and in place: a 1920x1080 colour frame is 6.2 million values, and each
+    # temporary costs about as much as the arithmetic. The gamma encoding is OpenCV's pow,
+    # a tenth of numpy's time; it differs from numpy's in the last bit of about one value in
+    # five, which moves about one pixel in 600 000 by one step. The noise is drawn as
+    # doubles, as it always was: drawing float32 directly would be a third faster but
+    # would change every simulated image a seed gives.
+    sigma = np.clip(unit, 0.0, 1.0)
+    np.sqrt(sigma, out=sigma)
+    sigma *= np.float32(optics.shot_dn / 255.0)
+    sigma += np.float32(optics.noise_dn / 255.0)
+    noisy = rng.normal(0.0, 1.0, size=unit.shape).astype(np.float32)
+    noisy *= sigma
+    noisy += unit
+    np.clip(noisy, 0.0, 1.0, out=noisy)
     if optics.gamma != 1.0:
-        noisy = np.power(noisy, np.float32(1.0 / optics.gamma))
-    out = (noisy * 255.0 + 0.5).astype(np.uint8)
+        noisy = np.asarray(cv2.pow(noisy, 1.0 / optics.gamma), dtype=np.float32)
+    noisy *= np.float32(255.0)
+    noisy += np.float32(0.5)
+    out = noisy.astype(np.uint8)
     if optics.jpeg_quality:
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, optics.jpeg_quality])
         if ok:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -102,10 +103,39 @@ def test_a_long_gap_times_out_then_delivers(tmp_path: Path) -> None:
             cam.read()
 
 
-def test_loop_continues_with_evenly_increasing_stamps(tmp_path: Path) -> None:
-    # 70 pairs: more than the replay samples to estimate the frame period.
-    pairs = synthetic_pairs("d435", 70, fps=60.0)
-    path = write_recording(tmp_path / "r.mcap", pairs)
+def restamped(pairs: list[FramePair], count: int, fps: float) -> list[FramePair]:
+    """``count`` pairs cycling through ``pairs``, stamped ``1 / fps`` apart (each stream
+    keeps its offset from the first pair): a long recording without rendering each pair."""
+    period = round(1e9 / fps)
+    first = pairs[0]
+    out = []
+    for i in range(count):
+        p = pairs[i % len(pairs)]
+        step = i * period
+        color = replace(
+            p.color,
+            stamp_ns=first.color.stamp_ns + step,
+            host_stamp_ns=first.color.host_stamp_ns + step,
+            seq=i,
+        )
+        ir = replace(
+            p.ir,
+            stamp_ns=first.ir.stamp_ns + step,
+            host_stamp_ns=first.ir.host_stamp_ns + step,
+            seq=i,
+        )
+        host = None if first.host_stamp is None else first.host_stamp + step
+        out.append(replace(p, color=color, ir=ir, seq=i, host_stamp=host))
+    return out
+
+
+def test_loop_continues_with_evenly_increasing_stamps(
+    tmp_path: Path, d435_pairs: list[FramePair]
+) -> None:
+    # 70 pairs: more than the replay samples to estimate the frame period. The six
+    # rendered pairs are cycled with new stamps: what is tested is the stamps.
+    pairs = restamped(d435_pairs, 70, fps=60.0)
+    path = write_recording(tmp_path / "r.mcap", pairs, WriterOptions("jpeg", "jpeg"))
     with ReplayCamera("cam", source=path, speed=0, loop=True) as cam:
         got = [cam.read() for _ in range(150)]
     stamps = [p.color.stamp_ns for p in got]
