@@ -81,10 +81,15 @@ def clip(cache: Path, preset: str, frames: int, raw: bool = False) -> Path:
 
 
 class TimedZenoh(ZenohOutput):
-    """The Zenoh output, noting when each result's put has returned."""
+    """The Zenoh output, noting when each result's put has returned.
+
+    A subscriber on its own session reads every key, as a user's would: the output
+    serialises and puts only what someone subscribes to.
+    """
 
     def __init__(self, options: ZenohOptions) -> None:
         super().__init__(options)
+        self.reader = self.session.declare_subscriber(f"{self.prefix}/**", lambda sample: None)
         self.ms: dict[str, list[float]] = {}
         self.times: dict[str, list[StageTimes]] = {}
 

@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -23,10 +24,12 @@ import zenoh
 from retrocam.cli.zenoh_client import client_config
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
+from retrocam.frames import FramePair
+from retrocam.result import PairResult
 from retrocam.ros2 import messages as ros2
 from retrocam.transport.zenoh_config import ZenohOptions
 from retrocam.transport.zenoh_session import open_session
-from tests.conftest import FAKES, REPO
+from tests.conftest import FAKES, REPO, fusing_processor
 
 
 def free_port() -> int:
@@ -326,3 +329,58 @@ def test_a_port_in_use_is_one_clear_line(tmp_path: Path) -> None:
     assert f"tcp/127.0.0.1:{port} is already in use by another process" in out.stderr
     # The top-level zenoh: section of earlier versions still works, and says it is deprecated.
     assert "the top-level section is deprecated" in out.stderr
+
+
+def test_results_nobody_subscribes_to_are_not_serialised(
+    monkeypatch: pytest.MonkeyPatch, d435_pairs: list[FramePair]
+) -> None:
+    # The contract's JSON costs about 1 ms a pair; a robot that reads only the ROS 2
+    # topics (or nothing at all yet) should not pay it. Once a subscriber matches the
+    # key, every result from then on reaches it.
+    import retrocam.outputs.zenoh as zenoh_output
+
+    serialised: list[int] = []
+    real = zenoh_output.result_json
+
+    def counting(result: PairResult) -> str:
+        serialised.append(result.pair.seq)
+        return real(result)
+
+    monkeypatch.setattr(zenoh_output, "result_json", counting)
+    processor = fusing_processor()
+    results = [
+        processor.process(replace(d435_pairs[i % len(d435_pairs)], seq=i)) for i in range(40)
+    ]
+    assert all(r.markers for r in results)
+    port = free_port()
+    out = zenoh_output.ZenohOutput(ZenohOptions(listen=(f"tcp/127.0.0.1:{port}",), connect=()))
+    user = client(port)
+    got: list[int] = []
+    try:
+        for r in results[:5]:
+            out.write(r)
+        assert serialised == []
+        sub = user.declare_subscriber(
+            "retrocam/*/markers", lambda s: got.append(json.loads(s.payload.to_bytes())["seq"])
+        )
+        # Declarations travel to the daemon's session asynchronously: write until the
+        # first result is taken, then every later one must arrive.
+        i = 5
+        deadline = time.monotonic() + 10.0
+        while not serialised and time.monotonic() < deadline:
+            out.write(results[i])
+            i += 1
+            time.sleep(0.05)
+        assert serialised, "the subscriber was never matched"
+        first = serialised[0]
+        for r in results[i:]:
+            out.write(r)
+        deadline = time.monotonic() + 5.0
+        while len(got) < 40 - first and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert got == list(range(first, 40))
+        assert serialised == got
+        sub.undeclare()
+    finally:
+        user.close()
+        out.close()

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from ..contract import dumps, result_json, robot_to_dict
@@ -89,11 +90,26 @@ class ZenohOutput(Output):
             mode,
         )
 
-    def _put(self, key: str, payload: bytes | str) -> None:
+    def _publisher(self, key: str) -> Any:
         pub = self._publishers.get(key)
         if pub is None:
             pub = self._publishers[key] = self.session.declare_publisher(key)
-        pub.put(payload)
+        return pub
+
+    def _put(self, key: str, payload: bytes | str) -> None:
+        self._publisher(key).put(payload)
+
+    def _put_if_read(self, key: str, payload: Callable[[], str]) -> None:
+        """Put ``payload()`` on ``key`` when a subscriber matches it (Zenoh's matching status,
+        which counts subscribers of this session, of peers and behind a router).
+
+        A result nobody reads is not serialised: the contract's JSON costs about 1 ms a
+        pair, where a robot that only listens to the ROS 2 topics reads none of it. A
+        subscriber that appears gets the next result. Status, once a period, always goes.
+        """
+        pub = self._publisher(key)
+        if pub.matching_status.matching:
+            pub.put(payload())
 
     def serve(self, control: Control) -> None:
         """Answer the control queryables from ``control``."""
@@ -117,7 +133,7 @@ class ZenohOutput(Output):
     def write(self, result: PairResult) -> None:
         """Publish one result: the JSON, and the ROS 2 topics that have subscribers."""
         cam = result.pair.camera_name
-        self._put(f"{self.prefix}/{cam}/markers", result_json(result))
+        self._put_if_read(f"{self.prefix}/{cam}/markers", lambda: result_json(result))
         if self.ros2 is not None:
             self.ros2.write(result)
 
@@ -125,7 +141,7 @@ class ZenohOutput(Output):
         """Publish one robot-frame result in the output frame: JSON and the fused ROS 2 topics."""
         if self._frames_attached and result.frame_id != self._output_frame:
             return  # an unmounted camera's poses: already under its own keys and topics
-        self._put(f"{self.prefix}/markers", dumps(robot_to_dict(result)))
+        self._put_if_read(f"{self.prefix}/markers", lambda: dumps(robot_to_dict(result)))
         if self.ros2 is not None:
             self.ros2.write_robot(result)
 
