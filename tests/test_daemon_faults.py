@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import array
 import contextlib
+import fcntl
 import json
 import os
 import signal
 import subprocess
 import sys
+import termios
 import threading
 import time
 from collections.abc import Iterator
@@ -321,6 +324,13 @@ def test_the_watchdog_stops_when_no_output_delivers(
     assert not [at for at in pings if at > stalled[0] + 0.05]  # no ping once stalled
 
 
+def _bytes_in_pipe(fd: int) -> int:
+    """How many bytes wait unread in the pipe ``fd`` (FIONREAD)."""
+    count = array.array("i", [0])
+    fcntl.ioctl(fd, termios.FIONREAD, count)
+    return int(count[0])
+
+
 def test_stdout_into_a_pipe_nobody_reads_holds_up_no_stop(tmp_path: Path) -> None:
     # `retrocam run | sleep 60`: the pipe fills (64 KiB, a few dozen results), the stdout
     # output blocks in its write, and SIGTERM must still end the daemon within 2 s.
@@ -337,7 +347,19 @@ def test_stdout_into_a_pipe_nobody_reads_holds_up_no_stop(tmp_path: Path) -> Non
     )
     try:
         wait_for_line(proc, "camera rec: opened")
-        time.sleep(6.0)  # 15 pairs/s of ~1.5 KB lines: the pipe is full after about 3 s
+        # 15 pairs/s of ~1.5 KB lines: the pipe fills in a few seconds. It is full when
+        # what it holds stops growing (its 16 page slots are taken: 48 KiB or so of such
+        # lines), and the output's write is then blocked.
+        assert proc.stdout is not None
+        fd = proc.stdout.fileno()
+        held, steady_since = -1, time.monotonic()
+        deadline = steady_since + 30.0
+        while held < 16384 or time.monotonic() - steady_since < 1.0:
+            assert time.monotonic() < deadline, f"the pipe holds {held} bytes"
+            time.sleep(0.1)
+            now = _bytes_in_pipe(fd)
+            if now != held:
+                held, steady_since = now, time.monotonic()
         t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         assert proc.stderr is not None
