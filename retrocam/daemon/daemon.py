@@ -57,8 +57,9 @@ from ..pipeline import OutputSpec, Pipeline, Policy, lit_ir_gate
 from ..result import PairResult
 from ..robot.multi_camera import RobotFuser
 from ..stages import Stage, build_stages
+from . import reporting
 from .camera_runner import Backoff, CameraRunner, wait_all
-from .statistics import CameraStatistics, RateMeter, camera_statistics, percentiles_dict
+from .statistics import CameraStatistics, RateMeter
 
 if TYPE_CHECKING:
     # Imported when a camera runs in a process of its own: multiprocessing's pipes
@@ -191,60 +192,12 @@ class Daemon:
 
     def statistics(self, name: str) -> CameraStatistics:
         """The statistics record of camera ``name`` (see ``daemon/statistics.py``)."""
-        run = self.runners[name]
-        if in_own_process(run):
-            return run.statistics()
-        assert isinstance(run, CameraRunner)  # for the type checker: in_process said no
-        snap = run.snapshot()
-        pipe = self.pipeline
-        if pipe is None:
-            return camera_statistics(snap.counts, 0, 0, 0, 0)
-        c = pipe.counters(name)
-        return camera_statistics(
-            snap.counts, pipe.queue_stats(name).dropped, c.processed, c.failed, c.markers
-        )
+        return reporting.statistics(name, self.runners[name], self.pipeline)
 
     def camera_status(self, camera: str) -> dict[str, Any]:
-        """Health of one camera, from what its thread has published: state, rates, counters."""
-        run = self._runner(camera)
-        if in_own_process(run):
-            entry = run.status()
-            # Rates from the counters as this process sees them: a process that stops
-            # reporting shows its rates fall to zero, not frozen at their last values.
-            rates = self._rates.setdefault(camera, RateMeter())
-            entry.update(fps_in=round(rates.fps_in, 2), fps_out=round(rates.fps_out, 2))
-            return entry
-        assert isinstance(run, CameraRunner)
-        snap = run.snapshot()
+        """Health of one camera, from what its thread (or its process) has published."""
         rates = self._rates.setdefault(camera, RateMeter())
-        out: dict[str, Any] = {
-            "camera": camera,
-            "backend": run.config.backend,
-            "state": snap.state,
-            "error": snap.error,
-            "device": {
-                "model": snap.info.model,
-                "serial": snap.info.serial,
-                "connection": snap.info.connection,
-            },
-            "fps_in": round(rates.fps_in, 2),
-            "fps_out": round(rates.fps_out, 2),
-            **self.statistics(camera).as_dict(),
-            "processing_error": "",
-        }
-        pipe = self.pipeline
-        if pipe is not None:
-            c = pipe.counters(camera)
-            out.update(
-                processing_error=c.last_error if c.failed else "",
-                latency_ms=percentiles_dict(c.latency_ms),
-                # The status key keeps the contract's name of the colour stream.
-                detect_rgb_ms=percentiles_dict(c.detect_color_ms),
-                detect_ir_ms=percentiles_dict(c.detect_ir_ms),
-                stages=pipe.stage_counters(camera),
-            )
-        out["emitter"] = snap.emitter
-        return out
+        return reporting.camera_status(camera, self._runner(camera), self.pipeline, rates)
 
     def status(self) -> dict[str, Any]:
         """The whole daemon's health (what ``retrocam status`` shows)."""
@@ -557,30 +510,5 @@ class Daemon:
         self._log_summary()
 
     def _log_summary(self) -> None:
-        if self.pipeline is None or not self.log_summary:
-            return
-        for name, run in self.runners.items():
-            if in_own_process(run):
-                st = run.status()
-                colp, irp = st["detect_rgb_ms"]["p50"], st["detect_ir_ms"]["p50"]
-            else:
-                c = self.pipeline.counters(name)
-                colp = c.detect_color_ms.percentile(50)
-                irp = c.detect_ir_ms.percentile(50)
-            timing = (
-                f"; detect p50 color {colp:.1f} ms, ir {irp:.1f} ms"
-                if colp is not None and irp is not None
-                else ""
-            )
-            log.info(
-                "camera %s: %s, %s%s", name, run.state, self.statistics(name).summary(), timing
-            )
-        for name, s in self.pipeline.output_stats().items():
-            if s.dropped or s.abandoned:
-                log.warning(
-                    "output %s: %d written, %d dropped (queue full), %d abandoned at stop",
-                    name,
-                    s.written,
-                    s.dropped,
-                    s.abandoned,
-                )
+        if self.pipeline is not None and self.log_summary:
+            reporting.log_summary(self.runners, self.pipeline)
