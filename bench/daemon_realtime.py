@@ -83,8 +83,9 @@ def clip(cache: Path, preset: str, frames: int, raw: bool = False) -> Path:
 class TimedZenoh(ZenohOutput):
     """The Zenoh output, noting when each result's put has returned.
 
-    A subscriber on its own session reads every key, as a user's would: the output
-    serialises and puts only what someone subscribes to.
+    The output serialises and puts only what someone subscribes to, so a subscriber
+    reads every key, as a user's would. It is declared on the output's own session:
+    its samples are delivered within the process, not sent over loopback.
     """
 
     def __init__(self, options: ZenohOptions) -> None:

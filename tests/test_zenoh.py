@@ -335,8 +335,8 @@ def test_results_nobody_subscribes_to_are_not_serialised(
     monkeypatch: pytest.MonkeyPatch, d435_pairs: list[FramePair]
 ) -> None:
     # The contract's JSON costs about 1 ms a pair; a robot that reads only the ROS 2
-    # topics (or nothing at all yet) should not pay it. Once a subscriber matches the
-    # key, every result from then on reaches it.
+    # topics (or nothing at all yet) should not pay it after the first. Once a
+    # subscriber matches the key, every result from then on reaches it.
     import retrocam.outputs.zenoh as zenoh_output
 
     serialised: list[int] = []
@@ -359,7 +359,9 @@ def test_results_nobody_subscribes_to_are_not_serialised(
     try:
         for r in results[:5]:
             out.write(r)
-        assert serialised == []
+        # The first result on a new key always goes out (a subscriber behind a router
+        # would otherwise miss it: the test below); nothing after it, with no subscriber.
+        assert serialised == [0]
         sub = user.declare_subscriber(
             "retrocam/*/markers", lambda s: got.append(json.loads(s.payload.to_bytes())["seq"])
         )
@@ -367,20 +369,56 @@ def test_results_nobody_subscribes_to_are_not_serialised(
         # first result is taken, then every later one must arrive.
         i = 5
         deadline = time.monotonic() + 10.0
-        while not serialised and time.monotonic() < deadline:
+        while len(serialised) < 2 and time.monotonic() < deadline:
             out.write(results[i])
             i += 1
             time.sleep(0.05)
-        assert serialised, "the subscriber was never matched"
-        first = serialised[0]
+        assert len(serialised) == 2, "the subscriber was never matched"
+        first = serialised[1]
         for r in results[i:]:
             out.write(r)
         deadline = time.monotonic() + 5.0
         while len(got) < 40 - first and time.monotonic() < deadline:
             time.sleep(0.02)
         assert got == list(range(first, 40))
-        assert serialised == got
+        assert serialised[1:] == got
         sub.undeclare()
     finally:
         user.close()
         out.close()
+
+
+def test_a_subscriber_waiting_behind_a_router_gets_the_first_result(
+    d435_pairs: list[FramePair],
+) -> None:
+    # Behind a router, a publisher's matching status reads False for about a millisecond
+    # after it is declared, though the subscriber's declaration is long known; the first
+    # put on a new key therefore always goes out.
+    from retrocam.outputs.zenoh import ZenohOutput
+
+    router_at = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(ZenohOptions(mode="router", listen=(router_at,), connect=()))
+    user = open_session(ZenohOptions(mode="client", listen=(), connect=(router_at,)))
+    got: list[int] = []
+    sub = user.declare_subscriber(
+        "retrocam/**", lambda s: got.append(json.loads(s.payload.to_bytes())["seq"])
+    )
+    out = None
+    try:
+        time.sleep(0.5)  # the subscriber's declaration reaches the router
+        out = ZenohOutput(ZenohOptions(listen=(), connect=(router_at,)))
+        time.sleep(0.5)  # and the output's session, through it
+        processor = fusing_processor()
+        for i in range(4):
+            out.write(processor.process(replace(d435_pairs[i], seq=i)))
+            time.sleep(0.05)
+        deadline = time.monotonic() + 5.0
+        while len(got) < 4 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert got == [0, 1, 2, 3]
+    finally:
+        sub.undeclare()
+        if out is not None:
+            out.close()
+        user.close()
+        router.close()

@@ -106,9 +106,15 @@ class ZenohOutput(Output):
         A result nobody reads is not serialised: the contract's JSON costs about 1 ms a
         pair, where a robot that only listens to the ROS 2 topics reads none of it. A
         subscriber that appears gets the next result. Status, once a period, always goes.
+
+        The first put on a key always goes: behind a router, a publisher just declared
+        reads "not matching" for about a millisecond although the router knows the
+        subscriber, and the first result would be lost.
         """
-        pub = self._publisher(key)
-        if pub.matching_status.matching:
+        pub = self._publishers.get(key)
+        if pub is None:
+            self._publisher(key).put(payload())
+        elif pub.matching_status.matching:
             pub.put(payload())
 
     def serve(self, control: Control) -> None:
