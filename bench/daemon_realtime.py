@@ -3,7 +3,8 @@
 A D435-like camera (1280x720 colour + 848x480 IR) and a Kinect-like camera
 (1920x1080 colour + 512x424 16-bit IR) replay at 30 fps each, looping, for
 ``--seconds``, through the whole daemon: replay (decoding), the shared
-detection workers, fusion, and publishing on Zenoh (loopback). Latency is
+detection workers, fusion, and publishing on Zenoh (to a subscriber in the
+same process: ``TimedZenoh``). Latency is
 measured per pair from the moment its camera thread submits it
 (``PairResult.submitted_s``) to the moment the Zenoh put for it returned on the
 output's own thread ("pair in -> published").
@@ -21,9 +22,10 @@ pairs each, compressed like fakes/: JPEG colour, lossless IR) into --cache.
         [--search full|roi] [--opencv-threads N] [--color-decode auto|bgr|grey]
         [--camera-processes] [--busy N] [--storage compressed|raw]
 
-``--storage raw`` records the clips uncompressed, so that reading a pair only
-wraps its bytes: the path of a live camera, whose driver delivers raw frames
-(colour is still converted to grey for detection, as a live camera's is).
+``--storage raw`` records the clips uncompressed (``sensor_msgs/Image``), so
+that no pair is decoded. Reading one still deserialises and copies its 6 MB
+from the recording, which costs about what decoding a JPEG does: this is not
+the path of a live camera (``bench/live_d435.py`` measures that).
 
 ``--busy N`` runs N busy loops beside it for the whole run (other work on the
 robot, a planner: each keeps one core busy when it gets it); their CPU is not
@@ -59,8 +61,7 @@ from retrocam.transport.zenoh_config import ZenohOptions
 
 def clip(cache: Path, preset: str, frames: int, raw: bool = False) -> Path:
     """The clip of ``frames`` pairs of ``preset``: compressed as fakes/ are, or ``raw``
-    (``sensor_msgs/Image`` in uncompressed chunks: reading a pair wraps its bytes, as a
-    live camera's driver hands over its frames, with no decoding)."""
+    (``sensor_msgs/Image`` in uncompressed chunks: nothing to decode)."""
     path = cache / f"{preset}-{frames}{'-raw' if raw else ''}.mcap"
     if path.exists():
         return path
@@ -84,13 +85,17 @@ class TimedZenoh(ZenohOutput):
     """The Zenoh output, noting when each result's put has returned.
 
     The output serialises and puts only what someone subscribes to, so a subscriber
-    reads every key, as a user's would. It is declared on the output's own session:
-    its samples are delivered within the process, not sent over loopback.
+    reads the JSON keys (``<prefix>/**``), as a user's would (``unread`` undeclares
+    it). It is declared on the output's own session: its samples are delivered within
+    the process, not sent over loopback. No ROS 2 topic has a subscriber, so no ROS 2
+    message is built.
     """
 
-    def __init__(self, options: ZenohOptions) -> None:
+    def __init__(self, options: ZenohOptions, unread: bool = False) -> None:
         super().__init__(options)
         self.reader = self.session.declare_subscriber(f"{self.prefix}/**", lambda sample: None)
+        if unread:
+            self.reader.undeclare()
         self.ms: dict[str, list[float]] = {}
         self.times: dict[str, list[StageTimes]] = {}
 
@@ -166,7 +171,7 @@ def main() -> None:
         choices=["compressed", "raw"],
         default="compressed",
         help="the clips' images: compressed (JPEG colour, JPEG/PNG IR, decoded per pair) or raw "
-        "(uncompressed, the live path: a camera's driver delivers raw frames)",
+        "(uncompressed sensor_msgs/Image: nothing to decode, but each read copies the frame)",
     )
     ap.add_argument(
         "--busy", type=int, default=0, help="busy loops beside the daemon (the robot's other work)"
@@ -220,6 +225,8 @@ def run(args: argparse.Namespace) -> None:
     time.sleep(args.seconds)
     wall = time.perf_counter() - wall0
     cpu1 = cpu_s(pids)
+    # The results of the measured window only (not those published while stopping).
+    end = {k: len(v) for k, v in latency.ms.items()}
     child_mb = sum(peak_mb(p) for p in pids)
     stats1 = {n: daemon.statistics(n) for n in daemon.runners}
     out_dropped = daemon.pipeline.output_stats()[latency.name].dropped  # type: ignore[union-attr]
@@ -238,7 +245,7 @@ def run(args: argparse.Namespace) -> None:
     for name in daemon.runners:
         pairs = stats1[name].pairs_in - stats0[name].pairs_in
         dropped = stats1[name].dropped - stats0[name].dropped
-        ms = np.array(latency.ms.get(name, [])[base.get(name, 0) :])
+        ms = np.array(latency.ms.get(name, [])[base.get(name, 0) : end.get(name, 0)])
         p50, p90, p99 = np.percentile(ms, [50, 90, 99]) if len(ms) else (float("nan"),) * 3
         print(
             f"{name:8s} in {pairs / wall:5.1f} pairs/s, dropped {dropped}, "
@@ -247,7 +254,7 @@ def run(args: argparse.Namespace) -> None:
     print(f"zenoh output queue: {out_dropped} results dropped")
     steps = ("queued_ms", "detect_color_ms", "detect_ir_ms", "process_ms", *StageTimes.STEPS)
     for name in daemon.runners:
-        kept = latency.times.get(name, [])[base.get(name, 0) :]
+        kept = latency.times.get(name, [])[base.get(name, 0) : end.get(name, 0)]
         if kept:
             means = ", ".join(
                 f"{s.removesuffix('_ms')} {np.mean([getattr(t, s) for t in kept]):.2f}"

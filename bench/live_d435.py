@@ -6,17 +6,23 @@ Without a camera, the nearest thing is ``rs.software_device``: the test suite's
 software D435 (``tests/backends/realsense_device.py``, the one place that
 stands in for the device's firmware) feeds 1280x720 BGR colour and 848x480 Y8
 IR frames of the synthetic scene at 30 fps into the real pyrealsense2 SDK.
-From there on everything is what runs on a robot: librealsense's syncer, the
-``realsense`` backend, the daemon, detection, fusion, the tracker and the Zenoh
-output (loopback), with the daemon's defaults.
+From there on everything is what runs on a robot: the ``realsense`` backend,
+the daemon, detection, fusion, the tracker and the Zenoh output (to a
+subscriber in the same process; ``--unread``: none), with the daemon's
+defaults.
 
 It prints the pairs in and dropped, the latency from a pair's submission to
 its Zenoh put returning, the mean of every ``StageTimes`` step, and the CPU
 per pair: the whole process's, less the feeding thread's (the part that stands
-in for the camera and its USB transfer). The scene is static, as in
+in for the camera and its USB transfer). Two things differ from a real D435,
+both small against a pair's total: librealsense's syncer runs on the feeding
+thread, so about 0.2 ms of its work a pair is left out with it; and a real
+D435 sends colour as YUYV, which librealsense converts to BGR on the host,
+while the software device is fed BGR (OpenCV's conversion of a 1280x720 YUYV
+frame takes about 0.7 ms here, for scale). The scene is static, as in
 ``bench/daemon_realtime.py``, so after the first pairs the markers are tracked.
 
-    python -m bench.live_d435 [--seconds 20] [--warmup 5] [--search roi|full]
+    python -m bench.live_d435 [--seconds 20] [--warmup 5] [--search roi|full] [--unread]
 """
 
 from __future__ import annotations
@@ -70,6 +76,11 @@ def main() -> None:
     ap.add_argument(
         "--search", choices=["full", "roi"], default="roi", help="detection.search.mode"
     )
+    ap.add_argument(
+        "--unread",
+        action="store_true",
+        help="no subscriber to the JSON keys (the output then serialises only each key's first)",
+    )
     args = ap.parse_args()
 
     sw = SoftwareD435()
@@ -89,7 +100,7 @@ def main() -> None:
         Path.cwd(),
     )
     camera = RealSenseCamera("front", device=sw.device, emitter="off")
-    latency = TimedZenoh(ZenohOptions(listen=("tcp/127.0.0.1:0",)))
+    latency = TimedZenoh(ZenohOptions(listen=("tcp/127.0.0.1:0",)), unread=args.unread)
     daemon = Daemon(cfg, outputs=[latency], cameras={"front": camera})
     t = threading.Thread(target=daemon.run, daemon=True)
     t.start()
@@ -103,12 +114,13 @@ def main() -> None:
         wall = time.perf_counter() - wall0
         cpu1, feed1, threads1 = cpu_s([]), thread_cpu_s(feeder.native_id), threads_cpu_s()
         stats1 = daemon.statistics("front")
+        end = len(latency.ms.get("front", []))  # the measured window's results only
     finally:
         daemon.request_stop()
         t.join(10)
         sw.stop()
     pairs = stats1.pairs_in - stats0.pairs_in
-    ms = np.array(latency.ms.get("front", [])[base:])
+    ms = np.array(latency.ms.get("front", [])[base:end])
     p50, p90, p99 = np.percentile(ms, [50, 90, 99]) if len(ms) else (float("nan"),) * 3
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
@@ -121,7 +133,7 @@ def main() -> None:
         f"front    in {pairs / wall:5.1f} pairs/s, dropped {stats1.dropped - stats0.dropped}, "
         f"latency pair in -> published p50 {p50:.1f} ms, p90 {p90:.1f} ms, p99 {p99:.1f} ms"
     )
-    kept = latency.times.get("front", [])[base:]
+    kept = latency.times.get("front", [])[base:end]
     if kept:
         steps = ("queued_ms", "detect_color_ms", "detect_ir_ms", "process_ms", *StageTimes.STEPS)
         means = ", ".join(

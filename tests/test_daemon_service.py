@@ -143,20 +143,26 @@ def test_sighup_reloads_the_configuration(tmp_path: Path) -> None:
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
-    read = wait_for_line(proc, "camera first: opened")
-    cfg.write_text(
-        "cameras:\n  second: {backend: synthetic, preset: kinect2, fps: 10}\noutputs: [{jsonl: /dev/null}]\n"
-    )
-    proc.send_signal(signal.SIGHUP)
-    read += wait_for_line(proc, "camera second: opened")
-    cfg.write_text("cameras: {broken\n")
-    proc.send_signal(signal.SIGHUP)
-    read += wait_for_line(proc, "running configuration goes on")
-    # Time for a wrongful restart of the running camera to show before the stop.
-    time.sleep(1.0)
-    proc.send_signal(signal.SIGTERM)
-    _, rest = proc.communicate(timeout=15)
-    err = "".join(read) + rest
+    try:
+        read = wait_for_line(proc, "camera first: opened")
+        cfg.write_text(
+            "cameras:\n  second: {backend: synthetic, preset: kinect2, fps: 10}\noutputs: [{jsonl: /dev/null}]\n"
+        )
+        proc.send_signal(signal.SIGHUP)
+        read += wait_for_line(proc, "camera second: opened")
+        cfg.write_text("cameras: {broken\n")
+        proc.send_signal(signal.SIGHUP)
+        read += wait_for_line(proc, "running configuration goes on")
+        # Time for a wrongful restart of the running camera to show before the stop.
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=15)
+        # Read through the same buffered stream the lines above came from (communicate
+        # would read the pipe underneath it and skip what the stream had buffered).
+        assert proc.stderr is not None
+        err = "".join(read) + proc.stderr.read()
+    finally:
+        proc.kill()
     assert proc.returncode == 0, err
     assert "camera first: opened" in err
     assert "reloaded" in err and "camera second: opened" in err

@@ -348,15 +348,17 @@ def test_results_nobody_subscribes_to_are_not_serialised(
 
     monkeypatch.setattr(zenoh_output, "result_json", counting)
     processor = fusing_processor()
+    count = 60
     results = [
-        processor.process(replace(d435_pairs[i % len(d435_pairs)], seq=i)) for i in range(40)
+        processor.process(replace(d435_pairs[i % len(d435_pairs)], seq=i)) for i in range(count)
     ]
     assert all(r.markers for r in results)
     port = free_port()
     out = zenoh_output.ZenohOutput(ZenohOptions(listen=(f"tcp/127.0.0.1:{port}",), connect=()))
-    user = client(port)
     got: list[int] = []
+    user = None
     try:
+        user = client(port)
         for r in results[:5]:
             out.write(r)
         # The first result on a new key always goes out (a subscriber behind a router
@@ -365,26 +367,26 @@ def test_results_nobody_subscribes_to_are_not_serialised(
         sub = user.declare_subscriber(
             "retrocam/*/markers", lambda s: got.append(json.loads(s.payload.to_bytes())["seq"])
         )
-        # Declarations travel to the daemon's session asynchronously: write until the
-        # first result is taken, then every later one must arrive.
+        # Declarations travel to the output's session asynchronously: write until the
+        # first result is taken (up to 9 s), then every later one must arrive.
         i = 5
-        deadline = time.monotonic() + 10.0
-        while len(serialised) < 2 and time.monotonic() < deadline:
+        while len(serialised) < 2 and i < count - 10:
             out.write(results[i])
             i += 1
-            time.sleep(0.05)
+            time.sleep(0.2)
         assert len(serialised) == 2, "the subscriber was never matched"
         first = serialised[1]
         for r in results[i:]:
             out.write(r)
         deadline = time.monotonic() + 5.0
-        while len(got) < 40 - first and time.monotonic() < deadline:
+        while len(got) < count - first and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert got == list(range(first, 40))
+        assert got == list(range(first, count))
         assert serialised[1:] == got
         sub.undeclare()
     finally:
-        user.close()
+        if user is not None:
+            user.close()
         out.close()
 
 

@@ -196,8 +196,9 @@ class Daemon:
 
     def camera_status(self, camera: str) -> dict[str, Any]:
         """Health of one camera, from what its thread (or its process) has published."""
+        run = self._runner(camera)  # an unknown name raises before it leaves a rate meter
         rates = self._rates.setdefault(camera, RateMeter())
-        return reporting.camera_status(camera, self._runner(camera), self.pipeline, rates)
+        return reporting.camera_status(camera, run, self.pipeline, rates)
 
     def status(self) -> dict[str, Any]:
         """The whole daemon's health (what ``retrocam status`` shows)."""

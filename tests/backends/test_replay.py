@@ -105,15 +105,22 @@ def test_a_long_gap_times_out_then_delivers(tmp_path: Path) -> None:
 
 def restamped(pairs: list[FramePair], count: int, fps: float) -> list[FramePair]:
     """``count`` pairs cycling through ``pairs``, stamped ``1 / fps`` apart (each stream
-    keeps its offset from the first pair): a long recording without rendering each pair."""
+    keeps its offset from the first pair): a long recording without rendering each pair.
+
+    Each colour image carries its index in a 16x16 block at its top left (values far
+    apart, so that JPEG keeps them apart): no two pairs' images are the same.
+    """
     period = round(1e9 / fps)
     first = pairs[0]
     out = []
     for i in range(count):
         p = pairs[i % len(pairs)]
         step = i * period
+        image = p.color.image.copy()
+        image[:16, :16] = (i * 37) % 256
         color = replace(
             p.color,
+            image=image,
             stamp_ns=first.color.stamp_ns + step,
             host_stamp_ns=first.color.host_stamp_ns + step,
             seq=i,
@@ -142,7 +149,9 @@ def test_loop_continues_with_evenly_increasing_stamps(
     steps = {b - a for a, b in itertools.pairwise(stamps)}
     # Every step, including the two wrap-arounds, is one frame period (to the ns rounding).
     assert max(steps) - min(steps) <= 1
+    # The loop starts again at the first pair (its image alone has its marks).
     assert np.array_equal(got[70].color.image, got[0].color.image)
+    assert not any(np.array_equal(got[70].color.image, got[i].color.image) for i in range(1, 70))
     assert [p.seq for p in got] == list(range(150))
 
 
