@@ -25,7 +25,7 @@ pairs each, compressed like fakes/: JPEG colour, lossless IR) into --cache.
 ``--storage raw`` records the clips uncompressed (``sensor_msgs/Image``), so
 that no pair is decoded. Reading one still deserialises and copies its 6 MB
 from the recording, which costs about what decoding a JPEG does: this is not
-the path of a live camera (``bench/live_d435.py`` measures that).
+the path of a live camera (``bench/live_camera.py`` measures that).
 
 ``--busy N`` runs N busy loops beside it for the whole run (other work on the
 robot, a planner: each keeps one core busy when it gets it); their CPU is not

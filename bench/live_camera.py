@@ -1,28 +1,37 @@
-"""One live D435 at 30 fps through the daemon: what a pair costs when nothing is decoded.
+"""One live camera at 30 fps through the daemon: what a pair costs when nothing is decoded.
 
 The other benchmarks replay recordings, so every pair pays for reading and
 decoding its images. A live camera's driver hands over raw frames instead.
-Without a camera, the nearest thing is ``rs.software_device``: the test suite's
-software D435 (``tests/backends/realsense_device.py``, the one place that
-stands in for the device's firmware) feeds 1280x720 BGR colour and 848x480 Y8
-IR frames of the synthetic scene at 30 fps into the real pyrealsense2 SDK.
-From there on everything is what runs on a robot: the ``realsense`` backend,
-the daemon, detection, fusion, the tracker and the Zenoh output (to a
-subscriber in the same process; ``--unread``: none), with the daemon's
-defaults.
+Without a camera, the nearest thing is the test suite's stand-ins at the one
+boundary that needs the device, feeding rendered frames of the synthetic
+scene at 30 fps:
+
+- ``--camera d435`` (the default): the software D435
+  (``tests/backends/realsense_device.py``: ``rs.software_device``) feeds
+  1280x720 BGR colour and 848x480 Y8 IR into the real pyrealsense2 SDK, from a
+  thread of its own;
+- ``--camera kinect2``: the OpenNI2 stream stand-in
+  (``tests/backends/kinect2_device.py``) serves 1920x1080 RGB888 colour and
+  512x424 GRAY16 IR to the real ``kinect2`` backend's reading threads, from
+  frames converted once (so that the stand-in costs nothing per frame).
+
+From there on everything is what runs on a robot: the backend, the daemon,
+detection, fusion, the tracker and the Zenoh output (to a subscriber in the
+same process; ``--unread``: none), with the daemon's defaults.
 
 It prints the pairs in and dropped, the latency from a pair's submission to
 its Zenoh put returning, the mean of every ``StageTimes`` step, and the CPU
-per pair: the whole process's, less the feeding thread's (the part that stands
-in for the camera and its USB transfer). Two things differ from a real D435,
-both small against a pair's total: librealsense's syncer runs on the feeding
-thread, so about 0.2 ms of its work a pair is left out with it; and a real
-D435 sends colour as YUYV, which librealsense converts to BGR on the host,
-while the software device is fed BGR (OpenCV's conversion of a 1280x720 YUYV
-frame takes about 0.7 ms here, for scale). The scene is static, as in
+per pair, by thread and in all, less the D435's feeding thread (the part that
+stands in for the camera and its USB transfer). Two things differ from a real
+D435, both small against a pair's total: librealsense's syncer runs on the
+feeding thread, so about 0.2 ms of its work a pair is left out with it; and a
+real D435 sends colour as YUYV, which librealsense converts to BGR on the
+host, while the software device is fed BGR (OpenCV's conversion of a 1280x720
+YUYV frame takes about 0.7 ms here, for scale). The scene is static, as in
 ``bench/daemon_realtime.py``, so after the first pairs the markers are tracked.
 
-    python -m bench.live_d435 [--seconds 20] [--warmup 5] [--search roi|full] [--unread]
+    python -m bench.live_camera [--camera d435|kinect2] [--seconds 20] [--warmup 5]
+        [--search roi|full] [--unread]
 """
 
 from __future__ import annotations
@@ -30,19 +39,22 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import tempfile
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from bench.daemon_realtime import TimedZenoh, cpu_s
-from retrocam.backends.realsense import RealSenseCamera
+from retrocam.backends.base import Camera
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
 from retrocam.result import StageTimes
 from retrocam.transport.zenoh_config import ZenohOptions
-from tests.backends.realsense_device import SoftwareD435
 
 
 def thread_cpu_s(native_id: int) -> float:
@@ -69,8 +81,16 @@ def threads_cpu_s() -> dict[str, float]:
     return out
 
 
+def feeding_s(feeder: threading.Thread | None) -> float:
+    """CPU seconds of the thread feeding the stand-in device (0 without one)."""
+    if feeder is None or feeder.native_id is None:
+        return 0.0
+    return thread_cpu_s(feeder.native_id)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--camera", choices=["d435", "kinect2"], default="d435")
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--warmup", type=float, default=5.0, help="seconds left out of the figures")
     ap.add_argument(
@@ -83,15 +103,73 @@ def main() -> None:
     )
     args = ap.parse_args()
 
+    with tempfile.TemporaryDirectory() as tmp:
+        source = (d435 if args.camera == "d435" else kinect2)(Path(tmp))
+        try:
+            run(args, source)
+        finally:
+            source.stop()
+
+
+@dataclass
+class Source:
+    """A camera on a stand-in device, its configuration entry, and what feeds it."""
+
+    camera: Camera
+    entry: dict[str, Any]
+    what: str
+    feeder: threading.Thread | None = None
+    stop: Callable[[], None] = lambda: None
+
+
+def d435(_: Path) -> Source:
+    """A realsense camera on a software D435 fed at 30 fps from a thread of its own."""
+    from retrocam.backends.realsense import RealSenseCamera
+    from tests.backends.realsense_device import SoftwareD435
+
     sw = SoftwareD435()
     for n in range(sw.renders.cycle):  # rendered before the clock starts, not while feeding
         sw.renders.get(n, False)
     sw.start(fps=30)
-    feeder = sw._thread
-    assert feeder is not None and feeder.native_id is not None
+    camera = RealSenseCamera("front", device=sw.device, emitter="off")
+    entry = {"backend": "realsense", "emitter": "off"}
+    what = "a software D435 (1280x720 BGR + 848x480 Y8)"
+    return Source(camera, entry, what, sw._thread, sw.stop)
+
+
+def kinect2(tmp: Path) -> Source:
+    """A kinect2 camera on OpenNI2 stream stand-ins paced at 30 fps (no thread of their own)."""
+    from retrocam.backends.kinect2 import Kinect2Camera
+    from tests.backends.kinect2_device import FakeOniStream, kinect_pair, write_iai_calibration
+
+    class ConvertedOnce(FakeOniStream):
+        """The stream stand-in with each of its images converted for the driver once."""
+
+        def __init__(self, stream: str) -> None:
+            super().__init__(stream)
+            self._images: dict[int, Any] = {}
+
+        def image(self, n: int) -> Any:
+            key = n % 4  # kinect_pair's cycle
+            if key not in self._images:
+                self._images[key] = np.ascontiguousarray(super().image(n))
+            return self._images[key]
+
+    calib = write_iai_calibration(tmp / "calib", kinect_pair(0))
+    streams = {"color": ConvertedOnce("color"), "ir": ConvertedOnce("ir")}
+    for s in streams.values():
+        for n in range(4):  # rendered and converted before the clock starts
+            s.image(n)
+    camera = Kinect2Camera("front", uri="Dummy", calibration=calib, streams=streams)
+    entry = {"backend": "kinect2", "calibration": str(calib)}
+    return Source(camera, entry, "Kinect V2 stream stand-ins (1920x1080 RGB888 + 512x424 GRAY16)")
+
+
+def run(args: argparse.Namespace, source: Source) -> None:
+    feeder = source.feeder
     cfg = parse_config(
         {
-            "cameras": {"front": {"backend": "realsense", "emitter": "off"}},
+            "cameras": {"front": source.entry},
             "markers": {"sizes_m": {23: 0.10}},
             "detection": {"search": {"mode": args.search}},
             "outputs": [{"jsonl": "/dev/null"}],  # replaced by the timed Zenoh output below
@@ -99,26 +177,24 @@ def main() -> None:
         "bench",
         Path.cwd(),
     )
-    camera = RealSenseCamera("front", device=sw.device, emitter="off")
     latency = TimedZenoh(ZenohOptions(listen=("tcp/127.0.0.1:0",)), unread=args.unread)
-    daemon = Daemon(cfg, outputs=[latency], cameras={"front": camera})
+    daemon = Daemon(cfg, outputs=[latency], cameras={"front": source.camera})
     t = threading.Thread(target=daemon.run, daemon=True)
     t.start()
     try:
         time.sleep(args.warmup)
         base = len(latency.ms.get("front", []))
         stats0 = daemon.statistics("front")
-        cpu0, feed0, threads0 = cpu_s([]), thread_cpu_s(feeder.native_id), threads_cpu_s()
+        cpu0, feed0, threads0 = cpu_s([]), feeding_s(feeder), threads_cpu_s()
         wall0 = time.perf_counter()
         time.sleep(args.seconds)
         wall = time.perf_counter() - wall0
-        cpu1, feed1, threads1 = cpu_s([]), thread_cpu_s(feeder.native_id), threads_cpu_s()
+        cpu1, feed1, threads1 = cpu_s([]), feeding_s(feeder), threads_cpu_s()
         stats1 = daemon.statistics("front")
         end = len(latency.ms.get("front", []))  # the measured window's results only
     finally:
         daemon.request_stop()
         t.join(10)
-        sw.stop()
     pairs = stats1.pairs_in - stats0.pairs_in
     ms = np.array(latency.ms.get("front", [])[base:end])
     p50, p90, p99 = np.percentile(ms, [50, 90, 99]) if len(ms) else (float("nan"),) * 3
@@ -127,7 +203,7 @@ def main() -> None:
     )
     print(
         f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, search {args.search}, "
-        "a software D435 (1280x720 BGR + 848x480 Y8) at 30 fps"
+        f"{source.what} at 30 fps"
     )
     print(
         f"front    in {pairs / wall:5.1f} pairs/s, dropped {stats1.dropped - stats0.dropped}, "
@@ -148,7 +224,8 @@ def main() -> None:
     )
     feed = feed1 - feed0
     cpu = cpu1 - cpu0 - feed
-    print(f"feeding the software device: {feed / max(pairs, 1) * 1000:.1f} ms of CPU per pair")
+    if feeder is not None:
+        print(f"feeding the stand-in: {feed / max(pairs, 1) * 1000:.1f} ms of CPU per pair")
     print(
         f"CPU per pair {cpu / max(pairs, 1) * 1000:.1f} ms, the feeding left out ({pairs} pairs in); "
         f"{cpu / wall:.2f} cores busy; two such cameras at 30 fps: "
