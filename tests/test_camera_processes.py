@@ -351,12 +351,12 @@ def _start(tmp_path: Path, out: Path) -> subprocess.Popen[str]:
 
 
 def _wait_lines(out: Path, n: int, proc: subprocess.Popen[str]) -> None:
+    """Until ``out`` holds ``n`` results and both cameras' among them (one camera's process
+    may start a second or more before the other's, and write many results first)."""
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
-        if out.exists() and {json.loads(x)["camera"] for x in out.read_text().splitlines()[:n]} == {
-            "front",
-            "back",
-        }:
+        lines = out.read_text().splitlines() if out.exists() else []
+        if len(lines) >= n and {json.loads(x)["camera"] for x in lines} == {"front", "back"}:
             return
         assert proc.poll() is None, proc.communicate()[1]
         time.sleep(0.1)
@@ -417,6 +417,7 @@ def test_a_stop_while_the_cameras_start_is_a_clean_stop(tmp_path: Path, when: st
 def test_the_cameras_processes_end_with_a_daemon_that_is_killed(tmp_path: Path) -> None:
     out = tmp_path / "poses.jsonl"
     proc = _start(tmp_path, out)
+    children: list[int] = []
     try:
         _wait_lines(out, 10, proc)
         children = _children(proc.pid)
