@@ -38,6 +38,7 @@ pool), ``color_decode: auto`` (grey here, as no output takes colour images).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import resource
@@ -117,17 +118,19 @@ def peak_mb(pid: int) -> float:
     return 0.0
 
 
+def stat_cpu_s(stat: Path) -> float:
+    """User + system CPU seconds from a ``/proc`` ``stat`` file (a process's or a thread's)."""
+    fields = stat.read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
+
+
 def cpu_s(pids: list[int]) -> float:
     """User + system CPU seconds of this process and of the live processes ``pids``."""
     t = os.times()
     total = t.user + t.system
-    tick = os.sysconf("SC_CLK_TCK")
     for pid in pids:
-        try:
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+        with contextlib.suppress(OSError):  # gone meanwhile
+            total += stat_cpu_s(Path(f"/proc/{pid}/stat"))
     return total
 
 

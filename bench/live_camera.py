@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.daemon_realtime import TimedZenoh, cpu_s
+from bench.daemon_realtime import TimedZenoh, cpu_s, stat_cpu_s
 from retrocam.backends.base import Camera
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
@@ -59,9 +59,7 @@ from retrocam.transport.zenoh_config import ZenohOptions
 
 def thread_cpu_s(native_id: int) -> float:
     """User + system CPU seconds of this process's thread ``native_id``."""
-    text = Path(f"/proc/self/task/{native_id}/stat").read_text()
-    fields = text.rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return stat_cpu_s(Path(f"/proc/self/task/{native_id}/stat"))
 
 
 def threads_cpu_s() -> dict[str, float]:
