@@ -111,7 +111,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", type=int, default=90)
     ap.add_argument("--runs", type=int, default=5)
-    ap.add_argument("--keep", type=Path, help="write the bag here and keep it")
+    ap.add_argument(
+        "--keep",
+        type=Path,
+        help="write the bags here and keep them (bags already there are reused)",
+    )
     ap.add_argument("--jit", action="store_true", help="numba's kernel even if one is built")
     ap.add_argument("--search", choices=["full", "roi"], help="retrocam replay --search")
     ap.add_argument("--opencv-threads", type=int, help="retrocam replay --opencv-threads")
@@ -137,8 +141,13 @@ def main() -> None:
     )
     with tempfile.TemporaryDirectory() as tmp:
         where = args.keep or Path(tmp)
-        bag = write_bag(where / f"realsense-{args.pairs}", args.pairs)
-        short = write_bag(where / "realsense-2", 2)
+        bag, short = (
+            path if path.exists() else write_bag(path, n)
+            for path, n in (
+                (where / f"realsense-{args.pairs}", args.pairs),
+                (where / "realsense-2", 2),
+            )
+        )
         python = sys.executable
 
         def commands(path: Path) -> tuple[list[str], list[str]]:

@@ -9,6 +9,7 @@ process has imported everything already.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -67,6 +68,32 @@ def test_a_command_imports_only_its_own_module() -> None:
     )
     loaded = _loaded_after(code)
     assert "numba" not in loaded and "matplotlib" not in loaded and "rosbags" not in loaded
+
+
+def _threads_after_numpy(env: dict[str, str]) -> int:
+    """The OS threads of a new interpreter that imported the command line, then numpy."""
+    probe = (
+        "import os, retrocam.cli.main, numpy\n"
+        "numpy.ones((64, 64)) @ numpy.ones((64, 64))\n"
+        "print(len(os.listdir('/proc/self/task')))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+        env={k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"} | env,
+    )
+    return int(done.stdout.strip())
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="OpenBLAS starts no pool on one core")
+def test_the_command_line_keeps_numpys_blas_on_one_thread_unless_the_user_says() -> None:
+    # OpenBLAS starts a thread per further core when numpy is imported; retrocam's small
+    # matrices never use them, and starting them is most of a short command's fixed cost.
+    assert _threads_after_numpy({}) == 1
+    assert _threads_after_numpy({"OPENBLAS_NUM_THREADS": "2"}) == 2
 
 
 @pytest.mark.parametrize(

@@ -18,6 +18,15 @@ from collections.abc import Collection, Sequence
 from .. import __version__
 from ..errors import RetrocamError
 
+#: numpy's BLAS (OpenBLAS in numpy's wheels) on one thread, for every command.
+#: retrocam's linear algebra is on matrices of 3x3 to 12x12 (poses, covariances,
+#: filters), which OpenBLAS never splits across threads; its thread pool only
+#: costs the start of every process, about 0.19 s of CPU on a 2-core machine
+#: (``bench/replay_vs_naive.py``'s fixed cost went from 0.68 to 0.49 s).
+#: Set before anything imports numpy (nothing above does); a value the user set
+#: in the environment wins. The daemon's camera processes inherit it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 #: Every subcommand, in the order ``--help`` lists them: its name, the module of
 #: ``retrocam.cli`` that builds its arguments and runs it, and its one-line help.
 #:
