@@ -1,4 +1,4 @@
-"""One live camera at 30 fps through the daemon: what a pair costs when nothing is decoded.
+"""Live cameras at 30 fps through the daemon: what a pair costs when nothing is decoded.
 
 The other benchmarks replay recordings, so every pair pays for reading and
 decoding its images. A live camera's driver hands over raw frames instead.
@@ -15,13 +15,19 @@ scene at 30 fps:
   512x424 GRAY16 IR to the real ``kinect2`` backend's reading threads, from
   frames converted once (so that the stand-in costs nothing per frame).
 
+``--camera d435 kinect2`` runs both at once in one daemon (two cameras at 30
+fps, as on a robot with one of each); ``--camera d435 d435`` two software
+D435s. The stand-ins are objects of this process, so the cameras run in the
+daemon's process, not in processes of their own.
+
 From there on everything is what runs on a robot: the backend, the daemon,
 detection, fusion, the tracker and the Zenoh output (to a subscriber in the
 same process; ``--unread``: none), with the daemon's defaults.
 
 It prints the pairs in and dropped, the latency from a pair's submission to
-its Zenoh put returning, the mean of every ``StageTimes`` step, and the CPU
-per pair, by thread and in all, less the D435's feeding thread (the part that
+its Zenoh put returning, the mean of every ``StageTimes`` step (each per
+camera), and the CPU per pair, by thread and in all, less the D435's feeding
+thread (the part that
 stands in for the camera and its USB transfer). Two things differ from a real
 D435, both small against a pair's total: librealsense's syncer runs on the
 feeding thread, so about 0.2 ms of its work a pair is left out with it; and a
@@ -30,8 +36,8 @@ host, while the software device is fed BGR (OpenCV's conversion of a 1280x720
 YUYV frame takes about 0.7 ms here, for scale). The scene is static, as in
 ``bench/daemon_realtime.py``, so after the first pairs the markers are tracked.
 
-    python -m bench.live_camera [--camera d435|kinect2] [--seconds 20] [--warmup 5]
-        [--search roi|full] [--unread]
+    python -m bench.live_camera [--camera d435|kinect2 [d435|kinect2]] [--seconds 20]
+        [--warmup 5] [--search roi|full] [--unread]
 """
 
 from __future__ import annotations
@@ -79,16 +85,24 @@ def threads_cpu_s() -> dict[str, float]:
     return out
 
 
-def feeding_s(feeder: threading.Thread | None) -> float:
-    """CPU seconds of the thread feeding the stand-in device (0 without one)."""
-    if feeder is None or feeder.native_id is None:
-        return 0.0
-    return thread_cpu_s(feeder.native_id)
+def feeding_s(sources: list[Source]) -> float:
+    """CPU seconds of the threads feeding the stand-in devices (0 for those without one)."""
+    return sum(
+        thread_cpu_s(s.feeder.native_id)
+        for s in sources
+        if s.feeder is not None and s.feeder.native_id is not None
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--camera", choices=["d435", "kinect2"], default="d435")
+    ap.add_argument(
+        "--camera",
+        choices=["d435", "kinect2"],
+        nargs="+",
+        default=["d435"],
+        help="one camera, or two at once in one daemon",
+    )
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--warmup", type=float, default=5.0, help="seconds left out of the figures")
     ap.add_argument(
@@ -100,19 +114,27 @@ def main() -> None:
         help="no subscriber to the JSON keys (the output then serialises only each key's first)",
     )
     args = ap.parse_args()
+    if len(args.camera) > 2:
+        ap.error("--camera: one or two cameras")
+    names = [k if args.camera.count(k) == 1 else f"{k}_{n}" for n, k in enumerate(args.camera)]
 
     with tempfile.TemporaryDirectory() as tmp:
-        source = (d435 if args.camera == "d435" else kinect2)(Path(tmp))
+        sources: list[Source] = []
         try:
-            run(args, source)
+            for name, kind in zip(names, args.camera, strict=True):
+                make = d435 if kind == "d435" else kinect2
+                sources.append(make(name, Path(tmp) / name))
+            run(args, sources)
         finally:
-            source.stop()
+            for source in sources:
+                source.stop()
 
 
 @dataclass
 class Source:
     """A camera on a stand-in device, its configuration entry, and what feeds it."""
 
+    name: str
     camera: Camera
     entry: dict[str, Any]
     what: str
@@ -120,7 +142,7 @@ class Source:
     stop: Callable[[], None] = lambda: None
 
 
-def d435(_: Path) -> Source:
+def d435(name: str, _: Path) -> Source:
     """A realsense camera on a software D435 fed at 30 fps from a thread of its own."""
     from retrocam.backends.realsense import RealSenseCamera
     from tests.backends.realsense_device import SoftwareD435
@@ -129,13 +151,13 @@ def d435(_: Path) -> Source:
     for n in range(sw.renders.cycle):  # rendered before the clock starts, not while feeding
         sw.renders.get(n, False)
     sw.start(fps=30)
-    camera = RealSenseCamera("front", device=sw.device, emitter="off")
+    camera = RealSenseCamera(name, device=sw.device, emitter="off")
     entry = {"backend": "realsense", "emitter": "off"}
     what = "a software D435 (1280x720 BGR + 848x480 Y8)"
-    return Source(camera, entry, what, sw._thread, sw.stop)
+    return Source(name, camera, entry, what, sw._thread, sw.stop)
 
 
-def kinect2(tmp: Path) -> Source:
+def kinect2(name: str, tmp: Path) -> Source:
     """A kinect2 camera on OpenNI2 stream stand-ins paced at 30 fps (no thread of their own)."""
     from retrocam.backends.kinect2 import Kinect2Camera
     from tests.backends.kinect2_device import FakeOniStream, kinect_pair, write_iai_calibration
@@ -153,21 +175,23 @@ def kinect2(tmp: Path) -> Source:
                 self._images[key] = np.ascontiguousarray(super().image(n))
             return self._images[key]
 
+    tmp.mkdir(parents=True, exist_ok=True)
     calib = write_iai_calibration(tmp / "calib", kinect_pair(0))
     streams = {"color": ConvertedOnce("color"), "ir": ConvertedOnce("ir")}
     for s in streams.values():
         for n in range(4):  # rendered and converted before the clock starts
             s.image(n)
-    camera = Kinect2Camera("front", uri="Dummy", calibration=calib, streams=streams)
+    camera = Kinect2Camera(name, uri="Dummy", calibration=calib, streams=streams)
     entry = {"backend": "kinect2", "calibration": str(calib)}
-    return Source(camera, entry, "Kinect V2 stream stand-ins (1920x1080 RGB888 + 512x424 GRAY16)")
+    what = "Kinect V2 stream stand-ins (1920x1080 RGB888 + 512x424 GRAY16)"
+    return Source(name, camera, entry, what)
 
 
-def run(args: argparse.Namespace, source: Source) -> None:
-    feeder = source.feeder
+def run(args: argparse.Namespace, sources: list[Source]) -> None:
+    names = [s.name for s in sources]
     cfg = parse_config(
         {
-            "cameras": {"front": source.entry},
+            "cameras": {s.name: s.entry for s in sources},
             "markers": {"sizes_m": {23: 0.10}},
             "detection": {"search": {"mode": args.search}},
             "outputs": [{"jsonl": "/dev/null"}],  # replaced by the timed Zenoh output below
@@ -176,44 +200,55 @@ def run(args: argparse.Namespace, source: Source) -> None:
         Path.cwd(),
     )
     latency = TimedZenoh(ZenohOptions(listen=("tcp/127.0.0.1:0",)), unread=args.unread)
-    daemon = Daemon(cfg, outputs=[latency], cameras={"front": source.camera})
+    daemon = Daemon(cfg, outputs=[latency], cameras={s.name: s.camera for s in sources})
     t = threading.Thread(target=daemon.run, daemon=True)
     t.start()
     try:
         time.sleep(args.warmup)
-        base = len(latency.ms.get("front", []))
-        stats0 = daemon.statistics("front")
-        cpu0, feed0, threads0 = cpu_s([]), feeding_s(feeder), threads_cpu_s()
+        base = {n: len(latency.ms.get(n, [])) for n in names}
+        stats0 = {n: daemon.statistics(n) for n in names}
+        cpu0, feed0, threads0 = cpu_s([]), feeding_s(sources), threads_cpu_s()
         wall0 = time.perf_counter()
         time.sleep(args.seconds)
         wall = time.perf_counter() - wall0
-        cpu1, feed1, threads1 = cpu_s([]), feeding_s(feeder), threads_cpu_s()
-        stats1 = daemon.statistics("front")
-        end = len(latency.ms.get("front", []))  # the measured window's results only
+        cpu1, feed1, threads1 = cpu_s([]), feeding_s(sources), threads_cpu_s()
+        stats1 = {n: daemon.statistics(n) for n in names}
+        end = {n: len(latency.ms.get(n, [])) for n in names}  # the measured window only
     finally:
         daemon.request_stop()
         t.join(10)
-    pairs = stats1.pairs_in - stats0.pairs_in
-    ms = np.array(latency.ms.get("front", [])[base:end])
-    p50, p90, p99 = np.percentile(ms, [50, 90, 99]) if len(ms) else (float("nan"),) * 3
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     )
     print(
         f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, search {args.search}, "
-        f"{source.what} at 30 fps"
+        + " and ".join(s.what for s in sources)
+        + " at 30 fps"
     )
-    print(
-        f"front    in {pairs / wall:5.1f} pairs/s, dropped {stats1.dropped - stats0.dropped}, "
-        f"latency pair in -> published p50 {p50:.1f} ms, p90 {p90:.1f} ms, p99 {p99:.1f} ms"
-    )
-    kept = latency.times.get("front", [])[base:end]
-    if kept:
-        steps = ("queued_ms", "detect_color_ms", "detect_ir_ms", "process_ms", *StageTimes.STEPS)
-        means = ", ".join(
-            f"{s.removesuffix('_ms')} {np.mean([getattr(t, s) for t in kept]):.2f}" for s in steps
+    pairs = 0
+    for n in names:
+        got = stats1[n].pairs_in - stats0[n].pairs_in
+        pairs += got
+        ms = np.array(latency.ms.get(n, [])[base[n] : end[n]])
+        p50, p90, p99 = np.percentile(ms, [50, 90, 99]) if len(ms) else (float("nan"),) * 3
+        print(
+            f"{n:8s} in {got / wall:5.1f} pairs/s, dropped {stats1[n].dropped - stats0[n].dropped}, "
+            f"latency pair in -> published p50 {p50:.1f} ms, p90 {p90:.1f} ms, p99 {p99:.1f} ms"
         )
-        print(f"front    ms per pair, mean: {means}")
+        kept = latency.times.get(n, [])[base[n] : end[n]]
+        if kept:
+            steps = (
+                "queued_ms",
+                "detect_color_ms",
+                "detect_ir_ms",
+                "process_ms",
+                *StageTimes.STEPS,
+            )
+            means = ", ".join(
+                f"{s.removesuffix('_ms')} {np.mean([getattr(t, s) for t in kept]):.2f}"
+                for s in steps
+            )
+            print(f"{n:8s} ms per pair, mean: {means}")
     per_thread = {n: v - threads0.get(n, 0.0) for n, v in threads1.items()}
     shown = sorted(per_thread.items(), key=lambda kv: -kv[1])
     print(
@@ -222,13 +257,15 @@ def run(args: argparse.Namespace, source: Source) -> None:
     )
     feed = feed1 - feed0
     cpu = cpu1 - cpu0 - feed
-    if feeder is not None:
-        print(f"feeding the stand-in: {feed / max(pairs, 1) * 1000:.1f} ms of CPU per pair")
-    print(
-        f"CPU per pair {cpu / max(pairs, 1) * 1000:.1f} ms, the feeding left out ({pairs} pairs in); "
-        f"{cpu / wall:.2f} cores busy; two such cameras at 30 fps: "
-        f"{2 * 30 * cpu / max(pairs, 1):.2f} cores"
+    if any(s.feeder is not None for s in sources):
+        print(f"feeding the stand-ins: {feed / max(pairs, 1) * 1000:.1f} ms of CPU per pair")
+    line = (
+        f"CPU per pair {cpu / max(pairs, 1) * 1000:.1f} ms, the feeding left out ({pairs} pairs "
+        f"in); {cpu / wall:.2f} cores busy"
     )
+    if len(sources) == 1:
+        line += f"; two such cameras at 30 fps: {2 * 30 * cpu / max(pairs, 1):.2f} cores"
+    print(line)
 
 
 if __name__ == "__main__":
