@@ -86,6 +86,7 @@ STATUS_CAMERA_KEYS = (
     "processed",
     "failed",
     "markers",
+    "lost",
     "processing_error",
     "since_open",
     "latency_ms",

@@ -192,6 +192,30 @@ def test_a_live_cameras_process_that_dies_is_started_again(
         assert waits == ["0.2", "0.2"]
 
 
+def test_the_pairs_a_dead_process_held_are_counted_lost(caplog: pytest.LogCaptureFixture) -> None:
+    # A recording replayed as fast as detection goes keeps the process's lanes full, so a
+    # kill always catches pairs read and not yet delivered. A recording is not restarted.
+    caplog.set_level("INFO", logger="retrocam.daemon.daemon")  # the closing summary's
+    out = Grey()
+    looping = {"a": {**FAKE_CAMERAS["a"], "loop": True}}
+    d = Daemon(config(looping), outputs=[out])
+    with running(d, exit_status=1):
+        wait_for(lambda: "a" in d.runners and len(out.results) >= 20)
+        run = d.runners["a"]
+        assert isinstance(run, ProcessRunner) and run.pid is not None
+        wait_for(lambda: run.status()["pairs_in"] > len(out.results))  # a report is in
+        os.kill(run.pid, signal.SIGKILL)
+        wait_for(lambda: run.state == "failed")
+    # Once the daemon has stopped, every result received has reached the output.
+    st = d.statistics("a")
+    # What the last report (at most 0.25 s old) had read and not handed on.
+    assert st.lost >= 1
+    assert st.lost == st.pairs_in - st.dropped - st.failed - len(out.results)
+    assert run.status()["lost"] == st.lost
+    assert f"at least {st.lost} pairs its process had read were lost" in caplog.text
+    assert f"{st.lost} lost with a dead process" in caplog.text  # the closing summary
+
+
 def test_a_hung_process_is_killed_and_started_again(monkeypatch: pytest.MonkeyPatch) -> None:
     from retrocam.daemon import process_runner
 

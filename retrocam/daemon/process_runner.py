@@ -15,6 +15,11 @@ reconnect backoff, as a lost device is reopened; its counters carry on from
 the dead process's last report (at most 0.25 s old), and the restart counts as
 a reconnect. A
 recording is not restarted (it would replay from its start): its camera fails.
+Either way, the pairs the dead process had read whose results never arrived
+(in its lanes, in detection, or sent and not yet received) are counted as
+``lost``: its last report's pairs read, less those it dropped or failed and
+the results received from it. That is a lower bound: the pairs it read after
+its last report are not known.
 
 The camera object given here is built but never opened: it answers what the
 daemon asks before starting (``can_wait``), and the process builds its own.
@@ -128,6 +133,7 @@ class ProcessRunner:
         self._tally: tuple[CameraStatistics, CameraReport | None] = (_ZERO, None)
         self._link: Link | None = None
         self._generation = 0
+        self._received = 0  # results received from the current process
         self._unacked: deque[int] = deque()  # the generation of each result not yet handed on
         self._lock = threading.RLock()  # _run holds it while _spawn takes it too
         self._calls: dict[int, _Pending] = {}
@@ -292,6 +298,7 @@ class ProcessRunner:
         with self._lock:
             self._generation += 1
             self._link = link
+            self._received = 0
         return link
 
     def _run(self) -> None:
@@ -315,6 +322,7 @@ class ProcessRunner:
                             self._set("stopped", f"its process exited ({_exit_text(code)})")
                         return
                     why = self._why_gone(code)
+                    self._count_lost()
                     if self.camera.can_wait:
                         self._set("failed", why)
                         log.error("camera %s: %s", self.name, why)
@@ -339,6 +347,21 @@ class ProcessRunner:
             proc = self._process
             if proc is not None and proc.is_alive():
                 proc.kill()
+
+    def _count_lost(self) -> None:
+        """Add what a process that died had read and not delivered to ``lost``."""
+        base, report = self._tally
+        if report is None:
+            return
+        st = report.statistics
+        lost = max(0, st.pairs_in - st.dropped - st.failed - self._received)
+        if lost:
+            log.warning(
+                "camera %s: at least %d pairs its process had read were lost with it",
+                self.name,
+                lost,
+            )
+            self._tally = (base, replace(report, statistics=replace(st, lost=st.lost + lost)))
 
     def _why_gone(self, code: int | None) -> str:
         """Why a process ended without its ``end``."""
@@ -399,6 +422,7 @@ class ProcessRunner:
     def _take(self, result: PairResult) -> None:
         with self._lock:
             self._unacked.append(self._generation)
+            self._received += 1
         assert self.deliver is not None, "ProcessRunner.deliver is set before start"
         self.deliver(result)
 

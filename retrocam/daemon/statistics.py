@@ -24,6 +24,10 @@ key                    life  meaning
 ``processed``          run   pairs detected and fused
 ``failed``             run   pairs whose processing raised
 ``markers``            run   markers in processed pairs
+``lost``               run   pairs a camera's process (``pipeline.camera_processes``) had read
+                             when it died, whose results never reached the daemon: at
+                             least this many, as pairs read after its last report (at
+                             most 0.25 s of them) are not known; 0 in the daemon's process
 ``since_open``         open  ``pairs``, ``timeouts``, ``unpaired``, ``dropped_frames``,
                              ``last_skew_ns``, ``max_abs_skew_ns`` of the current open
 ``clock``              open  how stamps are put on the host clock
@@ -74,6 +78,7 @@ class CameraStatistics:
     markers: int
     since_open: CameraStats
     clock: Mapping[str, Any] | None = None
+    lost: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         """The record as status JSON."""
@@ -89,6 +94,7 @@ class CameraStatistics:
             "processed": self.processed,
             "failed": self.failed,
             "markers": self.markers,
+            "lost": self.lost,
             "since_open": {
                 "pairs": o.pairs,
                 "timeouts": o.timeouts,
@@ -104,9 +110,10 @@ class CameraStatistics:
         """One line for the end-of-run log."""
         reconnects = f", {self.reconnects} reconnects" if self.reconnects else ""
         failed = f", {self.failed} failed" if self.failed else ""
+        lost = f", {self.lost} lost with a dead process" if self.lost else ""
         return (
             f"{self.pairs_in} pairs read, {self.processed} processed, {self.dropped} dropped, "
-            f"{self.unpaired} unpaired, {self.markers} markers{failed}{reconnects}"
+            f"{self.unpaired} unpaired, {self.markers} markers{failed}{lost}{reconnects}"
         )
 
 
