@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from retrocam.cli.status_cmd import render
 from retrocam.config import parse_config
 from retrocam.contract import STATUS_CAMERA_KEYS, result_json
 from retrocam.control import ControlError
@@ -212,6 +213,7 @@ def test_the_pairs_a_dead_process_held_are_counted_lost(caplog: pytest.LogCaptur
     assert st.lost >= 1
     assert st.lost == st.pairs_in - st.dropped - st.failed - len(out.results)
     assert run.status()["lost"] == st.lost
+    assert f"at least {st.lost} pairs lost with dead processes" in render(d.status())
     assert f"at least {st.lost} pairs its process had read were lost" in caplog.text
     assert f"{st.lost} lost with a dead process" in caplog.text  # the closing summary
 

@@ -44,6 +44,18 @@ def _clock(clock: dict[str, Any] | None) -> str:
     return ", ".join(parts)
 
 
+def _process(camera: dict[str, Any]) -> str:
+    """A camera's process (``pipeline.camera_processes``) once it has died at least once."""
+    proc = camera.get("process") or {}
+    lost = camera.get("lost") or 0
+    if not proc.get("restarts") and not lost:
+        return ""
+    return (
+        f"process {proc.get('pid')}, {proc.get('restarts', 0)} restarts, "
+        f"at least {lost} pairs lost with dead processes"
+    )
+
+
 def render(status: dict[str, Any]) -> str:
     """The status as a few lines of text."""
     lines = [f"retrocam daemon, up {status['uptime_s']:.0f} s, config {status['config']}"]
@@ -64,6 +76,9 @@ def render(status: dict[str, Any]) -> str:
         clock = _clock(c.get("clock"))
         if clock:
             lines.append(f"{'':<12} {clock}")
+        process = _process(c)
+        if process:
+            lines.append(f"{'':<12} {process}")
     for out, n in (status.get("output_errors") or {}).items():
         lines.append(f"output {out}: {n} failed writes")
     return "\n".join(lines)
