@@ -204,6 +204,16 @@ def _calibration_frames(sensor: str, frames: int, seed: int) -> list[tuple[float
     return rows
 
 
+#: chi-square(6)'s 99 % point: a calibrated covariance leaves 1 % of frames beyond it.
+CHI2_6_99 = 16.81
+
+
+def tail_share(rows: list[tuple[float, str, float]], name: str) -> float:
+    """The share of ``name``'s frames whose NEES is beyond chi-square(6)'s 99 % point."""
+    v = [n for _, s, n in rows if s == name]
+    return sum(1 for n in v if n > CHI2_6_99) / max(len(v), 1)
+
+
 def nees_table(sensor: str, rows: list[tuple[float, str, float]]) -> dict[tuple[str, float], float]:
     """Mean NEES per stream and distance bin, printed with the excluded frames."""
     print(f"\nNEES (6 dof, ideal 6) by distance, {sensor}:")
@@ -215,7 +225,10 @@ def nees_table(sensor: str, rows: list[tuple[float, str, float]]) -> dict[tuple[
             means[name, lo] = float(np.mean(v)) if v else math.nan
             cells.append(f"{lo}-{hi} m: {means[name, lo]:5.2f} (n={len(v)})")
         pooled = float(np.mean([n for _, s, n in rows if s == name]))
-        print(f"  {name:5s} " + "  ".join(cells) + f"  all: {pooled:.2f}")
+        beyond = tail_share(rows, name)
+        print(
+            f"  {name:5s} " + "  ".join(cells) + f"  all: {pooled:.2f}  beyond 99 %: {beyond:.0%}"
+        )
     left_out = {
         k: sum(1 for _, s, _ in rows if s == k)
         for k in ("missed", "wrong-rgb", "wrong-ir", "wrong-fused")
@@ -235,6 +248,13 @@ def test_nees_per_distance_bin(sensor: str) -> None:
             assert sum(1 for z, s, _ in rows if s == name and lo <= z < hi) >= 15, (name, lo)
     for key, value in means.items():
         assert 3.0 <= value <= 12.0, (key, value)
+    # The tail, 1 % when calibrated. Colour's is heavier, 8 % (D435) and 13 % (Kinect V2)
+    # of these frames: the edges refinement's halfway crossing errs with the pixel phase
+    # of a sharp edge, coherently along an edge parallel to the pixel grid, which the
+    # corner-noise model does not describe (docs/detection.md, "Colour's heavy tail").
+    # These bounds hold today's tail from growing; a fix of that error should lower them.
+    for name, bound in (("rgb", 0.20), ("ir", 0.10), ("fused", 0.20)):
+        assert tail_share(rows, name) <= bound, (name, tail_share(rows, name))
     # Frames left out are few: a missed marker or a wrong branch is rare at these tilts.
     assert sum(1 for _, s, _ in rows if s not in {"rgb", "ir", "fused"}) <= 0.03 * FRAMES
 
