@@ -77,6 +77,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from ..errors import ConfigError
+from ..recording.messages import typestore
 from ..result import PairResult
 from . import diagnostics, markers, messages, tf
 from .qos import Qos
@@ -136,6 +137,10 @@ class Ros2Topics:
         self.nonfinite_markers = 0
         #: Times a marker id found no ``marker_<id>/pose`` topic (``max_marker_topics`` reached).
         self.marker_topics_refused = 0
+        # rosbags' type store (the message classes and type hashes every publisher needs)
+        # is built here, at the output's start, not on the first result's way out: about
+        # 90 ms that would otherwise delay the first pair's messages.
+        typestore()
 
     def pub(self, topic: str, msgtype: str, qos: Qos = DATA_QOS) -> TopicPublisher:
         """The publisher of ``topic`` (declared the first time it is asked for)."""

@@ -127,6 +127,15 @@ def test_nothing_is_built_for_topics_without_subscribers(monkeypatch: pytest.Mon
     assert [p.topic for p in node.pubs.values() if p.sent] == ["/tf_static"]
 
 
+def test_the_type_store_is_built_at_the_start_not_on_the_first_results_way_out() -> None:
+    # Building it takes about 90 ms, which the first pair's messages would wait for.
+    from retrocam.recording import messages as recording_messages
+
+    recording_messages.typestore.cache_clear()
+    topics()
+    assert recording_messages.typestore.cache_info().currsize == 1
+
+
 def test_tf_static_is_sent_again_only_when_the_extrinsics_change() -> None:
     t, node = topics()
     first = a_result()
