@@ -42,6 +42,7 @@ import argparse
 import os
 import platform
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -96,6 +97,16 @@ def write_bag(path: Path, pairs: int) -> Path:
     return path
 
 
+def written(path: Path, pairs: int) -> Path:
+    """``write_bag`` under a temporary name, renamed to ``path`` once complete (so that a
+    run stopped midway leaves no half-written bag for ``--keep`` to reuse)."""
+    partial = path.with_name(path.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    write_bag(partial, pairs)
+    partial.rename(path)
+    return path
+
+
 def run(cmd: list[str]) -> tuple[float, float]:
     """CPU seconds (user + system) and wall seconds of one whole child process."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -142,7 +153,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         where = args.keep or Path(tmp)
         bag, short = (
-            path if path.exists() else write_bag(path, n)
+            path if path.exists() else written(path, n)
             for path, n in (
                 (where / f"realsense-{args.pairs}", args.pairs),
                 (where / "realsense-2", 2),

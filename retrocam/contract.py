@@ -86,7 +86,6 @@ STATUS_CAMERA_KEYS = (
     "processed",
     "failed",
     "markers",
-    "lost",
     "processing_error",
     "since_open",
     "latency_ms",
@@ -95,6 +94,7 @@ STATUS_CAMERA_KEYS = (
     "stages",
     "emitter",
     "clock",
+    "lost",
 )
 #: Keys of the whole daemon's status snapshot.
 STATUS_KEYS = ("time", "uptime_s", "config", "cameras", "outputs", "output_errors", "robot")

@@ -193,29 +193,76 @@ def test_a_live_cameras_process_that_dies_is_started_again(
         assert waits == ["0.2", "0.2"]
 
 
-def test_the_pairs_a_dead_process_held_are_counted_lost(caplog: pytest.LogCaptureFixture) -> None:
-    # A recording replayed as fast as detection goes keeps the process's lanes full, so a
-    # kill always catches pairs read and not yet delivered. A recording is not restarted.
+def _stalled(d: Daemon, camera: str) -> ProcessRunner:
+    """``camera``'s runner once two reports 0.3 s apart show the same pairs read."""
+    wait_for(lambda: camera in d.runners and d.runners[camera].status()["pairs_in"] > 0)
+    run = d.runners[camera]
+    assert isinstance(run, ProcessRunner) and run.pid is not None
+    seen: list[int] = []
+
+    def settled() -> bool:
+        seen.append(run.status()["pairs_in"])
+        time.sleep(0.3)
+        return len(seen) >= 2 and seen[-1] == seen[-2]
+
+    wait_for(settled, timeout=20)
+    return run
+
+
+def test_the_pairs_a_dead_process_held_are_counted_lost(
+    caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The daemon acknowledges nothing, so the process sends WINDOW results and then holds
+    # what it reads: a recording waits, so its lanes and its queue to the daemon fill and
+    # it stops reading. Killed then, all it held is lost, and its last report says how much.
+    from retrocam.daemon import process_runner
+    from retrocam.daemon.process_wire import WINDOW
+
+    monkeypatch.setattr(process_runner.ProcessRunner, "delivered", lambda self: None)
     caplog.set_level("INFO", logger="retrocam.daemon.daemon")  # the closing summary's
     out = Grey()
     looping = {"a": {**FAKE_CAMERAS["a"], "loop": True}}
     d = Daemon(config(looping), outputs=[out])
     with running(d, exit_status=1):
-        wait_for(lambda: "a" in d.runners and len(out.results) >= 20)
-        run = d.runners["a"]
-        assert isinstance(run, ProcessRunner) and run.pid is not None
-        wait_for(lambda: run.status()["pairs_in"] > len(out.results))  # a report is in
-        os.kill(run.pid, signal.SIGKILL)
+        run = _stalled(d, "a")
+        held = run.status()["pairs_in"]
+        os.kill(run.pid, signal.SIGKILL)  # type: ignore[arg-type]
         wait_for(lambda: run.state == "failed")
-    # Once the daemon has stopped, every result received has reached the output.
     st = d.statistics("a")
-    # What the last report (at most 0.25 s old) had read and not handed on.
-    assert st.lost >= 1
-    assert st.lost == st.pairs_in - st.dropped - st.failed - len(out.results)
+    assert len(out.results) == WINDOW  # what crossed before the acknowledgements ran out
+    assert st.pairs_in == held and st.dropped == st.failed == 0
+    assert st.lost == held - WINDOW >= WINDOW  # its queue to the daemon alone held WINDOW
     assert run.status()["lost"] == st.lost
-    assert f"at least {st.lost} pairs lost with dead processes" in render(d.status())
-    assert f"at least {st.lost} pairs its process had read were lost" in caplog.text
+    assert f"{st.lost} pairs lost with dead processes" in render(d.status())
+    assert f"{st.lost} pairs its process had read were lost with it" in caplog.text
     assert f"{st.lost} lost with a dead process" in caplog.text  # the closing summary
+
+
+def test_a_live_cameras_results_dropped_on_their_way_are_dropped_not_lost(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A live camera never waits: with no acknowledgements its process's queue to the
+    # daemon drops results, which count as dropped; what is lost with the process is
+    # only what it held, a few pairs, not everything read since the last result crossed.
+    from retrocam.daemon import process_runner
+    from retrocam.daemon.process_wire import WINDOW
+
+    monkeypatch.setattr(process_runner.ProcessRunner, "delivered", lambda self: None)
+    out = Grey()
+    d = Daemon(config({"live": LIVE}, daemon={"reconnect_initial_s": 0.2}), outputs=[out])
+    with running(d):
+        wait_for(lambda: "live" in d.runners and d.statistics("live").dropped >= 30)
+        run = d.runners["live"]
+        assert isinstance(run, ProcessRunner) and run.pid is not None
+        os.kill(run.pid, signal.SIGKILL)
+        wait_for(lambda: run.restarts == 1)
+        st = d.statistics("live")
+    assert len(out.results) >= WINDOW and st.dropped >= 30
+    # Held at most: one result waiting to be sent, WINDOW in the queue, one pair in each of
+    # the 2 detection workers, the lane's 4 (queue_size), and the 3 pairs at 10 fps that
+    # the queue may have dropped after the last report (0.25 s old). Counting the dropped
+    # as lost would give 30 or more.
+    assert 0 <= st.lost <= 1 + WINDOW + 2 + 4 + 3, st
 
 
 def test_a_hung_process_is_killed_and_started_again(monkeypatch: pytest.MonkeyPatch) -> None:

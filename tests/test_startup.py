@@ -83,17 +83,26 @@ def _threads_after_numpy(env: dict[str, str]) -> int:
         text=True,
         timeout=60,
         check=True,
-        env={k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"} | env,
+        env={k: v for k, v in os.environ.items() if k not in cli.BLAS_THREAD_VARIABLES} | env,
     )
     return int(done.stdout.strip())
 
 
-@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="OpenBLAS starts no pool on one core")
+def _openblas() -> bool:
+    blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]  # type: ignore[func-returns-value]
+    return "openblas" in str(blas.get("name", "")).lower()
+
+
+@pytest.mark.skipif(
+    len(os.sched_getaffinity(0)) < 2 or not _openblas(),
+    reason="OpenBLAS starts a pool only on two or more usable cores, and only OpenBLAS",
+)
 def test_the_command_line_keeps_numpys_blas_on_one_thread_unless_the_user_says() -> None:
     # OpenBLAS starts a thread per further core when numpy is imported; retrocam's small
     # matrices never use them, and starting them is most of a short command's fixed cost.
     assert _threads_after_numpy({}) == 1
     assert _threads_after_numpy({"OPENBLAS_NUM_THREADS": "2"}) == 2
+    assert _threads_after_numpy({"OMP_NUM_THREADS": "2"}) == 2  # OpenBLAS reads it too
 
 
 @pytest.mark.parametrize(

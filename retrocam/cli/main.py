@@ -23,9 +23,12 @@ from ..errors import RetrocamError
 #: filters), which OpenBLAS never splits across threads; its thread pool only
 #: costs the start of every process, about 0.19 s of CPU on a 2-core machine
 #: (``bench/replay_vs_naive.py``'s fixed cost went from 0.68 to 0.49 s).
-#: Set before anything imports numpy (nothing above does); a value the user set
-#: in the environment wins. The daemon's camera processes inherit it.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+#: Set before anything imports numpy (nothing above does). A thread count the user
+#: gave OpenBLAS in any of the variables it reads wins. The daemon's camera
+#: processes, and any program a command starts, inherit it.
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+if not any(os.environ.get(v) for v in BLAS_THREAD_VARIABLES):
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
 #: Every subcommand, in the order ``--help`` lists them: its name, the module of
 #: ``retrocam.cli`` that builds its arguments and runs it, and its one-line help.

@@ -52,7 +52,7 @@ def _process(camera: dict[str, Any]) -> str:
         return ""
     return (
         f"process {proc.get('pid')}, {proc.get('restarts', 0)} restarts, "
-        f"at least {lost} pairs lost with dead processes"
+        f"{lost} pairs lost with dead processes"
     )
 
 

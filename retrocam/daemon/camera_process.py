@@ -102,11 +102,19 @@ class ForwardOutputWithImages(ForwardOutput):
 
 
 def report(daemon: Any, camera: str) -> CameraReport:
-    """What this process tells the daemon about its camera, from its own daemon's view."""
+    """What this process tells the daemon about its camera, from its own daemon's view.
+
+    The results its forward output's queue discarded (a live camera's, when the daemon
+    acknowledged too slowly) count among the camera's ``dropped``: in the daemon they
+    are pairs that never arrived, and not lost with a process that dies.
+    """
     run = daemon.runners[camera]
-    return CameraReport(
-        daemon.camera_status(camera), daemon.statistics(camera), run.state, run.attempted
-    )
+    statistics = daemon.statistics(camera)
+    pipe = daemon.pipeline
+    forward = pipe.output_stats().get(ForwardOutput.name) if pipe is not None else None
+    if forward is not None and forward.dropped:
+        statistics = replace(statistics, dropped=statistics.dropped + forward.dropped)
+    return CameraReport(daemon.camera_status(camera), statistics, run.state, run.attempted)
 
 
 def child_config(config: Config, camera: str) -> Config:

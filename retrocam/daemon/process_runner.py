@@ -15,11 +15,12 @@ reconnect backoff, as a lost device is reopened; its counters carry on from
 the dead process's last report (at most 0.25 s old), and the restart counts as
 a reconnect. A
 recording is not restarted (it would replay from its start): its camera fails.
-Either way, the pairs the dead process had read whose results never arrived
-(in its lanes, in detection, or sent and not yet received) are counted as
-``lost``: its last report's pairs read, less those it dropped or failed and
-the results received from it. That is a lower bound: the pairs it read after
-its last report are not known.
+Either way, and for a process killed at a stop, the pairs the dead process
+had read whose results never arrived (in its lanes, in detection, in its
+queue to the daemon) are counted as ``lost``: its last report's pairs read,
+less those it dropped or failed and the results received from it. The report
+is at most 0.25 s old, so what the process read, dropped or failed after it
+is not in the count.
 
 The camera object given here is built but never opened: it answers what the
 daemon asks before starting (``can_wait``), and the process builds its own.
@@ -319,6 +320,7 @@ class ProcessRunner:
                     code = self._reap(ended)
                     if ended or self._stop.is_set():
                         if not ended:  # killed at the stop (``join``): it had had its chance
+                            self._count_lost()
                             self._set("stopped", f"its process exited ({_exit_text(code)})")
                         return
                     why = self._why_gone(code)
@@ -357,7 +359,7 @@ class ProcessRunner:
         lost = max(0, st.pairs_in - st.dropped - st.failed - self._received)
         if lost:
             log.warning(
-                "camera %s: at least %d pairs its process had read were lost with it",
+                "camera %s: %d pairs its process had read were lost with it (from its last report)",
                 self.name,
                 lost,
             )

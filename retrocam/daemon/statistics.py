@@ -20,14 +20,17 @@ key                    life  meaning
 ``dropped_frames``     run   frames the device or SDK reported lost
 ``device_errors``      run   reads that failed with a device error
 ``reconnects``         run   successful reopens after the first open
-``dropped``            run   pairs the camera's lane discarded because detection fell behind
+``dropped``            run   pairs the camera's lane discarded because detection fell behind,
+                             and, with ``pipeline.camera_processes``, results its process
+                             discarded because the hand-over to the daemon fell behind
 ``processed``          run   pairs detected and fused
 ``failed``             run   pairs whose processing raised
 ``markers``            run   markers in processed pairs
 ``lost``               run   pairs a camera's process (``pipeline.camera_processes``) had read
-                             when it died, whose results never reached the daemon: at
-                             least this many, as pairs read after its last report (at
-                             most 0.25 s of them) are not known; 0 in the daemon's process
+                             when it died, whose results never reached the daemon; counted
+                             from its last report, at most 0.25 s old, so what it read,
+                             dropped or failed after that report is not in the count; 0 in
+                             the daemon's process
 ``since_open``         open  ``pairs``, ``timeouts``, ``unpaired``, ``dropped_frames``,
                              ``last_skew_ns``, ``max_abs_skew_ns`` of the current open
 ``clock``              open  how stamps are put on the host clock

@@ -123,6 +123,7 @@ _VALUE_KEYS = (
     "device_errors",
     "reconnects",
     "failed",
+    "lost",
     "processing_error",
     "latency_ms",
     "detect_rgb_ms",

@@ -396,6 +396,7 @@ def cam_status(**kw: Any) -> dict[str, Any]:
         "failed": 0,
         "dropped": 0,
         "dropped_frames": 0,
+        "lost": 3,
         "processing_error": "",
         "latency_ms": {"p50": 12.0, "p90": 15.0, "p99": 20.0},
         "emitter": {"mode": "on", "laser_power_mw": 150.0},
@@ -432,6 +433,7 @@ def test_a_healthy_camera_is_ok_with_its_numbers() -> None:
     assert st.level == 0 and "30.0" in st.message
     assert values["latency_ms.p99"] == "20.0" and values["emitter.mode"] == "on"
     assert values["device.serial"] == "123456"
+    assert values["lost"] == "3"  # pairs lost with a camera's process that died
     assert msg.status[1].name == "retrocam: outputs" and msg.status[1].level == 0
 
 
