@@ -24,11 +24,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from retrocam.cli.status_cmd import render
+from retrocam.cli.status_cmd import FINAL_STATES, render
 from retrocam.config import parse_config
 from retrocam.contract import STATUS_CAMERA_KEYS, result_json
 from retrocam.control import ControlError
 from retrocam.daemon import Daemon
+from retrocam.daemon.camera_runner import FINAL
 from retrocam.daemon.process_runner import ProcessRunner
 from retrocam.daemon.process_wire import dumps, loads
 from retrocam.result import PairResult
@@ -234,6 +235,8 @@ def test_the_pairs_a_dead_process_held_are_counted_lost(
     assert st.lost == held - WINDOW >= WINDOW  # its queue to the daemon alone held WINDOW
     assert run.status()["lost"] == st.lost
     assert f"{st.lost} pairs lost with dead processes" in render(d.status())
+    assert f"last process {run.pid}, 0 restarts" in render(d.status())  # it failed
+    assert FINAL_STATES == FINAL
     assert f"{st.lost} pairs its process had read were lost with it" in caplog.text
     assert f"{st.lost} lost with a dead process" in caplog.text  # the closing summary
 

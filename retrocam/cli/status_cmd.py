@@ -44,14 +44,20 @@ def _clock(clock: dict[str, Any] | None) -> str:
     return ", ".join(parts)
 
 
+#: ``daemon.camera_runner.FINAL``, spelled out: this command does not import the daemon.
+FINAL_STATES = ("ended", "stopped", "failed")
+
+
 def _process(camera: dict[str, Any]) -> str:
     """A camera's process (``pipeline.camera_processes``) once it has died at least once."""
     proc = camera.get("process") or {}
     lost = camera.get("lost") or 0
     if not proc.get("restarts") and not lost:
         return ""
+    # A camera that failed or ended has no process any more: its pid is the last one's.
+    which = "last process" if camera.get("state") in FINAL_STATES else "process"
     return (
-        f"process {proc.get('pid')}, {proc.get('restarts', 0)} restarts, "
+        f"{which} {proc.get('pid')}, {proc.get('restarts', 0)} restarts, "
         f"{lost} pairs lost with dead processes"
     )
 
