@@ -134,6 +134,27 @@ def cpu_s(pids: list[int]) -> float:
     return total
 
 
+def latency_line(name: str, rate: float, dropped: int, ms: np.ndarray, with_max: bool) -> str:
+    """A camera's rate, drops and latency percentiles (``ms``, one per published result)."""
+    p50, p90, p99, top = np.percentile(ms, [50, 90, 99, 100]) if len(ms) else (float("nan"),) * 4
+    line = (
+        f"{name:8s} in {rate:5.1f} pairs/s, dropped {dropped}, "
+        f"latency pair in -> published p50 {p50:.1f} ms, p90 {p90:.1f} ms, p99 {p99:.1f} ms"
+    )
+    return line + (f", max {top:.1f} ms" if with_max else "")
+
+
+def stage_means_line(name: str, kept: list[StageTimes]) -> str | None:
+    """The mean of every ``StageTimes`` step over a camera's results (None without any)."""
+    if not kept:
+        return None
+    steps = ("queued_ms", "detect_color_ms", "detect_ir_ms", "process_ms", *StageTimes.STEPS)
+    means = ", ".join(
+        f"{s.removesuffix('_ms')} {np.mean([getattr(t, s) for t in kept]):.2f}" for s in steps
+    )
+    return f"{name:8s} ms per pair, mean: {means}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
@@ -249,21 +270,14 @@ def run(args: argparse.Namespace) -> None:
         pairs = stats1[name].pairs_in - stats0[name].pairs_in
         dropped = stats1[name].dropped - stats0[name].dropped
         ms = np.array(latency.ms.get(name, [])[base.get(name, 0) : end.get(name, 0)])
-        p50, p90, p99 = np.percentile(ms, [50, 90, 99]) if len(ms) else (float("nan"),) * 3
-        print(
-            f"{name:8s} in {pairs / wall:5.1f} pairs/s, dropped {dropped}, "
-            f"latency pair in -> published p50 {p50:.1f} ms, p90 {p90:.1f} ms, p99 {p99:.1f} ms, max {ms.max():.1f} ms"
-        )
+        print(latency_line(name, pairs / wall, dropped, ms, with_max=True))
     print(f"zenoh output queue: {out_dropped} results dropped")
-    steps = ("queued_ms", "detect_color_ms", "detect_ir_ms", "process_ms", *StageTimes.STEPS)
     for name in daemon.runners:
-        kept = latency.times.get(name, [])[base.get(name, 0) : end.get(name, 0)]
-        if kept:
-            means = ", ".join(
-                f"{s.removesuffix('_ms')} {np.mean([getattr(t, s) for t in kept]):.2f}"
-                for s in steps
-            )
-            print(f"{name:8s} ms per pair, mean: {means}")
+        means = stage_means_line(
+            name, latency.times.get(name, [])[base.get(name, 0) : end.get(name, 0)]
+        )
+        if means:
+            print(means)
     cpu = cpu1 - cpu0
     pairs = sum(stats1[n].pairs_in - stats0[n].pairs_in for n in stats1)
     print(f"CPU {cpu / wall:.2f} cores busy on average over the measured {wall:.0f} s")

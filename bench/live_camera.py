@@ -55,11 +55,16 @@ from typing import Any
 
 import numpy as np
 
-from bench.daemon_realtime import TimedZenoh, cpu_s, stat_cpu_s
+from bench.daemon_realtime import (
+    TimedZenoh,
+    cpu_s,
+    latency_line,
+    stage_means_line,
+    stat_cpu_s,
+)
 from retrocam.backends.base import Camera
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
-from retrocam.result import StageTimes
 from retrocam.transport.zenoh_config import ZenohOptions
 
 
@@ -230,25 +235,11 @@ def run(args: argparse.Namespace, sources: list[Source]) -> None:
         got = stats1[n].pairs_in - stats0[n].pairs_in
         pairs += got
         ms = np.array(latency.ms.get(n, [])[base[n] : end[n]])
-        p50, p90, p99 = np.percentile(ms, [50, 90, 99]) if len(ms) else (float("nan"),) * 3
-        print(
-            f"{n:8s} in {got / wall:5.1f} pairs/s, dropped {stats1[n].dropped - stats0[n].dropped}, "
-            f"latency pair in -> published p50 {p50:.1f} ms, p90 {p90:.1f} ms, p99 {p99:.1f} ms"
-        )
-        kept = latency.times.get(n, [])[base[n] : end[n]]
-        if kept:
-            steps = (
-                "queued_ms",
-                "detect_color_ms",
-                "detect_ir_ms",
-                "process_ms",
-                *StageTimes.STEPS,
-            )
-            means = ", ".join(
-                f"{s.removesuffix('_ms')} {np.mean([getattr(t, s) for t in kept]):.2f}"
-                for s in steps
-            )
-            print(f"{n:8s} ms per pair, mean: {means}")
+        dropped = stats1[n].dropped - stats0[n].dropped
+        print(latency_line(n, got / wall, dropped, ms, with_max=False))
+        means = stage_means_line(n, latency.times.get(n, [])[base[n] : end[n]])
+        if means:
+            print(means)
     per_thread = {n: v - threads0.get(n, 0.0) for n, v in threads1.items()}
     shown = sorted(per_thread.items(), key=lambda kv: -kv[1])
     print(
