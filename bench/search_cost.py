@@ -165,7 +165,7 @@ def run(proc: PairProcessor, pairs: list[FramePair]) -> Run:
         costs = proc.last_costs
         if costs is not None and proc.search is not None:
             for stream, cost in zip(("color", "ir"), costs, strict=True):
-                for step in ("prepare", "plan", "discovery", "locate", "finish"):
+                for step in ("prepare", "plan", "track", "discovery", "locate", "finish"):
                     key = f"{stream} {step}"
                     out.steps_ms[key] = out.steps_ms.get(key, 0.0) + getattr(cost, f"{step}_ms")
                 out.whole[stream] = out.whole.get(stream, 0) + (cost.how == "whole")

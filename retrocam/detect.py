@@ -509,38 +509,22 @@ class MarkerDetector:
         ids: NDArray[np.int64],
         camera: CameraModel | None = None,
         times: dict[str, float] | None = None,
+        *,
+        refined: bool = False,
     ) -> list[Detection]:
         """Detections from OpenCV's corners in the full image: the ``edges`` refinement on
         the full image, the ids filter, poses and covariances (``detect_image``'s last steps,
         shared with the search in regions of interest, ``retrocam/search``). ``times`` gains
-        ``refine_ms`` and ``pnp_ms`` (wall milliseconds) when given."""
+        ``refine_ms`` and ``pnp_ms`` (wall milliseconds) when given. ``refined`` True takes
+        ``corners`` as already refined (``refine``) and goes straight to the poses."""
         if len(ids) == 0:
             return []
         t0 = time.perf_counter()
-        if self.cfg.refinement == "edges":
-            # Edge levels must be linear in light: the raw IR image (16-bit, or 8-bit whose
-            # tone map or dot removal would bend or move its edges), colour's grey decoded.
-            linear = image if image.ndim == 2 else gray
-            modules = self._dictionary.markerSize + 2
-            # By stream, not by channels: colour decoded straight to grey (replay's
-            # ``color_decode: grey``) is gamma-encoded all the same.
-            gamma = COLOR_GAMMA if self.stream == "color" else 1.0
-            bits = (
-                np.stack([self._bits(int(i)) for i in np.asarray(ids).reshape(-1)])
-                if self.cfg.measure_edge_shift
-                else None
-            )
-            quads = refine_edges(
-                linear,
-                np.asarray(corners),
-                modules,
-                camera,
-                gamma=gamma,
-                edge_offset_px=self.cfg.edge_offset_px,
-                bits=bits,
-            )
-        else:
-            quads = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+        quads = (
+            np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+            if refined
+            else self.refine(image, gray, corners, ids, camera)
+        )
         t1 = time.perf_counter()
         out = []
         for quad, marker_id in zip(quads, np.asarray(ids).reshape(-1), strict=True):
@@ -554,9 +538,55 @@ class MarkerDetector:
                 Detection(mid, self.stream, pts, size if camera is not None else None, cands)
             )
         if times is not None:
-            times["refine_ms"] = times.get("refine_ms", 0.0) + (t1 - t0) * 1000.0
+            if not refined:
+                times["refine_ms"] = times.get("refine_ms", 0.0) + (t1 - t0) * 1000.0
             times["pnp_ms"] = times.get("pnp_ms", 0.0) + _ms_since(t1)
         return out
+
+    def refine(
+        self,
+        image: NDArray[Any],
+        gray: NDArray[np.uint8],
+        corners: FloatArray,
+        ids: NDArray[np.int64],
+        camera: CameraModel | None = None,
+    ) -> FloatArray:
+        """Corners ``(N, 4, 2)`` refined as configured: the ``edges`` refinement on the
+        full image, or ``corners`` as they are (OpenCV refined them already). A marker
+        whose ``edges`` refinement fails keeps the corners it came with."""
+        if self.cfg.refinement != "edges" or len(ids) == 0:
+            return np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+        # Edge levels must be linear in light: the raw IR image (16-bit, or 8-bit whose
+        # tone map or dot removal would bend or move its edges), colour's grey decoded.
+        linear = image if image.ndim == 2 else gray
+        modules = self._dictionary.markerSize + 2
+        # By stream, not by channels: colour decoded straight to grey (replay's
+        # ``color_decode: grey``) is gamma-encoded all the same.
+        gamma = COLOR_GAMMA if self.stream == "color" else 1.0
+        bits = (
+            np.stack([self._bits(int(i)) for i in np.asarray(ids).reshape(-1)])
+            if self.cfg.measure_edge_shift
+            else None
+        )
+        return refine_edges(
+            linear,
+            np.asarray(corners),
+            modules,
+            camera,
+            gamma=gamma,
+            edge_offset_px=self.cfg.edge_offset_px,
+            bits=bits,
+        )
+
+    @property
+    def modules(self) -> int:
+        """A marker's side in modules, border included (``markerSize + 2``)."""
+        return int(self._dictionary.markerSize) + 2
+
+    def cells(self, marker_id: int) -> NDArray[np.bool_]:
+        """Marker ``marker_id``'s ``modules x modules`` cells, border included, True where
+        white, in its own orientation (corner 0 at the top left)."""
+        return self._bits(marker_id)
 
     def _solutions(
         self,

@@ -185,13 +185,34 @@ def predicted_regions(
     return [r for _, r in regions_by_id(preds, T_stream_color, camera, padding_sigmas)]
 
 
-def regions_by_id(
+@dataclass(frozen=True, eq=False)
+class Projected:
+    """One predicted marker in a stream's image.
+
+    Attributes:
+        id: marker id.
+        corners: its predicted corners (4, 2), distorted pixels, OpenCV's order.
+        sigma_px: the largest standard deviation of a corner (pixels).
+        side_px: the predicted quad's mean side (pixels).
+        region: the crop to search it in, None when it gets none (too uncertain, or
+            leaving the view: see the module docstring).
+    """
+
+    id: int
+    corners: FloatArray
+    sigma_px: float
+    side_px: float
+    region: Region | None
+
+
+def project_predictions(
     preds: Iterable[Prediction],
     T_stream_color: Transform,
     camera: CameraModel,
     padding_sigmas: float,
-) -> list[tuple[int, Region]]:
-    """``predicted_regions`` with the id of the marker each region is for."""
+) -> list[Projected]:
+    """Every predicted marker with its corners in front of the camera, projected, with
+    the region it would be searched in."""
     out = []
     preds = list(preds)
     w, h = camera.size
@@ -210,15 +231,33 @@ def regions_by_id(
         sigma = math.sqrt(top)
         c = corners.tolist()
         side = _mean_side(c)
-        if not math.isfinite(sigma) or padding_sigmas * sigma > MAX_PAD_SIDES * max(side, 1.0):
-            continue  # too uncertain to be worth a region: left to discovery
+        region = None
         cx, cy = sum(xy[0] for xy in c) / 4.0, sum(xy[1] for xy in c) / 4.0
-        if not (0.0 <= cx < w and 0.0 <= cy < h):
-            continue  # leaving the view: OpenCV finds only whole markers
-        region = region_around(corners, padding_sigmas * sigma, camera.size)
-        if region is not None:
-            out.append((pred.id, region))
+        if (
+            math.isfinite(sigma)
+            # too uncertain to be worth a region: left to discovery
+            and padding_sigmas * sigma <= MAX_PAD_SIDES * max(side, 1.0)
+            # leaving the view: OpenCV finds only whole markers
+            and 0.0 <= cx < w
+            and 0.0 <= cy < h
+        ):
+            region = region_around(corners, padding_sigmas * sigma, camera.size)
+        out.append(Projected(pred.id, corners, sigma, side, region))
     return out
+
+
+def regions_by_id(
+    preds: Iterable[Prediction],
+    T_stream_color: Transform,
+    camera: CameraModel,
+    padding_sigmas: float,
+) -> list[tuple[int, Region]]:
+    """``predicted_regions`` with the id of the marker each region is for."""
+    return [
+        (p.id, p.region)
+        for p in project_predictions(preds, T_stream_color, camera, padding_sigmas)
+        if p.region is not None
+    ]
 
 
 def merge(regions: Sequence[Region]) -> list[Region]:

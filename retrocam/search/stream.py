@@ -6,9 +6,12 @@ OpenCV looks:
 - **whole** (``whole=True``, or nothing is predicted in this stream: the
   start, after every marker was lost): the full-frame detector, exactly as
   ``MarkerDetector.detect``;
-- **regions**: OpenCV in the crops around the predicted markers
-  (``roi.py``), plus, when ``discover`` is set, the regions a
-  reduced-resolution scan found (``discovery.py``), merged. A pair without a
+- **regions**: first, each marker predicted to a fraction of a module is
+  tracked in place (``track.py``: the refinement started from the prediction,
+  the cells read to confirm it); then OpenCV in the crops around the other
+  predicted markers (``roi.py``), plus, when ``discover`` is set, the regions a
+  reduced-resolution scan found (``discovery.py``) except those about a
+  marker tracked in place, merged. A pair without a
   scheduled scan gets one all the same when a predicted marker was not found
   in its region (it jumped, was hidden, the camera jerked), so that it is lost
   for this pair at most rather than until the next scheduled scan. When the merged
@@ -35,10 +38,11 @@ from numpy.typing import NDArray
 
 from ..detect import Detection, MarkerDetector
 from ..frames import Frame
-from ..geometry import Transform
+from ..geometry import FloatArray, Transform
 from .discovery import discover as discovery_scan
 from .predict import Prediction
-from .roi import Region, add_new, detect_in, merge, regions_by_id
+from .roi import Region, add_new, detect_in, merge, project_predictions
+from .track import can_track, track
 
 How = Literal["whole", "regions", "skipped"]
 
@@ -58,9 +62,11 @@ class StreamCost:
         finish_ms: the corner refinement, poses and covariances.
         wall_ms: the whole search, wall-clock.
         steps: wall milliseconds by ``StageTimes`` field: ``tone_map_ms``,
-            ``discovery_ms``, ``roi_detect_ms`` (OpenCV in the crops), ``refine_ms``,
-            ``pnp_ms``.
+            ``discovery_ms``, ``roi_detect_ms`` (tracking in place, and OpenCV in the
+            crops), ``refine_ms``, ``pnp_ms``.
         seen: the prepared 8-bit image the detector searched (None when skipped).
+        track_ms: refining and verifying the markers tracked in place (``track.py``).
+        tracked: the markers found in place, without OpenCV's search.
     """
 
     how: How = "skipped"
@@ -74,11 +80,20 @@ class StreamCost:
     wall_ms: float = 0.0
     steps: dict[str, float] = field(default_factory=dict)
     seen: NDArray[np.uint8] | None = field(default=None, repr=False)
+    track_ms: float = 0.0
+    tracked: int = 0
 
     @property
     def cpu_ms(self) -> float:
         """The search's CPU time."""
-        return self.prepare_ms + self.plan_ms + self.discovery_ms + self.locate_ms + self.finish_ms
+        return (
+            self.prepare_ms
+            + self.plan_ms
+            + self.track_ms
+            + self.discovery_ms
+            + self.locate_ms
+            + self.finish_ms
+        )
 
 
 def search_stream(
@@ -92,26 +107,38 @@ def search_stream(
     padding_sigmas: float,
     discovery_scale: float,
     max_area_fraction: float,
+    in_place: bool = True,
 ) -> tuple[list[Detection], StreamCost]:
-    """Detections in ``frame``; see the module docstring."""
+    """Detections in ``frame``; see the module docstring. ``in_place`` False searches
+    for every predicted marker in its region, tracked or not."""
     w0, c0 = time.perf_counter(), time.thread_time()
     emitter = frame.metadata.get("emitter_on")
     gray = detector.prepare(frame.image, None if emitter is None else bool(emitter))
     c1 = time.thread_time()
     steps = {"tone_map_ms": (time.perf_counter() - w0) * 1000.0}
-    discovery_ms = 0.0
+    discovery_ms = track_ms = 0.0
     regions = []
     expected: set[int] = set()
+    tracked, tracked_ids = np.empty((0, 4, 2)), np.empty(0, np.int64)
     if not whole:
-        by_id = regions_by_id(preds, T_stream_color, frame.model, padding_sigmas)
+        projected = project_predictions(preds, T_stream_color, frame.model, padding_sigmas)
+        if in_place and can_track(detector):
+            t0, tw = time.thread_time(), time.perf_counter()
+            tracked, tracked_ids = track(detector, frame.image, gray, frame.model, projected)
+            track_ms = (time.thread_time() - t0) * 1000.0
+            steps["roi_detect_ms"] = (time.perf_counter() - tw) * 1000.0
+        found = set(tracked_ids.tolist())
+        by_id = [(p.id, p.region) for p in projected if p.region is not None and p.id not in found]
         regions = [r for _, r in by_id]
         expected = {i for i, _ in by_id}
-        whole = not regions
+        whole = not regions and not found
 
     def scan() -> list[Region]:
         nonlocal discovery_ms
         d0, dw = time.thread_time(), time.perf_counter()
-        found = discovery_scan(detector, gray, discovery_scale)
+        found = [
+            r for r in discovery_scan(detector, gray, discovery_scale) if not _about(r, tracked)
+        ]
         discovery_ms += (time.thread_time() - d0) * 1000.0
         steps["discovery_ms"] = steps.get("discovery_ms", 0.0) + (time.perf_counter() - dw) * 1000.0
         return found
@@ -126,12 +153,15 @@ def search_stream(
     planned_scan_ms = discovery_ms
     if whole:
         corners, ids = detector.find_corners(gray)
+        tracked, tracked_ids = np.empty((0, 4, 2)), np.empty(0, np.int64)  # all found again
         how: How = "whole"
         fraction, count = 1.0, 0
     else:
         corners, ids = detect_in(detector, gray, regions)
         how, count = "regions", len(regions)
-        steps["roi_detect_ms"] = (time.perf_counter() - w2) * 1000.0
+        steps["roi_detect_ms"] = (
+            steps.get("roi_detect_ms", 0.0) + (time.perf_counter() - w2) * 1000.0
+        )
         if not discover and expected - set(ids.tolist()):
             # A predicted marker is not where it was expected (it jumped, was hidden, or the
             # camera jerked): scan now rather than lose it until the next scheduled scan.
@@ -140,20 +170,67 @@ def search_stream(
             corners, ids = add_new(corners, ids, *detect_in(detector, gray, more))
             steps["roi_detect_ms"] += (time.perf_counter() - w3) * 1000.0
             count += len(more)
-    c3 = time.thread_time()
-    dets = detector.finish(frame.image, gray, corners, ids, frame.model, steps)
+    c3, w4 = time.thread_time(), time.perf_counter()
+    refined = detector.refine(frame.image, gray, corners, ids, frame.model)
+    steps["refine_ms"] = steps.get("refine_ms", 0.0) + (time.perf_counter() - w4) * 1000.0
+    refined, ids = _without(refined, ids, tracked, tracked_ids, detector.modules)
+    dets = detector.finish(
+        frame.image,
+        gray,
+        np.concatenate([tracked, refined]),
+        np.concatenate([tracked_ids, ids]),
+        frame.model,
+        steps,
+        refined=True,
+    )
     c4 = time.thread_time()
     cost = StreamCost(
         how,
         count,
         fraction,
         (c1 - c0) * 1000.0,
-        max(0.0, (c2 - c1) * 1000.0 - planned_scan_ms),
+        max(0.0, (c2 - c1) * 1000.0 - planned_scan_ms - track_ms),
         discovery_ms,
         max(0.0, (c3 - c2) * 1000.0 - (discovery_ms - planned_scan_ms)),
         (c4 - c3) * 1000.0,
         (time.perf_counter() - w0) * 1000.0,
         steps,
         gray,
+        track_ms,
+        len(tracked_ids),
     )
     return dets, cost
+
+
+def _about(region: Region, quads: FloatArray) -> bool:
+    """True when ``region``'s centre lies within the bounding box of one of ``quads``: a
+    discovery scan's region around a marker already tracked in place."""
+    cx, cy = (region.x0 + region.x1 - 1) / 2.0, (region.y0 + region.y1 - 1) / 2.0
+    return any(
+        q[:, 0].min() <= cx <= q[:, 0].max() and q[:, 1].min() <= cy <= q[:, 1].max() for q in quads
+    )
+
+
+def _without(
+    corners: FloatArray,
+    ids: NDArray[np.int64],
+    tracked: FloatArray,
+    tracked_ids: NDArray[np.int64],
+    modules: int,
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """``corners``/``ids`` less the markers already tracked in place: the same id with
+    every corner within half a module of the tracked one's (a crop for another marker
+    can hold a tracked one whole)."""
+    if not len(tracked_ids) or not len(ids):
+        return corners, ids
+    keep = []
+    for k in range(len(ids)):
+        same = False
+        for j in range(len(tracked_ids)):
+            if ids[k] != tracked_ids[j]:
+                continue
+            module = float(np.linalg.norm(tracked[j][1] - tracked[j][0])) / modules
+            same = same or float(np.abs(corners[k] - tracked[j]).max()) <= 0.5 * module
+        if not same:
+            keep.append(k)
+    return corners[keep], ids[keep]

@@ -1,0 +1,159 @@
+"""Tracked markers found in place: the predicted quad refined and its cells read, no search.
+
+A marker whose corners are predicted to a fraction of a module needs no
+contour search to be found again. OpenCV's detector in a crop thresholds it
+at three window sizes, traces every contour, and warps and reads each
+candidate quad; all that only to hand the ``edges`` refinement corners that
+the prediction already gives as well. So ``track`` starts the refinement
+from the predicted corners and checks what it found:
+
+1. **Gate.** Only a marker predicted tightly enough: three standard deviations
+   of its worst corner within ``MAX_SIGMA_MODULES`` of a module (the
+   refinement looks for each edge's crossing within a module of the current
+   edge and takes the nearest, so a start half a module off could lock on to
+   the boundary between the border and a white bit); its modules at least
+   ``MIN_MODULE_PX`` across (below that OpenCV's own path is the safer); and
+   the quad with a module's margin wholly inside the image (the refinement
+   reads the white margin outside the border).
+2. **Refinement**, as for a marker OpenCV found (``MarkerDetector.refine``). A
+   marker whose refinement fails keeps its corners exactly, and is not taken;
+   nor is one whose corners moved further than ``MAX_MOVE_MODULES``.
+3. **Verification.** The cells are read at the refined corners (the mean of
+   nine points in the middle half of each cell, bilinear, on the prepared grey
+   image that OpenCV would decode) and classified at the midpoint of the
+   expected white and black cells' means. Every cell, border included, must
+   read as the marker's id has it, in the predicted orientation, and the white
+   cells must be at least ``MIN_CONTRAST`` grey levels brighter on average.
+   This is OpenCV's decoding without its error correction: a marker with a
+   bit hidden or a glare on it fails, and is searched for by OpenCV as before.
+
+A marker that fails any step is left to the search in its region
+(``roi.detect_in``): tracking changes the cost of finding a marker, not
+whether it is found. What it changes in the corners is only where the
+refinement starts: from OpenCV's corners (inside the edge by the blur) or from
+the prediction; both converge on the same edges (measured in
+docs/detection.md).
+
+Only under the ``edges`` refinement (the default; under the others OpenCV's
+corners are the result) and not for inverted markers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from functools import lru_cache
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ..camera_model import CameraModel
+from ..detect import MarkerDetector
+from ..geometry import FloatArray
+from .roi import Projected
+
+#: A marker is tracked only if three sigmas of its predicted corners lie within this
+#: fraction of a module (see the module docstring).
+MAX_SIGMA_MODULES = 0.6
+#: ... and its modules are at least this many pixels across.
+MIN_MODULE_PX = 4.0
+#: A refined corner further than this fraction of a module from the predicted one
+#: means the refinement locked on to something else.
+MAX_MOVE_MODULES = 0.5
+#: The verified cells' white minus black mean, in grey levels of the prepared image.
+MIN_CONTRAST = 16.0
+#: Where a cell is read, in modules from its centre along each axis (3 x 3 points).
+_OFFSETS = (-0.25, 0.0, 0.25)
+
+
+def can_track(detector: MarkerDetector) -> bool:
+    """Whether ``detector``'s configuration allows tracking in place."""
+    return detector.cfg.refinement == "edges" and not detector.cfg.inverted
+
+
+def _gated(p: Projected, modules: int, size: tuple[int, int]) -> bool:
+    module = p.side_px / modules
+    if not (module >= MIN_MODULE_PX and 3.0 * p.sigma_px <= MAX_SIGMA_MODULES * module):
+        return False
+    w, h = size
+    xs, ys = p.corners[:, 0], p.corners[:, 1]
+    return bool(
+        xs.min() >= module
+        and ys.min() >= module
+        and xs.max() < w - module
+        and ys.max() < h - module
+    )
+
+
+@lru_cache(maxsize=4)
+def _grid(modules: int) -> FloatArray:
+    """Sample points in marker-grid coordinates (0..modules), ``(modules, modules, 9, 2)``
+    as (x, y): nine per cell around its centre."""
+    cell = np.arange(modules) + 0.5
+    off = np.array([(dx, dy) for dy in _OFFSETS for dx in _OFFSETS])
+    xy = np.stack(np.meshgrid(cell, cell), axis=-1)  # (rows, cols, 2): x = column
+    return xy[:, :, None, :] + off[None, None]
+
+
+def read_cells(gray: NDArray[np.uint8], quad: FloatArray, modules: int) -> FloatArray | None:
+    """Each cell's mean grey level ``(modules, modules)`` (row 0 along corners 0-1), read
+    through the homography of ``quad``; None when a sample point falls off the image."""
+    n = float(modules)
+    src = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]], dtype=np.float32)
+    H = cv2.getPerspectiveTransform(src, np.asarray(quad, dtype=np.float32))
+    g = _grid(modules).reshape(-1, 2)
+    pts = g @ H[:2, :2].T + H[:2, 2]
+    pts /= (g @ H[2, :2] + H[2, 2])[:, None]
+    h, w = gray.shape[:2]
+    if pts.min() < 0.0 or pts[:, 0].max() > w - 1 or pts[:, 1].max() > h - 1:
+        return None
+    mx = pts[:, 0].astype(np.float32).reshape(-1, 9)
+    my = pts[:, 1].astype(np.float32).reshape(-1, 9)
+    values = cv2.remap(gray, mx, my, cv2.INTER_LINEAR).astype(np.float64)
+    return np.asarray(values.mean(axis=1).reshape(modules, modules))
+
+
+def verified(cells: FloatArray, expected: NDArray[np.bool_]) -> bool:
+    """True when every cell reads as ``expected`` (True: white) at the midpoint of the
+    white and black cells' means, and they differ by ``MIN_CONTRAST`` or more."""
+    if cells.shape != expected.shape or expected.all() or not expected.any():
+        return False
+    white, black = float(cells[expected].mean()), float(cells[~expected].mean())
+    if white - black < MIN_CONTRAST:
+        return False
+    return bool(np.array_equal(cells > 0.5 * (white + black), expected))
+
+
+def track(
+    detector: MarkerDetector,
+    image: NDArray[np.generic],
+    gray: NDArray[np.uint8],
+    camera: CameraModel,
+    projected: Sequence[Projected],
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """Refined corners ``(N, 4, 2)`` and ids ``(N,)`` of the predicted markers found in
+    place (see the module docstring), each id at most once; the others are the caller's
+    to search for."""
+    modules = detector.modules
+    tries = [p for p in projected if _gated(p, modules, camera.size)]
+    if not tries:
+        return np.empty((0, 4, 2)), np.empty(0, np.int64)
+    start = np.stack([p.corners for p in tries])
+    ids = np.array([p.id for p in tries], dtype=np.int64)
+    quads = detector.refine(image, gray, start, ids, camera)
+    keep: list[int] = []
+    done: set[int] = set()
+    # One quad per id: a marker can be predicted twice (``guide: ir_first`` predicts each of
+    # an IR detection's pose candidates), the tighter prediction tried first.
+    for k in sorted(range(len(tries)), key=lambda k: tries[k].sigma_px):
+        p = tries[k]
+        if p.id in done:
+            continue
+        moved = float(np.abs(quads[k] - start[k]).max())
+        if moved == 0.0 or moved > MAX_MOVE_MODULES * p.side_px / modules:
+            continue  # the refinement failed, or found another edge
+        cells = read_cells(gray, quads[k], modules)
+        if cells is not None and verified(cells, detector.cells(p.id)):
+            keep.append(k)
+            done.add(p.id)
+    return quads[keep], ids[keep]

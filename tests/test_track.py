@@ -1,0 +1,220 @@
+"""Tracking in place (retrocam/search/track.py): predicted markers refined and verified
+without OpenCV's search, and every way a prediction can be wrong left to that search.
+
+The pairs are bench/search_cost.py's simulated D435 sequence; predictions are made
+from its ground truth, so what each test feeds the search is known exactly. Where
+a marker is left to OpenCV, its corners are compared with those of the search
+without tracking to 1e-3 px: the crops differ (OpenCV's corners in a crop agree
+with the whole image's to that, tests/test_search.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from bench.search_cost import moving_sequence, processors
+from retrocam.detect import Detection, MarkerDetector, marker_object_points
+from retrocam.dictionary import load_dictionary
+from retrocam.frames import FramePair
+from retrocam.geometry import Transform
+from retrocam.search import Prediction
+from retrocam.search.stream import StreamCost, search_stream
+from retrocam.search.track import MAX_SIGMA_MODULES, can_track, read_cells, verified
+
+#: A prediction as good as the tracker's for a marker at rest: 1 mm and 0.2 degrees.
+TIGHT = np.diag([1e-3**2] * 3 + [np.radians(0.2) ** 2] * 3)
+
+
+@pytest.fixture(scope="module")
+def pairs() -> list[FramePair]:
+    return moving_sequence("d435", 12, seed=5)
+
+
+@pytest.fixture(scope="module")
+def detectors() -> dict[str, MarkerDetector]:
+    full = processors()["full"]
+    return {"color": full.color, "ir": full.ir}
+
+
+def _predictions(pair: FramePair, cov: np.ndarray = TIGHT) -> list[Prediction]:
+    return [Prediction(t.id, t.size_m, t.T_color_marker, cov, 1 / 30) for t in pair.truth]
+
+
+def _search(
+    det: MarkerDetector, pair: FramePair, preds: list[Prediction], in_place: bool = True
+) -> tuple[list[Detection], StreamCost]:
+    ir = det.stream == "ir"
+    return search_stream(
+        det,
+        pair.ir if ir else pair.color,
+        preds,
+        pair.T_color_ir.inverse() if ir else Transform.identity(),
+        whole=False,
+        discover=False,
+        padding_sigmas=3.0,
+        discovery_scale=0.5,
+        max_area_fraction=0.5,
+        in_place=in_place,
+    )
+
+
+def _by_id(dets: list[Detection]) -> dict[int, np.ndarray]:
+    return {d.id: d.corners_px for d in dets}
+
+
+@pytest.mark.parametrize("stream", ["color", "ir"])
+def test_tracked_corners_are_those_of_the_search(
+    pairs: list[FramePair], detectors: dict[str, MarkerDetector], stream: str
+) -> None:
+    # The same markers, and corners within 0.05 px of those that OpenCV's corners lead
+    # to: only the refinement's starting point differs, and it converges on the same
+    # edges (measured: 0.008 px median, 0.031 px at most, on this sequence).
+    det = detectors[stream]
+    tracked = compared = 0
+    for pair in pairs[2::3]:
+        preds = _predictions(pair)
+        got, cost = _search(det, pair, preds)
+        want, _ = _search(det, pair, preds, in_place=False)
+        assert sorted(_by_id(got)) == sorted(_by_id(want))
+        for marker_id, corners in _by_id(want).items():
+            np.testing.assert_allclose(_by_id(got)[marker_id], corners, atol=0.05)
+            compared += 1
+        tracked += cost.tracked
+    assert compared >= 6
+    assert tracked == compared  # every marker of these pairs was tracked in place
+
+
+def test_a_swapped_id_is_not_taken(
+    pairs: list[FramePair], detectors: dict[str, MarkerDetector]
+) -> None:
+    # Markers 7 and 3 (both 15 cm) each predicted where the other is: the cells read at
+    # each place are the other marker's, so neither is taken in place, and OpenCV's
+    # search in the regions finds both under their own ids.
+    det = detectors["color"]
+    pair = pairs[2]
+    truth = {t.id: t for t in pair.truth}
+    assert truth[7].size_m == truth[3].size_m
+    swapped = [
+        Prediction(3, 0.15, truth[7].T_color_marker, TIGHT, 1 / 30),
+        Prediction(7, 0.15, truth[3].T_color_marker, TIGHT, 1 / 30),
+    ]
+    got, cost = _search(det, pair, swapped)
+    want, _ = _search(det, pair, _predictions(pair), in_place=False)
+    assert cost.tracked == 0
+    assert set(_by_id(got)) == {3, 7}
+    for marker_id in (3, 7):
+        np.testing.assert_allclose(_by_id(got)[marker_id], _by_id(want)[marker_id], atol=1e-3)
+
+
+def test_a_prediction_a_module_off_is_left_to_the_search(
+    pairs: list[FramePair], detectors: dict[str, MarkerDetector]
+) -> None:
+    # Marker 7 predicted 0.8 of a module to the side, with a covariance that claims it is
+    # good to 1 mm: the refinement either moves its corners further than half a module
+    # or locks on to a wrong boundary that its cells then refute. OpenCV finds it.
+    det = detectors["color"]
+    pair = pairs[2]
+    (seven,) = [t for t in pair.truth if t.id == 7]
+    module_m = seven.size_m / det.modules
+    for dx in (0.8 * module_m, -0.8 * module_m):
+        off = Transform(seven.T_color_marker.R, seven.T_color_marker.t + np.array([dx, 0.0, 0.0]))
+        got, cost = _search(det, pair, [Prediction(7, seven.size_m, off, TIGHT, 1 / 30)])
+        want, _ = _search(det, pair, _predictions(pair), in_place=False)
+        assert cost.tracked == 0
+        np.testing.assert_allclose(_by_id(got)[7], _by_id(want)[7], atol=1e-3)
+
+
+def test_a_loose_prediction_is_searched_for(
+    pairs: list[FramePair], detectors: dict[str, MarkerDetector]
+) -> None:
+    # Three sigmas of 1.2 modules (past MAX_SIGMA_MODULES): not even tried in place.
+    det = detectors["color"]
+    pair = pairs[2]
+    module_m = 0.15 / det.modules
+    sigma = 1.2 * module_m / 3.0
+    assert 3.0 * sigma / module_m > MAX_SIGMA_MODULES
+    loose = np.diag([sigma**2] * 3 + [np.radians(0.2) ** 2] * 3)
+    got, cost = _search(det, pair, _predictions(pair, loose))
+    assert cost.tracked == 0
+    assert {7, 3} <= set(_by_id(got))
+
+
+def _hide_a_white_bit(pair: FramePair, det: MarkerDetector, marker_id: int) -> FramePair:
+    """``pair`` with one white bit of ``marker_id`` painted black in the colour image."""
+    (truth,) = [t for t in pair.truth if t.id == marker_id]
+    corners = pair.color.model.project(truth.T_color_marker @ marker_object_points(truth.size_m))
+    n = float(det.modules)
+    square = np.array([[0, 0], [n, 0], [n, n], [0, n]], dtype=np.float32)
+    H = cv2.getPerspectiveTransform(square, corners.astype(np.float32))
+    rows, cols = np.nonzero(det.cells(marker_id))
+    r, c = int(rows[0]), int(cols[0])
+    cell = np.array([[[c, r], [c + 1, r], [c + 1, r + 1], [c, r + 1]]], dtype=np.float32)
+    quad = cv2.perspectiveTransform(cell, H)[0]
+    image = pair.color.image.copy()
+    cv2.fillConvexPoly(image, np.round(quad * 16).astype(np.int32), (20, 20, 20), cv2.LINE_AA, 4)
+    return replace(pair, color=replace(pair.color, image=image))
+
+
+def test_a_hidden_bit_is_left_to_the_search(
+    pairs: list[FramePair], detectors: dict[str, MarkerDetector]
+) -> None:
+    # One white bit of marker 7 covered: its cells no longer read as id 7, so it is not
+    # taken in place; whatever OpenCV's search makes of it (its error correction may
+    # still decode it) is what the search without tracking gives.
+    det = detectors["color"]
+    pair = _hide_a_white_bit(pairs[2], det, 7)
+    got, cost = _search(det, pair, _predictions(pair))
+    want, _ = _search(det, pair, _predictions(pair), in_place=False)
+    assert cost.tracked == 1  # marker 3 only
+    assert sorted(_by_id(got)) == sorted(_by_id(want))
+    if 7 in _by_id(want):
+        np.testing.assert_allclose(_by_id(got)[7], _by_id(want)[7], atol=1e-3)
+
+
+def test_a_marker_predicted_twice_is_found_once(
+    pairs: list[FramePair], detectors: dict[str, MarkerDetector]
+) -> None:
+    # guide ir_first predicts each of an IR detection's pose candidates: one detection per id.
+    for det in detectors.values():
+        pair = pairs[5]
+        preds = _predictions(pair)
+        got, cost = _search(det, pair, preds + preds)
+        assert sorted(d.id for d in got) == sorted({d.id for d in got})
+        assert cost.tracked == len(got) >= 2
+
+
+def test_cells_verify_only_the_marker_they_show() -> None:
+    expected = np.zeros((6, 6), dtype=bool)
+    expected[2, 3] = expected[3, 1] = expected[4, 4] = True
+    cells = np.where(expected, 200.0, 30.0)
+    assert verified(cells, expected)
+    flipped = cells.copy()
+    flipped[2, 3] = 30.0
+    assert not verified(flipped, expected)
+    border = cells.copy()
+    border[0, 2] = 200.0  # a white cell on the black border
+    assert not verified(border, expected)
+    assert not verified(np.where(expected, 40.0, 30.0), expected)  # 10 levels: no contrast
+    assert not verified(cells, np.ones((6, 6), dtype=bool))  # nothing black to compare with
+    assert not verified(cells[:5, :5], expected)  # another dictionary's size
+
+
+def test_cells_off_the_image_are_not_read() -> None:
+    gray = np.full((100, 100), 128, dtype=np.uint8)
+    inside = np.array([[10.0, 10.0], [70.0, 10.0], [70.0, 70.0], [10.0, 70.0]])
+    cells = read_cells(gray, inside, 6)
+    assert cells is not None and cells.shape == (6, 6)
+    np.testing.assert_allclose(cells, 128.0)
+    assert read_cells(gray, inside + np.array([40.0, 0.0]), 6) is None
+
+
+def test_only_the_edges_refinement_tracks_in_place(detectors: dict[str, MarkerDetector]) -> None:
+    det = detectors["color"]
+    assert can_track(det)
+    for cfg in (replace(det.cfg, refinement="subpix"), replace(det.cfg, inverted=True)):
+        other = MarkerDetector(load_dictionary("DICT_4X4_50"), det.markers, cfg, stream="color")
+        assert not can_track(other)
