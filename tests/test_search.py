@@ -95,8 +95,9 @@ def test_pose_error_within_five_percent_of_full(
     runs: dict[str, Run], pairs: list[FramePair], mode: str
 ) -> None:
     # RMS fused error against ground truth over the markers both modes found: the crops'
-    # corners are a full search's (to 1e-4 px, see below), so poses agree but for the
-    # markers one mode found and the other did not.
+    # corners are a full search's (to 1e-3 px, see below; within 0.05 px for a marker
+    # tracked in place, tests/test_track.py), so poses agree but for the markers one mode
+    # found and the other did not.
     t_roi, r_roi, n_roi = pose_errors(runs[mode], runs["full"], pairs)
     t_full, r_full, n_full = pose_errors(runs["full"], runs[mode], pairs)
     print(

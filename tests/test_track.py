@@ -11,6 +11,7 @@ with the whole image's to that, tests/test_search.py).
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -218,3 +219,29 @@ def test_only_the_edges_refinement_tracks_in_place(detectors: dict[str, MarkerDe
     for cfg in (replace(det.cfg, refinement="subpix"), replace(det.cfg, inverted=True)):
         other = MarkerDetector(load_dictionary("DICT_4X4_50"), det.markers, cfg, stream="color")
         assert not can_track(other)
+
+
+def test_in_place_false_searches_for_every_marker(pairs: list[FramePair]) -> None:
+    # detection.search.in_place: false is the search as it was: OpenCV in every region.
+    from retrocam.config import parse_config
+    from retrocam.pipeline.processor import PairProcessor
+    from retrocam.search import SearchConfig
+
+    data = {
+        "cameras": {"a": {"backend": "synthetic"}},
+        "detection": {"search": {"in_place": False}},
+    }
+    cfg = parse_config(data, "test", Path.cwd())
+    assert cfg.detection.search.in_place is False
+    full = processors()["full"]
+    tracked = {}
+    for in_place in (True, False):
+        proc = PairProcessor(full.color, full.ir, search=SearchConfig(in_place=in_place))
+        count = 0
+        for pair in pairs[:8]:
+            proc.process(pair)
+            assert proc.last_costs is not None
+            count += sum(c.tracked for c in proc.last_costs)
+        tracked[in_place] = count
+    assert tracked[False] == 0
+    assert tracked[True] >= 8  # two markers in both streams once they are predicted

@@ -132,6 +132,7 @@ class PairSearch:
             padding_sigmas=c.padding_sigmas,
             discovery_scale=c.discovery_scale,
             max_area_fraction=c.max_area_fraction,
+            in_place=c.in_place,
         )
 
     def detect(

@@ -22,6 +22,14 @@ class SearchConfig:
             "reduced-resolution discovery scans; full: the whole of every image, every pair"
         },
     )
+    in_place: bool = field(
+        default=True,
+        metadata={
+            "doc": "roi: a marker predicted to a fraction of a module is refined where it is "
+            "predicted and confirmed by reading its cells, without OpenCV's search (false: "
+            "every predicted marker is searched for in its region)",
+        },
+    )
     discovery_every: int = field(
         default=2,
         metadata={
