@@ -38,8 +38,11 @@ class StageTimes:
             It happens on the camera's thread, before ``queued_ms``.
         tone_map_ms: IR's tone map and dot suppression (and colour's grey conversion).
         discovery_ms: scans of whole images for markers not yet tracked, both streams.
-        roi_detect_ms: detection inside predicted regions of interest, both streams.
-        refine_ms: corner refinement (``edges``), both streams.
+        roi_detect_ms: detection inside predicted regions of interest, both streams:
+            markers tracked in place (their refinement and cells included), then
+            OpenCV in the crops.
+        refine_ms: corner refinement (``edges``) of the markers OpenCV found, both
+            streams.
         pnp_ms: poses and their covariances, both streams.
         stages_ms: the camera's stage chain (the tracker by default), on its
             delivery thread after fusion.

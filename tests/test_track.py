@@ -17,14 +17,18 @@ import cv2
 import numpy as np
 import pytest
 
-from bench.search_cost import moving_sequence, processors
-from retrocam.detect import Detection, MarkerDetector, marker_object_points
+from bench.search_cost import DICT, moving_sequence, processors, scene_at
+from retrocam.detect import Detection, MarkerDetector, MarkersConfig, marker_object_points
 from retrocam.dictionary import load_dictionary
-from retrocam.frames import FramePair
+from retrocam.frame_ids import optical_frame
+from retrocam.frames import Frame, FramePair, MarkerTruth
 from retrocam.geometry import Transform
 from retrocam.search import Prediction
 from retrocam.search.stream import StreamCost, search_stream
 from retrocam.search.track import MAX_SIGMA_MODULES, can_track, read_cells, verified
+from retrocam.sim.imaging import COLOR_OPTICS, D435_IR_OPTICS, render_color, render_ir
+from retrocam.sim.scene import facing
+from retrocam.sim.sensors import preset
 
 #: A prediction as good as the tracker's for a marker at rest: 1 mm and 0.2 degrees.
 TIGHT = np.diag([1e-3**2] * 3 + [np.radians(0.2) ** 2] * 3)
@@ -245,3 +249,99 @@ def test_in_place_false_searches_for_every_marker(pairs: list[FramePair]) -> Non
         tracked[in_place] = count
     assert tracked[False] == 0
     assert tracked[True] >= 8  # two markers in both streams once they are predicted
+
+
+def _scene_pair(truth: tuple[MarkerTruth, ...], k: int, psf_px: float | None = None) -> FramePair:
+    """A simulated D435 pair of ``truth`` (pair ``k`` of a 30 fps sequence), with both
+    streams' lens blur set to ``psf_px`` (sigma, pixels) when given."""
+    p = preset("d435")
+    rng = np.random.default_rng(5 + k)
+    stamp = 1_700_000_000_000_000_000 + round(k * 1e9 / 30)
+    co, io = COLOR_OPTICS, D435_IR_OPTICS
+    if psf_px is not None:
+        co, io = replace(co, psf_sigma_px=psf_px), replace(io, psf_sigma_px=psf_px)
+    color_image = render_color(p, truth, DICT, rng, 5, co)
+    color = Frame(color_image, stamp, stamp, k, p.color, optical_frame("cam", "color"))
+    ir_image = render_ir(p, truth, DICT, rng, False, 5, io)
+    ir = Frame(ir_image, stamp + p.skew_ns, stamp, k, p.ir, optical_frame("cam", "ir"))
+    return FramePair(color, ir, p.T_color_ir, "cam", k, truth)
+
+
+def _sized(sizes: dict[int, float]) -> dict[str, MarkerDetector]:
+    d, m = load_dictionary(DICT), MarkersConfig(sizes_m=sizes)
+    return {s: MarkerDetector(d, m, stream=s) for s in ("color", "ir")}
+
+
+def test_a_new_marker_beside_a_tracked_one_is_found() -> None:
+    # Marker 7 (20 cm, turned 45 degrees about its normal) stands still and is tracked in
+    # place; a 5 cm marker appears at pair 4 beside one of its sides, inside its bounding
+    # box. The discovery scan's region for it is about another id, so it is searched:
+    # found from the pair its scan is due, as without tracking.
+    from retrocam.pipeline.processor import PairProcessor
+    from retrocam.search import SearchConfig
+
+    big = MarkerTruth(7, facing((0.0, 0.0, 0.8)) @ Transform.from_euler_xyz((0, 0, 0.785)), 0.20)
+    small = MarkerTruth(11, facing((0.105, 0.105, 0.8)), 0.05)
+    pairs = [_scene_pair((big,) if k < 4 else (big, small), k) for k in range(10)]
+    det = _sized({7: 0.20, 11: 0.05})
+    found: dict[bool, list[set[int]]] = {}
+    for in_place in (True, False):
+        proc = PairProcessor(det["color"], det["ir"], search=SearchConfig(in_place=in_place))
+        found[in_place] = []
+        for pair in pairs:
+            result = proc.process(pair)
+            found[in_place].append({d.id for d in result.color} | {d.id for d in result.ir})
+            assert proc.last_costs is not None
+            if in_place and pair.seq >= 2:
+                assert proc.last_costs[0].tracked >= 1  # marker 7, in colour
+    assert found[True] == found[False]
+    assert all(ids == {7, 11} for ids in found[True][5:])
+
+
+def test_two_copies_of_an_id_are_two_markers() -> None:
+    # Two copies of marker 7, each predicted (guide ir_first predicts from each of IR's
+    # detections): each is tracked in place, neither hides the other.
+    a = MarkerTruth(7, facing((-0.15, 0.0, 0.8)), 0.12)
+    b = MarkerTruth(7, facing((0.25, 0.05, 0.9)), 0.12)
+    pair = _scene_pair((a, b), 0)
+    det = _sized({7: 0.12})
+    preds = [Prediction(t.id, t.size_m, t.T_color_marker, TIGHT, 1 / 30) for t in (a, b)]
+    for stream in ("color", "ir"):
+        got, cost = _search(det[stream], pair, preds)
+        want, _ = _search(det[stream], pair, preds, in_place=False)
+        assert cost.tracked == 2
+        xs = sorted(float(d.corners_px[:, 0].mean()) for d in got)
+        assert len(xs) == 2 and xs[1] - xs[0] > 50.0
+        np.testing.assert_allclose(
+            xs, sorted(float(d.corners_px[:, 0].mean()) for d in want), atol=0.05
+        )
+
+
+def test_a_blurred_marker_is_taken_only_where_the_refinement_settles() -> None:
+    # A blurred IR image (lens blur sigma 2 px, 7 px modules) and starts up to 0.6 of a
+    # module off: a start far off leaves one refinement short of the edges by tenths of
+    # a pixel, so such a marker is refined again and taken only if it settles. Whatever
+    # is taken is no further from the true corners than the search's own result, plus
+    # 0.05 px (the refinement's noise on these renders).
+    det = _sized({23: 0.10})["ir"]
+    pair = _scene_pair(scene_at(11 / 30), 11, psf_px=2.0)
+    T_ir_color = pair.T_color_ir.inverse()
+    taken = 0
+    for t in pair.truth:
+        true_px = pair.ir.model.project(
+            T_ir_color @ t.T_color_marker @ marker_object_points(t.size_m)
+        )
+        ref = _by_id(
+            _search(det, pair, [Prediction(t.id, t.size_m, t.T_color_marker, TIGHT, 0)], False)[0]
+        )
+        if t.id not in ref:
+            continue
+        ref_err = float(np.abs(ref[t.id] - true_px).max())
+        for frac in np.linspace(-0.6, 0.6, 13):
+            shift = t.T_color_marker.R @ np.array([frac * t.size_m / det.modules, 0.0, 0.0])
+            T = Transform(t.T_color_marker.R, t.T_color_marker.t + shift)
+            got, cost = _search(det, pair, [Prediction(t.id, t.size_m, T, TIGHT, 0)])
+            if cost.tracked:
+                taken += 1
+                assert float(np.abs(_by_id(got)[t.id] - true_px).max()) <= ref_err + 0.05, frac
+    assert taken >= 2  # the exact starts, at least (3 of 26 on this render)

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..detect import MarkerDetector
+from ..geometry import FloatArray
 from .roi import Region, region_around
 
 #: Extra padding (full-resolution pixels) for corners found at reduced scale: a
@@ -56,6 +57,14 @@ def scan_windows(detector: MarkerDetector, scale: float) -> dict[str, int]:
 
 def discover(detector: MarkerDetector, gray: NDArray[np.uint8], scale: float) -> list[Region]:
     """Regions (full-resolution pixels) around every marker found in ``gray`` scaled by ``scale``."""
+    return [region for region, _, _ in discover_markers(detector, gray, scale)]
+
+
+def discover_markers(
+    detector: MarkerDetector, gray: NDArray[np.uint8], scale: float
+) -> list[tuple[Region, int, FloatArray]]:
+    """``discover``'s regions, each with the id and the coarse corners (full-resolution
+    pixels, off by up to a pixel of the small image) of the marker it was made for."""
     h, w = gray.shape[:2]
     if scale >= 1.0:
         small = gray
@@ -63,15 +72,15 @@ def discover(detector: MarkerDetector, gray: NDArray[np.uint8], scale: float) ->
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
         small = np.asarray(cv2.resize(gray, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
     sx, sy = w / small.shape[1], h / small.shape[0]
-    corners, _ = detector.find_corners(
+    corners, ids = detector.find_corners(
         small, refine=False, overrides=scan_windows(detector, min(scale, 1.0))
     )
     out = []
-    for quad in corners:
+    for quad, marker_id in zip(corners, ids.tolist(), strict=True):
         full = np.empty_like(quad)
         full[:, 0] = (quad[:, 0] + 0.5) * sx - 0.5
         full[:, 1] = (quad[:, 1] + 0.5) * sy - 0.5
         region = region_around(full, _COARSE_PAD * max(sx, sy), (w, h))
         if region is not None:
-            out.append(region)
+            out.append((region, int(marker_id), full))
     return out

@@ -19,8 +19,9 @@ OpenCV looks:
   uncertain, or markers filling the view) the image is searched whole, as
   that is then no dearer.
 
-Either way the corners found go through ``MarkerDetector.finish`` on the full
-image: the same ``edges`` refinement, poses and covariances.
+Either way the corners OpenCV found go through the same ``edges`` refinement
+on the full image (those tracked in place were refined already), then
+``MarkerDetector.finish``'s poses and covariances.
 
 The CPU time of each step (``time.thread_time``, so work on other threads is
 not counted) is returned in ``StreamCost``.
@@ -39,10 +40,10 @@ from numpy.typing import NDArray
 from ..detect import Detection, MarkerDetector
 from ..frames import Frame
 from ..geometry import FloatArray, Transform
-from .discovery import discover as discovery_scan
+from .discovery import discover_markers as discovery_scan
 from .predict import Prediction
 from .roi import Region, add_new, detect_in, merge, project_predictions
-from .track import can_track, track
+from .track import can_track, same_place, track
 
 How = Literal["whole", "regions", "skipped"]
 
@@ -65,8 +66,11 @@ class StreamCost:
             ``discovery_ms``, ``roi_detect_ms`` (tracking in place, and OpenCV in the
             crops), ``refine_ms``, ``pnp_ms``.
         seen: the prepared 8-bit image the detector searched (None when skipped).
-        track_ms: refining and verifying the markers tracked in place (``track.py``).
-        tracked: the markers found in place, without OpenCV's search.
+        track_ms: refining and verifying the markers tracked in place (``track.py``);
+            spent, and counted, also when the image was then searched whole after all
+            (regions over ``max_area_fraction``).
+        tracked: the markers found in place, without OpenCV's search (0 when the image
+            was searched whole).
     """
 
     how: How = "skipped"
@@ -127,17 +131,22 @@ def search_stream(
             tracked, tracked_ids = track(detector, frame.image, gray, frame.model, projected)
             track_ms = (time.thread_time() - t0) * 1000.0
             steps["roi_detect_ms"] = (time.perf_counter() - tw) * 1000.0
-        found = set(tracked_ids.tolist())
-        by_id = [(p.id, p.region) for p in projected if p.region is not None and p.id not in found]
+        by_id = [
+            (p.id, p.region)
+            for p in projected
+            if p.region is not None and not _tracked(p.id, p.corners, tracked, tracked_ids)
+        ]
         regions = [r for _, r in by_id]
         expected = {i for i, _ in by_id}
-        whole = not regions and not found
+        whole = not regions and not len(tracked_ids)
 
     def scan() -> list[Region]:
         nonlocal discovery_ms
         d0, dw = time.thread_time(), time.perf_counter()
         found = [
-            r for r in discovery_scan(detector, gray, discovery_scale) if not _about(r, tracked)
+            r
+            for r, marker_id, quad in discovery_scan(detector, gray, discovery_scale)
+            if not _tracked(marker_id, quad, tracked, tracked_ids)
         ]
         discovery_ms += (time.thread_time() - d0) * 1000.0
         steps["discovery_ms"] = steps.get("discovery_ms", 0.0) + (time.perf_counter() - dw) * 1000.0
@@ -173,7 +182,7 @@ def search_stream(
     c3, w4 = time.thread_time(), time.perf_counter()
     refined = detector.refine(frame.image, gray, corners, ids, frame.model)
     steps["refine_ms"] = steps.get("refine_ms", 0.0) + (time.perf_counter() - w4) * 1000.0
-    refined, ids = _without(refined, ids, tracked, tracked_ids, detector.modules)
+    refined, ids = _without(refined, ids, tracked, tracked_ids)
     dets = detector.finish(
         frame.image,
         gray,
@@ -202,12 +211,14 @@ def search_stream(
     return dets, cost
 
 
-def _about(region: Region, quads: FloatArray) -> bool:
-    """True when ``region``'s centre lies within the bounding box of one of ``quads``: a
-    discovery scan's region around a marker already tracked in place."""
-    cx, cy = (region.x0 + region.x1 - 1) / 2.0, (region.y0 + region.y1 - 1) / 2.0
+def _tracked(
+    marker_id: int, quad: FloatArray, tracked: FloatArray, tracked_ids: NDArray[np.int64]
+) -> bool:
+    """Whether the marker ``marker_id`` expected or seen at ``quad`` is one tracked in place
+    (the same id at the same place): its region need not be searched."""
     return any(
-        q[:, 0].min() <= cx <= q[:, 0].max() and q[:, 1].min() <= cy <= q[:, 1].max() for q in quads
+        tracked_ids[k] == marker_id and same_place(quad, tracked[k])
+        for k in range(len(tracked_ids))
     )
 
 
@@ -216,21 +227,12 @@ def _without(
     ids: NDArray[np.int64],
     tracked: FloatArray,
     tracked_ids: NDArray[np.int64],
-    modules: int,
 ) -> tuple[FloatArray, NDArray[np.int64]]:
-    """``corners``/``ids`` less the markers already tracked in place: the same id with
-    every corner within half a module of the tracked one's (a crop for another marker
-    can hold a tracked one whole)."""
+    """``corners``/``ids`` less the markers already tracked in place (a crop for another
+    marker can hold a tracked one whole)."""
     if not len(tracked_ids) or not len(ids):
         return corners, ids
-    keep = []
-    for k in range(len(ids)):
-        same = False
-        for j in range(len(tracked_ids)):
-            if ids[k] != tracked_ids[j]:
-                continue
-            module = float(np.linalg.norm(tracked[j][1] - tracked[j][0])) / modules
-            same = same or float(np.abs(corners[k] - tracked[j]).max()) <= 0.5 * module
-        if not same:
-            keep.append(k)
+    keep = [
+        k for k in range(len(ids)) if not _tracked(int(ids[k]), corners[k], tracked, tracked_ids)
+    ]
     return corners[keep], ids[keep]

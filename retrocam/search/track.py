@@ -17,7 +17,11 @@ from the predicted corners and checks what it found:
    reads the white margin outside the border).
 2. **Refinement**, as for a marker OpenCV found (``MarkerDetector.refine``). A
    marker whose refinement fails keeps its corners exactly, and is not taken;
-   nor is one whose corners moved further than ``MAX_MOVE_MODULES``.
+   nor is one whose corners moved further than ``MAX_MOVE_MODULES``. One whose
+   corners moved more than ``SETTLE_MODULES`` is refined once more and taken
+   only if no corner then moves by more than ``SETTLED_PX``: from a start that
+   far off, under a strong blur (2 px sigma), one refinement stopped up to
+   0.45 px short of where a second one went.
 3. **Verification.** The cells are read at the refined corners (the mean of
    nine points in the middle half of each cell, bilinear, on the prepared grey
    image that OpenCV would decode) and classified at the midpoint of the
@@ -28,14 +32,18 @@ from the predicted corners and checks what it found:
    bit hidden or a glare on it fails, and is searched for by OpenCV as before.
 
 A marker that fails any step is left to the search in its region
-(``roi.detect_in``): tracking changes the cost of finding a marker, not
-whether it is found. What it changes in the corners is only where the
-refinement starts: from OpenCV's corners (inside the edge by the blur) or from
-the prediction; both converge on the same edges (measured in
-docs/detection.md).
+(``roi.detect_in``): tracking is to change the cost of finding a marker, not
+whether it is found (on the simulated sequences, sharp, blurred and with the
+projector's dots, the same markers are found with and without it). A marker
+is the same one as another when it has the same id and every corner within
+half its side (``same_place``): two copies of an id in one image are two
+markers, each tracked or searched for on its own. What tracking changes in the
+corners is only where the refinement starts, from OpenCV's corners (inside
+the edge by the blur) or from the prediction (measured in docs/detection.md).
 
 Only under the ``edges`` refinement (the default; under the others OpenCV's
-corners are the result) and not for inverted markers.
+corners are the result), and not in a stream configured to find inverted
+markers (``inverted: true``), whose cells could read either way.
 """
 
 from __future__ import annotations
@@ -60,6 +68,10 @@ MIN_MODULE_PX = 4.0
 #: A refined corner further than this fraction of a module from the predicted one
 #: means the refinement locked on to something else.
 MAX_MOVE_MODULES = 0.5
+#: A marker whose refinement moved a corner by more than this fraction of a module is
+#: refined once more, and taken only if no corner then moves by more than ``SETTLED_PX``.
+SETTLE_MODULES = 0.05
+SETTLED_PX = 0.05
 #: The verified cells' white minus black mean, in grey levels of the prepared image.
 MIN_CONTRAST = 16.0
 #: Where a cell is read, in modules from its centre along each axis (3 x 3 points).
@@ -124,6 +136,13 @@ def verified(cells: FloatArray, expected: NDArray[np.bool_]) -> bool:
     return bool(np.array_equal(cells > 0.5 * (white + black), expected))
 
 
+def same_place(quad: FloatArray, other: FloatArray) -> bool:
+    """Whether two quads of one id are the same marker: every corner within half the
+    marker's side of the other's (two copies of a marker cannot overlap that much)."""
+    side = float(np.linalg.norm(other[1] - other[0]) + np.linalg.norm(other[2] - other[1])) / 2.0
+    return float(np.abs(np.asarray(quad) - other).max()) <= 0.5 * side
+
+
 def track(
     detector: MarkerDetector,
     image: NDArray[np.generic],
@@ -132,8 +151,8 @@ def track(
     projected: Sequence[Projected],
 ) -> tuple[FloatArray, NDArray[np.int64]]:
     """Refined corners ``(N, 4, 2)`` and ids ``(N,)`` of the predicted markers found in
-    place (see the module docstring), each id at most once; the others are the caller's
-    to search for."""
+    place (see the module docstring), each marker once; the others are the caller's to
+    search for."""
     modules = detector.modules
     tries = [p for p in projected if _gated(p, modules, camera.size)]
     if not tries:
@@ -141,19 +160,25 @@ def track(
     start = np.stack([p.corners for p in tries])
     ids = np.array([p.id for p in tries], dtype=np.int64)
     quads = detector.refine(image, gray, start, ids, camera)
+    moved = np.abs(quads - start).max(axis=(1, 2))
+    module = np.array([p.side_px / modules for p in tries])
+    ok = (moved > 0.0) & (moved <= MAX_MOVE_MODULES * module)  # 0: the refinement failed
+    # A start far enough off leaves the refinement short of the edges (under blur by
+    # tenths of a pixel): refined again, such a marker is taken only if it then settles.
+    again = np.flatnonzero(ok & (moved > SETTLE_MODULES * module))
+    if len(again):
+        more = detector.refine(image, gray, quads[again], ids[again], camera)
+        step = np.abs(more - quads[again]).max(axis=(1, 2))
+        ok[again] = (step > 0.0) & (step <= SETTLED_PX)
+        quads[again] = more
     keep: list[int] = []
-    done: set[int] = set()
-    # One quad per id: a marker can be predicted twice (``guide: ir_first`` predicts each of
-    # an IR detection's pose candidates), the tighter prediction tried first.
-    for k in sorted(range(len(tries)), key=lambda k: tries[k].sigma_px):
-        p = tries[k]
-        if p.id in done:
+    # The tighter prediction first; a marker predicted twice (``guide: ir_first`` predicts
+    # each of an IR detection's pose candidates) is taken once, a second copy of its id
+    # elsewhere in the image is a marker of its own.
+    for k in sorted(np.flatnonzero(ok).tolist(), key=lambda k: tries[k].sigma_px):
+        if any(ids[j] == ids[k] and same_place(quads[k], quads[j]) for j in keep):
             continue
-        moved = float(np.abs(quads[k] - start[k]).max())
-        if moved == 0.0 or moved > MAX_MOVE_MODULES * p.side_px / modules:
-            continue  # the refinement failed, or found another edge
         cells = read_cells(gray, quads[k], modules)
-        if cells is not None and verified(cells, detector.cells(p.id)):
+        if cells is not None and verified(cells, detector.cells(tries[k].id)):
             keep.append(k)
-            done.add(p.id)
     return quads[keep], ids[keep]

@@ -336,6 +336,8 @@ def test_a_mirroring_driver_is_undone(calib_dir: Path) -> None:
             pair = cam.read(timeout=5.0)
             assert cam.mirrored == {"color": fixed, "ir": fixed}
         assert np.array_equal(pair.ir.image, kinect_pair(pair.ir.seq).ir.image)
+        assert np.array_equal(pair.color.image, kinect_pair(pair.color.seq).color.image)
+        assert pair.color.image.flags.c_contiguous and pair.ir.image.flags.c_contiguous
     assert not np.array_equal(straight, straight[:, ::-1])
 
 

@@ -44,15 +44,17 @@ class RawFrame:
 def convert(stream: Stream, frame: Any, flip: bool) -> NDArray[Any]:
     """The frame's pixels: BGR ``uint8`` (H, W, 3) for colour (RGB888), ``uint16`` (H, W) for IR."""
     h, w = int(frame.height), int(frame.width)
+    # Every path makes one array of its own, as the driver reuses its buffer. The flip is
+    # OpenCV's: numpy's copy of a reversed view of a 1920x1080 BGR image took 18 ms here,
+    # cv2.flip 0.26 ms.
     if stream == "color":
         rgb = np.frombuffer(memoryview(frame.get_buffer_as_uint8()), dtype=np.uint8).reshape(
             h, w, 3
         )
         image = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-    else:
-        image = np.frombuffer(memoryview(frame.get_buffer_as_uint16()), dtype=np.uint16)
-        image = image.reshape(h, w).copy()
-    return np.ascontiguousarray(image[:, ::-1]) if flip else image
+        return np.asarray(cv2.flip(image, 1)) if flip else image
+    raw = np.frombuffer(memoryview(frame.get_buffer_as_uint16()), dtype=np.uint16).reshape(h, w)
+    return np.asarray(cv2.flip(raw, 1)) if flip else raw.copy()
 
 
 class FrameMerger:
