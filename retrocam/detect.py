@@ -550,10 +550,12 @@ class MarkerDetector:
         corners: FloatArray,
         ids: NDArray[np.int64],
         camera: CameraModel | None = None,
+        iterations: int = 2,
     ) -> FloatArray:
         """Corners ``(N, 4, 2)`` refined as configured: the ``edges`` refinement on the
-        full image, or ``corners`` as they are (OpenCV refined them already). A marker
-        whose ``edges`` refinement fails keeps the corners it came with."""
+        full image (``iterations`` fit rounds, ``refine_edges``), or ``corners`` as they
+        are (OpenCV refined them already). A marker whose ``edges`` refinement fails
+        keeps the corners it came with."""
         if self.cfg.refinement != "edges" or len(ids) == 0:
             return np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
         # Edge levels must be linear in light: the raw IR image (16-bit, or 8-bit whose
@@ -573,6 +575,7 @@ class MarkerDetector:
             np.asarray(corners),
             modules,
             camera,
+            iterations,
             gamma=gamma,
             edge_offset_px=self.cfg.edge_offset_px,
             bits=bits,

@@ -262,6 +262,32 @@ def test_constant_velocity_is_extrapolated_exactly() -> None:
     assert math.sqrt(pred.cov[0, 0]) == pytest.approx(5.0 * 0.066**2 / 2, rel=0.01)
 
 
+def test_each_stream_is_predicted_where_it_saw_the_marker() -> None:
+    # The fused pose lies between the streams' own poses (here IR's 4 mm behind and 1
+    # degree turned). A stream's prediction carries that offset, in the marker's frame,
+    # along with the fused motion; a stream without a pose of its own gets the fused one.
+    p = Predictor()
+    ms = 1_000_000
+    turn = Transform.from_euler_xyz((0.0, 0.0, math.radians(1.0)))
+    offset = Transform(turn.R, np.array([0.0, 0.0, 0.004]))
+    for k in range(2):
+        fused = _pose(0.033 * k, yaw=10.0 * k)
+        streams = {7: {"color": fused, "ir": fused @ offset}}
+        p.observe("cam", 33 * ms * k, [(7, 0.15, fused, np.eye(6) * 1e-8)], streams)
+    (pred,) = p.predict("cam", 66 * ms)
+    want = _pose(0.066, yaw=20.0)
+    np.testing.assert_allclose(pred.pose_in(None).t, want.t, atol=1e-9)
+    np.testing.assert_allclose(pred.pose_in("color").t, want.t, atol=1e-9)
+    ir = pred.pose_in("ir")
+    np.testing.assert_allclose(ir.t, (want @ offset).t, atol=1e-9)
+    np.testing.assert_allclose(ir.R, (want @ offset).R, atol=1e-9)
+    assert np.linalg.norm(ir.t - want.t) == pytest.approx(0.004)
+    q = Predictor()
+    q.observe("cam", 0, [(7, 0.15, want, None)], {7: {"color": want}})
+    (only,) = q.predict("cam", 33 * ms)
+    assert only.pose_in("ir") is only.T_color_marker
+
+
 def test_predictions_use_the_nearest_observations_in_any_order() -> None:
     # Workers finish pairs out of order: the same observations give the same prediction
     # whatever order they arrive in, and a later one interpolates.

@@ -173,10 +173,13 @@ class PairSearch:
     def observe(self, pair: FramePair, markers: Sequence[MarkerPose]) -> None:
         """The pair's fused markers, for the predictions of the pairs that follow."""
         items = []
+        streams: dict[int, dict[str, Transform]] = {}
         for m in markers:
             sp = m.color or m.ir
             size = sp.detection.size_m if sp is not None else None
             if size is None:
                 continue
             items.append((m.id, size, m.T_color_marker, m.cov))
-        self.predictor.observe(pair.camera_name, pair.stamp_ns, items)
+            own = {"color": m.color, "ir": m.ir}
+            streams[m.id] = {k: v.T_color_marker for k, v in own.items() if v is not None}
+        self.predictor.observe(pair.camera_name, pair.stamp_ns, items, streams)

@@ -113,20 +113,25 @@ _STEPS6 = np.array([_STEP[0]] * 3 + [_STEP[1]] * 3)
 
 
 def projected_corners(
-    preds: Sequence[Prediction], T_stream_color: Transform, camera: CameraModel
+    preds: Sequence[Prediction],
+    T_stream_color: Transform,
+    camera: CameraModel,
+    stream: str | None = None,
 ) -> list[tuple[FloatArray, FloatArray] | None]:
     """Each predicted marker's corners in a stream's image (4, 2) and each corner's 2x2
     pixel covariance (4, 2, 2); None for a marker with a corner behind the camera.
 
     One projection call for all markers and their seven poses (the prediction and the
     six perturbations of the numerical Jacobian), and the Jacobians and sandwiches of
-    all markers in stacked arrays."""
+    all markers in stacked arrays. Each marker is placed where ``stream`` saw it
+    (``Prediction.pose_in``)."""
     if not preds:
         return []
     n = len(preds)
     obj = np.stack([marker_object_points(p.size_m) for p in preds])  # (n, 4, 3)
-    R = np.stack([p.T_color_marker.R for p in preds])
-    t = np.stack([p.T_color_marker.t for p in preds])[:, None, None, :]  # (n, 1, 1, 3)
+    poses = [p.pose_in(stream) for p in preds]
+    R = np.stack([T.R for T in poses])
+    t = np.stack([T.t for T in poses])[:, None, None, :]  # (n, 1, 1, 3)
     local = obj @ R.transpose(0, 2, 1)  # the corners about the marker's centre, colour frame
     pts = np.empty((n, 7, 4, 3))
     pts[:, 0] = local
@@ -210,13 +215,15 @@ def project_predictions(
     T_stream_color: Transform,
     camera: CameraModel,
     padding_sigmas: float,
+    stream: str | None = None,
 ) -> list[Projected]:
-    """Every predicted marker with its corners in front of the camera, projected, with
-    the region it would be searched in."""
+    """Every predicted marker with its corners in front of the camera, projected (where
+    ``stream`` saw it), with the region it would be searched in."""
     out = []
     preds = list(preds)
     w, h = camera.size
-    for pred, got in zip(preds, projected_corners(preds, T_stream_color, camera), strict=True):
+    got_all = projected_corners(preds, T_stream_color, camera, stream)
+    for pred, got in zip(preds, got_all, strict=True):
         if got is None:
             continue
         corners, cov_px = got

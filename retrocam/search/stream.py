@@ -125,7 +125,9 @@ def search_stream(
     expected: set[int] = set()
     tracked, tracked_ids = np.empty((0, 4, 2)), np.empty(0, np.int64)
     if not whole:
-        projected = project_predictions(preds, T_stream_color, frame.model, padding_sigmas)
+        projected = project_predictions(
+            preds, T_stream_color, frame.model, padding_sigmas, detector.stream
+        )
         if in_place and can_track(detector):
             t0, tw = time.thread_time(), time.perf_counter()
             tracked, tracked_ids = track(detector, frame.image, gray, frame.model, projected)

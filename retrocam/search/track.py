@@ -167,7 +167,7 @@ def track(
     # tenths of a pixel): refined again, such a marker is taken only if it then settles.
     again = np.flatnonzero(ok & (moved > SETTLE_MODULES * module))
     if len(again):
-        more = detector.refine(image, gray, quads[again], ids[again], camera)
+        more = detector.refine(image, gray, quads[again], ids[again], camera, iterations=1)
         step = np.abs(more - quads[again]).max(axis=(1, 2))
         ok[again] = (step > 0.0) & (step <= SETTLED_PX)
         quads[again] = more
