@@ -33,7 +33,8 @@ import numpy as np
 
 from retrocam.camera_model import CameraModel
 from retrocam.corners import COLOR_GAMMA, Lens, linear_lut, measure_black_shrink_px, refine_edges
-from retrocam.detect import MarkerDetector, MarkersConfig, StreamDetectorConfig
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig, StreamDetectorConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import MarkerTruth
 from retrocam.geometry import FloatArray

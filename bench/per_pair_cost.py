@@ -60,12 +60,8 @@ import numpy as np
 import retrocam.detect
 import retrocam.pipeline.processor
 from retrocam.config import DetectionConfig
-from retrocam.detect import (
-    MarkerDetector,
-    MarkersConfig,
-    StreamDetectorConfig,
-    build_detector_parameters,
-)
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig, StreamDetectorConfig, build_detector_parameters
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import Frame, FramePair, MarkerTruth
 from retrocam.fuse import FusionConfig

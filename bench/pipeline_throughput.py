@@ -45,7 +45,8 @@ import numpy as np
 from retrocam.backends.replay import ReplayCamera
 from retrocam.config import parse_config
 from retrocam.daemon import Daemon
-from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.errors import ConfigError
 from retrocam.fuse import fuse

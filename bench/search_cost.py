@@ -47,7 +47,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frame_ids import optical_frame
 from retrocam.frames import Frame, FramePair, MarkerTruth

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from .backends.registry import load_backend_options
-from .detect import MarkersConfig, StreamDetectorConfig
+from .detector_config import MarkersConfig, StreamDetectorConfig
 from .errors import ConfigError
 from .frame_ids import CameraFrames, frame_id_problem
 from .fuse import FusionConfig

@@ -20,7 +20,8 @@ from hypothesis import settings
 from retrocam.backends.base import Camera
 from retrocam.backends.synthetic import SyntheticCamera
 from retrocam.corners.warm_up import warm_up
-from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import FramePair, MarkerTruth
 from retrocam.geometry import rotation_angle

@@ -124,7 +124,8 @@ def record() -> dict[str, np.ndarray]:
     import cv2
 
     from retrocam.config import DetectionConfig
-    from retrocam.detect import MarkerDetector, MarkersConfig
+    from retrocam.detect import MarkerDetector
+    from retrocam.detector_config import MarkersConfig
     from retrocam.dictionary import load_dictionary
     from retrocam.fuse import FusionConfig
     from retrocam.pipeline.processor import PairProcessor

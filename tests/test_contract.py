@@ -8,7 +8,8 @@ from dataclasses import replace
 import numpy as np
 
 from retrocam.contract import MARKER_KEYS, PAIR_KEYS, dumps, marker_to_dict, result_to_dict
-from retrocam.detect import Detection, MarkerDetector, MarkersConfig, PoseCandidate
+from retrocam.detect import Detection, MarkerDetector, PoseCandidate
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import FramePair
 from retrocam.fuse import fuse

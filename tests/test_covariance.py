@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from retrocam.camera_model import CameraModel
-from retrocam.detect import MarkerDetector, MarkersConfig, estimate_poses, marker_object_points
+from retrocam.detect import MarkerDetector, estimate_poses, marker_object_points
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import MarkerTruth
 from retrocam.fuse import FusionConfig, fuse

@@ -24,14 +24,8 @@ import numpy as np
 import pytest
 
 from retrocam.camera_model import CameraModel
-from retrocam.detect import (
-    MarkerDetector,
-    MarkersConfig,
-    StreamDetectorConfig,
-    build_detector_parameters,
-    estimate_poses,
-    marker_object_points,
-)
+from retrocam.detect import MarkerDetector, estimate_poses, marker_object_points
+from retrocam.detector_config import MarkersConfig, StreamDetectorConfig, build_detector_parameters
 from retrocam.dictionary import load_dictionary
 from retrocam.errors import ConfigError
 from retrocam.frames import MarkerTruth

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from retrocam.backends.replay import ReplayCamera
-from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.pipeline import PairProcessor
 from tests.conftest import FAKES, REPO

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from retrocam.backends.replay import ReplayCamera
-from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frame_ids import optical_frame
 from retrocam.frames import Frame, FramePair, MarkerTruth

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from retrocam.detect import MarkerDetector, MarkersConfig, StreamDetectorConfig
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig, StreamDetectorConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import MarkerTruth
 from retrocam.ir_preprocess import (

@@ -21,7 +21,8 @@ import pytest
 
 from retrocam.camera_model import CameraModel
 from retrocam.config import parse_config
-from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frame_ids import CameraFrames, optical_frame
 from retrocam.frames import Frame, FramePair, MarkerTruth

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from bench.search_cost import DICT, moving_sequence, processors, scene_at
-from retrocam.detect import Detection, MarkerDetector, MarkersConfig, marker_object_points
+from retrocam.detect import Detection, MarkerDetector, marker_object_points
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frame_ids import optical_frame
 from retrocam.frames import Frame, FramePair, MarkerTruth

@@ -23,7 +23,8 @@ import pytest
 
 from retrocam.camera_model import CameraModel
 from retrocam.config import parse_config
-from retrocam.detect import Detection, MarkersConfig, PoseCandidate
+from retrocam.detect import Detection, PoseCandidate
+from retrocam.detector_config import MarkersConfig
 from retrocam.frames import Frame, FramePair, MarkerTruth
 from retrocam.fuse import MarkerPose, StreamPose
 from retrocam.geometry import Transform, rotation_angle

@@ -14,7 +14,8 @@ import numpy as np
 from .. import MAX_IMAGE_PIXELS
 from ..camera_model import CameraModel
 from ..config import DetectionConfig
-from ..detect import Detection, MarkerDetector, MarkersConfig
+from ..detect import Detection, MarkerDetector
+from ..detector_config import MarkersConfig
 from ..dictionary import load_dictionary
 from ..errors import ConfigError
 from .arguments import metres

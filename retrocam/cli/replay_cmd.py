@@ -11,7 +11,7 @@ from ..backends.registry import load_backend
 from ..backends.replay import ReplayCamera
 from ..config import CameraConfig, Config
 from ..daemon import Daemon
-from ..detect import MarkersConfig
+from ..detector_config import MarkersConfig
 from ..errors import ConfigError
 from ..outputs.jsonl import StdoutOutput
 from ..outputs.text import TextOutput

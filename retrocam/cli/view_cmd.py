@@ -43,7 +43,7 @@ from ..backends.registry import load_backend
 from ..backends.replay import ReplayCamera
 from ..config import CameraConfig, Config, load_config
 from ..daemon import Daemon
-from ..detect import MarkersConfig
+from ..detector_config import MarkersConfig
 from ..errors import ConfigError, RecordingError, RetrocamError
 from ..pipeline import OutputSpec
 from ..recording.sdk_files import is_realsense_sdk_recording

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from ..detect import MarkersConfig
+from ..detector_config import MarkersConfig
 from ..sim.experiment import (
     CameraName,
     Setup,

@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 
 from ..backends.replay import ReplayCamera
-from ..detect import MarkerDetector, MarkersConfig
+from ..detect import MarkerDetector
+from ..detector_config import MarkersConfig
 from ..dictionary import load_dictionary
 from ..frames import FramePair
 from ..pipeline import PairProcessor

@@ -22,7 +22,7 @@ import pytest
 from retrocam.backends.kinect2 import Kinect2Camera, runtime
 from retrocam.backends.kinect2.calibration import TYPICAL_IR, load_pose
 from retrocam.camera_model import CameraModel
-from retrocam.detect import MarkersConfig
+from retrocam.detector_config import MarkersConfig
 from retrocam.errors import (
     BackendUnavailableError,
     ConfigError,

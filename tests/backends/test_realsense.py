@@ -25,7 +25,7 @@ from retrocam.backends.realsense import camera as camera_module
 from retrocam.backends.realsense.calibration import camera_model
 from retrocam.backends.registry import _missing_shared_library
 from retrocam.cli.main import main
-from retrocam.detect import MarkersConfig
+from retrocam.detector_config import MarkersConfig
 from retrocam.errors import (
     ConfigError,
     DeviceLostError,

@@ -149,7 +149,8 @@ def test_images_annotations_scene_and_transforms_decode_to_the_results(
 def test_kinect_ir_shows_the_tone_mapped_image_not_a_black_one(
     kinect2_pairs: list[FramePair],
 ) -> None:
-    from retrocam.detect import MarkerDetector, MarkersConfig
+    from retrocam.detect import MarkerDetector
+    from retrocam.detector_config import MarkersConfig
     from retrocam.dictionary import load_dictionary
     from retrocam.pipeline.processor import PairProcessor
 

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.errors import ConfigError, RecordingError
 from retrocam.frames import FramePair

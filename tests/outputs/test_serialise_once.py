@@ -8,7 +8,8 @@ from typing import Any
 import pytest
 
 from retrocam import contract
-from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import FramePair
 from retrocam.outputs.jsonl import JsonlFileOptions, JsonlFileOutput

@@ -401,7 +401,8 @@ def test_a_pairs_detections_share_its_chunk(recording: Path) -> None:
 def test_kinect_ir_annotations_say_the_tone_map_on_the_16_bit_image(
     tmp_path: Path, kinect2_pairs: list[FramePair]
 ) -> None:
-    from retrocam.detect import MarkerDetector, MarkersConfig
+    from retrocam.detect import MarkerDetector
+    from retrocam.detector_config import MarkersConfig
     from retrocam.dictionary import load_dictionary
     from retrocam.pipeline.processor import PairProcessor
 

@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from retrocam.detect import MarkerDetector, MarkersConfig
+from retrocam.detect import MarkerDetector
+from retrocam.detector_config import MarkersConfig
 from retrocam.dictionary import load_dictionary
 from retrocam.frames import FramePair
 from retrocam.pipeline.processor import PairProcessor
