@@ -83,14 +83,19 @@ def test_a_stalled_and_a_hostile_viewer_leave_the_jsonl_rate_and_the_daemon_heal
             ids = [c.id for c in good.channels.values()]
             stalled = StalledClient(port[0], ids)
             hostile = StalledClient(port[0], [])
-            for i in range(300):
-                hostile.send_text("{not json")
-                hostile.send_text(
-                    json.dumps(
-                        {"op": "subscribe", "subscriptions": [{"id": i, "channelId": ids[0]}]}
+            try:
+                for i in range(300):
+                    hostile.send_text("{not json")
+                    hostile.send_text(
+                        json.dumps(
+                            {"op": "subscribe", "subscriptions": [{"id": i, "channelId": ids[0]}]}
+                        )
                     )
-                )
-                hostile.send_text(json.dumps({"op": "unsubscribe", "subscriptionIds": [i]}))
+                    hostile.send_text(json.dumps({"op": "unsubscribe", "subscriptionIds": [i]}))
+            except (ConnectionResetError, BrokenPipeError):
+                # The server may drop a client that floods it with bad requests (seen once in
+                # a loaded full run): allowed, as long as the daemon and the others go on.
+                pass
             good.subscribe("/front/color/image/compressed", "/retrocam/status", "/tf")
             during = _rate(out, 3.0)
             good.recv_until({"/front/color/image/compressed": 5, "/retrocam/status": 3})
