@@ -8,8 +8,8 @@ scene at 30 fps:
 
 - ``--camera d435`` (the default): the software D435
   (``tests/backends/realsense_device.py``: ``rs.software_device``) feeds
-  1280x720 BGR colour and 848x480 Y8 IR into the real pyrealsense2 SDK, from a
-  thread of its own;
+  1280x720 colour (YUYV, see below) and 848x480 Y8 IR into the real
+  pyrealsense2 SDK, from a thread of its own;
 - ``--camera kinect2``: the OpenNI2 stream stand-in
   (``tests/backends/kinect2_device.py``) serves 1920x1080 RGB888 colour and
   512x424 GRAY16 IR to the real ``kinect2`` backend's reading threads, from
@@ -28,13 +28,16 @@ It prints the pairs in and dropped, the latency from a pair's submission to
 its Zenoh put returning, the mean of every ``StageTimes`` step (each per
 camera), and the CPU per pair, by thread and in all, less the D435's feeding
 thread (the part that
-stands in for the camera and its USB transfer). Two things differ from a real
-D435, both small against a pair's total: librealsense's syncer runs on the
-feeding thread, so about 0.2 ms of its work a pair is left out with it; and a
-real D435 sends colour as YUYV, which librealsense converts to BGR on the
-host, while the software device is fed BGR (OpenCV's conversion of a 1280x720
-YUYV frame takes about 0.7 ms here, for scale). The scene is static, as in
-``bench/daemon_realtime.py``, so after the first pairs the markers are tracked.
+stands in for the camera and its USB transfer). librealsense's syncer runs on
+the feeding thread, so about 0.2 ms of its work a pair is left out with it.
+The software D435 offers colour in YUYV, a D435's own format, besides BGR8;
+as no output here takes colour images, the daemon opens YUYV and detection
+reads its luma (the realsense backend's ``color_format: auto``), as it would
+on a D435. Had an output taken colour, a real D435's BGR8 would cost
+librealsense about 0.46 ms a frame on the host (its ``yuy2_converter``),
+which the stand-in's BGR8 would leave out. The scene cycles through four
+rendered pairs, as in ``bench/daemon_realtime.py``, so after the first pairs
+the markers are tracked.
 
     python -m bench.live_camera [--camera d435|kinect2 [d435|kinect2]] [--seconds 20]
         [--warmup 5] [--search roi|full] [--unread]
@@ -158,7 +161,7 @@ def d435(name: str, _: Path) -> Source:
     sw.start(fps=30)
     camera = RealSenseCamera(name, device=sw.device, emitter="off")
     entry = {"backend": "realsense", "emitter": "off"}
-    what = "a software D435 (1280x720 BGR + 848x480 Y8)"
+    what = "a software D435 (1280x720 YUYV + 848x480 Y8)"
     return Source(name, camera, entry, what, sw._thread, sw.stop)
 
 

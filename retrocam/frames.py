@@ -32,7 +32,8 @@ METADATA_KEYS: Mapping[str, str] = MappingProxyType(
         "sequence_id": "RealSense on/off sequence id (0 or 1) in interleaved mode",
         "timestamp_domain": "what the device clock counts from, as the SDK names it",
         "frame_number": "the device's frame counter",
-        "decoded_grey": "True on a colour frame decoded straight to 8-bit grey (replay)",
+        "decoded_grey": "True on a colour frame that holds 8-bit grey (a replay's colour "
+        "decoded to grey, a RealSense's YUYV luma)",
     }
 )
 
@@ -44,8 +45,9 @@ class Frame:
     Attributes:
         image: BGR uint8 (H, W, 3) for colour; uint8 or uint16 (H, W) for IR. A colour
             frame whose metadata says ``decoded_grey`` holds its uint8 grey (H, W)
-            instead (the replay backend's ``color_decode: grey``, or ``auto`` in a
-            daemon whose outputs take no colour images).
+            instead (the replay backend's ``color_decode: grey`` and the realsense
+            backend's ``color_format: grey``, or ``auto`` in a daemon whose outputs take
+            no colour images).
         stamp_ns: device timestamp in nanoseconds (the capture time the camera reports).
         host_stamp_ns: host wall-clock time in nanoseconds when the frame was received.
         seq: the stream's frame sequence number.

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterable
 from typing import Literal
 
 import cv2
@@ -121,6 +122,7 @@ class SoftwareD435:
         usb2: bool = False,
         cycle: int = 4,
         clock: Literal["global", "hardware"] = "global",
+        yuyv: bool = True,
     ) -> None:
         self.renders = renders(cycle)
         p = self.renders.preset
@@ -142,6 +144,7 @@ class SoftwareD435:
         uid = iter(range(100))
         self.ir_profiles: dict[tuple[int, int, int], rs.video_stream_profile] = {}
         self.color_profiles: dict[tuple[int, int, int], rs.video_stream_profile] = {}
+        self.yuyv_profiles: dict[tuple[int, int, int], rs.video_stream_profile] = {}
         for w, h, fps in USB2_IR_MODES if usb2 else IR_MODES:
             self.ir_profiles[(w, h, fps)] = self._add(
                 self.stereo,
@@ -164,10 +167,22 @@ class SoftwareD435:
                 3,
                 scaled(p.color, w, h),
             )
+            if yuyv:  # the colour sensor's own format, of which librealsense makes BGR8
+                self.yuyv_profiles[(w, h, fps)] = self._add(
+                    self.color,
+                    rs.stream.color,
+                    0,
+                    next(uid),
+                    (w, h, fps),
+                    rs.format.yuyv,
+                    2,
+                    scaled(p.color, w, h),
+                )
         ext = rs_extrinsics(p.T_color_ir)
         for irp in self.ir_profiles.values():
-            for cp in self.color_profiles.values():
+            for cp in (*self.color_profiles.values(), *self.yuyv_profiles.values()):
                 irp.register_extrinsics_to(cp, ext)
+        self._yuyv: dict[int, np.ndarray] = {}
         if projector:
             self.stereo.add_option(rs.option.emitter_enabled, option_range(0, 2, 1, 1), True)
             self.stereo.add_option(rs.option.laser_power, option_range(0, 360, 30, 150), True)
@@ -204,18 +219,19 @@ class SoftwareD435:
 
     @staticmethod
     def _active(
-        profiles: dict[tuple[int, int, int], rs.video_stream_profile], sensor: rs.sensor
+        profiles: Iterable[rs.video_stream_profile], sensor: rs.sensor
     ) -> rs.video_stream_profile | None:
         active = sensor.get_active_streams()
         if not active:
             return None
         uid = active[0].unique_id()
-        return next((p for p in profiles.values() if p.unique_id() == uid), None)
+        return next((p for p in profiles if p.unique_id() == uid), None)
 
     def feed(self, count: int = 1, *, color: bool = True, ir: bool = True) -> None:
         """Deliver the next ``count`` frame pairs (or only one stream of them)."""
-        irp = self._active(self.ir_profiles, self.stereo)
-        cp = self._active(self.color_profiles, self.color)
+        irp = self._active(self.ir_profiles.values(), self.stereo)
+        cp = self._active((*self.color_profiles.values(), *self.yuyv_profiles.values()), self.color)
+        as_yuyv = cp is not None and cp.format() == rs.format.yuyv
         for _ in range(count):
             n = self.frame_number
             self.frame_number += 1
@@ -227,7 +243,22 @@ class SoftwareD435:
                 self._send(self.stereo, irp, pair.ir.image, 1, ts, n)
             if color and cp is not None:
                 self.color.set_metadata(rs.frame_metadata_value.actual_exposure, 16000)
-                self._send(self.color, cp, pair.color.image, 3, ts + 0.2, n)
+                if as_yuyv:
+                    self._send(self.color, cp, self.yuyv(pair.color.image, cp), 2, ts + 0.2, n)
+                else:
+                    self._send(self.color, cp, pair.color.image, 3, ts + 0.2, n)
+
+    def yuyv(self, bgr: np.ndarray, profile: rs.video_stream_profile) -> np.ndarray:
+        """``bgr`` at ``profile``'s size as the colour sensor sends it, YUYV (H, W, 2),
+        converted once per rendered image (OpenCV's BT.601 conversion)."""
+        key = id(bgr)
+        out = self._yuyv.get(key)
+        if out is None or out.shape[:2] != (profile.height(), profile.width()):
+            w, h = profile.width(), profile.height()
+            if (bgr.shape[1], bgr.shape[0]) != (w, h):
+                bgr = cv2.resize(bgr, (w, h), interpolation=cv2.INTER_AREA)
+            out = self._yuyv[key] = np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2YUV_YUY2))
+        return out
 
     def _meta(self, lit: bool, n: int) -> None:
         if self.metadata == "none":

@@ -15,6 +15,7 @@ import threading
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pyrealsense2 as rs
 import pytest
@@ -485,6 +486,70 @@ def test_detection_on_realsense_pairs_matches_the_ground_truth() -> None:
     with open_camera(sw) as cam:
         pairs = read_pairs(cam, 4, sw)
     for pair in pairs:
+        assert_fused_close_to_truth(proc.process(pair), sw.truth(pair.color.seq), 0.01, 1.5)
+
+
+def _grey_camera(sw: SoftwareD435, **options: object) -> RealSenseCamera:
+    """A camera as the daemon opens it when no output takes colour images."""
+    cam = RealSenseCamera("front", device=sw.device, **options)
+    cam.color_wanted = False
+    return cam.open()
+
+
+def test_colour_only_detection_reads_is_opened_as_grey_yuyv() -> None:
+    # No output takes colour (color_format auto): colour is opened in the sensor's own
+    # YUYV and its luma, stretched from BT.601's studio range (16-235) to 0-255 as
+    # librealsense's BGR is, is the image; an output that takes colour (or bgr asked
+    # for) gets BGR, as before.
+    sw = SoftwareD435()
+    with _grey_camera(sw) as cam:
+        (pair,) = read_pairs(cam, 1, sw)
+        assert sw.color.get_active_streams()[0].format() == rs.format.yuyv
+    bgr = sw.renders.get(pair.color.seq, False).color.image
+    luma = sw.yuyv(bgr, sw.yuyv_profiles[(1280, 720, 30)])[:, :, 0].astype(float)
+    assert pair.color.image.shape == (720, 1280) and pair.color.image.dtype == np.uint8
+    np.testing.assert_array_equal(
+        pair.color.image, np.clip(np.round((luma - 16.0) * 255.0 / 219.0), 0, 255)
+    )
+    # That is the grey detection takes of the BGR image, to two levels (the luma's
+    # rounding, stretched by 255/219).
+    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(int)
+    assert np.abs(pair.color.image.astype(int) - grey).max() <= 2
+    assert pair.color.metadata["decoded_grey"] is True
+    for options, wanted in (({}, True), ({"color_format": "bgr"}, False)):
+        sw = SoftwareD435()
+        cam = RealSenseCamera("front", device=sw.device, **options)
+        cam.color_wanted = wanted
+        with cam.open():
+            (pair,) = read_pairs(cam, 1, sw)
+        assert pair.color.image.shape == (720, 1280, 3)
+        assert np.array_equal(pair.color.image, sw.renders.get(pair.color.seq, False).color.image)
+
+
+def test_grey_is_asked_for_even_with_an_output_that_takes_colour() -> None:
+    sw = SoftwareD435()
+    cam = RealSenseCamera("front", device=sw.device, color_format="grey")
+    assert cam.color_wanted
+    with cam.open():
+        (pair,) = read_pairs(cam, 1, sw)
+    assert pair.color.image.ndim == 2
+
+
+def test_a_device_without_yuyv_gives_colour_in_bgr_all_the_same() -> None:
+    sw = SoftwareD435(yuyv=False)
+    with _grey_camera(sw) as cam:
+        (pair,) = read_pairs(cam, 1, sw)
+    assert pair.color.image.shape == (720, 1280, 3)
+
+
+def test_detection_on_grey_colour_matches_the_ground_truth() -> None:
+    # The same tolerances as on BGR pairs above: the luma is what detection reads of BGR.
+    sw = SoftwareD435()
+    proc = fusing_processor(MARKERS)
+    with _grey_camera(sw) as cam:
+        pairs = read_pairs(cam, 4, sw)
+    for pair in pairs:
+        assert pair.color.image.ndim == 2
         assert_fused_close_to_truth(proc.process(pair), sw.truth(pair.color.seq), 0.01, 1.5)
 
 

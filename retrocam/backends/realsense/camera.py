@@ -41,6 +41,12 @@ from .profiles import choose
 
 log = logging.getLogger(__name__)
 
+#: YUYV's luma is BT.601's studio range, 16 (black) to 235 (white), as librealsense
+#: takes it when it makes BGR: stretched to 0-255, it is the grey of that BGR (within a
+#: level or two), whose levels the ``edges`` refinement decodes as sRGB. (OpenCV's
+#: saturating subtract and scale: 0.21 ms for 1280x720, against 0.36 ms for ``cv2.LUT``.)
+_STRETCH = 255.0 / 219.0
+
 #: Single frames in a row, with no frameset of both streams, before the camera pairs
 #: colour and IR itself (three of each stream: more than start-up ever gives).
 _SINGLES_BEFORE_PAIRING = 6
@@ -90,6 +96,7 @@ class RealSenseCamera(Camera):
         self._emitter: RealSenseEmitter | None = None
         self._judge = EmitterJudge(self.options.emitter_image_check)
         self._models: dict[str, Any] = {}
+        self._grey = False
         self._T_color_ir = Transform()
         self._info = DeviceInfo("realsense", "Intel RealSense")
         self._last_frame_number: dict[str, int] = {}
@@ -167,7 +174,12 @@ class RealSenseCamera(Camera):
                 msg = f"{opts.record_to}: librealsense cannot record there: {exc}"
                 raise RecordingError(msg) from None
         self._device = device
-        profiles = choose(device, opts)
+        # Colour as grey (YUYV's luma) when only detection reads it; the daemon says
+        # whether any output takes colour images before it opens the camera.
+        self._grey = opts.color_format == "grey" or (
+            opts.color_format == "auto" and not self.color_wanted
+        )
+        profiles = choose(device, opts, self._grey)
         self._models = {}
         for stream, profile in (("color", profiles.color), ("ir", profiles.ir)):
             try:
@@ -386,11 +398,26 @@ class RealSenseCamera(Camera):
 
     def _color_frame(self, f: Any, host_ns: int) -> Frame:
         image = np.asanyarray(f.get_data())
-        image = (
-            cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
-            if f.get_profile().format() == rs.format.rgb8
-            else image.copy()
-        )
+        fmt = f.get_profile().format()
+        if fmt == rs.format.yuyv:
+            # Y0 U Y1 V, two bytes a pixel (pyrealsense2 hands them out as uint16): the
+            # luma alone for detection, else BGR.
+            vf = f.as_video_frame()
+            yuyv = np.ascontiguousarray(image).view(np.uint8)
+            yuyv = yuyv.reshape(vf.get_height(), vf.get_width(), 2)
+            if self._grey:
+                luma = cv2.cvtColor(yuyv, cv2.COLOR_YUV2GRAY_YUY2)
+                cv2.subtract(luma, 16, dst=luma)  # saturates at 0: footroom below 16 is black
+                image = np.asarray(cv2.convertScaleAbs(luma, alpha=_STRETCH))
+            else:
+                image = np.asarray(cv2.cvtColor(yuyv, cv2.COLOR_YUV2BGR_YUY2))
+        elif fmt == rs.format.rgb8:
+            image = np.asarray(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        else:
+            image = image.copy()
+        meta = _metadata(f, _COMMON_METADATA)
+        if image.ndim == 2:
+            meta["decoded_grey"] = True
         return Frame(
             image,
             round(f.get_timestamp() * 1e6),
@@ -398,7 +425,7 @@ class RealSenseCamera(Camera):
             int(f.get_frame_number()),
             self._models["color"],
             optical_frame(self.name, "color"),
-            _metadata(f, _COMMON_METADATA),
+            meta,
         )
 
     def _ir_frame(self, f: Any, host_ns: int) -> Frame:

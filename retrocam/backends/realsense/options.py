@@ -49,6 +49,16 @@ class RealSenseOptions:
         default="auto",
         metadata={**check(mode_or_auto), "doc": "WxH@FPS, or auto (848x480@30 on USB 3)"},
     )
+    color_format: Literal["auto", "bgr", "grey"] = field(
+        default="auto",
+        metadata={
+            "doc": "grey: colour opened in the camera's own YUYV, whose luma is the colour "
+            "image (all detection needs; no conversion to BGR by librealsense on the host, "
+            "nor to grey after); outputs then get no colours; bgr: in colour; auto: grey "
+            "unless an output takes colour images (record, foxglove, a plug-in's). A device "
+            "or recording without YUYV is opened in BGR"
+        },
+    )
     emitter: EmitterMode = field(
         default="off", metadata={"doc": "IR projector at open: off, on or interleaved"}
     )

@@ -23,11 +23,15 @@ log = logging.getLogger(__name__)
 
 StreamName = Literal["color", "ir"]
 
-#: Pixel formats retrocam takes, best first (colour is converted to BGR on arrival).
+#: Pixel formats retrocam takes, best first for colour in colour (it is converted to BGR
+#: on arrival). YUYV is a D4xx colour sensor's own format: librealsense makes BGR8 and
+#: RGB8 from it on the host.
 FORMATS: dict[StreamName, tuple[Any, ...]] = {
-    "color": (rs.format.bgr8, rs.format.rgb8),
+    "color": (rs.format.bgr8, rs.format.rgb8, rs.format.yuyv),
     "ir": (rs.format.y8,),
 }
+#: ... and for colour taken as grey (``color_format``): YUYV's luma plane is grey as it is.
+GREY_COLOR_FORMATS = (rs.format.yuyv, rs.format.bgr8, rs.format.rgb8)
 _TYPES: dict[StreamName, Any] = {"color": rs.stream.color, "ir": rs.stream.infrared}
 #: The infrared stream retrocam reads: index 1, the left imager, which shares the depth origin.
 IR_INDEX = 1
@@ -48,8 +52,12 @@ def _mode(profile: Any) -> StreamMode:
     return StreamMode(vp.width(), vp.height(), profile.fps())
 
 
-def _candidates(sensors: Iterable[Any], stream: StreamName) -> list[tuple[Any, Any]]:
-    """(sensor, profile) for every profile of ``stream`` in a format retrocam reads."""
+def _candidates(
+    sensors: Iterable[Any], stream: StreamName, grey: bool = False
+) -> list[tuple[Any, Any]]:
+    """(sensor, profile) for every profile of ``stream`` in a format retrocam reads, the
+    preferred first (``grey``: colour for detection alone, YUYV first)."""
+    formats = GREY_COLOR_FORMATS if grey and stream == "color" else FORMATS[stream]
     out = []
     for sensor in sensors:
         for profile in sensor.get_stream_profiles():
@@ -58,11 +66,11 @@ def _candidates(sensors: Iterable[Any], stream: StreamName) -> list[tuple[Any, A
             if stream == "ir" and profile.stream_index() not in (IR_INDEX, 0):
                 continue
             out.append((sensor, profile))
-    # Prefer the left imager and the first format in FORMATS.
+    # Prefer the left imager and the first format.
     out.sort(
         key=lambda sp: (
             sp[1].stream_index() != IR_INDEX if stream == "ir" else False,
-            FORMATS[stream].index(sp[1].format()),
+            formats.index(sp[1].format()),
         )
     )
     return out
@@ -80,8 +88,8 @@ def is_usb2(device: Any) -> bool:
     return device.get_info(rs.camera_info.usb_type_descriptor).startswith("2")
 
 
-def choose(device: Any, options: RealSenseOptions) -> ChosenProfiles:
-    """The colour and IR profiles to open.
+def choose(device: Any, options: RealSenseOptions, grey: bool = False) -> ChosenProfiles:
+    """The colour and IR profiles to open (``grey``: colour is wanted as grey alone).
 
     Raises:
         UnsupportedError: a requested mode is not offered (the message lists the modes that are),
@@ -91,7 +99,7 @@ def choose(device: Any, options: RealSenseOptions) -> ChosenProfiles:
     usb2 = is_usb2(device)
     chosen: dict[StreamName, tuple[Any, Any]] = {}
     for stream in ("color", "ir"):
-        candidates = _candidates(sensors, stream)
+        candidates = _candidates(sensors, stream, grey)
         label = "colour" if stream == "color" else "infrared (Y8, index 1)"
         if not candidates:
             msg = f"the device has no {label} stream"
