@@ -407,7 +407,9 @@ class RealSenseCamera(Camera):
             yuyv = yuyv.reshape(vf.get_height(), vf.get_width(), 2)
             if self._grey:
                 luma = cv2.cvtColor(yuyv, cv2.COLOR_YUV2GRAY_YUY2)
-                cv2.subtract(luma, 16, dst=luma)  # saturates at 0: footroom below 16 is black
+                # Saturates at 0: footroom below 16 is black. (OpenCV takes the scalar; its
+                # stubs know arrays only.)
+                cv2.subtract(luma, 16, dst=luma)  # type: ignore[call-overload]
                 image = np.asarray(cv2.convertScaleAbs(luma, alpha=_STRETCH))
             else:
                 image = np.asarray(cv2.cvtColor(yuyv, cv2.COLOR_YUV2BGR_YUY2))
