@@ -286,6 +286,13 @@ def test_each_stream_is_predicted_where_it_saw_the_marker() -> None:
     q.observe("cam", 0, [(7, 0.15, want, None)], {7: {"color": want}})
     (only,) = q.predict("cam", 33 * ms)
     assert only.pose_in("ir") is only.T_color_marker
+    # A stream pose turned 22 degrees from the fused one (IPPE's other solution, which
+    # fits that moment's corners and turns the wrong way after) is no offset.
+    flip = Transform.from_euler_xyz((math.radians(22.0), 0.0, 0.0))
+    f = Predictor()
+    f.observe("cam", 0, [(7, 0.15, want, None)], {7: {"ir": want @ flip}})
+    (unflipped,) = f.predict("cam", 33 * ms)
+    assert unflipped.pose_in("ir") is unflipped.T_color_marker
 
 
 def test_predictions_use_the_nearest_observations_in_any_order() -> None:

@@ -301,7 +301,8 @@ def test_a_new_marker_beside_a_tracked_one_is_found() -> None:
 
 def test_two_copies_of_an_id_are_two_markers() -> None:
     # Two copies of marker 7, each predicted (guide ir_first predicts from each of IR's
-    # detections): each is tracked in place, neither hides the other.
+    # detections; the Predictor predicts no id seen twice): each is tracked in place,
+    # neither hides the other.
     a = MarkerTruth(7, facing((-0.15, 0.0, 0.8)), 0.12)
     b = MarkerTruth(7, facing((0.25, 0.05, 0.9)), 0.12)
     pair = _scene_pair((a, b), 0)
@@ -318,31 +319,42 @@ def test_two_copies_of_an_id_are_two_markers() -> None:
         )
 
 
-def test_a_blurred_marker_is_taken_only_where_the_refinement_settles() -> None:
-    # A blurred IR image (lens blur sigma 2 px, 7 px modules) and starts up to 0.6 of a
-    # module off: a start far off leaves one refinement short of the edges by tenths of
-    # a pixel, so such a marker is refined again and taken only if it settles. Whatever
-    # is taken is no further from the true corners than the search's own result, plus
+@pytest.mark.parametrize(
+    ("psf_px", "near"),
+    [(2.0, False), (2.5, True)],
+    ids=["three markers, 7 px modules", "one near marker, 21 px modules"],
+)
+def test_a_blurred_marker_is_taken_only_where_the_refinement_settles(
+    psf_px: float, near: bool
+) -> None:
+    # A blurred IR image and starts up to 0.6 of a module off, in steps of a fortieth: a
+    # start far enough off leaves one refinement short of the edges by tenths of a
+    # pixel, so such a marker is refined again and taken only if it settles. Whatever is
+    # taken is no further from the true corners than the search's own result, plus
     # 0.05 px (the refinement's noise on these renders).
-    det = _sized({23: 0.10})["ir"]
-    pair = _scene_pair(scene_at(11 / 30), 11, psf_px=2.0)
+    if near:
+        turned = Transform.from_euler_xyz((0.3, 0.2, 0.1))
+        truth = (MarkerTruth(7, facing((0.0, 0.0, 0.7)) @ turned, 0.20),)
+        det = _sized({7: 0.20})["ir"]
+    else:
+        truth = scene_at(11 / 30)
+        det = _sized({23: 0.10})["ir"]
+    pair = _scene_pair(truth, 11, psf_px=psf_px)
     T_ir_color = pair.T_color_ir.inverse()
     taken = 0
     for t in pair.truth:
-        true_px = pair.ir.model.project(
-            T_ir_color @ t.T_color_marker @ marker_object_points(t.size_m)
-        )
-        ref = _by_id(
-            _search(det, pair, [Prediction(t.id, t.size_m, t.T_color_marker, TIGHT, 0)], False)[0]
-        )
+        obj = marker_object_points(t.size_m)
+        true_px = pair.ir.model.project(T_ir_color @ t.T_color_marker @ obj)
+        exact = [Prediction(t.id, t.size_m, t.T_color_marker, TIGHT, 0)]
+        ref = _by_id(_search(det, pair, exact, False)[0])
         if t.id not in ref:
             continue
         ref_err = float(np.abs(ref[t.id] - true_px).max())
-        for frac in np.linspace(-0.6, 0.6, 13):
-            shift = t.T_color_marker.R @ np.array([frac * t.size_m / det.modules, 0.0, 0.0])
+        for frac in np.linspace(-0.6, 0.6, 49):
+            shift = t.T_color_marker.R @ np.array([frac, frac / 2, 0.0]) * t.size_m / det.modules
             T = Transform(t.T_color_marker.R, t.T_color_marker.t + shift)
             got, cost = _search(det, pair, [Prediction(t.id, t.size_m, T, TIGHT, 0)])
             if cost.tracked:
                 taken += 1
                 assert float(np.abs(_by_id(got)[t.id] - true_px).max()) <= ref_err + 0.05, frac
-    assert taken >= 2  # the exact starts, at least (3 of 26 on this render)
+    assert taken >= 2  # the nearest starts, at least

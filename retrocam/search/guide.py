@@ -180,6 +180,10 @@ class PairSearch:
             if size is None:
                 continue
             items.append((m.id, size, m.T_color_marker, m.cov))
+            # A stream's own pose, where fusion took it (weight 0: the streams disagreed and
+            # the other was chosen, or an IPPE flip): where that stream will see the marker.
             own = {"color": m.color, "ir": m.ir}
-            streams[m.id] = {k: v.T_color_marker for k, v in own.items() if v is not None}
+            streams[m.id] = {
+                k: v.T_color_marker for k, v in own.items() if v is not None and v.weight > 0.0
+            }
         self.predictor.observe(pair.camera_name, pair.stamp_ns, items, streams)

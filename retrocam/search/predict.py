@@ -12,9 +12,13 @@ extrapolates them to the stamp of the pair about to be detected:
 
 Each stream is predicted where it saw the marker itself: the fused pose
 moved by the offset between that stream's own pose and the fused one at the
-newest observation (``Prediction.pose_in``). The fused pose lies between the
-two streams' poses, which differ by their calibrations and noise; the offset,
-in the marker's frame, moves with the marker. On the simulated moving-marker
+newest observation (``Prediction.pose_in``), for a stream pose that fusion
+took and that turns no more than 5 degrees from the fused one (IPPE's other
+solution turns tens of degrees away, and the wrong way as the marker turns).
+Guided predictions (``guide: ir_first``) are IR's pose of the pair itself and
+carry none. The fused pose lies between the two streams' poses, which differ
+by their calibrations and noise; the offset, in the marker's frame, moves
+with the marker. On the simulated moving-marker
 sequences it brought the median distance from a stream's predicted corners to
 where the refinement put them from 0.009 to 0.008 of a module (D435) and from
 0.010 to 0.007 (Kinect V2); the larger misses are the motion's.
@@ -59,6 +63,10 @@ _HISTORY = 6
 #: A marker seen once may be moving at up to about this speed (1 sigma).
 _SPEED_M_S = 1.0
 _SPIN_RAD_S = 2.0
+#: A stream's pose turned further than this from the fused one is no offset to carry
+#: (IPPE's other solution, which fitted the corners of that moment but turns the wrong
+#: way as the marker moves); on the simulated sequences the offsets kept within 2.2 degrees.
+_MAX_OFFSET_RAD = math.radians(5.0)
 #: A pose without a covariance (fusion weights other than ``covariance``) is taken
 #: as good to this (1 sigma): 5 mm, 2 degrees.
 _FALLBACK_STD = (0.005, math.radians(2.0))
@@ -85,8 +93,10 @@ class Prediction:
 
     def pose_in(self, stream: str | None) -> Transform:
         """The predicted pose as ``stream`` will see it (colour frame): the fused pose
-        moved by the offset between that stream's own pose and the fused one when the
-        marker was last seen in it, or the fused pose."""
+        moved by the offset between that stream's own pose and the fused one in the
+        observation the prediction starts from, or the fused pose where that observation
+        has none for the stream (it did not see the marker, fusion did not take its pose,
+        or its pose turned more than 5 degrees from the fused one)."""
         offset = self.offsets.get(stream) if stream is not None else None
         return self.T_color_marker if offset is None else self.T_color_marker @ offset
 
@@ -144,10 +154,11 @@ class Predictor:
                 history = seen.setdefault(marker_id, deque(maxlen=_HISTORY))
                 if any(o.stamp_ns == stamp_ns for o in history):
                     continue
-                offsets = {
-                    name: T.inverse() @ T_stream
-                    for name, T_stream in streams.get(marker_id, {}).items()
-                }
+                offsets = {}
+                for name, T_stream in streams.get(marker_id, {}).items():
+                    offset = T.inverse() @ T_stream
+                    if np.linalg.norm(so3_log(offset.R)) <= _MAX_OFFSET_RAD:
+                        offsets[name] = offset
                 history.append(_Observation(int(stamp_ns), T, c, size, offsets))
             # Forget what is far older than this pair (markers gone for good).
             for marker_id in [

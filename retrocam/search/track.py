@@ -18,10 +18,13 @@ from the predicted corners and checks what it found:
 2. **Refinement**, as for a marker OpenCV found (``MarkerDetector.refine``). A
    marker whose refinement fails keeps its corners exactly, and is not taken;
    nor is one whose corners moved further than ``MAX_MOVE_MODULES``. One whose
-   corners moved more than ``SETTLE_MODULES`` is refined once more and taken
-   only if no corner then moves by more than ``SETTLED_PX``: from a start that
-   far off, under a strong blur (2 px sigma), one refinement stopped up to
-   0.45 px short of where a second one went.
+   corners moved more than ``SETTLE_PX`` is refined once more and taken only
+   if it then settles (no corner moves by more than ``SETTLED_PX`` and a
+   little more on large modules): under a strong blur (2-2.5 px sigma) one
+   refinement from a start 0.5-0.7 px off stopped 0.1-0.17 px short of where a
+   second one went, and from a start half a module off up to 0.45 px short. The
+   trigger is in pixels because that shortfall follows the start's error in
+   pixels, whatever the module.
 3. **Verification.** The cells are read at the refined corners (the mean of
    nine points in the middle half of each cell, bilinear, on the prepared grey
    image that OpenCV would decode) and classified at the midpoint of the
@@ -36,8 +39,10 @@ A marker that fails any step is left to the search in its region
 whether it is found (on the simulated sequences, sharp, blurred and with the
 projector's dots, the same markers are found with and without it). A marker
 is the same one as another when it has the same id and every corner within
-half its side (``same_place``): two copies of an id in one image are two
-markers, each tracked or searched for on its own. What tracking changes in the
+half its side (``same_place``): two predicted copies of an id in one image
+are two markers, each tracked or searched for on its own (``Predictor``
+predicts no id seen twice in a pair, so that happens under ``guide:
+ir_first``, from IR's detections of both). What tracking changes in the
 corners is only where the refinement starts, from OpenCV's corners (inside
 the edge by the blur) or from the prediction (measured in docs/detection.md).
 
@@ -68,10 +73,13 @@ MIN_MODULE_PX = 4.0
 #: A refined corner further than this fraction of a module from the predicted one
 #: means the refinement locked on to something else.
 MAX_MOVE_MODULES = 0.5
-#: A marker whose refinement moved a corner by more than this fraction of a module is
-#: refined once more, and taken only if no corner then moves by more than ``SETTLED_PX``.
-SETTLE_MODULES = 0.05
+#: A marker whose refinement moved a corner by more than this many pixels is refined
+#: once more, and taken only if no corner then moves by more than ``SETTLED_PX`` plus
+#: ``SETTLED_PER_MODULE`` of a module (the refinement's own noise grows with the module,
+#: as its samples are laid in modules).
+SETTLE_PX = 0.25
 SETTLED_PX = 0.05
+SETTLED_PER_MODULE = 0.002
 #: The verified cells' white minus black mean, in grey levels of the prepared image.
 MIN_CONTRAST = 16.0
 #: Where a cell is read, in modules from its centre along each axis (3 x 3 points).
@@ -165,11 +173,11 @@ def track(
     ok = (moved > 0.0) & (moved <= MAX_MOVE_MODULES * module)  # 0: the refinement failed
     # A start far enough off leaves the refinement short of the edges (under blur by
     # tenths of a pixel): refined again, such a marker is taken only if it then settles.
-    again = np.flatnonzero(ok & (moved > SETTLE_MODULES * module))
+    again = np.flatnonzero(ok & (moved > SETTLE_PX))
     if len(again):
         more = detector.refine(image, gray, quads[again], ids[again], camera, iterations=1)
         step = np.abs(more - quads[again]).max(axis=(1, 2))
-        ok[again] = (step > 0.0) & (step <= SETTLED_PX)
+        ok[again] = (step > 0.0) & (step <= SETTLED_PX + SETTLED_PER_MODULE * module[again])
         quads[again] = more
     keep: list[int] = []
     # The tighter prediction first; a marker predicted twice (``guide: ir_first`` predicts
