@@ -178,7 +178,9 @@ def _kernel_calls(monkeypatch: pytest.MonkeyPatch) -> list[tuple[tuple[Any, ...]
     def numba_kernel(dtype: np.dtype[Any]) -> Callable[..., Any]:
         def call(*args: Any) -> Any:
             out = edge_kernels.refine_all(*args)
-            calls.append((args, out))
+            # Copies: a caller may write into what it was given (tracking in place puts a
+            # settled marker's corners into the array the first refinement returned).
+            calls.append((args, out.copy()))
             return out
 
         return call
