@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -339,6 +340,44 @@ def test_a_mirroring_driver_is_undone(calib_dir: Path) -> None:
         assert np.array_equal(pair.color.image, kinect_pair(pair.color.seq).color.image)
         assert pair.color.image.flags.c_contiguous and pair.ir.image.flags.c_contiguous
     assert not np.array_equal(straight, straight[:, ::-1])
+
+
+def test_colour_only_detection_reads_is_delivered_as_grey(calib_dir: Path) -> None:
+    # No output takes colour (color_format auto): RGB888 goes straight to grey, the very
+    # grey detection takes of the BGR image (also when the driver mirrors and it is
+    # flipped back); an output that takes colour, or bgr asked for, gets BGR.
+    for mirrored in (False, True):
+        stream = FakeOniStream("color", mirrored=mirrored, mirror_fixed=False)
+        cam = fake_kinect(calib_dir, color_stream=stream)
+        cam.color_wanted = False
+        with cam:
+            pair = cam.read(timeout=5.0)
+        bgr = kinect_pair(pair.color.seq).color.image
+        assert pair.color.image.ndim == 2 and pair.color.metadata["decoded_grey"] is True
+        assert np.array_equal(pair.color.image, cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY))
+    for options, wanted in (({}, True), ({"color_format": "bgr"}, False)):
+        cam = fake_kinect(calib_dir, **options)
+        cam.color_wanted = wanted
+        with cam:
+            pair = cam.read(timeout=5.0)
+        assert np.array_equal(pair.color.image, kinect_pair(pair.color.seq).color.image)
+        assert "decoded_grey" not in pair.color.metadata
+    cam = fake_kinect(calib_dir, color_format="grey")
+    with cam:
+        assert cam.read(timeout=5.0).color.image.ndim == 2
+
+
+def test_detection_on_grey_kinect_colour_matches_the_truth(calib_dir: Path) -> None:
+    proc = fusing_processor(MARKERS)
+    cam = fake_kinect(calib_dir)
+    cam.color_wanted = False
+    with cam:
+        pairs = read(cam, 3)
+    for pair in pairs:
+        assert pair.color.image.ndim == 2
+        assert_fused_close_to_truth(
+            proc.process(pair), kinect_pair(pair.color.seq).truth, 0.015, 2.0
+        )
 
 
 def test_detection_and_fusion_on_kinect_pairs_match_the_truth(calib_dir: Path) -> None:

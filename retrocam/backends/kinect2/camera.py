@@ -211,6 +211,7 @@ class Kinect2Camera(Camera):
                 limits.get(s),
                 runtime.wait_ready if streams[s] in self._owned_streams else None,
                 clock=self.now_ns,
+                grey=s == "color" and self._color_as_grey(),
             )
             for s in names
         }
@@ -228,6 +229,14 @@ class Kinect2Camera(Camera):
             modes["color"],
             modes["ir"],
         )
+
+    def _color_as_grey(self) -> bool:
+        """Whether colour is delivered as grey (``color_format``; for ``auto``, when no
+        output takes colour images: ``color_wanted``, set by the daemon before it opens
+        the camera). RGB888 to grey directly spares the conversion to BGR (0.23 ms a
+        1920x1080 frame) and moves the one to grey (0.8 ms) onto the reading thread."""
+        fmt = self.options.color_format
+        return fmt == "grey" or (fmt == "auto" and not self.color_wanted)
 
     def _configure_playback(self) -> None:
         import ctypes
@@ -389,6 +398,7 @@ class Kinect2Camera(Camera):
                 "frame_number": raw.index,
                 "timestamp_domain": "openni2 (driver, placed on the host clock)",
                 **({"emitter_on": True, "emitter_source": "model"} if raw.stream == "ir" else {}),
+                **({"decoded_grey": True} if raw.stream == "color" and raw.image.ndim == 2 else {}),
             },
         )
         key = raw.host_ns if self.options.pair_clock == "host" else stamp

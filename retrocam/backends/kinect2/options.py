@@ -31,6 +31,14 @@ class Kinect2Options:
     )
     color: str = field(default="auto", metadata={**check(mode_or_auto), "doc": "WxH@FPS"})
     ir: str = field(default="auto", metadata={**check(mode_or_auto), "doc": "WxH@FPS"})
+    color_format: Literal["auto", "bgr", "grey"] = field(
+        default="auto",
+        metadata={
+            "doc": "grey: colour (RGB888) converted straight to grey, all detection needs; "
+            "outputs then get no colours; bgr: in colour; auto: grey unless an output takes "
+            "colour images (record, foxglove, a plug-in's)"
+        },
+    )
     calibration: Path | None = field(
         default=None,
         metadata={"doc": "iai_kinect2 calibration directory (calib_*.yaml, or one per serial)"},

@@ -41,8 +41,9 @@ class RawFrame:
     host_ns: int
 
 
-def convert(stream: Stream, frame: Any, flip: bool) -> NDArray[Any]:
-    """The frame's pixels: BGR ``uint8`` (H, W, 3) for colour (RGB888), ``uint16`` (H, W) for IR."""
+def convert(stream: Stream, frame: Any, flip: bool, grey: bool = False) -> NDArray[Any]:
+    """The frame's pixels: BGR ``uint8`` (H, W, 3) for colour (RGB888), or its grey
+    ``uint8`` (H, W) with ``grey``; ``uint16`` (H, W) for IR."""
     h, w = int(frame.height), int(frame.width)
     # Every path makes one array of its own, as the driver reuses its buffer. The flip is
     # OpenCV's: numpy's copy of a reversed view of a 1920x1080 BGR image took 18 ms here,
@@ -51,7 +52,7 @@ def convert(stream: Stream, frame: Any, flip: bool) -> NDArray[Any]:
         rgb = np.frombuffer(memoryview(frame.get_buffer_as_uint8()), dtype=np.uint8).reshape(
             h, w, 3
         )
-        image = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+        image = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY if grey else cv2.COLOR_RGB2BGR)
         return np.asarray(cv2.flip(image, 1)) if flip else image
     raw = np.frombuffer(memoryview(frame.get_buffer_as_uint16()), dtype=np.uint16).reshape(h, w)
     return np.asarray(cv2.flip(raw, 1)) if flip else raw.copy()
@@ -145,9 +146,11 @@ class StreamReader:
         limit: int | None = None,
         wait_ready: Callable[[Any, float], bool] | None = None,
         clock: Callable[[], int] = time.time_ns,
+        grey: bool = False,
     ) -> None:
         self.name = stream_name
         self.clock = clock
+        self.grey = grey  # colour delivered as grey (``color_format``)
         self.wait_ready = wait_ready
         self.stream = stream
         self.flip = flip
@@ -206,7 +209,7 @@ class StreamReader:
                 arrived_ns = self.clock()
                 raw = RawFrame(
                     self.name,
-                    convert(self.name, frame, self.flip),
+                    convert(self.name, frame, self.flip, self.grey),
                     int(frame.timestamp),
                     int(frame.frameIndex),
                     arrived_ns,
