@@ -295,6 +295,29 @@ def test_each_stream_is_predicted_where_it_saw_the_marker() -> None:
     assert unflipped.pose_in("ir") is unflipped.T_color_marker
 
 
+def test_ir_guided_colour_predictions_carry_the_ir_to_colour_offset() -> None:
+    # IR's pose of this pair, moved by IR's and colour's offsets from earlier pairs:
+    # colour is then predicted where it saw the marker, as IR's pose times O_ir^-1 O_color.
+    from retrocam.search.guide import with_color_offsets
+
+    T_ir = _pose(0.1, yaw=5.0)
+    o_ir = Transform(np.eye(3), np.array([0.0, 0.0, 0.003]))
+    o_color = Transform.from_euler_xyz((0.0, math.radians(0.5), 0.0))
+    earlier = Prediction(
+        7, 0.15, _pose(0.09), np.eye(6) * 1e-6, 0.03, {"ir": o_ir, "color": o_color}
+    )
+    guided = [
+        Prediction(7, 0.15, T_ir, np.eye(6) * 1e-6, 0.0),
+        Prediction(9, 0.15, T_ir, np.eye(6), 0.0),
+    ]
+    seven, nine = with_color_offsets(guided, [earlier])
+    want = T_ir @ o_ir.inverse() @ o_color
+    np.testing.assert_allclose(seven.pose_in("color").t, want.t, atol=1e-12)
+    np.testing.assert_allclose(seven.pose_in("color").R, want.R, atol=1e-12)
+    assert seven.pose_in("ir") is T_ir  # IR's own pose is where IR saw it
+    assert nine is guided[1]  # nothing known of marker 9: as it was
+
+
 def test_predictions_use_the_nearest_observations_in_any_order() -> None:
     # Workers finish pairs out of order: the same observations give the same prediction
     # whatever order they arrive in, and a later one interpolates.

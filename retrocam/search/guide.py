@@ -31,6 +31,7 @@ import math
 import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 
@@ -76,6 +77,20 @@ def guided_predictions(
             cov = _rotated(cand.cov, T_color_ir.R) if cand.cov is not None else base
             out.append(Prediction(det.id, det.size_m, T, cov + extra, 0.0))
     return out
+
+
+def with_color_offsets(
+    guided: Sequence[Prediction], preds: Sequence[Prediction]
+) -> list[Prediction]:
+    """Guided predictions (IR's pose) placed where colour saw each marker: with the offset
+    from IR's own pose to colour's, ``O_ir^-1 O_color``, of the marker's prediction from
+    earlier pairs where both streams' offsets are known; as they are otherwise."""
+    offsets = {
+        p.id: p.offsets["ir"].inverse() @ p.offsets["color"]
+        for p in preds
+        if "ir" in p.offsets and "color" in p.offsets
+    }
+    return [replace(g, offsets={"color": offsets[g.id]}) if g.id in offsets else g for g in guided]
 
 
 class PairSearch:
@@ -145,7 +160,9 @@ class PairSearch:
         ir_discover = self._due(pair, "ir") if detect_ir else False
         if c.guide == "ir_first" and detect_ir:
             ir_dets, ir_cost = self._search(self.ir, pair, preds, whole=False, discover=ir_discover)
-            guided = guided_predictions(ir_dets, pair.T_color_ir, pair.skew_ns / 1e9)
+            guided = with_color_offsets(
+                guided_predictions(ir_dets, pair.T_color_ir, pair.skew_ns / 1e9), preds
+            )
             found = {p.id for p in guided}
             color_preds = guided + [p for p in preds if p.id not in found]
             whole = pair.seq % c.full_color_every == 0

@@ -15,13 +15,17 @@ moved by the offset between that stream's own pose and the fused one at the
 newest observation (``Prediction.pose_in``), for a stream pose that fusion
 took and that turns no more than 5 degrees from the fused one (IPPE's other
 solution turns tens of degrees away, and the wrong way as the marker turns).
-Guided predictions (``guide: ir_first``) are IR's pose of the pair itself and
-carry none. The fused pose lies between the two streams' poses, which differ
-by their calibrations and noise; the offset, in the marker's frame, moves
-with the marker. On the simulated moving-marker
-sequences it brought the median distance from a stream's predicted corners to
-where the refinement put them from 0.009 to 0.008 of a module (D435) and from
-0.010 to 0.007 (Kinect V2); the larger misses are the motion's.
+Guided predictions (``guide: ir_first``) are IR's pose of the pair itself; in
+colour they carry the offset from IR's pose to colour's of the marker's
+prediction from earlier pairs, where there is one
+(``guide.with_color_offsets``: on the D435 moving-marker sequence it brought
+the median distance from colour's predicted corners to its refined ones from
+0.30 to 0.20 px). The fused pose lies between the two streams' poses, which
+differ by their calibrations and noise; the offset, in the marker's frame,
+moves with the marker. On the simulated moving-marker sequences it brought
+the median distance from a stream's predicted corners to where the
+refinement put them from 0.009 to 0.008 of a module (D435) and from 0.010 to
+0.007 (Kinect V2); the larger misses are the motion's.
 
 The predicted covariance is the newer pose's, plus that of the velocity
 estimate times the step (the two poses taken as independent), plus white
