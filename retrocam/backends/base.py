@@ -19,12 +19,16 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import TracebackType
-from typing import Any, ClassVar, Self, TypeVar
+from typing import Any, ClassVar, Literal, Self, TypeVar
 
 from ..errors import CameraError, EndOfStreamError, FrameTimeoutError
 from ..frames import FramePair
 from ..host_time import ClockState, HostTime
 from ..schema import parse
+
+#: A backend's choice of colour images: ``bgr`` in colour, ``grey`` as 8-bit grey (all
+#: detection needs), ``auto`` grey unless an output takes colour (``Camera.grey_color``).
+ColorChoice = Literal["auto", "bgr", "grey"]
 
 C = TypeVar("C")
 
@@ -118,6 +122,12 @@ class Camera(ABC):
         #: backend that pays to make colour (a replay decoding JPEG) may deliver grey,
         #: all detection needs, when it is False. Others ignore it.
         self.color_wanted = True
+
+    def grey_color(self, choice: ColorChoice) -> bool:
+        """Whether a backend's colour option ``choice`` (replay's ``color_decode``, the
+        cameras' ``color_format``) delivers colour as 8-bit grey: ``grey`` always, ``bgr``
+        never, ``auto`` when no output takes colour images (``color_wanted``)."""
+        return choice == "grey" or (choice == "auto" and not self.color_wanted)
 
     # -- lifecycle ----------------------------------------------------------------------------
 

@@ -50,7 +50,7 @@ from ..recording.messages import time_to_ns, transform_of
 from ..recording.reader import RecordingReader
 from ..recording.topics import TopicSet, resolve_topics
 from ..schema import check, non_negative, positive
-from .base import Camera, DeviceInfo
+from .base import Camera, ColorChoice, DeviceInfo
 from .options import TransformOptions
 from .pacing import Pacer
 from .pairing import FramePairer
@@ -94,7 +94,7 @@ class ReplayOptions:
             "doc": "how far apart a colour and an IR stamp may be; null: half the frame period",
         },
     )
-    color_decode: Literal["auto", "bgr", "grey"] = field(
+    color_decode: ColorChoice = field(
         default="auto",
         metadata={
             "doc": "grey: colour images decoded straight to 8-bit grey, all detection needs "
@@ -464,8 +464,7 @@ class ReplayCamera(Camera):
     def _color_as_grey(self) -> bool:
         """Whether colour images are decoded to grey (``color_decode``; for ``auto``,
         when no output takes colour images: ``color_wanted``, set by the daemon)."""
-        decode = self.options.color_decode
-        return decode == "grey" or (decode == "auto" and not self.color_wanted)
+        return self.grey_color(self.options.color_decode)
 
     def _frame(self, stream: Stream, msg: Any, recorded: dict[str, Any]) -> Frame:
         """A frame from an image message and its recorded metadata (empty for foreign bags)."""

@@ -235,8 +235,7 @@ class Kinect2Camera(Camera):
         output takes colour images: ``color_wanted``, set by the daemon before it opens
         the camera). RGB888 to grey directly spares the conversion to BGR (0.23 ms a
         1920x1080 frame) and moves the one to grey (0.8 ms) onto the reading thread."""
-        fmt = self.options.color_format
-        return fmt == "grey" or (fmt == "auto" and not self.color_wanted)
+        return self.grey_color(self.options.color_format)
 
     def _configure_playback(self) -> None:
         import ctypes

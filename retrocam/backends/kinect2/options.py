@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Literal
 
 from ...schema import check, in_range, non_negative, positive
+from ..base import ColorChoice
 from ..modes import StreamMode, mode_or_auto
 from ..options import TransformOptions
 
@@ -31,7 +32,7 @@ class Kinect2Options:
     )
     color: str = field(default="auto", metadata={**check(mode_or_auto), "doc": "WxH@FPS"})
     ir: str = field(default="auto", metadata={**check(mode_or_auto), "doc": "WxH@FPS"})
-    color_format: Literal["auto", "bgr", "grey"] = field(
+    color_format: ColorChoice = field(
         default="auto",
         metadata={
             "doc": "grey: colour (RGB888) converted straight to grey, all detection needs; "

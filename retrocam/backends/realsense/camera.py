@@ -176,9 +176,7 @@ class RealSenseCamera(Camera):
         self._device = device
         # Colour as grey (YUYV's luma) when only detection reads it; the daemon says
         # whether any output takes colour images before it opens the camera.
-        self._grey = opts.color_format == "grey" or (
-            opts.color_format == "auto" and not self.color_wanted
-        )
+        self._grey = self.grey_color(opts.color_format)
         profiles = choose(device, opts, self._grey)
         self._models = {}
         for stream, profile in (("color", profiles.color), ("ir", profiles.ir)):

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Literal
 
 from ...schema import check, in_range, non_negative, positive
+from ..base import ColorChoice
 from ..capabilities import EmitterMode
 from ..modes import StreamMode, mode_or_auto
 
@@ -49,7 +50,7 @@ class RealSenseOptions:
         default="auto",
         metadata={**check(mode_or_auto), "doc": "WxH@FPS, or auto (848x480@30 on USB 3)"},
     )
-    color_format: Literal["auto", "bgr", "grey"] = field(
+    color_format: ColorChoice = field(
         default="auto",
         metadata={
             "doc": "grey: colour opened in the camera's own YUYV, whose luma is the colour "
