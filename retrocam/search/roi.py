@@ -187,7 +187,8 @@ def predicted_regions(
     padding_sigmas: float,
 ) -> list[Region]:
     """One region per predicted marker that falls (partly) in the image."""
-    return [r for _, r in regions_by_id(preds, T_stream_color, camera, padding_sigmas)]
+    projected = project_predictions(preds, T_stream_color, camera, padding_sigmas)
+    return [p.region for p in projected if p.region is not None]
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,20 +252,6 @@ def project_predictions(
             region = region_around(corners, padding_sigmas * sigma, camera.size)
         out.append(Projected(pred.id, corners, sigma, side, region))
     return out
-
-
-def regions_by_id(
-    preds: Iterable[Prediction],
-    T_stream_color: Transform,
-    camera: CameraModel,
-    padding_sigmas: float,
-) -> list[tuple[int, Region]]:
-    """``predicted_regions`` with the id of the marker each region is for."""
-    return [
-        (p.id, p.region)
-        for p in project_predictions(preds, T_stream_color, camera, padding_sigmas)
-        if p.region is not None
-    ]
 
 
 def merge(regions: Sequence[Region]) -> list[Region]:
