@@ -152,6 +152,7 @@ class Run:
     wall_ms: list[float] = field(default_factory=list)
     steps_ms: dict[str, float] = field(default_factory=dict)
     whole: dict[str, int] = field(default_factory=dict)
+    tracked: dict[str, int] = field(default_factory=dict)
 
 
 def run(proc: PairProcessor, pairs: list[FramePair]) -> Run:
@@ -170,6 +171,7 @@ def run(proc: PairProcessor, pairs: list[FramePair]) -> Run:
                     key = f"{stream} {step}"
                     out.steps_ms[key] = out.steps_ms.get(key, 0.0) + getattr(cost, f"{step}_ms")
                 out.whole[stream] = out.whole.get(stream, 0) + (cost.how == "whole")
+                out.tracked[stream] = out.tracked.get(stream, 0) + cost.tracked
     return out
 
 
@@ -312,6 +314,14 @@ def main() -> None:
             line = ", ".join(f"{k} {v / len(pairs):.2f}" for k, v in med.items() if v)
             print(f"  per pair by step (thread ms, median of the repeats): {line}")
             print(f"  whole-image searches: {r.whole}")
+            found_in = {
+                stream: sum(len(getattr(res, stream)) for res in r.results)
+                for stream in ("color", "ir")
+            }
+            print(
+                "  found by tracking in place: "
+                + ", ".join(f"{k} {r.tracked.get(k, 0)} of {n}" for k, n in found_in.items())
+            )
 
 
 if __name__ == "__main__":

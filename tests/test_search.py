@@ -262,6 +262,31 @@ def test_constant_velocity_is_extrapolated_exactly() -> None:
     assert math.sqrt(pred.cov[0, 0]) == pytest.approx(5.0 * 0.066**2 / 2, rel=0.01)
 
 
+def test_the_motion_a_marker_showed_is_measured() -> None:
+    # Constant acceleration a along x, 33 ms apart: each constant-velocity prediction
+    # from the two observations before misses by a dt^2 (the velocity lags half a
+    # step), so from the fourth observation on the motion covariance predicts a miss of
+    # a dt^2, while the prior (5 m/s^2) keeps its own. A marker at rest is predicted to
+    # its poses' noise; a turning one by its angular acceleration, the same way.
+    ms, dt = 1_000_000, 0.033
+    cov = np.eye(6) * 1e-12
+    for a, spin in ((2.0, 0.0), (0.0, 0.0), (0.0, 30.0)):
+        p = Predictor()
+        for k in range(4):
+            t = k * dt
+            pose = _pose(a * t * t / 2.0, yaw=math.degrees(spin * t * t / 2.0))
+            p.observe("cam", k * 33 * ms, [(7, 0.15, pose, cov)])
+            if k < 3:
+                (early,) = p.predict("cam", (k + 1) * 33 * ms)
+                assert early.motion_cov is None  # fewer than two misses known
+        (pred,) = p.predict("cam", 4 * 33 * ms)
+        assert pred.motion_cov is not None
+        assert math.sqrt(pred.cov[0, 0]) == pytest.approx(5.0 * dt**2 / 2, rel=0.01)
+        lin, ang = math.sqrt(pred.motion_cov[0, 0]), math.sqrt(pred.motion_cov[3, 3])
+        assert lin == pytest.approx(a * dt**2, rel=0.01, abs=1e-5)
+        assert ang == pytest.approx(spin * dt**2, rel=0.01, abs=1e-5)
+
+
 def test_each_stream_is_predicted_where_it_saw_the_marker() -> None:
     # The fused pose lies between the streams' own poses (here IR's 4 mm behind and 1
     # degree turned). A stream's prediction carries that offset, in the marker's frame,

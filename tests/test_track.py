@@ -149,6 +149,56 @@ def test_a_loose_prediction_is_searched_for(
     assert {7, 3} <= set(_by_id(got))
 
 
+def test_a_loose_prior_with_a_tight_motion_is_tracked(
+    pairs: list[FramePair], detectors: dict[str, MarkerDetector]
+) -> None:
+    # The prior's covariance past the gate, but the motion the marker has shown (its
+    # ``motion_cov``) within it: tried in place, and taken with the search's corners.
+    # Loose both ways: not tried.
+    det = detectors["color"]
+    pair = pairs[2]
+    module_m = 0.15 / det.modules
+    sigma = 1.2 * module_m / 3.0
+    loose = np.diag([sigma**2] * 3 + [np.radians(0.2) ** 2] * 3)
+    want, _ = _search(det, pair, _predictions(pair), in_place=False)
+    shown = [replace(p, motion_cov=TIGHT) for p in _predictions(pair, loose)]
+    got, cost = _search(det, pair, shown)
+    assert cost.tracked == len(_by_id(want)) >= 2
+    for marker_id, corners in _by_id(want).items():
+        np.testing.assert_allclose(_by_id(got)[marker_id], corners, atol=0.05)
+    neither = [replace(p, motion_cov=loose) for p in _predictions(pair, loose)]
+    _, cost = _search(det, pair, neither)
+    assert cost.tracked == 0
+
+
+def test_a_still_small_marker_is_tracked_from_its_fourth_pair() -> None:
+    # A 6 cm marker standing still at 0.7 m, 30 fps: the prior alone (5 m/s^2, 20
+    # rad/s^2) puts three sigmas of its corners at about 0.8 of a module in every pair,
+    # past the gate, whatever the distance. Its misses are the pose noise, so once two
+    # of its observations have been compared with their predictions (the fourth pair)
+    # it is tracked in place, in both streams, with the corners the search gives.
+    from retrocam.pipeline.processor import PairProcessor
+    from retrocam.search import SearchConfig
+
+    still = MarkerTruth(7, facing((0.02, 0.01, 0.7), yaw_deg=20.0), 0.06)
+    pairs = [_scene_pair((still,), k) for k in range(8)]
+    det = _sized({7: 0.06})
+    corners: dict[bool, list[np.ndarray]] = {True: [], False: []}
+    for in_place in (True, False):
+        proc = PairProcessor(det["color"], det["ir"], search=SearchConfig(in_place=in_place))
+        for pair in pairs:
+            result = proc.process(pair)
+            assert proc.last_costs is not None
+            (c,) = [d.corners_px for d in result.color]
+            corners[in_place].append(c)
+            if in_place:
+                prior_only = pair.seq < 4
+                tracked = [cost.tracked for cost in proc.last_costs]
+                assert tracked == ([0, 0] if prior_only else [1, 1]), (pair.seq, tracked)
+    for a, b in zip(corners[True], corners[False], strict=True):
+        np.testing.assert_allclose(a, b, atol=0.05)
+
+
 def _hide_a_white_bit(pair: FramePair, det: MarkerDetector, marker_id: int) -> FramePair:
     """``pair`` with one white bit of ``marker_id`` painted black in the colour image."""
     (truth,) = [t for t in pair.truth if t.id == marker_id]

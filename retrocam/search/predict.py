@@ -30,7 +30,22 @@ refinement put them from 0.009 to 0.008 of a module (D435) and from 0.010 to
 The predicted covariance is the newer pose's, plus that of the velocity
 estimate times the step (the two poses taken as independent), plus white
 acceleration of ``accel_m_s2`` / ``spin_accel_rad_s2`` (1 sigma) over the
-step: ``(a dt^2 / 2)^2``.
+step: ``(a dt^2 / 2)^2``. That prior bounds where a marker can be: it sizes the
+regions searched, and must hold when a still marker starts to move.
+
+**The motion a marker has shown.** Each observation also records how far it
+lay from the constant-velocity prediction the two observations before it
+gave, as the acceleration that would explain the miss (``2 |miss| / dt^2``,
+translation and rotation). A prediction then carries a second covariance,
+``motion_cov``: the same propagation with the larger of the newest two such
+accelerations in place of the prior's. It says how well this marker's path
+has been predicted lately, and is what tracking in place is gated on
+(``track.py``), never what a region is sized by: a marker that then moves
+unexpectedly is caught by the refinement or fails tracking's checks and is
+searched for in its region, as it would have been. On the live stand-ins a still 10 cm marker at 1.05 m was
+predicted to 2.8 mm and 0.64 degrees (1 sigma) by the prior at 30 fps, which
+put three sigmas at 0.6 of a module, just outside tracking's gate, in every
+pair; its misses were tenths of a millimetre.
 
 **Why the detection results and not the tracker's tracks.** The tracker runs on
 the delivery thread, after the pairs are put back in order; with two workers
@@ -86,6 +101,11 @@ class Prediction:
         T_color_marker: the predicted pose.
         cov: its 6x6 covariance (x y z rx ry rz, fixed axes of the colour frame).
         age_s: time from the newest observation used to the stamp.
+        offsets: by stream, that stream's own pose relative to the fused one
+            (``pose_in``).
+        motion_cov: the covariance with the acceleration the marker has shown in
+            place of the prior's (see the module docstring); None until two
+            observations have each been compared with the prediction of the two before.
     """
 
     id: int
@@ -94,6 +114,7 @@ class Prediction:
     cov: FloatArray
     age_s: float
     offsets: Mapping[str, Transform] = field(default_factory=dict)
+    motion_cov: FloatArray | None = None
 
     def pose_in(self, stream: str | None) -> Transform:
         """The predicted pose as ``stream`` will see it (colour frame): the fused pose
@@ -112,6 +133,11 @@ class _Observation:
     cov: FloatArray
     size_m: float
     offsets: Mapping[str, Transform]
+    #: The larger of this observation's and the one before it's misses, as
+    #: accelerations (m/s^2, rad/s^2); None until both are known.
+    shown: tuple[float, float] | None = None
+    #: This observation's own miss, or None (fewer than two observations before it).
+    miss: tuple[float, float] | None = None
 
 
 def _fallback_cov() -> FloatArray:
@@ -163,7 +189,8 @@ class Predictor:
                     offset = T.inverse() @ T_stream
                     if np.linalg.norm(so3_log(offset.R)) <= _MAX_OFFSET_RAD:
                         offsets[name] = offset
-                history.append(_Observation(int(stamp_ns), T, c, size, offsets))
+                miss, shown = _missed(history, int(stamp_ns), T)
+                history.append(_Observation(int(stamp_ns), T, c, size, offsets, shown, miss))
             # Forget what is far older than this pair (markers gone for good).
             for marker_id in [
                 m
@@ -199,6 +226,7 @@ class Predictor:
         dt = (stamp_ns - ref.stamp_ns) / 1e9
         cov = ref.cov.copy()
         R, t = ref.T.R, ref.T.t
+        shown = None
         if len(obs) == 2 and obs[1].stamp_ns != ref.stamp_ns:
             other = obs[1]
             span = (ref.stamp_ns - other.stamp_ns) / 1e9
@@ -207,12 +235,49 @@ class Predictor:
             t = t + v * dt
             R = so3_exp(w * dt) @ R
             cov += (dt / span) ** 2 * (ref.cov + other.cov)
+            shown = ref.shown
         else:
             cov[:3, :3] += np.eye(3) * (_SPEED_M_S * dt) ** 2
             cov[3:, 3:] += np.eye(3) * (_SPIN_RAD_S * dt) ** 2
         half = dt * dt / 2.0
+        motion_cov = None
+        if shown is not None:
+            motion_cov = cov.copy()
+            motion_cov[:3, :3] += np.eye(3) * (shown[0] * half) ** 2
+            motion_cov[3:, 3:] += np.eye(3) * (shown[1] * half) ** 2
         cov[:3, :3] += np.eye(3) * (self.accel_m_s2 * half) ** 2
         cov[3:, 3:] += np.eye(3) * (self.spin_accel_rad_s2 * half) ** 2
         return Prediction(
-            marker_id, ref.size_m, Transform._trusted(R, t), cov, abs(dt), ref.offsets
+            marker_id,
+            ref.size_m,
+            Transform._trusted(R, t),
+            cov,
+            abs(dt),
+            ref.offsets,
+            motion_cov,
         )
+
+
+def _missed(
+    history: Iterable[_Observation], stamp_ns: int, T: Transform
+) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
+    """How far the pose ``T`` at ``stamp_ns`` lies from the constant-velocity prediction
+    of the two observations before it, as the accelerations that explain it
+    (``2 |miss| / dt^2``: m/s^2, rad/s^2), and the larger of that and the previous
+    observation's own; None for what is not known yet."""
+    before = sorted((o for o in history if o.stamp_ns < stamp_ns), key=lambda o: o.stamp_ns)
+    if len(before) < 2:
+        return None, None
+    other, ref = before[-2], before[-1]
+    span = (ref.stamp_ns - other.stamp_ns) / 1e9
+    dt = (stamp_ns - ref.stamp_ns) / 1e9
+    t = ref.T.t + (ref.T.t - other.T.t) * (dt / span)
+    R = so3_exp(so3_log(ref.T.R @ other.T.R.T) * (dt / span)) @ ref.T.R
+    scale = 2.0 / (dt * dt)
+    miss = (
+        float(np.linalg.norm(T.t - t)) * scale,
+        float(np.linalg.norm(so3_log(T.R @ R.T))) * scale,
+    )
+    if ref.miss is None:
+        return miss, None
+    return miss, (max(miss[0], ref.miss[0]), max(miss[1], ref.miss[1]))

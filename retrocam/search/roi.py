@@ -117,9 +117,10 @@ def projected_corners(
     T_stream_color: Transform,
     camera: CameraModel,
     stream: str | None = None,
-) -> list[tuple[FloatArray, FloatArray] | None]:
-    """Each predicted marker's corners in a stream's image (4, 2) and each corner's 2x2
-    pixel covariance (4, 2, 2); None for a marker with a corner behind the camera.
+) -> list[tuple[FloatArray, FloatArray, FloatArray | None] | None]:
+    """Each predicted marker's corners in a stream's image (4, 2), each corner's 2x2
+    pixel covariance (4, 2, 2), and the same of its ``motion_cov`` (None where it has
+    none); None for a marker with a corner behind the camera.
 
     One projection call for all markers and their seven poses (the prediction and the
     six perturbations of the numerical Jacobian), and the Jacobians and sandwiches of
@@ -144,9 +145,17 @@ def projected_corners(
     px = px.reshape(n, 7, 4, 2)
     # J[n, corner, uv, k] = d pixel / d pose_k
     J = ((px[:, 1:] - px[:, :1]) / _STEPS6[None, :, None, None]).transpose(0, 2, 3, 1)
-    cov = np.stack([p.cov for p in preds])  # (n, 6, 6)
-    cov_px = J @ cov[:, None] @ J.transpose(0, 1, 3, 2)  # (n, 4, 2, 2)
-    return [None if behind[k] else (px[k, 0], cov_px[k]) for k in range(n)]
+    motion = [p.motion_cov is not None for p in preds]
+    # (2n, 6, 6): the covariances, then the motion covariances (the first where none)
+    cov = np.stack(
+        [p.cov for p in preds] + [p.cov if p.motion_cov is None else p.motion_cov for p in preds]
+    )
+    JJ = np.concatenate([J, J])
+    cov_px = JJ @ cov[:, None] @ JJ.transpose(0, 1, 3, 2)  # (2n, 4, 2, 2)
+    return [
+        None if behind[k] else (px[k, 0], cov_px[k], cov_px[n + k] if motion[k] else None)
+        for k in range(n)
+    ]
 
 
 def _mean_side(c: Sequence[Sequence[float]]) -> float:
@@ -199,6 +208,8 @@ class Projected:
         id: marker id.
         corners: its predicted corners (4, 2), distorted pixels, OpenCV's order.
         sigma_px: the largest standard deviation of a corner (pixels).
+        motion_sigma_px: the same from the prediction's ``motion_cov`` (infinite when
+            it has none).
         side_px: the predicted quad's mean side (pixels).
         region: the crop to search it in, None when it gets none (too uncertain, or
             leaving the view: see the module docstring).
@@ -209,6 +220,7 @@ class Projected:
     sigma_px: float
     side_px: float
     region: Region | None
+    motion_sigma_px: float = math.inf
 
 
 def project_predictions(
@@ -227,16 +239,9 @@ def project_predictions(
     for pred, got in zip(preds, got_all, strict=True):
         if got is None:
             continue
-        corners, cov_px = got
-        # The largest eigenvalue of each corner's 2x2 covariance, in closed form.
-        top = 0.0
-        for (a, b), (_, d) in cov_px.tolist():
-            eig = (a + d) / 2.0 + math.sqrt(((a - d) / 2.0) ** 2 + b * b)
-            if math.isnan(eig):
-                top = math.nan
-                break
-            top = max(top, eig)
-        sigma = math.sqrt(top)
+        corners, cov_px, motion_px = got
+        sigma = _largest_sigma(cov_px)
+        motion_sigma = math.inf if motion_px is None else _largest_sigma(motion_px)
         c = corners.tolist()
         side = _mean_side(c)
         region = None
@@ -250,8 +255,20 @@ def project_predictions(
             and 0.0 <= cy < h
         ):
             region = region_around(corners, padding_sigmas * sigma, camera.size)
-        out.append(Projected(pred.id, corners, sigma, side, region))
+        out.append(Projected(pred.id, corners, sigma, side, region, motion_sigma))
     return out
+
+
+def _largest_sigma(cov_px: FloatArray) -> float:
+    """The square root of the largest eigenvalue of four corners' 2x2 covariances (4, 2, 2),
+    in closed form; NaN when one is."""
+    top = 0.0
+    for (a, b), (_, d) in cov_px.tolist():
+        eig = (a + d) / 2.0 + math.sqrt(((a - d) / 2.0) ** 2 + b * b)
+        if math.isnan(eig):
+            return math.nan
+        top = max(top, eig)
+    return math.sqrt(top)
 
 
 def merge(regions: Sequence[Region]) -> list[Region]:

@@ -11,7 +11,11 @@ from the predicted corners and checks what it found:
    of its worst corner within ``MAX_SIGMA_MODULES`` of a module (the
    refinement looks for each edge's crossing within a module of the current
    edge and takes the nearest, so a start half a module off could lock on to
-   the boundary between the border and a white bit); its modules at least
+   the boundary between the border and a white bit), by the prediction's
+   covariance or by its ``motion_cov``, the one of the motion the marker has
+   shown lately (``predict.py``; the prior's acceleration alone puts three
+   sigmas of a 10 cm marker at half a module at 30 fps, at any distance, still
+   or not); its modules at least
    ``MIN_MODULE_PX`` across (below that OpenCV's own path is the safer); and
    the quad with a module's margin wholly inside the image (the refinement
    reads the white margin outside the border).
@@ -93,7 +97,10 @@ def can_track(detector: MarkerDetector) -> bool:
 
 def _gated(p: Projected, modules: int, size: tuple[int, int]) -> bool:
     module = p.side_px / modules
-    if not (module >= MIN_MODULE_PX and 3.0 * p.sigma_px <= MAX_SIGMA_MODULES * module):
+    tight = MAX_SIGMA_MODULES * module
+    if not (
+        module >= MIN_MODULE_PX and (3.0 * p.sigma_px <= tight or 3.0 * p.motion_sigma_px <= tight)
+    ):
         return False
     w, h = size
     xs, ys = p.corners[:, 0], p.corners[:, 1]
