@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 import subprocess
-import time
+import threading
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -136,18 +136,34 @@ def write_recording(
 
 
 def wait_for_line(proc: subprocess.Popen[str], text: str, timeout: float = 30.0) -> list[str]:
-    """Read stderr until a line contains ``text``; returns the lines read."""
+    """Read stderr until a line contains ``text``; returns the lines read.
+
+    A process that goes quiet without exiting would leave ``readline`` waiting for
+    ever: at ``timeout`` it is killed, which ends the read, and the test fails with
+    what it had printed."""
     assert proc.stderr is not None
     lines: list[str] = []
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        line = proc.stderr.readline()
-        if not line:
-            break
-        lines.append(line)
-        if text in line:
-            return lines
-    raise AssertionError(f"no line with {text!r} in: {''.join(lines)}")
+    fired = threading.Event()
+
+    def kill() -> None:
+        fired.set()
+        proc.kill()
+
+    watchdog = threading.Timer(timeout, kill)
+    watchdog.daemon = True
+    watchdog.start()
+    try:
+        while True:
+            line = proc.stderr.readline()
+            if not line:
+                break
+            lines.append(line)
+            if text in line:
+                return lines
+    finally:
+        watchdog.cancel()
+    why = f"was killed after {timeout:g} s" if fired.is_set() else "ended"
+    raise AssertionError(f"no line with {text!r} before the process {why}: {''.join(lines)}")
 
 
 @pytest.fixture(scope="session")
