@@ -26,7 +26,9 @@ same process; ``--unread``: none), with the daemon's defaults.
 
 It prints the pairs in and dropped, the latency from a pair's submission to
 its Zenoh put returning, the mean of every ``StageTimes`` step (each per
-camera), and the CPU per pair, by thread and in all, less the D435's feeding
+camera), how many of each stream's markers were tracked in place (counted by
+a wrapper around the search of one stream, a few microseconds a call), and
+the CPU per pair, by thread and in all, less the D435's feeding
 thread (the part that
 stands in for the camera and its USB transfer). librealsense's syncer runs on
 the feeding thread, so about 0.2 ms of its work a pair is left out with it.
@@ -195,8 +197,35 @@ def kinect2(name: str, tmp: Path) -> Source:
     return Source(name, camera, entry, what)
 
 
+class TrackedCount:
+    """Markers found, and found by tracking in place, by stream optical frame: counted
+    around ``search_stream`` where the pair search calls it."""
+
+    def __init__(self) -> None:
+        from retrocam.search import guide
+
+        self._lock = threading.Lock()
+        self.counts: dict[str, list[int]] = {}
+        search = guide.search_stream
+
+        def counted(*args: Any, **kwargs: Any) -> Any:
+            dets, cost = search(*args, **kwargs)
+            with self._lock:
+                c = self.counts.setdefault(args[1].frame_id, [0, 0])
+                c[0] += len(dets)
+                c[1] += cost.tracked
+            return dets, cost
+
+        guide.search_stream = counted  # type: ignore[assignment]
+
+    def snapshot(self) -> dict[str, tuple[int, int]]:
+        with self._lock:
+            return {k: (v[0], v[1]) for k, v in self.counts.items()}
+
+
 def run(args: argparse.Namespace, sources: list[Source]) -> None:
     names = [s.name for s in sources]
+    tracked = TrackedCount()
     cfg = parse_config(
         {
             "cameras": {s.name: s.entry for s in sources},
@@ -216,10 +245,12 @@ def run(args: argparse.Namespace, sources: list[Source]) -> None:
         base = {n: len(latency.ms.get(n, [])) for n in names}
         stats0 = {n: daemon.statistics(n) for n in names}
         cpu0, feed0, threads0 = cpu_s([]), feeding_s(sources), threads_cpu_s()
+        tracked0 = tracked.snapshot()
         wall0 = time.perf_counter()
         time.sleep(args.seconds)
         wall = time.perf_counter() - wall0
         cpu1, feed1, threads1 = cpu_s([]), feeding_s(sources), threads_cpu_s()
+        tracked1 = tracked.snapshot()
         stats1 = {n: daemon.statistics(n) for n in names}
         end = {n: len(latency.ms.get(n, [])) for n in names}  # the measured window only
     finally:
@@ -243,6 +274,11 @@ def run(args: argparse.Namespace, sources: list[Source]) -> None:
         means = stage_means_line(n, latency.times.get(n, [])[base[n] : end[n]])
         if means:
             print(means)
+    in_place = []
+    for frame_id, (found, by_tracking) in sorted(tracked1.items()):
+        f0, t0 = tracked0.get(frame_id, (0, 0))
+        in_place.append(f"{frame_id} {by_tracking - t0} of {found - f0}")
+    print("markers found by tracking in place: " + ", ".join(in_place))
     per_thread = {n: v - threads0.get(n, 0.0) for n, v in threads1.items()}
     shown = sorted(per_thread.items(), key=lambda kv: -kv[1])
     print(
