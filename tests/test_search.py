@@ -287,6 +287,41 @@ def test_the_motion_a_marker_showed_is_measured() -> None:
         assert ang == pytest.approx(spin * dt**2, rel=0.01, abs=1e-5)
 
 
+def test_the_motion_shown_does_not_depend_on_the_order_observations_arrive() -> None:
+    # A still marker with one pose 5 mm (or 10 degrees) off at pair 11 and back at 12:
+    # the prediction for 13 is as uncertain whether 11 arrives before or after 12 (two
+    # workers finish out of order); measured against 9 and 10 only, 12 would look still.
+    ms = 1_000_000
+    cov = np.eye(6) * 1e-12
+    for off in (_pose(0.005), _pose(0.0, yaw=10.0)):
+        sigmas = []
+        for order in ((9, 10, 11, 12), (9, 10, 12, 11)):
+            p = Predictor()
+            for k in order:
+                p.observe("cam", k * 33 * ms, [(7, 0.15, off if k == 11 else _pose(0.0), cov)])
+            (pred,) = p.predict("cam", 13 * 33 * ms)
+            assert pred.motion_cov is not None
+            sigmas.append(np.sqrt(np.diag(pred.motion_cov)))
+        np.testing.assert_allclose(sigmas[0], sigmas[1], rtol=1e-9)
+        assert sigmas[0].max() > 0.004  # the miss shows: millimetres, or a radian's tenths
+
+
+def test_the_motion_shown_is_carried_across_a_gap() -> None:
+    # Constant acceleration, observed at pairs 0-3 and then 6 (4 and 5 not detected):
+    # the prediction for 7 extrapolates a velocity measured across the gap, and the
+    # motion covariance says by how much that misses (to 1 %), not the step's a dt^2.
+    ms, dt, a = 1_000_000, 0.033, 2.0
+    p = Predictor()
+    for k in (0, 1, 2, 3, 6):
+        t = k * dt
+        p.observe("cam", k * 33 * ms, [(7, 0.15, _pose(a * t * t / 2.0), np.eye(6) * 1e-14)])
+    (pred,) = p.predict("cam", 7 * 33 * ms)
+    assert pred.motion_cov is not None
+    miss = abs(float(pred.T_color_marker.t[0]) - a * (7 * dt) ** 2 / 2.0)
+    assert miss == pytest.approx(a * dt * (dt + 3 * dt) / 2.0, rel=0.01)
+    assert math.sqrt(pred.motion_cov[0, 0]) == pytest.approx(miss, rel=0.01)
+
+
 def test_each_stream_is_predicted_where_it_saw_the_marker() -> None:
     # The fused pose lies between the streams' own poses (here IR's 4 mm behind and 1
     # degree turned). A stream's prediction carries that offset, in the marker's frame,

@@ -37,8 +37,12 @@ regions searched, and must hold when a still marker starts to move.
 lay from the constant-velocity prediction the two observations before it
 gave, as the acceleration that would explain the miss (``2 |miss| / dt^2``,
 translation and rotation). A prediction then carries a second covariance,
-``motion_cov``: the same propagation with the larger of the newest two such
-accelerations in place of the prior's. It says how well this marker's path
+``motion_cov``: the same propagation with the larger of the two
+observations' accelerations it starts from in place of the prior's, carried
+over the step as a constant acceleration would miss (``a dt (dt + span) /
+2``, so that a velocity measured across a gap is trusted as little as it
+should be). An observation that arrives out of order (two workers) has the
+misses of those after it measured again. It says how well this marker's path
 has been predicted lately, and is what tracking in place is gated on
 (``track.py``), never what a region is sized by: a marker that then moves
 unexpectedly is caught by the refinement or fails tracking's checks and is
@@ -70,7 +74,7 @@ import math
 import threading
 from collections import deque
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -133,10 +137,8 @@ class _Observation:
     cov: FloatArray
     size_m: float
     offsets: Mapping[str, Transform]
-    #: The larger of this observation's and the one before it's misses, as
-    #: accelerations (m/s^2, rad/s^2); None until both are known.
-    shown: tuple[float, float] | None = None
-    #: This observation's own miss, or None (fewer than two observations before it).
+    #: How far this pose lay from the constant-velocity prediction of the two
+    #: observations before it in time, as accelerations (``_missed``); None with fewer.
     miss: tuple[float, float] | None = None
 
 
@@ -189,8 +191,15 @@ class Predictor:
                     offset = T.inverse() @ T_stream
                     if np.linalg.norm(so3_log(offset.R)) <= _MAX_OFFSET_RAD:
                         offsets[name] = offset
-                miss, shown = _missed(history, int(stamp_ns), T)
-                history.append(_Observation(int(stamp_ns), T, c, size, offsets, shown, miss))
+                obs = _Observation(int(stamp_ns), T, c, size, offsets)
+                history.append(replace(obs, miss=_missed(history, obs)))
+                if any(o.stamp_ns > stamp_ns for o in history):
+                    # Out of order (two workers): the later ones' misses were measured
+                    # without this one, against observations that are no longer the two
+                    # before them.
+                    for k, o in enumerate(history):
+                        if o.stamp_ns > stamp_ns:
+                            history[k] = replace(o, miss=_missed(history, o))
             # Forget what is far older than this pair (markers gone for good).
             for marker_id in [
                 m
@@ -226,7 +235,7 @@ class Predictor:
         dt = (stamp_ns - ref.stamp_ns) / 1e9
         cov = ref.cov.copy()
         R, t = ref.T.R, ref.T.t
-        shown = None
+        motion_cov = None
         if len(obs) == 2 and obs[1].stamp_ns != ref.stamp_ns:
             other = obs[1]
             span = (ref.stamp_ns - other.stamp_ns) / 1e9
@@ -235,16 +244,19 @@ class Predictor:
             t = t + v * dt
             R = so3_exp(w * dt) @ R
             cov += (dt / span) ** 2 * (ref.cov + other.cov)
-            shown = ref.shown
+            if ref.miss is not None and other.miss is not None:
+                # The larger of the two observations' misses, as a constant acceleration
+                # carried over this step: a/2 |dt| (|dt| + |span|) (``_missed``).
+                reach = abs(dt) * (abs(dt) + abs(span)) / 2.0
+                lin = max(ref.miss[0], other.miss[0]) * reach
+                ang = max(ref.miss[1], other.miss[1]) * reach
+                motion_cov = cov.copy()
+                motion_cov[:3, :3] += np.eye(3) * lin**2
+                motion_cov[3:, 3:] += np.eye(3) * ang**2
         else:
             cov[:3, :3] += np.eye(3) * (_SPEED_M_S * dt) ** 2
             cov[3:, 3:] += np.eye(3) * (_SPIN_RAD_S * dt) ** 2
         half = dt * dt / 2.0
-        motion_cov = None
-        if shown is not None:
-            motion_cov = cov.copy()
-            motion_cov[:3, :3] += np.eye(3) * (shown[0] * half) ** 2
-            motion_cov[3:, 3:] += np.eye(3) * (shown[1] * half) ** 2
         cov[:3, :3] += np.eye(3) * (self.accel_m_s2 * half) ** 2
         cov[3:, 3:] += np.eye(3) * (self.spin_accel_rad_s2 * half) ** 2
         return Prediction(
@@ -258,26 +270,21 @@ class Predictor:
         )
 
 
-def _missed(
-    history: Iterable[_Observation], stamp_ns: int, T: Transform
-) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
-    """How far the pose ``T`` at ``stamp_ns`` lies from the constant-velocity prediction
-    of the two observations before it, as the accelerations that explain it
-    (``2 |miss| / dt^2``: m/s^2, rad/s^2), and the larger of that and the previous
-    observation's own; None for what is not known yet."""
-    before = sorted((o for o in history if o.stamp_ns < stamp_ns), key=lambda o: o.stamp_ns)
+def _missed(history: Iterable[_Observation], obs: _Observation) -> tuple[float, float] | None:
+    """How far ``obs`` lies from the constant-velocity prediction of the two observations
+    before it in time, as the constant acceleration that would have made that miss:
+    predicting over ``dt`` from a velocity measured over ``span`` misses by
+    ``a dt (dt + span) / 2`` (m/s^2 and rad/s^2); None with fewer than two before it."""
+    before = sorted((o for o in history if o.stamp_ns < obs.stamp_ns), key=lambda o: o.stamp_ns)
     if len(before) < 2:
-        return None, None
+        return None
     other, ref = before[-2], before[-1]
     span = (ref.stamp_ns - other.stamp_ns) / 1e9
-    dt = (stamp_ns - ref.stamp_ns) / 1e9
+    dt = (obs.stamp_ns - ref.stamp_ns) / 1e9
     t = ref.T.t + (ref.T.t - other.T.t) * (dt / span)
     R = so3_exp(so3_log(ref.T.R @ other.T.R.T) * (dt / span)) @ ref.T.R
-    scale = 2.0 / (dt * dt)
-    miss = (
-        float(np.linalg.norm(T.t - t)) * scale,
-        float(np.linalg.norm(so3_log(T.R @ R.T))) * scale,
+    scale = 2.0 / (dt * (dt + span))
+    return (
+        float(np.linalg.norm(obs.T.t - t)) * scale,
+        float(np.linalg.norm(so3_log(obs.T.R @ R.T))) * scale,
     )
-    if ref.miss is None:
-        return miss, None
-    return miss, (max(miss[0], ref.miss[0]), max(miss[1], ref.miss[1]))

@@ -41,7 +41,11 @@ from the predicted corners and checks what it found:
 A marker that fails any step is left to the search in its region
 (``roi.detect_in``): tracking is to change the cost of finding a marker, not
 whether it is found (on the simulated sequences, sharp, blurred and with the
-projector's dots, the same markers are found with and without it). A marker
+projector's dots, the same markers are found with and without it). Under a
+strong blur it can change both a little, towards the truth: a still 6 cm
+marker at 0.7-0.9 m blurred by 2-2.5 px (sigma) was tracked with corners up
+to 0.34 px from those the search led to, most often nearer the true ones, and
+in two pairs tracked where OpenCV found nothing in the blurred crop. A marker
 is the same one as another when it has the same id and every corner within
 half its side (``same_place``): two predicted copies of an id in one image
 are two markers, each tracked or searched for on its own (``Predictor``
