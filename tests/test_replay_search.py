@@ -2,8 +2,11 @@
 
 The search in regions of interest must give the whole-image search's results on
 the stored D435 clip: the same markers in every pair, and poses equal to within
-what the crops change (their OpenCV corners agree with the whole image's to
-1e-3 px, tests/test_search.py; the edges refinement then runs on the full image).
+what the crops and tracking in place change. A crop's OpenCV corners agree with
+the whole image's to 1e-3 px (tests/test_search.py), and the edges refinement
+then runs on the full image; a marker tracked in place is refined from its
+predicted corners instead, which lands within 0.05 px of where OpenCV's corners
+lead (tests/test_track.py).
 """
 
 from __future__ import annotations
@@ -42,8 +45,11 @@ def test_roi_replays_the_clip_as_full_does() -> None:
     for a, b in zip(full, roi, strict=True):
         assert a.keys() == b.keys() and a
         for i in a:
-            # 0.1 mm: far below the poses' own error (millimetres at these distances).
-            np.testing.assert_allclose(a[i]["t"], b[i]["t"], atol=1e-4)
+            # 1 mm. The clip's still 10 cm marker (23, 1.05 m) is tracked in place from its
+            # fourth pair: 0.05 px of a corner on its 37 px IR side is 1.4 mm of depth.
+            # Measured: 0.48 mm at most, and its fused poses nearer the truth than the
+            # whole-image search's (0.441 against 0.449 mm RMS over the 16 pairs).
+            np.testing.assert_allclose(a[i]["t"], b[i]["t"], atol=1e-3)
             assert sorted(a[i]["sources"]) == sorted(b[i]["sources"])
 
 
