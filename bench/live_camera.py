@@ -39,10 +39,14 @@ on a D435. Had an output taken colour, a real D435's BGR8 would cost
 librealsense about 0.46 ms a frame on the host (its ``yuy2_converter``),
 which the stand-in's BGR8 would leave out. The scene cycles through four
 rendered pairs, as in ``bench/daemon_realtime.py``, so after the first pairs
-the markers are tracked.
+the markers are tracked; in a loop, the moving marker jumps back every fourth
+pair, which no prediction foresees. ``--renders N --back-and-forth`` renders
+N pairs (N/30 s of the scene) and plays them back and forth, so that the
+markers move on without a jump and turn round at each end, as markers in
+front of a robot do.
 
     python -m bench.live_camera [--camera d435|kinect2 [d435|kinect2]] [--seconds 20]
-        [--warmup 5] [--search roi|full] [--unread]
+        [--warmup 5] [--search roi|full] [--unread] [--renders 4] [--back-and-forth]
 """
 
 from __future__ import annotations
@@ -123,7 +127,17 @@ def main() -> None:
         action="store_true",
         help="no subscriber to the JSON keys (the output then serialises only each key's first)",
     )
+    ap.add_argument(
+        "--renders", type=int, default=4, help="rendered pairs the stand-ins cycle through"
+    )
+    ap.add_argument(
+        "--back-and-forth",
+        action="store_true",
+        help="play the renders back and forth rather than in a loop",
+    )
     args = ap.parse_args()
+    if args.renders < 1:
+        ap.error("--renders: at least 1")
     if len(args.camera) > 2:
         ap.error("--camera: one or two cameras")
     names = [k if args.camera.count(k) == 1 else f"{k}_{n}" for n, k in enumerate(args.camera)]
@@ -133,7 +147,7 @@ def main() -> None:
         try:
             for name, kind in zip(names, args.camera, strict=True):
                 make = d435 if kind == "d435" else kinect2
-                sources.append(make(name, Path(tmp) / name))
+                sources.append(make(name, Path(tmp) / name, args.renders, args.back_and_forth))
             run(args, sources)
         finally:
             for source in sources:
@@ -152,12 +166,12 @@ class Source:
     stop: Callable[[], None] = lambda: None
 
 
-def d435(name: str, _: Path) -> Source:
+def d435(name: str, _: Path, renders: int, back_and_forth: bool) -> Source:
     """A realsense camera on a software D435 fed at 30 fps from a thread of its own."""
     from retrocam.backends.realsense import RealSenseCamera
     from tests.backends.realsense_device import SoftwareD435
 
-    sw = SoftwareD435()
+    sw = SoftwareD435(cycle=renders, back_and_forth=back_and_forth)
     for n in range(sw.renders.cycle):  # rendered before the clock starts, not while feeding
         sw.renders.get(n, False)
     sw.start(fps=30)
@@ -167,20 +181,21 @@ def d435(name: str, _: Path) -> Source:
     return Source(name, camera, entry, what, sw._thread, sw.stop)
 
 
-def kinect2(name: str, tmp: Path) -> Source:
+def kinect2(name: str, tmp: Path, renders: int, back_and_forth: bool) -> Source:
     """A kinect2 camera on OpenNI2 stream stand-ins paced at 30 fps (no thread of their own)."""
     from retrocam.backends.kinect2 import Kinect2Camera
     from tests.backends.kinect2_device import FakeOniStream, kinect_pair, write_iai_calibration
+    from tests.backends.scene_cycle import scene_of
 
     class ConvertedOnce(FakeOniStream):
         """The stream stand-in with each of its images converted for the driver once."""
 
         def __init__(self, stream: str) -> None:
-            super().__init__(stream)
+            super().__init__(stream, cycle=renders, back_and_forth=back_and_forth)
             self._images: dict[int, Any] = {}
 
         def image(self, n: int) -> Any:
-            key = n % 4  # kinect_pair's cycle
+            key = scene_of(n, self.cycle, self.back_and_forth)
             if key not in self._images:
                 self._images[key] = np.ascontiguousarray(super().image(n))
             return self._images[key]
@@ -189,7 +204,7 @@ def kinect2(name: str, tmp: Path) -> Source:
     calib = write_iai_calibration(tmp / "calib", kinect_pair(0))
     streams = {"color": ConvertedOnce("color"), "ir": ConvertedOnce("ir")}
     for s in streams.values():
-        for n in range(4):  # rendered and converted before the clock starts
+        for n in range(renders):  # rendered and converted before the clock starts
             s.image(n)
     camera = Kinect2Camera(name, uri="Dummy", calibration=calib, streams=streams)
     entry = {"backend": "kinect2", "calibration": str(calib)}
@@ -262,7 +277,8 @@ def run(args: argparse.Namespace, sources: list[Source]) -> None:
     print(
         f"{args.seconds:.0f} s measured after {args.warmup:.0f} s warm-up, search {args.search}, "
         + " and ".join(s.what for s in sources)
-        + " at 30 fps"
+        + f" at 30 fps, {args.renders} rendered pairs "
+        + ("back and forth" if args.back_and_forth else "in a loop")
     )
     pairs = 0
     for n in names:

@@ -24,6 +24,7 @@ from openni import _openni2 as c_api
 
 from retrocam.backends.synthetic import SyntheticCamera
 from retrocam.frames import FramePair
+from tests.backends.scene_cycle import scene_of
 
 DRIVER_PERIOD_US = 33369
 FORMATS = {
@@ -34,9 +35,10 @@ FORMATS = {
 _RENDERS: dict[int, FramePair] = {}
 
 
-def kinect_pair(n: int, cycle: int = 4) -> FramePair:
-    """Rendered synthetic Kinect V2 pair ``n % cycle`` (cached: a render takes about 0.4 s)."""
-    key = n % cycle
+def kinect_pair(n: int, cycle: int = 4, back_and_forth: bool = False) -> FramePair:
+    """Rendered synthetic Kinect V2 pair of frame ``n``, the ``scene_of`` it among ``cycle``
+    renders (cached: a render takes about 0.4 s)."""
+    key = scene_of(n, cycle, back_and_forth)
     if key not in _RENDERS:
         with SyntheticCamera("k", preset="kinect2", speed=0) as cam:
             _RENDERS[key] = cam.render(key)
@@ -81,6 +83,7 @@ class FakeOniStream:
         stall_after / fail_after: stop delivering (block) / raise after this many frames.
         frames: how many frames exist (a recording); None for endless.
         pace: deliver at 30 fps (False: as fast as read).
+        cycle / back_and_forth: the renders frames cycle through, and how (``scene_of``).
     """
 
     def __init__(
@@ -95,8 +98,12 @@ class FakeOniStream:
         fail_after: int | None = None,
         frames: int | None = None,
         pace: bool = True,
+        cycle: int = 4,
+        back_and_forth: bool = False,
     ) -> None:
         self.stream = stream
+        self.cycle = cycle
+        self.back_and_forth = back_and_forth
         self.offset_us = offset_us
         self.drop = set(drop)
         self.mirrored = mirrored
@@ -142,7 +149,7 @@ class FakeOniStream:
         self._running.clear()
 
     def image(self, n: int) -> np.ndarray:
-        pair = kinect_pair(n)
+        pair = kinect_pair(n, self.cycle, self.back_and_forth)
         img = (
             cv2.cvtColor(pair.color.image, cv2.COLOR_BGR2RGB)
             if self.stream == "color"

@@ -33,6 +33,7 @@ from retrocam.backends.synthetic import SyntheticCamera
 from retrocam.camera_model import CameraModel
 from retrocam.errors import FrameTimeoutError
 from retrocam.frames import FramePair, MarkerTruth
+from tests.backends.scene_cycle import scene_of
 
 Metadata = Literal["truthful", "inverted", "none"]
 
@@ -68,14 +69,15 @@ def scaled(model: CameraModel, width: int, height: int) -> CameraModel:
 class _Renders:
     """Rendered synthetic D435 pairs, cached by (frame index, lit)."""
 
-    def __init__(self, cycle: int) -> None:
+    def __init__(self, cycle: int, back_and_forth: bool = False) -> None:
         self.cycle = cycle
+        self.back_and_forth = back_and_forth
         self._cache: dict[tuple[int, bool], FramePair] = {}
         self._cam = SyntheticCamera("sw", preset="d435", speed=0)
         self.preset = self._cam.preset
 
     def get(self, n: int, lit: bool) -> FramePair:
-        key = (n % self.cycle, lit)
+        key = (scene_of(n, self.cycle, self.back_and_forth), lit)
         if key not in self._cache:
             with self._cam:
                 control = self._cam.capability(EmitterControl)
@@ -85,14 +87,16 @@ class _Renders:
         return self._cache[key]
 
 
-_RENDERS: dict[int, _Renders] = {}
+_RENDERS: dict[tuple[int, bool], _Renders] = {}
 
 
-def renders(cycle: int = 4) -> _Renders:
-    """The shared render cache (rendering costs about 0.13 s a pair)."""
-    if cycle not in _RENDERS:
-        _RENDERS[cycle] = _Renders(cycle)
-    return _RENDERS[cycle]
+def renders(cycle: int = 4, back_and_forth: bool = False) -> _Renders:
+    """The shared render cache (rendering costs about 0.13 s a pair); ``scene_of`` says
+    which of the ``cycle`` renders a frame shows."""
+    key = (cycle, back_and_forth)
+    if key not in _RENDERS:
+        _RENDERS[key] = _Renders(cycle, back_and_forth)
+    return _RENDERS[key]
 
 
 class SoftwareD435:
@@ -106,6 +110,7 @@ class SoftwareD435:
         metadata: per-frame emitter metadata ``truthful``, ``inverted`` or ``none``.
         usb2: offer only the modes a D435 offers on a USB 2 link.
         cycle: distinct rendered scenes before frames repeat.
+        back_and_forth: play them back and forth rather than in a loop (``scene_of``).
         clock: ``global`` (host time, the SDK's default) or ``hardware`` (the unit's own
             clock from power-up, with ``global_time_enabled`` off).
     """
@@ -123,8 +128,9 @@ class SoftwareD435:
         cycle: int = 4,
         clock: Literal["global", "hardware"] = "global",
         yuyv: bool = True,
+        back_and_forth: bool = False,
     ) -> None:
-        self.renders = renders(cycle)
+        self.renders = renders(cycle, back_and_forth)
         p = self.renders.preset
         self.metadata = metadata
         self.frame_number = 0
