@@ -35,21 +35,23 @@ regions searched, and must hold when a still marker starts to move.
 
 **The motion a marker has shown.** Each observation also records how far it
 lay from the constant-velocity prediction the two observations before it
-gave, as the acceleration that would explain the miss (``2 |miss| / dt^2``,
-translation and rotation). A prediction then carries a second covariance,
-``motion_cov``: the same propagation with the larger of the two
-observations' accelerations it starts from in place of the prior's, carried
-over the step as a constant acceleration would miss (``a dt (dt + span) /
-2``, so that a velocity measured across a gap is trusted as little as it
-should be). An observation that arrives out of order (two workers) has the
-misses of those after it measured again. It says how well this marker's path
-has been predicted lately, and is what tracking in place is gated on
+gave, as the constant acceleration that would have made that miss: a
+prediction over ``dt`` from a velocity measured over ``span`` misses by
+``a dt (dt + span) / 2`` (translation and rotation). A prediction then
+carries a second covariance, ``motion_cov``: the same propagation with the
+larger of the accelerations of the two observations it starts from in place
+of the prior's, carried over its own ``dt`` and ``span`` the same way, so a
+velocity measured across a gap is trusted as little as it should be. An
+observation that arrives out of order (two workers) has the misses of those
+after it measured again. ``motion_cov`` says how well this marker's path has
+been predicted lately, and is what tracking in place is gated on
 (``track.py``), never what a region is sized by: a marker that then moves
 unexpectedly is caught by the refinement or fails tracking's checks and is
-searched for in its region, as it would have been. On the live stand-ins a still 10 cm marker at 1.05 m was
-predicted to 2.8 mm and 0.64 degrees (1 sigma) by the prior at 30 fps, which
-put three sigmas at 0.6 of a module, just outside tracking's gate, in every
-pair; its misses were tenths of a millimetre.
+searched for in its region, as it would have been. On the live stand-ins a
+still 10 cm marker at 1.05 m was predicted to 2.8 mm and 0.64 degrees (1
+sigma) by the prior at 30 fps, which put three sigmas at 0.6 of a module,
+just outside tracking's gate, in every pair; its misses were tenths of a
+millimetre.
 
 **Why the detection results and not the tracker's tracks.** The tracker runs on
 the delivery thread, after the pairs are put back in order; with two workers

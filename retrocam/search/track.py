@@ -61,6 +61,7 @@ markers (``inverted: true``), whose cells could read either way.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from functools import lru_cache
 
@@ -99,12 +100,15 @@ def can_track(detector: MarkerDetector) -> bool:
     return detector.cfg.refinement == "edges" and not detector.cfg.inverted
 
 
+def _sigma(p: Projected) -> float:
+    """The tighter of a prediction's two standard deviations (pixels): its own, or that
+    of the motion the marker has shown (NaN when its own is)."""
+    return math.nan if math.isnan(p.sigma_px) else min(p.sigma_px, p.motion_sigma_px)
+
+
 def _gated(p: Projected, modules: int, size: tuple[int, int]) -> bool:
     module = p.side_px / modules
-    tight = MAX_SIGMA_MODULES * module
-    if not (
-        module >= MIN_MODULE_PX and (3.0 * p.sigma_px <= tight or 3.0 * p.motion_sigma_px <= tight)
-    ):
+    if not (module >= MIN_MODULE_PX and 3.0 * _sigma(p) <= MAX_SIGMA_MODULES * module):
         return False
     w, h = size
     xs, ys = p.corners[:, 0], p.corners[:, 1]
@@ -197,7 +201,7 @@ def track(
     # The tighter prediction first; a marker predicted twice (``guide: ir_first`` predicts
     # each of an IR detection's pose candidates) is taken once, a second copy of its id
     # elsewhere in the image is a marker of its own.
-    for k in sorted(np.flatnonzero(ok).tolist(), key=lambda k: tries[k].sigma_px):
+    for k in sorted(np.flatnonzero(ok).tolist(), key=lambda k: _sigma(tries[k])):
         if any(ids[j] == ids[k] and same_place(quads[k], quads[j]) for j in keep):
             continue
         cells = read_cells(gray, quads[k], modules)
