@@ -61,6 +61,7 @@ bench: $(STAMP)
 	$(BIN)/python -m bench.live_camera --camera d435 --seconds 20 --warmup 5
 	$(BIN)/python -m bench.live_camera --camera kinect2 --seconds 20 --warmup 5
 	$(BIN)/python -m bench.live_camera --camera d435 kinect2 --seconds 20 --warmup 5
+	$(BIN)/python -m bench.live_camera --camera d435 kinect2 --seconds 20 --warmup 5 --renders 30 --back-and-forth
 	$(BIN)/python -m bench.search_cost --sensor d435
 	$(BIN)/python -m bench.search_cost --sensor kinect2
 	$(BIN)/python -m bench.output_isolation --seconds 20
