@@ -134,16 +134,21 @@ def test_a_prediction_a_module_off_is_left_to_the_search(
         np.testing.assert_allclose(_by_id(got)[7], _by_id(want)[7], atol=1e-3)
 
 
+def _loose(det: MarkerDetector) -> np.ndarray:
+    """A covariance that puts three sigmas of a 15 cm marker at 1.2 of its modules."""
+    module_m = 0.15 / det.modules
+    sigma = 1.2 * module_m / 3.0
+    assert 3.0 * sigma / module_m > MAX_SIGMA_MODULES
+    return np.diag([sigma**2] * 3 + [np.radians(0.2) ** 2] * 3)
+
+
 def test_a_loose_prediction_is_searched_for(
     pairs: list[FramePair], detectors: dict[str, MarkerDetector]
 ) -> None:
     # Three sigmas of 1.2 modules (past MAX_SIGMA_MODULES): not even tried in place.
     det = detectors["color"]
     pair = pairs[2]
-    module_m = 0.15 / det.modules
-    sigma = 1.2 * module_m / 3.0
-    assert 3.0 * sigma / module_m > MAX_SIGMA_MODULES
-    loose = np.diag([sigma**2] * 3 + [np.radians(0.2) ** 2] * 3)
+    loose = _loose(det)
     got, cost = _search(det, pair, _predictions(pair, loose))
     assert cost.tracked == 0
     assert {7, 3} <= set(_by_id(got))
@@ -157,9 +162,7 @@ def test_a_loose_prior_with_a_tight_motion_is_tracked(
     # Loose both ways: not tried.
     det = detectors["color"]
     pair = pairs[2]
-    module_m = 0.15 / det.modules
-    sigma = 1.2 * module_m / 3.0
-    loose = np.diag([sigma**2] * 3 + [np.radians(0.2) ** 2] * 3)
+    loose = _loose(det)
     want, _ = _search(det, pair, _predictions(pair), in_place=False)
     shown = [replace(p, motion_cov=TIGHT) for p in _predictions(pair, loose)]
     got, cost = _search(det, pair, shown)
