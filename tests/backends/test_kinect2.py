@@ -254,6 +254,42 @@ def test_a_recording_without_ir_is_refused_and_one_that_delivers_nothing_ends_in
 # -- Kinect stand-ins: everything above the stream ------------------------------------------
 
 
+DAEMON_STOPS = """
+import json, sys, threading, time
+from pathlib import Path
+from retrocam.backends.kinect2 import Kinect2Camera
+from retrocam.config import parse_config
+from retrocam.daemon import Daemon
+from tests.backends.kinect2_device import FakeOniStream
+calib = Path(sys.argv[1])
+streams = {"color": FakeOniStream("color"), "ir": FakeOniStream("ir")}
+cam = Kinect2Camera("k", uri="Dummy", calibration=calib, streams=streams)
+entry = {"backend": "kinect2", "calibration": str(calib)}
+cfg = parse_config({"cameras": {"k": entry}, "outputs": [{"jsonl": "/dev/null"}]}, "t", Path.cwd())
+daemon = Daemon(cfg, cameras={"k": cam})
+t = threading.Thread(target=daemon.run, daemon=True)
+t.start()
+deadline = time.monotonic() + 30
+while time.monotonic() < deadline and (
+    "k" not in daemon.runners or daemon.statistics("k").processed < 5
+):
+    time.sleep(0.05)
+processed = daemon.statistics("k").processed
+daemon.request_stop()
+t.join(10)
+print(json.dumps({"processed": processed, "stopped": not t.is_alive()}), flush=True)
+"""
+
+
+def test_a_daemon_that_ran_a_kinect_exits_cleanly(calib_dir: Path) -> None:
+    """The process ends with status 0 after a clean stop: openni's exit hook, which
+    crashed in Debian's OpenNI2 (``oniShutdown``, SIGSEGV) after every such run, is
+    taken off when OpenNI2 starts (``runtime.start``)."""
+    got = run_script(DAEMON_STOPS, str(calib_dir))  # asserts the exit status
+    assert got["stopped"] is True
+    assert int(got["processed"]) >= 5  # type: ignore[call-overload]
+
+
 def test_calibration_comes_from_iai_kinect2_files(calib_dir: Path) -> None:
     truth = kinect_pair(0)
     with fake_kinect(calib_dir) as cam:

@@ -14,10 +14,20 @@ OpenNI2 is one shared library (``libOpenNI2.so``) that loads device drivers from
 Both the plain and the versioned library name count (Debian ships only
 ``libOpenNI2.so.0`` unless ``libopenni2-dev`` is installed). OpenNI2 is
 process-wide: it is started once and stays up until the process exits.
+
+It is never shut down. The ``openni`` package registers ``openni2.unload``
+(``oniShutdown``) to run at exit, and Debian's OpenNI2 2.2.0.33 crashes there
+(SIGSEGV in ``pthread_kill``: it asks after a thread of its own that has
+already ended) once a daemon has run a Kinect camera: 10 of 10 clean stops of a
+daemon on the Dummy device with the Kinect stream stand-ins ended in exit
+status 139 instead of 0. ``start`` takes that hook off again. Every camera
+closes its streams and device itself, and what the shutdown would release, the
+process's exit releases.
 """
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
 import sysconfig
@@ -142,6 +152,7 @@ def start(explicit: Path | None = None) -> OpenNI2Runtime:
         except Exception as exc:  # openni raises its own InitializationError or OSError
             msg = f"OpenNI2 at {library} failed to start: {exc}"
             raise BackendUnavailableError(msg) from None
+        atexit.unregister(openni2.unload)  # see the module's docstring
         drivers_dir, drivers = drivers_of(library)
         v = openni2.get_version()
         version = f"{v.major}.{v.minor}.{v.maintenance}.{v.build}"
