@@ -52,10 +52,11 @@ lines stay short without losing anything a detector can measure.
 
 from __future__ import annotations
 
-import json
+import math
 from typing import Any
 
 import numpy as np
+import orjson
 
 from .fuse import MarkerPose, StreamPose, TrackInfo
 from .geometry import FloatArray, Transform
@@ -127,70 +128,150 @@ MARKER_KEYS = (
 )
 
 
-# Both round Python floats (``tolist``). ``+ 0.0`` turns a negative zero (a component
-# of -1e-18 rounded) into 0.0: the contract never prints -0.0.
+# They round Python floats (``tolist``). ``+ 0.0`` turns a negative zero (a component
+# of -1e-18 rounded) into 0.0: the contract never prints -0.0. Each refuses NaN and
+# infinity with a ValueError, as the standard library's ``json`` did with
+# ``allow_nan=False``: orjson (``dumps``) would quietly write them as ``null``.
+
+
+def _finite(values: list[float]) -> list[float]:
+    if not all(map(math.isfinite, values)):
+        msg = f"the output contract has no number for {values}"
+        raise ValueError(msg)
+    return values
+
+
+def _num(value: float, digits: int) -> float:
+    """``value`` rounded to ``digits`` decimals, which must be a finite number."""
+    out = round(float(value), digits)
+    if not math.isfinite(out):
+        msg = f"the output contract has no number for {value}"
+        raise ValueError(msg)
+    return out
 
 
 def _pose(T: Transform) -> tuple[list[float], list[float]]:
     return (
-        [round(v, 6) + 0.0 for v in T.t.tolist()],
-        [round(v, 6) + 0.0 for v in T.quat.tolist()],
+        _finite([round(v, 6) + 0.0 for v in T.t.tolist()]),
+        _finite([round(v, 6) + 0.0 for v in T.quat.tolist()]),
     )
 
 
-def _cov(cov: FloatArray | None) -> list[float] | None:
-    """36 numbers, row-major, to 4 significant digits (a covariance spans many decades)."""
-    if cov is None:
-        return None
-    values = np.asarray(cov, dtype=np.float64).reshape(36).tolist()
-    return [float(f"{v:.4g}") + 0.0 for v in values]
+#: Powers of ten that a double holds exactly (10**22 is the last).
+_EXACT_POW10 = 10.0 ** np.arange(23)
 
 
-def _stream(sp: StreamPose | None) -> dict[str, Any] | None:
+def _rounded_4g(v: FloatArray) -> list[float]:
+    """Each number of ``v`` to 4 significant digits: ``float(f"{x:.4g}")``, for all at once.
+
+    A value ``x`` with ``10**e <= |x| < 10**(e + 1)`` is ``rint(x * 10**k) / 10**k``
+    with ``k = 3 - e``. Both factors are exact for ``0 <= k <= 22`` (values from
+    1e-19 to 1e3), and an integer divided by an exact power of ten is the double
+    nearest the decimal, as parsing ``.4g``'s digits gives. The rest (zeros too),
+    and the rare value within 1e-9 of a rounding tie, where the product's own
+    rounding could tip it, take ``.4g`` itself. One call for all of a pair's
+    covariances costs what one did alone (about 15 us; numpy's cost is per call).
+    """
+    if not np.isfinite(v).all():
+        msg = "a covariance holds NaN or infinite values"
+        raise ValueError(msg)
+    with np.errstate(divide="ignore"):
+        k = 3.0 - np.floor(np.log10(np.abs(v)))
+    exact = (k >= 0.0) & (k <= 22.0)
+    scale = _EXACT_POW10[np.where(exact, k, 0.0).astype(np.intp)]
+    scaled = v * scale
+    digits = np.rint(scaled)
+    exact &= np.abs(np.abs(scaled - digits) - 0.5) > 1e-9
+    out: list[float] = (digits / scale + 0.0).tolist()
+    if not exact.all():
+        for i in np.flatnonzero(~exact).tolist():
+            out[i] = float(f"{v[i]:.4g}") + 0.0
+    return out
+
+
+class _Covariances:
+    """The covariances of one output object, rounded in one go, then handed out by identity.
+
+    Each is 36 numbers, row-major, to 4 significant digits (a covariance spans
+    many decades). A covariance it was not given is rounded on its own.
+    """
+
+    def __init__(self, covs: list[FloatArray | None]) -> None:
+        self._held = [c for c in covs if c is not None]
+        self._rows: dict[int, list[float]] = {}
+        if self._held:
+            flat = _rounded_4g(
+                np.concatenate([np.asarray(c, dtype=np.float64).reshape(36) for c in self._held])
+            )
+            for i, c in enumerate(self._held):
+                self._rows[id(c)] = flat[36 * i : 36 * (i + 1)]
+
+    def __call__(self, cov: FloatArray | None) -> list[float] | None:
+        if cov is None:
+            return None
+        row = self._rows.get(id(cov))
+        if row is None:
+            row = _rounded_4g(np.asarray(cov, dtype=np.float64).reshape(36))
+        return row
+
+
+def _marker_covs(markers: list[MarkerPose]) -> _Covariances:
+    covs: list[FloatArray | None] = []
+    for m in markers:
+        covs.append(m.cov)
+        covs.extend(sp.cov for sp in (m.color, m.ir) if sp is not None)
+        if m.track is not None:
+            covs.append(m.track.cov_measured)
+    return _Covariances(covs)
+
+
+def _stream(sp: StreamPose | None, cov: _Covariances) -> dict[str, Any] | None:
     if sp is None:
         return None
     t, q = _pose(sp.T_color_marker)
     return {
         "t": t,
         "q": q,
-        "reproj_px": round(sp.reproj_px, 3),
-        "side_px": round(sp.side_px, 2),
-        "weight": round(sp.weight, 4),
+        "reproj_px": _num(sp.reproj_px, 3),
+        "side_px": _num(sp.side_px, 2),
+        "weight": _num(sp.weight, 4),
         "ambiguous": sp.ambiguous,
-        "cov": _cov(sp.cov),
+        "cov": cov(sp.cov),
     }
 
 
-def marker_to_dict(m: MarkerPose) -> dict[str, Any]:
-    """One entry of ``markers[]``."""
+def marker_to_dict(m: MarkerPose, cov: _Covariances | None = None) -> dict[str, Any]:
+    """One entry of ``markers[]`` (``cov``: its covariances already rounded with others')."""
+    if cov is None:
+        cov = _marker_covs([m])
     t, q = _pose(m.T_color_marker)
     return {
         "id": m.id,
         "sources": [SOURCE_NAMES[s] for s in m.sources],
         "t": t,
         "q": q,
-        "distance": round(m.distance_m, 6),
-        "agreement_deg": None if m.agreement_deg is None else round(m.agreement_deg, 3),
-        "cov": _cov(m.cov),
+        "distance": _num(m.distance_m, 6),
+        "agreement_deg": None if m.agreement_deg is None else _num(m.agreement_deg, 3),
+        "cov": cov(m.cov),
         "consistent": m.consistent,
-        "rgb": _stream(m.color),
-        "ir": _stream(m.ir),
-        "track": _track(m.track),
+        "rgb": _stream(m.color, cov),
+        "ir": _stream(m.ir, cov),
+        "track": _track(m.track, cov),
     }
 
 
-def _track(tr: TrackInfo | None) -> dict[str, Any] | None:
+def _track(tr: TrackInfo | None, cov: _Covariances) -> dict[str, Any] | None:
     """The tracker's block: the track, and the pair's own measurement beside the filtered pose."""
     if tr is None:
         return None
     measured = None
     if tr.T_measured is not None:
         t, q = _pose(tr.T_measured)
-        measured = {"t": t, "q": q, "cov": _cov(tr.cov_measured)}
+        measured = {"t": t, "q": q, "cov": cov(tr.cov_measured)}
     return {
         "id": tr.id,
         "state": tr.state,
-        "age_s": round(tr.age_s, 6),
+        "age_s": _num(tr.age_s, 6),
         "updates": tr.updates,
         "measured": measured,
     }
@@ -208,6 +289,7 @@ def pair_to_dict(
     stamp_source: str,
 ) -> dict[str, Any]:
     """The output object of one frame pair (an empty ``stamp_source`` means ``"arrival"``)."""
+    cov = _marker_covs(markers)
     return {
         "camera": camera,
         "stamp_ns": int(stamp_ns),
@@ -216,7 +298,7 @@ def pair_to_dict(
         "seq": int(seq),
         "emitter": emitter,
         "skew_ns": int(skew_ns),
-        "markers": [marker_to_dict(m) for m in markers],
+        "markers": [marker_to_dict(m, cov) for m in markers],
     }
 
 
@@ -236,8 +318,16 @@ def result_to_dict(result: PairResult) -> dict[str, Any]:
 
 
 def dumps(obj: dict[str, Any]) -> str:
-    """One compact JSON line (no trailing newline)."""
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False)
+    """One compact JSON line (no trailing newline).
+
+    orjson writes the line a tenth as fast as the standard library's ``json``
+    (14 against 290 us for a pair of two markers). Its numbers are the same
+    shortest round-trip ones, spelled ``1e-5`` where ``json`` has ``1e-05``. It
+    would write NaN as ``null``, so every number of the contract is checked on
+    its way into the dict (``_finite``, ``_num``, ``_cov``). numpy's scalars are
+    written as the numbers they hold, as ``json`` wrote numpy's floats.
+    """
+    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY).decode()
 
 
 def result_json(result: PairResult) -> str:
@@ -291,6 +381,7 @@ ROBOT_KEYS = ("frame", "stamp_ns", "markers")
 
 def robot_marker_to_dict(m: RobotMarker) -> dict[str, Any]:
     """One marker of a robot-frame line."""
+    cov = _Covariances([m.cov, *(c.cov for c in m.contributions)])
     t, q = _pose(m.T_frame_marker)
     cameras = []
     for c in m.contributions:
@@ -302,19 +393,19 @@ def robot_marker_to_dict(m: RobotMarker) -> dict[str, Any]:
                 "stamp_ns": int(c.stamp_ns),
                 "t": ct,
                 "q": cq,
-                "cov": _cov(c.cov),
-                "weight": round(float(c.weight), 6),
+                "cov": cov(c.cov),
+                "weight": _num(float(c.weight), 6),
             }
         )
     return {
         "id": int(m.id),
         "t": t,
         "q": q,
-        "distance": round(m.distance_m, 6),
-        "size_m": round(float(m.size_m), 6),
-        "cov": _cov(m.cov),
+        "distance": _num(m.distance_m, 6),
+        "size_m": _num(float(m.size_m), 6),
+        "cov": cov(m.cov),
         "consistent": m.consistent,
-        "cameras_d2": None if m.cameras_d2 is None else round(float(m.cameras_d2), 4),
+        "cameras_d2": None if m.cameras_d2 is None else _num(float(m.cameras_d2), 4),
         "cameras": cameras,
     }
 

@@ -6,6 +6,7 @@ import json
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from retrocam.contract import MARKER_KEYS, PAIR_KEYS, dumps, marker_to_dict, result_to_dict
 from retrocam.detect import Detection, MarkerDetector, PoseCandidate
@@ -108,7 +109,7 @@ def test_covariances_are_null_when_not_estimated() -> None:
 def test_the_contract_prints_no_negative_zero() -> None:
     """A component of -1e-18 (a chain of rotations about one axis) rounds to -0.0, which
     json prints as such; the contract prints 0.0."""
-    from retrocam.contract import _cov, _pose
+    from retrocam.contract import _pose, _rounded_4g
     from retrocam.geometry import Transform
 
     T = (
@@ -117,8 +118,53 @@ def test_the_contract_prints_no_negative_zero() -> None:
         @ Transform.from_euler_xyz([0, 0, -0.2])
     )
     t, q = _pose(T)
-    cov = _cov(np.diag([-1e-30, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6]) * 0.0 - 0.0)
-    assert cov is not None
+    cov = _rounded_4g((np.diag([-1e-30, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6]) * 0.0 - 0.0).reshape(36))
     printed = json.dumps([t, q, cov])
     assert "-0.0" not in printed
     assert q == [0.0, 0.0, 0.0, 1.0]
+
+
+def test_covariances_round_as_4g_does() -> None:
+    """The covariances are rounded all at once in numpy (``_rounded_4g``); each number
+    must be the one ``float(f"{x:.4g}")`` gives, to the last bit: across the decades
+    a covariance spans and beyond the exact powers of ten (1e-25..1e6), zeros of
+    both signs, subnormals, and values on and next to a rounding tie."""
+    from retrocam.contract import _rounded_4g
+
+    rng = np.random.default_rng(7)
+    values = rng.standard_normal(20000) * 10.0 ** rng.uniform(-25, 6, 20000)
+    ties = (rng.integers(1000, 9999, 2000) + 0.5) * 10.0 ** rng.integers(-22, 3, 2000)
+    edges = np.array([0.0, -0.0, 5e-324, -1e-300, 9.9995e-5, 1e22, 999.95, 1e3])
+    values = np.concatenate(
+        [values, ties, np.nextafter(ties, 0.0), np.nextafter(ties, np.inf), edges]
+    )
+    got = _rounded_4g(values)
+    want = [float(f"{x:.4g}") + 0.0 for x in values.tolist()]
+    assert [repr(x) for x in got] == [repr(x) for x in want]
+
+
+def test_numbers_that_are_not_finite_are_refused_not_written_as_null() -> None:
+    """orjson would write NaN as ``null``; the contract refuses it, as ``json`` did with
+    ``allow_nan=False``, in a pose, a covariance and a stream's scalars alike."""
+    corners = np.array([[0.0, 0.0], [80.0, 0.0], [80.0, 80.0], [0.0, 80.0]])
+    T = Transform.from_euler_xyz((3.0, 0.3, 0.0), (0.0, 0.0, 1.0))
+    det = Detection(7, "color", corners, 0.15, (PoseCandidate(T, 0.1),))
+    (mk,) = fuse([det], [], Transform())
+    assert mk.color is not None
+    bad_t = Transform._trusted(T.R, np.array([0.0, np.nan, 1.0]))
+    cov = np.eye(6) * 1e-6
+    cov[2, 2] = np.inf
+    for broken in (
+        replace(mk, T_color_marker=bad_t),
+        replace(mk, cov=cov),
+        replace(mk, color=replace(mk.color, reproj_px=float("nan"))),
+        replace(mk, agreement_deg=float("inf")),
+    ):
+        with pytest.raises(ValueError, match="NaN|number"):
+            marker_to_dict(broken)
+
+
+def test_dumps_writes_numpy_scalars_as_their_numbers() -> None:
+    line = dumps({"a": np.float64(0.25), "b": np.int64(3), "c": np.bool_(True), "d": [1e-5]})
+    assert json.loads(line) == {"a": 0.25, "b": 3, "c": True, "d": [1e-5]}
+    assert " " not in line
