@@ -186,6 +186,9 @@ def _rounded_4g(v: FloatArray) -> list[float]:
     if not exact.all():
         for i in np.flatnonzero(~exact).tolist():
             out[i] = float(f"{v[i]:.4g}") + 0.0
+            if not math.isfinite(out[i]):  # within 0.05 % of the largest double: rounds up
+                msg = f"a covariance holds {v[i]}, which rounds to infinity"
+                raise ValueError(msg)
     return out
 
 
@@ -211,8 +214,8 @@ class _Covariances:
             return None
         row = self._rows.get(id(cov))
         if row is None:
-            row = _rounded_4g(np.asarray(cov, dtype=np.float64).reshape(36))
-        return row
+            return _rounded_4g(np.asarray(cov, dtype=np.float64).reshape(36))
+        return list(row)  # one array can be two fields (a stream's and the marker's)
 
 
 def _marker_covs(markers: list[MarkerPose]) -> _Covariances:
@@ -246,7 +249,7 @@ def marker_to_dict(m: MarkerPose, cov: _Covariances | None = None) -> dict[str, 
         cov = _marker_covs([m])
     t, q = _pose(m.T_color_marker)
     return {
-        "id": m.id,
+        "id": int(m.id),
         "sources": [SOURCE_NAMES[s] for s in m.sources],
         "t": t,
         "q": q,
@@ -269,10 +272,10 @@ def _track(tr: TrackInfo | None, cov: _Covariances) -> dict[str, Any] | None:
         t, q = _pose(tr.T_measured)
         measured = {"t": t, "q": q, "cov": cov(tr.cov_measured)}
     return {
-        "id": tr.id,
+        "id": int(tr.id),
         "state": tr.state,
         "age_s": _num(tr.age_s, 6),
-        "updates": tr.updates,
+        "updates": int(tr.updates),
         "measured": measured,
     }
 
@@ -322,12 +325,19 @@ def dumps(obj: dict[str, Any]) -> str:
 
     orjson writes the line a tenth as fast as the standard library's ``json``
     (14 against 290 us for a pair of two markers). Its numbers are the same
-    shortest round-trip ones, spelled ``1e-5`` where ``json`` has ``1e-05``. It
-    would write NaN as ``null``, so every number of the contract is checked on
-    its way into the dict (``_finite``, ``_num``, ``_cov``). numpy's scalars are
-    written as the numbers they hold, as ``json`` wrote numpy's floats.
+    shortest round-trip ones, spelled as orjson spells them (``0.00001`` and
+    ``8.176e-9`` where ``json`` wrote ``1e-05`` and ``8.176e-09``). It would
+    write NaN and infinity as ``null``, so every number of the contract is
+    checked on its way into the dict (``_finite``, ``_num``, ``_rounded_4g``,
+    ids and counts through ``int``). numpy's scalars are written as the numbers
+    they hold, as ``json`` wrote numpy's floats. What orjson cannot write (an
+    integer beyond 64 bits) is a ``ValueError``, as the other refusals are.
     """
-    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY).decode()
+    try:
+        return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY).decode()
+    except orjson.JSONEncodeError as exc:
+        msg = f"the output contract cannot be written: {exc}"
+        raise ValueError(msg) from None
 
 
 def result_json(result: PairResult) -> str:

@@ -154,14 +154,34 @@ def test_numbers_that_are_not_finite_are_refused_not_written_as_null() -> None:
     bad_t = Transform._trusted(T.R, np.array([0.0, np.nan, 1.0]))
     cov = np.eye(6) * 1e-6
     cov[2, 2] = np.inf
+    huge = np.eye(6) * 1e-6
+    huge[0, 0] = np.finfo(np.float64).max  # finite, but rounds to 1.798e308: infinity
     for broken in (
         replace(mk, T_color_marker=bad_t),
         replace(mk, cov=cov),
+        replace(mk, cov=huge),
+        replace(mk, id=float("nan")),
         replace(mk, color=replace(mk.color, reproj_px=float("nan"))),
         replace(mk, agreement_deg=float("inf")),
     ):
-        with pytest.raises(ValueError, match="NaN|number"):
+        with pytest.raises(ValueError, match="NaN|number|infinity"):
             marker_to_dict(broken)
+    # What orjson cannot write is refused the same way, not with orjson's TypeError.
+    with pytest.raises(ValueError, match="cannot be written"):
+        dumps({"stamp_ns": 2**64})
+
+
+def test_a_covariance_shared_by_two_fields_is_two_lists() -> None:
+    """A marker seen by one stream has that stream's covariance as its own (one array):
+    the two fields must still be lists of their own, so that a caller changing one of
+    ``result_to_dict``'s fields does not change the other."""
+    corners = np.array([[0.0, 0.0], [80.0, 0.0], [80.0, 80.0], [0.0, 80.0]])
+    T = Transform.from_euler_xyz((3.0, 0.3, 0.0), (0.0, 0.0, 1.0))
+    cand = PoseCandidate(T, 0.1, cov=np.eye(6) * 1e-6)
+    (mk,) = fuse([Detection(7, "color", corners, 0.15, (cand,))], [], Transform())
+    assert mk.color is not None and mk.cov is mk.color.cov
+    out = marker_to_dict(mk)
+    assert out["cov"] == out["rgb"]["cov"] and out["cov"] is not out["rgb"]["cov"]
 
 
 def test_dumps_writes_numpy_scalars_as_their_numbers() -> None:
