@@ -248,6 +248,78 @@ def _pose(x: float, z: float = 1.0, yaw: float = 0.0) -> Transform:
     return facing((x, 0.0, z), yaw_deg=yaw)
 
 
+def test_two_copies_of_an_id_are_each_followed() -> None:
+    # Two prints of marker 7, 40 cm apart, moving towards each other at 1 m/s each, handed
+    # over in either order: each copy continues its own history, and each is predicted
+    # at constant velocity, as one marker alone is.
+    p = Predictor()
+    ms = 1_000_000
+    cov = np.eye(6) * 1e-8
+    for k in range(4):
+        left, right = _pose(-0.2 + 0.033 * k), _pose(0.2 - 0.033 * k)
+        copies = [(7, 0.15, left, cov), (7, 0.15, right, cov)]
+        p.observe("cam", k * 33 * ms, copies if k % 2 else copies[::-1])
+    preds = sorted(p.predict("cam", 4 * 33 * ms), key=lambda q: q.T_color_marker.t[0])
+    assert [q.id for q in preds] == [7, 7]
+    np.testing.assert_allclose(preds[0].T_color_marker.t, _pose(-0.2 + 0.132).t, atol=1e-9)
+    np.testing.assert_allclose(preds[1].T_color_marker.t, _pose(0.2 - 0.132).t, atol=1e-9)
+    # Each has shown its motion (a constant velocity): both carry a motion covariance.
+    assert all(q.motion_cov is not None for q in preds)
+    # The right copy covered up: the left one still continues its history (even as it
+    # passes where the hidden one was last seen: histories are compared where they
+    # predict their copy); the hidden one's is predicted until its newest pose is
+    # lost_after_s (0.25 s) old.
+    p.observe("cam", 4 * 33 * ms, [(7, 0.15, _pose(-0.2 + 0.132), cov)])
+    xs = sorted(float(q.T_color_marker.t[0]) for q in p.predict("cam", 5 * 33 * ms))
+    assert xs == pytest.approx([-0.2 + 0.165, 0.2 - 0.165], abs=1e-9)
+    for k in range(5, 13):
+        p.observe("cam", k * 33 * ms, [(7, 0.15, _pose(-0.2 + 0.033 * k), cov)])
+    (last,) = p.predict("cam", 13 * 33 * ms)  # the hidden copy's newest pose is 0.33 s old
+    assert last.T_color_marker.t[0] == pytest.approx(-0.2 + 0.033 * 13, abs=1e-9)
+    assert last.motion_cov is not None
+
+
+def test_under_ir_first_each_ir_detection_replaces_one_earlier_prediction() -> None:
+    # IR's detection of a marker takes the place of the nearest earlier prediction of
+    # its id, however far it lies (a marker that turned back: 8 cm), and of that one
+    # only: a copy on a cube's next face, 8.5 cm away, that IR did not see keeps its
+    # prediction, so colour still searches for it.
+    from retrocam.detect import Detection, PoseCandidate
+    from retrocam.search.guide import _unguided
+
+    def ir_det(x: float) -> Detection:
+        corners = np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 40.0], [0.0, 40.0]])
+        return Detection(7, "ir", corners, 0.10, (PoseCandidate(_pose(x), 0.1),))
+
+    def pred(x: float) -> Prediction:
+        return Prediction(7, 0.10, _pose(x), np.eye(6) * 1e-6, 1 / 30)
+
+    face_a, face_b = pred(0.0), pred(0.085)
+    assert _unguided([face_a, face_b], [ir_det(0.001)], Transform()) == [face_b]
+    assert _unguided([face_a, face_b], [ir_det(0.084)], Transform()) == [face_a]
+    assert _unguided([face_a, face_b], [ir_det(0.0), ir_det(0.085)], Transform()) == []
+    assert _unguided([pred(0.08)], [ir_det(0.0)], Transform()) == []
+    other = Prediction(9, 0.10, _pose(0.0), np.eye(6) * 1e-6, 1 / 30)
+    assert _unguided([other], [ir_det(0.0)], Transform()) == [other]
+
+
+def test_predictions_of_one_marker_at_one_place_expect_one_marker() -> None:
+    # Under ir_first each of IR's detections is predicted once per pose solution; the
+    # two project to the same place and are one marker. Had they counted as two, the
+    # one found would leave the other "missing" and scan colour on every such pair.
+    from retrocam.search.roi import Projected
+    from retrocam.search.stream import _copies_expected
+
+    quad = np.array([[100.0, 100.0], [140.0, 100.0], [140.0, 140.0], [100.0, 140.0]])
+    region = Region(80, 80, 160, 160)
+
+    def at(marker_id: int, dx: float) -> Projected:
+        return Projected(marker_id, quad + [dx, 0.0], 0.5, 40.0, region)
+
+    assert _copies_expected([at(7, 0.0), at(7, 1.5)]) == {7: 1}
+    assert _copies_expected([at(7, 0.0), at(7, 90.0), at(9, 0.0)]) == {7: 2, 9: 1}
+
+
 def test_constant_velocity_is_extrapolated_exactly() -> None:
     p = Predictor()
     ms = 1_000_000

@@ -353,8 +353,8 @@ def test_a_new_marker_beside_a_tracked_one_is_found() -> None:
 
 
 def test_two_copies_of_an_id_are_two_markers() -> None:
-    # Two copies of marker 7, each predicted (guide ir_first predicts from each of IR's
-    # detections; the Predictor predicts no id seen twice): each is tracked in place,
+    # Two copies of marker 7, each predicted (the Predictor keeps a history per copy;
+    # guide ir_first predicts from each of IR's detections): each is tracked in place,
     # neither hides the other.
     a = MarkerTruth(7, facing((-0.15, 0.0, 0.8)), 0.12)
     b = MarkerTruth(7, facing((0.25, 0.05, 0.9)), 0.12)
@@ -370,6 +370,45 @@ def test_two_copies_of_an_id_are_two_markers() -> None:
         np.testing.assert_allclose(
             xs, sorted(float(d.corners_px[:, 0].mean()) for d in want), atol=0.05
         )
+
+
+def test_two_copies_of_an_id_are_found_in_every_pair() -> None:
+    # Two prints of marker 7, one still and one sliding at 0.3 m/s, beside marker 11,
+    # through the whole search: both copies are found in every pair, as the full-frame
+    # search finds them, and from the third pair each is tracked in place in both
+    # streams. (Before each copy had a prediction of its own, the two were found only on
+    # the pairs with a discovery scan, every second one, while marker 11 was tracked.)
+    from retrocam.pipeline.processor import PairProcessor
+    from retrocam.search import SearchConfig
+
+    pairs = [
+        _scene_pair(
+            (
+                MarkerTruth(7, facing((-0.15, 0.0, 0.8)), 0.12),
+                MarkerTruth(7, facing((0.2 + 0.01 * k, 0.05, 0.9)), 0.12),
+                MarkerTruth(11, facing((0.0, -0.2, 1.0)), 0.12),
+            ),
+            k,
+        )
+        for k in range(8)
+    ]
+    det = _sized({7: 0.12, 11: 0.12})
+    roi = PairProcessor(det["color"], det["ir"], search=SearchConfig())
+    full = PairProcessor(det["color"], det["ir"], search=SearchConfig(mode="full"))
+    for pair in pairs:
+        got, want = roi.process(pair), full.process(pair)
+        assert roi.last_costs is not None
+        for stream in ("color", "ir"):
+            copies = [d for d in getattr(got, stream) if d.id == 7]
+            xs = sorted(float(d.corners_px[:, 0].mean()) for d in copies)
+            ref = sorted(
+                float(d.corners_px[:, 0].mean()) for d in getattr(want, stream) if d.id == 7
+            )
+            assert len(xs) == 2, (pair.seq, stream)
+            np.testing.assert_allclose(xs, ref, atol=0.1)
+        if pair.seq >= 2:
+            assert [c.tracked for c in roi.last_costs] == [3, 3], pair.seq
+        assert sorted(m.id for m in got.markers) == [7, 7, 11]
 
 
 @pytest.mark.parametrize(

@@ -93,6 +93,30 @@ def with_color_offsets(
     return [replace(g, offsets={"color": offsets[g.id]}) if g.id in offsets else g for g in guided]
 
 
+def _unguided(
+    preds: Sequence[Prediction], ir_dets: Sequence[Detection], T_color_ir: Transform
+) -> list[Prediction]:
+    """The predictions from earlier pairs that none of IR's detections of this pair
+    guides colour to: each detection takes the nearest prediction of its id, one
+    each, however far (a marker that turned back is still the one IR saw), so a copy
+    of an id that IR did not see keeps its own, however near (two faces of a cube)."""
+    candidates = []
+    for j, det in enumerate(ir_dets):
+        if det.best is None:
+            continue
+        at = (T_color_ir @ det.best.T_cam_marker).t
+        for i, p in enumerate(preds):
+            if p.id == det.id:
+                candidates.append((float(np.linalg.norm(p.T_color_marker.t - at)), i, j))
+    taken: set[int] = set()
+    used: set[int] = set()
+    for _, i, j in sorted(candidates):
+        if i not in taken and j not in used:
+            taken.add(i)
+            used.add(j)
+    return [p for i, p in enumerate(preds) if i not in taken]
+
+
 class PairSearch:
     """Both streams of a pair searched by the ``detection.search`` options; thread-safe."""
 
@@ -163,8 +187,7 @@ class PairSearch:
             guided = with_color_offsets(
                 guided_predictions(ir_dets, pair.T_color_ir, pair.skew_ns / 1e9), preds
             )
-            found = {p.id for p in guided}
-            color_preds = guided + [p for p in preds if p.id not in found]
+            color_preds = guided + _unguided(preds, ir_dets, pair.T_color_ir)
             whole = pair.seq % c.full_color_every == 0
             color_dets, color_cost = self._search(
                 self.color, pair, color_preds, whole=whole, discover=False

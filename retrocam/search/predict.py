@@ -2,7 +2,8 @@
 
 ``Predictor`` keeps, per camera and marker id, the last few fused poses
 (``T_color_marker`` and its covariance) that detection produced, and
-extrapolates them to the stamp of the pair about to be detected:
+extrapolates them to the stamp of the pair about to be detected (an id
+printed more than once has such a history per copy, ``Predictor.observe``):
 
 - with two observations, at constant linear and angular velocity (the
   velocity from the two poses' difference);
@@ -75,8 +76,9 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
@@ -159,7 +161,9 @@ class Predictor:
         self.spin_accel_rad_s2 = spin_accel_rad_s2
         self.lost_after_ns = round(lost_after_s * 1e9)
         self._lock = threading.Lock()
-        self._seen: dict[str, dict[int, deque[_Observation]]] = {}
+        #: By camera and marker id, a history per copy of the marker (one but for an id
+        #: printed more than once).
+        self._seen: dict[str, dict[int, list[deque[_Observation]]]] = {}
 
     def observe(
         self,
@@ -171,44 +175,78 @@ class Predictor:
         """Poses detected in a pair: ``(id, size_m, T_color_marker, cov or None)`` each,
         and by id each stream's own pose of it (colour frame), when known.
 
-        A marker that appears twice in one pair (two prints of one id) is not
-        predicted from that pair: which of them moved where is unknown.
+        An id seen more than once in a pair (two prints of one marker) has a history
+        per copy: each copy continues the history nearest it (``_copies``), and a
+        copy no history is left for starts one. Its streams' poses are not used (by
+        id, they cannot say which copy they are of).
         """
         streams = streams or {}
-        items = list(markers)
-        counts: dict[int, int] = {}
-        for marker_id, *_ in items:
-            counts[marker_id] = counts.get(marker_id, 0) + 1
+        by_id: dict[int, list[tuple[float, Transform, FloatArray | None]]] = {}
+        for marker_id, size, T, cov in markers:
+            by_id.setdefault(marker_id, []).append((size, T, cov))
         with self._lock:
             seen = self._seen.setdefault(camera, {})
-            for marker_id, size, T, cov in items:
-                if counts[marker_id] > 1:
-                    continue
-                c = _fallback_cov() if cov is None else np.asarray(cov, dtype=np.float64)
-                history = seen.setdefault(marker_id, deque(maxlen=_HISTORY))
-                if any(o.stamp_ns == stamp_ns for o in history):
-                    continue
-                offsets = {}
-                for name, T_stream in streams.get(marker_id, {}).items():
-                    offset = T.inverse() @ T_stream
-                    if np.linalg.norm(so3_log(offset.R)) <= _MAX_OFFSET_RAD:
-                        offsets[name] = offset
-                obs = _Observation(int(stamp_ns), T, c, size, offsets)
-                history.append(replace(obs, miss=_missed(history, obs)))
-                if any(o.stamp_ns > stamp_ns for o in history):
-                    # Out of order (two workers): the later ones' misses were measured
-                    # without this one, against observations that are no longer the two
-                    # before them.
-                    for k, o in enumerate(history):
-                        if o.stamp_ns > stamp_ns:
-                            history[k] = replace(o, miss=_missed(history, o))
+            for marker_id, copies in by_id.items():
+                histories = seen.setdefault(marker_id, [])
+                own = streams.get(marker_id, {}) if len(copies) == 1 else {}
+                poses = [T for _, T, _ in copies]
+                where = partial(self._where, histories, stamp_ns)
+                for k, (size, T, cov) in zip(_copies(histories, poses, where), copies, strict=True):
+                    if k == len(histories):
+                        histories.append(deque(maxlen=_HISTORY))
+                    self._add(histories[k], stamp_ns, size, T, cov, own)
             # Forget what is far older than this pair (markers gone for good).
-            for marker_id in [
-                m
-                for m, h in seen.items()
-                if all(abs(o.stamp_ns - stamp_ns) > 4 * self.lost_after_ns for o in h)
-            ]:
-                del seen[marker_id]
+            for marker_id in list(seen):
+                seen[marker_id] = [
+                    h
+                    for h in seen[marker_id]
+                    if any(abs(o.stamp_ns - stamp_ns) <= 4 * self.lost_after_ns for o in h)
+                ]
+                if not seen[marker_id]:
+                    del seen[marker_id]
+
+    def _where(self, histories: list[deque[_Observation]], stamp_ns: int, k: int) -> FloatArray:
+        """Where history ``k`` puts its marker at ``stamp_ns``: predicted from its two
+        observations nearest it, or at its newest if none is within ``lost_after_s``."""
+        h = histories[k]
+        obs = sorted(
+            (o for o in h if 0 < abs(o.stamp_ns - stamp_ns) <= self.lost_after_ns),
+            key=lambda o: abs(o.stamp_ns - stamp_ns),
+        )[:2]
+        if not obs:
+            return max(h, key=lambda o: o.stamp_ns).T.t
+        ref = obs[0]
+        if len(obs) < 2 or obs[1].stamp_ns == ref.stamp_ns:
+            return ref.T.t
+        # ``_extrapolate``'s position, without the rotation and covariances it also works out.
+        span = (ref.stamp_ns - obs[1].stamp_ns) / 1e9
+        return ref.T.t + (ref.T.t - obs[1].T.t) * ((stamp_ns - ref.stamp_ns) / 1e9 / span)
+
+    @staticmethod
+    def _add(
+        history: deque[_Observation],
+        stamp_ns: int,
+        size: float,
+        T: Transform,
+        cov: FloatArray | None,
+        streams: Mapping[str, Transform],
+    ) -> None:
+        if any(o.stamp_ns == stamp_ns for o in history):
+            return
+        c = _fallback_cov() if cov is None else np.asarray(cov, dtype=np.float64)
+        offsets = {}
+        for name, T_stream in streams.items():
+            offset = T.inverse() @ T_stream
+            if np.linalg.norm(so3_log(offset.R)) <= _MAX_OFFSET_RAD:
+                offsets[name] = offset
+        obs = _Observation(int(stamp_ns), T, c, size, offsets)
+        history.append(replace(obs, miss=_missed(history, obs)))
+        if any(o.stamp_ns > stamp_ns for o in history):
+            # Out of order (two workers): the later ones' misses were measured without
+            # this one, against observations that are no longer the two before them.
+            for k, o in enumerate(history):
+                if o.stamp_ns > stamp_ns:
+                    history[k] = replace(o, miss=_missed(history, o))
 
     def forget(self, camera: str) -> None:
         """Drop everything known of ``camera`` (it reconnected, a replay started over)."""
@@ -219,18 +257,18 @@ class Predictor:
         """Every marker of ``camera`` seen within ``lost_after_s`` of ``stamp_ns``, predicted to it."""
         with self._lock:
             seen = self._seen.get(camera, {})
-            nearest = {
-                marker_id: sorted(
-                    (o for o in h if 0 < abs(o.stamp_ns - stamp_ns) <= self.lost_after_ns),
-                    key=lambda o: abs(o.stamp_ns - stamp_ns),
-                )[:2]
-                for marker_id, h in seen.items()
-            }
-        out = []
-        for marker_id, obs in nearest.items():
-            if obs:
-                out.append(self._extrapolate(marker_id, obs, stamp_ns))
-        return out
+            nearest = [
+                (
+                    marker_id,
+                    sorted(
+                        (o for o in h if 0 < abs(o.stamp_ns - stamp_ns) <= self.lost_after_ns),
+                        key=lambda o: abs(o.stamp_ns - stamp_ns),
+                    )[:2],
+                )
+                for marker_id, histories in seen.items()
+                for h in histories
+            ]
+        return [self._extrapolate(marker_id, obs, stamp_ns) for marker_id, obs in nearest if obs]
 
     def _extrapolate(self, marker_id: int, obs: list[_Observation], stamp_ns: int) -> Prediction:
         ref = obs[0]  # nearest in time
@@ -270,6 +308,35 @@ class Predictor:
             ref.offsets,
             motion_cov,
         )
+
+
+def _copies(
+    histories: list[deque[_Observation]], poses: list[Transform], where: Callable[[int], FloatArray]
+) -> list[int]:
+    """For each pose of one id in a pair, the index of the history it continues:
+    nearest first, one pose per history, each history where ``where(k)`` predicts it;
+    ``len(histories)`` and up for poses left over (a copy just come into view). One
+    pose and one history always go together, as an id seen once always continues its
+    one history."""
+    if len(poses) == 1 and len(histories) <= 1:
+        return [0]
+    candidates = []
+    for k in range(len(histories)):
+        at = where(k)
+        for i, T in enumerate(poses):
+            candidates.append((float(np.linalg.norm(T.t - at)), i, k))
+    out: list[int | None] = [None] * len(poses)
+    taken: set[int] = set()
+    for _, i, k in sorted(candidates):
+        if out[i] is None and k not in taken:
+            out[i] = k
+            taken.add(k)
+    final = []
+    new = len(histories)
+    for found in out:
+        final.append(new if found is None else found)
+        new += found is None
+    return final
 
 
 def _missed(history: Iterable[_Observation], obs: _Observation) -> tuple[float, float] | None:

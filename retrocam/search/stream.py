@@ -30,6 +30,7 @@ not counted) is returned in ``StreamCost``.
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -42,7 +43,7 @@ from ..frames import Frame
 from ..geometry import FloatArray, Transform
 from .discovery import discover_markers as discovery_scan
 from .predict import Prediction
-from .roi import Region, add_new, detect_in, merge, project_predictions
+from .roi import Projected, Region, add_new, detect_in, merge, project_predictions
 from .track import can_track, same_place, track
 
 How = Literal["whole", "regions", "skipped"]
@@ -122,7 +123,7 @@ def search_stream(
     steps = {"tone_map_ms": (time.perf_counter() - w0) * 1000.0}
     discovery_ms = track_ms = 0.0
     regions = []
-    expected: set[int] = set()
+    expected: Counter[int] = Counter()  # by id, the copies searched for in regions
     tracked, tracked_ids = np.empty((0, 4, 2)), np.empty(0, np.int64)
     if not whole:
         projected = project_predictions(
@@ -133,13 +134,13 @@ def search_stream(
             tracked, tracked_ids = track(detector, frame.image, gray, frame.model, projected)
             track_ms = (time.thread_time() - t0) * 1000.0
             steps["roi_detect_ms"] = (time.perf_counter() - tw) * 1000.0
-        by_id = [
-            (p.id, p.region)
+        searched = [
+            p
             for p in projected
             if p.region is not None and not _tracked(p.id, p.corners, tracked, tracked_ids)
         ]
-        regions = [r for _, r in by_id]
-        expected = {i for i, _ in by_id}
+        regions = [p.region for p in searched if p.region is not None]
+        expected = _copies_expected(searched)
         whole = not regions and not len(tracked_ids)
 
     def scan() -> list[Region]:
@@ -173,7 +174,7 @@ def search_stream(
         steps["roi_detect_ms"] = (
             steps.get("roi_detect_ms", 0.0) + (time.perf_counter() - w2) * 1000.0
         )
-        if not discover and expected - set(ids.tolist()):
+        if not discover and expected - Counter(ids.tolist()):
             # A predicted marker is not where it was expected (it jumped, was hidden, or the
             # camera jerked): scan now rather than lose it until the next scheduled scan.
             more = merge(scan())
@@ -211,6 +212,18 @@ def search_stream(
         len(tracked_ids),
     )
     return dets, cost
+
+
+def _copies_expected(searched: Sequence[Projected]) -> Counter[int]:
+    """By id, how many markers the regions of ``searched`` are for: predictions of one id
+    at one place count once (under ``guide: ir_first`` each of IR's detections gives
+    one per pose solution), copies of an id at two places twice."""
+    places: dict[int, list[FloatArray]] = {}
+    for p in searched:
+        seen = places.setdefault(p.id, [])
+        if not any(same_place(p.corners, q) for q in seen):
+            seen.append(p.corners)
+    return Counter({marker_id: len(quads) for marker_id, quads in places.items()})
 
 
 def _tracked(

@@ -49,8 +49,8 @@ in two pairs tracked where OpenCV found nothing in the blurred crop. A marker
 is the same one as another when it has the same id and every corner within
 half its side (``same_place``): two predicted copies of an id in one image
 are two markers, each tracked or searched for on its own (``Predictor``
-predicts no id seen twice in a pair, so that happens under ``guide:
-ir_first``, from IR's detections of both). What tracking changes in the
+keeps a history per copy; under ``guide: ir_first`` each of IR's
+detections is a prediction too). What tracking changes in the
 corners is only where the refinement starts, from OpenCV's corners (inside
 the edge by the blur) or from the prediction (measured in docs/detection.md).
 
