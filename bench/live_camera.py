@@ -257,6 +257,21 @@ def run(args: argparse.Namespace, sources: list[Source]) -> None:
     t.start()
     try:
         time.sleep(args.warmup)
+        # A camera that did not open would be measured as 0 pairs (the daemon goes on
+        # without it, reopening it): the figures would be of the other camera alone.
+        deadline = time.monotonic() + 10.0  # a short --warmup: wait for the first pairs
+
+        def without_pairs() -> list[str]:
+            return [
+                n for n in names if n not in daemon.runners or not daemon.statistics(n).pairs_in
+            ]
+
+        while (idle := without_pairs()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        if idle:
+            raise SystemExit(
+                f"live_camera: no pairs from {', '.join(idle)} after the warm-up; see the log above"
+            )
         base = {n: len(latency.ms.get(n, [])) for n in names}
         stats0 = {n: daemon.statistics(n) for n in names}
         cpu0, feed0, threads0 = cpu_s([]), feeding_s(sources), threads_cpu_s()
