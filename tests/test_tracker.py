@@ -173,6 +173,40 @@ def test_track_lifecycle_tentative_confirmed_lost_and_new_id() -> None:
     }
 
 
+def test_each_copy_of_an_id_has_a_track_of_its_own() -> None:
+    # Synthesized: two prints of marker 7, 30 cm apart and still, handed over in either
+    # order. Each copy is filtered by a track of its own (two ids, both confirmed, each
+    # nearer its own truth than its raw measurements are); with one copy covered up, the
+    # other keeps its track, and the covered one's is lost after lost_after_s.
+    rng = np.random.default_rng(21)
+    left, right = facing((-0.15, 0.0, 1.2)), facing((0.15, 0.0, 1.2))
+    cov = _noise_cov()
+    stage = TrackerStage(TrackerOptions(tentative_updates=3, lost_after_s=0.5), "cam")
+    errors: dict[int, list[float]] = {}
+    raw: dict[int, list[float]] = {}
+    for k in range(60):
+        copies = [_measured(left, cov, rng), _measured(right, cov, rng)]
+        out = stage.process(_result(START_NS + k * PERIOD_NS, k, copies[:: 1 - 2 * (k % 2)]))
+        assert len(out.markers) == 2
+        for m in out.markers:
+            assert m.track is not None and m.track.T_measured is not None
+            truth = left if m.T_color_marker.t[0] < 0 else right
+            if k >= 30:
+                errors.setdefault(m.track.id, []).append(_error(m.T_color_marker, truth)[2])
+                raw.setdefault(m.track.id, []).append(_error(m.track.T_measured, truth)[2])
+    assert sorted(errors) == [1, 2]  # two tracks, never swapped or started again
+    for track_id in errors:
+        assert np.std(errors[track_id]) < np.std(raw[track_id]) / 2.0
+    assert out.markers[0].track is not None and out.markers[0].track.state == "confirmed"
+    for k in range(60, 80):  # the right copy covered up for 0.67 s
+        out = stage.process(_result(START_NS + k * PERIOD_NS, k, [_measured(left, cov, rng)]))
+        (m,) = out.markers
+        assert m.track is not None and m.track.id in errors and m.T_color_marker.t[0] < 0
+    counts = stage.counters()
+    assert counts["tracks_started"] == 2 and counts["tracks_lost"] == 1
+    assert counts["untracked_duplicates"] == 0 and counts["tracks_reinitialised"] == 0
+
+
 def test_equal_and_backward_stamps_do_not_move_the_track() -> None:
     # Synthesized: the same stamp twice, then one from the past.
     rng = np.random.default_rng(14)
@@ -187,7 +221,7 @@ def test_equal_and_backward_stamps_do_not_move_the_track() -> None:
         m = out.markers[0]
         assert m.track is not None and m.track.age_s >= 0.0 and m.track.id == 1
         assert np.linalg.norm(m.T_color_marker.t - truth.t) < 2 * NOISE_SIGMA[2]
-        assert stage._tracks[7].filter.stamp_ns == now  # the state never goes back in time
+        assert stage._tracks[7][0].filter.stamp_ns == now  # the state never goes back in time
     assert stage.counters()["gated_out"] == 0
 
 

@@ -1,4 +1,4 @@
-"""The ``tracker`` stage: one filtered track per camera and marker id.
+"""The ``tracker`` stage: one filtered track per camera and marker (per copy of an id).
 
 ::
 
@@ -6,7 +6,10 @@
       - tracker: {gate_probability: 0.999, lost_after_s: 0.5}
 
 Every marker a pair's fusion produced is a *measurement* of a track, kept per
-camera and marker id in the colour optical frame. A track is a pose with its
+camera and marker id in the colour optical frame. An id printed more than once
+has a track per copy: each copy in a pair is the measurement of the track
+nearest it (one copy per track, nearest first), and a copy left over starts
+a track of its own. A track is a pose with its
 linear and angular velocity, filtered on SE(3) by an error-state Kalman
 filter (``se3_filter.py``) that runs two motion models as an interacting
 multiple model: a *moving* one, constant velocity driven by white
@@ -210,7 +213,8 @@ class TrackerStage:
         self.options = options
         self.camera = camera
         self._gate = chi2_quantile(options.gate_probability, 6)
-        self._tracks: dict[int, _Track] = {}
+        #: By marker id, a track per copy of the marker (one but for an id printed twice).
+        self._tracks: dict[int, list[_Track]] = {}
         self._next_id = 1
         self._counts = {
             "tracks_started": 0,
@@ -349,35 +353,56 @@ class TrackerStage:
         """Filter every marker of the pair; see the module docstring."""
         t0 = time.perf_counter_ns()
         stamp = int(result.pair.stamp_ns)
-        for marker_id, track in list(self._tracks.items()):
-            if (stamp - track.last_update_ns) / 1e9 > self.options.lost_after_s:
+        for marker_id, tracks in list(self._tracks.items()):
+            kept = [
+                t for t in tracks if (stamp - t.last_update_ns) / 1e9 <= self.options.lost_after_s
+            ]
+            self._counts["tracks_lost"] += len(tracks) - len(kept)
+            if kept:
+                self._tracks[marker_id] = kept
+            else:
                 del self._tracks[marker_id]
-                self._counts["tracks_lost"] += 1
         by_id: dict[int, list[int]] = {}
         for i, m in enumerate(result.markers):
             by_id.setdefault(m.id, []).append(i)
         out = list(result.markers)
         for marker_id, indices in by_id.items():
-            existing = self._tracks.get(marker_id)
-            index = indices[0]
-            if len(indices) > 1:
-                # Two markers of one id in a pair: the track follows the one nearest its
-                # last position; the others go out unfiltered.
-                self._counts["untracked_duplicates"] += len(indices) - 1
-                if existing is not None:
-                    ref = existing.filter.t
-                    index = min(
-                        indices, key=lambda i: float(np.linalg.norm(out[i].T_color_marker.t - ref))
-                    )
-            m = out[index]
-            alternatives = self._alternatives(m, result.pair.T_color_ir)
-            track, _ = self._step(existing, alternatives, stamp)
-            self._tracks[marker_id] = track
-            out[index] = self._output(m, alternatives[0].cov, track, stamp)
+            tracks = self._tracks.get(marker_id, [])
+            chosen = _nearest_tracks(tracks, [out[i].T_color_marker.t for i in indices])
+            kept = [t for t in tracks if t not in chosen]
+            for index, existing in zip(indices, chosen, strict=True):
+                m = out[index]
+                alternatives = self._alternatives(m, result.pair.T_color_ir)
+                track, _ = self._step(existing, alternatives, stamp)
+                kept.append(track)
+                out[index] = self._output(m, alternatives[0].cov, track, stamp)
+            self._tracks[marker_id] = kept
         self.process_ns += time.perf_counter_ns() - t0
         return replace(result, markers=tuple(out)) if out else result
 
     def counters(self) -> dict[str, int]:
         """Tracks started, confirmed, lost and reinitialised; gated-out measurements;
-        branch flips corrected; markers left untracked as a repeated id in one pair."""
+        branch flips corrected. ``untracked_duplicates`` stays 0 since every copy of an
+        id has a track of its own; it is kept because the status only ever grows."""
         return dict(self._counts)
+
+
+def _nearest_tracks(tracks: list[_Track], positions: list[FloatArray]) -> list[_Track | None]:
+    """For each position (the copies of one id in a pair), the track it measures: nearest
+    first, one copy per track, None for a copy left over. One copy and one track always
+    go together, as a marker seen once always measures its own track (whose gate then
+    decides)."""
+    if len(positions) == 1 and len(tracks) <= 1:
+        return [tracks[0] if tracks else None]
+    candidates = sorted(
+        (float(np.linalg.norm(p - t.filter.t)), i, k)
+        for i, p in enumerate(positions)
+        for k, t in enumerate(tracks)
+    )
+    out: list[_Track | None] = [None] * len(positions)
+    taken: set[int] = set()
+    for _, i, k in candidates:
+        if out[i] is None and k not in taken:
+            out[i] = tracks[k]
+            taken.add(k)
+    return out
