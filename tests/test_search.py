@@ -314,7 +314,7 @@ def test_predictions_of_one_marker_at_one_place_expect_one_marker() -> None:
     region = Region(80, 80, 160, 160)
 
     def at(marker_id: int, dx: float) -> Projected:
-        return Projected(marker_id, quad + [dx, 0.0], 0.5, 40.0, region)
+        return Projected(marker_id, quad + np.array([dx, 0.0]), 0.5, 40.0, region)
 
     assert _copies_expected([at(7, 0.0), at(7, 1.5)]) == {7: 1}
     assert _copies_expected([at(7, 0.0), at(7, 90.0), at(9, 0.0)]) == {7: 2, 9: 1}

@@ -195,8 +195,8 @@ def test_each_copy_of_an_id_has_a_track_of_its_own() -> None:
                 errors.setdefault(m.track.id, []).append(_error(m.T_color_marker, truth)[2])
                 raw.setdefault(m.track.id, []).append(_error(m.track.T_measured, truth)[2])
     assert sorted(errors) == [1, 2]  # two tracks, never swapped or started again
-    for track_id in errors:
-        assert np.std(errors[track_id]) < np.std(raw[track_id]) / 2.0
+    for track_id, filtered in errors.items():
+        assert np.std(filtered) < np.std(raw[track_id]) / 2.0
     assert out.markers[0].track is not None and out.markers[0].track.state == "confirmed"
     for k in range(60, 80):  # the right copy covered up for 0.67 s
         out = stage.process(_result(START_NS + k * PERIOD_NS, k, [_measured(left, cov, rng)]))
