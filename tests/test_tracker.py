@@ -207,6 +207,64 @@ def test_each_copy_of_an_id_has_a_track_of_its_own() -> None:
     assert counts["untracked_duplicates"] == 0 and counts["tracks_reinitialised"] == 0
 
 
+def _sized(m: MarkerPose, size_m: float) -> MarkerPose:
+    """``m`` as seen by the colour stream, detected as a marker of ``size_m``."""
+    corners = np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 40.0], [0.0, 40.0]])
+    det = Detection(m.id, "color", corners, size_m, (PoseCandidate(m.T_color_marker, 0.1),))
+    sp = StreamPose(m.T_color_marker, 0.1, 40.0, 1.0, False, det, m.cov)
+    return replace(m, color=sp)
+
+
+def test_a_copy_passing_in_front_of_another_keeps_its_track() -> None:
+    # Synthesized: a 5 cm print moving at 2 m/s (6.7 cm a pair) passes 3 cm in front of a
+    # still copy, which it hides in the pair it covers it. Then the moving copy's new
+    # place is 4.5 cm from the still one's track and 6.7 cm from its own track's last
+    # position: matched to where each track predicts it, it keeps its own track, and the
+    # hidden copy keeps its.
+    rng = np.random.default_rng(23)
+    cov = _noise_cov() * 0.01
+    stage = TrackerStage(TrackerOptions(), "cam")
+    still = facing((0.0, 0.0, 1.23))
+    for k in range(30):
+        x = -0.6 + 2.0 * k * PERIOD_NS / 1e9
+        copies = [_sized(_measured(facing((x, 0.0, 1.2)), cov, rng), 0.05)]
+        if abs(x) > 0.02:  # hidden behind the moving copy while it covers it
+            copies.append(_sized(_measured(still, cov, rng), 0.05))
+        out = stage.process(_result(START_NS + k * PERIOD_NS, k, copies[:: 1 - 2 * (k % 2)]))
+        for m in out.markers:
+            assert m.track is not None
+            assert m.track.id == (1 if m.T_color_marker.t[2] < 1.215 else 2), k
+    assert stage.counters()["gated_out"] == 0
+
+
+def test_copies_moving_together_keep_their_tracks_and_a_twin_track_goes() -> None:
+    # Synthesized: two prints 12 cm apart on a board moving at 2 m/s (6.7 cm a pair, more
+    # than half their spacing): matched to where each track predicts it, each copy keeps
+    # its track, nothing gated out. Then one copy is handed over twice in a pair (a
+    # detection counted twice): the second track on it goes, and one id is published.
+    rng = np.random.default_rng(22)
+    cov = _noise_cov() * 0.01
+    stage = TrackerStage(TrackerOptions(), "cam")
+    for k in range(30):
+        x = -0.5 + 2.0 * k * PERIOD_NS / 1e9
+        copies = [_measured(facing((x + dx, 0.0, 1.2)), cov, rng) for dx in (0.0, 0.12)]
+        out = stage.process(_result(START_NS + k * PERIOD_NS, k, copies[:: 1 - 2 * (k % 2)]))
+        by_x = sorted(out.markers, key=lambda m: float(m.T_color_marker.t[0]))
+        assert [m.track.id for m in by_x if m.track is not None] == [1, 2], k
+    counts = stage.counters()
+    assert counts["gated_out"] == 0 and counts["tracks_started"] == 2
+    still = facing((0.0, 0.3, 1.0))
+    later = START_NS + 60 * PERIOD_NS  # 1 s on: the board's two tracks are lost
+    ids = set()
+    for k in range(30):
+        copies = [_measured(still, cov, rng) for _ in range(2 if k == 0 else 1)]
+        out = stage.process(_result(later + k * PERIOD_NS, 60 + k, copies))
+        if k:
+            ids |= {m.track.id for m in out.markers if m.track is not None}
+    assert ids == {3} and [t.id for t in stage._tracks[7]] == [3]
+    assert stage.counters()["tracks_lost"] == 3  # the board's two, and the twin
+
+
 def test_equal_and_backward_stamps_do_not_move_the_track() -> None:
     # Synthesized: the same stamp twice, then one from the past.
     rng = np.random.default_rng(14)

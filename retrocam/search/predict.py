@@ -82,6 +82,7 @@ from functools import partial
 
 import numpy as np
 
+from ..assignment import assign
 from ..geometry import FloatArray, Transform
 from ..stages.se3_filter import so3_exp, so3_log
 
@@ -313,30 +314,21 @@ class Predictor:
 def _copies(
     histories: list[deque[_Observation]], poses: list[Transform], where: Callable[[int], FloatArray]
 ) -> list[int]:
-    """For each pose of one id in a pair, the index of the history it continues:
-    nearest first, one pose per history, each history where ``where(k)`` predicts it;
-    ``len(histories)`` and up for poses left over (a copy just come into view). One
-    pose and one history always go together, as an id seen once always continues its
-    one history."""
+    """For each pose of one id in a pair, the index of the history it continues
+    (``assignment.assign``: one pose per history, the least summed distance from
+    each to where ``where(k)`` predicts history ``k``); ``len(histories)`` and up for
+    poses left over (a copy just come into view). One pose and one history always go
+    together, as an id seen once always continues its one history."""
     if len(poses) == 1 and len(histories) <= 1:
         return [0]
-    candidates = []
-    for k in range(len(histories)):
-        at = where(k)
-        for i, T in enumerate(poses):
-            candidates.append((float(np.linalg.norm(T.t - at)), i, k))
-    out: list[int | None] = [None] * len(poses)
-    taken: set[int] = set()
-    for _, i, k in sorted(candidates):
-        if out[i] is None and k not in taken:
-            out[i] = k
-            taken.add(k)
-    final = []
+    at = [where(k) for k in range(len(histories))]
+    matched = assign([[float(np.linalg.norm(T.t - a)) for a in at] for T in poses])
+    out = []
     new = len(histories)
-    for found in out:
-        final.append(new if found is None else found)
-        new += found is None
-    return final
+    for k in matched:
+        out.append(new if k is None else k)
+        new += k is None
+    return out
 
 
 def _missed(history: Iterable[_Observation], obs: _Observation) -> tuple[float, float] | None:

@@ -7,9 +7,11 @@
 
 Every marker a pair's fusion produced is a *measurement* of a track, kept per
 camera and marker id in the colour optical frame. An id printed more than once
-has a track per copy: each copy in a pair is the measurement of the track
-nearest it (one copy per track, nearest first), and a copy left over starts
-a track of its own. A track is a pose with its
+has a track per copy: the copies in a pair are matched one to one to where
+the tracks predict them, with the least summed distance
+(``assignment.assign``), a copy left over starts a track of its own, and of
+two tracks measured in one pair within half a side of each other (one marker
+handed over twice) the one with fewer updates goes (counted as lost). A track is a pose with its
 linear and angular velocity, filtered on SE(3) by an error-state Kalman
 filter (``se3_filter.py``) that runs two motion models as an interacting
 multiple model: a *moving* one, constant velocity driven by white
@@ -67,6 +69,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..assignment import assign
 from ..fuse import MarkerPose, StreamPose, TrackInfo, TrackState
 from ..geometry import FloatArray, Transform
 from ..result import PairResult
@@ -368,15 +371,22 @@ class TrackerStage:
         out = list(result.markers)
         for marker_id, indices in by_id.items():
             tracks = self._tracks.get(marker_id, [])
-            chosen = _nearest_tracks(tracks, [out[i].T_color_marker.t for i in indices])
+            chosen = _nearest_tracks(
+                tracks, [out[i].T_color_marker.t for i in indices], stamp, self.options.lost_after_s
+            )
             kept = [t for t in tracks if t not in chosen]
+            stepped = []
             for index, existing in zip(indices, chosen, strict=True):
                 m = out[index]
                 alternatives = self._alternatives(m, result.pair.T_color_ir)
                 track, _ = self._step(existing, alternatives, stamp)
-                kept.append(track)
+                stepped.append(track)
                 out[index] = self._output(m, alternatives[0].cov, track, stamp)
-            self._tracks[marker_id] = kept
+            if len(stepped) > 1:
+                merged = _twins(stepped, _side_m(out[indices[0]]))
+                self._counts["tracks_lost"] += len(stepped) - len(merged)
+                stepped = merged
+            self._tracks[marker_id] = kept + stepped
         self.process_ns += time.perf_counter_ns() - t0
         return replace(result, markers=tuple(out)) if out else result
 
@@ -387,22 +397,42 @@ class TrackerStage:
         return dict(self._counts)
 
 
-def _nearest_tracks(tracks: list[_Track], positions: list[FloatArray]) -> list[_Track | None]:
-    """For each position (the copies of one id in a pair), the track it measures: nearest
-    first, one copy per track, None for a copy left over. One copy and one track always
-    go together, as a marker seen once always measures its own track (whose gate then
+def _nearest_tracks(
+    tracks: list[_Track], positions: list[FloatArray], stamp_ns: int, max_dt_s: float
+) -> list[_Track | None]:
+    """For each position (the copies of one id in a pair), the track it measures, None
+    for a copy left over: ``assignment.assign`` of the copies to where each track
+    predicts its marker at ``stamp_ns`` (its position moved on by the moving model's
+    velocity, as far as that model's weight says). One copy and one track always go
+    together, as a marker seen once always measures its own track (whose gate then
     decides)."""
     if len(positions) == 1 and len(tracks) <= 1:
         return [tracks[0] if tracks else None]
-    candidates = sorted(
-        (float(np.linalg.norm(p - t.filter.t)), i, k)
-        for i, p in enumerate(positions)
-        for k, t in enumerate(tracks)
-    )
-    out: list[_Track | None] = [None] * len(positions)
-    taken: set[int] = set()
-    for _, i, k in candidates:
-        if out[i] is None and k not in taken:
-            out[i] = tracks[k]
-            taken.add(k)
-    return out
+    at = []
+    for t in tracks:
+        f = t.filter
+        dt = min(max(0.0, (stamp_ns - f.stamp_ns) / 1e9), max_dt_s)
+        at.append(f.t + f.mu[1] * dt * f.vs[1])
+    matched = assign([[float(np.linalg.norm(p - a)) for a in at] for p in positions])
+    return [None if k is None else tracks[k] for k in matched]
+
+
+def _side_m(m: MarkerPose) -> float:
+    """The marker's side in metres, from either stream's detection (0.15 when neither has it)."""
+    for sp in (m.color, m.ir):
+        if sp is not None and sp.detection.size_m:
+            return float(sp.detection.size_m)
+    return 0.15
+
+
+def _twins(tracks: list[_Track], side_m: float) -> list[_Track]:
+    """``tracks`` (those of one id a pair measured) less those on the same copy as
+    another: two prints of a marker cannot both be seen within half a side of each
+    other, so two such tracks follow one marker (a detection handed over twice), and
+    the one with fewer updates goes. Tracks not measured in the pair are left alone: a
+    copy passing in front of another hides it."""
+    keep: list[_Track] = []
+    for t in sorted(tracks, key=lambda t: -t.updates):
+        if all(float(np.linalg.norm(t.filter.t - k.filter.t)) >= side_m / 2.0 for k in keep):
+            keep.append(t)
+    return keep

@@ -1,0 +1,80 @@
+"""Matching the copies of one marker id in a pair to what follows them over time.
+
+An id printed more than once is seen as several markers of one id. The
+search's predictions (``search/predict.py``) and the tracker stage
+(``stages/tracker.py``) each keep a history or a track per copy, and match the
+copies of a pair to them by distance. The match is the one-to-one assignment
+with the least summed distance, not the nearest pair first: two copies moving
+together by more than half their spacing in a step would be swapped by the
+nearest-first rule, and are not by the sum. A distance that is not finite
+(a NaN measurement) is never matched.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Iterable, Sequence
+
+#: Up to this many on the smaller side, every assignment is tried (5! = 120); beyond,
+#: nearest first.
+_EXHAUSTIVE = 5
+
+
+def assign(cost: Sequence[Sequence[float]]) -> list[int | None]:
+    """For each row, the column matched to it, or None: one-to-one, least summed cost.
+
+    ``cost[i][j]`` is the distance from row ``i`` (a copy seen now) to column ``j``
+    (a history or a track). Every row is matched while columns last; a pair whose
+    cost is not finite is never matched.
+    """
+    rows = len(cost)
+    cols = len(cost[0]) if rows else 0
+    if not rows or not cols:
+        return [None] * rows
+    if min(rows, cols) > _EXHAUSTIVE or max(rows, cols) > 2 * _EXHAUSTIVE:
+        return _nearest_first(cost, rows, cols)
+    best: tuple[int, float, tuple[int | None, ...]] | None = None
+    options: Iterable[tuple[int | None, ...]]
+    if rows <= cols:
+        options = itertools.permutations(range(cols), rows)
+    else:
+        options = (_rows_to_cols(perm, rows) for perm in itertools.permutations(range(rows), cols))
+    for option in options:
+        matched = 0
+        total = 0.0
+        for i, j in enumerate(option):
+            if j is None:
+                continue
+            c = cost[i][j]
+            if math.isfinite(c):
+                matched += 1
+                total += c
+        # The most pairs that can be matched, then the least sum.
+        if best is None or (-matched, total) < (-best[0], best[1]):
+            best = (matched, total, option)
+    assert best is not None
+    return [
+        j if j is not None and math.isfinite(cost[i][j]) else None for i, j in enumerate(best[2])
+    ]
+
+
+def _rows_to_cols(perm: tuple[int, ...], rows: int) -> tuple[int | None, ...]:
+    """Columns ``0..len(perm)-1`` given to rows ``perm``: as a row-to-column tuple."""
+    out: list[int | None] = [None] * rows
+    for j, i in enumerate(perm):
+        out[i] = j
+    return tuple(out)
+
+
+def _nearest_first(cost: Sequence[Sequence[float]], rows: int, cols: int) -> list[int | None]:
+    pairs = sorted(
+        (cost[i][j], i, j) for i in range(rows) for j in range(cols) if math.isfinite(cost[i][j])
+    )
+    out: list[int | None] = [None] * rows
+    taken: set[int] = set()
+    for _, i, j in pairs:
+        if out[i] is None and j not in taken:
+            out[i] = j
+            taken.add(j)
+    return out
