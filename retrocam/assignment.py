@@ -16,23 +16,25 @@ import itertools
 import math
 from collections.abc import Iterable, Sequence
 
-#: Up to this many on the smaller side, every assignment is tried (5! = 120); beyond,
-#: nearest first.
-_EXHAUSTIVE = 5
+#: Up to this many assignments (6 copies and 6 tracks: 6! = 720), every one is tried;
+#: beyond, nearest first. A pair holds as many copies of an id as were printed, and an
+#: id has about as many histories or tracks, so this is never reached in practice.
+_EXHAUSTIVE = 720
 
 
 def assign(cost: Sequence[Sequence[float]]) -> list[int | None]:
     """For each row, the column matched to it, or None: one-to-one, least summed cost.
 
     ``cost[i][j]`` is the distance from row ``i`` (a copy seen now) to column ``j``
-    (a history or a track). Every row is matched while columns last; a pair whose
-    cost is not finite is never matched.
+    (a history or a track). As many rows are matched as can be, then with the least
+    sum; a pair whose cost is not finite is never matched. Beyond ``_EXHAUSTIVE``
+    assignments, nearest first, one to one, which may match fewer or sum more.
     """
     rows = len(cost)
     cols = len(cost[0]) if rows else 0
     if not rows or not cols:
         return [None] * rows
-    if min(rows, cols) > _EXHAUSTIVE or max(rows, cols) > 2 * _EXHAUSTIVE:
+    if math.perm(max(rows, cols), min(rows, cols)) > _EXHAUSTIVE:
         return _nearest_first(cost, rows, cols)
     best: tuple[int, float, tuple[int | None, ...]] | None = None
     options: Iterable[tuple[int | None, ...]]

@@ -50,7 +50,7 @@ def test_the_least_sum_over_every_assignment() -> None:
 
 
 def test_many_copies_are_matched_nearest_first() -> None:
-    # Beyond 5 on both sides (never seen on a robot, but possible) the match is nearest
+    # Beyond 720 assignments (never seen on a robot, but possible) the match is nearest
     # first, one to one: still every row matched while columns last.
     cost = [[abs(i - j) + 0.1 * j for j in range(8)] for i in range(7)]
     got = assign(cost)

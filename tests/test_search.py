@@ -320,6 +320,18 @@ def test_predictions_of_one_marker_at_one_place_expect_one_marker() -> None:
     assert _copies_expected([at(7, 0.0), at(7, 90.0), at(9, 0.0)]) == {7: 2, 9: 1}
 
 
+def test_a_pose_that_is_not_a_number_predicts_nothing() -> None:
+    p = Predictor()
+    ms = 1_000_000
+    broken = Transform._trusted(np.eye(3), np.array([np.nan, 0.0, 1.0]))
+    for k in range(3):
+        copies = [(7, 0.15, broken, None), (7, 0.15, _pose(0.01 * k), np.eye(6) * 1e-8)]
+        p.observe("cam", k * 33 * ms, copies)
+    (pred,) = p.predict("cam", 99 * ms)
+    assert np.isfinite(pred.T_color_marker.t).all()
+    assert pred.T_color_marker.t[0] == pytest.approx(0.03, abs=1e-9)
+
+
 def test_constant_velocity_is_extrapolated_exactly() -> None:
     p = Predictor()
     ms = 1_000_000

@@ -265,6 +265,27 @@ def test_copies_moving_together_keep_their_tracks_and_a_twin_track_goes() -> Non
     assert stage.counters()["tracks_lost"] == 3  # the board's two, and the twin
 
 
+def test_a_copy_that_is_not_a_number_takes_no_other_copys_track() -> None:
+    # Synthesized: a broken copy (NaN pose) handed over before the real one in every
+    # pair. It is nobody's twin and matches no track: the real copy keeps one track.
+    rng = np.random.default_rng(24)
+    cov = _noise_cov()
+    truth = facing((0.1, 0.0, 1.1))
+    broken = MarkerPose(7, ("color",), Transform._trusted(truth.R, np.full(3, np.nan)), cov=cov)
+    stage = TrackerStage(TrackerOptions(), "cam")
+    ids = set()
+    with np.errstate(invalid="ignore"):
+        for k in range(30):
+            out = stage.process(
+                _result(START_NS + k * PERIOD_NS, k, [broken, _measured(truth, cov, rng)])
+            )
+            real = [m for m in out.markers if np.isfinite(m.T_color_marker.t).all()]
+            ids |= {m.track.id for m in real if m.track is not None}
+    assert len(ids) == 1
+    (track,) = [t for t in stage._tracks[7] if t.id in ids]
+    assert track.updates == 30 and track.state == "confirmed"
+
+
 def test_equal_and_backward_stamps_do_not_move_the_track() -> None:
     # Synthesized: the same stamp twice, then one from the past.
     rng = np.random.default_rng(14)

@@ -184,7 +184,8 @@ class Predictor:
         streams = streams or {}
         by_id: dict[int, list[tuple[float, Transform, FloatArray | None]]] = {}
         for marker_id, size, T, cov in markers:
-            by_id.setdefault(marker_id, []).append((size, T, cov))
+            if np.isfinite(T.t).all():  # a pose that is not a number predicts nothing
+                by_id.setdefault(marker_id, []).append((size, T, cov))
         with self._lock:
             seen = self._seen.setdefault(camera, {})
             for marker_id, copies in by_id.items():

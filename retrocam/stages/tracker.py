@@ -380,13 +380,15 @@ class TrackerStage:
                 m = out[index]
                 alternatives = self._alternatives(m, result.pair.T_color_ir)
                 track, _ = self._step(existing, alternatives, stamp)
-                stepped.append(track)
+                stepped.append((m.T_color_marker.t, track))
                 out[index] = self._output(m, alternatives[0].cov, track, stamp)
             if len(stepped) > 1:
                 merged = _twins(stepped, _side_m(out[indices[0]]))
                 self._counts["tracks_lost"] += len(stepped) - len(merged)
-                stepped = merged
-            self._tracks[marker_id] = kept + stepped
+                kept += merged
+            else:
+                kept += [track for _, track in stepped]
+            self._tracks[marker_id] = kept
         self.process_ns += time.perf_counter_ns() - t0
         return replace(result, markers=tuple(out)) if out else result
 
@@ -425,14 +427,17 @@ def _side_m(m: MarkerPose) -> float:
     return 0.15
 
 
-def _twins(tracks: list[_Track], side_m: float) -> list[_Track]:
-    """``tracks`` (those of one id a pair measured) less those on the same copy as
-    another: two prints of a marker cannot both be seen within half a side of each
-    other, so two such tracks follow one marker (a detection handed over twice), and
-    the one with fewer updates goes. Tracks not measured in the pair are left alone: a
-    copy passing in front of another hides it."""
-    keep: list[_Track] = []
-    for t in sorted(tracks, key=lambda t: -t.updates):
-        if all(float(np.linalg.norm(t.filter.t - k.filter.t)) >= side_m / 2.0 for k in keep):
-            keep.append(t)
-    return keep
+def _twins(measured: list[tuple[FloatArray, _Track]], side_m: float) -> list[_Track]:
+    """The tracks of one id a pair measured, ``(measured position, track)`` each, less
+    those that measured the same copy as another: two prints of a marker cannot both
+    be seen within half a side of each other, so two such measurements are one marker
+    handed over twice, and of their tracks the one with fewer updates goes. Only the
+    pair's measurements are compared, not the tracks' states: a track that coasted
+    (its measurement gated out) may sit anywhere, and a copy not seen in the pair is
+    left alone (one passing in front of another hides it). A position that is not a
+    number is no one's twin."""
+    keep: list[tuple[FloatArray, _Track]] = []
+    for at, t in sorted(measured, key=lambda pair: -pair[1].updates):
+        if all(not float(np.linalg.norm(at - k_at)) < side_m / 2.0 for k_at, _ in keep):
+            keep.append((at, t))
+    return [t for _, t in keep]
