@@ -9,9 +9,9 @@ Every marker a pair's fusion produced is a *measurement* of a track, kept per
 camera and marker id in the colour optical frame. An id printed more than once
 has a track per copy: the copies in a pair are matched one to one to where
 the tracks predict them, with the least summed distance
-(``assignment.assign``), a copy left over starts a track of its own, and of
-two tracks measured in one pair within half a side of each other (one marker
-handed over twice) the one with fewer updates goes (counted as lost). A track is a pose with its
+(``assignment.assign``), a copy left over starts a track of its own, and where
+two of the pair's measurements lie within half a side of each other (one
+marker handed over twice) the track with fewer updates goes (counted as lost). A track is a pose with its
 linear and angular velocity, filtered on SE(3) by an error-state Kalman
 filter (``se3_filter.py``) that runs two motion models as an interacting
 multiple model: a *moving* one, constant velocity driven by white
