@@ -204,6 +204,26 @@ def test_a_marker_only_one_camera_sees_is_not_delayed() -> None:
     assert fuser.counters()["waits"] == 0
 
 
+def test_two_copies_of_an_id_give_one_robot_frame_marker() -> None:
+    """The fuser knows markers by id (docs/robot-frame.md): of one camera's two copies
+    of marker 7, listed by id then distance as fusion lists them, the robot frame
+    has one marker, the one listed last, the farther."""
+    tree = _tree(mounted=("left",))
+    cap = Capture()
+    fuser, worker = _fuser(tree, cap)
+    near = _seen_by(
+        tree, "left", T_base=Transform.from_euler_xyz((0.0, -math.pi / 2, 0.0), (1.0, 0.0, 0.4))
+    )
+    far = _seen_by(tree, "left")
+    for seq in range(3):
+        fuser.submit(_result("left", seq, [near, far]))
+    _finish(fuser, worker)
+    assert cap.robot
+    for _, r in cap.robot:
+        (m,) = r.markers
+        np.testing.assert_allclose(m.T_frame_marker.t, T_BASE_MARKER.t, atol=1e-9)
+
+
 def test_a_camera_that_stops_stalls_the_other_for_at_most_the_wait() -> None:
     tree = _tree()
     cap = Capture()
