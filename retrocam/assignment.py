@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 
 #: Up to this many assignments (6 copies and 6 tracks: 6! = 720), every one is tried;
 #: beyond, nearest first. A pair holds as many copies of an id as were printed, and an
@@ -59,6 +59,28 @@ def assign(cost: Sequence[Sequence[float]]) -> list[int | None]:
     return [
         j if j is not None and math.isfinite(cost[i][j]) else None for i, j in enumerate(best[2])
     ]
+
+
+def assign_by_id(
+    row_ids: Sequence[int], col_ids: Sequence[int], cost: Callable[[int, int], float]
+) -> list[int | None]:
+    """``assign`` within each id: row ``i`` can only be matched to a column of its own id,
+    at ``cost(i, j)``. An id seen once on either side costs one call of ``cost`` per
+    pair of that id, as a lookup would; only the ids seen more than once are matched
+    as a whole."""
+    cols_of: dict[int, list[int]] = {}
+    for j, marker_id in enumerate(col_ids):
+        cols_of.setdefault(marker_id, []).append(j)
+    rows_of: dict[int, list[int]] = {}
+    for i, marker_id in enumerate(row_ids):
+        rows_of.setdefault(marker_id, []).append(i)
+    out: list[int | None] = [None] * len(row_ids)
+    for marker_id, rows in rows_of.items():
+        cols = cols_of.get(marker_id, [])
+        matched = assign([[cost(i, j) for j in cols] for i in rows])
+        for i, k in zip(rows, matched, strict=True):
+            out[i] = None if k is None else cols[k]
+    return out
 
 
 def _rows_to_cols(perm: tuple[int, ...], rows: int) -> tuple[int | None, ...]:

@@ -44,12 +44,14 @@ Done correctly:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
 
+from .assignment import assign_by_id
 from .detect import Detection, PoseCandidate
 from .geometry import (
     FloatArray,
@@ -341,27 +343,22 @@ def _with_extrinsic(p: StreamPose, T_color_ir: Transform, cfg: FusionConfig) -> 
 def _pair_up(
     color: list[Detection], ir: list[Detection], T_color_ir: Transform
 ) -> list[tuple[Detection | None, Detection | None]]:
-    """Match same-id detections across streams, nearest first (ids may repeat in a scene)."""
-    pairs: list[tuple[Detection | None, Detection | None]] = []
-    left = list(color)
-    right = list(ir)
-    candidates = []
-    for i, a in enumerate(left):
-        for j, b in enumerate(right):
-            if a.id == b.id and a.best is not None and b.best is not None:
-                d = float(
-                    np.linalg.norm(a.best.T_cam_marker.t - (T_color_ir @ b.best.T_cam_marker).t)
-                )
-                candidates.append((d, i, j))
-    used_l: set[int] = set()
-    used_r: set[int] = set()
-    for _, i, j in sorted(candidates):
-        if i not in used_l and j not in used_r:
-            used_l.add(i)
-            used_r.add(j)
-            pairs.append((left[i], right[j]))
-    pairs.extend((a, None) for i, a in enumerate(left) if i not in used_l)
-    pairs.extend((None, b) for j, b in enumerate(right) if j not in used_r)
+    """Match same-id detections across streams (``assignment.assign_by_id``: ids may
+    repeat in a scene, and its copies are matched with the least summed distance)."""
+
+    def cost(i: int, j: int) -> float:
+        a, b = color[i].best, ir[j].best
+        if a is None or b is None:
+            return math.inf
+        return float(np.linalg.norm(a.T_cam_marker.t - (T_color_ir @ b.T_cam_marker).t))
+
+    matched = assign_by_id([a.id for a in color], [b.id for b in ir], cost)
+    pairs: list[tuple[Detection | None, Detection | None]] = [
+        (color[i], ir[j]) for i, j in enumerate(matched) if j is not None
+    ]
+    used = {j for j in matched if j is not None}
+    pairs.extend((a, None) for a, j in zip(color, matched, strict=True) if j is None)
+    pairs.extend((None, b) for j, b in enumerate(ir) if j not in used)
     return pairs
 
 

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from retrocam.assignment import assign
+from retrocam.assignment import assign, assign_by_id
 
 NAN = math.nan
 
@@ -55,3 +55,20 @@ def test_many_copies_are_matched_nearest_first() -> None:
     cost = [[abs(i - j) + 0.1 * j for j in range(8)] for i in range(7)]
     got = assign(cost)
     assert got == list(range(7))
+
+
+def test_matching_by_id_keeps_ids_apart() -> None:
+    # Rows of ids 7, 9, 7 against columns 9, 7, 7, 11: a row is only matched to its own
+    # id's columns, copies of 7 with the least summed distance; id 11 has no row.
+    rows, cols = [7, 9, 7], [9, 7, 7, 11]
+    where = {0: 0.0, 1: 5.0, 2: 1.0}  # rows' positions
+    at = {0: 5.0, 1: 0.9, 2: 0.1, 3: 0.0}  # columns' positions
+    calls = []
+
+    def cost(i: int, j: int) -> float:
+        calls.append((i, j))
+        return abs(where[i] - at[j])
+
+    assert assign_by_id(rows, cols, cost) == [2, 0, 1]
+    assert all(rows[i] == cols[j] for i, j in calls)  # never asked across ids
+    assert assign_by_id([5], [6], cost) == [None]

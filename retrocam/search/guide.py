@@ -35,6 +35,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..assignment import assign_by_id
 from ..detect import Detection, MarkerDetector
 from ..frames import FramePair
 from ..fuse import MarkerPose
@@ -97,24 +98,22 @@ def _unguided(
     preds: Sequence[Prediction], ir_dets: Sequence[Detection], T_color_ir: Transform
 ) -> list[Prediction]:
     """The predictions from earlier pairs that none of IR's detections of this pair
-    guides colour to: each detection takes the nearest prediction of its id, one
-    each, however far (a marker that turned back is still the one IR saw), so a copy
-    of an id that IR did not see keeps its own, however near (two faces of a cube)."""
-    candidates = []
-    for j, det in enumerate(ir_dets):
-        if det.best is None:
-            continue
-        at = (T_color_ir @ det.best.T_cam_marker).t
-        for i, p in enumerate(preds):
-            if p.id == det.id:
-                candidates.append((float(np.linalg.norm(p.T_color_marker.t - at)), i, j))
-    taken: set[int] = set()
-    used: set[int] = set()
-    for _, i, j in sorted(candidates):
-        if i not in taken and j not in used:
-            taken.add(i)
-            used.add(j)
-    return [p for i, p in enumerate(preds) if i not in taken]
+    guides colour to: each detection takes a prediction of its id, one each
+    (``assignment.assign_by_id``: the least summed distance), however far (a marker
+    that turned back is still the one IR saw), so a copy of an id that IR did not
+    see keeps its own, however near (two faces of a cube)."""
+    ids, at = [], []
+    for det in ir_dets:
+        if det.best is not None:
+            ids.append(det.id)
+            at.append((T_color_ir @ det.best.T_cam_marker).t)
+
+    def cost(i: int, j: int) -> float:
+        return float(np.linalg.norm(preds[j].T_color_marker.t - at[i]))
+
+    matched = assign_by_id(ids, [p.id for p in preds], cost)
+    taken = {j for j in matched if j is not None}
+    return [p for j, p in enumerate(preds) if j not in taken]
 
 
 class PairSearch:

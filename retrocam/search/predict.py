@@ -198,14 +198,13 @@ class Predictor:
                         histories.append(deque(maxlen=_HISTORY))
                     self._add(histories[k], stamp_ns, size, T, cov, own)
             # Forget what is far older than this pair (markers gone for good).
-            for marker_id in list(seen):
-                seen[marker_id] = [
-                    h
-                    for h in seen[marker_id]
-                    if any(abs(o.stamp_ns - stamp_ns) <= 4 * self.lost_after_ns for o in h)
-                ]
-                if not seen[marker_id]:
+            far = 4 * self.lost_after_ns
+            for marker_id, histories in list(seen.items()):
+                live = [h for h in histories if any(abs(o.stamp_ns - stamp_ns) <= far for o in h)]
+                if not live:
                     del seen[marker_id]
+                elif len(live) < len(histories):
+                    seen[marker_id] = live
 
     def _where(self, histories: list[deque[_Observation]], stamp_ns: int, k: int) -> FloatArray:
         """Where history ``k`` puts its marker at ``stamp_ns``: predicted from its two

@@ -374,7 +374,8 @@ class TrackerStage:
             chosen = _nearest_tracks(
                 tracks, [out[i].T_color_marker.t for i in indices], stamp, self.options.lost_after_s
             )
-            kept = [t for t in tracks if t not in chosen]
+            measured = {id(t) for t in chosen if t is not None}
+            kept = [t for t in tracks if id(t) not in measured]
             stepped = []
             for index, existing in zip(indices, chosen, strict=True):
                 m = out[index]
