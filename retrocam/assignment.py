@@ -3,7 +3,9 @@
 An id printed more than once is seen as several markers of one id. The
 search's predictions (``search/predict.py``) and the tracker stage
 (``stages/tracker.py``) each keep a history or a track per copy, and match the
-copies of a pair to them by distance. The match is the one-to-one assignment
+copies of a pair to them by distance; fusion pairs a stream's copies with the
+other stream's (``fuse._pair_up``), and IR's detections take colour's earlier
+predictions under ``guide: ir_first`` (``search/guide.py``), the same way. The match is the one-to-one assignment
 with the least summed distance, not the nearest pair first: two copies moving
 together by more than half their spacing in a step would be swapped by the
 nearest-first rule, and are not by the sum. A distance that is not finite
