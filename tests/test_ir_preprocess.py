@@ -97,3 +97,46 @@ def test_dots_are_removed_and_the_marker_kept() -> None:
         "ir",
     )
     assert [d.id for d in det.detect_image(dotted, p.ir, emitter_on=True)] == [7]
+
+
+def _per_pixel(img: np.ndarray, cfg: ToneMapConfig) -> np.ndarray:
+    """The documented mapping, pixel by pixel in float32."""
+    data = img.astype(np.float32)
+    full = 65535 if img.dtype == np.uint16 else 255
+    if cfg.method == "kinect_sdk":
+        unit = np.clip(data / (full * 0.24), 0.01, 1.0)
+    elif cfg.method == "linear":
+        unit = np.clip(data / float(cfg.max_value), 0.0, 1.0)
+    else:
+        lo, hi = histogram_percentiles(img, (cfg.low_percentile, cfg.high_percentile))
+        hi = max(hi, lo + 1.0)
+        unit = np.clip((data - lo) / (hi - lo), 0.0, 1.0)
+        unit[img >= (cfg.saturation_value if full == 65535 else 255)] = 1.0
+    if cfg.method != "kinect_sdk" and cfg.gamma != 1.0:
+        unit = np.power(unit, 1.0 / cfg.gamma, dtype=np.float32)
+    return (unit * 255.0 + 0.5).astype(np.uint8)
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        ToneMapConfig(method="percentile"),
+        ToneMapConfig(method="percentile", gamma=2.2, saturation_value=40000),
+        ToneMapConfig(method="linear", max_value=30000, gamma=0.7),
+        ToneMapConfig(method="kinect_sdk"),
+    ],
+    ids=["percentile", "percentile-gamma-saturation", "linear-gamma", "kinect_sdk"],
+)
+def test_each_method_maps_every_pixel_as_its_formula_says(
+    cfg: ToneMapConfig, rng: np.random.Generator
+) -> None:
+    # The module docstring's formulas, in float32, at three ranges of 16-bit values
+    # (saturated pixels included) and on 8-bit images: the same to the bit.
+    for scale in (150.0, 3000.0, 9000.0):
+        img16 = rng.gamma(2.0, scale, (60, 80)).clip(0, 65535).astype(np.uint16)
+        img16[:4, :4] = 65535
+        img8 = rng.integers(0, 256, (60, 80), dtype=np.uint8)
+        for img in (img16, img8):
+            got = tone_map(img, cfg)
+            assert got.dtype == np.uint8
+            assert np.array_equal(got, _per_pixel(img, cfg))
