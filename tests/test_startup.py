@@ -20,10 +20,12 @@ from typing import Any
 import numpy as np
 import pytest
 
+from bench.search_cost import moving_sequence, processors
 from retrocam import pose_solutions
 from retrocam.backends.replay import ReplayCamera
 from retrocam.cli import main as cli
-from retrocam.corners import aot, edge_kernels, pose_kernels, refine
+from retrocam.corners import aot, edge_kernels, pose_kernels, projection_kernels, refine
+from retrocam.search import roi
 from tests.conftest import FAKES, fusing_processor
 
 HEAVY = ("cv2", "numpy", "numba", "rosbags", "matplotlib", "zenoh", "retrocam.detect")
@@ -243,6 +245,41 @@ def test_the_built_pose_kernel_gives_numbas_poses_and_covariances_bit_for_bit(
                 assert reproj[s].tobytes() == reproj_jit[s].tobytes()
             if flags & (pose_kernels.COV_OK << (2 * s)):
                 assert cov[s].tobytes() == cov_jit[s].tobytes()
+
+
+def test_the_built_projection_kernel_gives_numbas_corners_and_covariances_bit_for_bit(
+    built_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The predicted markers' projection (projection_kernels.py) compiled ahead of time:
+    every output array equal to the last bit, on the calls the search in regions of
+    interest makes over eight rendered pairs of each sensor, under both guides."""
+    module = aot.import_from(built_dir)
+    assert module is not None
+    calls: list[tuple[Any, ...]] = []
+
+    def numba_kernel() -> Callable[..., Any]:
+        def call(*args: Any) -> None:
+            projection_kernels.project_markers(*args)
+            calls.append(tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args))
+
+        return call
+
+    monkeypatch.setattr(roi, "projection_kernel", numba_kernel)
+    for sensor in ("d435", "kinect2"):
+        pairs = moving_sequence(sensor, frames=8)
+        for guide in ("roi none", "roi ir_first"):
+            proc = processors(sensor)[guide]
+            for pair in pairs:
+                proc.process(pair)
+    assert len(calls) >= 40
+    for args in calls:
+        px, cov_px, behind = (np.full_like(a, -1) for a in args[-3:])
+        module.project_markers(*[_read_only_copy(a) for a in args[:-3]], px, cov_px, behind)
+        assert behind.tobytes() == args[-1].tobytes()
+        front = behind == 0
+        assert px[front].tobytes() == args[-3][front].tobytes()
+        both = np.concatenate([front, front])
+        assert cov_px[both].tobytes() == args[-2][both].tobytes()
 
 
 def _read_only_copy(a: Any) -> Any:

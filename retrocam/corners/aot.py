@@ -54,6 +54,7 @@ SOURCES = (
     "edge_kernels.py",
     "pose_kernels.py",
     "pose_layout.py",
+    "projection_kernels.py",
 )
 #: Image type to the exported function's name.
 EXPORTS: dict[np.dtype[Any], str] = {np.dtype(np.uint8): "refine_all_u1"}
@@ -61,6 +62,8 @@ EXPORTS[np.dtype(np.uint16)] = "refine_all_u2"
 EXPORTS[np.dtype(np.float32)] = "refine_all_f4"
 #: The per-detection pose kernel (pose_kernels.py); its image is always 8-bit.
 POSE_EXPORT = "solve_detection"
+#: The predicted markers' projection (projection_kernels.py).
+PROJECTION_EXPORT = "project_markers"
 #: /proc/cpuinfo fields that say which instructions the processor has.
 _CPU_FIELDS = (
     "vendor_id",
@@ -189,6 +192,16 @@ def pose_kernel() -> Callable[..., Any]:
     return solve_detection
 
 
+def projection_kernel() -> Callable[..., Any]:
+    """``project_markers`` (projection_kernels.py): the built module's, else numba's."""
+    module = load()
+    if module is not None:
+        return getattr(module, PROJECTION_EXPORT)
+    from .projection_kernels import project_markers
+
+    return project_markers
+
+
 def build(where: Path | None = None) -> Path:
     """Compile the kernel for this processor into ``where`` (default ``directory()``).
 
@@ -201,6 +214,7 @@ def build(where: Path | None = None) -> Path:
 
     from .edge_kernels import refine_all
     from .pose_kernels import solve_detection
+    from .projection_kernels import project_markers
 
     where = where or directory()
     where.mkdir(parents=True, exist_ok=True)
@@ -225,6 +239,11 @@ def build(where: Path | None = None) -> Path:
         pose: list[Any] = [ro(types.uint8, 2)] + [ro(f8, 2)] * 5 + [ro(f8, 1), i8]
         pose += [ro(f8, 1)] * 3 + [rw(f8, 3), rw(f8, 1), rw(f8, 3)]
         cc.export(POSE_EXPORT, i8(*pose))(solve_detection.py_func)
+        # The signature search/roi.py calls with: inputs read-only, outputs fresh.
+        proj: list[Any] = [ro(f8, 3), ro(f8, 3), ro(f8, 2), ro(f8, 2), ro(f8, 1)]
+        proj += [ro(f8, 3), ro(f8, 1), ro(f8, 3), ro(f8, 2), ro(f8, 1), i8, f8]
+        proj += [rw(f8, 3), rw(f8, 4), rw(i8, 1)]
+        cc.export(PROJECTION_EXPORT, types.void(*proj))(project_markers.py_func)
         cc.compile()
         built = _module_path(Path(tmp), name)
         if built is None:

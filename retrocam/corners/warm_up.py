@@ -26,6 +26,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,8 @@ WARM_DTYPES = (np.uint8, np.uint16)
 
 def warm_up(refinement: bool = True) -> None:
     """Compile (or load from numba's cache) the kernels detection calls: the pose kernel
-    (every detection) and, with ``refinement``, the corner refinement's for the image
+    (every detection), the predicted markers' projection (every pair of the search in
+    regions of interest) and, with ``refinement``, the corner refinement's for the image
     types detection reads.
 
     Once per process and part; ``MarkerDetector`` calls it when it is built (with
@@ -57,6 +59,7 @@ def warm_up(refinement: bool = True) -> None:
         started = time.monotonic()
         if not _warm_pose:
             _warm_pose_kernel()
+            _warm_projection_kernel()
             _warm_pose = True
         if refinement:
             quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])
@@ -77,7 +80,6 @@ def _warm_pose_kernel() -> None:
     one 10 cm marker seen head-on by a pinhole, so the signature loaded is the one every
     detection uses (imported here, not at the top: ``retrocam.pose_solutions`` sits above
     this package)."""
-    from ..camera_model import CameraModel
     from ..pose_covariance import model_for
     from ..pose_solutions import solve
 
@@ -85,9 +87,30 @@ def _warm_pose_kernel() -> None:
     img[16:48, 16:48] = 20
     h = 0.05
     obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-    camera = CameraModel(64, 64, np.array([[320.0, 0.0, 32.0], [0.0, 320.0, 32.0], [0, 0, 1]]))
+    camera = _pinhole()
     corners = np.array([[16.0, 16.0], [48.0, 16.0], [48.0, 48.0], [16.0, 48.0]])
     solve(corners, obj, camera, img, model_for("edges"))
+
+
+def _warm_projection_kernel() -> None:
+    """Load the projection kernel (projection_kernels.py) by the call the search makes:
+    ``projected_corners`` of one predicted marker (imported here: ``retrocam.search``
+    sits above this package)."""
+    from ..geometry import Transform
+    from ..search.predict import Prediction
+    from ..search.roi import projected_corners
+
+    camera = _pinhole()
+    ahead = Transform.from_euler_xyz((np.pi, 0.0, 0.0), (0.0, 0.0, 1.0))
+    pred = Prediction(0, 0.1, ahead, np.eye(6) * 1e-6, 0.0, motion_cov=np.eye(6) * 1e-6)
+    projected_corners([pred], Transform(), camera)
+
+
+def _pinhole() -> Any:
+    """A 64x64 pinhole camera (imported here, as above)."""
+    from ..camera_model import CameraModel
+
+    return CameraModel(64, 64, np.array([[320.0, 0.0, 32.0], [0.0, 320.0, 32.0], [0, 0, 1]]))
 
 
 _warm = False

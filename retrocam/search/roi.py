@@ -4,7 +4,7 @@ A predicted pose (``predict.py``) is carried into the stream's optical frame
 and its four corners are projected through the stream's camera model,
 distortion included. Each corner's 2x2 pixel covariance comes from the pose
 covariance through the projection's Jacobian (numerical, six perturbations
-of the pose); a region is the corners' bounding box grown by
+of the pose; compiled, ``corners/projection_kernels.py``); a region is the corners' bounding box grown by
 ``padding_sigmas`` times the largest corner standard deviation, plus a
 margin that OpenCV's detector needs around a marker:
 
@@ -44,8 +44,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..camera_model import CameraModel
+from ..corners.aot import projection_kernel
+from ..corners.lens import Lens
 from ..detect import MarkerDetector, marker_object_points
 from ..geometry import FloatArray, Transform
+from ..pose_solutions import beyond_kernels
 from ..stages.se3_filter import so3_exp
 from .predict import Prediction
 
@@ -110,6 +113,8 @@ class Region:
 _ROT_STEPS = np.stack([so3_exp(np.eye(3)[k] * _STEP[1]) for k in range(3)])
 _SHIFTS = np.eye(3) * _STEP[0]
 _STEPS6 = np.array([_STEP[0]] * 3 + [_STEP[1]] * 3)
+for _constant in (_ROT_STEPS, _STEPS6):
+    _constant.setflags(write=False)  # as the compiled kernel takes its inputs
 
 
 def projected_corners(
@@ -122,40 +127,82 @@ def projected_corners(
     pixel covariance (4, 2, 2), and the same of its ``motion_cov`` (None where it has
     none); None for a marker with a corner behind the camera.
 
-    One projection call for all markers and their seven poses (the prediction and the
-    six perturbations of the numerical Jacobian), and the Jacobians and sandwiches of
-    all markers in stacked arrays. Each marker is placed where ``stream`` saw it
+    The prediction and six perturbations of its pose give the projection's numerical
+    Jacobian, for all markers in one compiled loop
+    (``retrocam/corners/projection_kernels.py``), or in numpy for a lens with more
+    than 8 coefficients. Each marker is placed where ``stream`` saw it
     (``Prediction.pose_in``)."""
     if not preds:
         return []
     n = len(preds)
-    obj = np.stack([marker_object_points(p.size_m) for p in preds])  # (n, 4, 3)
+    # Fresh arrays (np.array of a list: a third of np.stack's cost on arrays this small).
+    obj = np.array([marker_object_points(p.size_m) for p in preds])  # (n, 4, 3)
     poses = [p.pose_in(stream) for p in preds]
-    R = np.stack([T.R for T in poses])
-    t = np.stack([T.t for T in poses])[:, None, None, :]  # (n, 1, 1, 3)
+    R = np.array([T.R for T in poses])
+    t = np.array([T.t for T in poses])
+    motion = [p.motion_cov is not None for p in preds]
+    # (2n, 6, 6): the covariances, then the motion covariances (the first where none)
+    cov = np.array(
+        [p.cov for p in preds] + [p.cov if p.motion_cov is None else p.motion_cov for p in preds]
+    )
+    if beyond_kernels(camera):
+        px, cov_px, behind = _projected_numpy(obj, R, t, cov, T_stream_color, camera)
+    else:
+        lens = Lens.of(camera)
+        px, cov_px = np.empty((n, 4, 2)), np.empty((2 * n, 4, 2, 2))
+        flags = np.empty(n, dtype=np.int64)
+        for a in (obj, R, t, cov):
+            a.setflags(write=False)
+        projection_kernel()(
+            obj,
+            R,
+            t,
+            T_stream_color.R,
+            T_stream_color.t,
+            _ROT_STEPS,
+            _STEPS6,
+            cov,
+            lens.K,
+            lens.D,
+            lens.code,
+            _MIN_Z_M,
+            px,
+            cov_px,
+            flags,
+        )
+        behind = flags.astype(bool)
+    return [
+        None if behind[k] else (px[k], cov_px[k], cov_px[n + k] if motion[k] else None)
+        for k in range(n)
+    ]
+
+
+def _projected_numpy(
+    obj: FloatArray,
+    R: FloatArray,
+    t: FloatArray,
+    cov: FloatArray,
+    T_stream_color: Transform,
+    camera: CameraModel,
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """``projection_kernels.project_markers`` in numpy, through ``camera.project``: the
+    corners (n, 4, 2), their covariances (2n, 4, 2, 2) and which markers are behind."""
+    n = len(obj)
     local = obj @ R.transpose(0, 2, 1)  # the corners about the marker's centre, colour frame
     pts = np.empty((n, 7, 4, 3))
     pts[:, 0] = local
     pts[:, 1:4] = local[:, None] + _SHIFTS[None, :, None, :]
     pts[:, 4:7] = local[:, None] @ _ROT_STEPS.transpose(0, 2, 1)[None]
-    pts += t
+    pts += t[:, None, None, :]
     pts = pts @ T_stream_color.R.T + T_stream_color.t
     behind = np.any(pts[..., 2] < _MIN_Z_M, axis=(1, 2))
     px = camera.project(np.where(pts[..., 2:3] < _MIN_Z_M, 1.0, pts).reshape(-1, 3))
     px = px.reshape(n, 7, 4, 2)
     # J[n, corner, uv, k] = d pixel / d pose_k
     J = ((px[:, 1:] - px[:, :1]) / _STEPS6[None, :, None, None]).transpose(0, 2, 3, 1)
-    motion = [p.motion_cov is not None for p in preds]
-    # (2n, 6, 6): the covariances, then the motion covariances (the first where none)
-    cov = np.stack(
-        [p.cov for p in preds] + [p.cov if p.motion_cov is None else p.motion_cov for p in preds]
-    )
     JJ = np.concatenate([J, J])
     cov_px = JJ @ cov[:, None] @ JJ.transpose(0, 1, 3, 2)  # (2n, 4, 2, 2)
-    return [
-        None if behind[k] else (px[k, 0], cov_px[k], cov_px[n + k] if motion[k] else None)
-        for k in range(n)
-    ]
+    return px[:, 0], cov_px, behind
 
 
 def _mean_side(c: Sequence[Sequence[float]]) -> float:
