@@ -61,9 +61,9 @@ from .geometry import (
 from .pose_covariance import rotate_covariance
 from .pose_fusion import (
     chi2_quantile_6dof,
-    fuse_information_terms,
     fuse_transforms,
-    mahalanobis2,
+    fuse_two,
+    mahalanobis2_two,
 )
 from .schema import check, in_range, non_negative, positive
 
@@ -469,7 +469,7 @@ def _fuse_covariance(
         for cb, pb in zip(plausible_b, poses_b, strict=True):
             assert pa.cov is not None
             assert pb.cov is not None
-            d2 = mahalanobis2(pa.T_color_marker, pa.cov, pb.T_color_marker, pb.cov)
+            d2 = mahalanobis2_two(pa.T_color_marker, pa.cov, pb.T_color_marker, pb.cov)
             score = (d2, ca.reproj_px + cb.reproj_px)
             if best is None or score < best[0]:
                 best = (score, pa, pb)
@@ -477,11 +477,9 @@ def _fuse_covariance(
     (d2, _), pa, pb = best
     assert pa.cov is not None
     assert pb.cov is not None
-    agreement = float(np.degrees(rotation_angle(pa.T_color_marker.R, pb.T_color_marker.R)))
-    fused, cov, (info_a, _) = fuse_information_terms(
-        [pa.T_color_marker, pb.T_color_marker], [pa.cov, pb.cov]
-    )
-    share_a = min(max(float(np.trace(cov @ info_a)) / 6.0, 0.0), 1.0)
+    # fuse_information_terms of the two, and the angle between them (compiled).
+    fused, cov, share_a, angle = fuse_two(pa.T_color_marker, pa.cov, pb.T_color_marker, pb.cov)
+    agreement = math.degrees(angle)
     gate = chi2_quantile_6dof(cfg.gate_probability)
     consistent = d2 <= gate
     if _beyond_limits(pa, pb, agreement, cfg):

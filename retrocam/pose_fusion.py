@@ -13,6 +13,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from .corners.aot import fusion_kernels
 from .geometry import (
     FloatArray,
     Transform,
@@ -86,3 +87,42 @@ def mahalanobis2(Ta: Transform, cov_a: FloatArray, Tb: Transform, cov_b: FloatAr
     """Squared Mahalanobis distance between two independent pose estimates."""
     e = pose_difference(Ta, Tb)
     return float(e @ np.linalg.solve(cov_a + cov_b, e))
+
+
+def _read_only(a: FloatArray) -> FloatArray:
+    """A read-only C-contiguous float64 view of ``a``: the compiled kernels' one
+    signature takes their inputs so."""
+    out = np.ascontiguousarray(a, dtype=np.float64).view()
+    out.setflags(write=False)
+    return out
+
+
+def fuse_two(
+    Ta: Transform, cov_a: FloatArray, Tb: Transform, cov_b: FloatArray
+) -> tuple[Transform, FloatArray, float, float]:
+    """``fuse_information_terms`` of two poses, compiled (``corners/fusion_kernels.py``):
+    the fused pose, its covariance, the first pose's share of the information
+    (``trace(cov I_a) / 6``, 0..1) and the angle between the two rotations (radians).
+
+    Raises:
+        numpy.linalg.LinAlgError: a covariance is singular (as numpy's inverse).
+    """
+    R, t, cov, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), np.empty(2)
+    args = (Ta.R, Ta.t, _read_only(cov_a), Tb.R, Tb.t, _read_only(cov_b))
+    if not fusion_kernels()[0](*args, R, t, cov, out):
+        msg = "Singular matrix"
+        raise np.linalg.LinAlgError(msg)
+    return Transform._trusted(R, t), cov, float(out[0]), float(out[1])
+
+
+def mahalanobis2_two(Ta: Transform, cov_a: FloatArray, Tb: Transform, cov_b: FloatArray) -> float:
+    """``mahalanobis2``, compiled (``corners/fusion_kernels.py``).
+
+    Raises:
+        numpy.linalg.LinAlgError: ``cov_a + cov_b`` is singular (as numpy's solve).
+    """
+    d2 = float(fusion_kernels()[1](Ta.R, Ta.t, _read_only(cov_a), Tb.R, Tb.t, _read_only(cov_b)))
+    if d2 < 0.0:  # only the kernel's word for singular: a distance is never negative
+        msg = "Singular matrix"
+        raise np.linalg.LinAlgError(msg)
+    return d2

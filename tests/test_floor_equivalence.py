@@ -47,6 +47,14 @@ from .floor_cases import PATH, SEQUENCES, blank_pair
 
 REL = 1e-9
 POSE_TOL = 1e-9
+#: The streams' Mahalanobis distance, of a rotation difference of 1e-4 to 1e-2 rad taken
+#: by OpenCV's Rodrigues log, which reads the angle as ``acos`` of the trace: a change of
+#: 1e-16 in the rotation matrix (the relative rotation's product summed in another
+#: order; OpenCV also orthonormalises it by SVD, the compiled fusion does not) moves an
+#: angle of 1e-4 rad by 1e-12, 1e-8 of it. The fused pose
+#: and covariance, taken from the same differences by two linearisation steps, agree to
+#: 4e-11 and 2e-15.
+D2_REL = 1e-8
 
 pytestmark = pytest.mark.skipif(not PATH.exists(), reason="stored cases missing")
 
@@ -67,7 +75,7 @@ def _same_pose(a: Transform, b: Transform, what: str) -> None:
     assert dt <= POSE_TOL and da <= POSE_TOL, f"{what}: {dt:.2e} m, {da:.2e} rad apart"
 
 
-def _same(a: Any, b: Any, what: str) -> None:
+def _same(a: Any, b: Any, what: str, rel: float = REL) -> None:
     x = np.asarray(a, dtype=np.float64)
     y = np.asarray(b, dtype=np.float64)
     assert x.shape == y.shape, what
@@ -76,7 +84,7 @@ def _same(a: Any, b: Any, what: str) -> None:
         return
     scale = max(float(np.max(np.abs(y))), 1e-300)
     err = float(np.max(np.abs(x - y))) / scale
-    assert err <= REL, f"{what}: {err:.2e} relative"
+    assert err <= rel, f"{what}: {err:.2e} relative"
 
 
 def _detections(ref: dict[str, Any], name: str, k: int, stream: str) -> Iterator[str]:
@@ -168,7 +176,8 @@ def test_fused_poses_are_the_stored_ones(ref: dict[str, Any]) -> None:
             assert m.id == int(ref[p + "id"]) and ",".join(m.sources) == str(ref[p + "sources"])
             _same_pose(m.T_color_marker, _pose_of(ref, p), p)
             _same(np.nan if m.cov is None else m.cov, ref[p + "cov"], p + " cov")
-            _same(np.nan if m.streams_d2 is None else m.streams_d2, ref[p + "d2"], p + " d2")
+            d2 = np.nan if m.streams_d2 is None else m.streams_d2
+            _same(d2, ref[p + "d2"], p + " d2", D2_REL)
             agreement = np.nan if m.agreement_deg is None else m.agreement_deg
             _same(agreement, ref[p + "agreement"], p + " agreement")
             for stream, sp in (("color", m.color), ("ir", m.ir)):

@@ -21,10 +21,17 @@ import numpy as np
 import pytest
 
 from bench.search_cost import moving_sequence, processors
-from retrocam import pose_solutions
+from retrocam import pose_fusion, pose_solutions
 from retrocam.backends.replay import ReplayCamera
 from retrocam.cli import main as cli
-from retrocam.corners import aot, edge_kernels, pose_kernels, projection_kernels, refine
+from retrocam.corners import (
+    aot,
+    edge_kernels,
+    fusion_kernels,
+    pose_kernels,
+    projection_kernels,
+    refine,
+)
 from retrocam.search import roi
 from tests.conftest import FAKES, fusing_processor
 
@@ -280,6 +287,46 @@ def test_the_built_projection_kernel_gives_numbas_corners_and_covariances_bit_fo
         assert px[front].tobytes() == args[-3][front].tobytes()
         both = np.concatenate([front, front])
         assert cov_px[both].tobytes() == args[-2][both].tobytes()
+
+
+def test_the_built_fusion_kernels_give_numbas_fusion_bit_for_bit(
+    built_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The fusion of a marker's two poses (fusion_kernels.py) compiled ahead of time:
+    every output equal to the last bit, on the fusions of eight rendered pairs of each
+    sensor."""
+    module = aot.import_from(built_dir)
+    assert module is not None
+    fused: list[tuple[Any, ...]] = []
+    distances: list[tuple[Any, ...]] = []
+
+    def numba_kernels() -> tuple[Callable[..., Any], Callable[..., Any]]:
+        def fuse(*args: Any) -> bool:
+            ok = fusion_kernels.fuse_two(*args)
+            fused.append((tuple(a.copy() for a in args), ok))
+            return bool(ok)
+
+        def distance(*args: Any) -> float:
+            d2 = fusion_kernels.pose_mahalanobis2(*args)
+            distances.append((args, d2))
+            return float(d2)
+
+        return fuse, distance
+
+    monkeypatch.setattr(pose_fusion, "fusion_kernels", numba_kernels)
+    for sensor in ("d435", "kinect2"):
+        proc = processors(sensor)["roi none"]
+        for pair in moving_sequence(sensor, frames=8):
+            proc.process(pair)
+    assert len(fused) >= 20
+    assert len(distances) >= len(fused)
+    for args, ok in fused:
+        outs = [np.full_like(a, np.nan) for a in args[-4:]]
+        assert module.fuse_two(*[_read_only_copy(a) for a in args[:-4]], *outs) == ok
+        for got, want in zip(outs, args[-4:], strict=True):
+            assert got.tobytes() == want.tobytes()
+    for args, d2 in distances:
+        assert np.float64(module.pose_mahalanobis2(*args)).tobytes() == np.float64(d2).tobytes()
 
 
 def _read_only_copy(a: Any) -> Any:

@@ -55,6 +55,7 @@ SOURCES = (
     "pose_kernels.py",
     "pose_layout.py",
     "projection_kernels.py",
+    "fusion_kernels.py",
 )
 #: Image type to the exported function's name.
 EXPORTS: dict[np.dtype[Any], str] = {np.dtype(np.uint8): "refine_all_u1"}
@@ -64,6 +65,8 @@ EXPORTS[np.dtype(np.float32)] = "refine_all_f4"
 POSE_EXPORT = "solve_detection"
 #: The predicted markers' projection (projection_kernels.py).
 PROJECTION_EXPORT = "project_markers"
+#: The fusion of a marker's two stream poses (fusion_kernels.py).
+FUSION_EXPORTS = ("fuse_two", "pose_mahalanobis2")
 #: /proc/cpuinfo fields that say which instructions the processor has.
 _CPU_FIELDS = (
     "vendor_id",
@@ -202,6 +205,17 @@ def projection_kernel() -> Callable[..., Any]:
     return project_markers
 
 
+def fusion_kernels() -> tuple[Callable[..., Any], Callable[..., Any]]:
+    """``fuse_two`` and ``pose_mahalanobis2`` (fusion_kernels.py): the built module's,
+    else numba's."""
+    module = load()
+    if module is not None:
+        return getattr(module, FUSION_EXPORTS[0]), getattr(module, FUSION_EXPORTS[1])
+    from .fusion_kernels import fuse_two, pose_mahalanobis2
+
+    return fuse_two, pose_mahalanobis2
+
+
 def build(where: Path | None = None) -> Path:
     """Compile the kernel for this processor into ``where`` (default ``directory()``).
 
@@ -213,6 +227,7 @@ def build(where: Path | None = None) -> Path:
     from numba.pycc import CC
 
     from .edge_kernels import refine_all
+    from .fusion_kernels import fuse_two, pose_mahalanobis2
     from .pose_kernels import solve_detection
     from .projection_kernels import project_markers
 
@@ -244,6 +259,11 @@ def build(where: Path | None = None) -> Path:
         proj += [ro(f8, 3), ro(f8, 1), ro(f8, 3), ro(f8, 2), ro(f8, 1), i8, f8]
         proj += [rw(f8, 3), rw(f8, 4), rw(i8, 1)]
         cc.export(PROJECTION_EXPORT, types.void(*proj))(project_markers.py_func)
+        # The signatures pose_fusion.py calls with: each pose's R, t, covariance read-only.
+        two = [ro(f8, 2), ro(f8, 1), ro(f8, 2)] * 2
+        fused = [rw(f8, 2), rw(f8, 1), rw(f8, 2), rw(f8, 1)]
+        cc.export(FUSION_EXPORTS[0], types.boolean(*two, *fused))(fuse_two.py_func)
+        cc.export(FUSION_EXPORTS[1], f8(*two))(pose_mahalanobis2.py_func)
         cc.compile()
         built = _module_path(Path(tmp), name)
         if built is None:

@@ -43,8 +43,8 @@ WARM_DTYPES = (np.uint8, np.uint16)
 def warm_up(refinement: bool = True) -> None:
     """Compile (or load from numba's cache) the kernels detection calls: the pose kernel
     (every detection), the predicted markers' projection (every pair of the search in
-    regions of interest) and, with ``refinement``, the corner refinement's for the image
-    types detection reads.
+    regions of interest), the fusion of a marker's two poses and, with ``refinement``,
+    the corner refinement's for the image types detection reads.
 
     Once per process and part; ``MarkerDetector`` calls it when it is built (with
     ``refinement`` for the ``edges`` refinement), so that the daemon does it before it
@@ -60,6 +60,7 @@ def warm_up(refinement: bool = True) -> None:
         if not _warm_pose:
             _warm_pose_kernel()
             _warm_projection_kernel()
+            _warm_fusion_kernels()
             _warm_pose = True
         if refinement:
             quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])
@@ -104,6 +105,18 @@ def _warm_projection_kernel() -> None:
     ahead = Transform.from_euler_xyz((np.pi, 0.0, 0.0), (0.0, 0.0, 1.0))
     pred = Prediction(0, 0.1, ahead, np.eye(6) * 1e-6, 0.0, motion_cov=np.eye(6) * 1e-6)
     projected_corners([pred], Transform(), camera)
+
+
+def _warm_fusion_kernels() -> None:
+    """Load the fusion kernels (fusion_kernels.py) by the calls ``fuse.py`` makes
+    (imported here: ``retrocam.pose_fusion`` sits above this package)."""
+    from ..geometry import Transform
+    from ..pose_fusion import fuse_two, mahalanobis2_two
+
+    near = Transform.from_euler_xyz((0.01, 0.0, 0.0), (0.001, 0.0, 1.0))
+    cov = np.eye(6) * 1e-6
+    mahalanobis2_two(Transform(), cov, near, cov)
+    fuse_two(Transform(), cov, near, cov)
 
 
 def _pinhole() -> Any:
