@@ -31,8 +31,12 @@ from retrocam.corners import (
     pose_kernels,
     projection_kernels,
     refine,
+    tracker_kernels,
 )
 from retrocam.search import roi
+from retrocam.stages import se3_filter
+from retrocam.stages.registry import StageConfig, build_stages
+from retrocam.stages.tracker import TrackerOptions
 from tests.conftest import FAKES, fusing_processor
 
 HEAVY = ("cv2", "numpy", "numba", "rosbags", "matplotlib", "zenoh", "retrocam.detect")
@@ -327,6 +331,54 @@ def test_the_built_fusion_kernels_give_numbas_fusion_bit_for_bit(
             assert got.tobytes() == want.tobytes()
     for args, d2 in distances:
         assert np.float64(module.pose_mahalanobis2(*args)).tobytes() == np.float64(d2).tobytes()
+
+
+def test_the_built_tracker_kernels_give_numbas_filter_steps_bit_for_bit(
+    built_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The tracker filter's steps (tracker_kernels.py) compiled ahead of time: every array
+    they write equal to the last bit, on the tracker's steps over eight rendered pairs of
+    each sensor (each call replayed on copies of the arrays numba's step was given)."""
+    module = aot.import_from(built_dir)
+    assert module is not None
+    calls: list[tuple[str, tuple[Any, ...], tuple[Any, ...], Any]] = []
+
+    def recording(name: str) -> Callable[..., Any]:
+        step = getattr(tracker_kernels, name)
+
+        def call(*args: Any) -> Any:
+            before = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
+            out = step(*args)
+            after = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
+            calls.append((name, before, after, out))
+            return out
+
+        return call
+
+    def numba_steps() -> tuple[Callable[..., Any], ...]:
+        return tuple(recording(name) for name in aot.TRACKER_EXPORTS)
+
+    monkeypatch.setattr(se3_filter, "tracker_kernels", numba_steps)
+    for sensor in ("d435", "kinect2"):
+        proc = processors(sensor)["roi none"]
+        (tracker,) = build_stages((StageConfig("tracker", TrackerOptions()),), sensor)
+        for pair in moving_sequence(sensor, frames=8):
+            tracker.process(proc.process(pair))
+    assert {name for name, *_ in calls} == set(aot.TRACKER_EXPORTS)
+    assert len(calls) >= 60
+    for name, before, after, out in calls:
+        args = [_copy_as(a) for a in before]
+        assert getattr(module, name)(*args) == out
+        for got, want in zip(args, after, strict=True):
+            if isinstance(want, np.ndarray):
+                assert got.tobytes() == want.tobytes(), name
+
+
+def _copy_as(a: Any) -> Any:
+    """A copy of an array, read-only if ``a`` is (scalars as they are)."""
+    if not isinstance(a, np.ndarray) or not a.flags.writeable:
+        return _read_only_copy(a)
+    return a.copy()
 
 
 def _read_only_copy(a: Any) -> Any:

@@ -56,6 +56,7 @@ SOURCES = (
     "pose_layout.py",
     "projection_kernels.py",
     "fusion_kernels.py",
+    "tracker_kernels.py",
 )
 #: Image type to the exported function's name.
 EXPORTS: dict[np.dtype[Any], str] = {np.dtype(np.uint8): "refine_all_u1"}
@@ -67,6 +68,8 @@ POSE_EXPORT = "solve_detection"
 PROJECTION_EXPORT = "project_markers"
 #: The fusion of a marker's two stream poses (fusion_kernels.py).
 FUSION_EXPORTS = ("fuse_two", "pose_mahalanobis2")
+#: The tracker's filter steps (tracker_kernels.py).
+TRACKER_EXPORTS = ("imm_predict", "imm_innovation", "imm_update", "imm_combine")
 #: /proc/cpuinfo fields that say which instructions the processor has.
 _CPU_FIELDS = (
     "vendor_id",
@@ -216,6 +219,17 @@ def fusion_kernels() -> tuple[Callable[..., Any], Callable[..., Any]]:
     return fuse_two, pose_mahalanobis2
 
 
+def tracker_kernels() -> tuple[Callable[..., Any], ...]:
+    """The tracker filter's steps (tracker_kernels.py, ``TRACKER_EXPORTS``' order): the
+    built module's, else numba's."""
+    module = load()
+    if module is not None:
+        return tuple(getattr(module, name) for name in TRACKER_EXPORTS)
+    from . import tracker_kernels as kernels
+
+    return tuple(getattr(kernels, name) for name in TRACKER_EXPORTS)
+
+
 def build(where: Path | None = None) -> Path:
     """Compile the kernel for this processor into ``where`` (default ``directory()``).
 
@@ -230,6 +244,7 @@ def build(where: Path | None = None) -> Path:
     from .fusion_kernels import fuse_two, pose_mahalanobis2
     from .pose_kernels import solve_detection
     from .projection_kernels import project_markers
+    from .tracker_kernels import imm_combine, imm_innovation, imm_predict, imm_update
 
     where = where or directory()
     where.mkdir(parents=True, exist_ok=True)
@@ -264,6 +279,17 @@ def build(where: Path | None = None) -> Path:
         fused = [rw(f8, 2), rw(f8, 1), rw(f8, 2), rw(f8, 1)]
         cc.export(FUSION_EXPORTS[0], types.boolean(*two, *fused))(fuse_two.py_func)
         cc.export(FUSION_EXPORTS[1], f8(*two))(pose_mahalanobis2.py_func)
+        # The signatures se3_filter.py calls with: the filter's own arrays, the
+        # measurement read-only, the results fresh.
+        state = [rw(f8, 3), rw(f8, 2), rw(f8, 3)]
+        step = [rw(f8, 1), rw(f8, 1), rw(f8, 1), f8, rw(f8, 3), rw(f8, 3), rw(f8, 3)]
+        cc.export(TRACKER_EXPORTS[0], types.void(*state, *step))(imm_predict.py_func)
+        measured = [ro(f8, 2), ro(f8, 1), ro(f8, 2), rw(f8, 2), rw(f8, 3), rw(f8, 1), rw(f8, 1)]
+        cc.export(TRACKER_EXPORTS[1], types.boolean(*state, *measured))(imm_innovation.py_func)
+        update = [ro(f8, 2), rw(f8, 2), rw(f8, 3)]
+        cc.export(TRACKER_EXPORTS[2], types.void(*state, *update))(imm_update.py_func)
+        combined = [f8, f8, rw(f8, 1), rw(f8, 1), rw(f8, 2), rw(f8, 2)]
+        cc.export(TRACKER_EXPORTS[3], types.void(*state, *combined))(imm_combine.py_func)
         cc.compile()
         built = _module_path(Path(tmp), name)
         if built is None:

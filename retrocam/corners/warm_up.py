@@ -43,8 +43,8 @@ WARM_DTYPES = (np.uint8, np.uint16)
 def warm_up(refinement: bool = True) -> None:
     """Compile (or load from numba's cache) the kernels detection calls: the pose kernel
     (every detection), the predicted markers' projection (every pair of the search in
-    regions of interest), the fusion of a marker's two poses and, with ``refinement``,
-    the corner refinement's for the image types detection reads.
+    regions of interest), the fusion of a marker's two poses, the tracker's filter and,
+    with ``refinement``, the corner refinement's for the image types detection reads.
 
     Once per process and part; ``MarkerDetector`` calls it when it is built (with
     ``refinement`` for the ``edges`` refinement), so that the daemon does it before it
@@ -61,6 +61,7 @@ def warm_up(refinement: bool = True) -> None:
             _warm_pose_kernel()
             _warm_projection_kernel()
             _warm_fusion_kernels()
+            _warm_tracker_kernels()
             _warm_pose = True
         if refinement:
             quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])
@@ -117,6 +118,17 @@ def _warm_fusion_kernels() -> None:
     cov = np.eye(6) * 1e-6
     mahalanobis2_two(Transform(), cov, near, cov)
     fuse_two(Transform(), cov, near, cov)
+
+
+def _warm_tracker_kernels() -> None:
+    """Load the tracker filter's steps (tracker_kernels.py) by the calls the ``tracker``
+    stage makes (imported here: ``retrocam.stages`` sits above this package)."""
+    from ..stages.se3_filter import ImmPoseFilter
+
+    cov = np.eye(6) * 1e-6
+    f = ImmPoseFilter(np.eye(3), np.zeros(3), cov, 0, (1e-4, 1e-4), (1.0, 1.0), 2.0, 1.0, 1.0)
+    f.predict(33_000_000, 0.5)
+    f.update(cov, f.innovation(np.eye(3), np.zeros(3), cov))
 
 
 def _pinhole() -> Any:

@@ -22,104 +22,47 @@ symmetric and positive definite. ``ImmPoseFilter`` runs several such models
 with different process noise as one interacting multiple model filter.
 
 The filter runs on every marker of every pair, on 3x3 to 12x12 matrices,
-where numpy's cost is its per-call overhead, not the arithmetic. So the
-3-vector algebra of SO(3) (``Exp``, ``Log``, the left Jacobian, products of
-rotations) is done in scalar Python from closed forms, the two models are
-held as stacked arrays that one numpy call updates together, and what
+where numpy's cost would be its per-call overhead, not the arithmetic. So the
+two models are held as stacked arrays, their steps (mixing and prediction,
+innovation, update, the combined estimate) run in compiled loops
+(``retrocam/corners/tracker_kernels.py``: SO(3)'s ``Exp``, ``Log`` and left
+Jacobian in the closed forms of ``so3_exp`` and ``so3_log`` below), and what
 depends only on the step length (the process noise, the transitions) is
-cached.
+cached here.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, cast
+from typing import NamedTuple
 
 import numpy as np
 
+from ..corners.aot import tracker_kernels
 from ..geometry import FloatArray
 
 _I3 = np.eye(3)
 Matrix3 = list[list[float]]
 
 
-def _rodrigues(x: float, y: float, z: float, a: float, b: float, scale: float = 1.0) -> Matrix3:
-    """``scale * (I + a hat(phi) + b hat(phi)^2)`` for ``phi = (x, y, z)``, as nested lists.
-
-    With ``hat(phi)^2 = phi phi^T - |phi|^2 I``; ``Exp`` and the left Jacobian
-    are both of this form.
-    """
-    a2 = x * x + y * y + z * z
-    s, sa, sb = scale, scale * a, scale * b
-    return [
-        [s + sb * (x * x - a2), sb * x * y - sa * z, sb * x * z + sa * y],
-        [sb * x * y + sa * z, s + sb * (y * y - a2), sb * y * z - sa * x],
-        [sb * x * z - sa * y, sb * y * z + sa * x, s + sb * (z * z - a2)],
-    ]
-
-
-def _exp_coefficients(a2: float) -> tuple[float, float]:
-    """``sin(a) / a`` and ``(1 - cos(a)) / a^2`` for a rotation of squared angle ``a2``."""
-    if a2 < 1e-12:
-        return 1.0 - a2 / 6.0, 0.5 - a2 / 24.0
-    angle = math.sqrt(a2)
-    return math.sin(angle) / angle, (1.0 - math.cos(angle)) / a2
-
-
-def _exp_list(x: float, y: float, z: float) -> Matrix3:
-    """``Exp((x, y, z))`` as nested lists (Rodrigues)."""
-    a, b = _exp_coefficients(x * x + y * y + z * z)
-    return _rodrigues(x, y, z, a, b)
-
-
-def _mul(a: Matrix3, b: Matrix3) -> Matrix3:
-    """``a @ b`` for 3x3 matrices given as nested lists."""
-    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
-    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = b
-    return [
-        [
-            a00 * b00 + a01 * b10 + a02 * b20,
-            a00 * b01 + a01 * b11 + a02 * b21,
-            a00 * b02 + a01 * b12 + a02 * b22,
-        ],
-        [
-            a10 * b00 + a11 * b10 + a12 * b20,
-            a10 * b01 + a11 * b11 + a12 * b21,
-            a10 * b02 + a11 * b12 + a12 * b22,
-        ],
-        [
-            a20 * b00 + a21 * b10 + a22 * b20,
-            a20 * b01 + a21 * b11 + a22 * b21,
-            a20 * b02 + a21 * b12 + a22 * b22,
-        ],
-    ]
-
-
-def _mul_t(a: Matrix3, b: Matrix3) -> Matrix3:
-    """``a @ b.T`` for 3x3 matrices given as nested lists."""
-    return [[r0 * c0 + r1 * c1 + r2 * c2 for c0, c1, c2 in b] for r0, r1, r2 in a]
-
-
 def so3_exp(phi: FloatArray) -> FloatArray:
-    """The rotation matrix of the rotation vector ``phi`` (Rodrigues), in scalar arithmetic."""
+    """The rotation matrix of the rotation vector ``phi`` (Rodrigues), in scalar arithmetic:
+    ``I + a hat(phi) + b hat(phi)^2`` with ``a = sin|phi| / |phi|``, ``b = (1 - cos|phi|)
+    / |phi|^2`` and ``hat(phi)^2 = phi phi^T - |phi|^2 I``."""
     x, y, z = (float(v) for v in phi)
-    return np.array(_exp_list(x, y, z))
-
-
-def exp_and_left_jacobian(x: float, y: float, z: float, scale: float) -> tuple[Matrix3, Matrix3]:
-    """``Exp(phi)`` and ``scale * J_l(phi)`` for ``phi = (x, y, z)``, as nested lists.
-
-    ``J_l`` is SO(3)'s left Jacobian, ``Exp(phi + e) ~= Exp(J_l(phi) e) @ Exp(phi)``:
-    ``I + (1 - cos a) / a^2 hat(phi) + (a - sin a) / a^3 hat(phi)^2``.
-    """
     a2 = x * x + y * y + z * z
     if a2 < 1e-12:
-        a, b, c = 1.0 - a2 / 6.0, 0.5 - a2 / 24.0, 1.0 / 6.0 - a2 / 120.0
+        a, b = 1.0 - a2 / 6.0, 0.5 - a2 / 24.0
     else:
         angle = math.sqrt(a2)
-        sin = math.sin(angle)
-        a, b, c = sin / angle, (1.0 - math.cos(angle)) / a2, (angle - sin) / (a2 * angle)
-    return _rodrigues(x, y, z, a, b), _rodrigues(x, y, z, b, c, scale)
+        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / a2
+    return np.array(
+        [
+            [1.0 + b * (x * x - a2), b * x * y - a * z, b * x * z + a * y],
+            [b * x * y + a * z, 1.0 + b * (y * y - a2), b * y * z - a * x],
+            [b * x * z - a * y, b * y * z + a * x, 1.0 + b * (z * z - a2)],
+        ]
+    )
 
 
 def _log_list(m: Matrix3) -> tuple[float, float, float] | None:
@@ -150,15 +93,6 @@ def so3_log(R: FloatArray) -> FloatArray:
     axis = s[:, i] / math.sqrt(max(float(s[i, i]), 1e-12))
     out: FloatArray = axis * angle
     return out
-
-
-def _log(m: Matrix3) -> tuple[float, float, float]:
-    """``so3_log`` of a rotation given as nested lists."""
-    phi = _log_list(m)
-    if phi is not None:
-        return phi
-    x, y, z = so3_log(np.array(m)).tolist()
-    return x, y, z
 
 
 class Innovation(NamedTuple):
@@ -213,6 +147,14 @@ def _transition_terms() -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]
 _TRANSITIONS = _transition_terms()
 
 
+def _read_only(a: FloatArray) -> FloatArray:
+    """A read-only C-contiguous float64 view of ``a``: the compiled steps' one signature
+    takes a measurement so."""
+    out = np.ascontiguousarray(a, dtype=np.float64).view()
+    out.setflags(write=False)
+    return out
+
+
 class _StepConstants(NamedTuple):
     """What a prediction over one step length needs besides the state (see ``predict``)."""
 
@@ -265,8 +207,7 @@ class ImmPoseFilter:
         sigma_v0: float,
         sigma_w0: float,
     ) -> None:
-        R0 = np.asarray(R, dtype=np.float64).tolist()
-        self.Rs: list[Matrix3] = [R0, R0]
+        self.Rs = np.repeat(np.asarray(R, dtype=np.float64).reshape(1, 3, 3), 2, axis=0)
         self.x = np.zeros((2, 12))
         self.x[:, :3] = t
         P0 = np.zeros((12, 12))
@@ -283,6 +224,8 @@ class ImmPoseFilter:
         self._constants: _StepConstants | None = None
         self._q_terms = _process_noise_terms(self.q)
         self._updates = 0
+        self._d = np.empty(12)
+        self._kernels = tracker_kernels()
         self._combine()
 
     @property
@@ -305,19 +248,12 @@ class ImmPoseFilter:
 
         That difference, an error state ``d``, is kept for the next ``predict`` to mix
         the models with: this runs after every change of their states, so it is current.
+        The pose and its 6x6 covariance (POSE_COVARIANCE) are new arrays each time: the
+        results handed on hold them.
         """
-        d = self.x[1] - self.x[0]
-        d[3:6] = _log(_mul_t(self.Rs[1], self.Rs[0]))
-        self._d = d
+        self.t, self.R, self.pose_cov = np.empty(3), np.empty((3, 3)), np.empty((6, 6))
         mu0, mu1 = self.mu
-        ref, step = (0, mu1 * d) if mu0 >= mu1 else (1, -mu0 * d)
-        self.t = self.x[ref, :3] + step[:3]
-        sx, sy, sz = step[3:6].tolist()
-        self.R = np.array(_mul(_exp_list(sx, sy, sz), self.Rs[ref]))
-        d6 = d[:6]
-        P0, P1 = self.Ps[0, :6, :6], self.Ps[1, :6, :6]
-        # The combined pose's 6x6 covariance (POSE_COVARIANCE), a new array each time.
-        self.pose_cov = P0 + mu1 * (P1 - P0) + (mu0 * mu1) * (d6[:, None] * d6)
+        self._kernels[3](self.Rs, self.x, self.Ps, mu0, mu1, self._d, self.t, self.R, self.pose_cov)
 
     def _step_constants(self, dt: float) -> _StepConstants:
         """The process noise and the transitions over ``dt`` seconds, computed once per step
@@ -357,60 +293,34 @@ class ImmPoseFilter:
         c0, c1 = (1.0 - p) * mu0 + p * mu1, p * mu0 + (1.0 - p) * mu1
         w10, w01 = p * mu1 / c0, p * mu0 / c1  # model 1's share in model 0, and back
         self.mu = (c0, c1)
-        d, Ps = self._d, self.Ps
         shares = np.array([w10, -w01])
         spreads = np.array([w10 * (1.0 - w10), w01 * (1.0 - w01)])
-        Ps = Ps + np.multiply.outer(shares, Ps[1] - Ps[0])
-        Ps += np.multiply.outer(spreads, np.outer(d, d))
-        x = self.x + np.multiply.outer(shares, d)  # its rotation slots go to Rs below
         # Prediction: the still model stays where it is (and drops the velocity it was
         # mixed with); the moving one moves on at its velocity.
         k = self._step_constants(dt)
-        (s0x, s0y, s0z, s1x, s1y, s1z), (wx, wy, wz) = x[:, 3:6].ravel().tolist(), x[1, 9:].tolist()
-        rot, jac = exp_and_left_jacobian(wx * dt, wy * dt, wz * dt, dt)
-        R0, R1 = self.Rs
-        self.Rs = [
-            _mul(_exp_list(s0x, s0y, s0z), R0),
-            _mul(rot, _mul(_exp_list(s1x, s1y, s1z), R1)),
-        ]
-        self.x = (k.G @ x[:, :, None])[:, :, 0]
-        F = k.F
-        F[1, 3:6, 3:6] = rot
-        F[1, 3:6, 9:12] = jac
-        self.Ps = F @ Ps @ F.transpose(0, 2, 1) + k.Q
+        self._kernels[0](self.Rs, self.x, self.Ps, self._d, shares, spreads, dt, k.Q, k.F, k.G)
         return dt
 
     def innovation(self, R_m: FloatArray, t_m: FloatArray, C: FloatArray) -> Innovation:
-        """The measurement ``(R_m, t_m)`` of covariance ``C`` against both models."""
-        r = np.empty((2, 6))
-        np.subtract(t_m, self.x[:, :3], out=r[:, :3])
-        Rm = R_m.tolist()
-        r[:, 3:] = [_log(_mul_t(Rm, R)) for R in self.Rs]
-        S = self.Ps[:, :6, :6] + C
-        S_inv = cast(FloatArray, np.linalg.inv(S))
-        d2 = np.einsum("mi,mij,mj->m", r, S_inv, r)
-        _, log_det = np.linalg.slogdet(S)
+        """The measurement ``(R_m, t_m)`` of covariance ``C`` against both models.
+
+        Raises:
+            numpy.linalg.LinAlgError: a residual's covariance is singular (as numpy's inverse).
+        """
+        r, S_inv, d2, log_det = np.empty((2, 6)), np.empty((2, 6, 6)), np.empty(2), np.empty(2)
+        inputs = (_read_only(R_m), _read_only(t_m), _read_only(C))
+        if not self._kernels[1](self.Rs, self.x, self.Ps, *inputs, r, S_inv, d2, log_det):
+            msg = "Singular matrix"
+            raise np.linalg.LinAlgError(msg)
         return Innovation(r, S_inv, d2, log_det)
 
     def update(self, C: FloatArray, inn: Innovation) -> None:
         """Update both models with one measurement and weigh them by its likelihood."""
-        Ps = self.Ps
-        K = Ps[:, :, :6] @ inn.S_inv  # (2, 12, 6): P H^T S^-1
-        x = self.x + (K @ inn.residual[:, :, None])[:, :, 0]
-        (d0x, d0y, d0z, d1x, d1y, d1z) = x[:, 3:6].ravel().tolist()
-        x[:, 3:6] = 0.0
-        self.x = x
-        R0, R1 = self.Rs
-        self.Rs = [_mul(_exp_list(d0x, d0y, d0z), R0), _mul(_exp_list(d1x, d1y, d1z), R1)]
-        # Joseph form (I - K H) P (I - K H)^T + K C K^T, with H = [I6 0] written out:
-        # with A = (I - K H) P, that is A - A H^T K^T + K C K^T = A + (K C - A H^T) K^T.
-        A = Ps - K @ Ps[:, :6, :]
-        P = A + (K @ C - A[:, :, :6]) @ K.transpose(0, 2, 1)
-        self.Ps = (P + P.transpose(0, 2, 1)) * 0.5
+        self._kernels[2](self.Rs, self.x, self.Ps, _read_only(C), inn.residual, inn.S_inv)
         self._updates += 1
         if self._updates % 256 == 0:  # products of rotations drift from the group by rounding
-            u, _, vt = np.linalg.svd(np.array(self.Rs))
-            self.Rs = (u @ vt).tolist()
+            u, _, vt = np.linalg.svd(self.Rs)
+            self.Rs = np.ascontiguousarray(u @ vt)
         # Model weights by the measurement's likelihood under each (in logs, then floored so
         # that neither model is ever ruled out for good).
         (d2_0, d2_1), (ld_0, ld_1) = inn.d2.tolist(), inn.log_det_S.tolist()
