@@ -217,6 +217,13 @@ class Transform:
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
             msg = "R is not a rotation matrix"
             raise ValueError(msg)
+        if np.abs(R @ R.T - np.eye(3)).max() > _ORTHONORMAL_TOL:
+            # A rotation to 1e-6, not to rounding: one read in single precision (an SDK's
+            # float32 extrinsics) or typed to a few digits. Taken as the nearest rotation,
+            # so that what is composed with it stays rigid.
+            u, _, vt = np.linalg.svd(R)
+            R = u @ vt
+            R.setflags(write=False)
         object.__setattr__(self, "R", R)
         object.__setattr__(self, "t", _readonly(self.t, (3,)))
 

@@ -173,3 +173,16 @@ def test_quaternions_of_rotations_about_an_axis_carry_no_negative_zero() -> None
     for q in ([0.0, 0.0, s, s], [s, 0.0, 0.0, s], [0.0, -s, 0.0, s]):
         out = quat_from_matrix(Transform.from_quat(q).inverse().R)
         assert not np.any(np.signbit(out[out == 0.0]))
+
+
+def test_a_rotation_given_in_single_precision_is_taken_as_the_nearest_rotation() -> None:
+    # An SDK's extrinsics are float32: a rotation to 1e-7, not to rounding.
+    exact = Transform.from_euler_xyz((0.3, -0.2, 1.1)).R
+    single = exact.astype(np.float32).astype(np.float64)
+    assert np.abs(single @ single.T - np.eye(3)).max() > 1e-9
+    T = Transform(single, np.zeros(3))
+    assert np.abs(T.R @ T.R.T - np.eye(3)).max() < 1e-15
+    assert np.abs(T.R - exact).max() < 1e-7
+    assert not T.R.flags.writeable
+    # A rotation to rounding is kept as given, to the bit.
+    assert np.array_equal(Transform(exact, np.zeros(3)).R, exact)
