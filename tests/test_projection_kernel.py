@@ -27,20 +27,9 @@ from retrocam.search import roi
 from retrocam.search.predict import Prediction
 from retrocam.sim.sensors import preset
 
-K = np.array([[610.0, 0.0, 428.0], [0.0, 605.0, 236.0], [0.0, 0.0, 1.0]])
-LENSES = {
-    "pinhole": CameraModel(848, 480, K),
-    "plumb_bob": CameraModel(848, 480, K, "plumb_bob", np.array([0.1, -0.25, 0.001, -0.002, 0.08])),
-    "rational": CameraModel(
-        848,
-        480,
-        K,
-        "rational_polynomial",
-        np.array([0.2, -0.1, 0.001, 0.0005, 0.02, 0.15, -0.05, 0.01]),
-    ),
-    "fisheye": CameraModel(848, 480, K, "equidistant", np.array([0.05, -0.01, 0.002, -0.0005])),
-    "kinect2 colour": preset("kinect2").color,
-}
+from .test_camera_model import MODELS, K
+
+LENSES = {**MODELS, "kinect2 colour": preset("kinect2").color}
 
 
 def _predictions(rng: np.random.Generator, n: int, motion: bool) -> list[Prediction]:
@@ -116,7 +105,7 @@ def test_a_marker_partly_behind_the_camera_is_none_and_the_others_are_kept() -> 
 
 def test_a_lens_beyond_8_coefficients_takes_the_numpy_form() -> None:
     D = np.array([0.1, -0.2, 0.001, 0.0, 0.05, 0.0, 0.0, 0.0, 0.002, 0.0, 0.0, 0.0])
-    camera = CameraModel(848, 480, K, "opencv", D)
+    camera = CameraModel(640, 480, K, "opencv", D)
     assert roi.beyond_kernels(camera)
     preds = _predictions(np.random.default_rng(5), 2, True)
     got = roi.projected_corners(preds, Transform(), camera)

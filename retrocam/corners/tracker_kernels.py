@@ -82,19 +82,15 @@ def _log_into(m, out, o):  # type: ignore[no-untyped-def]
 
 
 @jit
-def _mul3(a, b, out):  # type: ignore[no-untyped-def]
-    """``out`` = ``a @ b`` (3x3; ``out`` may not be ``a`` or ``b``)."""
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
-
-
-@jit
-def _mul3_t(a, b, out):  # type: ignore[no-untyped-def]
-    """``out`` = ``a @ b.T`` (3x3)."""
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = a[i, 0] * b[j, 0] + a[i, 1] * b[j, 1] + a[i, 2] * b[j, 2]
+def _product(a, b, out, transposed):  # type: ignore[no-untyped-def]
+    """``out`` = ``a @ b``, or ``a @ b.T`` when ``transposed`` (``out`` may not be ``a``
+    or ``b``)."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            acc = 0.0
+            for k in range(a.shape[1]):
+                acc += a[i, k] * (b[j, k] if transposed else b[k, j])
+            out[i, j] = acc
 
 
 @jit
@@ -126,11 +122,11 @@ def imm_predict(Rs, x, Ps, d, shares, spreads, dt, Q, F, G):  # type: ignore[no-
     _rodrigues_into(wx, wy, wz, a, b, 1.0, rot)
     _rodrigues_into(wx, wy, wz, b, c, dt, jac)
     _exp_into(xm[0, 3], xm[0, 4], xm[0, 5], E)
-    _mul3(E, Rs[0], tmp)
+    _product(E, Rs[0], tmp, False)
     Rs[0, :, :] = tmp
     _exp_into(xm[1, 3], xm[1, 4], xm[1, 5], E)
-    _mul3(E, Rs[1], tmp)
-    _mul3(rot, tmp, E)
+    _product(E, Rs[1], tmp, False)
+    _product(rot, tmp, E, False)
     Rs[1, :, :] = E
     for m in range(2):
         for i in range(12):
@@ -144,18 +140,11 @@ def imm_predict(Rs, x, Ps, d, shares, spreads, dt, Q, F, G):  # type: ignore[no-
             F[1, 3 + i, 9 + j] = jac[i, j]
     FP = np.empty((12, 12))
     for m in range(2):
+        _product(F[m], P[m], FP, False)
+        _product(FP, F[m], Ps[m], True)
         for i in range(12):
             for j in range(12):
-                acc = 0.0
-                for k in range(12):
-                    acc += F[m, i, k] * P[m, k, j]
-                FP[i, j] = acc
-        for i in range(12):
-            for j in range(12):
-                acc = 0.0
-                for k in range(12):
-                    acc += FP[i, k] * F[m, j, k]
-                Ps[m, i, j] = acc + Q[m, i, j]
+                Ps[m, i, j] += Q[m, i, j]
 
 
 @jit
@@ -168,7 +157,7 @@ def imm_innovation(Rs, x, Ps, R_m, t_m, C, r, S_inv, d2, log_det):  # type: igno
     for m in range(2):
         for i in range(3):
             r[m, i] = t_m[i] - x[m, i]
-        _mul3_t(R_m, Rs[m], M)
+        _product(R_m, Rs[m], M, True)
         _log_into(M, r[m], 3)
         for i in range(6):
             for j in range(6):
@@ -196,17 +185,12 @@ def imm_update(Rs, x, Ps, C, r, S_inv):  # type: ignore[no-untyped-def]
     ``r``, ``S_inv``), in place: the Kalman gain ``K = P H^T S^-1``, the state moved by
     ``K r`` (its rotation part onto ``Rs``), and the covariance in Joseph form."""
     K = np.empty((12, 6))
-    A = np.empty((12, 12))
-    B = np.empty((12, 6))
+    KP = np.empty((12, 12))
+    KC = np.empty((12, 6))
     E = np.empty((3, 3))
     tmp = np.empty((3, 3))
     for m in range(2):
-        for i in range(12):
-            for j in range(6):
-                acc = 0.0
-                for k in range(6):
-                    acc += Ps[m, i, k] * S_inv[m, k, j]
-                K[i, j] = acc
+        _product(Ps[m, :, :6], S_inv[m], K, False)
         for i in range(12):
             acc = 0.0
             for k in range(6):
@@ -214,27 +198,17 @@ def imm_update(Rs, x, Ps, C, r, S_inv):  # type: ignore[no-untyped-def]
             x[m, i] += acc
         _exp_into(x[m, 3], x[m, 4], x[m, 5], E)
         x[m, 3] = x[m, 4] = x[m, 5] = 0.0
-        _mul3(E, Rs[m], tmp)
+        _product(E, Rs[m], tmp, False)
         Rs[m, :, :] = tmp
         # With H = [I6 0]: A = (I - K H) P; P' = A + (K C - A H^T) K^T.
+        _product(K, Ps[m, :6, :], KP, False)
+        A = Ps[m] - KP
+        _product(K, C, KC, False)
+        B = KC - A[:, :6]
+        _product(B, K, KP, True)
         for i in range(12):
             for j in range(12):
-                acc = 0.0
-                for k in range(6):
-                    acc += K[i, k] * Ps[m, k, j]
-                A[i, j] = Ps[m, i, j] - acc
-        for i in range(12):
-            for j in range(6):
-                acc = 0.0
-                for k in range(6):
-                    acc += K[i, k] * C[k, j]
-                B[i, j] = acc - A[i, j]
-        for i in range(12):
-            for j in range(12):
-                acc = 0.0
-                for k in range(6):
-                    acc += B[i, k] * K[j, k]
-                Ps[m, i, j] = A[i, j] + acc
+                Ps[m, i, j] = A[i, j] + KP[i, j]
         for i in range(12):
             for j in range(i + 1, 12):
                 mean = (Ps[m, i, j] + Ps[m, j, i]) * 0.5
@@ -250,7 +224,7 @@ def imm_combine(Rs, x, Ps, mu0, mu1, d, t, R, pose_cov):  # type: ignore[no-unty
     M = np.empty((3, 3))
     for i in range(12):
         d[i] = x[1, i] - x[0, i]
-    _mul3_t(Rs[1], Rs[0], M)
+    _product(Rs[1], Rs[0], M, True)
     _log_into(M, d, 3)
     ref = 0 if mu0 >= mu1 else 1
     f = mu1 if ref == 0 else -mu0
@@ -258,7 +232,7 @@ def imm_combine(Rs, x, Ps, mu0, mu1, d, t, R, pose_cov):  # type: ignore[no-unty
         t[i] = x[ref, i] + f * d[i]
     E = np.empty((3, 3))
     _exp_into(f * d[3], f * d[4], f * d[5], E)
-    _mul3(E, Rs[ref], R)
+    _product(E, Rs[ref], R, False)
     for i in range(6):
         for j in range(6):
             p0 = Ps[0, i, j]
