@@ -87,7 +87,7 @@ class CameraModel:
                 f"image size must be 1..{MAX_SIDE_PX} pixels a side, got {self.width}x{self.height}"
             )
             raise ValueError(msg)
-        K = np.array(self.K, dtype=np.float64).reshape(3, 3)
+        K = np.array(self.K, dtype=np.float64, order="C").reshape(3, 3)
         if not np.all(np.isfinite(K)):
             msg = "the camera matrix holds NaN or infinite values"
             raise ValueError(msg)
@@ -108,7 +108,7 @@ class CameraModel:
         if model not in DISTORTION_MODELS:
             msg = f"unknown distortion model {model!r}; known: {', '.join(DISTORTION_MODELS)}"
             raise ValueError(msg)
-        D = np.array(self.D, dtype=np.float64).reshape(-1)
+        D = np.array(self.D, dtype=np.float64, order="C").reshape(-1)
         want = DISTORTION_MODELS[model]
         if model == "plumb_bob" and len(D) < 5:
             D = np.concatenate([D, np.zeros(5 - len(D))])

@@ -19,7 +19,8 @@ FloatArray = NDArray[np.float64]
 
 
 def _readonly(array: ArrayLike, shape: tuple[int, ...]) -> FloatArray:
-    out = np.array(array, dtype=np.float64)
+    # C order: the compiled kernels read a transform's arrays so.
+    out = np.array(array, dtype=np.float64, order="C")
     if out.shape != shape:
         msg = f"expected an array of shape {shape}, got {out.shape}"
         raise ValueError(msg)

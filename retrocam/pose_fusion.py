@@ -8,12 +8,13 @@ fixed axes of the frame the poses are given in.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from functools import lru_cache
 
 import numpy as np
 
-from .corners.aot import fusion_kernels
+from .corners.aot import fusion_kernels, kernel_input
 from .geometry import (
     FloatArray,
     Transform,
@@ -89,12 +90,9 @@ def mahalanobis2(Ta: Transform, cov_a: FloatArray, Tb: Transform, cov_b: FloatAr
     return float(e @ np.linalg.solve(cov_a + cov_b, e))
 
 
-def _read_only(a: FloatArray) -> FloatArray:
-    """A read-only C-contiguous float64 view of ``a``: the compiled kernels' one
-    signature takes their inputs so."""
-    out = np.ascontiguousarray(a, dtype=np.float64).view()
-    out.setflags(write=False)
-    return out
+def _pose_inputs(T: Transform, cov: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """A pose and its covariance as the fusion kernels take them (``kernel_input``)."""
+    return kernel_input(T.R, (3, 3)), kernel_input(T.t, (3,)), kernel_input(cov, (6, 6))
 
 
 def fuse_two(
@@ -108,7 +106,7 @@ def fuse_two(
         numpy.linalg.LinAlgError: a covariance is singular (as numpy's inverse).
     """
     R, t, cov, out = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), np.empty(2)
-    args = (Ta.R, Ta.t, _read_only(cov_a), Tb.R, Tb.t, _read_only(cov_b))
+    args = (*_pose_inputs(Ta, cov_a), *_pose_inputs(Tb, cov_b))
     if not fusion_kernels()[0](*args, R, t, cov, out):
         msg = "Singular matrix"
         raise np.linalg.LinAlgError(msg)
@@ -121,8 +119,8 @@ def mahalanobis2_two(Ta: Transform, cov_a: FloatArray, Tb: Transform, cov_b: Flo
     Raises:
         numpy.linalg.LinAlgError: ``cov_a + cov_b`` is singular (as numpy's solve).
     """
-    d2 = float(fusion_kernels()[1](Ta.R, Ta.t, _read_only(cov_a), Tb.R, Tb.t, _read_only(cov_b)))
-    if d2 < 0.0:  # only the kernel's word for singular: a distance is never negative
+    d2 = float(fusion_kernels()[1](*_pose_inputs(Ta, cov_a), *_pose_inputs(Tb, cov_b)))
+    if d2 == -math.inf:  # the kernel's word for singular (rounding can make d2 negative)
         msg = "Singular matrix"
         raise np.linalg.LinAlgError(msg)
     return d2

@@ -5,9 +5,10 @@ loaded as detection loads kernels: the module built ahead of time where there
 is one, numba otherwise) stand in ``fuse.py`` for ``fuse_information_terms`` of
 two poses and ``mahalanobis2``, which the robot frame still uses for any
 number of cameras. They are held to each other here on random poses and
-covariances: near and far apart, turned by up to a half turn (where OpenCV's
-rotation log changes method), and with the rotation differences below 1e-5
-rad that OpenCV's log reads as none.
+covariances: near and far apart, turned by up to 3.14 rad, and with the
+rotation differences below 1e-5 rad that OpenCV's log reads as none. (Within
+1e-5 rad of a half turn OpenCV's log, after its SVD, can differ by 1e-6 rad:
+see the kernel's module docstring.)
 
 Tolerance 1e-10 (relative, and absolute in metres and radians): the same
 arithmetic summed in another order, its 1e-16 rounding grown by the
@@ -120,3 +121,32 @@ def test_a_covariance_that_is_not_a_number_gives_nan_not_an_error() -> None:
     cov[2, 2] = np.nan
     assert math.isnan(mahalanobis2(T, cov, T, np.eye(6)))
     assert math.isnan(mahalanobis2_two(T, cov, T, np.eye(6)))
+
+
+def test_inputs_in_any_layout_or_precision_fuse_the_same_and_wrong_shapes_are_refused() -> None:
+    Ta, Ca, Tb, Cb = _cases(4)[12]
+    want = fuse_two(Ta, Ca, Tb, Cb)
+    Ta_f = Transform(np.asfortranarray(Ta.R), Ta.t)
+    got = fuse_two(Ta_f, np.asfortranarray(Ca), Tb, Cb.astype(np.float32).astype(np.float64))
+    assert _close(got[0].t, want[0].t)
+    assert _close(got[0].R, want[0].R)
+    assert mahalanobis2_two(Ta_f, np.asfortranarray(Ca), Tb, Cb) == pytest.approx(
+        mahalanobis2_two(Ta, Ca, Tb, Cb), rel=TOL
+    )
+    for bad in (np.eye(12), np.eye(3), np.ones(36)):
+        with pytest.raises(ValueError, match="shape"):
+            fuse_two(Ta, bad, Tb, Cb)
+        with pytest.raises(ValueError, match="shape"):
+            mahalanobis2_two(Ta, Ca, Tb, bad)
+
+
+def test_a_sum_that_is_not_positive_definite_gives_numpys_number_not_an_error() -> None:
+    # Indefinite but invertible: numpy's solve gives a negative distance, and so must the
+    # kernel (only an exactly singular sum is an error).
+    T = Transform()
+    near = Transform._trusted(so3_exp(np.array([0.0, 0.0, 0.01])), np.array([0.01, 0.0, 0.0]))
+    Ca = np.diag([1e-4, 1e-4, 1e-4, 1e-4, 1e-4, -2e-4])
+    Cb = np.diag([1e-4] * 6) * 0.5
+    want = mahalanobis2(T, Ca, near, Cb)
+    assert want < 0.0
+    assert _close(mahalanobis2_two(T, Ca, near, Cb), want)

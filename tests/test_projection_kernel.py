@@ -114,3 +114,32 @@ def test_a_lens_beyond_8_coefficients_takes_the_numpy_form() -> None:
         assert g is not None
         want = camera.project(p.T_color_marker @ roi.marker_object_points(p.size_m))
         assert np.abs(g[0] - want).max() <= 1e-9
+
+
+def test_arrays_in_any_layout_or_precision_project_the_same() -> None:
+    # The built module reads its inputs as C-ordered float64 whatever they are: a
+    # Fortran-ordered rotation or camera matrix, or a float32 covariance, must reach it
+    # converted, not reinterpreted.
+    preds = _predictions(np.random.default_rng(11), 2, True)
+    camera = LENSES["plumb_bob"]
+    T = Transform.from_euler_xyz((0.01, -0.02, 0.005), (-0.05, 0.001, 0.002))
+    want = roi.projected_corners(preds, T, camera)
+    T_f = Transform(np.asfortranarray(T.R), T.t)
+    camera_f = CameraModel(640, 480, np.asfortranarray(camera.K), "plumb_bob", camera.D)
+    assert T_f.R.flags.c_contiguous and camera_f.K.flags.c_contiguous
+    single = [
+        Prediction(p.id, p.size_m, p.T_color_marker, p.cov.astype(np.float32), p.age_s)
+        for p in preds
+    ]
+    got = roi.projected_corners(preds, T_f, camera_f)
+    _same(got, want)
+    for g, w in zip(roi.projected_corners(single, T, camera), want, strict=True):
+        assert g is not None and w is not None
+        assert np.abs(g[0] - w[0]).max() < 1e-9  # the corners do not depend on the covariance
+
+
+def test_a_covariance_of_the_wrong_shape_is_refused() -> None:
+    preds = _predictions(np.random.default_rng(12), 1, False)
+    bad = Prediction(0, 0.1, preds[0].T_color_marker, np.eye(3) * 1e-6, 0.03)
+    with pytest.raises(ValueError, match="6x6"):
+        roi.projected_corners([bad], Transform(), LENSES["pinhole"])

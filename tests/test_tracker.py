@@ -566,3 +566,43 @@ def test_a_steps_noise_and_transitions_are_the_models(dt: float) -> None:
     assert np.array_equal(c.Q, Q)
     assert np.array_equal(c.F, F)
     assert np.array_equal(c.G, G)
+
+
+def test_the_filter_takes_measurements_in_any_layout_and_refuses_wrong_shapes() -> None:
+    from retrocam.stages.se3_filter import ImmPoseFilter
+
+    def filt() -> ImmPoseFilter:
+        f = ImmPoseFilter(
+            np.eye(3), np.zeros(3), np.eye(6) * 1e-4, 0, (1e-4, 1e-4), (1, 1), 2, 1, 1
+        )
+        f.predict(33_000_000, 0.5)
+        return f
+
+    R = Transform.from_euler_xyz((0.01, 0.02, -0.01)).R
+    t, C = np.array([0.01, -0.02, 0.005]), np.diag([1e-6] * 3 + [1e-4] * 3)
+    a, b = filt(), filt()
+    inn_a = a.innovation(R, t, C)
+    inn_b = b.innovation(np.asfortranarray(R), t.astype(np.float32), np.asfortranarray(C))
+    assert np.allclose(inn_a.d2, inn_b.d2, rtol=1e-6)  # t in float32: 1e-7 of it
+    a.update(C, inn_a)
+    b.update(np.asfortranarray(C), inn_b._replace(S_inv=np.asfortranarray(inn_b.S_inv)))
+    assert np.allclose(a.t, b.t, atol=1e-9) and np.allclose(a.pose_cov, b.pose_cov, rtol=1e-6)
+    # A view of the state taken before a step keeps what it showed.
+    held = a.vs
+    before = held.copy()
+    a.update(C, a.innovation(R, t + 0.01, C))
+    assert not np.array_equal(a.vs, before)
+    assert np.array_equal(held, before)
+    for bad in ((R[:2], t, C), (R, t[:2], C), (R, t, np.eye(3)), (R, t, np.eye(12))):
+        with pytest.raises(ValueError, match="shape"):
+            filt().innovation(*bad)
+
+
+def test_a_measurement_whose_distance_rounds_below_zero_is_gated_out() -> None:
+    from retrocam.stages.tracker import _least_d2
+
+    # A numerically singular residual covariance can round d2 to any sign; a negative
+    # one is no evidence that the measurement is near.
+    assert _least_d2(np.array([4.0, 9.0])) == 4.0
+    assert _least_d2(np.array([-1e16, 9.0])) == 9.0
+    assert _least_d2(np.array([-3.0, math.nan])) == math.inf

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 log = logging.getLogger(__name__)
 
@@ -198,6 +199,23 @@ def pose_kernel() -> Callable[..., Any]:
     return solve_detection
 
 
+def kernel_input(a: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """``a`` as the compiled kernels take an input: a read-only, C-ordered float64 view of
+    exactly ``shape``. The built module reads whatever it is given as that (a Fortran-
+    ordered or float32 array would be read wrong, not refused), so every wrapper passes
+    what comes from outside through this.
+
+    Raises:
+        ValueError: ``a`` is not of ``shape``.
+    """
+    out = np.ascontiguousarray(a, dtype=np.float64).view()
+    if out.shape != shape:
+        msg = f"expected an array of shape {shape}, got {out.shape}"
+        raise ValueError(msg)
+    out.setflags(write=False)
+    return out
+
+
 def projection_kernel() -> Callable[..., Any]:
     """``project_markers`` (projection_kernels.py): the built module's, else numba's."""
     module = load()
@@ -286,7 +304,7 @@ def build(where: Path | None = None) -> Path:
         cc.export(TRACKER_EXPORTS[0], types.void(*state, *step))(imm_predict.py_func)
         measured = [ro(f8, 2), ro(f8, 1), ro(f8, 2), rw(f8, 2), rw(f8, 3), rw(f8, 1), rw(f8, 1)]
         cc.export(TRACKER_EXPORTS[1], types.boolean(*state, *measured))(imm_innovation.py_func)
-        update = [ro(f8, 2), rw(f8, 2), rw(f8, 3)]
+        update = [ro(f8, 2), ro(f8, 2), ro(f8, 3)]
         cc.export(TRACKER_EXPORTS[2], types.void(*state, *update))(imm_update.py_func)
         combined = [f8, f8, rw(f8, 1), rw(f8, 1), rw(f8, 2), rw(f8, 2)]
         cc.export(TRACKER_EXPORTS[3], types.void(*state, *combined))(imm_combine.py_func)

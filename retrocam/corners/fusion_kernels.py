@@ -11,7 +11,16 @@ this is the same arithmetic in compiled loops, held to them by
 
 The rotation log is OpenCV's ``Rodrigues`` (as ``geometry.pose_difference``
 takes it), including that it reads a rotation below 1e-5 rad as none; the
-inverses are LU factorisations with partial pivoting, as LAPACK's.
+inverses are LU factorisations with partial pivoting, as LAPACK's. OpenCV
+first makes the matrix orthonormal by SVD, which the log here does not: the
+two agree to rounding but within 1e-5 rad of a half turn, where the axis comes
+from ``R + I`` and they can differ by up to 1e-6 rad (the distance by 1e-3 of
+itself). Poses that far apart are never averaged (``max_disagreement_deg``),
+so only the reported ``streams_d2`` of such a pair can show it.
+
+Every input from outside reaches the compiled module through
+``aot.kernel_input`` (C order, float64, its shape), as the module reads
+whatever it is given as that.
 
 Why compiled: a fused marker's numbers are two 6x6 covariances and two poses,
 on which the numpy form's 60-odd calls cost 250-300 us a marker.
@@ -80,8 +89,8 @@ def _inverse(C, out):  # type: ignore[no-untyped-def]
 @jit
 def pose_mahalanobis2(R_a, t_a, C_a, R_b, t_b, C_b):  # type: ignore[no-untyped-def]
     """``pose_fusion.mahalanobis2``: the squared Mahalanobis distance between two pose
-    estimates; -1 when ``C_a + C_b`` is singular (a NaN in them gives NaN, as numpy's
-    solve does)."""
+    estimates; minus infinity when ``C_a + C_b`` is singular (a NaN in them gives NaN,
+    and rounding a negative number, as numpy's solve does)."""
     e = np.empty(6)
     _difference(R_a, t_a, R_b, t_b, e)
     S = C_a + C_b
@@ -89,7 +98,7 @@ def pose_mahalanobis2(R_a, t_a, C_a, R_b, t_b, C_b):  # type: ignore[no-untyped-
     for i in range(6):
         x[i, 0] = e[i]
     if not lu_solve(S, x):
-        return -1.0
+        return -math.inf
     total = 0.0
     for i in range(6):
         total += e[i] * x[i, 0]

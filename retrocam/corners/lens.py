@@ -71,7 +71,7 @@ class Lens:
             return found[1]
         D = np.zeros(8)
         D[: min(len(camera.D), 8)] = camera.D[:8]
-        K = _read_only(np.array(camera.K, dtype=np.float64))
+        K = _read_only(np.array(camera.K, dtype=np.float64, order="C"))
         D = _read_only(D)
         if camera.is_rectified:
             lens = cls(K, D, LENS_NONE)

@@ -143,8 +143,12 @@ def projected_corners(
     motion = [p.motion_cov is not None for p in preds]
     # (2n, 6, 6): the covariances, then the motion covariances (the first where none)
     cov = np.array(
-        [p.cov for p in preds] + [p.cov if p.motion_cov is None else p.motion_cov for p in preds]
+        [p.cov for p in preds] + [p.cov if p.motion_cov is None else p.motion_cov for p in preds],
+        dtype=np.float64,
     )
+    if cov.shape != (2 * n, 6, 6):
+        msg = f"a prediction's covariance must be 6x6, got {cov.shape[1:]}"
+        raise ValueError(msg)
     if beyond_kernels(camera):
         px, cov_px, behind = _projected_numpy(obj, R, t, cov, T_stream_color, camera)
     else:

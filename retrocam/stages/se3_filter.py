@@ -38,7 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..corners.aot import tracker_kernels
+from ..corners.aot import kernel_input, tracker_kernels
 from ..geometry import FloatArray
 
 _I3 = np.eye(3)
@@ -147,14 +147,6 @@ def _transition_terms() -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]
 _TRANSITIONS = _transition_terms()
 
 
-def _read_only(a: FloatArray) -> FloatArray:
-    """A read-only C-contiguous float64 view of ``a``: the compiled steps' one signature
-    takes a measurement so."""
-    out = np.ascontiguousarray(a, dtype=np.float64).view()
-    out.setflags(write=False)
-    return out
-
-
 class _StepConstants(NamedTuple):
     """What a prediction over one step length needs besides the state (see ``predict``)."""
 
@@ -185,10 +177,10 @@ class ImmPoseFilter:
     SE(3) is done in the error state about the pose of the model being mixed
     into.
 
-    The models are held stacked, the still one first: covariances ``Ps``
-    (2, 12, 12), the vector part of the state ``x`` (2, 12) in the error
-    state's layout, ``(t, 0, v, w)``, and the rotations ``Rs``, two 3x3
-    matrices as nested lists (their algebra is scalar). The rotation slots of
+    The models are held stacked, the still one first, in arrays the compiled
+    steps write in place: covariances ``Ps`` (2, 12, 12), the vector part of
+    the state ``x`` (2, 12) in the error state's layout, ``(t, 0, v, w)``, and
+    the rotations ``Rs`` (2, 3, 3). The rotation slots of
     ``x`` stay zero (the rotations are in ``Rs``), so one addition applies an
     error-state correction to ``t``, ``v`` and ``w`` at once.
     ``R``, ``t`` and ``pose_cov`` are the combined estimate, the moment-matched
@@ -228,20 +220,21 @@ class ImmPoseFilter:
         self._kernels = tracker_kernels()
         self._combine()
 
+    # Copies: the steps write the state in place, and a view kept would change with it.
     @property
     def ts(self) -> FloatArray:
         """Each model's position, (2, 3)."""
-        return self.x[:, :3]
+        return self.x[:, :3].copy()
 
     @property
     def vs(self) -> FloatArray:
         """Each model's linear velocity, (2, 3)."""
-        return self.x[:, 6:9]
+        return self.x[:, 6:9].copy()
 
     @property
     def ws(self) -> FloatArray:
         """Each model's angular velocity, (2, 3)."""
-        return self.x[:, 9:]
+        return self.x[:, 9:].copy()
 
     def _combine(self) -> None:
         """The combined estimate, from the moving model's state relative to the still one's.
@@ -306,17 +299,24 @@ class ImmPoseFilter:
 
         Raises:
             numpy.linalg.LinAlgError: a residual's covariance is singular (as numpy's inverse).
+            ValueError: an input is not of its shape.
         """
         r, S_inv, d2, log_det = np.empty((2, 6)), np.empty((2, 6, 6)), np.empty(2), np.empty(2)
-        inputs = (_read_only(R_m), _read_only(t_m), _read_only(C))
+        inputs = (kernel_input(R_m, (3, 3)), kernel_input(t_m, (3,)), kernel_input(C, (6, 6)))
         if not self._kernels[1](self.Rs, self.x, self.Ps, *inputs, r, S_inv, d2, log_det):
             msg = "Singular matrix"
             raise np.linalg.LinAlgError(msg)
         return Innovation(r, S_inv, d2, log_det)
 
     def update(self, C: FloatArray, inn: Innovation) -> None:
-        """Update both models with one measurement and weigh them by its likelihood."""
-        self._kernels[2](self.Rs, self.x, self.Ps, _read_only(C), inn.residual, inn.S_inv)
+        """Update both models with one measurement and weigh them by its likelihood.
+
+        Raises:
+            ValueError: ``C`` or the innovation is not of its shape.
+        """
+        # The kernel writes nothing it is given here: read-only copies serve as they are.
+        residual, S_inv = kernel_input(inn.residual, (2, 6)), kernel_input(inn.S_inv, (2, 6, 6))
+        self._kernels[2](self.Rs, self.x, self.Ps, kernel_input(C, (6, 6)), residual, S_inv)
         self._updates += 1
         if self._updates % 256 == 0:  # products of rotations drift from the group by rounding
             u, _, vt = np.linalg.svd(self.Rs)

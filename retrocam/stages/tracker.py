@@ -309,10 +309,10 @@ class TrackerStage:
         f.predict(stamp_ns, o.lost_after_s)
         meas = alternatives[0]
         inn = f.innovation(meas.T.R, meas.T.t, meas.cov)
-        d2 = min(inn.d2.tolist())
+        d2 = _least_d2(inn.d2)
         for other in alternatives[1:]:  # the nearest wins; on a tie, the earlier one
             other_inn = f.innovation(other.T.R, other.T.t, other.cov)
-            other_d2 = min(other_inn.d2.tolist())
+            other_d2 = _least_d2(other_inn.d2)
             if other_d2 < d2:
                 d2, meas, inn = other_d2, other, other_inn
         if d2 <= self._gate:
@@ -398,6 +398,15 @@ class TrackerStage:
         branch flips corrected. ``untracked_duplicates`` stays 0 since every copy of an
         id has a track of its own; it is kept because the status only ever grows."""
         return dict(self._counts)
+
+
+def _least_d2(d2: FloatArray) -> float:
+    """The smaller of the two models' squared distances to a measurement. One below zero
+    (or not a number) is the rounding of a residual covariance that is numerically
+    singular, not a near measurement: it counts as infinitely far, so that such a
+    measurement is gated out rather than taken."""
+    usable = [v for v in d2.tolist() if v >= 0.0]
+    return min(usable) if usable else math.inf
 
 
 def _nearest_tracks(
