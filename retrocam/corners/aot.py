@@ -37,7 +37,7 @@ import threading
 from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -189,14 +189,18 @@ def refine_all_for(dtype: np.dtype[Any]) -> Callable[..., Any]:
     return refine_all
 
 
-def pose_kernel() -> Callable[..., Any]:
-    """``solve_detection`` (pose_kernels.py): the built module's, else numba's."""
+def _kernel(source: str, name: str) -> Callable[..., Any]:
+    """The kernel exported as ``name``: the built module's, else numba's (``name`` in
+    ``source``, a module of this package)."""
     module = load()
-    if module is not None:
-        return getattr(module, POSE_EXPORT)
-    from .pose_kernels import solve_detection
+    if module is None:
+        module = importlib.import_module(f"{__package__}.{source}")
+    return cast(Callable[..., Any], getattr(module, name))
 
-    return solve_detection
+
+def pose_kernel() -> Callable[..., Any]:
+    """``solve_detection`` (pose_kernels.py)."""
+    return _kernel("pose_kernels", POSE_EXPORT)
 
 
 def kernel_input(a: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
@@ -217,35 +221,18 @@ def kernel_input(a: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
 
 
 def projection_kernel() -> Callable[..., Any]:
-    """``project_markers`` (projection_kernels.py): the built module's, else numba's."""
-    module = load()
-    if module is not None:
-        return getattr(module, PROJECTION_EXPORT)
-    from .projection_kernels import project_markers
-
-    return project_markers
+    """``project_markers`` (projection_kernels.py)."""
+    return _kernel("projection_kernels", PROJECTION_EXPORT)
 
 
-def fusion_kernels() -> tuple[Callable[..., Any], Callable[..., Any]]:
-    """``fuse_two`` and ``pose_mahalanobis2`` (fusion_kernels.py): the built module's,
-    else numba's."""
-    module = load()
-    if module is not None:
-        return getattr(module, FUSION_EXPORTS[0]), getattr(module, FUSION_EXPORTS[1])
-    from .fusion_kernels import fuse_two, pose_mahalanobis2
-
-    return fuse_two, pose_mahalanobis2
+def fusion_kernels() -> tuple[Callable[..., Any], ...]:
+    """``fuse_two`` and ``pose_mahalanobis2`` (fusion_kernels.py)."""
+    return tuple(_kernel("fusion_kernels", name) for name in FUSION_EXPORTS)
 
 
 def tracker_kernels() -> tuple[Callable[..., Any], ...]:
-    """The tracker filter's steps (tracker_kernels.py, ``TRACKER_EXPORTS``' order): the
-    built module's, else numba's."""
-    module = load()
-    if module is not None:
-        return tuple(getattr(module, name) for name in TRACKER_EXPORTS)
-    from . import tracker_kernels as kernels
-
-    return tuple(getattr(kernels, name) for name in TRACKER_EXPORTS)
+    """The tracker filter's steps (tracker_kernels.py), in ``TRACKER_EXPORTS``' order."""
+    return tuple(_kernel("tracker_kernels", name) for name in TRACKER_EXPORTS)
 
 
 def build(where: Path | None = None) -> Path:
