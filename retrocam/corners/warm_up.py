@@ -1,13 +1,16 @@
-"""Loading the corner refinement's compiled kernel before the first pair needs it.
+"""Loading the compiled kernels before the first pair needs them.
 
 Kept apart from ``jit.py`` so that the kernel modules import ``jit`` and this
 module imports them: ``jit.py`` stays a leaf and the package has no import
 circle.
 
-What it loads: detection calls one compiled entry point, ``refine_all``
-(edge_kernels.py; every other kernel is inlined into it by numba), once per
-image type. numba keeps one cached machine-code object per *signature*, and a
-signature includes each array's read-only flag: a decoded JPEG is writable, an
+What it loads: each compiled entry point by the call the pipeline makes to it
+(the corner refinement's ``refine_all``, once per image type, the pose step,
+the predictions' projection, the fusion of two poses and the tracker filter's
+steps; the helpers they call are inlined into them by numba).
+
+numba keeps one cached machine-code object per *signature*, and a signature
+includes each array's read-only flag: a decoded JPEG is writable, an
 image wrapped from a message's bytes is read-only, a camera model's matrix is
 read-only and the identity used without a model is not. ``refine_edges`` hands
 the kernel read-only views of the image and ``Lens`` holds its arrays read-only,
@@ -16,7 +19,7 @@ loaded here is the one the pairs call (before, the warm-up loaded a signature
 with a writable matrix that no pair with a camera model used, and the first
 pair loaded one more: 0.06 s of CPU each).
 
-With the kernel built ahead of time (aot.py, ``retrocam kernels build``) there
+With the kernels built ahead of time (aot.py, ``retrocam kernels build``) there
 is nothing to compile or load: the warm-up's calls then only import that
 module and numba is never imported.
 """
