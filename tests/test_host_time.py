@@ -352,6 +352,7 @@ class DriftingCamera(Camera):
         self._t0 = time.monotonic()
         self._wall0 = time.time_ns()
         self.truth: list[int] = []
+        self.arrivals: list[int] = []  # each pair's host_stamp_ns: when it was read
 
     def _close(self) -> None:
         self._source.close()
@@ -364,13 +365,16 @@ class DriftingCamera(Camera):
         captured = self._wall0 + round(self._n / FPS * 1e9)
         time.sleep(max(0.0, due - time.monotonic()))
         device = round(self._n / FPS * 1e9 * (1 + self.options.drift_ppm * 1e-6)) + DEVICE0
-        time.sleep(0.002)  # USB transfer
+        # The USB transfer; every fourth frame is held 5 ms more (a busy driver queue), so
+        # that there are late reads for the mapping to see through on any machine.
+        time.sleep(0.007 if self._n % 4 == 3 else 0.002)
         meta = {"timestamp_domain": "hardware_clock"}
         color = replace(
             self._pair.color, stamp_ns=device, host_stamp_ns=self.now_ns(), metadata=meta
         )
         ir = replace(self._pair.ir, stamp_ns=device, host_stamp_ns=color.host_stamp_ns)
         self.truth.append(captured)
+        self.arrivals.append(color.host_stamp_ns)
         self._n += 1
         return replace(self._pair, color=color, ir=ir, host_stamp=None, stamp_source="")
 
@@ -416,17 +420,27 @@ def test_the_daemon_outputs_host_stamps_by_domain(monkeypatch: pytest.MonkeyPatc
     for line in out.lines:
         by_cam.setdefault(line["camera"], []).append(line)
     dev = sorted(by_cam["dev"], key=lambda line: line["seq"])
-    truth = d.runners["dev"].camera.truth  # type: ignore[attr-defined]
+    camera = d.runners["dev"].camera
+    truth, arrivals = camera.truth, camera.arrivals  # type: ignore[attr-defined]
     assert {line["stamp_source"] for line in dev} == {"mapped"}
+    assert [line["seq"] for line in dev] == list(range(90))
     # The exposure was at `truth`; the USB transfer of 2 ms is the configured latency, so
-    # what remains is the error of the mapping under this machine's scheduling.
-    late_ms = [(line["host_stamp_ns"] - truth[line["seq"]]) / 1e6 for line in dev]
-    # Measured at a load average of 7 on 2 cores: median 0.17 ms, at most 0.3 ms after
-    # 1 s. The envelope needs only some frames that were read promptly; the bounds leave
-    # room for a busier machine.
-    assert np.median(late_ms[30:]) < 2.0
-    assert max(late_ms[30:]) < 10.0
-    assert min(late_ms) > -1.0
+    # what remains is the error of the mapping.
+    late_ms = np.array([(line["host_stamp_ns"] - truth[line["seq"]]) / 1e6 for line in dev])
+    # What the scheduler added to each read. A stamp mapped as each frame arrives can be no
+    # better than the promptest read so far: the bound is that, not a figure of this
+    # machine's load (a starved reader leaves no prompt frame, and every mapping then
+    # reads late). The 1 ms covers the 200 ppm drift the line takes as zero until it
+    # settles (0.4 ms over 2 s) and a refit's few microseconds.
+    delay_ms = (np.array(arrivals) - np.array(truth)) / 1e6 - 2.0
+    assert (late_ms <= np.minimum.accumulate(delay_ms) + 1.0).all()
+    assert (late_ms > -1.0).all()
+    # Where some frames were read promptly (measured at a load average of 7 on 2 cores:
+    # median 0.17 ms, at most 0.3 ms after 1 s), the late ones are mapped onto them: a
+    # frame read 5 ms late is not stamped 5 ms late.
+    late_reads = delay_ms[30:] > np.min(delay_ms[:30]) + 3.0
+    assert late_reads.sum() >= 15  # the held frames at least
+    assert (late_ms[30:][late_reads] < delay_ms[30:][late_reads] - 2.0).all()
     assert {line["stamp_source"] for line in by_cam["rec"]} == {"recorded"}
     assert [line["host_stamp_ns"] for line in by_cam["rec"]] == [
         line["stamp_ns"] for line in by_cam["rec"]
