@@ -1,10 +1,10 @@
 """A detection's pose solutions with their covariances: IPPE, then one compiled call.
 
 ``solve`` is what detection runs for every marker it finds (``MarkerDetector.finish``):
-OpenCV undistorts the corners and solves IPPE, and the compiled kernel
-(``retrocam/corners/pose_kernels.py``) turns both solutions into rotation
-matrices, drops those behind the camera, reprojects them, measures the
-corner-noise prior and computes each one's covariance. It gives what
+one compiled call (``retrocam/corners/pose_kernels.py``) undistorts the corners,
+solves IPPE for the square's two poses as OpenCV's ``SOLVEPNP_IPPE_SQUARE`` does,
+drops those behind the camera, reprojects them, measures the corner-noise prior
+and computes each one's covariance. It gives what
 ``detect.estimate_poses`` followed by ``pose_covariance.with_covariances``
 give (the numpy forms, which document the method and which the tests hold it
 to), at a tenth of their CPU.
@@ -17,14 +17,13 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .camera_model import CameraModel
 from .corners.aot import pose_kernel
 from .corners.lens import Lens
-from .corners.pose_layout import COV_OK, N_PARAMS, P_CLIPPED, POSE_OK
+from .corners.pose_layout import COV_OK, N_PARAMS, NONFINITE, P_CLIPPED, POSE_OK
 from .geometry import FloatArray, Transform
 from .pose_covariance import _STEEPEST, _WIDTHS, CornerNoiseModel
 
@@ -93,41 +92,25 @@ def solve(
     ``clipped``: the sensor's image clips next to the corners (``clipped_near``).
 
     Raises:
-        ValueError: IPPE gave a non-finite translation; ``gray`` is not an 8-bit image.
+        ValueError: a corner or IPPE's translation is NaN or infinite; ``gray`` is not
+            an 8-bit image.
     """
     # The compiled module takes exactly these types (aot.py); anything else would be
     # read as them, not converted.
     if gray.dtype != np.uint8 or gray.ndim != 2:
         msg = f"the pose step reads an 8-bit grey image, got {gray.dtype} {gray.shape}"
         raise ValueError(msg)
-    obj = np.ascontiguousarray(object_points, dtype=np.float64).reshape(4, 3)
-    corners = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
-    norm = camera.normalize(corners).reshape(-1, 1, 2)
-    try:
-        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            obj.reshape(-1, 1, 3), norm, NORMALISED_K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
-        )
-    except cv2.error:
-        return []
-    if count == 0:
-        return []
-    r = np.array(rvecs[:count], dtype=np.float64).reshape(count, 3)
-    t = np.array(tvecs[:count], dtype=np.float64).reshape(count, 3)
-    if not np.isfinite(t).all():
-        msg = "array holds NaN or infinite values"
-        raise ValueError(msg)
-    r.setflags(write=False)
-    t.setflags(write=False)
+    obj = _read_only(np.asarray(object_points, dtype=np.float64).reshape(4, 3))
+    corners = _read_only(np.asarray(corners_px, dtype=np.float64).reshape(4, 2))
     lens = Lens.of(camera)
-    R = np.empty((count, 3, 3))
-    reproj = np.empty(count)
-    cov = np.empty((count, 6, 6))
+    R = np.empty((2, 3, 3))
+    t = np.empty((2, 3))
+    reproj = np.empty(2)
+    cov = np.empty((2, 6, 6))
     flags = pose_kernel()(
         _read_only(gray),
-        _read_only(corners),
-        r,
-        t,
-        _read_only(obj),
+        corners,
+        obj,
         lens.K,
         lens.D,
         lens.code,
@@ -135,11 +118,16 @@ def solve(
         _STEEPEST_RO,
         _WIDTHS_RO,
         R,
+        t,
         reproj,
         cov,
     )
+    if flags & NONFINITE:
+        msg = "the corners or IPPE's translation hold NaN or infinite values"
+        raise ValueError(msg)
+    t.setflags(write=False)
     out: list[Solution] = []
-    for s in range(count):
+    for s in range(2):
         if flags & (POSE_OK << (2 * s)):
             c = cov[s] if flags & (COV_OK << (2 * s)) else None
             out.append((Transform._trusted(R[s], t[s]), float(reproj[s]), c))

@@ -12,22 +12,51 @@ distorting lens to 1e-7 (``DISTORTED_REL`` says why).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 
 from retrocam.camera_model import CameraModel
 from retrocam.detect import estimate_poses, marker_object_points
-from retrocam.geometry import Transform
+from retrocam.geometry import Transform, rotation_angle
 from retrocam.pose_covariance import clipped_near, model_for, with_covariances
 from retrocam.pose_solutions import beyond_kernels, solve
 from retrocam.sim.sensors import preset
 
 from .floor_cases import PATH
-from .test_floor_equivalence import _cases, _detections, _pose_of, _same, _same_pose
+from .test_floor_equivalence import POSE_TOL, _cases, _detections, _pose_of, _same
+from .test_floor_equivalence import _same_pose as _same_rounding
 
 MODEL = model_for("edges")
+
+#: OpenCV hands IPPE's rotations out as rotation vectors (its ``rot2vec``, an ``acos``
+#: of the trace), which near a half turn, a marker seen face on, lose up to 1.6e-5 of a
+#: matrix entry; the kernel hands the matrices on, to 1e-13 of the truth
+#: (``test_ippe_keeps_its_rotations_to_rounding_near_a_half_turn``). The stored poses and
+#: the numpy forms come from OpenCV, so a rotation within ``HALF_TURN_RAD`` of a half
+#: turn is held to ``HALF_TURN_TOL`` against them; translations, and every other
+#: rotation, to ``POSE_TOL``.
+#: The reprojection error and covariance move with it: on the stored face-on sequence
+#: by up to 6e-9 of themselves (1e-10 elsewhere); ``HALF_TURN_REL`` bounds them there.
+HALF_TURN_RAD = 0.05
+HALF_TURN_TOL = 2e-5
+HALF_TURN_REL = 1e-6
+
+
+def _near_half_turn(T: Transform) -> bool:
+    return math.pi - rotation_angle(T.R, np.eye(3)) <= HALF_TURN_RAD
+
+
+def _same_pose(a: Transform, b: Transform, what: str) -> None:
+    if not _near_half_turn(b):
+        _same_rounding(a, b, what)
+        return
+    dt = float(np.linalg.norm(a.t - b.t))
+    da = rotation_angle(a.R, b.R)
+    assert dt <= POSE_TOL and da <= HALF_TURN_TOL, f"{what}: {dt:.2e} m, {da:.2e} rad apart"
 
 
 @pytest.fixture(scope="module")
@@ -52,9 +81,12 @@ def test_every_stored_detection_gets_its_stored_poses_and_covariances(ref: dict[
                 got = solve(corners, obj, cams[stream], gray, MODEL, clipped)
                 assert len(got) == int(ref[p + "n"]), p
                 for i, (T, e, cov) in enumerate(got):
-                    _same_pose(T, _pose_of(ref, f"{p}{i}/"), p)
-                    _same(e, ref[f"{p}{i}/reproj"], p + " reprojection")
-                    _same(np.nan if cov is None else cov, ref[f"{p}{i}/cov"], f"{p}{i} cov")
+                    want = _pose_of(ref, f"{p}{i}/")
+                    _same_pose(T, want, p)
+                    rel = HALF_TURN_REL if _near_half_turn(want) else 1e-9
+                    _same(e, ref[f"{p}{i}/reproj"], p + " reprojection", rel)
+                    c = np.nan if cov is None else cov
+                    _same(c, ref[f"{p}{i}/cov"], f"{p}{i} cov", rel)
                 checked += 1
     assert checked >= 80
 
@@ -100,8 +132,6 @@ def _scene(cam: CameraModel, T: Transform, size: float, seed: int) -> tuple[Any,
     corners = cam.project(pts) + rng.normal(0.0, 0.2, (4, 2))
     w, h = cam.size
     gray = np.clip(rng.normal(180.0, 3.0, (h, w)), 0, 255).astype(np.uint8)
-    import cv2
-
     cv2.fillConvexPoly(gray, np.round(corners).astype(np.int32), 30)
     return corners, gray
 
@@ -258,3 +288,41 @@ def test_non_finite_corners_give_no_pose_or_the_numpy_error() -> None:
             solve(corners, marker_object_points(0.1), cam, gray, MODEL)
     else:
         _agree(solve(corners, marker_object_points(0.1), cam, gray, MODEL), want, "nan corner")
+
+
+# Not the skewed camera matrix: CameraModel.project (OpenCV's projectPoints) leaves skew
+# out where normalize takes it in, so its corners are of another pose.
+@pytest.mark.parametrize("lens", ["pinhole", "plumb_bob", "rational_polynomial"])
+def test_ippe_keeps_its_rotations_to_rounding_near_a_half_turn(lens: str) -> None:
+    # Noise-free corners of a marker seen face on (a half turn about x: the marker's z
+    # towards the camera) and tilted from it by 0 to 0.5 rad: one of the two solutions
+    # is the true pose, to rounding. (OpenCV's solvePnPGeneric gave rotations up to
+    # 1.6e-5 off on these, 1e-13 from a face-on view: its rotation vectors.)
+    cam = LENSES[lens]
+    rng = np.random.default_rng(3)
+    obj = marker_object_points(0.15)
+    gray = np.full((cam.height, cam.width), 120, np.uint8)
+    worst_R = worst_t = 0.0
+    for tilt in (0.0, 1e-6, 1e-4, 1e-2, 0.2, 0.5):
+        for _ in range(20):
+            w = np.array([math.pi, 0.0, 0.0]) + rng.normal(0.0, tilt + 1e-12, 3)
+            T = Transform.from_rvec(w, (0.02, -0.01, 0.8))
+            got = solve(cam.project(T @ obj), obj, cam, gray, MODEL)
+            assert got, tilt
+            R_err = min(float(np.abs(S.R - T.R).max()) for S, _, _ in got)
+            t_err = min(float(np.abs(S.t - T.t).max()) for S, _, _ in got)
+            worst_R, worst_t = max(worst_R, R_err), max(worst_t, t_err)
+    # Undistorting a lens's corners is good to its iteration's 1e-12 (normalised).
+    tol = 1e-12 if cam.is_rectified else 1e-10
+    assert worst_R <= tol and worst_t <= tol, (worst_R, worst_t)
+
+
+def test_ippe_gives_no_solution_for_a_degenerate_quad() -> None:
+    cam = LENSES["pinhole"]
+    gray = np.full((480, 640), 120, np.uint8)
+    obj = marker_object_points(0.1)
+    line = np.array([[300.0, 200.0], [320.0, 200.0], [340.0, 200.0], [360.0, 200.0]])
+    point = np.full((4, 2), 250.0)
+    for corners in (line, point):
+        assert solve(corners, obj, cam, gray, MODEL) == []
+        assert estimate_poses(corners, 0.1, cam) == ()

@@ -245,14 +245,15 @@ def test_the_built_pose_kernel_gives_numbas_poses_and_covariances_bit_for_bit(
     _detect_in_the_fakes()
     assert len(calls) >= 40
     for args, flags in calls:
-        outs = [np.full_like(a, np.nan) for a in args[-3:]]
-        inputs = [_read_only_copy(a) for a in args[:-3]]
+        outs = [np.full_like(a, np.nan) for a in args[-4:]]
+        inputs = [_read_only_copy(a) for a in args[:-4]]
         assert module.solve_detection(*inputs, *outs) == flags
-        (R, reproj, cov), (R_jit, reproj_jit, cov_jit) = outs, args[-3:]
+        (R, t, reproj, cov), (R_jit, t_jit, reproj_jit, cov_jit) = outs, args[-4:]
         # Only what the flags say was written is compared (the rest is np.empty's).
         for s in range(R.shape[0]):
             if flags & (pose_kernels.POSE_OK << (2 * s)):
                 assert R[s].tobytes() == R_jit[s].tobytes()
+                assert t[s].tobytes() == t_jit[s].tobytes()
                 assert reproj[s].tobytes() == reproj_jit[s].tobytes()
             if flags & (pose_kernels.COV_OK << (2 * s)):
                 assert cov[s].tobytes() == cov_jit[s].tobytes()

@@ -53,6 +53,7 @@ SOURCES = (
     "imaging_kernels.py",
     "shift_kernels.py",
     "edge_kernels.py",
+    "ippe_kernels.py",
     "pose_kernels.py",
     "pose_layout.py",
     "projection_kernels.py",
@@ -271,8 +272,8 @@ def build(where: Path | None = None) -> Path:
             args += [rw(f8, 1)] * 4 + [i8, i8, f8, f8, f8]
             cc.export(export, rw(f8, 3)(*args))(refine_all.py_func)
         # The signature pose_solutions.py calls with: inputs read-only, outputs fresh.
-        pose: list[Any] = [ro(types.uint8, 2)] + [ro(f8, 2)] * 5 + [ro(f8, 1), i8]
-        pose += [ro(f8, 1)] * 3 + [rw(f8, 3), rw(f8, 1), rw(f8, 3)]
+        pose: list[Any] = [ro(types.uint8, 2)] + [ro(f8, 2)] * 3 + [ro(f8, 1), i8]
+        pose += [ro(f8, 1)] * 3 + [rw(f8, 3), rw(f8, 2), rw(f8, 1), rw(f8, 3)]
         cc.export(POSE_EXPORT, i8(*pose))(solve_detection.py_func)
         # The signature search/roi.py calls with: inputs read-only, outputs fresh.
         proj: list[Any] = [ro(f8, 3), ro(f8, 3), ro(f8, 2), ro(f8, 2), ro(f8, 1)]

@@ -109,6 +109,22 @@ def to_ideal(px, py, K, D, lens):  # type: ignore[no-untyped-def]
     """
     if lens == LENS_NONE:
         return px, py
+    x, y = to_normalised(px, py, K, D, lens)
+    return K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]
+
+
+@jit
+def to_normalised(px, py, K, D, lens):  # type: ignore[no-untyped-def]
+    """An image pixel to the undistorted normalised coordinates ``(x/z, y/z)`` of its ray,
+    as ``CameraModel.normalize`` gives them: through the camera matrix alone (with its
+    skew) where there is no lens, else as ``to_ideal`` inverts the lens (fx, fy, cx, cy,
+    as OpenCV's ``undistortPoints`` reads the matrix)."""
+    if lens == LENS_NONE:
+        y = (py - K[1, 2]) / K[1, 1]
+        x = (px - K[0, 2]) / K[0, 0]
+        if K[0, 1] != 0.0:
+            x -= K[0, 1] * y / K[0, 0]
+        return x, y
     x0 = (px - K[0, 2]) / K[0, 0]
     y0 = (py - K[1, 2]) / K[1, 1]
     if lens == LENS_EQUIDISTANT:
@@ -124,25 +140,23 @@ def to_ideal(px, py, K, D, lens):  # type: ignore[no-untyped-def]
                 if abs(step) < 1e-12:
                     break
             scale = math.tan(th) / thd
-            x, y = x0 * scale, y0 * scale
-        else:
-            x, y = x0, y0
-    else:
-        x, y = x0, y0
-        for _ in range(50):
-            r2 = x * x + y * y
-            icdist = (1 + r2 * (D[5] + r2 * (D[6] + r2 * D[7]))) / (
-                1 + r2 * (D[0] + r2 * (D[1] + r2 * D[4]))
-            )
-            dx = 2 * D[2] * x * y + D[3] * (r2 + 2 * x * x)
-            dy = D[2] * (r2 + 2 * y * y) + 2 * D[3] * x * y
-            nx = (x0 - dx) * icdist
-            ny = (y0 - dy) * icdist
-            done = abs(nx - x) < 1e-12 and abs(ny - y) < 1e-12
-            x, y = nx, ny
-            if done:
-                break
-    return K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]
+            return x0 * scale, y0 * scale
+        return x0, y0
+    x, y = x0, y0
+    for _ in range(50):
+        r2 = x * x + y * y
+        icdist = (1 + r2 * (D[5] + r2 * (D[6] + r2 * D[7]))) / (
+            1 + r2 * (D[0] + r2 * (D[1] + r2 * D[4]))
+        )
+        dx = 2 * D[2] * x * y + D[3] * (r2 + 2 * x * x)
+        dy = D[2] * (r2 + 2 * y * y) + 2 * D[3] * x * y
+        nx = (x0 - dx) * icdist
+        ny = (y0 - dy) * icdist
+        done = abs(nx - x) < 1e-12 and abs(ny - y) < 1e-12
+        x, y = nx, ny
+        if done:
+            break
+    return x, y
 
 
 @jit

@@ -1,10 +1,11 @@
-"""The per-detection pose steps after OpenCV, compiled: one call per detection.
+"""The per-detection pose steps after OpenCV's detection, compiled: one call per detection.
 
-For each IPPE solution of a detection (OpenCV's rotation and translation
-vectors): its rotation matrix, whether it lies in front of the camera, its
-reprojection error; once per detection, the corner-noise prior from the grey
-patches around the four corners; and for each solution in front, its 6x6
-covariance. The numpy forms of the same steps are
+The corners are undistorted to normalised coordinates (``to_normalised``, as
+``CameraModel.normalize``), and IPPE gives the square's two poses
+(``ippe_square``, the method of OpenCV's ``SOLVEPNP_IPPE_SQUARE``). For each:
+whether it lies in front of the camera, its reprojection error; once per
+detection, the corner-noise prior from the grey patches around the four
+corners; and for each solution in front, its 6x6 covariance. The numpy forms of the same steps are
 ``retrocam.detect.estimate_poses`` and ``retrocam.pose_covariance``
 (``corner_noise``, ``pose_covariances``): the module docstrings there hold the
 method, and ``tests/test_pose_kernel.py`` holds this kernel to them (and to
@@ -29,11 +30,13 @@ import math
 
 import numpy as np
 
-from .imaging_kernels import from_normalised
+from .imaging_kernels import from_normalised, to_normalised
+from .ippe_kernels import ippe_square
 from .jit import jit
 from .lens import LENS_NONE
 from .pose_layout import (
     COV_OK,
+    NONFINITE,
     P_CLIPPED,
     P_CLIPPED_PX,
     P_COMMON_FLOOR,
@@ -268,15 +271,28 @@ def lu_solve(A, B):  # type: ignore[no-untyped-def]
 
 @jit
 def solve_detection(  # type: ignore[no-untyped-def]
-    gray, corners, rvecs, tvecs, obj, K, D, lens, params, steepest, widths, R_out, reproj, cov
+    gray, corners, obj, K, D, lens, params, steepest, widths, R_out, tvecs, reproj, cov
 ):
-    """One detection's IPPE solutions: ``R_out`` (n, 3, 3), ``reproj`` (n,), ``cov``
-    (n, 6, 6) filled; returns the flags (``POSE_OK``, ``COV_OK`` per solution ``s``, shifted
-    by ``2 s``). A solution behind the camera or with a non-finite error has no pose."""
-    n = rvecs.shape[0]
+    """One detection's two IPPE solutions: ``R_out`` (2, 3, 3), ``tvecs`` (2, 3),
+    ``reproj`` (2,), ``cov`` (2, 6, 6) filled; returns the flags (``POSE_OK``, ``COV_OK``
+    per solution ``s``, shifted by ``2 s``; ``NONFINITE``: a corner or IPPE's translation
+    is NaN or infinite). No flag: IPPE found no solution. A solution behind the camera
+    or with a non-finite error has no pose."""
+    n = 2
     flags = 0
+    for c in range(4):
+        if not (math.isfinite(corners[c, 0]) and math.isfinite(corners[c, 1])):
+            return NONFINITE
+    norm = np.empty((4, 2))
+    for c in range(4):
+        norm[c, 0], norm[c, 1] = to_normalised(corners[c, 0], corners[c, 1], K, D, lens)
+    if not ippe_square(obj, norm, R_out, tvecs):
+        return flags
     for s in range(n):
-        rodrigues(rvecs[s], R_out[s])
+        for i in range(3):
+            if not math.isfinite(tvecs[s, i]):
+                return NONFINITE
+    for s in range(n):
         R = R_out[s]
         t = tvecs[s]
         if not t[2] > 0.0:

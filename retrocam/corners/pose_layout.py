@@ -7,6 +7,8 @@ with these; with the kernels built ahead of time (aot.py) numba is never importe
 #: Bits of the returned flags, per solution ``s`` shifted by ``2 s``.
 POSE_OK = 1
 COV_OK = 2
+#: A corner, or IPPE's translation, is NaN or infinite (no solution is then filled in).
+NONFINITE = 16
 
 #: Indices into ``params`` of ``solve_detection``: a ``CornerNoiseModel``'s fields as
 #: numbers, then whether the image clips next to the corners (1) or not (0).
