@@ -96,6 +96,8 @@ def tone_map(image: NDArray[Any], cfg: ToneMapConfig | None = None) -> NDArray[n
         if image.dtype == np.uint8:
             return image
         return (image >> 8).astype(np.uint8)
+    if method == "percentile" and image.dtype == np.uint16 and image.ndim == 2 and cfg.gamma == 1.0:
+        return _percentile_u16(image, cfg)
     data = image.astype(np.float32)
     if method == "kinect_sdk":
         full = 65535.0 if image.dtype == np.uint16 else 255.0
@@ -104,12 +106,34 @@ def tone_map(image: NDArray[Any], cfg: ToneMapConfig | None = None) -> NDArray[n
     if method == "linear":
         out = np.clip(data / float(cfg.max_value), 0.0, 1.0)
         return _to_u8(out, cfg.gamma)
+    return _percentile(image, data, cfg)
+
+
+def _percentile(
+    image: NDArray[Any], data: NDArray[np.float32], cfg: ToneMapConfig
+) -> NDArray[np.uint8]:
+    """The ``percentile`` method in numpy (``data``: ``image`` as float32)."""
     saturated = image >= (cfg.saturation_value if image.dtype == np.uint16 else 255)
     lo, hi = histogram_percentiles(image, (cfg.low_percentile, cfg.high_percentile))
     hi = max(float(hi), float(lo) + 1.0)
     out = np.clip((data - float(lo)) / (hi - float(lo)), 0.0, 1.0)
     out[saturated] = 1.0
     return _to_u8(out, cfg.gamma)
+
+
+def _percentile_u16(image: NDArray[np.uint16], cfg: ToneMapConfig) -> NDArray[np.uint8]:
+    """The ``percentile`` method on a 16-bit image at gamma 1, by the compiled kernel
+    (``corners/tone_kernels.py``): the numpy form's numbers in one pass to count and
+    one to map (imported here: the kernels' package is not needed to import this one)."""
+    from .corners.aot import tone_kernel
+
+    src = np.ascontiguousarray(image).view()
+    src.setflags(write=False)
+    out = np.empty(src.shape, np.uint8)
+    tone_kernel()(
+        src, float(cfg.low_percentile), float(cfg.high_percentile), int(cfg.saturation_value), out
+    )
+    return out
 
 
 def describe_tone_map(cfg: ToneMapConfig, dtype: Any) -> str:

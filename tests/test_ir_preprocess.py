@@ -140,3 +140,35 @@ def test_each_method_maps_every_pixel_as_its_formula_says(
             got = tone_map(img, cfg)
             assert got.dtype == np.uint8
             assert np.array_equal(got, _per_pixel(img, cfg))
+
+
+def test_the_compiled_16_bit_percentile_map_is_the_numpy_forms_to_the_bit(
+    rng: np.random.Generator,
+) -> None:
+    from retrocam.ir_preprocess import _percentile
+
+    truth = (MarkerTruth(7, facing((0.05, 0.0, 1.2), yaw_deg=20), 0.15),)
+    ir = render_ir(preset("kinect2"), truth, "DICT_4X4_50", rng)
+    assert ir.dtype == np.uint16 and ir.ndim == 2
+    images = [
+        ir,
+        ir[::2, 1::3],  # a strided view: read as the values it shows
+        rng.gamma(2.0, 3000.0, (97, 131)).clip(0, 65535).astype(np.uint16),
+        np.full((20, 30), 1234, np.uint16),  # one value: a range of one level
+        np.zeros((5, 7), np.uint16),
+        np.full((4, 4), 65535, np.uint16),
+    ]
+    configs = [
+        ToneMapConfig(method="percentile"),
+        ToneMapConfig(method="auto", low_percentile=0.0, high_percentile=100.0),
+        ToneMapConfig(method="percentile", low_percentile=37.5, high_percentile=38.0),
+        ToneMapConfig(method="percentile", saturation_value=2000),
+        ToneMapConfig(method="percentile", saturation_value=70000),
+    ]
+    for cfg in configs:
+        for img in images:
+            got = tone_map(img, cfg)
+            want = _percentile(img, img.astype(np.float32), cfg)
+            assert got.shape == img.shape and got.dtype == np.uint8
+            assert np.array_equal(got, want), (cfg, img.shape)
+    assert tone_map(ir).max() == 255 and tone_map(ir).min() == 0

@@ -59,6 +59,7 @@ SOURCES = (
     "projection_kernels.py",
     "fusion_kernels.py",
     "tracker_kernels.py",
+    "tone_kernels.py",
 )
 #: Image type to the exported function's name.
 EXPORTS: dict[np.dtype[Any], str] = {np.dtype(np.uint8): "refine_all_u1"}
@@ -72,6 +73,8 @@ PROJECTION_EXPORT = "project_markers"
 FUSION_EXPORTS = ("fuse_two", "pose_mahalanobis2")
 #: The tracker's filter steps (tracker_kernels.py).
 TRACKER_EXPORTS = ("imm_predict", "imm_innovation", "imm_update", "imm_combine")
+#: The 16-bit IR tone map (tone_kernels.py).
+TONE_EXPORT = "percentile_u16"
 #: /proc/cpuinfo fields that say which instructions the processor has.
 _CPU_FIELDS = (
     "vendor_id",
@@ -231,6 +234,11 @@ def fusion_kernels() -> tuple[Callable[..., Any], ...]:
     return tuple(_kernel("fusion_kernels", name) for name in FUSION_EXPORTS)
 
 
+def tone_kernel() -> Callable[..., Any]:
+    """``percentile_u16`` (tone_kernels.py)."""
+    return _kernel("tone_kernels", TONE_EXPORT)
+
+
 def tracker_kernels() -> tuple[Callable[..., Any], ...]:
     """The tracker filter's steps (tracker_kernels.py), in ``TRACKER_EXPORTS``' order."""
     return tuple(_kernel("tracker_kernels", name) for name in TRACKER_EXPORTS)
@@ -250,6 +258,7 @@ def build(where: Path | None = None) -> Path:
     from .fusion_kernels import fuse_two, pose_mahalanobis2
     from .pose_kernels import solve_detection
     from .projection_kernels import project_markers
+    from .tone_kernels import percentile_u16
     from .tracker_kernels import imm_combine, imm_innovation, imm_predict, imm_update
 
     where = where or directory()
@@ -296,6 +305,9 @@ def build(where: Path | None = None) -> Path:
         cc.export(TRACKER_EXPORTS[2], types.void(*state, *update))(imm_update.py_func)
         combined = [f8, f8, rw(f8, 1), rw(f8, 1), rw(f8, 2), rw(f8, 2)]
         cc.export(TRACKER_EXPORTS[3], types.void(*state, *combined))(imm_combine.py_func)
+        # The signature ir_preprocess.py calls with: the image read-only, the result fresh.
+        tone = [ro(types.uint16, 2), f8, f8, i8, rw(types.uint8, 2)]
+        cc.export(TONE_EXPORT, types.void(*tone))(percentile_u16.py_func)
         cc.compile()
         built = _module_path(Path(tmp), name)
         if built is None:

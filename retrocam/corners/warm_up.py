@@ -6,8 +6,8 @@ circle.
 
 What it loads: each compiled entry point by the call the pipeline makes to it
 (the corner refinement's ``refine_all``, once per image type, the pose step,
-the predictions' projection, the fusion of two poses and the tracker filter's
-steps; the helpers they call are inlined into them by numba).
+the predictions' projection, the fusion of two poses, the tracker filter's
+steps and the 16-bit IR tone map; the helpers they call are inlined into them by numba).
 
 numba keeps one cached machine-code object per *signature*, and a signature
 includes each array's read-only flag: a decoded JPEG is writable, an
@@ -65,6 +65,7 @@ def warm_up(refinement: bool = True) -> None:
             _warm_projection_kernel()
             _warm_fusion_kernels()
             _warm_tracker_kernels()
+            _warm_tone_kernel()
             _warm_pose = True
         if refinement:
             quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])
@@ -132,6 +133,15 @@ def _warm_tracker_kernels() -> None:
     f = ImmPoseFilter(np.eye(3), np.zeros(3), cov, 0, (1e-4, 1e-4), (1.0, 1.0), 2.0, 1.0, 1.0)
     f.predict(33_000_000, 0.5)
     f.update(cov, f.innovation(np.eye(3), np.zeros(3), cov))
+
+
+def _warm_tone_kernel() -> None:
+    """Load the 16-bit tone map (tone_kernels.py) by the call ``tone_map`` makes for a
+    Kinect V2 IR frame (imported here: ``retrocam.ir_preprocess`` sits above this
+    package)."""
+    from ..ir_preprocess import tone_map
+
+    tone_map(np.arange(64 * 64, dtype=np.uint16).reshape(64, 64))
 
 
 def _pinhole() -> Any:
