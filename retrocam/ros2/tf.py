@@ -100,6 +100,8 @@ class StaticTf:
     def update(self, camera: str, T_color_ir: Transform) -> bool:
         """Record ``camera``'s extrinsics; True when they are new or changed (publish again)."""
         old = self._extrinsics.get(camera)
+        if old is T_color_ir:  # a camera hands every pair the one object it holds
+            return False
         if old is not None and old.almost_equal(
             T_color_ir, atol_m=EXTRINSICS_TOLERANCE_M, atol_rad=EXTRINSICS_TOLERANCE_RAD
         ):
