@@ -130,9 +130,9 @@ def _percentile_u16(image: NDArray[np.uint16], cfg: ToneMapConfig) -> NDArray[np
     src = np.ascontiguousarray(image).view()
     src.setflags(write=False)
     out = np.empty(src.shape, np.uint8)
-    tone_kernel()(
-        src, float(cfg.low_percentile), float(cfg.high_percentile), int(cfg.saturation_value), out
-    )
+    # Any saturation value above 65535 saturates nothing (and fits the kernel's integer).
+    saturation = min(int(cfg.saturation_value), 65536)
+    tone_kernel()(src, float(cfg.low_percentile), float(cfg.high_percentile), saturation, out)
     return out
 
 

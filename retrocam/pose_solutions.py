@@ -23,7 +23,14 @@ from numpy.typing import ArrayLike, NDArray
 from .camera_model import CameraModel
 from .corners.aot import pose_kernel
 from .corners.lens import Lens
-from .corners.pose_layout import COV_OK, N_PARAMS, NONFINITE, P_CLIPPED, POSE_OK
+from .corners.pose_layout import (
+    COV_OK,
+    N_PARAMS,
+    NONFINITE,
+    P_CLIPPED,
+    POSE_OK,
+    UNDISTORT_FAILED,
+)
 from .geometry import FloatArray, Transform
 from .pose_covariance import _STEEPEST, _WIDTHS, CornerNoiseModel
 
@@ -107,21 +114,15 @@ def solve(
     t = np.empty((2, 3))
     reproj = np.empty(2)
     cov = np.empty((2, 6, 6))
-    flags = pose_kernel()(
-        _read_only(gray),
-        corners,
-        obj,
-        lens.K,
-        lens.D,
-        lens.code,
-        _params(model, clipped),
-        _STEEPEST_RO,
-        _WIDTHS_RO,
-        R,
-        t,
-        reproj,
-        cov,
-    )
+    norm = np.empty((4, 2))
+    inputs = (_read_only(gray), corners, obj, lens.K, lens.D, lens.code, _params(model, clipped))
+    kernel = pose_kernel()
+    flags = kernel(*inputs, _STEEPEST_RO, _WIDTHS_RO, norm, 0, R, t, reproj, cov)
+    if flags & UNDISTORT_FAILED:
+        # Far outside the image (or beyond a fisheye's 90 degrees): OpenCV's undistortion,
+        # which its EPS criterion iterates to the end, is the one to take.
+        norm[:] = camera.normalize(corners)
+        flags = kernel(*inputs, _STEEPEST_RO, _WIDTHS_RO, norm, 1, R, t, reproj, cov)
     if flags & NONFINITE:
         msg = "the corners or IPPE's translation hold NaN or infinite values"
         raise ValueError(msg)

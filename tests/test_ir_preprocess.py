@@ -172,3 +172,12 @@ def test_the_compiled_16_bit_percentile_map_is_the_numpy_forms_to_the_bit(
             assert got.shape == img.shape and got.dtype == np.uint8
             assert np.array_equal(got, want), (cfg, img.shape)
     assert tone_map(ir).max() == 255 and tone_map(ir).min() == 0
+
+
+def test_a_saturation_value_beyond_16_bits_saturates_nothing() -> None:
+    from retrocam.ir_preprocess import _percentile
+
+    img = np.arange(12, dtype=np.uint16).reshape(3, 4) * 5000
+    for value in (65536, 2**40, 2**63):
+        cfg = ToneMapConfig(method="percentile", saturation_value=value)
+        assert np.array_equal(tone_map(img, cfg), _percentile(img, img.astype(np.float32), cfg))

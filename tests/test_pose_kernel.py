@@ -326,3 +326,52 @@ def test_ippe_gives_no_solution_for_a_degenerate_quad() -> None:
     for corners in (line, point):
         assert solve(corners, obj, cam, gray, MODEL) == []
         assert estimate_poses(corners, 0.1, cam) == ()
+
+
+def test_a_face_on_square_symmetric_about_the_principal_point_has_its_poses() -> None:
+    # 1 - r**2 rounds a little below zero here: OpenCV takes its square root (a NaN) and
+    # the numpy forms refuse the marker; the kernel takes it as 0.
+    cam = LENSES["pinhole"]
+    gray = np.full((480, 640), 120, np.uint8)
+    corners = np.array([[319.0, 74.0], [321.0, 74.0], [321.0, 76.0], [319.0, 76.0]])
+    got = solve(corners, marker_object_points(0.1), cam, gray, MODEL)
+    assert got and all(np.isfinite(T.t).all() and np.isfinite(T.R).all() for T, _, _ in got)
+    assert got[0][1] < 1e-9  # noise-free: it reprojects onto them
+    assert got[0][0].t[2] == pytest.approx(0.1 * 600.0 / 2.0, rel=1e-9)
+
+
+def test_corners_the_lens_cannot_be_inverted_at_are_undistorted_as_opencv_does() -> None:
+    # Far outside a plumb_bob image the fixed-point iteration stops short, and beyond a
+    # fisheye's 90 degrees there is no ray: both are undistorted by OpenCV instead (the
+    # kernel's own would give a pose 0.23 m off, or another pose).
+    bob, fisheye = LENSES["plumb_bob"], LENSES["equidistant"]
+    far = Transform.from_rvec(np.array([math.pi, 0.0, 0.0]), (1.10, 0.616, 0.9))
+    exact = bob.project(far @ marker_object_points(0.15))
+    noise = np.random.default_rng(5).normal(0.0, 0.2, (4, 2))
+    cases = [
+        (bob, exact + noise, 0.15),
+        (fisheye, np.array([[20.0, 20.0], [40.0, 20.0], [40.0, 40.0], [20.0, 40.0]]), 0.1),
+    ]
+    for cam, corners, size in cases:
+        gray = np.full((cam.height, cam.width), 120, np.uint8)
+        want = _numpy(corners, size, cam, gray, False)
+        got = solve(corners, marker_object_points(size), cam, gray, MODEL)
+        assert len(got) == len(want)
+        for (Ta, ea, ca), (Tb, eb, cb) in zip(got, want, strict=True):
+            _same_pose(Ta, Tb, cam.distortion_model)
+            # Projected there, the kernel's Horner form and OpenCV's power sums round
+            # apart by 1e-7 of the small reprojection error, and the covariance with it.
+            _same(ea, eb, "reprojection", 1e-6)
+            _close(np.nan if ca is None else ca, np.nan if cb is None else cb, "cov", 1e-6)
+    got = solve(exact, marker_object_points(0.15), bob, np.full((720, 1280), 120, np.uint8), MODEL)
+    assert float(np.abs(got[0][0].t - far.t).max()) < 1e-9
+
+
+def test_corners_too_large_for_the_arithmetic_are_refused_as_not_finite() -> None:
+    cam = LENSES["pinhole"]
+    gray = np.full((480, 640), 120, np.uint8)
+    corners = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.1]]) * 1e150
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        _numpy(corners, 0.1, cam, gray, False)
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        solve(corners, marker_object_points(0.1), cam, gray, MODEL)

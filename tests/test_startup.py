@@ -246,8 +246,10 @@ def test_the_built_pose_kernel_gives_numbas_poses_and_covariances_bit_for_bit(
     assert len(calls) >= 40
     for args, flags in calls:
         outs = [np.full_like(a, np.nan) for a in args[-4:]]
-        inputs = [_read_only_copy(a) for a in args[:-4]]
-        assert module.solve_detection(*inputs, *outs) == flags
+        inputs = [_read_only_copy(a) for a in args[:-6]]
+        norm, given = args[-6].copy(), args[-5]  # in and out: undistorted here or given
+        assert module.solve_detection(*inputs, norm, given, *outs) == flags
+        assert norm.tobytes() == args[-6].tobytes()
         (R, t, reproj, cov), (R_jit, t_jit, reproj_jit, cov_jit) = outs, args[-4:]
         # Only what the flags say was written is compared (the rest is np.empty's).
         for s in range(R.shape[0]):

@@ -282,7 +282,7 @@ def build(where: Path | None = None) -> Path:
             cc.export(export, rw(f8, 3)(*args))(refine_all.py_func)
         # The signature pose_solutions.py calls with: inputs read-only, outputs fresh.
         pose: list[Any] = [ro(types.uint8, 2)] + [ro(f8, 2)] * 3 + [ro(f8, 1), i8]
-        pose += [ro(f8, 1)] * 3 + [rw(f8, 3), rw(f8, 2), rw(f8, 1), rw(f8, 3)]
+        pose += [ro(f8, 1)] * 3 + [rw(f8, 2), i8, rw(f8, 3), rw(f8, 2), rw(f8, 1), rw(f8, 3)]
         cc.export(POSE_EXPORT, i8(*pose))(solve_detection.py_func)
         # The signature search/roi.py calls with: inputs read-only, outputs fresh.
         proj: list[Any] = [ro(f8, 3), ro(f8, 3), ro(f8, 2), ro(f8, 2), ro(f8, 1)]

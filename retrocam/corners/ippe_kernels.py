@@ -17,6 +17,14 @@ import numpy as np
 
 from .jit import jit
 
+#: ``ippe_square``'s outcomes.
+SOLVED = 0
+#: Where OpenCV's solver raises and ``solvePnPGeneric`` gives no solution.
+NO_SOLUTION = 1
+#: Where OpenCV's carries a NaN or an infinity into the translation (its callers then
+#: refuse the pose).
+NOT_FINITE = 2
+
 #: OpenCV's IPPE refuses a rotation whose scale is below float32's epsilon.
 _FLOAT_EPS = 1.1920928955078125e-07
 
@@ -112,10 +120,17 @@ def ippe_square(obj, p, R_out, t_out):  # type: ignore[no-untyped-def]
     (``(-s, s), (s, s), (s, -s), (-s, -s)`` for a half side ``s``); ``p`` (4, 2): where
     they are seen, in undistorted normalised coordinates. The homography of the square is
     OpenCV's closed form; its Jacobian at the centre gives the two rotations, and each
-    its translation by least squares. Returns False where OpenCV's raises and
-    ``solvePnPGeneric`` then gives no solution: a degenerate quad (the homography's
-    determinant, or the rotations' scale, vanishes), and where OpenCV would divide by
-    zero and give no number.
+    its translation by least squares. Returns ``SOLVED``; ``NO_SOLUTION`` where OpenCV's
+    raises and ``solvePnPGeneric`` gives no solution (a degenerate quad: the homography's
+    determinant, or the rotations' scale, vanishes); ``NOT_FINITE`` where OpenCV's
+    arithmetic would carry a NaN or an infinity into the translation (corners so large
+    that the determinant overflows, or a division by an exact zero).
+
+    One departure: ``1 - r00**2 - r10**2`` (and its twin), which cannot be negative as
+    ``r`` is scaled by its largest singular value, is taken as 0 where rounding makes it
+    a little negative. OpenCV takes its square root, a NaN, and refuses a face-on marker
+    whose corners are symmetric about the principal point (12 of 18,560 whole-pixel
+    squares on a 640x480 pinhole); here it has its pose.
 
     The rotations are handed on as matrices. OpenCV returns them as rotation vectors
     (its ``rot2vec``, an ``acos`` of the trace), which near a half turn (a marker seen
@@ -140,8 +155,10 @@ def ippe_square(obj, p, R_out, t_out):  # type: ignore[no-untyped-def]
         + p3x * p4y
         - p4x * p3y
     )
-    if not abs(det) >= 1e-9:  # NaN corners fail here too
-        return False
+    if not math.isfinite(det):
+        return NOT_FINITE
+    if abs(det) < 1e-9:
+        return NO_SOLUTION
     k = -1.0 / det
     h00 = k * (
         p1x * p3x * p2y
@@ -250,8 +267,8 @@ def ippe_square(obj, p, R_out, t_out):  # type: ignore[no-untyped-def]
     b10 = rv10 - v1 * rv20
     b11 = rv11 - v1 * rv21
     b_det = b00 * b11 - b01 * b10
-    if b_det == 0.0:  # the ray to the centre at 90 degrees or more off the axis
-        return False
+    if not (math.isfinite(b_det) and b_det != 0.0):
+        return NOT_FINITE
     dtinv = 1.0 / b_det
     binv00 = dtinv * b11
     binv01 = -dtinv * b01
@@ -267,20 +284,20 @@ def ippe_square(obj, p, R_out, t_out):  # type: ignore[no-untyped-def]
     gamma2 = 0.5 * (
         ata00 + ata11 + math.sqrt((ata00 - ata11) * (ata00 - ata11) + 4.0 * ata01 * ata01)
     )
-    if not gamma2 >= 0.0:
-        return False
+    if not math.isfinite(gamma2):
+        return NOT_FINITE
+    if gamma2 < 0.0:
+        return NO_SOLUTION
     gamma = math.sqrt(gamma2)
     if abs(gamma) < _FLOAT_EPS:
-        return False
+        return NO_SOLUTION
     r00 = a00 / gamma
     r01 = a01 / gamma
     r10 = a10 / gamma
     r11 = a11 / gamma
-    # A negative square root is NaN here as in OpenCV; the pose is then not finite.
-    w0 = -r00 * r00 - r10 * r10 + 1.0
-    w1 = -r01 * r01 - r11 * r11 + 1.0
-    b0 = math.sqrt(w0) if w0 >= 0.0 else math.nan
-    b1 = math.sqrt(w1) if w1 >= 0.0 else math.nan
+    # Not below 0 but by rounding (see the docstring).
+    b0 = math.sqrt(max(-r00 * r00 - r10 * r10 + 1.0, 0.0))
+    b1 = math.sqrt(max(-r01 * r01 - r11 * r11 + 1.0, 0.0))
     if -r00 * r01 - r10 * r11 < 0.0:
         b1 = -b1
     c0 = b1 * r10 - b0 * r11
@@ -295,4 +312,6 @@ def ippe_square(obj, p, R_out, t_out):  # type: ignore[no-untyped-def]
         R_out[1, i, 0] = r00 * x + r10 * y + (-b0) * z
         R_out[1, i, 1] = r01 * x + r11 * y + (-b1) * z
         R_out[1, i, 2] = (-c0) * x + (-c1) * y + c2 * z
-    return _translation(obj, p, R_out[0], t_out[0]) and _translation(obj, p, R_out[1], t_out[1])
+    if not (_translation(obj, p, R_out[0], t_out[0]) and _translation(obj, p, R_out[1], t_out[1])):
+        return NOT_FINITE
+    return SOLVED

@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from .imaging_kernels import from_normalised, to_normalised
-from .ippe_kernels import ippe_square
+from .ippe_kernels import NOT_FINITE, SOLVED, ippe_square
 from .jit import jit
 from .lens import LENS_NONE
 from .pose_layout import (
@@ -49,11 +49,15 @@ from .pose_layout import (
     P_PRIOR_DOF,
     P_RANDOM_FLOOR,
     POSE_OK,
+    UNDISTORT_FAILED,
 )
 
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 #: The lens's forward-difference step (pose_covariance.pixel_jacobians).
 _EPS = 1e-6
+#: How far (px) undistorted corners may land from the corners when projected back:
+#: inside the image they land within 1e-9 px.
+_UNDISTORT_PX = 1e-6
 
 
 @jit
@@ -271,22 +275,38 @@ def lu_solve(A, B):  # type: ignore[no-untyped-def]
 
 @jit
 def solve_detection(  # type: ignore[no-untyped-def]
-    gray, corners, obj, K, D, lens, params, steepest, widths, R_out, tvecs, reproj, cov
+    gray, corners, obj, K, D, lens, params, steepest, widths, norm, given, R_out, tvecs, reproj, cov
 ):
     """One detection's two IPPE solutions: ``R_out`` (2, 3, 3), ``tvecs`` (2, 3),
     ``reproj`` (2,), ``cov`` (2, 6, 6) filled; returns the flags (``POSE_OK``, ``COV_OK``
     per solution ``s``, shifted by ``2 s``; ``NONFINITE``: a corner or IPPE's translation
-    is NaN or infinite). No flag: IPPE found no solution. A solution behind the camera
-    or with a non-finite error has no pose."""
+    is NaN or infinite; ``UNDISTORT_FAILED``). No flag: IPPE found no solution. A
+    solution behind the camera or with a non-finite error has no pose.
+
+    ``norm`` (4, 2): the corners undistorted to normalised coordinates; with ``given`` 0
+    they are computed here (``to_normalised``) and checked by projecting them back
+    through the lens. Where that misses a corner by more than ``_UNDISTORT_PX`` (far
+    outside the image a fixed-point iteration need not converge, and beyond a fisheye's
+    90 degrees there is no ray) nothing is solved and ``UNDISTORT_FAILED`` is returned:
+    the caller undistorts them as OpenCV does and calls again with ``given`` 1."""
     n = 2
     flags = 0
     for c in range(4):
         if not (math.isfinite(corners[c, 0]) and math.isfinite(corners[c, 1])):
             return NONFINITE
-    norm = np.empty((4, 2))
-    for c in range(4):
-        norm[c, 0], norm[c, 1] = to_normalised(corners[c, 0], corners[c, 1], K, D, lens)
-    if not ippe_square(obj, norm, R_out, tvecs):
+    if given == 0:
+        for c in range(4):
+            u, v = corners[c, 0], corners[c, 1]
+            x, y = to_normalised(u, v, K, D, lens)
+            norm[c, 0], norm[c, 1] = x, y
+            if lens != LENS_NONE:
+                pu, pv = from_normalised(x, y, K, D, lens)
+                if not (abs(pu - u) <= _UNDISTORT_PX and abs(pv - v) <= _UNDISTORT_PX):
+                    return UNDISTORT_FAILED
+    status = ippe_square(obj, norm, R_out, tvecs)
+    if status == NOT_FINITE:
+        return NONFINITE
+    if status != SOLVED:
         return flags
     for s in range(n):
         for i in range(3):

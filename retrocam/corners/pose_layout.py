@@ -9,6 +9,9 @@ POSE_OK = 1
 COV_OK = 2
 #: A corner, or IPPE's translation, is NaN or infinite (no solution is then filled in).
 NONFINITE = 16
+#: The corners' undistortion did not invert the lens (nothing was solved): the caller
+#: undistorts them by OpenCV and passes them in.
+UNDISTORT_FAILED = 32
 
 #: Indices into ``params`` of ``solve_detection``: a ``CornerNoiseModel``'s fields as
 #: numbers, then whether the image clips next to the corners (1) or not (0).
