@@ -118,7 +118,10 @@ def to_normalised(px, py, K, D, lens):  # type: ignore[no-untyped-def]
     """An image pixel to the undistorted normalised coordinates ``(x/z, y/z)`` of its ray,
     as ``CameraModel.normalize`` gives them: through the camera matrix alone (with its
     skew) where there is no lens, else as ``to_ideal`` inverts the lens (fx, fy, cx, cy,
-    as OpenCV's ``undistortPoints`` reads the matrix)."""
+    as OpenCV's ``undistortPoints`` reads the matrix). Within the image the two agree to
+    1e-12; far outside it (a strong plumb_bob beyond about 1.4x its width) the
+    fixed-point iteration can stop short, and beyond a fisheye's 90 degrees there is no
+    ray: a caller that must know projects the result back (``solve_detection`` does)."""
     if lens == LENS_NONE:
         y = (py - K[1, 2]) / K[1, 1]
         x = (px - K[0, 2]) / K[0, 0]

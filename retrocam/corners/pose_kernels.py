@@ -1,7 +1,8 @@
 """The per-detection pose steps after OpenCV's detection, compiled: one call per detection.
 
 The corners are undistorted to normalised coordinates (``to_normalised``, as
-``CameraModel.normalize``), and IPPE gives the square's two poses
+``CameraModel.normalize``; checked by projecting them back, and left to OpenCV where
+they miss), and IPPE gives the square's two poses
 (``ippe_square``, the method of OpenCV's ``SOLVEPNP_IPPE_SQUARE``). For each:
 whether it lies in front of the camera, its reprojection error; once per
 detection, the corner-noise prior from the grey patches around the four
