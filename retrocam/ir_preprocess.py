@@ -34,6 +34,7 @@ Tone-map methods (``ToneMapConfig.method``):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -130,8 +131,9 @@ def _percentile_u16(image: NDArray[np.uint16], cfg: ToneMapConfig) -> NDArray[np
     src = np.ascontiguousarray(image).view()
     src.setflags(write=False)
     out = np.empty(src.shape, np.uint8)
-    # Any saturation value above 65535 saturates nothing (and fits the kernel's integer).
-    saturation = min(int(cfg.saturation_value), 65536)
+    # Any saturation value above 65535 saturates nothing (and fits the kernel's integer);
+    # one given in code as a float saturates the whole values at or above it.
+    saturation = min(math.ceil(cfg.saturation_value), 65536)
     tone_kernel()(src, float(cfg.low_percentile), float(cfg.high_percentile), saturation, out)
     return out
 

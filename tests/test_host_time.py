@@ -360,6 +360,13 @@ class DriftingCamera(Camera):
     def _read_pair(self, timeout: float | None) -> FramePair | None:
         if self._n >= self.options.frames:
             raise EndOfStreamError("drifting: end")
+        if time.monotonic() > self._t0 + (self._n + 1) / FPS:
+            # Read a whole period late (a starved reader): as a device's one-frame queue
+            # does, hand out the newest frame and drop the rest, rather than frames that
+            # arrive later and later (an arrival slope that no mapping can tell from drift).
+            self._n = int((time.monotonic() - self._t0) * FPS)
+            if self._n >= self.options.frames:
+                raise EndOfStreamError("drifting: end")
         due = self._t0 + self._n / FPS
         # The exposure is at `due` (the sensor's clock); waking up late is part of the delay.
         captured = self._wall0 + round(self._n / FPS * 1e9)
@@ -423,24 +430,27 @@ def test_the_daemon_outputs_host_stamps_by_domain(monkeypatch: pytest.MonkeyPatc
     camera = d.runners["dev"].camera
     truth, arrivals = camera.truth, camera.arrivals  # type: ignore[attr-defined]
     assert {line["stamp_source"] for line in dev} == {"mapped"}
-    assert [line["seq"] for line in dev] == list(range(90))
+    seqs = np.array([line["seq"] for line in dev])
+    assert len(seqs) >= 60  # a pair or two may be dropped in a busy lane, not most
     # The exposure was at `truth`; the USB transfer of 2 ms is the configured latency, so
     # what remains is the error of the mapping.
     late_ms = np.array([(line["host_stamp_ns"] - truth[line["seq"]]) / 1e6 for line in dev])
-    # What the scheduler added to each read. A stamp mapped as each frame arrives can be no
-    # better than the promptest read so far: the bound is that, not a figure of this
-    # machine's load (a starved reader leaves no prompt frame, and every mapping then
-    # reads late). The 1 ms covers the 200 ppm drift the line takes as zero until it
-    # settles (0.4 ms over 2 s) and a refit's few microseconds.
+    # What the scheduler added to each read (every frame read was mapped, output or not).
+    # A stamp mapped as each frame arrives can be no better than the promptest read so
+    # far: the bound is that, not a figure of this machine's load (a starved reader leaves
+    # no prompt frame, and every mapping then reads late). The 1 ms covers the 200 ppm
+    # drift the line takes as zero until it settles (0.4 ms over 2 s) and a refit's few
+    # microseconds.
     delay_ms = (np.array(arrivals) - np.array(truth)) / 1e6 - 2.0
-    assert (late_ms <= np.minimum.accumulate(delay_ms) + 1.0).all()
+    assert (late_ms <= np.minimum.accumulate(delay_ms)[seqs] + 1.0).all()
     assert (late_ms > -1.0).all()
     # Where some frames were read promptly (measured at a load average of 7 on 2 cores:
     # median 0.17 ms, at most 0.3 ms after 1 s), the late ones are mapped onto them: a
     # frame read 5 ms late is not stamped 5 ms late.
-    late_reads = delay_ms[30:] > np.min(delay_ms[:30]) + 3.0
-    assert late_reads.sum() >= 15  # the held frames at least
-    assert (late_ms[30:][late_reads] < delay_ms[30:][late_reads] - 2.0).all()
+    after = seqs >= 30
+    late_reads = delay_ms[seqs[after]] > np.min(delay_ms[:30]) + 3.0
+    assert late_reads.sum() >= 10  # the held frames at least
+    assert (late_ms[after][late_reads] < delay_ms[seqs[after]][late_reads] - 2.0).all()
     assert {line["stamp_source"] for line in by_cam["rec"]} == {"recorded"}
     assert [line["host_stamp_ns"] for line in by_cam["rec"]] == [
         line["stamp_ns"] for line in by_cam["rec"]

@@ -33,17 +33,19 @@ from .test_floor_equivalence import _same_pose as _same_rounding
 MODEL = model_for("edges")
 
 #: OpenCV hands IPPE's rotations out as rotation vectors (its ``rot2vec``, an ``acos``
-#: of the trace), which near a half turn, a marker seen face on, lose up to 1.6e-5 of a
-#: matrix entry; the kernel hands the matrices on, to 1e-13 of the truth
-#: (``test_ippe_keeps_its_rotations_to_rounding_near_a_half_turn``). The stored poses and
-#: the numpy forms come from OpenCV, so a rotation within ``HALF_TURN_RAD`` of a half
-#: turn is held to ``HALF_TURN_TOL`` against them; translations, and every other
-#: rotation, to ``POSE_TOL``.
-#: The reprojection error and covariance move with it: on the stored face-on sequence
-#: by up to 6e-9 of themselves (1e-10 elsewhere); ``HALF_TURN_REL`` bounds them there.
+#: of the trace), which near a half turn, a marker seen face on, lose precision (up to
+#: 1.6e-5 of a matrix entry on noise-free corners); the kernel hands the matrices on, to
+#: 1e-11 of the truth (``test_ippe_keeps_its_rotations_to_rounding_near_a_half_turn``).
+#: The stored poses and the numpy forms come from OpenCV, so a rotation within
+#: ``HALF_TURN_RAD`` of a half turn is held to ``HALF_TURN_TOL`` against them, ten times
+#: the largest difference on the stored face-on sequence and this module's poses (1e-9
+#: rad); translations, and every other rotation, to ``POSE_TOL``. The reprojection error
+#: and covariance move with it, by up to 6e-9 of themselves there (1e-10 elsewhere);
+#: ``HALF_TURN_REL`` bounds them. A pose OpenCV rounds further off than that is not one
+#: these tests hold.
 HALF_TURN_RAD = 0.05
-HALF_TURN_TOL = 2e-5
-HALF_TURN_REL = 1e-6
+HALF_TURN_TOL = 1e-8
+HALF_TURN_REL = 1e-7
 
 
 def _near_half_turn(T: Transform) -> bool:
@@ -295,9 +297,10 @@ def test_non_finite_corners_give_no_pose_or_the_numpy_error() -> None:
 @pytest.mark.parametrize("lens", ["pinhole", "plumb_bob", "rational_polynomial"])
 def test_ippe_keeps_its_rotations_to_rounding_near_a_half_turn(lens: str) -> None:
     # Noise-free corners of a marker seen face on (a half turn about x: the marker's z
-    # towards the camera) and tilted from it by 0 to 0.5 rad: one of the two solutions
-    # is the true pose, to rounding. (OpenCV's solvePnPGeneric gave rotations up to
-    # 1.6e-5 off on these, 1e-13 from a face-on view: its rotation vectors.)
+    # towards the camera), its rotation vector perturbed by normal noise of 0 to 0.5 rad
+    # a component: one of the two solutions is the true pose, to rounding. (OpenCV's
+    # solvePnPGeneric gave rotations up to 1.6e-5 off on these, 1e-12 from a face-on
+    # view: its rotation vectors.)
     cam = LENSES[lens]
     rng = np.random.default_rng(3)
     obj = marker_object_points(0.15)
@@ -312,8 +315,9 @@ def test_ippe_keeps_its_rotations_to_rounding_near_a_half_turn(lens: str) -> Non
             R_err = min(float(np.abs(S.R - T.R).max()) for S, _, _ in got)
             t_err = min(float(np.abs(S.t - T.t).max()) for S, _, _ in got)
             worst_R, worst_t = max(worst_R, R_err), max(worst_t, t_err)
-    # Undistorting a lens's corners is good to its iteration's 1e-12 (normalised).
-    tol = 1e-12 if cam.is_rectified else 1e-10
+    # Through the camera model's projection and back: up to 2e-12 on a pinhole (40 seeds
+    # of this loop), and through a lens its iteration's 1e-12 (normalised) on top.
+    tol = 1e-11 if cam.is_rectified else 1e-10
     assert worst_R <= tol and worst_t <= tol, (worst_R, worst_t)
 
 

@@ -129,14 +129,13 @@ def ippe_square(obj, p, R_out, t_out):  # type: ignore[no-untyped-def]
     One departure: ``1 - r00**2 - r10**2`` (and its twin), which cannot be negative as
     ``r`` is scaled by its largest singular value, is taken as 0 where rounding makes it
     a little negative. OpenCV takes its square root, a NaN, and refuses a face-on marker
-    whose corners are symmetric about the principal point (12 of 18,560 whole-pixel
-    squares on a 640x480 pinhole); here it has its pose.
+    centred on the principal point's column or row; here it has its pose.
 
     The rotations are handed on as matrices. OpenCV returns them as rotation vectors
     (its ``rot2vec``, an ``acos`` of the trace), which near a half turn (a marker seen
-    face on) lose up to 1.6e-5 of a matrix entry: on noise-free corners of 1200 poses
-    within 0.5 rad of it, OpenCV's rotations were off by up to 1.6e-5 and these by
-    1e-13 (tests/test_pose_kernel.py).
+    face on) lose up to 1.6e-5 of a matrix entry on noise-free corners; these are 1e-13
+    off the truth (docs/performance-and-accuracy.md; tests/test_pose_kernel.py holds
+    them to 1e-11 through the camera model).
     """
     dx = obj[1, 0] - obj[0, 0]
     dy = obj[1, 1] - obj[0, 1]

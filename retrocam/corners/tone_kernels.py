@@ -4,7 +4,7 @@ A Kinect V2 IR frame (512x424 GRAY16) becomes 8-bit on every pair. In numpy
 that is a histogram (``np.bincount``, which first widens every pixel to a
 64-bit integer), its cumulative sum, and six passes over the image with a
 temporary array each (to float32, shift, scale, clip, the saturated pixels,
-back to 8 bits): about 0.7 ms a frame, half of it the histogram. Here it is
+back to 8 bits): 0.6-0.9 ms a frame, half of it the histogram. Here it is
 one pass to count and one to map.
 
 The arithmetic is numpy's, in its order and precision (``tests/test_ir_preprocess.py``
