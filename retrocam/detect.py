@@ -37,8 +37,14 @@ from .frames import Frame, Stream
 from .geometry import FloatArray, Transform
 from .ir_preprocess import describe_tone_map, suppress_dots, tone_map
 from .pose_covariance import clipped_near, model_for, with_covariances
-from .pose_solutions import NORMALISED_K, beyond_kernels
+from .pose_solutions import beyond_kernels
 from .pose_solutions import solve as solve_poses
+
+#: The camera matrix the numpy form's IPPE (``estimate_poses``) is given: the corners
+#: are undistorted to normalised coordinates first, so every lens model is solved the
+#: same way (the compiled pose step does the same in ``pose_kernels.solve_detection``).
+NORMALISED_K = np.eye(3)
+NORMALISED_K.setflags(write=False)
 
 
 @dataclass(frozen=True, eq=False)

@@ -37,10 +37,6 @@ from .pose_covariance import _STEEPEST, _WIDTHS, CornerNoiseModel
 #: A pose solution: the pose, its RMS reprojection error (px), its covariance or None.
 Solution = tuple[Transform, float, FloatArray | None]
 
-#: The camera matrix IPPE is given: the corners are undistorted to normalised
-#: coordinates first, so every lens model is solved the same way.
-NORMALISED_K = np.eye(3)
-NORMALISED_K.setflags(write=False)
 _STEEPEST_RO = np.ascontiguousarray(_STEEPEST, dtype=np.float64)
 _WIDTHS_RO = np.ascontiguousarray(_WIDTHS, dtype=np.float64)
 _STEEPEST_RO.setflags(write=False)
