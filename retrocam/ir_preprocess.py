@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, Literal
 
 import cv2
@@ -171,12 +172,21 @@ def _to_u8(unit: NDArray[np.float32], gamma: float) -> NDArray[np.uint8]:
     return (unit * 255.0 + 0.5).astype(np.uint8)
 
 
+@lru_cache(maxsize=8)
+def _ellipse(kernel_px: int) -> NDArray[np.uint8]:
+    """OpenCV's elliptic structuring element of ``kernel_px`` (made once: each OpenCV call
+    gives up the interpreter lock, 50 us of CPU with the pipeline's threads busy)."""
+    shape = (kernel_px, kernel_px)
+    kernel = np.asarray(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, shape), dtype=np.uint8)
+    kernel.setflags(write=False)
+    return kernel
+
+
 def suppress_dots(image: NDArray[np.uint8], kernel_px: int = 3) -> NDArray[np.uint8]:
     """Remove bright dots smaller than ``kernel_px`` (a projector pattern) by grey opening."""
     if kernel_px <= 1:
         return image
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kernel_px, kernel_px))
-    return np.asarray(cv2.morphologyEx(image, cv2.MORPH_OPEN, kernel), dtype=np.uint8)
+    return np.asarray(cv2.morphologyEx(image, cv2.MORPH_OPEN, _ellipse(kernel_px)), dtype=np.uint8)
 
 
 def dot_fraction(image: NDArray[Any], kernel_px: int = 3, threshold: int = 16) -> float:
@@ -190,6 +200,5 @@ def dot_fraction(image: NDArray[Any], kernel_px: int = 3, threshold: int = 16) -
     per-frame emitter state that metadata reports.
     """
     img8 = tone_map(image) if image.dtype != np.uint8 else image
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kernel_px, kernel_px))
-    tophat = cv2.morphologyEx(img8, cv2.MORPH_TOPHAT, kernel)
+    tophat = cv2.morphologyEx(img8, cv2.MORPH_TOPHAT, _ellipse(kernel_px))
     return float(np.count_nonzero(tophat > threshold)) / tophat.size

@@ -26,6 +26,7 @@ from retrocam.backends.replay import ReplayCamera
 from retrocam.cli import main as cli
 from retrocam.corners import (
     aot,
+    cell_kernels,
     edge_kernels,
     fusion_kernels,
     pose_kernels,
@@ -33,7 +34,7 @@ from retrocam.corners import (
     refine,
     tracker_kernels,
 )
-from retrocam.search import roi
+from retrocam.search import roi, track
 from retrocam.stages import se3_filter
 from retrocam.stages.registry import StageConfig, build_stages
 from retrocam.stages.tracker import TrackerOptions
@@ -375,6 +376,37 @@ def test_the_built_tracker_kernels_give_numbas_filter_steps_bit_for_bit(
         for got, want in zip(args, after, strict=True):
             if isinstance(want, np.ndarray):
                 assert got.tobytes() == want.tobytes(), name
+
+
+def test_the_built_cell_kernel_reads_numbas_cells_bit_for_bit(
+    built_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Tracking in place's cell reading (cell_kernels.py) compiled ahead of time: the same
+    means to the last bit and the same answer, for every marker tracked over eight
+    rendered pairs of each sensor."""
+    module = aot.import_from(built_dir)
+    assert module is not None
+    calls: list[tuple[tuple[Any, ...], Any, Any]] = []
+
+    def numba_kernel() -> Callable[..., Any]:
+        def call(gray: Any, quad: Any, modules: int, out: Any) -> Any:
+            ok = cell_kernels.cell_means(gray, quad, modules, out)
+            calls.append(((gray, quad.copy(), modules), ok, out.copy()))
+            return ok
+
+        return call
+
+    monkeypatch.setattr(track, "cell_kernel", numba_kernel)
+    for sensor in ("d435", "kinect2"):
+        proc = processors(sensor)["roi none"]
+        for pair in moving_sequence(sensor, frames=8):
+            proc.process(pair)
+    assert sum(ok for _, ok, _ in calls) >= 20
+    for (gray, quad, modules), ok, want in calls:
+        out = np.full((modules, modules), np.nan)
+        assert module.cell_means(gray, _read_only_copy(quad), modules, out) == ok
+        if ok:
+            assert out.tobytes() == want.tobytes()
 
 
 def _copy_as(a: Any) -> Any:

@@ -271,6 +271,101 @@ def test_cells_off_the_image_are_not_read() -> None:
     assert read_cells(gray, inside + np.array([40.0, 0.0]), 6) is None
 
 
+def _opencv_cells(gray: np.ndarray, quad: np.ndarray, modules: int) -> np.ndarray | None:
+    """The cells read as OpenCV's four calls read them (the form the compiled one replaced):
+    homography, sample points, bilinear remap (to 1/32 px and whole grey levels), means."""
+    n = float(modules)
+    square = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]], dtype=np.float32)
+    offsets = (-0.25, 0.0, 0.25)
+    off = np.array([(dx, dy) for dy in offsets for dx in offsets])
+    centres = np.stack(np.meshgrid(np.arange(modules) + 0.5, np.arange(modules) + 0.5), axis=-1)
+    grid = (centres[:, :, None, :] + off[None, None]).reshape(-1, 1, 2).astype(np.float32)
+    H = cv2.getPerspectiveTransform(square, np.asarray(quad, dtype=np.float32))
+    pts = cv2.perspectiveTransform(grid, H).reshape(modules * modules, 9, 2)
+    h, w = gray.shape
+    if pts.min() < 0.0 or pts[..., 0].max() > w - 1 or pts[..., 1].max() > h - 1:
+        return None
+    values = cv2.remap(gray, pts, None, cv2.INTER_LINEAR)
+    return np.asarray(cv2.reduce(values, 1, cv2.REDUCE_AVG, dtype=cv2.CV_32F)).reshape(
+        modules, modules
+    )
+
+
+def _homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """The 3x3 homography taking the four points ``src`` to ``dst``, in float64 (an 8x8 solve)."""
+    a, b = [], []
+    for (x, y), (u, v) in zip(src, dst, strict=True):
+        a.append([x, y, 1, 0, 0, 0, -u * x, -u * y])
+        a.append([0, 0, 0, x, y, 1, -v * x, -v * y])
+        b += [u, v]
+    return np.append(np.linalg.solve(np.array(a), np.array(b)), 1.0).reshape(3, 3)
+
+
+def test_cells_of_a_plane_are_read_exactly_through_any_perspective() -> None:
+    # Bilinear interpolation of a plane is the plane, so on a ramp image (I = x) every
+    # cell's mean is the mean x of its nine points mapped through the quad's homography:
+    # known to rounding. (OpenCV's form placed points to 1/32 px and rounded each sample
+    # to a whole grey level.)
+    ramp = np.tile(np.arange(240, dtype=np.uint8), (200, 1))
+    square = np.array([[0.0, 0.0], [6.0, 0.0], [6.0, 6.0], [0.0, 6.0]])
+    offsets = (-0.25, 0.0, 0.25)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        quad = np.array([[40.0, 30.0], [180.0, 40.0], [170.0, 170.0], [50.0, 160.0]])
+        quad += rng.uniform(-25.0, 25.0, (4, 2))
+        cells = read_cells(ramp, quad, 6)
+        assert cells is not None
+        H = _homography(square, quad)
+        for r in range(6):
+            for c in range(6):
+                pts = np.array(
+                    [[c + 0.5 + dx, r + 0.5 + dy, 1.0] for dy in offsets for dx in offsets]
+                )
+                mapped = pts @ H.T
+                assert abs(cells[r, c] - float(np.mean(mapped[:, 0] / mapped[:, 2]))) < 1e-9
+    # A quad with no area has no homography: nothing is read.
+    assert (
+        read_cells(ramp, np.array([[10.0, 10.0], [50.0, 10.0], [90.0, 10.0], [30.0, 10.0]]), 6)
+        is None
+    )
+    assert read_cells(ramp, np.full((4, 2), np.nan), 6) is None
+
+
+def test_cells_read_as_opencv_read_them_to_its_rounding(
+    pairs: list[FramePair], detectors: dict[str, MarkerDetector]
+) -> None:
+    # The compiled form against OpenCV's on the sequence's markers, where OpenCV finds
+    # them, and on quads shifted by up to a module: within 0.5 grey levels (OpenCV rounds
+    # each sample to a whole level; a sample on an edge moves by the gradient times its
+    # 1/64 px placement, which the middle half of a cell keeps away from), and the same
+    # verdict for every one.
+    rng = np.random.default_rng(7)
+    compared = verdicts = 0
+    for pair in pairs:
+        for stream, det in detectors.items():
+            frame = pair.ir if stream == "ir" else pair.color
+            gray = det.prepare(frame.image, frame.metadata.get("emitter_on"))
+            corners, ids = det.find_corners(gray)
+            for quad, marker_id in zip(corners, ids.tolist(), strict=True):
+                module = float(np.linalg.norm(quad[1] - quad[0])) / det.modules
+                for shift in (0.0, 0.3, 1.0):
+                    moved = quad + rng.uniform(-shift, shift, (4, 2)) * module
+                    want, got = (
+                        _opencv_cells(gray, moved, det.modules),
+                        read_cells(gray, moved, det.modules),
+                    )
+                    assert (want is None) == (got is None)
+                    if want is None or got is None:
+                        continue
+                    assert np.abs(got - want).max() <= 0.5
+                    expected = det.cells(marker_id)
+                    assert verified(got, expected) == verified(want, expected)
+                    compared += 1
+                    verdicts += verified(got, expected)
+    assert compared >= 60
+    assert 0 < verdicts < compared  # both verdicts were reached
+
+
 def test_only_the_edges_refinement_tracks_in_place(detectors: dict[str, MarkerDetector]) -> None:
     det = detectors["color"]
     assert can_track(det)

@@ -66,6 +66,15 @@ def client(port: int) -> zenoh.Session:
     return open_session(ZenohOptions(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
 
 
+def wait_until(cond: Any, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return bool(cond())
+
+
 @pytest.fixture
 def running() -> Iterator[tuple[Daemon, int, dict[str, list[Any]]]]:
     """A daemon with a live synthetic D435 (emitter) and a looping Kinect replay, on Zenoh."""
@@ -384,6 +393,14 @@ def test_results_nobody_subscribes_to_are_not_serialised(
         assert got == list(range(first, count))
         assert serialised[1:] == got
         sub.undeclare()
+        # Once the subscriber has gone (and Zenoh has said so), nothing is serialised again.
+        quiet, deadline = 0, time.monotonic() + 10.0
+        while quiet < 5 and time.monotonic() < deadline:
+            before = len(serialised)
+            out.write(results[0])
+            quiet = quiet + 1 if len(serialised) == before else 0
+            time.sleep(0.05)
+        assert quiet == 5, "results were still serialised after the subscriber left"
     finally:
         if user is not None:
             user.close()
@@ -424,3 +441,67 @@ def test_a_subscriber_waiting_behind_a_router_gets_the_first_result(
             out.close()
         user.close()
         router.close()
+
+
+def test_a_publishers_matching_follows_subscribers_coming_and_going() -> None:
+    # The outputs read a publisher's matching from a listener instead of asking Zenoh
+    # per message; it must still follow a subscriber that arrives and one that leaves.
+    from retrocam.transport.zenoh_matching import Matching
+
+    port = free_port()
+    session = open_session(ZenohOptions(listen=(f"tcp/127.0.0.1:{port}",), connect=()))
+    user = client(port)
+    try:
+        pub = session.declare_publisher("retrocam/cam/markers")
+        matching = Matching(pub)
+        assert matching.matching is False
+        for _ in range(2):
+            sub = user.declare_subscriber("retrocam/*/markers", lambda s: None)
+            assert wait_until(lambda: matching.matching, 5.0)
+            sub.undeclare()
+            assert wait_until(lambda: not matching.matching, 5.0)
+        # A publisher declared while a subscriber is there matches from the start.
+        sub = user.declare_subscriber("retrocam/**", lambda s: None)
+        assert wait_until(lambda: pub.matching_status.matching, 5.0)
+        late = Matching(session.declare_publisher("retrocam/other/markers"))
+        assert wait_until(lambda: late.matching, 1.0)
+        matching.close()
+        matching.close()  # idempotent
+        late.close()
+        sub.undeclare()
+    finally:
+        user.close()
+        session.close()
+
+
+def test_matching_keeps_a_change_reported_while_the_status_is_read() -> None:
+    # Zenoh calls the listener on a thread of its own; should it report a change while
+    # Matching reads the status at construction, the older answer must not win.
+    from retrocam.transport.zenoh_matching import Matching
+
+    class Status:
+        def __init__(self, matching: bool) -> None:
+            self.matching = matching
+
+    class Publisher:
+        """A publisher whose listener reports a subscriber while the status is read."""
+
+        def declare_matching_listener(self, handler: Any) -> Any:
+            self.handler = handler
+            return self
+
+        @property
+        def matching_status(self) -> Status:
+            self.handler(Status(True))  # the subscriber arrives during the read
+            return Status(False)  # what the read saw just before
+
+        def undeclare(self) -> None:
+            self.undeclared = True
+
+    pub = Publisher()
+    matching = Matching(pub)
+    assert matching.matching is True
+    pub.handler(Status(False))
+    assert matching.matching is False
+    matching.close()
+    assert pub.undeclared

@@ -60,6 +60,7 @@ SOURCES = (
     "fusion_kernels.py",
     "tracker_kernels.py",
     "tone_kernels.py",
+    "cell_kernels.py",
 )
 #: Image type to the exported function's name.
 EXPORTS: dict[np.dtype[Any], str] = {np.dtype(np.uint8): "refine_all_u1"}
@@ -75,6 +76,8 @@ FUSION_EXPORTS = ("fuse_two", "pose_mahalanobis2")
 TRACKER_EXPORTS = ("imm_predict", "imm_innovation", "imm_update", "imm_combine")
 #: The 16-bit IR tone map (tone_kernels.py).
 TONE_EXPORT = "percentile_u16"
+#: A tracked marker's cells read (cell_kernels.py).
+CELLS_EXPORT = "cell_means"
 #: /proc/cpuinfo fields that say which instructions the processor has.
 _CPU_FIELDS = (
     "vendor_id",
@@ -239,6 +242,11 @@ def tone_kernel() -> Callable[..., Any]:
     return _kernel("tone_kernels", TONE_EXPORT)
 
 
+def cell_kernel() -> Callable[..., Any]:
+    """``cell_means`` (cell_kernels.py)."""
+    return _kernel("cell_kernels", CELLS_EXPORT)
+
+
 def tracker_kernels() -> tuple[Callable[..., Any], ...]:
     """The tracker filter's steps (tracker_kernels.py), in ``TRACKER_EXPORTS``' order."""
     return tuple(_kernel("tracker_kernels", name) for name in TRACKER_EXPORTS)
@@ -254,6 +262,7 @@ def build(where: Path | None = None) -> Path:
     from numba import from_dtype, types
     from numba.pycc import CC
 
+    from .cell_kernels import cell_means
     from .edge_kernels import refine_all
     from .fusion_kernels import fuse_two, pose_mahalanobis2
     from .pose_kernels import solve_detection
@@ -308,6 +317,9 @@ def build(where: Path | None = None) -> Path:
         # The signature ir_preprocess.py calls with: the image read-only, the result fresh.
         tone = [ro(types.uint16, 2), f8, f8, i8, rw(types.uint8, 2)]
         cc.export(TONE_EXPORT, types.void(*tone))(percentile_u16.py_func)
+        # The signature search/track.py calls with: image and quad read-only, means fresh.
+        cells = [ro(types.uint8, 2), ro(f8, 2), i8, rw(f8, 2)]
+        cc.export(CELLS_EXPORT, types.boolean(*cells))(cell_means.py_func)
         cc.compile()
         built = _module_path(Path(tmp), name)
         if built is None:

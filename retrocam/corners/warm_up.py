@@ -66,6 +66,7 @@ def warm_up(refinement: bool = True) -> None:
             _warm_fusion_kernels()
             _warm_tracker_kernels()
             _warm_tone_kernel()
+            _warm_cell_kernel()
             _warm_pose = True
         if refinement:
             quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])
@@ -142,6 +143,16 @@ def _warm_tone_kernel() -> None:
     from ..ir_preprocess import tone_map
 
     tone_map(np.arange(64 * 64, dtype=np.uint16).reshape(64, 64))
+
+
+def _warm_cell_kernel() -> None:
+    """Load the cell reading of tracking in place (cell_kernels.py) by the call
+    ``read_cells`` makes (imported here: ``retrocam.search`` sits above this package)."""
+    from ..search.track import read_cells
+
+    read_cells(
+        np.full((32, 32), 128, dtype=np.uint8), np.array([[8.0, 8], [24, 8], [24, 24], [8, 24]]), 6
+    )
 
 
 def _pinhole() -> Any:

@@ -37,6 +37,7 @@ from ..result import PairResult
 from ..ros2.topics import Ros2Topics
 from ..transport.zenoh_config import ZenohOptions
 from ..transport.zenoh_control import ZenohControlServer
+from ..transport.zenoh_matching import Matching
 from ..transport.zenoh_session import open_session
 from .base import Output
 
@@ -61,6 +62,7 @@ class ZenohOutput(Output):
         self.prefix = cfg.prefix.strip("/")
         self.session = open_session(cfg)
         self._publishers: dict[str, Any] = {}
+        self._matching: dict[str, Matching] = {}  # of the keys _put_if_read puts on
         self._server: ZenohControlServer | None = None
         self.ros2: Ros2Topics | None = None
         self._output_frame: str | None = None
@@ -101,7 +103,8 @@ class ZenohOutput(Output):
 
     def _put_if_read(self, key: str, payload: Callable[[], str]) -> None:
         """Put ``payload()`` on ``key`` when a subscriber matches it (Zenoh's matching status,
-        which counts subscribers of this session, of peers and behind a router).
+        which counts subscribers of this session, of peers and behind a router; read from a
+        matching listener, ``transport/zenoh_matching.py``).
 
         A result nobody reads is not serialised: the contract's JSON costs about 1 ms a
         pair, where a robot that only listens to the ROS 2 topics reads none of it. A
@@ -111,11 +114,13 @@ class ZenohOutput(Output):
         reads "not matching" for about a millisecond although the router knows the
         subscriber, and the first result would be lost.
         """
-        pub = self._publishers.get(key)
-        if pub is None:
-            self._publisher(key).put(payload())
-        elif pub.matching_status.matching:
+        matching = self._matching.get(key)
+        if matching is None:
+            pub = self._publisher(key)
+            self._matching[key] = Matching(pub)
             pub.put(payload())
+        elif matching.matching:
+            self._publishers[key].put(payload())
 
     def serve(self, control: Control) -> None:
         """Answer the control queryables from ``control``."""
@@ -170,6 +175,9 @@ class ZenohOutput(Output):
             except Exception:
                 log.debug("zenoh: closing the ROS 2 node failed", exc_info=True)
             self.ros2 = None
+        for matching in self._matching.values():
+            matching.close()
+        self._matching.clear()
         for pub in self._publishers.values():
             try:
                 pub.undeclare()

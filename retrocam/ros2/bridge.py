@@ -19,6 +19,7 @@ import zenoh
 import zenoh.ext
 
 from ..recording.messages import typestore
+from ..transport.zenoh_matching import Matching
 from . import names
 from .qos import DEFAULT_QOS, Qos
 from .rmw_zenoh import type_hash
@@ -52,20 +53,24 @@ class BridgePublisher:
             )
         else:
             self._pub = session.declare_publisher(key, reliability=reliability)
+        self._matching = None if self._advanced else Matching(self._pub)
 
     def publish(self, msg: Any, stamp_ns: int | None = None) -> None:
         """CDR-serialise ``msg`` and put it (``stamp_ns`` has no place in this layout)."""
         self._pub.put(bytes(typestore().serialize_cdr(msg, self.msgtype)))
 
     def has_subscribers(self) -> bool:
-        """Zenoh's matching status; always True for a transient-local publisher's cache."""
-        return True if self._advanced else bool(self._pub.matching_status.matching)
+        """Zenoh's matching status (``Matching``); always True for a transient-local
+        publisher's cache."""
+        return True if self._matching is None else self._matching.matching
 
     def close(self) -> None:
         """Undeclare the publisher (idempotent)."""
         if self.closed:
             return
         self.closed = True
+        if self._matching is not None:
+            self._matching.close()
         try:
             self._pub.undeclare()
         except Exception:

@@ -58,6 +58,7 @@ import zenoh.ext
 
 from ..errors import ConfigError, RetrocamError
 from ..recording.messages import typestore
+from ..transport.zenoh_matching import Matching
 from . import names
 from .qos import DEFAULT_QOS, Qos, qos_keyexpr
 
@@ -208,6 +209,8 @@ class RmwZenohPublisher:
             self._pub = session.declare_publisher(
                 self.key, congestion_control=zenoh.CongestionControl.DROP, reliability=reliability
             )
+        # A transient-local publisher's cache always wants the sample (has_subscribers).
+        self._matching = None if self._advanced else Matching(self._pub)
         # As rmw_zenoh: the publisher first, then the token that announces it.
         self._token = session.liveliness().declare_token(self.token_key)
 
@@ -223,10 +226,9 @@ class RmwZenohPublisher:
             self._pub.put(payload, attachment=att)
 
     def has_subscribers(self) -> bool:
-        """Zenoh's matching status; always True for a transient-local publisher's cache."""
-        if self._advanced:
-            return True
-        return bool(self._pub.matching_status.matching)
+        """Zenoh's matching status (``Matching``); always True for a transient-local
+        publisher's cache."""
+        return True if self._matching is None else self._matching.matching
 
     def close(self) -> None:
         """Undeclare the token, then the publisher (idempotent)."""
@@ -234,6 +236,8 @@ class RmwZenohPublisher:
             if self.closed:
                 return
             self.closed = True
+        if self._matching is not None:
+            self._matching.close()
         for entity in (self._token, self._pub):
             try:
                 entity.undeclare()

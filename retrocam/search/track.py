@@ -63,13 +63,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from functools import lru_cache
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from ..camera_model import CameraModel
+from ..corners.aot import cell_kernel
 from ..detect import MarkerDetector
 from ..geometry import FloatArray
 from .roi import Projected
@@ -91,8 +90,6 @@ SETTLED_PX = 0.05
 SETTLED_PER_MODULE = 0.002
 #: The verified cells' white minus black mean, in grey levels of the prepared image.
 MIN_CONTRAST = 16.0
-#: Where a cell is read, in modules from its centre along each axis (3 x 3 points).
-_OFFSETS = (-0.25, 0.0, 0.25)
 
 
 def can_track(detector: MarkerDetector) -> bool:
@@ -120,35 +117,32 @@ def _gated(p: Projected, modules: int, size: tuple[int, int]) -> bool:
     )
 
 
-@lru_cache(maxsize=4)
-def _grid(modules: int) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """The marker's square in grid coordinates (0..modules) and the sample points,
-    ``(modules * modules * 9, 1, 2)`` as (x, y): nine per cell around its centre, row by
-    row (as ``cv2.perspectiveTransform`` takes them)."""
-    n = float(modules)
-    square = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]], dtype=np.float32)
-    cell = np.arange(modules) + 0.5
-    off = np.array([(dx, dy) for dy in _OFFSETS for dx in _OFFSETS])
-    xy = np.stack(np.meshgrid(cell, cell), axis=-1)  # (rows, cols, 2): x = column
-    points = (xy[:, :, None, :] + off[None, None]).reshape(-1, 1, 2).astype(np.float32)
-    return square, points
-
-
 def read_cells(gray: NDArray[np.uint8], quad: FloatArray, modules: int) -> FloatArray | None:
     """Each cell's mean grey level ``(modules, modules)`` (row 0 along corners 0-1), read
     through the homography of ``quad``; None when a sample point falls off the image.
 
-    OpenCV throughout (homography, points, bilinear remap, means): about 30 us a marker,
-    half of what the same in numpy took."""
-    square, grid = _grid(modules)
-    H = cv2.getPerspectiveTransform(square, np.asarray(quad, dtype=np.float32))
-    pts = cv2.perspectiveTransform(grid, H).reshape(modules * modules, 9, 2)
-    h, w = gray.shape[:2]
-    if pts.min() < 0.0 or pts[..., 0].max() > w - 1 or pts[..., 1].max() > h - 1:
+    One compiled call (``corners/cell_kernels.py``: nine bilinear samples in the middle
+    half of each cell), which keeps the interpreter lock: through OpenCV it took four
+    calls, each giving the lock up (50-80 us of CPU apiece with the pipeline's threads
+    busy)."""
+    flags = gray.flags
+    image = gray if flags.c_contiguous and not flags.writeable else _read_only(gray)
+    corners = np.ascontiguousarray(quad, dtype=np.float64).view()
+    if corners.shape != (4, 2):
+        msg = f"expected a quad of shape (4, 2), got {corners.shape}"
+        raise ValueError(msg)
+    corners.setflags(write=False)
+    out = np.empty((modules, modules))
+    if not cell_kernel()(image, corners, modules, out):
         return None
-    values = cv2.remap(gray, pts, None, cv2.INTER_LINEAR)
-    means = cv2.reduce(values, 1, cv2.REDUCE_AVG, dtype=cv2.CV_32F)
-    return np.asarray(means, dtype=np.float64).reshape(modules, modules)
+    return out
+
+
+def _read_only(gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """``gray`` as the kernel takes it: a read-only, C-ordered view (a copy if need be)."""
+    out = np.ascontiguousarray(gray, dtype=np.uint8).view()
+    out.setflags(write=False)
+    return out
 
 
 def verified(cells: FloatArray, expected: NDArray[np.bool_]) -> bool:
@@ -165,8 +159,11 @@ def verified(cells: FloatArray, expected: NDArray[np.bool_]) -> bool:
 def same_place(quad: FloatArray, other: FloatArray) -> bool:
     """Whether two quads of one id are the same marker: every corner within half the
     marker's side of the other's (two copies of a marker cannot overlap that much)."""
-    side = float(np.linalg.norm(other[1] - other[0]) + np.linalg.norm(other[2] - other[1])) / 2.0
-    return float(np.abs(np.asarray(quad) - other).max()) <= 0.5 * side
+    # On plain floats: called for every pair of predictions, detections and tracked
+    # markers of one id, where numpy's per-call cost was most of it.
+    a, b = np.asarray(quad, dtype=np.float64).reshape(8).tolist(), other.reshape(8).tolist()
+    side = (math.hypot(b[2] - b[0], b[3] - b[1]) + math.hypot(b[4] - b[2], b[5] - b[3])) / 2.0
+    return max(abs(x - y) for x, y in zip(a, b, strict=True)) <= 0.5 * side
 
 
 def track(

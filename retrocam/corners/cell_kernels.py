@@ -1,0 +1,84 @@
+"""A tracked marker's cells read, compiled: ``search/track.read_cells``.
+
+Tracking in place confirms a marker by the grey level of each of its cells at
+the refined corners. Through OpenCV that is four calls (the homography, the
+sample points, a bilinear remap and the means), each about 5 us alone; but
+every OpenCV call lets go of Python's interpreter lock and must take it back,
+and with the pipeline's other threads busy a call then costs 50-80 us of CPU
+(measured in the live two-camera benchmark). Here it is one call that keeps
+the lock, about 3 us for a 4x4 marker.
+
+The arithmetic is plain double precision:
+
+- the square ``(0, 0)``, ``(n, 0)``, ``(n, n)``, ``(0, n)`` of an ``n``-module
+  marker maps to the quad by the homography of the unit square to a
+  quadrilateral in closed form (Heckbert's), which is exact where OpenCV's
+  8x8 solve is exact to rounding;
+- each cell is sampled at nine points, ``(-0.25, 0, 0.25)`` of a module from its
+  centre along each axis, bilinearly between the four pixels around each
+  point. OpenCV's ``remap`` places a point to 1/32 of a pixel and rounds each
+  sample to a whole grey level, so the two differ by up to half a level in a
+  flat cell and by a few levels where a point falls on an edge; the means
+  here are the closer to the image;
+- a cell's value is the mean of its nine samples.
+
+``False`` (nothing read) when a sample point falls outside the pixel centres
+``0 .. w - 1``, ``0 .. h - 1`` or the quad is degenerate (its homography has
+no inverse, or maps a sample point to infinity).
+"""
+
+from __future__ import annotations
+
+import math
+
+from .jit import jit
+
+#: Where a cell is read, in modules from its centre along each axis (3 x 3 points).
+_OFFSET = 0.25
+
+
+@jit
+def cell_means(gray, quad, modules, out):  # type: ignore[no-untyped-def]
+    """``out[r, c]`` (``modules`` x ``modules``): the mean grey level of cell ``(r, c)`` of
+    the marker at ``quad`` (4 x 2, corners in the marker's order, row 0 along corners
+    0-1); True when every sample point lies on the image."""
+    h, w = gray.shape
+    x0, y0 = quad[0, 0], quad[0, 1]
+    x1, y1 = quad[1, 0], quad[1, 1]
+    x2, y2 = quad[2, 0], quad[2, 1]
+    x3, y3 = quad[3, 0], quad[3, 1]
+    sx = x0 - x1 + x2 - x3
+    sy = y0 - y1 + y2 - y3
+    dx1, dx2 = x1 - x2, x3 - x2
+    dy1, dy2 = y1 - y2, y3 - y2
+    den = dx1 * dy2 - dx2 * dy1
+    if den == 0.0 or not math.isfinite(den):
+        return False
+    g = (sx * dy2 - dx2 * sy) / den
+    k = (dx1 * sy - sx * dy1) / den
+    a, b, c = x1 - x0 + g * x1, x3 - x0 + k * x3, x0
+    d, e, f = y1 - y0 + g * y1, y3 - y0 + k * y3, y0
+    n = float(modules)
+    top_x, top_y = w - 1.0, h - 1.0
+    for r in range(modules):
+        for col in range(modules):
+            total = 0.0
+            for i in range(3):
+                v = (r + 0.5 + (i - 1) * _OFFSET) / n
+                for j in range(3):
+                    u = (col + 0.5 + (j - 1) * _OFFSET) / n
+                    z = g * u + k * v + 1.0
+                    if z == 0.0:
+                        return False
+                    px = (a * u + b * v + c) / z
+                    py = (d * u + e * v + f) / z
+                    if not (px >= 0.0 and py >= 0.0 and px <= top_x and py <= top_y):
+                        return False  # also NaN
+                    ix, iy = int(px), int(py)
+                    fx, fy = px - ix, py - iy
+                    jx, jy = min(ix + 1, w - 1), min(iy + 1, h - 1)
+                    upper = (1.0 - fx) * gray[iy, ix] + fx * gray[iy, jx]
+                    lower = (1.0 - fx) * gray[jy, ix] + fx * gray[jy, jx]
+                    total += (1.0 - fy) * upper + fy * lower
+            out[r, col] = total / 9.0
+    return True
