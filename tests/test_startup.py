@@ -402,11 +402,20 @@ def test_the_built_cell_kernel_reads_numbas_cells_bit_for_bit(
         for pair in moving_sequence(sensor, frames=8):
             proc.process(pair)
     assert sum(ok for _, ok, _ in calls) >= 20
+    verdicts = 0
     for (gray, quad, modules), ok, want in calls:
         out = np.full((modules, modules), np.nan)
         assert module.cell_means(gray, _read_only_copy(quad), modules, out) == ok
         if ok:
             assert out.tobytes() == want.tobytes()
+            # and their check against the marker's cells, and against another's
+            means = _read_only_copy(out)
+            for expected in (np.eye(modules, dtype=np.bool_), want > want.mean()):
+                bits = _read_only_copy(expected)
+                match = module.cells_match(means, bits, 16.0)
+                assert match == cell_kernels.cells_match(means, bits, 16.0)
+                verdicts += match
+    assert verdicts >= 10  # the check was passed, not only failed
 
 
 def _copy_as(a: Any) -> Any:

@@ -262,6 +262,30 @@ def test_cells_verify_only_the_marker_they_show() -> None:
     assert not verified(cells[:5, :5], expected)  # another dictionary's size
 
 
+def test_the_compiled_check_gives_numpys_verdicts() -> None:
+    # The check as numpy made it (two masked means, the midpoint, the comparison) against
+    # the compiled one, on random cells around both thresholds: the same verdict for all.
+    def numpy_verified(cells: np.ndarray, expected: np.ndarray) -> bool:
+        if expected.all() or not expected.any():
+            return False
+        white, black = float(cells[expected].mean()), float(cells[~expected].mean())
+        if white - black < 16.0:
+            return False
+        return bool(np.array_equal(cells > 0.5 * (white + black), expected))
+
+    rng = np.random.default_rng(11)
+    passed = 0
+    for _ in range(5000):
+        expected = rng.random((6, 6)) < rng.uniform(0.0, 1.0)
+        contrast = rng.uniform(0.0, 40.0)
+        cells = np.where(expected, 100.0 + contrast, 100.0) + rng.normal(
+            0.0, rng.uniform(0.0, 12.0), (6, 6)
+        )
+        assert verified(cells, expected) == numpy_verified(cells, expected)
+        passed += verified(cells, expected)
+    assert 500 < passed < 4500  # both verdicts, often
+
+
 def test_cells_off_the_image_are_not_read() -> None:
     gray = np.full((100, 100), 128, dtype=np.uint8)
     inside = np.array([[10.0, 10.0], [70.0, 10.0], [70.0, 70.0], [10.0, 70.0]])

@@ -76,8 +76,8 @@ FUSION_EXPORTS = ("fuse_two", "pose_mahalanobis2")
 TRACKER_EXPORTS = ("imm_predict", "imm_innovation", "imm_update", "imm_combine")
 #: The 16-bit IR tone map (tone_kernels.py).
 TONE_EXPORT = "percentile_u16"
-#: A tracked marker's cells read (cell_kernels.py).
-CELLS_EXPORT = "cell_means"
+#: A tracked marker's cells read and checked (cell_kernels.py).
+CELLS_EXPORTS = ("cell_means", "cells_match")
 #: /proc/cpuinfo fields that say which instructions the processor has.
 _CPU_FIELDS = (
     "vendor_id",
@@ -244,7 +244,12 @@ def tone_kernel() -> Callable[..., Any]:
 
 def cell_kernel() -> Callable[..., Any]:
     """``cell_means`` (cell_kernels.py)."""
-    return _kernel("cell_kernels", CELLS_EXPORT)
+    return _kernel("cell_kernels", CELLS_EXPORTS[0])
+
+
+def cells_match_kernel() -> Callable[..., Any]:
+    """``cells_match`` (cell_kernels.py)."""
+    return _kernel("cell_kernels", CELLS_EXPORTS[1])
 
 
 def tracker_kernels() -> tuple[Callable[..., Any], ...]:
@@ -262,7 +267,7 @@ def build(where: Path | None = None) -> Path:
     from numba import from_dtype, types
     from numba.pycc import CC
 
-    from .cell_kernels import cell_means
+    from .cell_kernels import cell_means, cells_match
     from .edge_kernels import refine_all
     from .fusion_kernels import fuse_two, pose_mahalanobis2
     from .pose_kernels import solve_detection
@@ -319,7 +324,9 @@ def build(where: Path | None = None) -> Path:
         cc.export(TONE_EXPORT, types.void(*tone))(percentile_u16.py_func)
         # The signature search/track.py calls with: image and quad read-only, means fresh.
         cells = [ro(types.uint8, 2), ro(f8, 2), i8, rw(f8, 2)]
-        cc.export(CELLS_EXPORT, types.boolean(*cells))(cell_means.py_func)
+        cc.export(CELLS_EXPORTS[0], types.boolean(*cells))(cell_means.py_func)
+        match = [ro(f8, 2), ro(types.boolean, 2), f8]
+        cc.export(CELLS_EXPORTS[1], types.boolean(*match))(cells_match.py_func)
         cc.compile()
         built = _module_path(Path(tmp), name)
         if built is None:

@@ -1,4 +1,5 @@
-"""A tracked marker's cells read, compiled: ``search/track.read_cells``.
+"""A tracked marker's cells read and checked, compiled: ``search/track.read_cells``
+and ``verified``.
 
 Tracking in place confirms a marker by the grey level of each of its cells at
 the refined corners. Through OpenCV that is four calls (the homography, the
@@ -25,6 +26,9 @@ The arithmetic is plain double precision:
 ``False`` (nothing read) when a sample point falls outside the pixel centres
 ``0 .. w - 1``, ``0 .. h - 1`` or the quad is degenerate (its homography has
 no inverse, or maps a sample point to infinity).
+
+``cells_match`` is the check of the means against the marker's cells, which in
+numpy (two masked means and a comparison) took 35 us a marker.
 """
 
 from __future__ import annotations
@@ -81,4 +85,38 @@ def cell_means(gray, quad, modules, out):  # type: ignore[no-untyped-def]
                     lower = (1.0 - fx) * gray[jy, ix] + fx * gray[jy, jx]
                     total += (1.0 - fy) * upper + fy * lower
             out[r, col] = total / 9.0
+    return True
+
+
+@jit
+def cells_match(cells, expected, min_contrast):  # type: ignore[no-untyped-def]
+    """Whether ``cells`` (the means) read as ``expected`` (True: white): the white cells'
+    mean at least ``min_contrast`` above the black cells', and every cell on its side of
+    the midpoint between the two means; False when ``expected`` is all one colour.
+
+    The means are summed in order (numpy's ``mean`` sums in blocks of eight), so they can
+    differ from numpy's in the last bit; only a cell within that of the midpoint, or a
+    contrast of exactly ``min_contrast``, could read otherwise."""
+    rows, cols = cells.shape
+    white = black = 0.0
+    n_white = n_black = 0
+    for r in range(rows):
+        for c in range(cols):
+            if expected[r, c]:
+                white += cells[r, c]
+                n_white += 1
+            else:
+                black += cells[r, c]
+                n_black += 1
+    if n_white == 0 or n_black == 0:
+        return False
+    white /= n_white
+    black /= n_black
+    if not white - black >= min_contrast:  # also NaN
+        return False
+    mid = 0.5 * (white + black)
+    for r in range(rows):
+        for c in range(cols):
+            if (cells[r, c] > mid) != expected[r, c]:
+                return False
     return True

@@ -146,8 +146,8 @@ def _warm_tone_kernel() -> None:
 
 
 def _warm_cell_kernel() -> None:
-    """Load the cell reading of tracking in place (cell_kernels.py) by the call
-    ``read_cells`` makes (imported here: ``retrocam.search`` sits above this package)."""
+    """Load the cell reading and checking of tracking in place (cell_kernels.py) by the
+    calls ``read_cells`` and ``verified`` make (imported here: ``retrocam.search`` sits above this package)."""
     from ..search.track import read_cells
 
     read_cells(

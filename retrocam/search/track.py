@@ -68,7 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..camera_model import CameraModel
-from ..corners.aot import cell_kernel
+from ..corners.aot import cell_kernel, cells_match_kernel
 from ..detect import MarkerDetector
 from ..geometry import FloatArray
 from .roi import Projected
@@ -147,13 +147,15 @@ def _read_only(gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
 
 def verified(cells: FloatArray, expected: NDArray[np.bool_]) -> bool:
     """True when every cell reads as ``expected`` (True: white) at the midpoint of the
-    white and black cells' means, and they differ by ``MIN_CONTRAST`` or more."""
-    if cells.shape != expected.shape or expected.all() or not expected.any():
+    white and black cells' means, and they differ by ``MIN_CONTRAST`` or more (compiled:
+    ``corners/cell_kernels.cells_match``)."""
+    if cells.shape != expected.shape:
         return False
-    white, black = float(cells[expected].mean()), float(cells[~expected].mean())
-    if white - black < MIN_CONTRAST:
-        return False
-    return bool(np.array_equal(cells > 0.5 * (white + black), expected))
+    means = np.ascontiguousarray(cells, dtype=np.float64).view()
+    means.setflags(write=False)
+    bits = np.ascontiguousarray(expected, dtype=np.bool_).view()
+    bits.setflags(write=False)
+    return bool(cells_match_kernel()(means, bits, MIN_CONTRAST))
 
 
 def same_place(quad: FloatArray, other: FloatArray) -> bool:
