@@ -174,8 +174,8 @@ def _to_u8(unit: NDArray[np.float32], gamma: float) -> NDArray[np.uint8]:
 
 @lru_cache(maxsize=8)
 def _ellipse(kernel_px: int) -> NDArray[np.uint8]:
-    """OpenCV's elliptic structuring element of ``kernel_px`` (made once: each OpenCV call
-    gives up the interpreter lock, 50 us of CPU with the pipeline's threads busy)."""
+    """OpenCV's elliptic structuring element of ``kernel_px``, made once (every OpenCV
+    call gives up the interpreter lock, which costs more the busier the other threads)."""
     shape = (kernel_px, kernel_px)
     kernel = np.asarray(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, shape), dtype=np.uint8)
     kernel.setflags(write=False)

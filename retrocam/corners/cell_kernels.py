@@ -2,12 +2,13 @@
 and ``verified``.
 
 Tracking in place confirms a marker by the grey level of each of its cells at
-the refined corners. Through OpenCV that is four calls (the homography, the
-sample points, a bilinear remap and the means), each about 5 us alone; but
-every OpenCV call lets go of Python's interpreter lock and must take it back,
-and with the pipeline's other threads busy a call then costs 50-80 us of CPU
-(measured in the live two-camera benchmark). Here it is one call that keeps
-the lock, about 3 us for a 4x4 marker.
+the refined corners. Through OpenCV that was four calls (the homography, the
+sample points, a bilinear remap and the means), 57 us a marker on one thread,
+and each call gives up Python's interpreter lock and must take it back, which
+costs more the busier the pipeline's other threads are (a lone
+``getPerspectiveTransform`` took 5.5 us, and 100-170 us of CPU with one or two
+threads busy in Python beside it). Here it is one call that keeps the lock: 13
+us a marker.
 
 The arithmetic is plain double precision:
 
@@ -27,8 +28,8 @@ The arithmetic is plain double precision:
 ``0 .. w - 1``, ``0 .. h - 1`` or the quad is degenerate (its homography has
 no inverse, or maps a sample point to infinity).
 
-``cells_match`` is the check of the means against the marker's cells, which in
-numpy (two masked means and a comparison) took 35 us a marker.
+``cells_match`` is the check of the means against the marker's cells: 6 us a
+marker, where numpy's two masked means and comparison took 26 us.
 """
 
 from __future__ import annotations
