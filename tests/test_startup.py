@@ -408,7 +408,7 @@ def test_the_built_cell_kernel_reads_numbas_cells_bit_for_bit(
         assert module.cell_means(gray, _read_only_copy(quad), modules, out) == ok
         if ok:
             assert out.tobytes() == want.tobytes()
-            # and their check against the marker's cells, and against another's
+            # and their check against two patterns: a diagonal, and the means thresholded
             means = _read_only_copy(out)
             for expected in (np.eye(modules, dtype=np.bool_), want > want.mean()):
                 bits = _read_only_copy(expected)

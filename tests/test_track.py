@@ -26,7 +26,13 @@ from retrocam.frames import Frame, FramePair, MarkerTruth
 from retrocam.geometry import Transform
 from retrocam.search import Prediction
 from retrocam.search.stream import StreamCost, search_stream
-from retrocam.search.track import MAX_SIGMA_MODULES, can_track, read_cells, verified
+from retrocam.search.track import (
+    MAX_SIGMA_MODULES,
+    can_track,
+    read_cells,
+    same_place,
+    verified,
+)
 from retrocam.sim.imaging import COLOR_OPTICS, D435_IR_OPTICS, render_color, render_ir
 from retrocam.sim.scene import facing
 from retrocam.sim.sensors import preset
@@ -359,9 +365,10 @@ def test_cells_read_as_opencv_read_them_to_its_rounding(
     pairs: list[FramePair], detectors: dict[str, MarkerDetector]
 ) -> None:
     # The compiled form against OpenCV's on the sequence's markers, where OpenCV finds
-    # them, and on quads shifted by up to a module: within 0.5 grey levels (OpenCV rounds
-    # each sample to a whole level; a sample on an edge moves by the gradient times its
-    # 1/64 px placement, which the middle half of a cell keeps away from), and the same
+    # them, and on quads shifted by up to a module: within 0.6 grey levels (OpenCV rounds
+    # each sample to a whole level, half a level at most in a flat cell; a sample on an
+    # edge moves by the gradient times its 1/64 px placement, which the middle half of a
+    # cell keeps away from: 0.503 the most seen over 60,000 random quads), and the same
     # verdict for every one.
     rng = np.random.default_rng(7)
     compared = verdicts = 0
@@ -381,13 +388,35 @@ def test_cells_read_as_opencv_read_them_to_its_rounding(
                     assert (want is None) == (got is None)
                     if want is None or got is None:
                         continue
-                    assert np.abs(got - want).max() <= 0.5
+                    assert np.abs(got - want).max() <= 0.6
                     expected = det.cells(marker_id)
                     assert verified(got, expected) == verified(want, expected)
                     compared += 1
                     verdicts += verified(got, expected)
     assert compared >= 60
     assert 0 < verdicts < compared  # both verdicts were reached
+
+
+def test_cells_are_read_from_a_grey_image_only() -> None:
+    quad = np.array([[10.0, 10.0], [70.0, 10.0], [70.0, 70.0], [10.0, 70.0]])
+    for image in (np.zeros((100, 100), np.uint16), np.zeros((100, 100, 3), np.uint8)):
+        image.setflags(write=False)
+        with pytest.raises(ValueError, match="2-D uint8"):
+            read_cells(image, quad, 6)
+    cells = np.where(np.eye(6, dtype=bool), 200.0, 30.0)
+    assert verified(cells, np.eye(6, dtype=bool))
+    assert not verified(cells.reshape(36), np.eye(6, dtype=bool).reshape(36))
+    assert not verified(cells[None], np.eye(6, dtype=bool)[None])
+
+
+def test_a_quad_with_a_corner_not_a_number_is_no_place() -> None:
+    quad = np.array([[10.0, 10.0], [70.0, 10.0], [70.0, 70.0], [10.0, 70.0]])
+    assert same_place(quad, quad + 1.0)
+    for k in range(8):
+        odd = quad.copy().reshape(8)
+        odd[k] = np.nan
+        assert not same_place(odd.reshape(4, 2), quad)
+        assert not same_place(quad, odd.reshape(4, 2))
 
 
 def test_only_the_edges_refinement_tracks_in_place(detectors: dict[str, MarkerDetector]) -> None:

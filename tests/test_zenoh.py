@@ -465,10 +465,11 @@ def test_a_publishers_matching_follows_subscribers_coming_and_going() -> None:
         assert wait_until(lambda: pub.matching_status.matching, 5.0)
         late = Matching(session.declare_publisher("retrocam/other/markers"))
         assert wait_until(lambda: late.matching, 1.0)
+        sub.undeclare()
+        assert wait_until(lambda: not late.matching, 5.0)  # it holds its publisher
         matching.close()
         matching.close()  # idempotent
         late.close()
-        sub.undeclare()
     finally:
         user.close()
         session.close()
@@ -505,3 +506,36 @@ def test_matching_keeps_a_change_reported_while_the_status_is_read() -> None:
     assert matching.matching is False
     matching.close()
     assert pub.undeclared
+
+    class Failing(Publisher):
+        """A publisher whose status cannot be read (its session closing meanwhile)."""
+
+        @property
+        def matching_status(self) -> Status:
+            raise RuntimeError("session closed")
+
+    failing = Failing()
+    with pytest.raises(RuntimeError):
+        Matching(failing)
+    assert failing.undeclared  # the listener declared for it is not left behind
+
+
+def test_matching_listeners_start_no_thread_each() -> None:
+    # zenoh-python's default handler runs every listener on a Python thread of its own:
+    # a daemon with hundreds of per-marker topics would carry hundreds of threads.
+    from pathlib import Path
+
+    from retrocam.transport.zenoh_matching import Matching
+
+    def threads() -> int:
+        return len(list(Path("/proc/self/task").iterdir()))
+
+    session = open_session(ZenohOptions(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=()))
+    try:
+        before = threads()
+        held = [Matching(session.declare_publisher(f"retrocam/cam/t{k}")) for k in range(40)]
+        assert threads() - before < 5
+        for m in held:
+            m.close()
+    finally:
+        session.close()

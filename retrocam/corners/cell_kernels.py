@@ -7,8 +7,9 @@ sample points, a bilinear remap and the means), 57 us a marker on one thread,
 and each call gives up Python's interpreter lock and must take it back, which
 costs more the busier the pipeline's other threads are (a lone
 ``getPerspectiveTransform`` took 5.5 us, and 100-170 us of CPU with one or two
-threads busy in Python beside it). Here it is one call that keeps the lock: 13
-us a marker.
+threads busy in Python beside it). Here it is one call, 13 us a marker, which
+keeps the lock in the module built ahead of time (numba's own compilation, the
+fallback without a build, lets it go as every kernel of this package does).
 
 The arithmetic is plain double precision:
 

@@ -147,12 +147,14 @@ def _warm_tone_kernel() -> None:
 
 def _warm_cell_kernel() -> None:
     """Load the cell reading and checking of tracking in place (cell_kernels.py) by the
-    calls ``read_cells`` and ``verified`` make (imported here: ``retrocam.search`` sits above this package)."""
-    from ..search.track import read_cells
+    calls ``read_cells`` and ``verified`` make (imported here: ``retrocam.search`` sits
+    above this package)."""
+    from ..search.track import read_cells, verified
 
-    read_cells(
-        np.full((32, 32), 128, dtype=np.uint8), np.array([[8.0, 8], [24, 8], [24, 24], [8, 24]]), 6
-    )
+    gray = np.full((32, 32), 128, dtype=np.uint8)
+    cells = read_cells(gray, np.array([[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]), 6)
+    if cells is not None:
+        verified(cells, np.eye(6, dtype=np.bool_))
 
 
 def _pinhole() -> Any:

@@ -19,7 +19,7 @@ import zenoh
 import zenoh.ext
 
 from ..recording.messages import typestore
-from ..transport.zenoh_matching import Matching
+from ..transport.zenoh_matching import matching_of
 from . import names
 from .qos import DEFAULT_QOS, Qos
 from .rmw_zenoh import type_hash
@@ -53,7 +53,7 @@ class BridgePublisher:
             )
         else:
             self._pub = session.declare_publisher(key, reliability=reliability)
-        self._matching = None if self._advanced else Matching(self._pub)
+        self._matching = None if self._advanced else matching_of(self._pub)
 
     def publish(self, msg: Any, stamp_ns: int | None = None) -> None:
         """CDR-serialise ``msg`` and put it (``stamp_ns`` has no place in this layout)."""

@@ -58,7 +58,7 @@ import zenoh.ext
 
 from ..errors import ConfigError, RetrocamError
 from ..recording.messages import typestore
-from ..transport.zenoh_matching import Matching
+from ..transport.zenoh_matching import matching_of
 from . import names
 from .qos import DEFAULT_QOS, Qos, qos_keyexpr
 
@@ -210,7 +210,7 @@ class RmwZenohPublisher:
                 self.key, congestion_control=zenoh.CongestionControl.DROP, reliability=reliability
             )
         # A transient-local publisher's cache always wants the sample (has_subscribers).
-        self._matching = None if self._advanced else Matching(self._pub)
+        self._matching = None if self._advanced else matching_of(self._pub)
         # As rmw_zenoh: the publisher first, then the token that announces it.
         self._token = session.liveliness().declare_token(self.token_key)
 

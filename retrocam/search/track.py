@@ -124,6 +124,9 @@ def read_cells(gray: NDArray[np.uint8], quad: FloatArray, modules: int) -> Float
     One compiled call (``corners/cell_kernels.py``: nine bilinear samples in the middle
     half of each cell), which keeps the interpreter lock: 13 us, where OpenCV's four
     calls took 57 us and gave the lock up four times."""
+    if gray.ndim != 2 or gray.dtype != np.uint8:
+        msg = f"cells are read from a 2-D uint8 image, got {gray.dtype} of shape {gray.shape}"
+        raise ValueError(msg)
     flags = gray.flags
     image = gray if flags.c_contiguous and not flags.writeable else _read_only(gray)
     corners = np.ascontiguousarray(quad, dtype=np.float64).view()
@@ -148,7 +151,7 @@ def verified(cells: FloatArray, expected: NDArray[np.bool_]) -> bool:
     """True when every cell reads as ``expected`` (True: white) at the midpoint of the
     white and black cells' means, and they differ by ``MIN_CONTRAST`` or more (compiled:
     ``corners/cell_kernels.cells_match``)."""
-    if cells.shape != expected.shape:
+    if cells.ndim != 2 or cells.shape != expected.shape:
         return False
     means = np.ascontiguousarray(cells, dtype=np.float64).view()
     means.setflags(write=False)
@@ -164,7 +167,8 @@ def same_place(quad: FloatArray, other: FloatArray) -> bool:
     # markers of one id, where numpy's per-call cost was most of it.
     a, b = np.asarray(quad, dtype=np.float64).reshape(8).tolist(), other.reshape(8).tolist()
     side = (math.hypot(b[2] - b[0], b[3] - b[1]) + math.hypot(b[4] - b[2], b[5] - b[3])) / 2.0
-    return max(abs(x - y) for x, y in zip(a, b, strict=True)) <= 0.5 * side
+    limit = 0.5 * side
+    return all(abs(x - y) <= limit for x, y in zip(a, b, strict=True))  # NaN: False
 
 
 def track(
