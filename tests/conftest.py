@@ -10,7 +10,8 @@ from __future__ import annotations
 import os
 import subprocess
 import threading
-from collections.abc import Iterable, Iterator
+import time
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -93,6 +94,17 @@ def open_hardware(backend: str) -> Iterator[Camera]:
 
     with open_url(hardware_urls(backend)[0], name="hw") as cam:
         yield cam
+
+
+def wait_until(cond: Callable[[], object], timeout_s: float = 10.0) -> bool:
+    """Whether ``cond()`` came true within ``timeout_s`` (asked every 20 ms, and once more
+    at the end): for what travels asynchronously, such as Zenoh's declarations."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return bool(cond())
 
 
 def fusing_processor(markers: MarkersConfig | None = None) -> PairProcessor:

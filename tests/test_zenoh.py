@@ -29,7 +29,7 @@ from retrocam.result import PairResult
 from retrocam.ros2 import messages as ros2
 from retrocam.transport.zenoh_config import ZenohOptions
 from retrocam.transport.zenoh_session import open_session
-from tests.conftest import FAKES, REPO, fusing_processor
+from tests.conftest import FAKES, REPO, fusing_processor, wait_until
 
 
 def free_port() -> int:
@@ -64,15 +64,6 @@ def daemon_on_zenoh(cameras: dict[str, Any]) -> Iterator[tuple[Daemon, int]]:
 
 def client(port: int) -> zenoh.Session:
     return open_session(ZenohOptions(listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
-
-
-def wait_until(cond: Any, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return bool(cond())
 
 
 @pytest.fixture

@@ -32,6 +32,7 @@ from retrocam.ros2 import topics as ros2_topics
 from retrocam.ros2.node import open_node
 from retrocam.transport.zenoh_config import ZenohOptions
 from retrocam.transport.zenoh_session import open_session
+from tests.conftest import wait_until
 from tests.ros2.rmw_zenoh_peer import RmwZenohPeer
 from tests.ros2.test_messages import HOST_NS, facing, marker_pose, pair_result
 from tests.ros2.test_topics import free_port, topics
@@ -160,15 +161,6 @@ def _router(port: int) -> Any:
     return open_session(ZenohOptions(mode="router", listen=(f"tcp/127.0.0.1:{port}",), connect=()))
 
 
-def _wait(cond: Any, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return bool(cond())
-
-
 def test_a_restarted_router_finds_the_node_again_for_new_subscribers() -> None:
     router_port, own = free_port(), free_port()
     router = _router(router_port)
@@ -204,7 +196,7 @@ def test_a_restarted_router_finds_the_node_again_for_new_subscribers() -> None:
         # The subscriber from before the restart still gets samples (a direct link, or
         # through the new router).
         before = len(first.samples("/markers"))
-        assert _wait(lambda: len(first.samples("/markers")) > before + 2, 20.0)
+        assert wait_until(lambda: len(first.samples("/markers")) > before + 2, 20.0)
         assert first.problems == [] and second.problems == []
     finally:
         stop.set()
@@ -227,7 +219,7 @@ def test_a_subscriber_that_never_reads_does_not_block_the_publisher() -> None:
         entity = peer.publisher("/big")
         # A subscriber whose callback never returns: its session stops reading the link.
         sub = peer.session.declare_subscriber(entity.data_key, lambda _s: stuck.wait(60))
-        assert _wait(pub.has_subscribers, 10.0)
+        assert wait_until(pub.has_subscribers, 10.0)
         cloud = many_ids(0, 1)
         ms = messages.pair_markers(cloud)
         big = messages.marker_points(ms)
@@ -302,14 +294,14 @@ def test_sighup_brings_the_node_back_and_sigterm_ends_the_daemon(tmp_path: Path)
     )
     peer: RmwZenohPeer | None = None
     try:
-        assert _wait(lambda: not _port_free(port), 60.0), "the daemon never listened"
+        assert wait_until(lambda: not _port_free(port), 60.0), "the daemon never listened"
         peer = RmwZenohPeer([f"tcp/127.0.0.1:{port}"])
         first = peer.subscribe("/front/marker_poses", timeout_s=30.0)
         peer.wait_samples("/front/marker_poses", 3, timeout_s=30.0)
         proc.send_signal(signal.SIGHUP)
         # The reloaded daemon is a new session (new id, new GIDs) on the same port; the
         # subscriber, which follows the key, gets its samples without subscribing again.
-        assert _wait(
+        assert wait_until(
             lambda: any(s.gid != first.gid for s in peer.samples("/front/marker_poses")), 60.0
         ), "no sample from the reloaded daemon"
         zids = {e.zid for e in peer.discover() if e.topic == "/front/marker_poses"}
@@ -323,7 +315,7 @@ def test_sighup_brings_the_node_back_and_sigterm_ends_the_daemon(tmp_path: Path)
         # Measured 0.5 s; 15 s is a loaded machine stopping its camera and closing Zenoh.
         assert time.monotonic() - t0 < 15.0
         assert "Traceback" not in out and "reloaded" in out
-        assert _wait(lambda: not peer.discover(), 10.0), "tokens left behind after the stop"
+        assert wait_until(lambda: not peer.discover(), 10.0), "tokens left behind after the stop"
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -390,7 +382,7 @@ def test_a_second_node_of_the_same_name_is_warned_about(caplog: pytest.LogCaptur
         time.sleep(1.0)  # the first node's token reaches the other session meanwhile
         assert not [r for r in caplog.records if "same name" in r.message]
         second = open_node(b, "rmw_zenoh", namespace="/robot1", name="retrocam")
-        assert _wait(lambda: any("same name" in r.message for r in caplog.records), 5.0)
+        assert wait_until(lambda: any("same name" in r.message for r in caplog.records), 5.0)
         (warning,) = [r for r in caplog.records if "same name" in r.message]
         assert "/robot1/retrocam" in warning.message and "node_name" in warning.message
         for n in (first, other, second):
@@ -447,7 +439,7 @@ def test_a_redeclared_marker_topic_is_a_new_publisher_to_rmw_zenoh(
         t.write(many_ids(1, 1))  # id 1 takes the place of id 0
         now[0] += ros2_topics.MARKER_TOPIC_IDLE_S + 1
         t.write(many_ids(0, 1))  # id 0 returns: declared again
-        assert _wait(lambda: len(peer.samples("/front/marker_0/pose")) >= 4, 10.0)
+        assert wait_until(lambda: len(peer.samples("/front/marker_0/pose")) >= 4, 10.0)
         got = peer.samples("/front/marker_0/pose")
         assert len({s.gid for s in got}) == 2 and got[-1].seq == 1
         peer.check_sequence("/front/marker_0/pose")
@@ -469,7 +461,7 @@ def test_two_nodes_on_one_session_number_their_entities_with_one_counter() -> No
         a.publisher("/a", messages.POSE_ARRAY)
         b = open_node(session, "rmw_zenoh", name="retrocam")  # a namesake on the same session
         b.publisher("/b", messages.POSE_ARRAY)
-        assert _wait(lambda: len(peer.discover()) == 4, 10.0)
+        assert wait_until(lambda: len(peer.discover()) == 4, 10.0)
         ids = sorted((e.node_id, e.entity_id) for e in peer.entities)
         assert len({e.entity_id for e in peer.entities}) == 4, ids
         assert len({e.node_id for e in peer.entities if e.kind == "NN"}) == 2, ids

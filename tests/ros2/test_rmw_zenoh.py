@@ -29,7 +29,7 @@ from retrocam.ros2.qos import qos_keyexpr
 from retrocam.ros2.rmw_zenoh import node_token, publisher_token
 from retrocam.transport.zenoh_config import ZenohOptions
 from retrocam.transport.zenoh_session import open_session
-from tests.conftest import REPO
+from tests.conftest import REPO, wait_until
 from tests.ros2.rmw_zenoh_peer import RmwZenohPeer
 
 POSES = "geometry_msgs/msg/PoseArray"
@@ -110,15 +110,6 @@ def peer_factory() -> Iterator[Any]:
     yield make
     for p in peers:
         p.close()
-
-
-def wait_until(cond: Any, timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 # -- the grammar, against the examples of rmw_zenoh's design document ----------------------
