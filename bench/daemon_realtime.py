@@ -57,6 +57,7 @@ from retrocam.daemon import Daemon
 from retrocam.outputs.zenoh import ZenohOutput
 from retrocam.recording import RecordingWriter, WriterOptions
 from retrocam.result import PairResult, StageTimes
+from retrocam.ros2.domain import resolve_domain_id
 from retrocam.transport.zenoh_config import ZenohOptions
 
 
@@ -89,14 +90,25 @@ class TimedZenoh(ZenohOutput):
     reads the JSON keys (``<prefix>/**``), as a user's would (``unread`` undeclares
     it). It is declared on the output's own session: its samples are delivered within
     the process, not sent over loopback. No ROS 2 topic has a subscriber, so no ROS 2
-    message is built.
+    message is built, unless ``ros2_read``: then a second subscriber reads every ROS 2
+    topic of the domain (rmw_zenoh's data keys, ``<domain>/**``), as RViz and a
+    robot's nodes together would.
     """
 
-    def __init__(self, options: ZenohOptions, unread: bool = False) -> None:
+    def __init__(
+        self, options: ZenohOptions, unread: bool = False, ros2_read: bool = False
+    ) -> None:
         super().__init__(options)
         self.reader = self.session.declare_subscriber(f"{self.prefix}/**", lambda sample: None)
         if unread:
             self.reader.undeclare()
+        self.ros2_reader = (
+            self.session.declare_subscriber(
+                f"{resolve_domain_id(options.domain_id)}/**", lambda sample: None
+            )
+            if ros2_read
+            else None
+        )
         self.ms: dict[str, list[float]] = {}
         self.times: dict[str, list[StageTimes]] = {}
 

@@ -22,7 +22,8 @@ daemon's process, not in processes of their own.
 
 From there on everything is what runs on a robot: the backend, the daemon,
 detection, fusion, the tracker and the Zenoh output (to a subscriber in the
-same process; ``--unread``: none), with the daemon's defaults.
+same process; ``--unread``: none; ``--ros2``: every ROS 2 topic as well, as RViz
+and a robot's nodes would read them), with the daemon's defaults.
 
 It prints the pairs in and dropped, the latency from a pair's submission to
 its Zenoh put returning, the mean of every ``StageTimes`` step (each per
@@ -46,7 +47,7 @@ markers move on without a jump and turn round at each end, as markers in
 front of a robot do.
 
     python -m bench.live_camera [--camera d435|kinect2 [d435|kinect2]] [--seconds 20]
-        [--warmup 5] [--search roi|full] [--unread] [--renders 4] [--back-and-forth]
+        [--warmup 5] [--search roi|full] [--unread] [--ros2] [--renders 4] [--back-and-forth]
 """
 
 from __future__ import annotations
@@ -126,6 +127,11 @@ def main() -> None:
         "--unread",
         action="store_true",
         help="no subscriber to the JSON keys (the output then serialises only each key's first)",
+    )
+    ap.add_argument(
+        "--ros2",
+        action="store_true",
+        help="a subscriber to every ROS 2 topic too (the output then builds every message)",
     )
     ap.add_argument(
         "--renders", type=int, default=4, help="rendered pairs the stand-ins cycle through"
@@ -251,7 +257,9 @@ def run(args: argparse.Namespace, sources: list[Source]) -> None:
         "bench",
         Path.cwd(),
     )
-    latency = TimedZenoh(ZenohOptions(listen=("tcp/127.0.0.1:0",)), unread=args.unread)
+    latency = TimedZenoh(
+        ZenohOptions(listen=("tcp/127.0.0.1:0",)), unread=args.unread, ros2_read=args.ros2
+    )
     daemon = Daemon(cfg, outputs=[latency], cameras={s.name: s.camera for s in sources})
     t = threading.Thread(target=daemon.run, daemon=True)
     t.start()
