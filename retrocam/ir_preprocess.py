@@ -127,10 +127,9 @@ def _percentile_u16(image: NDArray[np.uint16], cfg: ToneMapConfig) -> NDArray[np
     """The ``percentile`` method on a 16-bit image at gamma 1, by the compiled kernel
     (``corners/tone_kernels.py``): the numpy form's numbers in one pass to count and
     one to map (imported here: the kernels' package is not needed to import this one)."""
-    from .corners.aot import tone_kernel
+    from .corners.aot import read_only, tone_kernel
 
-    src = np.ascontiguousarray(image).view()
-    src.setflags(write=False)
+    src = read_only(image, np.uint16)
     out = np.empty(src.shape, np.uint8)
     # Any saturation value above 65535 saturates nothing (and fits the kernel's integer);
     # one given in code as a float saturates the whole values at or above it.

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .camera_model import CameraModel
-from .corners.aot import pose_kernel
+from .corners.aot import pose_kernel, read_only
 from .corners.lens import Lens
 from .corners.pose_layout import (
     COV_OK,
@@ -68,13 +68,6 @@ def _params(model: CornerNoiseModel, clipped: bool) -> NDArray[np.float64]:
     return p
 
 
-def _read_only(a: NDArray[np.generic]) -> NDArray[np.generic]:
-    """A read-only C-contiguous view of ``a``: the kernel's one signature takes its inputs so."""
-    out = np.ascontiguousarray(a).view()
-    out.setflags(write=False)
-    return out
-
-
 def beyond_kernels(camera: CameraModel) -> bool:
     """Whether ``camera``'s lens has coefficients the kernels do not model (beyond 8)."""
     return len(camera.D) > 8 and bool(np.any(camera.D[8:]))
@@ -103,15 +96,23 @@ def solve(
     if gray.dtype != np.uint8 or gray.ndim != 2:
         msg = f"the pose step reads an 8-bit grey image, got {gray.dtype} {gray.shape}"
         raise ValueError(msg)
-    obj = _read_only(np.asarray(object_points, dtype=np.float64).reshape(4, 3))
-    corners = _read_only(np.asarray(corners_px, dtype=np.float64).reshape(4, 2))
+    obj = read_only(np.reshape(object_points, (4, 3)), np.float64)
+    corners = read_only(np.reshape(corners_px, (4, 2)), np.float64)
     lens = Lens.of(camera)
     R = np.empty((2, 3, 3))
     t = np.empty((2, 3))
     reproj = np.empty(2)
     cov = np.empty((2, 6, 6))
     norm = np.empty((4, 2))
-    inputs = (_read_only(gray), corners, obj, lens.K, lens.D, lens.code, _params(model, clipped))
+    inputs = (
+        read_only(gray, np.uint8),
+        corners,
+        obj,
+        lens.K,
+        lens.D,
+        lens.code,
+        _params(model, clipped),
+    )
     kernel = pose_kernel()
     flags = kernel(*inputs, _STEEPEST_RO, _WIDTHS_RO, norm, 0, R, t, reproj, cov)
     if flags & UNDISTORT_FAILED:

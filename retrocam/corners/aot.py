@@ -210,6 +210,16 @@ def pose_kernel() -> Callable[..., Any]:
     return _kernel("pose_kernels", POSE_EXPORT)
 
 
+def read_only(a: Any, dtype: Any) -> NDArray[Any]:
+    """``a`` as the built module takes an array: a read-only, C-ordered view of ``dtype``
+    (a copy only where ``a`` is not already that). The module reads whatever it is given
+    as its signature's type and layout, so every wrapper passes its arrays through this
+    (or ``kernel_input``)."""
+    out = np.ascontiguousarray(a, dtype=dtype).view()
+    out.setflags(write=False)
+    return out
+
+
 def kernel_input(a: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
     """``a`` as the compiled kernels take an input: a read-only, C-ordered float64 view of
     exactly ``shape``. The built module reads whatever it is given as that (a Fortran-
@@ -219,11 +229,10 @@ def kernel_input(a: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
     Raises:
         ValueError: ``a`` is not of ``shape``.
     """
-    out = np.ascontiguousarray(a, dtype=np.float64).view()
+    out = read_only(a, np.float64)
     if out.shape != shape:
         msg = f"expected an array of shape {shape}, got {out.shape}"
         raise ValueError(msg)
-    out.setflags(write=False)
     return out
 
 

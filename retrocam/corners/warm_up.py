@@ -7,7 +7,8 @@ circle.
 What it loads: each compiled entry point by the call the pipeline makes to it
 (the corner refinement's ``refine_all``, once per image type, the pose step,
 the predictions' projection, the fusion of two poses, the tracker filter's
-steps and the 16-bit IR tone map; the helpers they call are inlined into them by numba).
+steps, the 16-bit IR tone map and tracking's cell reading and check; the helpers
+they call are inlined into them by numba).
 
 numba keeps one cached machine-code object per *signature*, and a signature
 includes each array's read-only flag: a decoded JPEG is writable, an

@@ -120,7 +120,7 @@ class ZenohOutput(Output):
             self._matching[key] = Matching(pub)
             pub.put(payload())
         elif matching.matching:
-            self._publishers[key].put(payload())
+            matching.publisher.put(payload())
 
     def serve(self, control: Control) -> None:
         """Answer the control queryables from ``control``."""

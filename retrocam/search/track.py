@@ -68,7 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..camera_model import CameraModel
-from ..corners.aot import cell_kernel, cells_match_kernel
+from ..corners.aot import cell_kernel, cells_match_kernel, kernel_input, read_only
 from ..detect import MarkerDetector
 from ..geometry import FloatArray
 from .roi import Projected
@@ -127,23 +127,9 @@ def read_cells(gray: NDArray[np.uint8], quad: FloatArray, modules: int) -> Float
     if gray.ndim != 2 or gray.dtype != np.uint8:
         msg = f"cells are read from a 2-D uint8 image, got {gray.dtype} of shape {gray.shape}"
         raise ValueError(msg)
-    flags = gray.flags
-    image = gray if flags.c_contiguous and not flags.writeable else _read_only(gray)
-    corners = np.ascontiguousarray(quad, dtype=np.float64).view()
-    if corners.shape != (4, 2):
-        msg = f"expected a quad of shape (4, 2), got {corners.shape}"
-        raise ValueError(msg)
-    corners.setflags(write=False)
     out = np.empty((modules, modules))
-    if not cell_kernel()(image, corners, modules, out):
+    if not cell_kernel()(read_only(gray, np.uint8), kernel_input(quad, (4, 2)), modules, out):
         return None
-    return out
-
-
-def _read_only(gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
-    """``gray`` as the kernel takes it: a read-only, C-ordered view (a copy if need be)."""
-    out = np.ascontiguousarray(gray, dtype=np.uint8).view()
-    out.setflags(write=False)
     return out
 
 
@@ -153,10 +139,7 @@ def verified(cells: FloatArray, expected: NDArray[np.bool_]) -> bool:
     ``corners/cell_kernels.cells_match``)."""
     if cells.ndim != 2 or cells.shape != expected.shape:
         return False
-    means = np.ascontiguousarray(cells, dtype=np.float64).view()
-    means.setflags(write=False)
-    bits = np.ascontiguousarray(expected, dtype=np.bool_).view()
-    bits.setflags(write=False)
+    means, bits = read_only(cells, np.float64), read_only(expected, np.bool_)
     return bool(cells_match_kernel()(means, bits, MIN_CONTRAST))
 
 

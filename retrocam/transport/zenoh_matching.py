@@ -45,12 +45,13 @@ def _handler(changed: Any) -> Any:
 
 
 class Matching:
-    """``matching``: whether ``publisher`` has a matching subscriber (see the module docstring)."""
+    """``matching``: whether ``publisher`` (held as ``publisher``) has a matching subscriber
+    (see the module docstring)."""
 
     def __init__(self, publisher: Any) -> None:
         self._lock = threading.Lock()
         self._matching: bool | None = None
-        self._publisher = publisher
+        self.publisher = publisher
         self._listener = publisher.declare_matching_listener(_handler(self._changed))
         try:
             now = bool(publisher.matching_status.matching)
