@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from .camera_model import CameraModel
 from .geometry import Transform
+from .small_arrays import norm
 
 Stream = Literal["color", "ir"]
 
@@ -117,7 +118,7 @@ class MarkerTruth:
     @property
     def distance_m(self) -> float:
         """Distance from the colour camera's optical centre to the marker centre."""
-        return float(np.linalg.norm(self.T_color_marker.t))
+        return norm(self.T_color_marker.t)
 
 
 @dataclass(frozen=True, eq=False)

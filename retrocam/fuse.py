@@ -66,6 +66,7 @@ from .pose_fusion import (
     mahalanobis2_two,
 )
 from .schema import check, in_range, non_negative, positive
+from .small_arrays import norm
 
 Weights = Literal["covariance", "uncertainty", "equal"]
 
@@ -260,7 +261,7 @@ class MarkerPose:
     @property
     def distance_m(self) -> float:
         """Distance from the colour camera to the marker centre."""
-        return float(np.linalg.norm(self.T_color_marker.t))
+        return norm(self.T_color_marker.t)
 
 
 def weight_of(side_px: float, reproj_px: float, cfg: FusionConfig) -> float:
@@ -350,7 +351,7 @@ def _pair_up(
         a, b = color[i].best, ir[j].best
         if a is None or b is None:
             return math.inf
-        return float(np.linalg.norm(a.T_cam_marker.t - (T_color_ir @ b.T_cam_marker).t))
+        return norm(a.T_cam_marker.t - (T_color_ir @ b.T_cam_marker).t)
 
     matched = assign_by_id([a.id for a in color], [b.id for b in ir], cost)
     pairs: list[tuple[Detection | None, Detection | None]] = [
@@ -433,7 +434,7 @@ def _fuse_both(a: Detection, b: Detection, T_color_ir: Transform, cfg: FusionCon
 
 
 def _beyond_limits(pa: StreamPose, pb: StreamPose, agreement_deg: float, cfg: FusionConfig) -> bool:
-    gap_m = float(np.linalg.norm(pa.T_color_marker.t - pb.T_color_marker.t))
+    gap_m = norm(pa.T_color_marker.t - pb.T_color_marker.t)
     return agreement_deg > cfg.max_disagreement_deg or gap_m > cfg.max_disagreement_m
 
 

@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .small_arrays import norm
+
 FloatArray = NDArray[np.float64]
 
 
@@ -130,7 +132,7 @@ def matrix_from_quat(q: ArrayLike) -> FloatArray:
 def normalize_quat(q: ArrayLike) -> FloatArray:
     """``q`` scaled to unit length; raises ``ValueError`` for a zero quaternion."""
     v = np.asarray(q, dtype=np.float64).reshape(4)
-    n = float(np.linalg.norm(v))
+    n = norm(v)
     if not np.isfinite(n) or n < 1e-12:
         msg = f"not a rotation quaternion: {v.tolist()}"
         raise ValueError(msg)
@@ -154,9 +156,9 @@ def canonical_quat(q: ArrayLike) -> FloatArray:
 def quat_angle(q1: ArrayLike, q2: ArrayLike) -> float:
     """Angle in radians of the rotation between two quaternions, in ``[0, pi]``."""
     a, b = normalize_quat(q1), normalize_quat(q2)
-    d = abs(float(np.dot(a, b)))
+    d = abs(float(a @ b))
     # |a - b| or |a + b| (whichever is shorter) is 2 sin(angle / 4): precise near zero.
-    chord = min(float(np.linalg.norm(a - b)), float(np.linalg.norm(a + b)))
+    chord = min(norm(a - b), norm(a + b))
     return 4.0 * float(np.arcsin(min(1.0, chord / 2.0))) if d > 0.9 else 2.0 * float(np.arccos(d))
 
 
@@ -169,7 +171,7 @@ def rotation_angle(R1: ArrayLike, R2: ArrayLike) -> float:
     """
     r = np.asarray(R1, dtype=np.float64).T @ np.asarray(R2, dtype=np.float64)
     cos = (float(np.trace(r)) - 1.0) / 2.0
-    sin = float(np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])) / 2.0
+    sin = math.hypot(r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]) / 2.0
     return float(np.arctan2(sin, cos))
 
 
@@ -329,8 +331,7 @@ class Transform:
     ) -> bool:
         """True when translations differ by at most ``atol_m`` and rotations by ``atol_rad``."""
         return bool(
-            np.linalg.norm(self.t - other.t) <= atol_m
-            and rotation_angle(self.R, other.R) <= atol_rad
+            norm(self.t - other.t) <= atol_m and rotation_angle(self.R, other.R) <= atol_rad
         )
 
     def __repr__(self) -> str:

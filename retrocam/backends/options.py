@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from ..geometry import Transform
+from ..small_arrays import norm
 
 
 @dataclass(frozen=True)
@@ -22,7 +21,7 @@ class TransformOptions:
     )
 
     def __post_init__(self) -> None:
-        if float(np.linalg.norm(self.rotation)) < 1e-9:
+        if norm(self.rotation) < 1e-9:
             msg = "rotation: not a quaternion (all zero)"
             raise ValueError(msg)
 

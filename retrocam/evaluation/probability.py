@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..geometry import Transform, rotation_angle
+from ..small_arrays import norm
 
 STREAMS = ("rgb", "ir", "fused")
 
@@ -54,7 +55,7 @@ class _Bin:
 
 def _errors(pose: Transform, truth: Transform) -> tuple[float, float]:
     """Translation error (m) and rotation error (degrees) of ``pose``."""
-    return float(np.linalg.norm(pose.t - truth.t)), math.degrees(rotation_angle(pose.R, truth.R))
+    return norm(pose.t - truth.t), math.degrees(rotation_angle(pose.R, truth.R))
 
 
 def _rms(values: Sequence[float]) -> float:

@@ -17,6 +17,7 @@ from ..frames import FramePair
 from ..pipeline import PairProcessor
 from ..result import PairResult
 from ..search.options import SearchConfig
+from ..small_arrays import norm
 from .distance import interpolate, load_csv
 from .probability import FrameOutcome
 
@@ -125,7 +126,7 @@ def with_distances(
     else:  # estimated from the fused poses
         known = [(o.stamp_ns, p) for o in outcomes if (p := o.poses.get("fused")) is not None]
         kt = np.array([k[0] for k in known], dtype=np.float64)
-        kd = np.array([float(np.linalg.norm(k[1].t)) for k in known], dtype=np.float64)
+        kd = np.array([norm(k[1].t) for k in known], dtype=np.float64)
         dists = interpolate(stamps, kt, kd)
     return [replace(o, distance_m=d) for o, d in zip(outcomes, dists, strict=True)]
 

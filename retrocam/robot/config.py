@@ -16,11 +16,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from ..frame_ids import frame_id_problem
 from ..geometry import Transform
 from ..schema import check, in_range
+from ..small_arrays import norm
 
 #: How far from 1 a configured quaternion's length may be (rounded decimals in a file).
 UNIT_QUAT_TOLERANCE = 1e-3
@@ -92,9 +91,11 @@ class Pose:
         if self.rpy is not None and self.q is not None:
             msg = "give the rotation as rpy or as q, not both"
             raise ValueError(msg)
-        if self.q is not None and abs(float(np.linalg.norm(self.q)) - 1.0) > UNIT_QUAT_TOLERANCE:
-            norm = float(np.linalg.norm(self.q))
-            msg = f"q: a rotation is a unit quaternion [x, y, z, w]; this one has length {norm:.4g}"
+        if self.q is not None and abs(norm(self.q) - 1.0) > UNIT_QUAT_TOLERANCE:
+            length = norm(self.q)
+            msg = (
+                f"q: a rotation is a unit quaternion [x, y, z, w]; this one has length {length:.4g}"
+            )
             raise ValueError(msg)
 
     @property

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from ..geometry import FloatArray, Transform
+from ..small_arrays import norm
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,7 +63,7 @@ class RobotMarker:
     @property
     def distance_m(self) -> float:
         """Distance from the output frame's origin to the marker centre."""
-        return float(np.linalg.norm(self.T_frame_marker.t))
+        return norm(self.T_frame_marker.t)
 
 
 @dataclass(frozen=True, eq=False)

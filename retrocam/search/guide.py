@@ -40,6 +40,7 @@ from ..detect import Detection, MarkerDetector
 from ..frames import FramePair
 from ..fuse import MarkerPose
 from ..geometry import FloatArray, Transform
+from ..small_arrays import norm
 from .options import SearchConfig
 from .predict import Prediction, Predictor
 from .stream import StreamCost, search_stream
@@ -109,7 +110,7 @@ def _unguided(
             at.append((T_color_ir @ det.best.T_cam_marker).t)
 
     def cost(i: int, j: int) -> float:
-        return float(np.linalg.norm(preds[j].T_color_marker.t - at[i]))
+        return norm(preds[j].T_color_marker.t - at[i])
 
     matched = assign_by_id(ids, [p.id for p in preds], cost)
     taken = {j for j in matched if j is not None}

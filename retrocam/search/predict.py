@@ -84,6 +84,7 @@ import numpy as np
 
 from ..assignment import assign
 from ..geometry import FloatArray, Transform
+from ..small_arrays import norm
 from ..stages.se3_filter import so3_exp, so3_log
 
 #: Observations kept per marker: enough for two workers finishing out of order.
@@ -238,7 +239,7 @@ class Predictor:
         offsets = {}
         for name, T_stream in streams.items():
             offset = T.inverse() @ T_stream
-            if np.linalg.norm(so3_log(offset.R)) <= _MAX_OFFSET_RAD:
+            if norm(so3_log(offset.R)) <= _MAX_OFFSET_RAD:
                 offsets[name] = offset
         obs = _Observation(int(stamp_ns), T, c, size, offsets)
         history.append(replace(obs, miss=_missed(history, obs)))
@@ -322,7 +323,7 @@ def _copies(
     if len(poses) == 1 and len(histories) <= 1:
         return [0]
     at = [where(k) for k in range(len(histories))]
-    matched = assign([[float(np.linalg.norm(T.t - a)) for a in at] for T in poses])
+    matched = assign([[norm(T.t - a) for a in at] for T in poses])
     out = []
     new = len(histories)
     for k in matched:
@@ -346,6 +347,6 @@ def _missed(history: Iterable[_Observation], obs: _Observation) -> tuple[float, 
     R = so3_exp(so3_log(ref.T.R @ other.T.R.T) * (dt / span)) @ ref.T.R
     scale = 2.0 / (dt * (dt + span))
     return (
-        float(np.linalg.norm(obs.T.t - t)) * scale,
-        float(np.linalg.norm(so3_log(obs.T.R @ R.T))) * scale,
+        norm(obs.T.t - t) * scale,
+        norm(so3_log(obs.T.R @ R.T)) * scale,
     )

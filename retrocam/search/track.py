@@ -71,6 +71,7 @@ from ..camera_model import CameraModel
 from ..corners.aot import cell_kernel, cells_match_kernel, kernel_input, read_only
 from ..detect import MarkerDetector
 from ..geometry import FloatArray
+from ..small_arrays import rows
 from .roi import Projected
 
 #: A marker is tracked only if three sigmas of its predicted corners lie within this
@@ -176,12 +177,15 @@ def track(
     ok = (moved > 0.0) & (moved <= MAX_MOVE_MODULES * module)  # 0: the refinement failed
     # A start far enough off leaves the refinement short of the edges (under blur by
     # tenths of a pixel): refined again, such a marker is taken only if it then settles.
-    again = np.flatnonzero(ok & (moved > SETTLE_PX))
-    if len(again):
-        more = detector.refine(image, gray, quads[again], ids[again], camera, iterations=1)
-        step = np.abs(more - quads[again]).max(axis=(1, 2))
+    # Rows by number, not ``quads[again]``: see ``small_arrays``.
+    again = np.flatnonzero(ok & (moved > SETTLE_PX)).tolist()
+    if again:
+        first = rows(quads, again)
+        more = detector.refine(image, gray, first, ids[again], camera, iterations=1)
+        step = np.abs(more - first).max(axis=(1, 2))
         ok[again] = (step > 0.0) & (step <= SETTLED_PX + SETTLED_PER_MODULE * module[again])
-        quads[again] = more
+        for j, k in enumerate(again):
+            quads[k] = more[j]
     keep: list[int] = []
     # The tighter prediction first; a marker predicted twice (``guide: ir_first`` predicts
     # each of an IR detection's pose candidates) is taken once, a second copy of its id
@@ -192,4 +196,4 @@ def track(
         cells = read_cells(gray, quads[k], modules)
         if cells is not None and verified(cells, detector.cells(tries[k].id)):
             keep.append(k)
-    return quads[keep], ids[keep]
+    return rows(quads, keep), ids[keep]

@@ -74,6 +74,7 @@ from ..fuse import MarkerPose, StreamPose, TrackInfo, TrackState
 from ..geometry import FloatArray, Transform
 from ..result import PairResult
 from ..schema import check, in_range, positive
+from ..small_arrays import norm
 from ..stats import chi2_quantile
 from .se3_filter import ImmPoseFilter
 
@@ -173,7 +174,7 @@ def fallback_cov(
     """The fallback measurement covariance of one stream's pose; see the module docstring."""
     s = max(side_px, 1.0)
     sigma = math.hypot(reproj_px, corner_px)
-    d = max(float(np.linalg.norm(T.t)), 1e-3)
+    d = max(norm(T.t), 1e-3)
     cov = np.zeros((6, 6))
     cov[:3, :3] = _isotropic_about(T.t, sigma * d / s, sigma * size_m / s)
     spin = 2.0 * sigma / s
@@ -425,7 +426,7 @@ def _nearest_tracks(
         f = t.filter
         dt = min(max(0.0, (stamp_ns - f.stamp_ns) / 1e9), max_dt_s)
         at.append(f.t + f.mu[1] * dt * f.vs[1])
-    matched = assign([[float(np.linalg.norm(p - a)) for a in at] for p in positions])
+    matched = assign([[norm(p - a) for a in at] for p in positions])
     return [None if k is None else tracks[k] for k in matched]
 
 
@@ -448,6 +449,6 @@ def _twins(measured: list[tuple[FloatArray, _Track]], side_m: float) -> list[_Tr
     number is no one's twin."""
     keep: list[tuple[FloatArray, _Track]] = []
     for at, t in sorted(measured, key=lambda pair: -pair[1].updates):
-        if all(not float(np.linalg.norm(at - k_at)) < side_m / 2.0 for k_at, _ in keep):
+        if all(not norm(at - k_at) < side_m / 2.0 for k_at, _ in keep):
             keep.append((at, t))
     return [t for _, t in keep]

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from ..geometry import FloatArray, Transform
+from ..small_arrays import norm
 
 if TYPE_CHECKING:
     from ..camera_model import CameraModel
@@ -183,7 +184,7 @@ def image_overlay(result: PairResult, stream: Stream) -> ImageOverlay:
             sources = tuple(marker.sources)
             T = marker.T_color_marker
             if np.all(np.isfinite(T.t)):
-                distance = float(np.linalg.norm(T.t))
+                distance = norm(T.t)
             size = _size_of(marker)
             if size is not None and model is not None:
                 axes = project_axes(T_stream_color @ T, size, model)
