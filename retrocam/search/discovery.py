@@ -70,7 +70,10 @@ def discover_markers(
         small = gray
     else:
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
-        small = np.asarray(cv2.resize(gray, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
+        # Into an array made here: one OpenCV allocates takes the interpreter lock back
+        # once more (retrocam/small_arrays.py).
+        small = np.empty((size[1], size[0]), np.uint8)
+        cv2.resize(gray, size, dst=small, interpolation=cv2.INTER_AREA)
     sx, sy = w / small.shape[1], h / small.shape[0]
     corners, ids = detector.find_corners(
         small, refine=False, overrides=scan_windows(detector, min(scale, 1.0))

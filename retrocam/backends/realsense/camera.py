@@ -404,11 +404,15 @@ class RealSenseCamera(Camera):
             yuyv = np.ascontiguousarray(image).view(np.uint8)
             yuyv = yuyv.reshape(vf.get_height(), vf.get_width(), 2)
             if self._grey:
-                luma = cv2.cvtColor(yuyv, cv2.COLOR_YUV2GRAY_YUY2)
+                # Into an array made here and then in place: an array OpenCV allocates
+                # takes the interpreter lock back once more (retrocam/small_arrays.py).
+                luma = np.empty(yuyv.shape[:2], np.uint8)
+                cv2.cvtColor(yuyv, cv2.COLOR_YUV2GRAY_YUY2, dst=luma)
                 # Saturates at 0: footroom below 16 is black. (OpenCV takes the scalar; its
                 # stubs know arrays only.)
                 cv2.subtract(luma, 16, dst=luma)  # type: ignore[call-overload]
-                image = np.asarray(cv2.convertScaleAbs(luma, alpha=_STRETCH))
+                cv2.convertScaleAbs(luma, dst=luma, alpha=_STRETCH)
+                image = luma
             else:
                 image = np.asarray(cv2.cvtColor(yuyv, cv2.COLOR_YUV2BGR_YUY2))
         elif fmt == rs.format.rgb8:
