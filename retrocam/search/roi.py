@@ -49,6 +49,7 @@ from ..corners.lens import Lens
 from ..detect import MarkerDetector, marker_object_points
 from ..geometry import FloatArray, Transform
 from ..pose_solutions import beyond_kernels
+from ..small_arrays import rows
 from ..stages.se3_filter import so3_exp
 from .predict import Prediction
 
@@ -382,7 +383,7 @@ def detect_in(
         x, y = c[:, :, 0], c[:, :, 1]
         keep = np.all((x >= lo_x) & (x <= hi_x) & (y >= lo_y) & (y <= hi_y), axis=1)
         if np.any(keep):
-            quads.append(c[keep])
+            quads.append(rows(c, np.flatnonzero(keep).tolist()))
             ids.append(i[keep])
     if not quads:
         return np.empty((0, 4, 2)), np.empty(0, np.int64)
@@ -404,4 +405,4 @@ def add_new(
     ]
     if not keep:
         return corners, ids
-    return np.concatenate([corners, more[keep]]), np.concatenate([ids, more_ids[keep]])
+    return np.concatenate([corners, rows(more, keep)]), np.concatenate([ids, more_ids[keep]])

@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 from ..detect import Detection, MarkerDetector
 from ..frames import Frame
 from ..geometry import FloatArray, Transform
+from ..small_arrays import rows
 from .discovery import discover_markers as discovery_scan
 from .predict import Prediction
 from .roi import Projected, Region, add_new, detect_in, merge, project_predictions
@@ -250,4 +251,4 @@ def _without(
     keep = [
         k for k in range(len(ids)) if not _tracked(int(ids[k]), corners[k], tracked, tracked_ids)
     ]
-    return corners[keep], ids[keep]
+    return rows(corners, keep), ids[keep]
