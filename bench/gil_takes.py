@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import os
+import platform
 import struct
 import sys
 import threading
@@ -52,6 +53,8 @@ from tests.backends.scene_cycle import scene_of
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = str(ROOT / "retrocam")
 EVENTS = (Path("/sys/kernel/tracing/events"), Path("/sys/kernel/debug/tracing/events"))
+#: Where takes are charged when no line of retrocam's is on the stack.
+OUTSIDE = ("(outside retrocam)", 0)
 _PERF_TYPE_TRACEPOINT = 2
 _SYS_PERF_EVENT_OPEN = 298  # x86_64
 
@@ -76,6 +79,8 @@ class _Attr(ctypes.Structure):
 
 def take_gil_counter() -> int:
     """A counter of this thread's ``take_gil`` calls (a file descriptor to ``os.read``)."""
+    if platform.machine() != "x86_64":
+        raise SystemExit("gil_takes: perf_event_open's system call number is x86_64's")
     ids = [d / "take_gil" / "id" for d in EVENTS for d in d.glob("probe_libpython*")]
     found = [p for p in ids if p.exists()]
     if not found:
@@ -97,7 +102,9 @@ def _ours(frame: FrameType | None) -> tuple[str, int] | None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--sensor", choices=("d435", "kinect2"), default="d435")
     ap.add_argument("--pairs", type=int, default=60)
     ap.add_argument("--lines", type=int, default=15, help="how many lines to list")
@@ -134,7 +141,7 @@ def main() -> None:
         stage.process(proc.process(pair(n)))
 
     lines: Counter[tuple[str, int]] = Counter()
-    state: dict[str, Any] = {"at": None, "count": 0}
+    state: dict[str, Any] = {"at": OUTSIDE, "count": 0}
     me = threading.get_ident()
 
     def read() -> int:
@@ -144,9 +151,10 @@ def main() -> None:
         if threading.get_ident() != me:
             return None
         now = read()
-        if now > state["count"] and state["at"] is not None:
+        if now > state["count"]:
             lines[state["at"]] += now - state["count"]
-        state["at"] = _ours(frame)
+        # After a return, the caller's line runs on: what it calls next is its own.
+        state["at"] = _ours(frame.f_back if event == "return" else frame) or OUTSIDE
         # A read gives up the lock too, and takes it back once it has its value.
         state["count"] = read() + 1
         return tracer
@@ -163,6 +171,9 @@ def main() -> None:
         "(detection of both streams, fusion and the tracker, one thread)"
     )
     for (path, line), n in lines.most_common(args.lines):
+        if (path, line) == OUTSIDE:
+            print(f"  {n / args.pairs:6.2f}  {path}")
+            continue
         text = Path(path).read_text().splitlines()[line - 1].strip()
         print(f"  {n / args.pairs:6.2f}  {Path(path).relative_to(ROOT)}:{line}  {text[:80]}")
 

@@ -171,7 +171,7 @@ def rotation_angle(R1: ArrayLike, R2: ArrayLike) -> float:
     """
     r = np.asarray(R1, dtype=np.float64).T @ np.asarray(R2, dtype=np.float64)
     cos = (float(np.trace(r)) - 1.0) / 2.0
-    sin = math.hypot(r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]) / 2.0
+    sin = norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2.0
     return float(np.arctan2(sin, cos))
 
 

@@ -201,6 +201,6 @@ def dot_fraction(image: NDArray[Any], kernel_px: int = 3, threshold: int = 16) -
     img8 = tone_map(image) if image.dtype != np.uint8 else image
     # Into an array made here: one OpenCV allocates takes the interpreter lock back once
     # more (retrocam/small_arrays.py).
-    tophat = np.empty_like(img8)
+    tophat = np.empty(img8.shape, np.uint8)
     cv2.morphologyEx(img8, cv2.MORPH_TOPHAT, _ellipse(kernel_px), dst=tophat)
     return float(np.count_nonzero(tophat > threshold)) / tophat.size

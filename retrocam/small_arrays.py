@@ -24,14 +24,20 @@ from numpy.typing import ArrayLike, NDArray
 
 
 def norm(v: ArrayLike) -> float:
-    """The Euclidean length of ``v`` (a matrix's Frobenius norm), as ``np.linalg.norm``
-    gives it; ``a @ a`` is numpy's matmul, which keeps the lock."""
+    """The Euclidean length of real ``v`` (a matrix's Frobenius norm), in float64: the
+    same bits as ``np.linalg.norm`` of float64 input. ``a @ a`` is numpy's matmul, which
+    keeps the lock. (Not for complex numbers; float32 input is measured in float64.)"""
     a = np.asarray(v, dtype=np.float64).reshape(-1)
     return math.sqrt(float(a @ a))
 
 
 def rows(a: NDArray[Any], index: Sequence[int]) -> NDArray[Any]:
-    """``a[index]`` for a list of row numbers, as a new array: the rows stacked."""
-    if not index:
+    """``a[index]`` for row numbers (a list, or a 1-D array of them), as a new array: the
+    rows stacked. A mask is refused: ``rows(a, np.flatnonzero(mask).tolist())``."""
+    picked = list(index)
+    if any(isinstance(k, bool | np.bool_) for k in picked):
+        msg = "rows takes row numbers, not a mask"
+        raise TypeError(msg)
+    if not picked:
         return np.empty((0, *a.shape[1:]), dtype=a.dtype)
-    return np.stack([a[k] for k in index])
+    return np.stack([a[k] for k in picked])

@@ -90,6 +90,13 @@ def test_dots_are_removed_and_the_marker_kept() -> None:
     assert dot_fraction(clean) < 0.002
     assert dot_fraction(dotted) > 0.02
     assert dot_fraction(suppress_dots(dotted, 3)) < 0.002
+    # Any memory layout of the same pixels gives the same statistic.
+    for layout in (
+        np.asfortranarray(dotted),
+        dotted[:, ::-1][:, ::-1],
+        np.pad(dotted, 2)[2:-2, 2:-2],
+    ):
+        assert dot_fraction(layout) == dot_fraction(dotted)
     det = MarkerDetector(
         load_dictionary("DICT_4X4_50"),
         MarkersConfig(),

@@ -48,3 +48,14 @@ def test_rows_of_nothing_keep_the_shape_and_type() -> None:
     assert empty.dtype == np.float32
     with pytest.raises(IndexError):
         rows(a, [3])
+
+
+def test_rows_take_an_index_array_and_refuse_a_mask() -> None:
+    a = np.arange(3 * 4 * 2, dtype=np.float64).reshape(3, 4, 2)
+    np.testing.assert_array_equal(rows(a, np.array([0])), a[[0]])
+    mask = np.array([True, False, True])
+    np.testing.assert_array_equal(rows(a, np.flatnonzero(mask).tolist()), a[mask])
+    assert rows(a, np.flatnonzero(~np.ones(3, bool))).shape == (0, 4, 2)
+    for bad in ([True, False, True], mask):
+        with pytest.raises(TypeError, match="not a mask"):
+            rows(a, bad)

@@ -71,9 +71,13 @@ def discover_markers(
     else:
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
         # Into an array made here: one OpenCV allocates takes the interpreter lock back
-        # once more (retrocam/small_arrays.py).
-        small = np.empty((size[1], size[0]), np.uint8)
-        cv2.resize(gray, size, dst=small, interpolation=cv2.INTER_AREA)
+        # once more (retrocam/small_arrays.py). What it returns is kept, as OpenCV makes
+        # an array of its own for an image that is not 2-D uint8.
+        small = np.asarray(
+            cv2.resize(
+                gray, size, dst=np.empty((size[1], size[0]), np.uint8), interpolation=cv2.INTER_AREA
+            )
+        )
     sx, sy = w / small.shape[1], h / small.shape[0]
     corners, ids = detector.find_corners(
         small, refine=False, overrides=scan_windows(detector, min(scale, 1.0))

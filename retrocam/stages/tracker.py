@@ -162,7 +162,7 @@ class TrackerOptions:
 
 def _isotropic_about(axis: FloatArray, along: float, across: float) -> FloatArray:
     """A 3x3 covariance of standard deviation ``along`` on ``axis``, ``across`` orthogonal to it."""
-    u = axis / max(float(np.linalg.norm(axis)), 1e-12)
+    u = axis / max(norm(axis), 1e-12)
     uu = np.outer(u, u)
     out: FloatArray = across**2 * (np.eye(3) - uu) + along**2 * uu
     return out
