@@ -30,11 +30,12 @@ from retrocam.corners import (
     edge_kernels,
     fusion_kernels,
     pose_kernels,
+    predictor_kernels,
     projection_kernels,
     refine,
     tracker_kernels,
 )
-from retrocam.search import roi, track
+from retrocam.search import predict, roi, track
 from retrocam.stages import se3_filter
 from retrocam.stages.registry import StageConfig, build_stages
 from retrocam.stages.tracker import TrackerOptions
@@ -416,6 +417,46 @@ def test_the_built_cell_kernel_reads_numbas_cells_bit_for_bit(
                 assert match == cell_kernels.cells_match(means, bits, 16.0)
                 verdicts += match
     assert verdicts >= 10  # the check was passed, not only failed
+
+
+def test_the_built_predictor_kernels_give_numbas_predictions_bit_for_bit(
+    built_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The search predictor's extrapolation and miss (predictor_kernels.py) compiled
+    ahead of time: every array they write equal to the last bit, on the predictions of
+    eight rendered pairs of each sensor (each call replayed on copies of numba's)."""
+    module = aot.import_from(built_dir)
+    assert module is not None
+    calls: list[tuple[str, tuple[Any, ...], tuple[Any, ...], Any]] = []
+
+    def recording(name: str) -> Callable[..., Any]:
+        step = getattr(predictor_kernels, name)
+
+        def call(*args: Any) -> Any:
+            before = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
+            out = step(*args)
+            after = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
+            calls.append((name, before, after, out))
+            return out
+
+        return call
+
+    def numba_steps() -> tuple[Callable[..., Any], ...]:
+        return tuple(recording(name) for name in aot.PREDICTOR_EXPORTS)
+
+    monkeypatch.setattr(predict, "predictor_kernels", numba_steps)
+    for sensor in ("d435", "kinect2"):
+        proc = processors(sensor)["roi none"]
+        for pair in moving_sequence(sensor, frames=8):
+            proc.process(pair)
+    assert {name for name, *_ in calls} == set(aot.PREDICTOR_EXPORTS)
+    assert len(calls) >= 30
+    for name, before, after, out in calls:
+        args = [_copy_as(a) for a in before]
+        assert getattr(module, name)(*args) == out
+        for got, want in zip(args, after, strict=True):
+            if isinstance(want, np.ndarray):
+                assert got.tobytes() == want.tobytes(), name
 
 
 def _copy_as(a: Any) -> Any:

@@ -61,6 +61,7 @@ SOURCES = (
     "tracker_kernels.py",
     "tone_kernels.py",
     "cell_kernels.py",
+    "predictor_kernels.py",
 )
 #: Image type to the exported function's name.
 EXPORTS: dict[np.dtype[Any], str] = {np.dtype(np.uint8): "refine_all_u1"}
@@ -78,6 +79,8 @@ TRACKER_EXPORTS = ("imm_predict", "imm_innovation", "imm_update", "imm_combine")
 TONE_EXPORT = "percentile_u16"
 #: A tracked marker's cells read and checked (cell_kernels.py).
 CELLS_EXPORTS = ("cell_means", "cells_match")
+#: The search predictor's extrapolation and miss (predictor_kernels.py).
+PREDICTOR_EXPORTS = ("extrapolate", "missed")
 #: /proc/cpuinfo fields that say which instructions the processor has.
 _CPU_FIELDS = (
     "vendor_id",
@@ -261,6 +264,11 @@ def cells_match_kernel() -> Callable[..., Any]:
     return _kernel("cell_kernels", CELLS_EXPORTS[1])
 
 
+def predictor_kernels() -> tuple[Callable[..., Any], ...]:
+    """``extrapolate`` and ``missed`` (predictor_kernels.py)."""
+    return tuple(_kernel("predictor_kernels", name) for name in PREDICTOR_EXPORTS)
+
+
 def tracker_kernels() -> tuple[Callable[..., Any], ...]:
     """The tracker filter's steps (tracker_kernels.py), in ``TRACKER_EXPORTS``' order."""
     return tuple(_kernel("tracker_kernels", name) for name in TRACKER_EXPORTS)
@@ -280,6 +288,7 @@ def build(where: Path | None = None) -> Path:
     from .edge_kernels import refine_all
     from .fusion_kernels import fuse_two, pose_mahalanobis2
     from .pose_kernels import solve_detection
+    from .predictor_kernels import extrapolate, missed
     from .projection_kernels import project_markers
     from .tone_kernels import percentile_u16
     from .tracker_kernels import imm_combine, imm_innovation, imm_predict, imm_update
@@ -336,6 +345,13 @@ def build(where: Path | None = None) -> Path:
         cc.export(CELLS_EXPORTS[0], types.boolean(*cells))(cell_means.py_func)
         match = [ro(f8, 2), ro(types.boolean, 2), f8]
         cc.export(CELLS_EXPORTS[1], types.boolean(*match))(cells_match.py_func)
+        # The signatures search/predict.py calls with: the observations read-only.
+        pose = [ro(f8, 2), ro(f8, 1)]
+        ahead = [*pose, ro(f8, 2), *pose, ro(f8, 2), types.boolean, f8, f8, ro(f8, 1)]
+        ahead += [ro(f8, 1), rw(f8, 2), rw(f8, 1), rw(f8, 2), rw(f8, 2)]
+        cc.export(PREDICTOR_EXPORTS[0], types.boolean(*ahead))(extrapolate.py_func)
+        miss = [*pose, *pose, *pose, f8, f8, rw(f8, 1)]
+        cc.export(PREDICTOR_EXPORTS[1], types.void(*miss))(missed.py_func)
         cc.compile()
         built = _module_path(Path(tmp), name)
         if built is None:

@@ -7,7 +7,8 @@ circle.
 What it loads: each compiled entry point by the call the pipeline makes to it
 (the corner refinement's ``refine_all``, once per image type, the pose step,
 the predictions' projection, the fusion of two poses, the tracker filter's
-steps, the 16-bit IR tone map and tracking's cell reading and check; the helpers
+steps, the 16-bit IR tone map, tracking's cell reading and check, and the
+search predictor's extrapolation and miss; the helpers
 they call are inlined into them by numba).
 
 numba keeps one cached machine-code object per *signature*, and a signature
@@ -68,6 +69,7 @@ def warm_up(refinement: bool = True) -> None:
             _warm_tracker_kernels()
             _warm_tone_kernel()
             _warm_cell_kernel()
+            _warm_predictor_kernels()
             _warm_pose = True
         if refinement:
             quad = np.array([[[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]])
@@ -156,6 +158,21 @@ def _warm_cell_kernel() -> None:
     cells = read_cells(gray, np.array([[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]]), 6)
     if cells is not None:
         verified(cells, np.eye(6, dtype=np.bool_))
+
+
+def _warm_predictor_kernels() -> None:
+    """Load the search predictor's extrapolation and miss (predictor_kernels.py) by the
+    calls ``Predictor`` makes: three observations of a marker, each after the first two
+    measured against them, and a prediction from the last two (imported here:
+    ``retrocam.search`` sits above this package)."""
+    from ..geometry import Transform
+    from ..search.predict import Predictor
+
+    predictor = Predictor()
+    for k in range(3):
+        at = Transform.from_euler_xyz((0.0, 0.01 * k, 0.0), (0.001 * k, 0.0, 1.0))
+        predictor.observe("warm-up", k * 33_000_000, [(0, 0.1, at, np.eye(6) * 1e-6)])
+    predictor.predict("warm-up", 100_000_000)
 
 
 def _pinhole() -> Any:

@@ -83,9 +83,10 @@ from functools import partial
 import numpy as np
 
 from ..assignment import assign
+from ..corners.aot import kernel_input, predictor_kernels, read_only
 from ..geometry import FloatArray, Transform
 from ..small_arrays import norm
-from ..stages.se3_filter import so3_exp, so3_log
+from ..stages.se3_filter import so3_log
 
 #: Observations kept per marker: enough for two workers finishing out of order.
 _HISTORY = 6
@@ -148,6 +149,10 @@ class _Observation:
     miss: tuple[float, float] | None = None
 
 
+#: An observation's miss where it has none (``extrapolate`` reads NaN so).
+_NO_MISS = (math.nan, math.nan)
+
+
 def _fallback_cov() -> FloatArray:
     lin, ang = _FALLBACK_STD
     return np.diag([lin**2] * 3 + [ang**2] * 3)
@@ -162,6 +167,8 @@ class Predictor:
         self.accel_m_s2 = accel_m_s2
         self.spin_accel_rad_s2 = spin_accel_rad_s2
         self.lost_after_ns = round(lost_after_s * 1e9)
+        #: The prior speeds and accelerations, as ``extrapolate`` takes them.
+        self._prior = kernel_input([_SPEED_M_S, _SPIN_RAD_S, accel_m_s2, spin_accel_rad_s2], (4,))
         self._lock = threading.Lock()
         #: By camera and marker id, a history per copy of the marker (one but for an id
         #: printed more than once).
@@ -235,7 +242,8 @@ class Predictor:
     ) -> None:
         if any(o.stamp_ns == stamp_ns for o in history):
             return
-        c = _fallback_cov() if cov is None else np.asarray(cov, dtype=np.float64)
+        # Read-only, C-ordered float64: as the predictor's kernels read it.
+        c = kernel_input(_fallback_cov() if cov is None else cov, (6, 6))
         offsets = {}
         for name, T_stream in streams.items():
             offset = T.inverse() @ T_stream
@@ -273,34 +281,34 @@ class Predictor:
         return [self._extrapolate(marker_id, obs, stamp_ns) for marker_id, obs in nearest if obs]
 
     def _extrapolate(self, marker_id: int, obs: list[_Observation], stamp_ns: int) -> Prediction:
+        """``obs``' nearest (``obs[0]``) carried to ``stamp_ns``: at the velocity it showed
+        since ``obs[1]`` when there is one (see the module docstring), its covariance
+        grown by the prior (predictor_kernels.extrapolate)."""
         ref = obs[0]  # nearest in time
         dt = (stamp_ns - ref.stamp_ns) / 1e9
-        cov = ref.cov.copy()
-        R, t = ref.T.R, ref.T.t
-        motion_cov = None
-        if len(obs) == 2 and obs[1].stamp_ns != ref.stamp_ns:
-            other = obs[1]
-            span = (ref.stamp_ns - other.stamp_ns) / 1e9
-            v = (ref.T.t - other.T.t) / span
-            w = so3_log(ref.T.R @ other.T.R.T) / span
-            t = t + v * dt
-            R = so3_exp(w * dt) @ R
-            cov += (dt / span) ** 2 * (ref.cov + other.cov)
-            if ref.miss is not None and other.miss is not None:
-                # The larger of the two observations' misses, as a constant acceleration
-                # carried over this step: a/2 |dt| (|dt| + |span|) (``_missed``).
-                reach = abs(dt) * (abs(dt) + abs(span)) / 2.0
-                lin = max(ref.miss[0], other.miss[0]) * reach
-                ang = max(ref.miss[1], other.miss[1]) * reach
-                motion_cov = cov.copy()
-                motion_cov[:3, :3] += np.eye(3) * lin**2
-                motion_cov[3:, 3:] += np.eye(3) * ang**2
-        else:
-            cov[:3, :3] += np.eye(3) * (_SPEED_M_S * dt) ** 2
-            cov[3:, 3:] += np.eye(3) * (_SPIN_RAD_S * dt) ** 2
-        half = dt * dt / 2.0
-        cov[:3, :3] += np.eye(3) * (self.accel_m_s2 * half) ** 2
-        cov[3:, 3:] += np.eye(3) * (self.spin_accel_rad_s2 * half) ** 2
+        two = len(obs) == 2 and obs[1].stamp_ns != ref.stamp_ns
+        other = obs[1] if two else ref
+        span = (ref.stamp_ns - other.stamp_ns) / 1e9 if two else 1.0
+        miss = read_only(np.array([*(ref.miss or _NO_MISS), *(other.miss or _NO_MISS)]), float)
+        R, t, cov, motion_cov = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), np.empty((6, 6))
+        extrapolate, _ = predictor_kernels()
+        moved = extrapolate(
+            ref.T.R,
+            ref.T.t,
+            ref.cov,
+            other.T.R,
+            other.T.t,
+            other.cov,
+            two,
+            dt,
+            span,
+            miss,
+            self._prior,
+            R,
+            t,
+            cov,
+            motion_cov,
+        )
         return Prediction(
             marker_id,
             ref.size_m,
@@ -308,7 +316,7 @@ class Predictor:
             cov,
             abs(dt),
             ref.offsets,
-            motion_cov,
+            motion_cov if moved else None,
         )
 
 
@@ -343,10 +351,7 @@ def _missed(history: Iterable[_Observation], obs: _Observation) -> tuple[float, 
     other, ref = before[-2], before[-1]
     span = (ref.stamp_ns - other.stamp_ns) / 1e9
     dt = (obs.stamp_ns - ref.stamp_ns) / 1e9
-    t = ref.T.t + (ref.T.t - other.T.t) * (dt / span)
-    R = so3_exp(so3_log(ref.T.R @ other.T.R.T) * (dt / span)) @ ref.T.R
-    scale = 2.0 / (dt * (dt + span))
-    return (
-        norm(obs.T.t - t) * scale,
-        norm(so3_log(obs.T.R @ R.T)) * scale,
-    )
+    out = np.empty(2)
+    _, missed = predictor_kernels()
+    missed(obs.T.R, obs.T.t, ref.T.R, ref.T.t, other.T.R, other.T.t, dt, span, out)
+    return float(out[0]), float(out[1])
