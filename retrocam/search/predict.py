@@ -164,10 +164,9 @@ class Predictor:
     def __init__(
         self, accel_m_s2: float = 5.0, spin_accel_rad_s2: float = 20.0, lost_after_s: float = 0.25
     ) -> None:
-        self.accel_m_s2 = accel_m_s2
-        self.spin_accel_rad_s2 = spin_accel_rad_s2
         self.lost_after_ns = round(lost_after_s * 1e9)
-        #: The prior speeds and accelerations, as ``extrapolate`` takes them.
+        #: The prior speeds and accelerations, as ``extrapolate`` takes them (read-only:
+        #: a predictor's accelerations are fixed when it is made).
         self._prior = kernel_input([_SPEED_M_S, _SPIN_RAD_S, accel_m_s2, spin_accel_rad_s2], (4,))
         self._lock = threading.Lock()
         #: By camera and marker id, a history per copy of the marker (one but for an id
@@ -213,6 +212,16 @@ class Predictor:
                     del seen[marker_id]
                 elif len(live) < len(histories):
                     seen[marker_id] = live
+
+    @property
+    def accel_m_s2(self) -> float:
+        """The unforeseen linear acceleration of the prior (1 sigma, m/s^2)."""
+        return float(self._prior[2])
+
+    @property
+    def spin_accel_rad_s2(self) -> float:
+        """... and the angular one (rad/s^2)."""
+        return float(self._prior[3])
 
     def _where(self, histories: list[deque[_Observation]], stamp_ns: int, k: int) -> FloatArray:
         """Where history ``k`` puts its marker at ``stamp_ns``: predicted from its two
