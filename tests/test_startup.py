@@ -338,18 +338,16 @@ def test_the_built_fusion_kernels_give_numbas_fusion_bit_for_bit(
         assert np.float64(module.pose_mahalanobis2(*args)).tobytes() == np.float64(d2).tobytes()
 
 
-def test_the_built_tracker_kernels_give_numbas_filter_steps_bit_for_bit(
-    built_dir: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """The tracker filter's steps (tracker_kernels.py) compiled ahead of time: every array
-    they write equal to the last bit, on the tracker's steps over eight rendered pairs of
-    each sensor (each call replayed on copies of the arrays numba's step was given)."""
-    module = aot.import_from(built_dir)
-    assert module is not None
-    calls: list[tuple[str, tuple[Any, ...], tuple[Any, ...], Any]] = []
+Call = tuple[str, tuple[Any, ...], tuple[Any, ...], Any]
+
+
+def _recorded(kernels: Any, names: tuple[str, ...], calls: list[Call]) -> Callable[[], Any]:
+    """A stand-in for an ``aot`` accessor of ``names``: numba's kernels of the module
+    ``kernels``, each call recorded in ``calls`` with copies of its arrays before and
+    after."""
 
     def recording(name: str) -> Callable[..., Any]:
-        step = getattr(tracker_kernels, name)
+        step = getattr(kernels, name)
 
         def call(*args: Any) -> Any:
             before = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
@@ -360,23 +358,40 @@ def test_the_built_tracker_kernels_give_numbas_filter_steps_bit_for_bit(
 
         return call
 
-    def numba_steps() -> tuple[Callable[..., Any], ...]:
-        return tuple(recording(name) for name in aot.TRACKER_EXPORTS)
+    return lambda: tuple(recording(name) for name in names)
 
-    monkeypatch.setattr(se3_filter, "tracker_kernels", numba_steps)
-    for sensor in ("d435", "kinect2"):
-        proc = processors(sensor)["roi none"]
-        (tracker,) = build_stages((StageConfig("tracker", TrackerOptions()),), sensor)
-        for pair in moving_sequence(sensor, frames=8):
-            tracker.process(proc.process(pair))
-    assert {name for name, *_ in calls} == set(aot.TRACKER_EXPORTS)
-    assert len(calls) >= 60
+
+def _replayed_bit_for_bit(built_dir: Path, names: tuple[str, ...], calls: list[Call]) -> None:
+    """Every recorded call, of each of ``names``, made again on the module built in
+    ``built_dir``, on copies of the arrays numba's was given: the same result, and every
+    array written to the last bit."""
+    module = aot.import_from(built_dir)
+    assert module is not None
+    assert {name for name, *_ in calls} == set(names)
     for name, before, after, out in calls:
         args = [_copy_as(a) for a in before]
         assert getattr(module, name)(*args) == out
         for got, want in zip(args, after, strict=True):
             if isinstance(want, np.ndarray):
                 assert got.tobytes() == want.tobytes(), name
+
+
+def test_the_built_tracker_kernels_give_numbas_filter_steps_bit_for_bit(
+    built_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The tracker filter's steps (tracker_kernels.py) compiled ahead of time: every array
+    they write equal to the last bit, on the tracker's steps over eight rendered pairs of
+    each sensor (each call replayed on copies of the arrays numba's step was given)."""
+    calls: list[Call] = []
+    steps = _recorded(tracker_kernels, aot.TRACKER_EXPORTS, calls)
+    monkeypatch.setattr(se3_filter, "tracker_kernels", steps)
+    for sensor in ("d435", "kinect2"):
+        proc = processors(sensor)["roi none"]
+        (tracker,) = build_stages((StageConfig("tracker", TrackerOptions()),), sensor)
+        for pair in moving_sequence(sensor, frames=8):
+            tracker.process(proc.process(pair))
+    assert len(calls) >= 60
+    _replayed_bit_for_bit(built_dir, aot.TRACKER_EXPORTS, calls)
 
 
 def test_the_built_cell_kernel_reads_numbas_cells_bit_for_bit(
@@ -425,38 +440,16 @@ def test_the_built_predictor_kernels_give_numbas_predictions_bit_for_bit(
     """The search predictor's extrapolation and miss (predictor_kernels.py) compiled
     ahead of time: every array they write equal to the last bit, on the predictions of
     eight rendered pairs of each sensor (each call replayed on copies of numba's)."""
-    module = aot.import_from(built_dir)
-    assert module is not None
-    calls: list[tuple[str, tuple[Any, ...], tuple[Any, ...], Any]] = []
-
-    def recording(name: str) -> Callable[..., Any]:
-        step = getattr(predictor_kernels, name)
-
-        def call(*args: Any) -> Any:
-            before = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
-            out = step(*args)
-            after = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
-            calls.append((name, before, after, out))
-            return out
-
-        return call
-
-    def numba_steps() -> tuple[Callable[..., Any], ...]:
-        return tuple(recording(name) for name in aot.PREDICTOR_EXPORTS)
-
-    monkeypatch.setattr(predict, "predictor_kernels", numba_steps)
+    calls: list[Call] = []
+    monkeypatch.setattr(
+        predict, "predictor_kernels", _recorded(predictor_kernels, aot.PREDICTOR_EXPORTS, calls)
+    )
     for sensor in ("d435", "kinect2"):
         proc = processors(sensor)["roi none"]
         for pair in moving_sequence(sensor, frames=8):
             proc.process(pair)
-    assert {name for name, *_ in calls} == set(aot.PREDICTOR_EXPORTS)
     assert len(calls) >= 30
-    for name, before, after, out in calls:
-        args = [_copy_as(a) for a in before]
-        assert getattr(module, name)(*args) == out
-        for got, want in zip(args, after, strict=True):
-            if isinstance(want, np.ndarray):
-                assert got.tobytes() == want.tobytes(), name
+    _replayed_bit_for_bit(built_dir, aot.PREDICTOR_EXPORTS, calls)
 
 
 def _copy_as(a: Any) -> Any:
