@@ -235,6 +235,7 @@ class MarkerDetector:
             n = self._dictionary.markerSize + 2
             image = cv2.aruco.generateImageMarker(self._dictionary, marker_id, n, borderBits=1)
             cells = np.asarray(image) > 127
+            cells.setflags(write=False)  # shared by every caller, and as the kernels read it
             self._cells[marker_id] = cells
         return cells
 

@@ -43,6 +43,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 log = logging.getLogger(__name__)
+#: What ``_kernel`` returns (made once: ``cast`` of a subscripted type builds it anew).
+_Kernel = Callable[..., Any]
 
 HERE = Path(__file__).resolve().parent
 #: What the compiled code is made from: a change to any of them needs a new build.
@@ -156,6 +158,8 @@ def _module_path(where: Path, name: str) -> Path | None:
 def load() -> Any | None:
     """The built module for this key, imported once; None without one (or with RETROCAM_AOT=0)."""
     global _loaded  # noqa: PLW0603 - once per process
+    if _loaded is not _UNTRIED:  # every kernel call asks: no lock once it is settled
+        return _loaded
     with _LOCK:
         if _loaded is not _UNTRIED:
             return _loaded
@@ -205,7 +209,7 @@ def _kernel(source: str, name: str) -> Callable[..., Any]:
     module = load()
     if module is None:
         module = importlib.import_module(f"{__package__}.{source}")
-    return cast(Callable[..., Any], getattr(module, name))
+    return cast(_Kernel, getattr(module, name))
 
 
 def pose_kernel() -> Callable[..., Any]:

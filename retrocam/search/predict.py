@@ -100,6 +100,9 @@ _MAX_OFFSET_RAD = math.radians(5.0)
 #: A pose without a covariance (fusion weights other than ``covariance``) is taken
 #: as good to this (1 sigma): 5 mm, 2 degrees.
 _FALLBACK_STD = (0.005, math.radians(2.0))
+_FALLBACK_COV = kernel_input(
+    np.diag([_FALLBACK_STD[0] ** 2] * 3 + [_FALLBACK_STD[1] ** 2] * 3), (6, 6)
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,11 +154,6 @@ class _Observation:
 
 #: An observation's miss where it has none (``extrapolate`` reads NaN so).
 _NO_MISS = (math.nan, math.nan)
-
-
-def _fallback_cov() -> FloatArray:
-    lin, ang = _FALLBACK_STD
-    return np.diag([lin**2] * 3 + [ang**2] * 3)
 
 
 class Predictor:
@@ -252,7 +250,7 @@ class Predictor:
         if any(o.stamp_ns == stamp_ns for o in history):
             return
         # Read-only, C-ordered float64: as the predictor's kernels read it.
-        c = kernel_input(_fallback_cov() if cov is None else cov, (6, 6))
+        c = _FALLBACK_COV if cov is None else kernel_input(cov, (6, 6))
         offsets = {}
         for name, T_stream in streams.items():
             offset = T.inverse() @ T_stream
