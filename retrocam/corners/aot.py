@@ -163,16 +163,18 @@ def load() -> Any | None:
     with _LOCK:
         if _loaded is not _UNTRIED:
             return _loaded
-        _loaded = None
-        if os.environ.get("RETROCAM_AOT", "1") == "0":
-            return None
-        # Beside the package first: a build by the installation's owner lands there
-        # and a service user who may not write there still reads it.
-        for where in dict.fromkeys((HERE / "__pycache__", directory())):
-            _loaded = import_from(where)
-            if _loaded is not None:
-                break
-        return _loaded
+        found = None
+        if os.environ.get("RETROCAM_AOT", "1") != "0":
+            # Beside the package first: a build by the installation's owner lands there
+            # and a service user who may not write there still reads it.
+            for where in dict.fromkeys((HERE / "__pycache__", directory())):
+                found = import_from(where)
+                if found is not None:
+                    break
+        # Set once the search is over: a caller reading it without the lock meanwhile
+        # still sees it untried and waits here.
+        _loaded = found
+        return found
 
 
 def import_from(where: Path) -> Any | None:
