@@ -16,7 +16,9 @@ def test_drop_oldest_never_waits_and_counts() -> None:
     t0 = time.monotonic()
     for i in range(10):
         assert q.put("cam", i)
-    assert time.monotonic() - t0 < 0.05
+    # Nothing consumes, so a put that waited would wait forever; the bound only
+    # has to tell that from a stall of the machine (200 ms seen once in CI).
+    assert time.monotonic() - t0 < 1.0
     st = q.stats("cam")
     assert (st.put, st.dropped, st.high_water) == (10, 7, 3)
     got = [q.get(0.0) for _ in range(3)]

@@ -181,8 +181,13 @@ def test_two_cameras_one_instant_one_fused_result() -> None:
 def test_a_marker_only_one_camera_sees_is_not_delayed() -> None:
     """Marker 7 seen by left only, right sees marker 9: neither waits for the other.
 
-    The added latency (arrival at the fuser to the robot result's write) stays
-    far below the 300 ms wait: under 30 ms at p99 on a loaded 2-core machine.
+    The fuser's own count of waits is the direct evidence. The added latency
+    (arrival at the fuser to the robot result's write) backs it up: typically
+    1-7 ms on a loaded 2-core machine, so the median is held under 10 ms, and
+    every result under the 300 ms a wait would cost. A single bound on the
+    maximum is not held: once, on a CI machine, one instant's two results were
+    held up 190-220 ms together by a stall of the whole process (a collection
+    of the suite's heap, or the machine descheduled), which no fuser causes.
     """
     tree = _tree()
     cap = Capture()
@@ -200,8 +205,10 @@ def test_a_marker_only_one_camera_sees_is_not_delayed() -> None:
             c = m.contributions[0]
             lat.append(t - sent[(c.camera, c.seq)])
     assert len(lat) == 40
-    assert max(lat) < 0.03
-    assert fuser.counters()["waits"] == 0
+    c = fuser.counters()
+    assert c["waits"] == 0 and c["timeouts"] == 0
+    assert float(np.median(lat)) < 0.01
+    assert max(lat) < 0.3
 
 
 def test_two_copies_of_an_id_give_one_robot_frame_marker() -> None:

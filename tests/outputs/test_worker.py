@@ -58,7 +58,9 @@ def test_drop_oldest_never_waits_and_keeps_the_newest(pair: FramePair) -> None:
     t0 = time.monotonic()
     for r in rs[1:]:
         assert w.put(r, lossless=True)  # even a recording's results are not waited for
-    assert time.monotonic() - t0 < 0.1
+    # The output is stuck, so a put that waited would wait forever; the bound only
+    # has to tell that from a stall of the machine (200 ms seen once in CI).
+    assert time.monotonic() - t0 < 1.0
     out.gate.set()
     assert w.close(5.0)
     s = w.stats()
@@ -87,7 +89,7 @@ def test_block_never_waits_for_a_live_camera(pair: FramePair) -> None:
     t0 = time.monotonic()
     for r in results(pair, 10):
         assert w.put(r, lossless=False)
-    assert time.monotonic() - t0 < 0.1
+    assert time.monotonic() - t0 < 1.0  # stuck output: a wait would never end
     assert w.stats().dropped >= 7
     out.gate.set()
     w.close(5.0)
@@ -167,7 +169,9 @@ def test_an_output_stuck_at_shutdown_is_abandoned_in_time_and_counted(pair: Fram
             w.put(r, True)
     t0 = time.monotonic()
     assert close_all(ws, 0.5) is False
-    assert time.monotonic() - t0 < 0.8
+    # The 0.5 s deadline plus room for a stall of the machine; waiting for the
+    # stuck output instead would never end.
+    assert time.monotonic() - t0 < 1.5
     assert fine.seqs == list(range(5)) and fine.closed
     assert ws[0].stats().abandoned == 5  # one in the stuck write, four queued
     stuck.gate.set()
