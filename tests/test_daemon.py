@@ -15,7 +15,7 @@ import pytest
 
 from retrocam.backends import registry
 from retrocam.config import parse_config
-from retrocam.daemon import Daemon
+from retrocam.daemon import STOP_BUDGET_S, Daemon
 from retrocam.outputs import Output
 from retrocam.pipeline import OutputSpec
 from retrocam.result import PairResult
@@ -283,7 +283,9 @@ def test_what_a_stop_cuts_off_is_counted(caplog: pytest.LogCaptureFixture) -> No
     threading.Timer(1.0, d.request_stop).start()
     t0 = time.monotonic()
     assert d.run() == 0
-    assert time.monotonic() - t0 < 1.0 + 2.0
+    # The stop at 1 s, the stop budget, and room for a loaded machine: sitting the stuck
+    # write out would take its 10 s.
+    assert time.monotonic() - t0 < 1.0 + STOP_BUDGET_S + 1.5
     out.release.set()
     assert d.pipeline is not None
     assert d.pipeline.abandoned["rec"] > 0

@@ -21,7 +21,7 @@ import pytest
 
 from retrocam.backends import registry
 from retrocam.config import parse_config
-from retrocam.daemon import Daemon
+from retrocam.daemon import STOP_BUDGET_S, Daemon
 from tests.conftest import FAKES, REPO, wait_for_line
 
 LIVE = "cameras:\n  front: {backend: synthetic, preset: d435, fps: 15}\n"
@@ -73,7 +73,10 @@ def test_a_fifo_output_nobody_reads_blocks_neither_start_nor_stop(tmp_path: Path
     finally:
         proc.kill()
     assert proc.returncode == 0, err
-    assert elapsed < 2.0
+    # The stop budget spent on the stuck output, then the exit (1.5 s typically), with
+    # room for a loaded machine; a daemon that sat out the blocked write would never exit
+    # and fail communicate's timeout. The 2 s stop of an unblocked daemon is held elsewhere.
+    assert elapsed < STOP_BUDGET_S + 1.5
     assert "abandoned with" in err  # what it could not write is counted
     assert "Traceback" not in err
 
@@ -369,5 +372,5 @@ def test_stdout_into_a_pipe_nobody_reads_holds_up_no_stop(tmp_path: Path) -> Non
     finally:
         proc.kill()
     assert proc.returncode == 0, err
-    assert elapsed < 2.0
+    assert elapsed < STOP_BUDGET_S + 1.5  # as for the FIFO above: never, had it waited
     assert "abandoned with" in err and "Traceback" not in err

@@ -54,10 +54,13 @@ def test_blocked_put_gives_up_on_stop() -> None:
     q.add_lane("rec", 1, "block")
     q.put("rec", 0)
     stop = threading.Event()
-    threading.Timer(0.1, stop.set).start()
+    # The clock starts before the timer, so that however the machine stalls the put is
+    # seen to wait for the stop; one that ignored it would wait forever.
     t0 = time.monotonic()
+    threading.Timer(0.1, stop.set).start()
     assert q.put("rec", 1, stop) is False
-    assert 0.05 < time.monotonic() - t0 < 1.0
+    assert stop.is_set()
+    assert 0.09 < time.monotonic() - t0 < 2.0
 
 
 def test_oldest_head_is_served_first_across_lanes() -> None:

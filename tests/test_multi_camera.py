@@ -243,7 +243,7 @@ def test_a_camera_that_stops_stalls_the_other_for_at_most_the_wait() -> None:
         if seq < 10:
             fuser.submit(_result("right", seq, [_seen_by(tree, "right")]))
         time.sleep(PERIOD_NS / 1e9)
-    time.sleep(0.3)
+    time.sleep(1.0)
     _finish(fuser, worker)
     lat = {}
     for t, r in cap.robot:
@@ -253,12 +253,21 @@ def test_a_camera_that_stops_stalls_the_other_for_at_most_the_wait() -> None:
                     lat[c.seq] = t - sent[c.seq]
     assert sorted(lat) == list(range(30))
     after = [lat[s] for s in range(10, 30)]
-    # Waited for at most wait_ms (plus scheduling), and only while "right" still seemed alive:
-    # recent_frames (3) frame intervals after its last result, then not at all.
-    assert max(after) < wait_s + 0.03
-    assert sum(1 for v in after if v > wait_s / 2) <= 4
+    # Waited for at most wait_ms, and only while "right" still seemed alive: recent_frames
+    # (3) frame intervals after its last result, then not at all. A wait that never ended
+    # would hold seq 10 for the second slept after the loop; the 0.4 s over the wait is
+    # room for a stall of the whole process (one of 200 ms was seen in CI), which can land
+    # on any instant. Typically the longest is 81 ms.
+    assert max(after) < wait_s + 0.4
+    # Up to 4 instants wait for "right" (those while it seemed alive), and a stall can
+    # slow one more.
+    assert sum(1 for v in after if v > wait_s / 2) <= 5
     c = fuser.counters()
-    assert 1 <= c["timeouts"] <= 4
+    assert c["timeouts"] <= 4  # a stall only shortens the waits
+    # "right" seemed alive when seq 10 came, unless a stall held the loop between seq 9
+    # and seq 10 past its recent_frames window.
+    if sent[10] - sent[9] < 2 * PERIOD_NS / 1e9:
+        assert c["timeouts"] >= 1
 
 
 def test_an_unmounted_camera_gets_its_own_optical_frame_at_once() -> None:

@@ -511,10 +511,15 @@ def test_a_slower_camera_is_not_waited_for_between_its_frames() -> None:
     no frame at left's every other stamp; before, each of those instants waited for it
     until its next frame (33-66 ms: the 30 fps camera's p90 added latency was 54 ms).
     Now only the instants with a right frame due wait, and none times out once right's
-    interval is known."""
+    interval is known.
+
+    ``recent_frames`` 10 (660 ms of right's frames) keeps right counted as delivering
+    through a stall of the whole process (200 ms seen in CI), which would otherwise end
+    its 3-frame window and leave an instant unwaited for; the pacing of its frames, not
+    its liveness, is what this test is about."""
     tree = _tree()
     capture = Capture()
-    fuser, worker = _fuser(tree, capture)
+    fuser, worker = _fuser(tree, capture, recent_frames=10)
     t0 = time.monotonic()
     n = 24
     for k in range(n):
@@ -650,10 +655,14 @@ def test_bursty_arrivals_change_nothing_once_settled() -> None:
 def test_a_live_camera_with_a_blocking_queue_is_waited_for_by_the_clock() -> None:
     """``queue: block`` on a device makes its results lossless, but it is no recording
     (the daemon announces only cameras that can wait): a device that is unplugged must
-    not stop the others, so it is waited for with the deadline."""
+    not stop the others, so it is waited for with the deadline.
+
+    ``recent_frames`` 30 (1 s) keeps right counted as delivering across the 50 ms sleep
+    even if the machine stalls in it (200 ms seen in CI); with the default 3 frames a
+    stall of 50 ms more would make right look gone, and nothing would be waited for."""
     tree = _tree()
     capture = Capture()
-    fuser, worker = _fuser(tree, capture)
+    fuser, worker = _fuser(tree, capture, recent_frames=30)
     for seq in (1, 2):
         fuser.submit(_result("left", seq, [_seen_by(tree, "left")]), lossless=True)
         fuser.submit(_result("right", seq, [_seen_by(tree, "right")]), lossless=True)

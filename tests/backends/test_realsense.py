@@ -418,7 +418,9 @@ def test_an_unplug_event_ends_reading_at_once() -> None:
         t0 = time.monotonic()
         with pytest.raises(DeviceLostError, match="disconnected"):
             cam.read(timeout=5.0)
-        assert time.monotonic() - t0 < 0.2
+        # At once (1 ms typically), not after the 5 s read timeout; the rest is room for a
+        # stall of the machine (200 ms seen in CI).
+        assert time.monotonic() - t0 < 2.5
 
 
 def test_dropped_frames_and_unpaired_frames_are_counted() -> None:

@@ -86,9 +86,46 @@ def test_pacing_follows_the_recorded_stamps(tmp_path: Path, speed: float) -> Non
         for _ in range(6):
             cam.read()
         elapsed = time.monotonic() - t0
-    # Six frame periods of 50 ms, scaled; decoding is ~ms, scheduling jitter ~10 ms.
+    # Six frame periods of 50 ms, scaled, and never early. The upper bound leaves room for
+    # a stall of the machine (200 ms seen in CI); the exact pacing is held on a clock of
+    # the test's own below.
     expected = 6 * 0.05 / speed
-    assert expected - 0.01 < elapsed < expected + 0.15
+    assert expected - 0.01 < elapsed < expected + 0.5
+
+
+class _Clock:
+    """A clock whose ``sleep`` moves it on: the pacer's sleeps, without the machine's."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+        self.slept: list[float] = []
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.slept.append(seconds)
+        self.now += seconds
+
+
+@pytest.mark.parametrize("speed", [1.0, 2.0, 0.5])
+def test_pacing_sleeps_the_recorded_periods_scaled_by_speed(
+    tmp_path: Path, speed: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from retrocam.backends import pacing
+
+    pairs = synthetic_pairs("d435", 7, fps=20.0)
+    path = write_recording(tmp_path / "r.mcap", pairs)
+    clock = _Clock()
+    monkeypatch.setattr(pacing, "time", clock)
+    with ReplayCamera("cam", source=path, speed=speed) as cam:
+        cam.read()  # the first pair is released at once
+        assert clock.slept == []
+        for _ in range(6):
+            cam.read()
+    # One sleep per pair, each the 50 ms between recorded stamps over the speed (the
+    # decoding takes no time on this clock).
+    np.testing.assert_allclose(clock.slept, [0.05 / speed] * 6, rtol=1e-9)
 
 
 def test_a_long_gap_times_out_then_delivers(tmp_path: Path) -> None:

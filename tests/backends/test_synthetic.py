@@ -57,16 +57,18 @@ def render_taking(cam: SyntheticCamera, seconds: float) -> None:
 
 
 def test_real_time_pacing() -> None:
-    with SyntheticCamera(preset="d435", frames=4, speed=1.0, fps=20.0) as cam:
+    # At 2 fps, so that a stall of the machine (200 ms seen in CI) between two reads
+    # does not make the camera skip a frame: each period leaves some 495 ms to spare.
+    with SyntheticCamera(preset="d435", frames=4, speed=1.0, fps=2.0) as cam:
         render_taking(cam, 0.005)
         assert not cam.can_wait
         cam.read()
         t0 = time.monotonic()
         for _ in range(3):
             cam.read()
-        assert cam.stats.dropped_frames == 0  # a 5 ms render keeps up with 20 fps
-    # Three 50 ms periods; a read never comes early.
-    assert 0.14 < time.monotonic() - t0 < 0.5
+        assert cam.stats.dropped_frames == 0  # a 5 ms render keeps up
+    # Three 500 ms periods; a read never comes early.
+    assert 1.45 < time.monotonic() - t0 < 2.5
 
 
 def test_emitter_capability_drives_the_dot_pattern() -> None:
@@ -116,8 +118,12 @@ def test_a_paced_camera_that_cannot_keep_up_stamps_real_time_and_counts_what_it_
         pairs = list(cam.pairs(timeout=1.0))
         wall_s = time.monotonic() - t0
         dropped = cam.stats.dropped_frames
-    assert 15 <= len(pairs) <= 21  # one second of device time, one render every 50 ms
+    # One second of device time, one render every 50 ms: 20 pairs, fewer if the machine
+    # stalls (200 ms seen in CI); a camera that rendered every frame would give 100.
+    assert 8 <= len(pairs) <= 21
     assert len(pairs) + dropped == 100
-    # Stamps follow the clock, not the render rate: about 1 s from first to last.
+    # Stamps follow the clock, not the render rate: about 1 s from first to last, and the
+    # last read ends about one render after the last stamp (55 ms typically; room for a
+    # stall). Stamped one period apart, as if no frame were missed, they would span 0.2 s.
     span_s = (pairs[-1].stamp_ns - pairs[0].stamp_ns) / 1e9
-    assert 0.0 <= wall_s - span_s < 0.2
+    assert 0.0 <= wall_s - span_s < 0.5

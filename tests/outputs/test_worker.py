@@ -105,10 +105,13 @@ def test_a_blocked_put_gives_up_on_stop(pair: FramePair) -> None:
     wait_until_taken(w)  # by the stuck write
     w.put(rs[1], True)  # fills the queue
     stop = threading.Event()
-    threading.Timer(0.1, stop.set).start()
+    # The clock starts before the timer (see tests/test_lanes.py): a put that ignored the
+    # stop would wait for the stuck output forever.
     t0 = time.monotonic()
+    threading.Timer(0.1, stop.set).start()
     assert w.put(rs[2], True, stop) is False
-    assert 0.05 < time.monotonic() - t0 < 1.0
+    assert stop.is_set()
+    assert 0.09 < time.monotonic() - t0 < 2.0
     out.gate.set()
     w.close(5.0)
 
