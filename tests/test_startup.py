@@ -33,6 +33,7 @@ from retrocam.corners import (
     predictor_kernels,
     projection_kernels,
     refine,
+    tone_kernels,
     tracker_kernels,
 )
 from retrocam.search import predict, roi, track
@@ -450,6 +451,28 @@ def test_the_built_predictor_kernels_give_numbas_predictions_bit_for_bit(
             proc.process(pair)
     assert len(calls) >= 30
     _replayed_bit_for_bit(built_dir, aot.PREDICTOR_EXPORTS, calls)
+
+
+def test_the_built_luma_kernel_gives_numbas_grey_bit_for_bit(built_dir: Path) -> None:
+    """The D435's YUYV colour as grey (tone_kernels.studio_luma) compiled ahead of time:
+    the same grey as numba's, on a random frame through the backend's table and a random
+    table."""
+    from retrocam.backends.realsense import camera as realsense_camera  # pyrealsense2's
+
+    module = aot.import_from(built_dir)
+    assert module is not None
+    rng = np.random.default_rng(4)
+    yuyv = _read_only_copy(rng.integers(0, 256, (480, 640, 2), dtype=np.uint8))
+    for table in (
+        realsense_camera._STUDIO_TABLE,
+        _read_only_copy(rng.integers(0, 256, 256, dtype=np.uint8)),
+    ):
+        want = np.empty((480, 640), np.uint8)
+        tone_kernels.studio_luma(yuyv, table, want)
+        got = np.full((480, 640), 7, np.uint8)
+        module.studio_luma(yuyv, table, got)
+        assert got.tobytes() == want.tobytes()
+        assert np.array_equal(want, table[yuyv[:, :, 0]])
 
 
 def _copy_as(a: Any) -> Any:

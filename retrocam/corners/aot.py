@@ -79,6 +79,8 @@ FUSION_EXPORTS = ("fuse_two", "pose_mahalanobis2")
 TRACKER_EXPORTS = ("imm_predict", "imm_innovation", "imm_update", "imm_combine")
 #: The 16-bit IR tone map (tone_kernels.py).
 TONE_EXPORT = "percentile_u16"
+#: The D435's YUYV colour as grey (tone_kernels.py).
+LUMA_EXPORT = "studio_luma"
 #: A tracked marker's cells read and checked (cell_kernels.py).
 CELLS_EXPORTS = ("cell_means", "cells_match")
 #: The search predictor's extrapolation and miss (predictor_kernels.py).
@@ -260,6 +262,11 @@ def tone_kernel() -> Callable[..., Any]:
     return _kernel("tone_kernels", TONE_EXPORT)
 
 
+def luma_kernel() -> Callable[..., Any]:
+    """``studio_luma`` (tone_kernels.py)."""
+    return _kernel("tone_kernels", LUMA_EXPORT)
+
+
 def cell_kernel() -> Callable[..., Any]:
     """``cell_means`` (cell_kernels.py)."""
     return _kernel("cell_kernels", CELLS_EXPORTS[0])
@@ -296,7 +303,7 @@ def build(where: Path | None = None) -> Path:
     from .pose_kernels import solve_detection
     from .predictor_kernels import extrapolate, missed
     from .projection_kernels import project_markers
-    from .tone_kernels import percentile_u16
+    from .tone_kernels import percentile_u16, studio_luma
     from .tracker_kernels import imm_combine, imm_innovation, imm_predict, imm_update
 
     where = where or directory()
@@ -346,6 +353,9 @@ def build(where: Path | None = None) -> Path:
         # The signature ir_preprocess.py calls with: the image read-only, the result fresh.
         tone = [ro(types.uint16, 2), f8, f8, i8, rw(types.uint8, 2)]
         cc.export(TONE_EXPORT, types.void(*tone))(percentile_u16.py_func)
+        # The signature backends/realsense/camera.py calls with: YUYV and table read-only.
+        luma = [ro(types.uint8, 3), ro(types.uint8, 1), rw(types.uint8, 2)]
+        cc.export(LUMA_EXPORT, types.void(*luma))(studio_luma.py_func)
         # The signature search/track.py calls with: image and quad read-only, means fresh.
         cells = [ro(types.uint8, 2), ro(f8, 2), i8, rw(f8, 2)]
         cc.export(CELLS_EXPORTS[0], types.boolean(*cells))(cell_means.py_func)

@@ -14,6 +14,11 @@ Python floats (the scalars rounded to float32 first), and the 8-bit value is
 the truncation of ``unit * 255 + 0.5``, each step rounded to float32 on its own.
 Only ``gamma`` 1 is here; another gamma keeps the numpy form (its float32 power
 is numpy's own).
+
+``studio_luma`` is the D435's colour taken as grey (``backends/realsense``): the
+luma bytes of a YUYV image through a 256-entry table, in one pass. OpenCV took
+three (the luma out of YUYV, a saturating subtract, a scale): 0.69 against 0.38
+ms for 1280x720 on the 2-core VM.
 """
 
 from __future__ import annotations
@@ -69,3 +74,13 @@ def percentile_u16(img, low_percent, high_percent, saturation, out):  # type: ig
                 elif unit > one:
                     unit = one
             out[i, j] = np.uint8(unit * scale + half)
+
+
+@jit
+def studio_luma(yuyv, table, out):  # type: ignore[no-untyped-def]
+    """``out`` (uint8, H x W): ``table`` (256 uint8) of each pixel's luma byte, the
+    first of its two in ``yuyv`` (uint8, H x W x 2: Y0 U Y1 V)."""
+    h, w = out.shape
+    for i in range(h):
+        for j in range(w):
+            out[i, j] = table[yuyv[i, j, 0]]

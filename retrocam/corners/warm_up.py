@@ -68,6 +68,7 @@ def warm_up(refinement: bool = True) -> None:
             _warm_fusion_kernels()
             _warm_tracker_kernels()
             _warm_tone_kernel()
+            _warm_luma_kernel()
             _warm_cell_kernel()
             _warm_predictor_kernels()
             _warm_pose = True
@@ -146,6 +147,17 @@ def _warm_tone_kernel() -> None:
     from ..ir_preprocess import tone_map
 
     tone_map(np.arange(64 * 64, dtype=np.uint16).reshape(64, 64))
+
+
+def _warm_luma_kernel() -> None:
+    """Load the D435's YUYV luma (tone_kernels.py) by the call the realsense backend makes
+    (on the arrays it passes: YUYV and table read-only, the grey fresh)."""
+    from .aot import luma_kernel, read_only
+
+    yuyv = read_only(np.zeros((4, 4, 2), np.uint8), np.uint8)
+    luma_kernel()(
+        yuyv, read_only(np.arange(256, dtype=np.uint8), np.uint8), np.empty((4, 4), np.uint8)
+    )
 
 
 def _warm_cell_kernel() -> None:

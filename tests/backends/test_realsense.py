@@ -26,6 +26,7 @@ from retrocam.backends.realsense import camera as camera_module
 from retrocam.backends.realsense.calibration import camera_model
 from retrocam.backends.registry import _missing_shared_library
 from retrocam.cli.main import main
+from retrocam.corners.aot import luma_kernel, read_only
 from retrocam.detector_config import MarkersConfig
 from retrocam.errors import (
     ConfigError,
@@ -496,6 +497,31 @@ def _grey_camera(sw: SoftwareD435, **options: object) -> RealSenseCamera:
     cam = RealSenseCamera("front", device=sw.device, **options)
     cam.color_wanted = False
     return cam.open()
+
+
+def test_the_yuyv_luma_is_opencvs_stretch_of_every_luma_byte() -> None:
+    """The one-pass luma (corners/tone_kernels.studio_luma through ``_STUDIO_TABLE``) is
+    what OpenCV's three calls made of a YUYV image (the luma, a saturating subtract of 16,
+    a scale by 255/219), to the bit: on every byte value and on a random 1280x720 frame
+    whose chroma bytes must not leak in."""
+    table = camera_module._STUDIO_TABLE
+    levels = np.arange(256)
+    np.testing.assert_array_equal(table, np.clip(np.round((levels - 16) * 255 / 219), 0, 255))
+    rng = np.random.default_rng(11)
+    yuyv = rng.integers(0, 256, (720, 1280, 2), dtype=np.uint8)
+    yuyv[0, :256, 0] = levels
+    want = cv2.convertScaleAbs(
+        cv2.subtract(cv2.cvtColor(yuyv, cv2.COLOR_YUV2GRAY_YUY2), 16),  # type: ignore[call-overload]
+        alpha=255.0 / 219.0,
+    )
+    got = np.empty((720, 1280), np.uint8)
+    luma_kernel()(read_only(yuyv, np.uint8), table, got)
+    np.testing.assert_array_equal(got, want)
+    # The chroma is left out: the same luma bytes under other chroma give the same grey.
+    yuyv[:, :, 1] = 255 - yuyv[:, :, 1]
+    again = np.empty_like(got)
+    luma_kernel()(read_only(yuyv, np.uint8), table, again)
+    np.testing.assert_array_equal(again, want)
 
 
 def test_colour_only_detection_reads_is_opened_as_grey_yuyv() -> None:

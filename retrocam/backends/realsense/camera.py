@@ -19,7 +19,9 @@ from typing import Any
 import cv2
 import numpy as np
 import pyrealsense2 as rs
+from numpy.typing import NDArray
 
+from ...corners.aot import luma_kernel, read_only
 from ...errors import (
     CameraError,
     DeviceLostError,
@@ -43,9 +45,26 @@ log = logging.getLogger(__name__)
 
 #: YUYV's luma is BT.601's studio range, 16 (black) to 235 (white), as librealsense
 #: takes it when it makes BGR: stretched to 0-255, it is the grey of that BGR (within a
-#: level or two), whose levels the ``edges`` refinement decodes as sRGB. (OpenCV's
-#: saturating subtract and scale: 0.21 ms for 1280x720, against 0.36 ms for ``cv2.LUT``.)
+#: level or two), whose levels the ``edges`` refinement decodes as sRGB.
 _STRETCH = 255.0 / 219.0
+
+
+def _studio_table() -> NDArray[np.uint8]:
+    """Each luma byte stretched, as OpenCV's saturating subtract of 16 and scale by
+    ``_STRETCH`` (rounded to nearest) make it: footroom below 16 is black, headroom
+    above 235 white."""
+    levels = np.arange(256, dtype=np.uint8).reshape(1, 256)
+    # (OpenCV takes the scalar; its stubs know arrays only.)
+    footless = cv2.subtract(levels, 16)  # type: ignore[call-overload]
+    table = np.ascontiguousarray(cv2.convertScaleAbs(footless, alpha=_STRETCH).reshape(256))
+    table.setflags(write=False)
+    return table
+
+
+#: The stretch of every luma byte, which ``studio_luma`` (corners/tone_kernels.py) reads
+#: each pixel through: the luma out of YUYV and its stretch in one pass, 0.38 ms for
+#: 1280x720, where OpenCV's three calls took 0.69 ms.
+_STUDIO_TABLE = _studio_table()
 
 #: Single frames in a row, with no frameset of both streams, before the camera pairs
 #: colour and IR itself (three of each stream: more than start-up ever gives).
@@ -404,14 +423,8 @@ class RealSenseCamera(Camera):
             yuyv = np.ascontiguousarray(image).view(np.uint8)
             yuyv = yuyv.reshape(vf.get_height(), vf.get_width(), 2)
             if self._grey:
-                # Into an array made here and then in place: an array OpenCV allocates
-                # takes the interpreter lock back once more (retrocam/small_arrays.py).
                 luma = np.empty(yuyv.shape[:2], np.uint8)
-                cv2.cvtColor(yuyv, cv2.COLOR_YUV2GRAY_YUY2, dst=luma)
-                # Saturates at 0: footroom below 16 is black. (OpenCV takes the scalar; its
-                # stubs know arrays only.)
-                cv2.subtract(luma, 16, dst=luma)  # type: ignore[call-overload]
-                cv2.convertScaleAbs(luma, dst=luma, alpha=_STRETCH)
+                luma_kernel()(read_only(yuyv, np.uint8), _STUDIO_TABLE, luma)
                 image = luma
             else:
                 image = np.asarray(cv2.cvtColor(yuyv, cv2.COLOR_YUV2BGR_YUY2))
