@@ -82,6 +82,7 @@ from numpy.typing import NDArray
 
 from .camera_model import CameraModel
 from .corners import PROFILES_PER_EDGE
+from .corners.aot import clipped_kernel, kernel_input, read_only
 from .geometry import FloatArray, Transform
 
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
@@ -290,13 +291,32 @@ def corner_noise(
     return CornerNoise(sigma, common, noise, contrast, blur)
 
 
+#: What "clipped" is for each image type a sensor delivers: 99 % of its largest value.
+_CLIP_LEVEL = {np.dtype(t): 0.99 * float(np.iinfo(t).max) for t in (np.uint8, np.uint16)}
+
+
 def clipped_near(image: NDArray[np.generic], corners_px: FloatArray) -> bool:
     """Whether the sensor's image (8- or 16-bit) reaches its largest value by the corners.
 
     The patches are those ``corner_noise`` reads, in the image as delivered (before
     any tone map): a clipped margin is what makes the refinement read an edge off
-    the ramp below the clip.
+    the ramp below the clip. Compiled (``corners/pose_kernels.clipped_near``, 20 -> 2
+    us a detection); ``clipped_near_numpy`` is the same check in numpy, which also
+    answers (raising, as Python's ``round`` does) for corners that are not finite.
     """
+    img = np.asarray(image)
+    top = _CLIP_LEVEL.get(img.dtype)
+    if top is None or img.ndim != 2:
+        return False
+    if not img.flags.c_contiguous:  # the kernel would read a copy of the whole image
+        return clipped_near_numpy(img, corners_px)
+    c = kernel_input(np.asarray(corners_px, dtype=np.float64).reshape(4, 2), (4, 2))
+    got = clipped_kernel(img.dtype)(read_only(img, img.dtype), c, top)
+    return bool(got) if got >= 0 else clipped_near_numpy(img, c)
+
+
+def clipped_near_numpy(image: NDArray[np.generic], corners_px: FloatArray) -> bool:
+    """``clipped_near`` in numpy (its reference form)."""
     img = np.asarray(image)
     if img.dtype not in (np.uint8, np.uint16) or img.ndim != 2:
         return False

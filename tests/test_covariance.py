@@ -278,3 +278,42 @@ def test_a_clipped_margin_widens_the_corner_noise() -> None:
     assert np.all(clipped.sigma_px >= DEFAULT_MODEL.clipped_px)
     assert np.all(clipped.sigma_px > plain.sigma_px)
     assert clipped.common_px >= DEFAULT_MODEL.clipped_px > plain.common_px
+
+
+def test_the_compiled_clip_check_answers_as_the_numpy_form() -> None:
+    """``clipped_near`` (corners/pose_kernels.clipped_near) against ``clipped_near_numpy``
+    on 3,000 random quads in 8- and 16-bit images: small and large markers (windows of 7
+    to 17 px), corners at and beyond the border, images smaller than a window, a
+    clipped pixel at a window's edge or just outside it; and non-finite corners refused
+    as the numpy form refuses them."""
+    from retrocam.pose_covariance import clipped_near, clipped_near_numpy
+
+    rng = np.random.default_rng(21)
+    answers = {True: 0, False: 0}
+    for case in range(3000):
+        dtype = (np.uint8, np.uint16)[case % 2]
+        top = int(np.iinfo(dtype).max)
+        h, w = (int(v) for v in rng.integers(5, 160, 2))
+        img = rng.integers(0, top // 2, (h, w)).astype(dtype)
+        for _ in range(int(rng.integers(0, 4))):  # a few clipped pixels somewhere
+            img[int(rng.integers(0, h)), int(rng.integers(0, w))] = top
+        centre = rng.uniform(-20, max(h, w) + 20, 2)
+        side = rng.uniform(5, 180)
+        turn = rng.uniform(0, 2 * np.pi)
+        square = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * side / 2
+        rot = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+        corners = square @ rot.T + centre + rng.normal(0, 2, (4, 2))
+        if case % 7 == 0:  # corners on half pixels: rounding half to even decides
+            corners = np.round(corners) + 0.5
+        want = clipped_near_numpy(img, corners)
+        assert clipped_near(img, corners) is want, case
+        assert clipped_near(np.asfortranarray(img), corners) is want, case
+        answers[want] += 1
+    assert min(answers.values()) > 300  # both answers well represented
+    img = np.zeros((40, 40), np.uint8)
+    for bad in (np.nan, np.inf):
+        corners = np.array([[5.0, 5.0], [20.0, 5.0], [20.0, bad], [5.0, 20.0]])
+        with pytest.raises((ValueError, OverflowError)):
+            clipped_near_numpy(img, corners)
+        with pytest.raises((ValueError, OverflowError)):
+            clipped_near(img, corners)

@@ -453,6 +453,30 @@ def test_the_built_predictor_kernels_give_numbas_predictions_bit_for_bit(
     _replayed_bit_for_bit(built_dir, aot.PREDICTOR_EXPORTS, calls)
 
 
+def test_the_built_clip_check_answers_as_numbas(built_dir: Path) -> None:
+    """The check of a detection's corners against the sensor's clip (pose_kernels.py)
+    compiled ahead of time, for both image types: numba's answer on 400 random quads
+    (clipped and not, at and beyond the border, not finite)."""
+    module = aot.import_from(built_dir)
+    assert module is not None
+    rng = np.random.default_rng(8)
+    answers = set()
+    for case in range(400):
+        dtype = np.dtype((np.uint8, np.uint16)[case % 2])
+        top = 0.99 * float(np.iinfo(dtype).max)
+        img = rng.integers(0, np.iinfo(dtype).max, (60, 80)).astype(dtype)
+        img[img > 0.99 * np.iinfo(dtype).max] = 0
+        img[int(rng.integers(0, 60)), int(rng.integers(0, 80))] = np.iinfo(dtype).max
+        corners = rng.uniform(-10, 90, (4, 2))
+        if case % 50 == 0:
+            corners[2, 1] = np.nan
+        c, frozen = _read_only_copy(corners), _read_only_copy(img)
+        want = pose_kernels.clipped_near(frozen, c, top)
+        assert getattr(module, aot.CLIPPED_EXPORTS[dtype])(frozen, c, top) == want
+        answers.add(int(want))
+    assert answers == {-1, 0, 1}
+
+
 def test_the_built_luma_kernel_gives_numbas_grey_bit_for_bit(built_dir: Path) -> None:
     """The D435's YUYV colour as grey (tone_kernels.studio_luma) compiled ahead of time:
     the same grey as numba's, on a random frame through the backend's table and a random

@@ -71,6 +71,9 @@ EXPORTS[np.dtype(np.uint16)] = "refine_all_u2"
 EXPORTS[np.dtype(np.float32)] = "refine_all_f4"
 #: The per-detection pose kernel (pose_kernels.py); its image is always 8-bit.
 POSE_EXPORT = "solve_detection"
+#: Whether a detection's corners reach the sensor's clip (pose_kernels.py), per image type.
+CLIPPED_EXPORTS: dict[np.dtype[Any], str] = {np.dtype(np.uint8): "clipped_near_u1"}
+CLIPPED_EXPORTS[np.dtype(np.uint16)] = "clipped_near_u2"
 #: The predicted markers' projection (projection_kernels.py).
 PROJECTION_EXPORT = "project_markers"
 #: The fusion of a marker's two stream poses (fusion_kernels.py).
@@ -221,6 +224,18 @@ def pose_kernel() -> Callable[..., Any]:
     return _kernel("pose_kernels", POSE_EXPORT)
 
 
+def clipped_kernel(dtype: np.dtype[Any]) -> Callable[..., Any]:
+    """``clipped_near`` (pose_kernels.py) for images of ``dtype`` (uint8 or uint16): the
+    built module's, else numba's."""
+    name = CLIPPED_EXPORTS[np.dtype(dtype)]
+    module = load()
+    if module is not None:
+        return cast(_Kernel, getattr(module, name))
+    from .pose_kernels import clipped_near
+
+    return cast(_Kernel, clipped_near)
+
+
 def read_only(a: Any, dtype: Any) -> NDArray[Any]:
     """``a`` as the built module takes an array: a read-only, C-ordered view of ``dtype``
     (a copy only where ``a`` is not already that). The module reads whatever it is given
@@ -300,7 +315,7 @@ def build(where: Path | None = None) -> Path:
     from .cell_kernels import cell_means, cells_match
     from .edge_kernels import refine_all
     from .fusion_kernels import fuse_two, pose_mahalanobis2
-    from .pose_kernels import solve_detection
+    from .pose_kernels import clipped_near, solve_detection
     from .predictor_kernels import extrapolate, missed
     from .projection_kernels import project_markers
     from .tone_kernels import percentile_u16, studio_luma
@@ -329,6 +344,10 @@ def build(where: Path | None = None) -> Path:
         pose: list[Any] = [ro(types.uint8, 2)] + [ro(f8, 2)] * 3 + [ro(f8, 1), i8]
         pose += [ro(f8, 1)] * 3 + [rw(f8, 2), i8, rw(f8, 3), rw(f8, 2), rw(f8, 1), rw(f8, 3)]
         cc.export(POSE_EXPORT, i8(*pose))(solve_detection.py_func)
+        # The signature pose_covariance.py calls with: the sensor's image, the corners.
+        for dtype, export in CLIPPED_EXPORTS.items():
+            clip = [ro(from_dtype(dtype), 2), ro(f8, 2), f8]
+            cc.export(export, i8(*clip))(clipped_near.py_func)
         # The signature search/roi.py calls with: inputs read-only, outputs fresh.
         proj: list[Any] = [ro(f8, 3), ro(f8, 3), ro(f8, 2), ro(f8, 2), ro(f8, 1)]
         proj += [ro(f8, 3), ro(f8, 1), ro(f8, 3), ro(f8, 2), ro(f8, 1), i8, f8]

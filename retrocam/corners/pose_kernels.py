@@ -205,6 +205,41 @@ def corner_noise_into(gray, c, params, steepest, widths, sigma):  # type: ignore
 
 
 @jit
+def clipped_near(img, c, top):  # type: ignore[no-untyped-def]
+    """``pose_covariance.clipped_near`` of the quad ``c`` (4, 2) in ``img`` (8- or 16-bit):
+    1 when a pixel of the four windows ``corner_noise_into`` reads reaches ``top``, 0 when
+    none does (or the image is smaller than a window), -1 when a corner or the mean side
+    is not finite (Python's ``round`` refuses those; the caller's numpy form says how).
+
+    One compiled call: the numpy form's four slices and reductions cost 20 us a
+    detection, most of it numpy's per-call cost on windows of a few dozen pixels."""
+    side = 0.0
+    for k in range(4):
+        if not (math.isfinite(c[k, 0]) and math.isfinite(c[k, 1])):
+            return -1
+        j = (k + 1) % 4
+        side += math.sqrt((c[j, 0] - c[k, 0]) ** 2 + (c[j, 1] - c[k, 1]) ** 2)
+    side /= 4.0
+    if not math.isfinite(side):
+        return -1
+    # Rounded half to even as Python's round, and clamped as floats: a corner or side far
+    # outside the image would overflow an integer.
+    r = int(min(max(np.rint(side / 10.0), 3.0), 8.0))
+    n = 2 * r + 1
+    h, w = img.shape
+    if h < n or w < n:
+        return 0
+    for k in range(4):
+        x0 = int(min(max(np.rint(c[k, 0]) - r, 0.0), float(w - n)))
+        y0 = int(min(max(np.rint(c[k, 1]) - r, 0.0), float(h - n)))
+        for i in range(n):
+            for j in range(n):
+                if img[y0 + i, x0 + j] >= top:
+                    return 1
+    return 0
+
+
+@jit
 def pixel_jacobian_into(R, t, obj, K, D, lens, J):  # type: ignore[no-untyped-def]
     """``J`` (8, 6): the corner pixels' Jacobian w.r.t. ``(dt, dtheta)``
     (``pose_covariance.pixel_jacobians``)."""

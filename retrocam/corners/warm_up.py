@@ -69,6 +69,7 @@ def warm_up(refinement: bool = True) -> None:
             _warm_tracker_kernels()
             _warm_tone_kernel()
             _warm_luma_kernel()
+            _warm_clipped_kernels()
             _warm_cell_kernel()
             _warm_predictor_kernels()
             _warm_pose = True
@@ -147,6 +148,17 @@ def _warm_tone_kernel() -> None:
     from ..ir_preprocess import tone_map
 
     tone_map(np.arange(64 * 64, dtype=np.uint16).reshape(64, 64))
+
+
+def _warm_clipped_kernels() -> None:
+    """Load the check of a detection's corners against the sensor's clip (pose_kernels.py)
+    for the image types frames hold, by the call ``MarkerDetector`` makes (imported here:
+    ``retrocam.pose_covariance`` sits above this package)."""
+    from ..pose_covariance import clipped_near
+
+    quad = np.array([[8.0, 8.0], [24.0, 8.0], [24.0, 24.0], [8.0, 24.0]])
+    for dtype in WARM_DTYPES:
+        clipped_near(np.zeros((32, 32), dtype=dtype), quad)
 
 
 def _warm_luma_kernel() -> None:
