@@ -47,15 +47,24 @@ def convert(stream: Stream, frame: Any, flip: bool, grey: bool = False) -> NDArr
     h, w = int(frame.height), int(frame.width)
     # Every path makes one array of its own, as the driver reuses its buffer. The flip is
     # OpenCV's: numpy's copy of a reversed view of a 1920x1080 BGR image took 18 ms here,
-    # cv2.flip 0.26 ms.
+    # cv2.flip 0.26 ms. OpenCV writes into arrays made here: one it allocates takes the
+    # interpreter lock back once more (retrocam/small_arrays.py).
     if stream == "color":
         rgb = np.frombuffer(memoryview(frame.get_buffer_as_uint8()), dtype=np.uint8).reshape(
             h, w, 3
         )
-        image = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY if grey else cv2.COLOR_RGB2BGR)
-        return np.asarray(cv2.flip(image, 1)) if flip else image
+        image = np.empty((h, w) if grey else (h, w, 3), np.uint8)
+        cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY if grey else cv2.COLOR_RGB2BGR, dst=image)
+        return _flipped(image) if flip else image
     raw = np.frombuffer(memoryview(frame.get_buffer_as_uint16()), dtype=np.uint16).reshape(h, w)
-    return np.asarray(cv2.flip(raw, 1)) if flip else raw.copy()
+    return _flipped(raw) if flip else raw.copy()
+
+
+def _flipped(image: NDArray[Any]) -> NDArray[Any]:
+    """``image`` mirrored left to right, into a new array."""
+    out = np.empty_like(image)
+    cv2.flip(image, 1, dst=out)
+    return out
 
 
 class FrameMerger:
