@@ -300,7 +300,7 @@ def clipped_near(image: NDArray[np.generic], corners_px: FloatArray) -> bool:
 
     The patches are those ``corner_noise`` reads, in the image as delivered (before
     any tone map): a clipped margin is what makes the refinement read an edge off
-    the ramp below the clip. Compiled (``corners/pose_kernels.clipped_near``, 20 -> 2
+    the ramp below the clip. Compiled (``corners/pose_kernels.clipped_near``, 18 -> 3.6
     us a detection); ``clipped_near_numpy`` is the same check in numpy, which also
     answers (raising, as Python's ``round`` does) for corners that are not finite.
     """

@@ -211,7 +211,7 @@ def clipped_near(img, c, top):  # type: ignore[no-untyped-def]
     none does (or the image is smaller than a window), -1 when a corner or the mean side
     is not finite (Python's ``round`` refuses those; the caller's numpy form says how).
 
-    One compiled call: the numpy form's four slices and reductions cost 20 us a
+    One compiled call: the numpy form's four slices and reductions cost 18 us a
     detection, most of it numpy's per-call cost on windows of a few dozen pixels."""
     side = 0.0
     for k in range(4):
