@@ -317,11 +317,9 @@ def test_a_stalled_process_shows_its_rates_fall_and_control_answers_in_time(
             t0 = time.monotonic()
             with pytest.raises(ControlError, match="did not answer"):
                 d.get_emitter("live")
-            # The daemon's timeout fits within the 2 s a client waits; what was measured is
-            # that timeout, with room for a loaded machine (no answer at all would hang).
-            assert daemon_module.COMMAND_TIMEOUT_S < 2.0
-            took = time.monotonic() - t0
-            assert daemon_module.COMMAND_TIMEOUT_S <= took < daemon_module.COMMAND_TIMEOUT_S + 1.5
+            # (1.5 s, and no more than the 2 s a client waits: the answer must come before
+            # the client gives up, so the bound stays at the client's.)
+            assert daemon_module.COMMAND_TIMEOUT_S <= time.monotonic() - t0 < 2.0
         finally:
             if pid is not None:
                 os.kill(pid, signal.SIGCONT)

@@ -310,6 +310,16 @@ def test_the_compiled_clip_check_answers_as_the_numpy_form() -> None:
         assert clipped_near(np.asfortranarray(img), corners) is want, case
         answers[want] += 1
     assert min(answers.values()) > 300  # both answers well represented
+    # Sides on a tie of the window's half-width (45 px: 4.5, 65 px: 6.5), rounded half to
+    # even (4, 6) as Python rounds: a clipped pixel one beyond that half-width is outside.
+    for side, r in ((45, 4), (65, 6)):
+        x0 = y0 = 100
+        quad = np.array([[x0, y0], [x0 + side, y0], [x0 + side, y0 + side], [x0, y0 + side]])
+        for dx, want in ((r, True), (r + 1, False)):
+            img = np.zeros((300, 300), np.uint8)
+            img[y0, x0 - dx] = 255
+            assert clipped_near_numpy(img, quad.astype(float)) is want
+            assert clipped_near(img, quad.astype(float)) is want
     img = np.zeros((40, 40), np.uint8)
     for bad in (np.nan, np.inf):
         corners = np.array([[5.0, 5.0], [20.0, 5.0], [20.0, bad], [5.0, 20.0]])

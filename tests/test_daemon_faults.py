@@ -73,10 +73,10 @@ def test_a_fifo_output_nobody_reads_blocks_neither_start_nor_stop(tmp_path: Path
     finally:
         proc.kill()
     assert proc.returncode == 0, err
-    # The stop budget spent on the stuck output, then the exit (1.5 s typically), with
-    # room for a loaded machine; a daemon that sat out the blocked write would never exit
-    # and fail communicate's timeout. The 2 s stop of an unblocked daemon is held elsewhere.
-    assert elapsed < STOP_BUDGET_S + 1.5
+    # The promise of docs/user-guide.md: gone within 2 s whatever an output is doing (1.5 s
+    # typically: the stop budget spent on the stuck output, then the exit). Held at 2 s,
+    # not looser: that is the figure a user is told.
+    assert elapsed < 2.0
     assert "abandoned with" in err  # what it could not write is counted
     assert "Traceback" not in err
 
@@ -372,5 +372,7 @@ def test_stdout_into_a_pipe_nobody_reads_holds_up_no_stop(tmp_path: Path) -> Non
     finally:
         proc.kill()
     assert proc.returncode == 0, err
-    assert elapsed < STOP_BUDGET_S + 1.5  # as for the FIFO above: never, had it waited
+    # The 2 s of the FIFO above is the promise; here a stall of the machine is allowed
+    # for (a daemon that sat out the blocked write would never exit).
+    assert elapsed < STOP_BUDGET_S + 1.5
     assert "abandoned with" in err and "Traceback" not in err

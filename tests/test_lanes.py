@@ -13,12 +13,15 @@ from retrocam.pipeline.lanes import LaneQueues
 def test_drop_oldest_never_waits_and_counts() -> None:
     q: LaneQueues[int] = LaneQueues()
     q.add_lane("cam", 3, "drop_oldest")
-    t0 = time.monotonic()
+    took = []
     for i in range(10):
+        t0 = time.monotonic()
         assert q.put("cam", i)
-    # Nothing consumes, so a put that waited would wait forever; the bound only
-    # has to tell that from a stall of the machine (200 ms seen once in CI).
-    assert time.monotonic() - t0 < 1.0
+        took.append(time.monotonic() - t0)
+    # Nothing consumes: a put that waited at all would show in most of them (each takes
+    # microseconds), where a stall of the machine (200 ms seen once in CI) shows in one.
+    assert sorted(took)[len(took) // 2] < 0.005
+    assert sum(t > 0.05 for t in took) <= 1
     st = q.stats("cam")
     assert (st.put, st.dropped, st.high_water) == (10, 7, 3)
     got = [q.get(0.0) for _ in range(3)]

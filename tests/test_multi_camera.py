@@ -259,6 +259,9 @@ def test_a_camera_that_stops_stalls_the_other_for_at_most_the_wait() -> None:
     # room for a stall of the whole process (one of 200 ms was seen in CI), which can land
     # on any instant. Typically the longest is 81 ms.
     assert max(after) < wait_s + 0.4
+    # ... and no instant waits past wait_ms but the one a stall may hold up: a fuser
+    # waiting longer than told would hold every instant that waits.
+    assert sum(1 for v in after if v > wait_s + 0.03) <= 1
     # Up to 4 instants wait for "right" (those while it seemed alive), and a stall can
     # slow one more.
     assert sum(1 for v in after if v > wait_s / 2) <= 5

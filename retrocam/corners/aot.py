@@ -22,7 +22,10 @@ built again; ``RETROCAM_AOT=0`` also forces the fallback.
 
 Known limits: ``numba.pycc`` is deprecated by numba (pending removal; still in
 0.68); its functions do not release the GIL, so the colour and IR halves of a
-pair refine one after the other (0.1-0.2 ms a pair on the D435 bag).
+pair refine one after the other (0.1-0.2 ms a pair on the D435 bag), and the
+D435's YUYV luma (``studio_luma``, 0.35 ms a 1280x720 frame) holds the lock
+where OpenCV's three calls before it let it go: the other threads' Python
+waits for it that long, once a colour frame. Its numba fallback releases it.
 """
 
 from __future__ import annotations

@@ -118,9 +118,10 @@ def test_a_paced_camera_that_cannot_keep_up_stamps_real_time_and_counts_what_it_
         pairs = list(cam.pairs(timeout=1.0))
         wall_s = time.monotonic() - t0
         dropped = cam.stats.dropped_frames
-    # One second of device time, one render every 50 ms: 20 pairs, fewer if the machine
-    # stalls (200 ms seen in CI); a camera that rendered every frame would give 100.
-    assert 8 <= len(pairs) <= 21
+    # One second of device time, one render every 50 ms: 20 pairs, a few fewer if the
+    # machine stalls (200 ms seen in CI); a camera that rendered every frame would give
+    # 100, one that rendered every other slot 10.
+    assert 13 <= len(pairs) <= 21
     assert len(pairs) + dropped == 100
     # Stamps follow the clock, not the render rate: about 1 s from first to last, and the
     # last read ends about one render after the last stamp (55 ms typically; room for a

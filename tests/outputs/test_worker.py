@@ -47,6 +47,13 @@ def pair(d435_pairs: list[FramePair]) -> FramePair:
     return d435_pairs[0]
 
 
+def _never_waited(took: list[float]) -> bool:
+    """The output is stuck: a put that waited at all would show in most of the puts (each
+    takes microseconds), where a stall of the machine (200 ms seen once in CI) shows in
+    one."""
+    return sorted(took)[len(took) // 2] < 0.005 and sum(t > 0.05 for t in took) <= 1
+
+
 def test_drop_oldest_never_waits_and_keeps_the_newest(pair: FramePair) -> None:
     out = Slow()
     out.gate.clear()  # the output is stuck
@@ -55,12 +62,12 @@ def test_drop_oldest_never_waits_and_keeps_the_newest(pair: FramePair) -> None:
     rs = results(pair, 20)
     w.put(rs[0])
     wait_until_taken(w)
-    t0 = time.monotonic()
+    took = []
     for r in rs[1:]:
+        t0 = time.monotonic()
         assert w.put(r, lossless=True)  # even a recording's results are not waited for
-    # The output is stuck, so a put that waited would wait forever; the bound only
-    # has to tell that from a stall of the machine (200 ms seen once in CI).
-    assert time.monotonic() - t0 < 1.0
+        took.append(time.monotonic() - t0)
+    assert _never_waited(took)
     out.gate.set()
     assert w.close(5.0)
     s = w.stats()
@@ -86,10 +93,12 @@ def test_block_never_waits_for_a_live_camera(pair: FramePair) -> None:
     out.gate.clear()
     w = OutputWorker(out, "block", 2)
     w.start()
-    t0 = time.monotonic()
+    took = []
     for r in results(pair, 10):
+        t0 = time.monotonic()
         assert w.put(r, lossless=False)
-    assert time.monotonic() - t0 < 1.0  # stuck output: a wait would never end
+        took.append(time.monotonic() - t0)
+    assert _never_waited(took)
     assert w.stats().dropped >= 7
     out.gate.set()
     w.close(5.0)

@@ -62,6 +62,8 @@ def convert(stream: Stream, frame: Any, flip: bool, grey: bool = False) -> NDArr
 
 def _flipped(image: NDArray[Any]) -> NDArray[Any]:
     """``image`` mirrored left to right, into a new array."""
+    if image.size == 0:  # OpenCV refuses an empty image
+        return image.copy()
     out = np.empty_like(image)
     cv2.flip(image, 1, dst=out)
     return out
