@@ -129,27 +129,47 @@ def kth_smallest(a, k):  # type: ignore[no-untyped-def]
 
 
 @jit
-def corner_noise_into(gray, c, params, steepest, widths, sigma):  # type: ignore[no-untyped-def]
-    """The corner-noise prior (``pose_covariance.corner_noise``) of the quad ``c`` (4, 2):
-    ``sigma`` (4,) gains each corner's random error; returns the common error."""
+def corner_windows(c, h, w, x0s, y0s):  # type: ignore[no-untyped-def]
+    """The corner patches the corner-noise prior reads around the quad ``c`` (4, 2), as
+    ``pose_covariance._side_and_radius`` and ``_windows`` place them: returns the quad's
+    mean side and the patches' half-width ``r``, and puts their top-left corners into
+    ``x0s``, ``y0s`` (4,) when an ``h`` x ``w`` image holds a ``2r+1`` window. Rounded half
+    to even, as Python's ``round``, and clamped as floats (a corner far outside would
+    overflow an integer); ``r`` is -1 when a corner or the side is not finite."""
     side = 0.0
     for k in range(4):
+        if not (math.isfinite(c[k, 0]) and math.isfinite(c[k, 1])):
+            return math.nan, -1
         j = (k + 1) % 4
         side += math.sqrt((c[j, 0] - c[k, 0]) ** 2 + (c[j, 1] - c[k, 1]) ** 2)
     side /= 4.0
-    r = min(max(round(side / 10.0), 3), 8)
+    if not math.isfinite(side):
+        return side, -1
+    r = int(min(max(np.rint(side / 10.0), 3.0), 8.0))
     n = 2 * r + 1
+    if h >= n and w >= n:
+        for k in range(4):
+            x0s[k] = int(min(max(np.rint(c[k, 0]) - r, 0.0), float(w - n)))
+            y0s[k] = int(min(max(np.rint(c[k, 1]) - r, 0.0), float(h - n)))
+    return side, r
+
+
+@jit
+def corner_noise_into(gray, c, params, steepest, widths, sigma):  # type: ignore[no-untyped-def]
+    """The corner-noise prior (``pose_covariance.corner_noise``) of the quad ``c`` (4, 2),
+    whose corners are finite: ``sigma`` (4,) gains each corner's random error; returns the
+    common error."""
     h, w = gray.shape
+    x0s = np.empty(4, dtype=np.int64)
+    y0s = np.empty(4, dtype=np.int64)
+    side, r = corner_windows(c, h, w, x0s, y0s)
+    n = 2 * r + 1
     contrast = np.ones(4)
     blur = np.full(4, params[P_MIN_BLUR])
     noise = params[P_MIN_NOISE]
     if h >= n and w >= n:
         p = np.empty((4, n, n), dtype=np.float32)
-        x0s = np.empty(4, dtype=np.int64)
-        y0s = np.empty(4, dtype=np.int64)
         for k in range(4):
-            x0s[k] = min(max(round(c[k, 0]) - r, 0), w - n)
-            y0s[k] = min(max(round(c[k, 1]) - r, 0), h - n)
             for i in range(n):
                 for j in range(n):
                     p[k, i, j] = gray[y0s[k] + i, x0s[k] + j]
@@ -213,28 +233,19 @@ def clipped_near(img, c, top):  # type: ignore[no-untyped-def]
 
     One compiled call: the numpy form's four slices and reductions cost 18 us a
     detection, most of it numpy's per-call cost on windows of a few dozen pixels."""
-    side = 0.0
-    for k in range(4):
-        if not (math.isfinite(c[k, 0]) and math.isfinite(c[k, 1])):
-            return -1
-        j = (k + 1) % 4
-        side += math.sqrt((c[j, 0] - c[k, 0]) ** 2 + (c[j, 1] - c[k, 1]) ** 2)
-    side /= 4.0
-    if not math.isfinite(side):
-        return -1
-    # Rounded half to even as Python's round, and clamped as floats: a corner or side far
-    # outside the image would overflow an integer.
-    r = int(min(max(np.rint(side / 10.0), 3.0), 8.0))
-    n = 2 * r + 1
     h, w = img.shape
+    x0s = np.empty(4, dtype=np.int64)
+    y0s = np.empty(4, dtype=np.int64)
+    _, r = corner_windows(c, h, w, x0s, y0s)
+    if r < 0:
+        return -1
+    n = 2 * r + 1
     if h < n or w < n:
         return 0
     for k in range(4):
-        x0 = int(min(max(np.rint(c[k, 0]) - r, 0.0), float(w - n)))
-        y0 = int(min(max(np.rint(c[k, 1]) - r, 0.0), float(h - n)))
         for i in range(n):
             for j in range(n):
-                if img[y0 + i, x0 + j] >= top:
+                if img[y0s[k] + i, x0s[k] + j] >= top:
                     return 1
     return 0
 
