@@ -67,8 +67,10 @@ def test_real_time_pacing() -> None:
         for _ in range(3):
             cam.read()
         assert cam.stats.dropped_frames == 0  # a 5 ms render keeps up
-    # Three 500 ms periods; a read never comes early.
-    assert 1.45 < time.monotonic() - t0 < 2.5
+    # Three 500 ms periods: a read never comes early (a pacer that did not pace takes a
+    # few ms), and a period too many (2.0 s) fails too; the 0.45 s over is room for a
+    # stall of the machine (200 ms seen in CI).
+    assert 1.45 < time.monotonic() - t0 < 1.95
 
 
 def test_emitter_capability_drives_the_dot_pattern() -> None:
