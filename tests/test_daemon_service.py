@@ -4,6 +4,7 @@ systemd notifications, SIGHUP reload, and the example configurations."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import socket
@@ -170,6 +171,52 @@ def test_sighup_reloads_the_configuration(tmp_path: Path) -> None:
     # its camera is never closed and opened again.
     assert "reload:" in err and "not valid YAML" in err and "running configuration goes on" in err
     assert err.count("camera second: opened") == 1
+
+
+def test_a_reload_goes_on_writing_the_jsonl_file_rather_than_replacing_it(
+    tmp_path: Path,
+) -> None:
+    """``append: false`` replaces the file when the daemon starts; a SIGHUP reload is the
+    same run going on, so the poses written before it stay in the file (before, the
+    reload opened it anew and they were lost)."""
+    poses = tmp_path / "poses.jsonl"
+    poses.write_text('{"from": "an earlier run"}\n')
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text(
+        "cameras:\n  first: {backend: synthetic, preset: d435, fps: 10}\n"
+        f"outputs: [{{jsonl: {poses}}}]\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        read = wait_for_line(proc, "camera first: opened")
+        deadline = time.monotonic() + 10
+        while poses.read_text().count("\n") < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        before = [json.loads(line) for line in poses.read_text().splitlines()]
+        cfg.write_text(cfg.read_text().replace("first", "second"))
+        proc.send_signal(signal.SIGHUP)
+        read += wait_for_line(proc, "camera second: opened")
+        deadline = time.monotonic() + 10
+        while '"second"' not in poses.read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=15)
+        assert proc.stderr is not None
+        err = "".join(read) + proc.stderr.read()
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    after = [json.loads(line) for line in poses.read_text().splitlines()]
+    assert before and "camera" in before[-1] and before[0] != {"from": "an earlier run"}
+    assert after[: len(before)] == before  # nothing written before the reload is lost
+    cameras = [line.get("camera") for line in after]
+    assert "first" in cameras and "second" in cameras
+    assert cameras.index("second") > max(i for i, c in enumerate(cameras) if c == "first")
 
 
 @pytest.mark.parametrize("name", ["robot-d435.yaml", "robot-kinect2.yaml", "robot-both.yaml"])

@@ -8,6 +8,7 @@ import os
 import signal
 import sys
 import threading
+from dataclasses import replace
 from types import FrameType
 from typing import Any
 
@@ -168,6 +169,22 @@ def end_now_if_threads_linger(status: int) -> None:
     os._exit(status)
 
 
+def continued(config: Config) -> Config:
+    """``config`` as a reload starts it: its ``jsonl`` files appended to, not replaced.
+
+    ``append: false`` replaces a file when the daemon starts; a reload is the same run
+    going on, and replacing would throw away every pose written before the SIGHUP
+    (``systemctl reload``). A file the running configuration did not write is created
+    all the same."""
+    return replace(
+        config,
+        outputs=tuple(
+            replace(o, options=replace(o.options, append=True)) if o.kind == "jsonl" else o
+            for o in config.outputs
+        ),
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Run; on SIGHUP check the file again and, when it can start, switch to it.
 
@@ -194,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
             def check_reload(ready: list[Daemon] = ready) -> bool:
                 signals.reload = False
                 try:
-                    new = Daemon(_load(args.config))
+                    new = Daemon(continued(_load(args.config)))
                     new.prepare()
                 except RetrocamError as exc:
                     log.error("reload: %s; the running configuration goes on", exc)
@@ -209,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
                 if previous is None:
                     raise
                 log.error("reload: %s; starting the previous configuration again", exc)
-                daemon, previous = Daemon(previous), None
+                daemon, previous = Daemon(continued(previous)), None
                 continue
             if signals.stop or not ready:
                 end_now_if_threads_linger(status)
