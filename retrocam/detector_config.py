@@ -37,19 +37,37 @@ _REFINEMENT = {
 }
 
 
+#: The largest marker side taken (metres): a side typed in millimetres (150 for 15 cm)
+#: is refused, where it would validate and give every pose 1000 times too far.
+MAX_MARKER_SIDE_M = 5.0
+
+
+def marker_side(value: Any) -> str | None:
+    """Check: value > 0, at most 5 (metres; ``MAX_MARKER_SIDE_M``)."""
+    if value is None:
+        return None
+    if not value > 0:
+        return "must be greater than 0"
+    if value > MAX_MARKER_SIDE_M:
+        return f"must be at most {MAX_MARKER_SIDE_M:g}: sides are in metres (0.15 for 15 cm)"
+    return None
+
+
 @dataclass(frozen=True)
 class MarkersConfig:
     """Which markers exist: the dictionary, their sizes, optionally the ids to accept."""
 
     dictionary: str = field(default="DICT_4X4_50", metadata={"doc": "predefined name or YAML file"})
-    size_m: float = field(default=0.15, metadata={**check(positive), "doc": "black-square side"})
+    size_m: float = field(
+        default=0.15, metadata={**check(marker_side), "doc": "black-square side (metres)"}
+    )
     sizes_m: dict[int, float] = field(default_factory=dict, metadata={"doc": "per-id side lengths"})
     ids: list[int] | None = field(default=None, metadata={"doc": "accept only these ids"})
 
     def __post_init__(self) -> None:
         for marker_id, size in self.sizes_m.items():
-            if not size > 0:
-                msg = f"sizes_m.{marker_id}: must be greater than 0, got {size}"
+            if (problem := marker_side(size)) is not None:
+                msg = f"sizes_m.{marker_id}: {problem}, got {size}"
                 raise ValueError(msg)
 
     def size_for(self, marker_id: int) -> float:

@@ -74,6 +74,14 @@ def test_relative_paths_resolve_against_the_file(tmp_path: Path) -> None:
             "cameras: {a: {backend: synthetic}}\nmarkers: {sizes_m: {7: 0}}",
             "sizes_m.7: must be greater than 0",
         ),
+        (  # millimetres where metres are meant: it would validate and put poses 1000x away
+            "cameras: {a: {backend: synthetic}}\nmarkers: {size_m: 150}",
+            "markers.size_m: must be at most 5: sides are in metres",
+        ),
+        (
+            "cameras: {a: {backend: synthetic}}\nmarkers: {sizes_m: {7: 100}}",
+            "sizes_m.7: must be at most 5: sides are in metres",
+        ),
         (
             "cameras: {a: {backend: synthetic}}\nfusion: {weights: median}",
             "fusion.weights: expected one of",
