@@ -21,7 +21,7 @@ from retrocam.config import load_config
 from retrocam.outputs.record import RecordOptions, RecordOutput
 from retrocam.recording import RecordingReader
 from retrocam.recording.recover import is_unfinished
-from tests.conftest import REPO, wait_for_line
+from tests.conftest import REPO, wait_for_line, wait_until
 
 CONFIG = """\
 cameras:
@@ -47,6 +47,27 @@ def start(
         env={**os.environ, **(env or {})},
     )
     return proc, rec
+
+
+def run_logging(cfg: Path) -> subprocess.Popen[str]:
+    """``retrocam run -c cfg``, its log read line by line from its stderr."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+
+
+def stopped(proc: subprocess.Popen[str], read: list[str]) -> str:
+    """Stop ``run_logging``'s daemon with SIGTERM; its whole log, the lines ``read`` first.
+
+    Read through the same buffered stream those lines came from (``communicate`` would
+    read the pipe underneath it and skip what the stream had buffered)."""
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=15)
+    assert proc.stderr is not None
+    return "".join(read) + proc.stderr.read()
 
 
 def wait_for_pairs(rec: Path, timeout: float = 30.0) -> None:
@@ -138,12 +159,7 @@ def test_sighup_reloads_the_configuration(tmp_path: Path) -> None:
     cfg.write_text(
         "cameras:\n  first: {backend: synthetic, preset: d435, fps: 10}\noutputs: [{jsonl: /dev/null}]\n"
     )
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+    proc = run_logging(cfg)
     try:
         read = wait_for_line(proc, "camera first: opened")
         cfg.write_text(
@@ -156,12 +172,7 @@ def test_sighup_reloads_the_configuration(tmp_path: Path) -> None:
         read += wait_for_line(proc, "running configuration goes on")
         # Time for a wrongful restart of the running camera to show before the stop.
         time.sleep(1.0)
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=15)
-        # Read through the same buffered stream the lines above came from (communicate
-        # would read the pipe underneath it and skip what the stream had buffered).
-        assert proc.stderr is not None
-        err = "".join(read) + proc.stderr.read()
+        err = stopped(proc, read)
     finally:
         proc.kill()
     assert proc.returncode == 0, err
@@ -186,28 +197,16 @@ def test_a_reload_goes_on_writing_the_jsonl_file_rather_than_replacing_it(
         "cameras:\n  first: {backend: synthetic, preset: d435, fps: 10}\n"
         f"outputs: [{{jsonl: {poses}}}]\n"
     )
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "retrocam", "run", "-c", str(cfg)],
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+    proc = run_logging(cfg)
     try:
         read = wait_for_line(proc, "camera first: opened")
-        deadline = time.monotonic() + 10
-        while poses.read_text().count("\n") < 3 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_until(lambda: poses.read_text().count("\n") >= 3)
         before = [json.loads(line) for line in poses.read_text().splitlines()]
         cfg.write_text(cfg.read_text().replace("first", "second"))
         proc.send_signal(signal.SIGHUP)
         read += wait_for_line(proc, "camera second: opened")
-        deadline = time.monotonic() + 10
-        while '"second"' not in poses.read_text() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=15)
-        assert proc.stderr is not None
-        err = "".join(read) + proc.stderr.read()
+        wait_until(lambda: '"second"' in poses.read_text())
+        err = stopped(proc, read)
     finally:
         proc.kill()
     assert proc.returncode == 0, err
